@@ -1,0 +1,20 @@
+"""icap solver: interaction capture and synthesis for hands (Kry & Pai 2006), pure numpy.
+
+Never imports bpy or mathutils; the Blender add-on converts at its edge.  The stable public API is
+listed in DESIGN.md; equation numbers refer to the interaction-capture notes.
+"""
+from .spatial import (adjoint, gamma, invert_transform, make_transform, rotation_about_axis, skew,
+                      spatial_cross, transform_points, transform_twist, transform_wrench)
+from .kinematics import (HandModel, Sphere, effective_compliance, forward_kinematics, load_hand_model,
+                         point_jacobian, point_jacobians, save_hand_model, selection, spatial_jacobian)
+from .hand import default_hand, fingertips
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "HandModel", "Sphere", "default_hand", "fingertips",
+    "forward_kinematics", "spatial_jacobian", "point_jacobian", "point_jacobians", "selection",
+    "effective_compliance", "save_hand_model", "load_hand_model",
+    "adjoint", "gamma", "invert_transform", "make_transform", "rotation_about_axis", "skew",
+    "spatial_cross", "transform_points", "transform_twist", "transform_wrench",
+]

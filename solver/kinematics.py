@@ -1,0 +1,405 @@
+"""Kinematics of a branching tree of hinge joints (notes §6.1, eq. 2, 4, 5, 6).
+
+The tree is stored as arrays in the manner of Featherstone's spatial_v2: joint ``i`` moves link ``i``,
+``parents[i] < i`` (``-1`` for the root frame), so a forward pass in index order sees every parent
+before its children and a Jacobian is a walk up the parents.
+
+Frames (``T_a_b`` maps b coordinates to a coordinates):
+
+* ``root``: the hand's base frame (the forearm at the wrist); its pose in the world is ``T_world_root``.
+* joint ``i``'s frame: ``offsets[i]`` in its parent link's frame (the root frame when ``parents[i] == -1``);
+* link ``i``'s frame: joint ``i``'s frame rotated by ``θ_i`` about ``axes[i]`` (a unit vector in joint
+  ``i``'s frame), so ``T_parent_link = offsets[i] @ Rot(axes[i], θ_i)``.
+
+Spatial Jacobian ``J`` (world coordinates, twists (ω, v) with v the velocity of the point at the world
+origin): column ``j`` is the twist of link ``j`` for ``θ̇_j = 1``, ``(a_j, p_j × a_j)`` with ``a_j`` the
+hinge axis and ``p_j`` the joint origin in the world.  ``S_i`` selects the joints on the path from the
+root to link ``i``; ``φ_i = J S_i θ̇`` and the velocity of a point r on link i is ``J_i θ̇`` with
+``J_i = Γ(r) J S_i`` (eq. 4), i.e. column ``j`` is ``a_j × (r − p_j)`` for ancestors ``j`` of ``i``.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .spatial import gamma, is_rotation, skew
+
+__all__ = [
+    "Sphere", "HandModel", "forward_kinematics", "spatial_jacobian", "point_jacobian",
+    "point_jacobians", "selection", "effective_compliance", "save_hand_model", "load_hand_model",
+    "HAND_MODEL_FORMAT", "HAND_MODEL_VERSION",
+]
+
+HAND_MODEL_FORMAT = "icap.HandModel"
+HAND_MODEL_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A collision proxy: a sphere of ``radius`` (m) centred at ``center`` (3,) in link ``link``'s frame."""
+
+    link: int
+    center: tuple
+    radius: float
+
+
+class HandModel:
+    """A static tree of ``n`` hinge joints; nothing in it changes during a capture or a simulation.
+
+    Parameters
+    ----------
+    names : sequence of n str, unique, non-empty.  By convention a name ``"bone.dof"`` groups the
+        hinges that move one bone (the add-on keys one property array per bone).
+    parents : (n,) int, ``parents[i] < i``; ``-1`` for joints attached to the root frame.
+    offsets : (n, 4, 4) pose of joint i's frame in its parent link's frame at θ = 0 (``T_parent_joint``).
+    axes : (n, 3) hinge axis in joint i's frame; normalised on construction.
+    proxies : sequence of :class:`Sphere` (or ``(link, center, radius)``); ``link`` may be an index or a name.
+    limits : optional (n, 2) lower and upper joint angle (rad); default ``(-π, π)``.
+
+    Raises ValueError naming the joint (or proxy) when the tree is not topological, an axis is zero or
+    not finite, an offset is not a rigid transform, or a shape is wrong.
+    """
+
+    def __init__(self, names, parents, offsets, axes, proxies=(), limits=None):
+        names = [str(s) for s in names]
+        n = len(names)
+        if n == 0:
+            raise ValueError("HandModel: a hand needs at least one joint")
+        for i, s in enumerate(names):
+            if not s:
+                raise ValueError(f"HandModel: joint {i} has an empty name")
+        seen = {}
+        for i, s in enumerate(names):
+            if s in seen:
+                raise ValueError(f"HandModel: joint name {s!r} is used by joints {seen[s]} and {i}")
+            seen[s] = i
+
+        parents = np.asarray(parents)
+        if parents.shape != (n,):
+            raise ValueError(f"HandModel: parents has shape {parents.shape}, expected ({n},) for {n} names")
+        if not np.issubdtype(parents.dtype, np.integer):
+            if not np.all(np.isfinite(parents)) or np.any(parents != np.round(parents)):
+                raise ValueError("HandModel: parents must be integers")
+            parents = parents.astype(int)
+        parents = parents.astype(np.int64)
+        for i in range(n):
+            if not -1 <= parents[i] < i:
+                raise ValueError(
+                    f"HandModel: joint {i} ({names[i]!r}) has parent {parents[i]}; parents must satisfy "
+                    f"-1 <= parents[i] < i (joints in topological order)")
+
+        offsets = np.asarray(offsets, dtype=float)
+        if offsets.shape != (n, 4, 4):
+            raise ValueError(f"HandModel: offsets has shape {offsets.shape}, expected ({n}, 4, 4)")
+        for i in range(n):
+            T = offsets[i]
+            if not np.all(np.isfinite(T)):
+                raise ValueError(f"HandModel: offset of joint {i} ({names[i]!r}) is not finite")
+            if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
+                raise ValueError(f"HandModel: offset of joint {i} ({names[i]!r}) has last row {T[3]}, "
+                                 f"expected [0, 0, 0, 1]")
+            if not is_rotation(T[:3, :3], tol=1e-6):
+                raise ValueError(f"HandModel: offset of joint {i} ({names[i]!r}) has a rotation part that "
+                                 f"is not orthonormal with determinant +1")
+
+        axes = np.asarray(axes, dtype=float)
+        if axes.shape != (n, 3):
+            raise ValueError(f"HandModel: axes has shape {axes.shape}, expected ({n}, 3)")
+        norms = np.linalg.norm(axes, axis=1)
+        for i in range(n):
+            if not np.isfinite(norms[i]) or norms[i] < 1e-12:
+                raise ValueError(f"HandModel: axis of joint {i} ({names[i]!r}) is {axes[i]}: it must be a "
+                                 f"finite non-zero vector")
+        axes = axes / norms[:, None]
+
+        if limits is None:
+            limits = np.tile([-np.pi, np.pi], (n, 1))
+        limits = np.asarray(limits, dtype=float)
+        if limits.shape != (n, 2):
+            raise ValueError(f"HandModel: limits has shape {limits.shape}, expected ({n}, 2)")
+        for i in range(n):
+            if not np.all(np.isfinite(limits[i])) or limits[i, 0] > limits[i, 1]:
+                raise ValueError(f"HandModel: limits of joint {i} ({names[i]!r}) are {limits[i]}: they "
+                                 f"must be finite with lower <= upper")
+
+        spheres = []
+        for k, pr in enumerate(proxies):
+            link, center, radius = (pr.link, pr.center, pr.radius) if isinstance(pr, Sphere) else pr
+            if isinstance(link, str):
+                if link not in seen:
+                    raise ValueError(f"HandModel: proxy {k} is on link {link!r}, which is not a joint name")
+                link = seen[link]
+            link = int(link)
+            if not 0 <= link < n:
+                raise ValueError(f"HandModel: proxy {k} is on link {link}, outside 0..{n - 1}")
+            center = np.asarray(center, dtype=float)
+            if center.shape != (3,) or not np.all(np.isfinite(center)):
+                raise ValueError(f"HandModel: proxy {k} on link {names[link]!r} has centre {center}, "
+                                 f"expected 3 finite numbers")
+            radius = float(radius)
+            if not np.isfinite(radius) or radius <= 0:
+                raise ValueError(f"HandModel: proxy {k} on link {names[link]!r} has radius {radius}; "
+                                 f"it must be positive")
+            spheres.append(Sphere(link, tuple(center.tolist()), radius))
+
+        self.names = tuple(names)
+        self.parents = parents
+        self.offsets = offsets
+        self.axes = axes
+        self.limits = limits
+        self.proxies = tuple(spheres)
+        for a in (self.parents, self.offsets, self.axes, self.limits):
+            a.setflags(write=False)
+
+        # Precomputed for the forward pass: the rotation of T_parent_link(θ) is
+        # R_off Rot(a, θ) = R_off + sin θ (R_off [a]) + (1 - cos θ) (R_off [a]²).
+        K = skew(axes)
+        R_off = offsets[:, :3, :3]
+        self._rot0 = R_off.copy()
+        self._rot_sin = R_off @ K
+        self._rot_cos = R_off @ K @ K
+        self._p_off = offsets[:, :3, 3].copy()
+        # ancestors[i, j]: joint j lies on the path from the root to link i (j == i included): S_i's diagonal.
+        anc = np.zeros((n, n), dtype=bool)
+        for i in range(n):
+            anc[i, i] = True
+            if parents[i] >= 0:
+                anc[i] |= anc[parents[i]]
+        anc.setflags(write=False)
+        self.ancestors = anc
+
+    @property
+    def n(self):
+        """Number of hinge joints (= links)."""
+        return len(self.names)
+
+    @property
+    def proxy_links(self):
+        """(n_proxies,) link index of each proxy."""
+        return np.array([s.link for s in self.proxies], dtype=np.int64)
+
+    @property
+    def proxy_centers(self):
+        """(n_proxies, 3) proxy centres in their link frames."""
+        return np.array([s.center for s in self.proxies], dtype=float).reshape(-1, 3)
+
+    @property
+    def proxy_radii(self):
+        """(n_proxies,) proxy radii (m)."""
+        return np.array([s.radius for s in self.proxies], dtype=float)
+
+    def index(self, link):
+        """The index of a joint/link given by name or index; ValueError if there is none."""
+        if isinstance(link, (str,)):
+            try:
+                return self.names.index(link)
+            except ValueError:
+                raise ValueError(f"HandModel has no joint named {link!r}") from None
+        i = int(link)
+        if not 0 <= i < self.n:
+            raise ValueError(f"HandModel has no joint {i} (it has {self.n})")
+        return i
+
+    def children(self, i):
+        """Indices of the joints whose parent is ``i`` (``-1`` for the root)."""
+        return [int(j) for j in np.flatnonzero(self.parents == i)]
+
+    def __repr__(self):
+        return f"HandModel(n={self.n}, proxies={len(self.proxies)}, roots={self.children(-1)})"
+
+    def to_dict(self):
+        """A JSON-ready description (format and version included)."""
+        return {
+            "format": HAND_MODEL_FORMAT,
+            "version": HAND_MODEL_VERSION,
+            "names": list(self.names),
+            "parents": self.parents.tolist(),
+            "offsets": self.offsets.tolist(),
+            "axes": self.axes.tolist(),
+            "limits": self.limits.tolist(),
+            "proxies": [{"link": self.names[s.link], "center": list(s.center), "radius": s.radius}
+                        for s in self.proxies],
+        }
+
+    @classmethod
+    def from_dict(cls, d, source="HandModel data"):
+        """Inverse of :meth:`to_dict`; ValueError naming ``source`` and the field on bad data."""
+        if not isinstance(d, dict):
+            raise ValueError(f"{source}: expected a JSON object, found {type(d).__name__}")
+        if d.get("format") != HAND_MODEL_FORMAT:
+            raise ValueError(f"{source}: field 'format' is {d.get('format')!r}, expected {HAND_MODEL_FORMAT!r}")
+        if d.get("version") != HAND_MODEL_VERSION:
+            raise ValueError(f"{source}: HandModel file version {d.get('version')!r} is not supported "
+                             f"(this icap reads version {HAND_MODEL_VERSION})")
+        for field in ("names", "parents", "offsets", "axes"):
+            if field not in d:
+                raise ValueError(f"{source}: missing field {field!r}")
+        proxies = []
+        for k, p in enumerate(d.get("proxies", [])):
+            if not isinstance(p, dict) or not {"link", "center", "radius"} <= p.keys():
+                raise ValueError(f"{source}: proxies[{k}] needs fields 'link', 'center', 'radius'")
+            proxies.append((p["link"], p["center"], p["radius"]))
+        try:
+            return cls(d["names"], d["parents"], d["offsets"], d["axes"], proxies=proxies,
+                       limits=d.get("limits"))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{source}: {e}") from None
+
+
+def save_hand_model(model, path):
+    """Write ``model`` as a versioned JSON file (format ``icap.HandModel``, version 1)."""
+    Path(path).write_text(json.dumps(model.to_dict(), indent=1))
+
+
+def load_hand_model(path):
+    """Read a HandModel JSON file; ValueError naming the file and what is wrong."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text (JSON) file") from None
+    return HandModel.from_dict(d, source=str(path))
+
+
+def _batch_theta(model, theta):
+    theta = np.asarray(theta, dtype=float)
+    if theta.ndim not in (1, 2) or theta.shape[-1] != model.n:
+        raise ValueError(f"theta has shape {theta.shape}, expected ({model.n},) or (T, {model.n})")
+    return np.atleast_2d(theta), theta.ndim == 1
+
+
+def _batch_root(root, T):
+    if root is None:
+        return None
+    root = np.asarray(root, dtype=float)
+    if root.shape == (4, 4):
+        return np.broadcast_to(root, (T, 4, 4))
+    if root.shape != (T, 4, 4):
+        raise ValueError(f"root has shape {root.shape}, expected (4, 4) or ({T}, 4, 4)")
+    return root
+
+
+def forward_kinematics(model, theta, root=None):
+    """World poses of all links, ``T_world_link``.
+
+    theta ``(n,)`` or ``(T, n)``; root ``T_world_root`` ``(4, 4)`` or ``(T, 4, 4)`` (identity if None)
+    -> ``(n, 4, 4)`` or ``(T, n, 4, 4)``.  One pass over the joints, vectorised over frames.
+    """
+    theta, single = _batch_theta(model, theta)
+    T = theta.shape[0]
+    root = _batch_root(root, T)
+    s, c1 = np.sin(theta), 1.0 - np.cos(theta)
+    out = np.zeros((T, model.n, 4, 4))
+    out[..., 3, 3] = 1.0
+    R_world = out[..., :3, :3]
+    p_world = out[..., :3, 3]
+    for i in range(model.n):
+        # Rotation of T_parent_link_i = R_off Rot(a_i, θ_i); translation = p_off (the hinge is at the origin).
+        R_local = (model._rot0[i] + s[:, i, None, None] * model._rot_sin[i]
+                   + c1[:, i, None, None] * model._rot_cos[i])
+        par = model.parents[i]
+        if par < 0:
+            if root is None:
+                R_world[:, i] = R_local
+                p_world[:, i] = model._p_off[i]
+                continue
+            R_p, p_p = root[:, :3, :3], root[:, :3, 3]
+        else:
+            R_p, p_p = R_world[:, par], p_world[:, par]
+        np.matmul(R_p, R_local, out=R_world[:, i])
+        p_world[:, i] = R_p @ model._p_off[i] + p_p
+    return out[0] if single else out
+
+
+def _jacobian_from_frames(model, frames):
+    """Spatial Jacobian from link poses: frames ``(T, n, 4, 4)`` -> ``(T, 6, n)``."""
+    a = np.einsum("tnij,nj->tni", frames[..., :3, :3], model.axes)   # world hinge axes
+    p = frames[..., :3, 3]                                            # world joint origins
+    J = np.empty((frames.shape[0], 6, model.n))
+    J[:, :3, :] = np.swapaxes(a, 1, 2)
+    J[:, 3:, :] = np.swapaxes(np.cross(p, a), 1, 2)
+    return J
+
+
+def spatial_jacobian(model, theta, root=None):
+    """J: world-frame twist (ω, v) of link j per unit θ̇_j, v at the world origin.
+
+    theta ``(n,)`` or ``(T, n)``; root as in :func:`forward_kinematics` -> ``(6, n)`` or ``(T, 6, n)``.
+    Link i's twist is ``J S_i θ̇`` (see :func:`selection`).
+    """
+    frames = forward_kinematics(model, theta, root)
+    single = frames.ndim == 3
+    J = _jacobian_from_frames(model, frames[None] if single else frames)
+    return J[0] if single else J
+
+
+def selection(model, link):
+    """S_i: the ``(n, n)`` diagonal 0/1 matrix selecting the joints from the root to link ``link``."""
+    return np.diag(model.ancestors[model.index(link)].astype(float))
+
+
+def point_jacobians(model, frames, links, points):
+    """J_i = Γ(r_i) J S_i for several points at once, from link poses already computed.
+
+    frames ``(T, n, 4, 4)`` (``forward_kinematics`` output), links ``(N,)`` link indices, points
+    ``(T, N, 3)`` or ``(N, 3)`` world coordinates -> ``(T, N, 3, n)``.  Column j is
+    ``a_j × (r_i − p_j)`` for the ancestors j of link i, zero elsewhere.
+    """
+    frames = np.asarray(frames, dtype=float)
+    links = np.asarray(links, dtype=np.int64).reshape(-1)
+    points = np.asarray(points, dtype=float)
+    T = frames.shape[0]
+    points = np.broadcast_to(points, (T, len(links), 3))
+    a = np.einsum("tnij,nj->tni", frames[..., :3, :3], model.axes)          # (T, n, 3)
+    p = frames[..., :3, 3]                                                  # (T, n, 3)
+    d = points[:, :, None, :] - p[:, None, :, :]                            # (T, N, n, 3) r_i - p_j
+    cols = np.cross(a[:, None, :, :], d)                                    # (T, N, n, 3)
+    cols *= model.ancestors[links][None, :, :, None]
+    return np.swapaxes(cols, -1, -2)
+
+
+def point_jacobian(model, theta, link, point, root=None):
+    """J_i = Γ(r) J S_i (eq. 4): ``ṙ = J_i θ̇`` for a point r fixed on link ``link``.
+
+    theta ``(n,)`` or ``(T, n)``; link an index or name; point ``(3,)`` or ``(T, 3)`` in world
+    coordinates (the point's current position); root as in :func:`forward_kinematics`
+    -> ``(3, n)`` or ``(T, 3, n)``.
+    """
+    link = model.index(link)
+    frames = forward_kinematics(model, theta, root)
+    single = frames.ndim == 3
+    if single:
+        frames = frames[None]
+    point = np.asarray(point, dtype=float)
+    if point.shape not in ((3,), (frames.shape[0], 3)):
+        raise ValueError(f"point has shape {point.shape}, expected (3,) or ({frames.shape[0]}, 3)")
+    Ji = point_jacobians(model, frames, [link], point.reshape(-1, 1, 3))[:, 0]
+    return Ji[0] if single else Ji
+
+
+def effective_compliance(jacobians, compliance):
+    """G = J C Jᵀ (eq. 5, 6) for N contacts: ``Δu = G Δf`` with Δu, Δf stacked per contact.
+
+    jacobians ``(..., N, 3, n)`` (point Jacobians J_i, e.g. from :func:`point_jacobians`);
+    compliance ``(..., n)`` diagonal or ``(..., n, n)`` full, rad/(N·m), with the same batch axes
+    as ``jacobians`` (told apart by their number) -> ``(..., 3N, 3N)``.
+    Symmetric positive semi-definite when C is; blocks couple contacts that share joints.
+    """
+    Jq = np.asarray(jacobians, dtype=float)
+    C = np.asarray(compliance, dtype=float)
+    n = Jq.shape[-1]
+    Jst = Jq.reshape(Jq.shape[:-3] + (-1, n))                 # (..., 3N, n): J = (J_1; ...; J_N)
+    Jt = np.swapaxes(Jst, -1, -2)
+    if C.ndim == Jq.ndim - 2 and C.shape[-1] == n:
+        CJt = C[..., :, None] * Jt                            # diag(C) Jᵀ
+    elif C.ndim == Jq.ndim - 1 and C.shape[-2:] == (n, n):
+        CJt = C @ Jt
+    else:
+        raise ValueError(f"compliance has shape {C.shape}; with jacobians {Jq.shape} expected "
+                         f"{Jq.shape[:-3] + (n,)} (diagonal) or {Jq.shape[:-3] + (n, n)}")
+    return Jst @ CJt
