@@ -154,14 +154,17 @@ class HandModel:
         for a in (self.parents, self.offsets, self.axes, self.limits):
             a.setflags(write=False)
 
-        # Precomputed for the forward pass: the rotation of T_parent_link(θ) is
-        # R_off Rot(a, θ) = R_off + sin θ (R_off [a]) + (1 - cos θ) (R_off [a]²).
+        # Precomputed for the forward pass.  T_parent_link(θ) = [[R_off Rot(a, θ), p_off], [0, 1]] and
+        # R_off Rot(a, θ) = R_off + sin θ R_off [a] + (1 - cos θ) R_off [a]²  (Rodrigues), so with the
+        # transposed world rotation of the parent stored as W = (R_world_parent(t)ᵀ)_t, a (3, 3T)
+        # matrix, one product  [R_offᵀ; (R_off [a])ᵀ; (R_off [a]²)ᵀ; p_offᵀ; (R_off a)ᵀ] @ W
+        # (11 x 3T) gives the three rotation terms, R_world_parent p_off and the world hinge axis
+        # (Rot(a, θ) leaves a fixed) of link i for every frame.
         K = skew(axes)
         R_off = offsets[:, :3, :3]
-        self._rot0 = R_off.copy()
-        self._rot_sin = R_off @ K
-        self._rot_cos = R_off @ K @ K
-        self._p_off = offsets[:, :3, 3].copy()
+        self._local_t = np.ascontiguousarray(np.concatenate(
+            [np.swapaxes(R_off, 1, 2), np.swapaxes(R_off @ K, 1, 2), np.swapaxes(R_off @ K @ K, 1, 2),
+             offsets[:, None, :3, 3], (R_off @ axes[:, :, None]).swapaxes(1, 2)], axis=1))  # (n, 11, 3)
         # ancestors[i, j]: joint j lies on the path from the root to link i (j == i included): S_i's diagonal.
         anc = np.zeros((n, n), dtype=bool)
         for i in range(n):
@@ -284,57 +287,67 @@ def _batch_root(root, T):
     return root
 
 
+def _world_poses(model, theta, root):
+    """The forward pass in a frame-last layout (contiguous over frames).
+
+    theta ``(T, n)``, root ``(T, 4, 4)`` or None -> ``W (n, 3, 3, T)`` with ``W[i, r, c, t] =
+    R_world_link_i(t)[c, r]``, link origins ``P (n, 3, T)`` and world hinge axes ``A (n, 3, T)``.
+    ``R_world_link_i = R_world_parent R_off (I + sin θ [a] + (1 - cos θ) [a]²)`` and
+    ``p_world_link_i = R_world_parent p_off + p_world_parent``: per joint one (11 x 3) @ (3 x 3T)
+    product and a few vector operations.
+    """
+    T, n = theta.shape
+    theta_t = np.ascontiguousarray(theta.T)                 # (n, T): one contiguous row per joint
+    s, c1 = np.sin(theta_t), 1.0 - np.cos(theta_t)
+    W = np.empty((n, 3, 3, T))
+    P = np.empty((n, 3, T))
+    A = np.empty((n, 3, T))
+    if root is None:
+        W_root = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, T)).reshape(3, 3 * T)
+        P_root = np.zeros((3, 1))
+    else:
+        W_root = np.ascontiguousarray(root[:, :3, :3].transpose(2, 1, 0)).reshape(3, 3 * T)
+        P_root = np.ascontiguousarray(root[:, :3, 3].T)
+    for i in range(n):
+        par = model.parents[i]
+        Wp, Pp = (W_root, P_root) if par < 0 else (W[par].reshape(3, 3 * T), P[par])
+        Y = (model._local_t[i] @ Wp).reshape(11, 3, T)
+        Wi = W[i]
+        np.multiply(Y[3:6], s[i], out=Wi)
+        Wi += Y[0:3]
+        Wi += Y[6:9] * c1[i]
+        np.add(Y[9], Pp, out=P[i])
+        A[i] = Y[10]
+    return W, P, A
+
+
 def forward_kinematics(model, theta, root=None):
     """World poses of all links, ``T_world_link``.
 
     theta ``(n,)`` or ``(T, n)``; root ``T_world_root`` ``(4, 4)`` or ``(T, 4, 4)`` (identity if None)
-    -> ``(n, 4, 4)`` or ``(T, n, 4, 4)``.  One pass over the joints, vectorised over frames.
+    -> ``(n, 4, 4)`` or ``(T, n, 4, 4)``.  One pass over the joints in index order, vectorised over
+    frames: ``T_world_link_i = T_world_link_parent @ offsets[i] @ Rot(axes[i], θ_i)``.
     """
     theta, single = _batch_theta(model, theta)
-    T = theta.shape[0]
-    root = _batch_root(root, T)
-    s, c1 = np.sin(theta), 1.0 - np.cos(theta)
-    out = np.zeros((T, model.n, 4, 4))
+    T, n = theta.shape
+    W, P, _ = _world_poses(model, theta, _batch_root(root, T))
+    out = np.empty((T, n, 4, 4))
+    out[..., :3, :3] = W.transpose(3, 0, 2, 1)             # R[c, r] = W[r, c]
+    out[..., :3, 3] = P.transpose(2, 0, 1)
+    out[..., 3, :3] = 0.0
     out[..., 3, 3] = 1.0
-    R_world = out[..., :3, :3]
-    p_world = out[..., :3, 3]
-    for i in range(model.n):
-        # Rotation of T_parent_link_i = R_off Rot(a_i, θ_i); translation = p_off (the hinge is at the origin).
-        R_local = (model._rot0[i] + s[:, i, None, None] * model._rot_sin[i]
-                   + c1[:, i, None, None] * model._rot_cos[i])
-        par = model.parents[i]
-        if par < 0:
-            if root is None:
-                R_world[:, i] = R_local
-                p_world[:, i] = model._p_off[i]
-                continue
-            R_p, p_p = root[:, :3, :3], root[:, :3, 3]
-        else:
-            R_p, p_p = R_world[:, par], p_world[:, par]
-        np.matmul(R_p, R_local, out=R_world[:, i])
-        p_world[:, i] = R_p @ model._p_off[i] + p_p
     return out[0] if single else out
-
-
-def _jacobian_from_frames(model, frames):
-    """Spatial Jacobian from link poses: frames ``(T, n, 4, 4)`` -> ``(T, 6, n)``."""
-    a = np.einsum("tnij,nj->tni", frames[..., :3, :3], model.axes)   # world hinge axes
-    p = frames[..., :3, 3]                                            # world joint origins
-    J = np.empty((frames.shape[0], 6, model.n))
-    J[:, :3, :] = np.swapaxes(a, 1, 2)
-    J[:, 3:, :] = np.swapaxes(np.cross(p, a), 1, 2)
-    return J
 
 
 def spatial_jacobian(model, theta, root=None):
     """J: world-frame twist (ω, v) of link j per unit θ̇_j, v at the world origin.
 
     theta ``(n,)`` or ``(T, n)``; root as in :func:`forward_kinematics` -> ``(6, n)`` or ``(T, 6, n)``.
-    Link i's twist is ``J S_i θ̇`` (see :func:`selection`).
+    Column j is ``(a_j, p_j × a_j)``; link i's twist is ``J S_i θ̇`` (see :func:`selection`).
     """
-    frames = forward_kinematics(model, theta, root)
-    single = frames.ndim == 3
-    J = _jacobian_from_frames(model, frames[None] if single else frames)
+    theta, single = _batch_theta(model, theta)
+    _, P, A = _world_poses(model, theta, _batch_root(root, theta.shape[0]))
+    J = np.concatenate([A, np.cross(P, A, axis=1)], axis=1).transpose(2, 1, 0)   # (T, 6, n)
     return J[0] if single else J
 
 
@@ -343,24 +356,34 @@ def selection(model, link):
     return np.diag(model.ancestors[model.index(link)].astype(float))
 
 
-def point_jacobians(model, frames, links, points):
-    """J_i = Γ(r_i) J S_i for several points at once, from link poses already computed.
+def point_jacobians(model, theta, links, points, root=None, *, local=False):
+    """J_i = Γ(r_i) J S_i (eq. 4) for N points on given links at once: ``ṙ_i = J_i θ̇``.
 
-    frames ``(T, n, 4, 4)`` (``forward_kinematics`` output), links ``(N,)`` link indices, points
-    ``(T, N, 3)`` or ``(N, 3)`` world coordinates -> ``(T, N, 3, n)``.  Column j is
-    ``a_j × (r_i − p_j)`` for the ancestors j of link i, zero elsewhere.
+    theta ``(n,)`` or ``(T, n)``; links ``(N,)`` link indices or names; points ``(N, 3)`` or
+    ``(T, N, 3)``, world coordinates, or link coordinates (fixed on the link) when ``local``;
+    root as in :func:`forward_kinematics` -> ``(N, 3, n)`` or ``(T, N, 3, n)``.
+    Column j is ``a_j × (r_i − p_j)`` for the ancestors j of link i, zero elsewhere.
     """
-    frames = np.asarray(frames, dtype=float)
-    links = np.asarray(links, dtype=np.int64).reshape(-1)
+    theta, single = _batch_theta(model, theta)
+    T = theta.shape[0]
+    links = np.array([model.index(l) for l in np.atleast_1d(np.asarray(links, dtype=object))], np.int64)
+    N = len(links)
     points = np.asarray(points, dtype=float)
-    T = frames.shape[0]
-    points = np.broadcast_to(points, (T, len(links), 3))
-    a = np.einsum("tnij,nj->tni", frames[..., :3, :3], model.axes)          # (T, n, 3)
-    p = frames[..., :3, 3]                                                  # (T, n, 3)
-    d = points[:, :, None, :] - p[:, None, :, :]                            # (T, N, n, 3) r_i - p_j
-    cols = np.cross(a[:, None, :, :], d)                                    # (T, N, n, 3)
-    cols *= model.ancestors[links][None, :, :, None]
-    return np.swapaxes(cols, -1, -2)
+    if points.shape not in ((N, 3), (T, N, 3)):
+        raise ValueError(f"points has shape {points.shape}, expected ({N}, 3) or ({T}, {N}, 3) for {N} links")
+    W, P, A = _world_poses(model, theta, _batch_root(root, T))
+    r = np.broadcast_to(points, (T, N, 3)).transpose(1, 2, 0)              # (N, 3, T)
+    if local:                                                               # r = R_world_link r_local + p
+        r = np.einsum("krct,krt->kct", W[links], r) + P[links]
+    # Every (point k, ancestor joint j) pair at once: S_i keeps only these columns.
+    kk, jj = np.nonzero(model.ancestors[links])
+    a, d = A[jj], r[kk] - P[jj]                                             # (pairs, 3, T)
+    out = np.zeros((N, model.n, 3, T))
+    out[kk, jj, 0] = a[:, 1] * d[:, 2] - a[:, 2] * d[:, 1]                  # a_j × (r_k − p_j)
+    out[kk, jj, 1] = a[:, 2] * d[:, 0] - a[:, 0] * d[:, 2]
+    out[kk, jj, 2] = a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0]
+    out = out.transpose(3, 0, 2, 1)                                         # (T, N, 3, n)
+    return out[0] if single else out
 
 
 def point_jacobian(model, theta, link, point, root=None):
@@ -370,16 +393,10 @@ def point_jacobian(model, theta, link, point, root=None):
     coordinates (the point's current position); root as in :func:`forward_kinematics`
     -> ``(3, n)`` or ``(T, 3, n)``.
     """
-    link = model.index(link)
-    frames = forward_kinematics(model, theta, root)
-    single = frames.ndim == 3
-    if single:
-        frames = frames[None]
     point = np.asarray(point, dtype=float)
-    if point.shape not in ((3,), (frames.shape[0], 3)):
-        raise ValueError(f"point has shape {point.shape}, expected (3,) or ({frames.shape[0]}, 3)")
-    Ji = point_jacobians(model, frames, [link], point.reshape(-1, 1, 3))[:, 0]
-    return Ji[0] if single else Ji
+    if point.shape[-1:] != (3,) or point.ndim > 2:
+        raise ValueError(f"point has shape {point.shape}, expected (3,) or (T, 3)")
+    return point_jacobians(model, theta, [link], point[..., None, :], root)[..., 0, :, :]
 
 
 def effective_compliance(jacobians, compliance):

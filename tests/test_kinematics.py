@@ -104,7 +104,9 @@ def test_effective_compliance_is_symmetric_psd_and_predicts_displacement(rng):
     C = rng.uniform(0.5, 10, size=hand.n)
     frames = solver.forward_kinematics(hand, theta_r)
     pts = np.array([sp.transform_points(frames[l], p) for l, p in tips[:3]])
-    Jq = solver.point_jacobians(hand, frames[None], links, pts)[0]          # (3, 3, n)
+    Jq = solver.point_jacobians(hand, theta_r, links, pts)                  # (3, 3, n)
+    np.testing.assert_allclose(solver.point_jacobians(hand, theta_r, links, [p for _, p in tips[:3]],
+                                                      local=True), Jq, atol=1e-15)
     G = solver.effective_compliance(Jq, C)
     assert G.shape == (9, 9)
     np.testing.assert_allclose(G, G.T, atol=1e-15)

@@ -31,7 +31,7 @@ def main():
     tips = solver.fingertips(hand)
     links = [l for l, _ in tips]
     points = np.array([spatial.transform_points(frames[l], p) for l, p in tips])
-    Jq = solver.point_jacobians(hand, frames[None], links, points)[0]
+    Jq = solver.point_jacobians(hand, theta, links, points)
     print("\nfingertips in the wrist frame (x distal, y radial, z dorsal), metres:")
     for (l, _), r, J in zip(tips, points, Jq):
         used = [hand.names[j] for j in np.flatnonzero(np.abs(J).sum(0) > 0)]

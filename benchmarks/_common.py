@@ -1,0 +1,33 @@
+"""Helpers shared by the benchmarks: best-of-N wall-clock timing and a one-line ratio report."""
+from __future__ import annotations
+
+import os
+import time
+
+
+def pin_one_core():
+    """Run on one core where the OS allows it (the machines are shared; numbers are per core)."""
+    try:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    except (AttributeError, OSError):
+        pass
+
+
+def best_time(fn, repeat=7):
+    """Best wall-clock time of ``fn()`` over ``repeat`` runs (s): the least disturbed run."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def report(label, ours, peer_name, peer, unit="s", target=None):
+    """Print ours against the peer with their ratio (ours / peer: < 1 means faster than the peer)."""
+    ratio = ours / peer
+    line = f"{label}: icap {ours:.4g} {unit}, {peer_name} {peer:.4g} {unit}, ratio icap/{peer_name} = {ratio:.3f}"
+    if target is not None:
+        line += f"  (target <= {target}: {'met' if ratio <= target else 'NOT met'})"
+    print(line, flush=True)
+    return ratio
