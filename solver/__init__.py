@@ -8,11 +8,12 @@ from .spatial import (adjoint, gamma, invert_transform, make_transform, rotation
 from .kinematics import (HandModel, Sphere, effective_compliance, forward_kinematics, load_hand_model,
                          point_jacobian, point_jacobians, save_hand_model, selection, spatial_jacobian)
 from .hand import default_hand, fingertips
+from .lcp import LCPResult, lemke
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "HandModel", "Sphere", "default_hand", "fingertips",
+    "HandModel", "Sphere", "default_hand", "fingertips", "lemke", "LCPResult",
     "forward_kinematics", "spatial_jacobian", "point_jacobian", "point_jacobians", "selection",
     "effective_compliance", "save_hand_model", "load_hand_model",
     "adjoint", "gamma", "invert_transform", "make_transform", "rotation_about_axis", "skew",
