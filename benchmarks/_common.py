@@ -1,8 +1,15 @@
-"""Helpers shared by the benchmarks: best-of-N wall-clock timing and a one-line ratio report."""
+"""Helpers shared by the benchmarks: best-of-N wall-clock timing and a one-line ratio report.
+
+Import this module before numpy: it limits BLAS to one thread, so that icap and its peers (MuJoCo,
+quantecon's numba code: single-threaded) are compared on one core each.
+"""
 from __future__ import annotations
 
 import os
 import time
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 
 def pin_one_core():

@@ -10,6 +10,7 @@ the same fingertip positions and Jacobians before they are timed.  Target: ratio
 """
 from __future__ import annotations
 
+import _common  # noqa: F401  (first: one BLAS thread)
 import numpy as np
 
 import solver

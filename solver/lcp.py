@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 import scipy.sparse
+from scipy.linalg.blas import dger as _dger
 
 __all__ = ["LCPResult", "lemke", "lcp_residual", "MAX_DENSE_SIZE"]
 
@@ -55,7 +56,9 @@ class LCPResult:
     status : "solved" | "ray" | "max_iter" | "numerical" | "infeasible".
     message : what happened, in words.
     nit : number of pivots (over all attempts).
-    basis : (n,) bool, True where z_i is basic; pass back as ``warm_start``.
+    basis : (n,) bool, True where z_i is basic; pass back as ``warm_start`` (or pass the whole result,
+        which also carries ``basis_inverse``, the inverse of that basis's matrix: a basis that is still
+        a solution then costs O(n²) instead of a factorisation).
     residual : max|min(z, M z + q)| against the original data.
     warm_started : whether the returned answer came from the warm-start basis.
     """
@@ -70,6 +73,7 @@ class LCPResult:
     residual: float = np.inf
     warm_started: bool = False
     attempts: list = field(default_factory=list)
+    basis_inverse: np.ndarray | None = field(default=None, repr=False)
 
 
 def lcp_residual(M, q, z):
@@ -109,12 +113,12 @@ class _Path:
     def __init__(self, M, q, d, basic, Binv):
         self.M, self.q, self.d = M, q, d
         self.n = len(q)
-        self.basic = basic
-        self.Binv = Binv
+        self.basic = np.array(basic, dtype=np.int64)
+        self.Binv = np.ascontiguousarray(Binv)   # C order: its transpose is what dger updates
         self.x = Binv @ q
         self.nit = 0
         self.since_refactor = 0
-        self.refactor_every = 50 + self.n // 4
+        self.refactor_every = 50
         scale = max(1.0, np.abs(M).max(initial=0.0), np.abs(d).max())
         self.zero_tol = 1e3 * _EPS * self.n * scale
 
@@ -129,7 +133,17 @@ class _Path:
         return -self.d
 
     def basis_matrix(self):
-        return np.column_stack([self.column(v) for v in self.basic])
+        return _basis_matrix(self.M, self.basic, self.d)
+
+    def entering_column(self, var):
+        """B⁻¹ a_var, using only the non-zero entries of a_var (contact matrices are sparse)."""
+        if var < self.n:
+            return self.Binv[:, var].copy()
+        a = self.column(var)
+        nz = np.flatnonzero(a)
+        if 4 * len(nz) < self.n:
+            return self.Binv[:, nz] @ a[nz]
+        return self.Binv @ a
 
     def refactor(self):
         """Recompute B⁻¹ and the basic values from the basis columns (clears accumulated round-off)."""
@@ -147,53 +161,127 @@ class _Path:
         row = self.Binv[r] / col[r]
         col = col.copy()
         col[r] -= 1.0
-        self.Binv -= np.outer(col, row)          # B⁻¹ ← (I − (col − e_r) e_rᵀ / col_r) B⁻¹
+        # B⁻¹ ← (I − (col − e_r) e_rᵀ / col_r) B⁻¹, in place: only rows where col − e_r is non-zero
+        # change (few, in contact problems); otherwise BLAS dger on the Fortran view of B⁻¹
+        nz = np.flatnonzero(col)
+        if 4 * len(nz) < self.n:
+            self.Binv[nz] -= col[nz, None] * row
+        else:
+            _dger(-1.0, row, col, a=self.Binv.T, overwrite_a=1)
         leaving = self.basic[r]
         self.basic[r] = entering
         self.nit += 1
         self.since_refactor += 1
         if self.since_refactor >= self.refactor_every:
-            self.refactor()
+            self.check_drift()
         return leaving
+
+    def check_drift(self):
+        """Refactorise only when B x = q has drifted (cheap check every ``refactor_every`` pivots)."""
+        self.since_refactor = 0
+        r = self.q - self.basis_matrix() @ self.x
+        if np.abs(r).max() > 1e-10 * (1.0 + np.abs(self.q).max()):
+            self.refactor()
 
     def lexmin_row(self, rows, col, prefer=None):
         """Among ``rows`` (tied in the ratio test), the one whose row of [x, B⁻¹] / col is lexicographically
         smallest; the row where ``prefer`` is basic wins outright."""
-        if prefer is not None:
-            for r in rows:
-                if self.basic[r] == prefer:
-                    return r
         rows = np.asarray(rows)
-        for j in range(self.n):
-            if len(rows) == 1:
+        if prefer is not None:
+            hit = np.flatnonzero(self.basic[rows] == prefer)
+            if len(hit):
+                return int(rows[hit[0]])
+        V = self.Binv[rows] / col[rows, None]
+        tol = self.zero_tol * np.maximum(1.0, np.abs(V).max(axis=0))
+        # Only the columns where the tied rows differ can decide; the tied set is small, so the
+        # column-by-column walk runs on Python lists.
+        cols = np.flatnonzero(V.max(axis=0) - V.min(axis=0) > tol)
+        Vc, tolc = V[:, cols].tolist(), tol[cols].tolist()
+        alive = range(len(rows))
+        for j in range(len(cols)):
+            best = min(Vc[i][j] for i in alive)
+            alive = [i for i in alive if Vc[i][j] <= best + tolc[j]]
+            if len(alive) == 1:
                 break
-            v = self.Binv[rows, j] / col[rows]
-            vmin = v.min()
-            rows = rows[v <= vmin + self.zero_tol * max(1.0, abs(vmin))]
-        return int(rows[0])
+        return int(rows[alive[0]])
 
     def ratio_test(self, col):
         """The row that blocks an increase of the entering variable (None: unblocked, a ray)."""
-        pos = np.flatnonzero(col > self.zero_tol * max(1.0, np.abs(col).max()))
-        if len(pos) == 0:
+        pos = col > self.zero_tol * max(1.0, col.max(), -col.min())
+        if not pos.any():
             return None
-        ratios = np.maximum(self.x[pos], 0.0) / col[pos]
-        rmin = ratios.min()
-        tied = pos[ratios <= rmin + self.zero_tol * (1.0 + rmin)]
-        if len(tied) == 1:
-            return int(tied[0])
-        return self.lexmin_row(tied, col, prefer=2 * self.n)
+        ratios = np.divide(np.maximum(self.x, 0.0), col, out=np.full(self.n, np.inf), where=pos)
+        r = int(np.argmin(ratios))
+        tied = ratios <= ratios[r] + self.zero_tol * (1.0 + ratios[r])
+        if np.count_nonzero(tied) == 1:
+            return r
+        return self.lexmin_row(np.flatnonzero(tied), col, prefer=2 * self.n)
+
+
+def _basis_matrix(M, basic, d=None):
+    """The columns of ``I w − M z − d z0`` for the variables in ``basic`` (n,) -> (n, n)."""
+    n = len(M)
+    basic = np.asarray(basic)
+    B = np.zeros((n, n))
+    w = basic < n
+    B[basic[w], np.flatnonzero(w)] = 1.0
+    zc = (basic >= n) & (basic < 2 * n)
+    B[:, zc] = -M[:, basic[zc] - n]
+    if d is not None and np.any(basic == 2 * n):
+        B[:, basic == 2 * n] = -d[:, None]
+    return B
+
+
+def _complementary_z(basic, x, n):
+    """z from the basic values x of a complementary basis; values within round-off of zero clipped to 0."""
+    z = np.zeros(n)
+    zb = basic >= n
+    z[basic[zb] - n] = np.maximum(x[zb], 0.0)
+    return z
+
+
+def _basic_solution(M, q, basic, Binv):
+    """z of a complementary basis from B⁻¹ with one step of iterative refinement."""
+    x = Binv @ q
+    x += Binv @ (q - _basis_matrix(M, basic) @ x)
+    return _complementary_z(basic, x, len(q))
+
+
+def _refined_solution(B, q, X, basic, steps=3):
+    """z from B x = q by iterative refinement with an approximate inverse X (O(n²) per step); None
+    when it does not converge (X too far from B⁻¹)."""
+    x = X @ q
+    for _ in range(steps):
+        r = q - B @ x
+        if np.abs(r).max() <= 1e-13 * (1.0 + np.abs(q).max()):
+            break
+        x += X @ r
+    else:
+        if np.abs(q - B @ x).max() > 1e-11 * (1.0 + np.abs(q).max()):
+            return None
+    return _complementary_z(basic, x, len(q))
+
+
+def _refined_inverse(B, X, steps=3):
+    """B⁻¹ from an approximate inverse X by Newton–Schulz steps X ← X + X (I − B X) (matrix
+    products only, quadratic convergence); None when ‖I − B X‖ is not small enough to converge."""
+    I = np.eye(len(B))
+    for _ in range(steps):
+        E = I - B @ X
+        err = np.abs(E).max()
+        if err > 0.25:
+            return None
+        if err <= 1e-13:
+            return X
+        X = X + X @ E
+    return X if np.abs(I - B @ X).max() <= 1e-11 else None
 
 
 def _solution_from_basis(M, q, basic):
-    """z, w of a complementary basis by a fresh LU solve with one refinement step (None if singular)."""
+    """z of a complementary basis by a fresh LU solve with one refinement step (None if singular)."""
     n = len(q)
-    B = np.zeros((n, n))
-    for r, v in enumerate(basic):
-        if v < n:
-            B[v, r] = 1.0
-        else:
-            B[:, r] = -M[:, v - n]
+    basic = np.asarray(basic)
+    B = _basis_matrix(M, basic)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
@@ -204,12 +292,7 @@ def _solution_from_basis(M, q, basic):
         return None
     x = scipy.linalg.lu_solve(lu, q, check_finite=False)
     x += scipy.linalg.lu_solve(lu, q - B @ x, check_finite=False)
-    z = np.zeros(n)
-    for r, v in enumerate(basic):
-        if v >= n:
-            z[v - n] = x[r]
-    z = np.maximum(z, 0.0)                     # basic values within round-off of zero
-    return z, M @ z + q
+    return _complementary_z(basic, x, n)
 
 
 def _run_path(M, q, d, basic, Binv, max_iter):
@@ -223,7 +306,7 @@ def _run_path(M, q, d, basic, Binv, max_iter):
     # First pivot: z0 enters with column −d.  x(z0) = B⁻¹q + z0 B⁻¹d (B⁻¹d = d, or e from a warm
     # basis: positive), so the leaving row is the most negative x_r / (B⁻¹d)_r; with the perturbed
     # x(ε) = B⁻¹(q + (ε, ε², …)) ties go to the lexicographically smallest row of [x, B⁻¹] / (B⁻¹d).
-    col = path.Binv @ path.column(2 * n)               # B⁻¹ a_z0 = −B⁻¹ d
+    col = path.entering_column(2 * n)                  # B⁻¹ a_z0 = −B⁻¹ d
     dcol = -col
     neg = np.flatnonzero((dcol > path.zero_tol) & (path.x < 0))
     if len(neg) == 0:
@@ -237,7 +320,7 @@ def _run_path(M, q, d, basic, Binv, max_iter):
         if path.nit >= max_iter:
             return "max_iter", path
         entering = leaving + n if leaving < n else leaving - n       # the complement of what left
-        col = path.Binv @ path.column(entering)
+        col = path.entering_column(entering)
         r = path.ratio_test(col)
         if r is None:
             return "ray", path
@@ -266,24 +349,24 @@ def _lp_feasible(M, q):
 
 
 def _restart_bases(M, n, count):
-    """Nonsingular complementary bases (as variable lists) from random z/w choices, deterministic."""
+    """Nonsingular complementary bases (variable numbers, (n,)) from random z/w choices, deterministic."""
     rng = np.random.default_rng(2006)
     found = 0
     for _ in range(8 * count):
         if found == count:
             return
         mask = rng.random(n) < 0.5
-        basic = [n + i if mask[i] else i for i in range(n)]
-        B = np.column_stack([np.eye(n)[:, v] if v < n else -M[:, v - n] for v in basic])
-        if np.linalg.cond(B) < 1e10:
+        basic = np.where(mask, np.arange(n) + n, np.arange(n))
+        if np.linalg.cond(_basis_matrix(M, basic)) < 1e10:
             found += 1
-            yield basic, B
+            yield basic
 
 
 def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8):
     """Solve the LCP ``w = M z + q >= 0, z >= 0, zᵀ w = 0`` by Lemke's method.
 
-    M : (n, n) array (or scipy.sparse), q : (n,) finite.  warm_start : (n,) bool basis of an earlier solve (``LCPResult.basis``).
+    M : (n, n) array (or scipy.sparse), q : (n,) finite.  warm_start : the (n,) bool basis of an earlier
+    solve (``LCPResult.basis``), or that LCPResult itself (it carries the basis inverse too).
     max_iter : pivot cap per path (default 10 n + 100).  covering_tries : covering vectors tried
     before giving up on a ray (e first).  restarts : further paths from random complementary bases
     (with covering vector B e) when every covering vector ended on a ray.
@@ -307,78 +390,91 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8)
     nit = 0
     attempts = []
 
-    def finish(z, w, status, message, basic_mask, warm=False):
-        res = lcp_residual(M, q, z)
+    def result(z, w, status, message, basic=None, warm=False, Binv=None):
+        res = float(np.max(np.abs(np.minimum(z, w)), initial=0.0))
         ok = status == "solved" and res <= tol
         if status == "solved" and not ok:
             status = "numerical"
             message = f"the basis found gives residual {res:.3g} > tolerance {tol:.3g}"
-        return LCPResult(z=z, w=w, success=ok, status=status, message=message, nit=nit,
-                         basis=basic_mask, residual=res, warm_started=warm and ok, attempts=attempts)
-
-    if n == 0:
-        return finish(np.zeros(0), np.zeros(0), "solved", "empty problem", np.zeros(0, bool))
-    if q.min() >= -0.01 * tol:
-        return finish(np.zeros(n), q.copy(), "solved", "trivial solution z = 0 (q >= 0)", np.zeros(n, bool))
-
-    def complementary_answer(basic):
-        sol = _solution_from_basis(M, q, basic)
-        if sol is None:
-            return None
         mask = np.zeros(n, bool)
-        for v in basic:
-            if n <= v < 2 * n:
-                mask[v - n] = True
-        return sol[0], sol[1], mask
+        if basic is not None and ok:
+            mask[basic[basic >= n] - n] = True
+            if Binv is not None:              # rows in the canonical order (row i: w_i or z_i)
+                order = np.empty(n, np.int64)
+                order[basic % n] = np.arange(n)
+                Binv = Binv[order]
+        return LCPResult(z=z, w=w, success=ok, status=status, message=message, nit=nit,
+                         basis=mask, residual=res, warm_started=warm and ok, attempts=attempts,
+                         basis_inverse=Binv if ok else None)
 
-    starts = []
-    if warm_start is not None:
-        ws = np.asarray(warm_start, dtype=bool).reshape(-1)
-        if ws.shape != (n,):
-            raise ValueError(f"lemke: warm_start has {ws.size} entries, expected {n}")
-        basic = [n + i if ws[i] else i for i in range(n)]
-        ans = complementary_answer(basic)
-        if ans is not None and lcp_residual(M, q, ans[0]) <= tol:
-            attempts.append("warm basis still feasible")
-            return finish(ans[0], ans[1], "solved", "warm-start basis is still a solution", ans[2], warm=True)
-        if ans is not None:
-            B = np.column_stack([np.eye(n)[:, v] if v < n else -M[:, v - n] for v in basic])
-            starts.append(("warm", basic, B))
+    if n == 0 or q.min() >= -0.01 * tol:
+        return result(np.zeros(n), q.copy(), "solved", "trivial solution z = 0 (q >= 0)")
+
+    def check(z):
+        w = M @ z + q
+        return (z, w) if np.max(np.abs(np.minimum(z, w))) <= tol else None
+
+    def starts():
+        if warm_start is not None:
+            mask = warm_start.basis if isinstance(warm_start, LCPResult) else warm_start
+            ws = np.asarray(mask, dtype=bool).reshape(-1)
+            if ws.shape != (n,):
+                raise ValueError(f"lemke: warm_start has {ws.size} entries, expected {n}")
+            yield "warm", np.where(ws, np.arange(n) + n, np.arange(n))
+        for k, d in enumerate(_covering_vectors(n, covering_tries)):
+            yield f"cold, covering vector {'e' if k == 0 else f'#{k}'}", d
+        for k, basic in enumerate(_restart_bases(M, n, restarts)):
+            yield f"restart #{k + 1} from a random complementary basis", basic
+
+    last = ("numerical", "no start could be made")
+    for label, arg in starts():
+        if label.startswith("cold"):
+            d, basic, Binv = arg, np.arange(n), np.eye(n)
         else:
-            attempts.append("warm basis singular: cold start")
-    for k, d in enumerate(_covering_vectors(n, covering_tries)):
-        starts.append((f"cold, covering vector {'e' if k == 0 else f'#{k}'}", d, None))
-
-    def all_starts():
-        yield from starts
-        for k, (basic, B) in enumerate(_restart_bases(M, n, restarts)):
-            yield f"restart #{k + 1} from a random complementary basis", basic, B
-
-    last = None
-    for label, arg, B in all_starts():
-        if B is not None:
-            d = B @ np.ones(n)                      # B⁻¹ d = e: Lemke on the system seen from this basis
-            try:
-                Binv = np.linalg.inv(B)
-            except np.linalg.LinAlgError:
-                attempts.append("warm basis singular: cold start")
-                continue
-            basic = list(arg)
-        else:
-            d, basic, Binv = arg, list(range(n)), np.eye(n)
+            basic = arg
+            B = _basis_matrix(M, basic)
+            Binv = None
+            if label == "warm":
+                X = getattr(warm_start, "basis_inverse", None)
+                if X is not None and X.shape == (n, n):
+                    # the previous basis's inverse, for a matrix that has changed a little since
+                    z = _refined_solution(B, q, X, basic)
+                    ans = None if z is None else check(z)
+                    if ans is not None:
+                        attempts.append("warm basis still a solution")
+                        return result(*ans, "solved", "the warm-start basis is still a solution", basic,
+                                      warm=True, Binv=X)
+                    Binv = _refined_inverse(B, X)
+            if Binv is None:
+                try:
+                    Binv = np.linalg.inv(B)
+                except np.linalg.LinAlgError:
+                    attempts.append(f"{label}: basis singular")
+                    continue
+            if label == "warm":
+                ans = check(_basic_solution(M, q, basic, Binv))
+                if ans is not None:
+                    attempts.append("warm basis still a solution")
+                    return result(*ans, "solved", "the warm-start basis is still a solution", basic,
+                                  warm=True, Binv=Binv)
+            d = B @ np.ones(n)                   # B⁻¹ d = e: Lemke on the system as seen from this basis
         try:
             status, path = _run_path(M, q, d, basic, Binv, max_iter)
-        except (np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
+        except (np.linalg.LinAlgError, FloatingPointError) as e:
             attempts.append(f"{label}: numerical failure ({e})")
             last = ("numerical", f"numerical failure along the path ({e})")
             continue
         nit += path.nit
         if status == "solved":
-            ans = complementary_answer(path.basic)
-            if ans is not None and lcp_residual(M, q, ans[0]) <= tol:
+            ans = check(_basic_solution(M, q, path.basic, path.Binv))
+            Binv = path.Binv
+            if ans is None:                       # B⁻¹ drifted along the path: a fresh LU solve
+                z = _solution_from_basis(M, q, path.basic)
+                ans, Binv = (None, None) if z is None else (check(z), None)
+            if ans is not None:
                 attempts.append(f"{label}: solved in {path.nit} pivots")
-                return finish(ans[0], ans[1], "solved", f"solved in {nit} pivots ({label})", ans[2],
-                              warm=label == "warm")
+                return result(*ans, "solved", f"solved in {nit} pivots ({label})", path.basic,
+                              warm=label == "warm", Binv=Binv)
             attempts.append(f"{label}: end basis fails the residual check")
             last = ("numerical", "the end basis of the path fails the residual check")
             continue
@@ -391,13 +487,11 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8)
             last = ("numerical", "the start basis has no negative basic value to leave")
         else:
             last = ("ray", "Lemke's path ended on a secondary ray")
-    status, message = last if last is not None else ("numerical", "no start could be made")
+    status, message = last
     if status == "ray":
-        feasible = _lp_feasible(M, q)
-        if feasible is False:
+        if _lp_feasible(M, q) is False:
             status, message = "infeasible", "no z >= 0 has M z + q >= 0 (LP infeasible): the LCP has no solution"
         else:
             message += (f" with {covering_tries} covering vectors and {restarts} restarts; the LCP may "
                         f"still have a solution")
-    z = np.zeros(n)
-    return finish(z, M @ z + q, status, message, np.zeros(n, bool))
+    return result(np.zeros(n), q.copy(), status, message)

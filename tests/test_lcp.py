@@ -164,35 +164,53 @@ def test_trivial_solution_with_tolerance():
     assert res.success and res.nit == 0 and np.all(res.z == 0)
 
 
-def _perturbed_sequence(M, q, rng, steps, size):
+def _perturbed_sequence(M, q, rng, steps, size, rows=None):
     """A synthesis-like sequence from a DART contact LCP, n = 10 nc ordered [normal | 8 friction | λ]:
-    the symmetric PSD contact-compliance block drifts by small PSD terms, q drifts; the friction-cone
-    rows (μ, the E couplings) stay as they are, as they do from step to step in a simulation."""
-    m = 9 * len(q) // 10
+    the symmetric PSD contact-compliance block (``rows``, default the first 9 nc) drifts by small PSD
+    terms, q drifts there; the friction-cone rows (μ, the E couplings) stay as they are, as they do
+    from step to step in a simulation."""
+    rows = np.arange(9 * len(q) // 10) if rows is None else np.asarray(rows)
+    m = len(rows)
+    block = np.ix_(rows, rows)
     for _ in range(steps):
         S = rng.normal(size=(m, 2))
         M = M.copy()
-        M[:m, :m] += size * np.abs(M[:m, :m]).max() * (S @ S.T) / m
+        M[block] += size * np.abs(M[block]).max() * (S @ S.T) / m
         q = q.copy()
-        q[:m] += size * np.abs(q).max() * rng.normal(size=m)
+        q[rows] += size * np.abs(q).max() * rng.normal(size=m)
         yield M, q
 
 
 @needs_data
-def test_warm_start_takes_far_fewer_pivots(rng):
+@pytest.mark.parametrize("pass_result", [False, True], ids=["basis", "result"])
+def test_warm_start_takes_far_fewer_pivots(rng, pass_result):
     problems = read_dart_lcps(LCP / "dart" / "ct3A.txt", LCP / "dart" / "ct3b.txt")[:30]
-    cold_pivots = warm_pivots = 0
+    cold_pivots = warm_pivots = reused = 0
     for M0, q0 in problems:
-        basis = solver.lemke(M0, q0).basis
+        prev = solver.lemke(M0, q0)
         for M, q in _perturbed_sequence(M0, q0, rng, steps=5, size=1e-3):
             cold = solver.lemke(M, q)
-            warm = solver.lemke(M, q, warm_start=basis)
+            warm = solver.lemke(M, q, warm_start=prev if pass_result else prev.basis)
             assert_solved(M, q, cold, "cold")
             assert_solved(M, q, warm, "warm")
+            assert warm.warm_started
             cold_pivots += cold.nit
             warm_pivots += warm.nit
-            basis = warm.basis
+            reused += warm.nit == 0
+            prev = warm
     assert warm_pivots < 0.2 * cold_pivots, (warm_pivots, cold_pivots)
+    assert reused > 0
+
+
+def test_basis_inverse_is_the_inverse_of_the_canonical_basis(rng):
+    """LCPResult.basis_inverse is B⁻¹ for the basis with column i = e_i (w_i basic) or −M[:, i] (z_i)."""
+    n = 15
+    A = rng.normal(size=(n, n))
+    M = A @ A.T + np.eye(n)
+    q = rng.normal(size=n)
+    res = solver.lemke(M, q)
+    B = np.where(res.basis[None, :], -M, np.eye(n))
+    np.testing.assert_allclose(res.basis_inverse @ B, np.eye(n), atol=1e-10)
 
 
 def test_warm_start_falls_back_when_the_basis_is_singular():
