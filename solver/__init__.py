@@ -9,11 +9,20 @@ from .kinematics import (HandModel, Sphere, effective_compliance, forward_kinema
                          point_jacobian, point_jacobians, save_hand_model, selection, spatial_jacobian)
 from .hand import default_hand, fingertips
 from .lcp import LCPResult, lemke
+from .capture import Capture, combine, resample_analog
+from .io import read_capture
+from .markerset import MarkerSet, calibrate_marker_set, default_marker_set, load_marker_set, save_marker_set
+from .ik import IKResult, solve_ik
+from .compliance import ContactTrack
+from .sensor import ForceSensor, contact_tracks
 
 __version__ = "0.1.0"
 
 __all__ = [
     "HandModel", "Sphere", "default_hand", "fingertips", "lemke", "LCPResult",
+    "Capture", "read_capture", "combine", "resample_analog", "MarkerSet", "default_marker_set",
+    "calibrate_marker_set", "load_marker_set", "save_marker_set", "IKResult", "solve_ik",
+    "ContactTrack", "ForceSensor", "contact_tracks",
     "forward_kinematics", "spatial_jacobian", "point_jacobian", "point_jacobians", "selection",
     "effective_compliance", "save_hand_model", "load_hand_model",
     "adjoint", "gamma", "invert_transform", "make_transform", "rotation_about_axis", "skew",

@@ -375,15 +375,20 @@ def point_jacobians(model, theta, links, points, root=None, *, local=False):
     r = np.broadcast_to(points, (T, N, 3)).transpose(1, 2, 0)              # (N, 3, T)
     if local:                                                               # r = R_world_link r_local + p
         r = np.einsum("krct,krt->kct", W[links], r) + P[links]
-    # Every (point k, ancestor joint j) pair at once: S_i keeps only these columns.
-    kk, jj = np.nonzero(model.ancestors[links])
+    out = _point_jacobians(model, P, A, links, r).transpose(3, 0, 2, 1)    # (T, N, 3, n)
+    return out[0] if single else out
+
+
+def _point_jacobians(model, P, A, links, r):
+    """J_i in the frame-last layout: P, A ``(n, 3, T)`` from :func:`_world_poses`, links ``(N,)``,
+    world points r ``(N, 3, T)`` -> ``(N, n, 3, T)``; only ancestor columns are non-zero."""
+    kk, jj = np.nonzero(model.ancestors[links])                            # (point, ancestor) pairs
     a, d = A[jj], r[kk] - P[jj]                                             # (pairs, 3, T)
-    out = np.zeros((N, model.n, 3, T))
+    out = np.zeros((len(links), model.n, 3, r.shape[-1]))
     out[kk, jj, 0] = a[:, 1] * d[:, 2] - a[:, 2] * d[:, 1]                  # a_j × (r_k − p_j)
     out[kk, jj, 1] = a[:, 2] * d[:, 0] - a[:, 0] * d[:, 2]
     out[kk, jj, 2] = a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0]
-    out = out.transpose(3, 0, 2, 1)                                         # (T, N, 3, n)
-    return out[0] if single else out
+    return out
 
 
 def point_jacobian(model, theta, link, point, root=None):

@@ -31,6 +31,7 @@ __all__ = [
     "skew", "unskew", "make_transform", "invert_transform", "rotation_about_axis",
     "adjoint", "transform_twist", "transform_wrench", "gamma", "spatial_cross",
     "transform_points", "is_rotation", "quaternion_from_matrix", "matrix_from_quaternion",
+    "twist_exp", "rigid_fit",
 ]
 
 
@@ -213,3 +214,50 @@ def quaternion_from_matrix(R):
     q *= np.where(q[:, :1] < 0, -1.0, 1.0)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     return q.reshape(batch + (4,))
+
+
+def twist_exp(phi):
+    """exp([φ]^) for twists φ = (ω, v): the rigid motion of unit time at that spatial velocity.
+
+    ``(..., 6) -> (..., 4, 4)``; rotation by Rodrigues, translation ``V v`` with
+    ``V = I + (1 − cos θ)/θ² [ω] + (θ − sin θ)/θ³ [ω]²``, θ = |ω| (series near θ = 0).
+    """
+    phi = np.asarray(phi, dtype=float)
+    w, v = phi[..., :3], phi[..., 3:]
+    th = np.linalg.norm(w, axis=-1)[..., None, None]
+    K = skew(w)
+    K2 = K @ K
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th ** 2 / 6, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th ** 2 / 24, (1 - np.cos(ths)) / ths ** 2)
+    c = np.where(small, 1.0 / 6 - th ** 2 / 120, (ths - np.sin(ths)) / ths ** 3)
+    R = np.eye(3) + a * K + b * K2
+    V = np.eye(3) + b * K + c * K2
+    return make_transform(R, np.einsum("...ij,...j->...i", V, v))
+
+
+def rigid_fit(x_b, x_a, weights=None):
+    """T_a_b minimising Σ w |T_a_b x_b − x_a|² (Kabsch / Horn, SVD), batched.
+
+    x_b, x_a ``(..., m, 3)`` corresponding points; weights ``(..., m)`` (0 for missing points; NaN
+    points count as missing) -> ``(..., 4, 4)``.  Needs three non-collinear points with weight.
+    """
+    x_b = np.asarray(x_b, dtype=float)
+    x_a = np.asarray(x_a, dtype=float)
+    ok = np.all(np.isfinite(x_b), axis=-1) & np.all(np.isfinite(x_a), axis=-1)
+    w = ok.astype(float) if weights is None else np.where(ok, weights, 0.0)
+    xb, xa = np.where(ok[..., None], x_b, 0.0), np.where(ok[..., None], x_a, 0.0)
+    wsum = np.maximum(w.sum(axis=-1, keepdims=True), 1e-300)[..., None]
+    cb = (w[..., None] * xb).sum(axis=-2, keepdims=True) / wsum
+    ca = (w[..., None] * xa).sum(axis=-2, keepdims=True) / wsum
+    H = np.einsum("...m,...mi,...mj->...ij", w, xb - cb, xa - ca)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    D = np.zeros(H.shape)
+    D[..., 0, 0] = 1.0
+    D[..., 1, 1] = 1.0
+    D[..., 2, 2] = d
+    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+    p = ca[..., 0, :] - np.einsum("...ij,...j->...i", R, cb[..., 0, :])
+    return make_transform(R, p)

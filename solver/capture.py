@@ -1,0 +1,146 @@
+"""One type for every capture file: marker motion on one clock, analog channels (force sensors) on another.
+
+Units are SI (metres, seconds; analog channels in the units the file states, listed per channel);
+time is axis 0; a missing marker sample is NaN.  Readers live in :mod:`solver.io`; this module only
+holds the data, checks it, and puts two streams on one clock (§3.2: motion and force are captured in
+sync; an explicit offset covers streams recorded apart).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.signal
+
+__all__ = ["Capture", "combine", "resample_analog", "analog_channels"]
+
+
+@dataclass
+class Capture:
+    """A capture: markers (T, m, 3) at ``rate`` on ``times`` (T,), analog (Ta, k) at ``analog_rate``.
+
+    ``analog_start`` is the time of analog sample 0 on the same clock as ``times``.  ``skeleton`` and
+    ``channels`` hold a BVH hierarchy and its raw motion channels (T, c) when the file was a BVH
+    (``markers`` are then the joints' world positions).  ``meta`` keeps what else the file said
+    (units, force-platform parameters); ``issues`` lists problems found in the data (flat-lined
+    channels, ...), each naming the file and channel.
+    """
+
+    times: np.ndarray
+    rate: float
+    marker_names: tuple = ()
+    markers: np.ndarray = None
+    analog_names: tuple = ()
+    analog: np.ndarray = None
+    analog_rate: float = 0.0
+    analog_units: tuple = ()
+    analog_start: float = 0.0
+    source: str = ""
+    meta: dict = field(default_factory=dict)
+    issues: list = field(default_factory=list)
+    skeleton: object = None
+    channels: np.ndarray = None
+
+    def __post_init__(self):
+        src = self.source or "capture"
+        self.times = np.asarray(self.times, dtype=float).reshape(-1)
+        T = len(self.times)
+        self.marker_names = tuple(self.marker_names)
+        m = len(self.marker_names)
+        self.markers = np.full((T, m, 3), np.nan) if self.markers is None else np.asarray(self.markers, float)
+        if self.markers.shape != (T, m, 3):
+            raise ValueError(f"{src}: markers have shape {self.markers.shape}, expected ({T}, {m}, 3)")
+        if T > 1 and not np.all(np.diff(self.times) > 0):
+            k = int(np.argmin(np.diff(self.times) > 0))
+            raise ValueError(f"{src}: times are not strictly increasing (frame {k + 1}: "
+                             f"{self.times[k + 1]} after {self.times[k]})")
+        if not (np.isfinite(self.rate) and self.rate > 0):
+            raise ValueError(f"{src}: frame rate {self.rate} is not a positive number")
+        self.analog_names = tuple(self.analog_names)
+        k = len(self.analog_names)
+        self.analog = np.zeros((0, k)) if self.analog is None else np.asarray(self.analog, float)
+        if self.analog.ndim != 2 or self.analog.shape[1] != k:
+            raise ValueError(f"{src}: analog has shape {self.analog.shape}, expected (samples, {k})")
+        if len(self.analog) and not (np.isfinite(self.analog_rate) and self.analog_rate > 0):
+            raise ValueError(f"{src}: analog rate {self.analog_rate} is not a positive number")
+        self.analog_units = tuple(self.analog_units) if self.analog_units else ("",) * k
+        if len(self.analog_units) != k:
+            raise ValueError(f"{src}: {len(self.analog_units)} analog units for {k} channels")
+
+    @property
+    def analog_times(self):
+        """(Ta,) time of each analog sample on the motion clock."""
+        return self.analog_start + np.arange(len(self.analog)) / self.analog_rate if len(self.analog) else np.zeros(0)
+
+    def marker(self, name):
+        """(T, 3) positions of one marker; ValueError naming the file if there is no such marker."""
+        try:
+            return self.markers[:, self.marker_names.index(name)]
+        except ValueError:
+            raise ValueError(f"{self.source or 'capture'}: no marker named {name!r} "
+                             f"(it has {', '.join(self.marker_names[:8])}{', ...' if len(self.marker_names) > 8 else ''})") from None
+
+    def channel(self, name):
+        """(Ta,) samples of one analog channel; ValueError naming the file if there is none."""
+        try:
+            return self.analog[:, self.analog_names.index(name)]
+        except ValueError:
+            raise ValueError(f"{self.source or 'capture'}: no analog channel named {name!r} "
+                             f"(it has {', '.join(self.analog_names[:8])})") from None
+
+
+def analog_channels(capture, names):
+    """(Ta, len(names)) selected analog channels, in the order given."""
+    return np.stack([capture.channel(n) for n in names], axis=1)
+
+
+def resample_analog(capture, names=None):
+    """Analog channels on the motion clock: ``(T, k)``, anti-aliased.
+
+    When the analog rate is an integer multiple of the motion rate (the usual case: 2000 Hz analog,
+    500 Hz motion) the channels are low-pass filtered by a zero-phase FIR (scipy.signal.resample_poly's
+    Kaiser window) and decimated; otherwise they are filtered at the motion Nyquist frequency and
+    interpolated linearly.  Motion frames outside the analog span get NaN.
+    """
+    data = capture.analog if names is None else analog_channels(capture, names)
+    if len(data) == 0:
+        raise ValueError(f"{capture.source or 'capture'}: no analog samples to resample")
+    t_a = capture.analog_times
+    ratio = capture.analog_rate / capture.rate
+    if ratio < 1:
+        # Motion faster than analog: nothing to anti-alias, interpolate.
+        filtered, t_f = data, t_a
+    elif abs(ratio - round(ratio)) < 1e-9:
+        down = int(round(ratio))
+        filtered = scipy.signal.resample_poly(data, 1, down, axis=0, padtype="line") if down > 1 else data
+        t_f = t_a[0] + np.arange(len(filtered)) * down / capture.analog_rate
+    else:
+        sos = scipy.signal.butter(8, 0.8 * capture.rate / 2, fs=capture.analog_rate, output="sos")
+        filtered, t_f = scipy.signal.sosfiltfilt(sos, data, axis=0), t_a
+    out = np.empty((len(capture.times), data.shape[1]))
+    for j in range(data.shape[1]):
+        out[:, j] = np.interp(capture.times, t_f, filtered[:, j], left=np.nan, right=np.nan)
+    return out
+
+
+def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
+    """The markers of ``motion`` with the analog channels of ``sensor`` on one clock.
+
+    ``time_offset`` (s) is added to the sensor's times (sensor sample at t was recorded at motion time
+    t + offset).  ValueError naming both files when the spans overlap less than ``min_overlap`` of the
+    motion span.
+    """
+    s_times = sensor.analog_times if len(sensor.analog) else sensor.times
+    rate = sensor.analog_rate if len(sensor.analog) else sensor.rate
+    start = s_times[0] + time_offset
+    end = s_times[-1] + time_offset
+    lo, hi = max(start, motion.times[0]), min(end, motion.times[-1])
+    span = motion.times[-1] - motion.times[0]
+    if hi <= lo or (span > 0 and (hi - lo) < min_overlap * span):
+        raise ValueError(f"{sensor.source} (t = {start:.3f} to {end:.3f} s with offset {time_offset} s) and "
+                         f"{motion.source} (t = {motion.times[0]:.3f} to {motion.times[-1]:.3f} s) do not overlap "
+                         f"enough ({max(hi - lo, 0):.3f} s in common)")
+    return replace(motion, analog_names=sensor.analog_names, analog=sensor.analog, analog_rate=rate,
+                   analog_units=sensor.analog_units, analog_start=start,
+                   source=f"{motion.source} + {sensor.source}",
+                   issues=list(motion.issues) + list(sensor.issues))

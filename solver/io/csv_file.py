@@ -1,0 +1,209 @@
+"""CSV captures: markers (wide ``name_x, name_y, name_z`` columns or long ``time, marker, x, y, z`` rows)
+and 6-axis force/torque sensor data (``time, fx, fy, fz, tx, ty, tz`` in the sensor frame).
+
+Units must be stated, either in the header (``fx [N]``, ``tx [N·mm]``, ``head_x [mm]``, or a first line
+``# units: mm``) or given by the caller (``units=``, ``force_units=``, ``torque_units=``); a file that
+does neither gets a ValueError rather than a guess.  Times must be strictly increasing.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..capture import Capture
+from .checks import flag_flat_channels
+
+__all__ = ["read_csv", "write_marker_csv", "write_ft_csv", "FT_CHANNELS"]
+
+FT_CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
+_LENGTH = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
+_FORCE = {"n": 1.0, "kn": 1e3, "mn": 1e-3}
+_TORQUE = {"nm": 1.0, "n·m": 1.0, "n*m": 1.0, "n.m": 1.0, "nmm": 1e-3, "n·mm": 1e-3, "n*mm": 1e-3,
+           "n.mm": 1e-3, "mnm": 1e-3}
+_UNIT_IN_HEADER = re.compile(r"^\s*(.*?)\s*[\[(]\s*([^\])]+?)\s*[\])]\s*$")
+MAX_ROWS = 10_000_000
+
+
+def _split_header(cells):
+    names, units = [], []
+    for c in cells:
+        m = _UNIT_IN_HEADER.match(c)
+        names.append((m.group(1) if m else c).strip().lower())
+        units.append(m.group(2).strip().lower().replace(" ", "") if m else None)
+    return names, units
+
+
+def _rows(path):
+    text = Path(path).read_text(errors="strict")
+    comments = {}
+    lines = []
+    for line in text.splitlines():
+        s = line.strip()
+        if s.startswith("#"):
+            m = re.match(r"#\s*(\w+)\s*[:=]\s*(.+)", s)
+            if m:
+                comments[m.group(1).lower()] = m.group(2).strip().lower()
+        elif s:
+            lines.append(line)
+    if len(lines) > MAX_ROWS:
+        raise ValueError(f"{path}: more than {MAX_ROWS} rows")
+    rows = list(csv.reader(io.StringIO("\n".join(lines))))
+    if len(rows) < 2:
+        raise ValueError(f"{path}: a CSV capture needs a header row and at least one data row")
+    return rows[0], rows[1:], comments
+
+
+def _numbers(path, rows, ncol, first_row=2):
+    data = np.full((len(rows), ncol), np.nan)
+    for i, row in enumerate(rows):
+        if len(row) != ncol:
+            raise ValueError(f"{path}: row {i + first_row} has {len(row)} columns, the header has {ncol}")
+        for j, cell in enumerate(row):
+            cell = cell.strip()
+            if cell == "" or cell.lower() == "nan":
+                continue
+            try:
+                data[i, j] = float(cell)
+            except ValueError:
+                raise ValueError(f"{path}: row {i + first_row}, column {j + 1}: {cell!r} is not a number") from None
+    return data
+
+
+def _time_column(path, names, data, rate):
+    if "time" in names:
+        t = data[:, names.index("time")]
+    elif "frame" in names and rate:
+        t = data[:, names.index("frame")] / rate
+    elif rate:
+        t = np.arange(len(data)) / rate
+    else:
+        raise ValueError(f"{path}: no 'time' column; give rate= to read it")
+    if np.any(~np.isfinite(t)):
+        raise ValueError(f"{path}: time is missing in row {int(np.flatnonzero(~np.isfinite(t))[0]) + 2}")
+    d = np.diff(t)
+    if np.any(d <= 0):
+        k = int(np.flatnonzero(d <= 0)[0])
+        raise ValueError(f"{path}: times are not strictly increasing at row {k + 3} ({t[k + 1]} after {t[k]})")
+    return t
+
+
+def _rate_of(path, t, rate):
+    if rate:
+        return float(rate)
+    if len(t) < 2:
+        raise ValueError(f"{path}: one row gives no rate; give rate=")
+    d = np.diff(t)
+    r = 1.0 / np.median(d)
+    if np.max(np.abs(d * r - 1)) > 0.01:
+        raise ValueError(f"{path}: samples are not evenly spaced in time (steps {d.min():g} to {d.max():g} s)")
+    return r
+
+
+def _unit(path, what, stated, given, table):
+    u = given if given is not None else stated
+    if u is None:
+        raise ValueError(f"{path}: the units of {what} are not stated in the file; give them (e.g. "
+                         f"{'units' if table is _LENGTH else what.split()[0] + '_units'}=...)")
+    key = u.strip().lower().replace(" ", "")
+    if key not in table:
+        raise ValueError(f"{path}: unknown unit {u!r} for {what} (known: {', '.join(sorted(table))})")
+    return table[key]
+
+
+def read_csv(path, *, units=None, force_units=None, torque_units=None, rate=None):
+    """Read a marker CSV (wide or long) or a force/torque CSV into a :class:`Capture`."""
+    path = Path(path)
+    try:
+        header, rows, comments = _rows(path)
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text CSV file") from None
+    names, col_units = _split_header(header)
+    if set(FT_CHANNELS) <= set(names):
+        data = _numbers(path, rows, len(names))
+        t = _time_column(path, names, data, rate)
+        f_scale = _unit(path, "force", next((col_units[names.index(c)] for c in FT_CHANNELS[:3]
+                                             if col_units[names.index(c)]), comments.get("force_units")),
+                        force_units, _FORCE)
+        t_scale = _unit(path, "torque", next((col_units[names.index(c)] for c in FT_CHANNELS[3:]
+                                              if col_units[names.index(c)]), comments.get("torque_units")),
+                        torque_units, _TORQUE)
+        ft = np.stack([data[:, names.index(c)] for c in FT_CHANNELS], axis=1)
+        if np.any(~np.isfinite(ft)):
+            i, j = np.argwhere(~np.isfinite(ft))[0]
+            raise ValueError(f"{path}: {FT_CHANNELS[j]} is missing in row {i + 2}")
+        ft[:, :3] *= f_scale
+        ft[:, 3:] *= t_scale
+        r = _rate_of(path, t, rate)
+        cap = Capture(times=t, rate=r, analog_names=FT_CHANNELS, analog=ft, analog_rate=r,
+                      analog_units=("N",) * 3 + ("N·m",) * 3, analog_start=float(t[0]), source=str(path),
+                      meta={"kind": "force_torque"})
+        return flag_flat_channels(cap)
+    if {"marker", "x", "y", "z"} <= set(names):                      # long format
+        stated = next((col_units[names.index(c)] for c in "xyz" if col_units[names.index(c)]),
+                      comments.get("units"))
+        scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
+        mi = names.index("marker")
+        labels = [row[mi].strip() if len(row) > mi else "" for row in rows]
+        numeric = [[c for j, c in enumerate(row) if j != mi] for row in rows]
+        rest = [n for j, n in enumerate(names) if j != mi]
+        data = _numbers(path, numeric, len(rest))
+        key = "time" if "time" in rest else "frame" if "frame" in rest else None
+        if key is None:
+            raise ValueError(f"{path}: long-format marker CSV needs a 'time' or 'frame' column")
+        stamps = data[:, rest.index(key)]
+        uniq = np.unique(stamps)
+        marker_names = list(dict.fromkeys(labels))
+        xyz = np.full((len(uniq), len(marker_names), 3), np.nan)
+        ti = np.searchsorted(uniq, stamps)
+        mj = np.array([marker_names.index(l) for l in labels])
+        xyz[ti, mj] = data[:, [rest.index(c) for c in "xyz"]] * scale
+        t = uniq / rate if key == "frame" else uniq
+        if key == "frame" and not rate:
+            raise ValueError(f"{path}: frames without times; give rate=")
+        return Capture(times=t, rate=_rate_of(path, t, rate), marker_names=marker_names, markers=xyz,
+                       source=str(path), meta={"kind": "markers", "point_units": stated or units})
+    # wide format: name_x, name_y, name_z
+    marker_names, cols = [], []
+    for j, n in enumerate(names):
+        if n.endswith("_x") and n[:-2] + "_y" in names and n[:-2] + "_z" in names:
+            marker_names.append(header[j].strip().rsplit("_", 1)[0].split("[")[0].strip())
+            cols.append([j, names.index(n[:-2] + "_y"), names.index(n[:-2] + "_z")])
+    if not marker_names:
+        raise ValueError(f"{path}: not a capture CSV: no 'name_x, name_y, name_z' marker columns, no "
+                         f"'marker, x, y, z' columns and no 'fx ... tz' force/torque columns")
+    stated = next((col_units[c[0]] for c in cols if col_units[c[0]]), comments.get("units"))
+    scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
+    data = _numbers(path, rows, len(names))
+    t = _time_column(path, names, data, rate)
+    xyz = data[:, np.array(cols)] * scale
+    return Capture(times=t, rate=_rate_of(path, t, rate), marker_names=marker_names, markers=xyz,
+                   source=str(path), meta={"kind": "markers", "point_units": stated or units})
+
+
+def _fmt(x):
+    return "" if not np.isfinite(x) else repr(float(x))
+
+
+def write_marker_csv(path, capture, *, units="mm"):
+    """Wide marker CSV: ``time, name_x [mm], name_y [mm], name_z [mm], ...``; NaN written as empty."""
+    s = 1.0 / _LENGTH[units]
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time"] + [f"{n}_{a} [{units}]" for n in capture.marker_names for a in "xyz"])
+        for t, row in zip(capture.times, capture.markers.reshape(len(capture.times), -1) * s):
+            w.writerow([repr(float(t))] + [_fmt(v) for v in row])
+
+
+def write_ft_csv(path, times, wrench, *, force_units="N", torque_units="N·m"):
+    """Force/torque CSV: ``time, fx [N], fy, fz, tx [N·m], ty, tz``; wrench (T, 6) in N and N·m."""
+    fs, ts = 1.0 / _FORCE[force_units.lower()], 1.0 / _TORQUE[torque_units.lower()]
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time"] + [f"{c} [{force_units}]" for c in FT_CHANNELS[:3]]
+                   + [f"{c} [{torque_units}]" for c in FT_CHANNELS[3:]])
+        for t, f in zip(times, wrench):
+            w.writerow([repr(float(t))] + [repr(float(v * fs)) for v in f[:3]] + [repr(float(v * ts)) for v in f[3:]])
