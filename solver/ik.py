@@ -5,10 +5,13 @@ damped Gauss–Newton (Levenberg–Marquardt) with analytic Jacobians: a marker 
 ``J_i`` (eq. 4) for θ and with ``Γ(x_k)`` for a world-frame twist of the root, updated as
 ``T_world_root ← exp([δ]^) T_world_root``; joint limits are enforced by projection.
 
-All frames are solved at once, vectorised, in chunks.  Warm start along time is a time pyramid:
-frames at stride 64 are solved first from a rigid fit of the rest posture, then strides 16, 4, 1,
-each starting from the nearest frame solved at the coarser stride.  A frame is flagged when fewer
-than ``min_markers`` markers are seen, or its RMS residual exceeds ``max_residual``.
+All frames are solved at once, vectorised, in chunks.  Warm start along time is a time pyramid: one
+anchor frame per 64 (the one with the most markers seen) is solved first from a rigid fit of the rest
+posture and from a flexed posture (the better fit is kept), then per 16, 4 and every frame, each
+starting from the nearest frame already solved.  A frame that then fits much worse than the median
+restarts from its neighbours' solutions (a few passes), which walks good solutions along time.  A joint that moves no marker
+seen in a frame is held during that frame's solve and interpolated in time afterwards.  A frame is
+flagged when fewer than ``min_markers`` markers are seen, or its RMS residual exceeds ``max_residual``.
 """
 from __future__ import annotations
 
@@ -76,12 +79,13 @@ def _column_groups(model, links):
 def _predict(model, links, offsets, theta, root):
     """Marker positions ``(m, 3, T)`` (frame-last) and the pass's joint origins P and axes A."""
     W, P, A = _world_poses(model, theta, root)
-    on_root = links < 0
-    li = np.maximum(links, 0)
-    R_root = np.ascontiguousarray(root[:, :3, :3].transpose(2, 1, 0))            # [r, c, t] = R[c, r]
-    Wm = np.where(on_root[:, None, None, None], R_root[None], W[li])
-    Pm = np.where(on_root[:, None, None], root[:, :3, 3].T[None], P[li])
-    return np.einsum("krct,kr->kct", Wm, offsets) + Pm, P, A                     # x = R off + p
+    x = np.empty((len(links), 3, len(theta)))
+    on_link = np.flatnonzero(links >= 0)
+    on_root = np.flatnonzero(links < 0)
+    x[on_link] = np.einsum("krct,kr->kct", W[links[on_link]], offsets[on_link]) + P[links[on_link]]
+    if len(on_root):                                                              # x = R off + p
+        x[on_root] = np.einsum("tcr,kr->kct", root[:, :3, :3], offsets[on_root]) + root[:, :3, 3].T
+    return x, P, A
 
 
 def _group_jacobian(x, P, A, joints, mask):
@@ -104,31 +108,42 @@ def _group_jacobian(x, P, A, joints, mask):
     return np.ascontiguousarray(J.transpose(3, 0, 1, 2)).reshape(T, 3 * r, 6 + q)
 
 
+def _observed_joints(model, links, seen):
+    """(T, n) whether joint j moves at least one marker seen in frame t (else θ_j is unobservable)."""
+    moves = np.zeros((len(links), model.n), bool)
+    moves[links >= 0] = model.ancestors[links[links >= 0]]
+    return (seen.astype(np.int32) @ moves.astype(np.int32)) > 0
+
+
 def _gauss_newton(model, links, offsets, seen, target, theta, root, iters, damping):
     """LM steps on one batch of frames; the normal equations JᵀJ are assembled per marker group on
-    the non-zero columns only.  Returns (theta, root, rms)."""
+    the non-zero columns only.  Unobserved joints are held (a stiff prior on their step).
+    Returns (theta, root, rms)."""
     T, N = len(theta), 6 + model.n
     lo, hi = model.limits[:, 0], model.limits[:, 1]
-    reg = np.concatenate([np.full(6, 1e-9), np.full(model.n, 1e-6)])
+    observed = _observed_joints(model, links, seen)
+    reg = np.concatenate([np.full((T, 6), 1e-9), np.where(observed, 1e-6, 1e3)], axis=1)
     groups = _column_groups(model, links)
     w = np.repeat(seen, 3, axis=1).astype(float)                                  # (T, 3m) row weights
+    weights = [w[:, (3 * rows[:, None] + np.arange(3)).reshape(-1), None] for rows, *_ in groups]
     for _ in range(iters):
         x, P, A = _predict(model, links, offsets, theta, root)
-        e = np.where(seen[..., None], target - x.transpose(2, 0, 1), 0.0)         # (T, m, 3)
+        e = (target - x.transpose(2, 0, 1)) * seen[..., None]                     # (T, m, 3), 0 if unseen
         JTJ = np.zeros((T, N, N))
         g = np.zeros((T, N))
-        for rows, joints, mask, runs in groups:
+        for (rows, joints, mask, runs), wg in zip(groups, weights):
             Jg = _group_jacobian(x[rows], P, A, joints, mask)
-            Jw = Jg * w[:, (3 * rows[:, None] + np.arange(3)).reshape(-1), None]
-            B = np.swapaxes(Jw, 1, 2) @ Jg
-            b = (e[:, rows].reshape(T, 1, -1) @ Jw)[:, 0]
+            Jg *= wg                                                              # unseen rows out
+            B = np.swapaxes(Jg, 1, 2) @ Jg
+            b = (e[:, rows].reshape(T, 1, -1) @ Jg)[:, 0]
             for ca, ga, na in runs:                     # contiguous column runs: views, no fancy indexing
                 g[:, ca:ca + na] += b[:, ga:ga + na]
                 for cb, gb, nb in runs:
                     JTJ[:, ca:ca + na, cb:cb + nb] += B[:, ga:ga + na, gb:gb + nb]
-        diag = np.einsum("tii->ti", JTJ)
-        Amat = JTJ + (damping * diag + reg)[:, :, None] * np.eye(N)
-        delta = np.linalg.solve(Amat, g[..., None])[..., 0]
+        diag = JTJ.reshape(T, -1)[:, ::N + 1]                                     # a view of the diagonals
+        diag *= 1.0 + damping
+        diag += reg
+        delta = np.linalg.solve(JTJ, g[..., None])[..., 0]
         root = twist_exp(delta[:, :6]) @ root
         theta = np.clip(theta + delta[:, 6:], lo, hi)
     x, _, _ = _predict(model, links, offsets, theta, root)
@@ -137,7 +152,7 @@ def _gauss_newton(model, links, offsets, seen, target, theta, root, iters, dampi
     return theta, root, rms
 
 
-def solve_ik(model, marker_set, capture, *, theta0=None, iterations=(10, 3, 2, 1), chunk=2048,
+def solve_ik(model, marker_set, capture, *, theta0=None, iterations=(8, 3, 1, 1), chunk=2048,
              min_markers=None, max_residual=0.005, damping=1e-3):
     """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
 
@@ -166,24 +181,61 @@ def solve_ik(model, marker_set, capture, *, theta0=None, iterations=(10, 3, 2, 1
     solved = np.zeros(T, bool)
     total = 0
     strides = (64, 16, 4, 1)
-    for stride, iters in zip(strides, iterations):
-        idx = np.flatnonzero((np.arange(T) % stride == 0) & ~solved)
-        if stride == strides[0]:
-            root[idx] = rigid_fit(np.broadcast_to(nominal, (len(idx),) + nominal.shape), target_all[idx],
-                                  seen_all[idx].astype(float))
-        else:
-            src = np.flatnonzero(solved)
-            near = src[np.clip(np.searchsorted(src, idx), 0, len(src) - 1)]
-            prev = src[np.clip(np.searchsorted(src, idx) - 1, 0, len(src) - 1)]
-            near = np.where(np.abs(prev - idx) < np.abs(near - idx), prev, near)
-            theta[idx], root[idx] = theta[near], root[near]
+    seen_count = seen_all.sum(axis=1)
+
+    def solve(idx, iters):
         for s in range(0, len(idx), chunk):
             b = idx[s:s + chunk]
             theta[b], root[b], rms[b] = _gauss_newton(model, links, offsets, seen_all[b], target_all[b],
                                                       theta[b], root[b], iters, damping)
+
+    def nearest_solved(idx):
+        src = np.flatnonzero(solved)
+        after = src[np.clip(np.searchsorted(src, idx), 0, len(src) - 1)]
+        before = src[np.clip(np.searchsorted(src, idx) - 1, 0, len(src) - 1)]
+        return np.where(np.abs(before - idx) < np.abs(after - idx), before, after)
+
+    for stride, iters in zip(strides, iterations):
+        # one frame per window of `stride` frames: the one with the most markers seen (anchors)
+        window = np.arange(T) // stride
+        score = np.where(solved, -1, seen_count) + 1e-3 * (np.arange(T) % stride == 0)
+        order = np.lexsort((-score, window))
+        first = np.concatenate([[True], window[order][1:] != window[order][:-1]])
+        idx = np.sort(order[first & ~solved[order]])
+        if stride == strides[0]:
+            # coarsest level: a rigid fit of the rest posture, and a second start from a flexed one
+            root[idx] = rigid_fit(np.broadcast_to(nominal, (len(idx),) + nominal.shape), target_all[idx],
+                                  seen_all[idx].astype(float))
+            solve(idx, iters)
+            keep = (theta[idx].copy(), root[idx].copy(), rms[idx].copy())
+            theta[idx] = np.clip(0.5 * (theta0 + model.limits[:, 1]), *model.limits.T)
+            solve(idx, iters)
+            better = ~(rms[idx] < keep[2])
+            theta[idx[better]], root[idx[better]], rms[idx[better]] = (k[better] for k in keep)
+        else:
+            near = nearest_solved(idx)
+            theta[idx], root[idx] = theta[near], root[near]
+            solve(idx, iters)
         solved[idx] = True
         total += iters
-    seen_count = seen_all.sum(axis=1)
+    # Repair: a frame that fits much worse than its neighbours restarts from each of them.
+    for _ in range(3):
+        bad = np.flatnonzero(rms > max(3 * np.nanmedian(rms), 1e-3))
+        if not len(bad):
+            break
+        for shift in (-1, 1):
+            src = np.clip(bad + shift, 0, T - 1)
+            old = theta[bad].copy(), root[bad].copy(), rms[bad].copy()
+            theta[bad], root[bad] = theta[src], root[src]
+            solve(bad, iterations[-1] + 2)
+            worse = ~(rms[bad] < old[2])
+            theta[bad[worse]], root[bad[worse]], rms[bad[worse]] = (o[worse] for o in old)
+    # Joints no seen marker depends on are not determined by their frame: interpolate them in time.
+    observed = _observed_joints(model, links, seen_all)
+    for j in np.flatnonzero(~observed.all(axis=0)):
+        ok = observed[:, j]
+        if ok.any():
+            theta[~ok, j] = np.interp(np.flatnonzero(~ok), np.flatnonzero(ok), theta[ok, j])
     flagged = (seen_count < min_markers) | ~(rms <= max_residual)
     k = int(flagged.sum())
     msg = (f"solved {T} frames, RMS residual median {np.nanmedian(rms) * 1e3:.3f} mm" if k == 0 else

@@ -151,7 +151,7 @@ def write_c3d(path, capture, *, units="mm"):
         w.set_analog_offsets(np.zeros(k, dtype=np.int16))
         units_param = [f"{u:<8s}"[:8] for u in capture.analog_units]
         grp = w.get("ANALOG")
-        grp.set_str("UNITS", "analog units", units_param)
+        grp.set_str("UNITS", "analog units", "".join(units_param), 8, k)
     tmp = Path(str(path) + ".tmp")
     with open(tmp, "wb") as fh:
         w.write(fh)

@@ -1,0 +1,135 @@
+"""Marker IK, marker sets and calibration, and contacts from force/torque data, on synthetic captures
+made with the solver's own forward kinematics (an independent path: FK is checked against finite
+differences and closed forms in test_kinematics)."""
+import numpy as np
+import pytest
+
+import solver
+from solver.capture import Capture
+from solver.markerset import marker_positions
+from solver.sensor import centre_of_pressure
+from solver.spatial import make_transform, rotation_about_axis, twist_exp
+
+
+def smooth_motion(hand, T, rate, rng):
+    t = np.arange(T) / rate
+    lo, hi = hand.limits.T
+    ph = rng.uniform(0, 2 * np.pi, hand.n)
+    fr = rng.uniform(0.3, 1.5, hand.n)
+    theta = (lo + hi) / 2 + 0.3 * (hi - lo) * np.sin(2 * np.pi * fr * t[:, None] + ph)
+    root = twist_exp(np.stack([0.3 * np.sin(t), 0.2 * np.cos(0.7 * t), 0.1 * t,
+                               0.1 * np.sin(t), 0.05 * t, 0.02 * np.cos(t)], 1))
+    return t, theta, root
+
+
+@pytest.fixture(scope="module")
+def setup():
+    hand = solver.default_hand()
+    ms = solver.default_marker_set(hand)
+    rng = np.random.default_rng(3)
+    t, theta, root = smooth_motion(hand, 1500, 500.0, rng)
+    clean = marker_positions(hand, ms, theta, root)
+    return hand, ms, rng, t, theta, root, clean
+
+
+def test_default_marker_set_has_25_markers_on_the_hand(setup):
+    hand, ms, *_ = setup
+    assert len(ms.names) == 25
+    ms.check(hand)
+
+
+def test_ik_recovers_joint_angles_within_half_a_degree(setup):
+    hand, ms, rng, t, theta, root, clean = setup
+    noisy = clean + rng.normal(scale=1e-4, size=clean.shape)                  # 0.1 mm
+    cap = Capture(times=t, rate=500.0, marker_names=ms.names, markers=noisy, source="synthetic")
+    res = solver.solve_ik(hand, ms, cap)
+    assert res.success, res.message
+    rms_deg = np.degrees(np.sqrt(np.mean((res.theta - theta) ** 2)))
+    assert rms_deg < 0.5, rms_deg
+    assert np.median(res.residual_mm) < 0.2
+    np.testing.assert_allclose(res.root[:, :3, 3], root[:, :3, 3], atol=2e-3)
+
+
+def test_ik_with_missing_markers_solves_or_flags_every_frame(setup):
+    hand, ms, rng, t, theta, root, clean = setup
+    x = clean + rng.normal(scale=1e-4, size=clean.shape)
+    x[rng.random(x.shape[:2]) < 0.10] = np.nan                                 # 10 % of samples
+    gone = ms.names.index("index_distal")
+    x[200:700, gone] = np.nan                                                   # one marker for a second
+    x[900:905, :20] = np.nan                                                    # too few markers: flagged
+    cap = Capture(times=t, rate=500.0, marker_names=ms.names, markers=x, source="gappy")
+    res = solver.solve_ik(hand, ms, cap)
+    assert np.all(np.isfinite(res.theta)) and np.all(np.isfinite(res.root))
+    assert set(range(900, 905)) <= set(res.flagged_frames.tolist())
+    assert "frames flagged" in res.message and "900" in res.message
+    ok = ~res.flagged
+    err = np.degrees(np.sqrt(np.mean((res.theta[ok] - theta[ok]) ** 2)))
+    assert err < 1.0, err
+    # every frame is either within residual or flagged
+    assert np.all(res.flagged | (res.residual_mm <= 5.0))
+
+
+def test_marker_set_json_and_calibration(tmp_path, setup):
+    hand, ms, rng, *_ = setup
+    path = tmp_path / "markers.json"
+    solver.save_marker_set(ms, path, model=hand)
+    back = solver.load_marker_set(path, model=hand)
+    assert back.names == ms.names and back.links == ms.links
+    np.testing.assert_array_equal(back.offsets, ms.offsets)
+    # a static span in the design posture; the marker set's offsets are off by a few mm
+    T_true = make_transform(rotation_about_axis([0.2, 1, 0.3], 0.7), [0.1, -0.2, 0.9])
+    static = marker_positions(hand, ms, np.zeros((30, hand.n)), np.broadcast_to(T_true, (30, 4, 4)))
+    static = static + rng.normal(scale=1e-4, size=static.shape)
+    cap = Capture(times=np.arange(30) / 500, rate=500.0, marker_names=ms.names, markers=static, source="static")
+    rough = solver.MarkerSet(ms.names, ms.links, ms.offsets + rng.normal(scale=0.003, size=ms.offsets.shape))
+    calibrated, T_fit = solver.calibrate_marker_set(hand, rough, cap, frames=slice(0, 30))
+    # the offsets are recovered up to the rigid ambiguity fixed by the rough set's fit: positions match
+    pred = marker_positions(hand, calibrated, np.zeros(hand.n), T_fit)
+    np.testing.assert_allclose(pred, static.mean(axis=0), atol=1e-9)
+    assert np.abs(calibrated.offsets - ms.offsets).max() < 0.01
+
+
+def test_marker_set_errors(tmp_path, setup):
+    hand, ms, *_ = setup
+    cap = Capture(times=[0.0], rate=100.0, marker_names=["a", "b"], source="other.c3d")
+    with pytest.raises(ValueError, match="other.c3d: the capture has no marker named 'wrist_radial'"):
+        solver.solve_ik(hand, ms, cap)
+    bad = tmp_path / "v9.json"
+    bad.write_text('{"format": "icap.MarkerSet", "version": 9, "markers": []}')
+    with pytest.raises(ValueError, match="v9.json: marker set version 9 is not supported"):
+        solver.load_marker_set(bad)
+
+
+def test_centre_of_pressure_of_a_point_force(rng):
+    h = 0.012
+    p = np.array([0.0123, -0.0071, h])
+    f = np.array([[0.3, -0.2, -1.5], [1.0, 0.5, -4.0], [0.0, 0.0, -0.02]])
+    w = np.concatenate([f, np.cross(p, f)], axis=1)
+    w[:, 3:] += rng.normal(scale=1e-6, size=(3, 3))                              # sensor torque noise
+    cop = centre_of_pressure(w, h, min_normal_force=0.05)
+    np.testing.assert_allclose(cop[:2], [p, p], atol=5e-4)
+    assert np.all(np.isnan(cop[2]))                                              # 0.02 N: not located
+
+
+def test_contact_tracks_from_a_sensor_under_the_index_fingertip():
+    hand = solver.default_hand()
+    T = 60
+    theta = np.tile(np.mean(hand.limits, axis=1), (T, 1))
+    frames = solver.forward_kinematics(hand, theta[0])
+    link, tip = solver.fingertips(hand)[1]
+    r_tip = solver.transform_points(frames[link], tip)
+    # a sensor 8 mm below the fingertip, tilted; its top plate passes through the fingertip point
+    R = rotation_about_axis([1, 0.3, 0], 0.2)
+    h = 0.008
+    pose = make_transform(R, r_tip - R @ [0.002, -0.001, h])
+    p_s = np.array([0.002, -0.001, h])
+    f_s = np.zeros((T, 3))
+    f_s[20:] = [0.1, 0.05, -1.2]                                                  # finger presses down
+    wrench = np.concatenate([f_s, np.cross(p_s, f_s)], axis=1)
+    cap = Capture(times=np.arange(T) / 500, rate=500.0, analog_names=solver.io.FT_CHANNELS, analog=wrench,
+                  analog_rate=500.0, source="ft")
+    track, = solver.contact_tracks(hand, cap, [solver.ForceSensor("plate", pose, plate_height=h)], theta)
+    assert hand.names[track.link] == hand.names[link]
+    np.testing.assert_allclose(track.forces[25], -(R @ f_s[25]), atol=1e-12)    # force ON the hand
+    np.testing.assert_allclose(track.points[25], r_tip, atol=1e-9)
+    assert np.all(np.isnan(track.points[:20]))
