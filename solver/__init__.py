@@ -13,7 +13,7 @@ from .capture import Capture, combine, resample_analog
 from .io import read_capture
 from .markerset import MarkerSet, calibrate_marker_set, default_marker_set, load_marker_set, save_marker_set
 from .ik import IKResult, solve_ik
-from .compliance import ContactTrack
+from .compliance import ContactEvent, ContactTrack, InteractionTrajectory, estimate_interaction
 from .sensor import ForceSensor, contact_tracks
 
 __version__ = "0.1.0"
@@ -22,7 +22,8 @@ __all__ = [
     "HandModel", "Sphere", "default_hand", "fingertips", "lemke", "LCPResult",
     "Capture", "read_capture", "combine", "resample_analog", "MarkerSet", "default_marker_set",
     "calibrate_marker_set", "load_marker_set", "save_marker_set", "IKResult", "solve_ik",
-    "ContactTrack", "ForceSensor", "contact_tracks",
+    "ContactTrack", "ForceSensor", "contact_tracks", "ContactEvent", "InteractionTrajectory",
+    "estimate_interaction",
     "forward_kinematics", "spatial_jacobian", "point_jacobian", "point_jacobians", "selection",
     "effective_compliance", "save_hand_model", "load_hand_model",
     "adjoint", "gamma", "invert_transform", "make_transform", "rotation_about_axis", "skew",
