@@ -15,7 +15,7 @@ from .kinematics import forward_kinematics
 from .spatial import invert_transform, rigid_fit, transform_points
 
 __all__ = ["MarkerSet", "default_marker_set", "marker_positions", "calibrate_marker_set",
-           "save_marker_set", "load_marker_set", "MARKER_SET_FORMAT", "MARKER_SET_VERSION"]
+           "save_marker_set", "load_marker_set", "marker_set_from_dict", "MARKER_SET_FORMAT", "MARKER_SET_VERSION"]
 
 MARKER_SET_FORMAT = "icap.MarkerSet"
 MARKER_SET_VERSION = 1
@@ -60,19 +60,18 @@ class MarkerSet:
         self_names = list(capture.marker_names)
         return np.array([self_names.index(n) for n in self.names])
 
-    def to_dict(self):
+    def to_dict(self, model=None):
+        """JSON-ready; links by name ("root" for the root frame) when ``model`` is given, else by index."""
+        def link(l):
+            return l if model is None else ("root" if l < 0 else model.names[l])
         return {"format": MARKER_SET_FORMAT, "version": MARKER_SET_VERSION,
-                "markers": [{"name": n, "link": l, "offset": o.tolist()}
+                "markers": [{"name": n, "link": link(l), "offset": o.tolist()}
                             for n, l, o in zip(self.names, self.links, self.offsets)]}
 
 
 def save_marker_set(marker_set, path, model=None):
     """Write a versioned JSON file; links are stored by name when ``model`` is given (else by index)."""
-    d = marker_set.to_dict()
-    if model is not None:
-        for m in d["markers"]:
-            m["link"] = "root" if m["link"] < 0 else model.names[m["link"]]
-    Path(path).write_text(json.dumps(d, indent=1))
+    Path(path).write_text(json.dumps(marker_set.to_dict(model), indent=1))
 
 
 def load_marker_set(path, model=None):
@@ -82,31 +81,39 @@ def load_marker_set(path, model=None):
         d = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not a valid JSON marker set ({e})") from None
+    return marker_set_from_dict(d, model, source=str(path))
+
+
+def marker_set_from_dict(d, model=None, source="marker set"):
+    """Inverse of :meth:`MarkerSet.to_dict` (links by index, by name with ``model``, or "root")."""
     if not isinstance(d, dict) or d.get("format") != MARKER_SET_FORMAT:
-        raise ValueError(f"{path}: field 'format' is not {MARKER_SET_FORMAT!r}")
+        raise ValueError(f"{source}: field 'format' is not {MARKER_SET_FORMAT!r}")
     if d.get("version") != MARKER_SET_VERSION:
-        raise ValueError(f"{path}: marker set version {d.get('version')!r} is not supported "
+        raise ValueError(f"{source}: marker set version {d.get('version')!r} is not supported "
                          f"(this icap reads version {MARKER_SET_VERSION})")
     names, links, offsets = [], [], []
     for k, m in enumerate(d.get("markers", [])):
         if not isinstance(m, dict) or not {"name", "link", "offset"} <= m.keys():
-            raise ValueError(f"{path}: markers[{k}] needs fields 'name', 'link', 'offset'")
+            raise ValueError(f"{source}: markers[{k}] needs fields 'name', 'link', 'offset'")
         link = m["link"]
         if isinstance(link, str):
             if link == "root":
                 link = -1
             elif model is None:
-                raise ValueError(f"{path}: markers[{k}] names link {link!r}; give the HandModel to resolve it")
+                raise ValueError(f"{source}: markers[{k}] names link {link!r}; give the HandModel to resolve it")
             else:
-                link = model.index(link)
+                try:
+                    link = model.index(link)
+                except ValueError as e:
+                    raise ValueError(f"{source}: markers[{k}]: {e}") from None
         names.append(m["name"])
         links.append(link)
         offsets.append(m["offset"])
     try:
         ms = MarkerSet(names, links, np.array(offsets, dtype=float).reshape(-1, 3))
+        return ms.check(model) if model is not None else ms
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: {e}") from None
-    return ms.check(model) if model is not None else ms
+        raise ValueError(f"{source}: {e}") from None
 
 
 def marker_positions(model, marker_set, theta, root=None):

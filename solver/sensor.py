@@ -60,7 +60,7 @@ def centre_of_pressure(wrench, plate_height, min_normal_force):
     return p
 
 
-def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_force=0.05):
+def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_force=0.2):
     """One :class:`ContactTrack` per sensor: force on the hand (world, every frame, noise included),
     the contact point (world, NaN where the normal force is below ``min_normal_force``) and the link:
     the one whose proxy surface is nearest to the contact point over the frames in contact.

@@ -18,7 +18,6 @@ analog channels, and the same as CSV files, with chosen noise.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,6 +27,8 @@ from .capture import Capture
 from .io import write_c3d, write_ft_csv, write_marker_csv
 from .kinematics import forward_kinematics, point_jacobians
 from .markerset import marker_positions
+from .sensor import ForceSensor
+from .setup import CaptureSetup, save_capture_setup
 from .spatial import make_transform, transform_points
 
 __all__ = ["Plane", "Ball", "QuasiStaticResult", "simulate_quasistatic", "write_capture", "stroke_take"]
@@ -220,8 +221,9 @@ def write_capture(path_stem, model, marker_set, times, theta, root, force, point
                   plate_height, rng=None, sigma_marker=0.0, sigma_force=0.0, sigma_torque=None,
                   truth=None):
     """Write a capture: ``<stem>.c3d`` (markers + six analog channels fx..tz of the plate sensor, in N
-    and N·m, at the marker rate), ``<stem>_markers.csv``, ``<stem>_ft.csv``, and ``<stem>.json`` (the
-    sensor pose, plate height, marker set, and the ground truth given in ``truth``).
+    and N·m, at the marker rate), ``<stem>_markers.csv``, ``<stem>_ft.csv``, ``<stem>.json`` (the
+    capture setup: sensor pose, plate height, marker set) and, when ``truth`` is given,
+    ``<stem>.truth.npz`` (its arrays, e.g. θr and C).
 
     The sensor reads the load on its plate, −force (force on the hand), with the torque about its
     origin; noise is Gaussian with the given σ (m, N, N·m).
@@ -240,17 +242,16 @@ def write_capture(path_stem, model, marker_set, times, theta, root, force, point
     sigma_torque = sigma_force * 0.01 if sigma_torque is None else sigma_torque
     wrench += np.concatenate([rng.normal(scale=sigma_force, size=(T, 3)),
                               rng.normal(scale=sigma_torque, size=(T, 3))], axis=1)
-    rate = 1.0 / np.median(np.diff(times))
+    rate = float(np.round(1.0 / np.median(np.diff(times)), 6))
     cap = Capture(times=times, rate=rate, marker_names=marker_set.names, markers=x,
                   analog_names=("fx", "fy", "fz", "tx", "ty", "tz"), analog=wrench, analog_rate=rate,
                   analog_units=("N",) * 3 + ("N·m",) * 3, analog_start=float(times[0]), source=str(stem))
     write_c3d(stem.with_suffix(".c3d"), cap)
     write_marker_csv(stem.parent / f"{stem.name}_markers.csv", cap)
     write_ft_csv(stem.parent / f"{stem.name}_ft.csv", times, wrench)
-    side = {"format": "icap.CaptureSetup", "version": 1,
-            "sensors": [{"name": "plate", "pose": np.asarray(sensor_pose).tolist(), "plate_height": plate_height,
-                         "channels": ["fx", "fy", "fz", "tx", "ty", "tz"]}],
-            "marker_set": marker_set.to_dict(),
-            "truth": {k: np.asarray(v).tolist() for k, v in (truth or {}).items()}}
-    stem.with_suffix(".json").write_text(json.dumps(side))
+    setup = CaptureSetup(sensors=[ForceSensor("plate", np.asarray(sensor_pose, float), plate_height=plate_height)],
+                         marker_set=marker_set)
+    save_capture_setup(setup, stem.with_suffix(".json"), model)
+    if truth:
+        np.savez_compressed(stem.parent / f"{stem.name}.truth.npz", **{k: np.asarray(v) for k, v in truth.items()})
     return cap

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import struct
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +48,8 @@ def read_c3d(path, *, max_bytes_per_frame=None):
 
     path = Path(path)
     size = path.stat().st_size
-    with open(path, "rb") as fh:
+    with open(path, "rb") as fh, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         try:
             reader = c3d.Reader(fh)
         except Exception as e:       # the c3d package raises assorted errors on damaged headers
@@ -92,7 +94,8 @@ def read_c3d(path, *, max_bytes_per_frame=None):
         names += [f"marker{j}" for j in range(len(names), m)]
         a_names = [str(s).strip() for s in reader.analog_labels][:k]
         a_names += [f"analog{j}" for j in range(len(a_names), k)]
-        meta = {"point_units": units, "first_frame": int(reader.first_frame)}
+        meta = {"point_units": units, "first_frame": int(reader.first_frame),
+                "reader_warnings": sorted({str(w.message).split(",")[0].strip() for w in caught})}
         used = _param(reader, "FORCE_PLATFORM:USED", "int16_value")
         if used:
             fp = {}
@@ -131,7 +134,7 @@ def write_c3d(path, capture, *, units="mm"):
             raise ValueError(f"write_c3d: {len(capture.analog)} analog samples at {capture.analog_rate} Hz do "
                              f"not fit {T} frames at {capture.rate} Hz")
     scale = 1.0 / _UNIT_SCALE[units]
-    w = c3d.Writer(point_rate=float(capture.rate), analog_rate=float(capture.analog_rate) if k else 0.0,
+    w = c3d.Writer(point_rate=float(capture.rate), analog_rate=float(capture.rate * apf) if k else 0.0,
                    point_scale=-1.0, point_units=f"{units:<4s}"[:4])
     frames = []
     for t in range(T):
@@ -149,7 +152,9 @@ def write_c3d(path, capture, *, units="mm"):
         w.set_analog_labels(list(capture.analog_names))
         w.set_analog_scales(np.ones(k))
         w.set_analog_offsets(np.zeros(k, dtype=np.int16))
-        units_param = [f"{u:<8s}"[:8] for u in capture.analog_units]
+        # C3D strings are bytes: units in ASCII ("N·m" -> "N.m"), eight characters a channel
+        ascii_units = [u.replace("·", ".").encode("ascii", "replace").decode() for u in capture.analog_units]
+        units_param = [f"{u:<8s}"[:8] for u in ascii_units]
         grp = w.get("ANALOG")
         grp.set_str("UNITS", "analog units", "".join(units_param), 8, k)
     tmp = Path(str(path) + ".tmp")

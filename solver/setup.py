@@ -1,0 +1,98 @@
+"""A capture setup: what a lab knows besides the capture file (its sensors and marker set), and the
+one call that turns a take into joint angles and contact tracks (§3.2).
+
+The setup is a versioned JSON file, by default next to the capture as ``<stem>.json``.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .ik import solve_ik
+from .io import read_capture
+from .markerset import MarkerSet, default_marker_set, marker_set_from_dict
+from .sensor import ForceSensor, contact_tracks
+
+__all__ = ["CaptureSetup", "save_capture_setup", "load_capture_setup", "Take", "load_take"]
+
+SETUP_FORMAT = "icap.CaptureSetup"
+SETUP_VERSION = 1
+
+
+@dataclass
+class CaptureSetup:
+    """sensors: [ForceSensor]; marker_set: MarkerSet (None: the default hand's); time_offset (s) of
+    the sensor stream against the markers when they come from different files."""
+
+    sensors: list = field(default_factory=list)
+    marker_set: MarkerSet = None
+    time_offset: float = 0.0
+
+
+def save_capture_setup(setup, path, model=None):
+    d = {"format": SETUP_FORMAT, "version": SETUP_VERSION, "time_offset": setup.time_offset,
+         "sensors": [{"name": s.name, "pose": np.asarray(s.pose).tolist(), "plate_height": s.plate_height,
+                      "channels": list(s.channels),
+                      "calibration": None if s.calibration is None else np.asarray(s.calibration).tolist()}
+                     for s in setup.sensors]}
+    if setup.marker_set is not None:
+        d["marker_set"] = setup.marker_set.to_dict(model)
+    Path(path).write_text(json.dumps(d, indent=1))
+
+
+def load_capture_setup(path, model):
+    """Read a setup JSON; ValueError naming the file and the field on bad content."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not a valid capture setup ({e})") from None
+    if not isinstance(d, dict) or d.get("format") != SETUP_FORMAT:
+        raise ValueError(f"{path}: field 'format' is not {SETUP_FORMAT!r}")
+    if d.get("version") != SETUP_VERSION:
+        raise ValueError(f"{path}: capture setup version {d.get('version')!r} is not supported")
+    sensors = []
+    for k, s in enumerate(d.get("sensors", [])):
+        try:
+            pose = np.array(s["pose"], float)
+            if pose.shape != (4, 4):
+                raise ValueError(f"pose has shape {pose.shape}")
+            sensors.append(ForceSensor(str(s.get("name", f"sensor{k}")), pose, tuple(s.get("channels", ForceSensor.channels)),
+                                       float(s.get("plate_height", 0.0)),
+                                       None if s.get("calibration") is None else np.array(s["calibration"], float)))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: sensors[{k}]: {e}") from None
+    ms = marker_set_from_dict(d["marker_set"], model, source=f"{path} (marker_set)") if "marker_set" in d else None
+    return CaptureSetup(sensors=sensors, marker_set=ms, time_offset=float(d.get("time_offset", 0.0)))
+
+
+@dataclass
+class Take:
+    """A take ready for estimation: the capture, the IK result (θ, root, flags) and the contact tracks."""
+
+    capture: object
+    ik: object
+    tracks: list
+    setup: CaptureSetup
+
+
+def load_take(path, model, setup=None, **read_options):
+    """Read a capture, solve IK for its markers and make contact tracks from its sensors.
+
+    setup: a CaptureSetup, a path to its JSON, or None for ``<stem>.json`` next to the capture (or,
+    if there is none, the default marker set and no sensors).
+    """
+    path = Path(path)
+    if setup is None:
+        side = path.with_suffix(".json")
+        setup = load_capture_setup(side, model) if side.exists() else CaptureSetup()
+    elif not isinstance(setup, CaptureSetup):
+        setup = load_capture_setup(setup, model)
+    capture = read_capture(path, **read_options)
+    ms = setup.marker_set or default_marker_set(model)
+    ik = solve_ik(model, ms, capture)
+    tracks = contact_tracks(model, capture, setup.sensors, ik.theta, ik.root) if setup.sensors else []
+    return Take(capture=capture, ik=ik, tracks=tracks, setup=setup)
