@@ -31,7 +31,22 @@ from .sensor import ForceSensor
 from .setup import CaptureSetup, save_capture_setup
 from .spatial import make_transform, transform_points
 
-__all__ = ["Plane", "Ball", "QuasiStaticResult", "simulate_quasistatic", "write_capture", "stroke_take"]
+__all__ = ["Plane", "Ball", "QuasiStaticResult", "simulate_quasistatic", "write_capture", "stroke_take",
+           "plate_mesh", "STROKE_PLATE_EXTENT"]
+
+# The stroke's plate is a strip under the index finger (x, y extent in the world, m): the other,
+# curled fingers hang lower than the plate's top and must not meet it.
+STROKE_PLATE_EXTENT = ((0.11, 0.22), (0.017, 0.05))
+
+
+def plate_mesh(height, extent=STROKE_PLATE_EXTENT, thickness=0.005):
+    """A closed box mesh (vertices (8, 3), faces (12, 3)) whose top face is the plate at ``height``."""
+    (x0, x1), (y0, y1) = extent
+    z0, z1 = height - thickness, height
+    V = np.array([[x, y, z] for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)], float)
+    F = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+    return V, F
 
 
 @dataclass(frozen=True)

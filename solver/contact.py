@@ -1,0 +1,170 @@
+"""Contact geometry (notes §7.1.1): proxies against triangle meshes, and the polyhedral friction cone.
+
+A :class:`MeshQuery` answers "nearest point of the mesh to x" with the signed distance: candidate
+triangles come from a k-d tree of triangle centroids searched within the query distance plus the
+largest triangle's circumradius (exact for every triangle within the distance), then the exact
+point–triangle closest point (Ericson, Real-Time Collision Detection §5.1.5) for all candidates at
+once.  The sign uses angle-weighted pseudo-normals (Bærentzen & Aanæs 2005) of the closest feature
+(face, edge or vertex): negative inside a closed mesh, on the back side of an open one.
+
+Any object with the same ``nearest(points, max_distance)`` method can stand in (the add-on passes
+one built on Blender's BVHTree).
+
+Friction cone of contact i: ``D_i = (d_i0, d_i1 … d_i2m)`` with the outward normal d_i0 and 2m unit
+tangents in opposite pairs, ``E_i = (0, −1, …, −1)``, ``F_i = (μ_i, −1, …, −1)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["MeshQuery", "check_mesh", "friction_basis", "closest_points_on_triangles"]
+
+
+def check_mesh(vertices, faces, name="mesh"):
+    """Validated float vertices (V, 3) and int faces (F, 3); ValueError naming the mesh and the problem."""
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+        raise ValueError(f"{name}: vertices have shape {v.shape}, expected (V, 3) with V > 0")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name}: vertex {int(np.argwhere(~np.isfinite(v))[0, 0])} is not finite (NaN or inf)")
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise ValueError(f"{name}: has no triangle faces (faces shape {f.shape}, expected (F, 3) with F > 0)")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"{name}: face indices must be integers")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"{name}: face indices outside 0..{len(v) - 1}")
+    tri = v[f]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    scale = np.ptp(v, axis=0).max()
+    bad = np.flatnonzero(area2 <= 1e-12 * max(scale, 1e-300) ** 2)
+    if len(bad):
+        raise ValueError(f"{name}: triangle {int(bad[0])} is degenerate (zero area){f' and {len(bad) - 1} more' if len(bad) > 1 else ''}")
+    return v, f.astype(np.int64)
+
+
+def closest_points_on_triangles(p, a, b, c):
+    """Closest points of triangles (a, b, c) to points p, all (K, 3) -> points (K, 3) and the feature
+    code (K,): 0 face interior, 1/2/3 edge ab/bc/ca, 4/5/6 vertex a/b/c (Ericson §5.1.5, vectorised)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.einsum("ki,ki->k", ab, ap), np.einsum("ki,ki->k", ac, ap)
+    bp = p - b
+    d3, d4 = np.einsum("ki,ki->k", ab, bp), np.einsum("ki,ki->k", ac, bp)
+    cp = p - c
+    d5, d6 = np.einsum("ki,ki->k", ab, cp), np.einsum("ki,ki->k", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    out = np.empty_like(p)
+    code = np.full(len(p), -1)
+
+    def take(mask, pts, k):
+        m = mask & (code < 0)
+        out[m] = pts[m] if pts.ndim == 2 else pts
+        code[m] = k
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        take((d1 <= 0) & (d2 <= 0), a, 4)
+        take((d3 >= 0) & (d4 <= d3), b, 5)
+        take((d6 >= 0) & (d5 <= d6), c, 6)
+        v = d1 / (d1 - d3)
+        take((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + v[:, None] * ab, 1)
+        w = d2 / (d2 - d6)
+        take((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + w[:, None] * ac, 3)
+        w2 = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        take((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b + w2[:, None] * (c - b), 2)
+        denom = 1.0 / (va + vb + vc)
+        v3, w3 = vb * denom, vc * denom
+        take(np.ones(len(p), bool), a + v3[:, None] * ab + w3[:, None] * ac, 0)
+    return out, code
+
+
+class MeshQuery:
+    """Nearest-point queries with signed distance on one triangle mesh (its own frame), built once."""
+
+    def __init__(self, vertices, faces, name="mesh"):
+        self.vertices, self.faces = check_mesh(vertices, faces, name)
+        self.name = name
+        tri = self.vertices[self.faces]
+        self.centroids = tri.mean(axis=1)
+        self.reach = float(np.linalg.norm(tri - self.centroids[:, None], axis=2).max())
+        self.tree = cKDTree(self.centroids)
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
+        # Angle-weighted vertex pseudo-normals and edge pseudo-normals (sum of the adjacent faces').
+        vn = np.zeros_like(self.vertices)
+        for k in range(3):
+            e1 = tri[:, (k + 1) % 3] - tri[:, k]
+            e2 = tri[:, (k + 2) % 3] - tri[:, k]
+            cosang = np.einsum("fi,fi->f", e1, e2) / (np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1))
+            np.add.at(vn, self.faces[:, k], np.arccos(np.clip(cosang, -1, 1))[:, None] * self.face_normals)
+        self.vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+        edges = np.sort(np.stack([self.faces[:, [0, 1]], self.faces[:, [1, 2]], self.faces[:, [2, 0]]], 1), axis=2)
+        flat = edges.reshape(-1, 2)
+        key = flat[:, 0] * len(self.vertices) + flat[:, 1]
+        uniq, inv = np.unique(key, return_inverse=True)
+        en = np.zeros((len(uniq), 3))
+        np.add.at(en, inv, np.repeat(self.face_normals, 3, axis=0))
+        self.edge_normals = (en / np.maximum(np.linalg.norm(en, axis=1, keepdims=True), 1e-300))[inv].reshape(-1, 3, 3)
+        counts = np.bincount(inv)
+        self.closed = bool(np.all(counts == 2))
+
+    def nearest(self, points, max_distance):
+        """For points (N, 3) in the mesh frame: closest points (N, 3), outward unit normals (N, 3) and
+        signed distances (N,); NaN rows where no part of the mesh is within ``max_distance``.
+
+        The normal is the direction from the closest point to the query point, signed so it points out
+        of the mesh (the pseudo-normal of the closest feature where the point lies on the surface).
+        """
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        N = len(p)
+        closest = np.full((N, 3), np.nan)
+        normal = np.full((N, 3), np.nan)
+        dist = np.full(N, np.nan)
+        cands = self.tree.query_ball_point(p, max_distance + self.reach)
+        rows = np.repeat(np.arange(N), [len(c) for c in cands])
+        if not len(rows):
+            return closest, normal, dist
+        tris = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
+        t = self.vertices[self.faces[tris]]
+        q, code = closest_points_on_triangles(p[rows], t[:, 0], t[:, 1], t[:, 2])
+        d2 = np.einsum("ki,ki->k", p[rows] - q, p[rows] - q)
+        order = np.lexsort((d2, rows))
+        first = np.concatenate([[True], rows[order][1:] != rows[order][:-1]])
+        best = order[first]
+        r, tri, qb, cb = rows[best], tris[best], q[best], code[best]
+        ok = d2[best] <= max_distance ** 2
+        r, tri, qb, cb = r[ok], tri[ok], qb[ok], cb[ok]
+        pseudo = np.where((cb == 0)[:, None], self.face_normals[tri], 0.0)
+        for k, (e, v) in enumerate(((1, 4), (2, 5), (3, 6))):
+            pseudo = np.where((cb == e)[:, None], self.edge_normals[tri, k], pseudo)
+            pseudo = np.where((cb == v)[:, None], self.vertex_normals[self.faces[tri, k]], pseudo)
+        diff = p[r] - qb
+        d = np.linalg.norm(diff, axis=1)
+        sign = np.where(np.einsum("ki,ki->k", diff, pseudo) < 0, -1.0, 1.0)
+        nrm = np.where((d > 1e-12)[:, None], sign[:, None] * diff / np.maximum(d, 1e-300)[:, None], pseudo)
+        closest[r], normal[r], dist[r] = qb, nrm, sign * d
+        return closest, normal, dist
+
+
+def friction_basis(normals, directions=8, reference=(1.0, 0.0, 0.0)):
+    """D for contacts with outward unit normals (N, 3): (N, 3, 1 + directions), column 0 the normal,
+    then unit tangents in opposite pairs (d_{2j-1} = −d_{2j}) at angles π j / m, m = directions / 2,
+    starting from ``reference`` projected on the tangent plane (so that the cone keeps its orientation
+    from step to step)."""
+    if directions < 2 or directions % 2:
+        raise ValueError(f"friction_directions must be an even number >= 2, got {directions}")
+    n = np.asarray(normals, dtype=float).reshape(-1, 3)
+    ref = np.broadcast_to(np.asarray(reference, float), n.shape).copy()
+    u = ref - np.einsum("ki,ki->k", ref, n)[:, None] * n
+    bad = np.linalg.norm(u, axis=1) < 1e-6
+    alt = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    u[bad] = (alt - np.einsum("ki,ki->k", alt, n)[:, None] * n)[bad]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(n, u)
+    m = directions // 2
+    ang = np.pi * np.arange(m) / m
+    t = np.cos(ang)[None, :, None] * u[:, None] + np.sin(ang)[None, :, None] * v[:, None]   # (N, m, 3)
+    tang = np.stack([t, -t], axis=2).reshape(len(n), directions, 3)
+    return np.concatenate([n[:, None], tang], axis=1).transpose(0, 2, 1)

@@ -1,0 +1,347 @@
+"""Interaction synthesis (notes §7): the captured interaction trajectory (θr, C) replayed against a new
+scene, one linear complementarity problem per step.
+
+A step from k to k+1, in named stages:
+
+1. contacts: every hand proxy near a body mesh, and every vertex of a dynamic body near a static
+   one; per contact the points, the outward normal d_i0 (of the side that is pushed back, B), the
+   separation s_i0 and the friction cone D_i, E_i, F_i (§7.1.1).
+2. assembly: contact i pushes side A (the hand, or a dynamic body resting on something) with f_i and
+   side B with −f_i.  Its relative motion over the step is (eq. 10, generalised to any pair)
+
+       Δu = (G + K) f + J (θr(k+1) − θ(k)) + Σ_b σ_b h Γ Ad_b φ̄_b,
+
+   G = J C Jᵀ the hand's compliance over the hand contacts (eq. 5), K = Σ_b S_b Γ W_b Γᵀ S_b the
+   bodies' mobility (−U_φ of §7.1.2; S_b = ±1 on the rows where body b is side A/B), φ̄_b the
+   bodies' free velocities.  Using θ(k) itself rather than θr(k) + C Jᵀ f(k) is eq. 10 with the
+   drift θ_err of eq. 7 folded in, so it does not accumulate.  With f = D β this gives the LCP of
+   §7.1.3, [[Dᵀ(G + K)D, −Eᵀ], [F, 0]] (β, λ) + (s + Dᵀ q₀, 0) ⊥ (β, λ).
+3. lcp: Lemke's method, warm-started from the previous step's basis (matched contact by contact);
+   a failure is retried cold, then with a slight regularisation; if it still fails the previous
+   forces are kept for the contacts that persist and the frame is flagged, never silently zeroed.
+4. integration: θ(k+1) = θr(k+1) + C(k+1) Jᵀ f(k+1); every dynamic body takes its Euler step.
+
+Results are reported per frame of the trajectory (``substeps`` steps per frame).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .compliance import InteractionTrajectory
+from .contact import friction_basis
+from .kinematics import forward_kinematics, point_jacobians
+from .lcp import lemke
+from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
+from .spatial import adjoint, gamma, invert_transform, transform_points
+
+__all__ = ["Scene", "SynthesisResult", "synthesize"]
+
+
+@dataclass
+class Scene:
+    """bodies [Body]; friction μ for contacts whose body gives none; gravity (3,) m/s²."""
+
+    bodies: list
+    friction: float = 0.6
+    gravity: tuple = (0.0, 0.0, -9.81)
+
+    def __post_init__(self):
+        self.bodies = list(self.bodies)
+        for b in self.bodies:
+            if not isinstance(b, Body):
+                raise ValueError(f"Scene: {b!r} is not a solver.Body")
+        if not self.friction >= 0:
+            raise ValueError(f"Scene: friction {self.friction} must be >= 0")
+
+
+@dataclass
+class SynthesisResult:
+    """Per frame: theta (T, n), body_poses (T, n_bodies, 4, 4) T_world_body, proxy_forces
+    (T, n_proxies, 3) total contact force on each proxy (on the hand, world), contacts (list of T
+    dicts of arrays: proxy (-1 for body–body), body, point, normal, force, separation), lcp_status
+    (T,) the worst status of the frame's steps, failed_frames, theta_err (T,) max |θ_err| of eq. 7
+    (rad), penetration (T,) deepest penetration at the start of the frame's steps (m), timings (s per
+    stage), success (no failed frame), status, message."""
+
+    times: np.ndarray
+    theta: np.ndarray
+    body_poses: np.ndarray
+    proxy_forces: np.ndarray
+    contacts: list
+    lcp_status: np.ndarray
+    failed_frames: list
+    theta_err: np.ndarray
+    penetration: np.ndarray
+    timings: dict = field(default_factory=dict)
+    success: bool = True
+    status: str = "ok"
+    message: str = ""
+    steps: int = 0
+    pivots: int = 0
+
+
+@dataclass
+class _Contacts:
+    """The contact set of one step (K contacts): A is the hand (-1) or a body index, B a body index."""
+
+    key: list
+    proxy: np.ndarray
+    link: np.ndarray
+    side_a: np.ndarray
+    side_b: np.ndarray
+    point: np.ndarray           # (K, 3) world: the A-side material point (hand surface / body vertex)
+    normal: np.ndarray          # (K, 3) world, out of B towards A
+    separation: np.ndarray      # (K,)
+    mu: np.ndarray              # (K,)
+
+
+def _hand_contacts(model, frames, bodies, poses, margin, mu_scene):
+    centers = transform_points(frames[model.proxy_links], model.proxy_centers)       # (P, 3)
+    radii = model.proxy_radii
+    out = []
+    for b, (body, T_wb) in enumerate(zip(bodies, poses)):
+        T_bw = invert_transform(T_wb)
+        local = transform_points(T_bw, centers)
+        c, n, d = body.query.nearest(local, float(radii.max() + margin))
+        sep = d - radii
+        hit = np.flatnonzero(np.isfinite(d) & (sep < margin))
+        if not len(hit):
+            continue
+        n_w = n[hit] @ T_wb[:3, :3].T
+        out.append(dict(proxy=hit, body=np.full(len(hit), b), normal=n_w, sep=sep[hit],
+                        point=centers[hit] - radii[hit, None] * n_w,
+                        mu=np.full(len(hit), mu_scene if body.friction is None else body.friction)))
+    return out
+
+
+def _body_contacts(bodies, poses, margin, mu_scene):
+    out = []
+    for a, (body_a, T_a) in enumerate(zip(bodies, poses)):
+        if not body_a.dynamic:
+            continue
+        verts = transform_points(T_a, body_a.vertices)
+        for b, (body_b, T_b) in enumerate(zip(bodies, poses)):
+            if b == a or body_b.dynamic:
+                continue
+            c, n, d = body_b.query.nearest(transform_points(invert_transform(T_b), verts), margin)
+            hit = np.flatnonzero(np.isfinite(d) & (d < margin))
+            if not len(hit):
+                continue
+            mus = [x for x in (body_a.friction, body_b.friction) if x is not None]
+            out.append(dict(vertex=hit, a=a, body=np.full(len(hit), b), normal=n[hit] @ T_b[:3, :3].T,
+                            sep=d[hit], point=verts[hit], mu=np.full(len(hit), min(mus) if mus else mu_scene)))
+    return out
+
+
+def _find_contacts(model, frames, bodies, poses, margin, mu_scene):
+    key, proxy, link, A, B, pt, nrm, sep, mu = [], [], [], [], [], [], [], [], []
+    for h in _hand_contacts(model, frames, bodies, poses, margin, mu_scene):
+        key += [("h", int(p), int(b)) for p, b in zip(h["proxy"], h["body"])]
+        proxy.append(h["proxy"]), link.append(model.proxy_links[h["proxy"]])
+        A.append(np.full(len(h["proxy"]), -1)), B.append(h["body"])
+        pt.append(h["point"]), nrm.append(h["normal"]), sep.append(h["sep"]), mu.append(h["mu"])
+    for c in _body_contacts(bodies, poses, margin, mu_scene):
+        key += [("b", c["a"], int(v), int(b)) for v, b in zip(c["vertex"], c["body"])]
+        proxy.append(np.full(len(c["vertex"]), -1)), link.append(np.full(len(c["vertex"]), -1))
+        A.append(np.full(len(c["vertex"]), c["a"])), B.append(c["body"])
+        pt.append(c["point"]), nrm.append(c["normal"]), sep.append(c["sep"]), mu.append(c["mu"])
+    cat = (lambda xs, shape: np.concatenate(xs) if xs else np.zeros(shape))
+    return _Contacts(key, cat(proxy, (0,)).astype(int), cat(link, (0,)).astype(int), cat(A, (0,)).astype(int),
+                     cat(B, (0,)).astype(int), cat(pt, (0, 3)), cat(nrm, (0, 3)), cat(sep, (0,)), cat(mu, (0,)))
+
+
+def _lcp_matrices(D, mu, Wc, q0, sep):
+    """The LCP of §7.1.3 for K contacts: D (K, 3, 1+2m), μ (K,), Wc (3K, 3K) = G + K, q₀ (3K,),
+    s_i0 (K,) -> M, q with unknowns (β_1 … β_K, λ_1 … λ_K)."""
+    K, _, c = D.shape
+    Dbig = np.zeros((3 * K, c * K))
+    for i in range(K):
+        Dbig[3 * i:3 * i + 3, c * i:c * i + c] = D[i]
+    E = np.zeros((K, c * K))
+    F = np.zeros((K, c * K))
+    for i in range(K):
+        E[i, c * i + 1:c * i + c] = -1.0
+        F[i, c * i] = mu[i]
+        F[i, c * i + 1:c * i + c] = -1.0
+    M = np.zeros((c * K + K, c * K + K))
+    M[:c * K, :c * K] = Dbig.T @ Wc @ Dbig
+    M[:c * K, c * K:] = -E.T
+    M[c * K:, :c * K] = F
+    s = np.zeros(c * K)
+    s[::c] = sep
+    q = np.concatenate([s + Dbig.T @ q0, np.zeros(K)])
+    return M, q, Dbig
+
+
+def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.0, frame_range=None,
+               substeps=1, margin=0.002, masses=None, on_frame=None):
+    """Replay ``traj`` (an :class:`InteractionTrajectory`: θr, C, root) against ``scene``.
+
+    friction_directions: tangents of the polyhedral friction cone (2m, even).  compliance_scale: a
+    scalar or (n,) per joint, multiplying C.  frame_range: (start, stop) frames of the trajectory.
+    substeps: steps per frame.  margin (m): contacts are kept up to this separation.  masses: optional
+    {body index: mass} overrides (inertia scaled with it).  on_frame(k, T): progress callback.
+    Returns a :class:`SynthesisResult`.  ValueError on mismatched lengths, C <= 0 or bad options.
+    """
+    if not isinstance(traj, InteractionTrajectory):
+        raise ValueError("synthesize: traj must be a solver.InteractionTrajectory")
+    T_all, n = traj.theta_r.shape
+    if n != model.n:
+        raise ValueError(f"synthesize: the trajectory has {n} joints, the hand model {model.n}")
+    if not np.all(np.isfinite(traj.theta_r)):
+        raise ValueError("synthesize: theta_r contains NaN or inf")
+    scale = np.broadcast_to(np.asarray(compliance_scale, float), (n,))
+    C_all = traj.compliance * scale
+    if not np.all(C_all > 0):
+        bad = np.argwhere(~(C_all > 0))[0]
+        raise ValueError(f"synthesize: compliance must be positive; joint {model.names[bad[1]]!r} has "
+                         f"{C_all[bad[0], bad[1]]} at frame {bad[0]}")
+    if substeps < 1 or int(substeps) != substeps:
+        raise ValueError(f"synthesize: substeps must be a positive integer, got {substeps}")
+    start, stop = (0, T_all) if frame_range is None else frame_range
+    if not 0 <= start < stop <= T_all:
+        raise ValueError(f"synthesize: frame_range {frame_range} outside 0..{T_all}")
+    bodies = scene.bodies
+    for b, m in (masses or {}).items():
+        body = bodies[b]
+        if body.dynamic:
+            body.inertia = body.inertia * (m / body.mass)
+            body.mass = float(m)
+    times = traj.times[start:stop]
+    T = stop - start
+    dt = np.diff(traj.times).mean() if T_all > 1 else 1.0 / 500
+    h = dt / substeps
+    root_all = np.broadcast_to(np.eye(4), (T_all, 4, 4)) if traj.root is None else traj.root
+
+    states = [BodyState.initial(b) for b in bodies]
+    theta = traj.theta_r[start].copy()
+    P = len(model.proxies)
+    out_theta = np.empty((T, n))
+    out_poses = np.empty((T, len(bodies), 4, 4))
+    out_forces = np.zeros((T, P, 3))
+    out_contacts, status, failed = [], np.empty(T, dtype=object), []
+    theta_err = np.zeros(T)
+    penetration = np.zeros(T)
+    timings = dict(contacts=0.0, assembly=0.0, lcp=0.0, integration=0.0)
+    prev_basis, prev_force = {}, {}
+    steps = pivots = 0
+    order = {"solved": 0, "regularised": 1, "kept previous forces": 2}
+
+    for k in range(T):
+        frame = start + k
+        worst = "solved"
+        prev = frame - 1 if k else frame          # frame 0: settle into the trajectory's first pose
+        root = root_all[frame]
+        for sub in range(substeps):
+            a = (sub + 1) / substeps                # θr and C at the end of this step, between frames
+            th_r = (1 - a) * traj.theta_r[prev] + a * traj.theta_r[frame]
+            C = (1 - a) * C_all[prev] + a * C_all[frame]
+            t0 = time.perf_counter()
+            frames = forward_kinematics(model, theta, root)
+            poses = [s.pose(b) for s, b in zip(states, bodies)]
+            cs = _find_contacts(model, frames, bodies, poses, margin, scene.friction)
+            t1 = time.perf_counter()
+            timings["contacts"] += t1 - t0
+            Kc = len(cs.key)
+            penetration[k] = max(penetration[k], float(max(0.0, -cs.separation.min(initial=0.0))))
+            if Kc == 0:
+                f = np.zeros((0, 3))
+                hand = np.zeros(0, bool)
+                Jh = np.zeros((0, 3, n))
+            else:
+                hand = cs.side_a < 0
+                Jh = point_jacobians(model, theta, cs.link[hand], cs.point[hand], root)   # (H, 3, n)
+                Wc = np.zeros((3 * Kc, 3 * Kc))
+                q0 = np.zeros(3 * Kc)
+                hi = np.flatnonzero(hand)
+                rows = (3 * hi[:, None] + np.arange(3)).reshape(-1)
+                Jst = Jh.reshape(-1, n)
+                Wc[np.ix_(rows, rows)] = (Jst * C) @ Jst.T                               # G = J C Jᵀ (eq. 5)
+                q0[rows] = Jst @ (th_r - theta)                                           # J (θr(k+1) − θ(k))
+                Gam = gamma(cs.point)                                                     # (K, 3, 6)
+                for b, (body, st) in enumerate(zip(bodies, states)):
+                    if not body.dynamic:
+                        continue
+                    sig = np.where(cs.side_a == b, 1.0, 0.0) - np.where(cs.side_b == b, 1.0, 0.0)
+                    on = np.flatnonzero(sig)
+                    if not len(on):
+                        continue
+                    Gs = (Gam[on] * sig[on, None, None]).reshape(-1, 6)                  # S_b Γ
+                    r3 = (3 * on[:, None] + np.arange(3)).reshape(-1)
+                    Wc[np.ix_(r3, r3)] += Gs @ mobility(body, st, h) @ Gs.T               # −U_φ
+                    phibar_w = adjoint(st.T_world_com) @ free_velocity(body, st, h, scene.gravity)
+                    q0[r3] += h * Gs @ phibar_w                                           # σ h Γ Ad φ̄
+                D = friction_basis(cs.normal, friction_directions)
+                M, q, Dbig = _lcp_matrices(D, cs.mu, Wc, q0, cs.separation)
+                c = friction_directions + 1
+                warm = np.zeros(len(q), bool)
+                for i, key in enumerate(cs.key):
+                    if key in prev_basis:
+                        warm[c * i:c * i + c], warm[c * Kc + i] = prev_basis[key]
+                t2 = time.perf_counter()
+                timings["assembly"] += t2 - t1
+                res = lemke(M, q, warm_start=warm)
+                pivots += res.nit
+                outcome = "solved"
+                if not res.success:
+                    eps = 1e-9 * max(1.0, np.abs(M).max())
+                    res = lemke(M + eps * np.eye(len(q)), q)
+                    pivots += res.nit
+                    outcome = "regularised" if res.success and np.abs(np.minimum(res.z, M @ res.z + q)).max() <= 1e-6 * (1 + np.abs(q).max()) else "kept previous forces"
+                timings["lcp"] += time.perf_counter() - t2
+                if outcome == "kept previous forces":
+                    f = np.array([prev_force.get(key, np.zeros(3)) for key in cs.key])
+                else:
+                    beta = res.z[:c * Kc]
+                    f = (Dbig @ beta).reshape(Kc, 3)
+                    prev_basis = {key: (res.basis[c * i:c * i + c], res.basis[c * Kc + i])
+                                  for i, key in enumerate(cs.key)}
+                if order[outcome] > order[worst]:
+                    worst = outcome
+            t3 = time.perf_counter()
+            # integration: θ(k+1) = θr(k+1) + C Jᵀ f, bodies by their Euler step
+            tau = np.einsum("kin,ki->n", Jh, f[hand]) if Kc else np.zeros(n)
+            theta_new = th_r + C * tau
+            for b, (body, st) in enumerate(zip(bodies, states)):
+                if not body.dynamic:
+                    continue
+                phibar = free_velocity(body, st, h, scene.gravity)
+                if Kc:
+                    sig = np.where(cs.side_a == b, 1.0, 0.0) - np.where(cs.side_b == b, 1.0, 0.0)
+                    w_world = np.einsum("kji,kj->i", gamma(cs.point), f * sig[:, None])       # Σ σ Γᵀ f
+                    Ad = adjoint(st.T_world_com)
+                    phibar = phibar + h * np.linalg.solve(body.M, Ad.T @ w_world)
+                states[b] = integrate(st, phibar, h)
+            if Kc and hand.any():
+                # drift of eq. 7 at the new configuration, with the hand contact points moved along
+                moved = forward_kinematics(model, theta_new, root)[cs.link[hand]]
+                old = frames[cs.link[hand]]
+                pts_new = transform_points(moved @ invert_transform(old), cs.point[hand])
+                J_new = point_jacobians(model, theta_new, cs.link[hand], pts_new, root)
+                err = theta_new - th_r - C * np.einsum("kin,ki->n", J_new, f[hand])
+                theta_err[k] = max(theta_err[k], float(np.abs(err).max()))
+            theta = theta_new
+            prev_force = {key: f[i] for i, key in enumerate(cs.key)}
+            timings["integration"] += time.perf_counter() - t3
+            steps += 1
+        out_theta[k] = theta
+        out_poses[k] = [s.pose(b) for s, b in zip(states, bodies)]
+        if Kc:
+            np.add.at(out_forces[k], cs.proxy[hand], f[hand])
+        out_contacts.append(dict(proxy=cs.proxy, body=cs.side_b, point=cs.point, normal=cs.normal, force=f,
+                                 separation=cs.separation))
+        status[k] = worst
+        if worst == "kept previous forces":
+            failed.append(frame)
+        if on_frame is not None:
+            on_frame(k, T)
+    msg = (f"{T} frames ({steps} steps), {len(failed)} failed frames"
+           + (f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else "")
+           + f"; max penetration {penetration.max() * 1e3:.3f} mm, max drift {np.degrees(theta_err.max()):.3g}°")
+    return SynthesisResult(times=times, theta=out_theta, body_poses=out_poses, proxy_forces=out_forces,
+                           contacts=out_contacts, lcp_status=status, failed_frames=failed, theta_err=theta_err,
+                           penetration=penetration, timings=timings, success=not failed,
+                           status="ok" if not failed else "failed frames", message=msg, steps=steps, pivots=pivots)
