@@ -1,0 +1,276 @@
+"""Interaction synthesis against closed forms, Newton's laws, the independent quasi-static generator,
+and retargeting runs on new geometry."""
+import numpy as np
+import pytest
+import trimesh
+
+import solver
+from solver.contact import MeshQuery, friction_basis
+from solver.synthetic import plate_mesh, simulate_quasistatic, stroke_take
+from solver.spatial import make_transform, rotation_about_axis, transform_points
+from conftest import SHARED_DATA
+
+BUNNY = SHARED_DATA / "meshes" / "bunny.obj"
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return solver.default_hand()
+
+
+@pytest.fixture(scope="module")
+def stroke(hand):
+    t, theta_r, C, root, plate, proxy = stroke_take(hand)
+    sim = simulate_quasistatic(hand, theta_r, C, plate, proxy, mu=0.6, root=root)
+    traj = solver.InteractionTrajectory(times=t, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (len(t), 4, 4)))
+    return dict(t=t, traj=traj, sim=sim, plate=plate, proxy=proxy, root=root)
+
+
+# ---------------------------------------------------------------- contact geometry
+
+@pytest.mark.skipif(not BUNNY.exists(), reason=f"shared mesh not found at {BUNNY}")
+def test_mesh_query_matches_trimesh_on_the_bunny(rng):
+    mesh = trimesh.load(BUNNY, force="mesh", process=False)
+    q = MeshQuery(mesh.vertices, mesh.faces, "bunny")
+    assert q.closed
+    lo, hi = mesh.bounds
+    pts = rng.uniform(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo), size=(300, 3))
+    closest, normal, dist = q.nearest(pts, max_distance=10.0)
+    ref_closest, ref_dist, _ = trimesh.proximity.closest_point(mesh, pts)
+    np.testing.assert_allclose(np.abs(dist), ref_dist, rtol=1e-9, atol=1e-12)
+    inside = mesh.contains(pts)
+    np.testing.assert_array_equal(dist < 0, inside)
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1.0)
+    # normals point out of the mesh: a small step from the closest point along it lands outside
+    _, _, d2 = q.nearest(closest + 1e-4 * normal, 10.0)
+    assert np.mean(d2 > 0) > 0.98 and np.median(d2) > 0.9e-4       # (concave creases may re-enter)
+    far = q.nearest(pts + 100.0, max_distance=0.01)[2]
+    assert np.all(np.isnan(far))
+
+
+def test_friction_basis_is_a_cone_of_opposite_pairs(rng):
+    n = rng.normal(size=(5, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    D = friction_basis(n, 8)
+    assert D.shape == (5, 3, 9)
+    np.testing.assert_allclose(D[:, :, 0], n)
+    np.testing.assert_allclose(np.linalg.norm(D, axis=1), 1.0)
+    np.testing.assert_allclose(D[:, :, 1::2], -D[:, :, 2::2])
+    np.testing.assert_allclose(np.einsum("ki,kij->kj", n, D[:, :, 1:]), 0.0, atol=1e-12)
+    with pytest.raises(ValueError, match="even"):
+        friction_basis(n, 7)
+
+
+@pytest.mark.parametrize("vertices, faces, message", [
+    (np.zeros((3, 3)), np.zeros((0, 3), int), "no triangle faces"),
+    (np.array([[0, 0, 0], [1, 0, 0], [np.nan, 1, 0.0]]), np.array([[0, 1, 2]]), "vertex 2 is not finite"),
+    (np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0.0]]), np.array([[0, 1, 2]]), "triangle 0 is degenerate"),
+])
+def test_bad_meshes(vertices, faces, message):
+    with pytest.raises(ValueError, match=message):
+        solver.Body(vertices, faces, name="m")
+
+
+# ---------------------------------------------------------------- closed forms
+
+def press_setup(hand, depth, frames=40, drag=None):
+    """The index fingertip over a plate, reference posture pressing ``depth`` into it.  The root is
+    turned by the index finger's splay so that flexing the finger moves its tip along world x, one
+    of the friction cone's directions."""
+    theta = np.zeros(hand.n)
+    for name, v in (("index_proximal.flex", 0.5), ("index_middle.flex", 0.6), ("index_distal.flex", 0.3)):
+        theta[hand.index(name)] = v
+    for i, name in enumerate(hand.names):
+        if name.endswith(".flex") and not name.startswith(("index", "palm")):
+            theta[i] = 0.7 * hand.limits[i, 1]
+    link, tip_local = solver.fingertips(hand)[1]
+    k = max((k for k, p in enumerate(hand.proxies) if p.link == link), key=lambda k: hand.proxies[k].center[0])
+    sph = hand.proxies[k]
+    root = make_transform(rotation_about_axis([0, 0, 1], -np.radians(6.0)))
+    c = solver.transform_points(solver.forward_kinematics(hand, theta, root)[link], sph.center)
+    z = c[2] - sph.radius + depth
+    T = frames
+    theta_r = np.tile(theta, (T, 1))
+    if drag is not None:
+        theta_r[:, hand.index("index_proximal.flex")] += np.linspace(0, drag, T)
+    C = np.tile(np.where(np.array([n.startswith(("index", "palm")) for n in hand.names]), 2.0, 1.0), (T, 1))
+    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=theta_r, compliance=C,
+                                        root=np.broadcast_to(root, (T, 4, 4)))
+    extent = ((c[0] - 0.03, c[0] + 0.03), (c[1] - 0.012, c[1] + 0.012))
+    V, F = plate_mesh(z, extent)
+    return traj, V, F, k, link, z
+
+
+def test_fingertip_pressing_a_plane_matches_the_quasi_static_closed_form(hand):
+    depth = 3e-4
+    for mu in (0.0, 5.0):                                 # frictionless, and sticking
+        traj, V, F, k, link, z = press_setup(hand, depth)
+        res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=mu))
+        f = res.proxy_forces[-1, k]
+        # linear model at the reference: Δu = G f must undo the penetration (eq. 6)
+        theta, root = traj.theta_r[0], traj.root[0]
+        sph = hand.proxies[k]
+        c = solver.transform_points(solver.forward_kinematics(hand, theta, root)[link], sph.center)
+        p = c - [0, 0, sph.radius]
+        J = solver.point_jacobian(hand, theta, link, p, root)
+        G = J @ np.diag(traj.compliance[0]) @ J.T
+        n = np.array([0, 0, 1.0])
+        expected = depth / (n @ G @ n) * n if mu == 0 else depth * np.linalg.solve(G, n)
+        np.testing.assert_allclose(f, expected, rtol=0.03, atol=1e-4 * np.abs(expected).max())
+        assert res.penetration[1:].max() <= 1e-4
+        # equilibrium, eq. 1 and 2: θ = θr + C Jᵀ f
+        np.testing.assert_allclose(res.theta[-1], theta + traj.compliance[0] * (J.T @ f), atol=2e-4)
+
+
+def test_sliding_has_friction_mu_times_normal_and_sticking_stays_inside(hand):
+    mu = 0.4
+    for drag, slides in ((0.15, True), (0.0005, False)):
+        traj, V, F, k, link, z = press_setup(hand, 3e-3, frames=60, drag=drag)
+        res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F)], friction=mu), friction_directions=8)
+        f = res.proxy_forces[10:, k]
+        fn, ft = f[:, 2], np.linalg.norm(f[:, :2], axis=1)
+        assert np.all(fn > 0)
+        if slides:
+            np.testing.assert_allclose(ft[-20:], mu * fn[-20:], rtol=1e-6)
+            pts = np.array([c["point"][c["proxy"] == k][0] for c in res.contacts[-20:]])
+            slip = pts[-1] - pts[0]
+            assert slip[0] < -1e-4                                      # flexion draws the tip back (−x)
+            assert np.all(f[-20:, 0] > 0)                               # friction on the hand opposes it
+        else:
+            assert np.all(ft < mu * fn * 0.99)
+            pts = np.array([c["point"][c["proxy"] == k][0] for c in res.contacts[10:]])
+            assert np.ptp(pts[:, :2], axis=0).max() < 2e-5           # the contact point holds
+
+
+def test_contact_breaks_when_the_reference_lifts_away(hand):
+    traj, V, F, k, link, z = press_setup(hand, 2e-3, frames=80)
+    lift = hand.index("index_proximal.flex")
+    traj.theta_r[40:, lift] -= np.linspace(0, 0.3, 40)          # extend: the fingertip rises
+    res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F)]))
+    fz = res.proxy_forces[:, k, 2]
+    assert fz[20] > 0.05
+    assert np.all(fz[-20:] == 0)                                 # no velcro force once apart
+    assert np.all(res.proxy_forces[:, :, 2] >= -1e-12)           # never pulling
+    np.testing.assert_allclose(res.theta[-1], traj.theta_r[-1])  # free: θ = θr
+
+
+def test_free_box_accelerates_as_newton_says(hand):
+    traj, V, F, k, link, z = press_setup(hand, 0.0, frames=60, drag=None)
+    # a 50 g box in free space (no gravity) just below the fingertip; the finger presses down into it
+    box = trimesh.creation.box(extents=(0.03, 0.03, 0.02))
+    top = z
+    traj.theta_r[:, hand.index("index_proximal.flex")] += np.linspace(0, 0.2, 60)
+    body = solver.Body(box.vertices, box.faces, pose=make_transform(p=(0.0, 0.0, top - 0.01)), dynamic=True,
+                       mass=0.05, name="box")
+    tip = solver.transform_points(solver.forward_kinematics(hand, traj.theta_r[0], traj.root[0])[link],
+                                  hand.proxies[k].center)
+    body.pose = make_transform(p=(tip[0], tip[1], top - 0.01))
+    res = solver.synthesize(hand, traj, solver.Scene([body], gravity=(0, 0, 0)), substeps=1)
+    com = res.body_poses[:, 0, :3, 3]
+    h = 1 / 500
+    acc = (com[2:] - 2 * com[1:-1] + com[:-2]) / h ** 2                 # (T-2, 3)
+    force_on_box = -res.proxy_forces.sum(axis=1)                       # all hand contacts push the box
+    pushing = np.linalg.norm(force_on_box[2:], axis=1) > 0.05
+    assert pushing.sum() > 10
+    # semi-implicit Euler: x(k+1) − 2x(k) + x(k−1) = h² f(k)/m
+    np.testing.assert_allclose(acc[pushing], force_on_box[2:][pushing] / 0.05, rtol=0.05, atol=0.05)
+
+
+def test_ball_dropped_on_a_plate_falls_at_g_and_comes_to_rest(hand):
+    T = 400
+    theta = np.zeros(hand.n)
+    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.tile(theta, (T, 1)),
+                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.02)
+    plate = trimesh.creation.box(extents=(0.3, 0.3, 0.02))
+    drop = 0.05
+    scene = solver.Scene([solver.Body(plate.vertices, plate.faces, pose=make_transform(p=(0, 0, -0.01)), name="plate"),
+                          solver.Body(ball.vertices, ball.faces, pose=make_transform(p=(0, 0, 0.02 + drop)), dynamic=True,
+                                      mass=0.1, name="ball")], friction=0.5)
+    res = solver.synthesize(hand, traj, scene)
+    assert res.success, res.message
+    z = res.body_poses[:, 1, 2, 3]
+    h = 1 / 500
+    free = z > 0.02 + 0.003                                    # before touching
+    acc = (z[2:] - 2 * z[1:-1] + z[:-2]) / h ** 2
+    np.testing.assert_allclose(acc[free[1:-1] & free[2:] & free[:-2]], -9.81, rtol=1e-6)
+    # at rest on the plate: still, no deeper than 0.1 mm, carried by m g
+    assert abs(z[-1] - 0.02) < 2e-4
+    assert np.abs(np.diff(z[-50:])).max() < 1e-6
+    total = sum(c["force"].sum(axis=0) for c in res.contacts[-1:])
+    np.testing.assert_allclose(total[2], 0.1 * 9.81, rtol=0.02)
+
+
+# ---------------------------------------------------------------- against the independent generator
+
+def test_resynthesis_of_the_captured_plate_reproduces_the_capture(hand, stroke):
+    traj, sim = stroke["traj"], stroke["sim"]
+    V, F = plate_mesh(stroke["plate"].point[2])
+    res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=0.6),
+                            friction_directions=32)
+    assert res.success, res.message
+    err = np.degrees(np.sqrt(np.mean((res.theta - sim.theta) ** 2)))
+    assert err < 0.1, err
+    f = res.proxy_forces[:, stroke["proxy"]]
+    peak = np.abs(sim.force).max()
+    assert np.abs(f - sim.force).max() < 0.03 * peak, np.abs(f - sim.force).max() / peak
+    assert res.penetration.max() <= 1e-4
+    others = np.delete(np.arange(len(hand.proxies)), stroke["proxy"])
+    assert np.abs(res.proxy_forces[:, others]).max() == 0
+
+
+# ---------------------------------------------------------------- bad input
+
+def test_bad_synthesis_input(hand, stroke):
+    traj = stroke["traj"]
+    V, F = plate_mesh(0.0)
+    scene = solver.Scene([solver.Body(V, F)])
+    with pytest.raises(ValueError, match="compliance must be positive; joint 'palm.flex' has -1"):
+        bad = solver.InteractionTrajectory(times=traj.times, theta_r=traj.theta_r, compliance=-np.ones_like(traj.compliance))
+        solver.synthesize(hand, bad, scene)
+    with pytest.raises(ValueError, match="theta_r has shape"):
+        solver.InteractionTrajectory(times=traj.times[:10], theta_r=traj.theta_r, compliance=traj.compliance)
+    with pytest.raises(ValueError, match="the trajectory has 3 joints, the hand model 24"):
+        small = solver.InteractionTrajectory(times=traj.times, theta_r=traj.theta_r[:, :3], compliance=traj.compliance[:, :3])
+        solver.synthesize(hand, small, scene)
+    with pytest.raises(ValueError, match="frame_range"):
+        solver.synthesize(hand, traj, scene, frame_range=(10, 5))
+
+
+# ---------------------------------------------------------------- retargeting the sample stroke
+
+def _retarget_scenes(stroke):
+    z = stroke["plate"].point[2]
+    where = np.nanmean(stroke["sim"].point, axis=0)                     # the stroke's contact region
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    tilted = plate_mesh(0.0, ((-0.06, 0.06), (-0.02, 0.02)))
+    tilt = make_transform(rotation_about_axis([0, 1, 0], np.radians(15)), (where[0], where[1], z))
+    bunny = trimesh.load(BUNNY, force="mesh", process=False) if BUNNY.exists() else ball
+    s = 0.08 / np.ptp(bunny.vertices, axis=0).max()
+    bv = bunny.vertices * s
+    bv = bv - [bv[:, 0].mean(), bv[:, 1].mean(), bv[:, 2].max()] + [where[0], where[1], z + 0.004]
+    table = plate_mesh(z - 0.02, ((0.0, 0.3), (-0.1, 0.15)))
+    box = trimesh.creation.box(extents=(0.03, 0.03, 0.02))
+    return {
+        "sphere": [solver.Body(ball.vertices, ball.faces, pose=make_transform(p=(where[0], where[1], z - 0.025)))],
+        "tilted plane": [solver.Body(*tilted, pose=tilt)],
+        "plate raised 1 cm": [solver.Body(*plate_mesh(z + 0.01))],
+        "bunny": [solver.Body(bv, bunny.faces, name="bunny")],
+        "dynamic box on a table": [solver.Body(*table, name="table", friction=0.1),
+                                   solver.Body(box.vertices, box.faces, pose=make_transform(p=(where[0] + 0.005, where[1], z - 0.01)),
+                                               dynamic=True, mass=0.05, name="box")],
+    }
+
+
+@pytest.mark.parametrize("name", ["sphere", "tilted plane", "plate raised 1 cm", "bunny", "dynamic box on a table"])
+def test_retargeting_the_stroke_runs_without_failed_frames(hand, stroke, name):
+    bodies = _retarget_scenes(stroke)[name]
+    res = solver.synthesize(hand, stroke["traj"], solver.Scene(bodies, friction=0.6))
+    assert res.success, res.message
+    touched = np.abs(res.proxy_forces).sum(axis=(1, 2)) > 0
+    assert touched.sum() > 50, f"{name}: the hand hardly touched ({touched.sum()} frames)"
+    assert res.penetration[1:].max() <= 1e-4, f"{name}: {res.message}"    # frame 0: any initial overlap
+    if name.startswith("dynamic"):
+        moved = np.linalg.norm(res.body_poses[-1, 1, :3, 3] - res.body_poses[0, 1, :3, 3])
+        assert moved > 1e-4                                            # the finger pushed the box
+        assert res.body_poses[:, 1, 2, 3].min() > stroke["plate"].point[2] - 0.01 - 2e-4   # it stays on the table
