@@ -1,10 +1,11 @@
 """Contact geometry (notes §7.1.1): proxies against triangle meshes, and the polyhedral friction cone.
 
-A :class:`MeshQuery` answers "nearest point of the mesh to x" with the signed distance: candidate
-triangles come from a k-d tree of triangle centroids searched within the query distance plus the
-largest triangle's circumradius (exact for every triangle within the distance), then the exact
-point–triangle closest point (Ericson, Real-Time Collision Detection §5.1.5) for all candidates at
-once.  The sign uses angle-weighted pseudo-normals (Bærentzen & Aanæs 2005) of the closest feature
+A :class:`MeshQuery` answers "nearest point of the mesh to x" with the signed distance, exactly: a
+k-d tree of triangle centroids gives the nearest centroid (a point whose nearest centroid is farther
+than the query distance plus the largest triangle circumradius has nothing within reach); that
+centroid's triangle bounds the distance, and every triangle whose centroid lies within the bound plus
+the circumradius is a candidate; the exact point–triangle closest points (Ericson, Real-Time
+Collision Detection §5.1.5) of all candidates are computed at once.  The sign uses angle-weighted pseudo-normals (Bærentzen & Aanæs 2005) of the closest feature
 (face, edge or vertex): negative inside a closed mesh, on the back side of an open one.
 
 Any object with the same ``nearest(points, max_distance)`` method can stand in (the add-on passes
@@ -122,8 +123,18 @@ class MeshQuery:
         closest = np.full((N, 3), np.nan)
         normal = np.full((N, 3), np.nan)
         dist = np.full(N, np.nan)
-        cands = self.tree.query_ball_point(p, max_distance + self.reach)
-        rows = np.repeat(np.arange(N), [len(c) for c in cands])
+        # Broad phase: the nearest centroid; nothing within max_distance if it is beyond max + reach.
+        c_dist, c_idx = self.tree.query(p, k=1, distance_upper_bound=max_distance + self.reach)
+        near = np.flatnonzero(np.isfinite(c_dist))
+        if not len(near):
+            return closest, normal, dist
+        # The nearest centroid's triangle bounds the distance; any closer triangle has its centroid
+        # within that bound plus the largest circumradius.
+        t0 = self.vertices[self.faces[c_idx[near]]]
+        q0, _ = closest_points_on_triangles(p[near], t0[:, 0], t0[:, 1], t0[:, 2])
+        bound = np.minimum(np.linalg.norm(p[near] - q0, axis=1), max_distance) + self.reach
+        cands = self.tree.query_ball_point(p[near], bound)
+        rows = near[np.repeat(np.arange(len(near)), [len(c) for c in cands])]
         if not len(rows):
             return closest, normal, dist
         tris = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])

@@ -362,14 +362,15 @@ def _restart_bases(M, n, count):
             yield basic
 
 
-def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8):
+def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8, classify_rays=True):
     """Solve the LCP ``w = M z + q >= 0, z >= 0, zᵀ w = 0`` by Lemke's method.
 
     M : (n, n) array (or scipy.sparse), q : (n,) finite.  warm_start : the (n,) bool basis of an earlier
     solve (``LCPResult.basis``), or that LCPResult itself (it carries the basis inverse too).
     max_iter : pivot cap per path (default 10 n + 100).  covering_tries : covering vectors tried
     before giving up on a ray (e first).  restarts : further paths from random complementary bases
-    (with covering vector B e) when every covering vector ended on a ray.
+    (with covering vector B e) when every covering vector ended on a ray.  classify_rays: on a ray,
+    decide by a linear program whether the LCP is infeasible (status "infeasible") or not ("ray").
     Returns an :class:`LCPResult`; ``success`` is True only when the residual check passed.
     Raises ValueError on bad shapes, NaN/inf, or n > MAX_DENSE_SIZE (unless q >= 0: z = 0 is the
     answer at any size), at once and without densifying a sparse M.
@@ -488,7 +489,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8)
         else:
             last = ("ray", "Lemke's path ended on a secondary ray")
     status, message = last
-    if status == "ray":
+    if status == "ray" and classify_rays:
         if _lp_feasible(M, q) is False:
             status, message = "infeasible", "no z >= 0 has M z + q >= 0 (LP infeasible): the LCP has no solution"
         else:

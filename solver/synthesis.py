@@ -283,12 +283,14 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                         warm[c * i:c * i + c], warm[c * Kc + i] = prev_basis[key]
                 t2 = time.perf_counter()
                 timings["assembly"] += t2 - t1
-                res = lemke(M, q, warm_start=warm)
+                # a step must stay cheap when it fails: one covering vector, no restarts, no LP check
+                budget = dict(covering_tries=1, restarts=0, classify_rays=False)
+                res = lemke(M, q, warm_start=warm, **budget)
                 pivots += res.nit
                 outcome = "solved"
                 if not res.success:
                     eps = 1e-9 * max(1.0, np.abs(M).max())
-                    res = lemke(M + eps * np.eye(len(q)), q)
+                    res = lemke(M + eps * np.eye(len(q)), q, **budget)
                     pivots += res.nit
                     outcome = "regularised" if res.success and np.abs(np.minimum(res.z, M @ res.z + q)).max() <= 1e-6 * (1 + np.abs(q).max()) else "kept previous forces"
                 timings["lcp"] += time.perf_counter() - t2
