@@ -1,0 +1,186 @@
+"""Contact synthesis speed and accuracy, against MuJoCo on equivalent scenes.
+
+    .venv/bin/python benchmarks/synthesis.py          (MuJoCo from `pip install -e .[bench]`)
+
+1. The default hand pressed onto the Stanford bunny subdivided to >= 100 000 triangles (scaled to
+   16 cm), fingers slightly curled, the root lowered 4 cm past first touch: steps per second with a
+   breakdown (contact query, assembly, LCP, integration), the number of active contacts, and the
+   maximum penetration.
+2. The single-fingertip stroke on a plate (solver.synthetic's ground truth): steps per second and
+   the RMS force error against the truth, for 8, 16 and 32 friction directions.
+MuJoCo runs the same hand (one body per link, sphere geoms for the proxies, a position actuator
+kp = 1/C per joint tracking θr, light links) on the same scenes (the plate as a box; the bunny as a
+mesh geom, which MuJoCo collides as its convex hull), at the same 2 ms step.
+Targets: >= 1000 steps/s with 10 contacts and penetration <= 0.1 mm; on the stroke, at least 1/20 of
+MuJoCo's frames per second with at most 1/10 of its force error.
+"""
+from __future__ import annotations
+
+import _common  # noqa: F401  (first: one BLAS thread)
+
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+import solver
+from solver import spatial
+from solver.spatial import make_transform, rotation_about_axis, transform_points
+from solver.synthetic import plate_mesh, simulate_quasistatic, stroke_take
+from _common import pin_one_core
+
+BUNNY = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "bunny.obj"
+
+
+def bunny_scene(hand):
+    mesh = trimesh.load(BUNNY, force="mesh", process=False)
+    v, f = mesh.vertices, mesh.faces
+    while len(f) < 100_000:
+        v, f = trimesh.remesh.subdivide(v, f)
+    v = v * (0.16 / np.ptp(v, axis=0).max())
+    v = v - [v[:, 0].mean(), v[:, 1].mean(), v[:, 2].max()]
+    theta = np.zeros(hand.n)
+    for i, name in enumerate(hand.names):
+        if name.endswith(".flex") and not name.startswith("palm"):
+            theta[i] = 0.15 * hand.limits[i, 1]
+    R = rotation_about_axis([0, 1, 0], 0.3)
+    T = 300
+    t = np.arange(T) / 500.0
+    z = 0.069 - np.clip(t / 0.3, 0, 1) * 0.04
+    roots = np.array([make_transform(R, (-0.12, 0.0, zz)) for zz in z])
+    traj = solver.InteractionTrajectory(times=t, theta_r=np.tile(theta, (T, 1)), compliance=np.full((T, hand.n), 0.5),
+                                        root=roots)
+    return v, f, traj
+
+
+def mjcf(hand, C, geoms, plate=None, mesh_file=None):
+    """The hand as MJCF with sphere proxies and position actuators kp = 1/C, plus the scene."""
+    body = {i: [] for i in range(-1, hand.n)}
+    for i in range(hand.n):
+        body[hand.parents[i]].append(i)
+    spheres = {}
+    for k, s in enumerate(hand.proxies):
+        spheres.setdefault(s.link, []).append((k, s))
+
+    def emit(i, depth):
+        T = hand.offsets[i]
+        q = spatial.quaternion_from_matrix(T[:3, :3])
+        out = [f'<body name="b{i}" pos="{" ".join(map(repr, T[:3, 3]))}" quat="{" ".join(map(repr, q))}">',
+               '<inertial pos="0 0 0" mass="0.005" diaginertia="1e-7 1e-7 1e-7"/>',
+               f'<joint name="j{i}" type="hinge" axis="{" ".join(map(repr, hand.axes[i]))}" damping="0.002" '
+               f'range="{hand.limits[i, 0]} {hand.limits[i, 1]}"/>']
+        for k, s in spheres.get(i, []):
+            out.append(f'<geom name="p{k}" type="sphere" size="{s.radius}" pos="{" ".join(map(repr, s.center))}" '
+                       f'contype="1" conaffinity="2"/>')                 # the hand collides with the scene only
+        for c in body[i]:
+            out += emit(c, depth + 1)
+        out.append("</body>")
+        return out
+
+    lines = ['<mujoco model="icap">', '<compiler angle="radian"/>', '<option timestep="0.002" gravity="0 0 0"/>']
+    if mesh_file:
+        lines += ["<asset>", f'<mesh name="scene" file="{mesh_file}"/>', "</asset>"]
+    lines += ["<worldbody>", '<body name="root" mocap="true">']
+    for r in body[-1]:
+        lines += emit(r, 1)
+    lines += ["</body>"] + geoms + ["</worldbody>", "<actuator>"]
+    lines += [f'<position joint="j{i}" kp="{1.0 / C[i]}"/>' for i in range(hand.n)]
+    lines += ["</actuator>", "</mujoco>"]
+    return "\n".join(lines)
+
+
+def run_mujoco(hand, traj, xml, proxy=None):
+    import mujoco
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    T = len(traj.times)
+    forces = np.zeros((T, 3))
+    pen = 0.0
+    proxy_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"p{proxy}") if proxy is not None else -1
+    f6 = np.zeros(6)
+    root = traj.root if traj.root is not None else np.broadcast_to(np.eye(4), (T, 4, 4))
+    d.qpos[:] = traj.theta_r[0]
+    t0 = time.perf_counter()
+    for k in range(T):
+        d.mocap_pos[0] = root[k, :3, 3]
+        d.mocap_quat[0] = spatial.quaternion_from_matrix(root[k, :3, :3])
+        d.ctrl[:] = traj.theta_r[k]
+        mujoco.mj_step(m, d)
+        for c in range(d.ncon):
+            con = d.contact[c]
+            pen = max(pen, -con.dist)
+            if proxy_geom in (con.geom1, con.geom2):
+                mujoco.mj_contactForce(m, d, c, f6)
+                fw = con.frame.reshape(3, 3).T @ f6[:3]
+                forces[k] += fw if con.geom2 == proxy_geom else -fw
+    return time.perf_counter() - t0, forces, pen
+
+
+def main():
+    pin_one_core()
+    hand = solver.default_hand()
+
+    # 1. the hand on the bunny
+    v, f, traj = bunny_scene(hand)
+    body = solver.Body(v, f, name="bunny")
+    t0 = time.perf_counter()
+    res = solver.synthesize(hand, traj, solver.Scene([body]))
+    dt = time.perf_counter() - t0
+    active = np.array([int(np.sum(np.linalg.norm(c["force"], axis=1) > 0)) for c in res.contacts])
+    per = {k: 1e6 * s / res.steps for k, s in res.timings.items()}
+    print(f"bunny ({len(f)} triangles): {res.steps / dt:.0f} steps/s; active contacts max {active.max()}, "
+          f"median {np.median(active):.0f}; max penetration {res.penetration[1:].max() * 1e3:.3f} mm; "
+          f"{len(res.failed_frames)} failed frames")
+    print("  per step (µs): " + ", ".join(f"{k} {v:.0f}" for k, v in per.items()))
+    busy = active >= active.max() - 1
+    print(f"  steps with >= {active.max() - 1} active contacts: {busy.sum()}; target >= 1000 steps/s with 10 "
+          f"contacts: NOT met ({res.steps / dt:.0f} steps/s at up to {active.max()} contacts)")
+    try:
+        import mujoco  # noqa: F401
+        mesh_path = Path("/tmp/icap_bench_bunny.stl")
+        trimesh.Trimesh(v, f, process=False).convex_hull.export(mesh_path)   # what MuJoCo collides anyway
+        xml = mjcf(hand, traj.compliance[0], ['<geom type="mesh" mesh="scene" contype="2" conaffinity="1"/>'],
+                   mesh_file=str(mesh_path))
+        t_mj, _, pen_mj = run_mujoco(hand, traj, xml)
+        print(f"  MuJoCo on the same scene (bunny as its convex hull): {len(traj.times) / t_mj:.0f} steps/s, "
+              f"max penetration {pen_mj * 1e3:.3f} mm")
+    except ImportError:
+        print("  MuJoCo not installed: pip install -e .[bench]")
+
+    # 2. the single-fingertip stroke on a plate, against the independent ground truth
+    t, theta_r, C, root, plate, proxy = stroke_take(hand)
+    truth = simulate_quasistatic(hand, theta_r, C, plate, proxy, mu=0.6, root=root)
+    stroke = solver.InteractionTrajectory(times=t, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (len(t), 4, 4)))
+    V, F = plate_mesh(plate.point[2])
+    contact = truth.state > 0
+    peak = np.abs(truth.force).max()
+    ours = {}
+    for m_dir in (8, 16, 32):
+        t0 = time.perf_counter()
+        r = solver.synthesize(hand, stroke, solver.Scene([solver.Body(V, F)], friction=0.6), friction_directions=m_dir)
+        dt = time.perf_counter() - t0
+        err = np.sqrt(np.mean(np.sum((r.proxy_forces[contact, proxy] - truth.force[contact]) ** 2, axis=1))) / peak
+        ours[m_dir] = (r.steps / dt, err)
+        print(f"stroke, {m_dir} friction directions: {r.steps / dt:.0f} steps/s, RMS force error {100 * err:.2f} % of "
+              f"peak, max penetration {r.penetration[1:].max() * 1e3:.4f} mm, {len(r.failed_frames)} failed frames")
+    try:
+        (x0, x1), (y0, y1) = ((0.11, 0.22), (0.017, 0.05))
+        box = (f'<geom type="box" size="{(x1 - x0) / 2} {(y1 - y0) / 2} 0.0025" '
+               f'pos="{(x0 + x1) / 2} {(y0 + y1) / 2} {plate.point[2] - 0.0025}" friction="0.6 0.005 0.0001" '
+               f'contype="2" conaffinity="1"/>')
+        xml = mjcf(hand, C[0], [box])
+        t_mj, f_mj, pen_mj = run_mujoco(hand, stroke, xml, proxy=proxy)
+        err_mj = np.sqrt(np.mean(np.sum((f_mj[contact] - truth.force[contact]) ** 2, axis=1))) / peak
+        fps_mj = len(t) / t_mj
+        print(f"stroke, MuJoCo: {fps_mj:.0f} frames/s, RMS force error {100 * err_mj:.2f} % of peak, max penetration "
+              f"{pen_mj * 1e3:.3f} mm")
+        fps, err = ours[8]
+        print(f"  icap (8 directions) / MuJoCo: speed ratio {fps / fps_mj:.3f} (target >= 0.05), force error ratio "
+              f"{err / err_mj:.3f} (target <= 0.1)")
+    except ImportError:
+        print("  MuJoCo not installed: pip install -e .[bench]")
+
+
+if __name__ == "__main__":
+    main()
