@@ -29,7 +29,7 @@ from .spatial import gamma, is_rotation, skew
 
 __all__ = [
     "Sphere", "HandModel", "forward_kinematics", "spatial_jacobian", "point_jacobian",
-    "point_jacobians", "selection", "effective_compliance", "save_hand_model", "load_hand_model",
+    "point_jacobians", "selection", "effective_compliance", "Pose", "save_hand_model", "load_hand_model",
     "HAND_MODEL_FORMAT", "HAND_MODEL_VERSION",
 ]
 
@@ -402,6 +402,31 @@ def point_jacobian(model, theta, link, point, root=None):
     if point.shape[-1:] != (3,) or point.ndim > 2:
         raise ValueError(f"point has shape {point.shape}, expected (3,) or (T, 3)")
     return point_jacobians(model, theta, [link], point[..., None, :], root)[..., 0, :, :]
+
+
+class Pose:
+    """One configuration's forward pass, kept for the Jacobians asked of it afterwards (single frame).
+
+    theta (n,); frames (n, 4, 4) T_world_link; ``jacobians(links, points)`` -> (N, 3, n) J_i for world points on
+    the given links (eq. 4), without another forward pass.
+    """
+
+    def __init__(self, model, theta, root=None):
+        theta = np.asarray(theta, dtype=float).reshape(1, -1)
+        if theta.shape[1] != model.n:
+            raise ValueError(f"theta has shape {theta.shape[1:]}, expected ({model.n},)")
+        self.model = model
+        self.theta = theta[0]
+        W, self._P, self._A = _world_poses(model, theta, None if root is None else np.asarray(root, float)[None])
+        self.frames = np.empty((model.n, 4, 4))
+        self.frames[:, :3, :3] = W[..., 0].transpose(0, 2, 1)
+        self.frames[:, :3, 3] = self._P[..., 0]
+        self.frames[:, 3] = (0.0, 0.0, 0.0, 1.0)
+
+    def jacobians(self, links, points):
+        links = np.asarray(links, dtype=np.int64).reshape(-1)
+        r = np.asarray(points, dtype=float).reshape(-1, 3)[:, :, None]
+        return _point_jacobians(self.model, self._P, self._A, links, r)[..., 0].transpose(0, 2, 1)
 
 
 def effective_compliance(jacobians, compliance):

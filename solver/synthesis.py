@@ -32,7 +32,7 @@ import numpy as np
 
 from .compliance import InteractionTrajectory
 from .contact import friction_basis
-from .kinematics import forward_kinematics, point_jacobians
+from .kinematics import Pose
 from .lcp import lemke
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
 from .spatial import adjoint, gamma, invert_transform, transform_points
@@ -227,6 +227,14 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     penetration = np.zeros(T)
     timings = dict(contacts=0.0, assembly=0.0, lcp=0.0, integration=0.0)
     prev_basis, prev_force = {}, {}
+    drift = None                                    # what the drift of the last step needs
+
+    def measure_drift(pose, last):
+        """θ_err of eq. 7 for the last step, at the configuration it reached: J at the moved points."""
+        links_d, pts_d, old_frames, f_d, C_d, th_d, k_d = last
+        moved = transform_points(pose.frames[links_d] @ invert_transform(old_frames[links_d]), pts_d)
+        err = pose.theta - th_d - C_d * np.einsum("kin,ki->n", pose.jacobians(links_d, moved), f_d)
+        theta_err[k_d] = max(theta_err[k_d], float(np.abs(err).max()))
     steps = pivots = 0
     order = {"solved": 0, "regularised": 1, "kept previous forces": 2}
 
@@ -240,7 +248,11 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             th_r = (1 - a) * traj.theta_r[prev] + a * traj.theta_r[frame]
             C = (1 - a) * C_all[prev] + a * C_all[frame]
             t0 = time.perf_counter()
-            frames = forward_kinematics(model, theta, root)
+            pose = Pose(model, theta, root)
+            frames = pose.frames
+            if drift is not None:
+                measure_drift(pose, drift)
+                drift = None
             poses = [s.pose(b) for s, b in zip(states, bodies)]
             cs = _find_contacts(model, frames, bodies, poses, margin, scene.friction)
             t1 = time.perf_counter()
@@ -253,7 +265,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 Jh = np.zeros((0, 3, n))
             else:
                 hand = cs.side_a < 0
-                Jh = point_jacobians(model, theta, cs.link[hand], cs.point[hand], root)   # (H, 3, n)
+                Jh = pose.jacobians(cs.link[hand], cs.point[hand])                        # (H, 3, n)
                 Wc = np.zeros((3 * Kc, 3 * Kc))
                 q0 = np.zeros(3 * Kc)
                 hi = np.flatnonzero(hand)
@@ -318,13 +330,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                     phibar = phibar + h * np.linalg.solve(body.M, Ad.T @ w_world)
                 states[b] = integrate(st, phibar, h)
             if Kc and hand.any():
-                # drift of eq. 7 at the new configuration, with the hand contact points moved along
-                moved = forward_kinematics(model, theta_new, root)[cs.link[hand]]
-                old = frames[cs.link[hand]]
-                pts_new = transform_points(moved @ invert_transform(old), cs.point[hand])
-                J_new = point_jacobians(model, theta_new, cs.link[hand], pts_new, root)
-                err = theta_new - th_r - C * np.einsum("kin,ki->n", J_new, f[hand])
-                theta_err[k] = max(theta_err[k], float(np.abs(err).max()))
+                drift = (cs.link[hand], cs.point[hand], frames, f[hand], C, th_r, k)
             theta = theta_new
             prev_force = {key: f[i] for i, key in enumerate(cs.key)}
             timings["integration"] += time.perf_counter() - t3
@@ -340,6 +346,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             failed.append(frame)
         if on_frame is not None:
             on_frame(k, T)
+    if drift is not None:
+        measure_drift(Pose(model, theta, root), drift)
     msg = (f"{T} frames ({steps} steps), {len(failed)} failed frames"
            + (f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else "")
            + f"; max penetration {penetration.max() * 1e3:.3f} mm, max drift {np.degrees(theta_err.max()):.3g}°")
