@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import _common  # noqa: F401  (first: one BLAS thread)
 
-import time
-
 import numpy as np
 
 import solver
@@ -29,7 +27,6 @@ def capture(hand, rng):
     theta_r = (lo + hi) / 2 + 0.1 * (hi - lo) * np.sin(2 * np.pi * rng.uniform(0.2, 0.6, hand.n) * t[:, None])
     C = rng.uniform(0.5, 5.0, hand.n)
     tips = solver.fingertips(hand)
-    links = [l for l, _ in tips]
     frames = solver.forward_kinematics(hand, theta_r)
     tracks, tau = [], np.zeros((T, hand.n))
     for k, (l, p) in enumerate(tips):

@@ -26,7 +26,7 @@ import trimesh
 
 import solver
 from solver import spatial
-from solver.spatial import make_transform, rotation_about_axis, transform_points
+from solver.spatial import make_transform, rotation_about_axis
 from solver.synthetic import plate_mesh, simulate_quasistatic, stroke_take
 from _common import pin_one_core
 
@@ -137,7 +137,7 @@ def main():
     print(f"  steps with >= {active.max() - 1} active contacts: {busy.sum()}; target >= 1000 steps/s with 10 "
           f"contacts: NOT met ({res.steps / dt:.0f} steps/s at up to {active.max()} contacts)")
     try:
-        import mujoco  # noqa: F401
+        import mujoco  # noqa: F401  (only to know it is there)
         mesh_path = Path("/tmp/icap_bench_bunny.stl")
         trimesh.Trimesh(v, f, process=False).convex_hull.export(mesh_path)   # what MuJoCo collides anyway
         xml = mjcf(hand, traj.compliance[0], ['<geom type="mesh" mesh="scene" contype="2" conaffinity="1"/>'],

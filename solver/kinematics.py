@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .spatial import gamma, is_rotation, skew
+from .spatial import is_rotation, skew
 
 __all__ = [
     "Sphere", "HandModel", "forward_kinematics", "spatial_jacobian", "point_jacobian",

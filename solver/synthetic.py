@@ -18,7 +18,7 @@ analog channels, and the same as CSV files, with chosen noise.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

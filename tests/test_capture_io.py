@@ -5,7 +5,7 @@ from scipy.spatial.transform import Rotation
 
 import solver
 from solver.capture import Capture, combine, resample_analog
-from solver.io import read_bvh, read_c3d, read_csv, write_c3d, write_ft_csv, write_marker_csv
+from solver.io import read_bvh, read_csv, write_c3d, write_ft_csv, write_marker_csv
 from solver.io.bvh import bvh_local_rotations
 from conftest import SHARED_DATA
 

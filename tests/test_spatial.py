@@ -1,10 +1,8 @@
 """solver.spatial against independent answers: cross products, scipy rotations, matrix exponentials."""
 import numpy as np
-import pytest
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
-import solver
 from solver import spatial as sp
 from conftest import random_rotation, random_transform
 

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..capture import Capture
 from .bvh import BVHSkeleton, bvh_local_rotations, read_bvh
 from .c3d_file import read_c3d, write_c3d
 from .csv_file import FT_CHANNELS, read_csv, write_ft_csv, write_marker_csv
