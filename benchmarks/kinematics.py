@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/kinematics.py          (MuJoCo from `pip install -e .[bench]`)
 
-icap: one batched call of ``forward_kinematics`` (all link poses) and one of ``point_jacobians``
-(the five fingertips, which runs its own forward pass) for the 24-hinge default hand over 2000 frames.  MuJoCo: the same tree written as MJCF (one body per link, a hinge at
+icap: one batched forward pass (``solver.Pose``: all link poses of the 24-hinge default hand over
+2000 frames) and the five fingertip point Jacobians from it.  MuJoCo: the same tree written as MJCF (one body per link, a hinge at
 its origin, a site at each fingertip); per frame mj_kinematics + mj_comPos + 5 × mj_jacSite, as a
 Python loop over frames (how a per-frame engine is driven from Python).  Both are checked to give
 the same fingertip positions and Jacobians before they are timed.  Target: ratio ≤ 1.0.
@@ -62,9 +62,9 @@ def main():
     theta = rng.uniform(hand.limits[:, 0], hand.limits[:, 1], size=(FRAMES, hand.n))
 
     def icap_run():
-        frames = solver.forward_kinematics(hand, theta)
-        points = spatial.transform_points(frames[:, links], tip_local)
-        return points, solver.point_jacobians(hand, theta, links, tip_local, local=True)
+        pose = solver.Pose(hand, theta)                      # one forward pass over all frames
+        points = spatial.transform_points(pose.frames[:, links], tip_local)
+        return points, pose.jacobians(links, tip_local, local=True)
 
     m = mujoco.MjModel.from_xml_string(mjcf(hand, tips))
     d = mujoco.MjData(m)

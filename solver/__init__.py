@@ -5,7 +5,7 @@ listed in DESIGN.md; equation numbers refer to the interaction-capture notes.
 """
 from .spatial import (adjoint, gamma, invert_transform, make_transform, rotation_about_axis, skew,
                       spatial_cross, transform_points, transform_twist, transform_wrench)
-from .kinematics import (HandModel, Sphere, effective_compliance, forward_kinematics, load_hand_model,
+from .kinematics import (HandModel, Pose, Sphere, effective_compliance, forward_kinematics, load_hand_model,
                          point_jacobian, point_jacobians, save_hand_model, selection, spatial_jacobian)
 from .hand import default_hand, fingertips
 from .lcp import LCPResult, lemke
@@ -21,7 +21,7 @@ from .synthesis import Scene, SynthesisResult, synthesize
 __version__ = "0.1.0"
 
 __all__ = [
-    "HandModel", "Sphere", "default_hand", "fingertips", "lemke", "LCPResult",
+    "HandModel", "Pose", "Sphere", "default_hand", "fingertips", "lemke", "LCPResult",
     "Capture", "read_capture", "combine", "resample_analog", "MarkerSet", "default_marker_set",
     "calibrate_marker_set", "load_marker_set", "save_marker_set", "IKResult", "solve_ik",
     "ContactTrack", "ForceSensor", "contact_tracks", "ContactEvent", "InteractionTrajectory",

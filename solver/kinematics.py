@@ -364,19 +364,13 @@ def point_jacobians(model, theta, links, points, root=None, *, local=False):
     root as in :func:`forward_kinematics` -> ``(N, 3, n)`` or ``(T, N, 3, n)``.
     Column j is ``a_j × (r_i − p_j)`` for the ancestors j of link i, zero elsewhere.
     """
-    theta, single = _batch_theta(model, theta)
-    T = theta.shape[0]
-    links = np.array([model.index(l) for l in np.atleast_1d(np.asarray(links, dtype=object))], np.int64)
-    N = len(links)
+    theta_b, _ = _batch_theta(model, theta)
+    T = theta_b.shape[0]
+    N = len(np.atleast_1d(np.asarray(links, dtype=object)))
     points = np.asarray(points, dtype=float)
     if points.shape not in ((N, 3), (T, N, 3)):
         raise ValueError(f"points has shape {points.shape}, expected ({N}, 3) or ({T}, {N}, 3) for {N} links")
-    W, P, A = _world_poses(model, theta, _batch_root(root, T))
-    r = np.broadcast_to(points, (T, N, 3)).transpose(1, 2, 0)              # (N, 3, T)
-    if local:                                                               # r = R_world_link r_local + p
-        r = np.einsum("krct,krt->kct", W[links], r) + P[links]
-    out = _point_jacobians(model, P, A, links, r).transpose(3, 0, 2, 1)    # (T, N, 3, n)
-    return out[0] if single else out
+    return Pose(model, theta, root).jacobians(links, points, local=local)
 
 
 def _point_jacobians(model, P, A, links, r):
@@ -405,28 +399,36 @@ def point_jacobian(model, theta, link, point, root=None):
 
 
 class Pose:
-    """One configuration's forward pass, kept for the Jacobians asked of it afterwards (single frame).
+    """One forward pass, kept for the Jacobians asked of it afterwards: FK and point Jacobians of the
+    same configurations in one pass over the joints.
 
-    theta (n,); frames (n, 4, 4) T_world_link; ``jacobians(links, points)`` -> (N, 3, n) J_i for world points on
-    the given links (eq. 4), without another forward pass.
+    theta ``(n,)`` or ``(T, n)``, root as in :func:`forward_kinematics`.  ``frames``: T_world_link,
+    ``(n, 4, 4)`` or ``(T, n, 4, 4)``; ``jacobians(links, points, local=False)``: J_i (eq. 4) for
+    points on the given links, world coordinates (or link coordinates with ``local``), ``(N, 3)`` or
+    ``(T, N, 3)`` -> ``(N, 3, n)`` or ``(T, N, 3, n)``, without another forward pass.
     """
 
     def __init__(self, model, theta, root=None):
-        theta = np.asarray(theta, dtype=float).reshape(1, -1)
-        if theta.shape[1] != model.n:
-            raise ValueError(f"theta has shape {theta.shape[1:]}, expected ({model.n},)")
+        theta, self._single = _batch_theta(model, theta)
         self.model = model
-        self.theta = theta[0]
-        W, self._P, self._A = _world_poses(model, theta, None if root is None else np.asarray(root, float)[None])
-        self.frames = np.empty((model.n, 4, 4))
-        self.frames[:, :3, :3] = W[..., 0].transpose(0, 2, 1)
-        self.frames[:, :3, 3] = self._P[..., 0]
-        self.frames[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        self.theta = theta[0] if self._single else theta
+        T, n = theta.shape
+        self._W, self._P, self._A = _world_poses(model, theta, _batch_root(root, T))
+        frames = np.empty((T, n, 4, 4))
+        frames[..., :3, :3] = self._W.transpose(3, 0, 2, 1)
+        frames[..., :3, 3] = self._P.transpose(2, 0, 1)
+        frames[..., 3, :3] = 0.0
+        frames[..., 3, 3] = 1.0
+        self.frames = frames[0] if self._single else frames
 
-    def jacobians(self, links, points):
-        links = np.asarray(links, dtype=np.int64).reshape(-1)
-        r = np.asarray(points, dtype=float).reshape(-1, 3)[:, :, None]
-        return _point_jacobians(self.model, self._P, self._A, links, r)[..., 0].transpose(0, 2, 1)
+    def jacobians(self, links, points, local=False):
+        links = np.array([self.model.index(l) for l in np.atleast_1d(np.asarray(links, dtype=object))], np.int64)
+        T = self._P.shape[-1]
+        r = np.broadcast_to(np.asarray(points, dtype=float), (T, len(links), 3)).transpose(1, 2, 0)
+        if local:
+            r = np.einsum("krct,krt->kct", self._W[links], r) + self._P[links]
+        J = _point_jacobians(self.model, self._P, self._A, links, r).transpose(3, 0, 2, 1)
+        return J[0] if self._single else J
 
 
 def effective_compliance(jacobians, compliance):

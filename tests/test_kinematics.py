@@ -93,6 +93,13 @@ def test_batch_equals_frame_by_frame(rng):
                                    atol=1e-14)
     # a root pose composes on the left
     np.testing.assert_allclose(F, root[:, None] @ solver.forward_kinematics(model, theta), atol=1e-14)
+    # one Pose serves FK and Jacobians alike, batched or single
+    pose = solver.Pose(model, theta, root)
+    np.testing.assert_array_equal(pose.frames, F)
+    np.testing.assert_allclose(pose.jacobians([5], pts[:, None])[:, 0], Ji, atol=1e-15)
+    single = solver.Pose(model, theta[2], root[2])
+    np.testing.assert_allclose(single.frames, F[2], atol=1e-15)
+    np.testing.assert_allclose(single.jacobians([5], pts[2:3])[0], Ji[2], atol=1e-15)
 
 
 def test_effective_compliance_is_symmetric_psd_and_predicts_displacement(rng):
