@@ -1,0 +1,82 @@
+"""All Blender <-> numpy conversion of the add-on: rig layout, axes, rotations (one module).
+
+A solver joint named ``"<bone>.<dof>"`` is a hinge of Blender bone ``<bone>``; the hinges of a bone
+are consecutive joints with identity offsets between them, the first one's frame is the bone's rest
+frame.  Blender bones point along their local +Y; a solver link points along its +x, so
+
+    bone frame = link frame · R_FIX,   R_FIX = [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]
+
+(bone X = −link y, bone Y = link x, bone Z = link z).  A pose bone's rotation (relative to rest, in
+bone coordinates) is ``R_FIXᵀ · Π_j Rot(a_j, θ_j) · R_FIX`` over the bone's hinges.  Quaternions are
+(w, x, y, z) as Blender's.  Nothing here imports bpy: the operators pass what they read.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ._solver import solver
+
+R_FIX = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+T_FIX = np.eye(4)
+T_FIX[:3, :3] = R_FIX
+
+
+def bone_groups(model):
+    """[(bone name, [joint indices]), ...] in the model's order; ValueError if a bone's hinges are
+    not consecutive with identity offsets between them."""
+    groups = []
+    for i, name in enumerate(model.names):
+        bone = name.split(".")[0]
+        if groups and groups[-1][0] == bone and model.parents[i] == groups[-1][1][-1]:
+            if not np.allclose(model.offsets[i], np.eye(4), atol=1e-12):
+                raise ValueError(f"joint {name!r}: the hinges of bone {bone!r} must share one frame "
+                                 f"(identity offset after the first)")
+            groups[-1][1].append(i)
+        else:
+            if any(g[0] == bone for g in groups):
+                raise ValueError(f"joint {name!r}: bone {bone!r} already has hinges elsewhere in the tree")
+            groups.append((bone, [i]))
+    return groups
+
+
+def bone_parents(model, groups):
+    """Parent bone name (or None) of each group."""
+    owner = {j: b for b, js in groups for j in js}
+    return {b: (owner[int(model.parents[js[0]])] if model.parents[js[0]] >= 0 else None) for b, js in groups}
+
+
+def bone_rest(model, groups):
+    """{bone: (4, 4) rest matrix in armature space}, {bone: length (m)}: the first hinge's frame at
+    θ = 0 times T_FIX; the length reaches the nearest child bone, or the bone's farthest proxy."""
+    frames = solver.forward_kinematics(model, np.zeros(model.n))
+    first = {b: js[0] for b, js in groups}
+    rest, length = {}, {}
+    for b, js in groups:
+        rest[b] = frames[js[0]] @ T_FIX
+        kids = [c for c, cj in groups if model.parents[cj[0]] == js[-1]]
+        if kids:
+            d = [np.linalg.norm(frames[first[c], :3, 3] - frames[js[0], :3, 3]) for c in kids]
+            L = min(x for x in d if x > 1e-6) if any(x > 1e-6 for x in d) else 0.02
+        else:
+            ext = [np.linalg.norm(np.asarray(s.center)) + s.radius for s in model.proxies if s.link == js[-1]]
+            L = max(ext) if ext else 0.02
+        length[b] = float(L)
+    return rest, length
+
+
+def bone_quaternions(model, groups, theta):
+    """{bone: (T, 4)} pose-bone rotations (w, x, y, z) for joint angles theta (T, n), all frames at once."""
+    theta = np.atleast_2d(np.asarray(theta, float))
+    out = {}
+    for b, js in groups:
+        R = np.broadcast_to(np.eye(3), (len(theta), 3, 3))
+        for j in js:
+            R = R @ solver.rotation_about_axis(model.axes[j], theta[:, j])
+        out[b] = solver.spatial.quaternion_from_matrix(R_FIX.T @ R @ R_FIX)
+    return out
+
+
+def link_frames_from_bones(model, groups, bone_matrices):
+    """Solver link frames of each bone's last hinge from Blender pose-bone matrices (armature space):
+    the inverse of ``frame · T_FIX``.  bone_matrices {bone: (4, 4)} -> {link index: (4, 4)}."""
+    return {js[-1]: np.asarray(bone_matrices[b]) @ T_FIX.T for b, js in groups}

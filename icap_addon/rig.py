@@ -1,0 +1,69 @@
+"""Build a hand armature from a solver HandModel (the Blender side of ``icap.add_hand``)."""
+from __future__ import annotations
+
+import json
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from . import convert
+
+HAND_PROP = "icap_hand"          # on the armature object: the HandModel as JSON
+DOFS_PROP = "icap_dofs"          # on each pose bone: the solver joints (hinges) it carries
+
+
+def build_hand(context, model, name="iCap Hand", proxies=True):
+    """A new armature object (linked to the active collection) with one bone per hinge group, the
+    model stored as JSON on the object and its hinge names on each pose bone; sphere empties show
+    the collision proxies.  Returns the object."""
+    groups = convert.bone_groups(model)
+    parents = convert.bone_parents(model, groups)
+    rest, length = convert.bone_rest(model, groups)
+    data = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, data)
+    context.collection.objects.link(obj)
+    obj[HAND_PROP] = json.dumps(model.to_dict())
+    prev_active = context.view_layer.objects.active
+    context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    try:
+        for bone, _ in groups:
+            eb = data.edit_bones.new(bone)
+            eb.head = (0.0, 0.0, 0.0)
+            eb.tail = (0.0, length[bone], 0.0)
+            eb.matrix = Matrix(rest[bone].tolist())
+            if parents[bone] is not None:
+                eb.parent = data.edit_bones[parents[bone]]
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+    for bone, js in groups:
+        pb = obj.pose.bones[bone]
+        pb.rotation_mode = "QUATERNION"
+        pb[DOFS_PROP] = [model.names[j] for j in js]
+    if proxies:
+        owner = {js[-1]: b for b, js in groups}
+        frames = convert.solver.forward_kinematics(model, np.zeros(model.n))
+        context.view_layer.update()
+        for k, s in enumerate(model.proxies):
+            e = bpy.data.objects.new(f"{name} proxy {k:02d}", None)
+            e.empty_display_type = "SPHERE"
+            e.empty_display_size = s.radius
+            context.collection.objects.link(e)
+            e.parent = obj
+            e.parent_type = "BONE"
+            e.parent_bone = owner[s.link]
+            T = frames[s.link].copy()
+            T[:3, 3] = convert.solver.transform_points(frames[s.link], s.center)
+            e.matrix_world = obj.matrix_world @ Matrix(T.tolist())
+            e.hide_select = True
+    context.view_layer.objects.active = prev_active if prev_active is not None else obj
+    return obj
+
+
+def hand_model(obj):
+    """The solver HandModel stored on an armature built by :func:`build_hand`; ValueError if there is none."""
+    if obj is None or obj.type != "ARMATURE" or HAND_PROP not in obj:
+        raise ValueError(f"{getattr(obj, 'name', 'nothing')!r} is not an iCap hand armature (no '{HAND_PROP}' "
+                         f"property: build one with Add Hand)")
+    return convert.solver.HandModel.from_dict(json.loads(obj[HAND_PROP]), source=f"armature {obj.name!r}")

@@ -1,0 +1,64 @@
+"""The hand rig in Blender against the solver's own kinematics."""
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import solver  # noqa: E402
+from icap_addon import convert, rig  # noqa: E402
+
+
+def test_register_and_unregister_twice():
+    import icap_addon
+    for _ in range(2):
+        icap_addon.register()
+        assert hasattr(bpy.ops.icap, "add_hand")
+        icap_addon.unregister()
+    assert "ICAP_OT_add_hand" not in dir(bpy.types)
+
+
+def test_add_hand_builds_the_default_hand(empty_scene):
+    assert bpy.ops.icap.add_hand() == {"FINISHED"}
+    obj = bpy.context.active_object
+    model = solver.default_hand()
+    groups = convert.bone_groups(model)
+    assert obj.type == "ARMATURE" and len(obj.data.bones) == len(groups) == 18
+    back = rig.hand_model(obj)
+    assert back.names == model.names
+    np.testing.assert_allclose(back.offsets, model.offsets, atol=1e-12)
+    assert list(obj.pose.bones["index_proximal"][rig.DOFS_PROP]) == ["index_proximal.abd", "index_proximal.flex"]
+    proxies = [o for o in bpy.data.objects if o.parent == obj and o.type == "EMPTY"]
+    assert len(proxies) == len(model.proxies)
+    # the proxies sit where the solver puts them
+    frames = solver.forward_kinematics(model, np.zeros(model.n))
+    for k, s in enumerate(model.proxies):
+        e = bpy.data.objects[f"{obj.name} proxy {k:02d}"]
+        np.testing.assert_allclose(np.array(e.matrix_world.translation),
+                                   solver.transform_points(frames[s.link], s.center), atol=1e-6)
+
+
+def test_posed_rig_matches_solver_forward_kinematics(empty_scene, rng):
+    bpy.ops.icap.add_hand()
+    obj = bpy.context.active_object
+    model = rig.hand_model(obj)
+    groups = convert.bone_groups(model)
+    theta = rng.uniform(model.limits[:, 0], model.limits[:, 1])
+    for bone, q in convert.bone_quaternions(model, groups, theta[None]).items():
+        obj.pose.bones[bone].rotation_quaternion = q[0]
+    bpy.context.view_layer.update()
+    mats = {b: np.array(obj.pose.bones[b].matrix) for b, _ in groups}
+    frames = solver.forward_kinematics(model, theta)
+    for link, T in convert.link_frames_from_bones(model, groups, mats).items():
+        np.testing.assert_allclose(T, frames[link], atol=1e-5, err_msg=model.names[link])
+
+
+def test_an_armature_without_icap_metadata_is_refused(empty_scene):
+    data = bpy.data.armatures.new("plain")
+    obj = bpy.data.objects.new("plain", data)
+    with pytest.raises(ValueError, match="'plain' is not an iCap hand armature"):
+        rig.hand_model(obj)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(7)
