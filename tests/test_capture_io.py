@@ -7,7 +7,7 @@ import solver
 from solver.capture import Capture, combine, resample_analog
 from solver.io import read_bvh, read_csv, write_c3d, write_ft_csv, write_marker_csv
 from solver.io.bvh import bvh_local_rotations
-from conftest import SHARED_DATA
+from helpers import SHARED_DATA
 
 VICON = SHARED_DATA / "c3d" / "markers_analogs.c3d"
 

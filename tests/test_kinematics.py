@@ -6,7 +6,7 @@ import pytest
 
 import solver
 from solver import spatial as sp
-from conftest import random_transform, random_tree
+from helpers import random_transform, random_tree
 
 
 def planar_chain(lengths):

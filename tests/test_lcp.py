@@ -8,7 +8,7 @@ from scipy.optimize import minimize
 import solver
 from solver.lcp import MAX_DENSE_SIZE, lcp_residual
 from solver.lcp_files import fc2d_to_lcp, read_dart_lcps, read_siconos_fc2d, read_siconos_lcp
-from conftest import SHARED_DATA
+from helpers import SHARED_DATA
 
 LCP = SHARED_DATA / "lcp"
 needs_data = pytest.mark.skipif(not LCP.exists(), reason=f"shared LCP data not found at {LCP}")

@@ -4,7 +4,7 @@ from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
 from solver import spatial as sp
-from conftest import random_rotation, random_transform
+from helpers import random_rotation, random_transform
 
 
 def test_skew_is_the_cross_product(rng):

@@ -8,7 +8,7 @@ import solver
 from solver.contact import MeshQuery, friction_basis
 from solver.synthetic import plate_mesh, simulate_quasistatic, stroke_take
 from solver.spatial import make_transform, rotation_about_axis
-from conftest import SHARED_DATA
+from helpers import SHARED_DATA
 
 BUNNY = SHARED_DATA / "meshes" / "bunny.obj"
 

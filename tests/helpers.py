@@ -1,0 +1,36 @@
+"""Shared test helpers: the shared data folder, a random branching-tree generator, random rigid transforms."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import solver
+
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def random_rotation(rng, size=None):
+    """Uniform random rotations from normalised Gaussian quaternions: ``(3, 3)`` or ``(size, 3, 3)``."""
+    q = rng.normal(size=(4,) if size is None else (size, 4))
+    return solver.spatial.matrix_from_quaternion(q)
+
+
+def random_transform(rng, size=None, scale=0.1):
+    R = random_rotation(rng, size)
+    p = rng.normal(scale=scale, size=R.shape[:-2] + (3,))
+    return solver.make_transform(R, p)
+
+
+def random_tree(rng, n, proxies_per_link=1):
+    """A random branching hinge tree of n joints: random parents (< i), offsets, axes and proxies."""
+    parents = [-1] + [int(rng.integers(-1, i)) if rng.random() < 0.15 else int(rng.integers(0, i))
+                      for i in range(1, n)]
+    offsets = random_transform(rng, n, scale=0.05)
+    axes = rng.normal(size=(n, 3))
+    proxies = [(i, rng.normal(scale=0.02, size=3), 0.005 + 0.01 * rng.random())
+               for i in range(n) for _ in range(proxies_per_link)]
+    names = [f"j{i}" for i in range(n)]
+    return solver.HandModel(names, parents, offsets, axes, proxies=proxies)
+
+
