@@ -62,3 +62,24 @@ def test_an_armature_without_icap_metadata_is_refused(empty_scene):
 @pytest.fixture
 def rng():
     return np.random.default_rng(7)
+
+
+def test_baked_pose_action_plays_back_the_solver_pose(empty_scene, rng):
+    from icap_addon import bake
+    bpy.ops.icap.add_hand()
+    obj = bpy.context.active_object
+    model = rig.hand_model(obj)
+    T = 50
+    theta = rng.uniform(model.limits[:, 0], model.limits[:, 1], size=(T, model.n))
+    action = bake.new_action(obj, "test pose")
+    bake.write_pose(action, obj, model, theta, frame_start=1)
+    bake.write_bone_property(action, obj, model, "icap_compliance", np.tile(np.arange(model.n, dtype=float), (T, 1)) + np.arange(T)[:, None])
+    groups = convert.bone_groups(model)
+    for k in (0, 17, 49):
+        bpy.context.scene.frame_set(k + 1)
+        mats = {b: np.array(obj.pose.bones[b].matrix) for b, _ in groups}
+        frames = solver.forward_kinematics(model, theta[k])
+        for link, Tm in convert.link_frames_from_bones(model, groups, mats).items():
+            np.testing.assert_allclose(Tm, frames[link], atol=1e-5)
+        j = model.index("index_proximal.flex")
+        assert obj.pose.bones["index_proximal"]["icap_compliance"][1] == pytest.approx(j + k)

@@ -1,0 +1,56 @@
+"""Bulk keyframe writing (Blender 5.0 slotted actions): solver arrays -> F-curves via foreach_set.
+
+Keys are written in one call per F-curve (``keyframe_points.add`` + ``foreach_set("co")``), never by
+``keyframe_insert``; a new action is made each time, so an existing animation is never overwritten.
+"""
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from . import convert
+
+LINEAR = 1   # index of 'LINEAR' in Keyframe.interpolation
+
+
+def _write_curve(action, obj, path, index, group, frames, values):
+    fc = action.fcurve_ensure_for_datablock(obj, path, index=index, group_name=group)
+    fc.keyframe_points.clear()
+    fc.keyframe_points.add(len(frames))
+    co = np.empty(2 * len(frames), dtype=np.float32)
+    co[0::2], co[1::2] = frames, values
+    fc.keyframe_points.foreach_set("co", co)
+    # linear keys, one per frame, already in order: their handles are never used, so no update()
+    fc.keyframe_points.foreach_set("interpolation", np.full(len(frames), LINEAR, dtype=np.int8))
+    return fc
+
+
+def new_action(obj, name):
+    """A new action assigned to ``obj`` (its previous action is left as it was, unassigned)."""
+    action = bpy.data.actions.new(name)
+    if obj.animation_data is None:
+        obj.animation_data_create()
+    obj.animation_data.action = action
+    return action
+
+
+def write_pose(action, obj, model, theta, frame_start=1):
+    """Rotation keys of every bone for joint angles theta (T, n), one key per frame from frame_start."""
+    groups = convert.bone_groups(model)
+    frames = frame_start + np.arange(len(theta), dtype=np.float64)
+    for bone, q in convert.bone_quaternions(model, groups, theta).items():
+        path = f'pose.bones["{bone}"].rotation_quaternion'
+        for i in range(4):
+            _write_curve(action, obj, path, i, bone, frames, q[:, i])
+
+
+def write_bone_property(action, obj, model, prop, values, frame_start=1):
+    """An animated ID property ``prop`` on each pose bone: one value per hinge of the bone (an array
+    when it has several), keyed every frame from values (T, n)."""
+    frames = frame_start + np.arange(len(values), dtype=np.float64)
+    for bone, js in convert.bone_groups(model):
+        pb = obj.pose.bones[bone]
+        pb[prop] = [float(values[0, j]) for j in js] if len(js) > 1 else float(values[0, js[0]])
+        path = f'pose.bones["{bone}"]["{prop}"]'
+        for k, j in enumerate(js):
+            _write_curve(action, obj, path, k if len(js) > 1 else 0, bone, frames, values[:, j])
