@@ -26,8 +26,12 @@ def _write_curve(action, obj, path, index, group, frames, values):
 
 
 def new_action(obj, name):
-    """A new action assigned to ``obj`` (its previous action is left as it was, unassigned)."""
+    """A new action assigned to ``obj`` (its previous action is left as it was, unassigned; every
+    action keeps a fake user so that an unassigned one survives saving)."""
+    if obj.animation_data is not None and obj.animation_data.action is not None:
+        obj.animation_data.action.use_fake_user = True
     action = bpy.data.actions.new(name)
+    action.use_fake_user = True
     if obj.animation_data is None:
         obj.animation_data_create()
     obj.animation_data.action = action
@@ -54,3 +58,17 @@ def write_bone_property(action, obj, model, prop, values, frame_start=1):
         path = f'pose.bones["{bone}"]["{prop}"]'
         for k, j in enumerate(js):
             _write_curve(action, obj, path, k if len(js) > 1 else 0, bone, frames, values[:, j])
+
+
+def write_object_motion(action, obj, T_world, frame_start=1, scale=None):
+    """Location and rotation keys of an object for its world poses T_world (T, 4, 4) (no parent)."""
+    T_world = np.asarray(T_world, float)
+    frames = frame_start + np.arange(len(T_world), dtype=np.float64)
+    obj.rotation_mode = "QUATERNION"
+    q = convert.solver.spatial.quaternion_from_matrix(T_world[:, :3, :3])
+    for i in range(3):
+        _write_curve(action, obj, "location", i, "Object Transforms", frames, T_world[:, i, 3])
+    for i in range(4):
+        _write_curve(action, obj, "rotation_quaternion", i, "Object Transforms", frames, q[:, i])
+    if scale is not None:
+        obj.scale = tuple(float(s) for s in scale)

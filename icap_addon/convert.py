@@ -8,7 +8,9 @@ frame.  Blender bones point along their local +Y; a solver link points along its
 
 (bone X = −link y, bone Y = link x, bone Z = link z).  A pose bone's rotation (relative to rest, in
 bone coordinates) is ``R_FIXᵀ · Π_j Rot(a_j, θ_j) · R_FIX`` over the bone's hinges.  Quaternions are
-(w, x, y, z) as Blender's.  Nothing here imports bpy: the operators pass what they read.
+(w, x, y, z) as Blender's.  Also here: a take's arrays to and from ID properties, Blender meshes
+to solver bodies (with Blender's BVHTree as the nearest-point query), poses to object transforms.
+Blender objects are passed in by the operators; only ``mathutils`` is imported, lazily.
 """
 from __future__ import annotations
 
@@ -80,3 +82,83 @@ def link_frames_from_bones(model, groups, bone_matrices):
     """Solver link frames of each bone's last hinge from Blender pose-bone matrices (armature space):
     the inverse of ``frame · T_FIX``.  bone_matrices {bone: (4, 4)} -> {link index: (4, 4)}."""
     return {js[-1]: np.asarray(bone_matrices[b]) @ T_FIX.T for b, js in groups}
+
+
+# ---------------------------------------------------------------------- a take in ID properties
+
+def take_to_idprops(times, theta, root, tracks, rate):
+    """A dict of plain lists for ``obj["icap_capture"]`` (ID properties keep lists of floats)."""
+    return {"rate": float(rate), "times": np.asarray(times, float).tolist(),
+            "theta": np.asarray(theta, float).ravel().tolist(), "root": np.asarray(root, float).ravel().tolist(),
+            "tracks": [{"link": int(t.link), "name": t.name,
+                        "points": np.nan_to_num(t.points, nan=1e30).ravel().tolist(),
+                        "forces": t.forces.ravel().tolist()} for t in tracks]}
+
+
+def take_from_idprops(d, n):
+    """(times (T,), theta (T, n), root (T, 4, 4), tracks, rate) from ``obj["icap_capture"]``."""
+    times = np.array(d["times"], float)
+    T = len(times)
+    theta = np.array(d["theta"], float).reshape(T, n)
+    root = np.array(d["root"], float).reshape(T, 4, 4)
+    tracks = []
+    for t in d["tracks"]:
+        pts = np.array(t["points"], float).reshape(T, 3)
+        pts[pts > 1e29] = np.nan
+        tracks.append(solver.ContactTrack(int(t["link"]), pts, np.array(t["forces"], float).reshape(T, 3),
+                                          name=str(t["name"])))
+    return times, theta, root, tracks, float(d["rate"])
+
+
+# ---------------------------------------------------------------------- Blender meshes as bodies
+
+class BVHQuery:
+    """``nearest(points, max_distance)`` of solver.contact on Blender's BVHTree (mesh frame): closest
+    points, outward normals (from the point to the surface, signed by the face normal) and signed
+    distances; NaN where nothing is within reach."""
+
+    def __init__(self, vertices, faces):
+        from mathutils.bvhtree import BVHTree
+        self.tree = BVHTree.FromPolygons(np.asarray(vertices).tolist(), np.asarray(faces).tolist())
+
+    def nearest(self, points, max_distance):
+        p = np.asarray(points, float).reshape(-1, 3)
+        closest = np.full_like(p, np.nan)
+        normal = np.full_like(p, np.nan)
+        dist = np.full(len(p), np.nan)
+        for i, x in enumerate(p):
+            loc, nrm, _, d = self.tree.find_nearest(x.tolist(), max_distance)
+            if loc is None:
+                continue
+            loc, nrm = np.array(loc), np.array(nrm)
+            diff = x - loc
+            sign = -1.0 if diff @ nrm < 0 else 1.0
+            closest[i], dist[i] = loc, sign * d
+            normal[i] = sign * diff / d if d > 1e-12 else nrm
+        return closest, normal, dist
+
+
+def mesh_body(obj, depsgraph, scene_friction):
+    """A solver Body from a Blender mesh object: its evaluated mesh triangulated, in its own frame at
+    its world pose (scale baked into the vertices); Rigid Body settings give dynamic / mass / friction."""
+    ev = obj.evaluated_get(depsgraph)
+    mesh = ev.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        V = np.empty(len(mesh.vertices) * 3)
+        mesh.vertices.foreach_get("co", V)
+        F = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", F)
+    finally:
+        ev.to_mesh_clear()
+    M = np.array(obj.matrix_world)
+    scale = np.linalg.norm(M[:3, :3], axis=0)
+    pose = M.copy()
+    pose[:3, :3] = M[:3, :3] / scale
+    V = V.reshape(-1, 3) * scale
+    F = F.reshape(-1, 3)
+    rb = obj.rigid_body
+    dynamic = rb is not None and rb.type == "ACTIVE" and rb.enabled
+    friction = rb.friction if rb is not None else None
+    return solver.Body(V, F, pose=pose, dynamic=dynamic, mass=rb.mass if dynamic else None,
+                       friction=friction, name=obj.name, query=BVHQuery(V, F))

@@ -1,11 +1,23 @@
 """Operators: read properties, call the solver, write the result, report.  Errors become reports and
-CANCELLED, with the scene unchanged."""
+CANCELLED, with the scene unchanged (work is done on arrays first, Blender data written last)."""
 from __future__ import annotations
 
-import bpy
+import json
 
-from . import rig
+import bpy
+import numpy as np
+from bpy_extras.io_utils import ImportHelper
+
+from . import bake, convert, rig
 from ._solver import solver
+
+ACTION_PREFIX = "iCap"
+CAPTURE_PROP = "icap_capture"
+EVENTS_PROP = "icap_events"
+
+
+def _hand(context):
+    return rig.hand_model(context.active_object)
 
 
 class ICAP_OT_add_hand(bpy.types.Operator):
@@ -40,4 +52,172 @@ class ICAP_OT_add_hand(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (ICAP_OT_add_hand,)
+class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
+    """Import a capture (C3D, BVH or CSV with its setup JSON) onto the active iCap hand: IK motion into a
+    new action, the sensors' contact tracks kept for estimation"""
+
+    bl_idname = "icap.import_capture"
+    bl_label = "Import Capture"
+    bl_options = {"REGISTER", "UNDO"}
+    filter_glob: bpy.props.StringProperty(default="*.c3d;*.bvh;*.csv", options={"HIDDEN"})
+
+    @classmethod
+    def poll(cls, context):
+        o = context.active_object
+        return o is not None and o.type == "ARMATURE"
+
+    def execute(self, context):
+        obj = context.active_object
+        try:
+            model = _hand(context)
+            take = solver.load_take(self.filepath, model)
+        except (ValueError, OSError) as e:
+            self.report({"ERROR"}, f"iCap: {e}")
+            return {"CANCELLED"}
+        ik = take.ik
+        if ik.flagged.all():
+            self.report({"ERROR"}, f"iCap: the capture's markers do not fit this rig: {ik.message}")
+            return {"CANCELLED"}
+        scene = context.scene
+        start = scene.frame_start
+        action = bake.new_action(obj, f"{ACTION_PREFIX} capture")
+        bake.write_pose(action, obj, model, ik.theta, frame_start=start)
+        bake.write_object_motion(action, obj, ik.root, frame_start=start)
+        obj[CAPTURE_PROP] = convert.take_to_idprops(take.capture.times, ik.theta, ik.root, take.tracks,
+                                                    take.capture.rate)
+        scene.frame_end = start + len(ik.theta) - 1
+        scene.render.fps = int(round(take.capture.rate))
+        msg = f"iCap: imported {len(ik.theta)} frames, {len(take.tracks)} contact tracks; IK {ik.message}"
+        self.report({"WARNING"} if not ik.success else {"INFO"}, msg)
+        return {"FINISHED"}
+
+
+class ICAP_OT_estimate(bpy.types.Operator):
+    """Estimate joint compliance and the reference trajectory of the imported capture; bake them as
+    animated properties icap_theta_r and icap_compliance on the pose bones, contact events as markers"""
+
+    bl_idname = "icap.estimate"
+    bl_label = "Estimate Interaction"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        o = context.active_object
+        return o is not None and o.type == "ARMATURE" and CAPTURE_PROP in o
+
+    def execute(self, context):
+        obj = context.active_object
+        try:
+            model = _hand(context)
+            times, theta, root, tracks, _ = convert.take_from_idprops(obj[CAPTURE_PROP].to_dict(), model.n)
+            traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
+        except (ValueError, KeyError) as e:
+            self.report({"ERROR"}, f"iCap: estimation failed: {e}")
+            return {"CANCELLED"}
+        start = context.scene.frame_start
+        action = obj.animation_data.action
+        bake.write_bone_property(action, obj, model, "icap_theta_r", traj.theta_r, frame_start=start)
+        bake.write_bone_property(action, obj, model, "icap_compliance", traj.compliance, frame_start=start)
+        markers = context.scene.timeline_markers
+        for m in [m for m in markers if m.name.startswith("icap ")]:
+            markers.remove(m)
+        events = []
+        for e in traj.events:
+            bad = int((~e.valid & np.isfinite(e.estimate)).sum())
+            markers.new(f"icap {tracks[e.track].name or e.track}{' !' if bad else ''}", frame=start + e.frame)
+            events.append({"frame": int(e.frame), "end": int(e.end), "track": int(e.track),
+                           "valid": [bool(v) for v in e.valid],
+                           "compliance": [float(x) if np.isfinite(x) else -1.0 for x in e.compliance],
+                           "reason": [str(r) for r in e.reason]})
+        obj[EVENTS_PROP] = json.dumps(events)
+        flagged = sum(int((~e.valid & np.isfinite(e.estimate)).sum()) for e in traj.events)
+        self.report({"INFO"}, f"iCap: {len(traj.events)} contact events, {flagged} joint estimates flagged"
+                              + (f"; {'; '.join(traj.issues)}" if traj.issues else ""))
+        return {"FINISHED"}
+
+
+class ICAP_OT_resimulate(bpy.types.Operator):
+    """Resimulate the estimated interaction of the active iCap hand against the selected meshes; writes
+    new actions (the hand, and each dynamic mesh) and never changes the original"""
+
+    bl_idname = "icap.resimulate"
+    bl_label = "Resimulate"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        o = context.active_object
+        return o is not None and o.type == "ARMATURE"
+
+    def execute(self, context):
+        obj = context.active_object
+        meshes = [o for o in context.selected_objects if o.type == "MESH"]
+        if not meshes:
+            self.report({"ERROR"}, "iCap: select one or more mesh objects to resimulate against")
+            return {"CANCELLED"}
+        settings = context.scene.icap
+        try:
+            model = _hand(context)
+            if CAPTURE_PROP not in obj:
+                raise ValueError("no capture imported on this hand (Import Capture, then Estimate)")
+            times, theta, root, tracks, _ = convert.take_from_idprops(obj[CAPTURE_PROP].to_dict(), model.n)
+            traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
+            depsgraph = context.evaluated_depsgraph_get()
+            bodies = [convert.mesh_body(m, depsgraph, settings.friction) for m in meshes]
+            scene = solver.Scene(bodies, friction=settings.friction)
+            wm = context.window_manager
+            wm.progress_begin(0, len(times))
+            try:
+                res = solver.synthesize(model, traj, scene, settings.friction_directions,
+                                        compliance_scale=settings.compliance_scale, substeps=settings.substeps,
+                                        on_frame=lambda k, T: wm.progress_update(k))
+            finally:
+                wm.progress_end()
+        except ValueError as e:
+            self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
+            return {"CANCELLED"}
+        start = context.scene.frame_start
+        action = bake.new_action(obj, f"{ACTION_PREFIX} resimulated")
+        bake.write_pose(action, obj, model, res.theta, frame_start=start)
+        bake.write_object_motion(action, obj, traj.root, frame_start=start)
+        for m, b, poses in zip(meshes, bodies, np.moveaxis(res.body_poses, 1, 0)):
+            if b.dynamic:
+                act = bake.new_action(m, f"{ACTION_PREFIX} resimulated {m.name}")
+                scale = np.linalg.norm(np.array(m.matrix_world)[:3, :3], axis=0)
+                bake.write_object_motion(act, m, poses, frame_start=start, scale=scale)
+        level = {"WARNING"} if res.failed_frames else {"INFO"}
+        self.report(level, f"iCap: {res.message}")
+        return {"FINISHED"}
+
+
+class ICAP_OT_clear(bpy.types.Operator):
+    """Remove what iCap baked on the active hand (its actions, properties and markers), nothing else"""
+
+    bl_idname = "icap.clear"
+    bl_label = "Clear iCap Data"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        o = context.active_object
+        return o is not None and o.type == "ARMATURE" and rig.HAND_PROP in o
+
+    def execute(self, context):
+        obj = context.active_object
+        for key in (CAPTURE_PROP, EVENTS_PROP):
+            if key in obj:
+                del obj[key]
+        for pb in obj.pose.bones:
+            for key in ("icap_theta_r", "icap_compliance"):
+                if key in pb:
+                    del pb[key]
+        for a in [a for a in bpy.data.actions if a.name.startswith(ACTION_PREFIX)]:
+            bpy.data.actions.remove(a)
+        markers = context.scene.timeline_markers
+        for m in [m for m in markers if m.name.startswith("icap ")]:
+            markers.remove(m)
+        self.report({"INFO"}, "iCap: cleared")
+        return {"FINISHED"}
+
+
+classes = (ICAP_OT_add_hand, ICAP_OT_import_capture, ICAP_OT_estimate, ICAP_OT_resimulate, ICAP_OT_clear)

@@ -17,6 +17,23 @@ class ICAP_PT_rig(bpy.types.Panel):
         obj = context.active_object
         if obj is not None and obj.type == "ARMATURE" and "icap_hand" in obj:
             layout.label(text=f"{obj.name}: {len(obj.data.bones)} bones", icon="CHECKMARK")
+        layout.separator()
+        layout.label(text="Capture")
+        layout.operator("icap.import_capture", icon="IMPORT")
+        layout.label(text="Estimate")
+        layout.operator("icap.estimate", icon="GRAPH")
+        if obj is not None and "icap_events" in obj:
+            import json
+            for e in json.loads(obj["icap_events"]):
+                bad = sum(1 for v, c in zip(e["valid"], e["compliance"]) if not v and c >= 0)
+                layout.label(text=f"frame {e['frame']}: track {e['track']}, {bad} flagged",
+                             icon="ERROR" if bad else "CHECKMARK")
+        layout.label(text="Resimulate")
+        s = context.scene.icap
+        for prop in ("friction", "friction_directions", "compliance_scale", "substeps"):
+            layout.prop(s, prop)
+        layout.operator("icap.resimulate", icon="PHYSICS")
+        layout.operator("icap.clear", icon="TRASH")
 
 
 classes = (ICAP_PT_rig,)

@@ -17,6 +17,7 @@ from .compliance import ContactEvent, ContactTrack, InteractionTrajectory, estim
 from .sensor import ForceSensor, contact_tracks
 from .rigid_body import Body
 from .synthesis import Scene, SynthesisResult, synthesize
+from .setup import CaptureSetup, Take, load_take
 
 __version__ = "0.1.0"
 
@@ -25,7 +26,8 @@ __all__ = [
     "Capture", "read_capture", "combine", "resample_analog", "MarkerSet", "default_marker_set",
     "calibrate_marker_set", "load_marker_set", "save_marker_set", "IKResult", "solve_ik",
     "ContactTrack", "ForceSensor", "contact_tracks", "ContactEvent", "InteractionTrajectory",
-    "estimate_interaction", "Body", "Scene", "SynthesisResult", "synthesize",
+    "estimate_interaction", "Body", "Scene", "SynthesisResult", "synthesize", "CaptureSetup", "Take",
+    "load_take",
     "forward_kinematics", "spatial_jacobian", "point_jacobian", "point_jacobians", "selection",
     "effective_compliance", "save_hand_model", "load_hand_model",
     "adjoint", "gamma", "invert_transform", "make_transform", "rotation_about_axis", "skew",

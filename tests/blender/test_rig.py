@@ -83,3 +83,66 @@ def test_baked_pose_action_plays_back_the_solver_pose(empty_scene, rng):
             np.testing.assert_allclose(Tm, frames[link], atol=1e-5)
         j = model.index("index_proximal.flex")
         assert obj.pose.bones["index_proximal"]["icap_compliance"][1] == pytest.approx(j + k)
+
+
+SAMPLE = __import__("pathlib").Path(__file__).resolve().parents[2] / "icap_addon" / "data" / "sample_stroke.c3d"
+
+
+def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
+    bpy.ops.icap.add_hand()
+    hand = bpy.context.active_object
+    assert bpy.ops.icap.import_capture(filepath=str(SAMPLE)) == {"FINISHED"}
+    original = hand.animation_data.action
+    assert original.name.startswith("iCap capture")
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    scene = bpy.context.scene
+
+    def sample(bone, prop, frame):
+        scene.frame_set(frame)
+        return np.array(hand.pose.bones[bone][prop]).ravel()
+
+    # baked, animated, and varying: θr follows the motion; C is positive
+    assert np.abs(sample("index_middle", "icap_theta_r", scene.frame_start + 100)
+                  - sample("index_middle", "icap_theta_r", scene.frame_start + 500)).max() > 0.05
+    assert np.all(sample("index_proximal", "icap_compliance", scene.frame_start + 400) > 0)
+    assert any(m.name.startswith("icap ") for m in scene.timeline_markers)
+    # resimulate against a UV sphere under the stroke
+    truth = np.load(SAMPLE.with_suffix(".truth.npz"))
+    where = np.nanmean(truth["point"], axis=0)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.03, location=(where[0], where[1], where[2] - 0.025))
+    sphere = bpy.context.active_object
+    sphere.select_set(True)
+    hand.select_set(True)
+    bpy.context.view_layer.objects.active = hand
+    assert bpy.ops.icap.resimulate() == {"FINISHED"}
+    new = hand.animation_data.action
+    assert new != original and new.name.startswith("iCap resimulated")
+    scene.frame_set(scene.frame_start + 100)
+    q1 = np.array(hand.pose.bones["index_middle"].rotation_quaternion)
+    scene.frame_set(scene.frame_start + 500)
+    q2 = np.array(hand.pose.bones["index_middle"].rotation_quaternion)
+    assert np.abs(q1 - q2).max() > 0.01                              # the new action moves the hand
+    assert original.name in bpy.data.actions                       # the capture's action is kept
+    # save, reload: properties, events and both actions are still there
+    path = tmp_path / "take.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    hand = bpy.data.objects["iCap Hand"]
+    assert "icap_events" in hand and "icap_capture" in hand
+    assert {a.name.split(".")[0] for a in bpy.data.actions} >= {"iCap capture", "iCap resimulated"}
+
+
+def test_resimulate_without_a_mesh_is_refused(empty_scene):
+    bpy.ops.icap.add_hand()
+    with pytest.raises(RuntimeError, match="select one or more mesh objects"):
+        bpy.ops.icap.resimulate()
+
+
+def test_importing_a_non_capture_file_is_refused(empty_scene, tmp_path):
+    bpy.ops.icap.add_hand()
+    junk = tmp_path / "notes.csv"
+    junk.write_text("hello\nworld\n")
+    before = set(bpy.data.actions.keys())
+    with pytest.raises(RuntimeError, match="not a capture CSV"):
+        bpy.ops.icap.import_capture(filepath=str(junk))
+    assert set(bpy.data.actions.keys()) == before
