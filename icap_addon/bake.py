@@ -72,3 +72,14 @@ def write_object_motion(action, obj, T_world, frame_start=1, scale=None):
         _write_curve(action, obj, "rotation_quaternion", i, "Object Transforms", frames, q[:, i])
     if scale is not None:
         obj.scale = tuple(float(s) for s in scale)
+
+
+def refresh(obj):
+    """Make the dependency graph see F-curves added to an action already assigned (new animated
+    properties are only picked up when the action is assigned again)."""
+    action = obj.animation_data.action
+    slot = obj.animation_data.action_slot
+    obj.animation_data.action = None
+    obj.animation_data.action = action
+    if slot is not None:
+        obj.animation_data.action_slot = slot

@@ -118,6 +118,7 @@ class ICAP_OT_estimate(bpy.types.Operator):
         action = obj.animation_data.action
         bake.write_bone_property(action, obj, model, "icap_theta_r", traj.theta_r, frame_start=start)
         bake.write_bone_property(action, obj, model, "icap_compliance", traj.compliance, frame_start=start)
+        bake.refresh(obj)
         markers = context.scene.timeline_markers
         for m in [m for m in markers if m.name.startswith("icap ")]:
             markers.remove(m)
