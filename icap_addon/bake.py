@@ -83,3 +83,26 @@ def refresh(obj):
     obj.animation_data.action = action
     if slot is not None:
         obj.animation_data.action_slot = slot
+
+
+def marker_empties(context, capture, frame_start, action_prefix):
+    """One small empty per marker, its location keyed every frame (gaps keep the last seen place)."""
+    frames = frame_start + np.arange(len(capture.times), dtype=np.float64)
+    made = []
+    for k, name in enumerate(capture.marker_names):
+        x = capture.markers[:, k].copy()
+        seen = np.all(np.isfinite(x), axis=1)
+        if not seen.any():
+            continue
+        idx = np.flatnonzero(seen)
+        fill = idx[np.clip(np.searchsorted(idx, np.arange(len(x))), 0, len(idx) - 1)]
+        x[~seen] = x[fill[~seen]]
+        e = bpy.data.objects.new(f"iCap marker {name}", None)
+        e.empty_display_type = "PLAIN_AXES"
+        e.empty_display_size = 0.004
+        context.collection.objects.link(e)
+        act = new_action(e, f"{action_prefix} {name}")
+        for i in range(3):
+            _write_curve(act, e, "location", i, "Object Transforms", frames, x[:, i])
+        made.append(e)
+    return made

@@ -7,6 +7,7 @@ import json
 import bpy
 import numpy as np
 from bpy_extras.io_utils import ImportHelper
+from mathutils import Matrix
 
 from . import bake, convert, rig
 from ._solver import solver
@@ -60,6 +61,16 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
     bl_label = "Import Capture"
     bl_options = {"REGISTER", "UNDO"}
     filter_glob: bpy.props.StringProperty(default="*.c3d;*.bvh;*.csv", options={"HIDDEN"})
+    markers: bpy.props.BoolProperty(name="Marker Empties", description="Show the capture's markers as animated empties",
+                                    default=True)
+
+    def draw(self, context):
+        self.layout.prop(self, "markers")
+
+    def invoke(self, context, event):
+        if self.filepath:                     # dropped on the viewport: no file browser
+            return self.execute(context)
+        return ImportHelper.invoke(self, context, event)
 
     @classmethod
     def poll(cls, context):
@@ -80,9 +91,22 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
             return {"CANCELLED"}
         scene = context.scene
         start = scene.frame_start
+        wm = context.window_manager
+        wm.progress_begin(0, 3)
         action = bake.new_action(obj, f"{ACTION_PREFIX} capture")
         bake.write_pose(action, obj, model, ik.theta, frame_start=start)
         bake.write_object_motion(action, obj, ik.root, frame_start=start)
+        wm.progress_update(1)
+        if self.markers:
+            bake.marker_empties(context, take.capture, start, f"{ACTION_PREFIX} markers")
+        wm.progress_update(2)
+        for s in take.setup.sensors:
+            e = bpy.data.objects.new(f"iCap sensor {s.name}", None)
+            e.empty_display_type = "ARROWS"
+            e.empty_display_size = 0.02
+            e.matrix_world = Matrix(np.asarray(s.pose).tolist())
+            context.collection.objects.link(e)
+        wm.progress_end()
         obj[CAPTURE_PROP] = convert.take_to_idprops(take.capture.times, ik.theta, ik.root, take.tracks,
                                                     take.capture.rate)
         scene.frame_end = start + len(ik.theta) - 1
@@ -214,6 +238,8 @@ class ICAP_OT_clear(bpy.types.Operator):
                     del pb[key]
         for a in [a for a in bpy.data.actions if a.name.startswith(ACTION_PREFIX)]:
             bpy.data.actions.remove(a)
+        for o in [o for o in bpy.data.objects if o.type == "EMPTY" and o.name.startswith(("iCap marker ", "iCap sensor "))]:
+            bpy.data.objects.remove(o)
         markers = context.scene.timeline_markers
         for m in [m for m in markers if m.name.startswith("icap ")]:
             markers.remove(m)
@@ -221,4 +247,18 @@ class ICAP_OT_clear(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (ICAP_OT_add_hand, ICAP_OT_import_capture, ICAP_OT_estimate, ICAP_OT_resimulate, ICAP_OT_clear)
+class ICAP_FH_capture(bpy.types.FileHandler):
+    """Drag and drop of capture files onto the 3D view."""
+
+    bl_idname = "ICAP_FH_capture"
+    bl_label = "iCap capture"
+    bl_import_operator = "icap.import_capture"
+    bl_file_extensions = ".c3d;.bvh;.csv"
+
+    @classmethod
+    def poll_drop(cls, context):
+        return context.area is not None and context.area.type == "VIEW_3D"
+
+
+classes = (ICAP_OT_add_hand, ICAP_OT_import_capture, ICAP_OT_estimate, ICAP_OT_resimulate, ICAP_OT_clear,
+           ICAP_FH_capture)

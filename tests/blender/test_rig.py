@@ -15,6 +15,7 @@ def test_register_and_unregister_twice():
         assert hasattr(bpy.ops.icap, "add_hand")
         icap_addon.unregister()
     assert "ICAP_OT_add_hand" not in dir(bpy.types)
+    assert not hasattr(bpy.types.Scene, "icap")
 
 
 def test_add_hand_builds_the_default_hand(empty_scene):
@@ -146,3 +147,39 @@ def test_importing_a_non_capture_file_is_refused(empty_scene, tmp_path):
     with pytest.raises(RuntimeError, match="not a capture CSV"):
         bpy.ops.icap.import_capture(filepath=str(junk))
     assert set(bpy.data.actions.keys()) == before
+
+
+def test_markers_that_do_not_fit_the_rig_are_refused(empty_scene):
+    vicon = SAMPLE.parents[3] / "shared" / "data" / "c3d" / "markers_analogs.c3d"
+    if not vicon.exists():
+        pytest.skip(f"shared C3D not found at {vicon}")
+    bpy.ops.icap.add_hand()
+    with pytest.raises(RuntimeError, match="has no marker named 'wrist_radial'"):
+        bpy.ops.icap.import_capture(filepath=str(vicon))
+
+
+def test_an_armature_without_dof_metadata_cannot_resimulate(empty_scene):
+    data = bpy.data.armatures.new("plain")
+    obj = bpy.data.objects.new("plain", data)
+    bpy.context.collection.objects.link(obj)
+    bpy.ops.mesh.primitive_cube_add()
+    cube = bpy.context.active_object
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    cube.select_set(True)
+    with pytest.raises(RuntimeError, match="'plain' is not an iCap hand armature"):
+        bpy.ops.icap.resimulate()
+
+
+def test_import_shows_markers_and_sensor_and_clear_removes_them(empty_scene):
+    bpy.ops.icap.add_hand()
+    bpy.ops.icap.import_capture(filepath=str(SAMPLE))
+    names = set(bpy.data.objects.keys())
+    assert "iCap sensor plate" in names and sum(n.startswith("iCap marker ") for n in names) == 25
+    bpy.ops.icap.estimate()
+    assert bpy.ops.icap.clear() == {"FINISHED"}
+    hand = bpy.data.objects["iCap Hand"]
+    assert "icap_capture" not in hand and "icap_theta_r" not in hand.pose.bones["index_middle"]
+    assert not any(n.startswith(("iCap marker ", "iCap sensor ")) for n in bpy.data.objects.keys())
+    assert not any(a.name.startswith("iCap") for a in bpy.data.actions)
+    assert "iCap Hand" in bpy.data.objects                          # the rig itself stays
