@@ -210,6 +210,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
                 act = bake.new_action(m, f"{ACTION_PREFIX} resimulated {m.name}")
                 scale = np.linalg.norm(np.array(m.matrix_world)[:3, :3], axis=0)
                 bake.write_object_motion(act, m, poses, frame_start=start, scale=scale)
+        obj["icap_failed_frames"] = [int(f) for f in res.failed_frames]
         level = {"WARNING"} if res.failed_frames else {"INFO"}
         self.report(level, f"iCap: {res.message}")
         return {"FINISHED"}
@@ -229,7 +230,7 @@ class ICAP_OT_clear(bpy.types.Operator):
 
     def execute(self, context):
         obj = context.active_object
-        for key in (CAPTURE_PROP, EVENTS_PROP):
+        for key in (CAPTURE_PROP, EVENTS_PROP, "icap_failed_frames"):
             if key in obj:
                 del obj[key]
         for pb in obj.pose.bones:

@@ -1,0 +1,178 @@
+"""Headless batch baking: ``python -m icap_addon TAKE [TAKE ...] --out DIR`` (bpy as a module).
+
+Per take: open ``--blend`` (or start from an empty scene with the default hand), import the capture,
+estimate, optionally resimulate against ``--against`` objects (names in the .blend) or mesh files
+(OBJ/PLY/STL through trimesh, scaled by ``--scale`` and centred at ``--at``), then save
+``DIR/<take>.blend`` and ``DIR/<take>.icap.npz``.  Progress per take on stdout, a summary at the end;
+the exit code is non-zero when any take failed, and the other takes are still processed.  ``--jobs N``
+runs takes in N worker processes (one Blender each: bpy holds one per process).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+
+
+def _parser():
+    ap = argparse.ArgumentParser(prog="python -m icap_addon", description=__doc__.split("\n")[0])
+    ap.add_argument("takes", nargs="+", help="capture files (C3D, BVH, CSV; a <name>.json setup beside each)")
+    ap.add_argument("--out", required=True, type=Path, help="output folder")
+    ap.add_argument("--blend", type=Path, help="a .blend with an iCap hand to start from (default: a new scene)")
+    ap.add_argument("--against", nargs="*", default=[], help="object names in the .blend or mesh files to resimulate against")
+    ap.add_argument("--scale", type=float, default=None, help="size (m) of the largest side of mesh files")
+    ap.add_argument("--at", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                    help="where the top centre of a mesh file goes (m)")
+    ap.add_argument("--friction", type=float, default=0.6)
+    ap.add_argument("--jobs", type=int, default=1, help="takes processed in parallel (one process each)")
+    ap.add_argument("--summary-json", type=Path, help=argparse.SUPPRESS)    # a worker's result, for --jobs
+    return ap
+
+
+def _mesh_object(bpy, path, scale, at):
+    import numpy as np
+    import trimesh
+    mesh = trimesh.load(path, force="mesh", process=False)
+    v = np.asarray(mesh.vertices, float)
+    if scale:
+        v = v * (scale / np.ptp(v, axis=0).max())
+    if at is not None:
+        v = v - [v[:, 0].mean(), v[:, 1].mean(), v[:, 2].max()] + np.asarray(at)
+    data = bpy.data.meshes.new(Path(path).stem)
+    data.from_pydata(v.tolist(), [], np.asarray(mesh.faces).tolist())
+    obj = bpy.data.objects.new(Path(path).stem, data)
+    bpy.context.collection.objects.link(obj)
+    return obj
+
+
+def process_take(take, args):
+    """Run one take; returns a summary dict (ok, message, events, flagged, failed_frames, files)."""
+    for var in ("BLENDER_USER_EXTENSIONS", "BLENDER_USER_SCRIPTS", "BLENDER_USER_CONFIG"):
+        os.environ.setdefault(var, tempfile.mkdtemp(prefix="icap-batch-"))
+    import json
+
+    import bpy
+    import numpy as np
+
+    import icap_addon
+    from icap_addon import convert, rig
+    from icap_addon._solver import solver
+
+    name = Path(take).stem
+    try:
+        if not hasattr(bpy.ops.icap, "add_hand") or "ICAP_OT_add_hand" not in dir(bpy.types):
+            icap_addon.register()
+        if not Path(take).is_file():
+            raise ValueError(f"{take}: no such capture file")
+        if args.blend:
+            bpy.ops.wm.open_mainfile(filepath=str(args.blend))
+            hands = [o for o in bpy.data.objects if o.type == "ARMATURE" and rig.HAND_PROP in o]
+            if not hands:
+                raise ValueError(f"{args.blend}: no iCap hand armature in this file")
+            hand = hands[0]
+        else:
+            bpy.ops.wm.read_homefile(use_empty=True, app_template="")
+            bpy.ops.icap.add_hand()
+            hand = bpy.context.active_object
+        bpy.context.view_layer.objects.active = hand
+        bpy.ops.icap.import_capture(filepath=str(Path(take).resolve()))
+        bpy.ops.icap.estimate()
+        events = json.loads(hand["icap_events"])
+        flagged = sum(sum(1 for v, c in zip(e["valid"], e["compliance"]) if not v and c >= 0) for e in events)
+        failed = None
+        if args.against:
+            targets = []
+            for a in args.against:
+                if a in bpy.data.objects:
+                    targets.append(bpy.data.objects[a])
+                elif Path(a).is_file():
+                    targets.append(_mesh_object(bpy, a, args.scale, args.at))
+                else:
+                    raise ValueError(f"--against {a!r}: neither an object in the scene nor a mesh file")
+            for o in bpy.context.selected_objects:
+                o.select_set(False)
+            for o in targets:
+                o.select_set(True)
+            hand.select_set(True)
+            bpy.context.view_layer.objects.active = hand
+            bpy.context.scene.icap.friction = args.friction
+            bpy.ops.icap.resimulate()
+            failed = hand.get("icap_failed_frames", [])
+        args.out.mkdir(parents=True, exist_ok=True)
+        blend = args.out / f"{name}.blend"
+        bpy.ops.wm.save_as_mainfile(filepath=str(blend.resolve()))
+        model = rig.hand_model(hand)
+        times, theta, root, tracks, _ = convert.take_from_idprops(hand["icap_capture"].to_dict(), model.n)
+        traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
+        traj.save(args.out / f"{name}.icap.npz")
+        msg = (f"{name}: {len(events)} contact events, {flagged} joint estimates flagged"
+               + ("" if failed is None else f", {len(failed)} failed frames") + f" -> {blend}")
+        return dict(ok=True, take=take, message=msg, events=len(events), flagged=flagged,
+                    failed_frames=[] if failed is None else list(failed))
+    except Exception as e:  # one take's failure must not stop the others
+        detail = str(e) if isinstance(e, (ValueError, RuntimeError)) else traceback.format_exc(limit=3)
+        return dict(ok=False, take=take, message=f"{name}: FAILED: {detail.strip()}", events=0, flagged=0,
+                    failed_frames=[])
+
+
+def _worker_argv(take, args, summary):
+    """The command line of a worker process for one take (the same options, one take)."""
+    argv = [sys.executable, "-m", "icap_addon", str(take), "--out", str(args.out), "--friction", str(args.friction),
+            "--summary-json", str(summary)]
+    if args.blend:
+        argv += ["--blend", str(args.blend)]
+    if args.against:
+        argv += ["--against", *map(str, args.against)]
+    if args.scale:
+        argv += ["--scale", str(args.scale)]
+    if args.at is not None:
+        argv += ["--at", *map(str, args.at)]
+    return argv
+
+
+def _in_process(take, args):
+    """One take in its own Python process (bpy holds one Blender per process)."""
+    import json
+    import subprocess
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = Path(tmp) / "summary.json"
+        run = subprocess.run(_worker_argv(take, args, summary), capture_output=True, text=True)
+        if summary.exists():
+            return json.loads(summary.read_text())
+        tail = (run.stdout + run.stderr).strip().splitlines()[-3:]
+        return dict(ok=False, take=take, message=f"{Path(take).stem}: FAILED: worker exited {run.returncode}: "
+                    + " | ".join(tail), events=0, flagged=0, failed_frames=[])
+
+
+def main(argv=None):
+    args = _parser().parse_args(argv)
+    results = []
+    if args.jobs > 1 and len(args.takes) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+            for r in pool.map(lambda t: _in_process(t, args), args.takes):
+                print(r["message"], flush=True)
+                results.append(r)
+    else:
+        for k, t in enumerate(args.takes):
+            if not args.summary_json:
+                print(f"[{k + 1}/{len(args.takes)}] {t}", flush=True)
+            r = process_take(t, args)
+            print(r["message"], flush=True)
+            results.append(r)
+    if args.summary_json:
+        import json
+        args.summary_json.write_text(json.dumps(results[0]))
+        return 0 if results[0]["ok"] else 1
+    ok = sum(r["ok"] for r in results)
+    print(f"summary: {ok} of {len(results)} takes done; {sum(r['events'] for r in results)} contact events, "
+          f"{sum(r['flagged'] for r in results)} flagged joint estimates, "
+          f"{sum(len(r['failed_frames']) for r in results)} failed frames", flush=True)
+    return 0 if ok == len(results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
