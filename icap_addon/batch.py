@@ -26,17 +26,22 @@ def _parser():
     ap.add_argument("--scale", type=float, default=None, help="size (m) of the largest side of mesh files")
     ap.add_argument("--at", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
                     help="where the top centre of a mesh file goes (m)")
+    ap.add_argument("--up", choices=("y", "z"), help="up axis of mesh files (default: y for OBJ, z otherwise)")
     ap.add_argument("--friction", type=float, default=0.6)
     ap.add_argument("--jobs", type=int, default=1, help="takes processed in parallel (one process each)")
     ap.add_argument("--summary-json", type=Path, help=argparse.SUPPRESS)    # a worker's result, for --jobs
     return ap
 
 
-def _mesh_object(bpy, path, scale, at):
+def _mesh_object(bpy, path, scale, at, up=None):
+    """A Blender mesh object from a mesh file (trimesh).  OBJ files are y-up unless ``up`` says
+    otherwise (Blender's OBJ importer assumes the same): y-up is turned to the z-up world."""
     import numpy as np
     import trimesh
     mesh = trimesh.load(path, force="mesh", process=False)
     v = np.asarray(mesh.vertices, float)
+    if (up or ("y" if Path(path).suffix.lower() == ".obj" else "z")) == "y":
+        v = v[:, [0, 2, 1]] * [1, -1, 1]                            # (x, y, z)_y-up -> (x, -z, y)
     if scale:
         v = v * (scale / np.ptp(v, axis=0).max())
     if at is not None:
@@ -89,7 +94,7 @@ def process_take(take, args):
                 if a in bpy.data.objects:
                     targets.append(bpy.data.objects[a])
                 elif Path(a).is_file():
-                    targets.append(_mesh_object(bpy, a, args.scale, args.at))
+                    targets.append(_mesh_object(bpy, a, args.scale, args.at, args.up))
                 else:
                     raise ValueError(f"--against {a!r}: neither an object in the scene nor a mesh file")
             for o in bpy.context.selected_objects:
@@ -130,6 +135,8 @@ def _worker_argv(take, args, summary):
         argv += ["--scale", str(args.scale)]
     if args.at is not None:
         argv += ["--at", *map(str, args.at)]
+    if args.up:
+        argv += ["--up", args.up]
     return argv
 
 

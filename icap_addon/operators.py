@@ -32,6 +32,9 @@ class ICAP_OT_add_hand(bpy.types.Operator):
                                          default=0.19, min=0.1, max=0.3, unit="LENGTH")
     proxies: bpy.props.BoolProperty(name="Show Proxies", description="Sphere empties for the collision proxies",
                                     default=True)
+    proxy_meshes: bpy.props.BoolProperty(name="Renderable Proxies",
+                                         description="Sphere meshes instead of empties, so that the hand renders",
+                                         default=False)
 
     @classmethod
     def poll(cls, context):
@@ -40,7 +43,7 @@ class ICAP_OT_add_hand(bpy.types.Operator):
     def execute(self, context):
         try:
             model = solver.default_hand(hand_length=round(self.hand_length, 6))   # a float32 property
-            obj = rig.build_hand(context, model, proxies=self.proxies)
+            obj = rig.build_hand(context, model, proxies=self.proxies, proxy_meshes=self.proxy_meshes)
         except (ValueError, RuntimeError) as e:
             self.report({"ERROR"}, f"iCap: could not build the hand: {e}")
             return {"CANCELLED"}
@@ -239,7 +242,7 @@ class ICAP_OT_clear(bpy.types.Operator):
                     del pb[key]
         for a in [a for a in bpy.data.actions if a.name.startswith(ACTION_PREFIX)]:
             bpy.data.actions.remove(a)
-        for o in [o for o in bpy.data.objects if o.type == "EMPTY" and o.name.startswith(("iCap marker ", "iCap sensor "))]:
+        for o in [o for o in bpy.data.objects if o.name.startswith(("iCap marker ", "iCap sensor "))]:
             bpy.data.objects.remove(o)
         markers = context.scene.timeline_markers
         for m in [m for m in markers if m.name.startswith("icap ")]:

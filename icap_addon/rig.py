@@ -13,10 +13,22 @@ HAND_PROP = "icap_hand"          # on the armature object: the HandModel as JSON
 DOFS_PROP = "icap_dofs"          # on each pose bone: the solver joints (hinges) it carries
 
 
-def build_hand(context, model, name="iCap Hand", proxies=True):
+def _unit_sphere():
+    import bmesh
+    me = bpy.data.meshes.new("iCap proxy sphere")
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=24, v_segments=12, radius=1.0)
+    bm.to_mesh(me)
+    bm.free()
+    for p in me.polygons:
+        p.use_smooth = True
+    return me
+
+
+def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=False):
     """A new armature object (linked to the active collection) with one bone per hinge group, the
-    model stored as JSON on the object and its hinge names on each pose bone; sphere empties show
-    the collision proxies.  Returns the object."""
+    model stored as JSON on the object and its hinge names on each pose bone; sphere empties (or,
+    with ``proxy_meshes``, renderable sphere meshes) show the collision proxies.  Returns the object."""
     groups = convert.bone_groups(model)
     parents = convert.bone_parents(model, groups)
     rest, length = convert.bone_rest(model, groups)
@@ -45,16 +57,20 @@ def build_hand(context, model, name="iCap Hand", proxies=True):
         owner = {js[-1]: b for b, js in groups}
         frames = convert.solver.forward_kinematics(model, np.zeros(model.n))
         context.view_layer.update()
+        sphere = _unit_sphere() if proxy_meshes else None
         for k, s in enumerate(model.proxies):
-            e = bpy.data.objects.new(f"{name} proxy {k:02d}", None)
-            e.empty_display_type = "SPHERE"
-            e.empty_display_size = s.radius
+            e = bpy.data.objects.new(f"{name} proxy {k:02d}", sphere)
+            if sphere is None:
+                e.empty_display_type = "SPHERE"
+                e.empty_display_size = s.radius
             context.collection.objects.link(e)
             e.parent = obj
             e.parent_type = "BONE"
             e.parent_bone = owner[s.link]
             T = frames[s.link].copy()
             T[:3, 3] = convert.solver.transform_points(frames[s.link], s.center)
+            if sphere is not None:
+                T[:3, :3] *= s.radius
             e.matrix_world = obj.matrix_world @ Matrix(T.tolist())
             e.hide_select = True
     context.view_layer.objects.active = prev_active if prev_active is not None else obj

@@ -1,12 +1,15 @@
-"""The demo on the embedded default: the shipped sample stroke, from capture file to interaction trajectory.
+"""The demo on the embedded default: the shipped sample stroke, from capture file to resynthesis.
 
     python3.11 tools/bootstrap.py demo
 
 Reads icap_addon/data/sample_stroke.c3d (an index finger of the default hand stroking a plate:
 markers and a six-axis plate sensor at 500 Hz), solves the marker IK, turns the sensor's wrench into
 a contact track, estimates the compliance at contact onset and the reference trajectory θr = θ − Cτ,
-prints the estimates against the truth the sample was simulated with, and writes
-out/sample_stroke.icap.npz.
+and prints the estimates against the truth the sample was simulated with.  Then, in Blender (bpy as a
+module), the same through the add-on's operators, resimulated against a sphere and against the
+Stanford bunny scaled to hand size; writes out/demo.blend, out/demo.png (a Workbench render of the
+hand on the bunny at the frame of largest contact force), out/compliance.png (θ, θr and C over time
+with the contact event) and out/sample_stroke.icap.npz.
 """
 from __future__ import annotations
 
@@ -51,6 +54,117 @@ def main():
     out.mkdir(exist_ok=True)
     traj.save(out / "sample_stroke.icap.npz")
     print(f"wrote {out / 'sample_stroke.icap.npz'}")
+    plot_compliance(hand, cap.times, ik.theta, traj, truth, out / "compliance.png")
+    print(f"wrote {out / 'compliance.png'}")
+    blender_part(out)
+
+
+def plot_compliance(hand, times, theta, traj, truth, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    joints = ["index_proximal.flex", "index_middle.flex", "index_distal.flex", "palm.flex"]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for name, color in zip(joints, ("C0", "C1", "C2", "C3")):
+        j = hand.index(name)
+        axes[0].plot(times, np.degrees(theta[:, j]), color=color, label=f"{name} θ (captured)")
+        axes[0].plot(times, np.degrees(traj.theta_r[:, j]), color=color, ls="--", label=f"{name} θr (estimated)")
+        axes[1].plot(times, traj.compliance[:, j], color=color, label=f"{name} C estimated")
+        axes[1].plot(truth["times"], truth["compliance"][:, j], color=color, ls=":", lw=1)
+    axes[2].plot(times, np.linalg.norm(traj.torque, axis=1), color="k", label="|τ| (contact torques)")
+    for e in traj.events:
+        for ax in axes:
+            ax.axvline(times[e.frame], color="r", lw=1)
+        axes[2].annotate(f"contact onset, frame {e.frame}", (times[e.frame], 0), color="r",
+                         xytext=(4, 4), textcoords="offset points")
+    axes[0].set_ylabel("joint angle (°)")
+    axes[1].set_ylabel("compliance (rad/(N·m))\n(dotted: the simulated truth)")
+    axes[2].set_ylabel("|τ| (N·m)")
+    axes[2].set_xlabel("time (s)")
+    for ax, loc in zip(axes, ("lower right", "center right", "upper left")):
+        ax.legend(fontsize=7, loc=loc, ncol=2)
+        ax.grid(alpha=0.3)
+    fig.suptitle("Sample stroke: captured θ, estimated θr and C (index finger and wrist)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def blender_part(out):
+    import os
+    import tempfile
+    for var in ("BLENDER_USER_EXTENSIONS", "BLENDER_USER_SCRIPTS", "BLENDER_USER_CONFIG"):
+        os.environ.setdefault(var, tempfile.mkdtemp(prefix="icap-demo-"))
+    import bpy
+    import trimesh
+    from mathutils import Vector
+
+    import icap_addon
+    from icap_addon import batch
+
+    icap_addon.register()
+    bpy.ops.wm.read_homefile(use_empty=True, app_template="")
+    bpy.ops.icap.add_hand(proxy_meshes=True)
+    hand_obj = bpy.context.active_object
+    bpy.ops.icap.import_capture(filepath=str(SAMPLE), markers=False)
+    bpy.ops.icap.estimate()
+    truth = np.load(SAMPLE.with_suffix(".truth.npz"))
+    where = np.nanmean(truth["point"], axis=0)
+
+    def resimulate(target, label):
+        for o in bpy.context.selected_objects:
+            o.select_set(False)
+        target.select_set(True)
+        hand_obj.select_set(True)
+        bpy.context.view_layer.objects.active = hand_obj
+        bpy.ops.icap.resimulate()
+        failed = list(hand_obj.get("icap_failed_frames", []))
+        print(f"resimulated against {label}: {len(failed)} failed frames")
+
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.03, location=(where[0], where[1], where[2] - 0.025), segments=48,
+                                         ring_count=24)
+    sphere = bpy.context.active_object
+    sphere.name = "sphere"
+    resimulate(sphere, "a 3 cm sphere")
+    sphere.hide_render = True
+    sphere.hide_viewport = True
+    bunny_path = ROOT.parent / "shared" / "data" / "meshes" / "bunny.obj"
+    if bunny_path.exists():
+        bunny = batch._mesh_object(bpy, bunny_path, 0.08, (where[0], where[1], where[2] - 0.002))
+        bunny.name = "bunny"
+        resimulate(bunny, "the bunny scaled to 8 cm")
+    else:
+        print(f"(no bunny at {bunny_path}: the render shows the sphere)")
+        sphere.hide_render = sphere.hide_viewport = False
+        bunny = sphere
+    scene = bpy.context.scene
+    blend = out / "demo.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    print(f"wrote {blend}")
+    # a render at the frame of largest contact force in the last resimulation
+    frame = scene.frame_start + int(np.argmax(np.linalg.norm(truth["force"], axis=1)))
+    scene.frame_set(frame)
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.shading.light = "STUDIO"
+    scene.display.shading.color_type = "OBJECT"
+    scene.display.shading.show_shadows = True
+    scene.display.shading.show_cavity = True
+    for o in bpy.data.objects:
+        if o.name.startswith("iCap Hand proxy"):
+            o.color = (0.93, 0.72, 0.60, 1.0)
+    bunny.color = (0.55, 0.65, 0.80, 1.0)
+    cam_data = bpy.data.cameras.new("camera")
+    cam_data.lens = 40
+    cam = bpy.data.objects.new("camera", cam_data)
+    scene.collection.objects.link(cam)
+    target = Vector((where[0] - 0.05, where[1], where[2]))
+    cam.location = target + Vector((0.10, -0.36, 0.20))
+    cam.rotation_euler = (target - cam.location).to_track_quat("-Z", "Y").to_euler()
+    scene.camera = cam
+    scene.render.resolution_x, scene.render.resolution_y = 960, 640
+    scene.render.filepath = str(out / "demo.png")
+    bpy.ops.render.render(write_still=True)
+    print(f"wrote {out / 'demo.png'} (frame {frame})")
 
 
 if __name__ == "__main__":
