@@ -21,6 +21,20 @@ def _hand(context):
     return rig.hand_model(context.active_object)
 
 
+def _setup(path, model, settings):
+    """The capture setup: <capture>.json beside the file (if any), with the scene's marker-set file
+    and sensor object in place of its own."""
+    from pathlib import Path
+    side = Path(path).with_suffix(".json")
+    setup = solver.setup.load_capture_setup(side, model) if side.exists() else solver.CaptureSetup()
+    if settings.marker_set_file:
+        setup.marker_set = solver.load_marker_set(bpy.path.abspath(settings.marker_set_file), model)
+    if settings.sensor_object is not None and setup.sensors:
+        from dataclasses import replace
+        setup.sensors[0] = replace(setup.sensors[0], pose=np.array(settings.sensor_object.matrix_world))
+    return setup
+
+
 class ICAP_OT_add_hand(bpy.types.Operator):
     """Add the built-in adult right hand as an armature with its hinge metadata and collision proxies"""
 
@@ -84,7 +98,9 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         obj = context.active_object
         try:
             model = _hand(context)
-            take = solver.load_take(self.filepath, model)
+            settings = context.scene.icap
+            setup = _setup(self.filepath, model, settings)
+            take = solver.load_take(self.filepath, model, setup=setup)
         except (ValueError, OSError) as e:
             self.report({"ERROR"}, f"iCap: {e}")
             return {"CANCELLED"}
@@ -114,6 +130,8 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
                                                     take.capture.rate)
         scene.frame_end = start + len(ik.theta) - 1
         scene.render.fps = int(round(take.capture.rate))
+        settings.capture_file = self.filepath
+        settings.capture_rate = take.capture.rate
         msg = f"iCap: imported {len(ik.theta)} frames, {len(take.tracks)} contact tracks; IK {ik.message}"
         self.report({"WARNING"} if not ik.success else {"INFO"}, msg)
         return {"FINISHED"}
@@ -196,18 +214,24 @@ class ICAP_OT_resimulate(bpy.types.Operator):
             wm = context.window_manager
             wm.progress_begin(0, len(times))
             try:
+                s0 = max(settings.frame_start - context.scene.frame_start, 0) if settings.frame_start else 0
+                s1 = (min(settings.frame_end - context.scene.frame_start + 1, len(times)) if settings.frame_end
+                      else len(times))
+                if not 0 <= s0 < s1:
+                    raise ValueError(f"frame range {settings.frame_start}..{settings.frame_end} is empty or outside "
+                                     f"the capture")
                 res = solver.synthesize(model, traj, scene, settings.friction_directions,
                                         compliance_scale=settings.compliance_scale, substeps=settings.substeps,
-                                        on_frame=lambda k, T: wm.progress_update(k))
+                                        frame_range=(s0, s1), on_frame=lambda k, T: wm.progress_update(k))
             finally:
                 wm.progress_end()
         except ValueError as e:
             self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
             return {"CANCELLED"}
-        start = context.scene.frame_start
+        start = context.scene.frame_start + s0
         action = bake.new_action(obj, f"{ACTION_PREFIX} resimulated")
         bake.write_pose(action, obj, model, res.theta, frame_start=start)
-        bake.write_object_motion(action, obj, traj.root, frame_start=start)
+        bake.write_object_motion(action, obj, traj.root[s0:s1], frame_start=start)
         for m, b, poses in zip(meshes, bodies, np.moveaxis(res.body_poses, 1, 0)):
             if b.dynamic:
                 act = bake.new_action(m, f"{ACTION_PREFIX} resimulated {m.name}")

@@ -19,7 +19,12 @@ class ICAP_PT_rig(bpy.types.Panel):
             layout.label(text=f"{obj.name}: {len(obj.data.bones)} bones", icon="CHECKMARK")
         layout.separator()
         layout.label(text="Capture")
+        s = context.scene.icap
+        for prop in ("marker_set_file", "sensor_object"):
+            layout.prop(s, prop)
         layout.operator("icap.import_capture", icon="IMPORT")
+        if s.capture_file:
+            layout.label(text=f"{bpy.path.basename(s.capture_file)} at {s.capture_rate:g} Hz")
         layout.label(text="Estimate")
         layout.operator("icap.estimate", icon="GRAPH")
         if obj is not None and "icap_events" in obj:
@@ -29,8 +34,7 @@ class ICAP_PT_rig(bpy.types.Panel):
                 layout.label(text=f"frame {e['frame']}: track {e['track']}, {bad} flagged",
                              icon="ERROR" if bad else "CHECKMARK")
         layout.label(text="Resimulate")
-        s = context.scene.icap
-        for prop in ("friction", "friction_directions", "compliance_scale", "substeps"):
+        for prop in ("friction", "friction_directions", "compliance_scale", "substeps", "frame_start", "frame_end"):
             layout.prop(s, prop)
         layout.operator("icap.resimulate", icon="PHYSICS")
         layout.operator("icap.clear", icon="TRASH")

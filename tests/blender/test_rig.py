@@ -183,3 +183,21 @@ def test_import_shows_markers_and_sensor_and_clear_removes_them(empty_scene):
     assert not any(n.startswith(("iCap marker ", "iCap sensor ")) for n in bpy.data.objects.keys())
     assert not any(a.name.startswith("iCap") for a in bpy.data.actions)
     assert "iCap Hand" in bpy.data.objects                          # the rig itself stays
+
+
+def test_scene_settings_drive_import_and_the_resimulated_frame_range(empty_scene):
+    bpy.ops.icap.add_hand()
+    hand = bpy.context.active_object
+    bpy.ops.icap.import_capture(filepath=str(SAMPLE), markers=False)
+    s = bpy.context.scene.icap
+    assert s.capture_file.endswith("sample_stroke.c3d") and s.capture_rate == pytest.approx(500.0)
+    bpy.ops.icap.estimate()
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.03, location=(0.14, 0.03, -0.04))
+    bpy.context.active_object.select_set(True)
+    hand.select_set(True)
+    bpy.context.view_layer.objects.active = hand
+    s.frame_start, s.frame_end = 300, 400
+    assert bpy.ops.icap.resimulate() == {"FINISHED"}
+    act = hand.animation_data.action
+    fr = act.frame_range
+    assert (fr[0], fr[1]) == (300, 400)
