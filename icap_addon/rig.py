@@ -11,6 +11,8 @@ from . import convert
 
 HAND_PROP = "icap_hand"          # on the armature object: the HandModel as JSON
 DOFS_PROP = "icap_dofs"          # on each pose bone: the solver joints (hinges) it carries
+AXES_PROP = "icap_axes"          # ... their hinge axes in bone coordinates, 3 numbers a hinge
+RADII_PROP = "icap_proxy_radii"  # ... the radii of its collision spheres (m)
 
 
 def _unit_sphere():
@@ -49,10 +51,16 @@ def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=Fals
                 eb.parent = data.edit_bones[parents[bone]]
     finally:
         bpy.ops.object.mode_set(mode="OBJECT")
+    radii = {}
+    for s in model.proxies:
+        radii.setdefault(s.link, []).append(s.radius)
     for bone, js in groups:
         pb = obj.pose.bones[bone]
         pb.rotation_mode = "QUATERNION"
         pb[DOFS_PROP] = [model.names[j] for j in js]
+        # the hinge axes in the bone's own coordinates (x, y, z per hinge) and the proxy radii
+        pb[AXES_PROP] = [float(v) for j in js for v in convert.R_FIX.T @ model.axes[j]]
+        pb[RADII_PROP] = [float(r) for r in radii.get(js[-1], [])]
     if proxies:
         owner = {js[-1]: b for b, js in groups}
         frames = convert.solver.forward_kinematics(model, np.zeros(model.n))

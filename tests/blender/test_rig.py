@@ -28,6 +28,9 @@ def test_add_hand_builds_the_default_hand(empty_scene):
     assert back.names == model.names
     np.testing.assert_allclose(back.offsets, model.offsets, atol=1e-12)
     assert list(obj.pose.bones["index_proximal"][rig.DOFS_PROP]) == ["index_proximal.abd", "index_proximal.flex"]
+    # abduction about link z = bone z; flexion about link y = bone −x (bone X is −link y)
+    np.testing.assert_allclose(list(obj.pose.bones["index_proximal"][rig.AXES_PROP]), [0, 0, 1, -1, 0, 0], atol=1e-12)
+    assert len(obj.pose.bones["index_distal"][rig.RADII_PROP]) == 2
     proxies = [o for o in bpy.data.objects if o.parent == obj and o.type == "EMPTY"]
     assert len(proxies) == len(model.proxies)
     # the proxies sit where the solver puts them
