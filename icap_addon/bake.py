@@ -104,5 +104,28 @@ def marker_empties(context, capture, frame_start, action_prefix):
         act = new_action(e, f"{action_prefix} {name}")
         for i in range(3):
             _write_curve(act, e, "location", i, "Object Transforms", frames, x[:, i])
+        refresh(e)
         made.append(e)
     return made
+
+
+def read_bone_property(action, obj, model, prop, frames):
+    """Values (T, n) of an animated per-hinge property at the given frames, from its F-curves in
+    ``action`` (keys interpolated linearly, as written); None if any hinge has no curve."""
+    curves = {}
+    for layer in action.layers:
+        for strip in layer.strips:
+            for slot in action.slots:
+                bag = strip.channelbag(slot)
+                if bag is not None:
+                    curves.update({(fc.data_path, fc.array_index): fc for fc in bag.fcurves})
+    out = np.empty((len(frames), model.n))
+    for bone, js in convert.bone_groups(model):
+        for k, j in enumerate(js):
+            fc = curves.get((f'pose.bones["{bone}"]["{prop}"]', k if len(js) > 1 else 0))
+            if fc is None or len(fc.keyframe_points) == 0:
+                return None
+            co = np.empty(2 * len(fc.keyframe_points))
+            fc.keyframe_points.foreach_get("co", co)
+            out[:, j] = np.interp(frames, co[0::2], co[1::2])
+    return out

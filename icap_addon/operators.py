@@ -21,6 +21,19 @@ def _hand(context):
     return rig.hand_model(context.active_object)
 
 
+def _baked_trajectory(obj, model, times, root, frame_start):
+    """The interaction trajectory as baked on the pose bones (edits of the animator included), or None."""
+    capture = bpy.data.actions.get(obj.get("icap_capture_action", ""))
+    if capture is None:
+        return None
+    frames = frame_start + np.arange(len(times), dtype=float)
+    theta_r = bake.read_bone_property(capture, obj, model, "icap_theta_r", frames)
+    C = bake.read_bone_property(capture, obj, model, "icap_compliance", frames)
+    if theta_r is None or C is None:
+        return None
+    return solver.InteractionTrajectory(times=times, theta_r=theta_r, compliance=C, root=root)
+
+
 def _setup(path, model, settings):
     """The capture setup: <capture>.json beside the file (if any), with the scene's marker-set file
     and sensor object in place of its own."""
@@ -113,8 +126,10 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         wm = context.window_manager
         wm.progress_begin(0, 3)
         action = bake.new_action(obj, f"{ACTION_PREFIX} capture")
+        obj["icap_capture_action"] = action.name
         bake.write_pose(action, obj, model, ik.theta, frame_start=start)
         bake.write_object_motion(action, obj, ik.root, frame_start=start)
+        bake.refresh(obj)
         wm.progress_update(1)
         if self.markers:
             bake.marker_empties(context, take.capture, start, f"{ACTION_PREFIX} markers")
@@ -160,7 +175,7 @@ class ICAP_OT_estimate(bpy.types.Operator):
             self.report({"ERROR"}, f"iCap: estimation failed: {e}")
             return {"CANCELLED"}
         start = context.scene.frame_start
-        action = obj.animation_data.action
+        action = bpy.data.actions.get(obj.get("icap_capture_action", "")) or obj.animation_data.action
         bake.write_bone_property(action, obj, model, "icap_theta_r", traj.theta_r, frame_start=start)
         bake.write_bone_property(action, obj, model, "icap_compliance", traj.compliance, frame_start=start)
         bake.refresh(obj)
@@ -207,7 +222,9 @@ class ICAP_OT_resimulate(bpy.types.Operator):
             if CAPTURE_PROP not in obj:
                 raise ValueError("no capture imported on this hand (Import Capture, then Estimate)")
             times, theta, root, tracks, _ = convert.take_from_idprops(obj[CAPTURE_PROP].to_dict(), model.n)
-            traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
+            traj = _baked_trajectory(obj, model, times, root, context.scene.frame_start)
+            if traj is None:                     # nothing baked (or deleted): estimate afresh
+                traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
             depsgraph = context.evaluated_depsgraph_get()
             bodies = [convert.mesh_body(m, depsgraph, settings.friction) for m in meshes]
             scene = solver.Scene(bodies, friction=settings.friction)
@@ -232,11 +249,13 @@ class ICAP_OT_resimulate(bpy.types.Operator):
         action = bake.new_action(obj, f"{ACTION_PREFIX} resimulated")
         bake.write_pose(action, obj, model, res.theta, frame_start=start)
         bake.write_object_motion(action, obj, traj.root[s0:s1], frame_start=start)
+        bake.refresh(obj)
         for m, b, poses in zip(meshes, bodies, np.moveaxis(res.body_poses, 1, 0)):
             if b.dynamic:
                 act = bake.new_action(m, f"{ACTION_PREFIX} resimulated {m.name}")
                 scale = np.linalg.norm(np.array(m.matrix_world)[:3, :3], axis=0)
                 bake.write_object_motion(act, m, poses, frame_start=start, scale=scale)
+                bake.refresh(m)
         obj["icap_failed_frames"] = [int(f) for f in res.failed_frames]
         level = {"WARNING"} if res.failed_frames else {"INFO"}
         self.report(level, f"iCap: {res.message}")
@@ -257,7 +276,7 @@ class ICAP_OT_clear(bpy.types.Operator):
 
     def execute(self, context):
         obj = context.active_object
-        for key in (CAPTURE_PROP, EVENTS_PROP, "icap_failed_frames"):
+        for key in (CAPTURE_PROP, EVENTS_PROP, "icap_failed_frames", "icap_capture_action"):
             if key in obj:
                 del obj[key]
         for pb in obj.pose.bones:

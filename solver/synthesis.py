@@ -26,7 +26,7 @@ Results are reported per frame of the trajectory (``substeps`` steps per frame).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -204,12 +204,11 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     start, stop = (0, T_all) if frame_range is None else frame_range
     if not 0 <= start < stop <= T_all:
         raise ValueError(f"synthesize: frame_range {frame_range} outside 0..{T_all}")
-    bodies = scene.bodies
+    bodies = list(scene.bodies)                    # mass overrides on copies: the scene is not changed
     for b, m in (masses or {}).items():
         body = bodies[b]
         if body.dynamic:
-            body.inertia = body.inertia * (m / body.mass)
-            body.mass = float(m)
+            bodies[b] = replace(body, mass=float(m), inertia=body.inertia * (m / body.mass))
     times = traj.times[start:stop]
     T = stop - start
     dt = np.diff(traj.times).mean() if T_all > 1 else 1.0 / 500

@@ -204,3 +204,39 @@ def test_scene_settings_drive_import_and_the_resimulated_frame_range(empty_scene
     act = hand.animation_data.action
     fr = act.frame_range
     assert (fr[0], fr[1]) == (300, 400)
+
+
+def test_resimulation_uses_the_baked_and_edited_compliance(empty_scene):
+    bpy.ops.icap.add_hand()
+    hand = bpy.context.active_object
+    bpy.ops.icap.import_capture(filepath=str(SAMPLE), markers=False)
+    bpy.ops.icap.estimate()
+    truth = np.load(SAMPLE.with_suffix(".truth.npz"))
+    top = truth["plate_point"][2] + 0.003                                # 3 mm above the captured plate
+    bpy.ops.mesh.primitive_cube_add(size=0.02, location=(0.15, 0.033, top - 0.01))   # under the index only
+    cube = bpy.context.active_object
+
+    def resim():
+        cube.select_set(True)
+        hand.select_set(True)
+        bpy.context.view_layer.objects.active = hand
+        bpy.ops.icap.resimulate()
+        out = []
+        for f in range(300, 800, 50):
+            bpy.context.scene.frame_set(bpy.context.scene.frame_start + f)
+            out.append([np.array(pb.rotation_quaternion) for pb in hand.pose.bones])
+        return np.array(out)
+
+    soft = resim()
+    capture = bpy.data.actions[hand["icap_capture_action"]]
+    bag = capture.layers[0].strips[0].channelbag(capture.slots[0])
+    # the animator stiffens the fingertip joint only (a uniform scale of C would change the forces
+    # but not the posture: the contact fixes where the fingertip is)
+    for fc in bag.fcurves:
+        if fc.data_path == 'pose.bones["index_distal"]["icap_compliance"]':
+            co = np.empty(2 * len(fc.keyframe_points))
+            fc.keyframe_points.foreach_get("co", co)
+            co[1::2] *= 0.05
+            fc.keyframe_points.foreach_set("co", co)
+    stiff = resim()
+    assert np.abs(soft - stiff).max() > 1e-3
