@@ -45,7 +45,7 @@ def main():
           f"(target < 1 s: {'met' if ours < 1 else 'NOT met'})")
     # the peer: keyframe_insert, 300 frames of the same channels
     n = 300
-    act2 = bake.new_action(obj, "peer")  # noqa: F841
+    bake.new_action(obj, "peer")
     t0 = time.perf_counter()
     groups = convert.bone_groups(model)
     quats = convert.bone_quaternions(model, groups, theta[:n])

@@ -60,7 +60,6 @@ def process_take(take, args):
     import json
 
     import bpy
-    import numpy as np
 
     import icap_addon
     from icap_addon import convert, rig

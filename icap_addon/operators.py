@@ -1,7 +1,5 @@
 """Operators: read properties, call the solver, write the result, report.  Errors become reports and
 CANCELLED, with the scene unchanged (work is done on arrays first, Blender data written last)."""
-from __future__ import annotations
-
 import json
 
 import bpy
@@ -19,6 +17,11 @@ EVENTS_PROP = "icap_events"
 
 def _hand(context):
     return rig.hand_model(context.active_object)
+
+
+def _armature_active(context):
+    o = context.active_object
+    return o is not None and o.type == "ARMATURE"
 
 
 def _baked_trajectory(obj, model, times, root, frame_start):
@@ -104,8 +107,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
 
     @classmethod
     def poll(cls, context):
-        o = context.active_object
-        return o is not None and o.type == "ARMATURE"
+        return _armature_active(context)
 
     def execute(self, context):
         obj = context.active_object
@@ -162,8 +164,7 @@ class ICAP_OT_estimate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        o = context.active_object
-        return o is not None and o.type == "ARMATURE" and CAPTURE_PROP in o
+        return _armature_active(context) and CAPTURE_PROP in context.active_object
 
     def execute(self, context):
         obj = context.active_object
@@ -207,8 +208,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        o = context.active_object
-        return o is not None and o.type == "ARMATURE"
+        return _armature_active(context)
 
     def execute(self, context):
         obj = context.active_object
@@ -271,8 +271,7 @@ class ICAP_OT_clear(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        o = context.active_object
-        return o is not None and o.type == "ARMATURE" and rig.HAND_PROP in o
+        return _armature_active(context) and rig.HAND_PROP in context.active_object
 
     def execute(self, context):
         obj = context.active_object

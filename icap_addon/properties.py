@@ -1,6 +1,4 @@
 """Scene settings of the add-on (``scene.icap``)."""
-from __future__ import annotations
-
 import bpy
 
 

@@ -96,7 +96,6 @@ def blender_part(out):
     for var in ("BLENDER_USER_EXTENSIONS", "BLENDER_USER_SCRIPTS", "BLENDER_USER_CONFIG"):
         os.environ.setdefault(var, tempfile.mkdtemp(prefix="icap-demo-"))
     import bpy
-    import trimesh
     from mathutils import Vector
 
     import icap_addon
