@@ -62,8 +62,7 @@ def process_take(take, args):
     import bpy
 
     import icap_addon
-    from icap_addon import convert, rig
-    from icap_addon._solver import solver
+    from icap_addon import convert, operators, rig
 
     name = Path(take).stem
     try:
@@ -110,7 +109,9 @@ def process_take(take, args):
         bpy.ops.wm.save_as_mainfile(filepath=str(blend.resolve()))
         model = rig.hand_model(hand)
         times, theta, root, tracks, _ = convert.take_from_idprops(hand["icap_capture"].to_dict(), model.n)
-        traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
+        traj = operators._baked_trajectory(hand, model, times, root, bpy.context.scene.frame_start)
+        if traj is None:
+            raise ValueError(f"{take}: estimation baked nothing")
         traj.save(args.out / f"{name}.icap.npz")
         msg = (f"{name}: {len(events)} contact events, {flagged} joint estimates flagged"
                + ("" if failed is None else f", {len(failed)} failed frames") + f" -> {blend}")

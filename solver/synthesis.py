@@ -258,6 +258,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             timings["contacts"] += t1 - t0
             Kc = len(cs.key)
             penetration[k] = max(penetration[k], float(max(0.0, -cs.separation.min(initial=0.0))))
+            phibar = {b: free_velocity(body, st, h, scene.gravity)                 # φ̄ of every dynamic body
+                      for b, (body, st) in enumerate(zip(bodies, states)) if body.dynamic}
             if Kc == 0:
                 f = np.zeros((0, 3))
                 hand = np.zeros(0, bool)
@@ -283,7 +285,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                     Gs = (Gam[on] * sig[on, None, None]).reshape(-1, 6)                  # S_b Γ
                     r3 = (3 * on[:, None] + np.arange(3)).reshape(-1)
                     Wc[np.ix_(r3, r3)] += Gs @ mobility(body, st, h) @ Gs.T               # −U_φ
-                    phibar_w = adjoint(st.T_world_com) @ free_velocity(body, st, h, scene.gravity)
+                    phibar_w = adjoint(st.T_world_com) @ phibar[b]
                     q0[r3] += h * Gs @ phibar_w                                           # σ h Γ Ad φ̄
                 D = friction_basis(cs.normal, friction_directions)
                 M, q, Dbig = _lcp_matrices(D, cs.mu, Wc, q0, cs.separation)
@@ -321,13 +323,13 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             for b, (body, st) in enumerate(zip(bodies, states)):
                 if not body.dynamic:
                     continue
-                phibar = free_velocity(body, st, h, scene.gravity)
+                phi_new = phibar[b]
                 if Kc:
                     sig = np.where(cs.side_a == b, 1.0, 0.0) - np.where(cs.side_b == b, 1.0, 0.0)
                     w_world = np.einsum("kji,kj->i", gamma(cs.point), f * sig[:, None])       # Σ σ Γᵀ f
                     Ad = adjoint(st.T_world_com)
-                    phibar = phibar + h * np.linalg.solve(body.M, Ad.T @ w_world)
-                states[b] = integrate(st, phibar, h)
+                    phi_new = phi_new + h * np.linalg.solve(body.M, Ad.T @ w_world)
+                states[b] = integrate(st, phi_new, h)
             if Kc and hand.any():
                 drift = (cs.link[hand], cs.point[hand], frames, f[hand], C, th_r, k)
             theta = theta_new
