@@ -113,18 +113,21 @@ class MeshQuery:
 
     def nearest(self, points, max_distance):
         """For points (N, 3) in the mesh frame: closest points (N, 3), outward unit normals (N, 3) and
-        signed distances (N,); NaN rows where no part of the mesh is within ``max_distance``.
+        signed distances (N,); NaN rows where no part of the mesh is within ``max_distance`` (one
+        number, or one per point).
 
         The normal is the direction from the closest point to the query point, signed so it points out
         of the mesh (the pseudo-normal of the closest feature where the point lies on the surface).
         """
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         N = len(p)
+        reach_of = np.broadcast_to(np.asarray(max_distance, dtype=float), (N,))   # per point, or one for all
         closest = np.full((N, 3), np.nan)
         normal = np.full((N, 3), np.nan)
         dist = np.full(N, np.nan)
         # Broad phase: the nearest centroid; nothing within max_distance if it is beyond max + reach.
-        c_dist, c_idx = self.tree.query(p, k=1, distance_upper_bound=max_distance + self.reach)
+        c_dist, c_idx = self.tree.query(p, k=1, distance_upper_bound=float(reach_of.max()) + self.reach)
+        c_dist = np.where(c_dist <= reach_of + self.reach, c_dist, np.inf)
         near = np.flatnonzero(np.isfinite(c_dist))
         if not len(near):
             return closest, normal, dist
@@ -132,7 +135,7 @@ class MeshQuery:
         # within that bound plus the largest circumradius.
         t0 = self.vertices[self.faces[c_idx[near]]]
         q0, _ = closest_points_on_triangles(p[near], t0[:, 0], t0[:, 1], t0[:, 2])
-        bound = np.minimum(np.linalg.norm(p[near] - q0, axis=1), max_distance) + self.reach
+        bound = np.minimum(np.linalg.norm(p[near] - q0, axis=1), reach_of[near]) + self.reach
         cands = self.tree.query_ball_point(p[near], bound)
         rows = near[np.repeat(np.arange(len(near)), [len(c) for c in cands])]
         if not len(rows):
@@ -145,7 +148,7 @@ class MeshQuery:
         first = np.concatenate([[True], rows[order][1:] != rows[order][:-1]])
         best = order[first]
         r, tri, qb, cb = rows[best], tris[best], q[best], code[best]
-        ok = d2[best] <= max_distance ** 2
+        ok = d2[best] <= reach_of[rows[best]] ** 2
         r, tri, qb, cb = r[ok], tri[ok], qb[ok], cb[ok]
         pseudo = np.where((cb == 0)[:, None], self.face_normals[tri], 0.0)
         for k, (e, v) in enumerate(((1, 4), (2, 5), (3, 6))):

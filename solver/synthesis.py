@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .compliance import InteractionTrajectory
-from .contact import friction_basis
+from .contact import MeshQuery, friction_basis
 from .kinematics import Pose
 from .lcp import lemke
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
@@ -105,7 +105,8 @@ def _hand_contacts(model, frames, bodies, poses, margin, mu_scene):
     for b, (body, T_wb) in enumerate(zip(bodies, poses)):
         T_bw = invert_transform(T_wb)
         local = transform_points(T_bw, centers)
-        c, n, d = body.query.nearest(local, float(radii.max() + margin))
+        c, n, d = body.query.nearest(local, radii + margin if isinstance(body.query, MeshQuery)
+                                     else float(radii.max() + margin))
         sep = d - radii
         hit = np.flatnonzero(np.isfinite(d) & (sep < margin))
         if not len(hit):

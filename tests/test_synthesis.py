@@ -46,6 +46,11 @@ def test_mesh_query_matches_trimesh_on_the_bunny(rng):
     assert np.mean(d2 > 0) > 0.98 and np.median(d2) > 0.9e-4       # (concave creases may re-enter)
     far = q.nearest(pts + 100.0, max_distance=0.01)[2]
     assert np.all(np.isnan(far))
+    # a reach per point: the same answers where it is large enough, nothing where it is not
+    reach = np.where(np.arange(len(pts)) % 2 == 0, 10.0, 0.5 * np.abs(dist))
+    _, _, d_per = q.nearest(pts, max_distance=reach)
+    np.testing.assert_array_equal(d_per[::2], dist[::2])
+    assert np.all(np.isnan(d_per[1::2]))
 
 
 def test_friction_basis_is_a_cone_of_opposite_pairs(rng):
