@@ -89,7 +89,8 @@ class MeshQuery:
         self.name = name
         tri = self.vertices[self.faces]
         self.centroids = tri.mean(axis=1)
-        self.reach = float(np.linalg.norm(tri - self.centroids[:, None], axis=2).max())
+        self.radii = np.linalg.norm(tri - self.centroids[:, None], axis=2).max(axis=1)   # circumradius bound
+        self.reach = float(self.radii.max())
         self.tree = cKDTree(self.centroids)
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
@@ -141,6 +142,13 @@ class MeshQuery:
         if not len(rows):
             return closest, normal, dist
         tris = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
+        # a triangle is no nearer than its centroid's distance less its own radius: drop those that
+        # cannot beat the bound already found
+        lower = np.linalg.norm(p[rows] - self.centroids[tris], axis=1) - self.radii[tris]
+        keep = lower <= np.repeat(bound - self.reach, [len(c) for c in cands])
+        rows, tris = rows[keep], tris[keep]
+        if not len(rows):
+            return closest, normal, dist
         t = self.vertices[self.faces[tris]]
         q, code = closest_points_on_triangles(p[rows], t[:, 0], t[:, 1], t[:, 2])
         d2 = np.einsum("ki,ki->k", p[rows] - q, p[rows] - q)
