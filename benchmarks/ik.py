@@ -17,7 +17,8 @@ from scipy.optimize import least_squares
 
 import solver
 from solver.capture import Capture
-from solver.ik import _column_groups, _group_jacobian, _predict
+from solver.ik import _column_groups, _group_jacobian
+from solver.markerset import place_markers
 from solver.markerset import marker_positions
 from solver.spatial import twist_exp
 from _common import pin_one_core, report
@@ -50,11 +51,11 @@ def scipy_frame_by_frame(hand, ms, cap, theta_start, root_start, frames):
 
         def fun(p):
             R, th = pose(p)
-            return (_predict(hand, links, ms.offsets, th[None], R[None])[0][..., 0] - target).reshape(-1)
+            return (place_markers(hand, links, ms.offsets, th[None], R[None])[0][..., 0] - target).reshape(-1)
 
         def jac(p):
             R, th = pose(p)
-            x, P, A = _predict(hand, links, ms.offsets, th[None], R[None])
+            x, P, A = place_markers(hand, links, ms.offsets, th[None], R[None])
             J = np.zeros((len(links) * 3, 6 + hand.n))
             for rows, joints, mask, _ in groups:
                 Jg = _group_jacobian(x[rows], P, A, joints, mask)[0]

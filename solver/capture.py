@@ -72,21 +72,20 @@ class Capture:
         """(Ta,) time of each analog sample on the motion clock."""
         return self.analog_start + np.arange(len(self.analog)) / self.analog_rate if len(self.analog) else np.zeros(0)
 
+    def _column(self, names, name, kind):
+        try:
+            return names.index(name)
+        except ValueError:
+            listed = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
+            raise ValueError(f"{self.source or 'capture'}: no {kind} named {name!r} (it has {listed})") from None
+
     def marker(self, name):
         """(T, 3) positions of one marker; ValueError naming the file if there is no such marker."""
-        try:
-            return self.markers[:, self.marker_names.index(name)]
-        except ValueError:
-            raise ValueError(f"{self.source or 'capture'}: no marker named {name!r} "
-                             f"(it has {', '.join(self.marker_names[:8])}{', ...' if len(self.marker_names) > 8 else ''})") from None
+        return self.markers[:, self._column(self.marker_names, name, "marker")]
 
     def channel(self, name):
         """(Ta,) samples of one analog channel; ValueError naming the file if there is none."""
-        try:
-            return self.analog[:, self.analog_names.index(name)]
-        except ValueError:
-            raise ValueError(f"{self.source or 'capture'}: no analog channel named {name!r} "
-                             f"(it has {', '.join(self.analog_names[:8])})") from None
+        return self.analog[:, self._column(self.analog_names, name, "analog channel")]
 
 
 def analog_channels(capture, names):

@@ -19,8 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import _world_poses
-from .markerset import marker_positions
+from .markerset import marker_positions, place_markers
 from .spatial import rigid_fit, twist_exp
 
 __all__ = ["IKResult", "solve_ik"]
@@ -76,18 +75,6 @@ def _column_groups(model, links):
     return groups
 
 
-def _predict(model, links, offsets, theta, root):
-    """Marker positions ``(m, 3, T)`` (frame-last) and the pass's joint origins P and axes A."""
-    W, P, A = _world_poses(model, theta, root)
-    x = np.empty((len(links), 3, len(theta)))
-    on_link = np.flatnonzero(links >= 0)
-    on_root = np.flatnonzero(links < 0)
-    x[on_link] = np.einsum("krct,kr->kct", W[links[on_link]], offsets[on_link]) + P[links[on_link]]
-    if len(on_root):                                                              # x = R off + p
-        x[on_root] = np.einsum("tcr,kr->kct", root[:, :3, :3], offsets[on_root]) + root[:, :3, 3].T
-    return x, P, A
-
-
 def _group_jacobian(x, P, A, joints, mask):
     """Jacobian of markers x ``(r, 3, T)`` w.r.t. (root twist, θ of ``joints``): ``(T, 3r, 6 + q)``.
     Root: ẋ = v − x × ω = Γ(x) φ; joint j: a_j × (x − p_j) (eq. 4) where mask (r, q) says j moves
@@ -127,7 +114,7 @@ def _gauss_newton(model, links, offsets, seen, target, theta, root, iters, dampi
     w = np.repeat(seen, 3, axis=1).astype(float)                                  # (T, 3m) row weights
     weights = [w[:, (3 * rows[:, None] + np.arange(3)).reshape(-1), None] for rows, *_ in groups]
     for _ in range(iters):
-        x, P, A = _predict(model, links, offsets, theta, root)
+        x, P, A = place_markers(model, links, offsets, theta, root)
         e = (target - x.transpose(2, 0, 1)) * seen[..., None]                     # (T, m, 3), 0 if unseen
         JTJ = np.zeros((T, N, N))
         g = np.zeros((T, N))
@@ -146,7 +133,7 @@ def _gauss_newton(model, links, offsets, seen, target, theta, root, iters, dampi
         delta = np.linalg.solve(JTJ, g[..., None])[..., 0]
         root = twist_exp(delta[:, :6]) @ root
         theta = np.clip(theta + delta[:, 6:], lo, hi)
-    x, _, _ = _predict(model, links, offsets, theta, root)
+    x, _, _ = place_markers(model, links, offsets, theta, root)
     d2 = np.where(seen, np.sum((target - x.transpose(2, 0, 1)) ** 2, axis=-1), 0.0)
     rms = np.sqrt(d2.sum(axis=1) / np.maximum(seen.sum(axis=1), 1))
     return theta, root, rms

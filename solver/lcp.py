@@ -76,9 +76,13 @@ class LCPResult:
     basis_inverse: np.ndarray | None = field(default=None, repr=False)
 
 
+def _natural_residual(z, w):
+    return float(np.max(np.abs(np.minimum(z, w)), initial=0.0))
+
+
 def lcp_residual(M, q, z):
     """max|min(z, M z + q)|: zero exactly at a solution (negative z, negative w and z_i w_i > 0 all count)."""
-    return float(np.max(np.abs(np.minimum(z, M @ z + q)), initial=0.0))
+    return _natural_residual(z, M @ z + q)
 
 
 def _check_input(M, q):
@@ -392,7 +396,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
     attempts = []
 
     def result(z, w, status, message, basic=None, warm=False, Binv=None):
-        res = float(np.max(np.abs(np.minimum(z, w)), initial=0.0))
+        res = _natural_residual(z, w)
         ok = status == "solved" and res <= tol
         if status == "solved" and not ok:
             status = "numerical"
@@ -413,7 +417,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
 
     def check(z):
         w = M @ z + q
-        return (z, w) if np.max(np.abs(np.minimum(z, w))) <= tol else None
+        return (z, w) if _natural_residual(z, w) <= tol else None
 
     def starts():
         if warm_start is not None:

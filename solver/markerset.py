@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .kinematics import forward_kinematics
+from .kinematics import _world_poses, forward_kinematics
 from .spatial import invert_transform, rigid_fit, transform_points
 
 __all__ = ["MarkerSet", "default_marker_set", "marker_positions", "calibrate_marker_set",
@@ -116,17 +116,28 @@ def marker_set_from_dict(d, model=None, source="marker set"):
         raise ValueError(f"{source}: {e}") from None
 
 
+def place_markers(model, links, offsets, theta, root):
+    """Marker positions in the frame-last layout, ``x = R_link offset + p_link``: links (m,) (-1 for
+    the root frame), offsets (m, 3), theta (T, n), root (T, 4, 4) -> x (m, 3, T) and the forward
+    pass's joint origins P and axes A (for Jacobians of the same configuration)."""
+    W, P, A = _world_poses(model, theta, root)
+    x = np.empty((len(links), 3, len(theta)))
+    on_link = np.flatnonzero(links >= 0)
+    on_root = np.flatnonzero(links < 0)
+    x[on_link] = np.einsum("krct,kr->kct", W[links[on_link]], offsets[on_link]) + P[links[on_link]]
+    if len(on_root):
+        x[on_root] = np.einsum("tcr,kr->kct", root[:, :3, :3], offsets[on_root]) + root[:, :3, 3].T
+    return x, P, A
+
+
 def marker_positions(model, marker_set, theta, root=None):
     """World positions of the markers: ``(T, m, 3)`` for theta ``(T, n)`` (or ``(m, 3)`` for one frame)."""
-    frames = forward_kinematics(model, theta, root)
-    single = frames.ndim == 3
-    if single:
-        frames = frames[None]
-    T = len(frames)
-    root_b = np.broadcast_to(np.eye(4) if root is None else root, (T, 4, 4))
-    links = np.array(marker_set.links)
-    poses = np.where((links < 0)[None, :, None, None], root_b[:, None], frames[:, np.maximum(links, 0)])
-    x = transform_points(poses, marker_set.offsets[None])
+    theta = np.asarray(theta, dtype=float)
+    single = theta.ndim == 1
+    theta = np.atleast_2d(theta)
+    root = np.broadcast_to(np.eye(4) if root is None else np.asarray(root, float), (len(theta), 4, 4))
+    x, _, _ = place_markers(model, np.array(marker_set.links), marker_set.offsets, theta, root)
+    x = x.transpose(2, 0, 1)
     return x[0] if single else x
 
 

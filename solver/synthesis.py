@@ -259,6 +259,9 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             timings["contacts"] += t1 - t0
             Kc = len(cs.key)
             penetration[k] = max(penetration[k], float(max(0.0, -cs.separation.min(initial=0.0))))
+            Gam = gamma(cs.point)                                                         # (K, 3, 6)
+            sides = {b: (cs.side_a == b).astype(float) - (cs.side_b == b)                # σ: +1 side A, −1 side B
+                     for b, body in enumerate(bodies) if body.dynamic}
             phibar = {b: free_velocity(body, st, h, scene.gravity)                 # φ̄ of every dynamic body
                       for b, (body, st) in enumerate(zip(bodies, states)) if body.dynamic}
             if Kc == 0:
@@ -275,11 +278,10 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 Jst = Jh.reshape(-1, n)
                 Wc[np.ix_(rows, rows)] = (Jst * C) @ Jst.T                               # G = J C Jᵀ (eq. 5)
                 q0[rows] = Jst @ (th_r - theta)                                           # J (θr(k+1) − θ(k))
-                Gam = gamma(cs.point)                                                     # (K, 3, 6)
                 for b, (body, st) in enumerate(zip(bodies, states)):
                     if not body.dynamic:
                         continue
-                    sig = np.where(cs.side_a == b, 1.0, 0.0) - np.where(cs.side_b == b, 1.0, 0.0)
+                    sig = sides[b]
                     on = np.flatnonzero(sig)
                     if not len(on):
                         continue
@@ -326,8 +328,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                     continue
                 phi_new = phibar[b]
                 if Kc:
-                    sig = np.where(cs.side_a == b, 1.0, 0.0) - np.where(cs.side_b == b, 1.0, 0.0)
-                    w_world = np.einsum("kji,kj->i", gamma(cs.point), f * sig[:, None])       # Σ σ Γᵀ f
+                    w_world = np.einsum("kji,kj->i", Gam, f * sides[b][:, None])             # Σ σ Γᵀ f
                     Ad = adjoint(st.T_world_com)
                     phi_new = phi_new + h * np.linalg.solve(body.M, Ad.T @ w_world)
                 states[b] = integrate(st, phi_new, h)

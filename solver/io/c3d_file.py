@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..capture import Capture
+from .checks import flag_flat_channels
 
 __all__ = ["read_c3d", "write_c3d"]
 
@@ -111,7 +112,6 @@ def read_c3d(path, *, max_bytes_per_frame=None):
                       analog_names=a_names, analog=analog, analog_rate=float(reader.analog_rate) if k else 0.0,
                       analog_units=_strings(reader, "ANALOG:UNITS", k), analog_start=t0, source=str(path),
                       meta=meta)
-    from .checks import flag_flat_channels
     flag_flat_channels(cap)
     return cap
 
