@@ -24,12 +24,18 @@ rays, a linear program decides whether {z >= 0, M z + q >= 0} is empty (status `
 exists) or not (status ``ray``: Lemke could not find one, though one may exist).
 
 Warm start: the basis of a previous solve (``LCPResult.basis``, True where z_i rather than w_i is
-basic) is tried first; if it is still feasible for the new (M, q) the answer costs one solve and zero
-pivots, otherwise Lemke starts from it with the covering vector ``B e`` (so that B⁻¹ d = e), and falls
-back to a cold start if that basis is singular or its path fails.
+basic) is tried first.  Given the whole previous result, its ``basis_inverse`` X (the inverse of the
+old basis matrix, now only approximately the inverse of the new one) is used without a new
+factorisation: every B⁻¹ a is refined against the new B, u ← u + X (a − B u), converging by
+‖I − B X‖ per step, and the path's rank-one updates carry that error along without growing it.  If
+the basis is still feasible for the new (M, q) the answer costs a few O(n²) products and zero
+pivots; otherwise Lemke starts from it with the covering vector ``B e`` (so that B⁻¹ d = e).  With
+only the mask, or when X is too far off to refine, the basis is factorised afresh; a cold start
+follows if that basis is singular or its path fails.
 """
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field
 
@@ -86,6 +92,8 @@ def lcp_residual(M, q, z):
 
 
 def _check_input(M, q):
+    """M (n, n) and q (n,) as float arrays, finite (checked by their extremes: max and min are NaN or
+    ±inf exactly when some entry is); a sparse M beyond MAX_DENSE_SIZE is returned as it is."""
     if scipy.sparse.issparse(M):
         n = M.shape[0]
         if M.shape != (n, n):
@@ -100,11 +108,15 @@ def _check_input(M, q):
         raise ValueError(f"lemke: M must be a square matrix, got shape {M.shape}")
     if q.shape != (M.shape[0],):
         raise ValueError(f"lemke: q has shape {q.shape}, expected ({M.shape[0]},) to match M {M.shape}")
-    if not np.all(np.isfinite(M.data if scipy.sparse.issparse(M) else M)):
+    if M.size and not (math.isfinite(M.max()) and math.isfinite(M.min())):
         raise ValueError("lemke: M contains NaN or inf")
-    if not np.all(np.isfinite(q)):
+    if q.size and not (math.isfinite(q.max()) and math.isfinite(q.min())):
         raise ValueError("lemke: q contains NaN or inf")
     return M, q
+
+
+class _Inexact(Exception):
+    """Iterative refinement with an approximate basis inverse did not converge."""
 
 
 class _Path:
@@ -112,19 +124,43 @@ class _Path:
 
     Variables are numbered 0..n-1 for w, n..2n-1 for z, 2n for z0; the column of w_i is e_i, of z_i
     is −M[:, i], of z0 is −d.  ``basic[r]`` is the variable basic in row r.
+
+    ``Binv`` is B⁻¹ (a cold start: the identity, kept by exact rank-one updates), or, with ``B`` given
+    (a warm start), an approximate inverse X of the explicit basis matrix B: the inverse of a nearby
+    earlier basis matrix.  Every B⁻¹ a is then refined, u ← u + X (a − B u), which converges by the
+    factor ‖I − B X‖ per step.  A pivot applies the same elementary update E_r to X as it would to
+    B⁻¹; with u exact, B' (E_r X) = B X, so the error ‖I − B X‖ is carried along unchanged, never grown.
     """
 
-    def __init__(self, M, q, d, basic, Binv):
+    def __init__(self, M, q, d, basic, Binv, B=None, scale=None, Binv_d=None):
         self.M, self.q, self.d = M, q, d
+        self.Binv_d = Binv_d                     # B⁻¹ d when known exactly (d, or e for d = B e)
         self.n = len(q)
         self.basic = np.array(basic, dtype=np.int64)
         self.Binv = np.ascontiguousarray(Binv)   # C order: its transpose is what dger updates
-        self.x = Binv @ q
+        self.B = B                               # owned by the path: pivots replace its columns
         self.nit = 0
         self.since_refactor = 0
         self.refactor_every = 50
-        scale = max(1.0, np.abs(M).max(initial=0.0), np.abs(d).max())
+        if scale is None:
+            scale = max(1.0, np.abs(M).max(initial=0.0), np.abs(d).max())
         self.zero_tol = 1e3 * _EPS * self.n * scale
+        self.x = self.solve(q)
+
+    def solve(self, a, u=None):
+        """B⁻¹ a, from ``u = Binv a`` (given or computed) refined against B when Binv is approximate
+        (until ‖a − B u‖₂ <= zero_tol (1 + ‖u‖₂), which bounds the largest entry too)."""
+        if u is None:
+            u = self.Binv @ a
+        if self.B is None:
+            return u
+        tol2 = self.zero_tol ** 2
+        for _ in range(8):
+            r = a - self.B @ u
+            if r @ r <= tol2 * (1.0 + u @ u):
+                return u
+            u = u + self.Binv @ r
+        raise _Inexact("refinement with the warm-start inverse did not converge")
 
     def column(self, var):
         n = self.n
@@ -137,17 +173,29 @@ class _Path:
         return -self.d
 
     def basis_matrix(self):
-        return _basis_matrix(self.M, self.basic, self.d)
+        return _basis_matrix(self.M, self.basic, self.d) if self.B is None else self.B
 
     def entering_column(self, var):
         """B⁻¹ a_var, using only the non-zero entries of a_var (contact matrices are sparse)."""
         if var < self.n:
-            return self.Binv[:, var].copy()
+            u = self.Binv[:, var].copy()
+            return u if self.B is None else self.solve(self.column(var), u)
         a = self.column(var)
         nz = np.flatnonzero(a)
-        if 4 * len(nz) < self.n:
-            return self.Binv[:, nz] @ a[nz]
-        return self.Binv @ a
+        u = self.Binv[:, nz] @ a[nz] if 4 * len(nz) < self.n else self.Binv @ a
+        return self.solve(a, u)
+
+    def inverse_rows(self, rows):
+        """Rows of B⁻¹ (refined once per row block when Binv is approximate: e_rᵀ B⁻¹ from Bᵀ y = e_r)."""
+        Y = self.Binv[rows]
+        if self.B is not None:
+            for _ in range(3):
+                R = -(Y @ self.B)
+                R[np.arange(len(rows)), rows] += 1.0
+                if np.abs(R).max() <= self.zero_tol:
+                    break
+                Y = Y + R @ self.Binv
+        return Y
 
     def refactor(self):
         """Recompute B⁻¹ and the basic values from the basis columns (clears accumulated round-off)."""
@@ -174,9 +222,11 @@ class _Path:
             _dger(-1.0, row, col, a=self.Binv.T, overwrite_a=1)
         leaving = self.basic[r]
         self.basic[r] = entering
+        if self.B is not None:
+            self.B[:, r] = self.column(entering)
         self.nit += 1
         self.since_refactor += 1
-        if self.since_refactor >= self.refactor_every:
+        if self.since_refactor >= self.refactor_every and self.B is None:
             self.check_drift()
         return leaving
 
@@ -195,7 +245,7 @@ class _Path:
             hit = np.flatnonzero(self.basic[rows] == prefer)
             if len(hit):
                 return int(rows[hit[0]])
-        V = self.Binv[rows] / col[rows, None]
+        V = self.inverse_rows(rows) / col[rows, None]
         tol = self.zero_tol * np.maximum(1.0, np.abs(V).max(axis=0))
         # Only the columns where the tied rows differ can decide; the tied set is small, so the
         # column-by-column walk runs on Python lists.
@@ -220,6 +270,22 @@ class _Path:
         if np.count_nonzero(tied) == 1:
             return r
         return self.lexmin_row(np.flatnonzero(tied), col, prefer=2 * self.n)
+
+    def solution(self):
+        """z of the current basis (complementary once z0 has left): B⁻¹ q with one more refinement
+        against the basis columns (when Binv is exact, it has been updated along the whole path)."""
+        if self.B is not None:
+            return _complementary_z(self.basic, self.solve(self.q, self.x), self.n)
+        return _basic_solution(self.M, self.q, self.basic, self.Binv)
+
+
+def _complementary_basis_matrix(M, zmask):
+    """The basis matrix of a complementary basis in canonical order (column i: e_i where w_i is
+    basic, −M[:, i] where z_i is, zmask (n,) bool) -> (n, n)."""
+    n = len(M)
+    B = M * -zmask.astype(float)
+    B.flat[np.flatnonzero(~zmask) * (n + 1)] = 1.0
+    return B
 
 
 def _basis_matrix(M, basic, d=None):
@@ -251,36 +317,6 @@ def _basic_solution(M, q, basic, Binv):
     return _complementary_z(basic, x, len(q))
 
 
-def _refined_solution(B, q, X, basic, steps=3):
-    """z from B x = q by iterative refinement with an approximate inverse X (O(n²) per step); None
-    when it does not converge (X too far from B⁻¹)."""
-    x = X @ q
-    for _ in range(steps):
-        r = q - B @ x
-        if np.abs(r).max() <= 1e-13 * (1.0 + np.abs(q).max()):
-            break
-        x += X @ r
-    else:
-        if np.abs(q - B @ x).max() > 1e-11 * (1.0 + np.abs(q).max()):
-            return None
-    return _complementary_z(basic, x, len(q))
-
-
-def _refined_inverse(B, X, steps=3):
-    """B⁻¹ from an approximate inverse X by Newton–Schulz steps X ← X + X (I − B X) (matrix
-    products only, quadratic convergence); None when ‖I − B X‖ is not small enough to converge."""
-    I = np.eye(len(B))
-    for _ in range(steps):
-        E = I - B @ X
-        err = np.abs(E).max()
-        if err > 0.25:
-            return None
-        if err <= 1e-13:
-            return X
-        X = X + X @ E
-    return X if np.abs(I - B @ X).max() <= 1e-11 else None
-
-
 def _solution_from_basis(M, q, basic):
     """z of a complementary basis by a fresh LU solve with one refinement step (None if singular)."""
     n = len(q)
@@ -299,22 +335,21 @@ def _solution_from_basis(M, q, basic):
     return _complementary_z(basic, x, n)
 
 
-def _run_path(M, q, d, basic, Binv, max_iter):
-    """Lemke's path from an initial basis whose basic values are B⁻¹ q (some negative).
+def _run_path(path, max_iter):
+    """Lemke's path from the path's initial basis, whose basic values B⁻¹ q are partly negative.
 
-    Returns (status, path): status "solved" (z0 left), "ray", "max_iter" or "numerical" (no negative
-    basic value to start from).
+    Returns the status: "solved" (z0 left), "ray", "max_iter" or "numerical" (no negative basic value
+    to start from).
     """
-    n = len(q)
-    path = _Path(M, q, d, basic, Binv)
+    n = path.n
     # First pivot: z0 enters with column −d.  x(z0) = B⁻¹q + z0 B⁻¹d (B⁻¹d = d, or e from a warm
     # basis: positive), so the leaving row is the most negative x_r / (B⁻¹d)_r; with the perturbed
     # x(ε) = B⁻¹(q + (ε, ε², …)) ties go to the lexicographically smallest row of [x, B⁻¹] / (B⁻¹d).
-    col = path.entering_column(2 * n)                  # B⁻¹ a_z0 = −B⁻¹ d
-    dcol = -col
+    dcol = path.Binv_d if path.Binv_d is not None else -path.entering_column(2 * n)
+    col = -dcol                                        # B⁻¹ a_z0 = −B⁻¹ d
     neg = np.flatnonzero((dcol > path.zero_tol) & (path.x < 0))
     if len(neg) == 0:
-        return "numerical", path
+        return "numerical"
     ratios = path.x[neg] / dcol[neg]
     rmin = ratios.min()
     tied = neg[ratios <= rmin + path.zero_tol * (1.0 + abs(rmin))]
@@ -322,15 +357,15 @@ def _run_path(M, q, d, basic, Binv, max_iter):
     leaving = path.pivot(r, 2 * n, col)
     while True:
         if path.nit >= max_iter:
-            return "max_iter", path
+            return "max_iter"
         entering = leaving + n if leaving < n else leaving - n       # the complement of what left
         col = path.entering_column(entering)
         r = path.ratio_test(col)
         if r is None:
-            return "ray", path
+            return "ray"
         leaving = path.pivot(r, entering, col)
         if leaving == 2 * n:
-            return "solved", path
+            return "solved"
 
 
 def _covering_vectors(n, tries):
@@ -431,48 +466,53 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
         for k, basic in enumerate(_restart_bases(M, n, restarts)):
             yield f"restart #{k + 1} from a random complementary basis", basic
 
+    scale = max(1.0, M.max(), -M.min())
     last = ("numerical", "no start could be made")
     for label, arg in starts():
         if label.startswith("cold"):
-            d, basic, Binv = arg, np.arange(n), np.eye(n)
+            d, basic, Binv, B = arg, np.arange(n), np.eye(n), None
         else:
             basic = arg
-            B = _basis_matrix(M, basic)
-            Binv = None
-            if label == "warm":
-                X = getattr(warm_start, "basis_inverse", None)
-                if X is not None and X.shape == (n, n):
-                    # the previous basis's inverse, for a matrix that has changed a little since
-                    z = _refined_solution(B, q, X, basic)
-                    ans = None if z is None else check(z)
-                    if ans is not None:
-                        attempts.append("warm basis still a solution")
-                        return result(*ans, "solved", "the warm-start basis is still a solution", basic,
-                                      warm=True, Binv=X)
-                    Binv = _refined_inverse(B, X)
-            if Binv is None:
+            B = _complementary_basis_matrix(M, basic >= n)
+            d = B.sum(axis=1)                    # d = B e, B⁻¹ d = e: Lemke as seen from this basis
+            X = getattr(warm_start, "basis_inverse", None) if label == "warm" else None
+            path = None
+            if X is not None and X.shape == (n, n):
+                try:                             # the previous basis's inverse, refined against this B
+                    path = _Path(M, q, d, basic, X.copy(), B, scale=max(scale, d.max(), -d.min()),
+                                 Binv_d=np.ones(n))   # X copied: pivots update it
+                except _Inexact:
+                    attempts.append("warm: the previous basis inverse is too far off; factorising")
+            if path is None:
                 try:
                     Binv = np.linalg.inv(B)
                 except np.linalg.LinAlgError:
                     attempts.append(f"{label}: basis singular")
                     continue
-            if label == "warm":
-                ans = check(_basic_solution(M, q, basic, Binv))
+                B = None
+        try:
+            if label.startswith("cold"):
+                path = _Path(M, q, d, basic, Binv, scale=max(scale, d.max()), Binv_d=d)
+            elif B is None:
+                path = _Path(M, q, d, basic, Binv, scale=max(scale, d.max(), -d.min()), Binv_d=np.ones(n))
+            if label == "warm" and path.x.min() >= -path.zero_tol * (1.0 + np.abs(path.x).max()):
+                ans = check(path.solution())
                 if ans is not None:
                     attempts.append("warm basis still a solution")
                     return result(*ans, "solved", "the warm-start basis is still a solution", basic,
-                                  warm=True, Binv=Binv)
-            d = B @ np.ones(n)                   # B⁻¹ d = e: Lemke on the system as seen from this basis
-        try:
-            status, path = _run_path(M, q, d, basic, Binv, max_iter)
-        except (np.linalg.LinAlgError, FloatingPointError) as e:
+                                  warm=True, Binv=path.Binv)
+            status = _run_path(path, max_iter)
+        except (np.linalg.LinAlgError, FloatingPointError, _Inexact) as e:
             attempts.append(f"{label}: numerical failure ({e})")
             last = ("numerical", f"numerical failure along the path ({e})")
             continue
         nit += path.nit
         if status == "solved":
-            ans = check(_basic_solution(M, q, path.basic, path.Binv))
-            Binv = path.Binv
+            try:
+                ans = check(path.solution())
+                Binv = path.Binv
+            except _Inexact:
+                ans = None
             if ans is None:                       # B⁻¹ drifted along the path: a fresh LU solve
                 z = _solution_from_basis(M, q, path.basic)
                 ans, Binv = (None, None) if z is None else (check(z), None)

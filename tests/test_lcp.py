@@ -213,6 +213,30 @@ def test_basis_inverse_is_the_inverse_of_the_canonical_basis(rng):
     np.testing.assert_allclose(res.basis_inverse @ B, np.eye(n), atol=1e-10)
 
 
+@needs_data
+def test_warm_start_with_an_approximate_inverse_keeps_its_error_and_the_old_result(rng):
+    """A warm start refines against the new basis with the previous B⁻¹ (now only approximate): the
+    answers verify, pivots carry the inverse's error ‖I − B X‖ along without growing it, and the
+    previous result is left untouched."""
+    problems = read_dart_lcps(LCP / "dart" / "ct3A.txt", LCP / "dart" / "ct3b.txt")[:20]
+    pivoted = 0
+    for M0, q0 in problems:
+        prev = solver.lemke(M0, q0)
+        for M, q in _perturbed_sequence(M0, q0, rng, steps=3, size=1e-3):
+            X_before = prev.basis_inverse.copy()
+            warm = solver.lemke(M, q, warm_start=prev)
+            assert_solved(M, q, warm, "warm")
+            np.testing.assert_array_equal(prev.basis_inverse, X_before)
+            if warm.warm_started and warm.nit:
+                pivoted += 1
+                n = len(q)
+                err_start = np.abs(np.eye(n) - np.where(prev.basis[None, :], -M, np.eye(n)) @ X_before).max()
+                err_end = np.abs(np.eye(n) - np.where(warm.basis[None, :], -M, np.eye(n)) @ warm.basis_inverse).max()
+                assert err_end <= 10 * err_start + 1e-9, (err_start, err_end)
+            prev = warm
+    assert pivoted > 5
+
+
 def test_warm_start_falls_back_when_the_basis_is_singular():
     M = np.array([[0.0, 1.0], [1.0, 0.0]]) * 0 + np.array([[0.0, 0.0], [0.0, 1.0]])
     q = np.array([1.0, -1.0])
