@@ -115,7 +115,7 @@ def take_from_idprops(d, n):
 class BVHQuery:
     """``nearest(points, max_distance)`` of solver.contact on Blender's BVHTree (mesh frame): closest
     points, outward normals (from the point to the surface, signed by the face normal) and signed
-    distances; NaN where nothing is within reach."""
+    distances; NaN where nothing is within reach (``max_distance`` one number or one per point)."""
 
     def __init__(self, vertices, faces):
         from mathutils.bvhtree import BVHTree
@@ -126,8 +126,9 @@ class BVHQuery:
         closest = np.full_like(p, np.nan)
         normal = np.full_like(p, np.nan)
         dist = np.full(len(p), np.nan)
+        reach = np.broadcast_to(np.asarray(max_distance, dtype=float), (len(p),))
         for i, x in enumerate(p):
-            loc, nrm, _, d = self.tree.find_nearest(x.tolist(), max_distance)
+            loc, nrm, _, d = self.tree.find_nearest(x.tolist(), float(reach[i]))
             if loc is None:
                 continue
             loc, nrm = np.array(loc), np.array(nrm)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["MeshQuery", "check_mesh", "friction_basis", "closest_points_on_triangles"]
+__all__ = ["MeshQuery", "CoherentQuery", "check_mesh", "friction_basis", "closest_points_on_triangles"]
 
 
 def check_mesh(vertices, faces, name="mesh"):
@@ -167,6 +167,48 @@ class MeshQuery:
         sign = np.where(np.einsum("ki,ki->k", diff, pseudo) < 0, -1.0, 1.0)
         nrm = np.where((d > 1e-12)[:, None], sign[:, None] * diff / np.maximum(d, 1e-300)[:, None], pseudo)
         closest[r], normal[r], dist[r] = qb, nrm, sign * d
+        return closest, normal, dist
+
+
+class CoherentQuery:
+    """Exact ``nearest(points, max_distance)`` for a set of points that moves a little between calls
+    (the hand's proxies from step to step), skipping the points that cannot have come within reach.
+
+    The distance to a mesh is 1-Lipschitz in the point: a point whose distance was at least L when it
+    was last asked, and has moved by δ since, is at least L − δ away now.  Each asked point is asked
+    of the wrapped query with its reach plus ``slack``, so L is its exact |distance| when found and
+    reach + slack when not; until L − δ drops to its reach it is answered "nothing within reach"
+    (NaN rows) without a query.  Answers are those of the wrapped query; the points are identified by
+    their row, and a call with a different number of points starts afresh.
+    """
+
+    def __init__(self, query, slack=0.005):
+        self.query = query
+        self.slack = float(slack)
+        self.anchor = None                  # (N, 3) where each point was last asked
+        self.lower = None                   # (N,) lower bound of its distance there
+
+    def nearest(self, points, max_distance):
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        N = len(p)
+        reach = np.broadcast_to(np.asarray(max_distance, dtype=float), (N,))
+        if self.anchor is None or len(self.anchor) != N:
+            self.anchor = np.full((N, 3), np.nan)
+            self.lower = np.full(N, -np.inf)
+        moved = np.linalg.norm(p - self.anchor, axis=1)
+        ask = np.flatnonzero(~(self.lower - moved > reach))          # NaN anchors (never asked) included
+        closest = np.full((N, 3), np.nan)
+        normal = np.full((N, 3), np.nan)
+        dist = np.full(N, np.nan)
+        if len(ask):
+            wide = reach[ask] + self.slack
+            c, n, d = self.query.nearest(p[ask], wide)
+            found = np.isfinite(d)
+            self.anchor[ask] = p[ask]
+            self.lower[ask] = np.where(found, np.abs(d), wide)
+            within = found & (np.abs(d) <= reach[ask])
+            rows = ask[within]
+            closest[rows], normal[rows], dist[rows] = c[within], n[within], d[within]
         return closest, normal, dist
 
 

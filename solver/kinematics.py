@@ -173,6 +173,14 @@ class HandModel:
                 anc[i] |= anc[parents[i]]
         anc.setflags(write=False)
         self.ancestors = anc
+        # For one configuration at a time (the synthesis): joints grouped by depth (parents come first
+        # in index order), so that the pass composes each level's transforms in one batched product.
+        depth = np.zeros(n, dtype=np.int64)
+        for i in range(n):
+            depth[i] = 0 if parents[i] < 0 else depth[parents[i]] + 1
+        self._levels = [(lv, parents[lv]) for lv in
+                        (np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))]
+        self._rodrigues = np.stack([R_off, R_off @ K, R_off @ K @ K])                          # (3, n, 3, 3)
 
     @property
     def n(self):
@@ -297,6 +305,8 @@ def _world_poses(model, theta, root):
     product and a few vector operations.
     """
     T, n = theta.shape
+    if T == 1:
+        return _world_poses_one(model, theta[0], None if root is None else root[0])
     theta_t = np.ascontiguousarray(theta.T)                 # (n, T): one contiguous row per joint
     s, c1 = np.sin(theta_t), 1.0 - np.cos(theta_t)
     W = np.empty((n, 3, 3, T))
@@ -319,6 +329,25 @@ def _world_poses(model, theta, root):
         np.add(Y[9], Pp, out=P[i])
         A[i] = Y[10]
     return W, P, A
+
+
+def _world_poses_one(model, theta, root):
+    """:func:`_world_poses` for one configuration theta ``(n,)``, root ``(4, 4)`` or None: the local
+    transforms of all joints at once (Rodrigues), then one batched 4 x 4 product per depth level,
+    ``T_world_link[level] = T_world_link[parent] @ T_parent_link[level]``."""
+    n = model.n
+    R0, R1, R2 = model._rodrigues
+    local = np.empty((n, 4, 4))
+    local[:, :3, :3] = R0 + np.sin(theta)[:, None, None] * R1 + (1.0 - np.cos(theta))[:, None, None] * R2
+    local[:, :3, 3] = model.offsets[:, :3, 3]
+    local[:, 3] = (0.0, 0.0, 0.0, 1.0)
+    world = np.empty((n, 4, 4))
+    for level, par in model._levels:
+        world[level] = (local[level] if root is None else root @ local[level]) if par[0] < 0 \
+            else world[par] @ local[level]
+    R = world[:, :3, :3]
+    A = np.einsum("nij,nj->ni", R, model.axes)              # Rot(a, θ) leaves a fixed: a_world = R a
+    return R.transpose(0, 2, 1)[..., None], world[:, :3, 3, None], A[..., None]
 
 
 def forward_kinematics(model, theta, root=None):

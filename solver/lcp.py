@@ -205,9 +205,11 @@ class _Path:
         self.x += self.Binv @ (self.q - B @ self.x)       # one step of iterative refinement
         self.since_refactor = 0
 
-    def pivot(self, r, entering, col):
-        """Entering variable replaces the one basic in row r; col = B⁻¹ a_entering."""
-        t = self.x[r] / col[r]
+    def pivot(self, r, entering, col, t=None):
+        """Entering variable replaces the one basic in row r; col = B⁻¹ a_entering; t its new value
+        (x_r / col_r unless the ratio test gives the step)."""
+        if t is None:
+            t = self.x[r] / col[r]
         self.x -= t * col
         self.x[r] = t
         row = self.Binv[r] / col[r]
@@ -260,16 +262,25 @@ class _Path:
         return int(rows[alive[0]])
 
     def ratio_test(self, col):
-        """The row that blocks an increase of the entering variable (None: unblocked, a ray)."""
-        pos = col > self.zero_tol * max(1.0, col.max(), -col.min())
+        """The row that blocks an increase of the entering variable, and the step: (r, t), or None
+        when nothing blocks it (a ray).
+
+        Pivot elements below 1e-9 of the column's largest entry count as zero (dividing by them
+        wrecks B⁻¹).  The step t is the smallest ratio x_i / col_i; every row that this step takes to
+        within round-off of zero is tied with it, and the tie goes to z0, else lexicographically.
+        Stepping by t itself keeps every blocking row non-negative whichever tied row leaves."""
+        big = max(-col.min(), col.max())
+        pos = col > max(self.zero_tol * max(1.0, big), 1e-9 * big)
         if not pos.any():
             return None
-        ratios = np.divide(np.maximum(self.x, 0.0), col, out=np.full(self.n, np.inf), where=pos)
+        x = np.maximum(self.x, 0.0)
+        ratios = np.divide(x, col, out=np.full(self.n, np.inf), where=pos)
         r = int(np.argmin(ratios))
-        tied = ratios <= ratios[r] + self.zero_tol * (1.0 + ratios[r])
-        if np.count_nonzero(tied) == 1:
-            return r
-        return self.lexmin_row(np.flatnonzero(tied), col, prefer=2 * self.n)
+        t = ratios[r]
+        tied = pos & (x - t * col <= self.zero_tol * (1.0 + x.max()))
+        if np.count_nonzero(tied) > 1:
+            r = self.lexmin_row(np.flatnonzero(tied), col, prefer=2 * self.n)
+        return r, t
 
     def solution(self):
         """z of the current basis (complementary once z0 has left): B⁻¹ q with one more refinement
@@ -350,20 +361,19 @@ def _run_path(path, max_iter):
     neg = np.flatnonzero((dcol > path.zero_tol) & (path.x < 0))
     if len(neg) == 0:
         return "numerical"
-    ratios = path.x[neg] / dcol[neg]
-    rmin = ratios.min()
-    tied = neg[ratios <= rmin + path.zero_tol * (1.0 + abs(rmin))]
+    t = -(path.x[neg] / dcol[neg]).min()                # z0 = t makes every basic value >= 0
+    tied = neg[path.x[neg] + t * dcol[neg] <= path.zero_tol * (1.0 + t)]
     r = path.lexmin_row(tied, dcol) if len(tied) > 1 else int(tied[0])
-    leaving = path.pivot(r, 2 * n, col)
+    leaving = path.pivot(r, 2 * n, col, t)
     while True:
         if path.nit >= max_iter:
             return "max_iter"
         entering = leaving + n if leaving < n else leaving - n       # the complement of what left
         col = path.entering_column(entering)
-        r = path.ratio_test(col)
-        if r is None:
+        step = path.ratio_test(col)
+        if step is None:
             return "ray"
-        leaving = path.pivot(r, entering, col)
+        leaving = path.pivot(step[0], entering, col, step[1])
         if leaving == 2 * n:
             return "solved"
 

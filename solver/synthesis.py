@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .compliance import InteractionTrajectory
-from .contact import MeshQuery, friction_basis
+from .contact import CoherentQuery, friction_basis
 from .kinematics import Pose
 from .lcp import lemke
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
@@ -98,15 +98,14 @@ class _Contacts:
     mu: np.ndarray              # (K,)
 
 
-def _hand_contacts(model, frames, bodies, poses, margin, mu_scene):
+def _hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
     centers = transform_points(frames[model.proxy_links], model.proxy_centers)       # (P, 3)
     radii = model.proxy_radii
     out = []
     for b, (body, T_wb) in enumerate(zip(bodies, poses)):
         T_bw = invert_transform(T_wb)
         local = transform_points(T_bw, centers)
-        c, n, d = body.query.nearest(local, radii + margin if isinstance(body.query, MeshQuery)
-                                     else float(radii.max() + margin))
+        c, n, d = queries[("h", b)].nearest(local, radii + margin)
         sep = d - radii
         hit = np.flatnonzero(np.isfinite(d) & (sep < margin))
         if not len(hit):
@@ -118,7 +117,7 @@ def _hand_contacts(model, frames, bodies, poses, margin, mu_scene):
     return out
 
 
-def _body_contacts(bodies, poses, margin, mu_scene):
+def _body_contacts(bodies, poses, margin, mu_scene, queries):
     out = []
     for a, (body_a, T_a) in enumerate(zip(bodies, poses)):
         if not body_a.dynamic:
@@ -127,7 +126,7 @@ def _body_contacts(bodies, poses, margin, mu_scene):
         for b, (body_b, T_b) in enumerate(zip(bodies, poses)):
             if b == a or body_b.dynamic:
                 continue
-            c, n, d = body_b.query.nearest(transform_points(invert_transform(T_b), verts), margin)
+            c, n, d = queries[(a, b)].nearest(transform_points(invert_transform(T_b), verts), margin)
             hit = np.flatnonzero(np.isfinite(d) & (d < margin))
             if not len(hit):
                 continue
@@ -137,14 +136,14 @@ def _body_contacts(bodies, poses, margin, mu_scene):
     return out
 
 
-def _find_contacts(model, frames, bodies, poses, margin, mu_scene):
+def _find_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
     key, proxy, link, A, B, pt, nrm, sep, mu = [], [], [], [], [], [], [], [], []
-    for h in _hand_contacts(model, frames, bodies, poses, margin, mu_scene):
+    for h in _hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
         key += [("h", int(p), int(b)) for p, b in zip(h["proxy"], h["body"])]
         proxy.append(h["proxy"]), link.append(model.proxy_links[h["proxy"]])
         A.append(np.full(len(h["proxy"]), -1)), B.append(h["body"])
         pt.append(h["point"]), nrm.append(h["normal"]), sep.append(h["sep"]), mu.append(h["mu"])
-    for c in _body_contacts(bodies, poses, margin, mu_scene):
+    for c in _body_contacts(bodies, poses, margin, mu_scene, queries):
         key += [("b", c["a"], int(v), int(b)) for v, b in zip(c["vertex"], c["body"])]
         proxy.append(np.full(len(c["vertex"]), -1)), link.append(np.full(len(c["vertex"]), -1))
         A.append(np.full(len(c["vertex"]), c["a"])), B.append(c["body"])
@@ -217,6 +216,10 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     root_all = np.broadcast_to(np.eye(4), (T_all, 4, 4)) if traj.root is None else traj.root
 
     states = [BodyState.initial(b) for b in bodies]
+    # one coherent query per (hand or moving body, body): far points are skipped from step to step
+    queries = {("h", b): CoherentQuery(body.query) for b, body in enumerate(bodies)}
+    queries.update({(a, b): CoherentQuery(body.query) for a, moving in enumerate(bodies) if moving.dynamic
+                    for b, body in enumerate(bodies) if b != a and not body.dynamic})
     theta = traj.theta_r[start].copy()
     P = len(model.proxies)
     out_theta = np.empty((T, n))
@@ -254,7 +257,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 measure_drift(pose, drift)
                 drift = None
             poses = [s.pose(b) for s, b in zip(states, bodies)]
-            cs = _find_contacts(model, frames, bodies, poses, margin, scene.friction)
+            cs = _find_contacts(model, frames, bodies, poses, margin, scene.friction, queries)
             t1 = time.perf_counter()
             timings["contacts"] += t1 - t0
             Kc = len(cs.key)
