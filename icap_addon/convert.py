@@ -113,12 +113,15 @@ def take_from_idprops(d, n):
 # ---------------------------------------------------------------------- Blender meshes as bodies
 
 class BVHQuery:
-    """``nearest(points, max_distance)`` of solver.contact on Blender's BVHTree (mesh frame): closest
-    points, outward normals (from the point to the surface, signed by the face normal) and signed
-    distances; NaN where nothing is within reach (``max_distance`` one number or one per point)."""
+    """``nearest(points, max_distance)`` of solver.contact on Blender's BVHTree (mesh frame): the tree
+    finds each point's nearest triangle; the closest point, outward normal and signed distance then
+    come from the solver's angle-weighted pseudo-normals of that triangle's nearest feature (a face
+    normal alone gives the wrong side near edges and vertices).  NaN rows where nothing is within
+    reach (``max_distance`` one number or one per point)."""
 
     def __init__(self, vertices, faces):
         from mathutils.bvhtree import BVHTree
+        self.mesh = solver.contact.MeshQuery(vertices, faces)
         self.tree = BVHTree.FromPolygons(np.asarray(vertices).tolist(), np.asarray(faces).tolist())
 
     def nearest(self, points, max_distance):
@@ -127,15 +130,14 @@ class BVHQuery:
         normal = np.full_like(p, np.nan)
         dist = np.full(len(p), np.nan)
         reach = np.broadcast_to(np.asarray(max_distance, dtype=float), (len(p),))
+        found, tris = [], []
         for i, x in enumerate(p):
-            loc, nrm, _, d = self.tree.find_nearest(x.tolist(), float(reach[i]))
-            if loc is None:
-                continue
-            loc, nrm = np.array(loc), np.array(nrm)
-            diff = x - loc
-            sign = -1.0 if diff @ nrm < 0 else 1.0
-            closest[i], dist[i] = loc, sign * d
-            normal[i] = sign * diff / d if d > 1e-12 else nrm
+            loc, _, index, _ = self.tree.find_nearest(x.tolist(), float(reach[i]))
+            if loc is not None:
+                found.append(i)
+                tris.append(index)
+        if found:
+            closest[found], normal[found], dist[found] = self.mesh.signed_nearest_on(p[found], tris)
         return closest, normal, dist
 
 

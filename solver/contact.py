@@ -91,7 +91,7 @@ class MeshQuery:
         self.centroids = tri.mean(axis=1)
         self.radii = np.linalg.norm(tri - self.centroids[:, None], axis=2).max(axis=1)   # circumradius bound
         self.reach = float(self.radii.max())
-        self.tree = cKDTree(self.centroids)
+        self.tree = cKDTree(self.centroids, balanced_tree=False, compact_nodes=False)   # faster queries here
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
         # Angle-weighted vertex pseudo-normals and edge pseudo-normals (sum of the adjacent faces').
@@ -127,47 +127,78 @@ class MeshQuery:
         normal = np.full((N, 3), np.nan)
         dist = np.full(N, np.nan)
         # Broad phase: the nearest centroid; nothing within max_distance if it is beyond max + reach.
-        c_dist, c_idx = self.tree.query(p, k=1, distance_upper_bound=float(reach_of.max()) + self.reach)
-        c_dist = np.where(c_dist <= reach_of + self.reach, c_dist, np.inf)
-        near = np.flatnonzero(np.isfinite(c_dist))
+        c_dist, _ = self.tree.query(p, k=1, distance_upper_bound=float(reach_of.max()) + self.reach)
+        near = np.flatnonzero(c_dist <= reach_of + self.reach)
         if not len(near):
             return closest, normal, dist
-        # The nearest centroid's triangle bounds the distance; any closer triangle has its centroid
-        # within that bound plus the largest circumradius.
-        t0 = self.vertices[self.faces[c_idx[near]]]
-        q0, _ = closest_points_on_triangles(p[near], t0[:, 0], t0[:, 1], t0[:, 2])
-        bound = np.minimum(np.linalg.norm(p[near] - q0, axis=1), reach_of[near]) + self.reach
-        cands = self.tree.query_ball_point(p[near], bound)
-        rows = near[np.repeat(np.arange(len(near)), [len(c) for c in cands])]
-        if not len(rows):
+        # The nearest centroid is a point of the surface, so the distance is at most its distance: a
+        # nearer triangle has its centroid within that plus its circumradius.
+        cands = self.tree.query_ball_point(p[near], np.minimum(c_dist[near], reach_of[near]) + self.reach)
+        counts = np.fromiter((len(x) for x in cands), np.int64, len(cands))
+        if not counts.sum():
             return closest, normal, dist
-        tris = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
-        # a triangle is no nearer than its centroid's distance less its own radius: drop those that
-        # cannot beat the bound already found
-        lower = np.linalg.norm(p[rows] - self.centroids[tris], axis=1) - self.radii[tris]
-        keep = lower <= np.repeat(bound - self.reach, [len(c) for c in cands])
-        rows, tris = rows[keep], tris[keep]
-        if not len(rows):
-            return closest, normal, dist
-        t = self.vertices[self.faces[tris]]
-        q, code = closest_points_on_triangles(p[rows], t[:, 0], t[:, 1], t[:, 2])
-        d2 = np.einsum("ki,ki->k", p[rows] - q, p[rows] - q)
+        tris = np.concatenate([np.asarray(x, dtype=np.int64) for x in cands])
+        group = np.repeat(np.arange(len(near)), counts)
+        # Lower bound per triangle: d² = (height over its plane)² + (distance within the plane)², and
+        # within the plane the triangle is no nearer than its centroid less its circumradius.
+        rel = p[near][group] - self.centroids[tris]
+        height = np.einsum("ki,ki->k", rel, self.face_normals[tris])
+        h2 = height * height
+        lateral = np.sqrt(np.maximum(np.einsum("ki,ki->k", rel, rel) - h2, 0.0)) - self.radii[tris]
+        lower2 = h2 + np.square(np.maximum(lateral, 0.0))
+        # The triangle with the smallest bound is (nearly always) the nearest: its exact distance is
+        # the bound that the others must beat.
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])[counts > 0]
+        has = np.flatnonzero(counts)
+        least = np.minimum.reduceat(lower2, starts)
+        first = np.flatnonzero(lower2 == np.repeat(least, counts[has]))
+        first = first[np.concatenate([[True], group[first][1:] != group[first][:-1]])]
+        t0 = self.vertices[self.faces[tris[first]]]
+        q0, code0 = closest_points_on_triangles(p[near][group[first]], t0[:, 0], t0[:, 1], t0[:, 2])
+        d0 = np.einsum("ki,ki->k", p[near][group[first]] - q0, p[near][group[first]] - q0)
+        bound = np.full(len(near), np.inf)
+        bound[group[first]] = d0
+        rest = np.flatnonzero(lower2 < bound[group])
+        rest = rest[~np.isin(rest, first)]
+        t = self.vertices[self.faces[tris[rest]]]
+        q1, code1 = closest_points_on_triangles(p[near][group[rest]], t[:, 0], t[:, 1], t[:, 2])
+        d1 = np.einsum("ki,ki->k", p[near][group[rest]] - q1, p[near][group[rest]] - q1)
+        rows = np.concatenate([group[first], group[rest]])
+        d2 = np.concatenate([d0, d1])
+        q = np.concatenate([q0, q1])
+        code = np.concatenate([code0, code1])
+        cand_tri = np.concatenate([tris[first], tris[rest]])
         order = np.lexsort((d2, rows))
-        first = np.concatenate([[True], rows[order][1:] != rows[order][:-1]])
-        best = order[first]
-        r, tri, qb, cb = rows[best], tris[best], q[best], code[best]
-        ok = d2[best] <= reach_of[rows[best]] ** 2
+        keep = np.concatenate([[True], rows[order][1:] != rows[order][:-1]])
+        best = order[keep]
+        r, tri, qb, cb = near[rows[best]], cand_tri[best], q[best], code[best]
+        ok = d2[best] <= reach_of[r] ** 2
         r, tri, qb, cb = r[ok], tri[ok], qb[ok], cb[ok]
-        pseudo = np.where((cb == 0)[:, None], self.face_normals[tri], 0.0)
+        closest[r], normal[r], dist[r] = self._signed(p[r], tri, qb, cb)
+        return closest, normal, dist
+
+    def _signed(self, p, tri, q, code):
+        """Points p (K, 3) whose nearest points q (K, 3) lie on triangles tri (K,) at features code
+        (K,) -> q, the outward normal and the signed distance, by the feature's pseudo-normal."""
+        pseudo = np.where((code == 0)[:, None], self.face_normals[tri], 0.0)
         for k, (e, v) in enumerate(((1, 4), (2, 5), (3, 6))):
-            pseudo = np.where((cb == e)[:, None], self.edge_normals[tri, k], pseudo)
-            pseudo = np.where((cb == v)[:, None], self.vertex_normals[self.faces[tri, k]], pseudo)
-        diff = p[r] - qb
+            pseudo = np.where((code == e)[:, None], self.edge_normals[tri, k], pseudo)
+            pseudo = np.where((code == v)[:, None], self.vertex_normals[self.faces[tri, k]], pseudo)
+        diff = p - q
         d = np.linalg.norm(diff, axis=1)
         sign = np.where(np.einsum("ki,ki->k", diff, pseudo) < 0, -1.0, 1.0)
         nrm = np.where((d > 1e-12)[:, None], sign[:, None] * diff / np.maximum(d, 1e-300)[:, None], pseudo)
-        closest[r], normal[r], dist[r] = qb, nrm, sign * d
-        return closest, normal, dist
+        return q, nrm, sign * d
+
+    def signed_nearest_on(self, points, triangles):
+        """Closest points, outward normals and signed distances of points (K, 3) to the given
+        triangles (K,) known to hold their nearest points (e.g. from another search structure such
+        as Blender's BVHTree): the same answer as :meth:`nearest` for those points."""
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        tri = np.asarray(triangles, dtype=np.int64)
+        t = self.vertices[self.faces[tri]]
+        q, code = closest_points_on_triangles(p, t[:, 0], t[:, 1], t[:, 2])
+        return self._signed(p, tri, q, code)
 
 
 class CoherentQuery:

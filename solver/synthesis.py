@@ -33,7 +33,7 @@ import numpy as np
 from .compliance import InteractionTrajectory
 from .contact import CoherentQuery, friction_basis
 from .kinematics import Pose
-from .lcp import lemke
+from .lcp import lcp_residual, lemke
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
 from .spatial import adjoint, gamma, invert_transform, transform_points
 
@@ -81,6 +81,15 @@ class SynthesisResult:
     message: str = ""
     steps: int = 0
     pivots: int = 0
+    corrections: int = 0
+
+
+@dataclass
+class _Ahead:
+    """The hand's pose where a step ended, with the root it was computed for."""
+
+    pose: Pose
+    root: np.ndarray
 
 
 @dataclass
@@ -153,37 +162,92 @@ def _find_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
                      cat(B, (0,)).astype(int), cat(pt, (0, 3)), cat(nrm, (0, 3)), cat(sep, (0,)), cat(mu, (0,)))
 
 
+def _half_spaces(cs, found, deep, model, frames, bodies, poses, poses_next):
+    """``cs`` (the contacts at the step's start) with the contacts ``deep`` of ``found`` (those the
+    step's result penetrates) as half-spaces seen from the start: the surface point c and normal n of
+    where the step ended, so the constraint n·(x_A − c) >= 0 holds the A-side point x_A out of the
+    surface's tangent plane there.  A contact already in ``cs`` is re-linearised, a new one added."""
+    index = {k: i for i, k in enumerate(cs.key)}
+    cols = dict(key=list(cs.key), proxy=list(cs.proxy), link=list(cs.link), side_a=list(cs.side_a),
+                side_b=list(cs.side_b), point=list(cs.point), normal=list(cs.normal),
+                separation=list(cs.separation), mu=list(cs.mu))
+    for j in deep:
+        key, b, n = found.key[j], found.side_b[j], found.normal[j]
+        surf = found.point[j] - found.separation[j] * n            # on body b, where the step ended
+        if bodies[b].dynamic:                                        # body b back at its start pose
+            M = poses[b] @ invert_transform(poses_next[b])
+            surf, n = transform_points(M, surf), M[:3, :3] @ n
+        if found.side_a[j] < 0:                                      # a hand proxy: its centre now
+            p = found.proxy[j]
+            center = transform_points(frames[model.proxy_links[p]], model.proxy_centers[p])
+            r = model.proxy_radii[p]
+            x_a, s0 = center - r * n, float(n @ (center - surf) - r)
+        else:                                                        # a vertex of the moving body
+            a = found.side_a[j]
+            x_a = transform_points(poses[a] @ invert_transform(poses_next[a]), found.point[j])
+            s0 = float(n @ (x_a - surf))
+        row = dict(key=key, proxy=found.proxy[j], link=found.link[j], side_a=found.side_a[j], side_b=b,
+                   point=x_a, normal=n, separation=s0, mu=found.mu[j])
+        i = index.get(key)
+        if i is None:
+            index[key] = len(cols["key"])
+            for name, value in row.items():
+                cols[name].append(value)
+        else:
+            for name, value in row.items():
+                cols[name][i] = value
+    arr = {k: np.asarray(v) for k, v in cols.items() if k != "key"}
+    return _Contacts(cols["key"], arr["proxy"].astype(int), arr["link"].astype(int), arr["side_a"].astype(int),
+                     arr["side_b"].astype(int), arr["point"].reshape(-1, 3), arr["normal"].reshape(-1, 3),
+                     arr["separation"].astype(float), arr["mu"].astype(float))
+
+
 def _lcp_matrices(D, mu, Wc, q0, sep):
     """The LCP of §7.1.3 for K contacts: D (K, 3, 1+2m), μ (K,), Wc (3K, 3K) = G + K, q₀ (3K,),
-    s_i0 (K,) -> M, q with unknowns (β_1 … β_K, λ_1 … λ_K)."""
+    s_i0 (K,) -> M, q with unknowns (β_1 … β_K, λ_1 … λ_K), and the block-diagonal D (3K, cK)."""
     K, _, c = D.shape
-    Dbig = np.zeros((3 * K, c * K))
-    for i in range(K):
-        Dbig[3 * i:3 * i + 3, c * i:c * i + c] = D[i]
-    E = np.zeros((K, c * K))
-    F = np.zeros((K, c * K))
-    for i in range(K):
-        E[i, c * i + 1:c * i + c] = -1.0
-        F[i, c * i] = mu[i]
-        F[i, c * i + 1:c * i + c] = -1.0
+    i = np.arange(K)
+    Dbig = np.zeros((K, 3, K, c))
+    Dbig[i, :, i, :] = D
+    Dbig = Dbig.reshape(3 * K, c * K)
     M = np.zeros((c * K + K, c * K + K))
     M[:c * K, :c * K] = Dbig.T @ Wc @ Dbig
-    M[:c * K, c * K:] = -E.T
-    M[c * K:, :c * K] = F
-    s = np.zeros(c * K)
-    s[::c] = sep
-    q = np.concatenate([s + Dbig.T @ q0, np.zeros(K)])
+    tangents = c * i[:, None] + np.arange(1, c)                  # columns of the 2m tangents of contact i
+    M[tangents, c * K + i[:, None]] = 1.0                        # −Eᵀ, E_i = (0, −1, …, −1)
+    M[c * K + i, c * i] = mu                                     # F_i = (μ_i, −1, …, −1)
+    M[c * K + i[:, None], tangents] = -1.0
+    q = np.zeros(c * K + K)
+    q[:c * K] = Dbig.T @ q0
+    q[:c * K:c] += sep
     return M, q, Dbig
 
 
+@dataclass
+class _Step:
+    """One step's solution for a contact set: forces f (K, 3) on side A, the hand's θ(k+1), the
+    dynamic bodies' next states, and the LCP result (None without contacts)."""
+
+    f: np.ndarray
+    theta: np.ndarray
+    states: list
+    outcome: str
+    lcp: object
+    Jh: np.ndarray
+    hand: np.ndarray
+
+
 def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.0, frame_range=None,
-               substeps=1, margin=0.002, masses=None, on_frame=None):
+               substeps=1, margin=0.002, masses=None, on_frame=None, penetration_tolerance=5e-5,
+               max_corrections=4):
     """Replay ``traj`` (an :class:`InteractionTrajectory`: θr, C, root) against ``scene``.
 
     friction_directions: tangents of the polyhedral friction cone (2m, even).  compliance_scale: a
     scalar or (n,) per joint, multiplying C.  frame_range: (start, stop) frames of the trajectory.
     substeps: steps per frame.  margin (m): contacts are kept up to this separation.  masses: optional
     {body index: mass} overrides (inertia scaled with it).  on_frame(k, T): progress callback.
+    penetration_tolerance (m), max_corrections: a step whose result penetrates a surface deeper than
+    the tolerance is solved again with that contact's tangent plane at the end of the step (found by
+    the look-ahead query that the next step needs anyway), at most ``max_corrections`` times.
     Returns a :class:`SynthesisResult`.  ValueError on mismatched lengths, C <= 0 or bad options.
     """
     if not isinstance(traj, InteractionTrajectory):
@@ -220,6 +284,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     queries = {("h", b): CoherentQuery(body.query) for b, body in enumerate(bodies)}
     queries.update({(a, b): CoherentQuery(body.query) for a, moving in enumerate(bodies) if moving.dynamic
                     for b, body in enumerate(bodies) if b != a and not body.dynamic})
+    dynamic = [b for b, body in enumerate(bodies) if body.dynamic]
     theta = traj.theta_r[start].copy()
     P = len(model.proxies)
     out_theta = np.empty((T, n))
@@ -229,8 +294,13 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     theta_err = np.zeros(T)
     penetration = np.zeros(T)
     timings = dict(contacts=0.0, assembly=0.0, lcp=0.0, integration=0.0)
-    prev_basis, prev_force = {}, {}
+    c = friction_directions + 1
+    prev_basis, prev_force, last_lcp = {}, {}, None
     drift = None                                    # what the drift of the last step needs
+    ahead = None                                    # the configuration a step ended in, and its contacts
+    # a step must stay cheap when it fails: one covering vector, no restarts, no LP check
+    budget = dict(covering_tries=1, restarts=0, classify_rays=False)
+    order = {"solved": 0, "regularised": 1, "kept previous forces": 2}
 
     def measure_drift(pose, last):
         """θ_err of eq. 7 for the last step, at the configuration it reached: J at the moved points."""
@@ -238,9 +308,75 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
         moved = transform_points(pose.frames[links_d] @ invert_transform(old_frames[links_d]), pts_d)
         err = pose.theta - th_d - C_d * np.einsum("kin,ki->n", pose.jacobians(links_d, moved), f_d)
         theta_err[k_d] = max(theta_err[k_d], float(np.abs(err).max()))
-    steps = pivots = 0
-    order = {"solved": 0, "regularised": 1, "kept previous forces": 2}
 
+    def solve_step(cs, pose, th_r, C, phibar):
+        """Eq. 10 and the LCP of §7.1.3 over the contacts ``cs`` at ``pose``, then θ(k+1) and the bodies."""
+        nonlocal prev_basis, last_lcp
+        t1 = time.perf_counter()
+        Kc = len(cs.key)
+        hand = cs.side_a < 0
+        f = np.zeros((Kc, 3))
+        outcome, res = "solved", None
+        Jh = pose.jacobians(cs.link[hand], cs.point[hand]) if hand.any() else np.zeros((0, 3, n))  # (H, 3, n)
+        Gam = gamma(cs.point) if dynamic and Kc else None                                 # (K, 3, 6)
+        sides = {b: (cs.side_a == b).astype(float) - (cs.side_b == b) for b in dynamic}  # σ: +1 side A, −1 side B
+        if Kc:
+            Wc = np.zeros((3 * Kc, 3 * Kc))
+            q0 = np.zeros(3 * Kc)
+            hi = np.flatnonzero(hand)
+            rows = (3 * hi[:, None] + np.arange(3)).reshape(-1)
+            Jst = Jh.reshape(-1, n)
+            Wc[np.ix_(rows, rows)] = (Jst * C) @ Jst.T                                   # G = J C Jᵀ (eq. 5)
+            q0[rows] = Jst @ (th_r - pose.theta)                                          # J (θr(k+1) − θ(k))
+            for b in dynamic:
+                sig = sides[b]
+                on = np.flatnonzero(sig)
+                if not len(on):
+                    continue
+                Gs = (Gam[on] * sig[on, None, None]).reshape(-1, 6)                      # S_b Γ
+                r3 = (3 * on[:, None] + np.arange(3)).reshape(-1)
+                Wc[np.ix_(r3, r3)] += Gs @ mobility(bodies[b], states[b], h) @ Gs.T        # −U_φ
+                q0[r3] += h * Gs @ (adjoint(states[b].T_world_com) @ phibar[b])            # σ h Γ Ad φ̄
+            D = friction_basis(cs.normal, friction_directions)
+            M, q, Dbig = _lcp_matrices(D, cs.mu, Wc, q0, cs.separation)
+            if last_lcp is not None and last_lcp[0] == cs.key:
+                warm = last_lcp[1]                  # the same contacts: the whole result, B⁻¹ included
+            else:
+                warm = np.zeros(len(q), bool)
+                for i, key in enumerate(cs.key):
+                    if key in prev_basis:
+                        warm[c * i:c * i + c], warm[c * Kc + i] = prev_basis[key]
+            t2 = time.perf_counter()
+            timings["assembly"] += t2 - t1
+            res = lemke(M, q, warm_start=warm, **budget)
+            if not res.success:
+                eps = 1e-9 * max(1.0, np.abs(M).max())
+                reg = lemke(M + eps * np.eye(len(q)), q, **budget)
+                res = replace(reg, nit=res.nit + reg.nit)
+                outcome = ("regularised" if res.success and lcp_residual(M, q, res.z) <= 1e-6 * (1 + np.abs(q).max())
+                           else "kept previous forces")
+            timings["lcp"] += time.perf_counter() - t2
+            if outcome == "kept previous forces":
+                f = np.array([prev_force.get(key, np.zeros(3)) for key in cs.key])
+                last_lcp = None
+            else:
+                f = (Dbig @ res.z[:c * Kc]).reshape(Kc, 3)
+                prev_basis = {key: (res.basis[c * i:c * i + c], res.basis[c * Kc + i]) for i, key in enumerate(cs.key)}
+                last_lcp = (cs.key, res) if outcome == "solved" else None
+        t3 = time.perf_counter()
+        # integration: θ(k+1) = θr(k+1) + C Jᵀ f, bodies by their Euler step
+        theta_new = th_r + C * np.einsum("kin,ki->n", Jh, f[hand])
+        new_states = list(states)
+        for b in dynamic:
+            phi_new = phibar[b]
+            if Kc:
+                w_world = np.einsum("kji,kj->i", Gam, f * sides[b][:, None])                # Σ σ Γᵀ f
+                phi_new = phi_new + h * np.linalg.solve(bodies[b].M, adjoint(states[b].T_world_com).T @ w_world)
+            new_states[b] = integrate(states[b], phi_new, h)
+        timings["integration"] += time.perf_counter() - t3
+        return _Step(f, theta_new, new_states, outcome, res, Jh, hand)
+
+    steps = pivots = corrections = 0
     for k in range(T):
         frame = start + k
         worst = "solved"
@@ -251,100 +387,62 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             th_r = (1 - a) * traj.theta_r[prev] + a * traj.theta_r[frame]
             C = (1 - a) * C_all[prev] + a * C_all[frame]
             t0 = time.perf_counter()
-            pose = Pose(model, theta, root)
-            frames = pose.frames
+            poses = [st.pose(b) for st, b in zip(states, bodies)]
+            if ahead is not None and np.array_equal(ahead[0].root, root):
+                pose, cs = ahead[0].pose, ahead[1]    # where the last step ended: already looked at
+            else:
+                pose = Pose(model, theta, root)
+                cs = _find_contacts(model, pose.frames, bodies, poses, margin, scene.friction, queries)
             if drift is not None:
                 measure_drift(pose, drift)
                 drift = None
-            poses = [s.pose(b) for s, b in zip(states, bodies)]
-            cs = _find_contacts(model, frames, bodies, poses, margin, scene.friction, queries)
-            t1 = time.perf_counter()
-            timings["contacts"] += t1 - t0
-            Kc = len(cs.key)
+            timings["contacts"] += time.perf_counter() - t0
             penetration[k] = max(penetration[k], float(max(0.0, -cs.separation.min(initial=0.0))))
-            Gam = gamma(cs.point)                                                         # (K, 3, 6)
-            sides = {b: (cs.side_a == b).astype(float) - (cs.side_b == b)                # σ: +1 side A, −1 side B
-                     for b, body in enumerate(bodies) if body.dynamic}
-            phibar = {b: free_velocity(body, st, h, scene.gravity)                 # φ̄ of every dynamic body
-                      for b, (body, st) in enumerate(zip(bodies, states)) if body.dynamic}
-            if Kc == 0:
-                f = np.zeros((0, 3))
-                hand = np.zeros(0, bool)
-                Jh = np.zeros((0, 3, n))
-            else:
-                hand = cs.side_a < 0
-                Jh = pose.jacobians(cs.link[hand], cs.point[hand])                        # (H, 3, n)
-                Wc = np.zeros((3 * Kc, 3 * Kc))
-                q0 = np.zeros(3 * Kc)
-                hi = np.flatnonzero(hand)
-                rows = (3 * hi[:, None] + np.arange(3)).reshape(-1)
-                Jst = Jh.reshape(-1, n)
-                Wc[np.ix_(rows, rows)] = (Jst * C) @ Jst.T                               # G = J C Jᵀ (eq. 5)
-                q0[rows] = Jst @ (th_r - theta)                                           # J (θr(k+1) − θ(k))
-                for b, (body, st) in enumerate(zip(bodies, states)):
-                    if not body.dynamic:
-                        continue
-                    sig = sides[b]
-                    on = np.flatnonzero(sig)
-                    if not len(on):
-                        continue
-                    Gs = (Gam[on] * sig[on, None, None]).reshape(-1, 6)                  # S_b Γ
-                    r3 = (3 * on[:, None] + np.arange(3)).reshape(-1)
-                    Wc[np.ix_(r3, r3)] += Gs @ mobility(body, st, h) @ Gs.T               # −U_φ
-                    phibar_w = adjoint(st.T_world_com) @ phibar[b]
-                    q0[r3] += h * Gs @ phibar_w                                           # σ h Γ Ad φ̄
-                D = friction_basis(cs.normal, friction_directions)
-                M, q, Dbig = _lcp_matrices(D, cs.mu, Wc, q0, cs.separation)
-                c = friction_directions + 1
-                warm = np.zeros(len(q), bool)
-                for i, key in enumerate(cs.key):
-                    if key in prev_basis:
-                        warm[c * i:c * i + c], warm[c * Kc + i] = prev_basis[key]
-                t2 = time.perf_counter()
-                timings["assembly"] += t2 - t1
-                # a step must stay cheap when it fails: one covering vector, no restarts, no LP check
-                budget = dict(covering_tries=1, restarts=0, classify_rays=False)
-                res = lemke(M, q, warm_start=warm, **budget)
-                pivots += res.nit
-                outcome = "solved"
-                if not res.success:
-                    eps = 1e-9 * max(1.0, np.abs(M).max())
-                    res = lemke(M + eps * np.eye(len(q)), q, **budget)
-                    pivots += res.nit
-                    outcome = "regularised" if res.success and np.abs(np.minimum(res.z, M @ res.z + q)).max() <= 1e-6 * (1 + np.abs(q).max()) else "kept previous forces"
-                timings["lcp"] += time.perf_counter() - t2
-                if outcome == "kept previous forces":
-                    f = np.array([prev_force.get(key, np.zeros(3)) for key in cs.key])
-                else:
-                    beta = res.z[:c * Kc]
-                    f = (Dbig @ beta).reshape(Kc, 3)
-                    prev_basis = {key: (res.basis[c * i:c * i + c], res.basis[c * Kc + i])
-                                  for i, key in enumerate(cs.key)}
-                if order[outcome] > order[worst]:
-                    worst = outcome
-            t3 = time.perf_counter()
-            # integration: θ(k+1) = θr(k+1) + C Jᵀ f, bodies by their Euler step
-            tau = np.einsum("kin,ki->n", Jh, f[hand]) if Kc else np.zeros(n)
-            theta_new = th_r + C * tau
-            for b, (body, st) in enumerate(zip(bodies, states)):
-                if not body.dynamic:
-                    continue
-                phi_new = phibar[b]
-                if Kc:
-                    w_world = np.einsum("kji,kj->i", Gam, f * sides[b][:, None])             # Σ σ Γᵀ f
-                    Ad = adjoint(st.T_world_com)
-                    phi_new = phi_new + h * np.linalg.solve(body.M, Ad.T @ w_world)
-                states[b] = integrate(st, phi_new, h)
-            if Kc and hand.any():
-                drift = (cs.link[hand], cs.point[hand], frames, f[hand], C, th_r, k)
-            theta = theta_new
+            phibar = {b: free_velocity(bodies[b], states[b], h, scene.gravity) for b in dynamic}   # φ̄
+            # Solve, look where the step ends, and if it ends inside a surface (a contact the step's
+            # linearisation missed or under-estimated: a released finger springing onto another
+            # surface, a curved surface sliding by) solve again with that surface's tangent plane as
+            # seen from the start, a few times at most.
+            step_cs = cs
+            for attempt in range(1 + max_corrections):
+                step = solve_step(step_cs, pose, th_r, C, phibar)
+                pivots += step.lcp.nit if step.lcp is not None else 0
+                t4 = time.perf_counter()
+                poses_next = [st.pose(b) for st, b in zip(step.states, bodies)]
+                pose_next = Pose(model, step.theta, root)
+                found = _find_contacts(model, pose_next.frames, bodies, poses_next, margin, scene.friction, queries)
+                touch, deep = found, np.flatnonzero(found.separation < -penetration_tolerance)
+                # a large step (a finger springing free) is looked at along the way, every `margin`,
+                # so that the first surface it meets gives the constraint, not one it has gone through
+                travel = np.linalg.norm(transform_points(pose_next.frames[model.proxy_links], model.proxy_centers)
+                                        - transform_points(pose.frames[model.proxy_links], model.proxy_centers),
+                                        axis=1).max(initial=0.0)
+                if len(deep) and travel > margin:
+                    for alpha in np.arange(1, np.ceil(travel / margin)) / np.ceil(travel / margin):
+                        mid = Pose(model, pose.theta + alpha * (step.theta - pose.theta), root)
+                        touch = _find_contacts(model, mid.frames, bodies, poses_next, margin, scene.friction, queries)
+                        deep = np.flatnonzero(touch.separation < -penetration_tolerance)
+                        if len(deep):
+                            break
+                    else:
+                        touch, deep = found, np.flatnonzero(found.separation < -penetration_tolerance)
+                timings["contacts"] += time.perf_counter() - t4
+                if not len(deep) or attempt == max_corrections or step.outcome == "kept previous forces":
+                    break
+                step_cs = _half_spaces(step_cs, touch, deep, model, pose.frames, bodies, poses, poses_next)
+                corrections += 1
+            cs, f, hand = step_cs, step.f, step.hand
+            ahead = (_Ahead(pose_next, root), found)
+            if order[step.outcome] > order[worst]:
+                worst = step.outcome
+            if hand.any():
+                drift = (cs.link[hand], cs.point[hand], pose.frames, f[hand], C, th_r, k)
+            theta, states = step.theta, step.states
             prev_force = {key: f[i] for i, key in enumerate(cs.key)}
-            timings["integration"] += time.perf_counter() - t3
             steps += 1
         out_theta[k] = theta
         out_poses[k] = [s.pose(b) for s, b in zip(states, bodies)]
-        if Kc:
-            np.add.at(out_forces[k], cs.proxy[hand], f[hand])
+        np.add.at(out_forces[k], cs.proxy[hand], f[hand])
         out_contacts.append(dict(proxy=cs.proxy, body=cs.side_b, point=cs.point, normal=cs.normal, force=f,
                                  separation=cs.separation))
         status[k] = worst
@@ -353,11 +451,14 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
         if on_frame is not None:
             on_frame(k, T)
     if drift is not None:
-        measure_drift(Pose(model, theta, root), drift)
+        measure_drift(ahead[0].pose, drift)
+    end_pen = max(0.0, -float(ahead[1].separation.min(initial=0.0))) if ahead is not None else 0.0
     msg = (f"{T} frames ({steps} steps), {len(failed)} failed frames"
            + (f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else "")
-           + f"; max penetration {penetration.max() * 1e3:.3f} mm, max drift {np.degrees(theta_err.max()):.3g}°")
+           + f"; max penetration {max(penetration.max(), end_pen) * 1e3:.3f} mm, max drift "
+           f"{np.degrees(theta_err.max()):.3g}°, {corrections} corrected steps")
     return SynthesisResult(times=times, theta=out_theta, body_poses=out_poses, proxy_forces=out_forces,
                            contacts=out_contacts, lcp_status=status, failed_frames=failed, theta_err=theta_err,
                            penetration=penetration, timings=timings, success=not failed,
-                           status="ok" if not failed else "failed frames", message=msg, steps=steps, pivots=pivots)
+                           status="ok" if not failed else "failed frames", message=msg, steps=steps, pivots=pivots,
+                           corrections=corrections)

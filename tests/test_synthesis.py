@@ -127,6 +127,30 @@ def test_fingertip_pressing_a_plane_matches_the_quasi_static_closed_form(hand):
         np.testing.assert_allclose(res.theta[-1], theta + traj.compliance[0] * (J.T @ f), atol=2e-4)
 
 
+def test_a_reference_jumping_through_the_surface_is_stopped_at_it(hand):
+    """θr jumps in one frame from 10 mm above the plate to 6 mm into it (as a finger springing free of
+    another contact does).  The contacts at the step's start see nothing; the look-ahead at its end
+    finds the tip inside and re-solves with the plate's plane: no penetration.  Without corrections
+    the tip ends 6 mm deep, which shows what the look-ahead prevents."""
+    traj, V, F, k, link, z = press_setup(hand, 6e-3, frames=30)
+    theta_r = traj.theta_r.copy()
+    theta_r[:10, hand.index("index_proximal.flex")] -= 0.25
+    traj = solver.InteractionTrajectory(times=traj.times, theta_r=theta_r, compliance=traj.compliance, root=traj.root)
+    scene = solver.Scene([solver.Body(V, F, name="plate")], friction=0.6)
+    sph = hand.proxies[k]
+
+    def tip_heights(res):
+        return np.array([solver.transform_points(solver.forward_kinematics(hand, th, traj.root[0])[link], sph.center)[2]
+                         for th in res.theta]) - sph.radius - z
+
+    res = solver.synthesize(hand, traj, scene)
+    assert res.success and res.corrections >= 1
+    assert tip_heights(res)[9] > 0.009                       # well above before the jump
+    assert tip_heights(res).min() > -1e-4 and res.penetration.max() <= 1e-4
+    bare = solver.synthesize(hand, traj, scene, max_corrections=0)
+    assert tip_heights(bare).min() < -5e-3
+
+
 def test_sliding_has_friction_mu_times_normal_and_sticking_stays_inside(hand):
     mu = 0.4
     for drag, slides in ((0.15, True), (0.0005, False)):
