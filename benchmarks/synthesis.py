@@ -2,10 +2,10 @@
 
     .venv/bin/python benchmarks/synthesis.py          (MuJoCo from `pip install -e .[bench]`)
 
-1. The default hand pressed onto the Stanford bunny subdivided to >= 100 000 triangles (scaled to
-   16 cm), fingers slightly curled, the root lowered 4 cm past first touch: steps per second with a
-   breakdown (contact query, assembly, LCP, integration), the number of active contacts, and the
-   maximum penetration.
+1. The default hand closing on the Stanford bunny subdivided to >= 100 000 triangles (12 cm long),
+   10-13 active contacts once closed: steps per second with a breakdown (contacts: forward pass and
+   query; assembly; LCP; integration), the number of active contacts, and the maximum penetration;
+   once with the solver's own nearest-point query and once with Blender's BVHTree (the add-on's).
 2. The single-fingertip stroke on a plate (solver.synthetic's ground truth): steps per second and
    the RMS force error against the truth, for 8, 16 and 32 friction directions.
 MuJoCo runs the same hand (one body per link, sphere geoms for the proxies, a position actuator
@@ -34,24 +34,44 @@ BUNNY = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "bu
 
 
 def bunny_scene(hand):
+    """The Stanford bunny subdivided to >= 100 000 triangles, 12 cm long, and the default hand closing
+    on its flank: palm 1.5 cm off the surface (a placement found by a search over palm poses for one
+    that keeps >= 10 contacts), every finger's flexion ramping to 0.8 of its limit over 0.36 s and
+    held; compliance 0.3 rad/(N·m) in the fingers, 0.02 at the wrist."""
     mesh = trimesh.load(BUNNY, force="mesh", process=False)
     v, f = mesh.vertices, mesh.faces
     while len(f) < 100_000:
         v, f = trimesh.remesh.subdivide(v, f)
-    v = v * (0.16 / np.ptp(v, axis=0).max())
-    v = v - [v[:, 0].mean(), v[:, 1].mean(), v[:, 2].max()]
-    theta = np.zeros(hand.n)
-    for i, name in enumerate(hand.names):
-        if name.endswith(".flex") and not name.startswith("palm"):
-            theta[i] = 0.15 * hand.limits[i, 1]
-    R = rotation_about_axis([0, 1, 0], 0.3)
+    v = v * (0.12 / np.ptp(v, axis=0).max())
+    v = v - v.mean(axis=0)
+    q = np.array([0.65156031, -0.5372338, -0.13507954, 0.51826877])
+    root = make_transform(spatial.matrix_from_quaternion(q / np.linalg.norm(q)), (-0.05535711, -0.00236209, 0.06555456))
     T = 300
     t = np.arange(T) / 500.0
-    z = 0.069 - np.clip(t / 0.3, 0, 1) * 0.04
-    roots = np.array([make_transform(R, (-0.12, 0.0, zz)) for zz in z])
-    traj = solver.InteractionTrajectory(times=t, theta_r=np.tile(theta, (T, 1)), compliance=np.full((T, hand.n), 0.5),
-                                        root=roots)
+    flex = np.array([n.endswith(".flex") and not n.startswith("palm") for n in hand.names]) * hand.limits[:, 1]
+    theta_r = np.outer(0.8 * np.clip(t / 0.36, 0, 1), flex)
+    C = np.where([n.startswith("palm") for n in hand.names], 0.02, 0.3)
+    traj = solver.InteractionTrajectory(times=t, theta_r=theta_r, compliance=np.tile(C, (T, 1)),
+                                        root=np.broadcast_to(root, (T, 4, 4)))
     return v, f, traj
+
+
+def bunny_run(hand, body, traj, label):
+    t0 = time.perf_counter()
+    res = solver.synthesize(hand, traj, solver.Scene([body]))
+    dt = time.perf_counter() - t0
+    active = np.array([int(np.sum(np.linalg.norm(c["force"], axis=1) > 0)) for c in res.contacts])
+    per = {k: 1e6 * s / res.steps for k, s in res.timings.items()}
+    busy = active >= 10
+    rate = res.steps / dt
+    pen = res.penetration[1:].max()
+    print(f"bunny, {label}: {rate:.0f} steps/s; active contacts max {active.max()}, >= 10 on {busy.sum()} of "
+          f"{len(active)} steps; max penetration {pen * 1e3:.3f} mm; {len(res.failed_frames)} failed frames, "
+          f"{res.corrections} corrected steps")
+    print("  per step (µs): " + ", ".join(f"{k} {v:.0f}" for k, v in per.items()))
+    print(f"  target >= 1000 steps/s with 10 contacts: {'met' if rate >= 1000 and busy.any() else 'NOT met'} "
+          f"({rate:.0f}); penetration <= 0.1 mm: {'met' if pen <= 1e-4 else 'NOT met'} ({pen * 1e3:.3f} mm)")
+    return res
 
 
 def mjcf(hand, C, geoms, plate=None, mesh_file=None):
@@ -78,7 +98,7 @@ def mjcf(hand, C, geoms, plate=None, mesh_file=None):
         out.append("</body>")
         return out
 
-    lines = ['<mujoco model="icap">', '<compiler angle="radian"/>', '<option timestep="0.002" gravity="0 0 0"/>']
+    lines = ['<mujoco model="icap">', '<compiler angle="radian"/>', '<option timestep="0.002" gravity="0 0 0" integrator="implicitfast"/>']
     if mesh_file:
         lines += ["<asset>", f'<mesh name="scene" file="{mesh_file}"/>', "</asset>"]
     lines += ["<worldbody>", '<body name="root" mocap="true">']
@@ -121,21 +141,15 @@ def main():
     pin_one_core()
     hand = solver.default_hand()
 
-    # 1. the hand on the bunny
+    # 1. the hand on the bunny: the solver's own query, and Blender's BVHTree as the add-on uses it
     v, f, traj = bunny_scene(hand)
-    body = solver.Body(v, f, name="bunny")
-    t0 = time.perf_counter()
-    res = solver.synthesize(hand, traj, solver.Scene([body]))
-    dt = time.perf_counter() - t0
-    active = np.array([int(np.sum(np.linalg.norm(c["force"], axis=1) > 0)) for c in res.contacts])
-    per = {k: 1e6 * s / res.steps for k, s in res.timings.items()}
-    print(f"bunny ({len(f)} triangles): {res.steps / dt:.0f} steps/s; active contacts max {active.max()}, "
-          f"median {np.median(active):.0f}; max penetration {res.penetration[1:].max() * 1e3:.3f} mm; "
-          f"{len(res.failed_frames)} failed frames")
-    print("  per step (µs): " + ", ".join(f"{k} {v:.0f}" for k, v in per.items()))
-    busy = active >= active.max() - 1
-    print(f"  steps with >= {active.max() - 1} active contacts: {busy.sum()}; target >= 1000 steps/s with 10 "
-          f"contacts: NOT met ({res.steps / dt:.0f} steps/s at up to {active.max()} contacts)")
+    bunny_run(hand, solver.Body(v, f, name="bunny"), traj, "solver query (scipy k-d tree)")
+    try:
+        import bpy  # noqa: F401  (mathutils comes with it)
+        from icap_addon.convert import BVHQuery
+        bunny_run(hand, solver.Body(v, f, name="bunny", query=BVHQuery(v, f)), traj, "Blender BVHTree query")
+    except ImportError:
+        print("  bpy not installed: no BVHTree run (pip install -e .[test])")
     try:
         import mujoco  # noqa: F401  (only to know it is there)
         mesh_path = Path("/tmp/icap_bench_bunny.stl")

@@ -158,8 +158,9 @@ class MeshQuery:
         d0 = np.einsum("ki,ki->k", p[near][group[first]] - q0, p[near][group[first]] - q0)
         bound = np.full(len(near), np.inf)
         bound[group[first]] = d0
-        rest = np.flatnonzero(lower2 < bound[group])
-        rest = rest[~np.isin(rest, first)]
+        beat = lower2 < bound[group]
+        beat[first] = False
+        rest = np.flatnonzero(beat)
         t = self.vertices[self.faces[tris[rest]]]
         q1, code1 = closest_points_on_triangles(p[near][group[rest]], t[:, 0], t[:, 1], t[:, 2])
         d1 = np.einsum("ki,ki->k", p[near][group[rest]] - q1, p[near][group[rest]] - q1)
@@ -253,10 +254,13 @@ def friction_basis(normals, directions=8, reference=(1.0, 0.0, 0.0)):
     n = np.asarray(normals, dtype=float).reshape(-1, 3)
     ref = np.broadcast_to(np.asarray(reference, float), n.shape).copy()
     u = ref - np.einsum("ki,ki->k", ref, n)[:, None] * n
-    bad = np.linalg.norm(u, axis=1) < 1e-6
-    alt = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-    u[bad] = (alt - np.einsum("ki,ki->k", alt, n)[:, None] * n)[bad]
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    size = np.linalg.norm(u, axis=1)
+    bad = size < 1e-6
+    if bad.any():                                   # the reference along the normal: another axis
+        alt = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+        u[bad] = (alt - np.einsum("ki,ki->k", alt, n)[:, None] * n)[bad]
+        size = np.linalg.norm(u, axis=1)
+    u /= size[:, None]
     v = np.cross(n, u)
     m = directions // 2
     ang = np.pi * np.arange(m) / m

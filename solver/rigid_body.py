@@ -100,8 +100,10 @@ class BodyState:
         return cls(body.pose @ make_transform(p=body.com), np.zeros(6))
 
     def pose(self, body):
-        """T_world_body of this state."""
-        return self.T_world_com @ make_transform(p=-body.com)
+        """T_world_body of this state: T_world_com with its origin moved back by the centre of mass."""
+        T = self.T_world_com.copy()
+        T[:3, 3] -= T[:3, :3] @ body.com
+        return T
 
 
 def spatial_inertia(mass, inertia):

@@ -414,10 +414,10 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 touch, deep = found, np.flatnonzero(found.separation < -penetration_tolerance)
                 # a large step (a finger springing free) is looked at along the way, every `margin`,
                 # so that the first surface it meets gives the constraint, not one it has gone through
-                travel = np.linalg.norm(transform_points(pose_next.frames[model.proxy_links], model.proxy_centers)
-                                        - transform_points(pose.frames[model.proxy_links], model.proxy_centers),
-                                        axis=1).max(initial=0.0)
-                if len(deep) and travel > margin:
+                travel = 0.0 if not len(deep) else np.linalg.norm(
+                    transform_points(pose_next.frames[model.proxy_links], model.proxy_centers)
+                    - transform_points(pose.frames[model.proxy_links], model.proxy_centers), axis=1).max()
+                if travel > margin:
                     for alpha in np.arange(1, np.ceil(travel / margin)) / np.ceil(travel / margin):
                         mid = Pose(model, pose.theta + alpha * (step.theta - pose.theta), root)
                         touch = _find_contacts(model, mid.frames, bodies, poses_next, margin, scene.friction, queries)
@@ -441,7 +441,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             prev_force = {key: f[i] for i, key in enumerate(cs.key)}
             steps += 1
         out_theta[k] = theta
-        out_poses[k] = [s.pose(b) for s, b in zip(states, bodies)]
+        out_poses[k] = poses_next
         np.add.at(out_forces[k], cs.proxy[hand], f[hand])
         out_contacts.append(dict(proxy=cs.proxy, body=cs.side_b, point=cs.point, normal=cs.normal, force=f,
                                  separation=cs.separation))
