@@ -9,8 +9,10 @@
 2. The single-fingertip stroke on a plate (solver.synthetic's ground truth): steps per second and
    the RMS force error against the truth, for 8, 16 and 32 friction directions.
 MuJoCo runs the same hand (one body per link, sphere geoms for the proxies, a position actuator
-kp = 1/C per joint tracking θr, light links) on the same scenes (the plate as a box; the bunny as a
-mesh geom, which MuJoCo collides as its convex hull), at the same 2 ms step.
+kp = 1/C per joint tracking θr, light links with 0.0005 kg·m² of joint armature, which its stiff
+wrist actuators need to stay stable at this step, implicitfast integration) on the same scenes (the
+plate as a box; the bunny as a mesh geom, which MuJoCo collides as its convex hull), at the same
+2 ms step.
 Targets: >= 1000 steps/s with 10 contacts and penetration <= 0.1 mm; on the stroke, at least 1/20 of
 MuJoCo's frames per second with at most 1/10 of its force error.
 """
@@ -88,7 +90,7 @@ def mjcf(hand, C, geoms, plate=None, mesh_file=None):
         q = spatial.quaternion_from_matrix(T[:3, :3])
         out = [f'<body name="b{i}" pos="{" ".join(map(repr, T[:3, 3]))}" quat="{" ".join(map(repr, q))}">',
                '<inertial pos="0 0 0" mass="0.005" diaginertia="1e-7 1e-7 1e-7"/>',
-               f'<joint name="j{i}" type="hinge" axis="{" ".join(map(repr, hand.axes[i]))}" damping="0.002" '
+               f'<joint name="j{i}" type="hinge" axis="{" ".join(map(repr, hand.axes[i]))}" damping="0.002" armature="0.0005" '
                f'range="{hand.limits[i, 0]} {hand.limits[i, 1]}"/>']
         for k, s in spheres.get(i, []):
             out.append(f'<geom name="p{k}" type="sphere" size="{s.radius}" pos="{" ".join(map(repr, s.center))}" '
@@ -189,9 +191,11 @@ def main():
         fps_mj = len(t) / t_mj
         print(f"stroke, MuJoCo: {fps_mj:.0f} frames/s, RMS force error {100 * err_mj:.2f} % of peak, max penetration "
               f"{pen_mj * 1e3:.3f} mm")
-        fps, err = ours[8]
-        print(f"  icap (8 directions) / MuJoCo: speed ratio {fps / fps_mj:.3f} (target >= 0.05), force error ratio "
-              f"{err / err_mj:.3f} (target <= 0.1)")
+        for m_dir, (fps, err) in ours.items():
+            speed, accuracy = fps / fps_mj, err / err_mj
+            print(f"  icap ({m_dir} directions) / MuJoCo: speed ratio {speed:.3f} (target >= 0.05: "
+                  f"{'met' if speed >= 0.05 else 'NOT met'}), force error ratio {accuracy:.3f} (target <= 0.1: "
+                  f"{'met' if accuracy <= 0.1 else 'NOT met'})")
     except ImportError:
         print("  MuJoCo not installed: pip install -e .[bench]")
 

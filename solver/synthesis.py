@@ -20,6 +20,12 @@ A step from k to k+1, in named stages:
    a failure is retried cold, then with a slight regularisation; if it still fails the previous
    forces are kept for the contacts that persist and the frame is flagged, never silently zeroed.
 4. integration: θ(k+1) = θr(k+1) + C(k+1) Jᵀ f(k+1); every dynamic body takes its Euler step.
+5. look-ahead: the contacts where the step ended (which the next step starts from).  The step is
+   linear in its contacts; if it ends deeper than a tolerance inside a surface (a contact it did not
+   have, e.g. a finger springing free of one contact onto another surface, or the lag of a linearised
+   normal on a curved surface), it is solved again with that surface's tangent plane, as seen from the
+   step's start, added as a constraint: n·(x_A − c) >= 0 with c and n from where the step ended (from
+   the first penetrating point along the way when the step moved a proxy more than the margin).
 
 Results are reported per frame of the trajectory (``substeps`` steps per frame).
 """
@@ -64,7 +70,8 @@ class SynthesisResult:
     dicts of arrays: proxy (-1 for body–body), body, point, normal, force, separation), lcp_status
     (T,) the worst status of the frame's steps, failed_frames, theta_err (T,) max |θ_err| of eq. 7
     (rad), penetration (T,) deepest penetration at the start of the frame's steps (m), timings (s per
-    stage), success (no failed frame), status, message."""
+    stage), success (no failed frame), status, message, steps, pivots (LCP pivots over the run),
+    corrections (steps solved again after the look-ahead found them penetrating)."""
 
     times: np.ndarray
     theta: np.ndarray
@@ -265,6 +272,9 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                          f"{C_all[bad[0], bad[1]]} at frame {bad[0]}")
     if substeps < 1 or int(substeps) != substeps:
         raise ValueError(f"synthesize: substeps must be a positive integer, got {substeps}")
+    if not penetration_tolerance >= 0 or max_corrections < 0 or int(max_corrections) != max_corrections:
+        raise ValueError(f"synthesize: penetration_tolerance must be >= 0 and max_corrections a non-negative "
+                         f"integer, got {penetration_tolerance} and {max_corrections}")
     start, stop = (0, T_all) if frame_range is None else frame_range
     if not 0 <= start < stop <= T_all:
         raise ValueError(f"synthesize: frame_range {frame_range} outside 0..{T_all}")
