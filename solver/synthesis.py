@@ -16,6 +16,9 @@ A step from k to k+1, in named stages:
    bodies' free velocities.  Using θ(k) itself rather than θr(k) + C Jᵀ f(k) is eq. 10 with the
    drift θ_err of eq. 7 folded in, so it does not accumulate.  With f = D β this gives the LCP of
    §7.1.3, [[Dᵀ(G + K)D, −Eᵀ], [F, 0]] (β, λ) + (s + Dᵀ q₀, 0) ⊥ (β, λ).
+   Each polyhedral cone is turned so that one edge lies along the contact's slip direction under
+   exact (circular) Coulomb friction at the last step (:func:`_coulomb_slip`): the polyhedral cone
+   is exact for a contact that goes on sliding that way, and a sticking contact is unaffected.
 3. lcp: Lemke's method, warm-started from the previous step's basis (matched contact by contact);
    a failure is retried cold, then with a slight regularisation; if it still fails the previous
    forces are kept for the contacts that persist and the frame is flagged, never silently zeroed.
@@ -229,6 +232,47 @@ def _lcp_matrices(D, mu, Wc, q0, sep):
     return M, q, Dbig
 
 
+def _coulomb_slip(Wc, du, f, normal, sliding):
+    """The slip direction that exact (circular) Coulomb friction would give each sliding contact, for
+    its normal force and the other contacts' forces as solved: with A = μ f_n W_tt (the contact's own
+    tangential compliance block, 2 x 2 in a tangent basis) and b the rest of its tangential motion,
+    friction −μ f_n ŝ opposes the slip s = b − A ŝ only if b = (A + σ I) ŝ with σ = |s|: σ is the
+    root of ‖(A + σ I)⁻¹ b‖ = 1 (decreasing in σ; Newton on the reciprocal, as for trust regions).
+
+    Wc (3K, 3K), du (K, 3) the solved step's relative motions, f (K, 3) forces, normal (K, 3), sliding
+    (S,) indices with μ f_n given as ``sliding`` rows -> (S, 3) unit slip directions (NaN where b
+    does not reach past the cone, i.e. the contact could stick)."""
+    i, mu_fn = sliding
+    n = normal[i]
+    u = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    Tb = np.stack([u, np.cross(n, u)], axis=2)                                        # (S, 3, 2)
+    blocks = Wc.reshape(len(normal), 3, len(normal), 3)[i, :, i, :]                   # (S, 3, 3)
+    W2 = np.einsum("sai,sab,sbj->sij", Tb, blocks, Tb)
+    ft = np.einsum("sai,sa->si", Tb, f[i])
+    b = np.einsum("sai,sa->si", Tb, du[i]) - np.einsum("sij,sj->si", W2, ft)          # motion without own friction
+    lam, Q = np.linalg.eigh(mu_fn[:, None, None] * W2)                                # A = Q diag(λ) Qᵀ
+    c = np.einsum("sij,si->sj", Q, b)
+    # the root lies in [|b| − λ_max, |b| − λ_min]; from its left end Newton on 1/φ rises monotonically
+    bn = np.linalg.norm(b, axis=1)
+    sigma = np.maximum(bn - lam[:, 1], 0.0)
+    stick = bn <= lam[:, 0]                       # φ(0) <= 1 for sure: no slip needed at the cone's edge
+    sigma[stick] = 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(30):
+            denom = lam + sigma[:, None]
+            phi = np.sqrt(np.sum((c / denom) ** 2, axis=1))
+            dphi = -np.sum(c ** 2 / denom ** 3, axis=1) / phi
+            step = np.where(stick | ~np.isfinite(phi), 0.0, (1.0 / phi - 1.0) * phi ** 2 / dphi)
+            sigma = np.maximum(sigma + np.nan_to_num(step), 0.0)
+            if np.all(np.abs(np.nan_to_num(step)) <= 1e-14 + 1e-10 * sigma):
+                break
+    s2 = np.einsum("sij,sj->si", Q, c / (lam + sigma[:, None]))
+    out = np.einsum("sai,si->sa", Tb, s2)
+    out[~(sigma > 0)] = np.nan
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
 @dataclass
 class _Step:
     """One step's solution for a contact set: forces f (K, 3) on side A, the hand's θ(k+1), the
@@ -245,7 +289,7 @@ class _Step:
 
 def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.0, frame_range=None,
                substeps=1, margin=0.002, masses=None, on_frame=None, penetration_tolerance=5e-5,
-               max_corrections=4):
+               max_corrections=4, align_cones=True):
     """Replay ``traj`` (an :class:`InteractionTrajectory`: θr, C, root) against ``scene``.
 
     friction_directions: tangents of the polyhedral friction cone (2m, even).  compliance_scale: a
@@ -255,6 +299,9 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     penetration_tolerance (m), max_corrections: a step whose result penetrates a surface deeper than
     the tolerance is solved again with that contact's tangent plane at the end of the step (found by
     the look-ahead query that the next step needs anyway), at most ``max_corrections`` times.
+    align_cones: turn each contact's polyhedral cone so that an edge lies along the slip that exact
+    Coulomb friction gave it in the last step (a sliding contact then gets μ f_n against its slip
+    instead of the nearest of the 2m fixed directions); False keeps every cone on the world x axis.
     Returns a :class:`SynthesisResult`.  ValueError on mismatched lengths, C <= 0 or bad options.
     """
     if not isinstance(traj, InteractionTrajectory):
@@ -305,7 +352,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     penetration = np.zeros(T)
     timings = dict(contacts=0.0, assembly=0.0, lcp=0.0, integration=0.0)
     c = friction_directions + 1
-    prev_basis, prev_force, last_lcp = {}, {}, None
+    prev_basis, prev_force, last_lcp, slip_line = {}, {}, None, {}
     drift = None                                    # what the drift of the last step needs
     ahead = None                                    # the configuration a step ended in, and its contacts
     # a step must stay cheap when it fails: one covering vector, no restarts, no LP check
@@ -347,7 +394,10 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 r3 = (3 * on[:, None] + np.arange(3)).reshape(-1)
                 Wc[np.ix_(r3, r3)] += Gs @ mobility(bodies[b], states[b], h) @ Gs.T        # −U_φ
                 q0[r3] += h * Gs @ (adjoint(states[b].T_world_com) @ phibar[b])            # σ h Γ Ad φ̄
-            D = friction_basis(cs.normal, friction_directions)
+            # each cone turned so that an edge lies along the contact's Coulomb slip of the last step
+            # (the polyhedral cone is then exact for a contact that keeps sliding that way)
+            ref = np.array([slip_line.get(key, (1.0, 0.0, 0.0)) for key in cs.key]) if align_cones else (1.0, 0.0, 0.0)
+            D = friction_basis(cs.normal, friction_directions, reference=ref)
             M, q, Dbig = _lcp_matrices(D, cs.mu, Wc, q0, cs.separation)
             if last_lcp is not None and last_lcp[0] == cs.key:
                 warm = last_lcp[1]                  # the same contacts: the whole result, B⁻¹ included
@@ -372,6 +422,14 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             else:
                 f = (Dbig @ res.z[:c * Kc]).reshape(Kc, 3)
                 prev_basis = {key: (res.basis[c * i:c * i + c], res.basis[c * Kc + i]) for i, key in enumerate(cs.key)}
+                slide = np.flatnonzero(res.z[c * Kc:] > 0)                                  # λ > 0: sliding
+                if align_cones and len(slide):
+                    du = (Wc @ f.reshape(-1) + q0).reshape(Kc, 3)                           # Δu of eq. 10
+                    mu_fn = cs.mu[slide] * np.einsum("ki,ki->k", f[slide], cs.normal[slide])
+                    line = _coulomb_slip(Wc, du, f, cs.normal, (slide, mu_fn))
+                    for i, s_i in zip(slide, line):
+                        if np.all(np.isfinite(s_i)):
+                            slip_line[cs.key[i]] = tuple(s_i)
                 last_lcp = (cs.key, res) if outcome == "solved" else None
         t3 = time.perf_counter()
         # integration: θ(k+1) = θr(k+1) + C Jᵀ f, bodies by their Euler step

@@ -6,7 +6,7 @@ import trimesh
 
 import solver
 from solver.contact import MeshQuery, friction_basis
-from solver.synthetic import plate_mesh, simulate_quasistatic, stroke_take
+from solver.synthetic import Plane, plate_mesh, simulate_quasistatic, stroke_take
 from solver.spatial import make_transform, rotation_about_axis
 from helpers import SHARED_DATA
 
@@ -171,6 +171,27 @@ def test_sliding_has_friction_mu_times_normal_and_sticking_stays_inside(hand):
             assert np.ptp(pts[:, :2], axis=0).max() < 2e-5           # the contact point holds
 
 
+@pytest.mark.parametrize("drag, mu", [(0.15, 0.4), (0.3, 0.4)])
+def test_sliding_matches_exact_coulomb_friction_with_turned_cones(hand, drag, mu):
+    """The fingertip dragged over the plate against the independent quasi-static solution with the
+    exact (circular) Coulomb cone (solver.synthetic): the 8-direction cones turned to the slip stay
+    within 1.5 % of the peak force; cones fixed to the world axes are off by the direction of the slip
+    (5.7° from x here), about twice as much."""
+    traj, V, F, k, link, z = press_setup(hand, 3e-3, frames=60, drag=drag)
+    truth = simulate_quasistatic(hand, traj.theta_r, traj.compliance, Plane(point=(0, 0, z), normal=(0, 0, 1)),
+                                 k, mu=mu, root=traj.root[0])
+    on = truth.state > 0
+    assert (truth.state == 2).sum() > 40                              # mostly sliding
+    peak = np.abs(truth.force).max()
+    errors = {}
+    for align in (True, False):
+        res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F)], friction=mu), align_cones=align)
+        diff = res.proxy_forces[on, k] - truth.force[on]
+        errors[align] = np.sqrt(np.mean(np.sum(diff ** 2, axis=1))) / peak
+    assert errors[True] < 0.015, errors
+    assert errors[True] < 0.6 * errors[False], errors
+
+
 def test_contact_breaks_when_the_reference_lifts_away(hand):
     traj, V, F, k, link, z = press_setup(hand, 2e-3, frames=80)
     lift = hand.index("index_proximal.flex")
@@ -235,9 +256,8 @@ def test_ball_dropped_on_a_plate_falls_at_g_and_comes_to_rest(hand):
 def test_resynthesis_of_the_captured_plate_reproduces_the_capture(hand, stroke):
     traj, sim = stroke["traj"], stroke["sim"]
     V, F = plate_mesh(stroke["plate"].point[2])
-    res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=0.6),
-                            friction_directions=32)
-    assert res.success, res.message
+    res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=0.6))
+    assert res.success, res.message                                  # the default 8-direction cones
     err = np.degrees(np.sqrt(np.mean((res.theta - sim.theta) ** 2)))
     assert err < 0.1, err
     f = res.proxy_forces[:, stroke["proxy"]]
