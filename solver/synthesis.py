@@ -34,6 +34,7 @@ Results are reported per frame of the trajectory (``substeps`` steps per frame).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -232,44 +233,43 @@ def _lcp_matrices(D, mu, Wc, q0, sep):
     return M, q, Dbig
 
 
-def _coulomb_slip(Wc, du, f, normal, sliding):
+def _coulomb_slip(Wc, du, f, normal, tangent, sliding):
     """The slip direction that exact (circular) Coulomb friction would give each sliding contact, for
     its normal force and the other contacts' forces as solved: with A = μ f_n W_tt (the contact's own
     tangential compliance block, 2 x 2 in a tangent basis) and b the rest of its tangential motion,
     friction −μ f_n ŝ opposes the slip s = b − A ŝ only if b = (A + σ I) ŝ with σ = |s|: σ is the
     root of ‖(A + σ I)⁻¹ b‖ = 1 (decreasing in σ; Newton on the reciprocal, as for trust regions).
 
-    Wc (3K, 3K), du (K, 3) the solved step's relative motions, f (K, 3) forces, normal (K, 3), sliding
-    (S,) indices with μ f_n given as ``sliding`` rows -> (S, 3) unit slip directions (NaN where b
-    does not reach past the cone, i.e. the contact could stick)."""
+    Wc (3K, 3K), du (K, 3) the solved step's relative motions, f (K, 3) forces, normal (K, 3) unit
+    normals, tangent (K, 3, 2) orthonormal tangent pairs, sliding = (indices (S,), μ f_n (S,)) ->
+    (S, 3) unit slip directions (NaN where b does not reach past the cone: no slip needed)."""
     i, mu_fn = sliding
-    n = normal[i]
-    u = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    Tb = np.stack([u, np.cross(n, u)], axis=2)                                        # (S, 3, 2)
+    Tb = tangent[i]                                                                    # (S, 3, 2)
     blocks = Wc.reshape(len(normal), 3, len(normal), 3)[i, :, i, :]                   # (S, 3, 3)
     W2 = np.einsum("sai,sab,sbj->sij", Tb, blocks, Tb)
     ft = np.einsum("sai,sa->si", Tb, f[i])
     b = np.einsum("sai,sa->si", Tb, du[i]) - np.einsum("sij,sj->si", W2, ft)          # motion without own friction
     lam, Q = np.linalg.eigh(mu_fn[:, None, None] * W2)                                # A = Q diag(λ) Qᵀ
     c = np.einsum("sij,si->sj", Q, b)
-    # the root lies in [|b| − λ_max, |b| − λ_min]; from its left end Newton on 1/φ rises monotonically
+    # The root lies in [|b| − λ_max, |b| − λ_min]; from its left end, Newton on 1/φ (nearly linear in
+    # σ) rises to it monotonically.  A root at σ <= 0 means the contact need not slip at all.  A few
+    # contacts and iterations: plain floats are cheaper than arrays here.
     bn = np.linalg.norm(b, axis=1)
-    sigma = np.maximum(bn - lam[:, 1], 0.0)
-    stick = bn <= lam[:, 0]                       # φ(0) <= 1 for sure: no slip needed at the cone's edge
-    sigma[stick] = 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for _ in range(30):
-            denom = lam + sigma[:, None]
-            phi = np.sqrt(np.sum((c / denom) ** 2, axis=1))
-            dphi = -np.sum(c ** 2 / denom ** 3, axis=1) / phi
-            step = np.where(stick | ~np.isfinite(phi), 0.0, (1.0 / phi - 1.0) * phi ** 2 / dphi)
-            sigma = np.maximum(sigma + np.nan_to_num(step), 0.0)
-            if np.all(np.abs(np.nan_to_num(step)) <= 1e-14 + 1e-10 * sigma):
+    sigma = np.empty(len(i))
+    for s_, (l1, l2), (c1, c2), size in zip(range(len(i)), lam.tolist(), c.tolist(), bn.tolist()):
+        x = max(size - l2, 1e-12 * size)
+        for _ in range(20):
+            d1, d2 = l1 + x, l2 + x
+            phi = math.sqrt((c1 / d1) ** 2 + (c2 / d2) ** 2)
+            dphi = -(c1 * c1 / d1 ** 3 + c2 * c2 / d2 ** 3) / phi
+            step = (1.0 / phi - 1.0) * phi * phi / dphi
+            x = max(x + step, 1e-12 * size)
+            if abs(step) <= 1e-7 * x:
                 break
+        sigma[s_] = x
     s2 = np.einsum("sij,sj->si", Q, c / (lam + sigma[:, None]))
     out = np.einsum("sai,si->sa", Tb, s2)
-    out[~(sigma > 0)] = np.nan
+    out[~(sigma > 1e-9 * bn)] = np.nan
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
@@ -350,7 +350,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     out_contacts, status, failed = [], np.empty(T, dtype=object), []
     theta_err = np.zeros(T)
     penetration = np.zeros(T)
-    timings = dict(contacts=0.0, assembly=0.0, lcp=0.0, integration=0.0)
+    timings = dict(contacts=0.0, assembly=0.0, lcp=0.0, cones=0.0, integration=0.0)
     c = friction_directions + 1
     prev_basis, prev_force, last_lcp, slip_line = {}, {}, None, {}
     drift = None                                    # what the drift of the last step needs
@@ -422,14 +422,19 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             else:
                 f = (Dbig @ res.z[:c * Kc]).reshape(Kc, 3)
                 prev_basis = {key: (res.basis[c * i:c * i + c], res.basis[c * Kc + i]) for i, key in enumerate(cs.key)}
+                t_cones = time.perf_counter()
                 slide = np.flatnonzero(res.z[c * Kc:] > 0)                                  # λ > 0: sliding
                 if align_cones and len(slide):
                     du = (Wc @ f.reshape(-1) + q0).reshape(Kc, 3)                           # Δu of eq. 10
                     mu_fn = cs.mu[slide] * np.einsum("ki,ki->k", f[slide], cs.normal[slide])
-                    line = _coulomb_slip(Wc, du, f, cs.normal, (slide, mu_fn))
-                    for i, s_i in zip(slide, line):
-                        if np.all(np.isfinite(s_i)):
-                            slip_line[cs.key[i]] = tuple(s_i)
+                    m = friction_directions // 2                  # columns 1 and 1 + m: tangents 90° apart
+                    tangents = (D[:, :, [1, 1 + m]] if m % 2 == 0 else
+                                np.stack([D[:, :, 1], np.cross(cs.normal, D[:, :, 1])], axis=2))
+                    line = _coulomb_slip(Wc, du, f, cs.normal, tangents, (slide, mu_fn))
+                    ok = np.isfinite(line).all(axis=1)
+                    for i, s_i in zip(slide[ok].tolist(), line[ok].tolist()):
+                        slip_line[cs.key[i]] = tuple(s_i)
+                timings["cones"] += time.perf_counter() - t_cones
                 last_lcp = (cs.key, res) if outcome == "solved" else None
         t3 = time.perf_counter()
         # integration: θ(k+1) = θr(k+1) + C Jᵀ f, bodies by their Euler step
