@@ -451,7 +451,13 @@ class Pose:
         self.frames = frames[0] if self._single else frames
 
     def jacobians(self, links, points, local=False):
-        links = np.array([self.model.index(l) for l in np.atleast_1d(np.asarray(links, dtype=object))], np.int64)
+        if isinstance(links, np.ndarray) and links.dtype.kind in "iu":
+            links = links.astype(np.int64, copy=False)                       # indices already
+            if links.size and (links.min() < 0 or links.max() >= self.model.n):
+                raise ValueError(f"link index {links.min() if links.min() < 0 else links.max()} outside "
+                                 f"0..{self.model.n - 1}")
+        else:
+            links = np.array([self.model.index(l) for l in np.atleast_1d(np.asarray(links, dtype=object))], np.int64)
         T = self._P.shape[-1]
         r = np.broadcast_to(np.asarray(points, dtype=float), (T, len(links), 3)).transpose(1, 2, 0)
         if local:
