@@ -177,7 +177,9 @@ def _half_spaces(cs, found, deep, model, frames, bodies, poses, poses_next):
     """``cs`` (the contacts at the step's start) with the contacts ``deep`` of ``found`` (those the
     step's result penetrates) as half-spaces seen from the start: the surface point c and normal n of
     where the step ended, so the constraint n·(x_A − c) >= 0 holds the A-side point x_A out of the
-    surface's tangent plane there.  A contact already in ``cs`` is re-linearised, a new one added."""
+    surface's tangent plane there.  A new contact is added; for one already in ``cs`` the plane is
+    added beside its old one (replacing it lets a proxy sliding into a concave corner swing between
+    the two planes from one re-solve to the next; for this one step both must hold)."""
     index = {k: i for i, k in enumerate(cs.key)}
     cols = dict(key=list(cs.key), proxy=list(cs.proxy), link=list(cs.link), side_a=list(cs.side_a),
                 side_b=list(cs.side_b), point=list(cs.point), normal=list(cs.normal),
@@ -199,14 +201,11 @@ def _half_spaces(cs, found, deep, model, frames, bodies, poses, poses_next):
             s0 = float(n @ (x_a - surf))
         row = dict(key=key, proxy=found.proxy[j], link=found.link[j], side_a=found.side_a[j], side_b=b,
                    point=x_a, normal=n, separation=s0, mu=found.mu[j])
-        i = index.get(key)
-        if i is None:
-            index[key] = len(cols["key"])
-            for name, value in row.items():
-                cols[name].append(value)
-        else:
-            for name, value in row.items():
-                cols[name][i] = value
+        if key in index:                      # a second plane for the same proxy (a concave corner):
+            row["key"] = key + ("ahead", len(cols["key"]))          # both must hold within this step
+        index[row["key"]] = len(cols["key"])
+        for name, value in row.items():
+            cols[name].append(value)
     arr = {k: np.asarray(v) for k, v in cols.items() if k != "key"}
     return _Contacts(cols["key"], arr["proxy"].astype(int), arr["link"].astype(int), arr["side_a"].astype(int),
                      arr["side_b"].astype(int), arr["point"].reshape(-1, 3), arr["normal"].reshape(-1, 3),
@@ -477,10 +476,15 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             # linearisation missed or under-estimated: a released finger springing onto another
             # surface, a curved surface sliding by) solve again with that surface's tangent plane as
             # seen from the start, a few times at most.
-            step_cs = cs
+            step_cs, settled = cs, None
             for attempt in range(1 + max_corrections):
                 step = solve_step(step_cs, pose, th_r, C, phibar)
                 pivots += step.lcp.nit if step.lcp is not None else 0
+                if step.outcome == "kept previous forces" and settled is not None:
+                    # the added planes left no solution (a proxy wedged against a kinematically driven
+                    # root): keep the last solved attempt, with the penetration it had
+                    step, step_cs, pose_next, found = settled
+                    break
                 t4 = time.perf_counter()
                 poses_next = [st.pose(b) for st, b in zip(step.states, bodies)]
                 pose_next = Pose(model, step.theta, root)
@@ -503,6 +507,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 timings["contacts"] += time.perf_counter() - t4
                 if not len(deep) or attempt == max_corrections or step.outcome == "kept previous forces":
                     break
+                settled = (step, step_cs, pose_next, found)
                 step_cs = _half_spaces(step_cs, touch, deep, model, pose.frames, bodies, poses, poses_next)
                 corrections += 1
             cs, f, hand = step_cs, step.f, step.hand
