@@ -15,17 +15,14 @@ import _common  # noqa: F401  (first: one BLAS thread)
 
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-import trimesh
 
 import solver
 from solver.kinematics import Pose
 from solver.spatial import make_transform, matrix_from_quaternion, rotation_about_axis, transform_points
 from _common import pin_one_core
-
-BUNNY = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "bunny.obj"
+from synthesis import bunny_mesh
 
 
 def palm_placement(hand, query, rng):
@@ -52,12 +49,7 @@ def main():
     pin_one_core()
     trials = int(sys.argv[1]) if len(sys.argv) > 1 else 25
     hand = solver.default_hand()
-    mesh = trimesh.load(BUNNY, force="mesh", process=False)
-    v, f = mesh.vertices, mesh.faces
-    while len(f) < 100_000:
-        v, f = trimesh.remesh.subdivide(v, f)
-    v = v * (0.12 / np.ptp(v, axis=0).max())
-    body = solver.Body(v - v.mean(axis=0), f, name="bunny")
+    body = solver.Body(*bunny_mesh(), name="bunny")
     T = 200
     t = np.arange(T) / 500.0
     flex = np.array([n.endswith(".flex") and not n.startswith("palm") for n in hand.names]) * hand.limits[:, 1]

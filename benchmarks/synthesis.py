@@ -28,11 +28,21 @@ import trimesh
 
 import solver
 from solver import spatial
-from solver.spatial import make_transform, rotation_about_axis
+from solver.spatial import make_transform
 from solver.synthetic import plate_mesh, simulate_quasistatic, stroke_take
 from _common import pin_one_core
 
 BUNNY = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "bunny.obj"
+
+
+def bunny_mesh(size=0.12):
+    """The Stanford bunny subdivided to >= 100 000 triangles, ``size`` m long, centred on its mean."""
+    mesh = trimesh.load(BUNNY, force="mesh", process=False)
+    v, f = mesh.vertices, mesh.faces
+    while len(f) < 100_000:
+        v, f = trimesh.remesh.subdivide(v, f)
+    v = v * (size / np.ptp(v, axis=0).max())
+    return v - v.mean(axis=0), f
 
 
 def bunny_scene(hand):
@@ -40,12 +50,7 @@ def bunny_scene(hand):
     on its flank: palm 1.5 cm off the surface (a placement found by a search over palm poses for one
     that keeps >= 10 contacts), every finger's flexion ramping to 0.8 of its limit over 0.36 s and
     held; compliance 0.3 rad/(N·m) in the fingers, 0.02 at the wrist."""
-    mesh = trimesh.load(BUNNY, force="mesh", process=False)
-    v, f = mesh.vertices, mesh.faces
-    while len(f) < 100_000:
-        v, f = trimesh.remesh.subdivide(v, f)
-    v = v * (0.12 / np.ptp(v, axis=0).max())
-    v = v - v.mean(axis=0)
+    v, f = bunny_mesh()
     q = np.array([0.65156031, -0.5372338, -0.13507954, 0.51826877])
     root = make_transform(spatial.matrix_from_quaternion(q / np.linalg.norm(q)), (-0.05535711, -0.00236209, 0.06555456))
     T = 300
