@@ -9,12 +9,13 @@ A step from k to k+1, in named stages:
 2. assembly: contact i pushes side A (the hand, or a dynamic body resting on something) with f_i and
    side B with −f_i.  Its relative motion over the step is (eq. 10, generalised to any pair)
 
-       Δu = (G + K) f + J (θr(k+1) − θ(k)) + Σ_b σ_b h Γ Ad_b φ̄_b,
+       Δu = (G + K) f + J (θr(k+1) − θ(k)) + (T_Δ x − x) + Σ_b σ_b h Γ Ad_b φ̄_b,
 
    G = J C Jᵀ the hand's compliance over the hand contacts (eq. 5), K = Σ_b S_b Γ W_b Γᵀ S_b the
    bodies' mobility (−U_φ of §7.1.2; S_b = ±1 on the rows where body b is side A/B), φ̄_b the
    bodies' free velocities.  Using θ(k) itself rather than θr(k) + C Jᵀ f(k) is eq. 10 with the
-   drift θ_err of eq. 7 folded in, so it does not accumulate.  With f = D β this gives the LCP of
+   drift θ_err of eq. 7 folded in, so it does not accumulate; T_Δ = T_root(k+1) T_root(k)⁻¹ is the
+   captured root's own (kinematic) motion over the step, moving hand points x with it.  With f = D β this gives the LCP of
    §7.1.3, [[Dᵀ(G + K)D, −Eᵀ], [F, 0]] (β, λ) + (s + Dᵀ q₀, 0) ⊥ (β, λ).
    Each polyhedral cone is turned so that one edge lies along the contact's slip direction under
    exact (circular) Coulomb friction at the last step (:func:`_coulomb_slip`): the polyhedral cone
@@ -97,7 +98,7 @@ class SynthesisResult:
 
 @dataclass
 class _Ahead:
-    """The hand's pose where a step ended, with the root it was computed for."""
+    """The hand's pose where a step ended (the next step's start), with its root T_world_root."""
 
     pose: Pose
     root: np.ndarray
@@ -366,8 +367,9 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
         err = pose.theta - th_d - C_d * np.einsum("kin,ki->n", pose.jacobians(links_d, on_link, local=True), f_d)
         theta_err[k_d] = max(theta_err[k_d], float(np.abs(err).max()))
 
-    def solve_step(cs, pose, th_r, C, phibar):
-        """Eq. 10 and the LCP of §7.1.3 over the contacts ``cs`` at ``pose``, then θ(k+1) and the bodies."""
+    def solve_step(cs, pose, th_r, C, phibar, root_motion):
+        """Eq. 10 and the LCP of §7.1.3 over the contacts ``cs`` at ``pose``, then θ(k+1) and the bodies;
+        root_motion T_Δ (4, 4) moves the hand's root kinematically over the step (None: it stays)."""
         nonlocal prev_basis, last_lcp
         t1 = time.perf_counter()
         Kc = len(cs.key)
@@ -385,6 +387,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             Jst = Jh.reshape(-1, n)
             Wc[np.ix_(rows, rows)] = (Jst * C) @ Jst.T                                   # G = J C Jᵀ (eq. 5)
             q0[rows] = Jst @ (th_r - pose.theta)                                          # J (θr(k+1) − θ(k))
+            if root_motion is not None:                                                   # + the root's own motion
+                q0[rows] += (transform_points(root_motion, cs.point[hand]) - cs.point[hand]).reshape(-1)
             for b in dynamic:
                 sig = sides[b]
                 on = np.flatnonzero(sig)
@@ -454,18 +458,22 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
         frame = start + k
         worst = "solved"
         prev = frame - 1 if k else frame          # frame 0: settle into the trajectory's first pose
-        root = root_all[frame]
+        root = root_all[frame]                      # the root at the end of the frame's first step
         for sub in range(substeps):
             a = (sub + 1) / substeps                # θr and C at the end of this step, between frames
             th_r = (1 - a) * traj.theta_r[prev] + a * traj.theta_r[frame]
             C = (1 - a) * C_all[prev] + a * C_all[frame]
             t0 = time.perf_counter()
             poses = [st.pose(b) for st, b in zip(states, bodies)]
-            if ahead is not None and np.array_equal(ahead[0].root, root):
+            if ahead is not None:
                 pose, cs = ahead[0].pose, ahead[1]    # where the last step ended: already looked at
+                root_start = ahead[0].root
             else:
                 pose = Pose(model, theta, root)
                 cs = _find_contacts(model, pose.frames, bodies, poses, margin, scene.friction, queries)
+                root_start = root
+            # the captured root moves kinematically over the step; its motion enters eq. 10
+            root_motion = None if np.array_equal(root_start, root) else root @ invert_transform(root_start)
             if drift is not None:
                 measure_drift(pose, drift)
                 drift = None
@@ -478,7 +486,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             # seen from the start, a few times at most.
             step_cs, settled = cs, None
             for attempt in range(1 + max_corrections):
-                step = solve_step(step_cs, pose, th_r, C, phibar)
+                step = solve_step(step_cs, pose, th_r, C, phibar, root_motion)
                 pivots += step.lcp.nit if step.lcp is not None else 0
                 if step.outcome == "kept previous forces" and settled is not None:
                     # the added planes left no solution (a proxy wedged against a kinematically driven
@@ -532,9 +540,12 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     if drift is not None:
         measure_drift(ahead[0].pose, drift)
     end_pen = max(0.0, -float(ahead[1].separation.min(initial=0.0))) if ahead is not None else 0.0
+    later = max(penetration[1:].max(initial=0.0), end_pen)
+    start_note = (f" ({penetration[0] * 1e3:.3f} mm in the first frame, where the trajectory starts)"
+                  if penetration[0] > later else "")
     msg = (f"{T} frames ({steps} steps), {len(failed)} failed frames"
            + (f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else "")
-           + f"; max penetration {max(penetration.max(), end_pen) * 1e3:.3f} mm, max drift "
+           + f"; max penetration {later * 1e3:.3f} mm{start_note}, max drift "
            f"{np.degrees(theta_err.max()):.3g}°, {corrections} corrected steps")
     return SynthesisResult(times=times, theta=out_theta, body_poses=out_poses, proxy_forces=out_forces,
                            contacts=out_contacts, lcp_status=status, failed_frames=failed, theta_err=theta_err,

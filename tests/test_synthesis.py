@@ -151,6 +151,21 @@ def test_a_reference_jumping_through_the_surface_is_stopped_at_it(hand):
     assert tip_heights(bare).min() < -5e-3
 
 
+def test_a_moving_root_enters_the_step_and_does_not_push_into_the_surface(hand):
+    """The captured root lowers the pressing fingertip 0.1 mm per frame: its motion is part of each
+    step's Δu (eq. 10), so the steps start on the surface rather than a root step inside it, and the
+    force grows as the compliant finger is pressed harder."""
+    traj, V, F, k, link, z = press_setup(hand, 1e-3, frames=40)
+    roots = traj.root.copy()
+    roots[:, 2, 3] -= 1e-4 * np.clip(np.arange(40) - 10, 0, None)          # 3 mm down over 30 frames
+    traj = solver.InteractionTrajectory(times=traj.times, theta_r=traj.theta_r, compliance=traj.compliance, root=roots)
+    res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F)], friction=0.6))
+    assert res.success, res.message
+    assert res.penetration[1:].max() <= 1e-5, res.penetration.max()
+    fz = res.proxy_forces[:, k, 2]
+    assert fz[-1] > 2 * fz[10] > 0
+
+
 def test_sliding_has_friction_mu_times_normal_and_sticking_stays_inside(hand):
     mu = 0.4
     for drag, slides in ((0.15, True), (0.0005, False)):
