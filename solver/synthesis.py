@@ -213,6 +213,29 @@ def _half_spaces(cs, found, deep, model, frames, bodies, poses, poses_next):
                      arr["separation"].astype(float), arr["mu"].astype(float))
 
 
+def _look_ahead(model, pose, theta_next, root, contacts_at, margin, tolerance):
+    """Where a step ends: its pose, its contacts (the next step's), and the contacts that go deeper
+    than ``tolerance`` into a surface together with the contact set they were found in.  A step that
+    moved some proxy more than ``margin`` is looked at every ``margin`` along the way (θ interpolated),
+    so that the first surface it meets gives the constraint, not one it has already gone through.
+    contacts_at(frames) finds the contacts of the hand with link frames ``frames``."""
+    pose_next = Pose(model, theta_next, root)
+    found = contacts_at(pose_next.frames)
+    deep = np.flatnonzero(found.separation < -tolerance)
+    if not len(deep):
+        return pose_next, found, found, deep
+    travel = np.linalg.norm(transform_points(pose_next.frames[model.proxy_links], model.proxy_centers)
+                            - transform_points(pose.frames[model.proxy_links], model.proxy_centers), axis=1).max()
+    if travel > margin:
+        parts = np.ceil(travel / margin)
+        for alpha in np.arange(1, parts) / parts:
+            touch = contacts_at(Pose(model, pose.theta + alpha * (theta_next - pose.theta), root).frames)
+            early = np.flatnonzero(touch.separation < -tolerance)
+            if len(early):
+                return pose_next, found, touch, early
+    return pose_next, found, found, deep
+
+
 def _lcp_matrices(D, mu, Wc, q0, sep):
     """The LCP of §7.1.3 for K contacts: D (K, 3, 1+2m), μ (K,), Wc (3K, 3K) = G + K, q₀ (3K,),
     s_i0 (K,) -> M, q with unknowns (β_1 … β_K, λ_1 … λ_K), and the block-diagonal D (3K, cK)."""
@@ -495,23 +518,10 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                     break
                 t4 = time.perf_counter()
                 poses_next = [st.pose(b) for st, b in zip(step.states, bodies)]
-                pose_next = Pose(model, step.theta, root)
-                found = _find_contacts(model, pose_next.frames, bodies, poses_next, margin, scene.friction, queries)
-                touch, deep = found, np.flatnonzero(found.separation < -penetration_tolerance)
-                # a large step (a finger springing free) is looked at along the way, every `margin`,
-                # so that the first surface it meets gives the constraint, not one it has gone through
-                travel = 0.0 if not len(deep) else np.linalg.norm(
-                    transform_points(pose_next.frames[model.proxy_links], model.proxy_centers)
-                    - transform_points(pose.frames[model.proxy_links], model.proxy_centers), axis=1).max()
-                if travel > margin:
-                    for alpha in np.arange(1, np.ceil(travel / margin)) / np.ceil(travel / margin):
-                        mid = Pose(model, pose.theta + alpha * (step.theta - pose.theta), root)
-                        touch = _find_contacts(model, mid.frames, bodies, poses_next, margin, scene.friction, queries)
-                        deep = np.flatnonzero(touch.separation < -penetration_tolerance)
-                        if len(deep):
-                            break
-                    else:
-                        touch, deep = found, np.flatnonzero(found.separation < -penetration_tolerance)
+                pose_next, found, touch, deep = _look_ahead(
+                    model, pose, step.theta, root,
+                    lambda frames: _find_contacts(model, frames, bodies, poses_next, margin, scene.friction, queries),
+                    margin, penetration_tolerance)
                 timings["contacts"] += time.perf_counter() - t4
                 if not len(deep) or attempt == max_corrections or step.outcome == "kept previous forces":
                     break
