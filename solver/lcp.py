@@ -63,8 +63,10 @@ class LCPResult:
     message : what happened, in words.
     nit : number of pivots (over all attempts).
     basis : (n,) bool, True where z_i is basic; pass back as ``warm_start`` (or pass the whole result,
-        which also carries ``basis_inverse``, the inverse of that basis's matrix: a basis that is still
-        a solution then costs O(n²) instead of a factorisation).
+        which also carries ``basis_inverse``, the inverse of that basis's matrix, rows in canonical
+        order: exact after a cold solve, after a warm one as close as the warm start's was (refined
+        against, never factorised); the next warm start then costs O(n²) per refinement and pivot
+        instead of a factorisation).
     residual : max|min(z, M z + q)| against the original data.
     warm_started : whether the returned answer came from the warm-start basis.
     """
