@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/synthesis.py          (MuJoCo from `pip install -e .[bench]`)
 
 1. The default hand closing on the Stanford bunny subdivided to >= 100 000 triangles (12 cm long),
-   10-13 active contacts once closed: steps per second with a breakdown (contacts: forward pass and
+   10-20 active contacts once closed: steps per second with a breakdown (contacts: forward pass and
    query; assembly; LCP; integration), the number of active contacts, and the maximum penetration;
    once with the solver's own nearest-point query and once with Blender's BVHTree (the add-on's).
 2. The single-fingertip stroke on a plate (solver.synthetic's ground truth): steps per second and
@@ -48,15 +48,16 @@ def bunny_mesh(size=0.12):
 def bunny_scene(hand):
     """The Stanford bunny subdivided to >= 100 000 triangles, 12 cm long, and the default hand closing
     on its flank: palm 1.5 cm off the surface (a placement found by a search over palm poses for one
-    that keeps >= 10 contacts), every finger's flexion ramping to 0.8 of its limit over 0.36 s and
-    held; compliance 0.3 rad/(N·m) in the fingers, 0.02 at the wrist."""
+    that keeps >= 10 contacts), every finger's flexion ramping to its limit over 0.36 s and held (a
+    fist around the bunny's head: 10-20 contacts for the second half, whichever of the equally valid
+    force distributions the LCP picks); compliance 0.3 rad/(N·m) in the fingers, 0.02 at the wrist."""
     v, f = bunny_mesh()
     q = np.array([0.65156031, -0.5372338, -0.13507954, 0.51826877])
     root = make_transform(spatial.matrix_from_quaternion(q / np.linalg.norm(q)), (-0.05535711, -0.00236209, 0.06555456))
     T = 300
     t = np.arange(T) / 500.0
     flex = np.array([n.endswith(".flex") and not n.startswith("palm") for n in hand.names]) * hand.limits[:, 1]
-    theta_r = np.outer(0.8 * np.clip(t / 0.36, 0, 1), flex)
+    theta_r = np.outer(np.clip(t / 0.36, 0, 1), flex)
     C = np.where([n.startswith("palm") for n in hand.names], 0.02, 0.3)
     traj = solver.InteractionTrajectory(times=t, theta_r=theta_r, compliance=np.tile(C, (T, 1)),
                                         root=np.broadcast_to(root, (T, 4, 4)))
@@ -72,8 +73,8 @@ def bunny_run(hand, body, traj, label):
     busy = active >= 10
     rate = res.steps / dt
     pen = res.penetration[1:].max()
-    print(f"bunny, {label}: {rate:.0f} steps/s; active contacts max {active.max()}, >= 10 on {busy.sum()} of "
-          f"{len(active)} steps; max penetration {pen * 1e3:.3f} mm; {len(res.failed_frames)} failed frames, "
+    print(f"bunny, {label}: {rate:.0f} steps/s; active contacts max {active.max()}, median "
+          f"{np.median(active):.0f}, >= 10 on {busy.sum()} of {len(active)} steps; max penetration {pen * 1e3:.3f} mm; {len(res.failed_frames)} failed frames, "
           f"{res.corrections} corrected steps")
     print("  per step (µs): " + ", ".join(f"{k} {v:.0f}" for k, v in per.items()))
     print(f"  target >= 1000 steps/s with 10 contacts: {'met' if rate >= 1000 and busy.any() else 'NOT met'} "

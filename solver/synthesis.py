@@ -174,13 +174,19 @@ def _find_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
                      cat(B, (0,)).astype(int), cat(pt, (0, 3)), cat(nrm, (0, 3)), cat(sep, (0,)), cat(mu, (0,)))
 
 
-def _half_spaces(cs, found, deep, model, frames, bodies, poses, poses_next):
+def _half_spaces(cs, found, deep, model, pose, moved, bodies, poses, poses_next):
     """``cs`` (the contacts at the step's start) with the contacts ``deep`` of ``found`` (those the
     step's result penetrates) as half-spaces seen from the start: the surface point c and normal n of
     where the step ended, so the constraint n·(x_A − c) >= 0 holds the A-side point x_A out of the
     surface's tangent plane there.  A new contact is added; for one already in ``cs`` the plane is
     added beside its old one (replacing it lets a proxy sliding into a concave corner swing between
-    the two planes from one re-solve to the next; for this one step both must hold)."""
+    the two planes from one re-solve to the next; for this one step both must hold), unless the two
+    are within ~10° of each other, when the old one is moved.
+
+    A hand proxy's plane is offset by what the step's linearisation got wrong: its separation is the
+    gap where the step ended less the displacement along n that eq. 10 predicted for it,
+    n·(J Δθ + T_Δ x − x) with moved = (Δθ, T_Δ or None), so that a large swing (whose arc the
+    linear model underestimates) is held out by the plane as it really moves, not as predicted."""
     index = {k: i for i, k in enumerate(cs.key)}
     cols = dict(key=list(cs.key), proxy=list(cs.proxy), link=list(cs.link), side_a=list(cs.side_a),
                 side_b=list(cs.side_b), point=list(cs.point), normal=list(cs.normal),
@@ -193,17 +199,30 @@ def _half_spaces(cs, found, deep, model, frames, bodies, poses, poses_next):
             surf, n = transform_points(M, surf), M[:3, :3] @ n
         if found.side_a[j] < 0:                                      # a hand proxy: its centre now
             p = found.proxy[j]
-            center = transform_points(frames[model.proxy_links[p]], model.proxy_centers[p])
-            r = model.proxy_radii[p]
-            x_a, s0 = center - r * n, float(n @ (center - surf) - r)
+            link = model.proxy_links[p]
+            center = transform_points(pose.frames[link], model.proxy_centers[p])
+            dtheta, root_motion = moved
+            predicted = pose.jacobians(np.array([link]), center[None])[0] @ dtheta
+            if root_motion is not None:
+                predicted = predicted + transform_points(root_motion, center) - center
+            x_a, s0 = center - model.proxy_radii[p] * n, float(found.separation[j] - n @ predicted)
         else:                                                        # a vertex of the moving body
             a = found.side_a[j]
             x_a = transform_points(poses[a] @ invert_transform(poses_next[a]), found.point[j])
             s0 = float(n @ (x_a - surf))
         row = dict(key=key, proxy=found.proxy[j], link=found.link[j], side_a=found.side_a[j], side_b=b,
                    point=x_a, normal=n, separation=s0, mu=found.mu[j])
-        if key in index:                      # a second plane for the same proxy (a concave corner):
-            row["key"] = key + ("ahead", len(cols["key"]))          # both must hold within this step
+        # The proxy's planes so far (its contact, earlier corrections): one within ~10° of this one is
+        # updated (two nearly parallel rows would make the LCP degenerate); otherwise this is a
+        # second plane (a concave corner) and both must hold within this step.
+        same = [i for i, k in enumerate(cols["key"]) if k[:len(key)] == key and cols["normal"][i] @ n > 0.985]
+        if same:
+            for name, value in row.items():
+                if name != "key":
+                    cols[name][same[0]] = value
+            continue
+        if key in index:
+            row["key"] = key + ("ahead", len(cols["key"]))
         index[row["key"]] = len(cols["key"])
         for name, value in row.items():
             cols[name].append(value)
@@ -215,7 +234,8 @@ def _half_spaces(cs, found, deep, model, frames, bodies, poses, poses_next):
 
 def _look_ahead(model, pose, theta_next, root, contacts_at, margin, tolerance):
     """Where a step ends: its pose, its contacts (the next step's), and the contacts that go deeper
-    than ``tolerance`` into a surface together with the contact set they were found in.  A step that
+    than ``tolerance`` into a surface together with the contact set they were found in and how far
+    along the step (α in (0, 1]).  A step that
     moved some proxy more than ``margin`` is looked at every ``margin`` along the way (θ interpolated),
     so that the first surface it meets gives the constraint, not one it has already gone through.
     contacts_at(frames) finds the contacts of the hand with link frames ``frames``."""
@@ -223,7 +243,7 @@ def _look_ahead(model, pose, theta_next, root, contacts_at, margin, tolerance):
     found = contacts_at(pose_next.frames)
     deep = np.flatnonzero(found.separation < -tolerance)
     if not len(deep):
-        return pose_next, found, found, deep
+        return pose_next, found, found, deep, 1.0
     travel = np.linalg.norm(transform_points(pose_next.frames[model.proxy_links], model.proxy_centers)
                             - transform_points(pose.frames[model.proxy_links], model.proxy_centers), axis=1).max()
     if travel > margin:
@@ -232,8 +252,8 @@ def _look_ahead(model, pose, theta_next, root, contacts_at, margin, tolerance):
             touch = contacts_at(Pose(model, pose.theta + alpha * (theta_next - pose.theta), root).frames)
             early = np.flatnonzero(touch.separation < -tolerance)
             if len(early):
-                return pose_next, found, touch, early
-    return pose_next, found, found, deep
+                return pose_next, found, touch, early, alpha
+    return pose_next, found, found, deep, 1.0
 
 
 def _lcp_matrices(D, mu, Wc, q0, sep):
@@ -438,7 +458,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             res = lemke(M, q, warm_start=warm, **budget)
             if not res.success:
                 eps = 1e-9 * max(1.0, np.abs(M).max())
-                reg = lemke(M + eps * np.eye(len(q)), q, **budget)
+                reg = lemke(M + eps * np.eye(len(q)), q, **dict(budget, covering_tries=4))
                 res = replace(reg, nit=res.nit + reg.nit)
                 outcome = ("regularised" if res.success and lcp_residual(M, q, res.z) <= 1e-6 * (1 + np.abs(q).max())
                            else "kept previous forces")
@@ -518,7 +538,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                     break
                 t4 = time.perf_counter()
                 poses_next = [st.pose(b) for st, b in zip(step.states, bodies)]
-                pose_next, found, touch, deep = _look_ahead(
+                pose_next, found, touch, deep, alpha = _look_ahead(
                     model, pose, step.theta, root,
                     lambda frames: _find_contacts(model, frames, bodies, poses_next, margin, scene.friction, queries),
                     margin, penetration_tolerance)
@@ -526,7 +546,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 if not len(deep) or attempt == max_corrections or step.outcome == "kept previous forces":
                     break
                 settled = (step, step_cs, pose_next, found)
-                step_cs = _half_spaces(step_cs, touch, deep, model, pose.frames, bodies, poses, poses_next)
+                step_cs = _half_spaces(step_cs, touch, deep, model, pose, (alpha * (step.theta - pose.theta), root_motion),
+                                       bodies, poses, poses_next)
                 corrections += 1
             cs, f, hand = step_cs, step.f, step.hand
             ahead = (_Ahead(pose_next, root), found)
