@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 import solver
-from solver.contact import MeshQuery, friction_basis
+from solver.contact import CoherentQuery, MeshQuery, closest_points_on_triangles, friction_basis
 from solver.synthetic import Plane, plate_mesh, simulate_quasistatic, stroke_take
 from solver.spatial import make_transform, rotation_about_axis
 from helpers import SHARED_DATA
@@ -51,6 +51,51 @@ def test_mesh_query_matches_trimesh_on_the_bunny(rng):
     _, _, d_per = q.nearest(pts, max_distance=reach)
     np.testing.assert_array_equal(d_per[::2], dist[::2])
     assert np.all(np.isnan(d_per[1::2]))
+
+
+@pytest.mark.skipif(not BUNNY.exists(), reason=f"shared mesh not found at {BUNNY}")
+def test_mesh_query_is_exact_near_the_surface_against_all_triangles(rng):
+    """Points 0–12 mm off (and 3 mm into) the subdivided bunny, with reaches per point: the nearest
+    point agrees with a brute-force pass over every triangle (the pruning bounds lose nothing)."""
+    mesh = trimesh.load(BUNNY, force="mesh", process=False)
+    v, f = trimesh.remesh.subdivide(mesh.vertices * (0.12 / np.ptp(mesh.vertices, axis=0).max()), mesh.faces)
+    m = trimesh.Trimesh(v, f, process=False)
+    pts, tri = trimesh.sample.sample_surface(m, 60, seed=5)
+    pts = pts + m.face_normals[tri] * rng.uniform(-0.003, 0.012, size=(60, 1))
+    reach = rng.uniform(0.006, 0.014, 60)
+    _, _, dist = MeshQuery(v, f).nearest(pts, reach)
+    t = v[f]
+    for p, d, r in zip(pts, dist, reach):
+        q, _ = closest_points_on_triangles(np.broadcast_to(p, (len(f), 3)), t[:, 0], t[:, 1], t[:, 2])
+        brute = np.linalg.norm(q - p, axis=1).min()
+        if brute <= r:
+            assert abs(abs(d) - brute) <= 1e-12, (d, brute)
+        else:
+            assert np.isnan(d)
+
+
+@pytest.mark.skipif(not BUNNY.exists(), reason=f"shared mesh not found at {BUNNY}")
+def test_coherent_query_answers_as_the_query_it_skips(rng):
+    """Points wandering near the bunny over 60 calls (steps of up to 2 mm): the coherent query, which
+    skips the points that cannot have come within reach, answers exactly as asking every point."""
+    mesh = trimesh.load(BUNNY, force="mesh", process=False)
+    v = mesh.vertices * (0.12 / np.ptp(mesh.vertices, axis=0).max())
+    q = MeshQuery(v, mesh.faces)
+    coherent = CoherentQuery(q, slack=0.004)
+    m = trimesh.Trimesh(v, mesh.faces, process=False)
+    pts, tri = trimesh.sample.sample_surface(m, 40, seed=2)
+    pts = pts + m.face_normals[tri] * rng.uniform(0.0, 0.02, size=(40, 1))
+    reach = rng.uniform(0.005, 0.01, 40)
+    skipped = 0
+    for _ in range(60):
+        pts = pts + rng.uniform(-1, 1, size=pts.shape) * 0.002 / np.sqrt(3)
+        c0, n0, d0 = q.nearest(pts, reach)
+        c1, n1, d1 = coherent.nearest(pts, reach)
+        np.testing.assert_array_equal(np.isnan(d1), np.isnan(d0))
+        np.testing.assert_array_equal(d1[~np.isnan(d0)], d0[~np.isnan(d0)])
+        np.testing.assert_array_equal(n1[~np.isnan(d0)], n0[~np.isnan(d0)])
+        skipped += int(np.sum(np.linalg.norm(pts - coherent.anchor, axis=1) > 0))
+    assert skipped > 100                        # points were answered from their bounds, not asked
 
 
 def test_friction_basis_is_a_cone_of_opposite_pairs(rng):
@@ -125,6 +170,37 @@ def test_fingertip_pressing_a_plane_matches_the_quasi_static_closed_form(hand):
         assert res.penetration[1:].max() <= 1e-4
         # equilibrium, eq. 1 and 2: θ = θr + C Jᵀ f
         np.testing.assert_allclose(res.theta[-1], theta + traj.compliance[0] * (J.T @ f), atol=2e-4)
+
+
+def test_coulomb_slip_direction_makes_friction_oppose_the_slip_it_causes(rng):
+    """For random contacts (tangential compliance blocks, forces, motions), the direction found from
+    the secular equation is consistent: friction −μ f_n ŝ against it leaves the contact slipping
+    exactly along +ŝ (s = b + W_tt f_t = σ ŝ with σ > 0), which is Coulomb's maximal dissipation
+    for the exact circular cone."""
+    from solver.synthesis import _coulomb_slip
+    K = 6
+    A = rng.normal(size=(3 * K, 3 * K))
+    Wc = A @ A.T * 1e-3
+    normal = rng.normal(size=(K, 3))
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    u = np.cross(normal, [0.3, 0.5, 0.8])
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    tangents = np.stack([u, np.cross(normal, u)], axis=2)
+    f = rng.normal(size=(K, 3))
+    du = (Wc @ f.reshape(-1)).reshape(K, 3) + rng.normal(size=(K, 3)) * 0.05
+    idx = np.arange(K)
+    mu_fn = np.full(K, 0.5)
+    s_hat = _coulomb_slip(Wc, du, f, normal, tangents, (idx, mu_fn))
+    for i in range(K):
+        if not np.all(np.isfinite(s_hat[i])):
+            continue
+        T = tangents[i]
+        W2 = T.T @ Wc[3 * i:3 * i + 3, 3 * i:3 * i + 3] @ T
+        b = T.T @ du[i] - W2 @ (T.T @ f[i])
+        s2 = T.T @ s_hat[i]
+        slip = b - mu_fn[i] * W2 @ s2
+        assert abs(np.linalg.norm(s_hat[i]) - 1) < 1e-12 and abs(normal[i] @ s_hat[i]) < 1e-12
+        assert slip @ s2 > 0 and abs(slip[0] * s2[1] - slip[1] * s2[0]) <= 1e-6 * np.linalg.norm(slip)
 
 
 def test_a_reference_jumping_through_the_surface_is_stopped_at_it(hand):
