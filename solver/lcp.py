@@ -417,9 +417,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
     """Solve the LCP ``w = M z + q >= 0, z >= 0, zᵀ w = 0`` by Lemke's method.
 
     M : (n, n) array (or scipy.sparse), q : (n,) finite.  warm_start : the (n,) bool basis of an earlier
-    solve (``LCPResult.basis``), or that LCPResult itself (it carries the basis inverse too), or a
-    pair (basis, approximate inverse of its basis matrix in canonical order), e.g. one assembled from
-    an earlier solve of a problem that has gained or lost a few variables.
+    solve (``LCPResult.basis``), or that LCPResult itself (it carries the basis inverse too).
     max_iter : pivot cap per path (default 10 n + 100).  covering_tries : covering vectors tried
     before giving up on a ray (e first).  restarts : further paths from random complementary bases
     (with covering vector B e) when every covering vector ended on a ray.  classify_rays: on a ray,
@@ -468,16 +466,10 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
         w = M @ z + q
         return (z, w) if _natural_residual(z, w) <= tol else None
 
-    if isinstance(warm_start, LCPResult):
-        warm_mask, warm_inverse = warm_start.basis, warm_start.basis_inverse
-    elif isinstance(warm_start, tuple) and len(warm_start) == 2 and np.ndim(warm_start[1]) == 2:
-        warm_mask, warm_inverse = warm_start          # (basis, inverse), not a tuple-of-bools basis
-    else:
-        warm_mask, warm_inverse = warm_start, None
-
     def starts():
         if warm_start is not None:
-            ws = np.asarray(warm_mask, dtype=bool).reshape(-1)
+            mask = warm_start.basis if isinstance(warm_start, LCPResult) else warm_start
+            ws = np.asarray(mask, dtype=bool).reshape(-1)
             if ws.shape != (n,):
                 raise ValueError(f"lemke: warm_start has {ws.size} entries, expected {n}")
             yield "warm", np.where(ws, np.arange(n) + n, np.arange(n))
@@ -495,7 +487,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
             basic = arg
             B = _complementary_basis_matrix(M, basic >= n)
             d = B.sum(axis=1)                    # d = B e, B⁻¹ d = e: Lemke as seen from this basis
-            X = warm_inverse if label == "warm" else None
+            X = getattr(warm_start, "basis_inverse", None) if label == "warm" else None
             path = None
             if X is not None and X.shape == (n, n):
                 try:                             # the previous basis's inverse, refined against this B

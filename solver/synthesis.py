@@ -256,23 +256,6 @@ def _look_ahead(model, pose, theta_next, root, contacts_at, margin, tolerance):
     return pose_next, found, found, deep, 1.0
 
 
-def _carried_inverse(old_keys, X_old, keys, c):
-    """An approximate inverse of the basis matrix of the LCP over contacts ``keys`` from the inverse
-    X_old of the last one over ``old_keys`` (c + 1 unknowns per contact: c for β, one for λ): the
-    block of the contacts that stayed, identity for the new ones.  Exact up to the change of M when
-    the contacts that came and went have w basic (not pressing); then I − B X is block lower
-    triangular with a small diagonal, so the refinement in :func:`lemke` converges in a few steps."""
-    K, K_old = len(keys), len(old_keys)
-    where = {k: j for j, k in enumerate(old_keys)}
-    new_i = [i for i, k in enumerate(keys) if k in where]
-    old_j = [where[keys[i]] for i in new_i]
-    ni = np.concatenate([(c * np.array(new_i, int)[:, None] + np.arange(c)).reshape(-1), c * K + np.array(new_i, int)])
-    oi = np.concatenate([(c * np.array(old_j, int)[:, None] + np.arange(c)).reshape(-1), c * K_old + np.array(old_j, int)])
-    X = np.eye(K * (c + 1))
-    X[np.ix_(ni, ni)] = X_old[np.ix_(oi, oi)]
-    return X
-
-
 def _lcp_matrices(D, mu, Wc, q0, sep):
     """The LCP of §7.1.3 for K contacts: D (K, 3, 1+2m), μ (K,), Wc (3K, 3K) = G + K, q₀ (3K,),
     s_i0 (K,) -> M, q with unknowns (β_1 … β_K, λ_1 … λ_K), and the block-diagonal D (3K, cK)."""
@@ -470,8 +453,6 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 for i, key in enumerate(cs.key):
                     if key in prev_basis:
                         warm[c * i:c * i + c], warm[c * Kc + i] = prev_basis[key]
-                if last_lcp is not None and last_lcp[1].basis_inverse is not None:
-                    warm = (warm, _carried_inverse(last_lcp[0], last_lcp[1].basis_inverse, cs.key, c))
             t2 = time.perf_counter()
             timings["assembly"] += t2 - t1
             res = lemke(M, q, warm_start=warm, **budget)

@@ -237,26 +237,6 @@ def test_warm_start_with_an_approximate_inverse_keeps_its_error_and_the_old_resu
     assert pivoted > 5
 
 
-def test_warm_start_from_a_basis_and_an_approximate_inverse(rng):
-    """warm_start=(basis, X): with X the inverse of a nearby basis matrix the solve refines against it
-    (no factorisation, zero pivots here); with a useless X it factorises and still solves; a plain
-    tuple of booleans is still a basis."""
-    n = 12
-    A = rng.normal(size=(n, n))
-    M = A @ A.T + np.eye(n)
-    q = rng.normal(size=n)
-    first = solver.lemke(M, q)
-    M2 = M + 1e-4 * rng.normal(size=(n, n))
-    near = solver.lemke(M2, q, warm_start=(first.basis, first.basis_inverse))
-    assert_solved(M2, q, near, "near")
-    assert near.warm_started and near.nit == 0 and not any("factorising" in a for a in near.attempts)
-    junk = solver.lemke(M2, q, warm_start=(first.basis, 10 * rng.normal(size=(n, n))))
-    assert_solved(M2, q, junk, "junk")
-    assert any("factorising" in a for a in junk.attempts)
-    as_tuple = solver.lemke(M2, q, warm_start=tuple(first.basis))
-    assert_solved(M2, q, as_tuple, "tuple")
-
-
 def test_warm_start_falls_back_when_the_basis_is_singular():
     M = np.array([[0.0, 1.0], [1.0, 0.0]]) * 0 + np.array([[0.0, 0.0], [0.0, 1.0]])
     q = np.array([1.0, -1.0])
