@@ -1,4 +1,5 @@
-"""Shared test helpers: the shared data folder, a random branching-tree generator, random rigid transforms."""
+"""Shared test helpers: the shared data folder, a random branching-tree generator, random rigid
+transforms, points near the bunny."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,6 +8,20 @@ from pathlib import Path
 import solver
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+BUNNY = SHARED_DATA / "meshes" / "bunny.obj"
+
+
+def points_near_the_bunny(rng, count, seed, reach=(0.009, 0.014)):
+    """The shared bunny, 12 cm long and subdivided once (vertices, faces), with ``count`` points
+    between 3 mm inside and 12 mm outside its surface and a random reach (m) per point."""
+    import numpy as np
+    import trimesh
+    mesh = trimesh.load(BUNNY, force="mesh", process=False)
+    v, f = trimesh.remesh.subdivide(mesh.vertices * (0.12 / np.ptp(mesh.vertices, axis=0).max()), mesh.faces)
+    m = trimesh.Trimesh(v, f, process=False)
+    pts, tri = trimesh.sample.sample_surface(m, count, seed=seed)
+    pts = pts + m.face_normals[tri] * rng.uniform(-0.003, 0.012, size=(count, 1))
+    return v, f, pts, rng.uniform(*reach, count)
 
 
 def random_rotation(rng, size=None):

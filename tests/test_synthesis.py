@@ -8,9 +8,7 @@ import solver
 from solver.contact import CoherentQuery, MeshQuery, closest_points_on_triangles, friction_basis
 from solver.synthetic import Plane, plate_mesh, simulate_quasistatic, stroke_take
 from solver.spatial import make_transform, rotation_about_axis
-from helpers import SHARED_DATA
-
-BUNNY = SHARED_DATA / "meshes" / "bunny.obj"
+from helpers import BUNNY, points_near_the_bunny
 
 
 @pytest.fixture(scope="module")
@@ -57,12 +55,7 @@ def test_mesh_query_matches_trimesh_on_the_bunny(rng):
 def test_mesh_query_is_exact_near_the_surface_against_all_triangles(rng):
     """Points 0–12 mm off (and 3 mm into) the subdivided bunny, with reaches per point: the nearest
     point agrees with a brute-force pass over every triangle (the pruning bounds lose nothing)."""
-    mesh = trimesh.load(BUNNY, force="mesh", process=False)
-    v, f = trimesh.remesh.subdivide(mesh.vertices * (0.12 / np.ptp(mesh.vertices, axis=0).max()), mesh.faces)
-    m = trimesh.Trimesh(v, f, process=False)
-    pts, tri = trimesh.sample.sample_surface(m, 60, seed=5)
-    pts = pts + m.face_normals[tri] * rng.uniform(-0.003, 0.012, size=(60, 1))
-    reach = rng.uniform(0.006, 0.014, 60)
+    v, f, pts, reach = points_near_the_bunny(rng, 60, seed=5, reach=(0.006, 0.014))
     _, _, dist = MeshQuery(v, f).nearest(pts, reach)
     t = v[f]
     for p, d, r in zip(pts, dist, reach):

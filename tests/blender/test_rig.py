@@ -246,17 +246,10 @@ def test_bvh_query_agrees_with_the_solver_query_near_the_bunny(rng):
     """Blender's BVHTree finds the nearest triangle; the sign and normal come from the pseudo-normals,
     so points just outside an edge or a vertex are not reported inside (a face normal alone got 2 of
     200 wrong here, which threw fingers through the mesh in the resimulation)."""
-    import trimesh
-    from helpers import SHARED_DATA
-    path = SHARED_DATA / "meshes" / "bunny.obj"
-    if not path.exists():
-        pytest.skip(f"shared mesh not found at {path}")
-    mesh = trimesh.load(path, force="mesh", process=False)
-    v, f = trimesh.remesh.subdivide(mesh.vertices * (0.12 / np.ptp(mesh.vertices, axis=0).max()), mesh.faces)
-    m = trimesh.Trimesh(v, f, process=False)
-    pts, tri = trimesh.sample.sample_surface(m, 400, seed=3)
-    pts = pts + m.face_normals[tri] * rng.uniform(-0.003, 0.012, size=(400, 1))
-    reach = rng.uniform(0.009, 0.014, 400)
+    from helpers import BUNNY, points_near_the_bunny
+    if not BUNNY.exists():
+        pytest.skip(f"shared mesh not found at {BUNNY}")
+    v, f, pts, reach = points_near_the_bunny(rng, 400, seed=3)
     c0, n0, d0 = solver.contact.MeshQuery(v, f).nearest(pts, reach)
     c1, n1, d1 = convert.BVHQuery(v, f).nearest(pts, reach)
     np.testing.assert_array_equal(np.isnan(d1), np.isnan(d0))
