@@ -3,9 +3,11 @@
 A :class:`MeshQuery` answers "nearest point of the mesh to x" with the signed distance, exactly: a
 k-d tree of triangle centroids gives the nearest centroid (a point whose nearest centroid is farther
 than the query distance plus the largest triangle circumradius has nothing within reach); that
-centroid's triangle bounds the distance, and every triangle whose centroid lies within the bound plus
-the circumradius is a candidate; the exact point–triangle closest points (Ericson, Real-Time
-Collision Detection §5.1.5) of all candidates are computed at once.  The sign uses angle-weighted pseudo-normals (Bærentzen & Aanæs 2005) of the closest feature
+centroid is a surface point, so every triangle whose centroid lies within its distance plus the
+circumradius is a candidate; each candidate gets a lower bound (height over its plane, and in-plane
+distance to its centroid less its circumradius), the centroid of the one with the least bound gives
+an upper bound, and the exact point–triangle closest points (Ericson, Real-Time Collision Detection
+§5.1.5) of the candidates whose lower bound beats it are computed at once.  The sign uses angle-weighted pseudo-normals (Bærentzen & Aanæs 2005) of the closest feature
 (face, edge or vertex): negative inside a closed mesh, on the back side of an open one.
 
 Any object with the same ``nearest(points, max_distance)`` method can stand in (the add-on passes
@@ -144,31 +146,23 @@ class MeshQuery:
         rel = p[near][group] - self.centroids[tris]
         height = np.einsum("ki,ki->k", rel, self.face_normals[tris])
         h2 = height * height
-        lateral = np.sqrt(np.maximum(np.einsum("ki,ki->k", rel, rel) - h2, 0.0)) - self.radii[tris]
+        rel2 = np.einsum("ki,ki->k", rel, rel)
+        lateral = np.sqrt(np.maximum(rel2 - h2, 0.0)) - self.radii[tris]
         lower2 = h2 + np.square(np.maximum(lateral, 0.0))
-        # The triangle with the smallest bound is (nearly always) the nearest: its exact distance is
-        # the bound that the others must beat.
+        # The centroid of the triangle with the smallest bound is a surface point, so its distance
+        # bounds the answer from above; only triangles whose bound beats it can hold the nearest point.
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])[counts > 0]
         has = np.flatnonzero(counts)
         least = np.minimum.reduceat(lower2, starts)
         first = np.flatnonzero(lower2 == np.repeat(least, counts[has]))
         first = first[np.concatenate([[True], group[first][1:] != group[first][:-1]])]
-        t0 = self.vertices[self.faces[tris[first]]]
-        q0, code0 = closest_points_on_triangles(p[near][group[first]], t0[:, 0], t0[:, 1], t0[:, 2])
-        d0 = np.einsum("ki,ki->k", p[near][group[first]] - q0, p[near][group[first]] - q0)
         bound = np.full(len(near), np.inf)
-        bound[group[first]] = d0
-        beat = lower2 < bound[group]
-        beat[first] = False
-        rest = np.flatnonzero(beat)
-        t = self.vertices[self.faces[tris[rest]]]
-        q1, code1 = closest_points_on_triangles(p[near][group[rest]], t[:, 0], t[:, 1], t[:, 2])
-        d1 = np.einsum("ki,ki->k", p[near][group[rest]] - q1, p[near][group[rest]] - q1)
-        rows = np.concatenate([group[first], group[rest]])
-        d2 = np.concatenate([d0, d1])
-        q = np.concatenate([q0, q1])
-        code = np.concatenate([code0, code1])
-        cand_tri = np.concatenate([tris[first], tris[rest]])
+        bound[group[first]] = rel2[first]
+        cand = np.flatnonzero(lower2 <= bound[group])
+        rows, cand_tri = group[cand], tris[cand]
+        t = self.vertices[self.faces[cand_tri]]
+        q, code = closest_points_on_triangles(p[near][rows], t[:, 0], t[:, 1], t[:, 2])
+        d2 = np.einsum("ki,ki->k", p[near][rows] - q, p[near][rows] - q)
         order = np.lexsort((d2, rows))
         keep = np.concatenate([[True], rows[order][1:] != rows[order][:-1]])
         best = order[keep]
