@@ -121,7 +121,7 @@ class BVHQuery:
 
     def __init__(self, vertices, faces):
         from mathutils.bvhtree import BVHTree
-        self.mesh = solver.contact.MeshQuery(vertices, faces)
+        self.mesh = solver.contact.MeshQuery(vertices, faces, search=False)   # its pseudo-normals only
         self.tree = BVHTree.FromPolygons(np.asarray(vertices).tolist(), np.asarray(faces).tolist())
 
     def nearest(self, points, max_distance):

@@ -92,18 +92,11 @@ def detect_contacts(forces, rate, *, k_sigma=6.0, quiet=None, min_gap=0.03, min_
         quiet = mag <= np.quantile(mag, 1 / 3)
     sigma, floor = _noise_level(mag[quiet]) if quiet.any() else _noise_level(mag)
     threshold = floor + k_sigma * sigma
-    above = mag > threshold
-    spans = []
-    k = 0
-    T = len(mag)
-    while k < T:
-        if not above[k]:
-            k += 1
-            continue
-        start = k
-        while k < T and (above[k] or np.any(above[k:k + max(1, int(min_gap * rate))])):
-            k += 1
-        spans.append([start, k])
+    # runs of frames above threshold, joined across gaps of fewer than min_gap · rate frames
+    idx = np.flatnonzero(mag > threshold)
+    cut = np.flatnonzero(np.diff(idx) > max(1, int(min_gap * rate)))
+    spans = [(int(a), int(b) + 1) for a, b in zip(idx[np.r_[0, cut + 1]], idx[np.r_[cut, len(idx) - 1]])] \
+        if len(idx) else []
     spans = [s for s in spans if s[1] - s[0] >= min_duration * rate]
     out = []
     for start, end in spans:
@@ -336,13 +329,18 @@ def estimate_interaction(model, times, theta, tracks, root=None, *, pre=0.15, po
                                        source=np.where(valid, "estimate", np.where(loaded, "", "unloaded")).astype("U16"),
                                        reason=reason, stderr=se, torque_range=trange))
     events.sort(key=lambda e: e.frame)
-    # fallbacks: nearest valid event for that joint, else the prior
-    for e in events:
+    # fallbacks: the nearest event (in frames) with a valid value for that joint, else the prior
+    if events:
+        frames = np.array([e.frame for e in events])
+        valid = np.array([e.valid for e in events])                                   # (E, n)
+        value = np.array([e.compliance for e in events])
+        apart = np.where(valid.T[:, None, :], np.abs(frames[:, None] - frames[None, :])[None], np.inf)  # (n, E, E)
+        nearest = np.argmin(apart, axis=2)                                          # (n, E): first of the nearest
+        has = valid.any(axis=0)
+    for k, e in enumerate(events):
         for j in np.flatnonzero((e.source == "")):
-            cands = [o for o in events if o.valid[j]]
-            if cands:
-                near = min(cands, key=lambda o: abs(o.frame - e.frame))
-                e.compliance[j], e.source[j] = near.compliance[j], "neighbour"
+            if has[j]:
+                e.compliance[j], e.source[j] = value[nearest[j, k], j], "neighbour"
             else:
                 e.compliance[j], e.source[j] = prior[j], "prior"
         e.compliance = np.where(e.source == "unloaded", np.nan, e.compliance)

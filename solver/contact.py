@@ -86,14 +86,16 @@ def closest_points_on_triangles(p, a, b, c):
 class MeshQuery:
     """Nearest-point queries with signed distance on one triangle mesh (its own frame), built once."""
 
-    def __init__(self, vertices, faces, name="mesh"):
+    def __init__(self, vertices, faces, name="mesh", *, search=True):
+        """search=False leaves out the k-d tree: for a caller that finds the nearest triangles itself and
+        wants only :meth:`signed_nearest_on`."""
         self.vertices, self.faces = check_mesh(vertices, faces, name)
         self.name = name
         tri = self.vertices[self.faces]
         self.centroids = tri.mean(axis=1)
         self.radii = np.linalg.norm(tri - self.centroids[:, None], axis=2).max(axis=1)   # circumradius bound
         self.reach = float(self.radii.max())
-        self.tree = cKDTree(self.centroids, balanced_tree=False, compact_nodes=False)   # faster queries here
+        self.tree = cKDTree(self.centroids, balanced_tree=False, compact_nodes=False) if search else None
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
         # Angle-weighted vertex pseudo-normals and edge pseudo-normals (sum of the adjacent faces').
@@ -122,6 +124,8 @@ class MeshQuery:
         The normal is the direction from the closest point to the query point, signed so it points out
         of the mesh (the pseudo-normal of the closest feature where the point lies on the surface).
         """
+        if self.tree is None:
+            raise ValueError(f"{self.name}: this MeshQuery was built with search=False; it has no nearest()")
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         N = len(p)
         reach_of = np.broadcast_to(np.asarray(max_distance, dtype=float), (N,))   # per point, or one for all

@@ -162,9 +162,10 @@ class HandModel:
         # (Rot(a, θ) leaves a fixed) of link i for every frame.
         K = skew(axes)
         R_off = offsets[:, :3, :3]
+        self._rodrigues = np.stack([R_off, R_off @ K, R_off @ K @ K])                          # (3, n, 3, 3)
         self._local_t = np.ascontiguousarray(np.concatenate(
-            [np.swapaxes(R_off, 1, 2), np.swapaxes(R_off @ K, 1, 2), np.swapaxes(R_off @ K @ K, 1, 2),
-             offsets[:, None, :3, 3], (R_off @ axes[:, :, None]).swapaxes(1, 2)], axis=1))  # (n, 11, 3)
+            [*np.swapaxes(self._rodrigues, 2, 3), offsets[:, None, :3, 3],
+             (R_off @ axes[:, :, None]).swapaxes(1, 2)], axis=1))                              # (n, 11, 3)
         # ancestors[i, j]: joint j lies on the path from the root to link i (j == i included): S_i's diagonal.
         anc = np.zeros((n, n), dtype=bool)
         for i in range(n):
@@ -180,7 +181,6 @@ class HandModel:
             depth[i] = 0 if parents[i] < 0 else depth[parents[i]] + 1
         self._levels = [(lv, parents[lv]) for lv in
                         (np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))]
-        self._rodrigues = np.stack([R_off, R_off @ K, R_off @ K @ K])                          # (3, n, 3, 3)
 
     @property
     def n(self):
@@ -358,14 +358,20 @@ def forward_kinematics(model, theta, root=None):
     frames: ``T_world_link_i = T_world_link_parent @ offsets[i] @ Rot(axes[i], θ_i)``.
     """
     theta, single = _batch_theta(model, theta)
-    T, n = theta.shape
-    W, P, _ = _world_poses(model, theta, _batch_root(root, T))
+    W, P, _ = _world_poses(model, theta, _batch_root(root, theta.shape[0]))
+    out = _frames(W, P)
+    return out[0] if single else out
+
+
+def _frames(W, P):
+    """T_world_link (T, n, 4, 4) from the frame-last layout of :func:`_world_poses` (R[c, r] = W[r, c])."""
+    n, _, _, T = W.shape
     out = np.empty((T, n, 4, 4))
-    out[..., :3, :3] = W.transpose(3, 0, 2, 1)             # R[c, r] = W[r, c]
+    out[..., :3, :3] = W.transpose(3, 0, 2, 1)
     out[..., :3, 3] = P.transpose(2, 0, 1)
     out[..., 3, :3] = 0.0
     out[..., 3, 3] = 1.0
-    return out[0] if single else out
+    return out
 
 
 def spatial_jacobian(model, theta, root=None):
@@ -441,13 +447,8 @@ class Pose:
         theta, self._single = _batch_theta(model, theta)
         self.model = model
         self.theta = theta[0] if self._single else theta
-        T, n = theta.shape
-        self._W, self._P, self._A = _world_poses(model, theta, _batch_root(root, T))
-        frames = np.empty((T, n, 4, 4))
-        frames[..., :3, :3] = self._W.transpose(3, 0, 2, 1)
-        frames[..., :3, 3] = self._P.transpose(2, 0, 1)
-        frames[..., 3, :3] = 0.0
-        frames[..., 3, 3] = 1.0
+        self._W, self._P, self._A = _world_poses(model, theta, _batch_root(root, theta.shape[0]))
+        frames = _frames(self._W, self._P)
         self.frames = frames[0] if self._single else frames
 
     def jacobians(self, links, points, local=False):

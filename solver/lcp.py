@@ -348,6 +348,25 @@ def _solution_from_basis(M, q, basic):
     return _complementary_z(basic, x, n)
 
 
+def _path_from_basis(M, q, basic, X, scale):
+    """Lemke's path as seen from a complementary basis (covering vector d = B e, so B⁻¹ d = e), on
+    X, an approximate inverse of its basis matrix, refined against B when X is given and close enough,
+    else on a fresh inverse.  Returns (path, note): note says when X had to be given up.
+    LinAlgError when the basis is singular."""
+    B = _complementary_basis_matrix(M, basic >= len(q))
+    d = B.sum(axis=1)
+    scale = max(scale, d.max(), -d.min())
+    ones = np.ones(len(q))
+    if X is not None and X.shape == B.shape:
+        try:
+            return _Path(M, q, d, basic, X.copy(), B, scale=scale, Binv_d=ones), ""   # copied: pivots update it
+        except _Inexact:
+            note = "the previous basis inverse is too far off; factorising"
+    else:
+        note = ""
+    return _Path(M, q, d, basic, np.linalg.inv(B), scale=scale, Binv_d=ones), note
+
+
 def _run_path(path, max_iter):
     """Lemke's path from the path's initial basis, whose basic values B⁻¹ q are partly negative.
 
@@ -407,8 +426,8 @@ def _restart_bases(M, n, count):
         if found == count:
             return
         mask = rng.random(n) < 0.5
-        basic = np.where(mask, np.arange(n) + n, np.arange(n))
-        if np.linalg.cond(_basis_matrix(M, basic)) < 1e10:
+        if np.linalg.cond(_complementary_basis_matrix(M, mask)) < 1e10:
+            basic = np.where(mask, np.arange(n) + n, np.arange(n))
             found += 1
             yield basic
 
@@ -481,32 +500,20 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
     scale = max(1.0, M.max(), -M.min())
     last = ("numerical", "no start could be made")
     for label, arg in starts():
-        if label.startswith("cold"):
-            d, basic, Binv, B = arg, np.arange(n), np.eye(n), None
-        else:
-            basic = arg
-            B = _complementary_basis_matrix(M, basic >= n)
-            d = B.sum(axis=1)                    # d = B e, B⁻¹ d = e: Lemke as seen from this basis
-            X = getattr(warm_start, "basis_inverse", None) if label == "warm" else None
-            path = None
-            if X is not None and X.shape == (n, n):
-                try:                             # the previous basis's inverse, refined against this B
-                    path = _Path(M, q, d, basic, X.copy(), B, scale=max(scale, d.max(), -d.min()),
-                                 Binv_d=np.ones(n))   # X copied: pivots update it
-                except _Inexact:
-                    attempts.append("warm: the previous basis inverse is too far off; factorising")
-            if path is None:
-                try:
-                    Binv = np.linalg.inv(B)
-                except np.linalg.LinAlgError:
-                    attempts.append(f"{label}: basis singular")
-                    continue
-                B = None
         try:
             if label.startswith("cold"):
-                path = _Path(M, q, d, basic, Binv, scale=max(scale, d.max()), Binv_d=d)
-            elif B is None:
-                path = _Path(M, q, d, basic, Binv, scale=max(scale, d.max(), -d.min()), Binv_d=np.ones(n))
+                basic = np.arange(n)
+                path = _Path(M, q, arg, basic, np.eye(n), scale=max(scale, arg.max()), Binv_d=arg)
+            else:
+                basic = arg
+                X = getattr(warm_start, "basis_inverse", None) if label == "warm" else None
+                path, note = _path_from_basis(M, q, basic, X, scale)
+                if note:
+                    attempts.append(f"{label}: {note}")
+        except np.linalg.LinAlgError:
+            attempts.append(f"{label}: basis singular")
+            continue
+        try:
             if label == "warm" and path.x.min() >= -path.zero_tol * (1.0 + np.abs(path.x).max()):
                 ans = check(path.solution())
                 if ans is not None:

@@ -78,19 +78,15 @@ def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_forc
             bad = np.flatnonzero(~np.all(np.isfinite(w), axis=1))
             raise ValueError(f"{capture.source}: sensor {s.name!r} has no data at motion frames "
                              f"{bad[0]}..{bad[-1]} (outside the analog span)")
-        R, p0 = np.asarray(s.pose)[:3, :3], np.asarray(s.pose)[:3, 3]
-        force_on_hand = -(w[:, :3] @ R.T)
-        cop = centre_of_pressure(w, s.plate_height, min_normal_force)
-        points = cop @ R.T + p0
+        pose = np.asarray(s.pose, dtype=float)
+        force_on_hand = -(w[:, :3] @ pose[:3, :3].T)
+        points = transform_points(pose, centre_of_pressure(w, s.plate_height, min_normal_force))
         contact = np.all(np.isfinite(points), axis=1)
         if not contact.any():
             capture.issues.append(f"{capture.source}: sensor {s.name!r} never reaches {min_normal_force} N")
             link = int(model.proxy_links[0])
         else:
             gap = np.linalg.norm(centers[contact] - points[contact][:, None], axis=-1) - model.proxy_radii
-            per_link = {}
-            for k, l in enumerate(model.proxy_links):
-                per_link.setdefault(int(l), []).append(np.median(gap[:, k]))
-            link = min(per_link, key=lambda l: min(per_link[l]))
+            link = int(model.proxy_links[np.argmin(np.median(gap, axis=0))])     # the proxy nearest overall
         tracks.append(ContactTrack(link, points, force_on_hand, name=s.name))
     return tracks

@@ -98,10 +98,13 @@ class SynthesisResult:
 
 @dataclass
 class _Ahead:
-    """The hand's pose where a step ended (the next step's start), with its root T_world_root."""
+    """Where a step ended, the next step's start: the hand's pose, its root T_world_root, the bodies'
+    poses T_world_body and the contacts found there."""
 
     pose: Pose
     root: np.ndarray
+    body_poses: list
+    contacts: "_Contacts"
 
 
 @dataclass
@@ -118,28 +121,40 @@ class _Contacts:
     separation: np.ndarray      # (K,)
     mu: np.ndarray              # (K,)
 
+    @classmethod
+    def concat(cls, parts):
+        """One contact set from parts: dicts of the fields above (key a list, the rest arrays or
+        scalars per contact, in the same order)."""
+        if not parts:
+            return cls([], *(np.zeros((0, 3) if f in ("point", "normal") else (0,), dtype=t)
+                             for f, t in _FIELDS))
+        return cls([k for p in parts for k in p["key"]],
+                   *(np.concatenate([np.asarray(p[f], dtype=t).reshape((-1, 3) if f in ("point", "normal") else -1)
+                                     for p in parts]) for f, t in _FIELDS))
+
+
+_FIELDS = (("proxy", int), ("link", int), ("side_a", int), ("side_b", int), ("point", float),
+           ("normal", float), ("separation", float), ("mu", float))
+
 
 def _hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
     centers = transform_points(frames[model.proxy_links], model.proxy_centers)       # (P, 3)
     radii = model.proxy_radii
-    out = []
     for b, (body, T_wb) in enumerate(zip(bodies, poses)):
-        T_bw = invert_transform(T_wb)
-        local = transform_points(T_bw, centers)
+        local = transform_points(invert_transform(T_wb), centers)
         c, n, d = queries[("h", b)].nearest(local, radii + margin)
         sep = d - radii
         hit = np.flatnonzero(np.isfinite(d) & (sep < margin))
         if not len(hit):
             continue
         n_w = n[hit] @ T_wb[:3, :3].T
-        out.append(dict(proxy=hit, body=np.full(len(hit), b), normal=n_w, sep=sep[hit],
-                        point=centers[hit] - radii[hit, None] * n_w,
-                        mu=np.full(len(hit), mu_scene if body.friction is None else body.friction)))
-    return out
+        yield dict(key=[("h", int(p), b) for p in hit], proxy=hit, link=model.proxy_links[hit],
+                   side_a=np.full(len(hit), -1), side_b=np.full(len(hit), b), point=centers[hit] - radii[hit, None] * n_w,
+                   normal=n_w, separation=sep[hit],
+                   mu=np.full(len(hit), mu_scene if body.friction is None else body.friction))
 
 
 def _body_contacts(bodies, poses, margin, mu_scene, queries):
-    out = []
     for a, (body_a, T_a) in enumerate(zip(bodies, poses)):
         if not body_a.dynamic:
             continue
@@ -152,26 +167,15 @@ def _body_contacts(bodies, poses, margin, mu_scene, queries):
             if not len(hit):
                 continue
             mus = [x for x in (body_a.friction, body_b.friction) if x is not None]
-            out.append(dict(vertex=hit, a=a, body=np.full(len(hit), b), normal=n[hit] @ T_b[:3, :3].T,
-                            sep=d[hit], point=verts[hit], mu=np.full(len(hit), min(mus) if mus else mu_scene)))
-    return out
+            yield dict(key=[("b", a, int(v), b) for v in hit], proxy=np.full(len(hit), -1), link=np.full(len(hit), -1),
+                       side_a=np.full(len(hit), a), side_b=np.full(len(hit), b), point=verts[hit],
+                       normal=n[hit] @ T_b[:3, :3].T, separation=d[hit],
+                       mu=np.full(len(hit), min(mus) if mus else mu_scene))
 
 
 def _find_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
-    key, proxy, link, A, B, pt, nrm, sep, mu = [], [], [], [], [], [], [], [], []
-    for h in _hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
-        key += [("h", int(p), int(b)) for p, b in zip(h["proxy"], h["body"])]
-        proxy.append(h["proxy"]), link.append(model.proxy_links[h["proxy"]])
-        A.append(np.full(len(h["proxy"]), -1)), B.append(h["body"])
-        pt.append(h["point"]), nrm.append(h["normal"]), sep.append(h["sep"]), mu.append(h["mu"])
-    for c in _body_contacts(bodies, poses, margin, mu_scene, queries):
-        key += [("b", c["a"], int(v), int(b)) for v, b in zip(c["vertex"], c["body"])]
-        proxy.append(np.full(len(c["vertex"]), -1)), link.append(np.full(len(c["vertex"]), -1))
-        A.append(np.full(len(c["vertex"]), c["a"])), B.append(c["body"])
-        pt.append(c["point"]), nrm.append(c["normal"]), sep.append(c["sep"]), mu.append(c["mu"])
-    cat = (lambda xs, shape: np.concatenate(xs) if xs else np.zeros(shape))
-    return _Contacts(key, cat(proxy, (0,)).astype(int), cat(link, (0,)).astype(int), cat(A, (0,)).astype(int),
-                     cat(B, (0,)).astype(int), cat(pt, (0, 3)), cat(nrm, (0, 3)), cat(sep, (0,)), cat(mu, (0,)))
+    return _Contacts.concat([*_hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries),
+                             *_body_contacts(bodies, poses, margin, mu_scene, queries)])
 
 
 def _half_spaces(cs, found, deep, model, pose, moved, bodies, poses, poses_next):
@@ -187,10 +191,7 @@ def _half_spaces(cs, found, deep, model, pose, moved, bodies, poses, poses_next)
     gap where the step ended less the displacement along n that eq. 10 predicted for it,
     n·(J Δθ + T_Δ x − x) with moved = (Δθ, T_Δ or None), so that a large swing (whose arc the
     linear model underestimates) is held out by the plane as it really moves, not as predicted."""
-    index = {k: i for i, k in enumerate(cs.key)}
-    cols = dict(key=list(cs.key), proxy=list(cs.proxy), link=list(cs.link), side_a=list(cs.side_a),
-                side_b=list(cs.side_b), point=list(cs.point), normal=list(cs.normal),
-                separation=list(cs.separation), mu=list(cs.mu))
+    rows = [dict(key=[k], **{f: getattr(cs, f)[i] for f, _ in _FIELDS}) for i, k in enumerate(cs.key)]
     for j in deep:
         key, b, n = found.key[j], found.side_b[j], found.normal[j]
         surf = found.point[j] - found.separation[j] * n            # on body b, where the step ended
@@ -210,26 +211,20 @@ def _half_spaces(cs, found, deep, model, pose, moved, bodies, poses, poses_next)
             a = found.side_a[j]
             x_a = transform_points(poses[a] @ invert_transform(poses_next[a]), found.point[j])
             s0 = float(n @ (x_a - surf))
-        row = dict(key=key, proxy=found.proxy[j], link=found.link[j], side_a=found.side_a[j], side_b=b,
+        row = dict(key=[key], proxy=found.proxy[j], link=found.link[j], side_a=found.side_a[j], side_b=b,
                    point=x_a, normal=n, separation=s0, mu=found.mu[j])
         # The proxy's planes so far (its contact, earlier corrections): one within ~10° of this one is
         # updated (two nearly parallel rows would make the LCP degenerate); otherwise this is a
         # second plane (a concave corner) and both must hold within this step.
-        same = [i for i, k in enumerate(cols["key"]) if k[:len(key)] == key and cols["normal"][i] @ n > 0.985]
+        mine = [r for r in rows if r["key"][0][:len(key)] == key]
+        same = [r for r in mine if r["normal"] @ n > 0.985]
         if same:
-            for name, value in row.items():
-                if name != "key":
-                    cols[name][same[0]] = value
-            continue
-        if key in index:
-            row["key"] = key + ("ahead", len(cols["key"]))
-        index[row["key"]] = len(cols["key"])
-        for name, value in row.items():
-            cols[name].append(value)
-    arr = {k: np.asarray(v) for k, v in cols.items() if k != "key"}
-    return _Contacts(cols["key"], arr["proxy"].astype(int), arr["link"].astype(int), arr["side_a"].astype(int),
-                     arr["side_b"].astype(int), arr["point"].reshape(-1, 3), arr["normal"].reshape(-1, 3),
-                     arr["separation"].astype(float), arr["mu"].astype(float))
+            same[0].update(row, key=same[0]["key"])
+        else:
+            if mine:
+                row["key"] = [key + ("ahead", len(rows))]
+            rows.append(row)
+    return _Contacts.concat(rows)
 
 
 def _look_ahead(model, pose, theta_next, root, contacts_at, margin, tolerance):
@@ -326,7 +321,6 @@ class _Step:
     states: list
     outcome: str
     lcp: object
-    Jh: np.ndarray
     hand: np.ndarray
 
 
@@ -395,7 +389,10 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     penetration = np.zeros(T)
     timings = dict(contacts=0.0, assembly=0.0, lcp=0.0, cones=0.0, integration=0.0)
     c = friction_directions + 1
-    prev_basis, prev_force, last_lcp, slip_line = {}, {}, None, {}
+    # the last solved LCP (its contacts' keys, result, and whether it was solved as posed, so that its
+    # B⁻¹ fits the next same-contact problem) and the last step's forces, kept for warm starts and
+    # for a step whose LCP fails
+    last_lcp, last_forces, slip_line = None, ([], np.zeros((0, 3))), {}
     drift = None                                    # what the drift of the last step needs
     ahead = None                                    # the configuration a step ended in, and its contacts
     # a step must stay cheap when it fails: one covering vector, no restarts, no LP check
@@ -405,15 +402,14 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     def measure_drift(pose, last):
         """θ_err of eq. 7 for the last step, at the configuration it reached: J at the moved points."""
         links_d, pts_d, old_frames, f_d, C_d, th_d, k_d = last
-        F = old_frames[links_d]
-        on_link = np.einsum("kji,kj->ki", F[:, :3, :3], pts_d - F[:, :3, 3])            # the points in link frames
+        on_link = transform_points(invert_transform(old_frames[links_d]), pts_d)          # the points in link frames
         err = pose.theta - th_d - C_d * np.einsum("kin,ki->n", pose.jacobians(links_d, on_link, local=True), f_d)
         theta_err[k_d] = max(theta_err[k_d], float(np.abs(err).max()))
 
     def solve_step(cs, pose, th_r, C, phibar, root_motion):
         """Eq. 10 and the LCP of §7.1.3 over the contacts ``cs`` at ``pose``, then θ(k+1) and the bodies;
         root_motion T_Δ (4, 4) moves the hand's root kinematically over the step (None: it stays)."""
-        nonlocal prev_basis, last_lcp
+        nonlocal last_lcp
         t1 = time.perf_counter()
         Kc = len(cs.key)
         hand = cs.side_a < 0
@@ -446,13 +442,18 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             ref = np.array([slip_line.get(key, (1.0, 0.0, 0.0)) for key in cs.key]) if align_cones else (1.0, 0.0, 0.0)
             D = friction_basis(cs.normal, friction_directions, reference=ref)
             M, q, Dbig = _lcp_matrices(D, cs.mu, Wc, q0, cs.separation)
-            if last_lcp is not None and last_lcp[0] == cs.key:
+            if last_lcp is not None and last_lcp[2] and last_lcp[0] == cs.key:
                 warm = last_lcp[1]                  # the same contacts: the whole result, B⁻¹ included
-            else:
+            else:                                   # the basis of the contacts that persist
                 warm = np.zeros(len(q), bool)
-                for i, key in enumerate(cs.key):
-                    if key in prev_basis:
-                        warm[c * i:c * i + c], warm[c * Kc + i] = prev_basis[key]
+                if last_lcp is not None:
+                    keys, basis = last_lcp[0], last_lcp[1].basis
+                    where = {key: i for i, key in enumerate(keys)}
+                    K_old = len(keys)
+                    for i, key in enumerate(cs.key):
+                        j = where.get(key)
+                        if j is not None:
+                            warm[c * i:c * i + c], warm[c * Kc + i] = basis[c * j:c * j + c], basis[c * K_old + j]
             t2 = time.perf_counter()
             timings["assembly"] += t2 - t1
             res = lemke(M, q, warm_start=warm, **budget)
@@ -464,11 +465,12 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                            else "kept previous forces")
             timings["lcp"] += time.perf_counter() - t2
             if outcome == "kept previous forces":
-                f = np.array([prev_force.get(key, np.zeros(3)) for key in cs.key])
-                last_lcp = None
+                kept = dict(zip(*last_forces))
+                f = np.array([kept.get(key, np.zeros(3)) for key in cs.key])
+                if last_lcp is not None:
+                    last_lcp = (last_lcp[0], last_lcp[1], False)
             else:
                 f = (Dbig @ res.z[:c * Kc]).reshape(Kc, 3)
-                prev_basis = {key: (res.basis[c * i:c * i + c], res.basis[c * Kc + i]) for i, key in enumerate(cs.key)}
                 t_cones = time.perf_counter()
                 slide = np.flatnonzero(res.z[c * Kc:] > 0)                                  # λ > 0: sliding
                 if align_cones and len(slide):
@@ -482,7 +484,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                     for i, s_i in zip(slide[ok].tolist(), line[ok].tolist()):
                         slip_line[cs.key[i]] = tuple(s_i)
                 timings["cones"] += time.perf_counter() - t_cones
-                last_lcp = (cs.key, res) if outcome == "solved" else None
+                last_lcp = (cs.key, res, outcome == "solved")
         t3 = time.perf_counter()
         # integration: θ(k+1) = θr(k+1) + C Jᵀ f, bodies by their Euler step
         theta_new = th_r + C * np.einsum("kin,ki->n", Jh, f[hand])
@@ -494,7 +496,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 phi_new = phi_new + h * np.linalg.solve(bodies[b].M, adjoint(states[b].T_world_com).T @ w_world)
             new_states[b] = integrate(states[b], phi_new, h)
         timings["integration"] += time.perf_counter() - t3
-        return _Step(f, theta_new, new_states, outcome, res, Jh, hand)
+        return _Step(f, theta_new, new_states, outcome, res, hand)
 
     steps = pivots = corrections = 0
     for k in range(T):
@@ -507,11 +509,10 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             th_r = (1 - a) * traj.theta_r[prev] + a * traj.theta_r[frame]
             C = (1 - a) * C_all[prev] + a * C_all[frame]
             t0 = time.perf_counter()
-            poses = [st.pose(b) for st, b in zip(states, bodies)]
-            if ahead is not None:
-                pose, cs = ahead[0].pose, ahead[1]    # where the last step ended: already looked at
-                root_start = ahead[0].root
+            if ahead is not None:                   # where the last step ended: already looked at
+                pose, root_start, poses, cs = ahead.pose, ahead.root, ahead.body_poses, ahead.contacts
             else:
+                poses = [st.pose(b) for st, b in zip(states, bodies)]
                 pose = Pose(model, theta, root)
                 cs = _find_contacts(model, pose.frames, bodies, poses, margin, scene.friction, queries)
                 root_start = root
@@ -534,7 +535,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 if step.outcome == "kept previous forces" and settled is not None:
                     # the added planes left no solution (a proxy wedged against a kinematically driven
                     # root): keep the last solved attempt, with the penetration it had
-                    step, step_cs, pose_next, found = settled
+                    step, step_cs, pose_next, poses_next, found = settled
                     break
                 t4 = time.perf_counter()
                 poses_next = [st.pose(b) for st, b in zip(step.states, bodies)]
@@ -545,18 +546,18 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 timings["contacts"] += time.perf_counter() - t4
                 if not len(deep) or attempt == max_corrections or step.outcome == "kept previous forces":
                     break
-                settled = (step, step_cs, pose_next, found)
+                settled = (step, step_cs, pose_next, poses_next, found)
                 step_cs = _half_spaces(step_cs, touch, deep, model, pose, (alpha * (step.theta - pose.theta), root_motion),
                                        bodies, poses, poses_next)
                 corrections += 1
             cs, f, hand = step_cs, step.f, step.hand
-            ahead = (_Ahead(pose_next, root), found)
+            ahead = _Ahead(pose_next, root, poses_next, found)
             if order[step.outcome] > order[worst]:
                 worst = step.outcome
             if hand.any():
                 drift = (cs.link[hand], cs.point[hand], pose.frames, f[hand], C, th_r, k)
             theta, states = step.theta, step.states
-            prev_force = {key: f[i] for i, key in enumerate(cs.key)}
+            last_forces = (cs.key, f)
             steps += 1
         out_theta[k] = theta
         out_poses[k] = poses_next
@@ -569,8 +570,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
         if on_frame is not None:
             on_frame(k, T)
     if drift is not None:
-        measure_drift(ahead[0].pose, drift)
-    end_pen = max(0.0, -float(ahead[1].separation.min(initial=0.0))) if ahead is not None else 0.0
+        measure_drift(ahead.pose, drift)
+    end_pen = max(0.0, -float(ahead.contacts.separation.min(initial=0.0))) if ahead is not None else 0.0
     later = max(penetration[1:].max(initial=0.0), end_pen)
     start_note = (f" ({penetration[0] * 1e3:.3f} mm in the first frame, where the trajectory starts)"
                   if penetration[0] > later else "")

@@ -29,7 +29,7 @@ from .kinematics import forward_kinematics, point_jacobians
 from .markerset import marker_positions
 from .sensor import ForceSensor
 from .setup import CaptureSetup, save_capture_setup
-from .spatial import make_transform, transform_points
+from .spatial import invert_transform, make_transform, transform_points
 
 __all__ = ["Plane", "Ball", "QuasiStaticResult", "simulate_quasistatic", "write_capture", "stroke_take",
            "plate_mesh", "STROKE_PLATE_EXTENT"]
@@ -141,7 +141,7 @@ def simulate_quasistatic(model, theta_r, compliance, surface, proxy, mu=0.6, roo
             if g0 >= 0:
                 continue                                           # free: θ = θr
             anchor = p0 - g0 * n0                                  # first touch: onto the surface
-            m_local = transform_points(np.linalg.inv(F0), p0)
+            m_local = transform_points(invert_transform(F0), p0)
         t1, t2 = _tangents(n0)
 
         def equilibrium(theta_b, f_b):
@@ -180,7 +180,7 @@ def simulate_quasistatic(model, theta_r, compliance, surface, proxy, mu=0.6, roo
             continue
         Fk, _, pk, _, _ = (a[0] for a in geometry(th[None]))
         theta[k], force[k], point[k], state[k], residual[k] = th, f, pk, st, res
-        anchor, m_local = pk, transform_points(np.linalg.inv(Fk), pk)
+        anchor, m_local = pk, transform_points(invert_transform(Fk), pk)
     worst = residual.max(initial=0.0)
     return QuasiStaticResult(theta, force, point, state, residual, success=bool(worst < 1e-8),
                              message=f"{int((state > 0).sum())} frames in contact "
