@@ -117,10 +117,6 @@ def _check_input(M, q):
     return M, q
 
 
-class _Inexact(Exception):
-    """Iterative refinement with an approximate basis inverse did not converge."""
-
-
 class _Path:
     """One run of Lemke's method: the basis, B⁻¹, the basic values, and the pivots along the path.
 
@@ -162,7 +158,9 @@ class _Path:
             if r @ r <= tol2 * (1.0 + u @ u):
                 return u
             u = u + self.Binv @ r
-        raise _Inexact("refinement with the warm-start inverse did not converge")
+        # X is too far from this basis's inverse to refine against: factorise it and go on exactly
+        self.refactor()
+        return self.Binv @ a
 
     def column(self, var):
         n = self.n
@@ -200,8 +198,10 @@ class _Path:
         return Y
 
     def refactor(self):
-        """Recompute B⁻¹ and the basic values from the basis columns (clears accumulated round-off)."""
+        """Recompute B⁻¹ and the basic values from the basis columns (clears accumulated round-off);
+        from then on B⁻¹ is exact, kept by the pivots' updates."""
         B = self.basis_matrix()
+        self.B = None
         self.Binv = np.linalg.inv(B)
         self.x = self.Binv @ self.q
         self.x += self.Binv @ (self.q - B @ self.x)       # one step of iterative refinement
@@ -348,23 +348,36 @@ def _solution_from_basis(M, q, basic):
     return _complementary_z(basic, x, n)
 
 
+def _still_solved(M, q, zmask, check):
+    """Whether the complementary basis ``zmask`` (n,) bool (z_i basic where True) still solves the LCP:
+    with Z its z-basic set and w_Z = 0, z_Z solves the |Z| x |Z| system M_ZZ z_Z = −q_Z and the rest
+    is w = M z + q.  O(|Z|³ + n |Z|), against O(n²) per product with the whole basis matrix: contact
+    LCPs have few z basic (a sticking contact: its normal and two cone edges).  Returns check(z)'s
+    (z, w) or None (z_Z < 0, w < 0, or M_ZZ singular)."""
+    Z = np.flatnonzero(zmask)
+    if not len(Z):
+        return None
+    try:
+        zZ = np.linalg.solve(M[np.ix_(Z, Z)], -q[Z])
+    except np.linalg.LinAlgError:
+        return None
+    z = np.zeros(len(q))
+    z[Z] = np.maximum(zZ, 0.0)
+    return check(z)
+
+
 def _path_from_basis(M, q, basic, X, scale):
     """Lemke's path as seen from a complementary basis (covering vector d = B e, so B⁻¹ d = e), on
-    X, an approximate inverse of its basis matrix, refined against B when X is given and close enough,
-    else on a fresh inverse.  Returns (path, note): note says when X had to be given up.
-    LinAlgError when the basis is singular."""
+    X, an approximate inverse of its basis matrix, refined against B (the path factorises B itself
+    once X is too far off to refine), or on a fresh inverse without X.  LinAlgError when the basis is
+    singular."""
     B = _complementary_basis_matrix(M, basic >= len(q))
     d = B.sum(axis=1)
     scale = max(scale, d.max(), -d.min())
     ones = np.ones(len(q))
     if X is not None and X.shape == B.shape:
-        try:
-            return _Path(M, q, d, basic, X.copy(), B, scale=scale, Binv_d=ones), ""   # copied: pivots update it
-        except _Inexact:
-            note = "the previous basis inverse is too far off; factorising"
-    else:
-        note = ""
-    return _Path(M, q, d, basic, np.linalg.inv(B), scale=scale, Binv_d=ones), note
+        return _Path(M, q, d, basic, X.copy(), B, scale=scale, Binv_d=ones)   # copied: pivots update it
+    return _Path(M, q, d, basic, np.linalg.inv(B), scale=scale, Binv_d=ones)
 
 
 def _run_path(path, max_iter):
@@ -487,11 +500,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
 
     def starts():
         if warm_start is not None:
-            mask = warm_start.basis if isinstance(warm_start, LCPResult) else warm_start
-            ws = np.asarray(mask, dtype=bool).reshape(-1)
-            if ws.shape != (n,):
-                raise ValueError(f"lemke: warm_start has {ws.size} entries, expected {n}")
-            yield "warm", np.where(ws, np.arange(n) + n, np.arange(n))
+            yield "warm", np.where(mask, np.arange(n) + n, np.arange(n))
         for k, d in enumerate(_covering_vectors(n, covering_tries)):
             yield f"cold, covering vector {'e' if k == 0 else f'#{k}'}", d
         for k, basic in enumerate(_restart_bases(M, n, restarts)):
@@ -499,6 +508,17 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
 
     scale = max(1.0, M.max(), -M.min())
     last = ("numerical", "no start could be made")
+    if warm_start is not None:
+        mask = np.asarray(getattr(warm_start, "basis", warm_start), dtype=bool).reshape(-1)
+        if mask.shape != (n,):
+            raise ValueError(f"lemke: warm_start has {mask.size} entries, expected {n}")
+        ans = _still_solved(M, q, mask, check)
+        if ans is not None:
+            attempts.append("warm basis still a solution")
+            # X passed on as it came: still an approximate inverse of this basis's (new) matrix
+            return result(*ans, "solved", "the warm-start basis is still a solution",
+                          np.where(mask, np.arange(n) + n, np.arange(n)), warm=True,
+                          Binv=getattr(warm_start, "basis_inverse", None))
     for label, arg in starts():
         try:
             if label.startswith("cold"):
@@ -507,21 +527,13 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
             else:
                 basic = arg
                 X = getattr(warm_start, "basis_inverse", None) if label == "warm" else None
-                path, note = _path_from_basis(M, q, basic, X, scale)
-                if note:
-                    attempts.append(f"{label}: {note}")
+                path = _path_from_basis(M, q, basic, X, scale)
         except np.linalg.LinAlgError:
             attempts.append(f"{label}: basis singular")
             continue
         try:
-            if label == "warm" and path.x.min() >= -path.zero_tol * (1.0 + np.abs(path.x).max()):
-                ans = check(path.solution())
-                if ans is not None:
-                    attempts.append("warm basis still a solution")
-                    return result(*ans, "solved", "the warm-start basis is still a solution", basic,
-                                  warm=True, Binv=path.Binv)
             status = _run_path(path, max_iter)
-        except (np.linalg.LinAlgError, FloatingPointError, _Inexact) as e:
+        except (np.linalg.LinAlgError, FloatingPointError) as e:
             attempts.append(f"{label}: numerical failure ({e})")
             last = ("numerical", f"numerical failure along the path ({e})")
             continue
@@ -530,7 +542,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
             try:
                 ans = check(path.solution())
                 Binv = path.Binv
-            except _Inexact:
+            except np.linalg.LinAlgError:         # a refactorisation on the way found B singular
                 ans = None
             if ans is None:                       # B⁻¹ drifted along the path: a fresh LU solve
                 z = _solution_from_basis(M, q, path.basic)

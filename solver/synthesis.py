@@ -251,50 +251,155 @@ def _look_ahead(model, pose, theta_next, root, contacts_at, margin, tolerance):
     return pose_next, found, found, deep, 1.0
 
 
-def _lcp_matrices(D, mu, Wc, q0, sep):
-    """The LCP of §7.1.3 for K contacts: D (K, 3, 1+2m), μ (K,), Wc (3K, 3K) = G + K, q₀ (3K,),
-    s_i0 (K,) -> M, q with unknowns (β_1 … β_K, λ_1 … λ_K), and the block-diagonal D (3K, cK)."""
-    K, _, c = D.shape
+@dataclass
+class _Mobility:
+    """The contacts' relative motion over a step as a function of their forces, in factored form:
+    Δu = U Σ Uᵀ f + q₀ (eq. 10 with the bodies' −U_φ), f and Δu (3K,) stacked per contact.
+
+    U (3K, r), Σ (r, r) symmetric positive semi-definite: the first n columns of U are the hand's
+    point Jacobians J on the hand contacts' rows with Σ = diag(C) there, so that U Σ Uᵀ holds
+    G = J C Jᵀ (eq. 5); then six columns per dynamic body b, S_b Γ (σ = +1 on rows where b is side
+    A, −1 where it is side B), with Σ_b = h² Ad M⁻¹ Adᵀ (:func:`mobility`).  Uᵀ f is then the
+    generalised force of the contacts on every mobile thing: Jᵀ f on the hand's joints, the world
+    wrench Σ σ Γᵀ f on each body."""
+
+    U: np.ndarray
+    Sigma: np.ndarray
+    q0: np.ndarray
+
+    def motion(self, f):
+        """Δu (K, 3) for forces f (K, 3) on side A."""
+        return (self.U @ (self.Sigma @ (self.U.T @ f.reshape(-1))) + self.q0).reshape(-1, 3)
+
+    def blocks(self, i):
+        """Contacts i's own 3 x 3 blocks of U Σ Uᵀ: (S,) -> (S, 3, 3)."""
+        Ui = self.U.reshape(-1, 3, self.U.shape[1])[i]
+        return Ui @ self.Sigma @ Ui.transpose(0, 2, 1)
+
+
+def _contact_mobility(cs, pose, th_r, C, root_motion, movers, h):
+    """The :class:`_Mobility` of the contacts ``cs`` at ``pose``: q₀ = J (θr(k+1) − θ(k)) + (T_Δ x − x)
+    on the hand rows (root_motion T_Δ (4, 4) or None) plus Σ_b σ_b h Γ Ad_b φ̄_b; movers lists the
+    dynamic bodies as (index, Body, BodyState, φ̄ (6,)), which gives the order of U's column blocks."""
+    K, n = len(cs.key), len(C)
+    hand = np.flatnonzero(cs.side_a < 0)
+    r = n + 6 * len(movers)
+    U = np.zeros((K, 3, r))
+    Sigma = np.zeros((r, r))
+    Sigma[np.arange(n), np.arange(n)] = C
+    q0 = np.zeros((K, 3))
+    if len(hand):
+        J = pose.jacobians(cs.link[hand], cs.point[hand])                      # (H, 3, n)
+        U[hand, :, :n] = J
+        q0[hand] = J @ (th_r - pose.theta)
+        if root_motion is not None:                                           # the root's own motion
+            q0[hand] += transform_points(root_motion, cs.point[hand]) - cs.point[hand]
+    if movers and K:
+        Gam = gamma(cs.point)                                                 # (K, 3, 6)
+        for j, (b, body, state, phibar) in enumerate(movers):
+            sig = (cs.side_a == b).astype(float) - (cs.side_b == b)
+            cols = slice(n + 6 * j, n + 6 * j + 6)
+            U[:, :, cols] = Gam * sig[:, None, None]
+            Sigma[cols, cols] = mobility(body, state, h)                       # −U_φ
+            q0 += h * U[:, :, cols] @ (adjoint(state.T_world_com) @ phibar)    # σ h Γ Ad φ̄
+    return _Mobility(U.reshape(3 * K, r), Sigma, q0.reshape(-1))
+
+
+def _lcp_matrices(DU, Sigma, q_cone, mu):
+    """The LCP of §7.1.3 for K contacts, unknowns (β_1 … β_K, λ_1 … λ_K): with DU (K, c, r) = D_iᵀ U_i
+    (the mobility factor seen along each cone's c directions), Σ (r, r), q_cone (K, c) = s_i0 e_0 +
+    D_iᵀ q₀_i and μ (K,), M = [[(DU) Σ (DU)ᵀ, −Eᵀ], [F, 0]] (the first block is Dᵀ(G + K)D) and
+    q = (q_cone, 0)."""
+    K, c, r = DU.shape
+    A = DU.reshape(K * c, r)
     i = np.arange(K)
-    Dbig = np.zeros((K, 3, K, c))
-    Dbig[i, :, i, :] = D
-    Dbig = Dbig.reshape(3 * K, c * K)
     M = np.zeros((c * K + K, c * K + K))
-    M[:c * K, :c * K] = Dbig.T @ Wc @ Dbig
+    M[:c * K, :c * K] = A @ Sigma @ A.T
     tangents = c * i[:, None] + np.arange(1, c)                  # columns of the 2m tangents of contact i
     M[tangents, c * K + i[:, None]] = 1.0                        # −Eᵀ, E_i = (0, −1, …, −1)
     M[c * K + i, c * i] = mu                                     # F_i = (μ_i, −1, …, −1)
     M[c * K + i[:, None], tangents] = -1.0
     q = np.zeros(c * K + K)
-    q[:c * K] = Dbig.T @ q0
-    q[:c * K:c] += sep
-    return M, q, Dbig
+    q[:c * K] = q_cone.reshape(-1)
+    return M, q
 
 
-def _coulomb_slip(Wc, du, f, normal, tangent, sliding):
+def _working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
+    """The LCP of :func:`_lcp_matrices` over all K contacts, solved on a working set of them.
+
+    The contacts outside the set get β_i = 0; with β_i = 0, w_λi = 0, and λ_i = max(0, −min_j w_βij)
+    over the tangent rows (which have +λ_i in them) makes every w_βij >= 0 there.  So a solution on the
+    set, extended that way, solves the whole LCP exactly when every contact outside keeps its normal
+    row w_βi0 = s_i0 + n_iᵀ Δu_i >= 0 under the forces found; any that would not joins the set and it
+    is solved again.  The whole w is A Σ A_Sᵀ β_S + q_cone with A = DU: no whole M is formed.
+
+    DU (K, c, r), Σ (r, r), q_cone (K, c), μ (K,) as for :func:`_lcp_matrices`; work (K,) bool the
+    starting set; solve(S, M, q) -> an LCPResult for the set's LCP, or None when it failed.
+    Returns (S, result, z) with z (cK + K,) the whole LCP's (β, λ), or (S, None, None)."""
+    K, c, _ = DU.shape
+    tol = 1e-8 * (1.0 + np.abs(q_cone).max(initial=0.0))
+    work = np.array(work, dtype=bool)
+    while True:
+        S = np.flatnonzero(work)
+        res = solve(S, *_lcp_matrices(DU[S], Sigma, q_cone[S], mu[S]))
+        if res is None:
+            return S, None, None
+        beta = np.zeros((K, c))
+        lam = np.zeros(K)
+        beta[S] = res.z[:c * len(S)].reshape(-1, c)
+        lam[S] = res.z[c * len(S):]
+        w = DU @ (Sigma @ np.einsum("kcr,kc->r", DU[S], beta[S])) + q_cone               # (K, c)
+        closing = ~work & (w[:, 0] < -tol)
+        if not closing.any():
+            out = ~work
+            lam[out] = np.maximum(0.0, -w[out, 1:].min(axis=1, initial=np.inf))
+            return S, res, np.concatenate([beta.reshape(-1), lam])
+        work |= closing
+
+
+def _warm_start(last_lcp, keys, c):
+    """The previous solve as a warm start for an LCP over the contacts ``keys`` (c + 1 unknowns each):
+    the whole result (its B⁻¹ included) for the same contacts solved as posed, else the basis of the
+    contacts that persist, w basic for the new ones (None without a previous solve)."""
+    if last_lcp is None:
+        return None
+    old_keys, res, reusable = last_lcp
+    if reusable and old_keys == keys:
+        return res
+    K, K_old = len(keys), len(old_keys)
+    basis = res.basis
+    warm = np.zeros(c * K + K, bool)
+    where = {key: j for j, key in enumerate(old_keys)}
+    for i, key in enumerate(keys):
+        j = where.get(key)
+        if j is not None:
+            warm[c * i:c * i + c], warm[c * K + i] = basis[c * j:c * j + c], basis[c * K_old + j]
+    return warm
+
+
+def _coulomb_slip(W, du, f, tangent, mu_fn):
     """The slip direction that exact (circular) Coulomb friction would give each sliding contact, for
     its normal force and the other contacts' forces as solved: with A = μ f_n W_tt (the contact's own
     tangential compliance block, 2 x 2 in a tangent basis) and b the rest of its tangential motion,
     friction −μ f_n ŝ opposes the slip s = b − A ŝ only if b = (A + σ I) ŝ with σ = |s|: σ is the
     root of ‖(A + σ I)⁻¹ b‖ = 1 (decreasing in σ; Newton on the reciprocal, as for trust regions).
 
-    Wc (3K, 3K), du (K, 3) the solved step's relative motions, f (K, 3) forces, normal (K, 3) unit
-    normals, tangent (K, 3, 2) orthonormal tangent pairs, sliding = (indices (S,), μ f_n (S,)) ->
-    (S, 3) unit slip directions (NaN where b does not reach past the cone: no slip needed)."""
-    i, mu_fn = sliding
-    Tb = tangent[i]                                                                    # (S, 3, 2)
-    blocks = Wc.reshape(len(normal), 3, len(normal), 3)[i, :, i, :]                   # (S, 3, 3)
-    W2 = np.einsum("sai,sab,sbj->sij", Tb, blocks, Tb)
-    ft = np.einsum("sai,sa->si", Tb, f[i])
-    b = np.einsum("sai,sa->si", Tb, du[i]) - np.einsum("sij,sj->si", W2, ft)          # motion without own friction
+    For S sliding contacts: W (S, 3, 3) each one's own 3 x 3 block of the compliance G + K, du (S, 3)
+    the solved step's relative motions, f (S, 3) forces, tangent (S, 3, 2) orthonormal tangent pairs,
+    mu_fn (S,) μ f_n -> (S, 3) unit slip directions (NaN where b does not reach past the cone: no slip
+    needed)."""
+    Tb = tangent                                                                       # (S, 3, 2)
+    W2 = np.einsum("sai,sab,sbj->sij", Tb, W, Tb)
+    ft = np.einsum("sai,sa->si", Tb, f)
+    b = np.einsum("sai,sa->si", Tb, du) - np.einsum("sij,sj->si", W2, ft)              # motion without own friction
     lam, Q = np.linalg.eigh(mu_fn[:, None, None] * W2)                                # A = Q diag(λ) Qᵀ
     c = np.einsum("sij,si->sj", Q, b)
     # The root lies in [|b| − λ_max, |b| − λ_min]; from its left end, Newton on 1/φ (nearly linear in
     # σ) rises to it monotonically.  A root at σ <= 0 means the contact need not slip at all.  A few
     # contacts and iterations: plain floats are cheaper than arrays here.
     bn = np.linalg.norm(b, axis=1)
-    sigma = np.empty(len(i))
-    for s_, (l1, l2), (c1, c2), size in zip(range(len(i)), lam.tolist(), c.tolist(), bn.tolist()):
+    sigma = np.empty(len(b))
+    for s_, (l1, l2), (c1, c2), size in zip(range(len(b)), lam.tolist(), c.tolist(), bn.tolist()):
         x = max(size - l2, 1e-12 * size)
         for _ in range(20):
             d1, d2 = l1 + x, l2 + x
@@ -408,92 +513,88 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
 
     def solve_step(cs, pose, th_r, C, phibar, root_motion):
         """Eq. 10 and the LCP of §7.1.3 over the contacts ``cs`` at ``pose``, then θ(k+1) and the bodies;
-        root_motion T_Δ (4, 4) moves the hand's root kinematically over the step (None: it stays)."""
+        root_motion T_Δ (4, 4) moves the hand's root kinematically over the step (None: it stays).
+
+        The LCP is posed over a working set of the contacts (:func:`_working_set_lcp`), starting from
+        those that carried force in the last step and those that would close with no force at all
+        (free gap s_i0 + n_iᵀ q₀_i < 0), each solve warm-started from the one before."""
         nonlocal last_lcp
         t1 = time.perf_counter()
         Kc = len(cs.key)
         hand = cs.side_a < 0
         f = np.zeros((Kc, 3))
-        outcome, res = "solved", None
-        Jh = pose.jacobians(cs.link[hand], cs.point[hand]) if hand.any() else np.zeros((0, 3, n))  # (H, 3, n)
-        Gam = gamma(cs.point) if dynamic and Kc else None                                 # (K, 3, 6)
-        sides = {b: (cs.side_a == b).astype(float) - (cs.side_b == b) for b in dynamic}  # σ: +1 side A, −1 side B
+        outcome, res, nit = "solved", None, 0
+        mob = _contact_mobility(cs, pose, th_r, C, root_motion,
+                                [(b, bodies[b], states[b], phibar[b]) for b in dynamic], h)
         if Kc:
-            Wc = np.zeros((3 * Kc, 3 * Kc))
-            q0 = np.zeros(3 * Kc)
-            hi = np.flatnonzero(hand)
-            rows = (3 * hi[:, None] + np.arange(3)).reshape(-1)
-            Jst = Jh.reshape(-1, n)
-            Wc[np.ix_(rows, rows)] = (Jst * C) @ Jst.T                                   # G = J C Jᵀ (eq. 5)
-            q0[rows] = Jst @ (th_r - pose.theta)                                          # J (θr(k+1) − θ(k))
-            if root_motion is not None:                                                   # + the root's own motion
-                q0[rows] += (transform_points(root_motion, cs.point[hand]) - cs.point[hand]).reshape(-1)
-            for b in dynamic:
-                sig = sides[b]
-                on = np.flatnonzero(sig)
-                if not len(on):
-                    continue
-                Gs = (Gam[on] * sig[on, None, None]).reshape(-1, 6)                      # S_b Γ
-                r3 = (3 * on[:, None] + np.arange(3)).reshape(-1)
-                Wc[np.ix_(r3, r3)] += Gs @ mobility(bodies[b], states[b], h) @ Gs.T        # −U_φ
-                q0[r3] += h * Gs @ (adjoint(states[b].T_world_com) @ phibar[b])            # σ h Γ Ad φ̄
             # each cone turned so that an edge lies along the contact's Coulomb slip of the last step
             # (the polyhedral cone is then exact for a contact that keeps sliding that way)
             ref = np.array([slip_line.get(key, (1.0, 0.0, 0.0)) for key in cs.key]) if align_cones else (1.0, 0.0, 0.0)
-            D = friction_basis(cs.normal, friction_directions, reference=ref)
-            M, q, Dbig = _lcp_matrices(D, cs.mu, Wc, q0, cs.separation)
-            if last_lcp is not None and last_lcp[2] and last_lcp[0] == cs.key:
-                warm = last_lcp[1]                  # the same contacts: the whole result, B⁻¹ included
-            else:                                   # the basis of the contacts that persist
-                warm = np.zeros(len(q), bool)
-                if last_lcp is not None:
-                    keys, basis = last_lcp[0], last_lcp[1].basis
-                    where = {key: i for i, key in enumerate(keys)}
-                    K_old = len(keys)
-                    for i, key in enumerate(cs.key):
-                        j = where.get(key)
-                        if j is not None:
-                            warm[c * i:c * i + c], warm[c * Kc + i] = basis[c * j:c * j + c], basis[c * K_old + j]
-            t2 = time.perf_counter()
-            timings["assembly"] += t2 - t1
-            res = lemke(M, q, warm_start=warm, **budget)
-            if not res.success:
-                eps = 1e-9 * max(1.0, np.abs(M).max())
-                reg = lemke(M + eps * np.eye(len(q)), q, **dict(budget, covering_tries=4))
-                res = replace(reg, nit=res.nit + reg.nit)
-                outcome = ("regularised" if res.success and lcp_residual(M, q, res.z) <= 1e-6 * (1 + np.abs(q).max())
-                           else "kept previous forces")
-            timings["lcp"] += time.perf_counter() - t2
+            D = friction_basis(cs.normal, friction_directions, reference=ref)          # (K, 3, c)
+            DU = np.einsum("kac,kar->kcr", D, mob.U.reshape(Kc, 3, -1))
+            q_cone = np.einsum("kac,ka->kc", D, mob.q0.reshape(Kc, 3))
+            q_cone[:, 0] += cs.separation                       # column 0: the free gap s_i0 + n_iᵀ q₀_i
+            pressed = {key for key, fk in zip(*last_forces) if fk.any()}
+            work = (q_cone[:, 0] < 0) | np.array([key in pressed for key in cs.key])
+
+            solves = [last_lcp]                     # the solves so far, each the next one's warm start
+
+            def solve(S, M, q):
+                nonlocal outcome, nit
+                t2 = time.perf_counter()
+                keys = [cs.key[i] for i in S]
+                res = lemke(M, q, warm_start=_warm_start(solves[-1], keys, c), **budget)
+                if not res.success:
+                    eps = 1e-9 * max(1.0, np.abs(M).max())
+                    reg = lemke(M + eps * np.eye(len(q)), q, **dict(budget, covering_tries=4))
+                    res = replace(reg, nit=res.nit + reg.nit)
+                    outcome = ("regularised" if res.success and lcp_residual(M, q, res.z) <= 1e-6 * (1 + np.abs(q).max())
+                               else "kept previous forces")
+                nit += res.nit
+                lcp_time[0] += time.perf_counter() - t2
+                if outcome == "kept previous forces":
+                    return None
+                solves.append((keys, res, outcome == "solved"))
+                return res
+
+            lcp_time = [0.0]
+            S, res, z = _working_set_lcp(DU, mob.Sigma, q_cone, cs.mu, work, solve)
+            timings["lcp"] += lcp_time[0]
+            timings["assembly"] += time.perf_counter() - t1 - lcp_time[0]
             if outcome == "kept previous forces":
-                kept = dict(zip(*last_forces))
-                f = np.array([kept.get(key, np.zeros(3)) for key in cs.key])
+                kept_f = dict(zip(*last_forces))
+                f = np.array([kept_f.get(key, np.zeros(3)) for key in cs.key])
                 if last_lcp is not None:
                     last_lcp = (last_lcp[0], last_lcp[1], False)
             else:
-                f = (Dbig @ res.z[:c * Kc]).reshape(Kc, 3)
                 t_cones = time.perf_counter()
-                slide = np.flatnonzero(res.z[c * Kc:] > 0)                                  # λ > 0: sliding
+                f = np.einsum("kac,kc->ka", D, z[:c * Kc].reshape(Kc, c))                  # f = D β
+                slide = S[res.z[c * len(S):] > 0]                                         # λ > 0: sliding
                 if align_cones and len(slide):
-                    du = (Wc @ f.reshape(-1) + q0).reshape(Kc, 3)                           # Δu of eq. 10
+                    du = mob.motion(f)                                                      # Δu of eq. 10
                     mu_fn = cs.mu[slide] * np.einsum("ki,ki->k", f[slide], cs.normal[slide])
                     m = friction_directions // 2                  # columns 1 and 1 + m: tangents 90° apart
-                    tangents = (D[:, :, [1, 1 + m]] if m % 2 == 0 else
-                                np.stack([D[:, :, 1], np.cross(cs.normal, D[:, :, 1])], axis=2))
-                    line = _coulomb_slip(Wc, du, f, cs.normal, tangents, (slide, mu_fn))
+                    Ds = D[slide]
+                    tangents = (Ds[:, :, [1, 1 + m]] if m % 2 == 0 else
+                                np.stack([Ds[:, :, 1], np.cross(cs.normal[slide], Ds[:, :, 1])], axis=2))
+                    line = _coulomb_slip(mob.blocks(slide), du[slide], f[slide], tangents, mu_fn)
                     ok = np.isfinite(line).all(axis=1)
                     for i, s_i in zip(slide[ok].tolist(), line[ok].tolist()):
                         slip_line[cs.key[i]] = tuple(s_i)
                 timings["cones"] += time.perf_counter() - t_cones
-                last_lcp = (cs.key, res, outcome == "solved")
+                last_lcp = solves[-1]
+            res = replace(res, nit=nit)
+        else:
+            timings["assembly"] += time.perf_counter() - t1
         t3 = time.perf_counter()
-        # integration: θ(k+1) = θr(k+1) + C Jᵀ f, bodies by their Euler step
-        theta_new = th_r + C * np.einsum("kin,ki->n", Jh, f[hand])
+        # integration: θ(k+1) = θr(k+1) + C Jᵀ f, bodies by their Euler step; Uᵀ f holds Jᵀ f and
+        # every body's world wrench Σ σ Γᵀ f
+        g = mob.U.T @ f.reshape(-1)
+        theta_new = th_r + C * g[:n]
         new_states = list(states)
-        for b in dynamic:
-            phi_new = phibar[b]
-            if Kc:
-                w_world = np.einsum("kji,kj->i", Gam, f * sides[b][:, None])                # Σ σ Γᵀ f
-                phi_new = phi_new + h * np.linalg.solve(bodies[b].M, adjoint(states[b].T_world_com).T @ w_world)
+        for j, b in enumerate(dynamic):
+            w_world = g[n + 6 * j:n + 6 * j + 6]
+            phi_new = phibar[b] + h * np.linalg.solve(bodies[b].M, adjoint(states[b].T_world_com).T @ w_world)
             new_states[b] = integrate(states[b], phi_new, h)
         timings["integration"] += time.perf_counter() - t3
         return _Step(f, theta_new, new_states, outcome, res, hand)

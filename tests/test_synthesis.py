@@ -165,6 +165,47 @@ def test_fingertip_pressing_a_plane_matches_the_quasi_static_closed_form(hand):
         np.testing.assert_allclose(res.theta[-1], theta + traj.compliance[0] * (J.T @ f), atol=2e-4)
 
 
+def test_the_working_set_solution_solves_the_whole_contact_lcp(hand, rng):
+    """The step's LCP solved on a working set (started from one contact), with the contacts left out
+    extended by β = 0 and their λ from the slip, is a solution of the LCP over all contacts: checked
+    against the whole M and q of §7.1.3 on random hand poses, contact normals and gaps, where the
+    contacts couple through the shared joints (so the set has to grow from its start)."""
+    from solver.kinematics import Pose
+    from solver.lcp import lcp_residual
+    from solver.synthesis import _lcp_matrices, _working_set_lcp
+    solvable = grew = left_out = 0
+    for trial in range(40):
+        K = 8
+        theta = rng.uniform(0.2, 0.6, hand.n) * hand.limits[:, 1]
+        pose = Pose(hand, theta)
+        proxies = rng.choice(len(hand.proxies), K, replace=False)
+        links = hand.proxy_links[proxies]
+        points = np.einsum("kij,kj->ki", pose.frames[links][:, :3, :3], hand.proxy_centers[proxies]) \
+            + pose.frames[links][:, :3, 3]
+        U = pose.jacobians(links, points)                                          # (K, 3, n)
+        normal = rng.normal(size=(K, 3))
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        D = friction_basis(normal, 8)
+        DU = np.einsum("kac,kar->kcr", D, U)
+        Sigma = np.diag(np.full(hand.n, 0.3))
+        q0 = U @ rng.normal(scale=0.02, size=hand.n)                                 # J Δθr, (K, 3)
+        q_cone = np.einsum("kac,ka->kc", D, q0)
+        q_cone[:, 0] += rng.uniform(-0.002, 0.004, K)
+        mu = rng.uniform(0.2, 1.0, K)
+        start = np.zeros(K, bool)
+        start[np.argmin(q_cone[:, 0])] = True
+        M, q = _lcp_matrices(DU, Sigma, q_cone, mu)
+        if not solver.lemke(M, q).success:          # random normals can wedge the hand: no solution
+            continue
+        solvable += 1
+        S, res, z = _working_set_lcp(DU, Sigma, q_cone, mu, start, lambda S, M, q: solver.lemke(M, q))
+        assert res is not None and res.success, trial
+        assert lcp_residual(M, q, z) <= 1e-8 * (1 + np.abs(q).max()), trial
+        grew += len(S) > 1
+        left_out += len(S) < K
+    assert solvable >= 20 and grew >= 5 and left_out >= 5, (solvable, grew, left_out)
+
+
 def test_coulomb_slip_direction_makes_friction_oppose_the_slip_it_causes(rng):
     """For random contacts (tangential compliance blocks, forces, motions), the direction found from
     the secular equation is consistent: friction −μ f_n ŝ against it leaves the contact slipping
@@ -181,9 +222,9 @@ def test_coulomb_slip_direction_makes_friction_oppose_the_slip_it_causes(rng):
     tangents = np.stack([u, np.cross(normal, u)], axis=2)
     f = rng.normal(size=(K, 3))
     du = (Wc @ f.reshape(-1)).reshape(K, 3) + rng.normal(size=(K, 3)) * 0.05
-    idx = np.arange(K)
     mu_fn = np.full(K, 0.5)
-    s_hat = _coulomb_slip(Wc, du, f, normal, tangents, (idx, mu_fn))
+    own = Wc.reshape(K, 3, K, 3)[np.arange(K), :, np.arange(K), :]           # each contact's own block
+    s_hat = _coulomb_slip(own, du, f, tangents, mu_fn)
     for i in range(K):
         if not np.all(np.isfinite(s_hat[i])):
             continue
