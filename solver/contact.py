@@ -2,12 +2,13 @@
 
 A :class:`MeshQuery` answers "nearest point of the mesh to x" with the signed distance, exactly: a
 k-d tree of triangle centroids gives the nearest centroid (a point whose nearest centroid is farther
-than the query distance plus the largest triangle circumradius has nothing within reach); that
-centroid is a surface point, so every triangle whose centroid lies within its distance plus the
-circumradius is a candidate; each candidate gets a lower bound (height over its plane, and in-plane
-distance to its centroid less its circumradius), the centroid of the one with the least bound gives
-an upper bound, and the exact point–triangle closest points (Ericson, Real-Time Collision Detection
-§5.1.5) of the candidates whose lower bound beats it are computed at once.  The sign uses angle-weighted pseudo-normals (Bærentzen & Aanæs 2005) of the closest feature
+than the query distance plus the largest triangle circumradius has nothing within reach); the exact
+distance u to that centroid's triangle bounds the answer from above.  Triangles are grouped into
+patches of neighbours, each bounded by a flat cylinder around its plane; only patches whose bound is
+within u are opened, and in them only triangles whose own bound (height over its plane, in-plane
+distance to its centroid less its circumradius) is within u get the exact point–triangle closest
+point (Ericson, Real-Time Collision Detection §5.1.5), all at once.  The sign uses angle-weighted
+pseudo-normals (Bærentzen & Aanæs 2005) of the closest feature
 (face, edge or vertex): negative inside a closed mesh, on the back side of an open one.
 
 Any object with the same ``nearest(points, max_distance)`` method can stand in (the add-on passes
@@ -96,6 +97,8 @@ class MeshQuery:
         self.radii = np.linalg.norm(tri - self.centroids[:, None], axis=2).max(axis=1)   # circumradius bound
         self.reach = float(self.radii.max())
         self.tree = cKDTree(self.centroids, balanced_tree=False, compact_nodes=False) if search else None
+        if search:
+            self._build_patches(tri)
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
         # Angle-weighted vertex pseudo-normals and edge pseudo-normals (sum of the adjacent faces').
@@ -116,6 +119,75 @@ class MeshQuery:
         counts = np.bincount(inv)
         self.closed = bool(np.all(counts == 2))
 
+    def _build_patches(self, tri, size=32):
+        """Patches of <= ``size`` neighbouring triangles (the leaves of a median-split k-d tree of the
+        centroids; a leaf that spans far, e.g. two sheets of a thin part, is split until its radius is
+        within 3x the median's or it is one triangle), each bounded by a disc-shaped cylinder: centre
+        c, axis n (the patch's area-weighted normal), half-height t and radius ρ over its vertices.
+        A point p at height h = n·(p − c) and distance ℓ from the axis is at least
+        sqrt(max(|h| − t, 0)² + max(ℓ − ρ, 0)²) from the patch: close to the exact distance for a flat
+        patch, where a ball around the centroids bounds loosely."""
+        def leaves_of(idx, leafsize):
+            out, stack = [], [cKDTree(self.centroids[idx], leafsize=leafsize, balanced_tree=True).tree]
+            while stack:
+                node = stack.pop()
+                if node.split_dim == -1:
+                    out.append(idx[node.indices])
+                else:
+                    stack += [node.lesser, node.greater]
+            return out
+
+        def radius(leaf):
+            v = tri[leaf].reshape(-1, 3)
+            return np.linalg.norm(v - self.centroids[leaf].mean(axis=0), axis=1).max()
+
+        leaves = leaves_of(np.arange(len(tri)), size)
+        radii = np.array([radius(x) for x in leaves])
+        limit = max(3.0 * np.median(radii), self.reach)
+        done = [x for x, r in zip(leaves, radii) if r <= limit]
+        wide = [x for x, r in zip(leaves, radii) if r > limit]
+        while wide:
+            leaf = wide.pop()
+            for part in leaves_of(leaf, max(1, len(leaf) // 2)):
+                (done if len(part) == 1 or radius(part) <= limit else wide).append(part)
+        counts = np.array([len(x) for x in done])
+        self.patch_tris = np.concatenate(done).astype(np.int64)                   # triangles, patch by patch
+        self.patch_start = np.concatenate([[0], np.cumsum(counts)])
+        starts = self.patch_start[:-1]
+        pid = np.repeat(np.arange(len(done)), counts)
+        centre = np.add.reduceat(self.centroids[self.patch_tris], starts) / counts[:, None]
+        t = tri[self.patch_tris]
+        area_n = np.add.reduceat(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), starts)
+        size_n = np.linalg.norm(area_n, axis=1, keepdims=True)
+        axis = np.where(size_n > 0, area_n / np.where(size_n > 0, size_n, 1.0), [[0.0, 0.0, 1.0]])
+        rel = t - centre[pid][:, None]                                            # (F, 3, 3) vertices
+        h = np.einsum("fvi,fi->fv", rel, axis[pid])
+        r2 = np.einsum("fvi,fvi->fv", rel, rel)
+        self.patch_centre, self.patch_axis = centre, axis
+        self.patch_half_height = np.maximum.reduceat(np.abs(h).max(axis=1), starts)
+        self.patch_radius = np.sqrt(np.maximum.reduceat(np.maximum(r2 - h * h, 0.0).max(axis=1), starts))
+        self.patch_reach = float(np.sqrt(np.maximum.reduceat(r2.max(axis=1), starts)).max())
+        self.patch_tree = cKDTree(centre)
+
+    def _candidates(self, p, bound):
+        """Triangles that may hold a point within ``bound`` (K,) of points p (K, 3): (row, triangle)
+        pairs, rows indexing p, from the patches whose cylinder bound is within it."""
+        lists = self.patch_tree.query_ball_point(p, bound + self.patch_reach)
+        counts = np.fromiter((len(x) for x in lists), np.int64, len(lists))
+        if not counts.sum():
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        patch = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])
+        row = np.repeat(np.arange(len(p)), counts)
+        rel = p[row] - self.patch_centre[patch]
+        h = np.einsum("ki,ki->k", rel, self.patch_axis[patch])
+        lateral = np.sqrt(np.maximum(np.einsum("ki,ki->k", rel, rel) - h * h, 0.0)) - self.patch_radius[patch]
+        lower2 = np.square(np.maximum(np.abs(h) - self.patch_half_height[patch], 0.0)) + np.square(np.maximum(lateral, 0.0))
+        keep = lower2 <= bound[row] ** 2
+        row, patch = row[keep], patch[keep]
+        n_tri = self.patch_start[patch + 1] - self.patch_start[patch]
+        first = np.repeat(self.patch_start[patch] - np.concatenate([[0], np.cumsum(n_tri)[:-1]]), n_tri)
+        return np.repeat(row, n_tri), self.patch_tris[first + np.arange(n_tri.sum())]
+
     def nearest(self, points, max_distance):
         """For points (N, 3) in the mesh frame: closest points (N, 3), outward unit normals (N, 3) and
         signed distances (N,); NaN rows where no part of the mesh is within ``max_distance`` (one
@@ -133,40 +205,29 @@ class MeshQuery:
         normal = np.full((N, 3), np.nan)
         dist = np.full(N, np.nan)
         # Broad phase: the nearest centroid; nothing within max_distance if it is beyond max + reach.
-        c_dist, _ = self.tree.query(p, k=1, distance_upper_bound=float(reach_of.max()) + self.reach)
+        c_dist, c_tri = self.tree.query(p, k=1, distance_upper_bound=float(reach_of.max()) + self.reach)
         near = np.flatnonzero(c_dist <= reach_of + self.reach)
         if not len(near):
             return closest, normal, dist
-        # The nearest centroid is a point of the surface, so the distance is at most its distance: a
-        # nearer triangle has its centroid within that plus its circumradius.
-        cands = self.tree.query_ball_point(p[near], np.minimum(c_dist[near], reach_of[near]) + self.reach)
-        counts = np.fromiter((len(x) for x in cands), np.int64, len(cands))
-        if not counts.sum():
+        # The exact distance to the nearest centroid's triangle bounds the answer from above (or the
+        # reach, if less): only triangles whose lower bound is within it can hold the nearest point.
+        pn = p[near]
+        t = self.vertices[self.faces[c_tri[near]]]
+        q, _ = closest_points_on_triangles(pn, t[:, 0], t[:, 1], t[:, 2])
+        bound = np.minimum(np.linalg.norm(pn - q, axis=1), reach_of[near]) * (1 + 1e-9) + 1e-300
+        rows, cand_tri = self._candidates(pn, bound)
+        # Per triangle: d² >= (height over its plane)² + (distance within the plane)², and within the
+        # plane the triangle is no nearer than its centroid less its circumradius.
+        rel = pn[rows] - self.centroids[cand_tri]
+        height = np.einsum("ki,ki->k", rel, self.face_normals[cand_tri])
+        lateral = np.sqrt(np.maximum(np.einsum("ki,ki->k", rel, rel) - height * height, 0.0)) - self.radii[cand_tri]
+        keep = height * height + np.square(np.maximum(lateral, 0.0)) <= bound[rows] ** 2
+        rows, cand_tri = rows[keep], cand_tri[keep]
+        if not len(rows):
             return closest, normal, dist
-        tris = np.concatenate([np.asarray(x, dtype=np.int64) for x in cands])
-        group = np.repeat(np.arange(len(near)), counts)
-        # Lower bound per triangle: d² = (height over its plane)² + (distance within the plane)², and
-        # within the plane the triangle is no nearer than its centroid less its circumradius.
-        rel = p[near][group] - self.centroids[tris]
-        height = np.einsum("ki,ki->k", rel, self.face_normals[tris])
-        h2 = height * height
-        rel2 = np.einsum("ki,ki->k", rel, rel)
-        lateral = np.sqrt(np.maximum(rel2 - h2, 0.0)) - self.radii[tris]
-        lower2 = h2 + np.square(np.maximum(lateral, 0.0))
-        # The centroid of the triangle with the smallest bound is a surface point, so its distance
-        # bounds the answer from above; only triangles whose bound beats it can hold the nearest point.
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])[counts > 0]
-        has = np.flatnonzero(counts)
-        least = np.minimum.reduceat(lower2, starts)
-        first = np.flatnonzero(lower2 == np.repeat(least, counts[has]))
-        first = first[np.concatenate([[True], group[first][1:] != group[first][:-1]])]
-        bound = np.full(len(near), np.inf)
-        bound[group[first]] = rel2[first]
-        cand = np.flatnonzero(lower2 <= bound[group])
-        rows, cand_tri = group[cand], tris[cand]
         t = self.vertices[self.faces[cand_tri]]
-        q, code = closest_points_on_triangles(p[near][rows], t[:, 0], t[:, 1], t[:, 2])
-        d2 = np.einsum("ki,ki->k", p[near][rows] - q, p[near][rows] - q)
+        q, code = closest_points_on_triangles(pn[rows], t[:, 0], t[:, 1], t[:, 2])
+        d2 = np.einsum("ki,ki->k", pn[rows] - q, pn[rows] - q)
         order = np.lexsort((d2, rows))
         keep = np.concatenate([[True], rows[order][1:] != rows[order][:-1]])
         best = order[keep]

@@ -393,6 +393,7 @@ def _coulomb_slip(W, du, f, tangent, mu_fn):
     ft = np.einsum("sai,sa->si", Tb, f)
     b = np.einsum("sai,sa->si", Tb, du) - np.einsum("sij,sj->si", W2, ft)              # motion without own friction
     lam, Q = np.linalg.eigh(mu_fn[:, None, None] * W2)                                # A = Q diag(λ) Qᵀ
+    lam = np.maximum(lam, 0.0)                                                         # PSD, up to round-off
     c = np.einsum("sij,si->sj", Q, b)
     # The root lies in [|b| − λ_max, |b| − λ_min]; from its left end, Newton on 1/φ (nearly linear in
     # σ) rises to it monotonically.  A root at σ <= 0 means the contact need not slip at all.  A few
@@ -400,6 +401,9 @@ def _coulomb_slip(W, du, f, tangent, mu_fn):
     bn = np.linalg.norm(b, axis=1)
     sigma = np.empty(len(b))
     for s_, (l1, l2), (c1, c2), size in zip(range(len(b)), lam.tolist(), c.tolist(), bn.tolist()):
+        if not size > 0:                        # no tangential motion at all: nothing to slip along
+            sigma[s_] = 0.0
+            continue
         x = max(size - l2, 1e-12 * size)
         for _ in range(20):
             d1, d2 = l1 + x, l2 + x
@@ -410,10 +414,11 @@ def _coulomb_slip(W, du, f, tangent, mu_fn):
             if abs(step) <= 1e-7 * x:
                 break
         sigma[s_] = x
-    s2 = np.einsum("sij,sj->si", Q, c / (lam + sigma[:, None]))
-    out = np.einsum("sai,si->sa", Tb, s2)
-    out[~(sigma > 1e-9 * bn)] = np.nan
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):                            # σ = 0 rows: NaN, below
+        s2 = np.einsum("sij,sj->si", Q, c / (lam + sigma[:, None]))
+        out = np.einsum("sai,si->sa", Tb, s2)
+        out[~(sigma > 1e-9 * bn)] = np.nan
+        return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 @dataclass
