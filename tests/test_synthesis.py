@@ -237,6 +237,16 @@ def test_coulomb_slip_direction_makes_friction_oppose_the_slip_it_causes(rng):
         assert slip @ s2 > 0 and abs(slip[0] * s2[1] - slip[1] * s2[0]) <= 1e-6 * np.linalg.norm(slip)
 
 
+def test_coulomb_slip_of_a_contact_without_tangential_motion_is_none():
+    """A contact whose tangential motion is zero (and whose compliance block is singular, as for a
+    contact no joint can move sideways) has no slip direction: NaN, not a division by zero."""
+    from solver.synthesis import _coulomb_slip
+    tangents = np.eye(3)[None, :, :2]                                               # normal z
+    W = np.zeros((1, 3, 3))
+    out = _coulomb_slip(W, np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), tangents, np.array([0.5]))
+    assert out.shape == (1, 3) and np.isnan(out).all()
+
+
 def test_a_reference_jumping_through_the_surface_is_stopped_at_it(hand):
     """θr jumps in one frame from 10 mm above the plate to 6 mm into it (as a finger springing free of
     another contact does).  The contacts at the step's start see nothing; the look-ahead at its end
