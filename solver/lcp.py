@@ -24,13 +24,11 @@ rays, a linear program decides whether {z >= 0, M z + q >= 0} is empty (status `
 exists) or not (status ``ray``: Lemke could not find one, though one may exist).
 
 Warm start: the basis of a previous solve (``LCPResult.basis``, True where z_i rather than w_i is
-basic) is tried first.  Given the whole previous result, its ``basis_inverse`` X (the inverse of the
-old basis matrix, now only approximately the inverse of the new one) is used without a new
-factorisation: every B⁻¹ a is refined against the new B, u ← u + X (a − B u), converging by
-‖I − B X‖ per step, and the path's rank-one updates carry that error along without growing it.  If
-the basis is still feasible for the new (M, q) the answer costs a few O(n²) products and zero
-pivots; otherwise Lemke starts from it with the covering vector ``B e`` (so that B⁻¹ d = e).  With
-only the mask, or when X is too far off to refine, the basis is factorised afresh; a cold start
+basic) is tried first.  A complementary basis is decided by its z-basic block alone (Z the z-basic
+set, W the rest): z_Z solves M_ZZ z_Z = −q_Z and B⁻¹ = [[−M_ZZ⁻¹, 0], [−M_WZ M_ZZ⁻¹, I]], which costs
+O(|Z|³ + n |Z|²) instead of O(n³) (contact LCPs have few z basic: a sticking contact has its normal
+and two cone edges).  If the basis still solves the new (M, q) that is the answer, with zero pivots;
+otherwise Lemke starts from it with the covering vector ``B e`` (so that B⁻¹ d = e).  A cold start
 follows if that basis is singular or its path fails.
 """
 from __future__ import annotations
@@ -62,11 +60,7 @@ class LCPResult:
     status : "solved" | "ray" | "max_iter" | "numerical" | "infeasible".
     message : what happened, in words.
     nit : number of pivots (over all attempts).
-    basis : (n,) bool, True where z_i is basic; pass back as ``warm_start`` (or pass the whole result,
-        which also carries ``basis_inverse``, the inverse of that basis's matrix, rows in canonical
-        order: exact after a cold solve, after a warm one as close as the warm start's was (refined
-        against, never factorised); the next warm start then costs O(n²) per refinement and pivot
-        instead of a factorisation).
+    basis : (n,) bool, True where z_i is basic; pass back as ``warm_start`` (or the whole result).
     residual : max|min(z, M z + q)| against the original data.
     warm_started : whether the returned answer came from the warm-start basis.
     """
@@ -81,7 +75,6 @@ class LCPResult:
     residual: float = np.inf
     warm_started: bool = False
     attempts: list = field(default_factory=list)
-    basis_inverse: np.ndarray | None = field(default=None, repr=False)
 
 
 def _natural_residual(z, w):
@@ -123,44 +116,23 @@ class _Path:
     Variables are numbered 0..n-1 for w, n..2n-1 for z, 2n for z0; the column of w_i is e_i, of z_i
     is −M[:, i], of z0 is −d.  ``basic[r]`` is the variable basic in row r.
 
-    ``Binv`` is B⁻¹ (a cold start: the identity, kept by exact rank-one updates), or, with ``B`` given
-    (a warm start), an approximate inverse X of the explicit basis matrix B: the inverse of a nearby
-    earlier basis matrix.  Every B⁻¹ a is then refined, u ← u + X (a − B u), which converges by the
-    factor ‖I − B X‖ per step.  A pivot applies the same elementary update E_r to X as it would to
-    B⁻¹; with u exact, B' (E_r X) = B X, so the error ‖I − B X‖ is carried along unchanged, never grown.
+    ``Binv`` is B⁻¹ (a cold start: the identity), kept by rank-one updates per pivot and refactorised
+    when B x = q drifts.
     """
 
-    def __init__(self, M, q, d, basic, Binv, B=None, scale=None, Binv_d=None):
+    def __init__(self, M, q, d, basic, Binv, scale=None, Binv_d=None):
         self.M, self.q, self.d = M, q, d
         self.Binv_d = Binv_d                     # B⁻¹ d when known exactly (d, or e for d = B e)
         self.n = len(q)
         self.basic = np.array(basic, dtype=np.int64)
         self.Binv = np.ascontiguousarray(Binv)   # C order: its transpose is what dger updates
-        self.B = B                               # owned by the path: pivots replace its columns
         self.nit = 0
         self.since_refactor = 0
         self.refactor_every = 50
         if scale is None:
             scale = max(1.0, np.abs(M).max(initial=0.0), np.abs(d).max())
         self.zero_tol = 1e3 * _EPS * self.n * scale
-        self.x = self.solve(q)
-
-    def solve(self, a, u=None):
-        """B⁻¹ a, from ``u = Binv a`` (given or computed) refined against B when Binv is approximate
-        (until ‖a − B u‖₂ <= zero_tol (1 + ‖u‖₂), which bounds the largest entry too)."""
-        if u is None:
-            u = self.Binv @ a
-        if self.B is None:
-            return u
-        tol2 = self.zero_tol ** 2
-        for _ in range(8):
-            r = a - self.B @ u
-            if r @ r <= tol2 * (1.0 + u @ u):
-                return u
-            u = u + self.Binv @ r
-        # X is too far from this basis's inverse to refine against: factorise it and go on exactly
-        self.refactor()
-        return self.Binv @ a
+        self.x = self.Binv @ q
 
     def column(self, var):
         n = self.n
@@ -173,35 +145,19 @@ class _Path:
         return -self.d
 
     def basis_matrix(self):
-        return _basis_matrix(self.M, self.basic, self.d) if self.B is None else self.B
+        return _basis_matrix(self.M, self.basic, self.d)
 
     def entering_column(self, var):
         """B⁻¹ a_var, using only the non-zero entries of a_var (contact matrices are sparse)."""
         if var < self.n:
-            u = self.Binv[:, var].copy()
-            return u if self.B is None else self.solve(self.column(var), u)
+            return self.Binv[:, var].copy()
         a = self.column(var)
         nz = np.flatnonzero(a)
-        u = self.Binv[:, nz] @ a[nz] if 4 * len(nz) < self.n else self.Binv @ a
-        return self.solve(a, u)
-
-    def inverse_rows(self, rows):
-        """Rows of B⁻¹ (refined once per row block when Binv is approximate: e_rᵀ B⁻¹ from Bᵀ y = e_r)."""
-        Y = self.Binv[rows]
-        if self.B is not None:
-            for _ in range(3):
-                R = -(Y @ self.B)
-                R[np.arange(len(rows)), rows] += 1.0
-                if np.abs(R).max() <= self.zero_tol:
-                    break
-                Y = Y + R @ self.Binv
-        return Y
+        return self.Binv[:, nz] @ a[nz] if 4 * len(nz) < self.n else self.Binv @ a
 
     def refactor(self):
-        """Recompute B⁻¹ and the basic values from the basis columns (clears accumulated round-off);
-        from then on B⁻¹ is exact, kept by the pivots' updates."""
+        """Recompute B⁻¹ and the basic values from the basis columns (clears accumulated round-off)."""
         B = self.basis_matrix()
-        self.B = None
         self.Binv = np.linalg.inv(B)
         self.x = self.Binv @ self.q
         self.x += self.Binv @ (self.q - B @ self.x)       # one step of iterative refinement
@@ -226,11 +182,9 @@ class _Path:
             _dger(-1.0, row, col, a=self.Binv.T, overwrite_a=1)
         leaving = self.basic[r]
         self.basic[r] = entering
-        if self.B is not None:
-            self.B[:, r] = self.column(entering)
         self.nit += 1
         self.since_refactor += 1
-        if self.since_refactor >= self.refactor_every and self.B is None:
+        if self.since_refactor >= self.refactor_every:
             self.check_drift()
         return leaving
 
@@ -249,7 +203,7 @@ class _Path:
             hit = np.flatnonzero(self.basic[rows] == prefer)
             if len(hit):
                 return int(rows[hit[0]])
-        V = self.inverse_rows(rows) / col[rows, None]
+        V = self.Binv[rows] / col[rows, None]
         tol = self.zero_tol * np.maximum(1.0, np.abs(V).max(axis=0))
         # Only the columns where the tied rows differ can decide; the tied set is small, so the
         # column-by-column walk runs on Python lists.
@@ -286,9 +240,7 @@ class _Path:
 
     def solution(self):
         """z of the current basis (complementary once z0 has left): B⁻¹ q with one more refinement
-        against the basis columns (when Binv is exact, it has been updated along the whole path)."""
-        if self.B is not None:
-            return _complementary_z(self.basic, self.solve(self.q, self.x), self.n)
+        against the basis columns."""
         return _basic_solution(self.M, self.q, self.basic, self.Binv)
 
 
@@ -299,6 +251,24 @@ def _complementary_basis_matrix(M, zmask):
     B = M * -zmask.astype(float)
     B.flat[np.flatnonzero(~zmask) * (n + 1)] = 1.0
     return B
+
+
+def _complementary_basis_inverse(M, zmask):
+    """B⁻¹ of the complementary basis ``zmask`` (canonical order, as :func:`_complementary_basis_matrix`)
+    from its z-basic block alone: with Z the z-basic set and W the rest, B x = a gives
+    x_Z = −M_ZZ⁻¹ a_Z and x_W = a_W − M_WZ M_ZZ⁻¹ a_Z, so B⁻¹ = [[−M_ZZ⁻¹, 0], [−M_WZ M_ZZ⁻¹, I]] (rows
+    and columns Z, W).  O(|Z|³ + n |Z|²) instead of O(n³): contact LCPs have few z basic.
+    LinAlgError when M_ZZ is singular."""
+    n = len(M)
+    Z = np.flatnonzero(zmask)
+    W = np.flatnonzero(~zmask)
+    X = np.zeros((n, n))
+    X[W, W] = 1.0
+    if len(Z):
+        P = np.linalg.inv(M[np.ix_(Z, Z)])
+        X[np.ix_(Z, Z)] = -P
+        X[np.ix_(W, Z)] = -(M[np.ix_(W, Z)] @ P)
+    return X
 
 
 def _basis_matrix(M, basic, d=None):
@@ -366,18 +336,14 @@ def _still_solved(M, q, zmask, check):
     return check(z)
 
 
-def _path_from_basis(M, q, basic, X, scale):
-    """Lemke's path as seen from a complementary basis (covering vector d = B e, so B⁻¹ d = e), on
-    X, an approximate inverse of its basis matrix, refined against B (the path factorises B itself
-    once X is too far off to refine), or on a fresh inverse without X.  LinAlgError when the basis is
-    singular."""
-    B = _complementary_basis_matrix(M, basic >= len(q))
-    d = B.sum(axis=1)
+def _path_from_basis(M, q, basic, scale):
+    """Lemke's path as seen from a complementary basis ``basic`` (variable numbers), with covering
+    vector d = B e (so B⁻¹ d = e; d = Σ of the basis columns) and B⁻¹ from the basis's z block.
+    LinAlgError when the basis is singular."""
+    zmask = basic >= len(q)
+    d = (~zmask).astype(float) - M[:, zmask].sum(axis=1)
     scale = max(scale, d.max(), -d.min())
-    ones = np.ones(len(q))
-    if X is not None and X.shape == B.shape:
-        return _Path(M, q, d, basic, X.copy(), B, scale=scale, Binv_d=ones)   # copied: pivots update it
-    return _Path(M, q, d, basic, np.linalg.inv(B), scale=scale, Binv_d=ones)
+    return _Path(M, q, d, basic, _complementary_basis_inverse(M, zmask), scale=scale, Binv_d=np.ones(len(q)))
 
 
 def _run_path(path, max_iter):
@@ -474,7 +440,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
     nit = 0
     attempts = []
 
-    def result(z, w, status, message, basic=None, warm=False, Binv=None):
+    def result(z, w, status, message, basic=None, warm=False):
         res = _natural_residual(z, w)
         ok = status == "solved" and res <= tol
         if status == "solved" and not ok:
@@ -483,13 +449,8 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
         mask = np.zeros(n, bool)
         if basic is not None and ok:
             mask[basic[basic >= n] - n] = True
-            if Binv is not None:              # rows in the canonical order (row i: w_i or z_i)
-                order = np.empty(n, np.int64)
-                order[basic % n] = np.arange(n)
-                Binv = Binv[order]
         return LCPResult(z=z, w=w, success=ok, status=status, message=message, nit=nit,
-                         basis=mask, residual=res, warm_started=warm and ok, attempts=attempts,
-                         basis_inverse=Binv if ok else None)
+                         basis=mask, residual=res, warm_started=warm and ok, attempts=attempts)
 
     if n == 0 or q.min() >= -0.01 * tol:
         return result(np.zeros(n), q.copy(), "solved", "trivial solution z = 0 (q >= 0)")
@@ -515,10 +476,8 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
         ans = _still_solved(M, q, mask, check)
         if ans is not None:
             attempts.append("warm basis still a solution")
-            # X passed on as it came: still an approximate inverse of this basis's (new) matrix
             return result(*ans, "solved", "the warm-start basis is still a solution",
-                          np.where(mask, np.arange(n) + n, np.arange(n)), warm=True,
-                          Binv=getattr(warm_start, "basis_inverse", None))
+                          np.where(mask, np.arange(n) + n, np.arange(n)), warm=True)
     for label, arg in starts():
         try:
             if label.startswith("cold"):
@@ -526,8 +485,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
                 path = _Path(M, q, arg, basic, np.eye(n), scale=max(scale, arg.max()), Binv_d=arg)
             else:
                 basic = arg
-                X = getattr(warm_start, "basis_inverse", None) if label == "warm" else None
-                path = _path_from_basis(M, q, basic, X, scale)
+                path = _path_from_basis(M, q, basic, scale)
         except np.linalg.LinAlgError:
             attempts.append(f"{label}: basis singular")
             continue
@@ -539,18 +497,14 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
             continue
         nit += path.nit
         if status == "solved":
-            try:
-                ans = check(path.solution())
-                Binv = path.Binv
-            except np.linalg.LinAlgError:         # a refactorisation on the way found B singular
-                ans = None
+            ans = check(path.solution())
             if ans is None:                       # B⁻¹ drifted along the path: a fresh LU solve
                 z = _solution_from_basis(M, q, path.basic)
-                ans, Binv = (None, None) if z is None else (check(z), None)
+                ans = None if z is None else check(z)
             if ans is not None:
                 attempts.append(f"{label}: solved in {path.nit} pivots")
                 return result(*ans, "solved", f"solved in {nit} pivots ({label})", path.basic,
-                              warm=label == "warm", Binv=Binv)
+                              warm=label == "warm")
             attempts.append(f"{label}: end basis fails the residual check")
             last = ("numerical", "the end basis of the path fails the residual check")
             continue

@@ -202,39 +202,17 @@ def test_warm_start_takes_far_fewer_pivots(rng, pass_result):
     assert reused > 0
 
 
-def test_basis_inverse_is_the_inverse_of_the_canonical_basis(rng):
-    """LCPResult.basis_inverse is B⁻¹ for the basis with column i = e_i (w_i basic) or −M[:, i] (z_i)."""
+def test_complementary_basis_inverse_from_the_z_block_is_the_inverse(rng):
+    """B⁻¹ of a complementary basis assembled from M_ZZ⁻¹ alone equals the inverse of the whole basis
+    matrix (column i = e_i where w_i is basic, −M[:, i] where z_i is), for every size of Z."""
+    from solver.lcp import _complementary_basis_inverse, _complementary_basis_matrix
     n = 15
-    A = rng.normal(size=(n, n))
-    M = A @ A.T + np.eye(n)
-    q = rng.normal(size=n)
-    res = solver.lemke(M, q)
-    B = np.where(res.basis[None, :], -M, np.eye(n))
-    np.testing.assert_allclose(res.basis_inverse @ B, np.eye(n), atol=1e-10)
-
-
-@needs_data
-def test_warm_start_with_an_approximate_inverse_keeps_its_error_and_the_old_result(rng):
-    """A warm start refines against the new basis with the previous B⁻¹ (now only approximate): the
-    answers verify, pivots carry the inverse's error ‖I − B X‖ along without growing it, and the
-    previous result is left untouched."""
-    problems = read_dart_lcps(LCP / "dart" / "ct3A.txt", LCP / "dart" / "ct3b.txt")[:20]
-    pivoted = 0
-    for M0, q0 in problems:
-        prev = solver.lemke(M0, q0)
-        for M, q in _perturbed_sequence(M0, q0, rng, steps=3, size=1e-3):
-            X_before = prev.basis_inverse.copy()
-            warm = solver.lemke(M, q, warm_start=prev)
-            assert_solved(M, q, warm, "warm")
-            np.testing.assert_array_equal(prev.basis_inverse, X_before)
-            if warm.warm_started and warm.nit:
-                pivoted += 1
-                n = len(q)
-                err_start = np.abs(np.eye(n) - np.where(prev.basis[None, :], -M, np.eye(n)) @ X_before).max()
-                err_end = np.abs(np.eye(n) - np.where(warm.basis[None, :], -M, np.eye(n)) @ warm.basis_inverse).max()
-                assert err_end <= 10 * err_start + 1e-9, (err_start, err_end)
-            prev = warm
-    assert pivoted > 5
+    for k in (0, 1, 7, 15):
+        M = rng.normal(size=(n, n)) + 3 * np.eye(n)
+        zmask = np.zeros(n, bool)
+        zmask[rng.choice(n, k, replace=False)] = True
+        B = _complementary_basis_matrix(M, zmask)
+        np.testing.assert_allclose(_complementary_basis_inverse(M, zmask) @ B, np.eye(n), atol=1e-10)
 
 
 def test_warm_start_falls_back_when_the_basis_is_singular():
