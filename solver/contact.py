@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .spatial import cross
+
 __all__ = ["MeshQuery", "CoherentQuery", "check_mesh", "friction_basis", "closest_points_on_triangles"]
 
 
@@ -320,7 +322,7 @@ def friction_basis(normals, directions=8, reference=(1.0, 0.0, 0.0)):
         u[bad] = (alt - np.einsum("ki,ki->k", alt, n)[:, None] * n)[bad]
         size = np.linalg.norm(u, axis=1)
     u /= size[:, None]
-    v = np.cross(n, u)
+    v = cross(n, u)
     m = directions // 2
     ang = np.pi * np.arange(m) / m
     t = np.cos(ang)[None, :, None] * u[:, None] + np.sin(ang)[None, :, None] * v[:, None]   # (N, m, 3)

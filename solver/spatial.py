@@ -28,11 +28,22 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "skew", "unskew", "make_transform", "invert_transform", "rotation_about_axis",
+    "cross", "skew", "unskew", "make_transform", "invert_transform", "rotation_about_axis",
     "adjoint", "transform_twist", "transform_wrench", "gamma", "spatial_cross",
     "transform_points", "is_rotation", "quaternion_from_matrix", "matrix_from_quaternion",
     "twist_exp", "rigid_fit",
 ]
+
+
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[[0, 1, 2], [1, 2, 0], [2, 0, 1]] = 1.0
+_LEVI_CIVITA[[0, 2, 1], [2, 1, 0], [1, 0, 2]] = -1.0
+
+
+def cross(a, b):
+    """a × b for stacks of vectors ``(..., 3)``: (a × b)_i = ε_ijk a_j b_k (the same as np.cross, in one
+    einsum: several times faster on the small stacks of a simulation step)."""
+    return np.einsum("ijk,...j,...k->...i", _LEVI_CIVITA, a, b)
 
 
 def skew(p):

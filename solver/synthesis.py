@@ -35,7 +35,6 @@ Results are reported per frame of the trajectory (``substeps`` steps per frame).
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -46,7 +45,7 @@ from .contact import CoherentQuery, friction_basis
 from .kinematics import Pose
 from .lcp import lcp_residual, lemke
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
-from .spatial import adjoint, gamma, invert_transform, transform_points
+from .spatial import adjoint, cross, gamma, invert_transform, transform_points
 
 __all__ = ["Scene", "SynthesisResult", "synthesize"]
 
@@ -396,24 +395,24 @@ def _coulomb_slip(W, du, f, tangent, mu_fn):
     lam = np.maximum(lam, 0.0)                                                         # PSD, up to round-off
     c = np.einsum("sij,si->sj", Q, b)
     # The root lies in [|b| − λ_max, |b| − λ_min]; from its left end, Newton on 1/φ (nearly linear in
-    # σ) rises to it monotonically.  A root at σ <= 0 means the contact need not slip at all.  A few
-    # contacts and iterations: plain floats are cheaper than arrays here.
+    # σ) rises to it monotonically, all contacts at once.  A root at σ <= 0 means the contact need not
+    # slip at all; so does b = 0 (no tangential motion), left at σ = 0.
     bn = np.linalg.norm(b, axis=1)
-    sigma = np.empty(len(b))
-    for s_, (l1, l2), (c1, c2), size in zip(range(len(b)), lam.tolist(), c.tolist(), bn.tolist()):
-        if not size > 0:                        # no tangential motion at all: nothing to slip along
-            sigma[s_] = 0.0
-            continue
-        x = max(size - l2, 1e-12 * size)
-        for _ in range(20):
-            d1, d2 = l1 + x, l2 + x
-            phi = math.sqrt((c1 / d1) ** 2 + (c2 / d2) ** 2)
-            dphi = -(c1 * c1 / d1 ** 3 + c2 * c2 / d2 ** 3) / phi
-            step = (1.0 / phi - 1.0) * phi * phi / dphi
-            x = max(x + step, 1e-12 * size)
-            if abs(step) <= 1e-7 * x:
+    floor = 1e-12 * bn
+    sigma = np.maximum(bn - lam[:, 1], floor)
+    live = bn > 0
+    c2 = c * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for _ in range(30):
+            d = lam + sigma[:, None]
+            phi = np.sqrt(np.sum(c2 / (d * d), axis=1))
+            dphi = -np.sum(c2 / (d * d * d), axis=1) / phi
+            step = np.where(live, (1.0 / phi - 1.0) * phi * phi / dphi, 0.0)
+            sigma = np.where(live, np.maximum(sigma + step, floor), sigma)
+            live &= (np.abs(step) > 1e-7 * sigma) & (sigma > floor)     # converged, or no slip (σ <= 0)
+            if not live.any():
                 break
-        sigma[s_] = x
+    sigma[~(bn > 0)] = 0.0
     with np.errstate(invalid="ignore", divide="ignore"):                            # σ = 0 rows: NaN, below
         s2 = np.einsum("sij,sj->si", Q, c / (lam + sigma[:, None]))
         out = np.einsum("sai,si->sa", Tb, s2)
@@ -581,7 +580,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                     m = friction_directions // 2                  # columns 1 and 1 + m: tangents 90° apart
                     Ds = D[slide]
                     tangents = (Ds[:, :, [1, 1 + m]] if m % 2 == 0 else
-                                np.stack([Ds[:, :, 1], np.cross(cs.normal[slide], Ds[:, :, 1])], axis=2))
+                                np.stack([Ds[:, :, 1], cross(cs.normal[slide], Ds[:, :, 1])], axis=2))
                     line = _coulomb_slip(mob.blocks(slide), du[slide], f[slide], tangents, mu_fn)
                     ok = np.isfinite(line).all(axis=1)
                     for i, s_i in zip(slide[ok].tolist(), line[ok].tolist()):

@@ -11,6 +11,8 @@ def test_skew_is_the_cross_product(rng):
     p, x = rng.normal(size=(2, 50, 3))
     np.testing.assert_allclose(np.einsum("nij,nj->ni", sp.skew(p), x), np.cross(p, x), atol=1e-14)
     np.testing.assert_allclose(sp.unskew(sp.skew(p)), p, atol=1e-15)
+    np.testing.assert_allclose(sp.cross(p, x), np.cross(p, x), atol=1e-14)
+    np.testing.assert_allclose(sp.cross(p.reshape(5, 10, 3), x.reshape(5, 10, 3)), np.cross(p, x).reshape(5, 10, 3), atol=1e-14)
 
 
 def test_rotation_about_axis_matches_scipy(rng):
