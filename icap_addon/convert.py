@@ -131,8 +131,8 @@ class BVHQuery:
         dist = np.full(len(p), np.nan)
         reach = np.broadcast_to(np.asarray(max_distance, dtype=float), (len(p),))
         found, tris = [], []
-        for i, x in enumerate(p):
-            loc, _, index, _ = self.tree.find_nearest(x.tolist(), float(reach[i]))
+        for i, (x, r) in enumerate(zip(p.tolist(), reach.tolist())):
+            loc, _, index, _ = self.tree.find_nearest(x, r)
             if loc is not None:
                 found.append(i)
                 tris.append(index)

@@ -151,7 +151,11 @@ class HandModel:
         self.axes = axes
         self.limits = limits
         self.proxies = tuple(spheres)
-        for a in (self.parents, self.offsets, self.axes, self.limits):
+        self._proxy_links = np.array([s.link for s in spheres], dtype=np.int64)
+        self._proxy_centers = np.array([s.center for s in spheres], dtype=float).reshape(-1, 3)
+        self._proxy_radii = np.array([s.radius for s in spheres], dtype=float)
+        for a in (self.parents, self.offsets, self.axes, self.limits, self._proxy_links, self._proxy_centers,
+                  self._proxy_radii):
             a.setflags(write=False)
 
         # Precomputed for the forward pass.  T_parent_link(θ) = [[R_off Rot(a, θ), p_off], [0, 1]] and
@@ -189,18 +193,18 @@ class HandModel:
 
     @property
     def proxy_links(self):
-        """(n_proxies,) link index of each proxy."""
-        return np.array([s.link for s in self.proxies], dtype=np.int64)
+        """(n_proxies,) link index of each proxy (read-only)."""
+        return self._proxy_links
 
     @property
     def proxy_centers(self):
-        """(n_proxies, 3) proxy centres in their link frames."""
-        return np.array([s.center for s in self.proxies], dtype=float).reshape(-1, 3)
+        """(n_proxies, 3) proxy centres in their link frames (read-only)."""
+        return self._proxy_centers
 
     @property
     def proxy_radii(self):
-        """(n_proxies,) proxy radii (m)."""
-        return np.array([s.radius for s in self.proxies], dtype=float)
+        """(n_proxies,) proxy radii (m) (read-only)."""
+        return self._proxy_radii
 
     def index(self, link):
         """The index of a joint/link given by name or index; ValueError if there is none."""
