@@ -88,14 +88,15 @@ def lcp_residual(M, q, z):
 
 def _check_input(M, q):
     """M (n, n) and q (n,) as float arrays, finite (checked by their extremes: max and min are NaN or
-    ±inf exactly when some entry is); a sparse M beyond MAX_DENSE_SIZE is returned as it is."""
+    ±inf exactly when some entry is), and max(1, |M|max) (the scale of the tolerances); a sparse M
+    beyond MAX_DENSE_SIZE is returned as it is (scale None)."""
     if scipy.sparse.issparse(M):
         n = M.shape[0]
         if M.shape != (n, n):
             raise ValueError(f"lemke: M must be a square matrix, got shape {M.shape}")
         q = np.asarray(q, dtype=float)
         if n > MAX_DENSE_SIZE:                    # answered from the sparse matrix, never densified
-            return M, q
+            return M, q, None
         M = M.toarray()
     M = np.asarray(M, dtype=float)
     q = np.asarray(q, dtype=float)
@@ -103,11 +104,12 @@ def _check_input(M, q):
         raise ValueError(f"lemke: M must be a square matrix, got shape {M.shape}")
     if q.shape != (M.shape[0],):
         raise ValueError(f"lemke: q has shape {q.shape}, expected ({M.shape[0]},) to match M {M.shape}")
-    if M.size and not (math.isfinite(M.max()) and math.isfinite(M.min())):
+    hi, lo = (M.max(), M.min()) if M.size else (0.0, 0.0)
+    if not (math.isfinite(hi) and math.isfinite(lo)):
         raise ValueError("lemke: M contains NaN or inf")
     if q.size and not (math.isfinite(q.max()) and math.isfinite(q.min())):
         raise ValueError("lemke: q contains NaN or inf")
-    return M, q
+    return M, q, max(1.0, hi, -lo)
 
 
 class _Path:
@@ -424,7 +426,7 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
     Raises ValueError on bad shapes, NaN/inf, or n > MAX_DENSE_SIZE (unless q >= 0: z = 0 is the
     answer at any size), at once and without densifying a sparse M.
     """
-    M, q = _check_input(M, q)
+    M, q, scale = _check_input(M, q)
     n = len(q)
     if n > MAX_DENSE_SIZE:
         if q.min() >= 0:
@@ -467,7 +469,6 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
         for k, basic in enumerate(_restart_bases(M, n, restarts)):
             yield f"restart #{k + 1} from a random complementary basis", basic
 
-    scale = max(1.0, M.max(), -M.min())
     last = ("numerical", "no start could be made")
     if warm_start is not None:
         mask = np.asarray(getattr(warm_start, "basis", warm_start), dtype=bool).reshape(-1)
