@@ -542,6 +542,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             work = (q_cone[:, 0] < 0) | np.array([key in pressed for key in cs.key])
 
             solves = [last_lcp]                     # the solves so far, each the next one's warm start
+            tried = []                              # every LCP result, the failed ones too
 
             def solve(S, M, q):
                 nonlocal outcome, nit
@@ -555,6 +556,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                     outcome = ("regularised" if res.success and lcp_residual(M, q, res.z) <= 1e-6 * (1 + np.abs(q).max())
                                else "kept previous forces")
                 nit += res.nit
+                tried.append(res)
                 lcp_time[0] += time.perf_counter() - t2
                 if outcome == "kept previous forces":
                     return None
@@ -587,7 +589,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                         slip_line[cs.key[i]] = tuple(s_i)
                 timings["cones"] += time.perf_counter() - t_cones
                 last_lcp = solves[-1]
-            res = replace(res, nit=nit)
+            res = replace(tried[-1], nit=nit)
         else:
             timings["assembly"] += time.perf_counter() - t1
         t3 = time.perf_counter()

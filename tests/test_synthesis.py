@@ -403,6 +403,39 @@ def test_resynthesis_of_the_captured_plate_reproduces_the_capture(hand, stroke):
     assert np.abs(res.proxy_forces[:, others]).max() == 0
 
 
+def test_a_step_whose_lcp_fails_keeps_the_previous_forces_and_is_flagged(hand, stroke, monkeypatch):
+    """Item 6 of the issue: LCPs that fail (here: every solve in frames 400-402 reports a ray, the
+    regularised retry too) do not stop the run and do not zero the forces: those frames keep the
+    previous frame's contact force, are listed in failed_frames and flagged in lcp_status, and the run
+    goes on solving afterwards."""
+    from dataclasses import replace
+    import solver.synthesis as synthesis
+    traj = stroke["traj"]
+    V, F = plate_mesh(stroke["plate"].point[2])
+    scene = solver.Scene([solver.Body(V, F, name="plate")], friction=0.6)
+    frames = []
+    real = synthesis.lemke
+
+    def failing(M, q, **kw):
+        res = real(M, q, **kw)
+        if 400 <= frames[-1] <= 402:
+            return replace(res, success=False, status="ray", message="made to fail")
+        return res
+
+    monkeypatch.setattr(synthesis, "lemke", failing)
+    frames.append(0)
+    res = solver.synthesize(hand, traj, scene, on_frame=lambda k, T: frames.append(k + 1))
+    proxy = stroke["proxy"]
+    f = res.proxy_forces[:, proxy]
+    assert res.failed_frames == [400, 401, 402] and not res.success and "3 failed frames" in res.message
+    assert all(res.lcp_status[k] == "kept previous forces" for k in (400, 401, 402))
+    assert np.linalg.norm(f[399]) > 0.05 * np.abs(stroke["sim"].force).max()        # in contact then
+    for k in (400, 401, 402):
+        np.testing.assert_array_equal(f[k], f[399])
+    assert res.lcp_status[403] == "solved" and not np.array_equal(f[405], f[399])
+    assert len(res.theta) == len(traj.times) and np.all(np.isfinite(res.theta))
+
+
 # ---------------------------------------------------------------- bad input
 
 def test_bad_synthesis_input(hand, stroke):
