@@ -30,6 +30,9 @@ A step from k to k+1, in named stages:
    normal on a curved surface), it is solved again with that surface's tangent plane, as seen from the
    step's start, added as a constraint: n·(x_A − c) >= 0 with c and n from where the step ended (from
    the first penetrating point along the way when the step moved a proxy more than the margin).
+   If the corrections run out with the step still ending inside (a snap the linearisation at the
+   step's start cannot follow), the step is solved again from where it ended, at the same θr and C:
+   one more iteration of the quasi-static equilibrium, linearised there (only the last is output).
 
 Results are reported per frame of the trajectory (``substeps`` steps per frame).
 """
@@ -75,7 +78,8 @@ class SynthesisResult:
     (T,) the worst status of the frame's steps, failed_frames, theta_err (T,) max |θ_err| of eq. 7
     (rad), penetration (T,) deepest penetration at the start of the frame's steps (m), timings (s per
     stage), success (no failed frame), status, message, steps, pivots (LCP pivots over the run),
-    corrections (steps solved again after the look-ahead found them penetrating)."""
+    corrections (steps solved again after the look-ahead found them penetrating: with a surface's
+    plane added, or from where they ended)."""
 
     times: np.ndarray
     theta: np.ndarray
@@ -444,7 +448,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     {body index: mass} overrides (inertia scaled with it).  on_frame(k, T): progress callback.
     penetration_tolerance (m), max_corrections: a step whose result penetrates a surface deeper than
     the tolerance is solved again with that contact's tangent plane at the end of the step (found by
-    the look-ahead query that the next step needs anyway), at most ``max_corrections`` times.
+    the look-ahead query that the next step needs anyway), at most ``max_corrections`` times; if it
+    still ends inside, it is solved again from where it ended (at most ``max_corrections`` times more).
     align_cones: turn each contact's polyhedral cone so that an edge lies along the slip that exact
     Coulomb friction gave it in the last step (a sliding contact then gets μ f_n against its slip
     instead of the nearest of the 2m fixed directions); False keeps every cone on the world x axis.
@@ -611,7 +616,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
         worst = "solved"
         prev = frame - 1 if k else frame          # frame 0: settle into the trajectory's first pose
         root = root_all[frame]                      # the root at the end of the frame's first step
-        for sub in range(substeps):
+        sub = resolves = 0
+        while sub < substeps:
             a = (sub + 1) / substeps                # θr and C at the end of this step, between frames
             th_r = (1 - a) * traj.theta_r[prev] + a * traj.theta_r[frame]
             C = (1 - a) * C_all[prev] + a * C_all[frame]
@@ -629,7 +635,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 measure_drift(pose, drift)
                 drift = None
             timings["contacts"] += time.perf_counter() - t0
-            penetration[k] = max(penetration[k], float(max(0.0, -cs.separation.min(initial=0.0))))
+            if not resolves:                        # (a re-solve starts from a state that is not output)
+                penetration[k] = max(penetration[k], float(max(0.0, -cs.separation.min(initial=0.0))))
             phibar = {b: free_velocity(bodies[b], states[b], h, scene.gravity) for b in dynamic}   # φ̄
             # Solve, look where the step ends, and if it ends inside a surface (a contact the step's
             # linearisation missed or under-estimated: a released finger springing onto another
@@ -666,6 +673,15 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             theta, states = step.theta, step.states
             last_forces = (cs.key, f)
             steps += 1
+            # A step that still ends deeper than the tolerance (a snap that the linearisation at its
+            # start could not follow) is solved again from where it ended, at the same θr and C: one
+            # more iteration of the quasi-static equilibrium, linearised there.
+            if (found.separation.min(initial=0.0) < -penetration_tolerance and resolves < max_corrections
+                    and step.outcome != "kept previous forces"):
+                resolves += 1
+                corrections += 1
+                continue
+            sub, resolves = sub + 1, 0
         out_theta[k] = theta
         out_poses[k] = poses_next
         np.add.at(out_forces[k], cs.proxy[hand], f[hand])

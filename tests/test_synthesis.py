@@ -271,6 +271,29 @@ def test_a_reference_jumping_through_the_surface_is_stopped_at_it(hand):
     assert tip_heights(bare).min() < -5e-3
 
 
+@pytest.mark.parametrize("jump, inset", [(0.7, 0.004), (0.8, 0.003)])
+def test_a_reference_jumping_into_a_corner_is_stopped_at_both_faces(hand, jump, inset):
+    """θr jumps in one frame so that the fingertip sweeps ~2.5 cm, down into the plate and sideways
+    into a wall standing on it.  Each correction adds the plane of the face the last attempt ended in,
+    and the attempts run out with the tip still in the other face (0.45-1 mm deep before); the step
+    is then solved again from where it ended, linearised there: the tip stays out of both."""
+    traj, V, F, k, link, z = press_setup(hand, 6e-3, frames=30)
+    theta_r = traj.theta_r.copy()
+    theta_r[:10, hand.index("index_proximal.flex")] -= jump
+    traj = solver.InteractionTrajectory(times=traj.times, theta_r=theta_r, compliance=traj.compliance, root=traj.root)
+    sph = hand.proxies[k]
+    start, end = (solver.transform_points(solver.forward_kinematics(hand, th, traj.root[0])[link], sph.center)
+                  for th in (theta_r[0], theta_r[-1]))
+    side = np.sign(end[0] - start[0])
+    wall = trimesh.creation.box(extents=[0.004, 0.06, 0.06])
+    wall.apply_translation([end[0] + side * (sph.radius - inset + 0.002), end[1], z + 0.03])
+    scene = solver.Scene([solver.Body(V, F, name="plate"), solver.Body(wall.vertices, wall.faces, name="wall")],
+                         friction=0.6)
+    res = solver.synthesize(hand, traj, scene)
+    assert res.success and res.corrections >= 2
+    assert res.penetration.max() <= 1e-4, res.penetration.max()
+
+
 def test_a_moving_root_enters_the_step_and_does_not_push_into_the_surface(hand):
     """The captured root lowers the pressing fingertip 0.1 mm per frame: its motion is part of each
     step's Δu (eq. 10), so the steps start on the surface rather than a root step inside it, and the
