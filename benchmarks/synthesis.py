@@ -151,7 +151,7 @@ def main():
 
     # 1. the hand on the bunny: the solver's own query, and Blender's BVHTree as the add-on uses it
     v, f, traj = bunny_scene(hand)
-    bunny_run(hand, solver.Body(v, f, name="bunny"), traj, "solver query (scipy k-d tree)")
+    bunny_run(hand, solver.Body(v, f, name="bunny"), traj, "solver query (MeshQuery: k-d tree + patch bounds)")
     try:
         import bpy  # noqa: F401  (mathutils comes with it)
         from icap_addon.convert import BVHQuery
