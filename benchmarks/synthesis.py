@@ -8,6 +8,7 @@
    once with the solver's own nearest-point query and once with Blender's BVHTree (the add-on's).
 2. The single-fingertip stroke on a plate (solver.synthetic's ground truth): steps per second and
    the RMS force error against the truth, for 8, 16 and 32 friction directions.
+Every time is the best of three runs, MuJoCo's too (its stepping loop alone).
 MuJoCo runs the same hand (one body per link, sphere geoms for the proxies, a position actuator
 kp = 1/C per joint tracking θr, light links with 0.0005 kg·m² of joint armature, which its stiff
 wrist actuators need to stay stable at this step, implicitfast integration) on the same scenes (the
@@ -64,10 +65,23 @@ def bunny_scene(hand):
     return v, f, traj
 
 
+REPEAT = 3      # every timing is the best of this many runs (the least disturbed: the machines are shared)
+
+
+def best_of(n, run):
+    """The result of the fastest of n calls of run() and that call's wall-clock time (s)."""
+    best = None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = run()
+        dt = time.perf_counter() - t0
+        if best is None or dt < best[1]:
+            best = (out, dt)
+    return best
+
+
 def bunny_run(hand, body, traj, label):
-    t0 = time.perf_counter()
-    res = solver.synthesize(hand, traj, solver.Scene([body]))
-    dt = time.perf_counter() - t0
+    res, dt = best_of(REPEAT, lambda: solver.synthesize(hand, traj, solver.Scene([body])))
     active = np.array([int(np.sum(np.linalg.norm(c["force"], axis=1) > 0)) for c in res.contacts])
     per = {k: 1e6 * s / res.steps for k, s in res.timings.items()}
     busy = active >= 10
@@ -164,7 +178,7 @@ def main():
         trimesh.Trimesh(v, f, process=False).convex_hull.export(mesh_path)   # what MuJoCo collides anyway
         xml = mjcf(hand, traj.compliance[0], ['<geom type="mesh" mesh="scene" contype="2" conaffinity="1"/>'],
                    mesh_file=str(mesh_path))
-        t_mj, _, pen_mj = run_mujoco(hand, traj, xml)
+        t_mj, _, pen_mj = min((run_mujoco(hand, traj, xml) for _ in range(REPEAT)), key=lambda run: run[0])
         print(f"  MuJoCo on the same scene (bunny as its convex hull): {len(traj.times) / t_mj:.0f} steps/s, "
               f"max penetration {pen_mj * 1e3:.3f} mm")
     except ImportError:
@@ -179,9 +193,8 @@ def main():
     peak = np.abs(truth.force).max()
     ours = {}
     for m_dir in (8, 16, 32):
-        t0 = time.perf_counter()
-        r = solver.synthesize(hand, stroke, solver.Scene([solver.Body(V, F)], friction=0.6), friction_directions=m_dir)
-        dt = time.perf_counter() - t0
+        r, dt = best_of(REPEAT, lambda: solver.synthesize(hand, stroke, solver.Scene([solver.Body(V, F)], friction=0.6),
+                                                          friction_directions=m_dir))
         err = np.sqrt(np.mean(np.sum((r.proxy_forces[contact, proxy] - truth.force[contact]) ** 2, axis=1))) / peak
         ours[m_dir] = (r.steps / dt, err)
         print(f"stroke, {m_dir} friction directions: {r.steps / dt:.0f} steps/s, RMS force error {100 * err:.2f} % of "
@@ -192,7 +205,7 @@ def main():
                f'pos="{(x0 + x1) / 2} {(y0 + y1) / 2} {plate.point[2] - 0.0025}" friction="0.6 0.005 0.0001" '
                f'contype="2" conaffinity="1"/>')
         xml = mjcf(hand, C[0], [box])
-        t_mj, f_mj, pen_mj = run_mujoco(hand, stroke, xml, proxy=proxy)
+        t_mj, f_mj, pen_mj = min((run_mujoco(hand, stroke, xml, proxy=proxy) for _ in range(REPEAT)), key=lambda run: run[0])
         err_mj = np.sqrt(np.mean(np.sum((f_mj[contact] - truth.force[contact]) ** 2, axis=1))) / peak
         fps_mj = len(t) / t_mj
         print(f"stroke, MuJoCo: {fps_mj:.0f} frames/s, RMS force error {100 * err_mj:.2f} % of peak, max penetration "
