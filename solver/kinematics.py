@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .spatial import is_rotation, skew
+from .spatial import cross, is_rotation, skew
 
 __all__ = [
     "Sphere", "HandModel", "forward_kinematics", "spatial_jacobian", "point_jacobian",
@@ -454,6 +454,18 @@ class Pose:
         self._W, self._P, self._A = _world_poses(model, theta, _batch_root(root, theta.shape[0]))
         frames = _frames(self._W, self._P)
         self.frames = frames[0] if self._single else frames
+
+    def joint_torques(self, links, points, forces):
+        """τ = Σ_i J_iᵀ f_i: the joint torques of forces f_i (N, 3) applied at points (N, 3) on links
+        (N,), both world, for a one-configuration Pose -> (n,).  Column j of J_i is a_j × (r_i − p_j),
+        so τ_j = Σ_i a_j · ((r_i − p_j) × f_i) over the points whose link has j on its path to the root:
+        the same as ``einsum("kin,ki->n", jacobians(links, points), forces)`` without forming J."""
+        if not self._single:
+            raise ValueError("joint_torques: this Pose holds several configurations; use jacobians()")
+        kk, jj = np.nonzero(self.model.ancestors[links])                    # (point, ancestor) pairs
+        P, A = self._P[..., 0], self._A[..., 0]                             # (n, 3) joint points and axes
+        moment = cross(np.asarray(points, float)[kk] - P[jj], np.asarray(forces, float)[kk])
+        return np.bincount(jj, weights=np.einsum("ki,ki->k", A[jj], moment), minlength=self.model.n)
 
     def jacobians(self, links, points, local=False):
         if isinstance(links, np.ndarray) and links.dtype.kind in "iu":

@@ -516,8 +516,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     def measure_drift(pose, last):
         """θ_err of eq. 7 for the last step, at the configuration it reached: J at the moved points."""
         links_d, pts_d, old_frames, f_d, C_d, th_d, k_d = last
-        on_link = transform_points(invert_transform(old_frames[links_d]), pts_d)          # the points in link frames
-        err = pose.theta - th_d - C_d * np.einsum("kin,ki->n", pose.jacobians(links_d, on_link, local=True), f_d)
+        moved = transform_points(pose.frames[links_d] @ invert_transform(old_frames[links_d]), pts_d)  # with their links
+        err = pose.theta - th_d - C_d * pose.joint_torques(links_d, moved, f_d)
         theta_err[k_d] = max(theta_err[k_d], float(np.abs(err).max()))
 
     def solve_step(cs, pose, th_r, C, phibar, root_motion):

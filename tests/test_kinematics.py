@@ -46,6 +46,31 @@ def _twist_fd(model, theta, root, j, h=1e-6):
     return np.concatenate([sp.unskew(xi[:, :3, :3]), xi[:, :3, 3]], axis=1)
 
 
+@pytest.mark.parametrize("seed", range(10))
+def test_joint_torques_of_point_forces_do_the_virtual_work_of_the_forces(seed):
+    """Pose.joint_torques: τ = Σ J_iᵀ f_i, so τ_j = Σ_i f_i · ∂x_i/∂θ_j (virtual work), checked against
+    central differences of the points' world positions, several points per link on random trees."""
+    from solver.kinematics import Pose
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 25))
+    model = random_tree(rng, n)
+    theta = rng.uniform(-np.pi, np.pi, size=n)
+    root = random_transform(rng)
+    links = rng.integers(0, n, size=12)
+    local = rng.normal(scale=0.03, size=(12, 3))
+    forces = rng.normal(size=(12, 3))
+    frames = solver.forward_kinematics(model, theta, root)
+    tau = Pose(model, theta, root).joint_torques(links, sp.transform_points(frames[links], local), forces)
+    h = 1e-6
+    for j in range(n):
+        tp, tm = theta.copy(), theta.copy()
+        tp[j] += h
+        tm[j] -= h
+        dx = (sp.transform_points(solver.forward_kinematics(model, tp, root)[links], local)
+              - sp.transform_points(solver.forward_kinematics(model, tm, root)[links], local)) / (2 * h)
+        np.testing.assert_allclose(tau[j], np.sum(forces * dx), atol=1e-8, err_msg=f"seed {seed}, joint {j}")
+
+
 @pytest.mark.parametrize("seed", range(50))
 def test_jacobians_match_finite_differences_on_random_trees(seed):
     rng = np.random.default_rng(seed)
