@@ -38,6 +38,7 @@ Results are reported per frame of the trajectory (``substeps`` steps per frame).
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field, replace
 
@@ -315,16 +316,25 @@ def _lcp_matrices(DU, Sigma, q_cone, mu):
     q = (q_cone, 0)."""
     K, c, r = DU.shape
     A = DU.reshape(K * c, r)
-    i = np.arange(K)
-    M = np.zeros((c * K + K, c * K + K))
+    M = _lcp_pattern(K, c).copy()
     M[:c * K, :c * K] = A @ Sigma @ A.T
-    tangents = c * i[:, None] + np.arange(1, c)                  # columns of the 2m tangents of contact i
-    M[tangents, c * K + i[:, None]] = 1.0                        # −Eᵀ, E_i = (0, −1, …, −1)
-    M[c * K + i, c * i] = mu                                     # F_i = (μ_i, −1, …, −1)
-    M[c * K + i[:, None], tangents] = -1.0
+    M[c * K + np.arange(K), c * np.arange(K)] = mu               # F_i = (μ_i, −1, …, −1)
     q = np.zeros(c * K + K)
     q[:c * K] = q_cone.reshape(-1)
     return M, q
+
+
+@functools.lru_cache(maxsize=64)
+def _lcp_pattern(K, c):
+    """The fixed entries of the LCP matrix for K contacts of c cone directions (read-only): −Eᵀ with
+    E_i = (0, −1, …, −1), and the −1s of F_i = (μ_i, −1, …, −1)."""
+    i = np.arange(K)
+    M = np.zeros((c * K + K, c * K + K))
+    tangents = c * i[:, None] + np.arange(1, c)                  # columns of the 2m tangents of contact i
+    M[tangents, c * K + i[:, None]] = 1.0
+    M[c * K + i[:, None], tangents] = -1.0
+    M.setflags(write=False)
+    return M
 
 
 def _working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
@@ -351,7 +361,7 @@ def _working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
         lam = np.zeros(K)
         beta[S] = res.z[:c * len(S)].reshape(-1, c)
         lam[S] = res.z[c * len(S):]
-        w = DU @ (Sigma @ np.einsum("kcr,kc->r", DU[S], beta[S])) + q_cone               # (K, c)
+        w = DU @ (Sigma @ (beta[S].reshape(-1) @ DU[S].reshape(-1, DU.shape[2]))) + q_cone  # (K, c)
         closing = ~work & (w[:, 0] < -tol)
         if not closing.any():
             out = ~work
@@ -540,11 +550,11 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             # (the polyhedral cone is then exact for a contact that keeps sliding that way)
             ref = np.array([slip_line.get(key, (1.0, 0.0, 0.0)) for key in cs.key]) if align_cones else (1.0, 0.0, 0.0)
             D = friction_basis(cs.normal, friction_directions, reference=ref)          # (K, 3, c)
-            DU = np.einsum("kac,kar->kcr", D, mob.U.reshape(Kc, 3, -1))
+            DU = D.transpose(0, 2, 1) @ mob.U.reshape(Kc, 3, -1)                         # D_iᵀ U_i (K, c, r)
             q_cone = np.einsum("kac,ka->kc", D, mob.q0.reshape(Kc, 3))
             q_cone[:, 0] += cs.separation                       # column 0: the free gap s_i0 + n_iᵀ q₀_i
-            pressed = {key for key, fk in zip(*last_forces) if fk.any()}
-            work = (q_cone[:, 0] < 0) | np.array([key in pressed for key in cs.key])
+            pressed = {key for key, on in zip(last_forces[0], last_forces[1].any(axis=1).tolist()) if on}
+            work = (q_cone[:, 0] < 0) | np.array([key in pressed for key in cs.key], dtype=bool)
 
             solves = [last_lcp]                     # the solves so far, each the next one's warm start
             tried = []                              # every LCP result, the failed ones too
