@@ -401,35 +401,34 @@ def _coulomb_slip(W, du, f, tangent, mu_fn):
     the solved step's relative motions, f (S, 3) forces, tangent (S, 3, 2) orthonormal tangent pairs,
     mu_fn (S,) μ f_n -> (S, 3) unit slip directions (NaN where b does not reach past the cone: no slip
     needed)."""
-    Tb = tangent                                                                       # (S, 3, 2)
-    W2 = np.einsum("sai,sab,sbj->sij", Tb, W, Tb)
-    ft = np.einsum("sai,sa->si", Tb, f)
-    b = np.einsum("sai,sa->si", Tb, du) - np.einsum("sij,sj->si", W2, ft)              # motion without own friction
-    lam, Q = np.linalg.eigh(mu_fn[:, None, None] * W2)                                # A = Q diag(λ) Qᵀ
-    lam = np.maximum(lam, 0.0)                                                         # PSD, up to round-off
-    c = np.einsum("sij,si->sj", Q, b)
-    # The root lies in [|b| − λ_max, |b| − λ_min]; from its left end, Newton on 1/φ (nearly linear in
-    # σ) rises to it monotonically, all contacts at once.  A root at σ <= 0 means the contact need not
-    # slip at all; so does b = 0 (no tangential motion), left at σ = 0.
-    bn = np.linalg.norm(b, axis=1)
-    floor = 1e-12 * bn
-    sigma = np.maximum(bn - lam[:, 1], floor)
-    live = bn > 0
-    c2 = c * c
-    with np.errstate(invalid="ignore", divide="ignore"):
+    Tt = tangent.transpose(0, 2, 1)                                                    # (S, 2, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):         # σ = 0 rows give NaN: set below
+        W2 = Tt @ W @ tangent                                                          # (S, 2, 2)
+        ft = tangent @ (Tt @ f[:, :, None])                                            # own friction, (S, 3, 1)
+        b = (Tt @ (du[:, :, None] - W @ ft))[:, :, 0]                                  # motion without it
+        lam, Q = np.linalg.eigh(mu_fn[:, None, None] * W2)                            # A = Q diag(λ) Qᵀ
+        lam = np.maximum(lam, 0.0)                                                     # PSD, up to round-off
+        c = (b[:, None, :] @ Q)[:, 0]                                                  # Qᵀ b
+        # The root lies in [|b| − λ_max, |b| − λ_min]; from its left end, Newton on 1/φ (nearly linear
+        # in σ) rises to it monotonically, all contacts at once.  A root at σ <= 0 means the contact
+        # need not slip at all; so does b = 0 (no tangential motion), left at σ = 0.
+        bn = np.sqrt(b[:, 0] ** 2 + b[:, 1] ** 2)
+        floor = 1e-12 * bn
+        sigma = np.maximum(bn - lam[:, 1], floor)
+        live = bn > 0
+        c2 = c * c
         for _ in range(30):
             d = lam + sigma[:, None]
-            phi = np.sqrt(np.sum(c2 / (d * d), axis=1))
-            dphi = -np.sum(c2 / (d * d * d), axis=1) / phi
+            r2 = c2 / (d * d)
+            phi = np.sqrt(r2[:, 0] + r2[:, 1])
+            dphi = -(r2[:, 0] / d[:, 0] + r2[:, 1] / d[:, 1]) / phi
             step = np.where(live, (1.0 / phi - 1.0) * phi * phi / dphi, 0.0)
             sigma = np.where(live, np.maximum(sigma + step, floor), sigma)
             live &= (np.abs(step) > 1e-7 * sigma) & (sigma > floor)     # converged, or no slip (σ <= 0)
             if not live.any():
                 break
-    sigma[~(bn > 0)] = 0.0
-    with np.errstate(invalid="ignore", divide="ignore"):                            # σ = 0 rows: NaN, below
-        s2 = np.einsum("sij,sj->si", Q, c / (lam + sigma[:, None]))
-        out = np.einsum("sai,si->sa", Tb, s2)
+        sigma[~(bn > 0)] = 0.0
+        out = (tangent @ (Q @ (c / (lam + sigma[:, None]))[:, :, None]))[:, :, 0]
         out[~(sigma > 1e-9 * bn)] = np.nan
         return out / np.linalg.norm(out, axis=1, keepdims=True)
 
@@ -589,11 +588,11 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                     last_lcp = (last_lcp[0], last_lcp[1], False)
             else:
                 t_cones = time.perf_counter()
-                f = np.einsum("kac,kc->ka", D, z[:c * Kc].reshape(Kc, c))                  # f = D β
+                f = (D @ z[:c * Kc].reshape(Kc, c, 1))[:, :, 0]                             # f = D β
                 slide = S[res.z[c * len(S):] > 0]                                         # λ > 0: sliding
                 if align_cones and len(slide):
                     du = mob.motion(f)                                                      # Δu of eq. 10
-                    mu_fn = cs.mu[slide] * np.einsum("ki,ki->k", f[slide], cs.normal[slide])
+                    mu_fn = cs.mu[slide] * z[c * slide]                                     # μ f_n = μ β_0
                     m = friction_directions // 2                  # columns 1 and 1 + m: tangents 90° apart
                     Ds = D[slide]
                     tangents = (Ds[:, :, [1, 1 + m]] if m % 2 == 0 else
