@@ -370,17 +370,16 @@ def _working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
         work |= closing
 
 
-def _warm_start(last_lcp, keys, c):
-    """The previous solve as a warm start for an LCP over the contacts ``keys`` (c + 1 unknowns each):
-    the whole result (its B⁻¹ included) for the same contacts solved as posed, else the basis of the
-    contacts that persist, w basic for the new ones (None without a previous solve)."""
-    if last_lcp is None:
+def _warm_start(last, keys, c):
+    """The basis of an earlier solve, ``last`` = (its contacts' keys, LCPResult.basis), as the warm
+    start of an LCP over the contacts ``keys`` (c + 1 unknowns each): contact by contact for those that
+    persist, w basic for the new ones (None without an earlier solve)."""
+    if last is None:
         return None
-    old_keys, res, reusable = last_lcp
-    if reusable and old_keys == keys:
-        return res
+    old_keys, basis = last
+    if old_keys == keys:
+        return basis
     K, K_old = len(keys), len(old_keys)
-    basis = res.basis
     warm = np.zeros(c * K + K, bool)
     where = {key: j for j, key in enumerate(old_keys)}
     for i, key in enumerate(keys):
@@ -512,9 +511,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     penetration = np.zeros(T)
     timings = dict(contacts=0.0, assembly=0.0, lcp=0.0, cones=0.0, integration=0.0)
     c = friction_directions + 1
-    # the last solved LCP (its contacts' keys, result, and whether it was solved as posed, so that its
-    # B⁻¹ fits the next same-contact problem) and the last step's forces, kept for warm starts and
-    # for a step whose LCP fails
+    # the last solved LCP (its contacts' keys and basis) and the last step's forces, kept for warm
+    # starts and for a step whose LCP fails
     last_lcp, last_forces, slip_line = None, ([], np.zeros((0, 3))), {}
     drift = None                                    # what the drift of the last step needs
     ahead = None                                    # the configuration a step ended in, and its contacts
@@ -555,8 +553,9 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             pressed = {key for key, on in zip(last_forces[0], last_forces[1].any(axis=1).tolist()) if on}
             work = (q_cone[:, 0] < 0) | np.array([key in pressed for key in cs.key], dtype=bool)
 
-            solves = [last_lcp]                     # the solves so far, each the next one's warm start
+            solves = [last_lcp]                     # (keys, basis) of the solves so far: the next one's warm start
             tried = []                              # every LCP result, the failed ones too
+            lcp_time = [0.0]
 
             def solve(S, M, q):
                 nonlocal outcome, nit
@@ -574,18 +573,15 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 lcp_time[0] += time.perf_counter() - t2
                 if outcome == "kept previous forces":
                     return None
-                solves.append((keys, res, outcome == "solved"))
+                solves.append((keys, res.basis))
                 return res
 
-            lcp_time = [0.0]
             S, res, z = _working_set_lcp(DU, mob.Sigma, q_cone, cs.mu, work, solve)
             timings["lcp"] += lcp_time[0]
             timings["assembly"] += time.perf_counter() - t1 - lcp_time[0]
             if outcome == "kept previous forces":
                 kept_f = dict(zip(*last_forces))
                 f = np.array([kept_f.get(key, np.zeros(3)) for key in cs.key])
-                if last_lcp is not None:
-                    last_lcp = (last_lcp[0], last_lcp[1], False)
             else:
                 t_cones = time.perf_counter()
                 f = (D @ z[:c * Kc].reshape(Kc, c, 1))[:, :, 0]                             # f = D β
