@@ -3,9 +3,10 @@
     .venv/bin/python benchmarks/synthesis.py          (MuJoCo from `pip install -e .[bench]`)
 
 1. The default hand closing on the Stanford bunny subdivided to >= 100 000 triangles (12 cm long),
-   10-20 active contacts once closed: steps per second with a breakdown (contacts: forward pass and
-   query; assembly; LCP; integration), the number of active contacts, and the maximum penetration;
-   once with the solver's own nearest-point query and once with Blender's BVHTree (the add-on's).
+   10-20 active contacts once closed: steps per second over the run and over the frames with >= 10
+   active contacts (the target's condition), with a breakdown (contacts: forward pass and query;
+   assembly; LCP; integration), the number of active contacts, and the maximum penetration; once
+   with the solver's own nearest-point query and once with Blender's BVHTree (the add-on's).
 2. The single-fingertip stroke on a plate (solver.synthetic's ground truth): steps per second and
    the RMS force error against the truth, for 8, 16 and 32 friction directions.
 Every time is the best of three runs, MuJoCo's too (its stepping loop alone).
@@ -81,18 +82,27 @@ def best_of(n, run):
 
 
 def bunny_run(hand, body, traj, label):
-    res, dt = best_of(REPEAT, lambda: solver.synthesize(hand, traj, solver.Scene([body])))
+    """The fist on the bunny, best of REPEAT runs: steps per second over the whole run and over the
+    frames with >= 10 active contacts alone (each frame timed from the progress callback)."""
+    def run():
+        stamps = [time.perf_counter()]
+        res = solver.synthesize(hand, traj, solver.Scene([body]), on_frame=lambda k, T: stamps.append(time.perf_counter()))
+        return res, np.diff(stamps)
+
+    (res, frame_times), dt = best_of(REPEAT, run)
     active = np.array([int(np.sum(np.linalg.norm(c["force"], axis=1) > 0)) for c in res.contacts])
     per = {k: 1e6 * s / res.steps for k, s in res.timings.items()}
     busy = active >= 10
     rate = res.steps / dt
+    busy_rate = busy.sum() / frame_times[busy].sum() if busy.any() else float("nan")   # one step per frame
     pen = res.penetration[1:].max()
-    print(f"bunny, {label}: {rate:.0f} steps/s; active contacts max {active.max()}, median "
-          f"{np.median(active):.0f}, >= 10 on {busy.sum()} of {len(active)} steps; max penetration {pen * 1e3:.3f} mm; {len(res.failed_frames)} failed frames, "
+    print(f"bunny, {label}: {rate:.0f} steps/s ({busy_rate:.0f} over the frames with >= 10 active contacts); "
+          f"active contacts max {active.max()}, median {np.median(active):.0f}, >= 10 on {busy.sum()} of "
+          f"{len(active)} steps; max penetration {pen * 1e3:.3f} mm; {len(res.failed_frames)} failed frames, "
           f"{res.corrections} corrected steps")
     print("  per step (µs): " + ", ".join(f"{k} {v:.0f}" for k, v in per.items()))
-    print(f"  target >= 1000 steps/s with 10 contacts: {'met' if rate >= 1000 and busy.any() else 'NOT met'} "
-          f"({rate:.0f}); penetration <= 0.1 mm: {'met' if pen <= 1e-4 else 'NOT met'} ({pen * 1e3:.3f} mm)")
+    print(f"  target >= 1000 steps/s with 10 contacts: {'met' if busy_rate >= 1000 else 'NOT met'} "
+          f"({busy_rate:.0f}); penetration <= 0.1 mm: {'met' if pen <= 1e-4 else 'NOT met'} ({pen * 1e3:.3f} mm)")
     return res
 
 
