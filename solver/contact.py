@@ -150,8 +150,9 @@ class MeshQuery:
         wide = [x for x, r in zip(leaves, radii) if r > limit]
         while wide:
             leaf = wide.pop()
-            for part in leaves_of(leaf, max(1, len(leaf) // 2)):
-                (done if len(part) == 1 or radius(part) <= limit else wide).append(part)
+            parts = leaves_of(leaf, max(1, len(leaf) // 2))
+            for part in parts:                  # (a leaf the tree cannot split further stays as it is)
+                (done if len(part) == 1 or len(parts) == 1 or radius(part) <= limit else wide).append(part)
         counts = np.array([len(x) for x in done])
         self.patch_tris = np.concatenate(done).astype(np.int64)                   # triangles, patch by patch
         self.patch_start = np.concatenate([[0], np.cumsum(counts)])

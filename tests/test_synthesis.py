@@ -67,6 +67,25 @@ def test_mesh_query_is_exact_near_the_surface_against_all_triangles(rng):
             assert np.isnan(d)
 
 
+def test_mesh_query_is_exact_on_a_thin_plate_with_duplicated_faces(rng):
+    """A 0.4 mm thin plate (two sheets whose triangles share k-d leaves, which the patch builder must
+    split), every face duplicated (50 of them flipped): distances agree with a brute-force pass
+    over every triangle, on both sides and at the rim."""
+    plate = trimesh.creation.box(extents=[0.08, 0.05, 0.0004])
+    v, f = trimesh.remesh.subdivide_to_size(plate.vertices, plate.faces, max_edge=0.004)
+    f = np.concatenate([f, f[:, ::-1][:50], f])                      # duplicates, some flipped
+    pts = rng.uniform([-0.05, -0.035, -0.01], [0.05, 0.035, 0.01], size=(300, 3))
+    _, _, dist = MeshQuery(v, f).nearest(pts, 0.02)
+    t = v[f]
+    for p, d in zip(pts, dist):
+        q, _ = closest_points_on_triangles(np.broadcast_to(p, (len(f), 3)), t[:, 0], t[:, 1], t[:, 2])
+        brute = np.linalg.norm(q - p, axis=1).min()
+        if brute <= 0.02:
+            assert abs(abs(d) - brute) <= 1e-12, (d, brute)
+        else:
+            assert np.isnan(d)
+
+
 @pytest.mark.skipif(not BUNNY.exists(), reason=f"shared mesh not found at {BUNNY}")
 def test_coherent_query_answers_as_the_query_it_skips(rng):
     """Points wandering near the bunny over 60 calls (steps of up to 2 mm): the coherent query, which
