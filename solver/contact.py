@@ -98,6 +98,7 @@ class MeshQuery:
         self.centroids = tri.mean(axis=1)
         self.radii = np.linalg.norm(tri - self.centroids[:, None], axis=2).max(axis=1)   # circumradius bound
         self.reach = float(self.radii.max())
+        self._slack = 1e-9 * float(np.ptp(self.vertices, axis=0).max())
         self.tree = cKDTree(self.centroids, balanced_tree=False, compact_nodes=False) if search else None
         if search:
             self._build_patches(tri)
@@ -217,7 +218,9 @@ class MeshQuery:
         pn = p[near]
         t = self.vertices[self.faces[c_tri[near]]]
         q, _ = closest_points_on_triangles(pn, t[:, 0], t[:, 1], t[:, 2])
-        bound = np.minimum(np.linalg.norm(pn - q, axis=1), reach_of[near]) * (1 + 1e-9) + 1e-300
+        # (with a slack of 1e-9 of the mesh's size: a point on the surface has u = 0, and the bounds'
+        # round-off must not prune the triangle it lies on)
+        bound = np.minimum(np.linalg.norm(pn - q, axis=1), reach_of[near]) * (1 + 1e-9) + self._slack
         rows, cand_tri = self._candidates(pn, bound)
         # Per triangle: d² >= (height over its plane)² + (distance within the plane)², and within the
         # plane the triangle is no nearer than its centroid less its circumradius.

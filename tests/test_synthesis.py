@@ -87,6 +87,22 @@ def test_mesh_query_is_exact_on_a_thin_plate_with_duplicated_faces(rng):
 
 
 @pytest.mark.skipif(not BUNNY.exists(), reason=f"shared mesh not found at {BUNNY}")
+def test_mesh_query_finds_points_lying_on_the_surface(rng):
+    """Points on the bunny's surface itself (inside triangles, on edges, at vertices) are at distance
+    0 from it: found, not lost to the pruning bounds' round-off (which once dropped a body vertex
+    resting on a bowl from the contact set and let the body sink 2.7 mm)."""
+    v, f, _, _ = points_near_the_bunny(rng, 1, seed=5, reach=(0.006, 0.006))
+    tri = rng.integers(0, len(f), 300)
+    w = rng.dirichlet(np.ones(3), size=300)
+    w[100:200, 0] = 0.0                                              # on an edge
+    w[200:] = np.eye(3)[rng.integers(0, 3, 100)]                     # at a vertex
+    w /= w.sum(axis=1, keepdims=True)
+    pts = np.einsum("kv,kvi->ki", w, v[f[tri]])
+    _, _, dist = MeshQuery(v, f).nearest(pts, 0.002)
+    assert np.all(np.isfinite(dist)) and np.abs(dist).max() < 1e-12
+
+
+@pytest.mark.skipif(not BUNNY.exists(), reason=f"shared mesh not found at {BUNNY}")
 def test_coherent_query_answers_as_the_query_it_skips(rng):
     """Points wandering near the bunny over 60 calls (steps of up to 2 mm): the coherent query, which
     skips the points that cannot have come within reach, answers exactly as asking every point."""
@@ -426,6 +442,37 @@ def test_ball_dropped_on_a_plate_falls_at_g_and_comes_to_rest(hand):
     assert np.abs(np.diff(z[-50:])).max() < 1e-6
     total = sum(c["force"].sum(axis=0) for c in res.contacts[-1:])
     np.testing.assert_allclose(total[2], 0.1 * 9.81, rtol=0.02)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.015])
+def test_ball_dropped_into_a_bowl_stays_in_it_and_comes_to_rest_at_the_bottom(hand, offset):
+    """Item 5 against a concave, open mesh: a 2 cm ball (a dynamic body) dropped into a 6 cm
+    hemispherical bowl.  None of its vertices ever goes more than 0.1 mm behind the bowl (checked by a
+    query of every vertex at every frame, independent of the contact set), it never rises above where
+    it was dropped, and dropped at the centre it comes to rest at the bottom, (R − r) below the bowl's
+    centre, carried by m g.  (Dropped off centre it rolls to and fro for the whole second.)"""
+    T = 500
+    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.zeros((T, hand.n)),
+                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
+    shell = trimesh.creation.icosphere(subdivisions=4, radius=0.06)
+    bowl_v, bowl_f = shell.vertices, shell.faces[shell.triangles_center[:, 2] < 0][:, ::-1]   # normals inward
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.02)
+    scene = solver.Scene([solver.Body(bowl_v, bowl_f, name="bowl"),
+                          solver.Body(ball.vertices, ball.faces, pose=make_transform(p=(offset, 0, -0.01)), dynamic=True,
+                                      mass=0.1, name="ball")], friction=0.5)
+    res = solver.synthesize(hand, traj, scene)
+    assert res.success, res.message
+    bowl = MeshQuery(bowl_v, bowl_f)
+    depth = [-np.nanmin(bowl.nearest(solver.transform_points(P[1], ball.vertices), 0.05)[2]) for P in res.body_poses]
+    assert max(depth) <= 1e-4, max(depth)
+    centre = res.body_poses[:, 1, :3, 3]
+    assert centre[:, 2].max() <= -0.01 + 1e-9
+    if offset == 0.0:
+        np.testing.assert_allclose(centre[-1], (0, 0, -0.04), atol=1.5e-3)
+        assert abs(centre[-1, 2] + 0.04) < 3e-4
+        assert np.abs(np.diff(centre[-50:], axis=0)).max() < 1e-6
+        total = res.contacts[-1]["force"].sum(axis=0)
+        np.testing.assert_allclose(total, (0, 0, 0.1 * 9.81), atol=0.02 * 0.981)
 
 
 # ---------------------------------------------------------------- against the independent generator
