@@ -13,6 +13,7 @@ from ._solver import solver
 ACTION_PREFIX = "iCap"
 CAPTURE_PROP = "icap_capture"
 EVENTS_PROP = "icap_events"
+COARSE_VERTEX_SPACING = 0.005    # m: a moving mesh coarser than this is warned about (README, limitations)
 
 
 def _hand(context):
@@ -227,6 +228,11 @@ class ICAP_OT_resimulate(bpy.types.Operator):
                 traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
             depsgraph = context.evaluated_depsgraph_get()
             bodies = [convert.mesh_body(m, depsgraph, settings.friction) for m in meshes]
+            for b in bodies:
+                if b.dynamic and b.vertex_spacing > COARSE_VERTEX_SPACING:
+                    self.report({"WARNING"}, f"iCap: {b.name!r} moves with one vertex per {b.vertex_spacing * 1e3:.0f} mm "
+                                             f"of surface; edges of static meshes can cut into its faces between "
+                                             f"them (contacts are found at its vertices): subdivide it")
             scene = solver.Scene(bodies, friction=settings.friction)
             wm = context.window_manager
             wm.progress_begin(0, len(times))

@@ -87,6 +87,15 @@ class Body:
         """(6, 6) spatial inertia about the centre of mass, angular first."""
         return spatial_inertia(self.mass, self.inertia)
 
+    @property
+    def vertex_spacing(self):
+        """sqrt(surface area / vertex count) (m): the typical distance between the body's vertices.  A
+        moving body touches static geometry at its vertices, so a static edge or corner narrower than
+        this can cut into its faces unseen."""
+        t = self.vertices[self.faces]
+        area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum()
+        return float(np.sqrt(area / len(self.vertices)))
+
 
 @dataclass
 class BodyState:

@@ -397,6 +397,16 @@ def test_contact_breaks_when_the_reference_lifts_away(hand):
     np.testing.assert_allclose(res.theta[-1], traj.theta_r[-1])  # free: θ = θr
 
 
+def test_vertex_spacing_of_a_cube_and_of_its_subdivision():
+    """Body.vertex_spacing = sqrt(area / V): a 4 cm cube's 8 vertices give sqrt(6 (4 cm)² / 8), and
+    subdividing it to 5 mm edges brings it under 5 mm (what the add-on warns about)."""
+    box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    coarse = solver.Body(box.vertices, box.faces)
+    assert coarse.vertex_spacing == pytest.approx(np.sqrt(6 * 0.04 ** 2 / 8), rel=1e-12)
+    v, f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=0.005)
+    assert solver.Body(v, f).vertex_spacing < 0.005
+
+
 def test_free_box_accelerates_as_newton_says(hand):
     traj, V, F, k, link, z = press_setup(hand, 0.0, frames=60, drag=None)
     # a 50 g box in free space (no gravity) just below the fingertip; the finger presses down into it
