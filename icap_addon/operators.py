@@ -230,8 +230,8 @@ class ICAP_OT_resimulate(bpy.types.Operator):
             bodies = [convert.mesh_body(m, depsgraph, settings.friction) for m in meshes]
             for b in bodies:
                 if b.dynamic and b.vertex_spacing > COARSE_VERTEX_SPACING:
-                    self.report({"WARNING"}, f"iCap: {b.name!r} moves with one vertex per {b.vertex_spacing * 1e3:.0f} mm "
-                                             f"of surface; edges of static meshes can cut into its faces between "
+                    self.report({"WARNING"}, f"iCap: {b.name!r} moves with its vertices {b.vertex_spacing * 1e3:.0f} mm "
+                                             f"apart; edges of static meshes can cut into its faces between "
                                              f"them (contacts are found at its vertices): subdivide it")
             scene = solver.Scene(bodies, friction=settings.friction)
             wm = context.window_manager

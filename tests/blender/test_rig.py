@@ -136,6 +136,35 @@ def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
     assert {a.name.split(".")[0] for a in bpy.data.actions} >= {"iCap capture", "iCap resimulated"}
 
 
+def test_resimulate_moves_a_rigid_body_mesh_with_an_action_of_its_own(empty_scene):
+    """A mesh with an active Rigid Body is a dynamic body: the resimulation writes it a new action (its
+    own keyframes are left alone) and the run goes through the coarse-mesh warning (a cube's 8
+    vertices are 35 mm apart)."""
+    bpy.ops.icap.add_hand()
+    hand = bpy.context.active_object
+    assert bpy.ops.icap.import_capture(filepath=str(SAMPLE)) == {"FINISHED"}
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    truth = np.load(SAMPLE.with_suffix(".truth.npz"))
+    where = np.nanmean(truth["point"], axis=0)
+    bpy.ops.mesh.primitive_cube_add(size=0.04, location=(where[0], where[1], where[2] - 0.02))
+    cube = bpy.context.active_object
+    bpy.ops.rigidbody.object_add()
+    cube.rigid_body.type = "ACTIVE"
+    cube.rigid_body.mass = 0.05
+    bpy.ops.mesh.primitive_plane_add(size=0.5, location=(where[0], where[1], where[2] - 0.04))
+    floor = bpy.context.active_object
+    for o in (cube, floor, hand):
+        o.select_set(True)
+    bpy.context.view_layer.objects.active = hand
+    assert bpy.ops.icap.resimulate() == {"FINISHED"}
+    assert cube.animation_data.action.name.startswith("iCap resimulated Cube")
+    scene = bpy.context.scene
+    scene.frame_set(scene.frame_start)
+    start = np.array(cube.matrix_world.translation)
+    scene.frame_set(scene.frame_start + 20)
+    assert np.array(cube.matrix_world.translation)[2] == pytest.approx(start[2], abs=1e-3)   # resting on the floor
+
+
 def test_resimulate_without_a_mesh_is_refused(empty_scene):
     bpy.ops.icap.add_hand()
     with pytest.raises(RuntimeError, match="select one or more mesh objects"):
