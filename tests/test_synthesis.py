@@ -429,7 +429,10 @@ def test_free_box_accelerates_as_newton_says(hand):
     np.testing.assert_allclose(acc[pushing], force_on_box[2:][pushing] / 0.05, rtol=0.05, atol=0.05)
 
 
-def test_ball_dropped_on_a_plate_falls_at_g_and_comes_to_rest(hand):
+@pytest.mark.parametrize("substeps", [1, 4])
+def test_ball_dropped_on_a_plate_falls_at_g_and_comes_to_rest(hand, substeps):
+    """Free fall at g read from the frames (exact for the Euler steps at any number of sub-steps per
+    frame), then at rest on the plate, carried by m g."""
     T = 400
     theta = np.zeros(hand.n)
     traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.tile(theta, (T, 1)),
@@ -440,8 +443,8 @@ def test_ball_dropped_on_a_plate_falls_at_g_and_comes_to_rest(hand):
     scene = solver.Scene([solver.Body(plate.vertices, plate.faces, pose=make_transform(p=(0, 0, -0.01)), name="plate"),
                           solver.Body(ball.vertices, ball.faces, pose=make_transform(p=(0, 0, 0.02 + drop)), dynamic=True,
                                       mass=0.1, name="ball")], friction=0.5)
-    res = solver.synthesize(hand, traj, scene)
-    assert res.success, res.message
+    res = solver.synthesize(hand, traj, scene, substeps=substeps)
+    assert res.success and res.steps == substeps * T, res.message
     z = res.body_poses[:, 1, 2, 3]
     h = 1 / 500
     free = z > 0.02 + 0.003                                    # before touching
@@ -487,10 +490,12 @@ def test_ball_dropped_into_a_bowl_stays_in_it_and_comes_to_rest_at_the_bottom(ha
 
 # ---------------------------------------------------------------- against the independent generator
 
-def test_resynthesis_of_the_captured_plate_reproduces_the_capture(hand, stroke):
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_resynthesis_of_the_captured_plate_reproduces_the_capture(hand, stroke, substeps):
+    """With θr and C interpolated between frames for the sub-steps, the frames still reproduce the capture."""
     traj, sim = stroke["traj"], stroke["sim"]
     V, F = plate_mesh(stroke["plate"].point[2])
-    res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=0.6))
+    res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=0.6), substeps=substeps)
     assert res.success, res.message                                  # the default 8-direction cones
     err = np.degrees(np.sqrt(np.mean((res.theta - sim.theta) ** 2)))
     assert err < 0.1, err
