@@ -179,11 +179,18 @@ def press_setup(hand, depth, frames=40, drag=None):
     return traj, V, F, k, link, z
 
 
-def test_fingertip_pressing_a_plane_matches_the_quasi_static_closed_form(hand):
+@pytest.mark.parametrize("scale", ["none", "global", "per joint"])
+def test_fingertip_pressing_a_plane_matches_the_quasi_static_closed_form(hand, scale):
+    """The force that undoes a reference 0.3 mm into a plane, from G = J C Jᵀ (eq. 5, 6), frictionless
+    and sticking; with the compliance scaled (the animator's option: one number, or one per joint) the
+    closed form takes the scaled C."""
     depth = 3e-4
+    factor = {"none": 1.0, "global": 0.5, "per joint": np.linspace(0.5, 2.0, hand.n)}[scale]
     for mu in (0.0, 5.0):                                 # frictionless, and sticking
         traj, V, F, k, link, z = press_setup(hand, depth)
-        res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=mu))
+        res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=mu),
+                                compliance_scale=factor)
+        Cs = traj.compliance[0] * factor
         f = res.proxy_forces[-1, k]
         # linear model at the reference: Δu = G f must undo the penetration (eq. 6)
         theta, root = traj.theta_r[0], traj.root[0]
@@ -191,13 +198,13 @@ def test_fingertip_pressing_a_plane_matches_the_quasi_static_closed_form(hand):
         c = solver.transform_points(solver.forward_kinematics(hand, theta, root)[link], sph.center)
         p = c - [0, 0, sph.radius]
         J = solver.point_jacobian(hand, theta, link, p, root)
-        G = J @ np.diag(traj.compliance[0]) @ J.T
+        G = J @ np.diag(Cs) @ J.T
         n = np.array([0, 0, 1.0])
         expected = depth / (n @ G @ n) * n if mu == 0 else depth * np.linalg.solve(G, n)
         np.testing.assert_allclose(f, expected, rtol=0.03, atol=1e-4 * np.abs(expected).max())
         assert res.penetration[1:].max() <= 1e-4
         # equilibrium, eq. 1 and 2: θ = θr + C Jᵀ f
-        np.testing.assert_allclose(res.theta[-1], theta + traj.compliance[0] * (J.T @ f), atol=2e-4)
+        np.testing.assert_allclose(res.theta[-1], theta + Cs * (J.T @ f), atol=2e-4)
 
 
 def test_the_working_set_solution_solves_the_whole_contact_lcp(hand, rng):
@@ -407,7 +414,10 @@ def test_vertex_spacing_of_a_cube_and_of_its_subdivision():
     assert solver.Body(v, f).vertex_spacing < 0.005
 
 
-def test_free_box_accelerates_as_newton_says(hand):
+@pytest.mark.parametrize("mass", [None, 0.2])
+def test_free_box_accelerates_as_newton_says(hand, mass):
+    """a = f / m from the frames, for the body's own 50 g and for the animator's override to 200 g
+    (``masses``: the scene's body is left as it was)."""
     traj, V, F, k, link, z = press_setup(hand, 0.0, frames=60, drag=None)
     # a 50 g box in free space (no gravity) just below the fingertip; the finger presses down into it
     box = trimesh.creation.box(extents=(0.03, 0.03, 0.02))
@@ -418,7 +428,10 @@ def test_free_box_accelerates_as_newton_says(hand):
     tip = solver.transform_points(solver.forward_kinematics(hand, traj.theta_r[0], traj.root[0])[link],
                                   hand.proxies[k].center)
     body.pose = make_transform(p=(tip[0], tip[1], top - 0.01))
-    res = solver.synthesize(hand, traj, solver.Scene([body], gravity=(0, 0, 0)), substeps=1)
+    res = solver.synthesize(hand, traj, solver.Scene([body], gravity=(0, 0, 0)), substeps=1,
+                            masses=None if mass is None else {0: mass})
+    assert body.mass == 0.05
+    m = 0.05 if mass is None else mass
     com = res.body_poses[:, 0, :3, 3]
     h = 1 / 500
     acc = (com[2:] - 2 * com[1:-1] + com[:-2]) / h ** 2                 # (T-2, 3)
@@ -426,7 +439,7 @@ def test_free_box_accelerates_as_newton_says(hand):
     pushing = np.linalg.norm(force_on_box[2:], axis=1) > 0.05
     assert pushing.sum() > 10
     # semi-implicit Euler: x(k+1) − 2x(k) + x(k−1) = h² f(k)/m
-    np.testing.assert_allclose(acc[pushing], force_on_box[2:][pushing] / 0.05, rtol=0.05, atol=0.05)
+    np.testing.assert_allclose(acc[pushing], force_on_box[2:][pushing] / m, rtol=0.05, atol=0.05)
 
 
 @pytest.mark.parametrize("substeps", [1, 4])
@@ -538,6 +551,22 @@ def test_a_step_whose_lcp_fails_keeps_the_previous_forces_and_is_flagged(hand, s
         np.testing.assert_array_equal(f[k], f[399])
     assert res.lcp_status[403] == "solved" and not np.array_equal(f[405], f[399])
     assert len(res.theta) == len(traj.times) and np.all(np.isfinite(res.theta))
+
+
+def test_a_frame_range_replays_those_frames_as_the_whole_run_does(hand, stroke):
+    """frame_range (start, stop): frames start..stop-1 only, with their times; starting while the
+    finger is still free of the plate (θ = θr there in both runs), the frames, the contact and its
+    force are those of the whole run."""
+    traj = stroke["traj"]
+    V, F = plate_mesh(stroke["plate"].point[2])
+    scene = solver.Scene([solver.Body(V, F, name="plate")], friction=0.6)
+    whole = solver.synthesize(hand, traj, scene)
+    part = solver.synthesize(hand, traj, scene, frame_range=(100, 500))
+    assert part.success and len(part.theta) == 400 and part.steps == 400
+    np.testing.assert_array_equal(part.times, traj.times[100:500])
+    np.testing.assert_allclose(part.theta, whole.theta[100:500], atol=1e-12)
+    np.testing.assert_allclose(part.proxy_forces, whole.proxy_forces[100:500], atol=1e-9)
+    assert np.abs(part.proxy_forces[:, stroke["proxy"]]).max() > 0.1       # the contact is in the range
 
 
 # ---------------------------------------------------------------- bad input
