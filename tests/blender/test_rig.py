@@ -137,9 +137,9 @@ def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
 
 
 def test_resimulate_moves_a_rigid_body_mesh_with_an_action_of_its_own(empty_scene):
-    """A mesh with an active Rigid Body is a dynamic body: the resimulation writes it a new action (its
-    own keyframes are left alone) and the run goes through the coarse-mesh warning (a cube's 8
-    vertices are 35 mm apart)."""
+    """A mesh with an active Rigid Body is a dynamic body: the resimulation writes it an action of its
+    own, in which it rests on the floor under it (falling freely it would drop 8 mm in 20 frames), and
+    the run goes through the coarse-mesh warning (a cube's 8 vertices are 35 mm apart)."""
     bpy.ops.icap.add_hand()
     hand = bpy.context.active_object
     assert bpy.ops.icap.import_capture(filepath=str(SAMPLE)) == {"FINISHED"}
