@@ -3,10 +3,12 @@ scene, one linear complementarity problem per step.
 
 A step from k to k+1, in named stages:
 
-1. contacts: every hand proxy near a body mesh, and every vertex of a dynamic body near a static
-   one; per contact the points, the outward normal d_i0 (of the side that is pushed back, B), the
-   separation s_i0 and the friction cone D_i, E_i, F_i (§7.1.1).
-2. assembly: contact i pushes side A (the hand, or a dynamic body resting on something) with f_i and
+1. contacts: every hand proxy near a body mesh, every vertex of a dynamic body near a static one,
+   and every vertex of a static body near a dynamic one; per contact the points, the outward normal
+   d_i0 (of the side that is pushed back, B), the separation s_i0 and the friction cone D_i, E_i,
+   F_i (§7.1.1).
+2. assembly: contact i pushes side A (the hand, a dynamic body resting on something, or a static
+   body's vertex, which does not move) with f_i and
    side B with −f_i.  Its relative motion over the step is (eq. 10, generalised to any pair)
 
        Δu = (G + K) f + J (θr(k+1) − θ(k)) + (T_Δ x − x) + Σ_b σ_b h Γ Ad_b φ̄_b,
@@ -43,6 +45,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .compliance import InteractionTrajectory
 from .contact import CoherentQuery, friction_basis
@@ -75,7 +78,9 @@ class Scene:
 class SynthesisResult:
     """Per frame: theta (T, n), body_poses (T, n_bodies, 4, 4) T_world_body, proxy_forces
     (T, n_proxies, 3) total contact force on each proxy (on the hand, world), contacts (list of T
-    dicts of arrays: proxy (-1 for body–body), body, point, normal, force, separation), lcp_status
+    dicts of arrays, one row per contact: proxy (-1 for body–body), pushed (-1 the hand, else the
+    body whose point it is), body (the body whose surface it is), point (on ``pushed``), normal (out
+    of ``body``), force (world, on ``pushed``; ``body`` takes −force), separation), lcp_status
     (T,) the worst status of the frame's steps, failed_frames, theta_err (T,) max |θ_err| of eq. 7
     (rad), penetration (T,) deepest penetration at the start of the frame's steps (m), timings (s per
     stage), success (no failed frame), status, message, steps, pivots (LCP pivots over the run),
@@ -159,6 +164,10 @@ def _hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
 
 
 def _body_contacts(bodies, poses, margin, mu_scene, queries):
+    """Contacts of every dynamic body a with every static body b, found from both sides: a's vertices
+    against b's mesh (A = a), and b's vertices within a's bounding sphere against a's mesh (A = b, the
+    static side, so that the contact's normal is out of a's surface).  Edges crossing edges are not
+    found (README)."""
     for a, (body_a, T_a) in enumerate(zip(bodies, poses)):
         if not body_a.dynamic:
             continue
@@ -166,15 +175,25 @@ def _body_contacts(bodies, poses, margin, mu_scene, queries):
         for b, (body_b, T_b) in enumerate(zip(bodies, poses)):
             if b == a or body_b.dynamic:
                 continue
+            mus = [x for x in (body_a.friction, body_b.friction) if x is not None]
+            mu = min(mus) if mus else mu_scene
             c, n, d = queries[(a, b)].nearest(transform_points(invert_transform(T_b), verts), margin)
             hit = np.flatnonzero(np.isfinite(d) & (d < margin))
-            if not len(hit):
+            if len(hit):
+                yield dict(key=[("b", a, int(v), b) for v in hit], proxy=np.full(len(hit), -1), link=np.full(len(hit), -1),
+                           side_a=np.full(len(hit), a), side_b=np.full(len(hit), b), point=verts[hit],
+                           normal=n[hit] @ T_b[:3, :3].T, separation=d[hit], mu=np.full(len(hit), mu))
+            fixed, extent = queries[("fixed", b)], queries[("extent", a)]
+            near = np.asarray(fixed.query_ball_point(T_a[:3, 3], extent + margin), dtype=np.int64)
+            if not len(near):
                 continue
-            mus = [x for x in (body_a.friction, body_b.friction) if x is not None]
-            yield dict(key=[("b", a, int(v), b) for v in hit], proxy=np.full(len(hit), -1), link=np.full(len(hit), -1),
-                       side_a=np.full(len(hit), a), side_b=np.full(len(hit), b), point=verts[hit],
-                       normal=n[hit] @ T_b[:3, :3].T, separation=d[hit],
-                       mu=np.full(len(hit), min(mus) if mus else mu_scene))
+            c, n, d = body_a.query.nearest(transform_points(invert_transform(T_a), fixed.data[near]), margin)
+            hit = np.flatnonzero(np.isfinite(d) & (d < margin))
+            if len(hit):
+                yield dict(key=[("s", b, int(v), a) for v in near[hit]], proxy=np.full(len(hit), -1),
+                           link=np.full(len(hit), -1), side_a=np.full(len(hit), b), side_b=np.full(len(hit), a),
+                           point=fixed.data[near[hit]], normal=n[hit] @ T_a[:3, :3].T, separation=d[hit],
+                           mu=np.full(len(hit), mu))
 
 
 def _find_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
@@ -500,6 +519,11 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     queries = {("h", b): CoherentQuery(body.query) for b, body in enumerate(bodies)}
     queries.update({(a, b): CoherentQuery(body.query) for a, moving in enumerate(bodies) if moving.dynamic
                     for b, body in enumerate(bodies) if b != a and not body.dynamic})
+    if any(body.dynamic for body in bodies):      # static vertices in the world, and each moving body's reach
+        queries.update({("fixed", b): cKDTree(transform_points(body.pose, body.vertices))
+                        for b, body in enumerate(bodies) if not body.dynamic})
+        queries.update({("extent", a): float(np.linalg.norm(body.vertices, axis=1).max())
+                        for a, body in enumerate(bodies) if body.dynamic})
     dynamic = [b for b, body in enumerate(bodies) if body.dynamic]
     theta = traj.theta_r[start].copy()
     P = len(model.proxies)
@@ -690,8 +714,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
         out_theta[k] = theta
         out_poses[k] = poses_next
         np.add.at(out_forces[k], cs.proxy[hand], f[hand])
-        out_contacts.append(dict(proxy=cs.proxy, body=cs.side_b, point=cs.point, normal=cs.normal, force=f,
-                                 separation=cs.separation))
+        out_contacts.append(dict(proxy=cs.proxy, pushed=cs.side_a, body=cs.side_b, point=cs.point, normal=cs.normal,
+                                 force=f, separation=cs.separation))
         status[k] = worst
         if worst == "kept previous forces":
             failed.append(frame)

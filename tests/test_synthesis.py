@@ -24,6 +24,13 @@ def stroke(hand):
     return dict(t=t, traj=traj, sim=sim, plate=plate, proxy=proxy, root=root)
 
 
+def force_on(contacts, b):
+    """The total contact force (3,) on body b in one frame's contacts: it is pushed with ``force`` where
+    it is ``pushed``, and takes −force where it is the ``body`` whose surface is touched."""
+    f = contacts["force"]
+    return f[contacts["pushed"] == b].sum(axis=0) - f[contacts["body"] == b].sum(axis=0)
+
+
 # ---------------------------------------------------------------- contact geometry
 
 @pytest.mark.skipif(not BUNNY.exists(), reason=f"shared mesh not found at {BUNNY}")
@@ -466,8 +473,33 @@ def test_ball_dropped_on_a_plate_falls_at_g_and_comes_to_rest(hand, substeps):
     # at rest on the plate: still, no deeper than 0.1 mm, carried by m g
     assert abs(z[-1] - 0.02) < 2e-4
     assert np.abs(np.diff(z[-50:])).max() < 1e-6
-    total = sum(c["force"].sum(axis=0) for c in res.contacts[-1:])
-    np.testing.assert_allclose(total[2], 0.1 * 9.81, rtol=0.02)
+    np.testing.assert_allclose(force_on(res.contacts[-1], 1)[2], 0.1 * 9.81, rtol=0.02)
+
+
+def test_a_box_dropped_on_a_spike_rests_on_its_tip(hand):
+    """A static mesh's vertex against a moving body's face: a coarse 4 cm box (8 vertices) dropped on
+    a 12 mm spike standing on the floor under its bottom face.  Found only from the box's vertices,
+    the spike went 12 mm into the box, which landed flat on the floor; with the static vertices
+    against the box's faces no vertex of the ground gets 0.1 mm inside it (checked with the box's own
+    query at every frame), and the box comes to rest tipped over onto the spike."""
+    T = 150
+    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.zeros((T, hand.n)),
+                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
+    floor = trimesh.creation.box(extents=(0.3, 0.3, 0.02))
+    floor.apply_translation((0, 0, -0.01))
+    ground = trimesh.util.concatenate([floor, trimesh.creation.cone(radius=0.004, height=0.012, sections=8)])
+    box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    scene = solver.Scene([solver.Body(ground.vertices, ground.faces, name="ground"),
+                          solver.Body(box.vertices, box.faces, pose=make_transform(p=(0.004, 0.002, 0.036)), dynamic=True,
+                                      mass=0.1, name="box")], friction=0.5)
+    res = solver.synthesize(hand, traj, scene)
+    assert res.success, res.message
+    inside = MeshQuery(box.vertices, box.faces)
+    depth = [-np.nanmin(inside.nearest(solver.transform_points(solver.invert_transform(P[1]), ground.vertices), 0.05)[2],
+                        initial=0.0) for P in res.body_poses]
+    assert max(depth) <= 1e-4, max(depth)
+    assert res.body_poses[-1, 1, 2, 3] > 0.024                     # held up by the spike (flat on the floor: 0.02)
+    assert np.abs(np.diff(res.body_poses[-20:, 1, :3, 3], axis=0)).max() < 1e-6
 
 
 @pytest.mark.parametrize("offset", [0.0, 0.015])
@@ -497,8 +529,7 @@ def test_ball_dropped_into_a_bowl_stays_in_it_and_comes_to_rest_at_the_bottom(ha
         np.testing.assert_allclose(centre[-1], (0, 0, -0.04), atol=1.5e-3)
         assert abs(centre[-1, 2] + 0.04) < 3e-4
         assert np.abs(np.diff(centre[-50:], axis=0)).max() < 1e-6
-        total = res.contacts[-1]["force"].sum(axis=0)
-        np.testing.assert_allclose(total, (0, 0, 0.1 * 9.81), atol=0.02 * 0.981)
+        np.testing.assert_allclose(force_on(res.contacts[-1], 1), (0, 0, 0.1 * 9.81), atol=0.02 * 0.981)
 
 
 # ---------------------------------------------------------------- against the independent generator
