@@ -121,6 +121,20 @@ class MeshQuery:
         self.edge_normals = (en / np.maximum(np.linalg.norm(en, axis=1, keepdims=True), 1e-300))[inv].reshape(-1, 3, 3)
         counts = np.bincount(inv)
         self.closed = bool(np.all(counts == 2))
+        # per unique edge: its vertices, and whether it is a crease (faces meeting at more than ~10°:
+        # |n1 + n2| = 2 cos(θ/2)), a border, or shared by more than two faces
+        self._edges = np.stack(np.divmod(uniq, len(self.vertices)), axis=1)
+        self._creases = (counts != 2) | (np.linalg.norm(en, axis=1) < 2 * np.cos(np.radians(10) / 2))
+
+    def crease_points(self, spacing):
+        """Points (P, 3) along the mesh's creases and borders (edges whose faces meet at more than
+        10°, or that have one face or more than two), every ``spacing`` or closer, vertices excluded:
+        where a sharp edge of this mesh can press into another body between its vertices."""
+        a, b = self.vertices[self._edges[self._creases, 0]], self.vertices[self._edges[self._creases, 1]]
+        count = np.floor(np.linalg.norm(b - a, axis=1) / spacing).astype(np.int64)    # interior points per edge
+        edge = np.repeat(np.arange(len(a)), count)
+        t = (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1) / np.repeat(count + 1, count)
+        return a[edge] + t[:, None] * (b[edge] - a[edge])
 
     def _build_patches(self, tri, size=32):
         """Patches of <= ``size`` neighbouring triangles (the leaves of a median-split k-d tree of the

@@ -48,7 +48,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .compliance import InteractionTrajectory
-from .contact import CoherentQuery, friction_basis
+from .contact import CoherentQuery, MeshQuery, friction_basis
 from .kinematics import Pose
 from .lcp import lcp_residual, lemke
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
@@ -164,14 +164,16 @@ def _hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
 
 
 def _body_contacts(bodies, poses, margin, mu_scene, queries):
-    """Contacts of every dynamic body a with every static body b, found from both sides: a's vertices
-    against b's mesh (A = a), and b's vertices within a's bounding sphere against a's mesh (A = b, the
-    static side, so that the contact's normal is out of a's surface).  Edges crossing edges are not
-    found (README)."""
+    """Contacts of every dynamic body a with every static body b, found from both sides: a's points
+    against b's mesh (A = a), and b's points within a's bounding sphere against a's mesh (A = b, the
+    static side, so that the contact's normal is out of a's surface).  A body's points are its
+    vertices and points along its creases (queries[("points", a)] in the body frame for a moving
+    body, queries[("fixed", b)] a k-d tree of them in the world for a static one), so that an edge
+    crossing an edge is held apart at one of them."""
     for a, (body_a, T_a) in enumerate(zip(bodies, poses)):
         if not body_a.dynamic:
             continue
-        verts = transform_points(T_a, body_a.vertices)
+        verts = transform_points(T_a, queries[("points", a)])
         for b, (body_b, T_b) in enumerate(zip(bodies, poses)):
             if b == a or body_b.dynamic:
                 continue
@@ -341,6 +343,26 @@ def _lcp_matrices(DU, Sigma, q_cone, mu):
     q = np.zeros(c * K + K)
     q[:c * K] = q_cone.reshape(-1)
     return M, q
+
+
+def _closing(cs, free_gap):
+    """The contacts that would close with no force (free gap s_i0 + n_iᵀ q₀_i < 0) that start the
+    working set: all of the hand's; of two bodies', only the deepest and the four that span the
+    patch in its plane (a resting face has many coplanar vertices, but a rigid body needs few of them
+    to stand on; the working set's growth adds any others that would still close).  (K,) bool."""
+    start = free_gap < 0
+    bodies = start & (cs.side_a >= 0)
+    if not bodies.any():
+        return start
+    start &= cs.side_a < 0
+    pairs = cs.side_a * (cs.side_b.max() + 1) + cs.side_b
+    for pair in np.unique(pairs[bodies]).tolist():
+        i = np.flatnonzero(bodies & (pairs == pair))
+        n = cs.normal[i].mean(axis=0)
+        u = np.cross(n, (1.0, 0.0, 0.0) if abs(n[0]) < 0.9 else (0.0, 1.0, 0.0))
+        plane = cs.point[i] @ np.stack([u, np.cross(n, u)], axis=1)                  # (m, 2)
+        start[i[[*plane.argmin(axis=0), *plane.argmax(axis=0), free_gap[i].argmin()]]] = True
+    return start
 
 
 @functools.lru_cache(maxsize=64)
@@ -519,11 +541,19 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     queries = {("h", b): CoherentQuery(body.query) for b, body in enumerate(bodies)}
     queries.update({(a, b): CoherentQuery(body.query) for a, moving in enumerate(bodies) if moving.dynamic
                     for b, body in enumerate(bodies) if b != a and not body.dynamic})
-    if any(body.dynamic for body in bodies):      # static vertices in the world, and each moving body's reach
-        queries.update({("fixed", b): cKDTree(transform_points(body.pose, body.vertices))
-                        for b, body in enumerate(bodies) if not body.dynamic})
-        queries.update({("extent", a): float(np.linalg.norm(body.vertices, axis=1).max())
-                        for a, body in enumerate(bodies) if body.dynamic})
+    if any(body.dynamic for body in bodies):
+        # every body's contact points: its vertices and points along its creases every margin / 2,
+        # in the body frame for a moving one (with its reach), in a k-d tree in the world for a static one
+        def contact_points(body):
+            creases = (body.query.crease_points(margin / 2) if isinstance(body.query, MeshQuery)
+                       else MeshQuery(body.vertices, body.faces, search=False).crease_points(margin / 2))
+            return np.concatenate([body.vertices, creases])
+        for b, body in enumerate(bodies):
+            if body.dynamic:
+                queries[("points", b)] = contact_points(body)
+                queries[("extent", b)] = float(np.linalg.norm(body.vertices, axis=1).max())
+            else:
+                queries[("fixed", b)] = cKDTree(transform_points(body.pose, contact_points(body)))
     dynamic = [b for b, body in enumerate(bodies) if body.dynamic]
     theta = traj.theta_r[start].copy()
     P = len(model.proxies)
@@ -575,7 +605,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             q_cone = np.einsum("kac,ka->kc", D, mob.q0.reshape(Kc, 3))
             q_cone[:, 0] += cs.separation                       # column 0: the free gap s_i0 + n_iᵀ q₀_i
             pressed = {key for key, on in zip(last_forces[0], last_forces[1].any(axis=1).tolist()) if on}
-            work = (q_cone[:, 0] < 0) | np.array([key in pressed for key in cs.key], dtype=bool)
+            work = _closing(cs, q_cone[:, 0]) | np.array([key in pressed for key in cs.key], dtype=bool)
 
             solves = [last_lcp]                     # (keys, basis) of the solves so far: the next one's warm start
             tried = []                              # every LCP result, the failed ones too

@@ -133,6 +133,20 @@ def test_coherent_query_answers_as_the_query_it_skips(rng):
     assert skipped > 100                        # points were answered from their bounds, not asked
 
 
+def test_crease_points_lie_on_a_cubes_edges_and_not_on_its_face_diagonals():
+    """MeshQuery.crease_points: a cube's 12 edges are creases (90°), its 6 face diagonals are not
+    (coplanar faces): 8 points inside each 4 cm edge at spacing 5 mm, every one with two coordinates
+    on the cube's faces; an open square sheet has its 4 borders and no crease."""
+    box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    pts = MeshQuery(box.vertices, box.faces).crease_points(0.005)
+    assert pts.shape == (96, 3)
+    assert np.all(np.sum(np.isclose(np.abs(pts), 0.02, atol=1e-12), axis=1) == 2)
+    gaps = np.sort(pts[np.all(np.isclose(pts[:, 1:], 0.02), axis=1), 0])     # the edge along x at y = z = 0.02
+    np.testing.assert_allclose(np.diff(np.concatenate([[-0.02], gaps, [0.02]])), 0.04 / 9, atol=1e-12)
+    sheet = MeshQuery([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]])
+    assert len(sheet.crease_points(0.25)) == 4 * 4                 # 0.2 apart on the borders, none on the diagonal
+
+
 def test_friction_basis_is_a_cone_of_opposite_pairs(rng):
     n = rng.normal(size=(5, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -474,6 +488,63 @@ def test_ball_dropped_on_a_plate_falls_at_g_and_comes_to_rest(hand, substeps):
     assert abs(z[-1] - 0.02) < 2e-4
     assert np.abs(np.diff(z[-50:])).max() < 1e-6
     np.testing.assert_allclose(force_on(res.contacts[-1], 1)[2], 0.1 * 9.81, rtol=0.02)
+
+
+@pytest.mark.parametrize("overhang", [-0.005, 0.005])
+def test_a_box_at_a_table_edge_stays_if_its_centre_is_over_the_table_and_tips_over_it_if_not(hand, overhang):
+    """A 4 cm box (8 vertices) on a table modelled as a plain box, its centre of mass ``overhang``
+    beyond the table's edge: static if the centre is over the table (5 mm inside), tipped over the
+    edge and falling if not (5 mm beyond), the balance a rigid body on a support must keep.  The
+    table's edge has no vertices under the box: it is held out of the box's bottom by the points
+    along the table's creases (it went 11 mm in before), checked with the box's own query."""
+    T = 200
+    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.zeros((T, hand.n)),
+                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
+    table = trimesh.creation.box(extents=(0.3, 0.3, 0.02))                 # top at z = 0, edge at x = 0.15
+    box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    scene = solver.Scene([solver.Body(table.vertices, table.faces, pose=make_transform(p=(0, 0, -0.01)), name="table"),
+                          solver.Body(box.vertices, box.faces, pose=make_transform(p=(0.15 + overhang, 0, 0.02)),
+                                      dynamic=True, mass=0.2, name="box")], friction=0.5)
+    res = solver.synthesize(hand, traj, scene)
+    assert res.success, res.message
+    edge = np.stack([np.full(81, 0.15), np.linspace(-0.02, 0.02, 81), np.zeros(81)], axis=1)
+    inside = MeshQuery(box.vertices, box.faces)
+    depth = [-np.nanmin(inside.nearest(solver.transform_points(solver.invert_transform(P[1]), edge), 0.05)[2],
+                        initial=0.0) for P in res.body_poses]
+    assert max(depth) <= 1e-4, max(depth)
+    tilt = np.degrees(np.arccos(np.clip(res.body_poses[:, 1, 2, 2], -1, 1)))
+    if overhang < 0:
+        assert tilt.max() < 0.01 and abs(res.body_poses[-1, 1, 2, 3] - 0.02) < 1e-4
+    else:
+        assert tilt[-1] > 45 and res.body_poses[-1, 1, 2, 3] < -0.05
+
+
+def test_a_box_edge_across_a_smooth_rod_rests_on_it(hand):
+    """An edge of a moving body against a static face between the vertices of both: a coarse 4 cm box
+    dropped edge-down across a 64-sided rod (1 cm radius, its facets meeting at 5.6°, so no crease and
+    no vertex of the rod under the box).  The box's corners hang in the air beyond the rod; only
+    points along the box's own creases can hold it up.  Checked with the box's edges sampled every
+    0.25 mm against the rod's query at every frame: none gets 0.1 mm in (it went 9.8 mm in, and the box
+    fell through the rod, before; every other frame checked), and the box stays on the rod."""
+    T = 100
+    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.zeros((T, hand.n)),
+                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
+    rod = trimesh.creation.cylinder(radius=0.01, height=0.2, sections=64)
+    rod.apply_transform(make_transform(rotation_about_axis([1, 0, 0], np.pi / 2)))   # along y, top at z = 0.01
+    box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    pose = make_transform(rotation_about_axis([1, 0, 0], np.pi / 4), (0.0, 0.0, 0.011 + 0.02 * np.sqrt(2)))
+    scene = solver.Scene([solver.Body(rod.vertices, rod.faces, name="rod"),
+                          solver.Body(box.vertices, box.faces, pose=pose, dynamic=True, mass=0.1, name="box")], friction=0.8)
+    res = solver.synthesize(hand, traj, scene)
+    assert res.success, res.message
+    s = np.linspace(0, 1, 161)[None, :, None]
+    e = box.edges_unique
+    edge_points = (box.vertices[e[:, 0]][:, None] * (1 - s) + box.vertices[e[:, 1]][:, None] * s).reshape(-1, 3)
+    inside = MeshQuery(rod.vertices, rod.faces)
+    depth = [-np.nanmin(inside.nearest(solver.transform_points(P[1], edge_points), 0.003)[2], initial=0.0)
+             for P in res.body_poses[::2]]
+    assert max(depth) <= 1e-4, max(depth)
+    assert res.body_poses[-1, 1, 2, 3] > 0.03                      # on the rod: its centre 2.8 cm over the top
 
 
 def test_a_box_dropped_on_a_spike_rests_on_its_tip(hand):
