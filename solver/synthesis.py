@@ -232,7 +232,7 @@ def _half_spaces(cs, found, deep, model, pose, moved, bodies, poses, poses_next)
             if root_motion is not None:
                 predicted = predicted + transform_points(root_motion, center) - center
             x_a, s0 = center - model.proxy_radii[p] * n, float(found.separation[j] - n @ predicted)
-        else:                                                        # a vertex of the moving body
+        else:                                                        # a body's point, back where its body started
             a = found.side_a[j]
             x_a = transform_points(poses[a] @ invert_transform(poses_next[a]), found.point[j])
             s0 = float(n @ (x_a - surf))
