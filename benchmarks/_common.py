@@ -20,14 +20,22 @@ def pin_one_core():
         pass
 
 
-def best_time(fn, repeat=7):
-    """Best wall-clock time of ``fn()`` over ``repeat`` runs (s): the least disturbed run."""
-    best = float("inf")
+def best_of(fn, repeat=7):
+    """The result of the fastest of ``repeat`` calls of ``fn()`` and that call's wall-clock time (s):
+    the least disturbed run."""
+    best = None
     for _ in range(repeat):
         t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
+        out = fn()
+        dt = time.perf_counter() - t0
+        if best is None or dt < best[1]:
+            best = (out, dt)
     return best
+
+
+def best_time(fn, repeat=7):
+    """Best wall-clock time of ``fn()`` over ``repeat`` runs (s)."""
+    return best_of(fn, repeat)[1]
 
 
 def report(label, ours, peer_name, peer, unit="s", target=None):

@@ -32,7 +32,7 @@ import solver
 from solver import spatial
 from solver.spatial import make_transform
 from solver.synthetic import plate_mesh, simulate_quasistatic, stroke_take
-from _common import pin_one_core
+from _common import best_of, pin_one_core
 
 BUNNY = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "bunny.obj"
 
@@ -69,18 +69,6 @@ def bunny_scene(hand):
 REPEAT = 3      # every timing is the best of this many runs (the least disturbed: the machines are shared)
 
 
-def best_of(n, run):
-    """The result of the fastest of n calls of run() and that call's wall-clock time (s)."""
-    best = None
-    for _ in range(n):
-        t0 = time.perf_counter()
-        out = run()
-        dt = time.perf_counter() - t0
-        if best is None or dt < best[1]:
-            best = (out, dt)
-    return best
-
-
 def bunny_run(hand, body, traj, label):
     """The fist on the bunny, best of REPEAT runs: steps per second over the whole run and over the
     frames with >= 10 active contacts alone (each frame timed from the progress callback)."""
@@ -89,7 +77,7 @@ def bunny_run(hand, body, traj, label):
         res = solver.synthesize(hand, traj, solver.Scene([body]), on_frame=lambda k, T: stamps.append(time.perf_counter()))
         return res, np.diff(stamps)
 
-    (res, frame_times), dt = best_of(REPEAT, run)
+    (res, frame_times), dt = best_of(run, REPEAT)
     active = np.array([int(np.sum(np.linalg.norm(c["force"], axis=1) > 0)) for c in res.contacts])
     per = {k: 1e6 * s / res.steps for k, s in res.timings.items()}
     busy = active >= 10
@@ -203,8 +191,8 @@ def main():
     peak = np.abs(truth.force).max()
     ours = {}
     for m_dir in (8, 16, 32):
-        r, dt = best_of(REPEAT, lambda: solver.synthesize(hand, stroke, solver.Scene([solver.Body(V, F)], friction=0.6),
-                                                          friction_directions=m_dir))
+        r, dt = best_of(lambda: solver.synthesize(hand, stroke, solver.Scene([solver.Body(V, F)], friction=0.6),
+                                                  friction_directions=m_dir), REPEAT)
         err = np.sqrt(np.mean(np.sum((r.proxy_forces[contact, proxy] - truth.force[contact]) ** 2, axis=1))) / peak
         ours[m_dir] = (r.steps / dt, err)
         print(f"stroke, {m_dir} friction directions: {r.steps / dt:.0f} steps/s, RMS force error {100 * err:.2f} % of "

@@ -48,16 +48,23 @@ def write_pose(action, obj, model, theta, frame_start=1):
             _write_curve(action, obj, path, i, bone, frames, q[:, i])
 
 
+def _hinge_curves(model, prop):
+    """Where each hinge's value of a per-hinge bone property ``prop`` is animated: (bone, the bone's
+    joints, joint, F-curve data path, array index), one per joint (an array property, indexed by
+    hinge, when the bone has several)."""
+    for bone, js in convert.bone_groups(model):
+        for k, j in enumerate(js):
+            yield bone, js, j, f'pose.bones["{bone}"]["{prop}"]', k if len(js) > 1 else 0
+
+
 def write_bone_property(action, obj, model, prop, values, frame_start=1):
     """An animated ID property ``prop`` on each pose bone: one value per hinge of the bone (an array
     when it has several), keyed every frame from values (T, n)."""
     frames = frame_start + np.arange(len(values), dtype=np.float64)
-    for bone, js in convert.bone_groups(model):
-        pb = obj.pose.bones[bone]
-        pb[prop] = [float(values[0, j]) for j in js] if len(js) > 1 else float(values[0, js[0]])
-        path = f'pose.bones["{bone}"]["{prop}"]'
-        for k, j in enumerate(js):
-            _write_curve(action, obj, path, k if len(js) > 1 else 0, bone, frames, values[:, j])
+    for bone, js, j, path, index in _hinge_curves(model, prop):
+        if index == 0:                                  # the property itself, at the first frame's value
+            obj.pose.bones[bone][prop] = [float(values[0, i]) for i in js] if len(js) > 1 else float(values[0, j])
+        _write_curve(action, obj, path, index, bone, frames, values[:, j])
 
 
 def write_object_motion(action, obj, T_world, frame_start=1, scale=None):
@@ -120,12 +127,11 @@ def read_bone_property(action, obj, model, prop, frames):
                 if bag is not None:
                     curves.update({(fc.data_path, fc.array_index): fc for fc in bag.fcurves})
     out = np.empty((len(frames), model.n))
-    for bone, js in convert.bone_groups(model):
-        for k, j in enumerate(js):
-            fc = curves.get((f'pose.bones["{bone}"]["{prop}"]', k if len(js) > 1 else 0))
-            if fc is None or len(fc.keyframe_points) == 0:
-                return None
-            co = np.empty(2 * len(fc.keyframe_points))
-            fc.keyframe_points.foreach_get("co", co)
-            out[:, j] = np.interp(frames, co[0::2], co[1::2])
+    for _, _, j, path, index in _hinge_curves(model, prop):
+        fc = curves.get((path, index))
+        if fc is None or len(fc.keyframe_points) == 0:
+            return None
+        co = np.empty(2 * len(fc.keyframe_points))
+        fc.keyframe_points.foreach_get("co", co)
+        out[:, j] = np.interp(frames, co[0::2], co[1::2])
     return out

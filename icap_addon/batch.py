@@ -84,7 +84,7 @@ def process_take(take, args):
         bpy.ops.icap.import_capture(filepath=str(Path(take).resolve()))
         bpy.ops.icap.estimate()
         events = json.loads(hand["icap_events"])
-        flagged = sum(sum(1 for v, c in zip(e["valid"], e["compliance"]) if not v and c >= 0) for e in events)
+        flagged = sum(e["flagged"] for e in events)                 # as the Estimate operator counted them
         failed = None
         if args.against:
             targets = []

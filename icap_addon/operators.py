@@ -1,6 +1,8 @@
 """Operators: read properties, call the solver, write the result, report.  Errors become reports and
 CANCELLED, with the scene unchanged (work is done on arrays first, Blender data written last)."""
 import json
+from dataclasses import replace
+from pathlib import Path
 
 import bpy
 import numpy as np
@@ -41,13 +43,11 @@ def _baked_trajectory(obj, model, times, root, frame_start):
 def _setup(path, model, settings):
     """The capture setup: <capture>.json beside the file (if any), with the scene's marker-set file
     and sensor object in place of its own."""
-    from pathlib import Path
     side = Path(path).with_suffix(".json")
     setup = solver.setup.load_capture_setup(side, model) if side.exists() else solver.CaptureSetup()
     if settings.marker_set_file:
         setup.marker_set = solver.load_marker_set(bpy.path.abspath(settings.marker_set_file), model)
     if settings.sensor_object is not None and setup.sensors:
-        from dataclasses import replace
         setup.sensors[0] = replace(setup.sensors[0], pose=np.array(settings.sensor_object.matrix_world))
     return setup
 
@@ -186,14 +186,14 @@ class ICAP_OT_estimate(bpy.types.Operator):
             markers.remove(m)
         events = []
         for e in traj.events:
-            bad = int((~e.valid & np.isfinite(e.estimate)).sum())
+            bad = int((~e.valid & np.isfinite(e.estimate)).sum())          # estimated, but not valid
             markers.new(f"icap {tracks[e.track].name or e.track}{' !' if bad else ''}", frame=start + e.frame)
             events.append({"frame": int(e.frame), "end": int(e.end), "track": int(e.track),
-                           "valid": [bool(v) for v in e.valid],
+                           "valid": [bool(v) for v in e.valid], "flagged": bad,
                            "compliance": [float(x) if np.isfinite(x) else -1.0 for x in e.compliance],
                            "reason": [str(r) for r in e.reason]})
         obj[EVENTS_PROP] = json.dumps(events)
-        flagged = sum(int((~e.valid & np.isfinite(e.estimate)).sum()) for e in traj.events)
+        flagged = sum(e["flagged"] for e in events)
         self.report({"INFO"}, f"iCap: {len(traj.events)} contact events, {flagged} joint estimates flagged"
                               + (f"; {'; '.join(traj.issues)}" if traj.issues else ""))
         return {"FINISHED"}

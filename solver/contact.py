@@ -24,7 +24,8 @@ from scipy.spatial import cKDTree
 
 from .spatial import cross
 
-__all__ = ["MeshQuery", "CoherentQuery", "check_mesh", "friction_basis", "closest_points_on_triangles"]
+__all__ = ["MeshQuery", "CoherentQuery", "check_mesh", "crease_points", "friction_basis",
+           "closest_points_on_triangles"]
 
 
 def check_mesh(vertices, faces, name="mesh"):
@@ -86,6 +87,33 @@ def closest_points_on_triangles(p, a, b, c):
     return out, code
 
 
+def _edge_normal_sums(faces, n_vertices, face_normals):
+    """The mesh's unique edges (E, 2) (vertex pairs, sorted), the edge of each face side (3F,) in
+    face order (sides ab, bc, ca), and per edge the sum of its faces' unit normals (E, 3)."""
+    sides = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], 1), axis=2).reshape(-1, 2)
+    uniq, inv = np.unique(sides[:, 0] * n_vertices + sides[:, 1], return_inverse=True)
+    summed = np.zeros((len(uniq), 3))
+    np.add.at(summed, inv, np.repeat(face_normals, 3, axis=0))
+    return np.stack(np.divmod(uniq, n_vertices), axis=1), inv, summed
+
+
+def crease_points(vertices, faces, spacing, angle=10.0):
+    """Points (P, 3) along a mesh's creases and borders, every ``spacing`` or closer, its vertices
+    excluded: edges whose two faces meet at more than ``angle`` degrees (|n1 + n2| = 2 cos(θ/2)), or
+    that have one face or more than two.  Where a sharp edge of the mesh can press into another body
+    between its vertices."""
+    v, f = np.asarray(vertices, float), np.asarray(faces)
+    t = v[f]
+    n = cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    edges, inv, summed = _edge_normal_sums(f, len(v), n / np.linalg.norm(n, axis=1, keepdims=True))
+    crease = (np.bincount(inv) != 2) | (np.linalg.norm(summed, axis=1) < 2 * np.cos(np.radians(angle) / 2))
+    a, b = v[edges[crease, 0]], v[edges[crease, 1]]
+    count = np.floor(np.linalg.norm(b - a, axis=1) / spacing).astype(np.int64)    # interior points per edge
+    edge = np.repeat(np.arange(len(a)), count)
+    t = (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1) / np.repeat(count + 1, count)
+    return a[edge] + t[:, None] * (b[edge] - a[edge])
+
+
 class MeshQuery:
     """Nearest-point queries with signed distance on one triangle mesh (its own frame), built once."""
 
@@ -112,29 +140,9 @@ class MeshQuery:
             cosang = np.einsum("fi,fi->f", e1, e2) / (np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1))
             np.add.at(vn, self.faces[:, k], np.arccos(np.clip(cosang, -1, 1))[:, None] * self.face_normals)
         self.vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
-        edges = np.sort(np.stack([self.faces[:, [0, 1]], self.faces[:, [1, 2]], self.faces[:, [2, 0]]], 1), axis=2)
-        flat = edges.reshape(-1, 2)
-        key = flat[:, 0] * len(self.vertices) + flat[:, 1]
-        uniq, inv = np.unique(key, return_inverse=True)
-        en = np.zeros((len(uniq), 3))
-        np.add.at(en, inv, np.repeat(self.face_normals, 3, axis=0))
+        _, inv, en = _edge_normal_sums(self.faces, len(self.vertices), self.face_normals)
         self.edge_normals = (en / np.maximum(np.linalg.norm(en, axis=1, keepdims=True), 1e-300))[inv].reshape(-1, 3, 3)
-        counts = np.bincount(inv)
-        self.closed = bool(np.all(counts == 2))
-        # per unique edge: its vertices, and whether it is a crease (faces meeting at more than ~10°:
-        # |n1 + n2| = 2 cos(θ/2)), a border, or shared by more than two faces
-        self._edges = np.stack(np.divmod(uniq, len(self.vertices)), axis=1)
-        self._creases = (counts != 2) | (np.linalg.norm(en, axis=1) < 2 * np.cos(np.radians(10) / 2))
-
-    def crease_points(self, spacing):
-        """Points (P, 3) along the mesh's creases and borders (edges whose faces meet at more than
-        10°, or that have one face or more than two), every ``spacing`` or closer, vertices excluded:
-        where a sharp edge of this mesh can press into another body between its vertices."""
-        a, b = self.vertices[self._edges[self._creases, 0]], self.vertices[self._edges[self._creases, 1]]
-        count = np.floor(np.linalg.norm(b - a, axis=1) / spacing).astype(np.int64)    # interior points per edge
-        edge = np.repeat(np.arange(len(a)), count)
-        t = (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1) / np.repeat(count + 1, count)
-        return a[edge] + t[:, None] * (b[edge] - a[edge])
+        self.closed = bool(np.all(np.bincount(inv) == 2))
 
     def _build_patches(self, tri, size=32):
         """Patches of <= ``size`` neighbouring triangles (the leaves of a median-split k-d tree of the

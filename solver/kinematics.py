@@ -310,7 +310,7 @@ def _world_poses(model, theta, root):
     """
     T, n = theta.shape
     if T == 1:
-        return _world_poses_one(model, theta[0], None if root is None else root[0])
+        return _frame_last(*_world_poses_one(model, theta[0], None if root is None else root[0]))
     theta_t = np.ascontiguousarray(theta.T)                 # (n, T): one contiguous row per joint
     s, c1 = np.sin(theta_t), 1.0 - np.cos(theta_t)
     W = np.empty((n, 3, 3, T))
@@ -336,9 +336,10 @@ def _world_poses(model, theta, root):
 
 
 def _world_poses_one(model, theta, root):
-    """:func:`_world_poses` for one configuration theta ``(n,)``, root ``(4, 4)`` or None: the local
-    transforms of all joints at once (Rodrigues), then one batched 4 x 4 product per depth level,
-    ``T_world_link[level] = T_world_link[parent] @ T_parent_link[level]``."""
+    """T_world_link ``(n, 4, 4)`` and the world joint axes ``(n, 3)`` for one configuration theta
+    ``(n,)``, root ``(4, 4)`` or None: the local transforms of all joints at once (Rodrigues), then one
+    batched 4 x 4 product per depth level, ``T_world_link[level] = T_world_link[parent] @
+    T_parent_link[level]``."""
     n = model.n
     R0, R1, R2 = model._rodrigues
     local = np.empty((n, 4, 4))
@@ -349,9 +350,12 @@ def _world_poses_one(model, theta, root):
     for level, par in model._levels:
         world[level] = (local[level] if root is None else root @ local[level]) if par[0] < 0 \
             else world[par] @ local[level]
-    R = world[:, :3, :3]
-    A = np.einsum("nij,nj->ni", R, model.axes)              # Rot(a, θ) leaves a fixed: a_world = R a
-    return R.transpose(0, 2, 1)[..., None], world[:, :3, 3, None], A[..., None]
+    return world, np.einsum("nij,nj->ni", world[:, :3, :3], model.axes)  # Rot(a, θ) leaves a fixed: a = R a
+
+
+def _frame_last(world, axes):
+    """One configuration's frames and axes in the frame-last layout (W, P, A) of :func:`_world_poses`."""
+    return world[:, :3, :3].transpose(0, 2, 1)[..., None], world[:, :3, 3, None], axes[..., None]
 
 
 def forward_kinematics(model, theta, root=None):
@@ -451,9 +455,13 @@ class Pose:
         theta, self._single = _batch_theta(model, theta)
         self.model = model
         self.theta = theta[0] if self._single else theta
-        self._W, self._P, self._A = _world_poses(model, theta, _batch_root(root, theta.shape[0]))
-        frames = _frames(self._W, self._P)
-        self.frames = frames[0] if self._single else frames
+        root = _batch_root(root, theta.shape[0])
+        if self._single:                    # the level pass of one configuration builds the frames themselves
+            self.frames, axes = _world_poses_one(model, theta[0], None if root is None else root[0])
+            self._W, self._P, self._A = _frame_last(self.frames, axes)
+        else:
+            self._W, self._P, self._A = _world_poses(model, theta, root)
+            self.frames = _frames(self._W, self._P)
 
     def joint_torques(self, links, points, forces):
         """τ = Σ_i J_iᵀ f_i: the joint torques of forces f_i (N, 3) applied at points (N, 3) on links

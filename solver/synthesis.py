@@ -48,7 +48,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .compliance import InteractionTrajectory
-from .contact import CoherentQuery, MeshQuery, friction_basis
+from .contact import CoherentQuery, crease_points, friction_basis
 from .kinematics import Pose
 from .lcp import lcp_residual, lemke
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
@@ -146,6 +146,15 @@ _FIELDS = (("proxy", int), ("link", int), ("side_a", int), ("side_b", int), ("po
            ("normal", float), ("separation", float), ("mu", float))
 
 
+def _rows(key, side_a, side_b, point, normal, separation, mu, proxy=None, link=None):
+    """The fields of :class:`_Contacts` for K contacts of one kind: keys (K,), side A (-1 the hand) and
+    side B, points, normals (world) and separations; proxy and link -1 where not given."""
+    K = len(key)
+    return dict(key=key, proxy=np.full(K, -1) if proxy is None else proxy, link=np.full(K, -1) if link is None else link,
+                side_a=np.full(K, side_a), side_b=np.full(K, side_b), point=point, normal=normal,
+                separation=separation, mu=np.full(K, mu))
+
+
 def _hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
     centers = transform_points(frames[model.proxy_links], model.proxy_centers)       # (P, 3)
     radii = model.proxy_radii
@@ -157,23 +166,21 @@ def _hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
         if not len(hit):
             continue
         n_w = n[hit] @ T_wb[:3, :3].T
-        yield dict(key=[("h", int(p), b) for p in hit], proxy=hit, link=model.proxy_links[hit],
-                   side_a=np.full(len(hit), -1), side_b=np.full(len(hit), b), point=centers[hit] - radii[hit, None] * n_w,
-                   normal=n_w, separation=sep[hit],
-                   mu=np.full(len(hit), mu_scene if body.friction is None else body.friction))
+        yield _rows([("h", int(p), b) for p in hit], -1, b, centers[hit] - radii[hit, None] * n_w, n_w, sep[hit],
+                    mu_scene if body.friction is None else body.friction, proxy=hit, link=model.proxy_links[hit])
 
 
-def _body_contacts(bodies, poses, margin, mu_scene, queries):
+def _body_contacts(bodies, poses, margin, mu_scene, queries, points):
     """Contacts of every dynamic body a with every static body b, found from both sides: a's points
     against b's mesh (A = a), and b's points within a's bounding sphere against a's mesh (A = b, the
-    static side, so that the contact's normal is out of a's surface).  A body's points are its
-    vertices and points along its creases (queries[("points", a)] in the body frame for a moving
-    body, queries[("fixed", b)] a k-d tree of them in the world for a static one), so that an edge
-    crossing an edge is held apart at one of them."""
+    static side, so that the contact's normal is out of a's surface).  A body's points (``points``,
+    :func:`_contact_points`) are its vertices and points along its creases, so that an edge crossing
+    an edge is held apart at one of them."""
     for a, (body_a, T_a) in enumerate(zip(bodies, poses)):
         if not body_a.dynamic:
             continue
-        verts = transform_points(T_a, queries[("points", a)])
+        local_a, extent = points[a]
+        verts = transform_points(T_a, local_a)
         for b, (body_b, T_b) in enumerate(zip(bodies, poses)):
             if b == a or body_b.dynamic:
                 continue
@@ -182,25 +189,33 @@ def _body_contacts(bodies, poses, margin, mu_scene, queries):
             c, n, d = queries[(a, b)].nearest(transform_points(invert_transform(T_b), verts), margin)
             hit = np.flatnonzero(np.isfinite(d) & (d < margin))
             if len(hit):
-                yield dict(key=[("b", a, int(v), b) for v in hit], proxy=np.full(len(hit), -1), link=np.full(len(hit), -1),
-                           side_a=np.full(len(hit), a), side_b=np.full(len(hit), b), point=verts[hit],
-                           normal=n[hit] @ T_b[:3, :3].T, separation=d[hit], mu=np.full(len(hit), mu))
-            fixed, extent = queries[("fixed", b)], queries[("extent", a)]
+                yield _rows([("b", a, int(v), b) for v in hit], a, b, verts[hit], n[hit] @ T_b[:3, :3].T, d[hit], mu)
+            fixed = points[b]
             near = np.asarray(fixed.query_ball_point(T_a[:3, 3], extent + margin), dtype=np.int64)
             if not len(near):
                 continue
             c, n, d = body_a.query.nearest(transform_points(invert_transform(T_a), fixed.data[near]), margin)
             hit = np.flatnonzero(np.isfinite(d) & (d < margin))
             if len(hit):
-                yield dict(key=[("s", b, int(v), a) for v in near[hit]], proxy=np.full(len(hit), -1),
-                           link=np.full(len(hit), -1), side_a=np.full(len(hit), b), side_b=np.full(len(hit), a),
-                           point=fixed.data[near[hit]], normal=n[hit] @ T_a[:3, :3].T, separation=d[hit],
-                           mu=np.full(len(hit), mu))
+                yield _rows([("s", b, int(v), a) for v in near[hit]], b, a, fixed.data[near[hit]],
+                            n[hit] @ T_a[:3, :3].T, d[hit], mu)
 
 
-def _find_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
+def _contact_points(bodies, spacing):
+    """Per body, the points at which it touches other bodies: its vertices and points every ``spacing``
+    along its creases (:func:`crease_points`); for a moving body in its own frame, with their largest
+    distance from its origin ((P, 3), reach), for a static one as a k-d tree in the world."""
+    out = {}
+    for b, body in enumerate(bodies):
+        pts = np.concatenate([body.vertices, crease_points(body.vertices, body.faces, spacing)])
+        out[b] = ((pts, float(np.linalg.norm(body.vertices, axis=1).max())) if body.dynamic
+                  else cKDTree(transform_points(body.pose, pts)))
+    return out
+
+
+def _find_contacts(model, frames, bodies, poses, margin, mu_scene, queries, points):
     return _Contacts.concat([*_hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries),
-                             *_body_contacts(bodies, poses, margin, mu_scene, queries)])
+                             *_body_contacts(bodies, poses, margin, mu_scene, queries, points)])
 
 
 def _half_spaces(cs, found, deep, model, pose, moved, bodies, poses, poses_next):
@@ -483,7 +498,6 @@ class _Step:
     states: list
     outcome: str
     lcp: object
-    hand: np.ndarray
 
 
 def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.0, frame_range=None,
@@ -541,19 +555,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     queries = {("h", b): CoherentQuery(body.query) for b, body in enumerate(bodies)}
     queries.update({(a, b): CoherentQuery(body.query) for a, moving in enumerate(bodies) if moving.dynamic
                     for b, body in enumerate(bodies) if b != a and not body.dynamic})
-    if any(body.dynamic for body in bodies):
-        # every body's contact points: its vertices and points along its creases every margin / 2,
-        # in the body frame for a moving one (with its reach), in a k-d tree in the world for a static one
-        def contact_points(body):
-            creases = (body.query.crease_points(margin / 2) if isinstance(body.query, MeshQuery)
-                       else MeshQuery(body.vertices, body.faces, search=False).crease_points(margin / 2))
-            return np.concatenate([body.vertices, creases])
-        for b, body in enumerate(bodies):
-            if body.dynamic:
-                queries[("points", b)] = contact_points(body)
-                queries[("extent", b)] = float(np.linalg.norm(body.vertices, axis=1).max())
-            else:
-                queries[("fixed", b)] = cKDTree(transform_points(body.pose, contact_points(body)))
+    # the points at which bodies touch each other (only needed when something moves)
+    points = _contact_points(bodies, margin / 2) if any(body.dynamic for body in bodies) else {}
     dynamic = [b for b, body in enumerate(bodies) if body.dynamic]
     theta = traj.theta_r[start].copy()
     P = len(model.proxies)
@@ -591,7 +594,6 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
         nonlocal last_lcp
         t1 = time.perf_counter()
         Kc = len(cs.key)
-        hand = cs.side_a < 0
         f = np.zeros((Kc, 3))
         outcome, res, nit = "solved", None, 0
         mob = _contact_mobility(cs, pose, th_r, C, root_motion,
@@ -667,7 +669,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             phi_new = phibar[b] + h * np.linalg.solve(bodies[b].M, adjoint(states[b].T_world_com).T @ w_world)
             new_states[b] = integrate(states[b], phi_new, h)
         timings["integration"] += time.perf_counter() - t3
-        return _Step(f, theta_new, new_states, outcome, res, hand)
+        return _Step(f, theta_new, new_states, outcome, res)
 
     steps = pivots = corrections = 0
     for k in range(T):
@@ -686,7 +688,7 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
             else:
                 poses = [st.pose(b) for st, b in zip(states, bodies)]
                 pose = Pose(model, theta, root)
-                cs = _find_contacts(model, pose.frames, bodies, poses, margin, scene.friction, queries)
+                cs = _find_contacts(model, pose.frames, bodies, poses, margin, scene.friction, queries, points)
                 root_start = root
             # the captured root moves kinematically over the step; its motion enters eq. 10
             root_motion = None if np.array_equal(root_start, root) else root @ invert_transform(root_start)
@@ -714,7 +716,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 poses_next = [st.pose(b) for st, b in zip(step.states, bodies)]
                 pose_next, found, touch, deep, alpha = _look_ahead(
                     model, pose, step.theta, root,
-                    lambda frames: _find_contacts(model, frames, bodies, poses_next, margin, scene.friction, queries),
+                    lambda frames: _find_contacts(model, frames, bodies, poses_next, margin, scene.friction, queries,
+                                                  points),
                     margin, penetration_tolerance)
                 timings["contacts"] += time.perf_counter() - t4
                 if not len(deep) or attempt == max_corrections or step.outcome == "kept previous forces":
@@ -723,7 +726,8 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
                 step_cs = _half_spaces(step_cs, touch, deep, model, pose, (alpha * (step.theta - pose.theta), root_motion),
                                        bodies, poses, poses_next)
                 corrections += 1
-            cs, f, hand = step_cs, step.f, step.hand
+            cs, f = step_cs, step.f
+            hand = cs.side_a < 0
             ahead = _Ahead(pose_next, root, poses_next, found)
             if order[step.outcome] > order[worst]:
                 worst = step.outcome

@@ -36,6 +36,15 @@ def test_planar_chain_matches_closed_form(rng):
     np.testing.assert_allclose(Ji[:, 2], 0, atol=1e-15)
 
 
+def _point_motion_fd(model, theta, root, j, links, local, h=1e-6):
+    """∂x/∂θ_j by central differences for points ``local`` (N, 3) fixed on ``links`` (N,) -> (N, 3) world."""
+    tp, tm = theta.copy(), theta.copy()
+    tp[j] += h
+    tm[j] -= h
+    return (sp.transform_points(solver.forward_kinematics(model, tp, root)[links], local)
+            - sp.transform_points(solver.forward_kinematics(model, tm, root)[links], local)) / (2 * h)
+
+
 def _twist_fd(model, theta, root, j, h=1e-6):
     """World twists of every link for θ̇_j = 1 by central differences: (dT/dθ_j) T⁻¹ -> (n, 6)."""
     tp, tm = theta.copy(), theta.copy()
@@ -61,13 +70,8 @@ def test_joint_torques_of_point_forces_do_the_virtual_work_of_the_forces(seed):
     forces = rng.normal(size=(12, 3))
     frames = solver.forward_kinematics(model, theta, root)
     tau = Pose(model, theta, root).joint_torques(links, sp.transform_points(frames[links], local), forces)
-    h = 1e-6
     for j in range(n):
-        tp, tm = theta.copy(), theta.copy()
-        tp[j] += h
-        tm[j] -= h
-        dx = (sp.transform_points(solver.forward_kinematics(model, tp, root)[links], local)
-              - sp.transform_points(solver.forward_kinematics(model, tm, root)[links], local)) / (2 * h)
+        dx = _point_motion_fd(model, theta, root, j, links, local)
         np.testing.assert_allclose(tau[j], np.sum(forces * dx), atol=1e-8, err_msg=f"seed {seed}, joint {j}")
 
 
@@ -87,17 +91,12 @@ def test_jacobians_match_finite_differences_on_random_trees(seed):
             np.testing.assert_allclose(fd[i], expected, atol=1e-7,
                                        err_msg=f"tree seed {seed}, link {i}, joint {j}")
     # J_i for a point on each link against the derivative of the point's world position
-    h = 1e-6
     for i in range(n):
         r_local = rng.normal(scale=0.03, size=3)
         r = sp.transform_points(frames[i], r_local)
         Ji = solver.point_jacobian(model, theta, i, r, root)
         for j in range(n):
-            tp, tm = theta.copy(), theta.copy()
-            tp[j] += h
-            tm[j] -= h
-            fd = (sp.transform_points(solver.forward_kinematics(model, tp, root)[i], r_local)
-                  - sp.transform_points(solver.forward_kinematics(model, tm, root)[i], r_local)) / (2 * h)
+            fd = _point_motion_fd(model, theta, root, j, [i], r_local[None])[0]
             np.testing.assert_allclose(Ji[:, j], fd, atol=1e-8, err_msg=f"seed {seed}, link {i}, joint {j}")
         # eq. 4 literally: J_i = Γ(r) J S_i
         np.testing.assert_allclose(Ji, sp.gamma(r) @ J @ solver.selection(model, i), atol=1e-14)

@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 import solver
-from solver.contact import CoherentQuery, MeshQuery, closest_points_on_triangles, friction_basis
+from solver.contact import CoherentQuery, MeshQuery, closest_points_on_triangles, crease_points, friction_basis
 from solver.synthetic import Plane, plate_mesh, simulate_quasistatic, stroke_take
 from solver.spatial import make_transform, rotation_about_axis
 from helpers import BUNNY, points_near_the_bunny
@@ -134,17 +134,17 @@ def test_coherent_query_answers_as_the_query_it_skips(rng):
 
 
 def test_crease_points_lie_on_a_cubes_edges_and_not_on_its_face_diagonals():
-    """MeshQuery.crease_points: a cube's 12 edges are creases (90°), its 6 face diagonals are not
+    """crease_points: a cube's 12 edges are creases (90°), its 6 face diagonals are not
     (coplanar faces): 8 points inside each 4 cm edge at spacing 5 mm, every one with two coordinates
     on the cube's faces; an open square sheet has its 4 borders and no crease."""
     box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
-    pts = MeshQuery(box.vertices, box.faces).crease_points(0.005)
+    pts = crease_points(box.vertices, box.faces, 0.005)
     assert pts.shape == (96, 3)
     assert np.all(np.sum(np.isclose(np.abs(pts), 0.02, atol=1e-12), axis=1) == 2)
     gaps = np.sort(pts[np.all(np.isclose(pts[:, 1:], 0.02), axis=1), 0])     # the edge along x at y = z = 0.02
     np.testing.assert_allclose(np.diff(np.concatenate([[-0.02], gaps, [0.02]])), 0.04 / 9, atol=1e-12)
-    sheet = MeshQuery([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]])
-    assert len(sheet.crease_points(0.25)) == 4 * 4                 # 0.2 apart on the borders, none on the diagonal
+    sheet = ([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]])
+    assert len(crease_points(*sheet, 0.25)) == 4 * 4                 # 0.2 apart on the borders, none on the diagonal
 
 
 def test_friction_basis_is_a_cone_of_opposite_pairs(rng):
