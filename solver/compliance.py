@@ -71,6 +71,12 @@ class ContactEvent:
     stderr: np.ndarray
     torque_range: np.ndarray
 
+    @property
+    def flagged(self):
+        """(n,) bool: joints this contact loads whose estimate was not valid (they took a fallback).
+        The one home of the "flagged estimate" rule."""
+        return (np.asarray(self.source) != "unloaded") & ~np.asarray(self.valid, bool)
+
 
 def _noise_level(x):
     """Robust standard deviation (MAD · 1.4826) and median of a 1-D signal."""
