@@ -3,6 +3,7 @@
 Never imports bpy or mathutils; the Blender add-on converts at its edge.  The stable public API is
 listed in DESIGN.md; equation numbers refer to the interaction-capture notes.
 """
+from .errors import IcapError
 from .spatial import (adjoint, gamma, invert_transform, make_transform, rotation_about_axis, skew,
                       spatial_cross, transform_points, transform_twist, transform_wrench)
 from .kinematics import (HandModel, Pose, Sphere, effective_compliance, forward_kinematics, load_hand_model,
@@ -22,6 +23,7 @@ from .setup import CaptureSetup, Take, load_take
 __version__ = "0.1.0"
 
 __all__ = [
+    "IcapError",
     "HandModel", "Pose", "Sphere", "default_hand", "fingertips", "lemke", "LCPResult",
     "Capture", "read_capture", "combine", "resample_analog", "MarkerSet", "default_marker_set",
     "calibrate_marker_set", "load_marker_set", "save_marker_set", "IKResult", "solve_ik",
