@@ -1,10 +1,12 @@
 """Interaction trajectory estimation (notes §3.3, §3.4, §4.3, eq. 1, 2): contact tracks in, C(t) and
 θr(t) = θ − C τ out.
 
-Per contact event: onset from the force signal (a threshold from the measured noise, backdated along
-the rising edge), then one joint regression over a window around the onset, θ_j = p_j(t) + C_j τ_j
+Per contact event: onset from the force signal at a stated false-alarm rate, backdated along the
+rising edge (solver.onset), the noise of force, point and angles measured from the capture itself
+(solver.noise), then one joint regression over a window around the onset, θ_j = p_j(t) + C_j τ_j
 with p_j a low-degree polynomial standing for the smooth reference θr (the notes' fits before and
-after contact, done jointly so that the kink of τ at onset separates C from the motion).  Estimates
+after contact, done jointly so that the kink of τ at onset separates C from the motion), corrected
+for the noise in τ (errors in variables) and given a standard error and a 90 % interval.  Estimates
 are checked (§4.3) and invalid joints fall back, flagged.  C(t) is log-linear between events.
 """
 from __future__ import annotations
@@ -12,11 +14,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import t as student_t
 
-from .kinematics import point_jacobians
+from .errors import IcapError
+from .kinematics import point_jacobians, spatial_jacobian
+from .noise import TrackNoise, angle_noise, point_noise, torque_noise_variance
+from .onset import ContactSpan, away_from, centred_mean, detect_contacts
+from .trajectory import ContactEvent, InteractionTrajectory, NoiseLevels
 
-__all__ = ["ContactTrack", "ContactEvent", "InteractionTrajectory", "estimate_interaction", "detect_contacts",
-           "contact_torques", "window_fit"]
+__all__ = ["ContactTrack", "ContactEvent", "InteractionTrajectory", "estimate_interaction", "track_contacts",
+           "contact_torques", "window_fit", "eiv_window_fit", "ValidityRule", "event_groups", "compliance_curve"]
 
 
 @dataclass
@@ -36,91 +43,98 @@ class ContactTrack:
         self.forces = np.asarray(self.forces, dtype=float)
         label = self.name or f"track on link {self.link}"
         if self.points.ndim != 2 or self.points.shape[1] != 3:
-            raise ValueError(f"ContactTrack {label}: points have shape {self.points.shape}, expected (T, 3)")
+            raise IcapError(f"ContactTrack {label}: points have shape {self.points.shape}, expected (T, 3)")
         if self.forces.shape != self.points.shape:
-            raise ValueError(f"ContactTrack {label}: forces have shape {self.forces.shape}, points "
+            raise IcapError(f"ContactTrack {label}: forces have shape {self.forces.shape}, points "
                              f"{self.points.shape}; they must match (T, 3)")
         if not np.all(np.isfinite(self.forces)):
-            raise ValueError(f"ContactTrack {label}: forces contain NaN or inf (frame "
+            raise IcapError(f"ContactTrack {label}: forces contain NaN or inf (frame "
                              f"{int(np.flatnonzero(~np.all(np.isfinite(self.forces), axis=1))[0])})")
 
 
 # --------------------------------------------------------------------------------------------------
-# Contact events: onset (backdated) and release, per track
+# Stage 1: each track's contacts and noise
 # --------------------------------------------------------------------------------------------------
 
 @dataclass
-class ContactEvent:
-    """One contact of one track, and the compliance estimated from the window right after its onset.
+class TrackContacts:
+    """What stage 1 finds on one track: spans [ContactSpan], noise (TrackNoise or None), threshold
+    (the detector's d² threshold)."""
 
-    frame: onset frame (backdated); end: first frame after release; track: index of the track;
-    estimate (n,): the window fit's C per joint (NaN where not estimated: joints the contact does not
-    load); valid (n,) bool; compliance (n,): the value used (the estimate where valid, else the
-    fallback); source (n,) str: "estimate", "neighbour", "prior" or "unloaded"; reason (n,) str: why
-    a joint is invalid ("" when valid); stderr (n,), torque_range (n,) of the fit.
-    """
-
-    frame: int
-    end: int
-    track: int
-    estimate: np.ndarray
-    valid: np.ndarray
-    compliance: np.ndarray
-    source: np.ndarray
-    reason: np.ndarray
-    stderr: np.ndarray
-    torque_range: np.ndarray
-
-    @property
-    def flagged(self):
-        """(n,) bool: joints this contact loads whose estimate was not valid (they took a fallback).
-        The one home of the "flagged estimate" rule."""
-        return (np.asarray(self.source) != "unloaded") & ~np.asarray(self.valid, bool)
+    spans: list
+    noise: TrackNoise
+    threshold: float
 
 
-def _noise_level(x):
-    """Robust standard deviation (MAD · 1.4826) and median of a 1-D signal."""
-    med = np.median(x)
-    return 1.4826 * np.median(np.abs(x - med)) + 1e-12, med
-
-
-def detect_contacts(forces, rate, *, k_sigma=6.0, quiet=None, min_gap=0.03, min_duration=0.02):
-    """Contact spans [(onset, end), ...] of one track from its force magnitude.
-
-    The noise level is measured on the quiet frames (``quiet`` mask, default: frames in the lowest
-    third of the force magnitude); contact is where the magnitude exceeds its median + ``k_sigma`` σ.
-    Each onset is backdated by extrapolating the rising edge (a line through the first samples above
-    threshold) down to the noise floor; spans shorter than ``min_duration`` are dropped and gaps
-    shorter than ``min_gap`` merged.
-    """
-    mag = np.linalg.norm(forces, axis=1)
-    if quiet is None:
-        quiet = mag <= np.quantile(mag, 1 / 3)
-    sigma, floor = _noise_level(mag[quiet]) if quiet.any() else _noise_level(mag)
-    threshold = floor + k_sigma * sigma
-    # runs of frames above threshold, joined across gaps of fewer than min_gap · rate frames
-    idx = np.flatnonzero(mag > threshold)
-    cut = np.flatnonzero(np.diff(idx) > max(1, int(min_gap * rate)))
-    spans = [(int(a), int(b) + 1) for a, b in zip(idx[np.r_[0, cut + 1]], idx[np.r_[cut, len(idx) - 1]])] \
-        if len(idx) else []
-    spans = [s for s in spans if s[1] - s[0] >= min_duration * rate]
-    out = []
-    for start, end in spans:
-        m = min(8, end - start)
-        if m >= 3:
-            idx = np.arange(start, start + m)
-            slope, icpt = np.polyfit(idx, mag[idx], 1)
-            t0 = (floor - icpt) / slope if slope > 0 else start
-            onset = int(np.clip(np.ceil(t0 - 1e-9), max(start - int(0.05 * rate), 0), start))
-        else:
-            onset = start
-        out.append((onset, end))
-    return out, threshold, sigma
+def track_contacts(track, rate, *, false_alarms_per_hour=1.0):
+    """Contact spans and noise of one track (solver.onset, solver.noise): the force's noise first
+    from the frames where the point is unknown (or the force's lowest third), then from the frames
+    away from every span found; the point's from its second differences during contact."""
+    located = np.all(np.isfinite(track.points), axis=1)
+    quiet = ~located if (~located).sum() >= 20 else None
+    spans, threshold, cov, offset, quiet = detect_contacts(track.forces, rate, quiet,
+                                                           false_alarms_per_hour=false_alarms_per_hour)
+    if cov is None:
+        return TrackContacts(spans, None, threshold)
+    contact = ~away_from(spans, len(located), 0)
+    point_cov, point_frames = point_noise(track.points, contact)
+    return TrackContacts(spans, TrackNoise(cov, offset, point_cov, int(quiet.sum()), point_frames), threshold)
 
 
 # --------------------------------------------------------------------------------------------------
-# Joint torques and the window regression
+# Stage 2: joint torques (eq. 2) and their noise
 # --------------------------------------------------------------------------------------------------
+
+def _nearest_known(points):
+    """points (W, 3) with NaN rows filled by the nearest (in frames) located row; None if none is."""
+    ok = np.all(np.isfinite(points), axis=1)
+    if not ok.any():
+        return None
+    idx = np.flatnonzero(ok)
+    frames = np.arange(len(points))
+    after = np.clip(np.searchsorted(idx, frames), 0, len(idx) - 1)
+    before = np.clip(after - 1, 0, len(idx) - 1)
+    pick = np.where(np.abs(idx[before] - frames) <= np.abs(idx[after] - frames), idx[before], idx[after])
+    return points[pick]
+
+
+@dataclass
+class ContactTorques:
+    """τ (T, n) = Σ_k τ_k the contact torques (eq. 2), per_track (K, T, n), variance (T, n) of their
+    noise (solver.noise.torque_noise_variance summed over the tracks in contact; 0 out of contact)."""
+
+    tau: np.ndarray
+    per_track: np.ndarray
+    variance: np.ndarray
+
+
+def contact_torques(model, theta, tracks, spans, root=None, *, noise=None, rate=500.0, force_cutoff=None):
+    """τ(t) = Σ_i J_i(θ, r_i)ᵀ f_i (eq. 2) over the contact spans of each track, zero outside.
+
+    theta (T, n); spans per track [(onset, end) or ContactSpan, ...]; noise per track [TrackNoise or
+    None] (None: no noise variance).  Inside a span a missing point takes the nearest known point of
+    that span (at onset the force is too small to locate the contact).  Forces are low-pass filtered
+    (``force_cutoff`` Hz) when given.  Returns :class:`ContactTorques`.
+    """
+    T = len(theta)
+    per = np.zeros((len(tracks), T, model.n))
+    var = np.zeros((T, model.n))
+    for k, (tr, sp) in enumerate(zip(tracks, spans)):
+        f = _lowpass(tr.forces, rate, force_cutoff) if force_cutoff else tr.forces
+        tn = noise[k] if noise is not None else None
+        for s in sp:
+            a, b = (s.onset, s.end) if isinstance(s, ContactSpan) else s
+            pts = _nearest_known(tr.points[a:b])
+            if pts is None:
+                continue
+            r = None if root is None else root[a:b]
+            J = point_jacobians(model, theta[a:b], [tr.link], pts[:, None], r)[:, 0]          # (W, 3, n)
+            per[k, a:b] = np.einsum("win,wi->wn", J, f[a:b])
+            if tn is not None:
+                axes = spatial_jacobian(model, theta[a:b], r)[:, :3, :]                       # (W, 3, n)
+                var[a:b] += torque_noise_variance(J, axes, f[a:b], tn)
+    return ContactTorques(per.sum(axis=0), per, var)
+
 
 def _lowpass(x, rate, cutoff):
     from scipy.signal import butter, sosfiltfilt
@@ -129,232 +143,284 @@ def _lowpass(x, rate, cutoff):
     return sosfiltfilt(butter(2, cutoff, fs=rate, output="sos"), x, axis=0)
 
 
-def contact_torques(model, theta, tracks, spans, root=None, *, rate=500.0, force_cutoff=None):
-    """τ(t) = Σ_i J_i(θ, r_i)ᵀ f_i (eq. 2) over the contact spans of each track, zero outside.
+# --------------------------------------------------------------------------------------------------
+# Stage 3: the window fits
+# --------------------------------------------------------------------------------------------------
 
-    theta (T, n); spans per track [(onset, end), ...].  Inside a span a missing point takes the
-    nearest known point of that span (at onset the force is too small to locate the contact).
-    Forces are low-pass filtered (``force_cutoff`` Hz) when given.  Returns τ (T, n) and the
-    per-track torques (tracks, T, n).
-    """
-    T = len(theta)
-    per = np.zeros((len(tracks), T, model.n))
-    for k, (tr, sp) in enumerate(zip(tracks, spans)):
-        f = _lowpass(tr.forces, rate, force_cutoff) if force_cutoff else tr.forces
-        for a, b in sp:
-            pts = tr.points[a:b].copy()
-            ok = np.all(np.isfinite(pts), axis=1)
-            if not ok.any():
-                continue
-            idx = np.flatnonzero(ok)
-            near = idx[np.clip(np.searchsorted(idx, np.arange(b - a)), 0, len(idx) - 1)]
-            pts[~ok] = pts[near[~ok]]
-            J = point_jacobians(model, theta[a:b], [tr.link], pts[:, None], None if root is None else root[a:b])
-            per[k, a:b] = np.einsum("tin,ti->tn", J[:, 0], f[a:b])
-    return per.sum(axis=0), per
+@dataclass
+class WindowFit:
+    """One window's fit, per joint (n,): C, stderr, interval (n, 2) at 90 %, torque_range (N·m, of the
+    measured τ), torque_noise σ_τ (N·m), snr (smoothed τ range / σ_τ); window (a, b); method."""
+
+    C: np.ndarray
+    stderr: np.ndarray
+    interval: np.ndarray
+    torque_range: np.ndarray
+    torque_noise: np.ndarray
+    snr: np.ndarray
+    window: tuple
+    method: str
+
+
+def _projected(theta, tau, a, b, onset, post, degree):
+    """The window's θ and τ with the polynomial of ``degree`` projected out (θ̃, τ̃ (W, n)) and the
+    leverages q_t = |Q_t|² (W,) of the orthonormal polynomial basis Q."""
+    s = (np.arange(a, b) - onset) / max(post, 1)
+    Q, _ = np.linalg.qr(np.vander(s, degree + 1))
+    th, ta = theta[a:b], tau[a:b]
+    return th - Q @ (Q.T @ th), ta - Q @ (Q.T @ ta), np.einsum("wi,wi->w", Q, Q)
 
 
 def window_fit(theta, tau, onset, pre, post, degree):
-    """Per joint, least squares of θ_j(t) = p_j(t) + C_j τ_j(t) over frames [onset − pre, onset + post):
-    p_j a polynomial of ``degree`` (the smooth reference θr over the window, eq. 1), C_j the compliance.
-
-    By the Frisch–Waugh–Lovell theorem C_j = ⟨τ̃_j, θ̃_j⟩ / ⟨τ̃_j, τ̃_j⟩ with θ̃, τ̃ the residuals of θ_j,
-    τ_j after projecting out the polynomial, so all joints are fitted at once.
-    theta, tau (T, n) -> C (n,), its standard error (n,), the torque range over the window (n,).
+    """Ordinary least squares (the estimator before issue 15, kept for comparison): per joint,
+    θ_j(t) = p_j(t) + C_j τ_j(t) over frames [onset − pre, onset + post), p_j a polynomial of ``degree``
+    (the smooth θr over the window, eq. 1).  By Frisch–Waugh–Lovell C_j = ⟨τ̃_j, θ̃_j⟩ / ⟨τ̃_j, τ̃_j⟩
+    with θ̃, τ̃ the residuals after projecting out the polynomial.  Biased towards zero by
+    |τ̃|² / (|τ̃|² + noise) when τ is noisy.  theta, tau (T, n) -> C (n,), stderr (n,), torque range (n,).
     """
     a, b = max(onset - pre, 0), min(onset + post, len(theta))
-    s = (np.arange(a, b) - onset) / max(post, 1)
-    Q, _ = np.linalg.qr(np.vander(s, degree + 1))                # orthonormal basis of the polynomials
-    th, ta = theta[a:b], tau[a:b]
-    th_r = th - Q @ (Q.T @ th)
-    ta_r = ta - Q @ (Q.T @ ta)
-    ss = np.einsum("wj,wj->j", ta_r, ta_r)
+    th, ta, _ = _projected(theta, tau, a, b, onset, post, degree)
+    ss = np.einsum("wj,wj->j", ta, ta)
     with np.errstate(invalid="ignore", divide="ignore"):
-        C = np.einsum("wj,wj->j", ta_r, th_r) / ss
-        resid = th_r - C * ta_r
-        dof = max(len(s) - degree - 2, 1)
-        se = np.sqrt(np.einsum("wj,wj->j", resid, resid) / dof / ss)
+        C = np.einsum("wj,wj->j", ta, th) / ss
+        resid = th - C * ta
+        se = np.sqrt(np.einsum("wj,wj->j", resid, resid) / max(b - a - degree - 2, 1) / ss)
     C[ss <= 0] = np.nan
-    return C, se, np.ptp(ta, axis=0)
+    return C, se, np.ptp(tau[a:b], axis=0)
 
 
-# --------------------------------------------------------------------------------------------------
-# The interaction trajectory
-# --------------------------------------------------------------------------------------------------
+def eiv_window_fit(theta, tau, variance, onset, pre, post, degree):
+    """Errors-in-variables fit of θ_j = p_j + C_j τ_j over [onset − pre, onset + post) when the
+    regressor τ carries noise of known variance v_t (T, n) (measured, solver.noise).
 
-TRAJECTORY_FORMAT = "icap.InteractionTrajectory"
-TRAJECTORY_VERSION = 1
+    The corrected normal equation (method of moments; Fuller, *Measurement Error Models*, 1987,
+    §1.2): E⟨τ̃̂, τ̃̂⟩ = ⟨τ̃, τ̃⟩ + m with m_j = Σ_t (1 − q_t) v_tj (the noise the polynomial projection
+    leaves, q_t its leverages), so
 
+        C_j = ⟨τ̃̂_j, θ̃_j⟩ / (⟨τ̃̂_j, τ̃̂_j⟩ − m_j)
 
-@dataclass
-class InteractionTrajectory:
-    """θr(t) and C(t) (§3.5): times (T,), theta_r (T, n), compliance (T, n) rad/(N·m), root (T, 4, 4)
-    or None, events (list of :class:`ContactEvent`), torque (T, n) the contact torques used, or None."""
+    is consistent (less its second-order bias: with δD the noise of the denominator D and A that of
+    the numerator, E[Ĉ] − C ≈ C E[A δD] / D² = C (2Σ τ̃² w + 2Σ w²) / D², estimated by 2 Σ τ̃̂² w / D²
+    and divided out, w_t = (1 − q_t) v_t), where ordinary least squares (:func:`window_fit`) shrinks C by the signal's share
+    of ⟨τ̃̂, τ̃̂⟩.  Chosen over Deming / total least squares, which need the θ-to-τ noise ratio to be
+    constant over the window (the τ noise is not: it is zero before onset and grows with the lever),
+    and over instrumental variables, which need an instrument (a second force measurement) a capture
+    does not have.  Angle noise sits in θ̃ and needs no correction.  The standard error is the
+    sandwich of the estimating equation Σ_t g_t = 0, g_t = τ̃̂_t r_t + C (1 − q_t) v_t with
+    r_t = θ̃_t − C τ̃̂_t, each term scaled by 1/(1 − h_t) with h_t the frame's leverage (HC3, MacKinnon
+    & White 1985: the kink's information sits in few frames): var C = Σ g_t² / (⟨τ̃̂, τ̃̂⟩ − m)²; the
+    90 % interval is C ± t₀.₉₅ · stderr.  A θr the cubic does not follow leaves a smooth residual
+    that no residual-based error sees (its part along τ̃ is absorbed into C): measured on the
+    validation family, the intervals then cover somewhat less than 90 % (see tests/test_compliance).  Joints are solved all at once (each joint's equation is its own, eq. 1
+    with C diagonal; shared joints get the torque of every track through τ).
 
-    times: np.ndarray
-    theta_r: np.ndarray
-    compliance: np.ndarray
-    root: np.ndarray = None
-    events: list = None
-    torque: np.ndarray = None
-    issues: list = None
-
-    def __post_init__(self):
-        self.times = np.asarray(self.times, float)
-        self.theta_r = np.asarray(self.theta_r, float)
-        self.compliance = np.asarray(self.compliance, float)
-        T = len(self.times)
-        if self.theta_r.ndim != 2 or len(self.theta_r) != T:
-            raise ValueError(f"InteractionTrajectory: theta_r has shape {self.theta_r.shape}, expected ({T}, n)")
-        if self.compliance.shape != self.theta_r.shape:
-            raise ValueError(f"InteractionTrajectory: compliance has shape {self.compliance.shape}, theta_r "
-                             f"{self.theta_r.shape}; they must match")
-        if self.root is not None:
-            self.root = np.asarray(self.root, float)
-            if self.root.shape != (T, 4, 4):
-                raise ValueError(f"InteractionTrajectory: root has shape {self.root.shape}, expected ({T}, 4, 4)")
-        self.events = list(self.events or [])
-        self.issues = list(self.issues or [])
-
-    def save(self, path):
-        """Write a versioned .npz (no pickled objects)."""
-        ev = self.events
-        n = self.theta_r.shape[1]
-        arrays = dict(
-            format=np.array(TRAJECTORY_FORMAT), version=np.array(TRAJECTORY_VERSION),
-            times=self.times, theta_r=self.theta_r, compliance=self.compliance,
-            has_root=np.array(self.root is not None),
-            root=self.root if self.root is not None else np.zeros((0, 4, 4)),
-            torque=self.torque if self.torque is not None else np.zeros((0, n)),
-            ev_int=np.array([[e.frame, e.end, e.track] for e in ev], dtype=np.int64).reshape(-1, 3),
-            ev_float=np.array([[e.estimate, e.compliance, e.stderr, e.torque_range] for e in ev]).reshape(-1, 4, n),
-            ev_valid=np.array([e.valid for e in ev], dtype=bool).reshape(-1, n),
-            ev_source=np.array([e.source for e in ev], dtype="U16").reshape(-1, n),
-            ev_reason=np.array([e.reason for e in ev], dtype="U64").reshape(-1, n),
-            issues=np.array(self.issues, dtype=str),
-        )
-        with open(path, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-
-    @classmethod
-    def load(cls, path):
-        """Read a file written by :meth:`save`; ValueError naming the file when it is another version,
-        another kind of file, or damaged."""
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                d = {k: z[k] for k in z.files}
-        except Exception as e:                      # zipfile, OSError, ValueError on damaged files
-            raise ValueError(f"{path}: not a readable interaction trajectory ({type(e).__name__}: {e})") from None
-        if str(d.get("format", "")) != TRAJECTORY_FORMAT:
-            raise ValueError(f"{path}: not an icap interaction trajectory (format {str(d.get('format', ''))!r})")
-        if int(d["version"]) != TRAJECTORY_VERSION:
-            raise ValueError(f"{path}: interaction trajectory version {int(d['version'])} is not supported "
-                             f"(this icap reads version {TRAJECTORY_VERSION})")
-        missing = {"times", "theta_r", "compliance", "ev_int"} - d.keys()
-        if missing:
-            raise ValueError(f"{path}: missing field(s) {', '.join(sorted(missing))}")
-        events = [ContactEvent(int(i[0]), int(i[1]), int(i[2]), f[0], v, f[1], s, r, f[2], f[3])
-                  for i, f, v, s, r in zip(d["ev_int"], d["ev_float"], d["ev_valid"], d["ev_source"], d["ev_reason"])]
-        try:
-            return cls(times=d["times"], theta_r=d["theta_r"], compliance=d["compliance"],
-                       root=d["root"] if bool(d["has_root"]) else None, events=events,
-                       torque=d["torque"] if len(d["torque"]) else None,
-                       issues=[str(x) for x in d.get("issues", [])])
-        except ValueError as e:
-            raise ValueError(f"{path}: {e}") from None
-
-
-def _interpolate_log(times, event_times, values, default):
-    """C(t) for one joint: log-linear between events, constant beyond the first and last."""
-    if len(event_times) == 0:
-        return np.full(len(times), default)
-    order = np.argsort(event_times)
-    return np.exp(np.interp(times, np.asarray(event_times)[order], np.log(np.asarray(values)[order])))
-
-
-def estimate_interaction(model, times, theta, tracks, root=None, *, pre=0.15, post=0.15, degree=3,
-                         k_sigma=6.0, force_cutoff=None, prior=None, c_max=50.0, min_torque=2e-3,
-                         max_rel_se=0.25):
-    """The interaction trajectory of a capture (§3.3, §3.4): compliance C per contact event from the
-    window right after onset, C(t) between events, θr = θ − C τ (eq. 1).
-
-    times (T,), theta (T, n) joint angles, tracks [:class:`ContactTrack`], root (T, 4, 4) or None.
-    pre, post (s): the window before and after each onset; degree: of the polynomial standing for θr
-    in the window.  The defaults (150 ms each side, cubic) are what the noise demands: over the first
-    40 ms the force is only 0.05–0.2 N and the torque's kink at onset is too small against 0.001 rad
-    of angle noise (errors of 25–50 %, measured on the synthetic stroke); compliance changes slowly,
-    so the longer window costs little; k_sigma: onset threshold in noise σ; force_cutoff (Hz): low-pass on the forces
-    before they enter τ (None: raw); prior (n,): C where no event gives a valid value (default 1
-    rad/(N·m)); a joint's estimate is invalid when C <= 0 or C > c_max, its torque varies less than
-    min_torque (N·m) over the window (straight finger, singular posture) or its relative standard
-    error exceeds max_rel_se.  Invalid joints take the nearest valid event's value or the prior and
-    are flagged in the events.
+    theta, tau, variance (T, n) -> :class:`WindowFit`.
     """
-    times = np.asarray(times, float)
-    theta = np.asarray(theta, float)
-    T, n = theta.shape
-    if len(times) != T:
-        raise ValueError(f"estimate_interaction: {len(times)} times for {T} frames of theta")
-    for k, tr in enumerate(tracks):
-        if len(tr.forces) != T:
-            raise ValueError(f"estimate_interaction: track {k} ({tr.name or tr.link}) has {len(tr.forces)} "
-                             f"frames, theta has {T}")
-        model.index(tr.link)
-    rate = 1.0 / np.median(np.diff(times)) if T > 1 else 1.0
-    prior = np.full(n, 1.0) if prior is None else np.broadcast_to(np.asarray(prior, float), (n,))
-    spans, issues = [], []
-    for k, tr in enumerate(tracks):
-        located = np.all(np.isfinite(tr.points), axis=1)
-        quiet = ~located if (~located).sum() >= 20 else None
-        sp, threshold, _ = detect_contacts(tr.forces, rate, k_sigma=k_sigma, quiet=quiet)
-        spans.append(sp)
-        if not sp:
-            issues.append(f"track {k} ({tr.name or model.names[tr.link]}): no contact detected (the force never "
-                          f"exceeds {threshold:.3g} N, {k_sigma:g} σ above its noise): no compliance estimated")
-        elif not located[np.concatenate([np.arange(a, b) for a, b in sp])].any():
-            issues.append(f"track {k} ({tr.name or model.names[tr.link]}): contact detected but its point is "
-                          f"never known: no compliance estimated")
-    tau, _ = contact_torques(model, theta, tracks, spans, root, rate=rate, force_cutoff=force_cutoff)
-    w_pre, w_post = int(round(pre * rate)), int(round(post * rate))
-    events = []
-    for k, (tr, sp) in enumerate(zip(tracks, spans)):
-        loaded = model.ancestors[tr.link]
-        for a, b in sp:
-            C, se, trange = window_fit(theta, tau, a, w_pre, min(w_post, b - a), degree)
-            reason = np.full(n, "", dtype="U64")
-            reason[~loaded] = "not loaded by this contact"
-            bad_torque = loaded & (trange < min_torque)
-            reason[bad_torque] = f"too little torque ({min_torque:g} N·m)"
-            bad_value = loaded & ~bad_torque & ~((C > 0) & (C < c_max))
-            reason[bad_value] = "implausible value"
-            bad_fit = loaded & ~bad_torque & ~bad_value & ~(se <= max_rel_se * np.abs(C))
-            reason[bad_fit] = "poor fit"
-            valid = loaded & (reason == "")
-            events.append(ContactEvent(frame=a, end=b, track=k, estimate=np.where(loaded, C, np.nan), valid=valid,
-                                       compliance=np.where(valid, C, np.nan),
-                                       source=np.where(valid, "estimate", np.where(loaded, "", "unloaded")).astype("U16"),
-                                       reason=reason, stderr=se, torque_range=trange))
-    events.sort(key=lambda e: e.frame)
-    # fallbacks: the nearest event (in frames) with a valid value for that joint, else the prior
-    if events:
-        frames = np.array([e.frame for e in events])
-        valid = np.array([e.valid for e in events])                                   # (E, n)
-        value = np.array([e.compliance for e in events])
-        apart = np.where(valid.T[:, None, :], np.abs(frames[:, None] - frames[None, :])[None], np.inf)  # (n, E, E)
-        nearest = np.argmin(apart, axis=2)                                          # (n, E): first of the nearest
-        has = valid.any(axis=0)
+    a, b = max(onset - pre, 0), min(onset + post, len(theta))
+    th, ta, q = _projected(theta, tau, a, b, onset, post, degree)
+    w = (1 - q)[:, None] * variance[a:b]
+    denom = np.einsum("wj,wj->j", ta, ta) - w.sum(axis=0)
+    dof = max(b - a - degree - 2, 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        C = np.einsum("wj,wj->j", ta, th) / denom
+        C = C * (1 - 2 * np.einsum("wj,wj->j", ta * ta, w) / denom**2)      # the ratio's second-order bias
+        lev = q[:, None] + ta * ta / np.einsum("wj,wj->j", ta, ta)            # leverage of each frame
+        g = (ta * (th - C * ta) + C * w) / (1 - np.minimum(lev, 0.9))
+        se = np.sqrt(np.einsum("wj,wj->j", g, g)) / denom
+    C[denom <= 0] = np.nan
+    se[denom <= 0] = np.nan
+    return _finish_fit(C, se, tau, variance, a, b, dof, "eiv", onset)
+
+
+def _finish_fit(C, se, tau, variance, a, b, dof, method, onset):
+    """The interval, torque range, noise and SNR of a fit over frames [a, b)."""
+    half = student_t.ppf(0.95, dof) * se
+    contact = variance[a:b].sum(axis=1) > 0
+    sigma = np.sqrt(variance[a:b][contact].mean(axis=0)) if contact.any() else np.zeros(tau.shape[1])
+    smooth = centred_mean(tau[a:b], max(3, ((b - a) // 15) | 1))        # ~20 ms at 500 Hz, 300 ms window
+    with np.errstate(invalid="ignore", divide="ignore"):
+        snr = np.ptp(smooth, axis=0) / sigma
+    return WindowFit(C=C, stderr=se, interval=np.stack([C - half, C + half], axis=1),
+                     torque_range=np.ptp(tau[a:b], axis=0), torque_noise=sigma, snr=snr, window=(a, b),
+                     method=method)
+
+
+def ols_window_fit(theta, tau, variance, onset, pre, post, degree):
+    """:func:`window_fit` as a :class:`WindowFit` (its interval from the OLS standard error)."""
+    C, se, _ = window_fit(theta, tau, onset, pre, post, degree)
+    a, b = max(onset - pre, 0), min(onset + post, len(theta))
+    return _finish_fit(C, se, tau, variance, a, b, max(b - a - degree - 2, 1), "ols", onset)
+
+
+FITS = {"eiv": eiv_window_fit, "ols": ols_window_fit}
+
+
+# --------------------------------------------------------------------------------------------------
+# Stage 4: events, their validity (§4.3) and fallbacks
+# --------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ValidityRule:
+    """When an estimate is valid (§4.3): its torque stands out of the noise (snr >= min_snr and range
+    >= min_torque N·m), its value is plausible (0 < C < c_max rad/(N·m)) and its 90 % interval is
+    within ±max_interval of it."""
+
+    min_snr: float = 5.0
+    min_torque: float = 0.0
+    c_max: float = 50.0
+    max_interval: float = 0.25
+
+    def reasons(self, fit, loaded):
+        """(n,) str: why each joint's estimate is invalid ("" when valid)."""
+        n = len(fit.C)
+        reason = np.full(n, "", dtype="U64")
+        reason[~loaded] = "not loaded by this contact"
+        with np.errstate(invalid="ignore"):
+            weak = loaded & ~((fit.snr >= self.min_snr) & (fit.torque_range >= self.min_torque))
+            half = 0.5 * (fit.interval[:, 1] - fit.interval[:, 0]) / np.abs(fit.C)
+            odd = loaded & ~weak & ~((fit.C > 0) & (fit.C < self.c_max))
+            wide = loaded & ~weak & ~odd & ~(half <= self.max_interval)
+        for j in np.flatnonzero(weak):
+            reason[j] = f"too little torque for this noise (SNR {fit.snr[j]:.1f} < {self.min_snr:g})"
+        reason[odd] = "implausible value"
+        for j in np.flatnonzero(wide):
+            reason[j] = f"uncertain (90 % interval ±{100 * half[j]:.0f} %)"
+        return reason
+
+
+def event_groups(spans, w_post):
+    """Spans of all tracks grouped into events: tracks whose onsets fall within ``w_post`` frames of a
+    group's first onset are fitted together.  spans: per track [ContactSpan] -> [(onset, end, window
+    end, tracks), ...] sorted by onset; window end = max over members of min(onset + w_post, end)."""
+    flat = sorted((s.onset, s.end, k) for k, sp in enumerate(spans) for s in sp)
+    groups = []
+    for onset, end, k in flat:
+        if groups and onset - groups[-1][0] < w_post:
+            g = groups[-1]
+            groups[-1] = (g[0], max(g[1], end), max(g[2], min(onset + w_post, end)), g[3] + (k,))
+        else:
+            groups.append((onset, end, min(onset + w_post, end), (k,)))
+    return groups
+
+
+def _event(model, tracks, group, fit, rule):
+    onset, end, _, members = group
+    loaded = np.any([model.ancestors[tracks[k].link] for k in members], axis=0)
+    reason = rule.reasons(fit, loaded)
+    valid = loaded & (reason == "")
+    return ContactEvent(frame=onset, end=end, track=members[0], tracks=tuple(dict.fromkeys(members)),
+                        estimate=np.where(loaded, fit.C, np.nan), valid=valid,
+                        compliance=np.where(valid, fit.C, np.nan),
+                        source=np.where(valid, "estimate", np.where(loaded, "", "unloaded")).astype("U16"),
+                        reason=reason, stderr=fit.stderr, torque_range=fit.torque_range,
+                        interval=fit.interval, torque_noise=fit.torque_noise, snr=fit.snr,
+                        window=fit.window, method=fit.method)
+
+
+def apply_fallbacks(events, prior):
+    """Invalid loaded joints take the nearest event's (in frames) valid value for that joint, else
+    the prior (source "neighbour" / "prior"); unloaded joints' compliance is NaN.  In place on the
+    events this stage made."""
+    if not events:
+        return
+    frames = np.array([e.frame for e in events])
+    valid = np.array([e.valid for e in events])                                       # (E, n)
+    value = np.array([e.compliance for e in events])
+    apart = np.where(valid.T[:, None, :], np.abs(frames[:, None] - frames[None, :])[None], np.inf)  # (n, E, E)
+    nearest = np.argmin(apart, axis=2)
+    has = valid.any(axis=0)
     for k, e in enumerate(events):
-        for j in np.flatnonzero((e.source == "")):
+        for j in np.flatnonzero(e.source == ""):
             if has[j]:
                 e.compliance[j], e.source[j] = value[nearest[j, k], j], "neighbour"
             else:
                 e.compliance[j], e.source[j] = prior[j], "prior"
         e.compliance = np.where(e.source == "unloaded", np.nan, e.compliance)
-    compliance = np.empty((T, n))
-    for j in range(n):
+
+
+def compliance_curve(times, events, prior):
+    """C(t) (T, n): per joint log-linear between its valid estimates, constant beyond the first and
+    last, the prior where no event gives one (compliance changes slowly, §3.3)."""
+    C = np.empty((len(times), len(prior)))
+    for j in range(len(prior)):
         ev = [e for e in events if e.valid[j]]
-        compliance[:, j] = _interpolate_log(times, [times[e.frame] for e in ev], [e.estimate[j] for e in ev], prior[j])
-    theta_r = theta - compliance * tau
-    return InteractionTrajectory(times=times, theta_r=theta_r, compliance=compliance,
+        if not ev:
+            C[:, j] = prior[j]
+            continue
+        t = np.array([times[e.frame] for e in ev])
+        order = np.argsort(t)
+        C[:, j] = np.exp(np.interp(times, t[order], np.log([e.estimate[j] for e in ev])[order]))
+    return C
+
+
+# --------------------------------------------------------------------------------------------------
+# The whole estimate
+# --------------------------------------------------------------------------------------------------
+
+def _check(model, times, theta, tracks):
+    times, theta = np.asarray(times, float), np.asarray(theta, float)
+    T = len(theta)
+    if len(times) != T:
+        raise IcapError(f"estimate_interaction: {len(times)} times for {T} frames of theta")
+    for k, tr in enumerate(tracks):
+        if len(tr.forces) != T:
+            raise IcapError(f"estimate_interaction: track {k} ({tr.name or tr.link}) has {len(tr.forces)} "
+                            f"frames, theta has {T}")
+        model.index(tr.link)
+    return times, theta, (1.0 / np.median(np.diff(times)) if T > 1 else 1.0)
+
+
+def _track_issues(model, tracks, found, false_alarms_per_hour):
+    issues = []
+    for k, (tr, tc) in enumerate(zip(tracks, found)):
+        label = f"track {k} ({tr.name or model.names[tr.link]})"
+        if tc.noise is None:
+            issues.append(f"{label}: too few quiet frames to measure the force noise: no contact detected")
+        elif not tc.spans:
+            issues.append(f"{label}: no contact detected (the force never stands out of its noise at "
+                          f"{false_alarms_per_hour:g} false alarm per hour): no compliance estimated")
+        elif not any(np.isfinite(tr.points[s.onset:s.end]).all(axis=1).any() for s in tc.spans):
+            issues.append(f"{label}: contact detected but its point is never known: no compliance estimated")
+        if tc.noise is not None and np.any(np.abs(tc.noise.force_offset) > 3 * tc.noise.force_sigma):
+            off = tc.noise.force_offset * 1e3
+            issues.append(f"{label}: the sensor reads ({off[0]:.1f}, {off[1]:.1f}, {off[2]:.1f}) mN without "
+                          f"contact (not zeroed); the forces are used as recorded")
+    return issues
+
+
+def estimate_interaction(model, times, theta, tracks, root=None, *, pre=0.15, post=0.15, degree=3, method="eiv",
+                         false_alarms_per_hour=1.0, force_cutoff=None, prior=None, rule=ValidityRule()):
+    """The interaction trajectory of a capture (§3.3, §3.4): compliance C per contact event from the
+    window around its onset, C(t) between events, θr = θ − C τ (eq. 1).
+
+    times (T,), theta (T, n) joint angles, tracks [:class:`ContactTrack`], root (T, 4, 4) or None.
+    Stages: (1) each track's contact spans and noise (:func:`track_contacts`: onsets at a stated
+    false-alarm rate, backdated; solver.noise); (2) τ = Σ Jᵀf and its noise variance
+    (:func:`contact_torques`); (3) per event (tracks whose onsets fall in one window fitted together,
+    :func:`event_groups`) the window fit, ``method`` "eiv" (:func:`eiv_window_fit`, unbiased under
+    noisy τ) or "ols" (:func:`window_fit`); (4) validity by ``rule`` (:class:`ValidityRule`) and
+    fallbacks (:func:`apply_fallbacks`); (5) C(t) (:func:`compliance_curve`) and θr.
+    pre, post (s): the window before and after each onset; degree: of the polynomial standing for θr
+    in the window (150 ms each side and cubic: over the first 40 ms the force is only 0.05–0.2 N, too
+    little against the noise); prior (n,): C where no event gives a valid value (default 1 rad/(N·m)).
+    """
+    times, theta, rate = _check(model, times, theta, tracks)
+    T, n = theta.shape
+    prior = np.full(n, 1.0) if prior is None else np.broadcast_to(np.asarray(prior, float), (n,)).copy()
+    found = [track_contacts(tr, rate, false_alarms_per_hour=false_alarms_per_hour) for tr in tracks]
+    spans = [tc.spans for tc in found]
+    torques = contact_torques(model, theta, tracks, spans, root, noise=[tc.noise for tc in found], rate=rate,
+                              force_cutoff=force_cutoff)
+    w_pre, w_post = int(round(pre * rate)), int(round(post * rate))
+    events = []
+    for group in event_groups(spans, w_post):
+        onset, _, stop, _ = group
+        fit = FITS[method](theta, torques.tau, torques.variance, onset, w_pre, stop - onset, degree)
+        events.append(_event(model, tracks, group, fit, rule))
+    apply_fallbacks(events, prior)
+    compliance = compliance_curve(times, events, prior)
+    return InteractionTrajectory(times=times, theta_r=theta - compliance * torques.tau, compliance=compliance,
                                  root=None if root is None else np.broadcast_to(root, (T, 4, 4)).copy(),
-                                 events=events, torque=tau, issues=issues)
+                                 events=events, torque=torques.tau,
+                                 issues=_track_issues(model, tracks, found, false_alarms_per_hour),
+                                 noise=NoiseLevels(angle=angle_noise(theta), tracks=[tc.noise for tc in found]))

@@ -5,6 +5,7 @@ import pytest
 import solver
 from solver.compliance import InteractionTrajectory
 from solver.synthetic import simulate_quasistatic, stroke_take
+from support.pressing import INDEX_JOINTS
 
 
 @pytest.fixture(scope="module")
@@ -43,9 +44,9 @@ def estimate(hand, take, seed=None, s_theta=1e-3, s_force=5e-3, s_point=2e-4):
 
 
 def loaded_joints(hand, take):
-    """Joints that carry torque in the clean estimate (valid there)."""
-    e = estimate(hand, take).events[0]
-    return np.flatnonzero(e.valid)
+    """The joints the stroke's contact torque stands out on (the index finger's flexion and the
+    wrist's; its abduction and deviation get too little torque for the noise and are flagged)."""
+    return np.array([hand.index(j) for j in INDEX_JOINTS])
 
 
 def test_peak_forces_are_in_the_required_range(soft, stiff):
