@@ -8,11 +8,33 @@ sync; an explicit offset covers streams recorded apart).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 import scipy.signal
 
-__all__ = ["Capture", "combine", "resample_analog", "analog_channels"]
+from .errors import IcapError
+
+__all__ = ["Capture", "Event", "ModelOutput", "analog_channels", "combine", "resample_analog"]
+
+
+class Event(NamedTuple):
+    """A labelled instant of the recording: ``time`` in seconds on the clock of ``Capture.times``;
+    ``context`` is the side or channel it belongs to ("Left", "Right", "" when the file gives none)."""
+
+    label: str
+    time: float
+    context: str = ""
+
+
+class ModelOutput(NamedTuple):
+    """A value a modelling program stored among a C3D file's points (a joint angle, force, moment,
+    power): ``values`` (T, 3) in the file's own ``unit`` (deg, N, N.mm, W, ...; never converted to
+    metres), NaN where invalid; ``kind`` is its C3D type ("ANGLE", "FORCE", "MOMENT", "POWER", ...)."""
+
+    values: np.ndarray
+    kind: str
+    unit: str = ""
 
 
 @dataclass
@@ -23,7 +45,9 @@ class Capture:
     ``channels`` hold a BVH hierarchy and its raw motion channels (T, c) when the file was a BVH
     (``markers`` are then the joints' world positions).  ``meta`` keeps what else the file said
     (units, force-platform parameters); ``issues`` lists problems found in the data (flat-lined
-    channels, ...), each naming the file and channel.
+    channels, ...), each naming the file and channel.  ``events`` are :class:`Event` (label, time (s),
+    context), sorted by time; ``model_outputs`` maps a name to a :class:`ModelOutput` (POINT entries that
+    are not marker positions: angles, forces, moments, powers), kept apart from ``markers``.
     """
 
     times: np.ndarray
@@ -40,6 +64,8 @@ class Capture:
     issues: list = field(default_factory=list)
     skeleton: object = None
     channels: np.ndarray = None
+    events: list = field(default_factory=list)
+    model_outputs: dict = field(default_factory=dict)
 
     def __post_init__(self):
         src = self.source or "capture"
@@ -49,23 +75,23 @@ class Capture:
         m = len(self.marker_names)
         self.markers = np.full((T, m, 3), np.nan) if self.markers is None else np.asarray(self.markers, float)
         if self.markers.shape != (T, m, 3):
-            raise ValueError(f"{src}: markers have shape {self.markers.shape}, expected ({T}, {m}, 3)")
+            raise IcapError(f"{src}: markers have shape {self.markers.shape}, expected ({T}, {m}, 3)")
         if T > 1 and not np.all(np.diff(self.times) > 0):
             k = int(np.argmin(np.diff(self.times) > 0))
-            raise ValueError(f"{src}: times are not strictly increasing (frame {k + 1}: "
+            raise IcapError(f"{src}: times are not strictly increasing (frame {k + 1}: "
                              f"{self.times[k + 1]} after {self.times[k]})")
         if not (np.isfinite(self.rate) and self.rate > 0):
-            raise ValueError(f"{src}: frame rate {self.rate} is not a positive number")
+            raise IcapError(f"{src}: frame rate {self.rate} is not a positive number")
         self.analog_names = tuple(self.analog_names)
         k = len(self.analog_names)
         self.analog = np.zeros((0, k)) if self.analog is None else np.asarray(self.analog, float)
         if self.analog.ndim != 2 or self.analog.shape[1] != k:
-            raise ValueError(f"{src}: analog has shape {self.analog.shape}, expected (samples, {k})")
+            raise IcapError(f"{src}: analog has shape {self.analog.shape}, expected (samples, {k})")
         if len(self.analog) and not (np.isfinite(self.analog_rate) and self.analog_rate > 0):
-            raise ValueError(f"{src}: analog rate {self.analog_rate} is not a positive number")
+            raise IcapError(f"{src}: analog rate {self.analog_rate} is not a positive number")
         self.analog_units = tuple(self.analog_units) if self.analog_units else ("",) * k
         if len(self.analog_units) != k:
-            raise ValueError(f"{src}: {len(self.analog_units)} analog units for {k} channels")
+            raise IcapError(f"{src}: {len(self.analog_units)} analog units for {k} channels")
 
     @property
     def analog_times(self):
@@ -77,7 +103,7 @@ class Capture:
             return names.index(name)
         except ValueError:
             listed = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
-            raise ValueError(f"{self.source or 'capture'}: no {kind} named {name!r} (it has {listed})") from None
+            raise IcapError(f"{self.source or 'capture'}: no {kind} named {name!r} (it has {listed})") from None
 
     def marker(self, name):
         """(T, 3) positions of one marker; ValueError naming the file if there is no such marker."""
@@ -103,14 +129,14 @@ def resample_analog(capture, names=None):
     """
     data = capture.analog if names is None else analog_channels(capture, names)
     if len(data) == 0:
-        raise ValueError(f"{capture.source or 'capture'}: no analog samples to resample")
+        raise IcapError(f"{capture.source or 'capture'}: no analog samples to resample")
     t_a = capture.analog_times
     ratio = capture.analog_rate / capture.rate
     if ratio < 1:
         # Motion faster than analog: nothing to anti-alias, interpolate.
         filtered, t_f = data, t_a
     elif abs(ratio - round(ratio)) < 1e-9:
-        down = int(round(ratio))
+        down = round(ratio)
         filtered = scipy.signal.resample_poly(data, 1, down, axis=0, padtype="line") if down > 1 else data
         t_f = t_a[0] + np.arange(len(filtered)) * down / capture.analog_rate
     else:
@@ -136,7 +162,7 @@ def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
     lo, hi = max(start, motion.times[0]), min(end, motion.times[-1])
     span = motion.times[-1] - motion.times[0]
     if hi <= lo or (span > 0 and (hi - lo) < min_overlap * span):
-        raise ValueError(f"{sensor.source} (t = {start:.3f} to {end:.3f} s with offset {time_offset} s) and "
+        raise IcapError(f"{sensor.source} (t = {start:.3f} to {end:.3f} s with offset {time_offset} s) and "
                          f"{motion.source} (t = {motion.times[0]:.3f} to {motion.times[-1]:.3f} s) do not overlap "
                          f"enough ({max(hi - lo, 0):.3f} s in common)")
     return replace(motion, analog_names=sensor.analog_names, analog=sensor.analog, analog_rate=rate,

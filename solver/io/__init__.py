@@ -7,8 +7,18 @@ from .bvh import BVHSkeleton, bvh_local_rotations, read_bvh
 from .c3d_file import read_c3d, write_c3d
 from .csv_file import FT_CHANNELS, read_csv, write_ft_csv, write_marker_csv
 
-__all__ = ["read_capture", "read_c3d", "read_bvh", "read_csv", "write_c3d", "write_marker_csv",
-           "write_ft_csv", "bvh_local_rotations", "BVHSkeleton", "FT_CHANNELS"]
+__all__ = [
+    "FT_CHANNELS",
+    "BVHSkeleton",
+    "bvh_local_rotations",
+    "read_bvh",
+    "read_c3d",
+    "read_capture",
+    "read_csv",
+    "write_c3d",
+    "write_ft_csv",
+    "write_marker_csv",
+]
 
 _READERS = {".c3d": read_c3d, ".bvh": read_bvh, ".csv": read_csv, ".txt": read_csv}
 

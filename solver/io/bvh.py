@@ -17,7 +17,7 @@ import numpy as np
 from ..capture import Capture
 from ..spatial import rotation_about_axis
 
-__all__ = ["BVHSkeleton", "read_bvh", "bvh_local_rotations"]
+__all__ = ["BVHSkeleton", "bvh_local_rotations", "read_bvh"]
 
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 _Y_UP_TO_Z_UP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["flag_flat_channels", "longest_flat_run"]
+__all__ = ["flag_flat_channels", "flag_missing_markers", "longest_flat_run"]
 
 
 def longest_flat_run(x):
@@ -31,4 +31,20 @@ def flag_flat_channels(capture, min_seconds=0.05):
             kind = "saturated" if value in (x.max(), x.min()) else "flat-lined"
             capture.issues.append(f"{capture.source}: analog channel {name!r} is {kind} at {value:g} for "
                                   f"{run / capture.analog_rate:.3f} s")
+    return capture
+
+
+def flag_missing_markers(capture):
+    """List in ``capture.issues`` a capture whose every marker sample is missing, or the markers that
+    are never seen (NaN in every frame); the data stay NaN."""
+    if not capture.markers.size:
+        return capture
+    seen = np.any(np.isfinite(capture.markers[..., 0]), axis=0)
+    if not seen.any():
+        capture.issues.append(f"{capture.source}: every marker sample is missing or flagged invalid "
+                              f"({len(capture.marker_names)} markers, {len(capture.times)} frames)")
+    elif not seen.all():
+        never = [n for n, s in zip(capture.marker_names, seen) if not s]
+        capture.issues.append(f"{capture.source}: {len(never)} markers are missing in every frame "
+                              f"({', '.join(never[:6])}{', ...' if len(never) > 6 else ''})")
     return capture

@@ -17,7 +17,7 @@ import numpy as np
 from ..capture import Capture
 from .checks import flag_flat_channels
 
-__all__ = ["read_csv", "write_marker_csv", "write_ft_csv", "FT_CHANNELS"]
+__all__ = ["FT_CHANNELS", "read_csv", "write_ft_csv", "write_marker_csv"]
 
 FT_CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
 _LENGTH = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
