@@ -231,7 +231,7 @@ def _frames(buf, lay, params):
         pts = pts_b.view(order + "i2").reshape(lay.T, lay.m, 4).astype(float)
         ana = ana_b.view(order + ("u2" if unsigned else "i2")).astype(float)
     residual_bytes = pts_b.view(order + "i4").reshape(lay.T, lay.m, 4)[..., 3] if lay.is_float else None
-    return (pts, residual_bytes), ana.reshape(lay.T * lay.apf, lay.k) if lay.k else np.zeros((lay.T * lay.apf, 0))
+    return (pts, residual_bytes), ana.reshape(lay.T * lay.apf, lay.k) if lay.k else np.zeros((0, 0))
 
 
 def _floats(b, processor, order):
