@@ -6,6 +6,11 @@ rotation channels in the order the file lists them (``Zrotation Xrotation Yrotat
 sites (``<joint>_end``), so the same marker IK fits a solved skeleton onto any HandModel.  BVH is
 usually y-up; ``up="y"`` (the default) turns it to the project's z-up world as Blender's importer does
 (BVH -z forward -> world +y).  ``scale`` converts the file's length unit to metres.
+
+BVH states no unit.  Unless ``scale`` is given, it is inferred from the skeleton's size in its rest pose
+(offsets only): a body (joints named like spine, hip, leg, neck ...) is taken to be about 1.7 m tall
+or wide, a hand (only hand, wrist and finger joints) about 0.19 m long, and the unit is whichever
+of m, dm, cm, mm and inch brings the skeleton closest to that; the choice is listed in ``issues``.
 """
 from __future__ import annotations
 
@@ -15,10 +20,15 @@ from pathlib import Path
 import numpy as np
 
 from ..capture import Capture
+from ..errors import IcapError
 from ..spatial import rotation_about_axis
 
-__all__ = ["BVHSkeleton", "bvh_local_rotations", "read_bvh"]
+__all__ = ["BVHSkeleton", "bvh_local_rotations", "infer_scale", "read_bvh"]
 
+_UNITS = {"m": 1.0, "dm": 0.1, "cm": 0.01, "inch": 0.0254, "mm": 0.001}
+_BODY_WORDS = ("spine", "hip", "pelvis", "leg", "knee", "foot", "toe", "neck", "head", "thigh", "shin", "chest",
+               "clavicle", "shoulder", "ankle")
+_EXPECTED_SIZE = {"body": 1.7, "hand": 0.19}
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 _Y_UP_TO_Z_UP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
 MAX_FRAMES = 10_000_000
@@ -45,15 +55,17 @@ def _parse_hierarchy(path, tokens):
         nonlocal pos
         if pos >= len(tokens) or tokens[pos] != word:
             got = tokens[pos] if pos < len(tokens) else "end of file"
-            raise ValueError(f"{path}: expected {word!r} in the BVH hierarchy, found {got!r}")
+            raise IcapError(f"{path}: expected {word!r} in the BVH hierarchy, found {got!r}")
         pos += 1
 
     def number():
         nonlocal pos
         try:
             v = float(tokens[pos])
+            if not np.isfinite(v):
+                raise ValueError
         except (ValueError, IndexError):
-            raise ValueError(f"{path}: expected a number in the BVH hierarchy, found "
+            raise IcapError(f"{path}: expected a number in the BVH hierarchy, found "
                              f"{tokens[pos] if pos < len(tokens) else 'end of file'!r}") from None
         pos += 1
         return v
@@ -63,7 +75,7 @@ def _parse_hierarchy(path, tokens):
         tok = tokens[pos]
         if tok in ("ROOT", "JOINT"):
             if tok == "ROOT" and stack:
-                raise ValueError(f"{path}: ROOT inside another joint")
+                raise IcapError(f"{path}: ROOT inside another joint")
             name = tokens[pos + 1]
             pos += 2
             expect("{")
@@ -75,11 +87,11 @@ def _parse_hierarchy(path, tokens):
                 pos += 1
                 count = int(number())
                 if not 0 <= count <= 6:
-                    raise ValueError(f"{path}: joint {name!r} declares {count} channels")
+                    raise IcapError(f"{path}: joint {name!r} declares {count} channels")
                 chans = tuple(tokens[pos:pos + count])
                 for c in chans:
                     if c[1:] not in ("position", "rotation") or c[0].lower() not in _AXES:
-                        raise ValueError(f"{path}: joint {name!r} has an unknown channel {c!r}")
+                        raise IcapError(f"{path}: joint {name!r} has an unknown channel {c!r}")
                 pos += count
             names.append(name)
             parents.append(parent)
@@ -94,33 +106,53 @@ def _parse_hierarchy(path, tokens):
             expect("{")
             expect("OFFSET")
             if not stack:
-                raise ValueError(f"{path}: End Site outside a joint")
+                raise IcapError(f"{path}: End Site outside a joint")
             ends[stack[-1]] = [number(), number(), number()]
             expect("}")
         elif tok == "}":
             if not stack:
-                raise ValueError(f"{path}: unbalanced '}}' in the BVH hierarchy")
+                raise IcapError(f"{path}: unbalanced '}}' in the BVH hierarchy")
             stack.pop()
             pos += 1
         else:
-            raise ValueError(f"{path}: unexpected {tok!r} in the BVH hierarchy")
+            raise IcapError(f"{path}: unexpected {tok!r} in the BVH hierarchy")
     if stack:
-        raise ValueError(f"{path}: the BVH hierarchy is not closed (missing '}}')")
+        raise IcapError(f"{path}: the BVH hierarchy is not closed (missing '}}')")
     if not names:
-        raise ValueError(f"{path}: the BVH hierarchy has no joints")
+        raise IcapError(f"{path}: the BVH hierarchy has no joints")
     return names, parents, offsets, channels, starts, ends, ncol, pos
 
 
-def read_bvh(path, *, scale=1.0, up="y"):
-    """Read a BVH file into a :class:`Capture` (joints as markers, the skeleton and raw channels kept)."""
+def infer_scale(names, parents, offsets, ends):
+    """(metres per file unit, unit name, kind, size in file units) from the rest-pose size of the skeleton."""
+    J = len(names)
+    pos = np.zeros((J, 3))
+    for j in range(J):
+        pos[j] = offsets[j] + (pos[parents[j]] if parents[j] >= 0 else 0)
+    pts = np.concatenate([pos] + [pos[j] + np.asarray(o)[None] for j, o in ends.items()]) if ends else pos
+    size = float(np.ptp(pts, axis=0).max())
+    lower = " ".join(names).lower()
+    kind = "body" if any(w in lower for w in _BODY_WORDS) else "hand"
+    if size <= 0:
+        return 1.0, "m", kind, size
+    unit = min(_UNITS, key=lambda u: abs(np.log(size * _UNITS[u] / _EXPECTED_SIZE[kind])))
+    return _UNITS[unit], unit, kind, size
+
+
+def read_bvh(path, *, scale=None, up="y"):
+    """Read a BVH file into a :class:`Capture` (joints as markers, the skeleton and raw channels kept).
+
+    ``scale``: metres per file unit; None infers it from the skeleton's size (see the module docstring).
+    IcapError naming the file for a bad hierarchy, a frame time that is not a positive finite number of
+    seconds, or a motion value that is not a finite number (naming the frame)."""
     path = Path(path)
     try:
         text = Path(path).read_text()
     except UnicodeDecodeError:
-        raise ValueError(f"{path}: not a text BVH file") from None
+        raise IcapError(f"{path}: not a text BVH file") from None
     head, sep, motion = text.partition("MOTION")
     if not sep:
-        raise ValueError(f"{path}: no MOTION section (not a BVH file, or truncated)")
+        raise IcapError(f"{path}: no MOTION section (not a BVH file, or truncated)")
     names, parents, offsets, channels, starts, ends, ncol, _ = _parse_hierarchy(path, head.split() + ["MOTION"])
     lines = [l for l in motion.splitlines() if l.strip()]
     try:
@@ -129,35 +161,44 @@ def read_bvh(path, *, scale=1.0, up="y"):
         T = int(lines[0].split(":", 1)[1])
         dt = float(lines[1].split(":", 1)[1])
     except (IndexError, ValueError):
-        raise ValueError(f"{path}: the MOTION section needs 'Frames: N' and 'Frame Time: dt' lines") from None
+        raise IcapError(f"{path}: the MOTION section needs 'Frames: N' and 'Frame Time: dt' lines") from None
     if T <= 0:
-        raise ValueError(f"{path}: the BVH file has zero frames")
+        raise IcapError(f"{path}: the BVH file has zero frames")
     if T > MAX_FRAMES:
-        raise ValueError(f"{path}: declares {T} frames, more than {MAX_FRAMES}")
-    if not dt > 0:
-        raise ValueError(f"{path}: frame time {dt} is not positive")
+        raise IcapError(f"{path}: declares {T} frames, more than {MAX_FRAMES}")
+    if not (np.isfinite(dt) and dt > 0):
+        raise IcapError(f"{path}: 'Frame Time: {lines[1].split(':', 1)[1].strip()}' is not a positive, finite "
+                        f"number of seconds")
     rows = lines[2:]
     if len(rows) < T:
-        raise ValueError(f"{path}: declares {T} frames but holds {len(rows)} (truncated)")
+        raise IcapError(f"{path}: declares {T} frames but holds {len(rows)} (truncated)")
     data = np.empty((T, ncol))
     for i in range(T):
         vals = rows[i].split()
         if len(vals) != ncol:
-            raise ValueError(f"{path}: frame {i + 1} has {len(vals)} values, the hierarchy has {ncol} channels")
+            raise IcapError(f"{path}: frame {i + 1} has {len(vals)} values, the hierarchy has {ncol} channels")
         try:
             data[i] = [float(v) for v in vals]
         except ValueError:
-            raise ValueError(f"{path}: frame {i + 1} has a value that is not a number") from None
+            raise IcapError(f"{path}: frame {i + 1} has a value that is not a number") from None
+        if not np.all(np.isfinite(data[i])):
+            c = int(np.flatnonzero(~np.isfinite(data[i]))[0])
+            raise IcapError(f"{path}: frame {i + 1} has a non-finite value ({vals[c]!r} in column {c + 1})")
+    issues = []
+    if scale is None:
+        scale, unit, kind, size = infer_scale(names, parents, np.array(offsets, float), ends)
+        issues.append(f"{path}: BVH states no unit; the skeleton ({kind}, {size:.3g} file units across at rest) "
+                      f"is read in {unit} ({scale:g} m per unit); give scale= to override")
     skel = BVHSkeleton(tuple(names), np.array(parents), np.array(offsets, float) * scale, tuple(channels),
                        np.array(starts), {j: np.array(o, float) * scale for j, o in ends.items()})
     if up.lower() not in ("y", "z"):
-        raise ValueError(f"read_bvh: up must be 'y' or 'z', got {up!r}")
+        raise IcapError(f"read_bvh: up must be 'y' or 'z', got {up!r}")
     conv = _Y_UP_TO_Z_UP if up.lower() == "y" else np.eye(3)
     positions = _joint_positions(skel, data, scale) @ conv.T
     marker_names = list(names) + [f"{names[j]}_end" for j in sorted(skel.end_sites)]
     return Capture(times=np.arange(T) * dt, rate=1.0 / dt, marker_names=marker_names, markers=positions,
                    source=str(path), meta={"kind": "bvh", "scale": scale, "up": up}, skeleton=skel,
-                   channels=data)
+                   channels=data, issues=issues)
 
 
 def bvh_local_rotations(skeleton, channels):

@@ -3,7 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["flag_flat_channels", "flag_missing_markers", "longest_flat_run"]
+from ..errors import IcapError
+
+__all__ = ["LENGTH_UNITS", "check_rate", "check_times", "flag_flat_channels", "flag_missing_markers", "length_scale",
+           "longest_flat_run", "parse_numbers", "zero_gaps"]
 
 
 def longest_flat_run(x):
@@ -48,3 +51,68 @@ def flag_missing_markers(capture):
         capture.issues.append(f"{capture.source}: {len(never)} markers are missing in every frame "
                               f"({', '.join(never[:6])}{', ...' if len(never) > 6 else ''})")
     return capture
+
+
+LENGTH_UNITS = {"m": 1.0, "meters": 1.0, "metres": 1.0, "cm": 1e-2, "mm": 1e-3, "millimeters": 1e-3,
+                "millimetres": 1e-3}
+_MISSING = {"", "nan", "-nan", "null", "na", "n/a", "none"}
+
+
+def length_scale(path, unit, where):
+    """Metres per unit of length ``unit`` (m, cm, mm); IcapError naming the file and ``where`` otherwise."""
+    key = str(unit).strip().lower()
+    if key not in LENGTH_UNITS:
+        raise IcapError(f"{path}: {where}: unknown length unit {unit!r} (expected mm, cm or m)")
+    return LENGTH_UNITS[key]
+
+
+def parse_numbers(path, rows, ncol, first_line):
+    """(len(rows), ncol) float array from text cells; empty/NaN/NULL cells are NaN, short rows padded
+    with NaN.  IcapError naming the file, line (``first_line`` is the line of rows[0], 1-based) and
+    column for a cell that is not a number, or a row longer than ``ncol``."""
+    data = np.full((len(rows), ncol), np.nan)
+    for i, row in enumerate(rows):
+        if len(row) > ncol and any(c.strip() for c in row[ncol:]):
+            raise IcapError(f"{path}: line {first_line + i} has {len(row)} values, the header names {ncol} columns")
+        for j, cell in enumerate(row[:ncol]):
+            c = cell.strip()
+            if c.lower() in _MISSING:
+                continue
+            try:
+                data[i, j] = float(c)
+            except ValueError:
+                raise IcapError(f"{path}: line {first_line + i}, column {j + 1}: {c!r} is not a number") from None
+    return data
+
+
+def check_times(path, times, first_line):
+    """IcapError naming the line when times are missing or not strictly increasing."""
+    bad = np.flatnonzero(~np.isfinite(times))
+    if len(bad):
+        raise IcapError(f"{path}: line {first_line + int(bad[0])}: the time is missing")
+    d = np.diff(times)
+    if np.any(d <= 0):
+        k = int(np.flatnonzero(d <= 0)[0])
+        raise IcapError(f"{path}: line {first_line + k + 1}: times are not strictly increasing "
+                        f"({times[k + 1]} after {times[k]})")
+    return times
+
+
+def check_rate(path, rate, where):
+    """A positive finite rate in Hz, or IcapError naming the file and where it was read."""
+    try:
+        r = float(rate)
+    except (TypeError, ValueError):
+        raise IcapError(f"{path}: {where}: the rate {rate!r} is not a number") from None
+    if not (np.isfinite(r) and 0 < r < 1e7):
+        raise IcapError(f"{path}: {where}: the rate {rate!r} is not a positive number")
+    return r
+
+
+def zero_gaps(path, xyz, issues):
+    """Samples at exactly (0, 0, 0) set to NaN in place (exporters write gaps so), with an issue."""
+    zero = np.all(xyz == 0, axis=-1)
+    if np.any(zero):
+        xyz[zero] = np.nan
+        issues.append(f"{path}: {int(zero.sum())} marker samples at exactly (0, 0, 0) are gaps; read as missing")
+    return xyz

@@ -1,4 +1,4 @@
-"""CSV captures: markers (wide ``name_x, name_y, name_z`` columns or long ``time, marker, x, y, z`` rows)
+"""Plain CSV captures (one reader per layout, chosen by the header): markers (wide ``name_x, name_y, name_z`` columns or long ``time, marker, x, y, z`` rows)
 and 6-axis force/torque sensor data (``time, fx, fy, fz, tx, ty, tz`` in the sensor frame).
 
 Units must be stated, either in the header (``fx [N]``, ``tx [N·mm]``, ``head_x [mm]``, or a first line
@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from ..capture import Capture
-from .checks import flag_flat_channels
+from ..errors import IcapError
+from .checks import flag_flat_channels, flag_missing_markers
 
 __all__ = ["FT_CHANNELS", "read_csv", "write_ft_csv", "write_marker_csv"]
 
@@ -50,10 +51,10 @@ def _rows(path):
         elif s:
             lines.append(line)
     if len(lines) > MAX_ROWS:
-        raise ValueError(f"{path}: more than {MAX_ROWS} rows")
+        raise IcapError(f"{path}: more than {MAX_ROWS} rows")
     rows = list(csv.reader(io.StringIO("\n".join(lines))))
     if len(rows) < 2:
-        raise ValueError(f"{path}: a CSV capture needs a header row and at least one data row")
+        raise IcapError(f"{path}: a CSV capture needs a header row and at least one data row")
     return rows[0], rows[1:], comments
 
 
@@ -61,7 +62,7 @@ def _numbers(path, rows, ncol, first_row=2):
     data = np.full((len(rows), ncol), np.nan)
     for i, row in enumerate(rows):
         if len(row) != ncol:
-            raise ValueError(f"{path}: row {i + first_row} has {len(row)} columns, the header has {ncol}")
+            raise IcapError(f"{path}: row {i + first_row} has {len(row)} columns, the header has {ncol}")
         for j, cell in enumerate(row):
             cell = cell.strip()
             if cell == "" or cell.lower() == "nan":
@@ -69,7 +70,7 @@ def _numbers(path, rows, ncol, first_row=2):
             try:
                 data[i, j] = float(cell)
             except ValueError:
-                raise ValueError(f"{path}: row {i + first_row}, column {j + 1}: {cell!r} is not a number") from None
+                raise IcapError(f"{path}: row {i + first_row}, column {j + 1}: {cell!r} is not a number") from None
     return data
 
 
@@ -81,13 +82,13 @@ def _time_column(path, names, data, rate):
     elif rate:
         t = np.arange(len(data)) / rate
     else:
-        raise ValueError(f"{path}: no 'time' column; give rate= to read it")
+        raise IcapError(f"{path}: no 'time' column; give rate= to read it")
     if np.any(~np.isfinite(t)):
-        raise ValueError(f"{path}: time is missing in row {int(np.flatnonzero(~np.isfinite(t))[0]) + 2}")
+        raise IcapError(f"{path}: time is missing in row {int(np.flatnonzero(~np.isfinite(t))[0]) + 2}")
     d = np.diff(t)
     if np.any(d <= 0):
         k = int(np.flatnonzero(d <= 0)[0])
-        raise ValueError(f"{path}: times are not strictly increasing at row {k + 3} ({t[k + 1]} after {t[k]})")
+        raise IcapError(f"{path}: times are not strictly increasing at row {k + 3} ({t[k + 1]} after {t[k]})")
     return t
 
 
@@ -95,93 +96,106 @@ def _rate_of(path, t, rate):
     if rate:
         return float(rate)
     if len(t) < 2:
-        raise ValueError(f"{path}: one row gives no rate; give rate=")
+        raise IcapError(f"{path}: one row gives no rate; give rate=")
     d = np.diff(t)
     r = 1.0 / np.median(d)
     if np.max(np.abs(d * r - 1)) > 0.01:
-        raise ValueError(f"{path}: samples are not evenly spaced in time (steps {d.min():g} to {d.max():g} s)")
+        raise IcapError(f"{path}: samples are not evenly spaced in time (steps {d.min():g} to {d.max():g} s)")
     return r
 
 
 def _unit(path, what, stated, given, table):
     u = given if given is not None else stated
     if u is None:
-        raise ValueError(f"{path}: the units of {what} are not stated in the file; give them (e.g. "
+        raise IcapError(f"{path}: the units of {what} are not stated in the file; give them (e.g. "
                          f"{'units' if table is _LENGTH else what.split()[0] + '_units'}=...)")
     key = u.strip().lower().replace(" ", "")
     if key not in table:
-        raise ValueError(f"{path}: unknown unit {u!r} for {what} (known: {', '.join(sorted(table))})")
+        raise IcapError(f"{path}: unknown unit {u!r} for {what} (known: {', '.join(sorted(table))})")
     return table[key]
 
 
 def read_csv(path, *, units=None, force_units=None, torque_units=None, rate=None):
-    """Read a marker CSV (wide or long) or a force/torque CSV into a :class:`Capture`."""
+    """Read a plain CSV capture into a :class:`Capture`: force/torque columns (``fx ... tz``), long
+    markers (``marker, x, y, z`` rows) or wide markers (``name_x, name_y, name_z``), by the header."""
     path = Path(path)
     try:
         header, rows, comments = _rows(path)
     except UnicodeDecodeError:
-        raise ValueError(f"{path}: not a text CSV file") from None
+        raise IcapError(f"{path}: not a text CSV file") from None
     names, col_units = _split_header(header)
     if set(FT_CHANNELS) <= set(names):
-        data = _numbers(path, rows, len(names))
-        t = _time_column(path, names, data, rate)
-        f_scale = _unit(path, "force", next((col_units[names.index(c)] for c in FT_CHANNELS[:3]
-                                             if col_units[names.index(c)]), comments.get("force_units")),
-                        force_units, _FORCE)
-        t_scale = _unit(path, "torque", next((col_units[names.index(c)] for c in FT_CHANNELS[3:]
-                                              if col_units[names.index(c)]), comments.get("torque_units")),
-                        torque_units, _TORQUE)
-        ft = np.stack([data[:, names.index(c)] for c in FT_CHANNELS], axis=1)
-        if np.any(~np.isfinite(ft)):
-            i, j = np.argwhere(~np.isfinite(ft))[0]
-            raise ValueError(f"{path}: {FT_CHANNELS[j]} is missing in row {i + 2}")
-        ft[:, :3] *= f_scale
-        ft[:, 3:] *= t_scale
-        r = _rate_of(path, t, rate)
-        cap = Capture(times=t, rate=r, analog_names=FT_CHANNELS, analog=ft, analog_rate=r,
-                      analog_units=("N",) * 3 + ("N·m",) * 3, analog_start=float(t[0]), source=str(path),
-                      meta={"kind": "force_torque"})
-        return flag_flat_channels(cap)
-    if {"marker", "x", "y", "z"} <= set(names):                      # long format
-        stated = next((col_units[names.index(c)] for c in "xyz" if col_units[names.index(c)]),
-                      comments.get("units"))
-        scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
-        mi = names.index("marker")
-        labels = [row[mi].strip() if len(row) > mi else "" for row in rows]
-        numeric = [[c for j, c in enumerate(row) if j != mi] for row in rows]
-        rest = [n for j, n in enumerate(names) if j != mi]
-        data = _numbers(path, numeric, len(rest))
-        key = "time" if "time" in rest else "frame" if "frame" in rest else None
-        if key is None:
-            raise ValueError(f"{path}: long-format marker CSV needs a 'time' or 'frame' column")
-        stamps = data[:, rest.index(key)]
-        uniq = np.unique(stamps)
-        marker_names = list(dict.fromkeys(labels))
-        xyz = np.full((len(uniq), len(marker_names), 3), np.nan)
-        ti = np.searchsorted(uniq, stamps)
-        mj = np.array([marker_names.index(l) for l in labels])
-        xyz[ti, mj] = data[:, [rest.index(c) for c in "xyz"]] * scale
-        t = uniq / rate if key == "frame" else uniq
-        if key == "frame" and not rate:
-            raise ValueError(f"{path}: frames without times; give rate=")
-        return Capture(times=t, rate=_rate_of(path, t, rate), marker_names=marker_names, markers=xyz,
-                       source=str(path), meta={"kind": "markers", "point_units": stated or units})
-    # wide format: name_x, name_y, name_z
+        return read_ft_rows(path, names, col_units, rows, comments, force_units, torque_units, rate)
+    if {"marker", "x", "y", "z"} <= set(names):
+        return read_long_rows(path, names, col_units, rows, comments, units, rate)
+    return read_wide_rows(path, header, names, col_units, rows, comments, units, rate)
+
+
+def read_ft_rows(path, names, col_units, rows, comments, force_units, torque_units, rate):
+    """Force/torque CSV: ``time, fx, fy, fz, tx, ty, tz`` (sensor frame) -> analog channels in N and N·m."""
+    data = _numbers(path, rows, len(names))
+    t = _time_column(path, names, data, rate)
+    stated = [col_units[names.index(c)] for c in FT_CHANNELS]
+    f_scale = _unit(path, "force", next((u for u in stated[:3] if u), comments.get("force_units")),
+                    force_units, _FORCE)
+    t_scale = _unit(path, "torque", next((u for u in stated[3:] if u), comments.get("torque_units")),
+                    torque_units, _TORQUE)
+    ft = np.stack([data[:, names.index(c)] for c in FT_CHANNELS], axis=1)
+    if np.any(~np.isfinite(ft)):
+        i, j = np.argwhere(~np.isfinite(ft))[0]
+        raise IcapError(f"{path}: {FT_CHANNELS[j]} is missing in row {i + 2}")
+    ft[:, :3] *= f_scale
+    ft[:, 3:] *= t_scale
+    r = _rate_of(path, t, rate)
+    cap = Capture(times=t, rate=r, analog_names=FT_CHANNELS, analog=ft, analog_rate=r,
+                  analog_units=("N",) * 3 + ("N·m",) * 3, analog_start=float(t[0]), source=str(path),
+                  meta={"kind": "force_torque"})
+    return flag_flat_channels(cap)
+
+
+def read_long_rows(path, names, col_units, rows, comments, units, rate):
+    """Long marker CSV: one row per (time or frame, marker) with ``x, y, z``; absent rows are NaN."""
+    stated = next((col_units[names.index(c)] for c in "xyz" if col_units[names.index(c)]), comments.get("units"))
+    scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
+    mi = names.index("marker")
+    labels = [row[mi].strip() if len(row) > mi else "" for row in rows]
+    numeric = [[c for j, c in enumerate(row) if j != mi] for row in rows]
+    rest = [n for j, n in enumerate(names) if j != mi]
+    data = _numbers(path, numeric, len(rest))
+    key = "time" if "time" in rest else "frame" if "frame" in rest else None
+    if key is None:
+        raise IcapError(f"{path}: long-format marker CSV needs a 'time' or 'frame' column")
+    if key == "frame" and not rate:
+        raise IcapError(f"{path}: frames without times; give rate=")
+    stamps = data[:, rest.index(key)]
+    uniq = np.unique(stamps)
+    marker_names = list(dict.fromkeys(labels))
+    xyz = np.full((len(uniq), len(marker_names), 3), np.nan)
+    column = {n: j for j, n in enumerate(marker_names)}
+    xyz[np.searchsorted(uniq, stamps), [column[n] for n in labels]] = data[:, [rest.index(c) for c in "xyz"]] * scale
+    t = uniq / rate if key == "frame" else uniq
+    cap = Capture(times=t, rate=_rate_of(path, t, rate), marker_names=marker_names, markers=xyz,
+                  source=str(path), meta={"kind": "markers", "point_units": stated or units})
+    return flag_missing_markers(cap)
+
+
+def read_wide_rows(path, header, names, col_units, rows, comments, units, rate):
+    """Wide marker CSV: ``time, name_x, name_y, name_z, ...`` (empty cells missing)."""
     marker_names, cols = [], []
     for j, n in enumerate(names):
         if n.endswith("_x") and n[:-2] + "_y" in names and n[:-2] + "_z" in names:
             marker_names.append(header[j].strip().rsplit("_", 1)[0].split("[")[0].strip())
             cols.append([j, names.index(n[:-2] + "_y"), names.index(n[:-2] + "_z")])
     if not marker_names:
-        raise ValueError(f"{path}: not a capture CSV: no 'name_x, name_y, name_z' marker columns, no "
-                         f"'marker, x, y, z' columns and no 'fx ... tz' force/torque columns")
+        raise IcapError(f"{path}: not a capture CSV: no 'name_x, name_y, name_z' marker columns, no "
+                        f"'marker, x, y, z' columns and no 'fx ... tz' force/torque columns")
     stated = next((col_units[c[0]] for c in cols if col_units[c[0]]), comments.get("units"))
     scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
     data = _numbers(path, rows, len(names))
     t = _time_column(path, names, data, rate)
-    xyz = data[:, np.array(cols)] * scale
-    return Capture(times=t, rate=_rate_of(path, t, rate), marker_names=marker_names, markers=xyz,
-                   source=str(path), meta={"kind": "markers", "point_units": stated or units})
+    cap = Capture(times=t, rate=_rate_of(path, t, rate), marker_names=marker_names, markers=data[:, np.array(cols)]
+                  * scale, source=str(path), meta={"kind": "markers", "point_units": stated or units})
+    return flag_missing_markers(cap)
 
 
 def _fmt(x):
