@@ -4,8 +4,9 @@ The local transform of joint j is ``Trans(offset_j + position channels) · R``, 
 rotation channels in the order the file lists them (``Zrotation Xrotation Yrotation`` gives
 ``R = Rz Rx Ry``, angles in degrees).  ``Capture.markers`` are the world positions of the joints and end
 sites (``<joint>_end``), so the same marker IK fits a solved skeleton onto any HandModel.  BVH is
-usually y-up; ``up="y"`` (the default) turns it to the project's z-up world as Blender's importer does
-(BVH -z forward -> world +y).  ``scale`` converts the file's length unit to metres.
+usually y-up; ``up="y"`` turns it to the project's z-up world as Blender's importer does (BVH -z
+forward -> world +y); ``up="z"`` keeps the axes; by default the up axis is taken from a body's head
+above its feet, else y.  ``scale`` converts the file's length unit to metres.
 
 BVH states no unit.  Unless ``scale`` is given, it is inferred from the skeleton's size in its rest pose
 (offsets only): a body (joints named like spine, hip, leg, neck ...) is taken to be about 1.7 m tall
@@ -23,7 +24,7 @@ from ..capture import Capture
 from ..errors import IcapError
 from ..spatial import rotation_about_axis
 
-__all__ = ["BVHSkeleton", "bvh_local_rotations", "infer_scale", "read_bvh"]
+__all__ = ["BVHSkeleton", "bvh_local_rotations", "infer_scale", "infer_up", "read_bvh"]
 
 _UNITS = {"m": 1.0, "dm": 0.1, "cm": 0.01, "inch": 0.0254, "mm": 0.001}
 _BODY_WORDS = ("spine", "hip", "pelvis", "leg", "knee", "foot", "toe", "neck", "head", "thigh", "shin", "chest",
@@ -125,10 +126,7 @@ def _parse_hierarchy(path, tokens):
 
 def infer_scale(names, parents, offsets, ends):
     """(metres per file unit, unit name, kind, size in file units) from the rest-pose size of the skeleton."""
-    J = len(names)
-    pos = np.zeros((J, 3))
-    for j in range(J):
-        pos[j] = offsets[j] + (pos[parents[j]] if parents[j] >= 0 else 0)
+    pos = _rest_positions(parents, offsets)
     pts = np.concatenate([pos] + [pos[j] + np.asarray(o)[None] for j, o in ends.items()]) if ends else pos
     size = float(np.ptp(pts, axis=0).max())
     lower = " ".join(names).lower()
@@ -139,10 +137,35 @@ def infer_scale(names, parents, offsets, ends):
     return _UNITS[unit], unit, kind, size
 
 
-def read_bvh(path, *, scale=None, up="y"):
+def _rest_positions(parents, offsets):
+    pos = np.zeros((len(parents), 3))
+    for j, par in enumerate(parents):
+        pos[j] = offsets[j] + (pos[par] if par >= 0 else 0)
+    return pos
+
+
+def infer_up(names, parents, offsets):
+    """"y" or "z": the file axis from the feet to the head in the rest pose, when the skeleton has joints
+    named like a head and feet (or toes) and that direction is mostly along y or z; else None."""
+    low = [n.lower() for n in names]
+    head = [j for j, n in enumerate(low) if "head" in n]
+    feet = [j for j, n in enumerate(low) if "foot" in n or "toe" in n]
+    if not head or not feet:
+        return None
+    pos = _rest_positions(parents, offsets)
+    v = pos[head[0]] - pos[feet].mean(axis=0)
+    axis = int(np.argmax(np.abs(v)))
+    if v[axis] <= 0 or abs(v[axis]) < 0.8 * np.linalg.norm(v) or axis == 0:
+        return None
+    return "yz"[axis - 1]
+
+
+def read_bvh(path, *, scale=None, up=None):
     """Read a BVH file into a :class:`Capture` (joints as markers, the skeleton and raw channels kept).
 
     ``scale``: metres per file unit; None infers it from the skeleton's size (see the module docstring).
+    ``up``: the file's up axis, "y" or "z"; None takes it from the head above the feet when the skeleton
+    has both (listed in ``issues``), else "y".
     IcapError naming the file for a bad hierarchy, a frame time that is not a positive finite number of
     seconds, or a motion value that is not a finite number (naming the frame)."""
     path = Path(path)
@@ -191,6 +214,11 @@ def read_bvh(path, *, scale=None, up="y"):
                       f"is read in {unit} ({scale:g} m per unit); give scale= to override")
     skel = BVHSkeleton(tuple(names), np.array(parents), np.array(offsets, float) * scale, tuple(channels),
                        np.array(starts), {j: np.array(o, float) * scale for j, o in ends.items()})
+    if up is None:
+        up = infer_up(names, parents, np.array(offsets, float)) or "y"
+        if up == "z":
+            issues.append(f"{path}: the skeleton's head is above its feet along the file's z axis; read as z-up "
+                          f"(give up='y' to override)")
     if up.lower() not in ("y", "z"):
         raise IcapError(f"read_bvh: up must be 'y' or 'z', got {up!r}")
     conv = _Y_UP_TO_Z_UP if up.lower() == "y" else np.eye(3)

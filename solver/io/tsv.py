@@ -55,7 +55,7 @@ def _split(path, text):
     while i < len(lines):
         cells = lines[i].rstrip("\r").split("\t")
         key = cells[0].strip()
-        if not key or not (key.isupper() and not _is_number(key)):
+        if not key or not key.isupper() or _is_number(key) or key == "SAMPLE":
             break
         if key == "EVENT" and len(cells) >= 4:
             events.append(Event(cells[1].strip(), float(cells[3]), ""))
