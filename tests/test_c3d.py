@@ -158,7 +158,8 @@ def _params(m_labels, k=0, extra=None, units="mm", scale=None):
     p = {("POINT", "USED"): (2, [], [len(m_labels)]), ("POINT", "UNITS"): (-1, [len(units)], [units])}
     chunks = [m_labels[i:i + 255] for i in range(0, len(m_labels), 255)] or [[]]
     for i, chunk in enumerate(chunks):
-        p[("POINT", "LABELS" if i == 0 else f"LABELS{i + 1}")] = (-1, [8, len(chunk)], chunk)
+        width = max([8] + [len(s) for s in chunk])
+        p[("POINT", "LABELS" if i == 0 else f"LABELS{i + 1}")] = (-1, [width, len(chunk)], chunk)
     if scale is not None:
         p[("POINT", "SCALE")] = (4, [], [scale])
     if k:
@@ -309,3 +310,17 @@ def test_random_damage_never_escapes_as_another_exception(tmp_path, good_c3d, rn
             assert "flipped.c3d" in str(e)
         else:
             assert cap.markers.ndim == 3
+
+
+def test_scalar_offset_and_model_outputs_without_type_groups(tmp_path):
+    extra = {("ANALOG", "OFFSET"): (2, [], [100]), ("ANALOG", "SCALE"): (4, [2], [0.5, 2.0]),
+             ("POINT", "ANGLES"): (-1, [12, 1], ["RWristAngle"]), ("POINT", "ANGLE_UNITS"): (-1, [3], ["deg"])}
+    path = tmp_path / "xsens.c3d"
+    write_raw_c3d(path, [[(1.0, 2.0, 3.0, 0.0), (30.0, -5.0, 2.0, 0.0)]] * 2, [[110.0, 90.0]] * 2,
+                  _params(["a", "RWristAngle"], k=2, extra=extra), scale=-1.0, rate=10.0)
+    cap = solver.read_capture(path)
+    np.testing.assert_allclose(cap.analog, [[5.0, -20.0]] * 2)
+    assert has_issue(cap, "ANALOG:OFFSET has 1 values for 2", "used for all")
+    assert cap.marker_names == ("a",) and cap.model_outputs["RWristAngle"].kind == "ANGLE"
+    np.testing.assert_allclose(cap.model_outputs["RWristAngle"].values, [[30.0, -5.0, 2.0]] * 2)
+    assert cap.model_outputs["RWristAngle"].unit == "deg"

@@ -195,6 +195,8 @@ def test_nexus_csv_export(tmp_path):
     path.write_text(NEXUS)
     cap = solver.read_capture(path)
     assert cap.marker_names == ("Sub:IDX3", "Sub:THB3") and cap.rate == 500.0
+    np.testing.assert_allclose(cap.times, [0, 0.002])
+    assert cap.analog_start == 0.0
     np.testing.assert_allclose(cap.markers[1], [[0.011, 0.021, 0.031], [0.04, 0.05, 0.06]])
     assert np.isnan(cap.markers[0, 1]).all()
     assert cap.analog_names == ("Force Plate 1 - Force - Fx", "Force Plate 1 - Force - Fy",

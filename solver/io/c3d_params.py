@@ -156,9 +156,9 @@ def parse_header(path, head, processor):
     c = _Codec(processor)
     w = c.ints(head[:24], "u2")
     f = c.floats(head[:24])
-    n_events = int(c.ints(head[300:302], "i2")[0])
+    key, n_events = (int(v) for v in c.ints(head[298:302], "i2"))
     events = []
-    if 0 < n_events <= 18:
+    if key == 12345 and 0 < n_events <= 18:                  # word 150: 12345 when the header holds events
         times = c.floats(head[304:376])
         labels = head[396:468].decode("latin-1")
         for i in range(n_events):

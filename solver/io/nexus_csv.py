@@ -13,7 +13,7 @@ Each block::
 Trajectories become markers (X, Y, Z in the stated unit, to metres); Model Outputs become
 ``Capture.model_outputs`` (their own units); Devices become analog channels named
 ``<device> - <component>`` at the block's rate, one line per analog sample (``Sub Frame`` counts
-samples within a frame).  Other blocks (Segments, Joints) are skipped with an issue.
+samples within a frame).  Frame f (1-based) is at time (f - 1) / rate, for markers and devices alike.  Other blocks (Segments, Joints) are skipped with an issue.
 """
 from __future__ import annotations
 
@@ -124,18 +124,19 @@ def _capture(path, parts):
     kw = {}
     if "Trajectories" in parts:
         rate, frames, names, xyz = _markers(path, parts["Trajectories"], issues)
-        kw.update(rate=rate, times=(frames - frames[0]) / rate, marker_names=names, markers=xyz)
+        kw.update(rate=rate, times=(frames - 1) / rate, marker_names=names, markers=xyz)
         if "Model Outputs" in parts:
             kw["model_outputs"] = _model_outputs(parts["Model Outputs"])
     if "Devices" in parts:
         d_rate, groups, comps, units, data = parts["Devices"]
         cols = [c for _, cs in groups for c in cs]
+        per = int(np.nanmax(data[:, 1])) + 1
+        rate = kw.get("rate", d_rate / per)
         kw.update(analog_names=[f"{label} - {comps[c]}" if comps[c] else label for label, cs in groups for c in cs],
-                  analog=data[:, cols], analog_rate=d_rate, analog_units=[units[c] for c in cols])
-        sub = data[:, 1]
-        per = int(np.nanmax(sub)) + 1 if len(sub) else 1
-        if "rate" not in kw:
-            kw.update(rate=d_rate / per, times=(data[::per, 0] - data[0, 0]) * per / d_rate)
+                  analog=data[:, cols], analog_rate=d_rate, analog_units=[units[c] for c in cols],
+                  analog_start=(data[0, 0] - 1) / rate + data[0, 1] / d_rate)
+        if "times" not in kw:
+            kw.update(rate=rate, times=(data[::per, 0] - 1) / rate)
     cap = Capture(source=str(path), issues=issues, meta=meta, **kw)
     return flag_flat_channels(flag_missing_markers(cap))
 
