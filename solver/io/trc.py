@@ -61,7 +61,11 @@ def read_trc(path, *, units=None):
     cells = lines[3].split("\t")
     if len(cells) < 2 or cells[0].strip() != "Frame#" or cells[1].strip() != "Time":
         raise IcapError(f"{path}: line 4 must start with 'Frame#' and 'Time'")
-    names = [c.strip() for c in cells[2::3] if c.strip()]
+    comps = lines[4].split("\t")
+    x_cols = [j for j, c in enumerate(comps) if c.strip().upper().startswith("X") and j >= 2]
+    names = [cells[j].strip() if j < len(cells) else "" for j in x_cols]
+    if not names or not all(names):
+        raise IcapError(f"{path}: line 4 must name a marker above each X column of line 5 (X1, X2, ...)")
     first = 6
     rows = [ln.split("\t") for ln in lines[5:]]
     while rows and not any(c.strip() for c in rows[0]):
@@ -71,13 +75,14 @@ def read_trc(path, *, units=None):
         rows.pop()
     if not rows:
         raise IcapError(f"{path}: the TRC file has no data lines")
-    data = parse_numbers(path, rows, 2 + 3 * len(names), first)
+    data = parse_numbers(path, rows, max(x_cols) + 3, first)
     issues = []
     for key, n in (("NumFrames", len(data)), ("NumMarkers", len(names))):
         if head.get(key) and int(float(head[key])) != n:
             issues.append(f"{path}: {key} says {head[key]} but the file holds {n}; {n} are read")
     times = check_times(path, data[:, 1], first)
-    xyz = zero_gaps(path, data[:, 2:].reshape(len(data), len(names), 3) * scale, issues)
+    cols = np.array(x_cols)[:, None] + np.arange(3)
+    xyz = zero_gaps(path, data[:, cols] * scale, issues)
     cap = Capture(times=times, rate=rate, marker_names=names, markers=xyz, source=str(path), issues=issues,
                   meta={"kind": "trc", "point_units": unit, "header": head})
     return flag_missing_markers(cap)
