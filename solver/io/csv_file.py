@@ -1,9 +1,10 @@
-"""Plain CSV captures (one reader per layout, chosen by the header): markers (wide ``name_x, name_y, name_z`` columns or long ``time, marker, x, y, z`` rows)
-and 6-axis force/torque sensor data (``time, fx, fy, fz, tx, ty, tz`` in the sensor frame).
+"""Plain CSV captures, one reader per layout, chosen by the header: wide markers (``name_x, name_y,
+name_z`` columns), long markers (``time, marker, x, y, z`` rows) and 6-axis force/torque sensor data
+(``time, fx, fy, fz, tx, ty, tz`` in the sensor frame).
 
 Units must be stated, either in the header (``fx [N]``, ``tx [N·mm]``, ``head_x [mm]``, or a first line
 ``# units: mm``) or given by the caller (``units=``, ``force_units=``, ``torque_units=``); a file that
-does neither gets a ValueError rather than a guess.  Times must be strictly increasing.
+does neither gets an IcapError rather than a guess.  Times must be strictly increasing.
 """
 from __future__ import annotations
 
