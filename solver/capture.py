@@ -29,8 +29,9 @@ class Event(NamedTuple):
 
 class ModelOutput(NamedTuple):
     """A value a modelling program stored among a C3D file's points (a joint angle, force, moment,
-    power): ``values`` (T, 3) in the file's own ``unit`` (deg, N, N.mm, W, ...; never converted to
-    metres), NaN where invalid; ``kind`` is its C3D type ("ANGLE", "FORCE", "MOMENT", "POWER", ...)."""
+    power): ``values`` (T, 3) (a Nexus output of c < 3 components: (T, c)) in the file's own ``unit``
+    (deg, N, N.mm, W, ...; never converted to metres), NaN where invalid; ``kind`` is its C3D type
+    ("ANGLE", "FORCE", "MOMENT", "POWER", ...; "" when the file does not say)."""
 
     values: np.ndarray
     kind: str
