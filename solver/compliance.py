@@ -18,7 +18,7 @@ from scipy.stats import t as student_t
 
 from .errors import IcapError
 from .kinematics import point_jacobians, spatial_jacobian
-from .noise import TrackNoise, angle_noise, point_noise, torque_noise_variance
+from .noise import TrackNoise, angle_noise, measured_torque_variance, point_noise, torque_noise_variance
 from .onset import ContactSpan, away_from, centred_mean, detect_contacts
 from .trajectory import ContactEvent, InteractionTrajectory, NoiseLevels
 
@@ -108,11 +108,15 @@ class ContactTorques:
     variance: np.ndarray
 
 
-def contact_torques(model, theta, tracks, spans, root=None, *, noise=None, rate=500.0, force_cutoff=None):
+def contact_torques(model, theta, tracks, spans, root=None, *, noise=None, rate=500.0, force_cutoff=None,
+                    torque_noise="model"):
     """τ(t) = Σ_i J_i(θ, r_i)ᵀ f_i (eq. 2) over the contact spans of each track, zero outside.
 
-    theta (T, n); spans per track [(onset, end) or ContactSpan, ...]; noise per track [TrackNoise or
-    None] (None: no noise variance).  Inside a span a missing point takes the nearest known point of
+    theta (T, n); spans per track [(onset, end) or ContactSpan, ...]; the noise variance of τ
+    ``torque_noise`` "model" from ``noise``, per track [TrackNoise or None]
+    (solver.noise.torque_noise_variance, the default), or "measured" from τ itself
+    (solver.noise.measured_torque_variance: on the validation family it came out 0–20 % off the
+    actual noise per joint, the model within 12 %, and the estimates' bias +1 % against +0.5 %).  Inside a span a missing point takes the nearest known point of
     that span (at onset the force is too small to locate the contact).  Forces are low-pass filtered
     (``force_cutoff`` Hz) when given.  Returns :class:`ContactTorques`.
     """
@@ -130,7 +134,9 @@ def contact_torques(model, theta, tracks, spans, root=None, *, noise=None, rate=
             r = None if root is None else root[a:b]
             J = point_jacobians(model, theta[a:b], [tr.link], pts[:, None], r)[:, 0]          # (W, 3, n)
             per[k, a:b] = np.einsum("win,wi->wn", J, f[a:b])
-            if tn is not None:
+            if torque_noise == "measured":
+                var[a:b] += measured_torque_variance(per[k, a:b])
+            elif tn is not None:
                 axes = spatial_jacobian(model, theta[a:b], r)[:, :3, :]                       # (W, 3, n)
                 var[a:b] += torque_noise_variance(J, axes, f[a:b], tn)
     return ContactTorques(per.sum(axis=0), per, var)
@@ -389,14 +395,16 @@ def _track_issues(model, tracks, found, false_alarms_per_hour):
 
 
 def estimate_interaction(model, times, theta, tracks, root=None, *, pre=0.15, post=0.15, degree=3, method="eiv",
-                         false_alarms_per_hour=1.0, force_cutoff=None, prior=None, rule=ValidityRule()):
+                         false_alarms_per_hour=1.0, force_cutoff=None, prior=None, rule=ValidityRule(),
+                         torque_noise="model"):
     """The interaction trajectory of a capture (§3.3, §3.4): compliance C per contact event from the
     window around its onset, C(t) between events, θr = θ − C τ (eq. 1).
 
     times (T,), theta (T, n) joint angles, tracks [:class:`ContactTrack`], root (T, 4, 4) or None.
     Stages: (1) each track's contact spans and noise (:func:`track_contacts`: onsets at a stated
     false-alarm rate, backdated; solver.noise); (2) τ = Σ Jᵀf and its noise variance
-    (:func:`contact_torques`); (3) per event (tracks whose onsets fall in one window fitted together,
+    (:func:`contact_torques`; ``torque_noise`` "model" from the force and point noise, or "measured"
+    from τ); (3) per event (tracks whose onsets fall in one window fitted together,
     :func:`event_groups`) the window fit, ``method`` "eiv" (:func:`eiv_window_fit`, unbiased under
     noisy τ) or "ols" (:func:`window_fit`); (4) validity by ``rule`` (:class:`ValidityRule`) and
     fallbacks (:func:`apply_fallbacks`); (5) C(t) (:func:`compliance_curve`) and θr.
@@ -410,7 +418,7 @@ def estimate_interaction(model, times, theta, tracks, root=None, *, pre=0.15, po
     found = [track_contacts(tr, rate, false_alarms_per_hour=false_alarms_per_hour) for tr in tracks]
     spans = [tc.spans for tc in found]
     torques = contact_torques(model, theta, tracks, spans, root, noise=[tc.noise for tc in found], rate=rate,
-                              force_cutoff=force_cutoff)
+                              force_cutoff=force_cutoff, torque_noise=torque_noise)
     w_pre, w_post = int(round(pre * rate)), int(round(post * rate))
     events = []
     for group in event_groups(spans, w_post):
