@@ -3,9 +3,9 @@ tracks (a tap every 2 s on each finger, staggered), estimated on one core.
 
     .venv/bin/python benchmarks/estimation.py
 
-Peer: the same estimation with the window fit done per joint by numpy.linalg.lstsq (the textbook
-formulation of the regression) instead of the vectorised Frisch–Waugh–Lovell projection.
-Target: under 1 s.
+Peer: the same estimation (onsets, noise, torques, events) with the window fit done per joint by
+numpy.linalg.lstsq (the textbook ordinary regression) instead of the vectorised errors-in-variables
+fit over the Frisch–Waugh–Lovell projection.  Target: under 1 s.
 """
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def capture(hand, rng):
     return t, theta, tracks
 
 
-def lstsq_window_fit(theta, tau, onset, pre, post, degree):
+def lstsq_window_fit(theta, tau, variance, onset, pre, post, degree):
     a, b = max(onset - pre, 0), min(onset + post, len(theta))
     V = np.vander((np.arange(a, b) - onset) / max(post, 1), degree + 1)
     n = theta.shape[1]
@@ -55,7 +55,7 @@ def lstsq_window_fit(theta, tau, onset, pre, post, degree):
             r = theta[a:b, j] - X @ coef
             C[j] = coef[-1]
             se[j] = np.sqrt(np.linalg.inv(X.T @ X)[-1, -1] * (r @ r) / max(len(r) - X.shape[1], 1))
-    return C, se, np.ptp(tau[a:b], axis=0)
+    return comp.summarize_fit(C, se, tau, variance, a, b, max(b - a - degree - 2, 1), "lstsq", onset)
 
 
 def main():
@@ -67,14 +67,11 @@ def main():
     valid = sum(int(e.valid.sum()) for e in traj.events)
     ours = best_time(run, repeat=3)
     print(f"{len(t)} frames, {len(tracks)} tracks: {len(traj.events)} contact events, {valid} valid joint estimates")
-    original = comp.window_fit
-    comp.window_fit = lstsq_window_fit
-    try:
-        peer = best_time(run, repeat=3)
-    finally:
-        comp.window_fit = original
+    comp.FITS["lstsq"] = lstsq_window_fit
+    peer = best_time(lambda: solver.estimate_interaction(hand, t, theta, tracks, method="lstsq"), repeat=3)
     report("estimation time", ours, "per-joint lstsq", peer)
     print(f"target < 1 s: {'met' if ours < 1.0 else 'NOT met'} ({ours:.3f} s)")
+    print(f"TARGET name=estimation_60s_5_tracks_seconds value={ours:.4g} target=<1 met={'true' if ours < 1 else 'false'}")
 
 
 if __name__ == "__main__":

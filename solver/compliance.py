@@ -235,11 +235,12 @@ def eiv_window_fit(theta, tau, variance, onset, pre, post, degree):
         se = np.sqrt(np.einsum("wj,wj->j", g, g)) / denom
     C[denom <= 0] = np.nan
     se[denom <= 0] = np.nan
-    return _finish_fit(C, se, tau, variance, a, b, dof, "eiv", onset)
+    return summarize_fit(C, se, tau, variance, a, b, dof, "eiv", onset)
 
 
-def _finish_fit(C, se, tau, variance, a, b, dof, method, onset):
-    """The interval, torque range, noise and SNR of a fit over frames [a, b)."""
+def summarize_fit(C, se, tau, variance, a, b, dof, method, onset):
+    """A :class:`WindowFit` from a fit's C and stderr (n,) over frames [a, b): the 90 % interval (Student t,
+    ``dof``), the torque range, its noise σ_τ and SNR."""
     half = student_t.ppf(0.95, dof) * se
     contact = variance[a:b].sum(axis=1) > 0
     sigma = np.sqrt(variance[a:b][contact].mean(axis=0)) if contact.any() else np.zeros(tau.shape[1])
@@ -255,7 +256,7 @@ def ols_window_fit(theta, tau, variance, onset, pre, post, degree):
     """:func:`window_fit` as a :class:`WindowFit` (its interval from the OLS standard error)."""
     C, se, _ = window_fit(theta, tau, onset, pre, post, degree)
     a, b = max(onset - pre, 0), min(onset + post, len(theta))
-    return _finish_fit(C, se, tau, variance, a, b, max(b - a - degree - 2, 1), "ols", onset)
+    return summarize_fit(C, se, tau, variance, a, b, max(b - a - degree - 2, 1), "ols", onset)
 
 
 FITS = {"eiv": eiv_window_fit, "ols": ols_window_fit}
