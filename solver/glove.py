@@ -1,0 +1,466 @@
+"""Hands from gloves and solved skeletons (BVH), mapped onto an iCap HandModel by joint rotations.
+
+No markers and no IK: every BVH joint that a name map (:mod:`solver.glove_maps`) ties to an iCap bone
+gives that bone's rotation relative to its parent bone, measured from a rest pose, and that rotation is
+decomposed onto the bone's hinge axes.
+
+Frames (all rotations (3, 3), time on axis 0):
+
+* ``W_j(t)``: world rotation of BVH joint j (z-up world, as :func:`solver.io.bvh.read_bvh` turns the
+  file's axes), the product of the local rotation channels from the root.
+* ``D_j(t) = W_j(t) W_j(rest)ᵀ``: how joint j has turned since the rest pose, in world axes.  The rest is
+  the file's own rest (every rotation channel 0: the offsets), or a chosen frame (``rest="first"`` or a
+  frame index): whatever pose the rest is (T-pose with straight fingers, relaxed hand), it is θ = 0.
+* ``A``: the iCap root frame at rest in the world (columns: x distal, y radial, z dorsal), fitted with
+  the hand's size to the rest positions of the wrist and the finger knuckles (orthogonal Procrustes).
+  For a left hand ``A`` is a mirror (det -1): the right-hand model, mapped through it, is the left hand.
+* For iCap bone b with BVH joint j, whose nearest mapped ancestor bone has BVH joint k (the palm's is
+  the forearm, the BVH parent of the wrist joint): ``Q = D_kᵀ D_j`` (world axes at rest), and in the
+  rest frame ``G_b`` of b's first hinge (root coordinates, from the model at θ = 0, turned so that its x
+  axis follows the file's bone, ``align_bones``): ``M = (A G_b)ᵀ Q (A G_b)``.
+* ``M = R(a₁, θ₁) R(a₂, θ₂)`` is solved in closed form for the bone's one or two hinge axes (exactly
+  when the file's joint stays on them): θ₁ turns a₂ about a₁ onto M a₂, θ₂ is the least-squares hinge
+  angle of ``R(a₁, θ₁)ᵀ M`` about a₂, ``atan2(a·v, tr M' - aᵀM'a)`` with v the axial vector of M' - M'ᵀ.
+  What is left (twist, a DOF the hand lacks) is reported per bone as ``residual_deg``.
+
+``root`` is ``T_world_root``: the forearm's rotation since rest times ``A``, at the BVH wrist joint, so
+``forward_kinematics(result.model, result.theta, result.root)`` puts the hand where the file has it.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .capture import Capture
+from .errors import IcapError
+from .glove_maps import NAME_MAPS
+from .hand import HAND_LENGTH, default_hand
+from .io.bvh import bvh_local_rotations, read_bvh
+from .kinematics import forward_kinematics
+from .spatial import rotation_about_axis
+
+__all__ = ["HandAngles", "HandMatch", "hand_angles_from_bvh", "match_hand", "split_joint_name"]
+
+_SIDE_WORDS = {"right": "right", "left": "left", "r": "right", "l": "left"}
+_SIDE_RE = tuple(re.compile(rx, re.IGNORECASE) for rx in (r"^(right|left)[\s._\-]*(.+)$", r"^([rl])[\s._\-]+(.+)$",
+                                                            r"^(.+?)[\s._\-]+([rl])$", r"^(.+?)[\s._\-]*(right|left)$"))
+RESIDUAL_WARN_DEG = 10.0
+
+
+def split_joint_name(name):
+    """(side or None, base name) of a joint name: namespace (``mixamorig3:``) and side token removed, the
+    rest lower-cased, non-alphanumerics dropped except leading underscores (see :mod:`solver.glove_maps`)."""
+    s = re.split(r"[:|]", name)[-1]
+    s = re.sub(r"^mixamorig\d*_", "", s, flags=re.IGNORECASE)
+    side = None
+    for k, rx in enumerate(_SIDE_RE):
+        m = rx.match(s)
+        if m:
+            word, s = (m.group(1), m.group(2)) if k < 2 else (m.group(2), m.group(1))
+            side = _SIDE_WORDS[word.lower()]
+            break
+    lead = len(s) - len(s.lstrip("_"))
+    return side, "_" * lead + re.sub(r"[^a-z0-9]", "", s.lower())
+
+
+@dataclass
+class HandMatch:
+    """Which BVH joint turns each iCap bone: ``joints`` {bone: joint index}; ``name_map`` the map's name,
+    ``side`` "right" or "left", ``issues`` what was guessed."""
+
+    name_map: str
+    side: str
+    joints: dict
+    issues: list = field(default_factory=list)
+
+
+def _pool(names, side):
+    """{base name: joint index} of the joints on ``side`` (None: joints without a side token)."""
+    pool = {}
+    for j, n in enumerate(names):
+        s, base = split_joint_name(n)
+        if s == side:
+            pool.setdefault(base, j)
+    return pool
+
+
+def _apply(bone_map, pool):
+    out = {}
+    for bone, alts in bone_map.items():
+        hit = next((pool[a] for a in alts if a in pool), None)
+        if hit is not None:
+            out[bone] = hit
+    return out
+
+
+def match_hand(names, name_map="auto", side="auto", source="BVH"):
+    """Find the hand in a skeleton's joint ``names``: -> :class:`HandMatch`.
+
+    ``name_map``: "auto" (the map of :data:`solver.glove_maps.NAME_MAPS` that names most bones, on the
+    side that names most; ties go to the right hand and to the earlier map), a map's name, or a dict
+    {iCap bone: joint name or list of names} (exact joint names).  ``side``: "auto", "right" or "left";
+    joints without a side token count for the side asked for (right when "auto", listed in issues).
+    IcapError naming ``source`` and the joints looked for when no map finds a palm and two knuckles."""
+    names = list(names)
+    if side not in ("auto", "right", "left"):
+        raise IcapError(f"{source}: side must be 'auto', 'right' or 'left', got {side!r}")
+    if isinstance(name_map, dict):
+        exact = {n: j for j, n in enumerate(names)}
+        joints = {b: next((exact[n] for n in ([v] if isinstance(v, str) else v) if n in exact), None)
+                  for b, v in name_map.items()}
+        missing = [f"{b}: {v!r}" for b, v in joints.items() if v is None]
+        if "palm" not in name_map:
+            raise IcapError(f"{source}: the name map has no 'palm' entry (the wrist joint)")
+        joints = {b: j for b, j in joints.items() if j is not None}
+        issues = [f"{source}: name map joints not in the file: {', '.join(missing)}"] if missing else []
+        return _checked(HandMatch("custom", "left" if side == "left" else "right", joints, issues), source, names)
+    maps = NAME_MAPS if name_map == "auto" else {name_map: NAME_MAPS.get(name_map)}
+    if None in maps.values():
+        raise IcapError(f"{source}: unknown name map {name_map!r}; known: {', '.join(NAME_MAPS)}")
+    sides = ("right", "left") if side == "auto" else (side,)
+    best = None
+    for pool_side in sides + (None,):
+        pool = _pool(names, pool_side)
+        for mname, bone_map in maps.items():
+            got = _apply(bone_map, pool)
+            if best is None or len(got) > len(best[2]):
+                best = (mname, pool_side, got)
+    mname, pool_side, joints = best
+    issues = []
+    if pool_side is None:
+        pool_side = "left" if side == "left" else "right"
+        if side == "auto":
+            issues.append(f"{source}: the hand's joint names carry no side; read as a right hand "
+                          f"(give side='left' to mirror)")
+    elif side == "auto" and _apply(maps[mname], _pool(names, "left" if pool_side == "right" else "right")):
+        other = "left" if pool_side == "right" else "right"
+        issues.append(f"{source}: the file has both hands; mapped the {pool_side} one (side='{other}' for the other)")
+    return _checked(HandMatch(mname, pool_side, joints, issues), source, names, maps)
+
+
+def _checked(match, source, names, maps=None):
+    knuckles = [b for b in match.joints if b.endswith("_proximal") and not b.startswith("thumb")]
+    if "palm" in match.joints and len(knuckles) >= 2:
+        return match
+    maps = maps or NAME_MAPS
+    side = "Right" if match.side == "right" else "Left"
+    looked = "; ".join(f"{m}: {m_['palm'][0]}, {m_['index_proximal'][0]}, {m_['little_proximal'][0]}"
+                       for m, m_ in maps.items())
+    shown = ", ".join(names[:12]) + (" ..." if len(names) > 12 else "")
+    raise IcapError(f"{source}: no hand found: needs a wrist joint and two finger knuckle joints. Looked for "
+                    f"(side token such as '{side}' or '_{side[0]}' removed, any case and punctuation) {looked}. "
+                    f"The file's joints: {shown}. Give name_map={{'palm': ..., 'index_proximal': ...}} "
+                    f"to name them.")
+
+
+@dataclass
+class HandAngles:
+    """Joint angles of an iCap hand read from a BVH skeleton.
+
+    theta (T, n) rad for ``model`` (clamped to its limits); root (T, 4, 4) ``T_world_root`` (z-up world,
+    metres; det -1 rotation for a left hand: the mirror that puts the right-hand model on it);
+    times (T,) s; rate Hz; model the HandModel (the default hand sized to the file's when none was
+    given); hand_length (m) of that model (None for a given model); side "right"/"left"; name_map the
+    map used; mapping {iCap bone: BVH joint name}; unmapped iCap joint names held at 0;
+    residual_deg {bone: largest rotation (deg) off the bone's hinge axes, dropped}; knuckle_fit_mm the rms
+    distance (mm) of the file's rest knuckles from the model's, placed and sized to fit them; issues."""
+
+    theta: np.ndarray
+    root: np.ndarray
+    times: np.ndarray
+    rate: float
+    model: object
+    hand_length: float | None
+    side: str
+    name_map: str
+    mapping: dict
+    unmapped: list
+    residual_deg: dict
+    knuckle_fit_mm: float
+    issues: list
+    source: str = ""
+
+
+@dataclass
+class _Bone:
+    """An iCap bone: its hinge joints (a chain), parent bone, rest frame G (3, 3) of its first joint and
+    origin (3,) in root coordinates, hinge axes (k, 3) in G's coordinates, rest direction (3,) of the bone."""
+
+    name: str
+    joints: list
+    parent: str | None
+    G: np.ndarray
+    origin: np.ndarray
+    axes: np.ndarray
+    direction: np.ndarray
+
+
+def _bones(model):
+    """{bone: _Bone} of a HandModel whose joints are named "<bone>.<dof>", each bone a chain of hinges."""
+    F = forward_kinematics(model, np.zeros(model.n))
+    order = []
+    for i, n in enumerate(model.names):
+        b = n.split(".")[0]
+        if b not in order:
+            order.append(b)
+    bones = {}
+    for b in order:
+        js = [i for i, n in enumerate(model.names) if n.split(".")[0] == b]
+        if any(model.parents[js[k + 1]] != js[k] for k in range(len(js) - 1)) or len(js) > 2:
+            raise IcapError(f"hand model: bone {b!r} is not a chain of one or two hinges ({len(js)} joints)")
+        R1 = np.eye(3) if len(js) == 1 else model.offsets[js[1]][:3, :3]
+        axes = np.array([model.axes[js[0]]] + ([R1 @ model.axes[js[1]]] if len(js) > 1 else []), float)
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+        p = model.parents[js[0]]
+        bones[b] = _Bone(b, js, None if p < 0 else model.names[p].split(".")[0], F[js[0], :3, :3],
+                         F[js[0], :3, 3], axes, F[js[0], :3, 0])
+    for b in bones.values():
+        kids = [c for c in bones.values() if c.parent == b.name]
+        if len(kids) == 1 and np.linalg.norm(kids[0].origin - b.origin) > 1e-9:
+            d = kids[0].origin - b.origin
+            b.direction = d / np.linalg.norm(d)
+    return bones
+
+
+def _load(source, scale, up):
+    """(Capture with a skeleton, name for messages) from a path or a Capture that read_bvh made."""
+    if isinstance(source, (str, Path)):
+        cap = read_bvh(source, scale=scale, up=up)
+        return cap, str(source)
+    if isinstance(source, Capture) and source.skeleton is not None and source.channels is not None:
+        if scale is not None or up is not None:
+            raise IcapError(f"{source.source}: scale and up apply when reading a file; this capture is read")
+        return source, source.source or "BVH capture"
+    raise IcapError(f"hand_angles_from_bvh: expected a BVH path or a Capture read from a BVH file, got "
+                    f"{type(source).__name__}")
+
+
+def _world_rotations(cap):
+    """(T, J, 3, 3) world rotation of every BVH joint, z-up world axes: conv · W_file · convᵀ."""
+    skel = cap.skeleton
+    R = bvh_local_rotations(skel, cap.channels)
+    W = np.empty_like(R)
+    for j, p in enumerate(skel.parents):
+        W[:, j] = R[:, j] if p < 0 else W[:, p] @ R[:, j]
+    conv = _conversion(cap)
+    return conv @ W @ conv.T
+
+
+def _conversion(cap):
+    up = str(cap.meta.get("up", "y")).lower()
+    return np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]) if up == "y" else np.eye(3)
+
+
+def _rest(cap, W, rest, source):
+    """(W_rest (J, 3, 3), rest positions (J + ends, 3) world metres) of the pose that is θ = 0."""
+    skel, J = cap.skeleton, len(cap.skeleton.names)
+    if rest == "file":
+        p = np.zeros((J, 3))
+        for j, par in enumerate(skel.parents):
+            p[j] = skel.offsets[j] + (p[par] if par >= 0 else 0)
+        ends = [p[j] + skel.end_sites[j] for j in sorted(skel.end_sites)]
+        return np.tile(np.eye(3), (J, 1, 1)), np.concatenate([p] + [e[None] for e in ends]) @ _conversion(cap).T
+    k = 0 if rest == "first" else rest
+    if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)):
+        raise IcapError(f"{source}: rest must be 'file', 'first' or a frame index, got {rest!r}")
+    if not -len(W) <= k < len(W):
+        raise IcapError(f"{source}: rest frame {k} is outside the file's {len(W)} frames")
+    return W[k], cap.markers[k]
+
+
+def _hand_frame(bones, match, rest_pos, mirror):
+    """(A (3, 3), size ratio s, rms fit (m)): wrist and knuckle rest positions ≈ wrist + s A p_model."""
+    knuckles = [b for b in match.joints if b.endswith("_proximal") and not b.startswith("thumb") and b in bones]
+    P = np.array([bones[b].origin - bones["palm"].origin for b in knuckles])
+    Qp = np.array([rest_pos[match.joints[b]] for b in knuckles]) - rest_pos[match.joints["palm"]]
+    U, S, Vt = np.linalg.svd(P.T @ Qp)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) * (-1.0 if mirror else 1.0)
+    D = np.diag([1.0, 1.0, d])
+    A = Vt.T @ D @ U.T
+    s = float(np.trace(np.diag(S) @ D) / np.sum(P * P))
+    rms = float(np.sqrt(np.mean(np.sum((s * P @ A.T - Qp) ** 2, axis=1))))
+    return A, s, rms
+
+
+def _min_rotation(u, v):
+    """The smallest rotation taking unit u to unit v."""
+    axis = np.cross(u, v)
+    sn, c = np.linalg.norm(axis), float(np.dot(u, v))
+    if sn < 1e-12:
+        return np.eye(3) if c > 0 else rotation_about_axis(np.cross(u, [1.0, 0, 0]) if abs(u[0]) < 0.9
+                                                           else np.cross(u, [0, 1.0, 0]), np.pi)
+    return rotation_about_axis(axis / sn, np.arctan2(sn, c))
+
+
+def _bvh_direction(cap, match, bones, b, rest_pos):
+    """Unit rest direction (world) of the file's bone b: towards the joint of b's child bone, else its
+    first child joint, else its end site; None when the joint has none of these."""
+    skel, j = cap.skeleton, match.joints[b]
+    kids = [c for c in bones.values() if c.parent == b and c.name in match.joints]
+    nxt = None
+    if len(kids) == 1:
+        nxt = rest_pos[match.joints[kids[0].name]]
+    elif j in skel.parents:
+        nxt = rest_pos[int(np.flatnonzero(skel.parents == j)[0])]
+    elif j in skel.end_sites:
+        nxt = rest_pos[len(skel.names) + sorted(skel.end_sites).index(j)]
+    if nxt is None or np.linalg.norm(nxt - rest_pos[j]) < 1e-9:
+        return None
+    return (nxt - rest_pos[j]) / np.linalg.norm(nxt - rest_pos[j])
+
+
+def _hinge_angle(M, a):
+    """(T,) least-squares angle about unit a of rotations M (T, 3, 3): atan2(a·v, tr M - aᵀMa)."""
+    v = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=-1)
+    return np.arctan2(v @ a, np.trace(M, axis1=1, axis2=2) - np.einsum("i,tij,j->t", a, M, a))
+
+
+def _decompose(M, axes):
+    """(angles (T, k), residual (T,) rad) of M ≈ R(a₁, θ₁) R(a₂, θ₂) (k = 1 or 2 axes, (k, 3))."""
+    if len(axes) == 1:
+        th = _hinge_angle(M, axes[0])[:, None]
+        fit = rotation_about_axis(axes[0], th[:, 0])
+    else:
+        b1, b2 = axes
+        u = b2 - (b1 @ b2) * b1
+        Mb2 = M @ b2
+        w = Mb2 - (Mb2 @ b1)[:, None] * b1
+        t1 = np.arctan2(np.cross(u, w) @ b1, w @ u)
+        R1 = rotation_about_axis(b1, t1)
+        t2 = _hinge_angle(np.swapaxes(R1, 1, 2) @ M, b2)
+        th = np.stack([t1, t2], axis=1)
+        fit = R1 @ rotation_about_axis(b2, t2)
+    E = np.swapaxes(fit, 1, 2) @ M
+    return th, np.arccos(np.clip((np.trace(E, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+
+
+def _bone_rotations(W, W_rest, A, bones, match, forearm, frames):
+    """{bone: M (T, 3, 3)}: each mapped bone's rotation since rest relative to its nearest mapped
+    ancestor bone (the palm's: the forearm joint), in its aligned rest frame ``frames[bone]``."""
+    D = {j: W[:, j] @ W_rest[j].T for j in set(match.joints.values()) | ({forearm} - {None})}
+    out = {}
+    for b, j in match.joints.items():
+        if b not in bones:
+            continue
+        anc = bones[b].parent
+        while anc is not None and anc not in match.joints:
+            anc = bones[anc].parent
+        k = match.joints[anc] if anc is not None else forearm
+        if k is None:
+            continue
+        Q = np.swapaxes(D[k], 1, 2) @ D[j]
+        AG = A @ frames[b]
+        out[b] = AG.T @ Q @ AG
+    return out
+
+
+def _wrist_twist(M, axes):
+    """(twist τ (T,), M without it (T, 3, 3)): M = R(c, τ) M' with c = a₁ × a₂ (the forearm's long axis
+    for the default hand's flexion y and deviation z), M' = R(a₁, θ₁) R(a₂, θ₂) exactly (Tait-Bryan c-a₁-a₂).
+    The hand model has no pronation joint: root carries τ.  Axes not orthogonal: τ = 0."""
+    if len(axes) != 2 or abs(axes[0] @ axes[1]) > 1e-6:
+        return np.zeros(len(M)), M
+    B = np.column_stack([np.cross(axes[0], axes[1]), axes[0], axes[1]])
+    Mb = B.T @ M @ B
+    tau = np.arctan2(-Mb[:, 1, 2], Mb[:, 2, 2])
+    R = rotation_about_axis(B[:, 0], tau)
+    return tau, np.swapaxes(R, 1, 2) @ M
+
+
+def _clamp(theta, model, source, issues):
+    lo, hi = model.limits[:, 0], model.limits[:, 1]
+    theta = np.where((theta < lo) & (theta > lo - 1e-9), lo, np.where((theta > hi) & (theta < hi + 1e-9), hi, theta))
+    for i in np.flatnonzero(np.any((theta < lo - 1e-3) | (theta > hi + 1e-3), axis=0)):
+        over = np.maximum(theta[:, i] - hi[i], lo[i] - theta[:, i])
+        issues.append(f"{source}: {model.names[i]} is outside its limits [{np.degrees(lo[i]):.0f}°, "
+                      f"{np.degrees(hi[i]):.0f}°] in {int(np.sum(over > 1e-3))} of {len(theta)} frames (by up to "
+                      f"{np.degrees(over.max()):.1f}°); clamped")
+    return np.clip(theta, lo, hi)
+
+
+def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", rest="file", scale=None, up=None,
+                         align_bones=True):
+    """Joint angles of an iCap hand from a BVH hand or skeleton (a glove, a solved mocap body).
+
+    source: a BVH path, or a Capture from :func:`solver.io.bvh.read_bvh` (``scale``/``up`` then come from
+    that read).  model: the HandModel to drive; None: :func:`solver.default_hand` sized to the file's
+    hand (wrist-to-knuckle distances).  name_map, side: see :func:`match_hand`.  rest: "file" (the
+    file's rest pose, every rotation channel 0), "first" or a frame index: that pose is θ = 0.
+    scale (metres per file unit), up ("y"/"z"): as :func:`read_bvh`, inferred when None.
+    align_bones: turn each finger bone's hinge frame so that its x axis follows the file's bone at rest.
+    -> :class:`HandAngles`; the frames and the decomposition are in the module docstring.
+    IcapError naming the file when no hand is found or an option is wrong."""
+    cap, src = _load(source, scale, up)
+    issues = list(cap.issues)
+    match = match_hand(cap.skeleton.names, name_map, side, src)
+    issues += match.issues
+    base = default_hand() if model is None else model
+    bones = _bones(base)
+    if "palm" not in bones:
+        raise IcapError(f"{src}: the hand model has no 'palm' bone to carry the wrist")
+    W = _world_rotations(cap)
+    W_rest, rest_pos = _rest(cap, W, rest, src)
+    A, s, rms = _hand_frame(bones, match, rest_pos, match.side == "left")
+    if model is None:
+        hand_length = HAND_LENGTH * s
+        model = default_hand(hand_length)
+        bones = _bones(model)
+    else:
+        hand_length = None
+        if abs(s - 1.0) > 0.15:
+            issues.append(f"{src}: the file's hand is {s:.2f} times the size of the given model")
+    if rms > 0.1 * s * HAND_LENGTH:
+        issues.append(f"{src}: the file's knuckles lie {rms * 1000:.0f} mm (rms) from the model's, placed and "
+                      f"sized to fit them: the wrist or knuckle joints may be mapped wrongly")
+    frames = _aligned_frames(cap, match, bones, A, rest_pos, align_bones)
+    palm_j = match.joints["palm"]
+    forearm = int(cap.skeleton.parents[palm_j]) if cap.skeleton.parents[palm_j] >= 0 else None
+    Ms = _bone_rotations(W, W_rest, A, bones, match, forearm, frames)
+    theta, residual = np.zeros((len(W), model.n)), {}
+    twist = np.zeros(len(W))
+    if "palm" in Ms:
+        twist, Ms["palm"] = _wrist_twist(Ms["palm"], bones["palm"].axes)
+    for b, M in Ms.items():
+        th, res = _decompose(M, bones[b].axes)
+        theta[:, bones[b].joints] = th
+        residual[b] = float(np.degrees(res.max()))
+        if residual[b] > RESIDUAL_WARN_DEG:
+            issues.append(f"{src}: {cap.skeleton.names[match.joints[b]]} turns {b} up to {residual[b]:.0f}° off "
+                          f"its hinge axes (twist, or a motion the hand model lacks); that part is dropped")
+    unmapped = [model.names[i] for b in bones if b not in Ms for i in bones[b].joints]
+    if forearm is None:
+        issues.append(f"{src}: the wrist joint {cap.skeleton.names[palm_j]!r} has no parent (no forearm): the "
+                      f"wrist angles are held at 0 and the hand's motion is in root")
+    theta = _clamp(theta, model, src, issues)
+    c = frames["palm"] @ np.cross(*bones["palm"].axes) if len(bones["palm"].axes) == 2 else np.array([1.0, 0, 0])
+    root = _root(W, W_rest, A, palm_j if forearm is None else forearm, rotation_about_axis(c, twist),
+                 cap.markers[:, palm_j])
+    return HandAngles(theta=theta, root=root, times=cap.times, rate=cap.rate, model=model, hand_length=hand_length,
+                      side=match.side, name_map=match.name_map,
+                      mapping={b: cap.skeleton.names[j] for b, j in match.joints.items()}, unmapped=unmapped,
+                      residual_deg=residual, knuckle_fit_mm=rms * 1000.0, issues=issues, source=src)
+
+
+def _root(W, W_rest, A, j, R_twist, wrist):
+    """(T, 4, 4) T_world_root: joint j's (the forearm's) rotation since rest · A · the wrist twist, at the wrist."""
+    root = np.tile(np.eye(4), (len(W), 1, 1))
+    root[:, :3, :3] = W[:, j] @ W_rest[j].T @ A @ R_twist
+    root[:, :3, 3] = wrist
+    return root
+
+
+def _aligned_frames(cap, match, bones, A, rest_pos, align):
+    """{bone: G (3, 3)} rest hinge frames in root coordinates, each finger bone's turned by the smallest
+    rotation taking the model's bone direction onto the file's (when ``align``)."""
+    frames = {}
+    for b, bone in bones.items():
+        frames[b] = bone.G
+        if not align or b == "palm" or b not in match.joints:
+            continue
+        d = _bvh_direction(cap, match, bones, b, rest_pos)
+        if d is not None:
+            frames[b] = _min_rotation(bone.direction, A.T @ d) @ bone.G
+    return frames
