@@ -10,14 +10,17 @@ Frames (all rotations (3, 3), time on axis 0):
   file's axes), the product of the local rotation channels from the root.
 * ``D_j(t) = W_j(t) W_j(rest)ᵀ``: how joint j has turned since the rest pose, in world axes.  The rest is
   the file's own rest (every rotation channel 0: the offsets), or a chosen frame (``rest="first"`` or a
-  frame index): whatever pose the rest is (T-pose with straight fingers, relaxed hand), it is θ = 0.
+  frame index): whatever pose the rest is (T-pose with straight fingers, relaxed hand), it is θ = 0,
+  unless ``rest="measured"``, which reads the rest posture itself from the file's bone directions.
 * ``A``: the iCap root frame at rest in the world (columns: x distal, y radial, z dorsal), fitted with
   the hand's size to the rest positions of the wrist and the finger knuckles (orthogonal Procrustes).
   For a left hand ``A`` is a mirror (det -1): the right-hand model, mapped through it, is the left hand.
 * For iCap bone b with BVH joint j, whose nearest mapped ancestor bone has BVH joint k (the palm's is
   the forearm, the BVH parent of the wrist joint): ``Q = D_kᵀ D_j`` (world axes at rest), and in the
-  rest frame ``G_b`` of b's first hinge (root coordinates, from the model at θ = 0, turned so that its x
-  axis follows the file's bone, ``align_bones``): ``M = (A G_b)ᵀ Q (A G_b)``.
+  rest frame ``G_b`` of b's first hinge (root coordinates, from the model at θ = 0) turned by ``S_b``, the
+  smallest rotation that takes the model's bone direction onto the file's (``align_bones``):
+  ``M = (A S_b G_b)ᵀ Q (A S_b G_b)``; with ``rest="measured"`` the left factor is the parent's turn,
+  ``(A S_p G_b)ᵀ Q (A S_b G_b)``, so the turn between a rest bone and its parent is read as angles.
 * ``M = R(a₁, θ₁) R(a₂, θ₂)`` is solved in closed form for the bone's one or two hinge axes (exactly
   when the file's joint stays on them): θ₁ turns a₂ about a₁ onto M a₂, θ₂ is the least-squares hinge
   angle of ``R(a₁, θ₁)ᵀ M`` about a₂, ``atan2(a·v, tr M' - aᵀM'a)`` with v the axial vector of M' - M'ᵀ.
@@ -257,7 +260,7 @@ def _conversion(cap):
 def _rest(cap, W, rest, source):
     """(W_rest (J, 3, 3), rest positions (J + ends, 3) world metres) of the pose that is θ = 0."""
     skel, J = cap.skeleton, len(cap.skeleton.names)
-    if rest == "file":
+    if rest in ("file", "tpose", "measured"):
         p = np.zeros((J, 3))
         for j, par in enumerate(skel.parents):
             p[j] = skel.offsets[j] + (p[par] if par >= 0 else 0)
@@ -265,7 +268,7 @@ def _rest(cap, W, rest, source):
         return np.tile(np.eye(3), (J, 1, 1)), np.concatenate([p] + [e[None] for e in ends]) @ _conversion(cap).T
     k = 0 if rest == "first" else rest
     if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)):
-        raise IcapError(f"{source}: rest must be 'file', 'first' or a frame index, got {rest!r}")
+        raise IcapError(f"{source}: rest must be 'file', 'tpose', 'measured', 'first' or a frame index, got {rest!r}")
     if not -len(W) <= k < len(W):
         raise IcapError(f"{source}: rest frame {k} is outside the file's {len(W)} frames")
     return W[k], cap.markers[k]
@@ -337,9 +340,11 @@ def _decompose(M, axes):
     return th, np.arccos(np.clip((np.trace(E, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
 
 
-def _bone_rotations(W, W_rest, A, bones, match, forearm, frames):
-    """{bone: M (T, 3, 3)}: each mapped bone's rotation since rest relative to its nearest mapped
-    ancestor bone (the palm's: the forearm joint), in its aligned rest frame ``frames[bone]``."""
+def _bone_rotations(W, W_rest, A, bones, match, forearm, turns, measured):
+    """{bone: M (T, 3, 3)}: each mapped bone's rotation since rest relative to its nearest mapped ancestor
+    bone p (the palm's: the forearm joint), ``M = (A S_p G)ᵀ Q (A S_b G)`` with G the bone's rest hinge
+    frame and S the turn of a bone's frame onto the file's bone (``turns``); S_p = S_b unless ``measured``,
+    so that the file's rest posture (the turn between parent and child) is read as angles."""
     D = {j: W[:, j] @ W_rest[j].T for j in set(match.joints.values()) | ({forearm} - {None})}
     out = {}
     for b, j in match.joints.items():
@@ -352,8 +357,9 @@ def _bone_rotations(W, W_rest, A, bones, match, forearm, frames):
         if k is None:
             continue
         Q = np.swapaxes(D[k], 1, 2) @ D[j]
-        AG = A @ frames[b]
-        out[b] = AG.T @ Q @ AG
+        right = A @ turns[b] @ bones[b].G
+        left = A @ turns[anc] @ bones[b].G if measured and anc is not None else right
+        out[b] = left.T @ Q @ right
     return out
 
 
@@ -387,8 +393,12 @@ def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", re
 
     source: a BVH path, or a Capture from :func:`solver.io.bvh.read_bvh` (``scale``/``up`` then come from
     that read).  model: the HandModel to drive; None: :func:`solver.default_hand` sized to the file's
-    hand (wrist-to-knuckle distances).  name_map, side: see :func:`match_hand`.  rest: "file" (the
-    file's rest pose, every rotation channel 0), "first" or a frame index: that pose is θ = 0.
+    hand (wrist-to-knuckle distances).  name_map, side: see :func:`match_hand`.
+    rest: which pose is θ = 0: "file" (or "tpose"; the default) the file's rest pose, every rotation channel
+    0 (for files whose rest is a hand with straight fingers, as most exports are); "first" or a frame
+    index: that frame (a calibration pose held at the start of a take); "measured": the file's rest pose
+    is read from its bone directions as the model's angles that point each finger bone where the file's
+    points (a file whose rest is a relaxed hand then reads relaxed; twist about a bone is not seen).
     scale (metres per file unit), up ("y"/"z"): as :func:`read_bvh`, inferred when None.
     align_bones: turn each finger bone's hinge frame so that its x axis follows the file's bone at rest.
     -> :class:`HandAngles`; the frames and the decomposition are in the module docstring.
@@ -415,10 +425,11 @@ def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", re
     if rms > 0.1 * s * HAND_LENGTH:
         issues.append(f"{src}: the file's knuckles lie {rms * 1000:.0f} mm (rms) from the model's, placed and "
                       f"sized to fit them: the wrist or knuckle joints may be mapped wrongly")
-    frames = _aligned_frames(cap, match, bones, A, rest_pos, align_bones)
+    measured = rest == "measured"
+    turns = _bone_turns(cap, match, bones, A, rest_pos, align_bones or measured)
     palm_j = match.joints["palm"]
     forearm = int(cap.skeleton.parents[palm_j]) if cap.skeleton.parents[palm_j] >= 0 else None
-    Ms = _bone_rotations(W, W_rest, A, bones, match, forearm, frames)
+    Ms = _bone_rotations(W, W_rest, A, bones, match, forearm, turns, measured)
     theta, residual = np.zeros((len(W), model.n)), {}
     twist = np.zeros(len(W))
     if "palm" in Ms:
@@ -435,7 +446,7 @@ def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", re
         issues.append(f"{src}: the wrist joint {cap.skeleton.names[palm_j]!r} has no parent (no forearm): the "
                       f"wrist angles are held at 0 and the hand's motion is in root")
     theta = _clamp(theta, model, src, issues)
-    c = frames["palm"] @ np.cross(*bones["palm"].axes) if len(bones["palm"].axes) == 2 else np.array([1.0, 0, 0])
+    c = bones["palm"].G @ np.cross(*bones["palm"].axes) if len(bones["palm"].axes) == 2 else np.array([1.0, 0, 0])
     root = _root(W, W_rest, A, palm_j if forearm is None else forearm, rotation_about_axis(c, twist),
                  cap.markers[:, palm_j])
     return HandAngles(theta=theta, root=root, times=cap.times, rate=cap.rate, model=model, hand_length=hand_length,
@@ -452,15 +463,15 @@ def _root(W, W_rest, A, j, R_twist, wrist):
     return root
 
 
-def _aligned_frames(cap, match, bones, A, rest_pos, align):
-    """{bone: G (3, 3)} rest hinge frames in root coordinates, each finger bone's turned by the smallest
-    rotation taking the model's bone direction onto the file's (when ``align``)."""
-    frames = {}
+def _bone_turns(cap, match, bones, A, rest_pos, align):
+    """{bone: S (3, 3)}: the smallest rotation (root coordinates) taking the model's bone direction at
+    θ = 0 onto the file's bone at rest (identity for the palm, unmapped bones, or when not ``align``)."""
+    turns = {}
     for b, bone in bones.items():
-        frames[b] = bone.G
+        turns[b] = np.eye(3)
         if not align or b == "palm" or b not in match.joints:
             continue
         d = _bvh_direction(cap, match, bones, b, rest_pos)
         if d is not None:
-            frames[b] = _min_rotation(bone.direction, A.T @ d) @ bone.G
-    return frames
+            turns[b] = _min_rotation(bone.direction, A.T @ d)
+    return turns

@@ -203,22 +203,32 @@ def test_research_left_hand_by_side_option_z_up(tmp_path, hand20):
     assert np.degrees(np.sqrt(np.mean((wrong.theta - theta) ** 2))) > 5
 
 
-def test_relaxed_rest_pose_compensated_by_a_calibration_frame(tmp_path, hand20):
-    """The file's rest (offsets) is a relaxed hand; frame 0 is a straight-finger calibration pose."""
-    rng = np.random.default_rng(4)
-    theta = random_theta(hand20, rng, 90, held=("ring_metacarpal", "little_metacarpal"))
-    theta[0] = 0.0
-    relaxed = np.zeros(hand20.n)
-    relaxed[[i for i, n in enumerate(hand20.names) if n.endswith(".flex") and not n.startswith("palm")
+def relaxed_file(path, hand, seed, calibration=None):
+    """A Mixamo file whose rest (offsets) is a relaxed hand, every finger joint flexed 30°; frame
+    ``calibration`` (if any) holds the straight-finger pose θ = 0."""
+    theta = random_theta(hand, np.random.default_rng(seed), 90, held=("ring_metacarpal", "little_metacarpal"))
+    if calibration is not None:
+        theta[calibration] = 0.0
+    relaxed = np.zeros(hand.n)
+    relaxed[[i for i, n in enumerate(hand.names) if n.endswith(".flex") and not n.startswith("palm")
              and "metacarpal" not in n]] = np.radians(30.0)
     names, forearm = mixamo_names()
-    root, origins = write_hand_bvh(tmp_path / "relaxed.bvh", hand20, theta, names, forearm, A_RIGHT,
-                                   rest_theta=relaxed)
-    res = solver.hand_angles_from_bvh(tmp_path / "relaxed.bvh", rest="first")
+    return theta, *write_hand_bvh(path, hand, theta, names, forearm, A_RIGHT, rest_theta=relaxed)
+
+
+def test_relaxed_rest_pose_compensated_by_a_calibration_frame(tmp_path, hand20):
+    theta, root, origins = relaxed_file(tmp_path / "relaxed.bvh", hand20, 4, calibration=5)
+    res = solver.hand_angles_from_bvh(tmp_path / "relaxed.bvh", rest=5)
     check_read(res, hand20, theta, root, origins)
     as_file = solver.hand_angles_from_bvh(tmp_path / "relaxed.bvh")            # the file's rest as zero: 30° off
     i = hand20.index("index_middle.flex")
     assert np.degrees(np.median(theta[:, i] - as_file.theta[:, i])) == pytest.approx(30.0, abs=3.0)
+
+
+def test_relaxed_rest_pose_measured_from_the_bones(tmp_path, hand20):
+    theta, root, origins = relaxed_file(tmp_path / "relaxed.bvh", hand20, 8)
+    res = solver.hand_angles_from_bvh(tmp_path / "relaxed.bvh", rest="measured")
+    check_read(res, hand20, theta, root, origins)
 
 
 def test_angles_beyond_limits_are_clamped_with_an_issue(tmp_path, hand20):
