@@ -100,16 +100,23 @@ def write_hand_bvh(path, model, theta, names, forearm, A, *, unit=0.01, up="y", 
         parent[b] = None if i < 0 else model.names[i].split(".")[0]
     rest_pos = {b: FOREARM * A[:, 0] + A @ p0[0, bj[b][0]] for b in bones}
     W = {b: W_f @ A @ R[:, bj[b][-1]] @ R0[0, bj[b][-1]].T @ A.T for b in bones}
-    lines = ["HIERARCHY", f"ROOT {forearm}", "{", "  OFFSET 0 0 0",
-             "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"]
-    cols = [p_f / unit, Rotation.from_matrix(W_f).as_euler("ZXY", degrees=True)]
+    lines, cols = ["HIERARCHY"], []
+    if forearm is not None:
+        lines += [f"ROOT {forearm}", "{", "  OFFSET 0 0 0",
+                  "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"]
+        cols += [p_f / unit, Rotation.from_matrix(W_f).as_euler("ZXY", degrees=True)]
+    wrist = p_f + W_f @ (FOREARM * A[:, 0])
 
     def emit(b, depth):
         ind = "  " * depth
         par_pos = np.zeros(3) if parent[b] is None else rest_pos[parent[b]]
-        lines.extend([f"{ind}JOINT {names[b]}", f"{ind}{{",
+        glove_root = forearm is None and b == "palm"
+        lines.extend([f"{ind}{'ROOT' if glove_root else 'JOINT'} {names[b]}", f"{ind}{{",
                       f"{ind}  OFFSET " + " ".join(f"{v:.6f}" for v in (rest_pos[b] - par_pos) / unit),
-                      f"{ind}  CHANNELS 3 Zrotation Xrotation Yrotation"])
+                      f"{ind}  CHANNELS " + ("6 Xposition Yposition Zposition " if glove_root else "3 ")
+                      + "Zrotation Xrotation Yrotation"])
+        if glove_root:                                                     # a glove: the wrist is the root
+            cols.append((wrist - rest_pos[b]) / unit)
         W_par = W_f if parent[b] is None else W[parent[b]]
         cols.append(Rotation.from_matrix(np.swapaxes(W_par, 1, 2) @ W[b]).as_euler("ZXY", degrees=True))
         kids = [c for c in bones if parent[c] == b]
@@ -121,12 +128,12 @@ def write_hand_bvh(path, model, theta, names, forearm, A, *, unit=0.01, up="y", 
                           f"{ind}  }}"])
         lines.append(f"{ind}}}")
 
-    emit("palm", 1)
-    lines += ["}", "MOTION", f"Frames: {T}", "Frame Time: 0.0166667"]
+    emit("palm", 0 if forearm is None else 1)
+    lines += [] if forearm is None else ["}"]
+    lines += ["MOTION", f"Frames: {T}", "Frame Time: 0.0166667"]
     data = np.concatenate(cols, axis=1)
     lines += [" ".join(f"{v:.6f}" for v in row) for row in data]
     Path(path).write_text("\n".join(lines) + "\n")
-    wrist = p_f + W_f @ (FOREARM * A[:, 0])
     root = np.tile(np.eye(4), (T, 1, 1))
     root[:, :3, :3] = conv @ W_f @ A
     root[:, :3, 3] = wrist @ conv.T
@@ -169,6 +176,9 @@ def test_mixamo_cm_y_up_right_hand(tmp_path, hand20):
     assert res.theta.shape == (120, 24) and res.times[1] == pytest.approx(0.0166667)
     assert max(res.residual_deg.values()) < 0.01
     check_read(res, hand20, theta, root, origins)
+    mm = solver.hand_angles_from_bvh(tmp_path / "mixamo.bvh", scale=0.001)    # the unit override is obeyed
+    assert mm.hand_length == pytest.approx(0.020, abs=1e-5)
+    assert np.allclose(mm.theta, res.theta, atol=1e-9)
 
 
 def test_mixamo_left_hand_numbered_namespace(tmp_path, hand20):
@@ -228,6 +238,23 @@ def test_relaxed_rest_pose_compensated_by_a_calibration_frame(tmp_path, hand20):
 def test_relaxed_rest_pose_measured_from_the_bones(tmp_path, hand20):
     theta, root, origins = relaxed_file(tmp_path / "relaxed.bvh", hand20, 8)
     res = solver.hand_angles_from_bvh(tmp_path / "relaxed.bvh", rest="measured")
+    check_read(res, hand20, theta, root, origins)
+
+
+def test_glove_without_forearm_manus_names(tmp_path, hand20):
+    """A glove file whose root is the wrist: the wrist angles are held at 0 and the hand's motion is root."""
+    theta = random_theta(hand20, np.random.default_rng(9), 50, held=("palm",))
+    names = {"palm": "hand_r", "thumb_metacarpal": "thumb_metacarpal_r", "thumb_proximal": "thumb_proximal_r",
+             "thumb_distal": "thumb_distal_r", "ring_metacarpal": "ring_metacarpal_r",
+             "little_metacarpal": "pinky_metacarpal_r"}
+    for f, word in zip(FINGERS, ("index", "middle", "ring", "pinky")):
+        for ph, j in zip(PHALANGES, ("proximal", "intermediate", "distal")):
+            names[f"{f}_{ph}"] = f"{word}_{j}_r"
+    root, origins = write_hand_bvh(tmp_path / "glove.bvh", hand20, theta, names, None, A_RIGHT, unit=0.01)
+    res = solver.hand_angles_from_bvh(tmp_path / "glove.bvh")
+    assert (res.name_map, res.side) == ("manus", "right")
+    assert res.unmapped == ["palm.flex", "palm.dev"]
+    assert any("no parent (no forearm)" in s for s in res.issues)
     check_read(res, hand20, theta, root, origins)
 
 
