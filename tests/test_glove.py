@@ -117,7 +117,7 @@ def write_hand_bvh(path, model, theta, names, forearm, A, *, unit=0.01, up="y", 
                       + "Zrotation Xrotation Yrotation"])
         if glove_root:                                                     # a glove: the wrist is the root
             cols.append((wrist - rest_pos[b]) / unit)
-        W_par = np.eye(3) if glove_root else W_f if parent[b] is None else W[parent[b]]
+        W_par = np.eye(3)[None] if glove_root else W_f if parent[b] is None else W[parent[b]]
         cols.append(Rotation.from_matrix(np.swapaxes(W_par, 1, 2) @ W[b]).as_euler("ZXY", degrees=True))
         kids = [c for c in bones if parent[c] == b]
         for c in kids:
