@@ -14,7 +14,8 @@ Frames (all rotations (3, 3), time on axis 0):
   unless ``rest="measured"``, which reads the rest posture itself from the file's bone directions.
 * ``A``: the iCap root frame at rest in the world (columns: x distal, y radial, z dorsal), fitted with
   the hand's size to the rest positions of the wrist and the finger knuckles (orthogonal Procrustes).
-  For a left hand ``A`` is a mirror (det -1): the right-hand model, mapped through it, is the left hand.
+  For a left hand ``A`` is a mirror (det -1): the right-hand model, mapped through it, is the left hand;
+  the result then carries the mirrored model (:func:`mirror_hand`) and the proper root ``A · M``.
 * For iCap bone b with BVH joint j, whose nearest mapped ancestor bone has BVH joint k (the palm's is
   the forearm, the BVH parent of the wrist joint): ``Q = D_kᵀ D_j`` (world axes at rest), and in the
   rest frame ``G_b`` of b's first hinge (root coordinates, from the model at θ = 0) turned by ``S_b``, the
@@ -26,7 +27,8 @@ Frames (all rotations (3, 3), time on axis 0):
   angle of ``R(a₁, θ₁)ᵀ M`` about a₂, ``atan2(a·v, tr M' - aᵀM'a)`` with v the axial vector of M' - M'ᵀ.
   What is left (twist, a DOF the hand lacks) is reported per bone as ``residual_deg``.
 
-``root`` is ``T_world_root``: the forearm's rotation since rest times ``A``, at the BVH wrist joint, so
+``root`` is ``T_world_root``: the forearm's rotation since rest times ``A`` (times the wrist's twist,
+for which the hand has no joint), at the BVH wrist joint, so
 ``forward_kinematics(result.model, result.theta, result.root)`` puts the hand where the file has it.
 """
 from __future__ import annotations
@@ -42,15 +44,31 @@ from .errors import IcapError
 from .glove_maps import NAME_MAPS
 from .hand import HAND_LENGTH, default_hand
 from .io.bvh import bvh_local_rotations, read_bvh
-from .kinematics import forward_kinematics
+from .kinematics import HandModel, Sphere, forward_kinematics
 from .spatial import rotation_about_axis
 
-__all__ = ["HandAngles", "HandMatch", "hand_angles_from_bvh", "match_hand", "split_joint_name"]
+__all__ = ["HandAngles", "HandMatch", "hand_angles_from_bvh", "match_hand", "mirror_hand", "split_joint_name"]
 
 _SIDE_WORDS = {"right": "right", "left": "left", "r": "right", "l": "left"}
 _SIDE_RE = tuple(re.compile(rx, re.IGNORECASE) for rx in (r"^(right|left)[\s._\-]*(.+)$", r"^([rl])[\s._\-]+(.+)$",
                                                             r"^(.+?)[\s._\-]+([rl])$", r"^(.+?)[\s._\-]*(right|left)$"))
 RESIDUAL_WARN_DEG = 10.0
+MIRROR_Y = np.diag([1.0, -1.0, 1.0])
+
+
+def mirror_hand(model):
+    """The mirror image of a HandModel across its root's x-z plane (a right hand -> the left hand).
+
+    Every offset is conjugated by M = diag(1, -1, 1) (rotations stay proper), every hinge axis a becomes
+    det(M) M a = -M a (an axis is a pseudovector), proxy centres M c; names and limits are kept, so the
+    same θ is the mirrored pose (positive flexion still curls to the palm, abduction still goes to the
+    thumb).  FK: ``T_root_link' = M T_root_link M``.  Its root frame is x distal, z dorsal, y = z × x
+    (towards the little finger on a left hand)."""
+    M4 = np.diag([1.0, -1.0, 1.0, 1.0])
+    offsets = np.array([M4 @ np.asarray(T, float) @ M4 for T in model.offsets])
+    axes = -(np.asarray(model.axes, float) @ MIRROR_Y.T)
+    proxies = [Sphere(p.link, tuple(MIRROR_Y @ np.asarray(p.center, float)), p.radius) for p in model.proxies]
+    return HandModel(model.names, model.parents, offsets, axes, proxies=proxies, limits=model.limits)
 
 
 def split_joint_name(name):
@@ -164,9 +182,10 @@ class HandAngles:
     """Joint angles of an iCap hand read from a BVH skeleton.
 
     theta (T, n) rad for ``model`` (clamped to its limits); root (T, 4, 4) ``T_world_root`` (z-up world,
-    metres; det -1 rotation for a left hand: the mirror that puts the right-hand model on it);
-    times (T,) s; rate Hz; model the HandModel (the default hand sized to the file's when none was
-    given); hand_length (m) of that model (None for a given model); side "right"/"left"; name_map the
+    metres, a proper rigid transform); times (T,) s; rate Hz; model the HandModel: the given (right) one
+    or the default hand sized to the file's, mirrored by :func:`mirror_hand` for a left hand (whose
+    root frame is then x distal, z dorsal, y towards the little finger); hand_length (m) of the default
+    hand used (None for a given model); side "right"/"left"; name_map the
     map used; mapping {iCap bone: BVH joint name}; unmapped iCap joint names held at 0;
     residual_deg {bone: largest rotation (deg) off the bone's hinge axes, dropped}; knuckle_fit_mm the rms
     distance (mm) of the file's rest knuckles from the model's, placed and sized to fit them; issues."""
@@ -392,8 +411,8 @@ def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", re
     """Joint angles of an iCap hand from a BVH hand or skeleton (a glove, a solved mocap body).
 
     source: a BVH path, or a Capture from :func:`solver.io.bvh.read_bvh` (``scale``/``up`` then come from
-    that read).  model: the HandModel to drive; None: :func:`solver.default_hand` sized to the file's
-    hand (wrist-to-knuckle distances).  name_map, side: see :func:`match_hand`.
+    that read).  model: the (right) HandModel to drive; None: :func:`solver.default_hand` sized to the
+    file's hand (wrist-to-knuckle distances); a left hand drives its mirror (:func:`mirror_hand`).  name_map, side: see :func:`match_hand`.
     rest: which pose is θ = 0: "file" (or "tpose"; the default) the file's rest pose, every rotation channel
     0 (for files whose rest is a hand with straight fingers, as most exports are); "first" or a frame
     index: that frame (a calibration pose held at the start of a take); "measured": the file's rest pose
@@ -449,6 +468,9 @@ def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", re
     c = bones["palm"].G @ np.cross(*bones["palm"].axes) if len(bones["palm"].axes) == 2 else np.array([1.0, 0, 0])
     root = _root(W, W_rest, A, palm_j if forearm is None else forearm, rotation_about_axis(c, twist),
                  cap.markers[:, palm_j])
+    if match.side == "left":                       # a proper left hand: the mirrored model, root A · M
+        model = mirror_hand(model)
+        root[:, :3, :3] = root[:, :3, :3] @ MIRROR_Y
     return HandAngles(theta=theta, root=root, times=cap.times, rate=cap.rate, model=model, hand_length=hand_length,
                       side=match.side, name_map=match.name_map,
                       mapping={b: cap.skeleton.names[j] for b, j in match.joints.items()}, unmapped=unmapped,

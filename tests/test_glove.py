@@ -135,7 +135,8 @@ def write_hand_bvh(path, model, theta, names, forearm, A, *, unit=0.01, up="y", 
     lines += [" ".join(f"{v:.6f}" for v in row) for row in data]
     Path(path).write_text("\n".join(lines) + "\n")
     root = np.tile(np.eye(4), (T, 1, 1))
-    root[:, :3, :3] = conv @ W_f @ A
+    # a left hand's root frame (proper): x distal, z dorsal, y = z × x, towards the little finger
+    root[:, :3, :3] = conv @ W_f @ A @ (np.diag([1.0, -1.0, 1.0]) if np.linalg.det(A) < 0 else np.eye(3))
     root[:, :3, 3] = wrist @ conv.T
     origins = (wrist[:, None] + np.einsum("tij,jk,tnk->tni", W_f, A, p)) @ conv.T
     return root, origins
@@ -187,8 +188,15 @@ def test_mixamo_left_hand_numbered_namespace(tmp_path, hand20):
     root, origins = write_hand_bvh(tmp_path / "left.bvh", hand20, theta, names, forearm, A_LEFT, unit=0.01, seed=2)
     res = solver.hand_angles_from_bvh(tmp_path / "left.bvh")
     assert (res.name_map, res.side) == ("mixamo", "left")
-    assert np.linalg.det(res.root[:, :3, :3]) == pytest.approx(np.full(80, -1.0))   # the mirror
+    assert np.linalg.det(res.root[:, :3, :3]) == pytest.approx(np.full(80, 1.0))    # proper: the model is mirrored
     check_read(res, hand20, theta, root, origins)
+    # the mirrored model's Jacobian is the derivative of its FK (a mirror root would flip its sign)
+    link, tip = res.model.index("index_distal.flex"), np.array([0.02, 0.0, 0.0, 1.0])
+    fk = lambda th: solver.forward_kinematics(res.model, th, res.root[7])[link] @ tip
+    J = solver.point_jacobian(res.model, res.theta[7], link, fk(res.theta[7])[:3], res.root[7])   # world point
+    dq = np.zeros(res.model.n)
+    dq[res.model.index("index_proximal.flex")] = 1e-6
+    assert np.allclose((fk(res.theta[7] + dq) - fk(res.theta[7] - dq))[:3] / 2e-6, J @ (dq / 1e-6), atol=1e-6)
 
 
 def test_research_names_mm_with_metacarpals(tmp_path, hand20):
