@@ -129,15 +129,7 @@ def match_hand(names, name_map="auto", side="auto", source="BVH"):
     if side not in ("auto", "right", "left"):
         raise IcapError(f"{source}: side must be 'auto', 'right' or 'left', got {side!r}")
     if isinstance(name_map, dict):
-        exact = {n: j for j, n in enumerate(names)}
-        joints = {b: next((exact[n] for n in ([v] if isinstance(v, str) else v) if n in exact), None)
-                  for b, v in name_map.items()}
-        missing = [f"{b}: {v!r}" for b, v in joints.items() if v is None]
-        if "palm" not in name_map:
-            raise IcapError(f"{source}: the name map has no 'palm' entry (the wrist joint)")
-        joints = {b: j for b, j in joints.items() if j is not None}
-        issues = [f"{source}: name map joints not in the file: {', '.join(missing)}"] if missing else []
-        return _checked(HandMatch("custom", "left" if side == "left" else "right", joints, issues), source, names)
+        return _custom_match(names, name_map, "left" if side == "left" else "right", source)
     maps = NAME_MAPS if name_map == "auto" else {name_map: NAME_MAPS.get(name_map)}
     if None in maps.values():
         raise IcapError(f"{source}: unknown name map {name_map!r}; known: {', '.join(NAME_MAPS)}")
@@ -160,6 +152,23 @@ def match_hand(names, name_map="auto", side="auto", source="BVH"):
         other = "left" if pool_side == "right" else "right"
         issues.append(f"{source}: the file has both hands; mapped the {pool_side} one (side='{other}' for the other)")
     return _checked(HandMatch(mname, pool_side, joints, issues), source, names, maps)
+
+
+def _custom_match(names, name_map, side, source):
+    """HandMatch of a dict map {iCap bone: exact joint name or list of names}."""
+    exact = {n: j for j, n in enumerate(names)}
+    joints, missing = {}, []
+    for bone, v in name_map.items():
+        hit = next((exact[n] for n in ([v] if isinstance(v, str) else v) if n in exact), None)
+        if hit is None:
+            missing.append(f"{bone}: {v!r}")
+        else:
+            joints[bone] = hit
+    if "palm" not in joints:
+        raise IcapError(f"{source}: the name map's wrist joint (its 'palm' entry, {name_map.get('palm')!r}) is not "
+                        f"in the file")
+    issues = [f"{source}: name map joints not in the file: {', '.join(missing)}"] if missing else []
+    return _checked(HandMatch("custom", side, joints, issues), source, names)
 
 
 def _checked(match, source, names, maps=None):

@@ -311,6 +311,8 @@ def test_custom_dict_map_and_capture_input(tmp_path, hand20):
     res = solver.hand_angles_from_bvh(cap, name_map=custom)
     assert res.name_map == "custom"
     check_read(res, hand20, theta, root, origins)
+    with pytest.raises(IcapError, match=r"c\.bvh: the name map's wrist joint \(its 'palm' entry, 'Wrist'\) is not"):
+        solver.hand_angles_from_bvh(cap, name_map={**custom, "palm": "Wrist"})
 
 
 @pytest.mark.parametrize("joints, expected, count", [
