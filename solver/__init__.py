@@ -19,7 +19,7 @@ from .sensor import ForceSensor, contact_tracks
 from .rigid_body import Body
 from .synthesis import Scene, SynthesisResult, synthesize
 from .setup import CaptureSetup, Take, load_take
-from .glove import HandAngles, HandMatch, hand_angles_from_bvh, match_hand, mirror_hand
+from .glove import HandAngles, HandMatch, SkeletonMotion, hand_angles_from_bvh, match_hand, mirror_hand
 
 __version__ = "0.1.0"
 
@@ -30,7 +30,7 @@ __all__ = [
     "calibrate_marker_set", "load_marker_set", "save_marker_set", "IKResult", "solve_ik",
     "ContactTrack", "ForceSensor", "contact_tracks", "ContactEvent", "InteractionTrajectory",
     "estimate_interaction", "Body", "Scene", "SynthesisResult", "synthesize", "CaptureSetup", "Take",
-    "load_take", "HandAngles", "HandMatch", "hand_angles_from_bvh", "match_hand", "mirror_hand",
+    "load_take", "HandAngles", "HandMatch", "SkeletonMotion", "hand_angles_from_bvh", "match_hand", "mirror_hand",
     "forward_kinematics", "spatial_jacobian", "point_jacobian", "point_jacobians", "selection",
     "effective_compliance", "save_hand_model", "load_hand_model",
     "adjoint", "gamma", "invert_transform", "make_transform", "rotation_about_axis", "skew",

@@ -2,7 +2,8 @@
 
 No markers and no IK: every BVH joint that a name map (:mod:`solver.glove_maps`) ties to an iCap bone
 gives that bone's rotation relative to its parent bone, measured from a rest pose, and that rotation is
-decomposed onto the bone's hinge axes.
+decomposed onto the bone's hinge axes.  The input is a BVH file, its Capture, or a :class:`SkeletonMotion`
+(world rotations and positions of named joints: what an armature imported from FBX gives).
 
 Frames (all rotations (3, 3), time on axis 0):
 
@@ -47,7 +48,7 @@ from .io.bvh import bvh_local_rotations, read_bvh
 from .kinematics import HandModel, Sphere, forward_kinematics
 from .spatial import rotation_about_axis
 
-__all__ = ["HandAngles", "HandMatch", "hand_angles_from_bvh", "match_hand", "mirror_hand", "split_joint_name"]
+__all__ = ["HandAngles", "HandMatch", "SkeletonMotion", "hand_angles_from_bvh", "match_hand", "mirror_hand", "split_joint_name"]
 
 _SIDE_WORDS = {"right": "right", "left": "left", "r": "right", "l": "left"}
 _SIDE_RE = tuple(re.compile(rx, re.IGNORECASE) for rx in (r"^(right|left)[\s._\-]*(.+)$", r"^([rl])[\s._\-]+(.+)$",
@@ -256,50 +257,79 @@ def _bones(model):
     return bones
 
 
-def _load(source, scale, up):
-    """(Capture with a skeleton, name for messages) from a path or a Capture that read_bvh made."""
-    if isinstance(source, (str, Path)):
-        cap = read_bvh(source, scale=scale, up=up)
-        return cap, str(source)
-    if isinstance(source, Capture) and source.skeleton is not None and source.channels is not None:
-        if scale is not None or up is not None:
-            raise IcapError(f"{source.source}: scale and up apply when reading a file; this capture is read")
-        return source, source.source or "BVH capture"
-    raise IcapError(f"hand_angles_from_bvh: expected a BVH path or a Capture read from a BVH file, got "
-                    f"{type(source).__name__}")
+@dataclass
+class SkeletonMotion:
+    """A skeleton's motion in the z-up world, metres: what :func:`hand_angles_from_bvh` needs of a BVH file,
+    and what another source (an armature imported from FBX, its pose bones' world matrices) can fill in.
 
+    names (J,), parents (J,) (-1 for a root; parents[j] < j not required); rotations (T, J, 3, 3) world
+    rotation W_j(t) of each joint's frame (any frame convention: only W_j(t) W_j(rest)ᵀ is used);
+    positions (T, J, 3) joint origins; rest_rotations (J, 3, 3), rest_positions (J, 3): the rest pose
+    (BVH: every rotation channel 0); times (T,) s; tips {j: (T, 3)} and rest_tips {j: (3,)}: the far end
+    of a leaf joint's bone (BVH end sites), over time and at rest; source names it in messages."""
 
-def _world_rotations(cap):
-    """(T, J, 3, 3) world rotation of every BVH joint, z-up world axes: conv · W_file · convᵀ."""
-    skel = cap.skeleton
-    R = bvh_local_rotations(skel, cap.channels)
-    W = np.empty_like(R)
-    for j, p in enumerate(skel.parents):
-        W[:, j] = R[:, j] if p < 0 else W[:, p] @ R[:, j]
-    conv = _conversion(cap)
-    return conv @ W @ conv.T
+    names: tuple
+    parents: np.ndarray
+    rotations: np.ndarray
+    positions: np.ndarray
+    rest_rotations: np.ndarray
+    rest_positions: np.ndarray
+    times: np.ndarray
+    tips: dict = field(default_factory=dict)
+    rest_tips: dict = field(default_factory=dict)
+    source: str = ""
+    issues: list = field(default_factory=list)
 
-
-def _conversion(cap):
-    up = str(cap.meta.get("up", "y")).lower()
-    return np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]) if up == "y" else np.eye(3)
-
-
-def _rest(cap, W, rest, source):
-    """(W_rest (J, 3, 3), rest positions (J + ends, 3) world metres) of the pose that is θ = 0."""
-    skel, J = cap.skeleton, len(cap.skeleton.names)
-    if rest in ("file", "tpose", "measured"):
+    @classmethod
+    def from_capture(cls, cap):
+        """From a Capture of :func:`solver.io.bvh.read_bvh`: world rotations conv · W_file · convᵀ (conv: the
+        file's up axis to z-up, as the reader turned the joint positions), rest = the file's offsets."""
+        skel = cap.skeleton
+        R = bvh_local_rotations(skel, cap.channels)
+        W = np.empty_like(R)
+        for j, p in enumerate(skel.parents):
+            W[:, j] = R[:, j] if p < 0 else W[:, p] @ R[:, j]
+        up = str(cap.meta.get("up", "y")).lower()
+        conv = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]) if up == "y" else np.eye(3)
+        J = len(skel.names)
         p = np.zeros((J, 3))
         for j, par in enumerate(skel.parents):
             p[j] = skel.offsets[j] + (p[par] if par >= 0 else 0)
-        ends = [p[j] + skel.end_sites[j] for j in sorted(skel.end_sites)]
-        return np.tile(np.eye(3), (J, 1, 1)), np.concatenate([p] + [e[None] for e in ends]) @ _conversion(cap).T
+        ends = sorted(skel.end_sites)
+        return cls(names=tuple(skel.names), parents=np.asarray(skel.parents), rotations=conv @ W @ conv.T,
+                   positions=cap.markers[:, :J], rest_rotations=np.tile(np.eye(3), (J, 1, 1)),
+                   rest_positions=p @ conv.T, times=cap.times,
+                   tips={j: cap.markers[:, J + k] for k, j in enumerate(ends)},
+                   rest_tips={j: conv @ (p[j] + skel.end_sites[j]) for j in ends},
+                   source=cap.source or "BVH capture", issues=list(cap.issues))
+
+
+def _load(source, scale, up):
+    """A SkeletonMotion from a BVH path, a Capture that read_bvh made, or a SkeletonMotion."""
+    if isinstance(source, SkeletonMotion):
+        return source
+    if isinstance(source, (str, Path)):
+        return SkeletonMotion.from_capture(read_bvh(source, scale=scale, up=up))
+    if isinstance(source, Capture) and source.skeleton is not None and source.channels is not None:
+        if scale is not None or up is not None:
+            raise IcapError(f"{source.source}: scale and up apply when reading a file; this capture is read")
+        return SkeletonMotion.from_capture(source)
+    raise IcapError(f"hand_angles_from_bvh: expected a BVH path, a Capture read from a BVH file or a "
+                    f"SkeletonMotion, got {type(source).__name__}")
+
+
+def _rest(sk, rest):
+    """(W_rest (J, 3, 3), rest positions (J, 3), rest tips {j: (3,)}) of the pose that is θ = 0."""
+    if rest in ("file", "tpose", "measured"):
+        return sk.rest_rotations, sk.rest_positions, sk.rest_tips
     k = 0 if rest == "first" else rest
     if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)):
-        raise IcapError(f"{source}: rest must be 'file', 'tpose', 'measured', 'first' or a frame index, got {rest!r}")
-    if not -len(W) <= k < len(W):
-        raise IcapError(f"{source}: rest frame {k} is outside the file's {len(W)} frames")
-    return W[k], cap.markers[k]
+        raise IcapError(f"{sk.source}: rest must be 'file', 'tpose', 'measured', 'first' or a frame index, "
+                        f"got {rest!r}")
+    T = len(sk.times)
+    if not -T <= k < T:
+        raise IcapError(f"{sk.source}: rest frame {k} is outside the file's {T} frames")
+    return sk.rotations[k], sk.positions[k], {j: t[k] for j, t in sk.tips.items()}
 
 
 def _hand_frame(bones, match, rest_pos, mirror):
@@ -326,18 +356,18 @@ def _min_rotation(u, v):
     return rotation_about_axis(axis / sn, np.arctan2(sn, c))
 
 
-def _bvh_direction(cap, match, bones, b, rest_pos):
+def _bvh_direction(sk, match, bones, b, rest_pos, rest_tips):
     """Unit rest direction (world) of the file's bone b: towards the joint of b's child bone, else its
-    first child joint, else its end site; None when the joint has none of these."""
-    skel, j = cap.skeleton, match.joints[b]
+    first child joint, else its tip (end site); None when the joint has none of these."""
+    j = match.joints[b]
     kids = [c for c in bones.values() if c.parent == b and c.name in match.joints]
     nxt = None
     if len(kids) == 1:
         nxt = rest_pos[match.joints[kids[0].name]]
-    elif j in skel.parents:
-        nxt = rest_pos[int(np.flatnonzero(skel.parents == j)[0])]
-    elif j in skel.end_sites:
-        nxt = rest_pos[len(skel.names) + sorted(skel.end_sites).index(j)]
+    elif np.any(sk.parents == j):
+        nxt = rest_pos[int(np.flatnonzero(sk.parents == j)[0])]
+    elif j in rest_tips:
+        nxt = rest_tips[j]
     if nxt is None or np.linalg.norm(nxt - rest_pos[j]) < 1e-9:
         return None
     return (nxt - rest_pos[j]) / np.linalg.norm(nxt - rest_pos[j])
@@ -419,9 +449,10 @@ def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", re
                          align_bones=True):
     """Joint angles of an iCap hand from a BVH hand or skeleton (a glove, a solved mocap body).
 
-    source: a BVH path, or a Capture from :func:`solver.io.bvh.read_bvh` (``scale``/``up`` then come from
-    that read).  model: the (right) HandModel to drive; None: :func:`solver.default_hand` sized to the
-    file's hand (wrist-to-knuckle distances); a left hand drives its mirror (:func:`mirror_hand`).  name_map, side: see :func:`match_hand`.
+    source: a BVH path, a Capture from :func:`solver.io.bvh.read_bvh` (``scale``/``up`` then come from that
+    read), or a :class:`SkeletonMotion` (e.g. an FBX armature's pose).  model: the (right) HandModel to
+    drive; None: :func:`solver.default_hand` sized to the file's hand (wrist-to-knuckle distances); a left
+    hand drives its mirror (:func:`mirror_hand`).  name_map, side: see :func:`match_hand`.
     rest: which pose is θ = 0: "file" (or "tpose"; the default) the file's rest pose, every rotation channel
     0 (for files whose rest is a hand with straight fingers, as most exports are); "first" or a frame
     index: that frame (a calibration pose held at the start of a take); "measured": the file's rest pose
@@ -431,59 +462,62 @@ def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", re
     align_bones: turn each finger bone's hinge frame so that its x axis follows the file's bone at rest.
     -> :class:`HandAngles`; the frames and the decomposition are in the module docstring.
     IcapError naming the file when no hand is found or an option is wrong."""
-    cap, src = _load(source, scale, up)
-    issues = list(cap.issues)
-    match = match_hand(cap.skeleton.names, name_map, side, src)
+    sk = _load(source, scale, up)
+    src, issues = sk.source, list(sk.issues)
+    match = match_hand(sk.names, name_map, side, src)
     issues += match.issues
-    base = default_hand() if model is None else model
-    bones = _bones(base)
+    bones = _bones(default_hand() if model is None else model)
     if "palm" not in bones:
         raise IcapError(f"{src}: the hand model has no 'palm' bone to carry the wrist")
-    W = _world_rotations(cap)
-    W_rest, rest_pos = _rest(cap, W, rest, src)
+    W_rest, rest_pos, rest_tips = _rest(sk, rest)
     A, s, rms = _hand_frame(bones, match, rest_pos, match.side == "left")
+    hand_length = HAND_LENGTH * s if model is None else None
     if model is None:
-        hand_length = HAND_LENGTH * s
         model = default_hand(hand_length)
         bones = _bones(model)
-    else:
-        hand_length = None
-        if abs(s - 1.0) > 0.15:
-            issues.append(f"{src}: the file's hand is {s:.2f} times the size of the given model")
+    elif abs(s - 1.0) > 0.15:
+        issues.append(f"{src}: the file's hand is {s:.2f} times the size of the given model")
     if rms > 0.1 * s * HAND_LENGTH:
         issues.append(f"{src}: the file's knuckles lie {rms * 1000:.0f} mm (rms) from the model's, placed and "
                       f"sized to fit them: the wrist or knuckle joints may be mapped wrongly")
-    measured = rest == "measured"
-    turns = _bone_turns(cap, match, bones, A, rest_pos, align_bones or measured)
+    turns = _bone_turns(sk, match, bones, A, rest_pos, rest_tips, align_bones or rest == "measured")
     palm_j = match.joints["palm"]
-    forearm = int(cap.skeleton.parents[palm_j]) if cap.skeleton.parents[palm_j] >= 0 else None
-    Ms = _bone_rotations(W, W_rest, A, bones, match, forearm, turns, measured)
-    theta, residual = np.zeros((len(W), model.n)), {}
-    twist = np.zeros(len(W))
+    forearm = int(sk.parents[palm_j]) if sk.parents[palm_j] >= 0 else None
+    Ms = _bone_rotations(sk.rotations, W_rest, A, bones, match, forearm, turns, rest == "measured")
+    theta, twist, residual = _angles(Ms, bones, model.n, sk, match, issues)
+    if forearm is None:
+        issues.append(f"{src}: the wrist joint {sk.names[palm_j]!r} has no parent (no forearm): the "
+                      f"wrist angles are held at 0 and the hand's motion is in root")
+    theta = _clamp(theta, model, src, issues)
+    c = bones["palm"].G @ np.cross(*bones["palm"].axes) if len(bones["palm"].axes) == 2 else np.array([1.0, 0, 0])
+    root = _root(sk.rotations, W_rest, A, palm_j if forearm is None else forearm, rotation_about_axis(c, twist),
+                 sk.positions[:, palm_j])
+    if match.side == "left":                       # a proper left hand: the mirrored model, root A · M
+        model = mirror_hand(model)
+        root[:, :3, :3] = root[:, :3, :3] @ MIRROR_Y
+    dt = np.diff(sk.times)
+    return HandAngles(theta=theta, root=root, times=sk.times, rate=float(1.0 / np.median(dt)) if len(dt) else 0.0,
+                      model=model, hand_length=hand_length, side=match.side, name_map=match.name_map,
+                      mapping={b: sk.names[j] for b, j in match.joints.items()},
+                      unmapped=[model.names[i] for b in bones if b not in Ms for i in bones[b].joints],
+                      residual_deg=residual, knuckle_fit_mm=rms * 1000.0, issues=issues, source=src)
+
+
+def _angles(Ms, bones, n, sk, match, issues):
+    """(theta (T, n), wrist twist (T,), {bone: max residual deg}) from the bones' rotations ``Ms``."""
+    T = len(sk.times)
+    theta, twist, residual = np.zeros((T, n)), np.zeros(T), {}
     if "palm" in Ms:
-        twist, Ms["palm"] = _wrist_twist(Ms["palm"], bones["palm"].axes)
+        twist, palm = _wrist_twist(Ms["palm"], bones["palm"].axes)
+        Ms = {**Ms, "palm": palm}
     for b, M in Ms.items():
         th, res = _decompose(M, bones[b].axes)
         theta[:, bones[b].joints] = th
         residual[b] = float(np.degrees(res.max()))
         if residual[b] > RESIDUAL_WARN_DEG:
-            issues.append(f"{src}: {cap.skeleton.names[match.joints[b]]} turns {b} up to {residual[b]:.0f}° off "
-                          f"its hinge axes (twist, or a motion the hand model lacks); that part is dropped")
-    unmapped = [model.names[i] for b in bones if b not in Ms for i in bones[b].joints]
-    if forearm is None:
-        issues.append(f"{src}: the wrist joint {cap.skeleton.names[palm_j]!r} has no parent (no forearm): the "
-                      f"wrist angles are held at 0 and the hand's motion is in root")
-    theta = _clamp(theta, model, src, issues)
-    c = bones["palm"].G @ np.cross(*bones["palm"].axes) if len(bones["palm"].axes) == 2 else np.array([1.0, 0, 0])
-    root = _root(W, W_rest, A, palm_j if forearm is None else forearm, rotation_about_axis(c, twist),
-                 cap.markers[:, palm_j])
-    if match.side == "left":                       # a proper left hand: the mirrored model, root A · M
-        model = mirror_hand(model)
-        root[:, :3, :3] = root[:, :3, :3] @ MIRROR_Y
-    return HandAngles(theta=theta, root=root, times=cap.times, rate=cap.rate, model=model, hand_length=hand_length,
-                      side=match.side, name_map=match.name_map,
-                      mapping={b: cap.skeleton.names[j] for b, j in match.joints.items()}, unmapped=unmapped,
-                      residual_deg=residual, knuckle_fit_mm=rms * 1000.0, issues=issues, source=src)
+            issues.append(f"{sk.source}: {sk.names[match.joints[b]]} turns {b} up to {residual[b]:.0f}° off its "
+                          f"hinge axes (twist, or a motion the hand model lacks); that part is dropped")
+    return theta, twist, residual
 
 
 def _root(W, W_rest, A, j, R_twist, wrist):
@@ -494,7 +528,7 @@ def _root(W, W_rest, A, j, R_twist, wrist):
     return root
 
 
-def _bone_turns(cap, match, bones, A, rest_pos, align):
+def _bone_turns(sk, match, bones, A, rest_pos, rest_tips, align):
     """{bone: S (3, 3)}: the smallest rotation (root coordinates) taking the model's bone direction at
     θ = 0 onto the file's bone at rest (identity for the palm, unmapped bones, or when not ``align``)."""
     turns = {}
@@ -502,7 +536,7 @@ def _bone_turns(cap, match, bones, A, rest_pos, align):
         turns[b] = np.eye(3)
         if not align or b == "palm" or b not in match.joints:
             continue
-        d = _bvh_direction(cap, match, bones, b, rest_pos)
+        d = _bvh_direction(sk, match, bones, b, rest_pos, rest_tips)
         if d is not None:
             turns[b] = _min_rotation(bone.direction, A.T @ d)
     return turns

@@ -301,6 +301,21 @@ def test_bad_options_name_the_file(tmp_path, hand20):
         solver.hand_angles_from_bvh(tmp_path / "h.bvh", side="R")
 
 
+def test_skeleton_motion_input_any_joint_frames(tmp_path, hand20):
+    """A SkeletonMotion (what an FBX armature gives) whose joint frames follow another convention (each
+    joint's frame turned by its own constant rotation, as Blender's y-along-the-bone frames are)."""
+    theta = random_theta(hand20, np.random.default_rng(10), 30, held=("ring_metacarpal", "little_metacarpal"))
+    names, forearm = mixamo_names()
+    root, origins = write_hand_bvh(tmp_path / "s.bvh", hand20, theta, names, forearm, A_RIGHT)
+    sk = solver.SkeletonMotion.from_capture(solver.read_capture(tmp_path / "s.bvh"))
+    C = Rotation.random(len(sk.names), random_state=3).as_matrix()
+    sk.rotations, sk.rest_rotations = sk.rotations @ C, sk.rest_rotations @ C
+    sk.source = "armature"
+    res = solver.hand_angles_from_bvh(sk)
+    assert res.source == "armature"
+    check_read(res, hand20, theta, root, origins)
+
+
 def test_custom_dict_map_and_capture_input(tmp_path, hand20):
     theta = random_theta(hand20, np.random.default_rng(7), 30, held=("ring_metacarpal", "little_metacarpal"))
     names, _ = mixamo_names("", "Right")
