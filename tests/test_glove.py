@@ -266,6 +266,24 @@ def test_glove_without_forearm_manus_names(tmp_path, hand20):
     check_read(res, hand20, theta, root, origins)
 
 
+def test_other_rig_rest_splay_is_aligned(tmp_path, hand20):
+    """A rig whose fingers rest splayed otherwise (each finger's rest frame turned up to 8° about z): the
+    hinge frames follow the file's bones, so its angles come back; without the alignment they do not."""
+    offsets = hand20.offsets.copy()
+    rng = np.random.default_rng(11)
+    for i, n in enumerate(hand20.names):
+        if n.endswith(".abd") and not n.startswith("palm"):
+            offsets[i][:3, :3] = offsets[i][:3, :3] @ Rotation.from_euler("z", rng.uniform(-8, 8), degrees=True).as_matrix()
+    other = solver.HandModel(hand20.names, hand20.parents, offsets, hand20.axes, limits=hand20.limits)
+    theta = random_theta(other, np.random.default_rng(12), 60, held=("ring_metacarpal", "little_metacarpal"))
+    names, forearm = mixamo_names()
+    write_hand_bvh(tmp_path / "rig.bvh", other, theta, names, forearm, A_RIGHT)
+    res = solver.hand_angles_from_bvh(tmp_path / "rig.bvh")
+    assert np.degrees(np.sqrt(np.mean((res.theta - theta) ** 2))) < 0.01
+    raw = solver.hand_angles_from_bvh(tmp_path / "rig.bvh", align_bones=False)
+    assert np.degrees(np.sqrt(np.mean((raw.theta - theta) ** 2))) > 0.3 and max(raw.residual_deg.values()) > 3
+
+
 def test_angles_beyond_limits_are_clamped_with_an_issue(tmp_path, hand20):
     theta = random_theta(hand20, np.random.default_rng(5), 40, held=("ring_metacarpal", "little_metacarpal"))
     i = hand20.index("index_distal.flex")
