@@ -1,60 +1,71 @@
 """Interaction synthesis (notes §7): the captured interaction trajectory (θr, C) replayed against a new
 scene, one linear complementarity problem per step.
 
-A step from k to k+1, in named stages:
+The run is split as MuJoCo splits it: a per-run :class:`SynthesisModel` (the hand, the bodies, their
+nearest-point queries and contact points, the driving trajectory and the options), which no step
+changes, apart from a per-step :class:`SynthesisState`; :func:`step` takes a state to the next one
+through five stage functions (notation: docs/notation.md):
 
-1. contacts: every hand proxy near a body mesh, every vertex of a dynamic body near a static one,
-   and every vertex of a static body near a dynamic one; per contact the points, the outward normal
-   d_i0 (of the side that is pushed back, B), the separation s_i0 and the friction cone D_i, E_i,
-   F_i (§7.1.1).
-2. assembly: contact i pushes side A (the hand, a dynamic body resting on something, or a static
-   body's vertex, which does not move) with f_i and
-   side B with −f_i.  Its relative motion over the step is (eq. 10, generalised to any pair)
+1. :func:`start_configuration` (contacts): every hand proxy near a body mesh, every point of a
+   dynamic body near a static one, and every point of a static body near a dynamic one; per contact
+   the points, the outward normal d_i0 (of the side that is pushed back, B), the separation s_i0 and
+   the friction cone D_i, E_i, F_i (§7.1.1).  Contact i pushes side A (the hand, a dynamic body
+   resting on something, or a static body's point, which does not move) with f_i and side B with −f_i.
+2. :func:`assemble` (eq. 10, generalised to any pair): the contacts' relative motion over the step
 
-       Δu = (G + K) f + J (θr(k+1) − θ(k)) + (T_Δ x − x) + Σ_b σ_b h Γ Ad_b φ̄_b,
+       Δu = (G − U_φ) f + J (θr(k+1) − θ(k)) + (T_Δ x − x) + Σ_b σ_b h Γ Ad_b φ̄_b,
 
-   G = J C Jᵀ the hand's compliance over the hand contacts (eq. 5), K = Σ_b S_b Γ W_b Γᵀ S_b the
-   bodies' mobility (−U_φ of §7.1.2; S_b = ±1 on the rows where body b is side A/B), φ̄_b the
-   bodies' free velocities.  Using θ(k) itself rather than θr(k) + C Jᵀ f(k) is eq. 10 with the
-   drift θ_err of eq. 7 folded in, so it does not accumulate; T_Δ = T_root(k+1) T_root(k)⁻¹ is the
-   captured root's own (kinematic) motion over the step, moving hand points x with it.  With f = D β this gives the LCP of
-   §7.1.3, [[Dᵀ(G + K)D, −Eᵀ], [F, 0]] (β, λ) + (s + Dᵀ q₀, 0) ⊥ (β, λ).
-   Each polyhedral cone is turned so that one edge lies along the contact's slip direction under
-   exact (circular) Coulomb friction at the last step (:func:`_coulomb_slip`): the polyhedral cone
-   is exact for a contact that goes on sliding that way, and a sticking contact is unaffected.
-3. lcp: Lemke's method, warm-started from the previous step's basis (matched contact by contact);
-   a failure is retried cold, then with a slight regularisation; if it still fails the previous
-   forces are kept for the contacts that persist and the frame is flagged, never silently zeroed.
-4. integration: θ(k+1) = θr(k+1) + C(k+1) Jᵀ f(k+1); every dynamic body takes its Euler step.
-5. look-ahead: the contacts where the step ended (which the next step starts from).  The step is
-   linear in its contacts; if it ends deeper than a tolerance inside a surface (a contact it did not
-   have, e.g. a finger springing free of one contact onto another surface, or the lag of a linearised
-   normal on a curved surface), it is solved again with that surface's tangent plane, as seen from the
-   step's start, added as a constraint: n·(x_A − c) >= 0 with c and n from where the step ended (from
-   the first penetrating point along the way when the step moved a proxy more than the margin).
-   If the corrections run out with the step still ending inside (a snap the linearisation at the
-   step's start cannot follow), the step is solved again from where it ended, at the same θr and C:
-   one more iteration of the quasi-static equilibrium, linearised there (only the last is output).
+   G = J C Jᵀ the hand's compliance over the hand contacts (eq. 5), −U_φ = Σ_b σ_b Γ Σ_b Γᵀ σ_b the
+   bodies' mobility (§7.1.2; σ_b = ±1 on the rows where body b is side A/B), φ̄_b the bodies' free
+   velocities.  Using θ(k) itself rather than θr(k) + C Jᵀ f(k) is eq. 10 with the drift θ_err of
+   eq. 7 folded in, so it does not accumulate; T_Δ = T_root(k+1) T_root(k)⁻¹ is the captured root's
+   own (kinematic) motion over the step, moving hand points x with it.  With f = D β this gives the
+   LCP of §7.1.3, [[Dᵀ(G − U_φ)D, −Eᵀ], [F, 0]] (β, λ) + (s + Dᵀ q₀, 0) ⊥ (β, λ).  Each polyhedral
+   cone is turned so that one edge lies along the contact's slip direction under exact (circular)
+   Coulomb friction at the last step (:func:`_coulomb_slip`): the polyhedral cone is exact for a
+   contact that goes on sliding that way, and a sticking contact is unaffected.
+3. :func:`solve_contact_lcp` (§7.1.3): Lemke's method on a working set of the contacts, warm-started
+   from the previous step's basis (matched contact by contact); a failure is retried with a slight
+   regularisation; if it still fails the previous forces are kept for the contacts that persist and
+   the frame is flagged (:attr:`Outcome.KEPT_PREVIOUS_FORCES`), never silently zeroed.
+4. :func:`integrate_step`: θ(k+1) = θr(k+1) + C(k+1) Jᵀ f(k+1) (eq. 7 without θ_err); every dynamic
+   body takes its Euler step (eq. 3).
+5. :func:`look_ahead` and :func:`solve_with_corrections`: the contacts where the step ended (which the
+   next step starts from).  The step is linear in its contacts; if it ends deeper than a tolerance
+   inside a surface (a contact it did not have, e.g. a finger springing free of one contact onto
+   another surface, or the lag of a linearised normal on a curved surface), it is solved again with
+   that surface's tangent plane, as seen from the step's start, added as a constraint: n·(x_A − c) >= 0
+   with c and n from where the step ended (from the first penetrating point along the way when the
+   step moved a proxy more than the margin).  If the corrections run out with the step still ending
+   inside (a snap the linearisation at the step's start cannot follow), :func:`synthesize` solves the
+   step again from where it ended, at the same θr and C: one more iteration of the quasi-static
+   equilibrium, linearised there (only the last is output).
 
 Results are reported per frame of the trajectory (``substeps`` steps per frame).
 """
 from __future__ import annotations
 
+import contextlib
+import enum
 import functools
 import time
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .compliance import InteractionTrajectory
 from .contact import CoherentQuery, crease_points, friction_basis
-from .kinematics import Pose
-from .lcp import lcp_residual, lemke
+from .errors import IcapError
+from .kinematics import HandModel, Pose
+from .lcp import LCPResult, lcp_residual, lemke
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
 from .spatial import adjoint, cross, gamma, invert_transform, transform_points
 
-__all__ = ["Scene", "SynthesisResult", "synthesize"]
+__all__ = ["Scene", "SynthesisResult", "synthesize", "SynthesisOptions", "SynthesisModel", "SynthesisState",
+           "StepTarget", "StepReport", "Outcome", "ContactKind", "ContactId", "StageClock", "build_model",
+           "initial_state", "step"]
 
 
 @dataclass
@@ -69,9 +80,9 @@ class Scene:
         self.bodies = list(self.bodies)
         for b in self.bodies:
             if not isinstance(b, Body):
-                raise ValueError(f"Scene: {b!r} is not a solver.Body")
+                raise IcapError(f"Scene: {b!r} is not a solver.Body")
         if not self.friction >= 0:
-            raise ValueError(f"Scene: friction {self.friction} must be >= 0")
+            raise IcapError(f"Scene: friction {self.friction} must be >= 0")
 
 
 @dataclass
@@ -81,11 +92,12 @@ class SynthesisResult:
     dicts of arrays, one row per contact: proxy (-1 for body–body), pushed (-1 the hand, else the
     body whose point it is), body (the body whose surface it is), point (on ``pushed``), normal (out
     of ``body``), force (world, on ``pushed``; ``body`` takes −force), separation), lcp_status
-    (T,) the worst status of the frame's steps, failed_frames, theta_err (T,) max |θ_err| of eq. 7
-    (rad), penetration (T,) deepest penetration at the start of the frame's steps (m), timings (s per
-    stage), success (no failed frame), status, message, steps, pivots (LCP pivots over the run),
-    corrections (steps solved again after the look-ahead found them penetrating: with a surface's
-    plane added, or from where they ended)."""
+    (T,) the worst :class:`Outcome` label of the frame's steps, failed_frames, theta_err (T,) max
+    |θ_err| of eq. 7 (rad), penetration (T,) deepest penetration at the start of the frame's steps (m),
+    timings (s per stage), success (no failed frame), status, message, steps, pivots (LCP pivots over
+    the run), corrections (steps solved again after the look-ahead found them penetrating: with a
+    surface's plane added, or from where they ended), issues (list of str: the soft problems of the
+    run, e.g. frames whose LCP failed, a start inside a surface)."""
 
     times: np.ndarray
     theta: np.ndarray
@@ -103,9 +115,149 @@ class SynthesisResult:
     steps: int = 0
     pivots: int = 0
     corrections: int = 0
+    issues: list = field(default_factory=list)
 
 
-@dataclass
+class Outcome(enum.IntEnum):
+    """How a step's contact LCP was solved, from best to worst (a frame reports its worst step)."""
+
+    SOLVED = 0
+    REGULARISED = 1                 # solved after adding 1e-9 max|M| I to M
+    KEPT_PREVIOUS_FORCES = 2        # no solution: the contacts that persist keep the last step's forces
+
+    @property
+    def label(self) -> str:
+        """The status word of :attr:`SynthesisResult.lcp_status`: "solved", "regularised" or "kept
+        previous forces"."""
+        return self.name.lower().replace("_", " ")
+
+
+class ContactKind(enum.Enum):
+    """Which pair a contact joins (side A, whose point it is, against side B, whose surface it is)."""
+
+    HAND = "hand"         # a hand proxy (A) on a body (B)
+    BODY = "body"         # a dynamic body's point (A) on a static body's mesh (B)
+    STATIC = "static"     # a static body's point (A) on a dynamic body's mesh (B)
+
+
+class ContactId(NamedTuple):
+    """The identity of a contact from step to step (warm starts, kept forces, slip directions).
+
+    kind: :class:`ContactKind`; a: the proxy (HAND) or the body whose point it is; point: that body's
+    point index (-1 for HAND); b: the body whose surface it is; plane: 0 for the contact itself, > 0
+    for a second tangent plane the look-ahead added for it within one step (a concave corner)."""
+
+    kind: ContactKind
+    a: int
+    point: int
+    b: int
+    plane: int = 0
+
+    @property
+    def base(self) -> "ContactId":
+        """The contact itself, without the look-ahead's plane number."""
+        return self._replace(plane=0)
+
+
+_STAGES = ("contacts", "assembly", "lcp", "cones", "integration")
+
+
+class StageClock:
+    """Wall-clock seconds per stage of the step (``seconds``: {stage: s}), exclusive of nested stages:
+    ``with clock.stage("lcp"):`` inside ``with clock.stage("assembly"):`` counts its time only once."""
+
+    def __init__(self):
+        self.seconds = dict.fromkeys(_STAGES, 0.0)
+        self._inner = []
+
+    @contextlib.contextmanager
+    def stage(self, name: str):
+        t0 = time.perf_counter()
+        self._inner.append(0.0)
+        try:
+            yield
+        finally:
+            dt = time.perf_counter() - t0
+            self.seconds[name] += dt - self._inner.pop()
+            if self._inner:
+                self._inner[-1] += dt
+
+
+@dataclass(frozen=True)
+class SynthesisOptions:
+    """The run's options (see :func:`synthesize`): friction_directions 2m, substeps per frame, margin
+    (m), penetration_tolerance (m), max_corrections, align_cones."""
+
+    friction_directions: int = 8
+    substeps: int = 1
+    margin: float = 0.002
+    penetration_tolerance: float = 5e-5
+    max_corrections: int = 4
+    align_cones: bool = True
+
+    def check(self):
+        """IcapError naming the option that is out of range."""
+        if self.substeps < 1 or int(self.substeps) != self.substeps:
+            raise IcapError(f"synthesize: substeps must be a positive integer, got {self.substeps}")
+        if (not self.penetration_tolerance >= 0 or self.max_corrections < 0
+                or int(self.max_corrections) != self.max_corrections):
+            raise IcapError(f"synthesize: penetration_tolerance must be >= 0 and max_corrections a non-negative "
+                            f"integer, got {self.penetration_tolerance} and {self.max_corrections}")
+
+
+@dataclass(frozen=True)
+class SynthesisModel:
+    """What a run keeps from step to step and no step changes: the hand (HandModel), the scene's
+    bodies (masses overridden), ``dynamic`` (their indices), the nearest-point queries (``hand_queries``
+    [b] for the hand on body b, ``body_queries`` [(a, b)] for moving body a on static body b; each a
+    :class:`CoherentQuery`, whose cache of far points is its only memory), the bodies' contact points
+    (:func:`_contact_points`), μ and gravity of the scene, the step h (s), the driving trajectory
+    theta_r (T, n), compliance C (T, n) scaled, root (T, 4, 4) T_world_root, the options and the
+    run's :class:`StageClock`."""
+
+    hand: HandModel
+    bodies: tuple
+    dynamic: tuple
+    hand_queries: tuple
+    body_queries: dict
+    points: dict
+    friction: float
+    gravity: tuple
+    h: float
+    theta_r: np.ndarray
+    compliance: np.ndarray
+    root: np.ndarray
+    options: SynthesisOptions
+    clock: StageClock
+
+
+@dataclass(frozen=True)
+class StepTarget:
+    """What a step drives towards: θr(k+1) (n,), C(k+1) (n,), T_world_root(k+1) (4, 4), and the output
+    frame it belongs to (where its drift θ_err is recorded)."""
+
+    theta_r: np.ndarray
+    compliance: np.ndarray
+    root: np.ndarray
+    frame: int
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What one step did: its :class:`Outcome`, LCP pivots, corrections (re-solves with added planes),
+    the deepest penetration at its start (m), whether it still ends deeper than the tolerance inside a
+    surface, and the drift (frame, max |θ_err| rad) of the step before it, measured at this step's
+    start (None when that step had no hand contact)."""
+
+    outcome: Outcome
+    pivots: int
+    corrections: int
+    start_penetration: float
+    ends_inside: bool
+    drift: tuple | None
+
+
+@dataclass(frozen=True)
 class _Ahead:
     """Where a step ended, the next step's start: the hand's pose, its root T_world_root, the bodies'
     poses T_world_body and the contacts found there."""
@@ -116,28 +268,64 @@ class _Ahead:
     contacts: "_Contacts"
 
 
+@dataclass(frozen=True)
+class _DriftProbe:
+    """What the drift θ_err of eq. 7 of a step needs, measured where the step ended: its hand contacts'
+    links (H,) and points (H, 3) world, its start frames T_world_link (n, 4, 4), forces (H, 3), C and
+    θr (n,) it drove towards, and the output frame it belongs to."""
+
+    links: np.ndarray
+    points: np.ndarray
+    frames: np.ndarray
+    forces: np.ndarray
+    compliance: np.ndarray
+    theta_r: np.ndarray
+    frame: int
+
+
+@dataclass(frozen=True)
+class SynthesisState:
+    """The state between two steps: θ (n,), the bodies' :class:`BodyState` list, the last step's
+    contacts (:class:`_Contacts`) and forces (K, 3), its LCP's (contact ids, basis) for warm starts,
+    the Coulomb slip direction of each contact that slid ({ContactId: (3,)}), what its drift needs,
+    where it ended (its contacts there are the next step's), the next step's :class:`StepTarget` and
+    the last step's :class:`StepReport`."""
+
+    theta: np.ndarray
+    bodies: list
+    contacts: "_Contacts"
+    forces: np.ndarray
+    last_lcp: tuple | None = None
+    slip: dict = field(default_factory=dict)
+    drift: _DriftProbe | None = None
+    ahead: _Ahead | None = None
+    target: StepTarget | None = None
+    report: StepReport | None = None
+
+
 @dataclass
 class _Contacts:
-    """The contact set of one step (K contacts): A is the hand (-1) or a body index, B a body index."""
+    """The contact set of one step (K contacts): ids (K ContactId), proxy and link (-1 for body–body),
+    side A (-1 the hand, else a body index), side B (a body index)."""
 
-    key: list
+    ids: list
     proxy: np.ndarray
     link: np.ndarray
     side_a: np.ndarray
     side_b: np.ndarray
-    point: np.ndarray           # (K, 3) world: the A-side material point (hand surface / body vertex)
+    point: np.ndarray           # (K, 3) world: the A-side material point (hand surface / body point)
     normal: np.ndarray          # (K, 3) world, out of B towards A
     separation: np.ndarray      # (K,)
     mu: np.ndarray              # (K,)
 
     @classmethod
     def concat(cls, parts):
-        """One contact set from parts: dicts of the fields above (key a list, the rest arrays or
+        """One contact set from parts: dicts of the fields above (ids a list, the rest arrays or
         scalars per contact, in the same order)."""
         if not parts:
             return cls([], *(np.zeros((0, 3) if f in ("point", "normal") else (0,), dtype=t)
                              for f, t in _FIELDS))
-        return cls([k for p in parts for k in p["key"]],
+        return cls([k for p in parts for k in p["ids"]],
                    *(np.concatenate([np.asarray(p[f], dtype=t).reshape((-1, 3) if f in ("point", "normal") else -1)
                                      for p in parts]) for f, t in _FIELDS))
 
@@ -146,50 +334,60 @@ _FIELDS = (("proxy", int), ("link", int), ("side_a", int), ("side_b", int), ("po
            ("normal", float), ("separation", float), ("mu", float))
 
 
-def _rows(key, side_a, side_b, point, normal, separation, mu, proxy=None, link=None):
-    """The fields of :class:`_Contacts` for K contacts of one kind: keys (K,), side A (-1 the hand) and
+def _rows(ids, *, side_a, side_b, point, normal, separation, mu, proxy=None, link=None):
+    """The fields of :class:`_Contacts` for K contacts of one kind: ids (K,), side A (-1 the hand) and
     side B, points, normals (world) and separations; proxy and link -1 where not given."""
-    K = len(key)
-    return dict(key=key, proxy=np.full(K, -1) if proxy is None else proxy, link=np.full(K, -1) if link is None else link,
-                side_a=np.full(K, side_a), side_b=np.full(K, side_b), point=point, normal=normal,
-                separation=separation, mu=np.full(K, mu))
+    nc = len(ids)
+    return dict(ids=ids, proxy=np.full(nc, -1) if proxy is None else proxy,
+                link=np.full(nc, -1) if link is None else link, side_a=np.full(nc, side_a),
+                side_b=np.full(nc, side_b), point=point, normal=normal, separation=separation, mu=np.full(nc, mu))
 
 
-def _hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries):
-    centers = transform_points(frames[model.proxy_links], model.proxy_centers)       # (P, 3)
-    radii = model.proxy_radii
-    for b, (body, T_wb) in enumerate(zip(bodies, poses)):
+def _hand_contacts(model, frames, poses):
+    """The hand proxies within the margin of each body: link frames (n, 4, 4), body poses T_world_body."""
+    hand, margin = model.hand, model.options.margin
+    centers = transform_points(frames[hand.proxy_links], hand.proxy_centers)       # (P, 3)
+    radii = hand.proxy_radii
+    for b, (body, T_wb) in enumerate(zip(model.bodies, poses)):
         local = transform_points(invert_transform(T_wb), centers)
-        c, n, d = queries[("h", b)].nearest(local, radii + margin)
+        c, n, d = model.hand_queries[b].nearest(local, radii + margin)
         sep = d - radii
         hit = np.flatnonzero(np.isfinite(d) & (sep < margin))
         if not len(hit):
             continue
         n_w = n[hit] @ T_wb[:3, :3].T
-        yield _rows([("h", int(p), b) for p in hit], -1, b, centers[hit] - radii[hit, None] * n_w, n_w, sep[hit],
-                    mu_scene if body.friction is None else body.friction, proxy=hit, link=model.proxy_links[hit])
+        yield _rows([ContactId(ContactKind.HAND, int(p), -1, b) for p in hit], side_a=-1, side_b=b,
+                    point=centers[hit] - radii[hit, None] * n_w, normal=n_w, separation=sep[hit],
+                    mu=model.friction if body.friction is None else body.friction, proxy=hit,
+                    link=hand.proxy_links[hit])
 
 
-def _body_contacts(bodies, poses, margin, mu_scene, queries, points):
+def _pair_friction(model, body_a, body_b):
+    """μ of two bodies' contact: the smaller of theirs, the scene's if neither gives one."""
+    mus = [x for x in (body_a.friction, body_b.friction) if x is not None]
+    return min(mus) if mus else model.friction
+
+
+def _body_contacts(model, poses):
     """Contacts of every dynamic body a with every static body b, found from both sides: a's points
     against b's mesh (A = a), and b's points within a's bounding sphere against a's mesh (A = b, the
-    static side, so that the contact's normal is out of a's surface).  A body's points (``points``,
-    :func:`_contact_points`) are its vertices and points along its creases, so that an edge crossing
+    static side, so that the contact's normal is out of a's surface).  A body's points
+    (:func:`_contact_points`) are its vertices and points along its creases, so that an edge crossing
     an edge is held apart at one of them."""
-    for a, (body_a, T_a) in enumerate(zip(bodies, poses)):
-        if not body_a.dynamic:
-            continue
+    margin, bodies, points = model.options.margin, model.bodies, model.points
+    for a in model.dynamic:
+        body_a, T_a = bodies[a], poses[a]
         local_a, extent = points[a]
         verts = transform_points(T_a, local_a)
         for b, (body_b, T_b) in enumerate(zip(bodies, poses)):
             if b == a or body_b.dynamic:
                 continue
-            mus = [x for x in (body_a.friction, body_b.friction) if x is not None]
-            mu = min(mus) if mus else mu_scene
-            c, n, d = queries[(a, b)].nearest(transform_points(invert_transform(T_b), verts), margin)
+            mu = _pair_friction(model, body_a, body_b)
+            c, n, d = model.body_queries[(a, b)].nearest(transform_points(invert_transform(T_b), verts), margin)
             hit = np.flatnonzero(np.isfinite(d) & (d < margin))
             if len(hit):
-                yield _rows([("b", a, int(v), b) for v in hit], a, b, verts[hit], n[hit] @ T_b[:3, :3].T, d[hit], mu)
+                yield _rows([ContactId(ContactKind.BODY, a, int(v), b) for v in hit], side_a=a, side_b=b,
+                            point=verts[hit], normal=n[hit] @ T_b[:3, :3].T, separation=d[hit], mu=mu)
             fixed = points[b]
             near = np.asarray(fixed.query_ball_point(T_a[:3, 3], extent + margin), dtype=np.int64)
             if not len(near):
@@ -197,8 +395,8 @@ def _body_contacts(bodies, poses, margin, mu_scene, queries, points):
             c, n, d = body_a.query.nearest(transform_points(invert_transform(T_a), fixed.data[near]), margin)
             hit = np.flatnonzero(np.isfinite(d) & (d < margin))
             if len(hit):
-                yield _rows([("s", b, int(v), a) for v in near[hit]], b, a, fixed.data[near[hit]],
-                            n[hit] @ T_a[:3, :3].T, d[hit], mu)
+                yield _rows([ContactId(ContactKind.STATIC, b, int(v), a) for v in near[hit]], side_a=b, side_b=a,
+                            point=fixed.data[near[hit]], normal=n[hit] @ T_a[:3, :3].T, separation=d[hit], mu=mu)
 
 
 def _contact_points(bodies, spacing):
@@ -213,93 +411,19 @@ def _contact_points(bodies, spacing):
     return out
 
 
-def _find_contacts(model, frames, bodies, poses, margin, mu_scene, queries, points):
-    return _Contacts.concat([*_hand_contacts(model, frames, bodies, poses, margin, mu_scene, queries),
-                             *_body_contacts(bodies, poses, margin, mu_scene, queries, points)])
-
-
-def _half_spaces(cs, found, deep, model, pose, moved, bodies, poses, poses_next):
-    """``cs`` (the contacts at the step's start) with the contacts ``deep`` of ``found`` (those the
-    step's result penetrates) as half-spaces seen from the start: the surface point c and normal n of
-    where the step ended, so the constraint n·(x_A − c) >= 0 holds the A-side point x_A out of the
-    surface's tangent plane there.  A new contact is added; for one already in ``cs`` the plane is
-    added beside its old one (replacing it lets a proxy sliding into a concave corner swing between
-    the two planes from one re-solve to the next; for this one step both must hold), unless the two
-    are within ~10° of each other, when the old one is moved.
-
-    A hand proxy's plane is offset by what the step's linearisation got wrong: its separation is the
-    gap where the step ended less the displacement along n that eq. 10 predicted for it,
-    n·(J Δθ + T_Δ x − x) with moved = (Δθ, T_Δ or None), so that a large swing (whose arc the
-    linear model underestimates) is held out by the plane as it really moves, not as predicted."""
-    rows = [dict(key=[k], **{f: getattr(cs, f)[i] for f, _ in _FIELDS}) for i, k in enumerate(cs.key)]
-    for j in deep:
-        key, b, n = found.key[j], found.side_b[j], found.normal[j]
-        surf = found.point[j] - found.separation[j] * n            # on body b, where the step ended
-        if bodies[b].dynamic:                                        # body b back at its start pose
-            M = poses[b] @ invert_transform(poses_next[b])
-            surf, n = transform_points(M, surf), M[:3, :3] @ n
-        if found.side_a[j] < 0:                                      # a hand proxy: its centre now
-            p = found.proxy[j]
-            link = model.proxy_links[p]
-            center = transform_points(pose.frames[link], model.proxy_centers[p])
-            dtheta, root_motion = moved
-            predicted = pose.jacobians(np.array([link]), center[None])[0] @ dtheta
-            if root_motion is not None:
-                predicted = predicted + transform_points(root_motion, center) - center
-            x_a, s0 = center - model.proxy_radii[p] * n, float(found.separation[j] - n @ predicted)
-        else:                                                        # a body's point, back where its body started
-            a = found.side_a[j]
-            x_a = transform_points(poses[a] @ invert_transform(poses_next[a]), found.point[j])
-            s0 = float(n @ (x_a - surf))
-        row = dict(key=[key], proxy=found.proxy[j], link=found.link[j], side_a=found.side_a[j], side_b=b,
-                   point=x_a, normal=n, separation=s0, mu=found.mu[j])
-        # The proxy's planes so far (its contact, earlier corrections): one within ~10° of this one is
-        # updated (two nearly parallel rows would make the LCP degenerate); otherwise this is a
-        # second plane (a concave corner) and both must hold within this step.
-        mine = [r for r in rows if r["key"][0][:len(key)] == key]
-        same = [r for r in mine if r["normal"] @ n > 0.985]
-        if same:
-            same[0].update(row, key=same[0]["key"])
-        else:
-            if mine:
-                row["key"] = [key + ("ahead", len(rows))]
-            rows.append(row)
-    return _Contacts.concat(rows)
-
-
-def _look_ahead(model, pose, theta_next, root, contacts_at, margin, tolerance):
-    """Where a step ends: its pose, its contacts (the next step's), and the contacts that go deeper
-    than ``tolerance`` into a surface together with the contact set they were found in and how far
-    along the step (α in (0, 1]).  A step that
-    moved some proxy more than ``margin`` is looked at every ``margin`` along the way (θ interpolated),
-    so that the first surface it meets gives the constraint, not one it has already gone through.
-    contacts_at(frames) finds the contacts of the hand with link frames ``frames``."""
-    pose_next = Pose(model, theta_next, root)
-    found = contacts_at(pose_next.frames)
-    deep = np.flatnonzero(found.separation < -tolerance)
-    if not len(deep):
-        return pose_next, found, found, deep, 1.0
-    travel = np.linalg.norm(transform_points(pose_next.frames[model.proxy_links], model.proxy_centers)
-                            - transform_points(pose.frames[model.proxy_links], model.proxy_centers), axis=1).max()
-    if travel > margin:
-        parts = np.ceil(travel / margin)
-        for alpha in np.arange(1, parts) / parts:
-            touch = contacts_at(Pose(model, pose.theta + alpha * (theta_next - pose.theta), root).frames)
-            early = np.flatnonzero(touch.separation < -tolerance)
-            if len(early):
-                return pose_next, found, touch, early, alpha
-    return pose_next, found, found, deep, 1.0
-
-
+def _find_contacts(model, frames, poses):
+    """The contact set (:class:`_Contacts`) of the hand with link frames ``frames`` (n, 4, 4) and the
+    bodies at poses T_world_body: the hand's contacts first, then the bodies'."""
+    return _Contacts.concat([*_hand_contacts(model, frames, poses), *_body_contacts(model, poses)])
 @dataclass
 class _Mobility:
     """The contacts' relative motion over a step as a function of their forces, in factored form:
-    Δu = U Σ Uᵀ f + q₀ (eq. 10 with the bodies' −U_φ), f and Δu (3K,) stacked per contact.
+    Δu = U Σ Uᵀ f + q₀ (eq. 10 with the bodies' −U_φ), f and Δu (3K,) stacked per contact (K contacts).
 
     U (3K, r), Σ (r, r) symmetric positive semi-definite: the first n columns of U are the hand's
     point Jacobians J on the hand contacts' rows with Σ = diag(C) there, so that U Σ Uᵀ holds
     G = J C Jᵀ (eq. 5); then six columns per dynamic body b, S_b Γ (σ = +1 on rows where b is side
-    A, −1 where it is side B), with Σ_b = h² Ad M⁻¹ Adᵀ (:func:`mobility`).  Uᵀ f is then the
+    A, −1 where it is side B), with Σ_b = h² Ad M⁻¹ Adᵀ (:func:`mobility`), so that U Σ Uᵀ = G − U_φ.  Uᵀ f is then the
     generalised force of the contacts on every mobile thing: Jᵀ f on the hand's joints, the world
     wrench Σ σ Γᵀ f on each body."""
 
@@ -312,7 +436,7 @@ class _Mobility:
         return (self.U @ (self.Sigma @ (self.U.T @ f.reshape(-1))) + self.q0).reshape(-1, 3)
 
     def blocks(self, i):
-        """Contacts i's own 3 x 3 blocks of U Σ Uᵀ: (S,) -> (S, 3, 3)."""
+        """Contacts i's own 3 x 3 blocks of U Σ Uᵀ: (L,) -> (L, 3, 3)."""
         Ui = self.U.reshape(-1, 3, self.U.shape[1])[i]
         return Ui @ self.Sigma @ Ui.transpose(0, 2, 1)
 
@@ -321,42 +445,42 @@ def _contact_mobility(cs, pose, th_r, C, root_motion, movers, h):
     """The :class:`_Mobility` of the contacts ``cs`` at ``pose``: q₀ = J (θr(k+1) − θ(k)) + (T_Δ x − x)
     on the hand rows (root_motion T_Δ (4, 4) or None) plus Σ_b σ_b h Γ Ad_b φ̄_b; movers lists the
     dynamic bodies as (index, Body, BodyState, φ̄ (6,)), which gives the order of U's column blocks."""
-    K, n = len(cs.key), len(C)
+    nc, n = len(cs.ids), len(C)
     hand = np.flatnonzero(cs.side_a < 0)
     r = n + 6 * len(movers)
-    U = np.zeros((K, 3, r))
+    U = np.zeros((nc, 3, r))
     Sigma = np.zeros((r, r))
     Sigma[np.arange(n), np.arange(n)] = C
-    q0 = np.zeros((K, 3))
+    q0 = np.zeros((nc, 3))
     if len(hand):
         J = pose.jacobians(cs.link[hand], cs.point[hand])                      # (H, 3, n)
         U[hand, :, :n] = J
         q0[hand] = J @ (th_r - pose.theta)
         if root_motion is not None:                                           # the root's own motion
             q0[hand] += transform_points(root_motion, cs.point[hand]) - cs.point[hand]
-    if movers and K:
+    if movers and nc:
         Gam = gamma(cs.point)                                                 # (K, 3, 6)
         for j, (b, body, state, phibar) in enumerate(movers):
-            sig = (cs.side_a == b).astype(float) - (cs.side_b == b)
+            sigma_b = (cs.side_a == b).astype(float) - (cs.side_b == b)
             cols = slice(n + 6 * j, n + 6 * j + 6)
-            U[:, :, cols] = Gam * sig[:, None, None]
+            U[:, :, cols] = Gam * sigma_b[:, None, None]
             Sigma[cols, cols] = mobility(body, state, h)                       # −U_φ
             q0 += h * U[:, :, cols] @ (adjoint(state.T_world_com) @ phibar)    # σ h Γ Ad φ̄
-    return _Mobility(U.reshape(3 * K, r), Sigma, q0.reshape(-1))
+    return _Mobility(U.reshape(3 * nc, r), Sigma, q0.reshape(-1))
 
 
 def _lcp_matrices(DU, Sigma, q_cone, mu):
     """The LCP of §7.1.3 for K contacts, unknowns (β_1 … β_K, λ_1 … λ_K): with DU (K, c, r) = D_iᵀ U_i
     (the mobility factor seen along each cone's c directions), Σ (r, r), q_cone (K, c) = s_i0 e_0 +
-    D_iᵀ q₀_i and μ (K,), M = [[(DU) Σ (DU)ᵀ, −Eᵀ], [F, 0]] (the first block is Dᵀ(G + K)D) and
+    D_iᵀ q₀_i and μ (K,), M = [[(DU) Σ (DU)ᵀ, −Eᵀ], [F, 0]] (the first block is Dᵀ(G − U_φ)D) and
     q = (q_cone, 0)."""
-    K, c, r = DU.shape
-    A = DU.reshape(K * c, r)
-    M = _lcp_pattern(K, c).copy()
-    M[:c * K, :c * K] = A @ Sigma @ A.T
-    M[c * K + np.arange(K), c * np.arange(K)] = mu               # F_i = (μ_i, −1, …, −1)
-    q = np.zeros(c * K + K)
-    q[:c * K] = q_cone.reshape(-1)
+    nc, c, r = DU.shape
+    A = DU.reshape(nc * c, r)
+    M = _lcp_pattern(nc, c).copy()
+    M[:c * nc, :c * nc] = A @ Sigma @ A.T
+    M[c * nc + np.arange(nc), c * np.arange(nc)] = mu            # F_i = (μ_i, −1, …, −1)
+    q = np.zeros(c * nc + nc)
+    q[:c * nc] = q_cone.reshape(-1)
     return M, q
 
 
@@ -381,14 +505,14 @@ def _closing(cs, free_gap):
 
 
 @functools.lru_cache(maxsize=64)
-def _lcp_pattern(K, c):
-    """The fixed entries of the LCP matrix for K contacts of c cone directions (read-only): −Eᵀ with
+def _lcp_pattern(nc, c):
+    """The fixed entries of the LCP matrix for nc contacts of c cone directions (read-only): −Eᵀ with
     E_i = (0, −1, …, −1), and the −1s of F_i = (μ_i, −1, …, −1)."""
-    i = np.arange(K)
-    M = np.zeros((c * K + K, c * K + K))
+    i = np.arange(nc)
+    M = np.zeros((c * nc + nc, c * nc + nc))
     tangents = c * i[:, None] + np.arange(1, c)                  # columns of the 2m tangents of contact i
-    M[tangents, c * K + i[:, None]] = 1.0
-    M[c * K + i[:, None], tangents] = -1.0
+    M[tangents, c * nc + i[:, None]] = 1.0
+    M[c * nc + i[:, None], tangents] = -1.0
     M.setflags(write=False)
     return M
 
@@ -403,26 +527,27 @@ def _working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
     is solved again.  The whole w is A Σ A_Sᵀ β_S + q_cone with A = DU: no whole M is formed.
 
     DU (K, c, r), Σ (r, r), q_cone (K, c), μ (K,) as for :func:`_lcp_matrices`; work (K,) bool the
-    starting set; solve(S, M, q) -> an LCPResult for the set's LCP, or None when it failed.
-    Returns (S, result, z) with z (cK + K,) the whole LCP's (β, λ), or (S, None, None)."""
-    K, c, _ = DU.shape
+    starting set; solve(ws, M, q) -> an LCPResult for the set's LCP, or None when it failed.
+    Returns (ws, result, z): ws the working set's contact indices, z (c nc + nc,) the whole LCP's
+    (β, λ); or (ws, None, None)."""
+    nc, c, _ = DU.shape
     tol = 1e-8 * (1.0 + np.abs(q_cone).max(initial=0.0))
     work = np.array(work, dtype=bool)
     while True:
-        S = np.flatnonzero(work)
-        res = solve(S, *_lcp_matrices(DU[S], Sigma, q_cone[S], mu[S]))
+        ws = np.flatnonzero(work)
+        res = solve(ws, *_lcp_matrices(DU[ws], Sigma, q_cone[ws], mu[ws]))
         if res is None:
-            return S, None, None
-        beta = np.zeros((K, c))
-        lam = np.zeros(K)
-        beta[S] = res.z[:c * len(S)].reshape(-1, c)
-        lam[S] = res.z[c * len(S):]
-        w = DU @ (Sigma @ (beta[S].reshape(-1) @ DU[S].reshape(-1, DU.shape[2]))) + q_cone  # (K, c)
+            return ws, None, None
+        beta = np.zeros((nc, c))
+        lam = np.zeros(nc)
+        beta[ws] = res.z[:c * len(ws)].reshape(-1, c)
+        lam[ws] = res.z[c * len(ws):]
+        w = DU @ (Sigma @ (beta[ws].reshape(-1) @ DU[ws].reshape(-1, DU.shape[2]))) + q_cone  # (nc, c)
         closing = ~work & (w[:, 0] < -tol)
         if not closing.any():
             out = ~work
             lam[out] = np.maximum(0.0, -w[out, 1:].min(axis=1, initial=np.inf))
-            return S, res, np.concatenate([beta.reshape(-1), lam])
+            return ws, res, np.concatenate([beta.reshape(-1), lam])
         work |= closing
 
 
@@ -435,33 +560,33 @@ def _warm_start(last, keys, c):
     old_keys, basis = last
     if old_keys == keys:
         return basis
-    K, K_old = len(keys), len(old_keys)
-    warm = np.zeros(c * K + K, bool)
+    nc, nc_old = len(keys), len(old_keys)
+    warm = np.zeros(c * nc + nc, bool)
     where = {key: j for j, key in enumerate(old_keys)}
     for i, key in enumerate(keys):
         j = where.get(key)
         if j is not None:
-            warm[c * i:c * i + c], warm[c * K + i] = basis[c * j:c * j + c], basis[c * K_old + j]
+            warm[c * i:c * i + c], warm[c * nc + i] = basis[c * j:c * j + c], basis[c * nc_old + j]
     return warm
 
 
-def _coulomb_slip(W, du, f, tangent, mu_fn):
+def _coulomb_slip(G_own, du, f, tangent, mu_fn):
     """The slip direction that exact (circular) Coulomb friction would give each sliding contact, for
-    its normal force and the other contacts' forces as solved: with A = μ f_n W_tt (the contact's own
+    its normal force and the other contacts' forces as solved: with A = μ f_n (G_own)_tt (the contact's own
     tangential compliance block, 2 x 2 in a tangent basis) and b the rest of its tangential motion,
     friction −μ f_n ŝ opposes the slip s = b − A ŝ only if b = (A + σ I) ŝ with σ = |s|: σ is the
     root of ‖(A + σ I)⁻¹ b‖ = 1 (decreasing in σ; Newton on the reciprocal, as for trust regions).
 
-    For S sliding contacts: W (S, 3, 3) each one's own 3 x 3 block of the compliance G + K, du (S, 3)
-    the solved step's relative motions, f (S, 3) forces, tangent (S, 3, 2) orthonormal tangent pairs,
-    mu_fn (S,) μ f_n -> (S, 3) unit slip directions (NaN where b does not reach past the cone: no slip
+    For L sliding contacts: G_own (L, 3, 3) each one's own 3 x 3 block of the compliance G − U_φ, du (L, 3)
+    the solved step's relative motions, f (L, 3) forces, tangent (L, 3, 2) orthonormal tangent pairs,
+    mu_fn (L,) μ f_n -> (L, 3) unit slip directions (NaN where b does not reach past the cone: no slip
     needed)."""
-    Tt = tangent.transpose(0, 2, 1)                                                    # (S, 2, 3)
+    Tt = tangent.transpose(0, 2, 1)                                                    # (L, 2, 3)
     with np.errstate(invalid="ignore", divide="ignore"):         # σ = 0 rows give NaN: set below
-        W2 = Tt @ W @ tangent                                                          # (S, 2, 2)
-        ft = tangent @ (Tt @ f[:, :, None])                                            # own friction, (S, 3, 1)
-        b = (Tt @ (du[:, :, None] - W @ ft))[:, :, 0]                                  # motion without it
-        lam, Q = np.linalg.eigh(mu_fn[:, None, None] * W2)                            # A = Q diag(λ) Qᵀ
+        G_tt = Tt @ G_own @ tangent                                                          # (L, 2, 2)
+        ft = tangent @ (Tt @ f[:, :, None])                                            # own friction, (L, 3, 1)
+        b = (Tt @ (du[:, :, None] - G_own @ ft))[:, :, 0]                                  # motion without it
+        lam, Q = np.linalg.eigh(mu_fn[:, None, None] * G_tt)                            # A = Q diag(λ) Qᵀ
         lam = np.maximum(lam, 0.0)                                                     # PSD, up to round-off
         c = (b[:, None, :] @ Q)[:, 0]                                                  # Qᵀ b
         # The root lies in [|b| − λ_max, |b| − λ_min]; from its left end, Newton on 1/φ (nearly linear
@@ -488,21 +613,531 @@ def _coulomb_slip(W, du, f, tangent, mu_fn):
         return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
+# ---------------------------------------------------------------- stage 1: the step's start
+
+@dataclass(frozen=True)
+class _Start:
+    """A step's start: the hand's pose, the bodies' poses T_world_body, the contacts there, and the
+    captured root's own motion over the step T_Δ = T_root(k+1) T_root(k)⁻¹ (4, 4), None if it stays."""
+
+    pose: Pose
+    body_poses: list
+    contacts: _Contacts
+    root_motion: np.ndarray | None
+
+
+def _measure_drift(pose: Pose, probe: _DriftProbe) -> float:
+    """max |θ_err| (rad) of eq. 7 for the step ``probe`` describes, at the configuration it reached:
+    θ_err = θ − θr − C Jᵀ f with J at the contact points moved with their links."""
+    moved = transform_points(pose.frames[probe.links] @ invert_transform(probe.frames[probe.links]), probe.points)
+    err = pose.theta - probe.theta_r - probe.compliance * pose.joint_torques(probe.links, moved, probe.forces)
+    return float(np.abs(err).max())
+
+
+def start_configuration(model: SynthesisModel, state: SynthesisState) -> tuple[_Start, tuple | None]:
+    """Stage 1 (contacts, §7.1.1): where the step starts (the last step's end and its contacts, which
+    its look-ahead found, or, for the first step, θ and the bodies' initial poses with a fresh contact
+    search), and the drift (frame, max |θ_err|) of the last step measured there."""
+    with model.clock.stage("contacts"):
+        root = state.target.root
+        if state.ahead is not None:
+            a = state.ahead
+            pose, root_start, poses, cs = a.pose, a.root, a.body_poses, a.contacts
+        else:
+            poses = [st.pose(b) for st, b in zip(state.bodies, model.bodies)]
+            pose = Pose(model.hand, state.theta, root)
+            cs = _find_contacts(model, pose.frames, poses)
+            root_start = root
+        root_motion = None if np.array_equal(root_start, root) else root @ invert_transform(root_start)
+        drift = None if state.drift is None else (state.drift.frame, _measure_drift(pose, state.drift))
+    return _Start(pose, poses, cs, root_motion), drift
+
+
+# ---------------------------------------------------------------- stage 2: eq. 10 and the LCP's data
+
+@dataclass(frozen=True)
+class _ConeLCP:
+    """The LCP data of §7.1.3 for K contacts with c = 2m + 1 cone directions: D (K, 3, c) the cones,
+    DU (K, c, r) = D_iᵀ U_i, q_cone (K, c) = s_i0 e_0 + D_iᵀ q₀_i, and the working set to start from
+    (K,) bool."""
+
+    D: np.ndarray
+    DU: np.ndarray
+    q_cone: np.ndarray
+    work: np.ndarray
+
+
 @dataclass
+class _Memory:
+    """What the attempts of one step pass on to each other and to the next step: the last solved LCP
+    (contact ids, basis) and the contacts' Coulomb slip directions {ContactId: (3,)}.  A copy of the
+    state's, so that a step does not change the state it was given."""
+
+    last_lcp: tuple | None
+    slip: dict
+
+
+def assemble(model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: _Contacts, pose: Pose,
+             phibar: dict, root_motion) -> tuple[_Mobility, _ConeLCP | None]:
+    """Stage 2 (eq. 10, §7.1.3): the contacts' mobility Δu = U Σ Uᵀ f + q₀ (:func:`_contact_mobility`)
+    and, with contacts, the cones D_i (turned along the last slip), DU, q_cone and the starting working
+    set: the contacts that would close with no force (:func:`_closing`) and those that carried force in
+    the last step.  phibar {b: φ̄ (6,)}; root_motion T_Δ (4, 4) or None."""
+    t, opts = state.target, model.options
+    with model.clock.stage("assembly"):
+        movers = [(b, model.bodies[b], state.bodies[b], phibar[b]) for b in model.dynamic]
+        mob = _contact_mobility(cs, pose, t.theta_r, t.compliance, root_motion, movers, model.h)
+        nc = len(cs.ids)
+        if not nc:
+            return mob, None
+        ref = (np.array([memory.slip.get(key, (1.0, 0.0, 0.0)) for key in cs.ids]) if opts.align_cones
+               else (1.0, 0.0, 0.0))
+        D = friction_basis(cs.normal, opts.friction_directions, reference=ref)          # (K, 3, c)
+        DU = D.transpose(0, 2, 1) @ mob.U.reshape(nc, 3, -1)                             # D_iᵀ U_i (K, c, r)
+        q_cone = np.einsum("kac,ka->kc", D, mob.q0.reshape(nc, 3))
+        q_cone[:, 0] += cs.separation                           # column 0: the free gap s_i0 + n_iᵀ q₀_i
+        pressed = {key for key, on in zip(state.contacts.ids, state.forces.any(axis=1).tolist()) if on}
+        work = _closing(cs, q_cone[:, 0]) | np.array([key in pressed for key in cs.ids], dtype=bool)
+    return mob, _ConeLCP(D, DU, q_cone, work)
+
+
+# ---------------------------------------------------------------- stage 3: the working-set LCP
+
+_STEP_BUDGET = dict(covering_tries=1, restarts=0, classify_rays=False)   # a failing step must stay cheap
+
+
+class _StepLCP:
+    """The ``solve`` of :func:`_working_set_lcp` for one step's contacts: each working set's LCP by
+    Lemke's method warm-started from the solve before (the last step's at first), a failure retried
+    with M + 1e-9 max|M| I; records every result (``tried``), the solved (ids, basis) (``solves``),
+    the pivots (``nit``) and the :class:`Outcome`."""
+
+    def __init__(self, ids: list, last_lcp, c: int, clock: StageClock):
+        self.ids, self.c, self.clock = ids, c, clock
+        self.solves = [last_lcp]
+        self.tried = []
+        self.nit = 0
+        self.outcome = Outcome.SOLVED
+
+    def __call__(self, ws, M, q):
+        with self.clock.stage("lcp"):
+            ids = [self.ids[i] for i in ws]
+            res = lemke(M, q, warm_start=_warm_start(self.solves[-1], ids, self.c), **_STEP_BUDGET)
+            if not res.success:
+                res = self._regularised(M, q, res)
+            self.nit += res.nit
+            self.tried.append(res)
+            if self.outcome is Outcome.KEPT_PREVIOUS_FORCES:
+                return None
+            self.solves.append((ids, res.basis))
+            return res
+
+    def _regularised(self, M, q, failed: LCPResult) -> LCPResult:
+        eps = 1e-9 * max(1.0, np.abs(M).max())
+        reg = lemke(M + eps * np.eye(len(q)), q, **dict(_STEP_BUDGET, covering_tries=4))
+        res = replace(reg, nit=failed.nit + reg.nit)
+        ok = res.success and lcp_residual(M, q, res.z) <= 1e-6 * (1 + np.abs(q).max())
+        self.outcome = Outcome.REGULARISED if ok else Outcome.KEPT_PREVIOUS_FORCES
+        return res
+
+
+def _slip_lines(model: SynthesisModel, cs: _Contacts, mob: _Mobility, D, slide, z, f) -> dict:
+    """{ContactId: (3,)} the exact Coulomb slip direction (:func:`_coulomb_slip`) of the sliding
+    contacts ``slide`` (λ > 0) under the solved forces f (K, 3), z the LCP's (β, λ)."""
+    c = model.options.friction_directions + 1
+    du = mob.motion(f)                                                      # Δu of eq. 10
+    mu_fn = cs.mu[slide] * z[c * slide]                                     # μ f_n = μ β_0
+    m = model.options.friction_directions // 2                              # columns 1 and 1 + m: 90° apart
+    Ds = D[slide]
+    tangents = (Ds[:, :, [1, 1 + m]] if m % 2 == 0 else
+                np.stack([Ds[:, :, 1], cross(cs.normal[slide], Ds[:, :, 1])], axis=2))
+    line = _coulomb_slip(mob.blocks(slide), du[slide], f[slide], tangents, mu_fn)
+    ok = np.isfinite(line).all(axis=1)
+    return {cs.ids[i]: tuple(s_i) for i, s_i in zip(slide[ok].tolist(), line[ok].tolist())}
+
+
+def solve_contact_lcp(model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: _Contacts,
+                      mob: _Mobility, cone: _ConeLCP) -> tuple[np.ndarray, Outcome, LCPResult]:
+    """Stage 3 (§7.1.3): the LCP over the contacts on a working set (:func:`_working_set_lcp`), each
+    solve warm-started from the one before, a failure retried regularised.  Returns the forces f = D β
+    (K, 3) on side A, the :class:`Outcome` and the last LCP result (nit: all pivots of the step).  When
+    it fails, the contacts that persist keep the last step's forces.  Updates ``memory`` (the solved
+    basis; the slip directions of the sliding contacts, which turn their cones in the next solve)."""
+    opts = model.options
+    c, nc = opts.friction_directions + 1, len(cs.ids)
+    lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock)
+    with model.clock.stage("assembly"):
+        ws, res, z = _working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, cs.mu, cone.work, lcp)
+    if lcp.outcome is Outcome.KEPT_PREVIOUS_FORCES:
+        kept = dict(zip(state.contacts.ids, state.forces))
+        f = np.array([kept.get(key, np.zeros(3)) for key in cs.ids])
+    else:
+        with model.clock.stage("cones"):
+            f = (cone.D @ z[:c * nc].reshape(nc, c, 1))[:, :, 0]                       # f = D β
+            slide = ws[res.z[c * len(ws):] > 0]                                      # λ > 0: sliding
+            if opts.align_cones and len(slide):
+                memory.slip.update(_slip_lines(model, cs, mob, cone.D, slide, z, f))
+        memory.last_lcp = lcp.solves[-1]
+    return f, lcp.outcome, replace(lcp.tried[-1], nit=lcp.nit)
+
+
+# ---------------------------------------------------------------- stage 4: integration
+
+def integrate_step(model: SynthesisModel, state: SynthesisState, mob: _Mobility, f: np.ndarray,
+                   phibar: dict) -> tuple[np.ndarray, list]:
+    """Stage 4: θ(k+1) = θr(k+1) + C(k+1) Jᵀ f (n,) (eq. 7 without θ_err), and every dynamic body's
+    Euler step φ(k+1) = φ̄ + h M⁻¹ Adᵀ w_world (eq. 3) with w_world = Σ σ Γᵀ f; Uᵀ f holds Jᵀ f and
+    every body's world wrench.  Returns θ(k+1) and the bodies' next states."""
+    with model.clock.stage("integration"):
+        n, h = model.hand.n, model.h
+        g = mob.U.T @ f.reshape(-1)
+        theta_new = state.target.theta_r + state.target.compliance * g[:n]
+        new_states = list(state.bodies)
+        for j, b in enumerate(model.dynamic):
+            w_world = g[n + 6 * j:n + 6 * j + 6]
+            body, st = model.bodies[b], state.bodies[b]
+            phi_new = phibar[b] + h * np.linalg.solve(body.M, adjoint(st.T_world_com).T @ w_world)
+            new_states[b] = integrate(st, phi_new, h)
+    return theta_new, new_states
+
+
+@dataclass(frozen=True)
 class _Step:
-    """One step's solution for a contact set: forces f (K, 3) on side A, the hand's θ(k+1), the
-    dynamic bodies' next states, and the LCP result (None without contacts)."""
+    """One solve of a step for a contact set: forces f (K, 3) on side A, the hand's θ(k+1), the
+    dynamic bodies' next states, the :class:`Outcome` and the LCP result (None without contacts)."""
 
     f: np.ndarray
     theta: np.ndarray
     states: list
-    outcome: str
-    lcp: object
+    outcome: Outcome
+    lcp: LCPResult | None
 
 
-def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.0, frame_range=None,
-               substeps=1, margin=0.002, masses=None, on_frame=None, penetration_tolerance=5e-5,
-               max_corrections=4, align_cones=True):
+def _solve(model, state, memory, cs, start) -> _Step:
+    """Stages 2-4 over the contacts ``cs`` at the step's start."""
+    phibar = {b: free_velocity(model.bodies[b], state.bodies[b], model.h, model.gravity) for b in model.dynamic}
+    mob, cone = assemble(model, state, memory, cs, start.pose, phibar, start.root_motion)
+    if cone is None:
+        f, outcome, res = np.zeros((0, 3)), Outcome.SOLVED, None
+    else:
+        f, outcome, res = solve_contact_lcp(model, state, memory, cs, mob, cone)
+    theta_new, states = integrate_step(model, state, mob, f, phibar)
+    return _Step(f, theta_new, states, outcome, res)
+
+
+# ---------------------------------------------------------------- stage 5: look-ahead and corrections
+
+@dataclass(frozen=True)
+class _LookAhead:
+    """Where a solve ended: the hand's pose and the bodies' poses there, the contacts found there
+    (``found``, the next step's), and the contacts ``deep`` (indices into ``touch``) that go deeper than
+    the tolerance into a surface, with the contact set they were found in and how far along the step
+    (α in (0, 1])."""
+
+    pose: Pose
+    body_poses: list
+    found: _Contacts
+    touch: _Contacts
+    deep: np.ndarray
+    alpha: float
+
+
+def _first_touch(model, start_pose, end, root, poses_next):
+    """For a step that moved some proxy more than the margin: the first of the configurations every
+    margin along the way (θ interpolated from the start's to the end pose ``end``'s) that is deeper
+    than the tolerance inside a surface, as (contacts, deep indices, α); None if none is."""
+    hand, margin, tol = model.hand, model.options.margin, model.options.penetration_tolerance
+    travel = np.linalg.norm(transform_points(end.frames[hand.proxy_links], hand.proxy_centers)
+                            - transform_points(start_pose.frames[hand.proxy_links], hand.proxy_centers), axis=1).max()
+    if travel > margin:
+        parts = np.ceil(travel / margin)
+        for alpha in np.arange(1, parts) / parts:
+            pose = Pose(hand, start_pose.theta + alpha * (end.theta - start_pose.theta), root)
+            touch = _find_contacts(model, pose.frames, poses_next)
+            early = np.flatnonzero(touch.separation < -tol)
+            if len(early):
+                return touch, early, alpha
+    return None
+
+
+def look_ahead(model: SynthesisModel, start_pose: Pose, step: _Step, root: np.ndarray) -> _LookAhead:
+    """Stage 5a: the configuration a solve ends in, its contacts, and those it penetrates deeper than
+    the tolerance, looked for every margin along the way when some proxy moved more than the margin
+    (so that the first surface it meets gives the constraint, not one it has already gone through)."""
+    with model.clock.stage("contacts"):
+        poses_next = [st.pose(b) for st, b in zip(step.states, model.bodies)]
+        pose_next = Pose(model.hand, step.theta, root)
+        found = _find_contacts(model, pose_next.frames, poses_next)
+        deep = np.flatnonzero(found.separation < -model.options.penetration_tolerance)
+        earlier = _first_touch(model, start_pose, pose_next, root, poses_next) if len(deep) else None
+        touch, deep, alpha = earlier if earlier is not None else (found, deep, 1.0)
+    return _LookAhead(pose_next, poses_next, found, touch, deep, alpha)
+
+
+def _half_space(model, found, j, start, poses_next, moved) -> dict:
+    """Contact j of ``found`` (one the step's result penetrates) as a half-space seen from the step's
+    start: the surface point c and normal n of where the step ended, so the constraint n·(x_A − c) >= 0
+    holds the A-side point x_A out of the surface's tangent plane there.  A hand proxy's plane is offset
+    by what the step's linearisation got wrong: its separation is the gap where the step ended less the
+    displacement along n that eq. 10 predicted for it, n·(J Δθ + T_Δ x − x) with moved = (Δθ, T_Δ or
+    None), so that a large swing (whose arc the linear model underestimates) is held out by the plane
+    as it really moves, not as predicted.  Returns the row's fields (:func:`_rows`)."""
+    b, n = found.side_b[j], found.normal[j]
+    surf = found.point[j] - found.separation[j] * n            # on body b, where the step ended
+    if model.bodies[b].dynamic:                                  # body b back at its start pose
+        M = start.body_poses[b] @ invert_transform(poses_next[b])
+        surf, n = transform_points(M, surf), M[:3, :3] @ n
+    if found.side_a[j] < 0:                                      # a hand proxy: its centre now
+        hand, pose, p = model.hand, start.pose, found.proxy[j]
+        link = hand.proxy_links[p]
+        center = transform_points(pose.frames[link], hand.proxy_centers[p])
+        dtheta, root_motion = moved
+        predicted = pose.jacobians(np.array([link]), center[None])[0] @ dtheta
+        if root_motion is not None:
+            predicted = predicted + transform_points(root_motion, center) - center
+        x_a, s0 = center - hand.proxy_radii[p] * n, float(found.separation[j] - n @ predicted)
+    else:                                                        # a body's point, back where its body started
+        a = found.side_a[j]
+        x_a = transform_points(start.body_poses[a] @ invert_transform(poses_next[a]), found.point[j])
+        s0 = float(n @ (x_a - surf))
+    return dict(ids=[found.ids[j]], proxy=found.proxy[j], link=found.link[j], side_a=found.side_a[j], side_b=b,
+                point=x_a, normal=n, separation=s0, mu=found.mu[j])
+
+
+def _half_spaces(model, cs, ahead: _LookAhead, start: _Start, step: _Step) -> _Contacts:
+    """``cs`` (the contacts the step was solved over) with the contacts ``ahead.deep`` as half-spaces
+    seen from the start (:func:`_half_space`).  A new contact is added; for one already in ``cs`` the
+    plane is added beside its old one (replacing it lets a proxy sliding into a concave corner swing
+    between the two planes from one re-solve to the next; for this one step both must hold), unless
+    the two are within ~10° of each other, when the old one is moved (two nearly parallel rows would
+    make the LCP degenerate)."""
+    rows = [dict(ids=[k], **{f: getattr(cs, f)[i] for f, _ in _FIELDS}) for i, k in enumerate(cs.ids)]
+    moved = (ahead.alpha * (step.theta - start.pose.theta), start.root_motion)
+    for j in ahead.deep:
+        key = ahead.touch.ids[j]
+        row = _half_space(model, ahead.touch, j, start, ahead.body_poses, moved)
+        mine = [r for r in rows if r["ids"][0].base == key]
+        same = [r for r in mine if r["normal"] @ row["normal"] > 0.985]
+        if same:
+            same[0].update(row, ids=same[0]["ids"])
+        else:
+            if mine:
+                row["ids"] = [key._replace(plane=len(rows))]
+            rows.append(row)
+    return _Contacts.concat(rows)
+
+
+@dataclass(frozen=True)
+class _Corrected:
+    """A step's last accepted solve: the solve, the contacts it was solved over, where it ended, and
+    the LCP pivots and corrections it took."""
+
+    step: _Step
+    contacts: _Contacts
+    ahead: _LookAhead
+    pivots: int = 0
+    corrections: int = 0
+
+
+def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory: _Memory,
+                           start: _Start) -> _Corrected:
+    """Stage 5b: solve (stages 2-4), look where the step ends (:func:`look_ahead`), and if it ends
+    inside a surface (a contact the step's linearisation missed or under-estimated: a released finger
+    springing onto another surface, a curved surface sliding by) solve again with that surface's
+    tangent plane as seen from the start (:func:`_half_spaces`), at most ``max_corrections`` times.
+    When the added planes leave no solution (a proxy wedged against a kinematically driven root), the
+    last solved attempt is kept, with the penetration it had."""
+    cs, settled, pivots, attempt = start.contacts, None, 0, 0
+    while True:
+        st = _solve(model, state, memory, cs, start)
+        pivots += st.lcp.nit if st.lcp is not None else 0
+        failed = st.outcome is Outcome.KEPT_PREVIOUS_FORCES
+        if failed and settled is not None:
+            return replace(settled, pivots=pivots, corrections=attempt)
+        ahead = look_ahead(model, start.pose, st, state.target.root)
+        done = _Corrected(st, cs, ahead, pivots, attempt)
+        if not len(ahead.deep) or attempt == model.options.max_corrections or failed:
+            return done
+        settled = done
+        cs = _half_spaces(model, cs, ahead, start, st)
+        attempt += 1
+
+
+# ---------------------------------------------------------------- the step
+
+def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
+    """One step from k to k+1 towards ``state.target``: start configuration (contacts) → assembly of
+    eq. 10 → working-set LCP with its retries → integration → look-ahead and correction.  Returns the
+    next state (its ``report`` says what the step did); ``state`` itself is not changed."""
+    start, drift = start_configuration(model, state)
+    memory = _Memory(state.last_lcp, dict(state.slip))
+    run = solve_with_corrections(model, state, memory, start)
+    cs, f, t = run.contacts, run.step.f, state.target
+    hand = cs.side_a < 0
+    probe = (_DriftProbe(cs.link[hand], cs.point[hand], start.pose.frames, f[hand], t.compliance, t.theta_r, t.frame)
+             if hand.any() else None)
+    found = run.ahead.found
+    report = StepReport(outcome=run.step.outcome, pivots=run.pivots, corrections=run.corrections,
+                        start_penetration=float(max(0.0, -start.contacts.separation.min(initial=0.0))),
+                        ends_inside=bool(found.separation.min(initial=0.0) < -model.options.penetration_tolerance),
+                        drift=drift)
+    return replace(state, theta=run.step.theta, bodies=run.step.states, contacts=cs, forces=f,
+                   last_lcp=memory.last_lcp, slip=memory.slip, drift=probe,
+                   ahead=_Ahead(run.ahead.pose, t.root, run.ahead.body_poses, found), report=report)
+
+
+# ---------------------------------------------------------------- the run
+
+def _check_run(hand, traj, options, compliance_scale, frame_range):
+    """IcapError on a trajectory that does not fit the hand or bad options; returns C (T, n) scaled and
+    the frame range (start, stop)."""
+    if not isinstance(traj, InteractionTrajectory):
+        raise IcapError("synthesize: traj must be a solver.InteractionTrajectory")
+    T_all, n = traj.theta_r.shape
+    if n != hand.n:
+        raise IcapError(f"synthesize: the trajectory has {n} joints, the hand model {hand.n}")
+    if not np.all(np.isfinite(traj.theta_r)):
+        raise IcapError("synthesize: theta_r contains NaN or inf")
+    scale = np.broadcast_to(np.asarray(compliance_scale, float), (n,))
+    C_all = traj.compliance * scale
+    if not np.all(C_all > 0):
+        bad = np.argwhere(~(C_all > 0))[0]
+        raise IcapError(f"synthesize: compliance must be positive; joint {hand.names[bad[1]]!r} has "
+                        f"{C_all[bad[0], bad[1]]} at frame {bad[0]}")
+    options.check()
+    start, stop = (0, T_all) if frame_range is None else frame_range
+    if not 0 <= start < stop <= T_all:
+        raise IcapError(f"synthesize: frame_range {frame_range} outside 0..{T_all}")
+    return C_all, (start, stop)
+
+
+def build_model(hand: HandModel, traj: InteractionTrajectory, scene: Scene, options: SynthesisOptions,
+                compliance: np.ndarray, masses: dict | None = None) -> SynthesisModel:
+    """The :class:`SynthesisModel` of a run: the scene's bodies (``masses`` {body index: kg} overrides
+    on copies, inertia scaled with it: the scene is not changed), one coherent query per (hand or
+    moving body, body), the bodies' contact points (only when something moves), the step h = mean
+    frame interval / substeps, and the trajectory's θr, C (T, n) (``compliance``, already scaled) and
+    root (T, 4, 4)."""
+    bodies = list(scene.bodies)
+    for b, m in (masses or {}).items():
+        body = bodies[b]
+        if body.dynamic:
+            bodies[b] = replace(body, mass=float(m), inertia=body.inertia * (m / body.mass))
+    T_all = len(traj.times)
+    dt = np.diff(traj.times).mean() if T_all > 1 else 1.0 / 500
+    dynamic = tuple(b for b, body in enumerate(bodies) if body.dynamic)
+    body_queries = {(a, b): CoherentQuery(body.query) for a in dynamic
+                    for b, body in enumerate(bodies) if b != a and not body.dynamic}
+    points = _contact_points(bodies, options.margin / 2) if dynamic else {}
+    root = np.broadcast_to(np.eye(4), (T_all, 4, 4)) if traj.root is None else traj.root
+    return SynthesisModel(hand=hand, bodies=tuple(bodies), dynamic=dynamic,
+                          hand_queries=tuple(CoherentQuery(body.query) for body in bodies), body_queries=body_queries,
+                          points=points, friction=scene.friction, gravity=scene.gravity, h=dt / options.substeps,
+                          theta_r=traj.theta_r, compliance=compliance, root=root, options=options, clock=StageClock())
+
+
+def initial_state(model: SynthesisModel, frame: int) -> SynthesisState:
+    """The state before the first step: θ = θr(frame), the bodies at rest at their poses, no contacts."""
+    return SynthesisState(theta=model.theta_r[frame].copy(), bodies=[BodyState.initial(b) for b in model.bodies],
+                          contacts=_Contacts.concat([]), forces=np.zeros((0, 3)))
+
+
+@dataclass
+class _Record:
+    """The run's output as it is filled in, frame by frame (shapes as in :class:`SynthesisResult`)."""
+
+    theta: np.ndarray
+    body_poses: np.ndarray
+    proxy_forces: np.ndarray
+    theta_err: np.ndarray
+    penetration: np.ndarray
+    status: np.ndarray
+    contacts: list = field(default_factory=list)
+    failed: list = field(default_factory=list)
+    steps: int = 0
+    pivots: int = 0
+    corrections: int = 0
+
+    @classmethod
+    def empty(cls, T, n, n_bodies, n_proxies):
+        return cls(np.empty((T, n)), np.empty((T, n_bodies, 4, 4)), np.zeros((T, n_proxies, 3)), np.zeros(T),
+                   np.zeros(T), np.empty(T, dtype=object))
+
+    def add_step(self, k: int, report: StepReport, resolving: bool):
+        """Count a step of output frame k; its start's penetration unless it re-solves one that ended inside."""
+        self.steps += 1
+        self.pivots += report.pivots
+        self.corrections += report.corrections
+        if report.drift is not None:
+            self.add_drift(*report.drift)
+        if not resolving:
+            self.penetration[k] = max(self.penetration[k], report.start_penetration)
+
+    def add_drift(self, k: int, err: float):
+        self.theta_err[k] = max(self.theta_err[k], err)
+
+    def add_frame(self, k: int, frame: int, state: SynthesisState, worst: Outcome):
+        """Output frame k (trajectory frame ``frame``): the state after its last step."""
+        cs, f = state.contacts, state.forces
+        hand = cs.side_a < 0
+        self.theta[k] = state.theta
+        self.body_poses[k] = state.ahead.body_poses
+        np.add.at(self.proxy_forces[k], cs.proxy[hand], f[hand])
+        self.contacts.append(dict(proxy=cs.proxy, pushed=cs.side_a, body=cs.side_b, point=cs.point,
+                                  normal=cs.normal, force=f, separation=cs.separation))
+        self.status[k] = worst.label
+        if worst is Outcome.KEPT_PREVIOUS_FORCES:
+            self.failed.append(frame)
+
+
+def _run_frame(model: SynthesisModel, state: SynthesisState, k: int, frame: int, prev: int,
+               record: _Record) -> tuple[SynthesisState, Outcome]:
+    """The steps of output frame k (trajectory frame ``frame``, from ``prev``): θr and C interpolated to
+    the end of each substep; a step that still ends deeper than the tolerance inside a surface (a snap
+    that the linearisation at its start could not follow) is solved again from where it ended, at the
+    same θr and C, at most ``max_corrections`` times.  Returns the state and the frame's worst outcome."""
+    opts = model.options
+    worst, sub, resolves = Outcome.SOLVED, 0, 0
+    while sub < opts.substeps:
+        a = (sub + 1) / opts.substeps               # θr and C at the end of this step, between frames
+        target = StepTarget(theta_r=(1 - a) * model.theta_r[prev] + a * model.theta_r[frame],
+                            compliance=(1 - a) * model.compliance[prev] + a * model.compliance[frame],
+                            root=model.root[frame], frame=k)
+        state = step(model, replace(state, target=target))
+        rep = state.report
+        record.add_step(k, rep, resolving=resolves > 0)
+        worst = max(worst, rep.outcome)
+        if rep.ends_inside and resolves < opts.max_corrections and rep.outcome is not Outcome.KEPT_PREVIOUS_FORCES:
+            resolves += 1
+            record.corrections += 1
+            continue
+        sub, resolves = sub + 1, 0
+    return state, worst
+
+
+def _summary(record: _Record, state: SynthesisState, T: int) -> tuple[str, list]:
+    """The run's message and issues (failed frames; the first frame's penetration when it is the worst)."""
+    end_pen = max(0.0, -float(state.ahead.contacts.separation.min(initial=0.0))) if state.ahead is not None else 0.0
+    pen = record.penetration
+    later = max(pen[1:].max(initial=0.0), end_pen)
+    start_note = f" ({pen[0] * 1e3:.3f} mm in the first frame, where the trajectory starts)" if pen[0] > later else ""
+    failed = record.failed
+    listed = f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else ""
+    msg = (f"{T} frames ({record.steps} steps), {len(failed)} failed frames{listed}; max penetration "
+           f"{later * 1e3:.3f} mm{start_note}, max drift {np.degrees(record.theta_err.max()):.3g}°, "
+           f"{record.corrections} corrected steps")
+    issues = []
+    if failed:
+        issues.append(f"{len(failed)} frames kept the previous forces (their contact LCP failed){listed}")
+    if start_note:
+        issues.append(f"the trajectory starts {pen[0] * 1e3:.3f} mm inside a surface (first frame)")
+    return msg, issues
+
+
+def synthesize(model: HandModel, traj: InteractionTrajectory, scene: Scene, friction_directions: int = 8, *,
+               compliance_scale=1.0, frame_range: tuple | None = None, substeps: int = 1, margin: float = 0.002,
+               masses: dict | None = None, on_frame=None, penetration_tolerance: float = 5e-5,
+               max_corrections: int = 4, align_cones: bool = True) -> SynthesisResult:
     """Replay ``traj`` (an :class:`InteractionTrajectory`: θr, C, root) against ``scene``.
 
     friction_directions: tangents of the polyhedral friction cone (2m, even).  compliance_scale: a
@@ -516,257 +1151,30 @@ def synthesize(model, traj, scene, friction_directions=8, *, compliance_scale=1.
     align_cones: turn each contact's polyhedral cone so that an edge lies along the slip that exact
     Coulomb friction gave it in the last step (a sliding contact then gets μ f_n against its slip
     instead of the nearest of the 2m fixed directions); False keeps every cone on the world x axis.
-    Returns a :class:`SynthesisResult`.  ValueError on mismatched lengths, C <= 0 or bad options.
+    Returns a :class:`SynthesisResult`.  IcapError (a ValueError) on mismatched lengths, C <= 0 or bad
+    options.  The stages of a step: :func:`step`.
     """
-    if not isinstance(traj, InteractionTrajectory):
-        raise ValueError("synthesize: traj must be a solver.InteractionTrajectory")
-    T_all, n = traj.theta_r.shape
-    if n != model.n:
-        raise ValueError(f"synthesize: the trajectory has {n} joints, the hand model {model.n}")
-    if not np.all(np.isfinite(traj.theta_r)):
-        raise ValueError("synthesize: theta_r contains NaN or inf")
-    scale = np.broadcast_to(np.asarray(compliance_scale, float), (n,))
-    C_all = traj.compliance * scale
-    if not np.all(C_all > 0):
-        bad = np.argwhere(~(C_all > 0))[0]
-        raise ValueError(f"synthesize: compliance must be positive; joint {model.names[bad[1]]!r} has "
-                         f"{C_all[bad[0], bad[1]]} at frame {bad[0]}")
-    if substeps < 1 or int(substeps) != substeps:
-        raise ValueError(f"synthesize: substeps must be a positive integer, got {substeps}")
-    if not penetration_tolerance >= 0 or max_corrections < 0 or int(max_corrections) != max_corrections:
-        raise ValueError(f"synthesize: penetration_tolerance must be >= 0 and max_corrections a non-negative "
-                         f"integer, got {penetration_tolerance} and {max_corrections}")
-    start, stop = (0, T_all) if frame_range is None else frame_range
-    if not 0 <= start < stop <= T_all:
-        raise ValueError(f"synthesize: frame_range {frame_range} outside 0..{T_all}")
-    bodies = list(scene.bodies)                    # mass overrides on copies: the scene is not changed
-    for b, m in (masses or {}).items():
-        body = bodies[b]
-        if body.dynamic:
-            bodies[b] = replace(body, mass=float(m), inertia=body.inertia * (m / body.mass))
-    times = traj.times[start:stop]
+    options = SynthesisOptions(friction_directions, substeps, margin, penetration_tolerance, max_corrections,
+                               align_cones)
+    C_all, (start, stop) = _check_run(model, traj, options, compliance_scale, frame_range)
+    sim = build_model(model, traj, scene, options, C_all, masses)
     T = stop - start
-    dt = np.diff(traj.times).mean() if T_all > 1 else 1.0 / 500
-    h = dt / substeps
-    root_all = np.broadcast_to(np.eye(4), (T_all, 4, 4)) if traj.root is None else traj.root
-
-    states = [BodyState.initial(b) for b in bodies]
-    # one coherent query per (hand or moving body, body): far points are skipped from step to step
-    queries = {("h", b): CoherentQuery(body.query) for b, body in enumerate(bodies)}
-    queries.update({(a, b): CoherentQuery(body.query) for a, moving in enumerate(bodies) if moving.dynamic
-                    for b, body in enumerate(bodies) if b != a and not body.dynamic})
-    # the points at which bodies touch each other (only needed when something moves)
-    points = _contact_points(bodies, margin / 2) if any(body.dynamic for body in bodies) else {}
-    dynamic = [b for b, body in enumerate(bodies) if body.dynamic]
-    theta = traj.theta_r[start].copy()
-    P = len(model.proxies)
-    out_theta = np.empty((T, n))
-    out_poses = np.empty((T, len(bodies), 4, 4))
-    out_forces = np.zeros((T, P, 3))
-    out_contacts, status, failed = [], np.empty(T, dtype=object), []
-    theta_err = np.zeros(T)
-    penetration = np.zeros(T)
-    timings = dict(contacts=0.0, assembly=0.0, lcp=0.0, cones=0.0, integration=0.0)
-    c = friction_directions + 1
-    # the last solved LCP (its contacts' keys and basis) and the last step's forces, kept for warm
-    # starts and for a step whose LCP fails
-    last_lcp, last_forces, slip_line = None, ([], np.zeros((0, 3))), {}
-    drift = None                                    # what the drift of the last step needs
-    ahead = None                                    # the configuration a step ended in, and its contacts
-    # a step must stay cheap when it fails: one covering vector, no restarts, no LP check
-    budget = dict(covering_tries=1, restarts=0, classify_rays=False)
-    order = {"solved": 0, "regularised": 1, "kept previous forces": 2}
-
-    def measure_drift(pose, last):
-        """θ_err of eq. 7 for the last step, at the configuration it reached: J at the moved points."""
-        links_d, pts_d, old_frames, f_d, C_d, th_d, k_d = last
-        moved = transform_points(pose.frames[links_d] @ invert_transform(old_frames[links_d]), pts_d)  # with their links
-        err = pose.theta - th_d - C_d * pose.joint_torques(links_d, moved, f_d)
-        theta_err[k_d] = max(theta_err[k_d], float(np.abs(err).max()))
-
-    def solve_step(cs, pose, th_r, C, phibar, root_motion):
-        """Eq. 10 and the LCP of §7.1.3 over the contacts ``cs`` at ``pose``, then θ(k+1) and the bodies;
-        root_motion T_Δ (4, 4) moves the hand's root kinematically over the step (None: it stays).
-
-        The LCP is posed over a working set of the contacts (:func:`_working_set_lcp`), starting from
-        those that carried force in the last step and those that would close with no force at all
-        (free gap s_i0 + n_iᵀ q₀_i < 0), each solve warm-started from the one before."""
-        nonlocal last_lcp
-        t1 = time.perf_counter()
-        Kc = len(cs.key)
-        f = np.zeros((Kc, 3))
-        outcome, res, nit = "solved", None, 0
-        mob = _contact_mobility(cs, pose, th_r, C, root_motion,
-                                [(b, bodies[b], states[b], phibar[b]) for b in dynamic], h)
-        if Kc:
-            # each cone turned so that an edge lies along the contact's Coulomb slip of the last step
-            # (the polyhedral cone is then exact for a contact that keeps sliding that way)
-            ref = np.array([slip_line.get(key, (1.0, 0.0, 0.0)) for key in cs.key]) if align_cones else (1.0, 0.0, 0.0)
-            D = friction_basis(cs.normal, friction_directions, reference=ref)          # (K, 3, c)
-            DU = D.transpose(0, 2, 1) @ mob.U.reshape(Kc, 3, -1)                         # D_iᵀ U_i (K, c, r)
-            q_cone = np.einsum("kac,ka->kc", D, mob.q0.reshape(Kc, 3))
-            q_cone[:, 0] += cs.separation                       # column 0: the free gap s_i0 + n_iᵀ q₀_i
-            pressed = {key for key, on in zip(last_forces[0], last_forces[1].any(axis=1).tolist()) if on}
-            work = _closing(cs, q_cone[:, 0]) | np.array([key in pressed for key in cs.key], dtype=bool)
-
-            solves = [last_lcp]                     # (keys, basis) of the solves so far: the next one's warm start
-            tried = []                              # every LCP result, the failed ones too
-            lcp_time = [0.0]
-
-            def solve(S, M, q):
-                nonlocal outcome, nit
-                t2 = time.perf_counter()
-                keys = [cs.key[i] for i in S]
-                res = lemke(M, q, warm_start=_warm_start(solves[-1], keys, c), **budget)
-                if not res.success:
-                    eps = 1e-9 * max(1.0, np.abs(M).max())
-                    reg = lemke(M + eps * np.eye(len(q)), q, **dict(budget, covering_tries=4))
-                    res = replace(reg, nit=res.nit + reg.nit)
-                    outcome = ("regularised" if res.success and lcp_residual(M, q, res.z) <= 1e-6 * (1 + np.abs(q).max())
-                               else "kept previous forces")
-                nit += res.nit
-                tried.append(res)
-                lcp_time[0] += time.perf_counter() - t2
-                if outcome == "kept previous forces":
-                    return None
-                solves.append((keys, res.basis))
-                return res
-
-            S, res, z = _working_set_lcp(DU, mob.Sigma, q_cone, cs.mu, work, solve)
-            timings["lcp"] += lcp_time[0]
-            timings["assembly"] += time.perf_counter() - t1 - lcp_time[0]
-            if outcome == "kept previous forces":
-                kept_f = dict(zip(*last_forces))
-                f = np.array([kept_f.get(key, np.zeros(3)) for key in cs.key])
-            else:
-                t_cones = time.perf_counter()
-                f = (D @ z[:c * Kc].reshape(Kc, c, 1))[:, :, 0]                             # f = D β
-                slide = S[res.z[c * len(S):] > 0]                                         # λ > 0: sliding
-                if align_cones and len(slide):
-                    du = mob.motion(f)                                                      # Δu of eq. 10
-                    mu_fn = cs.mu[slide] * z[c * slide]                                     # μ f_n = μ β_0
-                    m = friction_directions // 2                  # columns 1 and 1 + m: tangents 90° apart
-                    Ds = D[slide]
-                    tangents = (Ds[:, :, [1, 1 + m]] if m % 2 == 0 else
-                                np.stack([Ds[:, :, 1], cross(cs.normal[slide], Ds[:, :, 1])], axis=2))
-                    line = _coulomb_slip(mob.blocks(slide), du[slide], f[slide], tangents, mu_fn)
-                    ok = np.isfinite(line).all(axis=1)
-                    for i, s_i in zip(slide[ok].tolist(), line[ok].tolist()):
-                        slip_line[cs.key[i]] = tuple(s_i)
-                timings["cones"] += time.perf_counter() - t_cones
-                last_lcp = solves[-1]
-            res = replace(tried[-1], nit=nit)
-        else:
-            timings["assembly"] += time.perf_counter() - t1
-        t3 = time.perf_counter()
-        # integration: θ(k+1) = θr(k+1) + C Jᵀ f, bodies by their Euler step; Uᵀ f holds Jᵀ f and
-        # every body's world wrench Σ σ Γᵀ f
-        g = mob.U.T @ f.reshape(-1)
-        theta_new = th_r + C * g[:n]
-        new_states = list(states)
-        for j, b in enumerate(dynamic):
-            w_world = g[n + 6 * j:n + 6 * j + 6]
-            phi_new = phibar[b] + h * np.linalg.solve(bodies[b].M, adjoint(states[b].T_world_com).T @ w_world)
-            new_states[b] = integrate(states[b], phi_new, h)
-        timings["integration"] += time.perf_counter() - t3
-        return _Step(f, theta_new, new_states, outcome, res)
-
-    steps = pivots = corrections = 0
+    state = initial_state(sim, start)
+    record = _Record.empty(T, model.n, len(sim.bodies), len(model.proxies))
     for k in range(T):
         frame = start + k
-        worst = "solved"
         prev = frame - 1 if k else frame          # frame 0: settle into the trajectory's first pose
-        root = root_all[frame]                      # the root at the end of the frame's first step
-        sub = resolves = 0
-        while sub < substeps:
-            a = (sub + 1) / substeps                # θr and C at the end of this step, between frames
-            th_r = (1 - a) * traj.theta_r[prev] + a * traj.theta_r[frame]
-            C = (1 - a) * C_all[prev] + a * C_all[frame]
-            t0 = time.perf_counter()
-            if ahead is not None:                   # where the last step ended: already looked at
-                pose, root_start, poses, cs = ahead.pose, ahead.root, ahead.body_poses, ahead.contacts
-            else:
-                poses = [st.pose(b) for st, b in zip(states, bodies)]
-                pose = Pose(model, theta, root)
-                cs = _find_contacts(model, pose.frames, bodies, poses, margin, scene.friction, queries, points)
-                root_start = root
-            # the captured root moves kinematically over the step; its motion enters eq. 10
-            root_motion = None if np.array_equal(root_start, root) else root @ invert_transform(root_start)
-            if drift is not None:
-                measure_drift(pose, drift)
-                drift = None
-            timings["contacts"] += time.perf_counter() - t0
-            if not resolves:                        # (a re-solve starts from a state that is not output)
-                penetration[k] = max(penetration[k], float(max(0.0, -cs.separation.min(initial=0.0))))
-            phibar = {b: free_velocity(bodies[b], states[b], h, scene.gravity) for b in dynamic}   # φ̄
-            # Solve, look where the step ends, and if it ends inside a surface (a contact the step's
-            # linearisation missed or under-estimated: a released finger springing onto another
-            # surface, a curved surface sliding by) solve again with that surface's tangent plane as
-            # seen from the start, a few times at most.
-            step_cs, settled = cs, None
-            for attempt in range(1 + max_corrections):
-                step = solve_step(step_cs, pose, th_r, C, phibar, root_motion)
-                pivots += step.lcp.nit if step.lcp is not None else 0
-                if step.outcome == "kept previous forces" and settled is not None:
-                    # the added planes left no solution (a proxy wedged against a kinematically driven
-                    # root): keep the last solved attempt, with the penetration it had
-                    step, step_cs, pose_next, poses_next, found = settled
-                    break
-                t4 = time.perf_counter()
-                poses_next = [st.pose(b) for st, b in zip(step.states, bodies)]
-                pose_next, found, touch, deep, alpha = _look_ahead(
-                    model, pose, step.theta, root,
-                    lambda frames: _find_contacts(model, frames, bodies, poses_next, margin, scene.friction, queries,
-                                                  points),
-                    margin, penetration_tolerance)
-                timings["contacts"] += time.perf_counter() - t4
-                if not len(deep) or attempt == max_corrections or step.outcome == "kept previous forces":
-                    break
-                settled = (step, step_cs, pose_next, poses_next, found)
-                step_cs = _half_spaces(step_cs, touch, deep, model, pose, (alpha * (step.theta - pose.theta), root_motion),
-                                       bodies, poses, poses_next)
-                corrections += 1
-            cs, f = step_cs, step.f
-            hand = cs.side_a < 0
-            ahead = _Ahead(pose_next, root, poses_next, found)
-            if order[step.outcome] > order[worst]:
-                worst = step.outcome
-            if hand.any():
-                drift = (cs.link[hand], cs.point[hand], pose.frames, f[hand], C, th_r, k)
-            theta, states = step.theta, step.states
-            last_forces = (cs.key, f)
-            steps += 1
-            # A step that still ends deeper than the tolerance (a snap that the linearisation at its
-            # start could not follow) is solved again from where it ended, at the same θr and C: one
-            # more iteration of the quasi-static equilibrium, linearised there.
-            if (found.separation.min(initial=0.0) < -penetration_tolerance and resolves < max_corrections
-                    and step.outcome != "kept previous forces"):
-                resolves += 1
-                corrections += 1
-                continue
-            sub, resolves = sub + 1, 0
-        out_theta[k] = theta
-        out_poses[k] = poses_next
-        np.add.at(out_forces[k], cs.proxy[hand], f[hand])
-        out_contacts.append(dict(proxy=cs.proxy, pushed=cs.side_a, body=cs.side_b, point=cs.point, normal=cs.normal,
-                                 force=f, separation=cs.separation))
-        status[k] = worst
-        if worst == "kept previous forces":
-            failed.append(frame)
+        state, worst = _run_frame(sim, state, k, frame, prev, record)
+        record.add_frame(k, frame, state, worst)
         if on_frame is not None:
             on_frame(k, T)
-    if drift is not None:
-        measure_drift(ahead.pose, drift)
-    end_pen = max(0.0, -float(ahead.contacts.separation.min(initial=0.0))) if ahead is not None else 0.0
-    later = max(penetration[1:].max(initial=0.0), end_pen)
-    start_note = (f" ({penetration[0] * 1e3:.3f} mm in the first frame, where the trajectory starts)"
-                  if penetration[0] > later else "")
-    msg = (f"{T} frames ({steps} steps), {len(failed)} failed frames"
-           + (f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else "")
-           + f"; max penetration {later * 1e3:.3f} mm{start_note}, max drift "
-           f"{np.degrees(theta_err.max()):.3g}°, {corrections} corrected steps")
-    return SynthesisResult(times=times, theta=out_theta, body_poses=out_poses, proxy_forces=out_forces,
-                           contacts=out_contacts, lcp_status=status, failed_frames=failed, theta_err=theta_err,
-                           penetration=penetration, timings=timings, success=not failed,
-                           status="ok" if not failed else "failed frames", message=msg, steps=steps, pivots=pivots,
-                           corrections=corrections)
+    if state.drift is not None:
+        record.add_drift(state.drift.frame, _measure_drift(state.ahead.pose, state.drift))
+    msg, issues = _summary(record, state, T)
+    failed = record.failed
+    return SynthesisResult(times=traj.times[start:stop], theta=record.theta, body_poses=record.body_poses,
+                           proxy_forces=record.proxy_forces, contacts=record.contacts, lcp_status=record.status,
+                           failed_frames=failed, theta_err=record.theta_err, penetration=record.penetration,
+                           timings=sim.clock.seconds, success=not failed,
+                           status="ok" if not failed else "failed frames", message=msg, steps=record.steps,
+                           pivots=record.pivots, corrections=record.corrections, issues=issues)
