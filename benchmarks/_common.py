@@ -6,10 +6,27 @@ quantecon's numba code: single-threaded) are compared on one core each.
 from __future__ import annotations
 
 import os
+import sys
 import time
+from pathlib import Path
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+
+TESTS = Path(__file__).resolve().parents[1] / "tests"
+if str(TESTS) not in sys.path:
+    sys.path.insert(0, str(TESTS))                 # the test support code and the shared-data location
+
+
+def shared_data():
+    """The shared data folder, from the one place that says where it is (tests/helpers.py)."""
+    from helpers import SHARED_DATA
+    return SHARED_DATA
+
+
+def target(name, value, goal, met):
+    """One machine-readable line per target: ``TARGET name=<...> value=<...> target=<...> met=<true|false>``."""
+    print(f"TARGET name={name} value={value} target={goal} met={'true' if met else 'false'}")
 
 
 def pin_one_core():
@@ -45,4 +62,7 @@ def report(label, ours, peer_name, peer, unit="s", target=None):
     if target is not None:
         line += f"  (target <= {target}: {'met' if ratio <= target else 'NOT met'})"
     print(line, flush=True)
+    if target is not None:
+        print(f"TARGET name={label.split(' (')[0].replace(' ', '_')}_ratio_vs_{peer_name} value={ratio:.3f} "
+              f"target=<={target} met={'true' if ratio <= target else 'false'}", flush=True)
     return ratio

@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 
 import icap_addon  # noqa: E402
 from icap_addon import bake, convert, rig  # noqa: E402
+from _common import target  # noqa: E402
 
 FRAMES = 30_000
 
@@ -43,6 +44,7 @@ def main():
     n_curves = 4 * len(convert.bone_groups(model)) + 2 * model.n
     print(f"bulk: {len(convert.bone_groups(model))} bones, {FRAMES} frames, {n_curves} F-curves in {ours:.3f} s "
           f"(target < 1 s: {'met' if ours < 1 else 'NOT met'})")
+    target("bake_bulk_seconds", f"{ours:.3f}", "<1", ours < 1)
     # the peer: keyframe_insert, 300 frames of the same channels
     n = 300
     bake.new_action(obj, "peer")

@@ -21,7 +21,7 @@ import numpy as np
 import solver
 from solver.kinematics import Pose
 from solver.spatial import make_transform, matrix_from_quaternion, rotation_about_axis, transform_points
-from _common import pin_one_core
+from _common import pin_one_core, target
 from synthesis import bunny_mesh
 
 
@@ -76,6 +76,8 @@ def main():
     pen = np.array([r[0] for r in rows])
     print(f"{len(rows)} trials with contact: {np.sum(pen <= 1e-4)} with penetration <= 0.1 mm, {np.sum(pen > 1e-3)} "
           f"beyond 1 mm (deepest {pen.max() * 1e3:.1f} mm); {sum(r[1] > 0 for r in rows)} with failed frames")
+    target("grasps_within_0.1mm", f"{np.sum(pen <= 1e-4)}/{len(rows)}", "all", np.sum(pen <= 1e-4) == len(rows))
+    target("grasps_with_failed_frames", sum(r[1] > 0 for r in rows), "0", sum(r[1] > 0 for r in rows) == 0)
 
 
 if __name__ == "__main__":

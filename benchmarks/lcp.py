@@ -22,14 +22,12 @@ import numpy as np
 
 import solver
 from solver.lcp import MAX_DENSE_SIZE, lcp_residual
-from solver.lcp_files import fc2d_to_lcp, read_dart_lcps, read_siconos_fc2d, read_siconos_lcp
-from _common import pin_one_core
+from _common import pin_one_core, shared_data, target
+from support.lcp_files import fc2d_to_lcp, read_dart_lcps, read_siconos_fc2d, read_siconos_lcp
+from support.lcp_sequences import perturbed_sequence  # the same stepping sequences as the tests
 
-LCP = Path(__file__).resolve().parents[2] / "shared" / "data" / "lcp"
+LCP = shared_data() / "lcp"
 INFEASIBLE = {"lcp_Pang_isolated_sol_perturbed.dat", "drake_infeasible_1x1"}
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_lcp import _perturbed_sequence  # noqa: E402  (the same stepping sequences as the tests)
 
 
 def problems():
@@ -130,6 +128,9 @@ def main():
                   + ", ".join(f"{a / q:.2f}" for a, q in zip(r["ours_t"], r["qe_t"])))
     print(f"cold, n >= 40: median time ratio icap/quantecon = {np.median(ratios):.2f}, worst {ratios.max():.2f} "
           f"over {len(ratios)} problems (target <= 5)")
+    target("lcp_solved_fraction", f"{total['ours_ok']}/{total['count']}", "all", total["ours_ok"] == total["count"])
+    target("lcp_false_successes", total["ours_false"], "0", total["ours_false"] == 0)
+    target("lcp_cold_time_ratio_n40_worst", f"{ratios.max():.2f}", "<=5", ratios.max() <= 5)
 
     # Stepping sequences: warm-started icap vs cold quantecon (and cold icap) on the same LCPs.
     rng = np.random.default_rng(7)
@@ -142,7 +143,7 @@ def main():
         t_warm, t_cold, t_qe, piv_w, piv_c, ok = [], [], [], 0, 0, 0
         for M0, q0, rows in base:
             basis = solver.lemke(M0, q0)
-            for M, q in _perturbed_sequence(M0, q0, rng, steps=10, size=1e-3, rows=rows):
+            for M, q in perturbed_sequence(M0, q0, rng, steps=10, size=1e-3, rows=rows):
                 tw, rw = timed(lambda: solver.lemke(M, q, warm_start=basis))
                 tc, rc = timed(lambda: solver.lemke(M, q))
                 tq, _ = timed(lambda: lcp_lemke(M, q))
@@ -155,6 +156,7 @@ def main():
         print(f"stepping {family} (n={len(base[0][1])}, {len(t_warm)} steps, {ok} solved warm): warm icap {tw:.3f} ms "
               f"({piv_w} pivots), cold icap {tc:.3f} ms ({piv_c} pivots), cold quantecon {tq:.3f} ms; "
               f"ratio warm icap/cold quantecon = {tw / tq:.2f} (target < 1)")
+        target(f"lcp_warm_ratio_{family}", f"{tw / tq:.2f}", "<1", tw / tq < 1)
 
 
 if __name__ == "__main__":

@@ -32,9 +32,9 @@ import solver
 from solver import spatial
 from solver.spatial import make_transform
 from solver.synthetic import plate_mesh, simulate_quasistatic, stroke_take
-from _common import best_of, pin_one_core
+from _common import best_of, pin_one_core, shared_data, target
 
-BUNNY = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "bunny.obj"
+BUNNY = shared_data() / "meshes" / "bunny.obj"
 
 
 def bunny_mesh(size=0.12):
@@ -91,6 +91,9 @@ def bunny_run(hand, body, traj, label):
     print("  per step (µs): " + ", ".join(f"{k} {v:.0f}" for k, v in per.items()))
     print(f"  target >= 1000 steps/s with 10 contacts: {'met' if busy_rate >= 1000 else 'NOT met'} "
           f"({busy_rate:.0f}); penetration <= 0.1 mm: {'met' if pen <= 1e-4 else 'NOT met'} ({pen * 1e3:.3f} mm)")
+    key = label.split()[0].lower()
+    target(f"bunny_{key}_steps_per_s_10_contacts", f"{busy_rate:.0f}", ">=1000", busy_rate >= 1000)
+    target(f"bunny_{key}_penetration_mm", f"{pen * 1e3:.3f}", "<=0.1", pen <= 1e-4)
     return res
 
 
@@ -213,6 +216,8 @@ def main():
             print(f"  icap ({m_dir} directions) / MuJoCo: speed ratio {speed:.3f} (target >= 0.05: "
                   f"{'met' if speed >= 0.05 else 'NOT met'}), force error ratio {accuracy:.3f} (target <= 0.1: "
                   f"{'met' if accuracy <= 0.1 else 'NOT met'})")
+            target(f"stroke_{m_dir}dir_speed_ratio_vs_mujoco", f"{speed:.3f}", ">=0.05", speed >= 0.05)
+            target(f"stroke_{m_dir}dir_force_error_ratio_vs_mujoco", f"{accuracy:.3f}", "<=0.1", accuracy <= 0.1)
     except ImportError:
         print("  MuJoCo not installed: pip install -e .[bench]")
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .errors import IcapError
 from .spatial import cross
 
 __all__ = ["MeshQuery", "CoherentQuery", "check_mesh", "crease_points", "friction_basis",
@@ -29,25 +30,25 @@ __all__ = ["MeshQuery", "CoherentQuery", "check_mesh", "crease_points", "frictio
 
 
 def check_mesh(vertices, faces, name="mesh"):
-    """Validated float vertices (V, 3) and int faces (F, 3); ValueError naming the mesh and the problem."""
+    """Validated float vertices (V, 3) and int faces (F, 3); IcapError naming the mesh and the problem."""
     v = np.asarray(vertices, dtype=float)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
-        raise ValueError(f"{name}: vertices have shape {v.shape}, expected (V, 3) with V > 0")
+        raise IcapError(f"{name}: vertices have shape {v.shape}, expected (V, 3) with V > 0")
     if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name}: vertex {int(np.argwhere(~np.isfinite(v))[0, 0])} is not finite (NaN or inf)")
+        raise IcapError(f"{name}: vertex {int(np.argwhere(~np.isfinite(v))[0, 0])} is not finite (NaN or inf)")
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise ValueError(f"{name}: has no triangle faces (faces shape {f.shape}, expected (F, 3) with F > 0)")
+        raise IcapError(f"{name}: has no triangle faces (faces shape {f.shape}, expected (F, 3) with F > 0)")
     if not np.issubdtype(f.dtype, np.integer):
-        raise ValueError(f"{name}: face indices must be integers")
+        raise IcapError(f"{name}: face indices must be integers")
     if f.min() < 0 or f.max() >= len(v):
-        raise ValueError(f"{name}: face indices outside 0..{len(v) - 1}")
+        raise IcapError(f"{name}: face indices outside 0..{len(v) - 1}")
     tri = v[f]
     area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     scale = np.ptp(v, axis=0).max()
     bad = np.flatnonzero(area2 <= 1e-12 * max(scale, 1e-300) ** 2)
     if len(bad):
-        raise ValueError(f"{name}: triangle {int(bad[0])} is degenerate (zero area){f' and {len(bad) - 1} more' if len(bad) > 1 else ''}")
+        raise IcapError(f"{name}: triangle {int(bad[0])} is degenerate (zero area){f' and {len(bad) - 1} more' if len(bad) > 1 else ''}")
     return v, f.astype(np.int64)
 
 
@@ -223,7 +224,7 @@ class MeshQuery:
         of the mesh (the pseudo-normal of the closest feature where the point lies on the surface).
         """
         if self.tree is None:
-            raise ValueError(f"{self.name}: this MeshQuery was built with search=False; it has no nearest()")
+            raise IcapError(f"{self.name}: this MeshQuery was built with search=False; it has no nearest()")
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         N = len(p)
         reach_of = np.broadcast_to(np.asarray(max_distance, dtype=float), (N,))   # per point, or one for all
@@ -337,7 +338,7 @@ def friction_basis(normals, directions=8, reference=(1.0, 0.0, 0.0)):
     starting from ``reference`` projected on the tangent plane (so that the cone keeps its orientation
     from step to step)."""
     if directions < 2 or directions % 2:
-        raise ValueError(f"friction_directions must be an even number >= 2, got {directions}")
+        raise IcapError(f"friction_directions must be an even number >= 2, got {directions}")
     n = np.asarray(normals, dtype=float).reshape(-1, 3)
     ref = np.broadcast_to(np.asarray(reference, float), n.shape).copy()
     u = ref - np.einsum("ki,ki->k", ref, n)[:, None] * n

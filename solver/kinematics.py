@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import IcapError
 from .spatial import cross, is_rotation, skew
 
 __all__ = [
@@ -59,92 +60,17 @@ class HandModel:
     proxies : sequence of :class:`Sphere` (or ``(link, center, radius)``); ``link`` may be an index or a name.
     limits : optional (n, 2) lower and upper joint angle (rad); default ``(-π, π)``.
 
-    Raises ValueError naming the joint (or proxy) when the tree is not topological, an axis is zero or
+    Raises IcapError naming the joint (or proxy) when the tree is not topological, an axis is zero or
     not finite, an offset is not a rigid transform, or a shape is wrong.
     """
 
     def __init__(self, names, parents, offsets, axes, proxies=(), limits=None):
-        names = [str(s) for s in names]
-        n = len(names)
-        if n == 0:
-            raise ValueError("HandModel: a hand needs at least one joint")
-        for i, s in enumerate(names):
-            if not s:
-                raise ValueError(f"HandModel: joint {i} has an empty name")
-        seen = {}
-        for i, s in enumerate(names):
-            if s in seen:
-                raise ValueError(f"HandModel: joint name {s!r} is used by joints {seen[s]} and {i}")
-            seen[s] = i
-
-        parents = np.asarray(parents)
-        if parents.shape != (n,):
-            raise ValueError(f"HandModel: parents has shape {parents.shape}, expected ({n},) for {n} names")
-        if not np.issubdtype(parents.dtype, np.integer):
-            if not np.all(np.isfinite(parents)) or np.any(parents != np.round(parents)):
-                raise ValueError("HandModel: parents must be integers")
-            parents = parents.astype(int)
-        parents = parents.astype(np.int64)
-        for i in range(n):
-            if not -1 <= parents[i] < i:
-                raise ValueError(
-                    f"HandModel: joint {i} ({names[i]!r}) has parent {parents[i]}; parents must satisfy "
-                    f"-1 <= parents[i] < i (joints in topological order)")
-
-        offsets = np.asarray(offsets, dtype=float)
-        if offsets.shape != (n, 4, 4):
-            raise ValueError(f"HandModel: offsets has shape {offsets.shape}, expected ({n}, 4, 4)")
-        for i in range(n):
-            T = offsets[i]
-            if not np.all(np.isfinite(T)):
-                raise ValueError(f"HandModel: offset of joint {i} ({names[i]!r}) is not finite")
-            if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
-                raise ValueError(f"HandModel: offset of joint {i} ({names[i]!r}) has last row {T[3]}, "
-                                 f"expected [0, 0, 0, 1]")
-            if not is_rotation(T[:3, :3], tol=1e-6):
-                raise ValueError(f"HandModel: offset of joint {i} ({names[i]!r}) has a rotation part that "
-                                 f"is not orthonormal with determinant +1")
-
-        axes = np.asarray(axes, dtype=float)
-        if axes.shape != (n, 3):
-            raise ValueError(f"HandModel: axes has shape {axes.shape}, expected ({n}, 3)")
-        norms = np.linalg.norm(axes, axis=1)
-        for i in range(n):
-            if not np.isfinite(norms[i]) or norms[i] < 1e-12:
-                raise ValueError(f"HandModel: axis of joint {i} ({names[i]!r}) is {axes[i]}: it must be a "
-                                 f"finite non-zero vector")
-        axes = axes / norms[:, None]
-
-        if limits is None:
-            limits = np.tile([-np.pi, np.pi], (n, 1))
-        limits = np.asarray(limits, dtype=float)
-        if limits.shape != (n, 2):
-            raise ValueError(f"HandModel: limits has shape {limits.shape}, expected ({n}, 2)")
-        for i in range(n):
-            if not np.all(np.isfinite(limits[i])) or limits[i, 0] > limits[i, 1]:
-                raise ValueError(f"HandModel: limits of joint {i} ({names[i]!r}) are {limits[i]}: they "
-                                 f"must be finite with lower <= upper")
-
-        spheres = []
-        for k, pr in enumerate(proxies):
-            link, center, radius = (pr.link, pr.center, pr.radius) if isinstance(pr, Sphere) else pr
-            if isinstance(link, str):
-                if link not in seen:
-                    raise ValueError(f"HandModel: proxy {k} is on link {link!r}, which is not a joint name")
-                link = seen[link]
-            link = int(link)
-            if not 0 <= link < n:
-                raise ValueError(f"HandModel: proxy {k} is on link {link}, outside 0..{n - 1}")
-            center = np.asarray(center, dtype=float)
-            if center.shape != (3,) or not np.all(np.isfinite(center)):
-                raise ValueError(f"HandModel: proxy {k} on link {names[link]!r} has centre {center}, "
-                                 f"expected 3 finite numbers")
-            radius = float(radius)
-            if not np.isfinite(radius) or radius <= 0:
-                raise ValueError(f"HandModel: proxy {k} on link {names[link]!r} has radius {radius}; "
-                                 f"it must be positive")
-            spheres.append(Sphere(link, tuple(center.tolist()), radius))
-
+        names = _check_names(names)
+        parents = _check_parents(parents, names)
+        offsets = _check_offsets(offsets, names)
+        axes = _check_axes(axes, names)
+        limits = _check_limits(limits, names)
+        spheres = _check_proxies(proxies, names)
         self.names = tuple(names)
         self.parents = parents
         self.offsets = offsets
@@ -157,34 +83,9 @@ class HandModel:
         for a in (self.parents, self.offsets, self.axes, self.limits, self._proxy_links, self._proxy_centers,
                   self._proxy_radii):
             a.setflags(write=False)
-
-        # Precomputed for the forward pass.  T_parent_link(θ) = [[R_off Rot(a, θ), p_off], [0, 1]] and
-        # R_off Rot(a, θ) = R_off + sin θ R_off [a] + (1 - cos θ) R_off [a]²  (Rodrigues), so with the
-        # transposed world rotation of the parent stored as W = (R_world_parent(t)ᵀ)_t, a (3, 3T)
-        # matrix, one product  [R_offᵀ; (R_off [a])ᵀ; (R_off [a]²)ᵀ; p_offᵀ; (R_off a)ᵀ] @ W
-        # (11 x 3T) gives the three rotation terms, R_world_parent p_off and the world hinge axis
-        # (Rot(a, θ) leaves a fixed) of link i for every frame.
-        K = skew(axes)
-        R_off = offsets[:, :3, :3]
-        self._rodrigues = np.stack([R_off, R_off @ K, R_off @ K @ K])                          # (3, n, 3, 3)
-        self._local_t = np.ascontiguousarray(np.concatenate(
-            [*np.swapaxes(self._rodrigues, 2, 3), offsets[:, None, :3, 3],
-             (R_off @ axes[:, :, None]).swapaxes(1, 2)], axis=1))                              # (n, 11, 3)
-        # ancestors[i, j]: joint j lies on the path from the root to link i (j == i included): S_i's diagonal.
-        anc = np.zeros((n, n), dtype=bool)
-        for i in range(n):
-            anc[i, i] = True
-            if parents[i] >= 0:
-                anc[i] |= anc[parents[i]]
-        anc.setflags(write=False)
-        self.ancestors = anc
-        # For one configuration at a time (the synthesis): joints grouped by depth (parents come first
-        # in index order), so that the pass composes each level's transforms in one batched product.
-        depth = np.zeros(n, dtype=np.int64)
-        for i in range(n):
-            depth[i] = 0 if parents[i] < 0 else depth[parents[i]] + 1
-        self._levels = [(lv, parents[lv]) for lv in
-                        (np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))]
+        self._rodrigues, self._local_t = _forward_pass_terms(offsets, axes)
+        self.ancestors = _ancestors(parents)
+        self._levels = _levels(parents)
 
     @property
     def n(self):
@@ -207,15 +108,15 @@ class HandModel:
         return self._proxy_radii
 
     def index(self, link):
-        """The index of a joint/link given by name or index; ValueError if there is none."""
+        """The index of a joint/link given by name or index; IcapError if there is none."""
         if isinstance(link, (str,)):
             try:
                 return self.names.index(link)
             except ValueError:
-                raise ValueError(f"HandModel has no joint named {link!r}") from None
+                raise IcapError(f"HandModel has no joint named {link!r}") from None
         i = int(link)
         if not 0 <= i < self.n:
-            raise ValueError(f"HandModel has no joint {i} (it has {self.n})")
+            raise IcapError(f"HandModel has no joint {i} (it has {self.n})")
         return i
 
     def children(self, i):
@@ -241,28 +142,180 @@ class HandModel:
 
     @classmethod
     def from_dict(cls, d, source="HandModel data"):
-        """Inverse of :meth:`to_dict`; ValueError naming ``source`` and the field on bad data."""
+        """Inverse of :meth:`to_dict`; IcapError naming ``source`` and the field on bad data."""
         if not isinstance(d, dict):
-            raise ValueError(f"{source}: expected a JSON object, found {type(d).__name__}")
+            raise IcapError(f"{source}: expected a JSON object, found {type(d).__name__}")
         if d.get("format") != HAND_MODEL_FORMAT:
-            raise ValueError(f"{source}: field 'format' is {d.get('format')!r}, expected {HAND_MODEL_FORMAT!r}")
+            raise IcapError(f"{source}: field 'format' is {d.get('format')!r}, expected {HAND_MODEL_FORMAT!r}")
         if d.get("version") != HAND_MODEL_VERSION:
-            raise ValueError(f"{source}: HandModel file version {d.get('version')!r} is not supported "
+            raise IcapError(f"{source}: HandModel file version {d.get('version')!r} is not supported "
                              f"(this icap reads version {HAND_MODEL_VERSION})")
         for field in ("names", "parents", "offsets", "axes"):
             if field not in d:
-                raise ValueError(f"{source}: missing field {field!r}")
+                raise IcapError(f"{source}: missing field {field!r}")
         proxies = []
         for k, p in enumerate(d.get("proxies", [])):
             if not isinstance(p, dict) or not {"link", "center", "radius"} <= p.keys():
-                raise ValueError(f"{source}: proxies[{k}] needs fields 'link', 'center', 'radius'")
+                raise IcapError(f"{source}: proxies[{k}] needs fields 'link', 'center', 'radius'")
             proxies.append((p["link"], p["center"], p["radius"]))
         try:
             return cls(d["names"], d["parents"], d["offsets"], d["axes"], proxies=proxies,
                        limits=d.get("limits"))
         except (TypeError, ValueError) as e:
-            raise ValueError(f"{source}: {e}") from None
+            raise IcapError(f"{source}: {e}") from None
 
+
+
+# ---------------------------------------------------------------- HandModel's checks and precomputation
+
+def _check_names(names):
+    """The joint names as str; IcapError on none, an empty one or a repeated one."""
+    names = [str(s) for s in names]
+    if not names:
+        raise IcapError("HandModel: a hand needs at least one joint")
+    seen = {}
+    for i, s in enumerate(names):
+        if not s:
+            raise IcapError(f"HandModel: joint {i} has an empty name")
+    for i, s in enumerate(names):
+        if s in seen:
+            raise IcapError(f"HandModel: joint name {s!r} is used by joints {seen[s]} and {i}")
+        seen[s] = i
+    return names
+
+
+def _check_parents(parents, names):
+    """parents (n,) int64 with -1 <= parents[i] < i; IcapError naming the joint otherwise."""
+    n = len(names)
+    parents = np.asarray(parents)
+    if parents.shape != (n,):
+        raise IcapError(f"HandModel: parents has shape {parents.shape}, expected ({n},) for {n} names")
+    if not np.issubdtype(parents.dtype, np.integer):
+        if not np.all(np.isfinite(parents)) or np.any(parents != np.round(parents)):
+            raise IcapError("HandModel: parents must be integers")
+        parents = parents.astype(int)
+    parents = parents.astype(np.int64)
+    for i in range(n):
+        if not -1 <= parents[i] < i:
+            raise IcapError(
+                f"HandModel: joint {i} ({names[i]!r}) has parent {parents[i]}; parents must satisfy "
+                f"-1 <= parents[i] < i (joints in topological order)")
+    return parents
+
+
+def _check_offsets(offsets, names):
+    """offsets (n, 4, 4) rigid transforms T_parent_joint; IcapError naming the joint otherwise."""
+    n = len(names)
+    offsets = np.asarray(offsets, dtype=float)
+    if offsets.shape != (n, 4, 4):
+        raise IcapError(f"HandModel: offsets has shape {offsets.shape}, expected ({n}, 4, 4)")
+    for i in range(n):
+        T = offsets[i]
+        if not np.all(np.isfinite(T)):
+            raise IcapError(f"HandModel: offset of joint {i} ({names[i]!r}) is not finite")
+        if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
+            raise IcapError(f"HandModel: offset of joint {i} ({names[i]!r}) has last row {T[3]}, "
+                            f"expected [0, 0, 0, 1]")
+        if not is_rotation(T[:3, :3], tol=1e-6):
+            raise IcapError(f"HandModel: offset of joint {i} ({names[i]!r}) has a rotation part that "
+                            f"is not orthonormal with determinant +1")
+    return offsets
+
+
+def _check_axes(axes, names):
+    """axes (n, 3) normalised; IcapError naming a joint whose axis is zero or not finite."""
+    n = len(names)
+    axes = np.asarray(axes, dtype=float)
+    if axes.shape != (n, 3):
+        raise IcapError(f"HandModel: axes has shape {axes.shape}, expected ({n}, 3)")
+    norms = np.linalg.norm(axes, axis=1)
+    for i in range(n):
+        if not np.isfinite(norms[i]) or norms[i] < 1e-12:
+            raise IcapError(f"HandModel: axis of joint {i} ({names[i]!r}) is {axes[i]}: it must be a "
+                            f"finite non-zero vector")
+    return axes / norms[:, None]
+
+
+def _check_limits(limits, names):
+    """limits (n, 2) finite, lower <= upper (default (-π, π)); IcapError naming the joint otherwise."""
+    n = len(names)
+    if limits is None:
+        limits = np.tile([-np.pi, np.pi], (n, 1))
+    limits = np.asarray(limits, dtype=float)
+    if limits.shape != (n, 2):
+        raise IcapError(f"HandModel: limits has shape {limits.shape}, expected ({n}, 2)")
+    for i in range(n):
+        if not np.all(np.isfinite(limits[i])) or limits[i, 0] > limits[i, 1]:
+            raise IcapError(f"HandModel: limits of joint {i} ({names[i]!r}) are {limits[i]}: they "
+                            f"must be finite with lower <= upper")
+    return limits
+
+
+def _check_proxies(proxies, names):
+    """The proxies as :class:`Sphere` with link indices; IcapError naming the proxy when its link,
+    centre or radius is wrong."""
+    n = len(names)
+    index = {s: i for i, s in enumerate(names)}
+    spheres = []
+    for k, pr in enumerate(proxies):
+        link, center, radius = (pr.link, pr.center, pr.radius) if isinstance(pr, Sphere) else pr
+        if isinstance(link, str):
+            if link not in index:
+                raise IcapError(f"HandModel: proxy {k} is on link {link!r}, which is not a joint name")
+            link = index[link]
+        link = int(link)
+        if not 0 <= link < n:
+            raise IcapError(f"HandModel: proxy {k} is on link {link}, outside 0..{n - 1}")
+        center = np.asarray(center, dtype=float)
+        if center.shape != (3,) or not np.all(np.isfinite(center)):
+            raise IcapError(f"HandModel: proxy {k} on link {names[link]!r} has centre {center}, "
+                            f"expected 3 finite numbers")
+        radius = float(radius)
+        if not np.isfinite(radius) or radius <= 0:
+            raise IcapError(f"HandModel: proxy {k} on link {names[link]!r} has radius {radius}; "
+                            f"it must be positive")
+        spheres.append(Sphere(link, tuple(center.tolist()), radius))
+    return spheres
+
+
+def _forward_pass_terms(offsets, axes):
+    """Precomputed for the forward pass.  T_parent_link(θ) = [[R_off Rot(a, θ), p_off], [0, 1]] and
+    R_off Rot(a, θ) = R_off + sin θ R_off [a] + (1 - cos θ) R_off [a]²  (Rodrigues), so with the
+    transposed world rotation of the parent stored as Rt = (R_world_parent(t)ᵀ)_t, a (3, 3T) matrix,
+    one product  [R_offᵀ; (R_off [a])ᵀ; (R_off [a]²)ᵀ; p_offᵀ; (R_off a)ᵀ] @ Rt (11 x 3T) gives the
+    three rotation terms, R_world_parent p_off and the world hinge axis (Rot(a, θ) leaves a fixed) of
+    link i for every frame.  Returns the Rodrigues terms (3, n, 3, 3) and the local rows (n, 11, 3)."""
+    A = skew(axes)
+    R_off = offsets[:, :3, :3]
+    rodrigues = np.stack([R_off, R_off @ A, R_off @ A @ A])                                  # (3, n, 3, 3)
+    local_t = np.ascontiguousarray(np.concatenate(
+        [*np.swapaxes(rodrigues, 2, 3), offsets[:, None, :3, 3],
+         (R_off @ axes[:, :, None]).swapaxes(1, 2)], axis=1))                                # (n, 11, 3)
+    return rodrigues, local_t
+
+
+def _ancestors(parents):
+    """ancestors[i, j] (n, n) bool, read-only: joint j lies on the path from the root to link i (j == i
+    included): S_i's diagonal (eq. 4)."""
+    n = len(parents)
+    anc = np.zeros((n, n), dtype=bool)
+    for i in range(n):
+        anc[i, i] = True
+        if parents[i] >= 0:
+            anc[i] |= anc[parents[i]]
+    anc.setflags(write=False)
+    return anc
+
+
+def _levels(parents):
+    """For one configuration at a time (the synthesis): joints grouped by depth (parents come first in
+    index order), as [(joints (m,), their parents (m,))], so that the pass composes each level's
+    transforms in one batched product."""
+    n = len(parents)
+    depth = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        depth[i] = 0 if parents[i] < 0 else depth[parents[i]] + 1
+    return [(lv, parents[lv]) for lv in (np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))]
 
 def save_hand_model(model, path):
     """Write ``model`` as a versioned JSON file (format ``icap.HandModel``, version 1)."""
@@ -270,21 +323,21 @@ def save_hand_model(model, path):
 
 
 def load_hand_model(path):
-    """Read a HandModel JSON file; ValueError naming the file and what is wrong."""
+    """Read a HandModel JSON file; IcapError naming the file and what is wrong."""
     path = Path(path)
     try:
         d = json.loads(path.read_text())
     except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+        raise IcapError(f"{path}: not valid JSON ({e})") from None
     except UnicodeDecodeError:
-        raise ValueError(f"{path}: not a text (JSON) file") from None
+        raise IcapError(f"{path}: not a text (JSON) file") from None
     return HandModel.from_dict(d, source=str(path))
 
 
 def _batch_theta(model, theta):
     theta = np.asarray(theta, dtype=float)
     if theta.ndim not in (1, 2) or theta.shape[-1] != model.n:
-        raise ValueError(f"theta has shape {theta.shape}, expected ({model.n},) or (T, {model.n})")
+        raise IcapError(f"theta has shape {theta.shape}, expected ({model.n},) or (T, {model.n})")
     return np.atleast_2d(theta), theta.ndim == 1
 
 
@@ -295,7 +348,7 @@ def _batch_root(root, T):
     if root.shape == (4, 4):
         return np.broadcast_to(root, (T, 4, 4))
     if root.shape != (T, 4, 4):
-        raise ValueError(f"root has shape {root.shape}, expected (4, 4) or ({T}, 4, 4)")
+        raise IcapError(f"root has shape {root.shape}, expected (4, 4) or ({T}, 4, 4)")
     return root
 
 
@@ -412,7 +465,7 @@ def point_jacobians(model, theta, links, points, root=None, *, local=False):
     N = len(np.atleast_1d(np.asarray(links, dtype=object)))
     points = np.asarray(points, dtype=float)
     if points.shape not in ((N, 3), (T, N, 3)):
-        raise ValueError(f"points has shape {points.shape}, expected ({N}, 3) or ({T}, {N}, 3) for {N} links")
+        raise IcapError(f"points has shape {points.shape}, expected ({N}, 3) or ({T}, {N}, 3) for {N} links")
     return Pose(model, theta, root).jacobians(links, points, local=local)
 
 
@@ -437,7 +490,7 @@ def point_jacobian(model, theta, link, point, root=None):
     """
     point = np.asarray(point, dtype=float)
     if point.shape[-1:] != (3,) or point.ndim > 2:
-        raise ValueError(f"point has shape {point.shape}, expected (3,) or (T, 3)")
+        raise IcapError(f"point has shape {point.shape}, expected (3,) or (T, 3)")
     return point_jacobians(model, theta, [link], point[..., None, :], root)[..., 0, :, :]
 
 
@@ -469,7 +522,7 @@ class Pose:
         so τ_j = Σ_i a_j · ((r_i − p_j) × f_i) over the points whose link has j on its path to the root:
         the same as ``einsum("kin,ki->n", jacobians(links, points), forces)`` without forming J."""
         if not self._single:
-            raise ValueError("joint_torques: this Pose holds several configurations; use jacobians()")
+            raise IcapError("joint_torques: this Pose holds several configurations; use jacobians()")
         kk, jj = np.nonzero(self.model.ancestors[links])                    # (point, ancestor) pairs
         P, A = self._P[..., 0], self._A[..., 0]                             # (n, 3) joint points and axes
         moment = cross(np.asarray(points, float)[kk] - P[jj], np.asarray(forces, float)[kk])
@@ -479,7 +532,7 @@ class Pose:
         if isinstance(links, np.ndarray) and links.dtype.kind in "iu":
             links = links.astype(np.int64, copy=False)                       # indices already
             if links.size and (links.min() < 0 or links.max() >= self.model.n):
-                raise ValueError(f"link index {links.min() if links.min() < 0 else links.max()} outside "
+                raise IcapError(f"link index {links.min() if links.min() < 0 else links.max()} outside "
                                  f"0..{self.model.n - 1}")
         else:
             links = np.array([self.model.index(l) for l in np.atleast_1d(np.asarray(links, dtype=object))], np.int64)
@@ -509,6 +562,6 @@ def effective_compliance(jacobians, compliance):
     elif C.ndim == Jq.ndim - 1 and C.shape[-2:] == (n, n):
         CJt = C @ Jt
     else:
-        raise ValueError(f"compliance has shape {C.shape}; with jacobians {Jq.shape} expected "
+        raise IcapError(f"compliance has shape {C.shape}; with jacobians {Jq.shape} expected "
                          f"{Jq.shape[:-3] + (n,)} (diagonal) or {Jq.shape[:-3] + (n, n)}")
     return Jst @ CJt

@@ -35,12 +35,15 @@ from __future__ import annotations
 
 import math
 import warnings
+import enum
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse
 from scipy.linalg.blas import dger as _dger
+
+from .errors import IcapError
 
 __all__ = ["LCPResult", "lemke", "lcp_residual", "MAX_DENSE_SIZE"]
 
@@ -93,7 +96,7 @@ def _check_input(M, q):
     if scipy.sparse.issparse(M):
         n = M.shape[0]
         if M.shape != (n, n):
-            raise ValueError(f"lemke: M must be a square matrix, got shape {M.shape}")
+            raise IcapError(f"lemke: M must be a square matrix, got shape {M.shape}")
         q = np.asarray(q, dtype=float)
         if n > MAX_DENSE_SIZE:                    # answered from the sparse matrix, never densified
             return M, q, None
@@ -101,14 +104,14 @@ def _check_input(M, q):
     M = np.asarray(M, dtype=float)
     q = np.asarray(q, dtype=float)
     if M.ndim != 2 or M.shape[0] != M.shape[1]:
-        raise ValueError(f"lemke: M must be a square matrix, got shape {M.shape}")
+        raise IcapError(f"lemke: M must be a square matrix, got shape {M.shape}")
     if q.shape != (M.shape[0],):
-        raise ValueError(f"lemke: q has shape {q.shape}, expected ({M.shape[0]},) to match M {M.shape}")
+        raise IcapError(f"lemke: q has shape {q.shape}, expected ({M.shape[0]},) to match M {M.shape}")
     hi, lo = (M.max(), M.min()) if M.size else (0.0, 0.0)
     if not (math.isfinite(hi) and math.isfinite(lo)):
-        raise ValueError("lemke: M contains NaN or inf")
+        raise IcapError("lemke: M contains NaN or inf")
     if q.size and not (math.isfinite(q.max()) and math.isfinite(q.min())):
-        raise ValueError("lemke: q contains NaN or inf")
+        raise IcapError("lemke: q contains NaN or inf")
     return M, q, max(1.0, hi, -lo)
 
 
@@ -413,7 +416,155 @@ def _restart_bases(M, n, count):
             yield basic
 
 
-def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8, classify_rays=True):
+class _StartKind(enum.Enum):
+    """Where a Lemke path starts: the warm-start basis, the cold ray with a covering vector d, or a
+    random complementary basis."""
+
+    WARM = "warm"
+    COLD = "cold"
+    RESTART = "restart"
+
+
+@dataclass(frozen=True)
+class _Start:
+    """One start of Lemke's path: its kind, its label in ``LCPResult.attempts``, and its covering vector
+    d (n,) (COLD) or its basis (n,) variable numbers (WARM, RESTART)."""
+
+    kind: _StartKind
+    label: str
+    covering: np.ndarray | None = None
+    basic: np.ndarray | None = None
+
+    def path(self, M, q, scale) -> "_Path":
+        """The path from this start; LinAlgError when its basis is singular."""
+        if self.kind is _StartKind.COLD:
+            n, d = len(q), self.covering
+            return _Path(M, q, d, np.arange(n), np.eye(n), scale=max(scale, d.max()), Binv_d=d)
+        return _path_from_basis(M, q, self.basic, scale)
+
+
+def _basic_of(mask):
+    """Variable numbers (n,) of the complementary basis with z_i basic where ``mask`` (n,) is True."""
+    n = len(mask)
+    return np.where(mask, np.arange(n) + n, np.arange(n))
+
+
+def _starts(M, n, mask, covering_tries, restarts):
+    """The starts in order (lazily: a restart basis is only looked for when it is needed): the warm
+    basis, the covering vectors (e first), then random complementary bases."""
+    if mask is not None:
+        yield _Start(_StartKind.WARM, "warm", basic=_basic_of(mask))
+    for k, d in enumerate(_covering_vectors(n, covering_tries)):
+        yield _Start(_StartKind.COLD, f"cold, covering vector {'e' if k == 0 else f'#{k}'}", covering=d)
+    for k, basic in enumerate(_restart_bases(M, n, restarts)):
+        yield _Start(_StartKind.RESTART, f"restart #{k + 1} from a random complementary basis", basic=basic)
+
+
+def _warm_mask(warm_start, n):
+    """The warm start's (n,) bool basis (from a mask or an LCPResult), or None; IcapError on a wrong size."""
+    if warm_start is None:
+        return None
+    mask = np.asarray(getattr(warm_start, "basis", warm_start), dtype=bool).reshape(-1)
+    if mask.shape != (n,):
+        raise IcapError(f"lemke: warm_start has {mask.size} entries, expected {n}")
+    return mask
+
+
+class _Solve:
+    """One call of :func:`lemke`: the data, the tolerance, the pivots and attempts so far, and the
+    failure to report if no start succeeds (``last``: status, message)."""
+
+    def __init__(self, M, q, tol, max_iter):
+        self.M, self.q, self.tol, self.max_iter = M, q, tol, max_iter
+        self.n = len(q)
+        self.nit = 0
+        self.attempts = []
+        self.last = ("numerical", "no start could be made")
+        self.stop = False                          # a cold path ran out of pivots: others would cost as much
+
+    def check(self, z):
+        """(z, w) if z passes the residual check against the original M, q, else None."""
+        w = self.M @ z + self.q
+        return (z, w) if _natural_residual(z, w) <= self.tol else None
+
+    def result(self, z, w, status, message, basic=None, warm=False) -> LCPResult:
+        """The LCPResult, judged by the residual: a "solved" that fails it is reported "numerical"."""
+        res = _natural_residual(z, w)
+        ok = status == "solved" and res <= self.tol
+        if status == "solved" and not ok:
+            status = "numerical"
+            message = f"the basis found gives residual {res:.3g} > tolerance {self.tol:.3g}"
+        mask = np.zeros(self.n, bool)
+        if basic is not None and ok:
+            mask[basic[basic >= self.n] - self.n] = True
+        return LCPResult(z=z, w=w, success=ok, status=status, message=message, nit=self.nit,
+                         basis=mask, residual=res, warm_started=warm and ok, attempts=self.attempts)
+
+    def follow(self, start: _Start, scale) -> LCPResult | None:
+        """Lemke's path from ``start``: the result if it ends at a solution that passes the check, else
+        None with the failure noted in ``attempts`` and ``last``."""
+        label = start.label
+        try:
+            path = start.path(self.M, self.q, scale)
+        except np.linalg.LinAlgError:
+            self.attempts.append(f"{label}: basis singular")
+            return None
+        try:
+            status = _run_path(path, self.max_iter)
+        except (np.linalg.LinAlgError, FloatingPointError) as e:
+            self.attempts.append(f"{label}: numerical failure ({e})")
+            self.last = ("numerical", f"numerical failure along the path ({e})")
+            return None
+        self.nit += path.nit
+        if status == "solved":
+            return self._solved(path, start)
+        self.attempts.append(f"{label}: {status} after {path.nit} pivots")
+        if status == "max_iter":
+            self.last = ("max_iter", f"no solution within {self.max_iter} pivots")
+            self.stop = start.kind is _StartKind.COLD
+        elif status == "numerical":
+            self.last = ("numerical", "the start basis has no negative basic value to leave")
+        else:
+            self.last = ("ray", "Lemke's path ended on a secondary ray")
+        return None
+
+    def _solved(self, path, start):
+        ans = self.check(path.solution())
+        if ans is None:                       # B⁻¹ drifted along the path: a fresh LU solve
+            z = _solution_from_basis(self.M, self.q, path.basic)
+            ans = None if z is None else self.check(z)
+        if ans is None:
+            self.attempts.append(f"{start.label}: end basis fails the residual check")
+            self.last = ("numerical", "the end basis of the path fails the residual check")
+            return None
+        self.attempts.append(f"{start.label}: solved in {path.nit} pivots")
+        return self.result(*ans, "solved", f"solved in {self.nit} pivots ({start.label})", path.basic,
+                           warm=start.kind is _StartKind.WARM)
+
+    def unsolved(self, classify_rays, covering_tries, restarts) -> LCPResult:
+        """The failure of the last start; on a ray, an LP decides whether the LCP is infeasible."""
+        status, message = self.last
+        if status == "ray" and classify_rays:
+            if _lp_feasible(self.M, self.q) is False:
+                status, message = "infeasible", "no z >= 0 has M z + q >= 0 (LP infeasible): the LCP has no solution"
+            else:
+                message += (f" with {covering_tries} covering vectors and {restarts} restarts; the LCP may "
+                            f"still have a solution")
+        return self.result(np.zeros(self.n), self.q.copy(), status, message)
+
+
+def _beyond_dense_limit(n, q) -> LCPResult:
+    """z = 0 when q >= 0 (at any size); otherwise IcapError: the dense method does not take n > MAX_DENSE_SIZE."""
+    if q.min() >= 0:
+        return LCPResult(z=np.zeros(n), w=q.copy(), success=True, status="solved", nit=0, residual=0.0,
+                         message="trivial solution z = 0 (q >= 0)", basis=np.zeros(n, bool))
+    raise IcapError(f"lemke: n = {n} is beyond the dense method's limit of {MAX_DENSE_SIZE} "
+                    f"(B⁻¹ alone would take {8 * n * n / 2**20:.0f} MB and the path O(n³) time); "
+                    f"use a sparse or iterative LCP solver for problems of this size")
+
+
+def lemke(M, q, *, warm_start=None, max_iter: int | None = None, covering_tries: int = 4, restarts: int = 8,
+          classify_rays: bool = True) -> LCPResult:
     """Solve the LCP ``w = M z + q >= 0, z >= 0, zᵀ w = 0`` by Lemke's method.
 
     M : (n, n) array (or scipy.sparse), q : (n,) finite.  warm_start : the (n,) bool basis of an earlier
@@ -423,106 +574,27 @@ def lemke(M, q, *, warm_start=None, max_iter=None, covering_tries=4, restarts=8,
     (with covering vector B e) when every covering vector ended on a ray.  classify_rays: on a ray,
     decide by a linear program whether the LCP is infeasible (status "infeasible") or not ("ray").
     Returns an :class:`LCPResult`; ``success`` is True only when the residual check passed.
-    Raises ValueError on bad shapes, NaN/inf, or n > MAX_DENSE_SIZE (unless q >= 0: z = 0 is the
-    answer at any size), at once and without densifying a sparse M.
+    Raises IcapError (a ValueError) on bad shapes, NaN/inf, or n > MAX_DENSE_SIZE (unless q >= 0: z = 0
+    is the answer at any size), at once and without densifying a sparse M.
     """
     M, q, scale = _check_input(M, q)
     n = len(q)
     if n > MAX_DENSE_SIZE:
-        if q.min() >= 0:
-            z = np.zeros(n)
-            return LCPResult(z=z, w=q.copy(), success=True, status="solved", nit=0, residual=0.0,
-                             message="trivial solution z = 0 (q >= 0)", basis=np.zeros(n, bool))
-        raise ValueError(f"lemke: n = {n} is beyond the dense method's limit of {MAX_DENSE_SIZE} "
-                         f"(B⁻¹ alone would take {8 * n * n / 2**20:.0f} MB and the path O(n³) time); "
-                         f"use a sparse or iterative LCP solver for problems of this size")
-    if max_iter is None:
-        max_iter = 10 * n + 100
+        return _beyond_dense_limit(n, q)
     tol = 1e-8 * (1.0 + np.abs(q).max(initial=0.0))
-    nit = 0
-    attempts = []
-
-    def result(z, w, status, message, basic=None, warm=False):
-        res = _natural_residual(z, w)
-        ok = status == "solved" and res <= tol
-        if status == "solved" and not ok:
-            status = "numerical"
-            message = f"the basis found gives residual {res:.3g} > tolerance {tol:.3g}"
-        mask = np.zeros(n, bool)
-        if basic is not None and ok:
-            mask[basic[basic >= n] - n] = True
-        return LCPResult(z=z, w=w, success=ok, status=status, message=message, nit=nit,
-                         basis=mask, residual=res, warm_started=warm and ok, attempts=attempts)
-
+    run = _Solve(M, q, tol, 10 * n + 100 if max_iter is None else max_iter)
     if n == 0 or q.min() >= -0.01 * tol:
-        return result(np.zeros(n), q.copy(), "solved", "trivial solution z = 0 (q >= 0)")
-
-    def check(z):
-        w = M @ z + q
-        return (z, w) if _natural_residual(z, w) <= tol else None
-
-    def starts():
-        if warm_start is not None:
-            yield "warm", np.where(mask, np.arange(n) + n, np.arange(n))
-        for k, d in enumerate(_covering_vectors(n, covering_tries)):
-            yield f"cold, covering vector {'e' if k == 0 else f'#{k}'}", d
-        for k, basic in enumerate(_restart_bases(M, n, restarts)):
-            yield f"restart #{k + 1} from a random complementary basis", basic
-
-    last = ("numerical", "no start could be made")
-    if warm_start is not None:
-        mask = np.asarray(getattr(warm_start, "basis", warm_start), dtype=bool).reshape(-1)
-        if mask.shape != (n,):
-            raise ValueError(f"lemke: warm_start has {mask.size} entries, expected {n}")
-        ans = _still_solved(M, q, mask, check)
+        return run.result(np.zeros(n), q.copy(), "solved", "trivial solution z = 0 (q >= 0)")
+    mask = _warm_mask(warm_start, n)
+    if mask is not None:
+        ans = _still_solved(M, q, mask, run.check)
         if ans is not None:
-            attempts.append("warm basis still a solution")
-            return result(*ans, "solved", "the warm-start basis is still a solution",
-                          np.where(mask, np.arange(n) + n, np.arange(n)), warm=True)
-    for label, arg in starts():
-        try:
-            if label.startswith("cold"):
-                basic = np.arange(n)
-                path = _Path(M, q, arg, basic, np.eye(n), scale=max(scale, arg.max()), Binv_d=arg)
-            else:
-                basic = arg
-                path = _path_from_basis(M, q, basic, scale)
-        except np.linalg.LinAlgError:
-            attempts.append(f"{label}: basis singular")
-            continue
-        try:
-            status = _run_path(path, max_iter)
-        except (np.linalg.LinAlgError, FloatingPointError) as e:
-            attempts.append(f"{label}: numerical failure ({e})")
-            last = ("numerical", f"numerical failure along the path ({e})")
-            continue
-        nit += path.nit
-        if status == "solved":
-            ans = check(path.solution())
-            if ans is None:                       # B⁻¹ drifted along the path: a fresh LU solve
-                z = _solution_from_basis(M, q, path.basic)
-                ans = None if z is None else check(z)
-            if ans is not None:
-                attempts.append(f"{label}: solved in {path.nit} pivots")
-                return result(*ans, "solved", f"solved in {nit} pivots ({label})", path.basic,
-                              warm=label == "warm")
-            attempts.append(f"{label}: end basis fails the residual check")
-            last = ("numerical", "the end basis of the path fails the residual check")
-            continue
-        attempts.append(f"{label}: {status} after {path.nit} pivots")
-        if status == "max_iter":
-            last = ("max_iter", f"no solution within {max_iter} pivots")
-            if label.startswith("cold"):
-                break                               # other covering vectors would cost as much again
-        elif status == "numerical":
-            last = ("numerical", "the start basis has no negative basic value to leave")
-        else:
-            last = ("ray", "Lemke's path ended on a secondary ray")
-    status, message = last
-    if status == "ray" and classify_rays:
-        if _lp_feasible(M, q) is False:
-            status, message = "infeasible", "no z >= 0 has M z + q >= 0 (LP infeasible): the LCP has no solution"
-        else:
-            message += (f" with {covering_tries} covering vectors and {restarts} restarts; the LCP may "
-                        f"still have a solution")
-    return result(np.zeros(n), q.copy(), status, message)
+            run.attempts.append("warm basis still a solution")
+            return run.result(*ans, "solved", "the warm-start basis is still a solution", _basic_of(mask), warm=True)
+    for start in _starts(M, n, mask, covering_tries, restarts):
+        res = run.follow(start, scale)
+        if res is not None:
+            return res
+        if run.stop:
+            break
+    return run.unsolved(classify_rays, covering_tries, restarts)

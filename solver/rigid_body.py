@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import IcapError
 from .contact import MeshQuery, check_mesh
 from .spatial import adjoint, make_transform, spatial_cross, twist_exp
 
@@ -29,7 +30,7 @@ def mass_properties(vertices, faces, density=1000.0):
     import trimesh
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
     if not mesh.is_volume:
-        raise ValueError("mass properties need a closed, consistently oriented mesh; give mass and inertia")
+        raise IcapError("mass properties need a closed, consistently oriented mesh; give mass and inertia")
     mesh.density = density
     return float(mesh.mass), np.asarray(mesh.center_mass, float), np.asarray(mesh.moment_inertia, float)
 
@@ -58,11 +59,11 @@ class Body:
         self.vertices, self.faces = check_mesh(self.vertices, self.faces, label)
         self.pose = np.eye(4) if self.pose is None else np.asarray(self.pose, float)
         if self.pose.shape != (4, 4) or not np.all(np.isfinite(self.pose)):
-            raise ValueError(f"{label}: pose must be a finite (4, 4) transform")
+            raise IcapError(f"{label}: pose must be a finite (4, 4) transform")
         if self.query is None:
             self.query = MeshQuery(self.vertices, self.faces, label)
         if self.friction is not None and not self.friction >= 0:
-            raise ValueError(f"{label}: friction {self.friction} must be >= 0")
+            raise IcapError(f"{label}: friction {self.friction} must be >= 0")
         if self.dynamic:
             if self.mass is None or self.inertia is None or self.com is None:
                 m, c, I = mass_properties(self.vertices, self.faces)
@@ -74,10 +75,10 @@ class Body:
                 self.inertia = I if self.inertia is None else np.asarray(self.inertia, float)
             self.mass = float(self.mass)
             if not self.mass > 0:
-                raise ValueError(f"{label}: mass {self.mass} must be positive")
+                raise IcapError(f"{label}: mass {self.mass} must be positive")
             self.inertia = np.asarray(self.inertia, float)
             if self.inertia.shape != (3, 3) or np.linalg.eigvalsh(0.5 * (self.inertia + self.inertia.T)).min() <= 0:
-                raise ValueError(f"{label}: inertia must be a symmetric positive definite (3, 3) matrix")
+                raise IcapError(f"{label}: inertia must be a symmetric positive definite (3, 3) matrix")
             self.com = np.asarray(self.com, float)
         else:
             self.com = np.zeros(3) if self.com is None else np.asarray(self.com, float)

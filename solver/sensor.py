@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import IcapError
 from .capture import resample_analog
 from .compliance import ContactTrack
 from .kinematics import forward_kinematics
@@ -44,7 +45,7 @@ def sensor_wrench(capture, sensor):
     raw = resample_analog(capture, list(sensor.channels))
     C = np.eye(6) if sensor.calibration is None else np.asarray(sensor.calibration, float)
     if C.shape != (6, 6):
-        raise ValueError(f"sensor {sensor.name!r}: calibration matrix has shape {C.shape}, expected (6, 6)")
+        raise IcapError(f"sensor {sensor.name!r}: calibration matrix has shape {C.shape}, expected (6, 6)")
     return raw @ C.T
 
 
@@ -76,7 +77,7 @@ def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_forc
         w = sensor_wrench(capture, s)
         if np.any(~np.isfinite(w)):
             bad = np.flatnonzero(~np.all(np.isfinite(w), axis=1))
-            raise ValueError(f"{capture.source}: sensor {s.name!r} has no data at motion frames "
+            raise IcapError(f"{capture.source}: sensor {s.name!r} has no data at motion frames "
                              f"{bad[0]}..{bad[-1]} (outside the analog span)")
         pose = np.asarray(s.pose, dtype=float)
         force_on_hand = -(w[:, :3] @ pose[:3, :3].T)

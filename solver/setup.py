@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import IcapError
 from .ik import solve_ik
 from .io import read_capture
 from .markerset import MarkerSet, default_marker_set, marker_set_from_dict
@@ -44,27 +45,27 @@ def save_capture_setup(setup, path, model=None):
 
 
 def load_capture_setup(path, model):
-    """Read a setup JSON; ValueError naming the file and the field on bad content."""
+    """Read a setup JSON; IcapError naming the file and the field on bad content."""
     path = Path(path)
     try:
         d = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: not a valid capture setup ({e})") from None
+        raise IcapError(f"{path}: not a valid capture setup ({e})") from None
     if not isinstance(d, dict) or d.get("format") != SETUP_FORMAT:
-        raise ValueError(f"{path}: field 'format' is not {SETUP_FORMAT!r}")
+        raise IcapError(f"{path}: field 'format' is not {SETUP_FORMAT!r}")
     if d.get("version") != SETUP_VERSION:
-        raise ValueError(f"{path}: capture setup version {d.get('version')!r} is not supported")
+        raise IcapError(f"{path}: capture setup version {d.get('version')!r} is not supported")
     sensors = []
     for k, s in enumerate(d.get("sensors", [])):
         try:
             pose = np.array(s["pose"], float)
             if pose.shape != (4, 4):
-                raise ValueError(f"pose has shape {pose.shape}")
+                raise IcapError(f"pose has shape {pose.shape}")
             sensors.append(ForceSensor(str(s.get("name", f"sensor{k}")), pose, tuple(s.get("channels", ForceSensor.channels)),
                                        float(s.get("plate_height", 0.0)),
                                        None if s.get("calibration") is None else np.array(s["calibration"], float)))
         except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"{path}: sensors[{k}]: {e}") from None
+            raise IcapError(f"{path}: sensors[{k}]: {e}") from None
     ms = marker_set_from_dict(d["marker_set"], model, source=f"{path} (marker_set)") if "marker_set" in d else None
     return CaptureSetup(sensors=sensors, marker_set=ms, time_offset=float(d.get("time_offset", 0.0)))
 

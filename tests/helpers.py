@@ -2,12 +2,14 @@
 transforms, points near the bunny."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
-
 
 import solver
 
-SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+#: The shared data folder (the one place that says where it is): $ICAP_SHARED_DATA, by default
+#: ../shared/data beside the project.  Tests that need it skip with a reason when it is absent.
+SHARED_DATA = Path(os.environ.get("ICAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 BUNNY = SHARED_DATA / "meshes" / "bunny.obj"
 
 

@@ -7,7 +7,8 @@ from scipy.optimize import minimize
 
 import solver
 from solver.lcp import MAX_DENSE_SIZE, lcp_residual
-from solver.lcp_files import fc2d_to_lcp, read_dart_lcps, read_siconos_fc2d, read_siconos_lcp
+from support.lcp_sequences import perturbed_sequence
+from support.lcp_files import fc2d_to_lcp, read_dart_lcps, read_siconos_fc2d, read_siconos_lcp
 from helpers import SHARED_DATA
 
 LCP = SHARED_DATA / "lcp"
@@ -164,23 +165,6 @@ def test_trivial_solution_with_tolerance():
     assert res.success and res.nit == 0 and np.all(res.z == 0)
 
 
-def _perturbed_sequence(M, q, rng, steps, size, rows=None):
-    """A synthesis-like sequence from a DART contact LCP, n = 10 nc ordered [normal | 8 friction | λ]:
-    the symmetric PSD contact-compliance block (``rows``, default the first 9 nc) drifts by small PSD
-    terms, q drifts there; the friction-cone rows (μ, the E couplings) stay as they are, as they do
-    from step to step in a simulation."""
-    rows = np.arange(9 * len(q) // 10) if rows is None else np.asarray(rows)
-    m = len(rows)
-    block = np.ix_(rows, rows)
-    for _ in range(steps):
-        S = rng.normal(size=(m, 2))
-        M = M.copy()
-        M[block] += size * np.abs(M[block]).max() * (S @ S.T) / m
-        q = q.copy()
-        q[rows] += size * np.abs(q).max() * rng.normal(size=m)
-        yield M, q
-
-
 @needs_data
 @pytest.mark.parametrize("pass_result", [False, True], ids=["basis", "result"])
 def test_warm_start_takes_far_fewer_pivots(rng, pass_result):
@@ -188,7 +172,7 @@ def test_warm_start_takes_far_fewer_pivots(rng, pass_result):
     cold_pivots = warm_pivots = reused = 0
     for M0, q0 in problems:
         prev = solver.lemke(M0, q0)
-        for M, q in _perturbed_sequence(M0, q0, rng, steps=5, size=1e-3):
+        for M, q in perturbed_sequence(M0, q0, rng, steps=5, size=1e-3):
             cold = solver.lemke(M, q)
             warm = solver.lemke(M, q, warm_start=prev if pass_result else prev.basis)
             assert_solved(M, q, cold, "cold")
