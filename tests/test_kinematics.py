@@ -266,3 +266,27 @@ def test_json_errors_name_the_file_and_field(tmp_path, hand):
     wrong_parent.write_text(json.dumps(d | {"parents": [0] + d["parents"][1:]}))
     with pytest.raises(ValueError, match=r"parent.json: .*joint 0 \('palm.flex'\) has parent 0"):
         solver.load_hand_model(wrong_parent)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_fast_paths_match_the_plain_reference_loop(seed):
+    """forward_kinematics (batched and one frame), Pose (the level-batched one-configuration pass),
+    spatial_jacobian and point_jacobian against a plain joint-by-joint loop written from the
+    definitions (tests/support/reference_kinematics.py), on random trees and roots."""
+    from support.reference_kinematics import reference_frames, reference_point_jacobian, reference_spatial_jacobian
+    rng = np.random.default_rng(seed)
+    model = random_tree(rng, 12)
+    theta = rng.uniform(-np.pi, np.pi, size=(4, model.n))
+    root = random_transform(rng, 4)
+    batch = solver.forward_kinematics(model, theta, root)
+    J_batch = solver.spatial_jacobian(model, theta, root)
+    for t in range(4):
+        ref = reference_frames(model, theta[t], root[t])
+        np.testing.assert_allclose(batch[t], ref, atol=1e-12)
+        np.testing.assert_allclose(solver.forward_kinematics(model, theta[t], root[t]), ref, atol=1e-12)
+        np.testing.assert_allclose(solver.Pose(model, theta[t], root[t]).frames, ref, atol=1e-12)
+        np.testing.assert_allclose(J_batch[t], reference_spatial_jacobian(model, theta[t], root[t]), atol=1e-12)
+        link = int(rng.integers(model.n))
+        point = sp.transform_points(ref[link], rng.normal(scale=0.02, size=3))
+        np.testing.assert_allclose(solver.point_jacobian(model, theta[t], link, point, root[t]),
+                                   reference_point_jacobian(model, theta[t], link, point, root[t]), atol=1e-12)
