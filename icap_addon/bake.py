@@ -93,7 +93,8 @@ def refresh(obj):
 
 
 def marker_empties(context, capture, frame_start, action_prefix):
-    """One small empty per marker, its location keyed every frame (gaps keep the last seen place)."""
+    """One small empty per marker, its location keyed every frame; a gap takes the place where the
+    marker is next seen (after its last sighting, that last place)."""
     frames = frame_start + np.arange(len(capture.times), dtype=np.float64)
     made = []
     for k, name in enumerate(capture.marker_names):

@@ -3,7 +3,9 @@
 Per take: open ``--blend`` (or start from an empty scene with the default hand), import the capture,
 estimate, optionally resimulate against ``--against`` objects (names in the .blend) or mesh files
 (OBJ/PLY/STL through trimesh, scaled by ``--scale`` and centred at ``--at``), then save
-``DIR/<take>.blend`` and ``DIR/<take>.icap.npz``.  Progress per take on stdout, a summary at the end;
+``DIR/<take>.blend`` and ``DIR/<take>.icap.npz`` (the solver's InteractionTrajectory, events, torques
+and issues included, by ``InteractionTrajectory.save``: the demo's persistence).  Each take's line
+lists the issues of its capture, estimate and resimulation.  Progress per take on stdout, a summary at the end;
 the exit code is non-zero when any take failed, and the other takes are still processed.  ``--jobs N``
 runs takes in N worker processes (one Blender each: bpy holds one per process).
 """
@@ -33,94 +35,83 @@ def _parser():
     return ap
 
 
-def _mesh_object(bpy, path, scale, at, up=None):
-    """A Blender mesh object from a mesh file (trimesh).  OBJ files are y-up unless ``up`` says
-    otherwise (Blender's OBJ importer assumes the same): y-up is turned to the z-up world."""
-    import numpy as np
-    import trimesh
-    mesh = trimesh.load(path, force="mesh", process=False)
-    v = np.asarray(mesh.vertices, float)
-    if (up or ("y" if Path(path).suffix.lower() == ".obj" else "z")) == "y":
-        v = v[:, [0, 2, 1]] * [1, -1, 1]                            # (x, y, z)_y-up -> (x, -z, y)
-    if scale:
-        v = v * (scale / np.ptp(v, axis=0).max())
-    if at is not None:
-        v = v - [v[:, 0].mean(), v[:, 1].mean(), v[:, 2].max()] + np.asarray(at)
-    data = bpy.data.meshes.new(Path(path).stem)
-    data.from_pydata(v.tolist(), [], np.asarray(mesh.faces).tolist())
-    obj = bpy.data.objects.new(Path(path).stem, data)
-    bpy.context.collection.objects.link(obj)
-    return obj
+def _hand(bpy, args):
+    """The iCap hand to work on: the first one in ``--blend``, or the default hand in an empty scene."""
+    from icap_addon import rig
+    from icap_addon._solver import solver
+    if args.blend:
+        bpy.ops.wm.open_mainfile(filepath=str(args.blend))
+        hands = [o for o in bpy.data.objects if o.type == "ARMATURE" and rig.HAND_PROP in o]
+        if not hands:
+            raise solver.IcapError(f"{args.blend}: no iCap hand armature in this file")
+        return hands[0]
+    bpy.ops.wm.read_homefile(use_empty=True, app_template="")
+    bpy.ops.icap.add_hand()
+    return bpy.context.active_object
+
+
+def _targets(bpy, args):
+    """The objects to resimulate against: named objects of the scene, or mesh files made into objects."""
+    from icap_addon import workflow
+    from icap_addon._solver import solver
+    targets = []
+    for a in args.against:
+        if a in bpy.data.objects:
+            targets.append(bpy.data.objects[a])
+        elif Path(a).is_file():
+            targets.append(workflow.mesh_object(a, args.scale, args.at, args.up))
+        else:
+            raise solver.IcapError(f"--against {a!r}: neither an object in the scene nor a mesh file")
+    return targets
+
+
+def _run(bpy, take, args):
+    """Import, estimate, resimulate (with ``--against``) and save one take; returns its summary."""
+    from icap_addon import workflow
+    from icap_addon._solver import solver
+    name = Path(take).stem
+    if not Path(take).is_file():
+        raise solver.IcapError(f"{take}: no such capture file")
+    hand = _hand(bpy, args)
+    bpy.context.view_layer.objects.active = hand
+    capture = workflow.import_capture(bpy.context, hand, str(Path(take).resolve()))
+    traj = workflow.estimate(bpy.context, hand)
+    flagged = sum(int(e.flagged.sum()) for e in traj.events)
+    issues = list(capture.issues) + list(traj.issues)
+    failed = None
+    if args.against:
+        bpy.context.scene.icap.friction = args.friction
+        run = workflow.resimulate(bpy.context, hand, _targets(bpy, args))
+        failed = list(run.result.failed_frames)
+        issues += run.issues
+    args.out.mkdir(parents=True, exist_ok=True)
+    blend = args.out / f"{name}.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend.resolve()))
+    traj.save(args.out / f"{name}.icap.npz")          # the solver's own trajectory, as the demo saves it
+    msg = (f"{name}: {len(traj.events)} contact events, {flagged} joint estimates flagged"
+           + ("" if failed is None else f", {len(failed)} failed frames") + f" -> {blend}"
+           + "".join(f"\n  issue: {i}" for i in issues))
+    return dict(ok=True, take=take, message=msg, events=len(traj.events), flagged=flagged,
+                failed_frames=[] if failed is None else failed, issues=issues)
 
 
 def process_take(take, args):
-    """Run one take; returns a summary dict (ok, message, events, flagged, failed_frames, files)."""
+    """Run one take; returns a summary dict (ok, message, events, flagged, failed_frames, issues)."""
     for var in ("BLENDER_USER_EXTENSIONS", "BLENDER_USER_SCRIPTS", "BLENDER_USER_CONFIG"):
         os.environ.setdefault(var, tempfile.mkdtemp(prefix="icap-batch-"))
-    import json
-
     import bpy
 
     import icap_addon
-    from icap_addon import convert, operators, rig
+    from icap_addon._solver import solver
 
-    name = Path(take).stem
     try:
         if not hasattr(bpy.ops.icap, "add_hand") or "ICAP_OT_add_hand" not in dir(bpy.types):
             icap_addon.register()
-        if not Path(take).is_file():
-            raise ValueError(f"{take}: no such capture file")
-        if args.blend:
-            bpy.ops.wm.open_mainfile(filepath=str(args.blend))
-            hands = [o for o in bpy.data.objects if o.type == "ARMATURE" and rig.HAND_PROP in o]
-            if not hands:
-                raise ValueError(f"{args.blend}: no iCap hand armature in this file")
-            hand = hands[0]
-        else:
-            bpy.ops.wm.read_homefile(use_empty=True, app_template="")
-            bpy.ops.icap.add_hand()
-            hand = bpy.context.active_object
-        bpy.context.view_layer.objects.active = hand
-        bpy.ops.icap.import_capture(filepath=str(Path(take).resolve()))
-        bpy.ops.icap.estimate()
-        events = json.loads(hand["icap_events"])
-        flagged = sum(e["flagged"] for e in events)                 # as the Estimate operator counted them
-        failed = None
-        if args.against:
-            targets = []
-            for a in args.against:
-                if a in bpy.data.objects:
-                    targets.append(bpy.data.objects[a])
-                elif Path(a).is_file():
-                    targets.append(_mesh_object(bpy, a, args.scale, args.at, args.up))
-                else:
-                    raise ValueError(f"--against {a!r}: neither an object in the scene nor a mesh file")
-            for o in bpy.context.selected_objects:
-                o.select_set(False)
-            for o in targets:
-                o.select_set(True)
-            hand.select_set(True)
-            bpy.context.view_layer.objects.active = hand
-            bpy.context.scene.icap.friction = args.friction
-            bpy.ops.icap.resimulate()
-            failed = hand.get("icap_failed_frames", [])
-        args.out.mkdir(parents=True, exist_ok=True)
-        blend = args.out / f"{name}.blend"
-        bpy.ops.wm.save_as_mainfile(filepath=str(blend.resolve()))
-        model = rig.hand_model(hand)
-        times, theta, root, tracks, _ = convert.take_from_idprops(hand["icap_capture"].to_dict(), model.n)
-        traj = operators._baked_trajectory(hand, model, times, root, bpy.context.scene.frame_start)
-        if traj is None:
-            raise ValueError(f"{take}: estimation baked nothing")
-        traj.save(args.out / f"{name}.icap.npz")
-        msg = (f"{name}: {len(events)} contact events, {flagged} joint estimates flagged"
-               + ("" if failed is None else f", {len(failed)} failed frames") + f" -> {blend}")
-        return dict(ok=True, take=take, message=msg, events=len(events), flagged=flagged,
-                    failed_frames=[] if failed is None else list(failed))
+        return _run(bpy, take, args)
     except Exception as e:  # one take's failure must not stop the others
-        detail = str(e) if isinstance(e, (ValueError, RuntimeError)) else traceback.format_exc(limit=3)
-        return dict(ok=False, take=take, message=f"{name}: FAILED: {detail.strip()}", events=0, flagged=0,
-                    failed_frames=[])
+        detail = str(e) if isinstance(e, (solver.IcapError, RuntimeError)) else traceback.format_exc(limit=3)
+        return dict(ok=False, take=take, message=f"{Path(take).stem}: FAILED: {detail.strip()}", events=0, flagged=0,
+                    failed_frames=[], issues=[])
 
 
 def _worker_argv(take, args, summary):
@@ -151,7 +142,7 @@ def _in_process(take, args):
             return json.loads(summary.read_text())
         tail = (run.stdout + run.stderr).strip().splitlines()[-3:]
         return dict(ok=False, take=take, message=f"{Path(take).stem}: FAILED: worker exited {run.returncode}: "
-                    + " | ".join(tail), events=0, flagged=0, failed_frames=[])
+                    + " | ".join(tail), events=0, flagged=0, failed_frames=[], issues=[])
 
 
 def main(argv=None):

@@ -9,14 +9,22 @@ frame.  Blender bones point along their local +Y; a solver link points along its
 (bone X = −link y, bone Y = link x, bone Z = link z).  A pose bone's rotation (relative to rest, in
 bone coordinates) is ``R_FIXᵀ · Π_j Rot(a_j, θ_j) · R_FIX`` over the bone's hinges.  Quaternions are
 (w, x, y, z) as Blender's.  Also here: a take's arrays to and from ID properties, Blender meshes
-to solver bodies (with Blender's BVHTree as the nearest-point query), poses to object transforms.
-Blender objects are passed in by the operators; only ``mathutils`` is imported, lazily.
+to solver bodies (with Blender's BVHTree as the nearest-point query), poses to object transforms,
+matrices both ways (:func:`matrix`, :func:`array`), and the one NaN convention of what the add-on
+stores (:data:`NAN_STORED`).  Blender objects are passed in by the operators; only ``mathutils`` is
+imported, lazily.
 """
 from __future__ import annotations
+
+import json
 
 import numpy as np
 
 from ._solver import solver
+
+#: How NaN is stored in ID properties and in the events JSON (neither keeps NaN portably): this value;
+#: anything above NAN_STORED / 10 reads back as NaN.
+NAN_STORED = 1e30
 
 R_FIX = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 T_FIX = np.eye(4)
@@ -24,19 +32,19 @@ T_FIX[:3, :3] = R_FIX
 
 
 def bone_groups(model):
-    """[(bone name, [joint indices]), ...] in the model's order; ValueError if a bone's hinges are
+    """[(bone name, [joint indices]), ...] in the model's order; IcapError if a bone's hinges are
     not consecutive with identity offsets between them."""
     groups = []
     for i, name in enumerate(model.names):
         bone = name.split(".")[0]
         if groups and groups[-1][0] == bone and model.parents[i] == groups[-1][1][-1]:
             if not np.allclose(model.offsets[i], np.eye(4), atol=1e-12):
-                raise ValueError(f"joint {name!r}: the hinges of bone {bone!r} must share one frame "
+                raise solver.IcapError(f"joint {name!r}: the hinges of bone {bone!r} must share one frame "
                                  f"(identity offset after the first)")
             groups[-1][1].append(i)
         else:
             if any(g[0] == bone for g in groups):
-                raise ValueError(f"joint {name!r}: bone {bone!r} already has hinges elsewhere in the tree")
+                raise solver.IcapError(f"joint {name!r}: bone {bone!r} already has hinges elsewhere in the tree")
             groups.append((bone, [i]))
     return groups
 
@@ -84,30 +92,78 @@ def link_frames_from_bones(model, groups, bone_matrices):
     return {js[-1]: np.asarray(bone_matrices[b]) @ T_FIX.T for b, js in groups}
 
 
+# ---------------------------------------------------------------------- matrices and stored values
+
+def matrix(a):
+    """A mathutils.Matrix from a numpy (4, 4) (or (3, 3)) array."""
+    from mathutils import Matrix
+    return Matrix(np.asarray(a, float).tolist())
+
+
+def array(m):
+    """A numpy float array from a mathutils Matrix or Vector (e.g. ``obj.matrix_world`` -> (4, 4))."""
+    return np.array(m, dtype=float)
+
+
+def object_scale(obj):
+    """(3,) the scale of an object's world matrix (the norms of its columns)."""
+    return np.linalg.norm(array(obj.matrix_world)[:3, :3], axis=0)
+
+
+def to_stored(a):
+    """A flat list of floats for an ID property or JSON, NaN as :data:`NAN_STORED`."""
+    return np.nan_to_num(np.asarray(a, float), nan=NAN_STORED).ravel().tolist()
+
+
+def from_stored(values, shape):
+    """The inverse of :func:`to_stored`: a float array of ``shape``, NaN where NAN_STORED was stored."""
+    a = np.array(values, float).reshape(shape)
+    a[a > NAN_STORED / 10] = np.nan
+    return a
+
+
 # ---------------------------------------------------------------------- a take in ID properties
 
 def take_to_idprops(times, theta, root, tracks, rate):
     """A dict of plain lists for ``obj["icap_capture"]`` (ID properties keep lists of floats)."""
     return {"rate": float(rate), "times": np.asarray(times, float).tolist(),
             "theta": np.asarray(theta, float).ravel().tolist(), "root": np.asarray(root, float).ravel().tolist(),
-            "tracks": [{"link": int(t.link), "name": t.name,
-                        "points": np.nan_to_num(t.points, nan=1e30).ravel().tolist(),
+            "tracks": [{"link": int(t.link), "name": t.name, "points": to_stored(t.points),
                         "forces": t.forces.ravel().tolist()} for t in tracks]}
 
 
 def take_from_idprops(d, n):
-    """(times (T,), theta (T, n), root (T, 4, 4), tracks, rate) from ``obj["icap_capture"]``."""
-    times = np.array(d["times"], float)
-    T = len(times)
-    theta = np.array(d["theta"], float).reshape(T, n)
-    root = np.array(d["root"], float).reshape(T, 4, 4)
-    tracks = []
-    for t in d["tracks"]:
-        pts = np.array(t["points"], float).reshape(T, 3)
-        pts[pts > 1e29] = np.nan
-        tracks.append(solver.ContactTrack(int(t["link"]), pts, np.array(t["forces"], float).reshape(T, 3),
-                                          name=str(t["name"])))
-    return times, theta, root, tracks, float(d["rate"])
+    """(times (T,), theta (T, n), root (T, 4, 4), tracks, rate) from ``obj["icap_capture"]``; IcapError
+    naming the field when the stored take is incomplete or does not fit a hand of n joints."""
+    try:
+        times = np.array(d["times"], float)
+        T = len(times)
+        theta = np.array(d["theta"], float).reshape(T, n)
+        root = np.array(d["root"], float).reshape(T, 4, 4)
+        tracks = [solver.ContactTrack(int(t["link"]), from_stored(t["points"], (T, 3)),
+                                      np.array(t["forces"], float).reshape(T, 3), name=str(t["name"]))
+                  for t in d["tracks"]]
+        return times, theta, root, tracks, float(d["rate"])
+    except KeyError as e:
+        raise solver.IcapError(f"the imported capture on this hand has no field {e} (import it again)") from None
+    except (TypeError, ValueError) as e:
+        raise solver.IcapError(f"the imported capture on this hand does not fit it ({e}; import it again)") from None
+
+
+def events_to_json(events, tracks):
+    """The contact events as JSON for ``obj["icap_events"]``: per event its frame, end, track (index and
+    name), valid and flagged per joint (:attr:`solver.ContactEvent.flagged`), the number flagged, the
+    compliance used (NaN as NAN_STORED) and the reasons."""
+    return json.dumps([{"frame": int(e.frame), "end": int(e.end), "track": int(e.track),
+                        "name": str(tracks[e.track].name or e.track), "valid": [bool(v) for v in e.valid],
+                        "flagged_joints": [bool(f) for f in e.flagged], "flagged": int(e.flagged.sum()),
+                        "compliance": to_stored(e.compliance), "reason": [str(r) for r in e.reason]}
+                       for e in events])
+
+
+def events_from_json(text):
+    """The events stored by :func:`events_to_json` (a list of dicts)."""
+    return json.loads(text)
 
 
 # ---------------------------------------------------------------------- Blender meshes as bodies
@@ -141,7 +197,7 @@ class BVHQuery:
         return closest, normal, dist
 
 
-def mesh_body(obj, depsgraph, scene_friction):
+def mesh_body(obj, depsgraph):
     """A solver Body from a Blender mesh object: its evaluated mesh triangulated, in its own frame at
     its world pose (scale baked into the vertices); Rigid Body settings give dynamic / mass / friction."""
     ev = obj.evaluated_get(depsgraph)
@@ -154,7 +210,7 @@ def mesh_body(obj, depsgraph, scene_friction):
         mesh.loop_triangles.foreach_get("vertices", F)
     finally:
         ev.to_mesh_clear()
-    M = np.array(obj.matrix_world)
+    M = array(obj.matrix_world)
     scale = np.linalg.norm(M[:3, :3], axis=0)
     pose = M.copy()
     pose[:3, :3] = M[:3, :3] / scale

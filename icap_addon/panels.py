@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import bpy
 
+from . import convert
+
 
 class ICAP_PT_rig(bpy.types.Panel):
     bl_label = "Rig"
@@ -28,9 +30,8 @@ class ICAP_PT_rig(bpy.types.Panel):
         layout.label(text="Estimate")
         layout.operator("icap.estimate", icon="GRAPH")
         if obj is not None and "icap_events" in obj:
-            import json
-            for e in json.loads(obj["icap_events"]):
-                bad = sum(1 for v, c in zip(e["valid"], e["compliance"]) if not v and c >= 0)
+            for e in convert.events_from_json(obj["icap_events"]):
+                bad = e["flagged"]                       # ContactEvent.flagged, counted when it was baked
                 layout.label(text=f"frame {e['frame']}: track {e['track']}, {bad} flagged",
                              icon="ERROR" if bad else "CHECKMARK")
         layout.label(text="Resimulate")

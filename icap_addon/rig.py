@@ -5,8 +5,6 @@ import json
 
 import bpy
 import numpy as np
-from mathutils import Matrix
-
 from . import convert
 
 HAND_PROP = "icap_hand"          # on the armature object: the HandModel as JSON
@@ -40,13 +38,16 @@ def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=Fals
     obj[HAND_PROP] = json.dumps(model.to_dict())
     prev_active = context.view_layer.objects.active
     context.view_layer.objects.active = obj
-    bpy.ops.object.mode_set(mode="EDIT")
+    try:
+        bpy.ops.object.mode_set(mode="EDIT")
+    except RuntimeError as e:                      # Blender refuses edit mode in this context
+        raise convert.solver.IcapError(f"cannot edit the new armature {obj.name!r}: {e}") from None
     try:
         for bone, _ in groups:
             eb = data.edit_bones.new(bone)
             eb.head = (0.0, 0.0, 0.0)
             eb.tail = (0.0, length[bone], 0.0)
-            eb.matrix = Matrix(rest[bone].tolist())
+            eb.matrix = convert.matrix(rest[bone])
             if parents[bone] is not None:
                 eb.parent = data.edit_bones[parents[bone]]
     finally:
@@ -79,15 +80,15 @@ def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=Fals
             T[:3, 3] = convert.solver.transform_points(frames[s.link], s.center)
             if sphere is not None:
                 T[:3, :3] *= s.radius
-            e.matrix_world = obj.matrix_world @ Matrix(T.tolist())
+            e.matrix_world = obj.matrix_world @ convert.matrix(T)
             e.hide_select = True
     context.view_layer.objects.active = prev_active if prev_active is not None else obj
     return obj
 
 
 def hand_model(obj):
-    """The solver HandModel stored on an armature built by :func:`build_hand`; ValueError if there is none."""
+    """The solver HandModel stored on an armature built by :func:`build_hand`; IcapError if there is none."""
     if obj is None or obj.type != "ARMATURE" or HAND_PROP not in obj:
-        raise ValueError(f"{getattr(obj, 'name', 'nothing')!r} is not an iCap hand armature (no '{HAND_PROP}' "
+        raise convert.solver.IcapError(f"{getattr(obj, 'name', 'nothing')!r} is not an iCap hand armature (no '{HAND_PROP}' "
                          f"property: build one with Add Hand)")
     return convert.solver.HandModel.from_dict(json.loads(obj[HAND_PROP]), source=f"armature {obj.name!r}")

@@ -24,7 +24,7 @@ from .compliance import ContactTrack
 from .kinematics import forward_kinematics
 from .spatial import transform_points
 
-__all__ = ["ForceSensor", "sensor_wrench", "centre_of_pressure", "contact_tracks"]
+__all__ = ["ForceSensor", "sensor_wrench", "centre_of_pressure", "contact_tracks", "ContactTracks"]
 
 
 @dataclass(frozen=True)
@@ -61,18 +61,28 @@ def centre_of_pressure(wrench, plate_height, min_normal_force):
     return p
 
 
-def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_force=0.2):
+class ContactTracks(list):
+    """The tracks :func:`contact_tracks` made (a list of :class:`ContactTrack`), with ``issues``: the
+    soft problems it found (list of str)."""
+
+    def __init__(self, tracks=(), issues=()):
+        super().__init__(tracks)
+        self.issues = list(issues)
+
+
+def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_force=0.2) -> ContactTracks:
     """One :class:`ContactTrack` per sensor: force on the hand (world, every frame, noise included),
     the contact point (world, NaN where the normal force is below ``min_normal_force``) and the link:
     the one whose proxy surface is nearest to the contact point over the frames in contact.
 
     theta (T, n) and root (T, 4, 4) from IK on the same clock.  A sensor that never sees
-    ``min_normal_force`` still gives a track (forces only, points NaN) and an entry in capture.issues.
+    ``min_normal_force`` still gives a track (forces only, points NaN) and an entry in the returned
+    :class:`ContactTracks`' ``issues`` (the capture is not changed).
     """
     theta = np.asarray(theta, float)
     frames = forward_kinematics(model, theta, root)                               # (T, n, 4, 4)
     centers = transform_points(frames[:, model.proxy_links], model.proxy_centers[None])   # (T, P, 3)
-    tracks = []
+    tracks = ContactTracks()
     for s in sensors:
         w = sensor_wrench(capture, s)
         if np.any(~np.isfinite(w)):
@@ -84,7 +94,7 @@ def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_forc
         points = transform_points(pose, centre_of_pressure(w, s.plate_height, min_normal_force))
         contact = np.all(np.isfinite(points), axis=1)
         if not contact.any():
-            capture.issues.append(f"{capture.source}: sensor {s.name!r} never reaches {min_normal_force} N")
+            tracks.issues.append(f"{capture.source}: sensor {s.name!r} never reaches {min_normal_force} N")
             link = int(model.proxy_links[0])
         else:
             gap = np.linalg.norm(centers[contact] - points[contact][:, None], axis=-1) - model.proxy_radii

@@ -17,7 +17,7 @@ from .io import read_capture
 from .markerset import MarkerSet, default_marker_set, marker_set_from_dict
 from .sensor import ForceSensor, contact_tracks
 
-__all__ = ["CaptureSetup", "save_capture_setup", "load_capture_setup", "Take", "load_take"]
+__all__ = ["CaptureSetup", "save_capture_setup", "load_capture_setup", "setup_beside", "Take", "load_take"]
 
 SETUP_FORMAT = "icap.CaptureSetup"
 SETUP_VERSION = 1
@@ -70,14 +70,23 @@ def load_capture_setup(path, model):
     return CaptureSetup(sensors=sensors, marker_set=ms, time_offset=float(d.get("time_offset", 0.0)))
 
 
+def setup_beside(path, model) -> CaptureSetup:
+    """The capture setup of the capture file ``path``: ``<stem>.json`` beside it when there is one,
+    else the default (the default marker set, no sensors).  The one home of that rule."""
+    side = Path(path).with_suffix(".json")
+    return load_capture_setup(side, model) if side.exists() else CaptureSetup()
+
+
 @dataclass
 class Take:
-    """A take ready for estimation: the capture, the IK result (θ, root, flags) and the contact tracks."""
+    """A take ready for estimation: the capture, the IK result (θ, root, flags), the contact tracks, the
+    setup, and issues (list of str): the capture's and those the tracks found."""
 
     capture: object
     ik: object
     tracks: list
     setup: CaptureSetup
+    issues: list = field(default_factory=list)
 
 
 def load_take(path, model, setup=None, **read_options):
@@ -88,12 +97,12 @@ def load_take(path, model, setup=None, **read_options):
     """
     path = Path(path)
     if setup is None:
-        side = path.with_suffix(".json")
-        setup = load_capture_setup(side, model) if side.exists() else CaptureSetup()
+        setup = setup_beside(path, model)
     elif not isinstance(setup, CaptureSetup):
         setup = load_capture_setup(setup, model)
     capture = read_capture(path, **read_options)
     ms = setup.marker_set or default_marker_set(model)
     ik = solve_ik(model, ms, capture)
     tracks = contact_tracks(model, capture, setup.sensors, ik.theta, ik.root) if setup.sensors else []
-    return Take(capture=capture, ik=ik, tracks=tracks, setup=setup)
+    issues = list(capture.issues) + list(getattr(tracks, "issues", []))
+    return Take(capture=capture, ik=ik, tracks=list(tracks), setup=setup, issues=issues)

@@ -8,11 +8,13 @@ a contact track, estimates the compliance at contact onset and the reference tra
 and prints the estimates against the truth the sample was simulated with.  Then, in Blender (bpy as a
 module), the same through the add-on's operators, resimulated against a sphere and against the
 Stanford bunny scaled to hand size; writes out/demo.blend, out/demo.png (a Workbench render of the
-hand on the bunny at the frame of largest contact force), out/compliance.png (θ, θr and C over time
-with the contact event) and out/sample_stroke.icap.npz.
+hand on the bunny at the frame of largest resimulated contact force), out/compliance.png (θ, θr and C over time
+with the contact event) and out/sample_stroke.icap.npz (InteractionTrajectory.save, as the batch
+writes it).  The bunny comes from the shared data folder (tests/helpers.py: $ICAP_SHARED_DATA).
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +26,13 @@ ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "icap_addon" / "data" / "sample_stroke.c3d"
 
 
+def shared_data():
+    """The shared data folder, from the one place that says where it is (tests/helpers.py)."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from helpers import SHARED_DATA
+    return SHARED_DATA
+
+
 def main():
     hand = solver.default_hand()
     take = load_take(SAMPLE, hand)
@@ -31,6 +40,8 @@ def main():
     print(f"{SAMPLE.name}: {len(cap.times)} frames at {cap.rate:g} Hz, {len(cap.marker_names)} markers, "
           f"{len(cap.analog_names)} analog channels")
     print(f"IK: {ik.message}")
+    for issue in take.issues:
+        print("capture issue:", issue)
     for tr in take.tracks:
         located = np.isfinite(tr.points[:, 0])
         print(f"contact track {tr.name!r} on {hand.names[tr.link]}: peak force {np.linalg.norm(tr.forces, axis=1).max():.2f} N, "
@@ -46,7 +57,8 @@ def main():
         print(f"  {'joint':22s} {'estimated':>10s} {'true':>8s} {'error':>7s}  status   (compliance in rad/(N·m))")
         for j in np.flatnonzero(hand.ancestors[take.tracks[e.track].link]):
             est, true = e.estimate[j], truth["compliance"][e.frame, j]
-            status = "valid" if e.valid[j] else f"flagged: {e.reason[j]} -> {e.source[j]} {e.compliance[j]:.3g}"
+            status = ("valid" if e.valid[j] else f"flagged: {e.reason[j]} -> {e.source[j]} {e.compliance[j]:.3g}"
+                      if e.flagged[j] else f"not loaded -> {e.source[j]} {e.compliance[j]:.3g}")
             print(f"  {hand.names[j]:22s} {est:10.3f} {true:8.3f} {100 * (est / true - 1):+6.1f}%  {status}")
     err = np.degrees(np.sqrt(np.mean((traj.theta_r - truth["theta_r"]) ** 2)))
     print(f"\nreference trajectory θr: {err:.3f}° RMS from the true θr over all joints and frames")
@@ -99,7 +111,7 @@ def blender_part(out):
     from mathutils import Vector
 
     import icap_addon
-    from icap_addon import batch
+    from icap_addon import workflow
 
     icap_addon.register()
     bpy.ops.wm.read_homefile(use_empty=True, app_template="")
@@ -111,27 +123,24 @@ def blender_part(out):
     where = np.nanmean(truth["point"], axis=0)
 
     def resimulate(target, label):
-        for o in bpy.context.selected_objects:
-            o.select_set(False)
-        target.select_set(True)
-        hand_obj.select_set(True)
-        bpy.context.view_layer.objects.active = hand_obj
-        bpy.ops.icap.resimulate()
-        failed = list(hand_obj.get("icap_failed_frames", []))
-        print(f"resimulated against {label}: {len(failed)} failed frames")
+        run = workflow.resimulate(bpy.context, hand_obj, [target])
+        print(f"resimulated against {label}: {len(run.result.failed_frames)} failed frames")
+        for issue in run.issues:
+            print("  issue:", issue)
+        return run
 
     bpy.ops.mesh.primitive_uv_sphere_add(radius=0.03, location=(where[0], where[1], where[2] - 0.025), segments=48,
                                          ring_count=24)
     sphere = bpy.context.active_object
     sphere.name = "sphere"
-    resimulate(sphere, "a 3 cm sphere")
+    run = resimulate(sphere, "a 3 cm sphere")
     sphere.hide_render = True
     sphere.hide_viewport = True
-    bunny_path = ROOT.parent / "shared" / "data" / "meshes" / "bunny.obj"
+    bunny_path = shared_data() / "meshes" / "bunny.obj"
     if bunny_path.exists():
-        bunny = batch._mesh_object(bpy, bunny_path, 0.08, (where[0], where[1], where[2] - 0.002))
+        bunny = workflow.mesh_object(bunny_path, 0.08, (where[0], where[1], where[2] - 0.002))
         bunny.name = "bunny"
-        resimulate(bunny, "the bunny scaled to 8 cm")
+        run = resimulate(bunny, "the bunny scaled to 8 cm")
     else:
         print(f"(no bunny at {bunny_path}: the render shows the sphere)")
         sphere.hide_render = sphere.hide_viewport = False
@@ -140,8 +149,9 @@ def blender_part(out):
     blend = out / "demo.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     print(f"wrote {blend}")
-    # a render at the frame of largest contact force in the last resimulation
-    frame = scene.frame_start + int(np.argmax(np.linalg.norm(truth["force"], axis=1)))
+    # a render at the frame of largest contact force in the last resimulation (its own force, not the capture's)
+    force = np.linalg.norm(run.result.proxy_forces.sum(axis=1), axis=1)                  # (T,) N
+    frame = scene.frame_start + run.frames[0] + int(np.argmax(force))
     scene.frame_set(frame)
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.display.shading.light = "STUDIO"
