@@ -7,7 +7,8 @@ sub-package (the add-on imports it relatively), the top-level ``blender_manifest
 wheels listed, and ``wheels/``: the wheels Blender lacks (scipy, trimesh, c3d; numpy ships with
 Blender), downloaded unmodified by pip for each platform.  Then runs Blender's own extension
 builder (``blender_ext.py`` from the bpy wheel) to validate against Blender's tag list and build
-with ``--split-platforms``.  Prints the zips it wrote.
+with ``--split-platforms``.  Prints the zips it wrote.  Test-only code (the modules of
+``tests/support``, and anything named ``test_*``) never reaches the stage: :func:`test_only_patterns`.
 """
 from __future__ import annotations
 
@@ -51,12 +52,25 @@ def download_wheels(dest, platforms):
     return sorted(p.name for p in dest.glob("*.whl"))
 
 
-def stage(out, platforms):
-    st = out / "stage" / "icap"
+def test_only_patterns():
+    """File-name patterns kept out of the extension: caches, test modules, and every module of the
+    tests/support package (readers of other projects' test files, reference implementations)."""
+    support = sorted(p.name for p in (ROOT / "tests" / "support").glob("*.py") if p.name != "__init__.py")
+    return ["__pycache__", "*.pyc", "test_*.py", "conftest.py", *support]
+
+
+def stage_sources(st):
+    """Copy the add-on and the vendored solver into the stage folder ``st`` (no test-only code)."""
     if st.exists():
         shutil.rmtree(st)
-    shutil.copytree(ROOT / "icap_addon", st, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-    shutil.copytree(ROOT / "solver", st / "solver", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    ignore = shutil.ignore_patterns(*test_only_patterns())
+    shutil.copytree(ROOT / "icap_addon", st, ignore=ignore)
+    shutil.copytree(ROOT / "solver", st / "solver", ignore=ignore)
+    return st
+
+
+def stage(out, platforms):
+    st = stage_sources(out / "stage" / "icap")
     wheels = download_wheels(st / "wheels", platforms)
     manifest = (ROOT / "blender_manifest.toml").read_text()
     head, table, rest = manifest.partition("\n[")          # top-level keys go before the first table
