@@ -3,6 +3,7 @@
 Import this module before numpy: it limits BLAS to one thread, so that icap and its peers (MuJoCo,
 quantecon's numba code: single-threaded) are compared on one core each.
 """
+
 from __future__ import annotations
 
 import os
@@ -15,12 +16,13 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 TESTS = Path(__file__).resolve().parents[1] / "tests"
 if str(TESTS) not in sys.path:
-    sys.path.insert(0, str(TESTS))                 # the test support code and the shared-data location
+    sys.path.insert(0, str(TESTS))  # the test support code and the shared-data location
 
 
 def shared_data():
     """The shared data folder, from the one place that says where it is (tests/helpers.py)."""
     from helpers import SHARED_DATA
+
     return SHARED_DATA
 
 
@@ -63,6 +65,9 @@ def report(label, ours, peer_name, peer, unit="s", target=None):
         line += f"  (target <= {target}: {'met' if ratio <= target else 'NOT met'})"
     print(line, flush=True)
     if target is not None:
-        print(f"TARGET name={label.split(' (')[0].replace(' ', '_')}_ratio_vs_{peer_name} value={ratio:.3f} "
-              f"target=<={target} met={'true' if ratio <= target else 'false'}", flush=True)
+        print(
+            f"TARGET name={label.split(' (')[0].replace(' ', '_')}_ratio_vs_{peer_name} value={ratio:.3f} "
+            f"target=<={target} met={'true' if ratio <= target else 'false'}",
+            flush=True,
+        )
     return ratio

@@ -6,9 +6,12 @@ rotations (4 F-curves a bone) and two animated properties per hinge (θr and C),
 Peer: ``keyframe_insert`` (Blender's per-key call) on the same data for 300 frames, scaled to 30 000.
 Target: under 1 s for the bulk write.
 """
+
 from __future__ import annotations
 
 import _common  # noqa: F401  (first: one BLAS thread)
+
+# isort: split
 
 import os
 import tempfile
@@ -22,6 +25,7 @@ import numpy as np  # noqa: E402
 
 import icap_addon  # noqa: E402
 from icap_addon import bake, convert, rig  # noqa: E402
+
 from _common import target  # noqa: E402
 
 FRAMES = 30_000
@@ -42,8 +46,10 @@ def main():
     bake.write_bone_property(action, obj, model, "icap_compliance", np.abs(theta) + 0.5)
     ours = time.perf_counter() - t0
     n_curves = 4 * len(convert.bone_groups(model)) + 2 * model.n
-    print(f"bulk: {len(convert.bone_groups(model))} bones, {FRAMES} frames, {n_curves} F-curves in {ours:.3f} s "
-          f"(target < 1 s: {'met' if ours < 1 else 'NOT met'})")
+    print(
+        f"bulk: {len(convert.bone_groups(model))} bones, {FRAMES} frames, {n_curves} F-curves in {ours:.3f} s "
+        f"(target < 1 s: {'met' if ours < 1 else 'NOT met'})"
+    )
     target("bake_bulk_seconds", f"{ours:.3f}", "<1", ours < 1)
     # the peer: keyframe_insert, 300 frames of the same channels
     n = 300
@@ -52,12 +58,15 @@ def main():
     groups = convert.bone_groups(model)
     quats = convert.bone_quaternions(model, groups, theta[:n])
     for k in range(n):
-        for bone, js in groups:
+        for bone, _ in groups:
             pb = obj.pose.bones[bone]
             pb.rotation_quaternion = quats[bone][k]
             pb.keyframe_insert("rotation_quaternion", frame=k + 1, group=bone)
     peer = (time.perf_counter() - t0) * FRAMES / n
-    print(f"keyframe_insert (rotations only), scaled to {FRAMES} frames: {peer:.1f} s; ratio bulk/insert = {ours / peer:.4f}")
+    print(
+        f"keyframe_insert (rotations only), scaled to {FRAMES} frames: {peer:.1f} s; "
+        f"ratio bulk/insert = {ours / peer:.4f}"
+    )
 
 
 if __name__ == "__main__":

@@ -9,9 +9,12 @@ These references drive fingers well into the object, so forces reach tens to hun
 fingers snap from one equilibrium to another: the survey reports, per trial that touched, the most
 active contacts, the deepest penetration, failed frames and the largest force.
 """
+
 from __future__ import annotations
 
 import _common  # noqa: F401  (first: one BLAS thread)
+
+# isort: split
 
 import sys
 import time
@@ -21,6 +24,7 @@ import numpy as np
 import solver
 from solver.kinematics import Pose
 from solver.spatial import make_transform, matrix_from_quaternion, rotation_about_axis, transform_points
+
 from _common import pin_one_core, target
 from synthesis import bunny_mesh
 
@@ -33,12 +37,13 @@ def palm_placement(hand, query, rng):
     palm = np.array([s.link == 1 for s in hand.proxies])
     i = rng.integers(len(query.faces))
     point, normal = query.centroids[i], query.face_normals[i]
-    palm_normal = -R[:, 2]                               # the palm faces −z of the root frame
+    palm_normal = -R[:, 2]  # the palm faces −z of the root frame
     axis = np.cross(palm_normal, -normal)
     s, c = np.linalg.norm(axis), palm_normal @ -normal
     R = (rotation_about_axis(axis / s, np.arctan2(s, c)) if s > 1e-9 else np.eye(3)) @ R
-    centers = transform_points(Pose(hand, np.zeros(hand.n), make_transform(R)).frames[hand.proxy_links],
-                               hand.proxy_centers)
+    centers = transform_points(
+        Pose(hand, np.zeros(hand.n), make_transform(R)).frames[hand.proxy_links], hand.proxy_centers
+    )
     root = make_transform(R, point + normal * 0.027 - centers[palm].mean(axis=0))
     centers = transform_points(Pose(hand, np.zeros(hand.n), root).frames[hand.proxy_links], hand.proxy_centers)
     _, _, d = query.nearest(centers, 1.0)
@@ -61,7 +66,9 @@ def main():
         root = palm_placement(hand, body.query, rng)
         if root is None:
             continue
-        traj = solver.InteractionTrajectory(times=t, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (T, 4, 4)))
+        traj = solver.InteractionTrajectory(
+            times=t, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (T, 4, 4))
+        )
         t0 = time.perf_counter()
         res = solver.synthesize(hand, traj, solver.Scene([body]))
         rate = res.steps / (time.perf_counter() - t0)
@@ -70,12 +77,17 @@ def main():
         if not active:
             continue
         rows.append((res.penetration.max(), len(res.failed_frames)))
-        print(f"trial {trial:2d}: up to {active:2d} active contacts, max penetration {res.penetration.max() * 1e3:7.3f} mm, "
-              f"{len(res.failed_frames):3d} failed frames, {res.corrections:3d} corrected steps, largest force "
-              f"{max(x.max(initial=0) for x in forces):8.1f} N, {rate:4.0f} steps/s")
+        print(
+            f"trial {trial:2d}: up to {active:2d} active contacts, "
+            f"max penetration {res.penetration.max() * 1e3:7.3f} mm, "
+            f"{len(res.failed_frames):3d} failed frames, {res.corrections:3d} corrected steps, largest force "
+            f"{max(x.max(initial=0) for x in forces):8.1f} N, {rate:4.0f} steps/s"
+        )
     pen = np.array([r[0] for r in rows])
-    print(f"{len(rows)} trials with contact: {np.sum(pen <= 1e-4)} with penetration <= 0.1 mm, {np.sum(pen > 1e-3)} "
-          f"beyond 1 mm (deepest {pen.max() * 1e3:.1f} mm); {sum(r[1] > 0 for r in rows)} with failed frames")
+    print(
+        f"{len(rows)} trials with contact: {np.sum(pen <= 1e-4)} with penetration <= 0.1 mm, {np.sum(pen > 1e-3)} "
+        f"beyond 1 mm (deepest {pen.max() * 1e3:.1f} mm); {sum(r[1] > 0 for r in rows)} with failed frames"
+    )
     target("grasps_within_0.1mm", f"{np.sum(pen <= 1e-4)}/{len(rows)}", "all", np.sum(pen <= 1e-4) == len(rows))
     target("grasps_with_failed_frames", sum(r[1] > 0 for r in rows), "0", sum(r[1] > 0 for r in rows) == 0)
 

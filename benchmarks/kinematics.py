@@ -3,18 +3,24 @@
     .venv/bin/python benchmarks/kinematics.py          (MuJoCo from `pip install -e .[bench]`)
 
 icap: one batched forward pass (``solver.Pose``: all link poses of the 24-hinge default hand over
-2000 frames) and the five fingertip point Jacobians from it.  MuJoCo: the same tree written as MJCF (one body per link, a hinge at
+2000 frames) and the five fingertip point Jacobians from it.  MuJoCo: the same tree written as MJCF
+(one body per link, a hinge at
 its origin, a site at each fingertip); per frame mj_kinematics + mj_comPos + 5 × mj_jacSite, as a
 Python loop over frames (how a per-frame engine is driven from Python).  Both are checked to give
 the same fingertip positions and Jacobians before they are timed.  Target: ratio ≤ 1.0.
 """
+
 from __future__ import annotations
 
 import _common  # noqa: F401  (first: one BLAS thread)
+
+# isort: split
+
 import numpy as np
 
 import solver
 from solver import spatial
+
 from _common import best_time, pin_one_core, report
 
 FRAMES = 2000
@@ -33,9 +39,11 @@ def mjcf(model, tips):
         T = model.offsets[i]
         q = spatial.quaternion_from_matrix(T[:3, :3])
         pad = "  " * depth
-        s = [f'{pad}<body name="b{i}" pos="{" ".join(map(repr, T[:3, 3]))}" quat="{" ".join(map(repr, q))}">',
-             f'{pad}  <inertial pos="0 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/>',
-             f'{pad}  <joint name="j{i}" type="hinge" axis="{" ".join(map(repr, model.axes[i]))}"/>']
+        s = [
+            f'{pad}<body name="b{i}" pos="{" ".join(map(repr, T[:3, 3]))}" quat="{" ".join(map(repr, q))}">',
+            f'{pad}  <inertial pos="0 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/>',
+            f'{pad}  <joint name="j{i}" type="hinge" axis="{" ".join(map(repr, model.axes[i]))}"/>',
+        ]
         for k, p in tip_sites.get(i, []):
             s.append(f'{pad}  <site name="tip{k}" pos="{" ".join(map(repr, p))}"/>')
         for c in body[i]:
@@ -62,7 +70,7 @@ def main():
     theta = rng.uniform(hand.limits[:, 0], hand.limits[:, 1], size=(FRAMES, hand.n))
 
     def icap_run():
-        pose = solver.Pose(hand, theta)                      # one forward pass over all frames
+        pose = solver.Pose(hand, theta)  # one forward pass over all frames
         points = spatial.transform_points(pose.frames[:, links], tip_local)
         return points, pose.jacobians(links, tip_local, local=True)
 

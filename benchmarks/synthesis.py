@@ -18,9 +18,12 @@ plate as a box; the bunny as a mesh geom, which MuJoCo collides as its convex hu
 Targets: >= 1000 steps/s with 10 contacts and penetration <= 0.1 mm; on the stroke, at least 1/20 of
 MuJoCo's frames per second with at most 1/10 of its force error.
 """
+
 from __future__ import annotations
 
 import _common  # noqa: F401  (first: one BLAS thread)
+
+# isort: split
 
 import time
 from pathlib import Path
@@ -32,6 +35,7 @@ import solver
 from solver import spatial
 from solver.spatial import make_transform
 from solver.synthetic import plate_mesh, simulate_quasistatic, stroke_take
+
 from _common import best_of, pin_one_core, shared_data, target
 
 BUNNY = shared_data() / "meshes" / "bunny.obj"
@@ -61,20 +65,24 @@ def bunny_scene(hand):
     flex = np.array([n.endswith(".flex") and not n.startswith("palm") for n in hand.names]) * hand.limits[:, 1]
     theta_r = np.outer(np.clip(t / 0.36, 0, 1), flex)
     C = np.where([n.startswith("palm") for n in hand.names], 0.02, 0.3)
-    traj = solver.InteractionTrajectory(times=t, theta_r=theta_r, compliance=np.tile(C, (T, 1)),
-                                        root=np.broadcast_to(root, (T, 4, 4)))
+    traj = solver.InteractionTrajectory(
+        times=t, theta_r=theta_r, compliance=np.tile(C, (T, 1)), root=np.broadcast_to(root, (T, 4, 4))
+    )
     return v, f, traj
 
 
-REPEAT = 3      # every timing is the best of this many runs (the least disturbed: the machines are shared)
+REPEAT = 3  # every timing is the best of this many runs (the least disturbed: the machines are shared)
 
 
 def bunny_run(hand, body, traj, label):
     """The fist on the bunny, best of REPEAT runs: steps per second over the whole run and over the
     frames with >= 10 active contacts alone (each frame timed from the progress callback)."""
+
     def run():
         stamps = [time.perf_counter()]
-        res = solver.synthesize(hand, traj, solver.Scene([body]), on_frame=lambda k, T: stamps.append(time.perf_counter()))
+        res = solver.synthesize(
+            hand, traj, solver.Scene([body]), on_frame=lambda k, T: stamps.append(time.perf_counter())
+        )
         return res, np.diff(stamps)
 
     (res, frame_times), dt = best_of(run, REPEAT)
@@ -82,15 +90,19 @@ def bunny_run(hand, body, traj, label):
     per = {k: 1e6 * s / res.steps for k, s in res.timings.items()}
     busy = active >= 10
     rate = res.steps / dt
-    busy_rate = busy.sum() / frame_times[busy].sum() if busy.any() else float("nan")   # one step per frame
+    busy_rate = busy.sum() / frame_times[busy].sum() if busy.any() else float("nan")  # one step per frame
     pen = res.penetration[1:].max()
-    print(f"bunny, {label}: {rate:.0f} steps/s ({busy_rate:.0f} over the frames with >= 10 active contacts); "
-          f"active contacts max {active.max()}, median {np.median(active):.0f}, >= 10 on {busy.sum()} of "
-          f"{len(active)} steps; max penetration {pen * 1e3:.3f} mm; {len(res.failed_frames)} failed frames, "
-          f"{res.corrections} corrected steps")
+    print(
+        f"bunny, {label}: {rate:.0f} steps/s ({busy_rate:.0f} over the frames with >= 10 active contacts); "
+        f"active contacts max {active.max()}, median {np.median(active):.0f}, >= 10 on {busy.sum()} of "
+        f"{len(active)} steps; max penetration {pen * 1e3:.3f} mm; {len(res.failed_frames)} failed frames, "
+        f"{res.corrections} corrected steps"
+    )
     print("  per step (µs): " + ", ".join(f"{k} {v:.0f}" for k, v in per.items()))
-    print(f"  target >= 1000 steps/s with 10 contacts: {'met' if busy_rate >= 1000 else 'NOT met'} "
-          f"({busy_rate:.0f}); penetration <= 0.1 mm: {'met' if pen <= 1e-4 else 'NOT met'} ({pen * 1e3:.3f} mm)")
+    print(
+        f"  target >= 1000 steps/s with 10 contacts: {'met' if busy_rate >= 1000 else 'NOT met'} "
+        f"({busy_rate:.0f}); penetration <= 0.1 mm: {'met' if pen <= 1e-4 else 'NOT met'} ({pen * 1e3:.3f} mm)"
+    )
     key = label.split()[0].lower()
     target(f"bunny_{key}_steps_per_s_10_contacts", f"{busy_rate:.0f}", ">=1000", busy_rate >= 1000)
     target(f"bunny_{key}_penetration_mm", f"{pen * 1e3:.3f}", "<=0.1", pen <= 1e-4)
@@ -109,19 +121,28 @@ def mjcf(hand, C, geoms, plate=None, mesh_file=None):
     def emit(i, depth):
         T = hand.offsets[i]
         q = spatial.quaternion_from_matrix(T[:3, :3])
-        out = [f'<body name="b{i}" pos="{" ".join(map(repr, T[:3, 3]))}" quat="{" ".join(map(repr, q))}">',
-               '<inertial pos="0 0 0" mass="0.005" diaginertia="1e-7 1e-7 1e-7"/>',
-               f'<joint name="j{i}" type="hinge" axis="{" ".join(map(repr, hand.axes[i]))}" damping="0.002" armature="0.0005" '
-               f'range="{hand.limits[i, 0]} {hand.limits[i, 1]}"/>']
+        out = [
+            f'<body name="b{i}" pos="{" ".join(map(repr, T[:3, 3]))}" quat="{" ".join(map(repr, q))}">',
+            '<inertial pos="0 0 0" mass="0.005" diaginertia="1e-7 1e-7 1e-7"/>',
+            f'<joint name="j{i}" type="hinge" axis="{" ".join(map(repr, hand.axes[i]))}" '
+            f'damping="0.002" armature="0.0005" '
+            f'range="{hand.limits[i, 0]} {hand.limits[i, 1]}"/>',
+        ]
         for k, s in spheres.get(i, []):
-            out.append(f'<geom name="p{k}" type="sphere" size="{s.radius}" pos="{" ".join(map(repr, s.center))}" '
-                       f'contype="1" conaffinity="2"/>')                 # the hand collides with the scene only
+            out.append(
+                f'<geom name="p{k}" type="sphere" size="{s.radius}" pos="{" ".join(map(repr, s.center))}" '
+                f'contype="1" conaffinity="2"/>'
+            )  # the hand collides with the scene only
         for c in body[i]:
             out += emit(c, depth + 1)
         out.append("</body>")
         return out
 
-    lines = ['<mujoco model="icap">', '<compiler angle="radian"/>', '<option timestep="0.002" gravity="0 0 0" integrator="implicitfast"/>']
+    lines = [
+        '<mujoco model="icap">',
+        '<compiler angle="radian"/>',
+        '<option timestep="0.002" gravity="0 0 0" integrator="implicitfast"/>',
+    ]
     if mesh_file:
         lines += ["<asset>", f'<mesh name="scene" file="{mesh_file}"/>', "</asset>"]
     lines += ["<worldbody>", '<body name="root" mocap="true">']
@@ -135,6 +156,7 @@ def mjcf(hand, C, geoms, plate=None, mesh_file=None):
 
 def run_mujoco(hand, traj, xml, proxy=None):
     import mujoco
+
     m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)
     T = len(traj.times)
@@ -169,53 +191,78 @@ def main():
     bunny_run(hand, solver.Body(v, f, name="bunny"), traj, "solver query (MeshQuery: k-d tree + patch bounds)")
     try:
         import bpy  # noqa: F401  (mathutils comes with it)
+
         from icap_addon.convert import BVHQuery
+
         bunny_run(hand, solver.Body(v, f, name="bunny", query=BVHQuery(v, f)), traj, "Blender BVHTree query")
     except ImportError:
         print("  bpy not installed: no BVHTree run (pip install -e .[test])")
     try:
         import mujoco  # noqa: F401  (only to know it is there)
+
         mesh_path = Path("/tmp/icap_bench_bunny.stl")
-        trimesh.Trimesh(v, f, process=False).convex_hull.export(mesh_path)   # what MuJoCo collides anyway
-        xml = mjcf(hand, traj.compliance[0], ['<geom type="mesh" mesh="scene" contype="2" conaffinity="1"/>'],
-                   mesh_file=str(mesh_path))
+        trimesh.Trimesh(v, f, process=False).convex_hull.export(mesh_path)  # what MuJoCo collides anyway
+        xml = mjcf(
+            hand,
+            traj.compliance[0],
+            ['<geom type="mesh" mesh="scene" contype="2" conaffinity="1"/>'],
+            mesh_file=str(mesh_path),
+        )
         t_mj, _, pen_mj = min((run_mujoco(hand, traj, xml) for _ in range(REPEAT)), key=lambda run: run[0])
-        print(f"  MuJoCo on the same scene (bunny as its convex hull): {len(traj.times) / t_mj:.0f} steps/s, "
-              f"max penetration {pen_mj * 1e3:.3f} mm")
+        print(
+            f"  MuJoCo on the same scene (bunny as its convex hull): {len(traj.times) / t_mj:.0f} steps/s, "
+            f"max penetration {pen_mj * 1e3:.3f} mm"
+        )
     except ImportError:
         print("  MuJoCo not installed: pip install -e .[bench]")
 
     # 2. the single-fingertip stroke on a plate, against the independent ground truth
     t, theta_r, C, root, plate, proxy = stroke_take(hand)
     truth = simulate_quasistatic(hand, theta_r, C, plate, proxy, mu=0.6, root=root)
-    stroke = solver.InteractionTrajectory(times=t, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (len(t), 4, 4)))
+    stroke = solver.InteractionTrajectory(
+        times=t, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (len(t), 4, 4))
+    )
     V, F = plate_mesh(plate.point[2])
     contact = truth.state > 0
     peak = np.abs(truth.force).max()
     ours = {}
     for m_dir in (8, 16, 32):
-        r, dt = best_of(lambda: solver.synthesize(hand, stroke, solver.Scene([solver.Body(V, F)], friction=0.6),
-                                                  friction_directions=m_dir), REPEAT)
+        r, dt = best_of(
+            lambda: solver.synthesize(
+                hand, stroke, solver.Scene([solver.Body(V, F)], friction=0.6), friction_directions=m_dir
+            ),
+            REPEAT,
+        )
         err = np.sqrt(np.mean(np.sum((r.proxy_forces[contact, proxy] - truth.force[contact]) ** 2, axis=1))) / peak
         ours[m_dir] = (r.steps / dt, err)
-        print(f"stroke, {m_dir} friction directions: {r.steps / dt:.0f} steps/s, RMS force error {100 * err:.2f} % of "
-              f"peak, max penetration {r.penetration[1:].max() * 1e3:.4f} mm, {len(r.failed_frames)} failed frames")
+        print(
+            f"stroke, {m_dir} friction directions: {r.steps / dt:.0f} steps/s, RMS force error {100 * err:.2f} % of "
+            f"peak, max penetration {r.penetration[1:].max() * 1e3:.4f} mm, {len(r.failed_frames)} failed frames"
+        )
     try:
         (x0, x1), (y0, y1) = ((0.11, 0.22), (0.017, 0.05))
-        box = (f'<geom type="box" size="{(x1 - x0) / 2} {(y1 - y0) / 2} 0.0025" '
-               f'pos="{(x0 + x1) / 2} {(y0 + y1) / 2} {plate.point[2] - 0.0025}" friction="0.6 0.005 0.0001" '
-               f'contype="2" conaffinity="1"/>')
+        box = (
+            f'<geom type="box" size="{(x1 - x0) / 2} {(y1 - y0) / 2} 0.0025" '
+            f'pos="{(x0 + x1) / 2} {(y0 + y1) / 2} {plate.point[2] - 0.0025}" friction="0.6 0.005 0.0001" '
+            f'contype="2" conaffinity="1"/>'
+        )
         xml = mjcf(hand, C[0], [box])
-        t_mj, f_mj, pen_mj = min((run_mujoco(hand, stroke, xml, proxy=proxy) for _ in range(REPEAT)), key=lambda run: run[0])
+        t_mj, f_mj, pen_mj = min(
+            (run_mujoco(hand, stroke, xml, proxy=proxy) for _ in range(REPEAT)), key=lambda run: run[0]
+        )
         err_mj = np.sqrt(np.mean(np.sum((f_mj[contact] - truth.force[contact]) ** 2, axis=1))) / peak
         fps_mj = len(t) / t_mj
-        print(f"stroke, MuJoCo: {fps_mj:.0f} frames/s, RMS force error {100 * err_mj:.2f} % of peak, max penetration "
-              f"{pen_mj * 1e3:.3f} mm")
+        print(
+            f"stroke, MuJoCo: {fps_mj:.0f} frames/s, RMS force error {100 * err_mj:.2f} % of peak, max penetration "
+            f"{pen_mj * 1e3:.3f} mm"
+        )
         for m_dir, (fps, err) in ours.items():
             speed, accuracy = fps / fps_mj, err / err_mj
-            print(f"  icap ({m_dir} directions) / MuJoCo: speed ratio {speed:.3f} (target >= 0.05: "
-                  f"{'met' if speed >= 0.05 else 'NOT met'}), force error ratio {accuracy:.3f} (target <= 0.1: "
-                  f"{'met' if accuracy <= 0.1 else 'NOT met'})")
+            print(
+                f"  icap ({m_dir} directions) / MuJoCo: speed ratio {speed:.3f} (target >= 0.05: "
+                f"{'met' if speed >= 0.05 else 'NOT met'}), force error ratio {accuracy:.3f} (target <= 0.1: "
+                f"{'met' if accuracy <= 0.1 else 'NOT met'})"
+            )
             target(f"stroke_{m_dir}dir_speed_ratio_vs_mujoco", f"{speed:.3f}", ">=0.05", speed >= 0.05)
             target(f"stroke_{m_dir}dir_force_error_ratio_vs_mujoco", f"{accuracy:.3f}", "<=0.1", accuracy <= 0.1)
     except ImportError:

@@ -1,8 +1,10 @@
 """iCap: interaction capture and synthesis for hands (Kry & Pai 2006) as a Blender extension.
 
 Thin glue around the ``solver`` package: each UI module lists its classes; ``convert`` does all the
-Blender <-> numpy conversion.  Operators: icap.add_hand, icap.import_capture, icap.estimate, icap.resimulate, icap.clear.
+Blender <-> numpy conversion; ``workflow`` the steps the operators, the batch and the demo share.
+Operators: icap.add_hand, icap.import_capture, icap.estimate, icap.resimulate, icap.clear.
 """
+
 from __future__ import annotations
 
 import bpy

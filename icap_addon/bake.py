@@ -3,6 +3,7 @@
 Keys are written in one call per F-curve (``keyframe_points.add`` + ``foreach_set("co")``), never by
 ``keyframe_insert``; a new action is made each time, so an existing animation is never overwritten.
 """
+
 from __future__ import annotations
 
 import bpy
@@ -10,7 +11,7 @@ import numpy as np
 
 from . import convert
 
-LINEAR = 1   # index of 'LINEAR' in Keyframe.interpolation
+LINEAR = 1  # index of 'LINEAR' in Keyframe.interpolation
 
 
 def _write_curve(action, obj, path, index, group, frames, values):
@@ -62,7 +63,7 @@ def write_bone_property(action, obj, model, prop, values, frame_start=1):
     when it has several), keyed every frame from values (T, n)."""
     frames = frame_start + np.arange(len(values), dtype=np.float64)
     for bone, js, j, path, index in _hinge_curves(model, prop):
-        if index == 0:                                  # the property itself, at the first frame's value
+        if index == 0:  # the property itself, at the first frame's value
             obj.pose.bones[bone][prop] = [float(values[0, i]) for i in js] if len(js) > 1 else float(values[0, j])
         _write_curve(action, obj, path, index, bone, frames, values[:, j])
 

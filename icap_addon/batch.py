@@ -9,6 +9,7 @@ lists the issues of its capture, estimate and resimulation.  Progress per take o
 the exit code is non-zero when any take failed, and the other takes are still processed.  ``--jobs N``
 runs takes in N worker processes (one Blender each: bpy holds one per process).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,14 +25,22 @@ def _parser():
     ap.add_argument("takes", nargs="+", help="capture files (C3D, BVH, CSV; a <name>.json setup beside each)")
     ap.add_argument("--out", required=True, type=Path, help="output folder")
     ap.add_argument("--blend", type=Path, help="a .blend with an iCap hand to start from (default: a new scene)")
-    ap.add_argument("--against", nargs="*", default=[], help="object names in the .blend or mesh files to resimulate against")
+    ap.add_argument(
+        "--against", nargs="*", default=[], help="object names in the .blend or mesh files to resimulate against"
+    )
     ap.add_argument("--scale", type=float, default=None, help="size (m) of the largest side of mesh files")
-    ap.add_argument("--at", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
-                    help="where the top centre of a mesh file goes (m)")
+    ap.add_argument(
+        "--at",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar=("X", "Y", "Z"),
+        help="where the top centre of a mesh file goes (m)",
+    )
     ap.add_argument("--up", choices=("y", "z"), help="up axis of mesh files (default: y for OBJ, z otherwise)")
     ap.add_argument("--friction", type=float, default=0.6)
     ap.add_argument("--jobs", type=int, default=1, help="takes processed in parallel (one process each)")
-    ap.add_argument("--summary-json", type=Path, help=argparse.SUPPRESS)    # a worker's result, for --jobs
+    ap.add_argument("--summary-json", type=Path, help=argparse.SUPPRESS)  # a worker's result, for --jobs
     return ap
 
 
@@ -39,6 +48,7 @@ def _hand(bpy, args):
     """The iCap hand to work on: the first one in ``--blend``, or the default hand in an empty scene."""
     from icap_addon import rig
     from icap_addon._solver import solver
+
     if args.blend:
         bpy.ops.wm.open_mainfile(filepath=str(args.blend))
         hands = [o for o in bpy.data.objects if o.type == "ARMATURE" and rig.HAND_PROP in o]
@@ -54,6 +64,7 @@ def _targets(bpy, args):
     """The objects to resimulate against: named objects of the scene, or mesh files made into objects."""
     from icap_addon import workflow
     from icap_addon._solver import solver
+
     targets = []
     for a in args.against:
         if a in bpy.data.objects:
@@ -69,6 +80,7 @@ def _run(bpy, take, args):
     """Import, estimate, resimulate (with ``--against``) and save one take; returns its summary."""
     from icap_addon import workflow
     from icap_addon._solver import solver
+
     name = Path(take).stem
     if not Path(take).is_file():
         raise solver.IcapError(f"{take}: no such capture file")
@@ -87,12 +99,22 @@ def _run(bpy, take, args):
     args.out.mkdir(parents=True, exist_ok=True)
     blend = args.out / f"{name}.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend.resolve()))
-    traj.save(args.out / f"{name}.icap.npz")          # the solver's own trajectory, as the demo saves it
-    msg = (f"{name}: {len(traj.events)} contact events, {flagged} joint estimates flagged"
-           + ("" if failed is None else f", {len(failed)} failed frames") + f" -> {blend}"
-           + "".join(f"\n  issue: {i}" for i in issues))
-    return dict(ok=True, take=take, message=msg, events=len(traj.events), flagged=flagged,
-                failed_frames=[] if failed is None else failed, issues=issues)
+    traj.save(args.out / f"{name}.icap.npz")  # the solver's own trajectory, as the demo saves it
+    msg = (
+        f"{name}: {len(traj.events)} contact events, {flagged} joint estimates flagged"
+        + ("" if failed is None else f", {len(failed)} failed frames")
+        + f" -> {blend}"
+        + "".join(f"\n  issue: {i}" for i in issues)
+    )
+    return dict(
+        ok=True,
+        take=take,
+        message=msg,
+        events=len(traj.events),
+        flagged=flagged,
+        failed_frames=[] if failed is None else failed,
+        issues=issues,
+    )
 
 
 def process_take(take, args):
@@ -110,14 +132,31 @@ def process_take(take, args):
         return _run(bpy, take, args)
     except Exception as e:  # one take's failure must not stop the others
         detail = str(e) if isinstance(e, (solver.IcapError, RuntimeError)) else traceback.format_exc(limit=3)
-        return dict(ok=False, take=take, message=f"{Path(take).stem}: FAILED: {detail.strip()}", events=0, flagged=0,
-                    failed_frames=[], issues=[])
+        return dict(
+            ok=False,
+            take=take,
+            message=f"{Path(take).stem}: FAILED: {detail.strip()}",
+            events=0,
+            flagged=0,
+            failed_frames=[],
+            issues=[],
+        )
 
 
 def _worker_argv(take, args, summary):
     """The command line of a worker process for one take (the same options, one take)."""
-    argv = [sys.executable, "-m", "icap_addon", str(take), "--out", str(args.out), "--friction", str(args.friction),
-            "--summary-json", str(summary)]
+    argv = [
+        sys.executable,
+        "-m",
+        "icap_addon",
+        str(take),
+        "--out",
+        str(args.out),
+        "--friction",
+        str(args.friction),
+        "--summary-json",
+        str(summary),
+    ]
     if args.blend:
         argv += ["--blend", str(args.blend)]
     if args.against:
@@ -135,14 +174,22 @@ def _in_process(take, args):
     """One take in its own Python process (bpy holds one Blender per process)."""
     import json
     import subprocess
+
     with tempfile.TemporaryDirectory() as tmp:
         summary = Path(tmp) / "summary.json"
         run = subprocess.run(_worker_argv(take, args, summary), capture_output=True, text=True)
         if summary.exists():
             return json.loads(summary.read_text())
         tail = (run.stdout + run.stderr).strip().splitlines()[-3:]
-        return dict(ok=False, take=take, message=f"{Path(take).stem}: FAILED: worker exited {run.returncode}: "
-                    + " | ".join(tail), events=0, flagged=0, failed_frames=[], issues=[])
+        return dict(
+            ok=False,
+            take=take,
+            message=f"{Path(take).stem}: FAILED: worker exited {run.returncode}: " + " | ".join(tail),
+            events=0,
+            flagged=0,
+            failed_frames=[],
+            issues=[],
+        )
 
 
 def main(argv=None):
@@ -150,6 +197,7 @@ def main(argv=None):
     results = []
     if args.jobs > 1 and len(args.takes) > 1:
         from concurrent.futures import ThreadPoolExecutor
+
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
             for r in pool.map(lambda t: _in_process(t, args), args.takes):
                 print(r["message"], flush=True)
@@ -163,12 +211,16 @@ def main(argv=None):
             results.append(r)
     if args.summary_json:
         import json
+
         args.summary_json.write_text(json.dumps(results[0]))
         return 0 if results[0]["ok"] else 1
     ok = sum(r["ok"] for r in results)
-    print(f"summary: {ok} of {len(results)} takes done; {sum(r['events'] for r in results)} contact events, "
-          f"{sum(r['flagged'] for r in results)} flagged joint estimates, "
-          f"{sum(len(r['failed_frames']) for r in results)} failed frames", flush=True)
+    print(
+        f"summary: {ok} of {len(results)} takes done; {sum(r['events'] for r in results)} contact events, "
+        f"{sum(r['flagged'] for r in results)} flagged joint estimates, "
+        f"{sum(len(r['failed_frames']) for r in results)} failed frames",
+        flush=True,
+    )
     return 0 if ok == len(results) else 1
 
 

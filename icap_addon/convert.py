@@ -14,6 +14,7 @@ matrices both ways (:func:`matrix`, :func:`array`), and the one NaN convention o
 stores (:data:`NAN_STORED`).  Blender objects are passed in by the operators; only ``mathutils`` is
 imported, lazily.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,8 +40,10 @@ def bone_groups(model):
         bone = name.split(".")[0]
         if groups and groups[-1][0] == bone and model.parents[i] == groups[-1][1][-1]:
             if not np.allclose(model.offsets[i], np.eye(4), atol=1e-12):
-                raise solver.IcapError(f"joint {name!r}: the hinges of bone {bone!r} must share one frame "
-                                 f"(identity offset after the first)")
+                raise solver.IcapError(
+                    f"joint {name!r}: the hinges of bone {bone!r} must share one frame "
+                    f"(identity offset after the first)"
+                )
             groups[-1][1].append(i)
         else:
             if any(g[0] == bone for g in groups):
@@ -94,9 +97,11 @@ def link_frames_from_bones(model, groups, bone_matrices):
 
 # ---------------------------------------------------------------------- matrices and stored values
 
+
 def matrix(a):
     """A mathutils.Matrix from a numpy (4, 4) (or (3, 3)) array."""
     from mathutils import Matrix
+
     return Matrix(np.asarray(a, float).tolist())
 
 
@@ -124,12 +129,19 @@ def from_stored(values, shape):
 
 # ---------------------------------------------------------------------- a take in ID properties
 
+
 def take_to_idprops(times, theta, root, tracks, rate):
     """A dict of plain lists for ``obj["icap_capture"]`` (ID properties keep lists of floats)."""
-    return {"rate": float(rate), "times": np.asarray(times, float).tolist(),
-            "theta": np.asarray(theta, float).ravel().tolist(), "root": np.asarray(root, float).ravel().tolist(),
-            "tracks": [{"link": int(t.link), "name": t.name, "points": to_stored(t.points),
-                        "forces": t.forces.ravel().tolist()} for t in tracks]}
+    return {
+        "rate": float(rate),
+        "times": np.asarray(times, float).tolist(),
+        "theta": np.asarray(theta, float).ravel().tolist(),
+        "root": np.asarray(root, float).ravel().tolist(),
+        "tracks": [
+            {"link": int(t.link), "name": t.name, "points": to_stored(t.points), "forces": t.forces.ravel().tolist()}
+            for t in tracks
+        ],
+    }
 
 
 def take_from_idprops(d, n):
@@ -140,9 +152,15 @@ def take_from_idprops(d, n):
         T = len(times)
         theta = np.array(d["theta"], float).reshape(T, n)
         root = np.array(d["root"], float).reshape(T, 4, 4)
-        tracks = [solver.ContactTrack(int(t["link"]), from_stored(t["points"], (T, 3)),
-                                      np.array(t["forces"], float).reshape(T, 3), name=str(t["name"]))
-                  for t in d["tracks"]]
+        tracks = [
+            solver.ContactTrack(
+                int(t["link"]),
+                from_stored(t["points"], (T, 3)),
+                np.array(t["forces"], float).reshape(T, 3),
+                name=str(t["name"]),
+            )
+            for t in d["tracks"]
+        ]
         return times, theta, root, tracks, float(d["rate"])
     except KeyError as e:
         raise solver.IcapError(f"the imported capture on this hand has no field {e} (import it again)") from None
@@ -154,11 +172,22 @@ def events_to_json(events, tracks):
     """The contact events as JSON for ``obj["icap_events"]``: per event its frame, end, track (index and
     name), valid and flagged per joint (:attr:`solver.ContactEvent.flagged`), the number flagged, the
     compliance used (NaN as NAN_STORED) and the reasons."""
-    return json.dumps([{"frame": int(e.frame), "end": int(e.end), "track": int(e.track),
-                        "name": str(tracks[e.track].name or e.track), "valid": [bool(v) for v in e.valid],
-                        "flagged_joints": [bool(f) for f in e.flagged], "flagged": int(e.flagged.sum()),
-                        "compliance": to_stored(e.compliance), "reason": [str(r) for r in e.reason]}
-                       for e in events])
+    return json.dumps(
+        [
+            {
+                "frame": int(e.frame),
+                "end": int(e.end),
+                "track": int(e.track),
+                "name": str(tracks[e.track].name or e.track),
+                "valid": [bool(v) for v in e.valid],
+                "flagged_joints": [bool(f) for f in e.flagged],
+                "flagged": int(e.flagged.sum()),
+                "compliance": to_stored(e.compliance),
+                "reason": [str(r) for r in e.reason],
+            }
+            for e in events
+        ]
+    )
 
 
 def events_from_json(text):
@@ -167,6 +196,7 @@ def events_from_json(text):
 
 
 # ---------------------------------------------------------------------- Blender meshes as bodies
+
 
 class BVHQuery:
     """``nearest(points, max_distance)`` of solver.contact on Blender's BVHTree (mesh frame): the tree
@@ -177,7 +207,8 @@ class BVHQuery:
 
     def __init__(self, vertices, faces):
         from mathutils.bvhtree import BVHTree
-        self.mesh = solver.contact.MeshQuery(vertices, faces, search=False)   # its pseudo-normals only
+
+        self.mesh = solver.contact.MeshQuery(vertices, faces, search=False)  # its pseudo-normals only
         self.tree = BVHTree.FromPolygons(np.asarray(vertices).tolist(), np.asarray(faces).tolist())
 
     def nearest(self, points, max_distance):
@@ -219,5 +250,13 @@ def mesh_body(obj, depsgraph):
     rb = obj.rigid_body
     dynamic = rb is not None and rb.type == "ACTIVE" and rb.enabled
     friction = rb.friction if rb is not None else None
-    return solver.Body(V, F, pose=pose, dynamic=dynamic, mass=rb.mass if dynamic else None,
-                       friction=friction, name=obj.name, query=BVHQuery(V, F))
+    return solver.Body(
+        V,
+        F,
+        pose=pose,
+        dynamic=dynamic,
+        mass=rb.mass if dynamic else None,
+        friction=friction,
+        name=obj.name,
+        query=BVHQuery(V, F),
+    )

@@ -2,6 +2,7 @@
 Each catches :class:`solver.IcapError` once and reports it (CANCELLED); work is done on arrays first,
 Blender data written last.  Classes: ICAP_OT_add_hand, ICAP_OT_import_capture, ICAP_OT_estimate,
 ICAP_OT_resimulate, ICAP_OT_clear, ICAP_FH_capture."""
+
 import bpy
 from bpy_extras.io_utils import ImportHelper
 
@@ -26,13 +27,22 @@ class ICAP_OT_add_hand(bpy.types.Operator):
     bl_label = "Add iCap Hand"
     bl_options = {"REGISTER", "UNDO"}
 
-    hand_length: bpy.props.FloatProperty(name="Hand Length", description="Wrist crease to middle fingertip",
-                                         default=0.19, min=0.1, max=0.3, unit="LENGTH")
-    proxies: bpy.props.BoolProperty(name="Show Proxies", description="Sphere empties for the collision proxies",
-                                    default=True)
-    proxy_meshes: bpy.props.BoolProperty(name="Renderable Proxies",
-                                         description="Sphere meshes instead of empties, so that the hand renders",
-                                         default=False)
+    hand_length: bpy.props.FloatProperty(
+        name="Hand Length",
+        description="Wrist crease to middle fingertip",
+        default=0.19,
+        min=0.1,
+        max=0.3,
+        unit="LENGTH",
+    )
+    proxies: bpy.props.BoolProperty(
+        name="Show Proxies", description="Sphere empties for the collision proxies", default=True
+    )
+    proxy_meshes: bpy.props.BoolProperty(
+        name="Renderable Proxies",
+        description="Sphere meshes instead of empties, so that the hand renders",
+        default=False,
+    )
 
     @classmethod
     def poll(cls, context):
@@ -40,7 +50,7 @@ class ICAP_OT_add_hand(bpy.types.Operator):
 
     def execute(self, context):
         try:
-            model = solver.default_hand(hand_length=round(self.hand_length, 6))   # a float32 property
+            model = solver.default_hand(hand_length=round(self.hand_length, 6))  # a float32 property
             obj = rig.build_hand(context, model, proxies=self.proxies, proxy_meshes=self.proxy_meshes)
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: could not build the hand: {e}")
@@ -49,8 +59,10 @@ class ICAP_OT_add_hand(bpy.types.Operator):
             o.select_set(False)
         obj.select_set(True)
         context.view_layer.objects.active = obj
-        self.report({"INFO"}, f"iCap: added {obj.name} ({model.n} hinges on {len(obj.data.bones)} bones, "
-                              f"{len(model.proxies)} proxies)")
+        self.report(
+            {"INFO"},
+            f"iCap: added {obj.name} ({model.n} hinges on {len(obj.data.bones)} bones, {len(model.proxies)} proxies)",
+        )
         return {"FINISHED"}
 
 
@@ -62,14 +74,15 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
     bl_label = "Import Capture"
     bl_options = {"REGISTER", "UNDO"}
     filter_glob: bpy.props.StringProperty(default="*.c3d;*.bvh;*.csv", options={"HIDDEN"})
-    markers: bpy.props.BoolProperty(name="Marker Empties", description="Show the capture's markers as animated empties",
-                                    default=True)
+    markers: bpy.props.BoolProperty(
+        name="Marker Empties", description="Show the capture's markers as animated empties", default=True
+    )
 
     def draw(self, context):
         self.layout.prop(self, "markers")
 
     def invoke(self, context, event):
-        if self.filepath:                     # dropped on the viewport: no file browser
+        if self.filepath:  # dropped on the viewport: no file browser
             return self.execute(context)
         return ImportHelper.invoke(self, context, event)
 
@@ -88,8 +101,9 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         finally:
             wm.progress_end()
         ik = take.ik
-        msg = (f"iCap: imported {len(ik.theta)} frames, {len(take.tracks)} contact tracks; IK {ik.message}"
-               + _issues(take.issues))
+        msg = f"iCap: imported {len(ik.theta)} frames, {len(take.tracks)} contact tracks; IK {ik.message}" + _issues(
+            take.issues
+        )
         self.report({"WARNING"} if not ik.success or take.issues else {"INFO"}, msg)
         return {"FINISHED"}
 
@@ -113,8 +127,10 @@ class ICAP_OT_estimate(bpy.types.Operator):
             self.report({"ERROR"}, f"iCap: estimation failed: {e}")
             return {"CANCELLED"}
         flagged = sum(int(e.flagged.sum()) for e in traj.events)
-        self.report({"INFO"}, f"iCap: {len(traj.events)} contact events, {flagged} joint estimates flagged"
-                              + _issues(traj.issues))
+        self.report(
+            {"INFO"},
+            f"iCap: {len(traj.events)} contact events, {flagged} joint estimates flagged" + _issues(traj.issues),
+        )
         return {"FINISHED"}
 
 
@@ -135,8 +151,9 @@ class ICAP_OT_resimulate(bpy.types.Operator):
         wm = context.window_manager
         wm.progress_begin(0, max(context.scene.frame_end - context.scene.frame_start + 1, 1))
         try:
-            run = workflow.resimulate(context, context.active_object, meshes,
-                                      on_frame=lambda k, T: wm.progress_update(k))
+            run = workflow.resimulate(
+                context, context.active_object, meshes, on_frame=lambda k, T: wm.progress_update(k)
+            )
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
             return {"CANCELLED"}
@@ -192,5 +209,11 @@ class ICAP_FH_capture(bpy.types.FileHandler):
         return context.area is not None and context.area.type == "VIEW_3D"
 
 
-classes = (ICAP_OT_add_hand, ICAP_OT_import_capture, ICAP_OT_estimate, ICAP_OT_resimulate, ICAP_OT_clear,
-           ICAP_FH_capture)
+classes = (
+    ICAP_OT_add_hand,
+    ICAP_OT_import_capture,
+    ICAP_OT_estimate,
+    ICAP_OT_resimulate,
+    ICAP_OT_clear,
+    ICAP_FH_capture,
+)

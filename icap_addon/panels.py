@@ -1,4 +1,5 @@
 """The iCap tab of the 3D view's sidebar."""
+
 from __future__ import annotations
 
 import bpy
@@ -31,9 +32,10 @@ class ICAP_PT_rig(bpy.types.Panel):
         layout.operator("icap.estimate", icon="GRAPH")
         if obj is not None and "icap_events" in obj:
             for e in convert.events_from_json(obj["icap_events"]):
-                bad = e["flagged"]                       # ContactEvent.flagged, counted when it was baked
-                layout.label(text=f"frame {e['frame']}: track {e['track']}, {bad} flagged",
-                             icon="ERROR" if bad else "CHECKMARK")
+                bad = e["flagged"]  # ContactEvent.flagged, counted when it was baked
+                layout.label(
+                    text=f"frame {e['frame']}: track {e['track']}, {bad} flagged", icon="ERROR" if bad else "CHECKMARK"
+                )
         layout.label(text="Resimulate")
         for prop in ("friction", "friction_directions", "compliance_scale", "substeps", "frame_start", "frame_end"):
             layout.prop(s, prop)

@@ -1,24 +1,42 @@
 """Scene settings of the add-on (``scene.icap``)."""
+
 import bpy
 
 
 class ICapSettings(bpy.types.PropertyGroup):
-    capture_file: bpy.props.StringProperty(name="Capture", description="The last imported capture file",
-                                           subtype="FILE_PATH")
-    marker_set_file: bpy.props.StringProperty(name="Marker Set", subtype="FILE_PATH",
-                                              description="Marker set JSON (empty: the capture's setup, else the default set)")
-    sensor_object: bpy.props.PointerProperty(name="Sensor", type=bpy.types.Object,
-                                             description="An object whose pose replaces the first sensor's pose")
-    capture_rate: bpy.props.FloatProperty(name="Capture Rate", description="Frame rate of the imported capture (Hz)",
-                                          default=0.0, min=0.0)
-    frame_start: bpy.props.IntProperty(name="Start", description="First frame to resimulate (0: the scene's)", default=0, min=0)
-    frame_end: bpy.props.IntProperty(name="End", description="Last frame to resimulate (0: the scene's)", default=0, min=0)
-    friction: bpy.props.FloatProperty(name="Friction", description="Coulomb friction where a mesh has no Rigid Body friction",
-                                      default=0.6, min=0.0, max=5.0)
-    friction_directions: bpy.props.IntProperty(name="Friction Directions", description="Tangents of the friction cone (even)",
-                                               default=8, min=2, max=64, step=2)
-    compliance_scale: bpy.props.FloatProperty(name="Compliance Scale", description="Multiplies the estimated compliance",
-                                              default=1.0, min=0.01, max=100.0)
+    capture_file: bpy.props.StringProperty(
+        name="Capture", description="The last imported capture file", subtype="FILE_PATH"
+    )
+    marker_set_file: bpy.props.StringProperty(
+        name="Marker Set",
+        subtype="FILE_PATH",
+        description="Marker set JSON (empty: the capture's setup, else the default set)",
+    )
+    sensor_object: bpy.props.PointerProperty(
+        name="Sensor", type=bpy.types.Object, description="An object whose pose replaces the first sensor's pose"
+    )
+    capture_rate: bpy.props.FloatProperty(
+        name="Capture Rate", description="Frame rate of the imported capture (Hz)", default=0.0, min=0.0
+    )
+    frame_start: bpy.props.IntProperty(
+        name="Start", description="First frame to resimulate (0: the scene's)", default=0, min=0
+    )
+    frame_end: bpy.props.IntProperty(
+        name="End", description="Last frame to resimulate (0: the scene's)", default=0, min=0
+    )
+    friction: bpy.props.FloatProperty(
+        name="Friction",
+        description="Coulomb friction where a mesh has no Rigid Body friction",
+        default=0.6,
+        min=0.0,
+        max=5.0,
+    )
+    friction_directions: bpy.props.IntProperty(
+        name="Friction Directions", description="Tangents of the friction cone (even)", default=8, min=2, max=64, step=2
+    )
+    compliance_scale: bpy.props.FloatProperty(
+        name="Compliance Scale", description="Multiplies the estimated compliance", default=1.0, min=0.01, max=100.0
+    )
     substeps: bpy.props.IntProperty(name="Substeps", description="Simulation steps per frame", default=1, min=1, max=50)
 
 

@@ -1,20 +1,23 @@
 """Build a hand armature from a solver HandModel (the Blender side of ``icap.add_hand``)."""
+
 from __future__ import annotations
 
 import json
 
 import bpy
 import numpy as np
+
 from . import convert
 
-HAND_PROP = "icap_hand"          # on the armature object: the HandModel as JSON
-DOFS_PROP = "icap_dofs"          # on each pose bone: the solver joints (hinges) it carries
-AXES_PROP = "icap_axes"          # ... their hinge axes in bone coordinates, 3 numbers a hinge
+HAND_PROP = "icap_hand"  # on the armature object: the HandModel as JSON
+DOFS_PROP = "icap_dofs"  # on each pose bone: the solver joints (hinges) it carries
+AXES_PROP = "icap_axes"  # ... their hinge axes in bone coordinates, 3 numbers a hinge
 RADII_PROP = "icap_proxy_radii"  # ... the radii of its collision spheres (m)
 
 
 def _unit_sphere():
     import bmesh
+
     me = bpy.data.meshes.new("iCap proxy sphere")
     bm = bmesh.new()
     bmesh.ops.create_uvsphere(bm, u_segments=24, v_segments=12, radius=1.0)
@@ -40,7 +43,7 @@ def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=Fals
     context.view_layer.objects.active = obj
     try:
         bpy.ops.object.mode_set(mode="EDIT")
-    except RuntimeError as e:                      # Blender refuses edit mode in this context
+    except RuntimeError as e:  # Blender refuses edit mode in this context
         raise convert.solver.IcapError(f"cannot edit the new armature {obj.name!r}: {e}") from None
     try:
         for bone, _ in groups:
@@ -89,6 +92,8 @@ def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=Fals
 def hand_model(obj):
     """The solver HandModel stored on an armature built by :func:`build_hand`; IcapError if there is none."""
     if obj is None or obj.type != "ARMATURE" or HAND_PROP not in obj:
-        raise convert.solver.IcapError(f"{getattr(obj, 'name', 'nothing')!r} is not an iCap hand armature (no '{HAND_PROP}' "
-                         f"property: build one with Add Hand)")
+        raise convert.solver.IcapError(
+            f"{getattr(obj, 'name', 'nothing')!r} is not an iCap hand armature (no '{HAND_PROP}' "
+            f"property: build one with Add Hand)"
+        )
     return convert.solver.HandModel.from_dict(json.loads(obj[HAND_PROP]), source=f"armature {obj.name!r}")

@@ -3,6 +3,7 @@ capture, estimate the interaction, resimulate it.  Each reads Blender data (thro
 calls the solver and writes Blender data; bad input raises :class:`solver.IcapError` with a message
 naming what is wrong (the operators report it), and soft problems come back as ``issues`` lists.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
@@ -17,7 +18,7 @@ from ._solver import solver
 ACTION_PREFIX = "iCap"
 CAPTURE_PROP = "icap_capture"
 EVENTS_PROP = "icap_events"
-COARSE_VERTEX_SPACING = 0.005    # m: a moving mesh coarser than this is warned about (README, limitations)
+COARSE_VERTEX_SPACING = 0.005  # m: a moving mesh coarser than this is warned about (README, limitations)
 
 
 def capture_setup(path, model, settings) -> solver.CaptureSetup:
@@ -130,15 +131,19 @@ def _frame_range(settings, scene_start, T):
     s0 = max(settings.frame_start - scene_start, 0) if settings.frame_start else 0
     s1 = min(settings.frame_end - scene_start + 1, T) if settings.frame_end else T
     if not 0 <= s0 < s1:
-        raise solver.IcapError(f"frame range {settings.frame_start}..{settings.frame_end} is empty or outside "
-                               f"the capture")
+        raise solver.IcapError(
+            f"frame range {settings.frame_start}..{settings.frame_end} is empty or outside the capture"
+        )
     return s0, s1
 
 
 def _coarse_meshes(bodies):
-    return [f"{b.name!r} moves with its vertices {b.vertex_spacing * 1e3:.0f} mm apart; edges of static meshes "
-            f"can cut into its faces between them (contacts are found at its vertices): subdivide it"
-            for b in bodies if b.dynamic and b.vertex_spacing > COARSE_VERTEX_SPACING]
+    return [
+        f"{b.name!r} moves with its vertices {b.vertex_spacing * 1e3:.0f} mm apart; edges of static meshes "
+        f"can cut into its faces between them (contacts are found at its vertices): subdivide it"
+        for b in bodies
+        if b.dynamic and b.vertex_spacing > COARSE_VERTEX_SPACING
+    ]
 
 
 def _write_resimulation(obj, model, meshes, run, root, start):
@@ -165,14 +170,21 @@ def resimulate(context, obj, meshes, on_frame=None) -> Resimulation:
     model = rig.hand_model(obj)
     times, theta, root, tracks, _ = _stored_take(obj, model)
     traj = baked_trajectory(obj, model, times, root, context.scene.frame_start)
-    if traj is None:                     # nothing baked (or deleted): estimate afresh
+    if traj is None:  # nothing baked (or deleted): estimate afresh
         traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
     depsgraph = context.evaluated_depsgraph_get()
     bodies = [convert.mesh_body(m, depsgraph) for m in meshes]
     s0, s1 = _frame_range(settings, context.scene.frame_start, len(times))
-    res = solver.synthesize(model, traj, solver.Scene(bodies, friction=settings.friction),
-                            settings.friction_directions, compliance_scale=settings.compliance_scale,
-                            substeps=settings.substeps, frame_range=(s0, s1), on_frame=on_frame)
+    res = solver.synthesize(
+        model,
+        traj,
+        solver.Scene(bodies, friction=settings.friction),
+        settings.friction_directions,
+        compliance_scale=settings.compliance_scale,
+        substeps=settings.substeps,
+        frame_range=(s0, s1),
+        on_frame=on_frame,
+    )
     run = Resimulation(res, bodies, (s0, s1), issues=_coarse_meshes(bodies) + list(res.issues))
     _write_resimulation(obj, model, meshes, run, traj.root[s0:s1], context.scene.frame_start + s0)
     return run
@@ -183,10 +195,11 @@ def mesh_object(path, scale=None, at=None, up=None):
     y-up unless ``up`` says otherwise (Blender's OBJ importer assumes the same): y-up is turned to the
     z-up world.  scale: the size (m) of its largest side; at: where its top centre goes (m)."""
     import trimesh
+
     mesh = trimesh.load(path, force="mesh", process=False)
     v = np.asarray(mesh.vertices, float)
     if (up or ("y" if Path(path).suffix.lower() == ".obj" else "z")) == "y":
-        v = v[:, [0, 2, 1]] * [1, -1, 1]                            # (x, y, z)_y-up -> (x, -z, y)
+        v = v[:, [0, 2, 1]] * [1, -1, 1]  # (x, y, z)_y-up -> (x, -z, y)
     if scale:
         v = v * (scale / np.ptp(v, axis=0).max())
     if at is not None:

@@ -17,6 +17,7 @@ one built on Blender's BVHTree).
 Friction cone of contact i: ``D_i = (d_i0, d_i1 … d_i2m)`` with the outward normal d_i0 and 2m unit
 tangents in opposite pairs, ``E_i = (0, −1, …, −1)``, ``F_i = (μ_i, −1, …, −1)``.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,8 +26,7 @@ from scipy.spatial import cKDTree
 from .errors import IcapError
 from .spatial import cross
 
-__all__ = ["MeshQuery", "CoherentQuery", "check_mesh", "crease_points", "friction_basis",
-           "closest_points_on_triangles"]
+__all__ = ["MeshQuery", "CoherentQuery", "check_mesh", "crease_points", "friction_basis", "closest_points_on_triangles"]
 
 
 def check_mesh(vertices, faces, name="mesh"):
@@ -48,7 +48,10 @@ def check_mesh(vertices, faces, name="mesh"):
     scale = np.ptp(v, axis=0).max()
     bad = np.flatnonzero(area2 <= 1e-12 * max(scale, 1e-300) ** 2)
     if len(bad):
-        raise IcapError(f"{name}: triangle {int(bad[0])} is degenerate (zero area){f' and {len(bad) - 1} more' if len(bad) > 1 else ''}")
+        raise IcapError(
+            f"{name}: triangle {int(bad[0])} is degenerate (zero area)"
+            f"{f' and {len(bad) - 1} more' if len(bad) > 1 else ''}"
+        )
     return v, f.astype(np.int64)
 
 
@@ -109,7 +112,7 @@ def crease_points(vertices, faces, spacing, angle=10.0):
     edges, inv, summed = _edge_normal_sums(f, len(v), n / np.linalg.norm(n, axis=1, keepdims=True))
     crease = (np.bincount(inv) != 2) | (np.linalg.norm(summed, axis=1) < 2 * np.cos(np.radians(angle) / 2))
     a, b = v[edges[crease, 0]], v[edges[crease, 1]]
-    count = np.floor(np.linalg.norm(b - a, axis=1) / spacing).astype(np.int64)    # interior points per edge
+    count = np.floor(np.linalg.norm(b - a, axis=1) / spacing).astype(np.int64)  # interior points per edge
     edge = np.repeat(np.arange(len(a)), count)
     t = (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1) / np.repeat(count + 1, count)
     return a[edge] + t[:, None] * (b[edge] - a[edge])
@@ -125,7 +128,7 @@ class MeshQuery:
         self.name = name
         tri = self.vertices[self.faces]
         self.centroids = tri.mean(axis=1)
-        self.radii = np.linalg.norm(tri - self.centroids[:, None], axis=2).max(axis=1)   # circumradius bound
+        self.radii = np.linalg.norm(tri - self.centroids[:, None], axis=2).max(axis=1)  # circumradius bound
         self.reach = float(self.radii.max())
         self._slack = 1e-9 * float(np.ptp(self.vertices, axis=0).max())
         self.tree = cKDTree(self.centroids, balanced_tree=False, compact_nodes=False) if search else None
@@ -153,6 +156,7 @@ class MeshQuery:
         A point p at height h = n·(p − c) and distance ℓ from the axis is at least
         sqrt(max(|h| − t, 0)² + max(ℓ − ρ, 0)²) from the patch: close to the exact distance for a flat
         patch, where a ball around the centroids bounds loosely."""
+
         def leaves_of(idx, leafsize):
             out, stack = [], [cKDTree(self.centroids[idx], leafsize=leafsize, balanced_tree=True).tree]
             while stack:
@@ -175,10 +179,10 @@ class MeshQuery:
         while wide:
             leaf = wide.pop()
             parts = leaves_of(leaf, max(1, len(leaf) // 2))
-            for part in parts:                  # (a leaf the tree cannot split further stays as it is)
+            for part in parts:  # (a leaf the tree cannot split further stays as it is)
                 (done if len(part) == 1 or len(parts) == 1 or radius(part) <= limit else wide).append(part)
         counts = np.array([len(x) for x in done])
-        self.patch_tris = np.concatenate(done).astype(np.int64)                   # triangles, patch by patch
+        self.patch_tris = np.concatenate(done).astype(np.int64)  # triangles, patch by patch
         self.patch_start = np.concatenate([[0], np.cumsum(counts)])
         starts = self.patch_start[:-1]
         pid = np.repeat(np.arange(len(done)), counts)
@@ -187,7 +191,7 @@ class MeshQuery:
         area_n = np.add.reduceat(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), starts)
         size_n = np.linalg.norm(area_n, axis=1, keepdims=True)
         axis = np.where(size_n > 0, area_n / np.where(size_n > 0, size_n, 1.0), [[0.0, 0.0, 1.0]])
-        rel = t - centre[pid][:, None]                                            # (F, 3, 3) vertices
+        rel = t - centre[pid][:, None]  # (F, 3, 3) vertices
         h = np.einsum("fvi,fi->fv", rel, axis[pid])
         r2 = np.einsum("fvi,fvi->fv", rel, rel)
         self.patch_centre, self.patch_axis = centre, axis
@@ -208,7 +212,9 @@ class MeshQuery:
         rel = p[row] - self.patch_centre[patch]
         h = np.einsum("ki,ki->k", rel, self.patch_axis[patch])
         lateral = np.sqrt(np.maximum(np.einsum("ki,ki->k", rel, rel) - h * h, 0.0)) - self.patch_radius[patch]
-        lower2 = np.square(np.maximum(np.abs(h) - self.patch_half_height[patch], 0.0)) + np.square(np.maximum(lateral, 0.0))
+        lower2 = np.square(np.maximum(np.abs(h) - self.patch_half_height[patch], 0.0)) + np.square(
+            np.maximum(lateral, 0.0)
+        )
         keep = lower2 <= bound[row] ** 2
         row, patch = row[keep], patch[keep]
         n_tri = self.patch_start[patch + 1] - self.patch_start[patch]
@@ -227,7 +233,7 @@ class MeshQuery:
             raise IcapError(f"{self.name}: this MeshQuery was built with search=False; it has no nearest()")
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         N = len(p)
-        reach_of = np.broadcast_to(np.asarray(max_distance, dtype=float), (N,))   # per point, or one for all
+        reach_of = np.broadcast_to(np.asarray(max_distance, dtype=float), (N,))  # per point, or one for all
         closest = np.full((N, 3), np.nan)
         normal = np.full((N, 3), np.nan)
         dist = np.full(N, np.nan)
@@ -305,8 +311,8 @@ class CoherentQuery:
     def __init__(self, query, slack=0.005):
         self.query = query
         self.slack = float(slack)
-        self.anchor = None                  # (N, 3) where each point was last asked
-        self.lower = None                   # (N,) lower bound of its distance there
+        self.anchor = None  # (N, 3) where each point was last asked
+        self.lower = None  # (N,) lower bound of its distance there
 
     def nearest(self, points, max_distance):
         p = np.asarray(points, dtype=float).reshape(-1, 3)
@@ -316,7 +322,7 @@ class CoherentQuery:
             self.anchor = np.full((N, 3), np.nan)
             self.lower = np.full(N, -np.inf)
         moved = np.linalg.norm(p - self.anchor, axis=1)
-        ask = np.flatnonzero(~(self.lower - moved > reach))          # NaN anchors (never asked) included
+        ask = np.flatnonzero(~(self.lower - moved > reach))  # NaN anchors (never asked) included
         closest = np.full((N, 3), np.nan)
         normal = np.full((N, 3), np.nan)
         dist = np.full(N, np.nan)
@@ -344,7 +350,7 @@ def friction_basis(normals, directions=8, reference=(1.0, 0.0, 0.0)):
     u = ref - np.einsum("ki,ki->k", ref, n)[:, None] * n
     size = np.linalg.norm(u, axis=1)
     bad = size < 1e-6
-    if bad.any():                                   # the reference along the normal: another axis
+    if bad.any():  # the reference along the normal: another axis
         alt = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
         u[bad] = (alt - np.einsum("ki,ki->k", alt, n)[:, None] * n)[bad]
         size = np.linalg.norm(u, axis=1)
@@ -352,6 +358,6 @@ def friction_basis(normals, directions=8, reference=(1.0, 0.0, 0.0)):
     v = cross(n, u)
     m = directions // 2
     ang = np.pi * np.arange(m) / m
-    t = np.cos(ang)[None, :, None] * u[:, None] + np.sin(ang)[None, :, None] * v[:, None]   # (N, m, 3)
+    t = np.cos(ang)[None, :, None] * u[:, None] + np.sin(ang)[None, :, None] * v[:, None]  # (N, m, 3)
     tang = np.stack([t, -t], axis=2).reshape(len(n), directions, 3)
     return np.concatenate([n[:, None], tang], axis=1).transpose(0, 2, 1)

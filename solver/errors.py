@@ -3,6 +3,7 @@
 It is a ValueError, so code written against the earlier ValueErrors keeps working; the Blender
 operators catch it once each and report its message (which names the file, field, object or joint).
 """
+
 from __future__ import annotations
 
 __all__ = ["IcapError"]

@@ -15,6 +15,7 @@ and the AAOS tables); phalanx radii are half typical finger breadths.
 Joints are named ``"<bone>.<dof>"``: the add-on makes one Blender bone per ``<bone>`` and keys one
 property value per hinge of that bone.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -37,14 +38,22 @@ SEGMENT_FRACTIONS = {
 
 # Base of each metacarpal (carpometacarpal joint) in the palm frame (m), and the splay of the finger
 # about z at the MCP joint (rad, positive radial).
-_CMC_BASE = {"index": (0.012, 0.012, 0.0), "middle": (0.012, 0.002, 0.0),
-             "ring": (0.012, -0.009, 0.0), "little": (0.012, -0.018, 0.0)}
+_CMC_BASE = {
+    "index": (0.012, 0.012, 0.0),
+    "middle": (0.012, 0.002, 0.0),
+    "ring": (0.012, -0.009, 0.0),
+    "little": (0.012, -0.018, 0.0),
+}
 _MCP_Y = {"index": 0.024, "middle": 0.004, "ring": -0.014, "little": -0.031}
 _SPLAY = {"index": np.radians(6.0), "middle": 0.0, "ring": np.radians(-5.0), "little": np.radians(-11.0)}
 # Phalanx radii (m): proximal, middle, distal.
-_RADII = {"thumb": (0.012, 0.0100, 0.0090), "index": (0.0095, 0.0085, 0.0075),
-          "middle": (0.0100, 0.0090, 0.0078), "ring": (0.0093, 0.0083, 0.0073),
-          "little": (0.0083, 0.0073, 0.0065)}
+_RADII = {
+    "thumb": (0.012, 0.0100, 0.0090),
+    "index": (0.0095, 0.0085, 0.0075),
+    "middle": (0.0100, 0.0090, 0.0078),
+    "ring": (0.0093, 0.0083, 0.0073),
+    "little": (0.0083, 0.0073, 0.0065),
+}
 
 _deg = np.radians
 
@@ -108,14 +117,20 @@ def default_hand(hand_length=HAND_LENGTH):
         L = [f * hand_length for f in SEGMENT_FRACTIONS[finger]]
         base = np.array(_CMC_BASE[finger]) * s
         dy = _MCP_Y[finger] * s - base[1]
-        mcp = base + np.array([np.sqrt(L[0] ** 2 - dy ** 2), dy, 0.0])
+        mcp = base + np.array([np.sqrt(L[0] ** 2 - dy**2), dy, 0.0])
         parent = palm
         if finger in ("ring", "little"):
             # Mobile CMC joint (palm arch): the metacarpal head moves palmar about an oblique axis.
             d = (mcp - base) / np.linalg.norm(mcp - base)
             R_mc = np.column_stack([d, np.cross(Z, d), Z])
-            parent = joint(f"{finger}_metacarpal.flex", palm, make_transform(R_mc, base), (0.25, 1.0, 0.0),
-                           0, 10 if finger == "ring" else 20)
+            parent = joint(
+                f"{finger}_metacarpal.flex",
+                palm,
+                make_transform(R_mc, base),
+                (0.25, 1.0, 0.0),
+                0,
+                10 if finger == "ring" else 20,
+            )
             mcp_in_parent = R_mc.T @ (mcp - base)
             R_mcp = R_mc.T @ _rot(Z, np.degrees(_SPLAY[finger]))
         else:
@@ -126,11 +141,13 @@ def default_hand(hand_length=HAND_LENGTH):
         mp = joint(f"{finger}_middle.flex", pp, make_transform(p=(L[1], 0, 0)), Y, 0, 110)
         dp = joint(f"{finger}_distal.flex", mp, make_transform(p=(L[2], 0, 0)), Y, -10, 80)
         r = [v * s for v in _RADII[finger]]
-        proxies += (_phalanx_spheres(pp, L[1], r[0], False) + _phalanx_spheres(mp, L[2], r[1], False)
-                    + _phalanx_spheres(dp, L[3], r[2], True))
+        proxies += (
+            _phalanx_spheres(pp, L[1], r[0], False)
+            + _phalanx_spheres(mp, L[2], r[1], False)
+            + _phalanx_spheres(dp, L[3], r[2], True)
+        )
 
-    return HandModel(names, parents, np.array(offsets), np.array(axes), proxies=proxies,
-                     limits=np.array(limits))
+    return HandModel(names, parents, np.array(offsets), np.array(axes), proxies=proxies, limits=np.array(limits))
 
 
 def fingertips(model):

@@ -17,6 +17,7 @@ hinge axis and ``p_j`` the joint origin in the world.  ``S_i`` selects the joint
 root to link ``i``; ``φ_i = J S_i θ̇`` and the velocity of a point r on link i is ``J_i θ̇`` with
 ``J_i = Γ(r) J S_i`` (eq. 4), i.e. column ``j`` is ``a_j × (r − p_j)`` for ancestors ``j`` of ``i``.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,9 +30,19 @@ from .errors import IcapError
 from .spatial import cross, is_rotation, skew
 
 __all__ = [
-    "Sphere", "HandModel", "forward_kinematics", "spatial_jacobian", "point_jacobian",
-    "point_jacobians", "selection", "effective_compliance", "Pose", "save_hand_model", "load_hand_model",
-    "HAND_MODEL_FORMAT", "HAND_MODEL_VERSION",
+    "Sphere",
+    "HandModel",
+    "forward_kinematics",
+    "spatial_jacobian",
+    "point_jacobian",
+    "point_jacobians",
+    "selection",
+    "effective_compliance",
+    "Pose",
+    "save_hand_model",
+    "load_hand_model",
+    "HAND_MODEL_FORMAT",
+    "HAND_MODEL_VERSION",
 ]
 
 HAND_MODEL_FORMAT = "icap.HandModel"
@@ -80,8 +91,15 @@ class HandModel:
         self._proxy_links = np.array([s.link for s in spheres], dtype=np.int64)
         self._proxy_centers = np.array([s.center for s in spheres], dtype=float).reshape(-1, 3)
         self._proxy_radii = np.array([s.radius for s in spheres], dtype=float)
-        for a in (self.parents, self.offsets, self.axes, self.limits, self._proxy_links, self._proxy_centers,
-                  self._proxy_radii):
+        for a in (
+            self.parents,
+            self.offsets,
+            self.axes,
+            self.limits,
+            self._proxy_links,
+            self._proxy_centers,
+            self._proxy_radii,
+        ):
             a.setflags(write=False)
         self._rodrigues, self._local_t = _forward_pass_terms(offsets, axes)
         self.ancestors = _ancestors(parents)
@@ -136,8 +154,9 @@ class HandModel:
             "offsets": self.offsets.tolist(),
             "axes": self.axes.tolist(),
             "limits": self.limits.tolist(),
-            "proxies": [{"link": self.names[s.link], "center": list(s.center), "radius": s.radius}
-                        for s in self.proxies],
+            "proxies": [
+                {"link": self.names[s.link], "center": list(s.center), "radius": s.radius} for s in self.proxies
+            ],
         }
 
     @classmethod
@@ -148,8 +167,10 @@ class HandModel:
         if d.get("format") != HAND_MODEL_FORMAT:
             raise IcapError(f"{source}: field 'format' is {d.get('format')!r}, expected {HAND_MODEL_FORMAT!r}")
         if d.get("version") != HAND_MODEL_VERSION:
-            raise IcapError(f"{source}: HandModel file version {d.get('version')!r} is not supported "
-                             f"(this icap reads version {HAND_MODEL_VERSION})")
+            raise IcapError(
+                f"{source}: HandModel file version {d.get('version')!r} is not supported "
+                f"(this icap reads version {HAND_MODEL_VERSION})"
+            )
         for field in ("names", "parents", "offsets", "axes"):
             if field not in d:
                 raise IcapError(f"{source}: missing field {field!r}")
@@ -159,14 +180,13 @@ class HandModel:
                 raise IcapError(f"{source}: proxies[{k}] needs fields 'link', 'center', 'radius'")
             proxies.append((p["link"], p["center"], p["radius"]))
         try:
-            return cls(d["names"], d["parents"], d["offsets"], d["axes"], proxies=proxies,
-                       limits=d.get("limits"))
+            return cls(d["names"], d["parents"], d["offsets"], d["axes"], proxies=proxies, limits=d.get("limits"))
         except (TypeError, ValueError) as e:
             raise IcapError(f"{source}: {e}") from None
 
 
-
 # ---------------------------------------------------------------- HandModel's checks and precomputation
+
 
 def _check_names(names):
     """The joint names as str; IcapError on none, an empty one or a repeated one."""
@@ -199,7 +219,8 @@ def _check_parents(parents, names):
         if not -1 <= parents[i] < i:
             raise IcapError(
                 f"HandModel: joint {i} ({names[i]!r}) has parent {parents[i]}; parents must satisfy "
-                f"-1 <= parents[i] < i (joints in topological order)")
+                f"-1 <= parents[i] < i (joints in topological order)"
+            )
     return parents
 
 
@@ -214,11 +235,12 @@ def _check_offsets(offsets, names):
         if not np.all(np.isfinite(T)):
             raise IcapError(f"HandModel: offset of joint {i} ({names[i]!r}) is not finite")
         if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
-            raise IcapError(f"HandModel: offset of joint {i} ({names[i]!r}) has last row {T[3]}, "
-                            f"expected [0, 0, 0, 1]")
+            raise IcapError(f"HandModel: offset of joint {i} ({names[i]!r}) has last row {T[3]}, expected [0, 0, 0, 1]")
         if not is_rotation(T[:3, :3], tol=1e-6):
-            raise IcapError(f"HandModel: offset of joint {i} ({names[i]!r}) has a rotation part that "
-                            f"is not orthonormal with determinant +1")
+            raise IcapError(
+                f"HandModel: offset of joint {i} ({names[i]!r}) has a rotation part that "
+                f"is not orthonormal with determinant +1"
+            )
     return offsets
 
 
@@ -231,8 +253,9 @@ def _check_axes(axes, names):
     norms = np.linalg.norm(axes, axis=1)
     for i in range(n):
         if not np.isfinite(norms[i]) or norms[i] < 1e-12:
-            raise IcapError(f"HandModel: axis of joint {i} ({names[i]!r}) is {axes[i]}: it must be a "
-                            f"finite non-zero vector")
+            raise IcapError(
+                f"HandModel: axis of joint {i} ({names[i]!r}) is {axes[i]}: it must be a finite non-zero vector"
+            )
     return axes / norms[:, None]
 
 
@@ -246,8 +269,10 @@ def _check_limits(limits, names):
         raise IcapError(f"HandModel: limits has shape {limits.shape}, expected ({n}, 2)")
     for i in range(n):
         if not np.all(np.isfinite(limits[i])) or limits[i, 0] > limits[i, 1]:
-            raise IcapError(f"HandModel: limits of joint {i} ({names[i]!r}) are {limits[i]}: they "
-                            f"must be finite with lower <= upper")
+            raise IcapError(
+                f"HandModel: limits of joint {i} ({names[i]!r}) are {limits[i]}: they "
+                f"must be finite with lower <= upper"
+            )
     return limits
 
 
@@ -268,12 +293,12 @@ def _check_proxies(proxies, names):
             raise IcapError(f"HandModel: proxy {k} is on link {link}, outside 0..{n - 1}")
         center = np.asarray(center, dtype=float)
         if center.shape != (3,) or not np.all(np.isfinite(center)):
-            raise IcapError(f"HandModel: proxy {k} on link {names[link]!r} has centre {center}, "
-                            f"expected 3 finite numbers")
+            raise IcapError(
+                f"HandModel: proxy {k} on link {names[link]!r} has centre {center}, expected 3 finite numbers"
+            )
         radius = float(radius)
         if not np.isfinite(radius) or radius <= 0:
-            raise IcapError(f"HandModel: proxy {k} on link {names[link]!r} has radius {radius}; "
-                            f"it must be positive")
+            raise IcapError(f"HandModel: proxy {k} on link {names[link]!r} has radius {radius}; it must be positive")
         spheres.append(Sphere(link, tuple(center.tolist()), radius))
     return spheres
 
@@ -287,10 +312,12 @@ def _forward_pass_terms(offsets, axes):
     link i for every frame.  Returns the Rodrigues terms (3, n, 3, 3) and the local rows (n, 11, 3)."""
     A = skew(axes)
     R_off = offsets[:, :3, :3]
-    rodrigues = np.stack([R_off, R_off @ A, R_off @ A @ A])                                  # (3, n, 3, 3)
-    local_t = np.ascontiguousarray(np.concatenate(
-        [*np.swapaxes(rodrigues, 2, 3), offsets[:, None, :3, 3],
-         (R_off @ axes[:, :, None]).swapaxes(1, 2)], axis=1))                                # (n, 11, 3)
+    rodrigues = np.stack([R_off, R_off @ A, R_off @ A @ A])  # (3, n, 3, 3)
+    local_t = np.ascontiguousarray(
+        np.concatenate(
+            [*np.swapaxes(rodrigues, 2, 3), offsets[:, None, :3, 3], (R_off @ axes[:, :, None]).swapaxes(1, 2)], axis=1
+        )
+    )  # (n, 11, 3)
     return rodrigues, local_t
 
 
@@ -316,6 +343,7 @@ def _levels(parents):
     for i in range(n):
         depth[i] = 0 if parents[i] < 0 else depth[parents[i]] + 1
     return [(lv, parents[lv]) for lv in (np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))]
+
 
 def save_hand_model(model, path):
     """Write ``model`` as a versioned JSON file (format ``icap.HandModel``, version 1)."""
@@ -364,7 +392,7 @@ def _world_poses(model, theta, root):
     T, n = theta.shape
     if T == 1:
         return _frame_last(*_world_poses_one(model, theta[0], None if root is None else root[0]))
-    theta_t = np.ascontiguousarray(theta.T)                 # (n, T): one contiguous row per joint
+    theta_t = np.ascontiguousarray(theta.T)  # (n, T): one contiguous row per joint
     s, c1 = np.sin(theta_t), 1.0 - np.cos(theta_t)
     W = np.empty((n, 3, 3, T))
     P = np.empty((n, 3, T))
@@ -401,8 +429,9 @@ def _world_poses_one(model, theta, root):
     local[:, 3] = (0.0, 0.0, 0.0, 1.0)
     world = np.empty((n, 4, 4))
     for level, par in model._levels:
-        world[level] = (local[level] if root is None else root @ local[level]) if par[0] < 0 \
-            else world[par] @ local[level]
+        world[level] = (
+            (local[level] if root is None else root @ local[level]) if par[0] < 0 else world[par] @ local[level]
+        )
     return world, np.einsum("nij,nj->ni", world[:, :3, :3], model.axes)  # Rot(a, θ) leaves a fixed: a = R a
 
 
@@ -443,7 +472,7 @@ def spatial_jacobian(model, theta, root=None):
     """
     theta, single = _batch_theta(model, theta)
     _, P, A = _world_poses(model, theta, _batch_root(root, theta.shape[0]))
-    J = np.concatenate([A, np.cross(P, A, axis=1)], axis=1).transpose(2, 1, 0)   # (T, 6, n)
+    J = np.concatenate([A, np.cross(P, A, axis=1)], axis=1).transpose(2, 1, 0)  # (T, 6, n)
     return J[0] if single else J
 
 
@@ -472,10 +501,10 @@ def point_jacobians(model, theta, links, points, root=None, *, local=False):
 def _point_jacobians(model, P, A, links, r):
     """J_i in the frame-last layout: P, A ``(n, 3, T)`` from :func:`_world_poses`, links ``(N,)``,
     world points r ``(N, 3, T)`` -> ``(N, n, 3, T)``; only ancestor columns are non-zero."""
-    kk, jj = np.nonzero(model.ancestors[links])                            # (point, ancestor) pairs
-    a, d = A[jj], r[kk] - P[jj]                                             # (pairs, 3, T)
+    kk, jj = np.nonzero(model.ancestors[links])  # (point, ancestor) pairs
+    a, d = A[jj], r[kk] - P[jj]  # (pairs, 3, T)
     out = np.zeros((len(links), model.n, 3, r.shape[-1]))
-    out[kk, jj, 0] = a[:, 1] * d[:, 2] - a[:, 2] * d[:, 1]                  # a_j × (r_k − p_j)
+    out[kk, jj, 0] = a[:, 1] * d[:, 2] - a[:, 2] * d[:, 1]  # a_j × (r_k − p_j)
     out[kk, jj, 1] = a[:, 2] * d[:, 0] - a[:, 0] * d[:, 2]
     out[kk, jj, 2] = a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0]
     return out
@@ -509,7 +538,7 @@ class Pose:
         self.model = model
         self.theta = theta[0] if self._single else theta
         root = _batch_root(root, theta.shape[0])
-        if self._single:                    # the level pass of one configuration builds the frames themselves
+        if self._single:  # the level pass of one configuration builds the frames themselves
             self.frames, axes = _world_poses_one(model, theta[0], None if root is None else root[0])
             self._W, self._P, self._A = _frame_last(self.frames, axes)
         else:
@@ -523,17 +552,18 @@ class Pose:
         the same as ``einsum("kin,ki->n", jacobians(links, points), forces)`` without forming J."""
         if not self._single:
             raise IcapError("joint_torques: this Pose holds several configurations; use jacobians()")
-        kk, jj = np.nonzero(self.model.ancestors[links])                    # (point, ancestor) pairs
-        P, A = self._P[..., 0], self._A[..., 0]                             # (n, 3) joint points and axes
+        kk, jj = np.nonzero(self.model.ancestors[links])  # (point, ancestor) pairs
+        P, A = self._P[..., 0], self._A[..., 0]  # (n, 3) joint points and axes
         moment = cross(np.asarray(points, float)[kk] - P[jj], np.asarray(forces, float)[kk])
         return np.bincount(jj, weights=np.einsum("ki,ki->k", A[jj], moment), minlength=self.model.n)
 
     def jacobians(self, links, points, local=False):
         if isinstance(links, np.ndarray) and links.dtype.kind in "iu":
-            links = links.astype(np.int64, copy=False)                       # indices already
+            links = links.astype(np.int64, copy=False)  # indices already
             if links.size and (links.min() < 0 or links.max() >= self.model.n):
-                raise IcapError(f"link index {links.min() if links.min() < 0 else links.max()} outside "
-                                 f"0..{self.model.n - 1}")
+                raise IcapError(
+                    f"link index {links.min() if links.min() < 0 else links.max()} outside 0..{self.model.n - 1}"
+                )
         else:
             links = np.array([self.model.index(l) for l in np.atleast_1d(np.asarray(links, dtype=object))], np.int64)
         T = self._P.shape[-1]
@@ -555,13 +585,15 @@ def effective_compliance(jacobians, compliance):
     Jq = np.asarray(jacobians, dtype=float)
     C = np.asarray(compliance, dtype=float)
     n = Jq.shape[-1]
-    Jst = Jq.reshape(Jq.shape[:-3] + (-1, n))                 # (..., 3N, n): J = (J_1; ...; J_N)
+    Jst = Jq.reshape(Jq.shape[:-3] + (-1, n))  # (..., 3N, n): J = (J_1; ...; J_N)
     Jt = np.swapaxes(Jst, -1, -2)
     if C.ndim == Jq.ndim - 2 and C.shape[-1] == n:
-        CJt = C[..., :, None] * Jt                            # diag(C) Jᵀ
+        CJt = C[..., :, None] * Jt  # diag(C) Jᵀ
     elif C.ndim == Jq.ndim - 1 and C.shape[-2:] == (n, n):
         CJt = C @ Jt
     else:
-        raise IcapError(f"compliance has shape {C.shape}; with jacobians {Jq.shape} expected "
-                         f"{Jq.shape[:-3] + (n,)} (diagonal) or {Jq.shape[:-3] + (n, n)}")
+        raise IcapError(
+            f"compliance has shape {C.shape}; with jacobians {Jq.shape} expected "
+            f"{Jq.shape[:-3] + (n,)} (diagonal) or {Jq.shape[:-3] + (n, n)}"
+        )
     return Jst @ CJt

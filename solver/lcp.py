@@ -31,11 +31,12 @@ and two cone edges).  If the basis still solves the new (M, q) that is the answe
 otherwise Lemke starts from it with the covering vector ``B e`` (so that B⁻¹ d = e).  A cold start
 follows if that basis is singular or its path fails.
 """
+
 from __future__ import annotations
 
+import enum
 import math
 import warnings
-import enum
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -98,7 +99,7 @@ def _check_input(M, q):
         if M.shape != (n, n):
             raise IcapError(f"lemke: M must be a square matrix, got shape {M.shape}")
         q = np.asarray(q, dtype=float)
-        if n > MAX_DENSE_SIZE:                    # answered from the sparse matrix, never densified
+        if n > MAX_DENSE_SIZE:  # answered from the sparse matrix, never densified
             return M, q, None
         M = M.toarray()
     M = np.asarray(M, dtype=float)
@@ -127,10 +128,10 @@ class _Path:
 
     def __init__(self, M, q, d, basic, Binv, scale=None, Binv_d=None):
         self.M, self.q, self.d = M, q, d
-        self.Binv_d = Binv_d                     # B⁻¹ d when known exactly (d, or e for d = B e)
+        self.Binv_d = Binv_d  # B⁻¹ d when known exactly (d, or e for d = B e)
         self.n = len(q)
         self.basic = np.array(basic, dtype=np.int64)
-        self.Binv = np.ascontiguousarray(Binv)   # C order: its transpose is what dger updates
+        self.Binv = np.ascontiguousarray(Binv)  # C order: its transpose is what dger updates
         self.nit = 0
         self.since_refactor = 0
         self.refactor_every = 50
@@ -165,7 +166,7 @@ class _Path:
         B = self.basis_matrix()
         self.Binv = np.linalg.inv(B)
         self.x = self.Binv @ self.q
-        self.x += self.Binv @ (self.q - B @ self.x)       # one step of iterative refinement
+        self.x += self.Binv @ (self.q - B @ self.x)  # one step of iterative refinement
         self.since_refactor = 0
 
     def pivot(self, r, entering, col, t=None):
@@ -362,18 +363,18 @@ def _run_path(path, max_iter):
     # basis: positive), so the leaving row is the most negative x_r / (B⁻¹d)_r; with the perturbed
     # x(ε) = B⁻¹(q + (ε, ε², …)) ties go to the lexicographically smallest row of [x, B⁻¹] / (B⁻¹d).
     dcol = path.Binv_d if path.Binv_d is not None else -path.entering_column(2 * n)
-    col = -dcol                                        # B⁻¹ a_z0 = −B⁻¹ d
+    col = -dcol  # B⁻¹ a_z0 = −B⁻¹ d
     neg = np.flatnonzero((dcol > path.zero_tol) & (path.x < 0))
     if len(neg) == 0:
         return "numerical"
-    t = -(path.x[neg] / dcol[neg]).min()                # z0 = t makes every basic value >= 0
+    t = -(path.x[neg] / dcol[neg]).min()  # z0 = t makes every basic value >= 0
     tied = neg[path.x[neg] + t * dcol[neg] <= path.zero_tol * (1.0 + t)]
     r = path.lexmin_row(tied, dcol) if len(tied) > 1 else int(tied[0])
     leaving = path.pivot(r, 2 * n, col, t)
     while True:
         if path.nit >= max_iter:
             return "max_iter"
-        entering = leaving + n if leaving < n else leaving - n       # the complement of what left
+        entering = leaving + n if leaving < n else leaving - n  # the complement of what left
         col = path.entering_column(entering)
         step = path.ratio_test(col)
         if step is None:
@@ -394,6 +395,7 @@ def _covering_vectors(n, tries):
 def _lp_feasible(M, q):
     """Whether {z >= 0, M z + q >= 0} is non-empty (HiGHS); None if the LP solver could not tell."""
     from scipy.optimize import linprog
+
     res = linprog(np.zeros(len(q)), A_ub=-M, b_ub=q, bounds=(0, None), method="highs")
     if res.status == 0:
         return True
@@ -435,7 +437,7 @@ class _Start:
     covering: np.ndarray | None = None
     basic: np.ndarray | None = None
 
-    def path(self, M, q, scale) -> "_Path":
+    def path(self, M, q, scale) -> _Path:
         """The path from this start; LinAlgError when its basis is singular."""
         if self.kind is _StartKind.COLD:
             n, d = len(q), self.covering
@@ -480,7 +482,7 @@ class _Solve:
         self.nit = 0
         self.attempts = []
         self.last = ("numerical", "no start could be made")
-        self.stop = False                          # a cold path ran out of pivots: others would cost as much
+        self.stop = False  # a cold path ran out of pivots: others would cost as much
 
     def check(self, z):
         """(z, w) if z passes the residual check against the original M, q, else None."""
@@ -497,8 +499,18 @@ class _Solve:
         mask = np.zeros(self.n, bool)
         if basic is not None and ok:
             mask[basic[basic >= self.n] - self.n] = True
-        return LCPResult(z=z, w=w, success=ok, status=status, message=message, nit=self.nit,
-                         basis=mask, residual=res, warm_started=warm and ok, attempts=self.attempts)
+        return LCPResult(
+            z=z,
+            w=w,
+            success=ok,
+            status=status,
+            message=message,
+            nit=self.nit,
+            basis=mask,
+            residual=res,
+            warm_started=warm and ok,
+            attempts=self.attempts,
+        )
 
     def follow(self, start: _Start, scale) -> LCPResult | None:
         """Lemke's path from ``start``: the result if it ends at a solution that passes the check, else
@@ -530,7 +542,7 @@ class _Solve:
 
     def _solved(self, path, start):
         ans = self.check(path.solution())
-        if ans is None:                       # B⁻¹ drifted along the path: a fresh LU solve
+        if ans is None:  # B⁻¹ drifted along the path: a fresh LU solve
             z = _solution_from_basis(self.M, self.q, path.basic)
             ans = None if z is None else self.check(z)
         if ans is None:
@@ -538,8 +550,13 @@ class _Solve:
             self.last = ("numerical", "the end basis of the path fails the residual check")
             return None
         self.attempts.append(f"{start.label}: solved in {path.nit} pivots")
-        return self.result(*ans, "solved", f"solved in {self.nit} pivots ({start.label})", path.basic,
-                           warm=start.kind is _StartKind.WARM)
+        return self.result(
+            *ans,
+            "solved",
+            f"solved in {self.nit} pivots ({start.label})",
+            path.basic,
+            warm=start.kind is _StartKind.WARM,
+        )
 
     def unsolved(self, classify_rays, covering_tries, restarts) -> LCPResult:
         """The failure of the last start; on a ray, an LP decides whether the LCP is infeasible."""
@@ -548,23 +565,43 @@ class _Solve:
             if _lp_feasible(self.M, self.q) is False:
                 status, message = "infeasible", "no z >= 0 has M z + q >= 0 (LP infeasible): the LCP has no solution"
             else:
-                message += (f" with {covering_tries} covering vectors and {restarts} restarts; the LCP may "
-                            f"still have a solution")
+                message += (
+                    f" with {covering_tries} covering vectors and {restarts} restarts; the LCP may "
+                    f"still have a solution"
+                )
         return self.result(np.zeros(self.n), self.q.copy(), status, message)
 
 
 def _beyond_dense_limit(n, q) -> LCPResult:
     """z = 0 when q >= 0 (at any size); otherwise IcapError: the dense method does not take n > MAX_DENSE_SIZE."""
     if q.min() >= 0:
-        return LCPResult(z=np.zeros(n), w=q.copy(), success=True, status="solved", nit=0, residual=0.0,
-                         message="trivial solution z = 0 (q >= 0)", basis=np.zeros(n, bool))
-    raise IcapError(f"lemke: n = {n} is beyond the dense method's limit of {MAX_DENSE_SIZE} "
-                    f"(B⁻¹ alone would take {8 * n * n / 2**20:.0f} MB and the path O(n³) time); "
-                    f"use a sparse or iterative LCP solver for problems of this size")
+        return LCPResult(
+            z=np.zeros(n),
+            w=q.copy(),
+            success=True,
+            status="solved",
+            nit=0,
+            residual=0.0,
+            message="trivial solution z = 0 (q >= 0)",
+            basis=np.zeros(n, bool),
+        )
+    raise IcapError(
+        f"lemke: n = {n} is beyond the dense method's limit of {MAX_DENSE_SIZE} "
+        f"(B⁻¹ alone would take {8 * n * n / 2**20:.0f} MB and the path O(n³) time); "
+        f"use a sparse or iterative LCP solver for problems of this size"
+    )
 
 
-def lemke(M, q, *, warm_start=None, max_iter: int | None = None, covering_tries: int = 4, restarts: int = 8,
-          classify_rays: bool = True) -> LCPResult:
+def lemke(
+    M,
+    q,
+    *,
+    warm_start=None,
+    max_iter: int | None = None,
+    covering_tries: int = 4,
+    restarts: int = 8,
+    classify_rays: bool = True,
+) -> LCPResult:
     """Solve the LCP ``w = M z + q >= 0, z >= 0, zᵀ w = 0`` by Lemke's method.
 
     M : (n, n) array (or scipy.sparse), q : (n,) finite.  warm_start : the (n,) bool basis of an earlier

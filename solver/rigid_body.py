@@ -11,23 +11,24 @@ moves by ``h Γ(r) Ad φ(k+1)``; with the contact wrench ``w = Adᵀ Γᵀ f_bod
 ``U_φ f + u_φ`` with ``U_φ = −h² Γ Ad M⁻¹ Adᵀ Γᵀ`` (f the force on the hand, −f on the body) and
 ``u_φ = h Γ Ad φ̄``; :func:`mobility` gives ``W = h² Ad M⁻¹ Adᵀ`` so that ``U_φ = −Γ W Γᵀ``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import IcapError
 from .contact import MeshQuery, check_mesh
+from .errors import IcapError
 from .spatial import adjoint, make_transform, spatial_cross, twist_exp
 
-__all__ = ["Body", "BodyState", "spatial_inertia", "free_velocity", "mobility", "integrate",
-           "mass_properties"]
+__all__ = ["Body", "BodyState", "spatial_inertia", "free_velocity", "mobility", "integrate", "mass_properties"]
 
 
 def mass_properties(vertices, faces, density=1000.0):
     """Mass, centre of mass (3,) and inertia about it (3, 3) of a closed mesh (trimesh's integrals)."""
     import trimesh
+
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
     if not mesh.is_volume:
         raise IcapError("mass properties need a closed, consistently oriented mesh; give mass and inertia")

@@ -12,15 +12,16 @@ A point force f at p = (p_x, p_y, h) on the top plate gives τ = p × f, hence t
 defined where |f_z| is above a threshold (a free moment about z, from a finger pad twisting on the
 plate, does not move it).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import IcapError
 from .capture import resample_analog
 from .compliance import ContactTrack
+from .errors import IcapError
 from .kinematics import forward_kinematics
 from .spatial import transform_points
 
@@ -80,15 +81,17 @@ def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_forc
     :class:`ContactTracks`' ``issues`` (the capture is not changed).
     """
     theta = np.asarray(theta, float)
-    frames = forward_kinematics(model, theta, root)                               # (T, n, 4, 4)
-    centers = transform_points(frames[:, model.proxy_links], model.proxy_centers[None])   # (T, P, 3)
+    frames = forward_kinematics(model, theta, root)  # (T, n, 4, 4)
+    centers = transform_points(frames[:, model.proxy_links], model.proxy_centers[None])  # (T, P, 3)
     tracks = ContactTracks()
     for s in sensors:
         w = sensor_wrench(capture, s)
         if np.any(~np.isfinite(w)):
             bad = np.flatnonzero(~np.all(np.isfinite(w), axis=1))
-            raise IcapError(f"{capture.source}: sensor {s.name!r} has no data at motion frames "
-                             f"{bad[0]}..{bad[-1]} (outside the analog span)")
+            raise IcapError(
+                f"{capture.source}: sensor {s.name!r} has no data at motion frames "
+                f"{bad[0]}..{bad[-1]} (outside the analog span)"
+            )
         pose = np.asarray(s.pose, dtype=float)
         force_on_hand = -(w[:, :3] @ pose[:3, :3].T)
         points = transform_points(pose, centre_of_pressure(w, s.plate_height, min_normal_force))
@@ -98,6 +101,6 @@ def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_forc
             link = int(model.proxy_links[0])
         else:
             gap = np.linalg.norm(centers[contact] - points[contact][:, None], axis=-1) - model.proxy_radii
-            link = int(model.proxy_links[np.argmin(np.median(gap, axis=0))])     # the proxy nearest overall
+            link = int(model.proxy_links[np.argmin(np.median(gap, axis=0))])  # the proxy nearest overall
         tracks.append(ContactTrack(link, points, force_on_hand, name=s.name))
     return tracks

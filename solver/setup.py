@@ -3,6 +3,7 @@ one call that turns a take into joint angles and contact tracks (§3.2).
 
 The setup is a versioned JSON file, by default next to the capture as ``<stem>.json``.
 """
+
 from __future__ import annotations
 
 import json
@@ -34,11 +35,21 @@ class CaptureSetup:
 
 
 def save_capture_setup(setup, path, model=None):
-    d = {"format": SETUP_FORMAT, "version": SETUP_VERSION, "time_offset": setup.time_offset,
-         "sensors": [{"name": s.name, "pose": np.asarray(s.pose).tolist(), "plate_height": s.plate_height,
-                      "channels": list(s.channels),
-                      "calibration": None if s.calibration is None else np.asarray(s.calibration).tolist()}
-                     for s in setup.sensors]}
+    d = {
+        "format": SETUP_FORMAT,
+        "version": SETUP_VERSION,
+        "time_offset": setup.time_offset,
+        "sensors": [
+            {
+                "name": s.name,
+                "pose": np.asarray(s.pose).tolist(),
+                "plate_height": s.plate_height,
+                "channels": list(s.channels),
+                "calibration": None if s.calibration is None else np.asarray(s.calibration).tolist(),
+            }
+            for s in setup.sensors
+        ],
+    }
     if setup.marker_set is not None:
         d["marker_set"] = setup.marker_set.to_dict(model)
     Path(path).write_text(json.dumps(d, indent=1))
@@ -61,9 +72,15 @@ def load_capture_setup(path, model):
             pose = np.array(s["pose"], float)
             if pose.shape != (4, 4):
                 raise IcapError(f"pose has shape {pose.shape}")
-            sensors.append(ForceSensor(str(s.get("name", f"sensor{k}")), pose, tuple(s.get("channels", ForceSensor.channels)),
-                                       float(s.get("plate_height", 0.0)),
-                                       None if s.get("calibration") is None else np.array(s["calibration"], float)))
+            sensors.append(
+                ForceSensor(
+                    str(s.get("name", f"sensor{k}")),
+                    pose,
+                    tuple(s.get("channels", ForceSensor.channels)),
+                    float(s.get("plate_height", 0.0)),
+                    None if s.get("calibration") is None else np.array(s["calibration"], float),
+                )
+            )
         except (KeyError, TypeError, ValueError) as e:
             raise IcapError(f"{path}: sensors[{k}]: {e}") from None
     ms = marker_set_from_dict(d["marker_set"], model, source=f"{path} (marker_set)") if "marker_set" in d else None

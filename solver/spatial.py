@@ -23,15 +23,29 @@ twists (contravariant) transform as ``φ_a = Ad(T_a_b) φ_b`` and wrenches (cova
 invariant, ``w_a · φ_a = w_b · φ_b``, which gives ``w_b = Ad(T_a_b)ᵀ w_a`` (the transpose maps the
 other way, a to b, as in §7.1.2 where ``Adᵀ`` brings a world wrench into body coordinates).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 __all__ = [
-    "cross", "skew", "unskew", "make_transform", "invert_transform", "rotation_about_axis",
-    "adjoint", "transform_twist", "transform_wrench", "gamma", "spatial_cross",
-    "transform_points", "is_rotation", "quaternion_from_matrix", "matrix_from_quaternion",
-    "twist_exp", "rigid_fit",
+    "cross",
+    "skew",
+    "unskew",
+    "make_transform",
+    "invert_transform",
+    "rotation_about_axis",
+    "adjoint",
+    "transform_twist",
+    "transform_wrench",
+    "gamma",
+    "spatial_cross",
+    "transform_points",
+    "is_rotation",
+    "quaternion_from_matrix",
+    "matrix_from_quaternion",
+    "twist_exp",
+    "rigid_fit",
 ]
 
 
@@ -62,9 +76,9 @@ def skew(p):
 def unskew(S):
     """The vector p of a skew matrix [p] (its skew-symmetric part).  ``(..., 3, 3) -> (..., 3)``."""
     S = np.asarray(S, dtype=float)
-    return 0.5 * np.stack([S[..., 2, 1] - S[..., 1, 2],
-                           S[..., 0, 2] - S[..., 2, 0],
-                           S[..., 1, 0] - S[..., 0, 1]], axis=-1)
+    return 0.5 * np.stack(
+        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]], axis=-1
+    )
 
 
 def make_transform(R=None, p=None):
@@ -186,25 +200,32 @@ def matrix_from_quaternion(q):
     q = np.asarray(q, dtype=float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = np.moveaxis(q, -1, 0)
-    R = np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], axis=-1)
+    R = np.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    )
     return R.reshape(q.shape[:-1] + (3, 3))
 
 
 def quaternion_from_matrix(R):
-    """Unit quaternion (w, x, y, z) with w ≥ 0 of a rotation matrix (Shepperd's method).  ``(..., 3, 3) -> (..., 4)``."""
+    """Unit quaternion (w, x, y, z) with w ≥ 0 of a rotation matrix (Shepperd's method).
+    ``(..., 3, 3) -> (..., 4)``."""
     R = np.asarray(R, dtype=float)
     batch = R.shape[:-2]
     R = R.reshape(-1, 3, 3)
     tr = np.trace(R, axis1=1, axis2=2)
     # Candidate 4|q_k|² for k = w, x, y, z; take the largest for stability.
-    d = np.stack([1 + tr,
-                  1 + 2 * R[:, 0, 0] - tr,
-                  1 + 2 * R[:, 1, 1] - tr,
-                  1 + 2 * R[:, 2, 2] - tr], axis=1)
+    d = np.stack([1 + tr, 1 + 2 * R[:, 0, 0] - tr, 1 + 2 * R[:, 1, 1] - tr, 1 + 2 * R[:, 2, 2] - tr], axis=1)
     k = np.argmax(d, axis=1)
     s = 2.0 * np.sqrt(np.maximum(d[np.arange(len(k)), k], 1e-300))
     q = np.empty((len(k), 4))
@@ -240,9 +261,9 @@ def twist_exp(phi):
     K2 = K @ K
     small = th < 1e-6
     ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th ** 2 / 6, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th ** 2 / 24, (1 - np.cos(ths)) / ths ** 2)
-    c = np.where(small, 1.0 / 6 - th ** 2 / 120, (ths - np.sin(ths)) / ths ** 3)
+    a = np.where(small, 1.0 - th**2 / 6, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th**2 / 24, (1 - np.cos(ths)) / ths**2)
+    c = np.where(small, 1.0 / 6 - th**2 / 120, (ths - np.sin(ths)) / ths**3)
     R = np.eye(3) + a * K + b * K2
     V = np.eye(3) + b * K + c * K2
     return make_transform(R, np.einsum("...ij,...j->...i", V, v))

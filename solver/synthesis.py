@@ -43,6 +43,7 @@ through five stage functions (notation: docs/notation.md):
 
 Results are reported per frame of the trajectory (``substeps`` steps per frame).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -63,9 +64,23 @@ from .lcp import LCPResult, lcp_residual, lemke
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
 from .spatial import adjoint, cross, gamma, invert_transform, transform_points
 
-__all__ = ["Scene", "SynthesisResult", "synthesize", "SynthesisOptions", "SynthesisModel", "SynthesisState",
-           "StepTarget", "StepReport", "Outcome", "ContactKind", "ContactId", "StageClock", "build_model",
-           "initial_state", "step"]
+__all__ = [
+    "Scene",
+    "SynthesisResult",
+    "synthesize",
+    "SynthesisOptions",
+    "SynthesisModel",
+    "SynthesisState",
+    "StepTarget",
+    "StepReport",
+    "Outcome",
+    "ContactKind",
+    "ContactId",
+    "StageClock",
+    "build_model",
+    "initial_state",
+    "step",
+]
 
 
 @dataclass
@@ -122,8 +137,8 @@ class Outcome(enum.IntEnum):
     """How a step's contact LCP was solved, from best to worst (a frame reports its worst step)."""
 
     SOLVED = 0
-    REGULARISED = 1                 # solved after adding 1e-9 max|M| I to M
-    KEPT_PREVIOUS_FORCES = 2        # no solution: the contacts that persist keep the last step's forces
+    REGULARISED = 1  # solved after adding 1e-9 max|M| I to M
+    KEPT_PREVIOUS_FORCES = 2  # no solution: the contacts that persist keep the last step's forces
 
     @property
     def label(self) -> str:
@@ -135,9 +150,9 @@ class Outcome(enum.IntEnum):
 class ContactKind(enum.Enum):
     """Which pair a contact joins (side A, whose point it is, against side B, whose surface it is)."""
 
-    HAND = "hand"         # a hand proxy (A) on a body (B)
-    BODY = "body"         # a dynamic body's point (A) on a static body's mesh (B)
-    STATIC = "static"     # a static body's point (A) on a dynamic body's mesh (B)
+    HAND = "hand"  # a hand proxy (A) on a body (B)
+    BODY = "body"  # a dynamic body's point (A) on a static body's mesh (B)
+    STATIC = "static"  # a static body's point (A) on a dynamic body's mesh (B)
 
 
 class ContactId(NamedTuple):
@@ -154,7 +169,7 @@ class ContactId(NamedTuple):
     plane: int = 0
 
     @property
-    def base(self) -> "ContactId":
+    def base(self) -> ContactId:
         """The contact itself, without the look-ahead's plane number."""
         return self._replace(plane=0)
 
@@ -199,10 +214,15 @@ class SynthesisOptions:
         """IcapError naming the option that is out of range."""
         if self.substeps < 1 or int(self.substeps) != self.substeps:
             raise IcapError(f"synthesize: substeps must be a positive integer, got {self.substeps}")
-        if (not self.penetration_tolerance >= 0 or self.max_corrections < 0
-                or int(self.max_corrections) != self.max_corrections):
-            raise IcapError(f"synthesize: penetration_tolerance must be >= 0 and max_corrections a non-negative "
-                            f"integer, got {self.penetration_tolerance} and {self.max_corrections}")
+        if (
+            not self.penetration_tolerance >= 0
+            or self.max_corrections < 0
+            or int(self.max_corrections) != self.max_corrections
+        ):
+            raise IcapError(
+                f"synthesize: penetration_tolerance must be >= 0 and max_corrections a non-negative "
+                f"integer, got {self.penetration_tolerance} and {self.max_corrections}"
+            )
 
 
 @dataclass(frozen=True)
@@ -265,7 +285,7 @@ class _Ahead:
     pose: Pose
     root: np.ndarray
     body_poses: list
-    contacts: "_Contacts"
+    contacts: _Contacts
 
 
 @dataclass(frozen=True)
@@ -293,7 +313,7 @@ class SynthesisState:
 
     theta: np.ndarray
     bodies: list
-    contacts: "_Contacts"
+    contacts: _Contacts
     forces: np.ndarray
     last_lcp: tuple | None = None
     slip: dict = field(default_factory=dict)
@@ -313,40 +333,61 @@ class _Contacts:
     link: np.ndarray
     side_a: np.ndarray
     side_b: np.ndarray
-    point: np.ndarray           # (K, 3) world: the A-side material point (hand surface / body point)
-    normal: np.ndarray          # (K, 3) world, out of B towards A
-    separation: np.ndarray      # (K,)
-    mu: np.ndarray              # (K,)
+    point: np.ndarray  # (K, 3) world: the A-side material point (hand surface / body point)
+    normal: np.ndarray  # (K, 3) world, out of B towards A
+    separation: np.ndarray  # (K,)
+    mu: np.ndarray  # (K,)
 
     @classmethod
     def concat(cls, parts):
         """One contact set from parts: dicts of the fields above (ids a list, the rest arrays or
         scalars per contact, in the same order)."""
         if not parts:
-            return cls([], *(np.zeros((0, 3) if f in ("point", "normal") else (0,), dtype=t)
-                             for f, t in _FIELDS))
-        return cls([k for p in parts for k in p["ids"]],
-                   *(np.concatenate([np.asarray(p[f], dtype=t).reshape((-1, 3) if f in ("point", "normal") else -1)
-                                     for p in parts]) for f, t in _FIELDS))
+            return cls([], *(np.zeros((0, 3) if f in ("point", "normal") else (0,), dtype=t) for f, t in _FIELDS))
+        return cls(
+            [k for p in parts for k in p["ids"]],
+            *(
+                np.concatenate(
+                    [np.asarray(p[f], dtype=t).reshape((-1, 3) if f in ("point", "normal") else -1) for p in parts]
+                )
+                for f, t in _FIELDS
+            ),
+        )
 
 
-_FIELDS = (("proxy", int), ("link", int), ("side_a", int), ("side_b", int), ("point", float),
-           ("normal", float), ("separation", float), ("mu", float))
+_FIELDS = (
+    ("proxy", int),
+    ("link", int),
+    ("side_a", int),
+    ("side_b", int),
+    ("point", float),
+    ("normal", float),
+    ("separation", float),
+    ("mu", float),
+)
 
 
 def _rows(ids, *, side_a, side_b, point, normal, separation, mu, proxy=None, link=None):
     """The fields of :class:`_Contacts` for K contacts of one kind: ids (K,), side A (-1 the hand) and
     side B, points, normals (world) and separations; proxy and link -1 where not given."""
     nc = len(ids)
-    return dict(ids=ids, proxy=np.full(nc, -1) if proxy is None else proxy,
-                link=np.full(nc, -1) if link is None else link, side_a=np.full(nc, side_a),
-                side_b=np.full(nc, side_b), point=point, normal=normal, separation=separation, mu=np.full(nc, mu))
+    return dict(
+        ids=ids,
+        proxy=np.full(nc, -1) if proxy is None else proxy,
+        link=np.full(nc, -1) if link is None else link,
+        side_a=np.full(nc, side_a),
+        side_b=np.full(nc, side_b),
+        point=point,
+        normal=normal,
+        separation=separation,
+        mu=np.full(nc, mu),
+    )
 
 
 def _hand_contacts(model, frames, poses):
     """The hand proxies within the margin of each body: link frames (n, 4, 4), body poses T_world_body."""
     hand, margin = model.hand, model.options.margin
-    centers = transform_points(frames[hand.proxy_links], hand.proxy_centers)       # (P, 3)
+    centers = transform_points(frames[hand.proxy_links], hand.proxy_centers)  # (P, 3)
     radii = hand.proxy_radii
     for b, (body, T_wb) in enumerate(zip(model.bodies, poses)):
         local = transform_points(invert_transform(T_wb), centers)
@@ -356,10 +397,17 @@ def _hand_contacts(model, frames, poses):
         if not len(hit):
             continue
         n_w = n[hit] @ T_wb[:3, :3].T
-        yield _rows([ContactId(ContactKind.HAND, int(p), -1, b) for p in hit], side_a=-1, side_b=b,
-                    point=centers[hit] - radii[hit, None] * n_w, normal=n_w, separation=sep[hit],
-                    mu=model.friction if body.friction is None else body.friction, proxy=hit,
-                    link=hand.proxy_links[hit])
+        yield _rows(
+            [ContactId(ContactKind.HAND, int(p), -1, b) for p in hit],
+            side_a=-1,
+            side_b=b,
+            point=centers[hit] - radii[hit, None] * n_w,
+            normal=n_w,
+            separation=sep[hit],
+            mu=model.friction if body.friction is None else body.friction,
+            proxy=hit,
+            link=hand.proxy_links[hit],
+        )
 
 
 def _pair_friction(model, body_a, body_b):
@@ -386,8 +434,15 @@ def _body_contacts(model, poses):
             c, n, d = model.body_queries[(a, b)].nearest(transform_points(invert_transform(T_b), verts), margin)
             hit = np.flatnonzero(np.isfinite(d) & (d < margin))
             if len(hit):
-                yield _rows([ContactId(ContactKind.BODY, a, int(v), b) for v in hit], side_a=a, side_b=b,
-                            point=verts[hit], normal=n[hit] @ T_b[:3, :3].T, separation=d[hit], mu=mu)
+                yield _rows(
+                    [ContactId(ContactKind.BODY, a, int(v), b) for v in hit],
+                    side_a=a,
+                    side_b=b,
+                    point=verts[hit],
+                    normal=n[hit] @ T_b[:3, :3].T,
+                    separation=d[hit],
+                    mu=mu,
+                )
             fixed = points[b]
             near = np.asarray(fixed.query_ball_point(T_a[:3, 3], extent + margin), dtype=np.int64)
             if not len(near):
@@ -395,8 +450,15 @@ def _body_contacts(model, poses):
             c, n, d = body_a.query.nearest(transform_points(invert_transform(T_a), fixed.data[near]), margin)
             hit = np.flatnonzero(np.isfinite(d) & (d < margin))
             if len(hit):
-                yield _rows([ContactId(ContactKind.STATIC, b, int(v), a) for v in near[hit]], side_a=b, side_b=a,
-                            point=fixed.data[near[hit]], normal=n[hit] @ T_a[:3, :3].T, separation=d[hit], mu=mu)
+                yield _rows(
+                    [ContactId(ContactKind.STATIC, b, int(v), a) for v in near[hit]],
+                    side_a=b,
+                    side_b=a,
+                    point=fixed.data[near[hit]],
+                    normal=n[hit] @ T_a[:3, :3].T,
+                    separation=d[hit],
+                    mu=mu,
+                )
 
 
 def _contact_points(bodies, spacing):
@@ -406,8 +468,11 @@ def _contact_points(bodies, spacing):
     out = {}
     for b, body in enumerate(bodies):
         pts = np.concatenate([body.vertices, crease_points(body.vertices, body.faces, spacing)])
-        out[b] = ((pts, float(np.linalg.norm(body.vertices, axis=1).max())) if body.dynamic
-                  else cKDTree(transform_points(body.pose, pts)))
+        out[b] = (
+            (pts, float(np.linalg.norm(body.vertices, axis=1).max()))
+            if body.dynamic
+            else cKDTree(transform_points(body.pose, pts))
+        )
     return out
 
 
@@ -415,6 +480,8 @@ def _find_contacts(model, frames, poses):
     """The contact set (:class:`_Contacts`) of the hand with link frames ``frames`` (n, 4, 4) and the
     bodies at poses T_world_body: the hand's contacts first, then the bodies'."""
     return _Contacts.concat([*_hand_contacts(model, frames, poses), *_body_contacts(model, poses)])
+
+
 @dataclass
 class _Mobility:
     """The contacts' relative motion over a step as a function of their forces, in factored form:
@@ -453,19 +520,19 @@ def _contact_mobility(cs, pose, th_r, C, root_motion, movers, h):
     Sigma[np.arange(n), np.arange(n)] = C
     q0 = np.zeros((nc, 3))
     if len(hand):
-        J = pose.jacobians(cs.link[hand], cs.point[hand])                      # (H, 3, n)
+        J = pose.jacobians(cs.link[hand], cs.point[hand])  # (H, 3, n)
         U[hand, :, :n] = J
         q0[hand] = J @ (th_r - pose.theta)
-        if root_motion is not None:                                           # the root's own motion
+        if root_motion is not None:  # the root's own motion
             q0[hand] += transform_points(root_motion, cs.point[hand]) - cs.point[hand]
     if movers and nc:
-        Gam = gamma(cs.point)                                                 # (K, 3, 6)
+        Gam = gamma(cs.point)  # (K, 3, 6)
         for j, (b, body, state, phibar) in enumerate(movers):
             sigma_b = (cs.side_a == b).astype(float) - (cs.side_b == b)
             cols = slice(n + 6 * j, n + 6 * j + 6)
             U[:, :, cols] = Gam * sigma_b[:, None, None]
-            Sigma[cols, cols] = mobility(body, state, h)                       # −U_φ
-            q0 += h * U[:, :, cols] @ (adjoint(state.T_world_com) @ phibar)    # σ h Γ Ad φ̄
+            Sigma[cols, cols] = mobility(body, state, h)  # −U_φ
+            q0 += h * U[:, :, cols] @ (adjoint(state.T_world_com) @ phibar)  # σ h Γ Ad φ̄
     return _Mobility(U.reshape(3 * nc, r), Sigma, q0.reshape(-1))
 
 
@@ -477,10 +544,10 @@ def _lcp_matrices(DU, Sigma, q_cone, mu):
     nc, c, r = DU.shape
     A = DU.reshape(nc * c, r)
     M = _lcp_pattern(nc, c).copy()
-    M[:c * nc, :c * nc] = A @ Sigma @ A.T
-    M[c * nc + np.arange(nc), c * np.arange(nc)] = mu            # F_i = (μ_i, −1, …, −1)
+    M[: c * nc, : c * nc] = A @ Sigma @ A.T
+    M[c * nc + np.arange(nc), c * np.arange(nc)] = mu  # F_i = (μ_i, −1, …, −1)
     q = np.zeros(c * nc + nc)
-    q[:c * nc] = q_cone.reshape(-1)
+    q[: c * nc] = q_cone.reshape(-1)
     return M, q
 
 
@@ -499,7 +566,7 @@ def _closing(cs, free_gap):
         i = np.flatnonzero(bodies & (pairs == pair))
         n = cs.normal[i].mean(axis=0)
         u = np.cross(n, (1.0, 0.0, 0.0) if abs(n[0]) < 0.9 else (0.0, 1.0, 0.0))
-        plane = cs.point[i] @ np.stack([u, np.cross(n, u)], axis=1)                  # (m, 2)
+        plane = cs.point[i] @ np.stack([u, np.cross(n, u)], axis=1)  # (m, 2)
         start[i[[*plane.argmin(axis=0), *plane.argmax(axis=0), free_gap[i].argmin()]]] = True
     return start
 
@@ -510,7 +577,7 @@ def _lcp_pattern(nc, c):
     E_i = (0, −1, …, −1), and the −1s of F_i = (μ_i, −1, …, −1)."""
     i = np.arange(nc)
     M = np.zeros((c * nc + nc, c * nc + nc))
-    tangents = c * i[:, None] + np.arange(1, c)                  # columns of the 2m tangents of contact i
+    tangents = c * i[:, None] + np.arange(1, c)  # columns of the 2m tangents of contact i
     M[tangents, c * nc + i[:, None]] = 1.0
     M[c * nc + i[:, None], tangents] = -1.0
     M.setflags(write=False)
@@ -540,8 +607,8 @@ def _working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
             return ws, None, None
         beta = np.zeros((nc, c))
         lam = np.zeros(nc)
-        beta[ws] = res.z[:c * len(ws)].reshape(-1, c)
-        lam[ws] = res.z[c * len(ws):]
+        beta[ws] = res.z[: c * len(ws)].reshape(-1, c)
+        lam[ws] = res.z[c * len(ws) :]
         w = DU @ (Sigma @ (beta[ws].reshape(-1) @ DU[ws].reshape(-1, DU.shape[2]))) + q_cone  # (nc, c)
         closing = ~work & (w[:, 0] < -tol)
         if not closing.any():
@@ -566,7 +633,7 @@ def _warm_start(last, keys, c):
     for i, key in enumerate(keys):
         j = where.get(key)
         if j is not None:
-            warm[c * i:c * i + c], warm[c * nc + i] = basis[c * j:c * j + c], basis[c * nc_old + j]
+            warm[c * i : c * i + c], warm[c * nc + i] = basis[c * j : c * j + c], basis[c * nc_old + j]
     return warm
 
 
@@ -581,14 +648,14 @@ def _coulomb_slip(G_own, du, f, tangent, mu_fn):
     the solved step's relative motions, f (L, 3) forces, tangent (L, 3, 2) orthonormal tangent pairs,
     mu_fn (L,) μ f_n -> (L, 3) unit slip directions (NaN where b does not reach past the cone: no slip
     needed)."""
-    Tt = tangent.transpose(0, 2, 1)                                                    # (L, 2, 3)
-    with np.errstate(invalid="ignore", divide="ignore"):         # σ = 0 rows give NaN: set below
-        G_tt = Tt @ G_own @ tangent                                                          # (L, 2, 2)
-        ft = tangent @ (Tt @ f[:, :, None])                                            # own friction, (L, 3, 1)
-        b = (Tt @ (du[:, :, None] - G_own @ ft))[:, :, 0]                                  # motion without it
-        lam, Q = np.linalg.eigh(mu_fn[:, None, None] * G_tt)                            # A = Q diag(λ) Qᵀ
-        lam = np.maximum(lam, 0.0)                                                     # PSD, up to round-off
-        c = (b[:, None, :] @ Q)[:, 0]                                                  # Qᵀ b
+    Tt = tangent.transpose(0, 2, 1)  # (L, 2, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):  # σ = 0 rows give NaN: set below
+        G_tt = Tt @ G_own @ tangent  # (L, 2, 2)
+        ft = tangent @ (Tt @ f[:, :, None])  # own friction, (L, 3, 1)
+        b = (Tt @ (du[:, :, None] - G_own @ ft))[:, :, 0]  # motion without it
+        lam, Q = np.linalg.eigh(mu_fn[:, None, None] * G_tt)  # A = Q diag(λ) Qᵀ
+        lam = np.maximum(lam, 0.0)  # PSD, up to round-off
+        c = (b[:, None, :] @ Q)[:, 0]  # Qᵀ b
         # The root lies in [|b| − λ_max, |b| − λ_min]; from its left end, Newton on 1/φ (nearly linear
         # in σ) rises to it monotonically, all contacts at once.  A root at σ <= 0 means the contact
         # need not slip at all; so does b = 0 (no tangential motion), left at σ = 0.
@@ -604,7 +671,7 @@ def _coulomb_slip(G_own, du, f, tangent, mu_fn):
             dphi = -(r2[:, 0] / d[:, 0] + r2[:, 1] / d[:, 1]) / phi
             step = np.where(live, (1.0 / phi - 1.0) * phi * phi / dphi, 0.0)
             sigma = np.where(live, np.maximum(sigma + step, floor), sigma)
-            live &= (np.abs(step) > 1e-7 * sigma) & (sigma > floor)     # converged, or no slip (σ <= 0)
+            live &= (np.abs(step) > 1e-7 * sigma) & (sigma > floor)  # converged, or no slip (σ <= 0)
             if not live.any():
                 break
         sigma[~(bn > 0)] = 0.0
@@ -614,6 +681,7 @@ def _coulomb_slip(G_own, du, f, tangent, mu_fn):
 
 
 # ---------------------------------------------------------------- stage 1: the step's start
+
 
 @dataclass(frozen=True)
 class _Start:
@@ -655,6 +723,7 @@ def start_configuration(model: SynthesisModel, state: SynthesisState) -> tuple[_
 
 # ---------------------------------------------------------------- stage 2: eq. 10 and the LCP's data
 
+
 @dataclass(frozen=True)
 class _ConeLCP:
     """The LCP data of §7.1.3 for K contacts with c = 2m + 1 cone directions: D (K, 3, c) the cones,
@@ -677,8 +746,9 @@ class _Memory:
     slip: dict
 
 
-def assemble(model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: _Contacts, pose: Pose,
-             phibar: dict, root_motion) -> tuple[_Mobility, _ConeLCP | None]:
+def assemble(
+    model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: _Contacts, pose: Pose, phibar: dict, root_motion
+) -> tuple[_Mobility, _ConeLCP | None]:
     """Stage 2 (eq. 10, §7.1.3): the contacts' mobility Δu = U Σ Uᵀ f + q₀ (:func:`_contact_mobility`)
     and, with contacts, the cones D_i (turned along the last slip), DU, q_cone and the starting working
     set: the contacts that would close with no force (:func:`_closing`) and those that carried force in
@@ -690,12 +760,13 @@ def assemble(model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: 
         nc = len(cs.ids)
         if not nc:
             return mob, None
-        ref = (np.array([memory.slip.get(key, (1.0, 0.0, 0.0)) for key in cs.ids]) if opts.align_cones
-               else (1.0, 0.0, 0.0))
-        D = friction_basis(cs.normal, opts.friction_directions, reference=ref)          # (K, 3, c)
-        DU = D.transpose(0, 2, 1) @ mob.U.reshape(nc, 3, -1)                             # D_iᵀ U_i (K, c, r)
+        ref = (
+            np.array([memory.slip.get(key, (1.0, 0.0, 0.0)) for key in cs.ids]) if opts.align_cones else (1.0, 0.0, 0.0)
+        )
+        D = friction_basis(cs.normal, opts.friction_directions, reference=ref)  # (K, 3, c)
+        DU = D.transpose(0, 2, 1) @ mob.U.reshape(nc, 3, -1)  # D_iᵀ U_i (K, c, r)
         q_cone = np.einsum("kac,ka->kc", D, mob.q0.reshape(nc, 3))
-        q_cone[:, 0] += cs.separation                           # column 0: the free gap s_i0 + n_iᵀ q₀_i
+        q_cone[:, 0] += cs.separation  # column 0: the free gap s_i0 + n_iᵀ q₀_i
         pressed = {key for key, on in zip(state.contacts.ids, state.forces.any(axis=1).tolist()) if on}
         work = _closing(cs, q_cone[:, 0]) | np.array([key in pressed for key in cs.ids], dtype=bool)
     return mob, _ConeLCP(D, DU, q_cone, work)
@@ -703,7 +774,7 @@ def assemble(model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: 
 
 # ---------------------------------------------------------------- stage 3: the working-set LCP
 
-_STEP_BUDGET = dict(covering_tries=1, restarts=0, classify_rays=False)   # a failing step must stay cheap
+_STEP_BUDGET = dict(covering_tries=1, restarts=0, classify_rays=False)  # a failing step must stay cheap
 
 
 class _StepLCP:
@@ -745,19 +816,21 @@ def _slip_lines(model: SynthesisModel, cs: _Contacts, mob: _Mobility, D, slide, 
     """{ContactId: (3,)} the exact Coulomb slip direction (:func:`_coulomb_slip`) of the sliding
     contacts ``slide`` (λ > 0) under the solved forces f (K, 3), z the LCP's (β, λ)."""
     c = model.options.friction_directions + 1
-    du = mob.motion(f)                                                      # Δu of eq. 10
-    mu_fn = cs.mu[slide] * z[c * slide]                                     # μ f_n = μ β_0
-    m = model.options.friction_directions // 2                              # columns 1 and 1 + m: 90° apart
+    du = mob.motion(f)  # Δu of eq. 10
+    mu_fn = cs.mu[slide] * z[c * slide]  # μ f_n = μ β_0
+    m = model.options.friction_directions // 2  # columns 1 and 1 + m: 90° apart
     Ds = D[slide]
-    tangents = (Ds[:, :, [1, 1 + m]] if m % 2 == 0 else
-                np.stack([Ds[:, :, 1], cross(cs.normal[slide], Ds[:, :, 1])], axis=2))
+    tangents = (
+        Ds[:, :, [1, 1 + m]] if m % 2 == 0 else np.stack([Ds[:, :, 1], cross(cs.normal[slide], Ds[:, :, 1])], axis=2)
+    )
     line = _coulomb_slip(mob.blocks(slide), du[slide], f[slide], tangents, mu_fn)
     ok = np.isfinite(line).all(axis=1)
     return {cs.ids[i]: tuple(s_i) for i, s_i in zip(slide[ok].tolist(), line[ok].tolist())}
 
 
-def solve_contact_lcp(model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: _Contacts,
-                      mob: _Mobility, cone: _ConeLCP) -> tuple[np.ndarray, Outcome, LCPResult]:
+def solve_contact_lcp(
+    model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: _Contacts, mob: _Mobility, cone: _ConeLCP
+) -> tuple[np.ndarray, Outcome, LCPResult]:
     """Stage 3 (§7.1.3): the LCP over the contacts on a working set (:func:`_working_set_lcp`), each
     solve warm-started from the one before, a failure retried regularised.  Returns the forces f = D β
     (K, 3) on side A, the :class:`Outcome` and the last LCP result (nit: all pivots of the step).  When
@@ -773,8 +846,8 @@ def solve_contact_lcp(model: SynthesisModel, state: SynthesisState, memory: _Mem
         f = np.array([kept.get(key, np.zeros(3)) for key in cs.ids])
     else:
         with model.clock.stage("cones"):
-            f = (cone.D @ z[:c * nc].reshape(nc, c, 1))[:, :, 0]                       # f = D β
-            slide = ws[res.z[c * len(ws):] > 0]                                      # λ > 0: sliding
+            f = (cone.D @ z[: c * nc].reshape(nc, c, 1))[:, :, 0]  # f = D β
+            slide = ws[res.z[c * len(ws) :] > 0]  # λ > 0: sliding
             if opts.align_cones and len(slide):
                 memory.slip.update(_slip_lines(model, cs, mob, cone.D, slide, z, f))
         memory.last_lcp = lcp.solves[-1]
@@ -783,8 +856,10 @@ def solve_contact_lcp(model: SynthesisModel, state: SynthesisState, memory: _Mem
 
 # ---------------------------------------------------------------- stage 4: integration
 
-def integrate_step(model: SynthesisModel, state: SynthesisState, mob: _Mobility, f: np.ndarray,
-                   phibar: dict) -> tuple[np.ndarray, list]:
+
+def integrate_step(
+    model: SynthesisModel, state: SynthesisState, mob: _Mobility, f: np.ndarray, phibar: dict
+) -> tuple[np.ndarray, list]:
     """Stage 4: θ(k+1) = θr(k+1) + C(k+1) Jᵀ f (n,) (eq. 7 without θ_err), and every dynamic body's
     Euler step φ(k+1) = φ̄ + h M⁻¹ Adᵀ w_world (eq. 3) with w_world = Σ σ Γᵀ f; Uᵀ f holds Jᵀ f and
     every body's world wrench.  Returns θ(k+1) and the bodies' next states."""
@@ -794,7 +869,7 @@ def integrate_step(model: SynthesisModel, state: SynthesisState, mob: _Mobility,
         theta_new = state.target.theta_r + state.target.compliance * g[:n]
         new_states = list(state.bodies)
         for j, b in enumerate(model.dynamic):
-            w_world = g[n + 6 * j:n + 6 * j + 6]
+            w_world = g[n + 6 * j : n + 6 * j + 6]
             body, st = model.bodies[b], state.bodies[b]
             phi_new = phibar[b] + h * np.linalg.solve(body.M, adjoint(st.T_world_com).T @ w_world)
             new_states[b] = integrate(st, phi_new, h)
@@ -827,6 +902,7 @@ def _solve(model, state, memory, cs, start) -> _Step:
 
 # ---------------------------------------------------------------- stage 5: look-ahead and corrections
 
+
 @dataclass(frozen=True)
 class _LookAhead:
     """Where a solve ended: the hand's pose and the bodies' poses there, the contacts found there
@@ -847,8 +923,11 @@ def _first_touch(model, start_pose, end, root, poses_next):
     margin along the way (θ interpolated from the start's to the end pose ``end``'s) that is deeper
     than the tolerance inside a surface, as (contacts, deep indices, α); None if none is."""
     hand, margin, tol = model.hand, model.options.margin, model.options.penetration_tolerance
-    travel = np.linalg.norm(transform_points(end.frames[hand.proxy_links], hand.proxy_centers)
-                            - transform_points(start_pose.frames[hand.proxy_links], hand.proxy_centers), axis=1).max()
+    travel = np.linalg.norm(
+        transform_points(end.frames[hand.proxy_links], hand.proxy_centers)
+        - transform_points(start_pose.frames[hand.proxy_links], hand.proxy_centers),
+        axis=1,
+    ).max()
     if travel > margin:
         parts = np.ceil(travel / margin)
         for alpha in np.arange(1, parts) / parts:
@@ -883,11 +962,11 @@ def _half_space(model, found, j, start, poses_next, moved) -> dict:
     None), so that a large swing (whose arc the linear model underestimates) is held out by the plane
     as it really moves, not as predicted.  Returns the row's fields (:func:`_rows`)."""
     b, n = found.side_b[j], found.normal[j]
-    surf = found.point[j] - found.separation[j] * n            # on body b, where the step ended
-    if model.bodies[b].dynamic:                                  # body b back at its start pose
+    surf = found.point[j] - found.separation[j] * n  # on body b, where the step ended
+    if model.bodies[b].dynamic:  # body b back at its start pose
         M = start.body_poses[b] @ invert_transform(poses_next[b])
         surf, n = transform_points(M, surf), M[:3, :3] @ n
-    if found.side_a[j] < 0:                                      # a hand proxy: its centre now
+    if found.side_a[j] < 0:  # a hand proxy: its centre now
         hand, pose, p = model.hand, start.pose, found.proxy[j]
         link = hand.proxy_links[p]
         center = transform_points(pose.frames[link], hand.proxy_centers[p])
@@ -896,12 +975,21 @@ def _half_space(model, found, j, start, poses_next, moved) -> dict:
         if root_motion is not None:
             predicted = predicted + transform_points(root_motion, center) - center
         x_a, s0 = center - hand.proxy_radii[p] * n, float(found.separation[j] - n @ predicted)
-    else:                                                        # a body's point, back where its body started
+    else:  # a body's point, back where its body started
         a = found.side_a[j]
         x_a = transform_points(start.body_poses[a] @ invert_transform(poses_next[a]), found.point[j])
         s0 = float(n @ (x_a - surf))
-    return dict(ids=[found.ids[j]], proxy=found.proxy[j], link=found.link[j], side_a=found.side_a[j], side_b=b,
-                point=x_a, normal=n, separation=s0, mu=found.mu[j])
+    return dict(
+        ids=[found.ids[j]],
+        proxy=found.proxy[j],
+        link=found.link[j],
+        side_a=found.side_a[j],
+        side_b=b,
+        point=x_a,
+        normal=n,
+        separation=s0,
+        mu=found.mu[j],
+    )
 
 
 def _half_spaces(model, cs, ahead: _LookAhead, start: _Start, step: _Step) -> _Contacts:
@@ -939,8 +1027,7 @@ class _Corrected:
     corrections: int = 0
 
 
-def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory: _Memory,
-                           start: _Start) -> _Corrected:
+def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory: _Memory, start: _Start) -> _Corrected:
     """Stage 5b: solve (stages 2-4), look where the step ends (:func:`look_ahead`), and if it ends
     inside a surface (a contact the step's linearisation missed or under-estimated: a released finger
     springing onto another surface, a curved surface sliding by) solve again with that surface's
@@ -965,6 +1052,7 @@ def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory:
 
 # ---------------------------------------------------------------- the step
 
+
 def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
     """One step from k to k+1 towards ``state.target``: start configuration (contacts) → assembly of
     eq. 10 → working-set LCP with its retries → integration → look-ahead and correction.  Returns the
@@ -974,19 +1062,36 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
     run = solve_with_corrections(model, state, memory, start)
     cs, f, t = run.contacts, run.step.f, state.target
     hand = cs.side_a < 0
-    probe = (_DriftProbe(cs.link[hand], cs.point[hand], start.pose.frames, f[hand], t.compliance, t.theta_r, t.frame)
-             if hand.any() else None)
+    probe = (
+        _DriftProbe(cs.link[hand], cs.point[hand], start.pose.frames, f[hand], t.compliance, t.theta_r, t.frame)
+        if hand.any()
+        else None
+    )
     found = run.ahead.found
-    report = StepReport(outcome=run.step.outcome, pivots=run.pivots, corrections=run.corrections,
-                        start_penetration=float(max(0.0, -start.contacts.separation.min(initial=0.0))),
-                        ends_inside=bool(found.separation.min(initial=0.0) < -model.options.penetration_tolerance),
-                        drift=drift)
-    return replace(state, theta=run.step.theta, bodies=run.step.states, contacts=cs, forces=f,
-                   last_lcp=memory.last_lcp, slip=memory.slip, drift=probe,
-                   ahead=_Ahead(run.ahead.pose, t.root, run.ahead.body_poses, found), report=report)
+    report = StepReport(
+        outcome=run.step.outcome,
+        pivots=run.pivots,
+        corrections=run.corrections,
+        start_penetration=float(max(0.0, -start.contacts.separation.min(initial=0.0))),
+        ends_inside=bool(found.separation.min(initial=0.0) < -model.options.penetration_tolerance),
+        drift=drift,
+    )
+    return replace(
+        state,
+        theta=run.step.theta,
+        bodies=run.step.states,
+        contacts=cs,
+        forces=f,
+        last_lcp=memory.last_lcp,
+        slip=memory.slip,
+        drift=probe,
+        ahead=_Ahead(run.ahead.pose, t.root, run.ahead.body_poses, found),
+        report=report,
+    )
 
 
 # ---------------------------------------------------------------- the run
+
 
 def _check_run(hand, traj, options, compliance_scale, frame_range):
     """IcapError on a trajectory that does not fit the hand or bad options; returns C (T, n) scaled and
@@ -1002,8 +1107,10 @@ def _check_run(hand, traj, options, compliance_scale, frame_range):
     C_all = traj.compliance * scale
     if not np.all(C_all > 0):
         bad = np.argwhere(~(C_all > 0))[0]
-        raise IcapError(f"synthesize: compliance must be positive; joint {hand.names[bad[1]]!r} has "
-                        f"{C_all[bad[0], bad[1]]} at frame {bad[0]}")
+        raise IcapError(
+            f"synthesize: compliance must be positive; joint {hand.names[bad[1]]!r} has "
+            f"{C_all[bad[0], bad[1]]} at frame {bad[0]}"
+        )
     options.check()
     start, stop = (0, T_all) if frame_range is None else frame_range
     if not 0 <= start < stop <= T_all:
@@ -1011,8 +1118,14 @@ def _check_run(hand, traj, options, compliance_scale, frame_range):
     return C_all, (start, stop)
 
 
-def build_model(hand: HandModel, traj: InteractionTrajectory, scene: Scene, options: SynthesisOptions,
-                compliance: np.ndarray, masses: dict | None = None) -> SynthesisModel:
+def build_model(
+    hand: HandModel,
+    traj: InteractionTrajectory,
+    scene: Scene,
+    options: SynthesisOptions,
+    compliance: np.ndarray,
+    masses: dict | None = None,
+) -> SynthesisModel:
     """The :class:`SynthesisModel` of a run: the scene's bodies (``masses`` {body index: kg} overrides
     on copies, inertia scaled with it: the scene is not changed), one coherent query per (hand or
     moving body, body), the bodies' contact points (only when something moves), the step h = mean
@@ -1026,20 +1139,40 @@ def build_model(hand: HandModel, traj: InteractionTrajectory, scene: Scene, opti
     T_all = len(traj.times)
     dt = np.diff(traj.times).mean() if T_all > 1 else 1.0 / 500
     dynamic = tuple(b for b, body in enumerate(bodies) if body.dynamic)
-    body_queries = {(a, b): CoherentQuery(body.query) for a in dynamic
-                    for b, body in enumerate(bodies) if b != a and not body.dynamic}
+    body_queries = {
+        (a, b): CoherentQuery(body.query)
+        for a in dynamic
+        for b, body in enumerate(bodies)
+        if b != a and not body.dynamic
+    }
     points = _contact_points(bodies, options.margin / 2) if dynamic else {}
     root = np.broadcast_to(np.eye(4), (T_all, 4, 4)) if traj.root is None else traj.root
-    return SynthesisModel(hand=hand, bodies=tuple(bodies), dynamic=dynamic,
-                          hand_queries=tuple(CoherentQuery(body.query) for body in bodies), body_queries=body_queries,
-                          points=points, friction=scene.friction, gravity=scene.gravity, h=dt / options.substeps,
-                          theta_r=traj.theta_r, compliance=compliance, root=root, options=options, clock=StageClock())
+    return SynthesisModel(
+        hand=hand,
+        bodies=tuple(bodies),
+        dynamic=dynamic,
+        hand_queries=tuple(CoherentQuery(body.query) for body in bodies),
+        body_queries=body_queries,
+        points=points,
+        friction=scene.friction,
+        gravity=scene.gravity,
+        h=dt / options.substeps,
+        theta_r=traj.theta_r,
+        compliance=compliance,
+        root=root,
+        options=options,
+        clock=StageClock(),
+    )
 
 
 def initial_state(model: SynthesisModel, frame: int) -> SynthesisState:
     """The state before the first step: θ = θr(frame), the bodies at rest at their poses, no contacts."""
-    return SynthesisState(theta=model.theta_r[frame].copy(), bodies=[BodyState.initial(b) for b in model.bodies],
-                          contacts=_Contacts.concat([]), forces=np.zeros((0, 3)))
+    return SynthesisState(
+        theta=model.theta_r[frame].copy(),
+        bodies=[BodyState.initial(b) for b in model.bodies],
+        contacts=_Contacts.concat([]),
+        forces=np.zeros((0, 3)),
+    )
 
 
 @dataclass
@@ -1060,8 +1193,14 @@ class _Record:
 
     @classmethod
     def empty(cls, T, n, n_bodies, n_proxies):
-        return cls(np.empty((T, n)), np.empty((T, n_bodies, 4, 4)), np.zeros((T, n_proxies, 3)), np.zeros(T),
-                   np.zeros(T), np.empty(T, dtype=object))
+        return cls(
+            np.empty((T, n)),
+            np.empty((T, n_bodies, 4, 4)),
+            np.zeros((T, n_proxies, 3)),
+            np.zeros(T),
+            np.zeros(T),
+            np.empty(T, dtype=object),
+        )
 
     def add_step(self, k: int, report: StepReport, resolving: bool):
         """Count a step of output frame k; its start's penetration unless it re-solves one that ended inside."""
@@ -1083,15 +1222,25 @@ class _Record:
         self.theta[k] = state.theta
         self.body_poses[k] = state.ahead.body_poses
         np.add.at(self.proxy_forces[k], cs.proxy[hand], f[hand])
-        self.contacts.append(dict(proxy=cs.proxy, pushed=cs.side_a, body=cs.side_b, point=cs.point,
-                                  normal=cs.normal, force=f, separation=cs.separation))
+        self.contacts.append(
+            dict(
+                proxy=cs.proxy,
+                pushed=cs.side_a,
+                body=cs.side_b,
+                point=cs.point,
+                normal=cs.normal,
+                force=f,
+                separation=cs.separation,
+            )
+        )
         self.status[k] = worst.label
         if worst is Outcome.KEPT_PREVIOUS_FORCES:
             self.failed.append(frame)
 
 
-def _run_frame(model: SynthesisModel, state: SynthesisState, k: int, frame: int, prev: int,
-               record: _Record) -> tuple[SynthesisState, Outcome]:
+def _run_frame(
+    model: SynthesisModel, state: SynthesisState, k: int, frame: int, prev: int, record: _Record
+) -> tuple[SynthesisState, Outcome]:
     """The steps of output frame k (trajectory frame ``frame``, from ``prev``): θr and C interpolated to
     the end of each substep; a step that still ends deeper than the tolerance inside a surface (a snap
     that the linearisation at its start could not follow) is solved again from where it ended, at the
@@ -1099,10 +1248,13 @@ def _run_frame(model: SynthesisModel, state: SynthesisState, k: int, frame: int,
     opts = model.options
     worst, sub, resolves = Outcome.SOLVED, 0, 0
     while sub < opts.substeps:
-        a = (sub + 1) / opts.substeps               # θr and C at the end of this step, between frames
-        target = StepTarget(theta_r=(1 - a) * model.theta_r[prev] + a * model.theta_r[frame],
-                            compliance=(1 - a) * model.compliance[prev] + a * model.compliance[frame],
-                            root=model.root[frame], frame=k)
+        a = (sub + 1) / opts.substeps  # θr and C at the end of this step, between frames
+        target = StepTarget(
+            theta_r=(1 - a) * model.theta_r[prev] + a * model.theta_r[frame],
+            compliance=(1 - a) * model.compliance[prev] + a * model.compliance[frame],
+            root=model.root[frame],
+            frame=k,
+        )
         state = step(model, replace(state, target=target))
         rep = state.report
         record.add_step(k, rep, resolving=resolves > 0)
@@ -1123,9 +1275,11 @@ def _summary(record: _Record, state: SynthesisState, T: int) -> tuple[str, list]
     start_note = f" ({pen[0] * 1e3:.3f} mm in the first frame, where the trajectory starts)" if pen[0] > later else ""
     failed = record.failed
     listed = f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else ""
-    msg = (f"{T} frames ({record.steps} steps), {len(failed)} failed frames{listed}; max penetration "
-           f"{later * 1e3:.3f} mm{start_note}, max drift {np.degrees(record.theta_err.max()):.3g}°, "
-           f"{record.corrections} corrected steps")
+    msg = (
+        f"{T} frames ({record.steps} steps), {len(failed)} failed frames{listed}; max penetration "
+        f"{later * 1e3:.3f} mm{start_note}, max drift {np.degrees(record.theta_err.max()):.3g}°, "
+        f"{record.corrections} corrected steps"
+    )
     issues = []
     if failed:
         issues.append(f"{len(failed)} frames kept the previous forces (their contact LCP failed){listed}")
@@ -1134,10 +1288,22 @@ def _summary(record: _Record, state: SynthesisState, T: int) -> tuple[str, list]
     return msg, issues
 
 
-def synthesize(model: HandModel, traj: InteractionTrajectory, scene: Scene, friction_directions: int = 8, *,
-               compliance_scale=1.0, frame_range: tuple | None = None, substeps: int = 1, margin: float = 0.002,
-               masses: dict | None = None, on_frame=None, penetration_tolerance: float = 5e-5,
-               max_corrections: int = 4, align_cones: bool = True) -> SynthesisResult:
+def synthesize(
+    model: HandModel,
+    traj: InteractionTrajectory,
+    scene: Scene,
+    friction_directions: int = 8,
+    *,
+    compliance_scale=1.0,
+    frame_range: tuple | None = None,
+    substeps: int = 1,
+    margin: float = 0.002,
+    masses: dict | None = None,
+    on_frame=None,
+    penetration_tolerance: float = 5e-5,
+    max_corrections: int = 4,
+    align_cones: bool = True,
+) -> SynthesisResult:
     """Replay ``traj`` (an :class:`InteractionTrajectory`: θr, C, root) against ``scene``.
 
     friction_directions: tangents of the polyhedral friction cone (2m, even).  compliance_scale: a
@@ -1154,8 +1320,9 @@ def synthesize(model: HandModel, traj: InteractionTrajectory, scene: Scene, fric
     Returns a :class:`SynthesisResult`.  IcapError (a ValueError) on mismatched lengths, C <= 0 or bad
     options.  The stages of a step: :func:`step`.
     """
-    options = SynthesisOptions(friction_directions, substeps, margin, penetration_tolerance, max_corrections,
-                               align_cones)
+    options = SynthesisOptions(
+        friction_directions, substeps, margin, penetration_tolerance, max_corrections, align_cones
+    )
     C_all, (start, stop) = _check_run(model, traj, options, compliance_scale, frame_range)
     sim = build_model(model, traj, scene, options, C_all, masses)
     T = stop - start
@@ -1163,7 +1330,7 @@ def synthesize(model: HandModel, traj: InteractionTrajectory, scene: Scene, fric
     record = _Record.empty(T, model.n, len(sim.bodies), len(model.proxies))
     for k in range(T):
         frame = start + k
-        prev = frame - 1 if k else frame          # frame 0: settle into the trajectory's first pose
+        prev = frame - 1 if k else frame  # frame 0: settle into the trajectory's first pose
         state, worst = _run_frame(sim, state, k, frame, prev, record)
         record.add_frame(k, frame, state, worst)
         if on_frame is not None:
@@ -1172,9 +1339,22 @@ def synthesize(model: HandModel, traj: InteractionTrajectory, scene: Scene, fric
         record.add_drift(state.drift.frame, _measure_drift(state.ahead.pose, state.drift))
     msg, issues = _summary(record, state, T)
     failed = record.failed
-    return SynthesisResult(times=traj.times[start:stop], theta=record.theta, body_poses=record.body_poses,
-                           proxy_forces=record.proxy_forces, contacts=record.contacts, lcp_status=record.status,
-                           failed_frames=failed, theta_err=record.theta_err, penetration=record.penetration,
-                           timings=sim.clock.seconds, success=not failed,
-                           status="ok" if not failed else "failed frames", message=msg, steps=record.steps,
-                           pivots=record.pivots, corrections=record.corrections, issues=issues)
+    return SynthesisResult(
+        times=traj.times[start:stop],
+        theta=record.theta,
+        body_poses=record.body_poses,
+        proxy_forces=record.proxy_forces,
+        contacts=record.contacts,
+        lcp_status=record.status,
+        failed_frames=failed,
+        theta_err=record.theta_err,
+        penetration=record.penetration,
+        timings=sim.clock.seconds,
+        success=not failed,
+        status="ok" if not failed else "failed frames",
+        message=msg,
+        steps=record.steps,
+        pivots=record.pivots,
+        corrections=record.corrections,
+        issues=issues,
+    )

@@ -15,7 +15,13 @@ trial: return mapping).  The contact breaks when the normal force would pull (no
 
 :func:`write_capture` turns the result into a real capture: C3D with markers and the sensor's six
 analog channels, and the same as CSV files, with chosen noise.
+
+A feature of the library, shipped with it (not test scaffolding): a lab or a user checks a capture
+set-up, an estimate or a resimulation against a capture whose truth is known.  tools/make_sample.py
+makes the extension's sample stroke with it; the tests and benchmarks use it as their independent
+answer.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -31,8 +37,16 @@ from .sensor import ForceSensor
 from .setup import CaptureSetup, save_capture_setup
 from .spatial import invert_transform, make_transform, transform_points
 
-__all__ = ["Plane", "Ball", "QuasiStaticResult", "simulate_quasistatic", "write_capture", "stroke_take",
-           "plate_mesh", "STROKE_PLATE_EXTENT"]
+__all__ = [
+    "Plane",
+    "Ball",
+    "QuasiStaticResult",
+    "simulate_quasistatic",
+    "write_capture",
+    "stroke_take",
+    "plate_mesh",
+    "STROKE_PLATE_EXTENT",
+]
 
 # The stroke's plate is a strip under the index finger (x, y extent in the world, m): the other,
 # curled fingers hang lower than the plate's top and must not meet it.
@@ -44,8 +58,22 @@ def plate_mesh(height, extent=STROKE_PLATE_EXTENT, thickness=0.005):
     (x0, x1), (y0, y1) = extent
     z0, z1 = height - thickness, height
     V = np.array([[x, y, z] for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)], float)
-    F = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
-                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+    F = np.array(
+        [
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ]
+    )
     return V, F
 
 
@@ -87,6 +115,21 @@ class QuasiStaticResult:
     residual: np.ndarray
     success: bool = True
     message: str = ""
+
+    @classmethod
+    def of(cls, theta, force, point, state, residual):
+        """The result, successful when every frame's Newton residual is below 1e-8."""
+        worst = residual.max(initial=0.0)
+        return cls(
+            theta,
+            force,
+            point,
+            state,
+            residual,
+            success=bool(worst < 1e-8),
+            message=f"{int((state > 0).sum())} frames in contact ({int((state == 2).sum())} sliding); "
+            f"worst residual {worst:.2e}",
+        )
 
 
 def _newton(fun, u, tol=1e-12, iters=30, h=1e-7):
@@ -139,14 +182,14 @@ def simulate_quasistatic(model, theta_r, compliance, surface, proxy, mu=0.6, roo
         F0, _, p0, n0, g0 = (a[0] for a in geometry(theta_r[k][None]))
         if anchor is None:
             if g0 >= 0:
-                continue                                           # free: θ = θr
-            anchor = p0 - g0 * n0                                  # first touch: onto the surface
+                continue  # free: θ = θr
+            anchor = p0 - g0 * n0  # first touch: onto the surface
             m_local = transform_points(invert_transform(F0), p0)
         t1, t2 = _tangents(n0)
 
         def equilibrium(theta_b, f_b):
             Fb, cb, pb, nb, gb = geometry(theta_b)
-            Jp = point_jacobians(model, theta_b, [link], pb[:, None], root)[:, 0]     # (B, 3, n)
+            Jp = point_jacobians(model, theta_b, [link], pb[:, None], root)[:, 0]  # (B, 3, n)
             eq = theta_b - theta_r[k] - C[k] * np.einsum("bin,bi->bn", Jp, f_b)
             xm = transform_points(Fb, m_local)
             return eq, gb, xm - anchor, nb
@@ -163,7 +206,7 @@ def simulate_quasistatic(model, theta_r, compliance, surface, proxy, mu=0.6, roo
         ft = f - fn * n0
         st = 1
         if fn > 0 and np.linalg.norm(ft) > mu * fn:
-            s_dir = -ft / np.linalg.norm(ft)                       # slip opposes the trial friction
+            s_dir = -ft / np.linalg.norm(ft)  # slip opposes the trial friction
 
             def slide(v):
                 th_b, fn_b = v[:, :n], v[:, n]
@@ -175,16 +218,13 @@ def simulate_quasistatic(model, theta_r, compliance, surface, proxy, mu=0.6, roo
             th, fn = v[:n], v[n]
             f = fn * (geometry(th[None])[3][0] - mu * s_dir)
             st = 2
-        if not fn > 0:                                             # would pull: the contact breaks
+        if not fn > 0:  # would pull: the contact breaks
             anchor = m_local = None
             continue
         Fk, _, pk, _, _ = (a[0] for a in geometry(th[None]))
         theta[k], force[k], point[k], state[k], residual[k] = th, f, pk, st, res
         anchor, m_local = pk, transform_points(invert_transform(Fk), pk)
-    worst = residual.max(initial=0.0)
-    return QuasiStaticResult(theta, force, point, state, residual, success=bool(worst < 1e-8),
-                             message=f"{int((state > 0).sum())} frames in contact "
-                                     f"({int((state == 2).sum())} sliding); worst residual {worst:.2e}")
+    return QuasiStaticResult.of(theta, force, point, state, residual)
 
 
 def _tangents(n):
@@ -211,7 +251,7 @@ def stroke_take(model, rate=500.0, duration=1.6, stiffness_scale=1.0, depth=0.02
             base[i] = 0.7 * model.limits[i, 1]
     theta_r[:] = base
     s = np.clip((t - 0.3) / 1.0, 0, 1)
-    press = np.sin(np.pi * s) ** 2                                 # 0 -> 1 -> 0 over the stroke
+    press = np.sin(np.pi * s) ** 2  # 0 -> 1 -> 0 over the stroke
     drag = 0.5 - 0.5 * np.cos(np.pi * s)
     i_mcp, i_pip, i_dip = (model.index(f"index_{j}.flex") for j in ("proximal", "middle", "distal"))
     theta_r[:, i_mcp] = 0.25 + 0.45 * press * (1 - 0.3 * drag) + 0.25 * drag
@@ -219,8 +259,17 @@ def stroke_take(model, rate=500.0, duration=1.6, stiffness_scale=1.0, depth=0.02
     theta_r[:, i_dip] = 0.2 + 0.2 * drag
     C = np.full(model.n, 3.0)
     for i, name in enumerate(model.names):
-        C[i] = (0.5 if name.startswith("palm") else 1.0 if name.endswith(".abd")
-                else 1.5 if "proximal" in name or "metacarpal" in name else 2.5 if "middle" in name else 4.0)
+        C[i] = (
+            0.5
+            if name.startswith("palm")
+            else 1.0
+            if name.endswith(".abd")
+            else 1.5
+            if "proximal" in name or "metacarpal" in name
+            else 2.5
+            if "middle" in name
+            else 4.0
+        )
     C = C * stiffness_scale * (1 + 0.1 * np.sin(2 * np.pi * 0.4 * t))[:, None]
     # place the plate where the free reference fingertip passes `depth` below it at full press
     proxy = max((k for k, p in enumerate(model.proxies) if p.link == i_dip), key=lambda k: model.proxies[k].center[0])
@@ -232,9 +281,23 @@ def stroke_take(model, rate=500.0, duration=1.6, stiffness_scale=1.0, depth=0.02
     return t, theta_r, C, root, plate, proxy
 
 
-def write_capture(path_stem, model, marker_set, times, theta, root, force, point, sensor_pose,
-                  plate_height, rng=None, sigma_marker=0.0, sigma_force=0.0, sigma_torque=None,
-                  truth=None):
+def write_capture(
+    path_stem,
+    model,
+    marker_set,
+    times,
+    theta,
+    root,
+    force,
+    point,
+    sensor_pose,
+    plate_height,
+    rng=None,
+    sigma_marker=0.0,
+    sigma_force=0.0,
+    sigma_torque=None,
+    truth=None,
+):
     """Write a capture: ``<stem>.c3d`` (markers + six analog channels fx..tz of the plate sensor, in N
     and N·m, at the marker rate), ``<stem>_markers.csv``, ``<stem>_ft.csv``, ``<stem>.json`` (the
     capture setup: sensor pose, plate height, marker set) and, when ``truth`` is given,
@@ -250,22 +313,33 @@ def write_capture(path_stem, model, marker_set, times, theta, root, force, point
     x = marker_positions(model, marker_set, theta, root)
     x = x + rng.normal(scale=sigma_marker, size=x.shape) if sigma_marker else x
     R, p0 = sensor_pose[:3, :3], sensor_pose[:3, 3]
-    f_s = -(force @ R)                                             # load on the plate, sensor frame
+    f_s = -(force @ R)  # load on the plate, sensor frame
     p_s = np.where(np.isfinite(point), point, p0 + R @ [0, 0, plate_height]) - p0
     p_s = p_s @ R
     wrench = np.concatenate([f_s, np.cross(p_s, f_s)], axis=1)
     sigma_torque = sigma_force * 0.01 if sigma_torque is None else sigma_torque
-    wrench += np.concatenate([rng.normal(scale=sigma_force, size=(T, 3)),
-                              rng.normal(scale=sigma_torque, size=(T, 3))], axis=1)
+    wrench += np.concatenate(
+        [rng.normal(scale=sigma_force, size=(T, 3)), rng.normal(scale=sigma_torque, size=(T, 3))], axis=1
+    )
     rate = float(np.round(1.0 / np.median(np.diff(times)), 6))
-    cap = Capture(times=times, rate=rate, marker_names=marker_set.names, markers=x,
-                  analog_names=("fx", "fy", "fz", "tx", "ty", "tz"), analog=wrench, analog_rate=rate,
-                  analog_units=("N",) * 3 + ("N·m",) * 3, analog_start=float(times[0]), source=str(stem))
+    cap = Capture(
+        times=times,
+        rate=rate,
+        marker_names=marker_set.names,
+        markers=x,
+        analog_names=("fx", "fy", "fz", "tx", "ty", "tz"),
+        analog=wrench,
+        analog_rate=rate,
+        analog_units=("N",) * 3 + ("N·m",) * 3,
+        analog_start=float(times[0]),
+        source=str(stem),
+    )
     write_c3d(stem.with_suffix(".c3d"), cap)
     write_marker_csv(stem.parent / f"{stem.name}_markers.csv", cap)
     write_ft_csv(stem.parent / f"{stem.name}_ft.csv", times, wrench)
-    setup = CaptureSetup(sensors=[ForceSensor("plate", np.asarray(sensor_pose, float), plate_height=plate_height)],
-                         marker_set=marker_set)
+    setup = CaptureSetup(
+        sensors=[ForceSensor("plate", np.asarray(sensor_pose, float), plate_height=plate_height)], marker_set=marker_set
+    )
     save_capture_setup(setup, stem.with_suffix(".json"), model)
     if truth:
         np.savez_compressed(stem.parent / f"{stem.name}.truth.npz", **{k: np.asarray(v) for k, v in truth.items()})

@@ -1,4 +1,5 @@
 """Fixtures shared by the solver tests (helpers live in helpers.py)."""
+
 import numpy as np
 import pytest
 

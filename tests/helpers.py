@@ -1,5 +1,6 @@
 """Shared test helpers: the shared data folder, a random branching-tree generator, random rigid
 transforms, points near the bunny."""
+
 from __future__ import annotations
 
 import os
@@ -18,6 +19,7 @@ def points_near_the_bunny(rng, count, seed, reach=(0.009, 0.014)):
     between 3 mm inside and 12 mm outside its surface and a random reach (m) per point."""
     import numpy as np
     import trimesh
+
     mesh = trimesh.load(BUNNY, force="mesh", process=False)
     v, f = trimesh.remesh.subdivide(mesh.vertices * (0.12 / np.ptp(mesh.vertices, axis=0).max()), mesh.faces)
     m = trimesh.Trimesh(v, f, process=False)
@@ -40,13 +42,13 @@ def random_transform(rng, size=None, scale=0.1):
 
 def random_tree(rng, n, proxies_per_link=1):
     """A random branching hinge tree of n joints: random parents (< i), offsets, axes and proxies."""
-    parents = [-1] + [int(rng.integers(-1, i)) if rng.random() < 0.15 else int(rng.integers(0, i))
-                      for i in range(1, n)]
+    parents = [-1] + [int(rng.integers(-1, i)) if rng.random() < 0.15 else int(rng.integers(0, i)) for i in range(1, n)]
     offsets = random_transform(rng, n, scale=0.05)
     axes = rng.normal(size=(n, 3))
-    proxies = [(i, rng.normal(scale=0.02, size=3), 0.005 + 0.01 * rng.random())
-               for i in range(n) for _ in range(proxies_per_link)]
+    proxies = [
+        (i, rng.normal(scale=0.02, size=3), 0.005 + 0.01 * rng.random())
+        for i in range(n)
+        for _ in range(proxies_per_link)
+    ]
     names = [f"j{i}" for i in range(n)]
     return solver.HandModel(names, parents, offsets, axes, proxies=proxies)
-
-

@@ -1,4 +1,5 @@
 """solver.kinematics against closed forms and central finite differences of forward kinematics."""
+
 import json
 
 import numpy as np
@@ -6,6 +7,7 @@ import pytest
 
 import solver
 from solver import spatial as sp
+
 from helpers import random_transform, random_tree
 
 
@@ -13,8 +15,9 @@ def planar_chain(lengths):
     """n hinges about z, each link of length l_i along x: a planar serial arm."""
     n = len(lengths)
     offsets = [np.eye(4)] + [sp.make_transform(p=(l, 0, 0)) for l in lengths[:-1]]
-    return solver.HandModel([f"j{i}" for i in range(n)], list(range(-1, n - 1)), np.array(offsets),
-                            np.tile([0, 0, 1.0], (n, 1)))
+    return solver.HandModel(
+        [f"j{i}" for i in range(n)], list(range(-1, n - 1)), np.array(offsets), np.tile([0, 0, 1.0], (n, 1))
+    )
 
 
 def test_planar_chain_matches_closed_form(rng):
@@ -41,8 +44,10 @@ def _point_motion_fd(model, theta, root, j, links, local, h=1e-6):
     tp, tm = theta.copy(), theta.copy()
     tp[j] += h
     tm[j] -= h
-    return (sp.transform_points(solver.forward_kinematics(model, tp, root)[links], local)
-            - sp.transform_points(solver.forward_kinematics(model, tm, root)[links], local)) / (2 * h)
+    return (
+        sp.transform_points(solver.forward_kinematics(model, tp, root)[links], local)
+        - sp.transform_points(solver.forward_kinematics(model, tm, root)[links], local)
+    ) / (2 * h)
 
 
 def _twist_fd(model, theta, root, j, h=1e-6):
@@ -60,6 +65,7 @@ def test_joint_torques_of_point_forces_do_the_virtual_work_of_the_forces(seed):
     """Pose.joint_torques: τ = Σ J_iᵀ f_i, so τ_j = Σ_i f_i · ∂x_i/∂θ_j (virtual work), checked against
     central differences of the points' world positions, several points per link on random trees."""
     from solver.kinematics import Pose
+
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 25))
     model = random_tree(rng, n)
@@ -85,11 +91,10 @@ def test_jacobians_match_finite_differences_on_random_trees(seed):
     J = solver.spatial_jacobian(model, theta, root)
     frames = solver.forward_kinematics(model, theta, root)
     for j in range(n):
-        fd = _twist_fd(model, theta, root, j)                 # (n links, 6)
+        fd = _twist_fd(model, theta, root, j)  # (n links, 6)
         for i in range(n):
-            expected = J[:, j] * model.ancestors[i, j]        # (J S_i)[:, j]
-            np.testing.assert_allclose(fd[i], expected, atol=1e-7,
-                                       err_msg=f"tree seed {seed}, link {i}, joint {j}")
+            expected = J[:, j] * model.ancestors[i, j]  # (J S_i)[:, j]
+            np.testing.assert_allclose(fd[i], expected, atol=1e-7, err_msg=f"tree seed {seed}, link {i}, joint {j}")
     # J_i for a point on each link against the derivative of the point's world position
     for i in range(n):
         r_local = rng.normal(scale=0.03, size=3)
@@ -113,8 +118,7 @@ def test_batch_equals_frame_by_frame(rng):
     for t in range(9):
         np.testing.assert_allclose(F[t], solver.forward_kinematics(model, theta[t], root[t]), atol=1e-14)
         np.testing.assert_allclose(J[t], solver.spatial_jacobian(model, theta[t], root[t]), atol=1e-14)
-        np.testing.assert_allclose(Ji[t], solver.point_jacobian(model, theta[t], 5, pts[t], root[t]),
-                                   atol=1e-14)
+        np.testing.assert_allclose(Ji[t], solver.point_jacobian(model, theta[t], 5, pts[t], root[t]), atol=1e-14)
     # a root pose composes on the left
     np.testing.assert_allclose(F, root[:, None] @ solver.forward_kinematics(model, theta), atol=1e-14)
     # one Pose serves FK and Jacobians alike, batched or single
@@ -135,9 +139,10 @@ def test_effective_compliance_is_symmetric_psd_and_predicts_displacement(rng):
     C = rng.uniform(0.5, 10, size=hand.n)
     frames = solver.forward_kinematics(hand, theta_r)
     pts = np.array([sp.transform_points(frames[l], p) for l, p in tips[:3]])
-    Jq = solver.point_jacobians(hand, theta_r, links, pts)                  # (3, 3, n)
-    np.testing.assert_allclose(solver.point_jacobians(hand, theta_r, links, [p for _, p in tips[:3]],
-                                                      local=True), Jq, atol=1e-15)
+    Jq = solver.point_jacobians(hand, theta_r, links, pts)  # (3, 3, n)
+    np.testing.assert_allclose(
+        solver.point_jacobians(hand, theta_r, links, [p for _, p in tips[:3]], local=True), Jq, atol=1e-15
+    )
     G = solver.effective_compliance(Jq, C)
     assert G.shape == (9, 9)
     np.testing.assert_allclose(G, G.T, atol=1e-15)
@@ -145,12 +150,13 @@ def test_effective_compliance_is_symmetric_psd_and_predicts_displacement(rng):
     np.testing.assert_allclose(solver.effective_compliance(Jq, np.diag(C)), G, atol=1e-15)
     # the fingers share the wrist: contacts couple, off-diagonal blocks are not zero
     assert np.abs(G[:3, 3:6]).max() > 1e-4
+
     # small forces: displacement of the contact points from FK ≈ G f, with a second-order error
     def displacement(f):
-        tau = np.einsum("kin,ki->n", Jq, f.reshape(3, 3))                    # τ = Σ J_iᵀ f_i (eq. 2)
-        frames2 = solver.forward_kinematics(hand, theta_r + C * tau)         # θ = θr + C τ (eq. 1)
-        return np.concatenate([sp.transform_points(frames2[l], p) - pts[k]
-                               for k, (l, p) in enumerate(tips[:3])])
+        tau = np.einsum("kin,ki->n", Jq, f.reshape(3, 3))  # τ = Σ J_iᵀ f_i (eq. 2)
+        frames2 = solver.forward_kinematics(hand, theta_r + C * tau)  # θ = θr + C τ (eq. 1)
+        return np.concatenate([sp.transform_points(frames2[l], p) - pts[k] for k, (l, p) in enumerate(tips[:3])])
+
     f = rng.normal(scale=1e-3, size=9)
     err1 = np.abs(displacement(f) - G @ f).max()
     err2 = np.abs(displacement(f / 2) - G @ f / 2).max()
@@ -197,22 +203,29 @@ def test_default_hand_joints_reach_and_proxies(hand):
 
 
 def _args():
-    return dict(names=["a", "b", "c"], parents=[-1, 0, 1], offsets=np.tile(np.eye(4), (3, 1, 1)),
-                axes=np.tile([0, 0, 1.0], (3, 1)))
+    return dict(
+        names=["a", "b", "c"],
+        parents=[-1, 0, 1],
+        offsets=np.tile(np.eye(4), (3, 1, 1)),
+        axes=np.tile([0, 0, 1.0], (3, 1)),
+    )
 
 
-@pytest.mark.parametrize("change, message", [
-    (dict(parents=[-1, 1, 1]), r"joint 1 \('b'\) has parent 1"),
-    (dict(parents=[-1, 0, 5]), r"joint 2 \('c'\) has parent 5"),
-    (dict(axes=np.array([[0, 0, 1.0], [0, 0, 0], [0, 0, 1]])), r"axis of joint 1 \('b'\)"),
-    (dict(axes=np.array([[0, 0, 1.0], [0, 0, 1], [np.nan, 0, 1]])), r"axis of joint 2 \('c'\)"),
-    (dict(offsets=np.stack([np.eye(4), np.diag([1, 1, 2.0, 1]), np.eye(4)])), r"offset of joint 1 \('b'\)"),
-    (dict(offsets=np.stack([np.eye(4), np.eye(4), np.diag([-1, 1, 1.0, 1])])), r"offset of joint 2 \('c'\)"),
-    (dict(offsets=np.tile(np.eye(4), (2, 1, 1))), r"offsets has shape \(2, 4, 4\)"),
-    (dict(axes=np.zeros((3, 2))), r"axes has shape"),
-    (dict(parents=[-1, 0]), r"parents has shape"),
-    (dict(names=["a", "b", "a"]), r"'a' is used by joints 0 and 2"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(parents=[-1, 1, 1]), r"joint 1 \('b'\) has parent 1"),
+        (dict(parents=[-1, 0, 5]), r"joint 2 \('c'\) has parent 5"),
+        (dict(axes=np.array([[0, 0, 1.0], [0, 0, 0], [0, 0, 1]])), r"axis of joint 1 \('b'\)"),
+        (dict(axes=np.array([[0, 0, 1.0], [0, 0, 1], [np.nan, 0, 1]])), r"axis of joint 2 \('c'\)"),
+        (dict(offsets=np.stack([np.eye(4), np.diag([1, 1, 2.0, 1]), np.eye(4)])), r"offset of joint 1 \('b'\)"),
+        (dict(offsets=np.stack([np.eye(4), np.eye(4), np.diag([-1, 1, 1.0, 1])])), r"offset of joint 2 \('c'\)"),
+        (dict(offsets=np.tile(np.eye(4), (2, 1, 1))), r"offsets has shape \(2, 4, 4\)"),
+        (dict(axes=np.zeros((3, 2))), r"axes has shape"),
+        (dict(parents=[-1, 0]), r"parents has shape"),
+        (dict(names=["a", "b", "a"]), r"'a' is used by joints 0 and 2"),
+    ],
+)
 def test_bad_models_name_the_joint(change, message):
     args = _args() | change
     with pytest.raises(ValueError, match=message):
@@ -274,6 +287,7 @@ def test_fast_paths_match_the_plain_reference_loop(seed):
     spatial_jacobian and point_jacobian against a plain joint-by-joint loop written from the
     definitions (tests/support/reference_kinematics.py), on random trees and roots."""
     from support.reference_kinematics import reference_frames, reference_point_jacobian, reference_spatial_jacobian
+
     rng = np.random.default_rng(seed)
     model = random_tree(rng, 12)
     theta = rng.uniform(-np.pi, np.pi, size=(4, model.n))
@@ -288,5 +302,8 @@ def test_fast_paths_match_the_plain_reference_loop(seed):
         np.testing.assert_allclose(J_batch[t], reference_spatial_jacobian(model, theta[t], root[t]), atol=1e-12)
         link = int(rng.integers(model.n))
         point = sp.transform_points(ref[link], rng.normal(scale=0.02, size=3))
-        np.testing.assert_allclose(solver.point_jacobian(model, theta[t], link, point, root[t]),
-                                   reference_point_jacobian(model, theta[t], link, point, root[t]), atol=1e-12)
+        np.testing.assert_allclose(
+            solver.point_jacobian(model, theta[t], link, point, root[t]),
+            reference_point_jacobian(model, theta[t], link, point, root[t]),
+            atol=1e-12,
+        )

@@ -1,4 +1,5 @@
 """solver.lemke on every problem in ../shared/data/lcp, judged by the residual against the original data."""
+
 import json
 
 import numpy as np
@@ -7,9 +8,10 @@ from scipy.optimize import minimize
 
 import solver
 from solver.lcp import MAX_DENSE_SIZE, lcp_residual
-from support.lcp_sequences import perturbed_sequence
-from support.lcp_files import fc2d_to_lcp, read_dart_lcps, read_siconos_fc2d, read_siconos_lcp
+
 from helpers import SHARED_DATA
+from support.lcp_files import fc2d_to_lcp, read_dart_lcps, read_siconos_fc2d, read_siconos_lcp
+from support.lcp_sequences import perturbed_sequence
 
 LCP = SHARED_DATA / "lcp"
 needs_data = pytest.mark.skipif(not LCP.exists(), reason=f"shared LCP data not found at {LCP}")
@@ -42,7 +44,7 @@ def test_siconos_lcp_collection(path):
         return
     assert_solved(M, q, res, path.name)
     ref = json.loads((LCP / "siconos" / "reference_solutions_computed.json").read_text()).get(path.name, {})
-    if ref.get("P_matrix"):            # unique solution: it must be the enumerated one
+    if ref.get("P_matrix"):  # unique solution: it must be the enumerated one
         np.testing.assert_allclose(res.z, ref["solutions"][0], atol=1e-8 * (1 + np.abs(q).max()))
 
 
@@ -52,12 +54,15 @@ def test_murty_exponential_example():
     res = solver.lemke(M, q)
     assert_solved(M, q, res, "murty2")
     np.testing.assert_allclose(res.z, [0, 0, 0, 0, 0, 64], atol=1e-9)
-    assert res.nit >= 2 ** len(q) - 1           # the exponential path, walked to its end
+    assert res.nit >= 2 ** len(q) - 1  # the exponential path, walked to its end
 
 
 @needs_data
-@pytest.mark.parametrize("problem", json.loads((LCP / "small_known" / "problems.json").read_text())
-                         if LCP.exists() else [], ids=lambda p: p["name"])
+@pytest.mark.parametrize(
+    "problem",
+    json.loads((LCP / "small_known" / "problems.json").read_text()) if LCP.exists() else [],
+    ids=lambda p: p["name"],
+)
 def test_small_known_problems(problem):
     M, q = np.array(problem["M"], float), np.array(problem["q"], float)
     res = solver.lemke(M, q)
@@ -114,7 +119,7 @@ def test_fc2d_construction_matches_the_friction_conditions():
         r_N = res.z[0]
         r_T = res.z[1] - mu[0] * r_N
         u = W @ np.array([r_N, r_T]) + np.array([-1.0, -push])
-        assert r_N > 0 and abs(u[0]) < 1e-12                     # in contact
+        assert r_N > 0 and abs(u[0]) < 1e-12  # in contact
         if slides:
             assert abs(abs(r_T) - mu[0] * r_N) < 1e-12 and abs(u[1]) > 1e-6
         else:
@@ -129,8 +134,14 @@ def test_symmetric_positive_definite_against_a_bound_constrained_qp(rng):
         q = rng.normal(size=n)
         res = solver.lemke(M, q)
         assert_solved(M, q, res, f"spd{n}")
-        qp = minimize(lambda z: 0.5 * z @ M @ z + q @ z, np.zeros(n), jac=lambda z: M @ z + q,
-                      bounds=[(0, None)] * n, method="L-BFGS-B", options=dict(ftol=1e-15, gtol=1e-12))
+        qp = minimize(
+            lambda z: 0.5 * z @ M @ z + q @ z,
+            np.zeros(n),
+            jac=lambda z: M @ z + q,
+            bounds=[(0, None)] * n,
+            method="L-BFGS-B",
+            options=dict(ftol=1e-15, gtol=1e-12),
+        )
         np.testing.assert_allclose(res.z, qp.x, atol=1e-5)
 
 
@@ -141,10 +152,10 @@ def test_tolerances_scale_with_the_data(rng):
     q = rng.normal(size=n)
     z = solver.lemke(M, q).z
     for scale in (1e-6, 1e6):
-        res = solver.lemke(scale * M, scale * q)        # same z
+        res = solver.lemke(scale * M, scale * q)  # same z
         assert_solved(scale * M, scale * q, res, f"scale {scale}")
         np.testing.assert_allclose(res.z, z, rtol=1e-8, atol=1e-12)
-        res = solver.lemke(M, scale * q)                # z scales with q
+        res = solver.lemke(M, scale * q)  # z scales with q
         assert_solved(M, scale * q, res, f"q scale {scale}")
         np.testing.assert_allclose(res.z, scale * z, rtol=1e-8, atol=1e-12 * scale)
 
@@ -155,7 +166,7 @@ def test_iteration_cap_fails_cheaply_and_never_claims_success():
         pytest.skip("shared LCP data not found")
     res = solver.lemke(M, q, max_iter=10)
     assert not res.success and res.status == "max_iter"
-    assert res.nit <= 10 + 10                         # the warm/cold attempts stop at the cap
+    assert res.nit <= 10 + 10  # the warm/cold attempts stop at the cap
     assert "10 pivots" in res.message
 
 
@@ -190,6 +201,7 @@ def test_complementary_basis_inverse_from_the_z_block_is_the_inverse(rng):
     """B⁻¹ of a complementary basis assembled from M_ZZ⁻¹ alone equals the inverse of the whole basis
     matrix (column i = e_i where w_i is basic, −M[:, i] where z_i is), for every size of Z."""
     from solver.lcp import _complementary_basis_inverse, _complementary_basis_matrix
+
     n = 15
     for k in (0, 1, 7, 15):
         M = rng.normal(size=(n, n)) + 3 * np.eye(n)
@@ -202,17 +214,20 @@ def test_complementary_basis_inverse_from_the_z_block_is_the_inverse(rng):
 def test_warm_start_falls_back_when_the_basis_is_singular():
     M = np.array([[0.0, 1.0], [1.0, 0.0]]) * 0 + np.array([[0.0, 0.0], [0.0, 1.0]])
     q = np.array([1.0, -1.0])
-    res = solver.lemke(M, q, warm_start=np.array([True, True]))   # z1 basic: column −M[:, 0] = 0
+    res = solver.lemke(M, q, warm_start=np.array([True, True]))  # z1 basic: column −M[:, 0] = 0
     assert res.success and not res.warm_started
     assert any("singular" in a for a in res.attempts)
 
 
-@pytest.mark.parametrize("M, q, message", [
-    (np.zeros((2, 3)), np.zeros(2), "square"),
-    (np.eye(2), np.zeros(3), r"q has shape \(3,\)"),
-    (np.array([[np.nan, 0], [0, 1]]), np.zeros(2), "M contains NaN"),
-    (np.eye(2), np.array([np.inf, 0]), "q contains NaN or inf"),
-])
+@pytest.mark.parametrize(
+    "M, q, message",
+    [
+        (np.zeros((2, 3)), np.zeros(2), "square"),
+        (np.eye(2), np.zeros(3), r"q has shape \(3,\)"),
+        (np.array([[np.nan, 0], [0, 1]]), np.zeros(2), "M contains NaN"),
+        (np.eye(2), np.array([np.inf, 0]), "q contains NaN or inf"),
+    ],
+)
 def test_bad_input(M, q, message):
     with pytest.raises(ValueError, match=message):
         solver.lemke(M, q)

@@ -1,4 +1,5 @@
 """The shipped sample capture, through the whole import and estimation pipeline, against its truth."""
+
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,7 @@ def test_sample_files_are_shipped_and_agree():
     c3d = solver.read_capture(SAMPLE)
     csv = solver.read_capture(SAMPLE.with_name("sample_stroke_markers.csv"))
     ft = solver.read_capture(SAMPLE.with_name("sample_stroke_ft.csv"))
-    np.testing.assert_allclose(csv.markers, c3d.markers, atol=1e-7)          # float32 mm in the C3D
+    np.testing.assert_allclose(csv.markers, c3d.markers, atol=1e-7)  # float32 mm in the C3D
     np.testing.assert_allclose(ft.analog, c3d.analog, atol=1e-6)
 
 
@@ -51,6 +52,8 @@ def test_capture_setup_round_trip_and_errors(tmp_path, take):
     np.testing.assert_array_equal(back.sensors[0].pose, take.setup.sensors[0].pose)
     bad = tmp_path / "bad.json"
     bad.write_text(path.read_text().replace('"index_distal.flex"', '"index_tip.flex"'))
-    with pytest.raises(ValueError, match=r"bad.json \(marker_set\): markers\[\d+\]: HandModel has no joint named 'index_tip.flex'"):
+    with pytest.raises(
+        ValueError, match=r"bad.json \(marker_set\): markers\[\d+\]: HandModel has no joint named 'index_tip.flex'"
+    ):
         load_capture_setup(bad, hand)
     assert isinstance(load_take(SAMPLE, hand, setup=CaptureSetup()).tracks, list)

@@ -1,9 +1,11 @@
 """solver.spatial against independent answers: cross products, scipy rotations, matrix exponentials."""
+
 import numpy as np
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
 from solver import spatial as sp
+
 from helpers import random_rotation, random_transform
 
 
@@ -12,7 +14,9 @@ def test_skew_is_the_cross_product(rng):
     np.testing.assert_allclose(np.einsum("nij,nj->ni", sp.skew(p), x), np.cross(p, x), atol=1e-14)
     np.testing.assert_allclose(sp.unskew(sp.skew(p)), p, atol=1e-15)
     np.testing.assert_allclose(sp.cross(p, x), np.cross(p, x), atol=1e-14)
-    np.testing.assert_allclose(sp.cross(p.reshape(5, 10, 3), x.reshape(5, 10, 3)), np.cross(p, x).reshape(5, 10, 3), atol=1e-14)
+    np.testing.assert_allclose(
+        sp.cross(p.reshape(5, 10, 3), x.reshape(5, 10, 3)), np.cross(p, x).reshape(5, 10, 3), atol=1e-14
+    )
 
 
 def test_rotation_about_axis_matches_scipy(rng):
@@ -66,8 +70,7 @@ def test_wrench_of_a_point_force_is_moment_about_origin(rng):
     T_a_b = random_transform(rng, 10)
     r_a = sp.transform_points(T_a_b, r)
     f_a = np.einsum("nij,nj->ni", T_a_b[:, :3, :3], f)
-    np.testing.assert_allclose(sp.transform_wrench(T_a_b, w), np.concatenate([np.cross(r_a, f_a), f_a], 1),
-                               atol=1e-12)
+    np.testing.assert_allclose(sp.transform_wrench(T_a_b, w), np.concatenate([np.cross(r_a, f_a), f_a], 1), atol=1e-12)
 
 
 def test_gamma_gives_point_velocity_of_a_rigid_motion(rng):

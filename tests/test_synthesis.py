@@ -1,13 +1,15 @@
 """Interaction synthesis against closed forms, Newton's laws, the independent quasi-static generator,
 and retargeting runs on new geometry."""
+
 import numpy as np
 import pytest
 import trimesh
 
 import solver
 from solver.contact import CoherentQuery, MeshQuery, closest_points_on_triangles, crease_points, friction_basis
-from solver.synthetic import Plane, plate_mesh, simulate_quasistatic, stroke_take
 from solver.spatial import make_transform, rotation_about_axis
+from solver.synthetic import Plane, plate_mesh, simulate_quasistatic, stroke_take
+
 from helpers import BUNNY, points_near_the_bunny
 
 
@@ -20,7 +22,9 @@ def hand():
 def stroke(hand):
     t, theta_r, C, root, plate, proxy = stroke_take(hand)
     sim = simulate_quasistatic(hand, theta_r, C, plate, proxy, mu=0.6, root=root)
-    traj = solver.InteractionTrajectory(times=t, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (len(t), 4, 4)))
+    traj = solver.InteractionTrajectory(
+        times=t, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (len(t), 4, 4))
+    )
     return dict(t=t, traj=traj, sim=sim, plate=plate, proxy=proxy, root=root)
 
 
@@ -32,6 +36,7 @@ def force_on(contacts, b):
 
 
 # ---------------------------------------------------------------- contact geometry
+
 
 @pytest.mark.skipif(not BUNNY.exists(), reason=f"shared mesh not found at {BUNNY}")
 def test_mesh_query_matches_trimesh_on_the_bunny(rng):
@@ -48,7 +53,7 @@ def test_mesh_query_matches_trimesh_on_the_bunny(rng):
     np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1.0)
     # normals point out of the mesh: a small step from the closest point along it lands outside
     _, _, d2 = q.nearest(closest + 1e-4 * normal, 10.0)
-    assert np.mean(d2 > 0) > 0.98 and np.median(d2) > 0.9e-4       # (concave creases may re-enter)
+    assert np.mean(d2 > 0) > 0.98 and np.median(d2) > 0.9e-4  # (concave creases may re-enter)
     far = q.nearest(pts + 100.0, max_distance=0.01)[2]
     assert np.all(np.isnan(far))
     # a reach per point: the same answers where it is large enough, nothing where it is not
@@ -80,7 +85,7 @@ def test_mesh_query_is_exact_on_a_thin_plate_with_duplicated_faces(rng):
     over every triangle, on both sides and at the rim."""
     plate = trimesh.creation.box(extents=[0.08, 0.05, 0.0004])
     v, f = trimesh.remesh.subdivide_to_size(plate.vertices, plate.faces, max_edge=0.004)
-    f = np.concatenate([f, f[:, ::-1][:50], f])                      # duplicates, some flipped
+    f = np.concatenate([f, f[:, ::-1][:50], f])  # duplicates, some flipped
     pts = rng.uniform([-0.05, -0.035, -0.01], [0.05, 0.035, 0.01], size=(300, 3))
     _, _, dist = MeshQuery(v, f).nearest(pts, 0.02)
     t = v[f]
@@ -101,8 +106,8 @@ def test_mesh_query_finds_points_lying_on_the_surface(rng):
     v, f, _, _ = points_near_the_bunny(rng, 1, seed=5, reach=(0.006, 0.006))
     tri = rng.integers(0, len(f), 300)
     w = rng.dirichlet(np.ones(3), size=300)
-    w[100:200, 0] = 0.0                                              # on an edge
-    w[200:] = np.eye(3)[rng.integers(0, 3, 100)]                     # at a vertex
+    w[100:200, 0] = 0.0  # on an edge
+    w[200:] = np.eye(3)[rng.integers(0, 3, 100)]  # at a vertex
     w /= w.sum(axis=1, keepdims=True)
     pts = np.einsum("kv,kvi->ki", w, v[f[tri]])
     _, _, dist = MeshQuery(v, f).nearest(pts, 0.002)
@@ -130,7 +135,7 @@ def test_coherent_query_answers_as_the_query_it_skips(rng):
         np.testing.assert_array_equal(d1[~np.isnan(d0)], d0[~np.isnan(d0)])
         np.testing.assert_array_equal(n1[~np.isnan(d0)], n0[~np.isnan(d0)])
         skipped += int(np.sum(np.linalg.norm(pts - coherent.anchor, axis=1) > 0))
-    assert skipped > 100                        # points were answered from their bounds, not asked
+    assert skipped > 100  # points were answered from their bounds, not asked
 
 
 def test_crease_points_lie_on_a_cubes_edges_and_not_on_its_face_diagonals():
@@ -141,10 +146,10 @@ def test_crease_points_lie_on_a_cubes_edges_and_not_on_its_face_diagonals():
     pts = crease_points(box.vertices, box.faces, 0.005)
     assert pts.shape == (96, 3)
     assert np.all(np.sum(np.isclose(np.abs(pts), 0.02, atol=1e-12), axis=1) == 2)
-    gaps = np.sort(pts[np.all(np.isclose(pts[:, 1:], 0.02), axis=1), 0])     # the edge along x at y = z = 0.02
+    gaps = np.sort(pts[np.all(np.isclose(pts[:, 1:], 0.02), axis=1), 0])  # the edge along x at y = z = 0.02
     np.testing.assert_allclose(np.diff(np.concatenate([[-0.02], gaps, [0.02]])), 0.04 / 9, atol=1e-12)
     sheet = ([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]])
-    assert len(crease_points(*sheet, 0.25)) == 4 * 4                 # 0.2 apart on the borders, none on the diagonal
+    assert len(crease_points(*sheet, 0.25)) == 4 * 4  # 0.2 apart on the borders, none on the diagonal
 
 
 def test_friction_basis_is_a_cone_of_opposite_pairs(rng):
@@ -160,17 +165,21 @@ def test_friction_basis_is_a_cone_of_opposite_pairs(rng):
         friction_basis(n, 7)
 
 
-@pytest.mark.parametrize("vertices, faces, message", [
-    (np.zeros((3, 3)), np.zeros((0, 3), int), "no triangle faces"),
-    (np.array([[0, 0, 0], [1, 0, 0], [np.nan, 1, 0.0]]), np.array([[0, 1, 2]]), "vertex 2 is not finite"),
-    (np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0.0]]), np.array([[0, 1, 2]]), "triangle 0 is degenerate"),
-])
+@pytest.mark.parametrize(
+    "vertices, faces, message",
+    [
+        (np.zeros((3, 3)), np.zeros((0, 3), int), "no triangle faces"),
+        (np.array([[0, 0, 0], [1, 0, 0], [np.nan, 1, 0.0]]), np.array([[0, 1, 2]]), "vertex 2 is not finite"),
+        (np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0.0]]), np.array([[0, 1, 2]]), "triangle 0 is degenerate"),
+    ],
+)
 def test_bad_meshes(vertices, faces, message):
     with pytest.raises(ValueError, match=message):
         solver.Body(vertices, faces, name="m")
 
 
 # ---------------------------------------------------------------- closed forms
+
 
 def press_setup(hand, depth, frames=40, drag=None):
     """The index fingertip over a plate, reference posture pressing ``depth`` into it.  The root is
@@ -193,8 +202,9 @@ def press_setup(hand, depth, frames=40, drag=None):
     if drag is not None:
         theta_r[:, hand.index("index_proximal.flex")] += np.linspace(0, drag, T)
     C = np.tile(np.where(np.array([n.startswith(("index", "palm")) for n in hand.names]), 2.0, 1.0), (T, 1))
-    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=theta_r, compliance=C,
-                                        root=np.broadcast_to(root, (T, 4, 4)))
+    traj = solver.InteractionTrajectory(
+        times=np.arange(T) / 500.0, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (T, 4, 4))
+    )
     extent = ((c[0] - 0.03, c[0] + 0.03), (c[1] - 0.012, c[1] + 0.012))
     V, F = plate_mesh(z, extent)
     return traj, V, F, k, link, z
@@ -207,10 +217,11 @@ def test_fingertip_pressing_a_plane_matches_the_quasi_static_closed_form(hand, s
     closed form takes the scaled C."""
     depth = 3e-4
     factor = {"none": 1.0, "global": 0.5, "per joint": np.linspace(0.5, 2.0, hand.n)}[scale]
-    for mu in (0.0, 5.0):                                 # frictionless, and sticking
+    for mu in (0.0, 5.0):  # frictionless, and sticking
         traj, V, F, k, link, z = press_setup(hand, depth)
-        res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=mu),
-                                compliance_scale=factor)
+        res = solver.synthesize(
+            hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=mu), compliance_scale=factor
+        )
         Cs = traj.compliance[0] * factor
         f = res.proxy_forces[-1, k]
         # linear model at the reference: Δu = G f must undo the penetration (eq. 6)
@@ -236,6 +247,7 @@ def test_the_working_set_solution_solves_the_whole_contact_lcp(hand, rng):
     from solver.kinematics import Pose
     from solver.lcp import lcp_residual
     from solver.synthesis import _lcp_matrices, _working_set_lcp
+
     solvable = grew = left_out = 0
     for trial in range(40):
         K = 8
@@ -243,22 +255,24 @@ def test_the_working_set_solution_solves_the_whole_contact_lcp(hand, rng):
         pose = Pose(hand, theta)
         proxies = rng.choice(len(hand.proxies), K, replace=False)
         links = hand.proxy_links[proxies]
-        points = np.einsum("kij,kj->ki", pose.frames[links][:, :3, :3], hand.proxy_centers[proxies]) \
+        points = (
+            np.einsum("kij,kj->ki", pose.frames[links][:, :3, :3], hand.proxy_centers[proxies])
             + pose.frames[links][:, :3, 3]
-        U = pose.jacobians(links, points)                                          # (K, 3, n)
+        )
+        U = pose.jacobians(links, points)  # (K, 3, n)
         normal = rng.normal(size=(K, 3))
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
         D = friction_basis(normal, 8)
         DU = np.einsum("kac,kar->kcr", D, U)
         Sigma = np.diag(np.full(hand.n, 0.3))
-        q0 = U @ rng.normal(scale=0.02, size=hand.n)                                 # J Δθr, (K, 3)
+        q0 = U @ rng.normal(scale=0.02, size=hand.n)  # J Δθr, (K, 3)
         q_cone = np.einsum("kac,ka->kc", D, q0)
         q_cone[:, 0] += rng.uniform(-0.002, 0.004, K)
         mu = rng.uniform(0.2, 1.0, K)
         start = np.zeros(K, bool)
         start[np.argmin(q_cone[:, 0])] = True
         M, q = _lcp_matrices(DU, Sigma, q_cone, mu)
-        if not solver.lemke(M, q).success:          # random normals can wedge the hand: no solution
+        if not solver.lemke(M, q).success:  # random normals can wedge the hand: no solution
             continue
         solvable += 1
         S, res, z = _working_set_lcp(DU, Sigma, q_cone, mu, start, lambda S, M, q: solver.lemke(M, q))
@@ -275,6 +289,7 @@ def test_coulomb_slip_direction_makes_friction_oppose_the_slip_it_causes(rng):
     exactly along +ŝ (s = b + W_tt f_t = σ ŝ with σ > 0), which is Coulomb's maximal dissipation
     for the exact circular cone."""
     from solver.synthesis import _coulomb_slip
+
     K = 6
     A = rng.normal(size=(3 * K, 3 * K))
     Wc = A @ A.T * 1e-3
@@ -286,13 +301,13 @@ def test_coulomb_slip_direction_makes_friction_oppose_the_slip_it_causes(rng):
     f = rng.normal(size=(K, 3))
     du = (Wc @ f.reshape(-1)).reshape(K, 3) + rng.normal(size=(K, 3)) * 0.05
     mu_fn = np.full(K, 0.5)
-    own = Wc.reshape(K, 3, K, 3)[np.arange(K), :, np.arange(K), :]           # each contact's own block
+    own = Wc.reshape(K, 3, K, 3)[np.arange(K), :, np.arange(K), :]  # each contact's own block
     s_hat = _coulomb_slip(own, du, f, tangents, mu_fn)
     for i in range(K):
         if not np.all(np.isfinite(s_hat[i])):
             continue
         T = tangents[i]
-        W2 = T.T @ Wc[3 * i:3 * i + 3, 3 * i:3 * i + 3] @ T
+        W2 = T.T @ Wc[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] @ T
         b = T.T @ du[i] - W2 @ (T.T @ f[i])
         s2 = T.T @ s_hat[i]
         slip = b - mu_fn[i] * W2 @ s2
@@ -304,7 +319,8 @@ def test_coulomb_slip_of_a_contact_without_tangential_motion_is_none():
     """A contact whose tangential motion is zero (and whose compliance block is singular, as for a
     contact no joint can move sideways) has no slip direction: NaN, not a division by zero."""
     from solver.synthesis import _coulomb_slip
-    tangents = np.eye(3)[None, :, :2]                                               # normal z
+
+    tangents = np.eye(3)[None, :, :2]  # normal z
     W = np.zeros((1, 3, 3))
     out = _coulomb_slip(W, np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), tangents, np.array([0.5]))
     assert out.shape == (1, 3) and np.isnan(out).all()
@@ -323,12 +339,20 @@ def test_a_reference_jumping_through_the_surface_is_stopped_at_it(hand):
     sph = hand.proxies[k]
 
     def tip_heights(res):
-        return np.array([solver.transform_points(solver.forward_kinematics(hand, th, traj.root[0])[link], sph.center)[2]
-                         for th in res.theta]) - sph.radius - z
+        return (
+            np.array(
+                [
+                    solver.transform_points(solver.forward_kinematics(hand, th, traj.root[0])[link], sph.center)[2]
+                    for th in res.theta
+                ]
+            )
+            - sph.radius
+            - z
+        )
 
     res = solver.synthesize(hand, traj, scene)
     assert res.success and res.corrections >= 1
-    assert tip_heights(res)[9] > 0.009                       # well above before the jump
+    assert tip_heights(res)[9] > 0.009  # well above before the jump
     assert tip_heights(res).min() > -1e-4 and res.penetration.max() <= 1e-4
     bare = solver.synthesize(hand, traj, scene, max_corrections=0)
     assert tip_heights(bare).min() < -5e-3
@@ -345,13 +369,16 @@ def test_a_reference_jumping_into_a_corner_is_stopped_at_both_faces(hand, jump, 
     theta_r[:10, hand.index("index_proximal.flex")] -= jump
     traj = solver.InteractionTrajectory(times=traj.times, theta_r=theta_r, compliance=traj.compliance, root=traj.root)
     sph = hand.proxies[k]
-    start, end = (solver.transform_points(solver.forward_kinematics(hand, th, traj.root[0])[link], sph.center)
-                  for th in (theta_r[0], theta_r[-1]))
+    start, end = (
+        solver.transform_points(solver.forward_kinematics(hand, th, traj.root[0])[link], sph.center)
+        for th in (theta_r[0], theta_r[-1])
+    )
     side = np.sign(end[0] - start[0])
     wall = trimesh.creation.box(extents=[0.004, 0.06, 0.06])
     wall.apply_translation([end[0] + side * (sph.radius - inset + 0.002), end[1], z + 0.03])
-    scene = solver.Scene([solver.Body(V, F, name="plate"), solver.Body(wall.vertices, wall.faces, name="wall")],
-                         friction=0.6)
+    scene = solver.Scene(
+        [solver.Body(V, F, name="plate"), solver.Body(wall.vertices, wall.faces, name="wall")], friction=0.6
+    )
     res = solver.synthesize(hand, traj, scene)
     assert res.success and res.corrections >= 2
     assert res.penetration.max() <= 1e-4, res.penetration.max()
@@ -363,7 +390,7 @@ def test_a_moving_root_enters_the_step_and_does_not_push_into_the_surface(hand):
     force grows as the compliant finger is pressed harder."""
     traj, V, F, k, link, z = press_setup(hand, 1e-3, frames=40)
     roots = traj.root.copy()
-    roots[:, 2, 3] -= 1e-4 * np.clip(np.arange(40) - 10, 0, None)          # 3 mm down over 30 frames
+    roots[:, 2, 3] -= 1e-4 * np.clip(np.arange(40) - 10, 0, None)  # 3 mm down over 30 frames
     traj = solver.InteractionTrajectory(times=traj.times, theta_r=traj.theta_r, compliance=traj.compliance, root=roots)
     res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F)], friction=0.6))
     assert res.success, res.message
@@ -384,12 +411,12 @@ def test_sliding_has_friction_mu_times_normal_and_sticking_stays_inside(hand):
             np.testing.assert_allclose(ft[-20:], mu * fn[-20:], rtol=1e-6)
             pts = np.array([c["point"][c["proxy"] == k][0] for c in res.contacts[-20:]])
             slip = pts[-1] - pts[0]
-            assert slip[0] < -1e-4                                      # flexion draws the tip back (−x)
-            assert np.all(f[-20:, 0] > 0)                               # friction on the hand opposes it
+            assert slip[0] < -1e-4  # flexion draws the tip back (−x)
+            assert np.all(f[-20:, 0] > 0)  # friction on the hand opposes it
         else:
             assert np.all(ft < mu * fn * 0.99)
             pts = np.array([c["point"][c["proxy"] == k][0] for c in res.contacts[10:]])
-            assert np.ptp(pts[:, :2], axis=0).max() < 2e-5           # the contact point holds
+            assert np.ptp(pts[:, :2], axis=0).max() < 2e-5  # the contact point holds
 
 
 @pytest.mark.parametrize("drag, mu", [(0.15, 0.4), (0.3, 0.4)])
@@ -399,16 +426,17 @@ def test_sliding_matches_exact_coulomb_friction_with_turned_cones(hand, drag, mu
     within 1.5 % of the peak force; cones fixed to the world axes are off by the direction of the slip
     (5.7° from x here), about twice as much."""
     traj, V, F, k, link, z = press_setup(hand, 3e-3, frames=60, drag=drag)
-    truth = simulate_quasistatic(hand, traj.theta_r, traj.compliance, Plane(point=(0, 0, z), normal=(0, 0, 1)),
-                                 k, mu=mu, root=traj.root[0])
+    truth = simulate_quasistatic(
+        hand, traj.theta_r, traj.compliance, Plane(point=(0, 0, z), normal=(0, 0, 1)), k, mu=mu, root=traj.root[0]
+    )
     on = truth.state > 0
-    assert (truth.state == 2).sum() > 40                              # mostly sliding
+    assert (truth.state == 2).sum() > 40  # mostly sliding
     peak = np.abs(truth.force).max()
     errors = {}
     for align in (True, False):
         res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F)], friction=mu), align_cones=align)
         diff = res.proxy_forces[on, k] - truth.force[on]
-        errors[align] = np.sqrt(np.mean(np.sum(diff ** 2, axis=1))) / peak
+        errors[align] = np.sqrt(np.mean(np.sum(diff**2, axis=1))) / peak
     assert errors[True] < 0.015, errors
     assert errors[True] < 0.6 * errors[False], errors
 
@@ -416,12 +444,12 @@ def test_sliding_matches_exact_coulomb_friction_with_turned_cones(hand, drag, mu
 def test_contact_breaks_when_the_reference_lifts_away(hand):
     traj, V, F, k, link, z = press_setup(hand, 2e-3, frames=80)
     lift = hand.index("index_proximal.flex")
-    traj.theta_r[40:, lift] -= np.linspace(0, 0.3, 40)          # extend: the fingertip rises
+    traj.theta_r[40:, lift] -= np.linspace(0, 0.3, 40)  # extend: the fingertip rises
     res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F)]))
     fz = res.proxy_forces[:, k, 2]
     assert fz[20] > 0.05
-    assert np.all(fz[-20:] == 0)                                 # no velcro force once apart
-    assert np.all(res.proxy_forces[:, :, 2] >= -1e-12)           # never pulling
+    assert np.all(fz[-20:] == 0)  # no velcro force once apart
+    assert np.all(res.proxy_forces[:, :, 2] >= -1e-12)  # never pulling
     np.testing.assert_allclose(res.theta[-1], traj.theta_r[-1])  # free: θ = θr
 
 
@@ -430,7 +458,7 @@ def test_vertex_spacing_of_a_cube_and_of_its_subdivision():
     subdividing it to 5 mm edges brings it under 5 mm (what the add-on warns about)."""
     box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
     coarse = solver.Body(box.vertices, box.faces)
-    assert coarse.vertex_spacing == pytest.approx(np.sqrt(6 * 0.04 ** 2 / 8), rel=1e-12)
+    assert coarse.vertex_spacing == pytest.approx(np.sqrt(6 * 0.04**2 / 8), rel=1e-12)
     v, f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=0.005)
     assert solver.Body(v, f).vertex_spacing < 0.005
 
@@ -444,19 +472,22 @@ def test_free_box_accelerates_as_newton_says(hand, mass):
     box = trimesh.creation.box(extents=(0.03, 0.03, 0.02))
     top = z
     traj.theta_r[:, hand.index("index_proximal.flex")] += np.linspace(0, 0.2, 60)
-    body = solver.Body(box.vertices, box.faces, pose=make_transform(p=(0.0, 0.0, top - 0.01)), dynamic=True,
-                       mass=0.05, name="box")
-    tip = solver.transform_points(solver.forward_kinematics(hand, traj.theta_r[0], traj.root[0])[link],
-                                  hand.proxies[k].center)
+    body = solver.Body(
+        box.vertices, box.faces, pose=make_transform(p=(0.0, 0.0, top - 0.01)), dynamic=True, mass=0.05, name="box"
+    )
+    tip = solver.transform_points(
+        solver.forward_kinematics(hand, traj.theta_r[0], traj.root[0])[link], hand.proxies[k].center
+    )
     body.pose = make_transform(p=(tip[0], tip[1], top - 0.01))
-    res = solver.synthesize(hand, traj, solver.Scene([body], gravity=(0, 0, 0)), substeps=1,
-                            masses=None if mass is None else {0: mass})
+    res = solver.synthesize(
+        hand, traj, solver.Scene([body], gravity=(0, 0, 0)), substeps=1, masses=None if mass is None else {0: mass}
+    )
     assert body.mass == 0.05
     m = 0.05 if mass is None else mass
     com = res.body_poses[:, 0, :3, 3]
     h = 1 / 500
-    acc = (com[2:] - 2 * com[1:-1] + com[:-2]) / h ** 2                 # (T-2, 3)
-    force_on_box = -res.proxy_forces.sum(axis=1)                       # all hand contacts push the box
+    acc = (com[2:] - 2 * com[1:-1] + com[:-2]) / h**2  # (T-2, 3)
+    force_on_box = -res.proxy_forces.sum(axis=1)  # all hand contacts push the box
     pushing = np.linalg.norm(force_on_box[2:], axis=1) > 0.05
     assert pushing.sum() > 10
     # semi-implicit Euler: x(k+1) − 2x(k) + x(k−1) = h² f(k)/m
@@ -469,20 +500,35 @@ def test_ball_dropped_on_a_plate_falls_at_g_and_comes_to_rest(hand, substeps):
     frame), then at rest on the plate, carried by m g."""
     T = 400
     theta = np.zeros(hand.n)
-    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.tile(theta, (T, 1)),
-                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
+    traj = solver.InteractionTrajectory(
+        times=np.arange(T) / 500.0,
+        theta_r=np.tile(theta, (T, 1)),
+        compliance=np.ones((T, hand.n)),
+        root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)),
+    )
     ball = trimesh.creation.icosphere(subdivisions=2, radius=0.02)
     plate = trimesh.creation.box(extents=(0.3, 0.3, 0.02))
     drop = 0.05
-    scene = solver.Scene([solver.Body(plate.vertices, plate.faces, pose=make_transform(p=(0, 0, -0.01)), name="plate"),
-                          solver.Body(ball.vertices, ball.faces, pose=make_transform(p=(0, 0, 0.02 + drop)), dynamic=True,
-                                      mass=0.1, name="ball")], friction=0.5)
+    scene = solver.Scene(
+        [
+            solver.Body(plate.vertices, plate.faces, pose=make_transform(p=(0, 0, -0.01)), name="plate"),
+            solver.Body(
+                ball.vertices,
+                ball.faces,
+                pose=make_transform(p=(0, 0, 0.02 + drop)),
+                dynamic=True,
+                mass=0.1,
+                name="ball",
+            ),
+        ],
+        friction=0.5,
+    )
     res = solver.synthesize(hand, traj, scene, substeps=substeps)
     assert res.success and res.steps == substeps * T, res.message
     z = res.body_poses[:, 1, 2, 3]
     h = 1 / 500
-    free = z > 0.02 + 0.003                                    # before touching
-    acc = (z[2:] - 2 * z[1:-1] + z[:-2]) / h ** 2
+    free = z > 0.02 + 0.003  # before touching
+    acc = (z[2:] - 2 * z[1:-1] + z[:-2]) / h**2
     np.testing.assert_allclose(acc[free[1:-1] & free[2:] & free[:-2]], -9.81, rtol=1e-6)
     # at rest on the plate: still, no deeper than 0.1 mm, carried by m g
     assert abs(z[-1] - 0.02) < 2e-4
@@ -498,19 +544,36 @@ def test_a_box_at_a_table_edge_stays_if_its_centre_is_over_the_table_and_tips_ov
     table's edge has no vertices under the box: it is held out of the box's bottom by the points
     along the table's creases (it went 11 mm in before), checked with the box's own query."""
     T = 200
-    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.zeros((T, hand.n)),
-                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
-    table = trimesh.creation.box(extents=(0.3, 0.3, 0.02))                 # top at z = 0, edge at x = 0.15
+    traj = solver.InteractionTrajectory(
+        times=np.arange(T) / 500.0,
+        theta_r=np.zeros((T, hand.n)),
+        compliance=np.ones((T, hand.n)),
+        root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)),
+    )
+    table = trimesh.creation.box(extents=(0.3, 0.3, 0.02))  # top at z = 0, edge at x = 0.15
     box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
-    scene = solver.Scene([solver.Body(table.vertices, table.faces, pose=make_transform(p=(0, 0, -0.01)), name="table"),
-                          solver.Body(box.vertices, box.faces, pose=make_transform(p=(0.15 + overhang, 0, 0.02)),
-                                      dynamic=True, mass=0.2, name="box")], friction=0.5)
+    scene = solver.Scene(
+        [
+            solver.Body(table.vertices, table.faces, pose=make_transform(p=(0, 0, -0.01)), name="table"),
+            solver.Body(
+                box.vertices,
+                box.faces,
+                pose=make_transform(p=(0.15 + overhang, 0, 0.02)),
+                dynamic=True,
+                mass=0.2,
+                name="box",
+            ),
+        ],
+        friction=0.5,
+    )
     res = solver.synthesize(hand, traj, scene)
     assert res.success, res.message
     edge = np.stack([np.full(81, 0.15), np.linspace(-0.02, 0.02, 81), np.zeros(81)], axis=1)
     inside = MeshQuery(box.vertices, box.faces)
-    depth = [-np.nanmin(inside.nearest(solver.transform_points(solver.invert_transform(P[1]), edge), 0.05)[2],
-                        initial=0.0) for P in res.body_poses]
+    depth = [
+        -np.nanmin(inside.nearest(solver.transform_points(solver.invert_transform(P[1]), edge), 0.05)[2], initial=0.0)
+        for P in res.body_poses
+    ]
     assert max(depth) <= 1e-4, max(depth)
     tilt = np.degrees(np.arccos(np.clip(res.body_poses[:, 1, 2, 2], -1, 1)))
     if overhang < 0:
@@ -527,24 +590,35 @@ def test_a_box_edge_across_a_smooth_rod_rests_on_it(hand):
     0.25 mm against the rod's query at every frame: none gets 0.1 mm in (it went 9.8 mm in, and the box
     fell through the rod, before; every other frame checked), and the box stays on the rod."""
     T = 100
-    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.zeros((T, hand.n)),
-                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
+    traj = solver.InteractionTrajectory(
+        times=np.arange(T) / 500.0,
+        theta_r=np.zeros((T, hand.n)),
+        compliance=np.ones((T, hand.n)),
+        root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)),
+    )
     rod = trimesh.creation.cylinder(radius=0.01, height=0.2, sections=64)
-    rod.apply_transform(make_transform(rotation_about_axis([1, 0, 0], np.pi / 2)))   # along y, top at z = 0.01
+    rod.apply_transform(make_transform(rotation_about_axis([1, 0, 0], np.pi / 2)))  # along y, top at z = 0.01
     box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
     pose = make_transform(rotation_about_axis([1, 0, 0], np.pi / 4), (0.0, 0.0, 0.011 + 0.02 * np.sqrt(2)))
-    scene = solver.Scene([solver.Body(rod.vertices, rod.faces, name="rod"),
-                          solver.Body(box.vertices, box.faces, pose=pose, dynamic=True, mass=0.1, name="box")], friction=0.8)
+    scene = solver.Scene(
+        [
+            solver.Body(rod.vertices, rod.faces, name="rod"),
+            solver.Body(box.vertices, box.faces, pose=pose, dynamic=True, mass=0.1, name="box"),
+        ],
+        friction=0.8,
+    )
     res = solver.synthesize(hand, traj, scene)
     assert res.success, res.message
     s = np.linspace(0, 1, 161)[None, :, None]
     e = box.edges_unique
     edge_points = (box.vertices[e[:, 0]][:, None] * (1 - s) + box.vertices[e[:, 1]][:, None] * s).reshape(-1, 3)
     inside = MeshQuery(rod.vertices, rod.faces)
-    depth = [-np.nanmin(inside.nearest(solver.transform_points(P[1], edge_points), 0.003)[2], initial=0.0)
-             for P in res.body_poses[::2]]
+    depth = [
+        -np.nanmin(inside.nearest(solver.transform_points(P[1], edge_points), 0.003)[2], initial=0.0)
+        for P in res.body_poses[::2]
+    ]
     assert max(depth) <= 1e-4, max(depth)
-    assert res.body_poses[-1, 1, 2, 3] > 0.03                      # on the rod: its centre 2.8 cm over the top
+    assert res.body_poses[-1, 1, 2, 3] > 0.03  # on the rod: its centre 2.8 cm over the top
 
 
 def test_a_box_dropped_on_a_spike_rests_on_its_tip(hand):
@@ -554,22 +628,42 @@ def test_a_box_dropped_on_a_spike_rests_on_its_tip(hand):
     against the box's faces no vertex of the ground gets 0.1 mm inside it (checked with the box's own
     query at every frame), and the box comes to rest tipped over onto the spike."""
     T = 150
-    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.zeros((T, hand.n)),
-                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
+    traj = solver.InteractionTrajectory(
+        times=np.arange(T) / 500.0,
+        theta_r=np.zeros((T, hand.n)),
+        compliance=np.ones((T, hand.n)),
+        root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)),
+    )
     floor = trimesh.creation.box(extents=(0.3, 0.3, 0.02))
     floor.apply_translation((0, 0, -0.01))
     ground = trimesh.util.concatenate([floor, trimesh.creation.cone(radius=0.004, height=0.012, sections=8)])
     box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
-    scene = solver.Scene([solver.Body(ground.vertices, ground.faces, name="ground"),
-                          solver.Body(box.vertices, box.faces, pose=make_transform(p=(0.004, 0.002, 0.036)), dynamic=True,
-                                      mass=0.1, name="box")], friction=0.5)
+    scene = solver.Scene(
+        [
+            solver.Body(ground.vertices, ground.faces, name="ground"),
+            solver.Body(
+                box.vertices,
+                box.faces,
+                pose=make_transform(p=(0.004, 0.002, 0.036)),
+                dynamic=True,
+                mass=0.1,
+                name="box",
+            ),
+        ],
+        friction=0.5,
+    )
     res = solver.synthesize(hand, traj, scene)
     assert res.success, res.message
     inside = MeshQuery(box.vertices, box.faces)
-    depth = [-np.nanmin(inside.nearest(solver.transform_points(solver.invert_transform(P[1]), ground.vertices), 0.05)[2],
-                        initial=0.0) for P in res.body_poses]
+    depth = [
+        -np.nanmin(
+            inside.nearest(solver.transform_points(solver.invert_transform(P[1]), ground.vertices), 0.05)[2],
+            initial=0.0,
+        )
+        for P in res.body_poses
+    ]
     assert max(depth) <= 1e-4, max(depth)
-    assert res.body_poses[-1, 1, 2, 3] > 0.024                     # held up by the spike (flat on the floor: 0.02)
+    assert res.body_poses[-1, 1, 2, 3] > 0.024  # held up by the spike (flat on the floor: 0.02)
     assert np.abs(np.diff(res.body_poses[-20:, 1, :3, 3], axis=0)).max() < 1e-6
 
 
@@ -581,14 +675,29 @@ def test_ball_dropped_into_a_bowl_stays_in_it_and_comes_to_rest_at_the_bottom(ha
     it was dropped, and dropped at the centre it comes to rest at the bottom, (R − r) below the bowl's
     centre, carried by m g.  (Dropped off centre it rolls to and fro for the whole second.)"""
     T = 500
-    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.zeros((T, hand.n)),
-                                        compliance=np.ones((T, hand.n)), root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)))
+    traj = solver.InteractionTrajectory(
+        times=np.arange(T) / 500.0,
+        theta_r=np.zeros((T, hand.n)),
+        compliance=np.ones((T, hand.n)),
+        root=np.broadcast_to(make_transform(p=(0, 0, 1.0)), (T, 4, 4)),
+    )
     shell = trimesh.creation.icosphere(subdivisions=4, radius=0.06)
-    bowl_v, bowl_f = shell.vertices, shell.faces[shell.triangles_center[:, 2] < 0][:, ::-1]   # normals inward
+    bowl_v, bowl_f = shell.vertices, shell.faces[shell.triangles_center[:, 2] < 0][:, ::-1]  # normals inward
     ball = trimesh.creation.icosphere(subdivisions=3, radius=0.02)
-    scene = solver.Scene([solver.Body(bowl_v, bowl_f, name="bowl"),
-                          solver.Body(ball.vertices, ball.faces, pose=make_transform(p=(offset, 0, -0.01)), dynamic=True,
-                                      mass=0.1, name="ball")], friction=0.5)
+    scene = solver.Scene(
+        [
+            solver.Body(bowl_v, bowl_f, name="bowl"),
+            solver.Body(
+                ball.vertices,
+                ball.faces,
+                pose=make_transform(p=(offset, 0, -0.01)),
+                dynamic=True,
+                mass=0.1,
+                name="ball",
+            ),
+        ],
+        friction=0.5,
+    )
     res = solver.synthesize(hand, traj, scene)
     assert res.success, res.message
     bowl = MeshQuery(bowl_v, bowl_f)
@@ -605,13 +714,16 @@ def test_ball_dropped_into_a_bowl_stays_in_it_and_comes_to_rest_at_the_bottom(ha
 
 # ---------------------------------------------------------------- against the independent generator
 
+
 @pytest.mark.parametrize("substeps", [1, 3])
 def test_resynthesis_of_the_captured_plate_reproduces_the_capture(hand, stroke, substeps):
     """With θr and C interpolated between frames for the sub-steps, the frames still reproduce the capture."""
     traj, sim = stroke["traj"], stroke["sim"]
     V, F = plate_mesh(stroke["plate"].point[2])
-    res = solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=0.6), substeps=substeps)
-    assert res.success, res.message                                  # the default 8-direction cones
+    res = solver.synthesize(
+        hand, traj, solver.Scene([solver.Body(V, F, name="plate")], friction=0.6), substeps=substeps
+    )
+    assert res.success, res.message  # the default 8-direction cones
     err = np.degrees(np.sqrt(np.mean((res.theta - sim.theta) ** 2)))
     assert err < 0.1, err
     f = res.proxy_forces[:, stroke["proxy"]]
@@ -628,7 +740,9 @@ def test_a_step_whose_lcp_fails_keeps_the_previous_forces_and_is_flagged(hand, s
     previous frame's contact force, are listed in failed_frames and flagged in lcp_status, and the run
     goes on solving afterwards."""
     from dataclasses import replace
+
     import solver.synthesis as synthesis
+
     traj = stroke["traj"]
     V, F = plate_mesh(stroke["plate"].point[2])
     scene = solver.Scene([solver.Body(V, F, name="plate")], friction=0.6)
@@ -648,7 +762,7 @@ def test_a_step_whose_lcp_fails_keeps_the_previous_forces_and_is_flagged(hand, s
     f = res.proxy_forces[:, proxy]
     assert res.failed_frames == [400, 401, 402] and not res.success and "3 failed frames" in res.message
     assert all(res.lcp_status[k] == "kept previous forces" for k in (400, 401, 402))
-    assert np.linalg.norm(f[399]) > 0.05 * np.abs(stroke["sim"].force).max()        # in contact then
+    assert np.linalg.norm(f[399]) > 0.05 * np.abs(stroke["sim"].force).max()  # in contact then
     for k in (400, 401, 402):
         np.testing.assert_array_equal(f[k], f[399])
     assert res.lcp_status[403] == "solved" and not np.array_equal(f[405], f[399])
@@ -668,22 +782,27 @@ def test_a_frame_range_replays_those_frames_as_the_whole_run_does(hand, stroke):
     np.testing.assert_array_equal(part.times, traj.times[100:500])
     np.testing.assert_allclose(part.theta, whole.theta[100:500], atol=1e-12)
     np.testing.assert_allclose(part.proxy_forces, whole.proxy_forces[100:500], atol=1e-9)
-    assert np.abs(part.proxy_forces[:, stroke["proxy"]]).max() > 0.1       # the contact is in the range
+    assert np.abs(part.proxy_forces[:, stroke["proxy"]]).max() > 0.1  # the contact is in the range
 
 
 # ---------------------------------------------------------------- bad input
+
 
 def test_bad_synthesis_input(hand, stroke):
     traj = stroke["traj"]
     V, F = plate_mesh(0.0)
     scene = solver.Scene([solver.Body(V, F)])
     with pytest.raises(ValueError, match="compliance must be positive; joint 'palm.flex' has -1"):
-        bad = solver.InteractionTrajectory(times=traj.times, theta_r=traj.theta_r, compliance=-np.ones_like(traj.compliance))
+        bad = solver.InteractionTrajectory(
+            times=traj.times, theta_r=traj.theta_r, compliance=-np.ones_like(traj.compliance)
+        )
         solver.synthesize(hand, bad, scene)
     with pytest.raises(ValueError, match="theta_r has shape"):
         solver.InteractionTrajectory(times=traj.times[:10], theta_r=traj.theta_r, compliance=traj.compliance)
     with pytest.raises(ValueError, match="the trajectory has 3 joints, the hand model 24"):
-        small = solver.InteractionTrajectory(times=traj.times, theta_r=traj.theta_r[:, :3], compliance=traj.compliance[:, :3])
+        small = solver.InteractionTrajectory(
+            times=traj.times, theta_r=traj.theta_r[:, :3], compliance=traj.compliance[:, :3]
+        )
         solver.synthesize(hand, small, scene)
     with pytest.raises(ValueError, match="frame_range"):
         solver.synthesize(hand, traj, scene, frame_range=(10, 5))
@@ -691,9 +810,10 @@ def test_bad_synthesis_input(hand, stroke):
 
 # ---------------------------------------------------------------- retargeting the sample stroke
 
+
 def _retarget_scenes(stroke):
     z = stroke["plate"].point[2]
-    where = np.nanmean(stroke["sim"].point, axis=0)                     # the stroke's contact region
+    where = np.nanmean(stroke["sim"].point, axis=0)  # the stroke's contact region
     ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
     tilted = plate_mesh(0.0, ((-0.06, 0.06), (-0.02, 0.02)))
     tilt = make_transform(rotation_about_axis([0, 1, 0], np.radians(15)), (where[0], where[1], z))
@@ -708,9 +828,17 @@ def _retarget_scenes(stroke):
         "tilted plane": [solver.Body(*tilted, pose=tilt)],
         "plate raised 1 cm": [solver.Body(*plate_mesh(z + 0.01))],
         "bunny": [solver.Body(bv, bunny.faces, name="bunny")],
-        "dynamic box on a table": [solver.Body(*table, name="table", friction=0.1),
-                                   solver.Body(box.vertices, box.faces, pose=make_transform(p=(where[0] + 0.005, where[1], z - 0.01)),
-                                               dynamic=True, mass=0.05, name="box")],
+        "dynamic box on a table": [
+            solver.Body(*table, name="table", friction=0.1),
+            solver.Body(
+                box.vertices,
+                box.faces,
+                pose=make_transform(p=(where[0] + 0.005, where[1], z - 0.01)),
+                dynamic=True,
+                mass=0.05,
+                name="box",
+            ),
+        ],
     }
 
 
@@ -721,8 +849,8 @@ def test_retargeting_the_stroke_runs_without_failed_frames(hand, stroke, name):
     assert res.success, res.message
     touched = np.abs(res.proxy_forces).sum(axis=(1, 2)) > 0
     assert touched.sum() > 50, f"{name}: the hand hardly touched ({touched.sum()} frames)"
-    assert res.penetration[1:].max() <= 1e-4, f"{name}: {res.message}"    # frame 0: any initial overlap
+    assert res.penetration[1:].max() <= 1e-4, f"{name}: {res.message}"  # frame 0: any initial overlap
     if name.startswith("dynamic"):
         moved = np.linalg.norm(res.body_poses[-1, 1, :3, 3] - res.body_poses[0, 1, :3, 3])
-        assert moved > 1e-4                                            # the finger pushed the box
-        assert res.body_poses[:, 1, 2, 3].min() > stroke["plate"].point[2] - 0.01 - 2e-4   # it stays on the table
+        assert moved > 1e-4  # the finger pushed the box
+        assert res.body_poses[:, 1, 2, 3].min() > stroke["plate"].point[2] - 0.01 - 2e-4  # it stays on the table

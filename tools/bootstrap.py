@@ -3,11 +3,14 @@
 
     python3.11 tools/bootstrap.py demo     # the main job on the embedded default
     python3.11 tools/bootstrap.py test     # every test (pytest), extra arguments go to pytest
+    python3.11 tools/bootstrap.py lint     # ruff check (the rules in pyproject.toml)
+    python3.11 tools/bootstrap.py format-check   # ruff format --check
 
 Creates ``.venv`` next to this repository's pyproject.toml on first use (or when pyproject.toml
 changed), installs the project with its pinned dependencies and test extras (bpy 5.0.1 included),
 then runs the job with the venv's Python.  The exit code is the job's.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -23,6 +26,8 @@ STAMP = VENV / "icap-installed.sha256"
 JOBS = {
     "demo": ["tools/demo.py"],
     "test": ["-m", "pytest"],
+    "lint": ["-m", "ruff", "check", "."],
+    "format-check": ["-m", "ruff", "format", "--check", "."],
 }
 
 
@@ -32,8 +37,10 @@ def venv_python():
 
 def ensure_env():
     if sys.version_info[:2] != (3, 11):
-        sys.exit(f"bootstrap: Python 3.11 is required (bpy 5.0.1 is built for it); this is "
-                 f"{sys.version.split()[0]} at {sys.executable}")
+        sys.exit(
+            f"bootstrap: Python 3.11 is required (bpy 5.0.1 is built for it); this is "
+            f"{sys.version.split()[0]} at {sys.executable}"
+        )
     want = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
     if STAMP.exists() and STAMP.read_text().strip() == want and venv_python().exists():
         return
@@ -41,8 +48,7 @@ def ensure_env():
         print(f"bootstrap: creating {VENV}", flush=True)
         venv.EnvBuilder(with_pip=True, clear=True).create(VENV)
     py = str(venv_python())
-    print("bootstrap: installing icap and its pinned dependencies (first run downloads bpy, ~370 MB)",
-          flush=True)
+    print("bootstrap: installing icap and its pinned dependencies (first run downloads bpy, ~370 MB)", flush=True)
     subprocess.run([py, "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True)
     subprocess.run([py, "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[test]"], check=True)
     STAMP.write_text(want)

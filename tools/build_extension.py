@@ -10,6 +10,7 @@ builder (``blender_ext.py`` from the bpy wheel) to validate against Blender's ta
 with ``--split-platforms``.  Prints the zips it wrote.  Test-only code (the modules of
 ``tests/support``, and anything named ``test_*``) never reaches the stage: :func:`test_only_patterns`.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,7 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 WHEELS = ["scipy==1.17.1", "trimesh==4.12.2", "c3d==0.6.0"]
-PLATFORMS = {   # Blender platform -> pip platform tags (newest first)
+PLATFORMS = {  # Blender platform -> pip platform tags (newest first)
     "linux-x64": ["manylinux_2_28_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64"],
     "windows-x64": ["win_amd64"],
     "macos-arm64": ["macosx_14_0_arm64", "macosx_12_0_arm64", "macosx_11_0_arm64"],
@@ -29,10 +30,11 @@ PLATFORMS = {   # Blender platform -> pip platform tags (newest first)
 
 def blender_ext_script():
     import importlib.util
-    spec = importlib.util.find_spec("bpy")           # the builder ships inside the bpy wheel
+
+    spec = importlib.util.find_spec("bpy")  # the builder ships inside the bpy wheel
     if spec is None or spec.origin is None:
         raise SystemExit("build_extension: bpy is not installed (pip install bpy==5.0.1)")
-    base = Path(spec.origin).parent                  # site-packages/bpy
+    base = Path(spec.origin).parent  # site-packages/bpy
     found = sorted(base.glob("*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
     tags = sorted(base.glob("*/scripts/modules/_bpy_internal/extensions/tags.py"))
     if not found:
@@ -43,8 +45,21 @@ def blender_ext_script():
 def download_wheels(dest, platforms):
     dest.mkdir(parents=True, exist_ok=True)
     for plat in platforms:
-        args = [sys.executable, "-m", "pip", "download", "--quiet", "--only-binary=:all:", "--no-deps",
-                "--python-version", "3.11", "--implementation", "cp", "-d", str(dest)]
+        args = [
+            sys.executable,
+            "-m",
+            "pip",
+            "download",
+            "--quiet",
+            "--only-binary=:all:",
+            "--no-deps",
+            "--python-version",
+            "3.11",
+            "--implementation",
+            "cp",
+            "-d",
+            str(dest),
+        ]
         for tag in PLATFORMS[plat]:
             args += ["--platform", tag]
         # pure-Python wheels (trimesh, c3d) come once; scipy once per platform
@@ -73,9 +88,15 @@ def stage(out, platforms):
     st = stage_sources(out / "stage" / "icap")
     wheels = download_wheels(st / "wheels", platforms)
     manifest = (ROOT / "blender_manifest.toml").read_text()
-    head, table, rest = manifest.partition("\n[")          # top-level keys go before the first table
-    head += ("\n\nwheels = [\n" + "".join(f'  "./wheels/{w}",\n' for w in wheels) + "]\n"
-             + "platforms = [" + ", ".join(f'"{p}"' for p in platforms) + "]\n")
+    head, table, rest = manifest.partition("\n[")  # top-level keys go before the first table
+    head += (
+        "\n\nwheels = [\n"
+        + "".join(f'  "./wheels/{w}",\n' for w in wheels)
+        + "]\n"
+        + "platforms = ["
+        + ", ".join(f'"{p}"' for p in platforms)
+        + "]\n"
+    )
     manifest = head + table + rest
     manifest += '\n[build]\npaths_exclude_pattern = ["__pycache__/", "*.pyc", "/data/*.truth.npz"]\n'
     (st / "blender_manifest.toml").write_text(manifest)
@@ -92,8 +113,20 @@ def main(argv=None):
     script, tags = blender_ext_script()
     tag_args = ["--valid-tags", str(tags)] if tags else []
     subprocess.run([sys.executable, str(script), "validate", *tag_args, str(st)], check=True)
-    subprocess.run([sys.executable, str(script), "build", "--source-dir", str(st), "--output-dir", str(out),
-                    "--split-platforms", *tag_args], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            str(script),
+            "build",
+            "--source-dir",
+            str(st),
+            "--output-dir",
+            str(out),
+            "--split-platforms",
+            *tag_args,
+        ],
+        check=True,
+    )
     zips = sorted(out.glob("icap-*.zip"))
     for z in zips:
         print(f"built {z} ({z.stat().st_size / 2**20:.1f} MB)")

@@ -12,6 +12,7 @@ hand on the bunny at the frame of largest resimulated contact force), out/compli
 with the contact event) and out/sample_stroke.icap.npz (InteractionTrajectory.save, as the batch
 writes it).  The bunny comes from the shared data folder (tests/helpers.py: $ICAP_SHARED_DATA).
 """
+
 from __future__ import annotations
 
 import sys
@@ -30,6 +31,7 @@ def shared_data():
     """The shared data folder, from the one place that says where it is (tests/helpers.py)."""
     sys.path.insert(0, str(ROOT / "tests"))
     from helpers import SHARED_DATA
+
     return SHARED_DATA
 
 
@@ -37,28 +39,40 @@ def main():
     hand = solver.default_hand()
     take = load_take(SAMPLE, hand)
     cap, ik = take.capture, take.ik
-    print(f"{SAMPLE.name}: {len(cap.times)} frames at {cap.rate:g} Hz, {len(cap.marker_names)} markers, "
-          f"{len(cap.analog_names)} analog channels")
+    print(
+        f"{SAMPLE.name}: {len(cap.times)} frames at {cap.rate:g} Hz, {len(cap.marker_names)} markers, "
+        f"{len(cap.analog_names)} analog channels"
+    )
     print(f"IK: {ik.message}")
     for issue in take.issues:
         print("capture issue:", issue)
     for tr in take.tracks:
         located = np.isfinite(tr.points[:, 0])
-        print(f"contact track {tr.name!r} on {hand.names[tr.link]}: peak force {np.linalg.norm(tr.forces, axis=1).max():.2f} N, "
-              f"located in {located.sum()} frames")
+        print(
+            f"contact track {tr.name!r} on {hand.names[tr.link]}: "
+            f"peak force {np.linalg.norm(tr.forces, axis=1).max():.2f} N, "
+            f"located in {located.sum()} frames"
+        )
     traj = solver.estimate_interaction(hand, cap.times, ik.theta, take.tracks, root=ik.root)
     truth = np.load(SAMPLE.with_suffix(".truth.npz"))
     for issue in traj.issues:
         print("issue:", issue)
     for e in traj.events:
         true_onset = int(np.argmax(truth["state"] > 0))
-        print(f"\ncontact event at frame {e.frame} (t = {cap.times[e.frame]:.3f} s; simulated onset frame "
-              f"{true_onset}), released at frame {e.end}")
+        print(
+            f"\ncontact event at frame {e.frame} (t = {cap.times[e.frame]:.3f} s; simulated onset frame "
+            f"{true_onset}), released at frame {e.end}"
+        )
         print(f"  {'joint':22s} {'estimated':>10s} {'true':>8s} {'error':>7s}  status   (compliance in rad/(N·m))")
         for j in np.flatnonzero(hand.ancestors[take.tracks[e.track].link]):
             est, true = e.estimate[j], truth["compliance"][e.frame, j]
-            status = ("valid" if e.valid[j] else f"flagged: {e.reason[j]} -> {e.source[j]} {e.compliance[j]:.3g}"
-                      if e.flagged[j] else f"not loaded -> {e.source[j]} {e.compliance[j]:.3g}")
+            status = (
+                "valid"
+                if e.valid[j]
+                else f"flagged: {e.reason[j]} -> {e.source[j]} {e.compliance[j]:.3g}"
+                if e.flagged[j]
+                else f"not loaded -> {e.source[j]} {e.compliance[j]:.3g}"
+            )
             print(f"  {hand.names[j]:22s} {est:10.3f} {true:8.3f} {100 * (est / true - 1):+6.1f}%  {status}")
     err = np.degrees(np.sqrt(np.mean((traj.theta_r - truth["theta_r"]) ** 2)))
     print(f"\nreference trajectory θr: {err:.3f}° RMS from the true θr over all joints and frames")
@@ -73,8 +87,10 @@ def main():
 
 def plot_compliance(hand, times, theta, traj, truth, path):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     joints = ["index_proximal.flex", "index_middle.flex", "index_distal.flex", "palm.flex"]
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     for name, color in zip(joints, ("C0", "C1", "C2", "C3")):
@@ -87,8 +103,9 @@ def plot_compliance(hand, times, theta, traj, truth, path):
     for e in traj.events:
         for ax in axes:
             ax.axvline(times[e.frame], color="r", lw=1)
-        axes[2].annotate(f"contact onset, frame {e.frame}", (times[e.frame], 0), color="r",
-                         xytext=(4, 4), textcoords="offset points")
+        axes[2].annotate(
+            f"contact onset, frame {e.frame}", (times[e.frame], 0), color="r", xytext=(4, 4), textcoords="offset points"
+        )
     axes[0].set_ylabel("joint angle (°)")
     axes[1].set_ylabel("compliance (rad/(N·m))\n(dotted: the simulated truth)")
     axes[2].set_ylabel("|τ| (N·m)")
@@ -105,6 +122,7 @@ def plot_compliance(hand, times, theta, traj, truth, path):
 def blender_part(out):
     import os
     import tempfile
+
     for var in ("BLENDER_USER_EXTENSIONS", "BLENDER_USER_SCRIPTS", "BLENDER_USER_CONFIG"):
         os.environ.setdefault(var, tempfile.mkdtemp(prefix="icap-demo-"))
     import bpy
@@ -129,8 +147,9 @@ def blender_part(out):
             print("  issue:", issue)
         return run
 
-    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.03, location=(where[0], where[1], where[2] - 0.025), segments=48,
-                                         ring_count=24)
+    bpy.ops.mesh.primitive_uv_sphere_add(
+        radius=0.03, location=(where[0], where[1], where[2] - 0.025), segments=48, ring_count=24
+    )
     sphere = bpy.context.active_object
     sphere.name = "sphere"
     run = resimulate(sphere, "a 3 cm sphere")
@@ -150,7 +169,7 @@ def blender_part(out):
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     print(f"wrote {blend}")
     # a render at the frame of largest contact force in the last resimulation (its own force, not the capture's)
-    force = np.linalg.norm(run.result.proxy_forces.sum(axis=1), axis=1)                  # (T,) N
+    force = np.linalg.norm(run.result.proxy_forces.sum(axis=1), axis=1)  # (T,) N
     frame = scene.frame_start + run.frames[0] + int(np.argmax(force))
     scene.frame_set(frame)
     scene.render.engine = "BLENDER_WORKBENCH"

@@ -7,6 +7,7 @@ Simulated by solver.synthetic (quasi-static compliant finger, exact Coulomb fric
 sample_stroke.c3d, sample_stroke_markers.csv, sample_stroke_ft.csv, sample_stroke.json (the capture
 setup: plate sensor and marker set) and sample_stroke.truth.npz (θr, C, θ, forces).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,7 +19,7 @@ import solver
 from solver.spatial import make_transform
 from solver.synthetic import simulate_quasistatic, stroke_take, write_capture
 
-PLATE_HEIGHT = 0.01   # m: the sensor's measuring origin is 1 cm below the plate's top surface
+PLATE_HEIGHT = 0.01  # m: the sensor's measuring origin is 1 cm below the plate's top surface
 
 
 def main():
@@ -36,14 +37,39 @@ def main():
     sensor_pose = make_transform(p=(centre[0], centre[1], plate.point[2] - PLATE_HEIGHT))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_capture(out / "sample_stroke", hand, solver.default_marker_set(hand), t, sim.theta, root, sim.force,
-                  sim.point, sensor_pose, PLATE_HEIGHT, rng=np.random.default_rng(2006), sigma_marker=2e-5,
-                  sigma_force=5e-3, sigma_torque=5e-5,
-                  truth=dict(times=t, theta_r=theta_r, compliance=C, theta=sim.theta, force=sim.force,
-                             point=sim.point, state=sim.state, root=root, plate_point=plate.point,
-                             plate_normal=plate.normal, proxy=proxy))
-    print(f"wrote {out / 'sample_stroke.c3d'}: {len(t)} frames, {sim.message}, peak normal force "
-          f"{sim.force[:, 2].max():.2f} N")
+    write_capture(
+        out / "sample_stroke",
+        hand,
+        solver.default_marker_set(hand),
+        t,
+        sim.theta,
+        root,
+        sim.force,
+        sim.point,
+        sensor_pose,
+        PLATE_HEIGHT,
+        rng=np.random.default_rng(2006),
+        sigma_marker=2e-5,
+        sigma_force=5e-3,
+        sigma_torque=5e-5,
+        truth=dict(
+            times=t,
+            theta_r=theta_r,
+            compliance=C,
+            theta=sim.theta,
+            force=sim.force,
+            point=sim.point,
+            state=sim.state,
+            root=root,
+            plate_point=plate.point,
+            plate_normal=plate.normal,
+            proxy=proxy,
+        ),
+    )
+    print(
+        f"wrote {out / 'sample_stroke.c3d'}: {len(t)} frames, {sim.message}, peak normal force "
+        f"{sim.force[:, 2].max():.2f} N"
+    )
 
 
 if __name__ == "__main__":

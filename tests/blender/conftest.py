@@ -1,4 +1,5 @@
 """bpy from PyPI with throw-away user folders (set before bpy is imported), the add-on registered."""
+
 import os
 import tempfile
 
@@ -13,6 +14,7 @@ bpy = pytest.importorskip("bpy")
 @pytest.fixture(scope="session")
 def addon():
     import icap_addon
+
     icap_addon.register()
     yield icap_addon
     icap_addon.unregister()

@@ -1,5 +1,6 @@
 """Run in a fresh process: install the built extension zip into empty user folders and run the
 workflow from the installed copy (argv: zip path).  Prints OK lines; exits non-zero on failure."""
+
 import os
 import sys
 import tempfile
@@ -12,6 +13,7 @@ import bpy  # noqa: E402
 zip_path = sys.argv[1]
 bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
 import addon_utils  # noqa: E402
+
 assert any(m.__name__.endswith(".icap") for m in addon_utils.modules()), "extension not listed"
 mod = sys.modules["bl_ext.user_default.icap"]
 print("OK installed", mod.__file__)

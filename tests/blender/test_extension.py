@@ -1,5 +1,6 @@
 """The extension as users get it: staged, validated and built by Blender's own builder, installed
 from the zip into fresh user folders, and the workflow run from the installed copy (subprocesses)."""
+
 import subprocess
 import sys
 import zipfile
@@ -15,8 +16,7 @@ from support import MODULES as SUPPORT_MODULES  # noqa: E402  (tests/support: th
 
 def _test_only(names):
     """The names (paths in a zip or a folder) that are test-only code."""
-    return [n for n in names if Path(n).name in SUPPORT_MODULES or Path(n).name.startswith("test_")
-            or "tests/" in n]
+    return [n for n in names if Path(n).name in SUPPORT_MODULES or Path(n).name.startswith("test_") or "tests/" in n]
 
 
 def test_the_stage_holds_no_test_only_module(tmp_path):
@@ -33,17 +33,33 @@ def test_the_stage_holds_no_test_only_module(tmp_path):
 
 @pytest.mark.slow
 def test_built_linux_zip_installs_and_runs_the_workflow(tmp_path):
-    build = subprocess.run([sys.executable, str(ROOT / "tools" / "build_extension.py"), "--out", str(tmp_path),
-                            "--platforms", "linux-x64"], capture_output=True, text=True, timeout=1200)
+    build = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tools" / "build_extension.py"),
+            "--out",
+            str(tmp_path),
+            "--platforms",
+            "linux-x64",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
     assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
-    assert "Success parsing TOML" in build.stdout + build.stderr       # Blender's validator ran
+    assert "Success parsing TOML" in build.stdout + build.stderr  # Blender's validator ran
     (zip_path,) = tmp_path.glob("icap-*-linux_x64.zip")
     with zipfile.ZipFile(zip_path) as z:
         names = z.namelist()
     assert any(n.endswith("solver/synthesis.py") for n in names)
     assert _test_only(names) == [], _test_only(names)
-    run = subprocess.run([sys.executable, str(Path(__file__).with_name("installed_workflow.py")), str(zip_path)],
-                         capture_output=True, text=True, timeout=1200, cwd=tmp_path)
+    run = subprocess.run(
+        [sys.executable, str(Path(__file__).with_name("installed_workflow.py")), str(zip_path)],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+        cwd=tmp_path,
+    )
     out = run.stdout + run.stderr
     assert run.returncode == 0, out[-3000:]
     assert "OK vendored solver" in out and "OK workflow from the installed extension" in out

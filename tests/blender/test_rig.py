@@ -1,4 +1,5 @@
 """The hand rig in Blender against the solver's own kinematics."""
+
 import numpy as np
 import pytest
 
@@ -10,6 +11,7 @@ from icap_addon import convert, rig  # noqa: E402
 
 def test_register_and_unregister_twice():
     import icap_addon
+
     for _ in range(2):
         icap_addon.register()
         assert hasattr(bpy.ops.icap, "add_hand")
@@ -37,8 +39,9 @@ def test_add_hand_builds_the_default_hand(empty_scene):
     frames = solver.forward_kinematics(model, np.zeros(model.n))
     for k, s in enumerate(model.proxies):
         e = bpy.data.objects[f"{obj.name} proxy {k:02d}"]
-        np.testing.assert_allclose(np.array(e.matrix_world.translation),
-                                   solver.transform_points(frames[s.link], s.center), atol=1e-6)
+        np.testing.assert_allclose(
+            np.array(e.matrix_world.translation), solver.transform_points(frames[s.link], s.center), atol=1e-6
+        )
 
 
 def test_posed_rig_matches_solver_forward_kinematics(empty_scene, rng):
@@ -70,6 +73,7 @@ def rng():
 
 def test_baked_pose_action_plays_back_the_solver_pose(empty_scene, rng):
     from icap_addon import bake
+
     bpy.ops.icap.add_hand()
     obj = bpy.context.active_object
     model = rig.hand_model(obj)
@@ -77,7 +81,9 @@ def test_baked_pose_action_plays_back_the_solver_pose(empty_scene, rng):
     theta = rng.uniform(model.limits[:, 0], model.limits[:, 1], size=(T, model.n))
     action = bake.new_action(obj, "test pose")
     bake.write_pose(action, obj, model, theta, frame_start=1)
-    bake.write_bone_property(action, obj, model, "icap_compliance", np.tile(np.arange(model.n, dtype=float), (T, 1)) + np.arange(T)[:, None])
+    bake.write_bone_property(
+        action, obj, model, "icap_compliance", np.tile(np.arange(model.n, dtype=float), (T, 1)) + np.arange(T)[:, None]
+    )
     groups = convert.bone_groups(model)
     for k in (0, 17, 49):
         bpy.context.scene.frame_set(k + 1)
@@ -106,8 +112,13 @@ def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
         return np.array(hand.pose.bones[bone][prop]).ravel()
 
     # baked, animated, and varying: θr follows the motion; C is positive
-    assert np.abs(sample("index_middle", "icap_theta_r", scene.frame_start + 100)
-                  - sample("index_middle", "icap_theta_r", scene.frame_start + 500)).max() > 0.05
+    assert (
+        np.abs(
+            sample("index_middle", "icap_theta_r", scene.frame_start + 100)
+            - sample("index_middle", "icap_theta_r", scene.frame_start + 500)
+        ).max()
+        > 0.05
+    )
     assert np.all(sample("index_proximal", "icap_compliance", scene.frame_start + 400) > 0)
     assert any(m.name.startswith("icap ") for m in scene.timeline_markers)
     # resimulate against a UV sphere under the stroke
@@ -125,8 +136,8 @@ def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
     q1 = np.array(hand.pose.bones["index_middle"].rotation_quaternion)
     scene.frame_set(scene.frame_start + 500)
     q2 = np.array(hand.pose.bones["index_middle"].rotation_quaternion)
-    assert np.abs(q1 - q2).max() > 0.01                              # the new action moves the hand
-    assert original.name in bpy.data.actions                       # the capture's action is kept
+    assert np.abs(q1 - q2).max() > 0.01  # the new action moves the hand
+    assert original.name in bpy.data.actions  # the capture's action is kept
     # save, reload: properties, events and both actions are still there
     path = tmp_path / "take.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
@@ -162,7 +173,7 @@ def test_resimulate_moves_a_rigid_body_mesh_with_an_action_of_its_own(empty_scen
     scene.frame_set(scene.frame_start)
     start = np.array(cube.matrix_world.translation)
     scene.frame_set(scene.frame_start + 20)
-    assert np.array(cube.matrix_world.translation)[2] == pytest.approx(start[2], abs=1e-3)   # resting on the floor
+    assert np.array(cube.matrix_world.translation)[2] == pytest.approx(start[2], abs=1e-3)  # resting on the floor
 
 
 def test_resimulate_without_a_mesh_is_refused(empty_scene):
@@ -214,7 +225,7 @@ def test_import_shows_markers_and_sensor_and_clear_removes_them(empty_scene):
     assert "icap_capture" not in hand and "icap_theta_r" not in hand.pose.bones["index_middle"]
     assert not any(n.startswith(("iCap marker ", "iCap sensor ")) for n in bpy.data.objects.keys())
     assert not any(a.name.startswith("iCap") for a in bpy.data.actions)
-    assert "iCap Hand" in bpy.data.objects                          # the rig itself stays
+    assert "iCap Hand" in bpy.data.objects  # the rig itself stays
 
 
 def test_scene_settings_drive_import_and_the_resimulated_frame_range(empty_scene):
@@ -241,8 +252,8 @@ def test_resimulation_uses_the_baked_and_edited_compliance(empty_scene):
     bpy.ops.icap.import_capture(filepath=str(SAMPLE), markers=False)
     bpy.ops.icap.estimate()
     truth = np.load(SAMPLE.with_suffix(".truth.npz"))
-    top = truth["plate_point"][2] + 0.003                                # 3 mm above the captured plate
-    bpy.ops.mesh.primitive_cube_add(size=0.02, location=(0.15, 0.033, top - 0.01))   # under the index only
+    top = truth["plate_point"][2] + 0.003  # 3 mm above the captured plate
+    bpy.ops.mesh.primitive_cube_add(size=0.02, location=(0.15, 0.033, top - 0.01))  # under the index only
     cube = bpy.context.active_object
 
     def resim():
@@ -276,6 +287,7 @@ def test_bvh_query_agrees_with_the_solver_query_near_the_bunny(rng):
     so points just outside an edge or a vertex are not reported inside (a face normal alone got 2 of
     200 wrong here, which threw fingers through the mesh in the resimulation)."""
     from helpers import BUNNY, points_near_the_bunny
+
     if not BUNNY.exists():
         pytest.skip(f"shared mesh not found at {BUNNY}")
     v, f, pts, reach = points_near_the_bunny(rng, 400, seed=3)

@@ -6,8 +6,10 @@
 * DART contact-LCP dumps: ``ctNA.txt`` (stacked comma-separated matrices) with ``ctNb.txt`` (one q
   per row).
 
-Each reader returns float arrays (scipy.sparse for CSparse matrices) and raises ValueError naming the file on malformed content.
+Each reader returns float arrays (scipy.sparse for CSparse matrices) and raises ValueError naming the
+file on malformed content.  Test-only: used by tests/test_lcp.py and benchmarks/lcp.py, not shipped.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -180,4 +182,4 @@ def read_dart_lcps(a_path, b_path):
     S, n = B.shape
     if A.shape != (S * n, n):
         raise ValueError(f"{a_path}: {A.shape} does not hold {S} matrices of {n} x {n} (from {b_path})")
-    return [(A[k * n:(k + 1) * n], B[k]) for k in range(S)]
+    return [(A[k * n : (k + 1) * n], B[k]) for k in range(S)]

@@ -1,4 +1,5 @@
 """Stepping sequences of contact LCPs, as a synthesis run poses them, for the LCP tests and benchmark."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -7,6 +7,7 @@ Rot(axes[i], θ_i), Rot by Rodrigues' formula R = I + sin θ [a] + (1 − cos θ
 Jacobian's column j (eq. 2): (a_j, p_j × a_j) in the world with a_j the world hinge axis and p_j the
 joint origin; J_i = Γ(r) J S_i (eq. 4).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -35,7 +36,7 @@ def reference_spatial_jacobian(model, theta, root=None):
     frames = reference_frames(model, theta, root)
     J = np.empty((6, model.n))
     for j in range(model.n):
-        a = frames[j][:3, :3] @ model.axes[j]          # Rot(a, θ) leaves a fixed
+        a = frames[j][:3, :3] @ model.axes[j]  # Rot(a, θ) leaves a fixed
         p = frames[j][:3, 3]
         J[:3, j], J[3:, j] = a, np.cross(p, a)
     return J
