@@ -36,6 +36,7 @@ __all__ = [
     "spatial_jacobian",
     "point_jacobian",
     "point_jacobians",
+    "world_poses",
     "selection",
     "effective_compliance",
     "Pose",
@@ -380,7 +381,7 @@ def _batch_root(root, T):
     return root
 
 
-def _world_poses(model, theta, root):
+def world_poses(model, theta, root):
     """The forward pass in a frame-last layout (contiguous over frames).
 
     theta ``(T, n)``, root ``(T, 4, 4)`` or None -> ``W (n, 3, 3, T)`` with ``W[i, r, c, t] =
@@ -416,6 +417,10 @@ def _world_poses(model, theta, root):
     return W, P, A
 
 
+#: The former private name, kept for solver/markerset.py (owned elsewhere) until it imports world_poses.
+_world_poses = world_poses
+
+
 def _world_poses_one(model, theta, root):
     """T_world_link ``(n, 4, 4)`` and the world joint axes ``(n, 3)`` for one configuration theta
     ``(n,)``, root ``(4, 4)`` or None: the local transforms of all joints at once (Rodrigues), then one
@@ -436,7 +441,7 @@ def _world_poses_one(model, theta, root):
 
 
 def _frame_last(world, axes):
-    """One configuration's frames and axes in the frame-last layout (W, P, A) of :func:`_world_poses`."""
+    """One configuration's frames and axes in the frame-last layout (W, P, A) of :func:`world_poses`."""
     return world[:, :3, :3].transpose(0, 2, 1)[..., None], world[:, :3, 3, None], axes[..., None]
 
 
@@ -448,13 +453,13 @@ def forward_kinematics(model, theta, root=None):
     frames: ``T_world_link_i = T_world_link_parent @ offsets[i] @ Rot(axes[i], θ_i)``.
     """
     theta, single = _batch_theta(model, theta)
-    W, P, _ = _world_poses(model, theta, _batch_root(root, theta.shape[0]))
+    W, P, _ = world_poses(model, theta, _batch_root(root, theta.shape[0]))
     out = _frames(W, P)
     return out[0] if single else out
 
 
 def _frames(W, P):
-    """T_world_link (T, n, 4, 4) from the frame-last layout of :func:`_world_poses` (R[c, r] = W[r, c])."""
+    """T_world_link (T, n, 4, 4) from the frame-last layout of :func:`world_poses` (R[c, r] = W[r, c])."""
     n, _, _, T = W.shape
     out = np.empty((T, n, 4, 4))
     out[..., :3, :3] = W.transpose(3, 0, 2, 1)
@@ -471,7 +476,7 @@ def spatial_jacobian(model, theta, root=None):
     Column j is ``(a_j, p_j × a_j)``; link i's twist is ``J S_i θ̇`` (see :func:`selection`).
     """
     theta, single = _batch_theta(model, theta)
-    _, P, A = _world_poses(model, theta, _batch_root(root, theta.shape[0]))
+    _, P, A = world_poses(model, theta, _batch_root(root, theta.shape[0]))
     J = np.concatenate([A, np.cross(P, A, axis=1)], axis=1).transpose(2, 1, 0)  # (T, 6, n)
     return J[0] if single else J
 
@@ -499,7 +504,7 @@ def point_jacobians(model, theta, links, points, root=None, *, local=False):
 
 
 def _point_jacobians(model, P, A, links, r):
-    """J_i in the frame-last layout: P, A ``(n, 3, T)`` from :func:`_world_poses`, links ``(N,)``,
+    """J_i in the frame-last layout: P, A ``(n, 3, T)`` from :func:`world_poses`, links ``(N,)``,
     world points r ``(N, 3, T)`` -> ``(N, n, 3, T)``; only ancestor columns are non-zero."""
     kk, jj = np.nonzero(model.ancestors[links])  # (point, ancestor) pairs
     a, d = A[jj], r[kk] - P[jj]  # (pairs, 3, T)
@@ -542,7 +547,7 @@ class Pose:
             self.frames, axes = _world_poses_one(model, theta[0], None if root is None else root[0])
             self._W, self._P, self._A = _frame_last(self.frames, axes)
         else:
-            self._W, self._P, self._A = _world_poses(model, theta, root)
+            self._W, self._P, self._A = world_poses(model, theta, root)
             self.frames = _frames(self._W, self._P)
 
     def joint_torques(self, links, points, forces):

@@ -46,7 +46,14 @@ from scipy.linalg.blas import dger as _dger
 
 from .errors import IcapError
 
-__all__ = ["LCPResult", "lemke", "lcp_residual", "MAX_DENSE_SIZE"]
+__all__ = [
+    "LCPResult",
+    "lemke",
+    "lcp_residual",
+    "MAX_DENSE_SIZE",
+    "complementary_basis_matrix",
+    "complementary_basis_inverse",
+]
 
 #: Largest n the dense method accepts: beyond it B⁻¹ alone is hundreds of MB and a path of ~n pivots
 #: of O(n²) each takes hours; such problems need a sparse or iterative solver.
@@ -250,7 +257,7 @@ class _Path:
         return _basic_solution(self.M, self.q, self.basic, self.Binv)
 
 
-def _complementary_basis_matrix(M, zmask):
+def complementary_basis_matrix(M, zmask):
     """The basis matrix of a complementary basis in canonical order (column i: e_i where w_i is
     basic, −M[:, i] where z_i is, zmask (n,) bool) -> (n, n)."""
     n = len(M)
@@ -259,8 +266,8 @@ def _complementary_basis_matrix(M, zmask):
     return B
 
 
-def _complementary_basis_inverse(M, zmask):
-    """B⁻¹ of the complementary basis ``zmask`` (canonical order, as :func:`_complementary_basis_matrix`)
+def complementary_basis_inverse(M, zmask):
+    """B⁻¹ of the complementary basis ``zmask`` (canonical order, as :func:`complementary_basis_matrix`)
     from its z-basic block alone: with Z the z-basic set and W the rest, B x = a gives
     x_Z = −M_ZZ⁻¹ a_Z and x_W = a_W − M_WZ M_ZZ⁻¹ a_Z, so B⁻¹ = [[−M_ZZ⁻¹, 0], [−M_WZ M_ZZ⁻¹, I]] (rows
     and columns Z, W).  O(|Z|³ + n |Z|²) instead of O(n³): contact LCPs have few z basic.
@@ -349,7 +356,7 @@ def _path_from_basis(M, q, basic, scale):
     zmask = basic >= len(q)
     d = (~zmask).astype(float) - M[:, zmask].sum(axis=1)
     scale = max(scale, d.max(), -d.min())
-    return _Path(M, q, d, basic, _complementary_basis_inverse(M, zmask), scale=scale, Binv_d=np.ones(len(q)))
+    return _Path(M, q, d, basic, complementary_basis_inverse(M, zmask), scale=scale, Binv_d=np.ones(len(q)))
 
 
 def _run_path(path, max_iter):
@@ -412,7 +419,7 @@ def _restart_bases(M, n, count):
         if found == count:
             return
         mask = rng.random(n) < 0.5
-        if np.linalg.cond(_complementary_basis_matrix(M, mask)) < 1e10:
+        if np.linalg.cond(complementary_basis_matrix(M, mask)) < 1e10:
             basic = np.where(mask, np.arange(n) + n, np.arange(n))
             found += 1
             yield basic

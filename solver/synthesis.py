@@ -22,7 +22,7 @@ through five stage functions (notation: docs/notation.md):
    own (kinematic) motion over the step, moving hand points x with it.  With f = D β this gives the
    LCP of §7.1.3, [[Dᵀ(G − U_φ)D, −Eᵀ], [F, 0]] (β, λ) + (s + Dᵀ q₀, 0) ⊥ (β, λ).  Each polyhedral
    cone is turned so that one edge lies along the contact's slip direction under exact (circular)
-   Coulomb friction at the last step (:func:`_coulomb_slip`): the polyhedral cone is exact for a
+   Coulomb friction at the last step (:func:`coulomb_slip`): the polyhedral cone is exact for a
    contact that goes on sliding that way, and a sticking contact is unaffected.
 3. :func:`solve_contact_lcp` (§7.1.3): Lemke's method on a working set of the contacts, warm-started
    from the previous step's basis (matched contact by contact); a failure is retried with a slight
@@ -80,6 +80,15 @@ __all__ = [
     "build_model",
     "initial_state",
     "step",
+    "start_configuration",
+    "assemble",
+    "solve_contact_lcp",
+    "integrate_step",
+    "look_ahead",
+    "solve_with_corrections",
+    "contact_lcp_matrices",
+    "working_set_lcp",
+    "coulomb_slip",
 ]
 
 
@@ -536,7 +545,7 @@ def _contact_mobility(cs, pose, th_r, C, root_motion, movers, h):
     return _Mobility(U.reshape(3 * nc, r), Sigma, q0.reshape(-1))
 
 
-def _lcp_matrices(DU, Sigma, q_cone, mu):
+def contact_lcp_matrices(DU, Sigma, q_cone, mu):
     """The LCP of §7.1.3 for K contacts, unknowns (β_1 … β_K, λ_1 … λ_K): with DU (K, c, r) = D_iᵀ U_i
     (the mobility factor seen along each cone's c directions), Σ (r, r), q_cone (K, c) = s_i0 e_0 +
     D_iᵀ q₀_i and μ (K,), M = [[(DU) Σ (DU)ᵀ, −Eᵀ], [F, 0]] (the first block is Dᵀ(G − U_φ)D) and
@@ -584,8 +593,8 @@ def _lcp_pattern(nc, c):
     return M
 
 
-def _working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
-    """The LCP of :func:`_lcp_matrices` over all K contacts, solved on a working set of them.
+def working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
+    """The LCP of :func:`contact_lcp_matrices` over all K contacts, solved on a working set of them.
 
     The contacts outside the set get β_i = 0; with β_i = 0, w_λi = 0, and λ_i = max(0, −min_j w_βij)
     over the tangent rows (which have +λ_i in them) makes every w_βij >= 0 there.  So a solution on the
@@ -593,7 +602,7 @@ def _working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
     row w_βi0 = s_i0 + n_iᵀ Δu_i >= 0 under the forces found; any that would not joins the set and it
     is solved again.  The whole w is A Σ A_Sᵀ β_S + q_cone with A = DU: no whole M is formed.
 
-    DU (K, c, r), Σ (r, r), q_cone (K, c), μ (K,) as for :func:`_lcp_matrices`; work (K,) bool the
+    DU (K, c, r), Σ (r, r), q_cone (K, c), μ (K,) as for :func:`contact_lcp_matrices`; work (K,) bool the
     starting set; solve(ws, M, q) -> an LCPResult for the set's LCP, or None when it failed.
     Returns (ws, result, z): ws the working set's contact indices, z (c nc + nc,) the whole LCP's
     (β, λ); or (ws, None, None)."""
@@ -602,7 +611,7 @@ def _working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
     work = np.array(work, dtype=bool)
     while True:
         ws = np.flatnonzero(work)
-        res = solve(ws, *_lcp_matrices(DU[ws], Sigma, q_cone[ws], mu[ws]))
+        res = solve(ws, *contact_lcp_matrices(DU[ws], Sigma, q_cone[ws], mu[ws]))
         if res is None:
             return ws, None, None
         beta = np.zeros((nc, c))
@@ -637,7 +646,7 @@ def _warm_start(last, keys, c):
     return warm
 
 
-def _coulomb_slip(G_own, du, f, tangent, mu_fn):
+def coulomb_slip(G_own, du, f, tangent, mu_fn):
     """The slip direction that exact (circular) Coulomb friction would give each sliding contact, for
     its normal force and the other contacts' forces as solved: with A = μ f_n (G_own)_tt (the contact's own
     tangential compliance block, 2 x 2 in a tangent basis) and b the rest of its tangential motion,
@@ -778,7 +787,7 @@ _STEP_BUDGET = dict(covering_tries=1, restarts=0, classify_rays=False)  # a fail
 
 
 class _StepLCP:
-    """The ``solve`` of :func:`_working_set_lcp` for one step's contacts: each working set's LCP by
+    """The ``solve`` of :func:`working_set_lcp` for one step's contacts: each working set's LCP by
     Lemke's method warm-started from the solve before (the last step's at first), a failure retried
     with M + 1e-9 max|M| I; records every result (``tried``), the solved (ids, basis) (``solves``),
     the pivots (``nit``) and the :class:`Outcome`."""
@@ -813,7 +822,7 @@ class _StepLCP:
 
 
 def _slip_lines(model: SynthesisModel, cs: _Contacts, mob: _Mobility, D, slide, z, f) -> dict:
-    """{ContactId: (3,)} the exact Coulomb slip direction (:func:`_coulomb_slip`) of the sliding
+    """{ContactId: (3,)} the exact Coulomb slip direction (:func:`coulomb_slip`) of the sliding
     contacts ``slide`` (λ > 0) under the solved forces f (K, 3), z the LCP's (β, λ)."""
     c = model.options.friction_directions + 1
     du = mob.motion(f)  # Δu of eq. 10
@@ -823,7 +832,7 @@ def _slip_lines(model: SynthesisModel, cs: _Contacts, mob: _Mobility, D, slide, 
     tangents = (
         Ds[:, :, [1, 1 + m]] if m % 2 == 0 else np.stack([Ds[:, :, 1], cross(cs.normal[slide], Ds[:, :, 1])], axis=2)
     )
-    line = _coulomb_slip(mob.blocks(slide), du[slide], f[slide], tangents, mu_fn)
+    line = coulomb_slip(mob.blocks(slide), du[slide], f[slide], tangents, mu_fn)
     ok = np.isfinite(line).all(axis=1)
     return {cs.ids[i]: tuple(s_i) for i, s_i in zip(slide[ok].tolist(), line[ok].tolist())}
 
@@ -831,7 +840,7 @@ def _slip_lines(model: SynthesisModel, cs: _Contacts, mob: _Mobility, D, slide, 
 def solve_contact_lcp(
     model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: _Contacts, mob: _Mobility, cone: _ConeLCP
 ) -> tuple[np.ndarray, Outcome, LCPResult]:
-    """Stage 3 (§7.1.3): the LCP over the contacts on a working set (:func:`_working_set_lcp`), each
+    """Stage 3 (§7.1.3): the LCP over the contacts on a working set (:func:`working_set_lcp`), each
     solve warm-started from the one before, a failure retried regularised.  Returns the forces f = D β
     (K, 3) on side A, the :class:`Outcome` and the last LCP result (nit: all pivots of the step).  When
     it fails, the contacts that persist keep the last step's forces.  Updates ``memory`` (the solved
@@ -840,7 +849,7 @@ def solve_contact_lcp(
     c, nc = opts.friction_directions + 1, len(cs.ids)
     lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock)
     with model.clock.stage("assembly"):
-        ws, res, z = _working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, cs.mu, cone.work, lcp)
+        ws, res, z = working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, cs.mu, cone.work, lcp)
     if lcp.outcome is Outcome.KEPT_PREVIOUS_FORCES:
         kept = dict(zip(state.contacts.ids, state.forces))
         f = np.array([kept.get(key, np.zeros(3)) for key in cs.ids])

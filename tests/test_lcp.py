@@ -200,15 +200,15 @@ def test_warm_start_takes_far_fewer_pivots(rng, pass_result):
 def test_complementary_basis_inverse_from_the_z_block_is_the_inverse(rng):
     """B⁻¹ of a complementary basis assembled from M_ZZ⁻¹ alone equals the inverse of the whole basis
     matrix (column i = e_i where w_i is basic, −M[:, i] where z_i is), for every size of Z."""
-    from solver.lcp import _complementary_basis_inverse, _complementary_basis_matrix
+    from solver.lcp import complementary_basis_inverse, complementary_basis_matrix
 
     n = 15
     for k in (0, 1, 7, 15):
         M = rng.normal(size=(n, n)) + 3 * np.eye(n)
         zmask = np.zeros(n, bool)
         zmask[rng.choice(n, k, replace=False)] = True
-        B = _complementary_basis_matrix(M, zmask)
-        np.testing.assert_allclose(_complementary_basis_inverse(M, zmask) @ B, np.eye(n), atol=1e-10)
+        B = complementary_basis_matrix(M, zmask)
+        np.testing.assert_allclose(complementary_basis_inverse(M, zmask) @ B, np.eye(n), atol=1e-10)
 
 
 def test_warm_start_falls_back_when_the_basis_is_singular():

@@ -57,3 +57,30 @@ def test_capture_setup_round_trip_and_errors(tmp_path, take):
     ):
         load_capture_setup(bad, hand)
     assert isinstance(load_take(SAMPLE, hand, setup=CaptureSetup()).tracks, list)
+
+
+def test_a_silent_sensor_reports_its_issue_without_changing_the_capture():
+    """contact_tracks returns its own issues (a sensor that never reaches the normal force) and
+    leaves the capture's issues as they were; load_take gathers both in Take.issues."""
+    from solver.capture import Capture
+
+    hand = solver.default_hand()
+    T = 40
+    theta = np.tile(np.mean(hand.limits, axis=1), (T, 1))
+    cap = Capture(
+        times=np.arange(T) / 500,
+        rate=500.0,
+        analog_names=solver.io.FT_CHANNELS,
+        analog=np.zeros((T, 6)),
+        analog_rate=500.0,
+        source="silent",
+    )
+    before = list(cap.issues)
+    tracks = solver.contact_tracks(hand, cap, [solver.ForceSensor("plate", np.eye(4))], theta)
+    assert len(tracks) == 1 and np.all(np.isnan(tracks[0].points))
+    assert cap.issues == before
+    assert len(tracks.issues) == 1 and "'plate' never reaches" in tracks.issues[0]
+
+
+def test_take_issues_hold_the_capture_issues(take):
+    assert take.issues[: len(take.capture.issues)] == take.capture.issues

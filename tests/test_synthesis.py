@@ -246,7 +246,7 @@ def test_the_working_set_solution_solves_the_whole_contact_lcp(hand, rng):
     contacts couple through the shared joints (so the set has to grow from its start)."""
     from solver.kinematics import Pose
     from solver.lcp import lcp_residual
-    from solver.synthesis import _lcp_matrices, _working_set_lcp
+    from solver.synthesis import contact_lcp_matrices, working_set_lcp
 
     solvable = grew = left_out = 0
     for trial in range(40):
@@ -271,11 +271,11 @@ def test_the_working_set_solution_solves_the_whole_contact_lcp(hand, rng):
         mu = rng.uniform(0.2, 1.0, K)
         start = np.zeros(K, bool)
         start[np.argmin(q_cone[:, 0])] = True
-        M, q = _lcp_matrices(DU, Sigma, q_cone, mu)
+        M, q = contact_lcp_matrices(DU, Sigma, q_cone, mu)
         if not solver.lemke(M, q).success:  # random normals can wedge the hand: no solution
             continue
         solvable += 1
-        S, res, z = _working_set_lcp(DU, Sigma, q_cone, mu, start, lambda S, M, q: solver.lemke(M, q))
+        S, res, z = working_set_lcp(DU, Sigma, q_cone, mu, start, lambda S, M, q: solver.lemke(M, q))
         assert res is not None and res.success, trial
         assert lcp_residual(M, q, z) <= 1e-8 * (1 + np.abs(q).max()), trial
         grew += len(S) > 1
@@ -288,7 +288,7 @@ def test_coulomb_slip_direction_makes_friction_oppose_the_slip_it_causes(rng):
     the secular equation is consistent: friction −μ f_n ŝ against it leaves the contact slipping
     exactly along +ŝ (s = b + W_tt f_t = σ ŝ with σ > 0), which is Coulomb's maximal dissipation
     for the exact circular cone."""
-    from solver.synthesis import _coulomb_slip
+    from solver.synthesis import coulomb_slip
 
     K = 6
     A = rng.normal(size=(3 * K, 3 * K))
@@ -302,7 +302,7 @@ def test_coulomb_slip_direction_makes_friction_oppose_the_slip_it_causes(rng):
     du = (Wc @ f.reshape(-1)).reshape(K, 3) + rng.normal(size=(K, 3)) * 0.05
     mu_fn = np.full(K, 0.5)
     own = Wc.reshape(K, 3, K, 3)[np.arange(K), :, np.arange(K), :]  # each contact's own block
-    s_hat = _coulomb_slip(own, du, f, tangents, mu_fn)
+    s_hat = coulomb_slip(own, du, f, tangents, mu_fn)
     for i in range(K):
         if not np.all(np.isfinite(s_hat[i])):
             continue
@@ -318,11 +318,11 @@ def test_coulomb_slip_direction_makes_friction_oppose_the_slip_it_causes(rng):
 def test_coulomb_slip_of_a_contact_without_tangential_motion_is_none():
     """A contact whose tangential motion is zero (and whose compliance block is singular, as for a
     contact no joint can move sideways) has no slip direction: NaN, not a division by zero."""
-    from solver.synthesis import _coulomb_slip
+    from solver.synthesis import coulomb_slip
 
     tangents = np.eye(3)[None, :, :2]  # normal z
     W = np.zeros((1, 3, 3))
-    out = _coulomb_slip(W, np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), tangents, np.array([0.5]))
+    out = coulomb_slip(W, np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), tangents, np.array([0.5]))
     assert out.shape == (1, 3) and np.isnan(out).all()
 
 
@@ -761,6 +761,7 @@ def test_a_step_whose_lcp_fails_keeps_the_previous_forces_and_is_flagged(hand, s
     proxy = stroke["proxy"]
     f = res.proxy_forces[:, proxy]
     assert res.failed_frames == [400, 401, 402] and not res.success and "3 failed frames" in res.message
+    assert any("3 frames kept the previous forces" in issue for issue in res.issues), res.issues
     assert all(res.lcp_status[k] == "kept previous forces" for k in (400, 401, 402))
     assert np.linalg.norm(f[399]) > 0.05 * np.abs(stroke["sim"].force).max()  # in contact then
     for k in (400, 401, 402):
@@ -854,3 +855,60 @@ def test_retargeting_the_stroke_runs_without_failed_frames(hand, stroke, name):
         moved = np.linalg.norm(res.body_poses[-1, 1, :3, 3] - res.body_poses[0, 1, :3, 3])
         assert moved > 1e-4  # the finger pushed the box
         assert res.body_poses[:, 1, 2, 3].min() > stroke["plate"].point[2] - 0.01 - 2e-4  # it stays on the table
+
+
+def test_the_step_chain_replays_the_run_and_leaves_its_input_state_alone(hand, stroke):
+    """The public stages: build_model, initial_state and step(model, state) chained by hand over the
+    first frames of the stroke give synthesize's θ and forces exactly; a step does not change the state
+    it was given (stepping the same state twice gives the same next state)."""
+    from dataclasses import replace
+
+    from solver.synthesis import Outcome, StepTarget, SynthesisOptions, build_model, initial_state, step
+
+    traj = stroke["traj"]
+    V, F = plate_mesh(stroke["plate"].point[2])
+    scene = solver.Scene([solver.Body(V, F, name="plate")], friction=0.6)
+    frames = 330  # past the first touch (the truth's contact starts earlier)
+    assert stroke["sim"].state[:frames].any()
+    ref = solver.synthesize(hand, traj, scene, frame_range=(0, frames))
+    model = build_model(hand, traj, scene, SynthesisOptions(), traj.compliance)
+    state = initial_state(model, 0)
+    for k in range(frames):
+        target = StepTarget(traj.theta_r[k], traj.compliance[k], model.root[k], frame=k)
+        state = replace(state, target=target)
+        theta_before, slip_before = state.theta.copy(), dict(state.slip)
+        nxt = step(model, state)
+        np.testing.assert_array_equal(state.theta, theta_before)
+        assert state.slip == slip_before and state.report is not nxt.report
+        assert nxt.report.outcome is Outcome.SOLVED
+        state = nxt
+        hand_rows = state.contacts.side_a < 0
+        forces = np.zeros((len(hand.proxies), 3))
+        np.add.at(forces, state.contacts.proxy[hand_rows], state.forces[hand_rows])
+        np.testing.assert_array_equal(state.theta, ref.theta[k])
+        np.testing.assert_array_equal(forces, ref.proxy_forces[k])
+    assert np.abs(ref.proxy_forces[frames - 1]).max() > 0  # the chain went through contact
+
+
+def test_outcomes_contact_ids_and_the_stage_clock():
+    """Outcome orders the step results and names them as lcp_status does; a look-ahead plane's id has
+    its contact as base; the stage clock counts a nested stage's time once (exclusive)."""
+    import time
+
+    from solver.synthesis import ContactId, ContactKind, Outcome, StageClock
+
+    assert max(Outcome.SOLVED, Outcome.KEPT_PREVIOUS_FORCES, Outcome.REGULARISED) is Outcome.KEPT_PREVIOUS_FORCES
+    assert [o.label for o in Outcome] == ["solved", "regularised", "kept previous forces"]
+    c = ContactId(ContactKind.HAND, 3, -1, 0)
+    plane = c._replace(plane=2)
+    assert plane != c and plane.base == c and hash(plane.base) == hash(c)
+    assert ContactId(ContactKind.BODY, 1, 5, 0) != ContactId(ContactKind.STATIC, 1, 5, 0)
+    clock = StageClock()
+    t0 = time.perf_counter()
+    with clock.stage("assembly"):
+        time.sleep(0.02)
+        with clock.stage("lcp"):
+            time.sleep(0.03)
+    wall = time.perf_counter() - t0
+    assert clock.seconds["lcp"] >= 0.03 and 0.02 <= clock.seconds["assembly"] < 0.03 + 0.01
+    assert sum(clock.seconds.values()) == pytest.approx(wall, abs=2e-3)
