@@ -90,11 +90,8 @@ def timed(fn, min_time=0.02):
     return float(np.median(times)), out
 
 
-def main():
-    from quantecon.optimize import lcp_lemke
-
-    pin_one_core()
-    lcp_lemke(np.eye(2), -np.ones(2))  # numba compilation, not timed
+def cold_survey(lcp_lemke):
+    """Every shared problem, cold, icap against quantecon: {(family, size bucket): counts and times}."""
     rows = defaultdict(lambda: dict(n=set(), count=0, ours_ok=0, qe_ok=0, ours_false=0, qe_false=0, ours_t=[], qe_t=[]))
     for family, name, M, q in problems():
         n = len(q)
@@ -114,6 +111,11 @@ def main():
         row["qe_false"] += bool(qres.success and not qe_good)
         row["ours_t"].append(t_ours)
         row["qe_t"].append(t_qe)
+    return rows
+
+
+def report_cold(rows):
+    """The cold survey's table, totals, per-problem ratios at n >= 40 and its TARGET lines."""
     print(
         f"{'family':14s} {'sizes':>10s} {'probs':>5s} | {'icap ok':>7s} {'false':>5s} | "
         f"{'qe ok':>6s} {'false':>5s} | {'icap ms':>8s} {'qe ms':>8s} {'ratio':>6s}"
@@ -148,7 +150,9 @@ def main():
     target("lcp_false_successes", total["ours_false"], "0", total["ours_false"] == 0)
     target("lcp_cold_time_ratio_n40_worst", f"{ratios.max():.2f}", "<=5", ratios.max() <= 5)
 
-    # Stepping sequences: warm-started icap vs cold quantecon (and cold icap) on the same LCPs.
+
+def stepping(lcp_lemke):
+    """Stepping sequences: warm-started icap vs cold quantecon (and cold icap) on the same LCPs."""
     rng = np.random.default_rng(7)
     families = {
         f"dart-{k}contact": [
@@ -179,6 +183,15 @@ def main():
             f"ratio warm icap/cold quantecon = {tw / tq:.2f} (target < 1)"
         )
         target(f"lcp_warm_ratio_{family}", f"{tw / tq:.2f}", "<1", tw / tq < 1)
+
+
+def main():
+    from quantecon.optimize import lcp_lemke
+
+    pin_one_core()
+    lcp_lemke(np.eye(2), -np.ones(2))  # numba compilation, not timed
+    report_cold(cold_survey(lcp_lemke))
+    stepping(lcp_lemke)
 
 
 if __name__ == "__main__":

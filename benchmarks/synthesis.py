@@ -182,11 +182,8 @@ def run_mujoco(hand, traj, xml, proxy=None):
     return time.perf_counter() - t0, forces, pen
 
 
-def main():
-    pin_one_core()
-    hand = solver.default_hand()
-
-    # 1. the hand on the bunny: the solver's own query, and Blender's BVHTree as the add-on uses it
+def bunny_benchmark(hand):
+    """1. the hand on the bunny: the solver's own query, and Blender's BVHTree as the add-on uses it."""
     v, f, traj = bunny_scene(hand)
     bunny_run(hand, solver.Body(v, f, name="bunny"), traj, "solver query (MeshQuery: k-d tree + patch bounds)")
     try:
@@ -216,7 +213,9 @@ def main():
     except ImportError:
         print("  MuJoCo not installed: pip install -e .[bench]")
 
-    # 2. the single-fingertip stroke on a plate, against the independent ground truth
+
+def stroke_benchmark(hand):
+    """2. the single-fingertip stroke on a plate, against the independent ground truth."""
     t, theta_r, C, root, plate, proxy = stroke_take(hand)
     truth = simulate_quasistatic(hand, theta_r, C, plate, proxy, mu=0.6, root=root)
     stroke = solver.InteractionTrajectory(
@@ -267,6 +266,13 @@ def main():
             target(f"stroke_{m_dir}dir_force_error_ratio_vs_mujoco", f"{accuracy:.3f}", "<=0.1", accuracy <= 0.1)
     except ImportError:
         print("  MuJoCo not installed: pip install -e .[bench]")
+
+
+def main():
+    pin_one_core()
+    hand = solver.default_hand()
+    bunny_benchmark(hand)
+    stroke_benchmark(hand)
 
 
 if __name__ == "__main__":
