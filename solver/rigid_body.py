@@ -9,7 +9,7 @@ spatial velocity φ = (ω, v) is in that frame, its spatial inertia ``M = diag(I
 and the pose by ``T_world_com ← T_world_com exp(h [φ(k+1)]^)``.  A point r (world) on the body then
 moves by ``h Γ(r) Ad φ(k+1)``; with the contact wrench ``w = Adᵀ Γᵀ f_body`` that is the notes'
 ``U_φ f + u_φ`` with ``U_φ = −h² Γ Ad M⁻¹ Adᵀ Γᵀ`` (f the force on the hand, −f on the body) and
-``u_φ = h Γ Ad φ̄``; :func:`mobility` gives ``W = h² Ad M⁻¹ Adᵀ`` so that ``U_φ = −Γ W Γᵀ``.
+``u_φ = h Γ Ad φ̄``; :func:`mobility` gives ``Σ_b = h² Ad M⁻¹ Adᵀ`` so that ``U_φ = −Γ Σ_b Γᵀ``.
 """
 
 from __future__ import annotations
@@ -135,8 +135,8 @@ def free_velocity(body, state, h, gravity):
 
 
 def mobility(body, state, h):
-    """W = h² Ad M⁻¹ Adᵀ (6, 6), world frame: a world wrench w applied over the step moves a body point
-    r by Γ(r) W w more than the free motion h Γ(r) Ad φ̄ (for a force f at r', w = Γ(r')ᵀ f)."""
+    """Σ_b = h² Ad M⁻¹ Adᵀ (6, 6), world frame: a world wrench w applied over the step moves a body point
+    r by Γ(r) Σ_b w more than the free motion h Γ(r) Ad φ̄ (for a force f at r', w = Γ(r')ᵀ f)."""
     Ad = adjoint(state.T_world_com)
     return h * h * Ad @ np.linalg.solve(body.M, Ad.T)
 

@@ -13,10 +13,10 @@ through five stage functions (notation: docs/notation.md):
    resting on something, or a static body's point, which does not move) with f_i and side B with −f_i.
 2. :func:`assemble` (eq. 10, generalised to any pair): the contacts' relative motion over the step
 
-       Δu = (G − U_φ) f + J (θr(k+1) − θ(k)) + (T_Δ x − x) + Σ_b σ_b h Γ Ad_b φ̄_b,
+       Δu = (G − U_φ) f + J (θr(k+1) − θ(k)) + (T_Δ x − x) + sum_b ε_b h Γ Ad_b φ̄_b,
 
-   G = J C Jᵀ the hand's compliance over the hand contacts (eq. 5), −U_φ = Σ_b σ_b Γ Σ_b Γᵀ σ_b the
-   bodies' mobility (§7.1.2; σ_b = ±1 on the rows where body b is side A/B), φ̄_b the bodies' free
+   G = J C Jᵀ the hand's compliance over the hand contacts (eq. 5), −U_φ = sum_b ε_b Γ Σ_b Γᵀ ε_b the
+   bodies' mobility (§7.1.2; ε_b = ±1 on the rows where body b is side A/B), φ̄_b the bodies' free
    velocities.  Using θ(k) itself rather than θr(k) + C Jᵀ f(k) is eq. 10 with the drift θ_err of
    eq. 7 folded in, so it does not accumulate; T_Δ = T_root(k+1) T_root(k)⁻¹ is the captured root's
    own (kinematic) motion over the step, moving hand points x with it.  With f = D β this gives the
@@ -498,10 +498,10 @@ class _Mobility:
 
     U (3K, r), Σ (r, r) symmetric positive semi-definite: the first n columns of U are the hand's
     point Jacobians J on the hand contacts' rows with Σ = diag(C) there, so that U Σ Uᵀ holds
-    G = J C Jᵀ (eq. 5); then six columns per dynamic body b, S_b Γ (σ = +1 on rows where b is side
+    G = J C Jᵀ (eq. 5); then six columns per dynamic body b, ε_b Γ (ε_b = +1 on rows where b is side
     A, −1 where it is side B), with Σ_b = h² Ad M⁻¹ Adᵀ (:func:`mobility`), so that U Σ Uᵀ = G − U_φ.  Uᵀ f is then the
     generalised force of the contacts on every mobile thing: Jᵀ f on the hand's joints, the world
-    wrench Σ σ Γᵀ f on each body."""
+    wrench sum ε_b Γᵀ f on each body."""
 
     U: np.ndarray
     Sigma: np.ndarray
@@ -519,7 +519,7 @@ class _Mobility:
 
 def _contact_mobility(cs, pose, th_r, C, root_motion, movers, h):
     """The :class:`_Mobility` of the contacts ``cs`` at ``pose``: q₀ = J (θr(k+1) − θ(k)) + (T_Δ x − x)
-    on the hand rows (root_motion T_Δ (4, 4) or None) plus Σ_b σ_b h Γ Ad_b φ̄_b; movers lists the
+    on the hand rows (root_motion T_Δ (4, 4) or None) plus sum_b ε_b h Γ Ad_b φ̄_b; movers lists the
     dynamic bodies as (index, Body, BodyState, φ̄ (6,)), which gives the order of U's column blocks."""
     nc, n = len(cs.ids), len(C)
     hand = np.flatnonzero(cs.side_a < 0)
@@ -537,11 +537,11 @@ def _contact_mobility(cs, pose, th_r, C, root_motion, movers, h):
     if movers and nc:
         Gam = gamma(cs.point)  # (K, 3, 6)
         for j, (b, body, state, phibar) in enumerate(movers):
-            sigma_b = (cs.side_a == b).astype(float) - (cs.side_b == b)
+            eps_b = (cs.side_a == b).astype(float) - (cs.side_b == b)
             cols = slice(n + 6 * j, n + 6 * j + 6)
-            U[:, :, cols] = Gam * sigma_b[:, None, None]
+            U[:, :, cols] = Gam * eps_b[:, None, None]
             Sigma[cols, cols] = mobility(body, state, h)  # −U_φ
-            q0 += h * U[:, :, cols] @ (adjoint(state.T_world_com) @ phibar)  # σ h Γ Ad φ̄
+            q0 += h * U[:, :, cols] @ (adjoint(state.T_world_com) @ phibar)  # ε_b h Γ Ad φ̄
     return _Mobility(U.reshape(3 * nc, r), Sigma, q0.reshape(-1))
 
 
@@ -650,15 +650,15 @@ def coulomb_slip(G_own, du, f, tangent, mu_fn):
     """The slip direction that exact (circular) Coulomb friction would give each sliding contact, for
     its normal force and the other contacts' forces as solved: with A = μ f_n (G_own)_tt (the contact's own
     tangential compliance block, 2 x 2 in a tangent basis) and b the rest of its tangential motion,
-    friction −μ f_n ŝ opposes the slip s = b − A ŝ only if b = (A + σ I) ŝ with σ = |s|: σ is the
-    root of ‖(A + σ I)⁻¹ b‖ = 1 (decreasing in σ; Newton on the reciprocal, as for trust regions).
+    friction −μ f_n ŝ opposes the slip s = b − A ŝ only if b = (A + ρ I) ŝ with ρ = |s|: ρ is the
+    root of ‖(A + ρ I)⁻¹ b‖ = 1 (decreasing in ρ; Newton on the reciprocal, as for trust regions).
 
     For L sliding contacts: G_own (L, 3, 3) each one's own 3 x 3 block of the compliance G − U_φ, du (L, 3)
     the solved step's relative motions, f (L, 3) forces, tangent (L, 3, 2) orthonormal tangent pairs,
     mu_fn (L,) μ f_n -> (L, 3) unit slip directions (NaN where b does not reach past the cone: no slip
     needed)."""
     Tt = tangent.transpose(0, 2, 1)  # (L, 2, 3)
-    with np.errstate(invalid="ignore", divide="ignore"):  # σ = 0 rows give NaN: set below
+    with np.errstate(invalid="ignore", divide="ignore"):  # ρ = 0 rows give NaN: set below
         G_tt = Tt @ G_own @ tangent  # (L, 2, 2)
         ft = tangent @ (Tt @ f[:, :, None])  # own friction, (L, 3, 1)
         b = (Tt @ (du[:, :, None] - G_own @ ft))[:, :, 0]  # motion without it
@@ -666,26 +666,26 @@ def coulomb_slip(G_own, du, f, tangent, mu_fn):
         lam = np.maximum(lam, 0.0)  # PSD, up to round-off
         c = (b[:, None, :] @ Q)[:, 0]  # Qᵀ b
         # The root lies in [|b| − λ_max, |b| − λ_min]; from its left end, Newton on 1/φ (nearly linear
-        # in σ) rises to it monotonically, all contacts at once.  A root at σ <= 0 means the contact
-        # need not slip at all; so does b = 0 (no tangential motion), left at σ = 0.
+        # in ρ) rises to it monotonically, all contacts at once.  A root at ρ <= 0 means the contact
+        # need not slip at all; so does b = 0 (no tangential motion), left at ρ = 0.
         bn = np.sqrt(b[:, 0] ** 2 + b[:, 1] ** 2)
         floor = 1e-12 * bn
-        sigma = np.maximum(bn - lam[:, 1], floor)
+        rho = np.maximum(bn - lam[:, 1], floor)
         live = bn > 0
         c2 = c * c
         for _ in range(30):
-            d = lam + sigma[:, None]
+            d = lam + rho[:, None]
             r2 = c2 / (d * d)
             phi = np.sqrt(r2[:, 0] + r2[:, 1])
             dphi = -(r2[:, 0] / d[:, 0] + r2[:, 1] / d[:, 1]) / phi
             step = np.where(live, (1.0 / phi - 1.0) * phi * phi / dphi, 0.0)
-            sigma = np.where(live, np.maximum(sigma + step, floor), sigma)
-            live &= (np.abs(step) > 1e-7 * sigma) & (sigma > floor)  # converged, or no slip (σ <= 0)
+            rho = np.where(live, np.maximum(rho + step, floor), rho)
+            live &= (np.abs(step) > 1e-7 * rho) & (rho > floor)  # converged, or no slip (ρ <= 0)
             if not live.any():
                 break
-        sigma[~(bn > 0)] = 0.0
-        out = (tangent @ (Q @ (c / (lam + sigma[:, None]))[:, :, None]))[:, :, 0]
-        out[~(sigma > 1e-9 * bn)] = np.nan
+        rho[~(bn > 0)] = 0.0
+        out = (tangent @ (Q @ (c / (lam + rho[:, None]))[:, :, None]))[:, :, 0]
+        out[~(rho > 1e-9 * bn)] = np.nan
         return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
@@ -870,7 +870,7 @@ def integrate_step(
     model: SynthesisModel, state: SynthesisState, mob: _Mobility, f: np.ndarray, phibar: dict
 ) -> tuple[np.ndarray, list]:
     """Stage 4: θ(k+1) = θr(k+1) + C(k+1) Jᵀ f (n,) (eq. 7 without θ_err), and every dynamic body's
-    Euler step φ(k+1) = φ̄ + h M⁻¹ Adᵀ w_world (eq. 3) with w_world = Σ σ Γᵀ f; Uᵀ f holds Jᵀ f and
+    Euler step φ(k+1) = φ̄ + h M⁻¹ Adᵀ w_world (eq. 3) with w_world = sum ε_b Γᵀ f; Uᵀ f holds Jᵀ f and
     every body's world wrench.  Returns θ(k+1) and the bodies' next states."""
     with model.clock.stage("integration"):
         n, h = model.hand.n, model.h
