@@ -21,6 +21,7 @@ tangents in opposite pairs, ``E_i = (0, −1, …, −1)``, ``F_i = (μ_i, −1,
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from .errors import IcapError
@@ -29,7 +30,7 @@ from .spatial import cross
 __all__ = ["MeshQuery", "CoherentQuery", "check_mesh", "crease_points", "friction_basis", "closest_points_on_triangles"]
 
 
-def check_mesh(vertices, faces, name="mesh"):
+def check_mesh(vertices: ArrayLike, faces: ArrayLike, name: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
     """Validated float vertices (V, 3) and int faces (F, 3); IcapError naming the mesh and the problem."""
     v = np.asarray(vertices, dtype=float)
     f = np.asarray(faces)
@@ -55,7 +56,7 @@ def check_mesh(vertices, faces, name="mesh"):
     return v, f.astype(np.int64)
 
 
-def closest_points_on_triangles(p, a, b, c):
+def closest_points_on_triangles(p: ArrayLike, a: ArrayLike, b: ArrayLike, c: ArrayLike) -> tuple:
     """Closest points of triangles (a, b, c) to points p, all (K, 3) -> points (K, 3) and the feature
     code (K,): 0 face interior, 1/2/3 edge ab/bc/ca, 4/5/6 vertex a/b/c (Ericson §5.1.5, vectorised)."""
     ab, ac, ap = b - a, c - a, p - a
@@ -101,7 +102,7 @@ def _edge_normal_sums(faces, n_vertices, face_normals):
     return np.stack(np.divmod(uniq, n_vertices), axis=1), inv, summed
 
 
-def crease_points(vertices, faces, spacing, angle=10.0):
+def crease_points(vertices: ArrayLike, faces: ArrayLike, spacing: float, angle: float = 10.0) -> np.ndarray:
     """Points (P, 3) along a mesh's creases and borders, every ``spacing`` or closer, its vertices
     excluded: edges whose two faces meet at more than ``angle`` degrees (|n1 + n2| = 2 cos(θ/2)), or
     that have one face or more than two.  Where a sharp edge of the mesh can press into another body
@@ -338,7 +339,7 @@ class CoherentQuery:
         return closest, normal, dist
 
 
-def friction_basis(normals, directions=8, reference=(1.0, 0.0, 0.0)):
+def friction_basis(normals: ArrayLike, directions: int = 8, reference: ArrayLike = (1.0, 0.0, 0.0)) -> np.ndarray:
     """D for contacts with outward unit normals (N, 3): (N, 3, 1 + directions), column 0 the normal,
     then unit tangents in opposite pairs (d_{2j-1} = −d_{2j}) at angles π j / m, m = directions / 2,
     starting from ``reference`` projected on the tangent plane (so that the cone keeps its orientation

@@ -73,7 +73,7 @@ def _phalanx_spheres(link, length, radius, distal):
     return [Sphere(link, (float(x), 0.0, -0.15 * radius), radius) for x in xs]
 
 
-def default_hand(hand_length=HAND_LENGTH):
+def default_hand(hand_length: float = HAND_LENGTH) -> HandModel:
     """The adult human right hand: 24 hinges, sphere proxies on the palm and on every phalanx.
 
     Wrist (flexion, radial deviation) moves the palm; thumb CMC (abduction, flexion), MCP, IP; index
@@ -150,7 +150,7 @@ def default_hand(hand_length=HAND_LENGTH):
     return HandModel(names, parents, np.array(offsets), np.array(axes), proxies=proxies, limits=np.array(limits))
 
 
-def fingertips(model):
+def fingertips(model: HandModel) -> list:
     """The tip of every leaf link that carries proxies: ``[(link, point (3,) in the link frame), ...]``.
 
     The point is where the link's farthest sphere ends, along the direction from the link origin to

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import IcapError
 from .spatial import cross, is_rotation, skew
@@ -107,26 +108,26 @@ class HandModel:
         self._levels = _levels(parents)
 
     @property
-    def n(self):
+    def n(self) -> int:
         """Number of hinge joints (= links)."""
         return len(self.names)
 
     @property
-    def proxy_links(self):
+    def proxy_links(self) -> np.ndarray:
         """(n_proxies,) link index of each proxy (read-only)."""
         return self._proxy_links
 
     @property
-    def proxy_centers(self):
+    def proxy_centers(self) -> np.ndarray:
         """(n_proxies, 3) proxy centres in their link frames (read-only)."""
         return self._proxy_centers
 
     @property
-    def proxy_radii(self):
+    def proxy_radii(self) -> np.ndarray:
         """(n_proxies,) proxy radii (m) (read-only)."""
         return self._proxy_radii
 
-    def index(self, link):
+    def index(self, link: int | str) -> int:
         """The index of a joint/link given by name or index; IcapError if there is none."""
         if isinstance(link, (str,)):
             try:
@@ -138,14 +139,14 @@ class HandModel:
             raise IcapError(f"HandModel has no joint {i} (it has {self.n})")
         return i
 
-    def children(self, i):
+    def children(self, i: int) -> list[int]:
         """Indices of the joints whose parent is ``i`` (``-1`` for the root)."""
         return [int(j) for j in np.flatnonzero(self.parents == i)]
 
     def __repr__(self):
         return f"HandModel(n={self.n}, proxies={len(self.proxies)}, roots={self.children(-1)})"
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         """A JSON-ready description (format and version included)."""
         return {
             "format": HAND_MODEL_FORMAT,
@@ -161,7 +162,7 @@ class HandModel:
         }
 
     @classmethod
-    def from_dict(cls, d, source="HandModel data"):
+    def from_dict(cls, d: dict, source: str = "HandModel data") -> HandModel:
         """Inverse of :meth:`to_dict`; IcapError naming ``source`` and the field on bad data."""
         if not isinstance(d, dict):
             raise IcapError(f"{source}: expected a JSON object, found {type(d).__name__}")
@@ -346,12 +347,12 @@ def _levels(parents):
     return [(lv, parents[lv]) for lv in (np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))]
 
 
-def save_hand_model(model, path):
+def save_hand_model(model: HandModel, path) -> None:
     """Write ``model`` as a versioned JSON file (format ``icap.HandModel``, version 1)."""
     Path(path).write_text(json.dumps(model.to_dict(), indent=1))
 
 
-def load_hand_model(path):
+def load_hand_model(path) -> HandModel:
     """Read a HandModel JSON file; IcapError naming the file and what is wrong."""
     path = Path(path)
     try:
@@ -381,7 +382,7 @@ def _batch_root(root, T):
     return root
 
 
-def world_poses(model, theta, root):
+def world_poses(model: HandModel, theta: np.ndarray, root: np.ndarray | None) -> tuple:
     """The forward pass in a frame-last layout (contiguous over frames).
 
     theta ``(T, n)``, root ``(T, 4, 4)`` or None -> ``W (n, 3, 3, T)`` with ``W[i, r, c, t] =
@@ -445,7 +446,7 @@ def _frame_last(world, axes):
     return world[:, :3, :3].transpose(0, 2, 1)[..., None], world[:, :3, 3, None], axes[..., None]
 
 
-def forward_kinematics(model, theta, root=None):
+def forward_kinematics(model: HandModel, theta: ArrayLike, root: ArrayLike | None = None) -> np.ndarray:
     """World poses of all links, ``T_world_link``.
 
     theta ``(n,)`` or ``(T, n)``; root ``T_world_root`` ``(4, 4)`` or ``(T, 4, 4)`` (identity if None)
@@ -469,7 +470,7 @@ def _frames(W, P):
     return out
 
 
-def spatial_jacobian(model, theta, root=None):
+def spatial_jacobian(model: HandModel, theta: ArrayLike, root: ArrayLike | None = None) -> np.ndarray:
     """J: world-frame twist (ω, v) of link j per unit θ̇_j, v at the world origin.
 
     theta ``(n,)`` or ``(T, n)``; root as in :func:`forward_kinematics` -> ``(6, n)`` or ``(T, 6, n)``.
@@ -481,12 +482,20 @@ def spatial_jacobian(model, theta, root=None):
     return J[0] if single else J
 
 
-def selection(model, link):
+def selection(model: HandModel, link: int | str) -> np.ndarray:
     """S_i: the ``(n, n)`` diagonal 0/1 matrix selecting the joints from the root to link ``link``."""
     return np.diag(model.ancestors[model.index(link)].astype(float))
 
 
-def point_jacobians(model, theta, links, points, root=None, *, local=False):
+def point_jacobians(
+    model: HandModel,
+    theta: ArrayLike,
+    links: ArrayLike,
+    points: ArrayLike,
+    root: ArrayLike | None = None,
+    *,
+    local: bool = False,
+) -> np.ndarray:
     """J_i = Γ(r_i) J S_i (eq. 4) for N points on given links at once: ``ṙ_i = J_i θ̇``.
 
     theta ``(n,)`` or ``(T, n)``; links ``(N,)`` link indices or names; points ``(N, 3)`` or
@@ -515,7 +524,9 @@ def _point_jacobians(model, P, A, links, r):
     return out
 
 
-def point_jacobian(model, theta, link, point, root=None):
+def point_jacobian(
+    model: HandModel, theta: ArrayLike, link: int | str, point: ArrayLike, root: ArrayLike | None = None
+) -> np.ndarray:
     """J_i = Γ(r) J S_i (eq. 4): ``ṙ = J_i θ̇`` for a point r fixed on link ``link``.
 
     theta ``(n,)`` or ``(T, n)``; link an index or name; point ``(3,)`` or ``(T, 3)`` in world
@@ -550,7 +561,7 @@ class Pose:
             self._W, self._P, self._A = world_poses(model, theta, root)
             self.frames = _frames(self._W, self._P)
 
-    def joint_torques(self, links, points, forces):
+    def joint_torques(self, links: ArrayLike, points: ArrayLike, forces: ArrayLike) -> np.ndarray:
         """τ = Σ_i J_iᵀ f_i: the joint torques of forces f_i (N, 3) applied at points (N, 3) on links
         (N,), both world, for a one-configuration Pose -> (n,).  Column j of J_i is a_j × (r_i − p_j),
         so τ_j = Σ_i a_j · ((r_i − p_j) × f_i) over the points whose link has j on its path to the root:
@@ -562,7 +573,7 @@ class Pose:
         moment = cross(np.asarray(points, float)[kk] - P[jj], np.asarray(forces, float)[kk])
         return np.bincount(jj, weights=np.einsum("ki,ki->k", A[jj], moment), minlength=self.model.n)
 
-    def jacobians(self, links, points, local=False):
+    def jacobians(self, links: ArrayLike, points: ArrayLike, local: bool = False) -> np.ndarray:
         if isinstance(links, np.ndarray) and links.dtype.kind in "iu":
             links = links.astype(np.int64, copy=False)  # indices already
             if links.size and (links.min() < 0 or links.max() >= self.model.n):
@@ -579,7 +590,7 @@ class Pose:
         return J[0] if self._single else J
 
 
-def effective_compliance(jacobians, compliance):
+def effective_compliance(jacobians: ArrayLike, compliance: ArrayLike) -> np.ndarray:
     """G = J C Jᵀ (eq. 5, 6) for N contacts: ``Δu = G Δf`` with Δu, Δf stacked per contact.
 
     jacobians ``(..., N, 3, n)`` (point Jacobians J_i, e.g. from :func:`point_jacobians`);

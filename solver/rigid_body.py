@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .contact import MeshQuery, check_mesh
 from .errors import IcapError
@@ -25,7 +26,7 @@ from .spatial import adjoint, make_transform, spatial_cross, twist_exp
 __all__ = ["Body", "BodyState", "spatial_inertia", "free_velocity", "mobility", "integrate", "mass_properties"]
 
 
-def mass_properties(vertices, faces, density=1000.0):
+def mass_properties(vertices: ArrayLike, faces: ArrayLike, density: float = 1000.0) -> tuple:
     """Mass, centre of mass (3,) and inertia about it (3, 3) of a closed mesh (trimesh's integrals)."""
     import trimesh
 
@@ -90,7 +91,7 @@ class Body:
         return spatial_inertia(self.mass, self.inertia)
 
     @property
-    def vertex_spacing(self):
+    def vertex_spacing(self) -> float:
         """sqrt(surface area / vertex count) (m): the typical distance between the body's vertices.  A
         moving body touches static geometry at its vertices, so a static edge or corner narrower than
         this can cut into its faces unseen."""
@@ -117,7 +118,7 @@ class BodyState:
         return T
 
 
-def spatial_inertia(mass, inertia):
+def spatial_inertia(mass: float, inertia: ArrayLike) -> np.ndarray:
     """``diag(I_c, m I)``: (6, 6)."""
     M = np.zeros((6, 6))
     M[:3, :3] = inertia
@@ -125,7 +126,7 @@ def spatial_inertia(mass, inertia):
     return M
 
 
-def free_velocity(body, state, h, gravity):
+def free_velocity(body: Body, state: BodyState, h: float, gravity: ArrayLike) -> np.ndarray:
     """φ̄ = φ + h M⁻¹ ([φ]ᵀ M φ + w_ext): the velocity after one step without contact forces (6,)."""
     M = body.M
     R = state.T_world_com[:3, :3]
@@ -134,13 +135,13 @@ def free_velocity(body, state, h, gravity):
     return state.phi + h * np.linalg.solve(M, bias + w_ext)
 
 
-def mobility(body, state, h):
+def mobility(body: Body, state: BodyState, h: float) -> np.ndarray:
     """Σ_b = h² Ad M⁻¹ Adᵀ (6, 6), world frame: a world wrench w applied over the step moves a body point
     r by Γ(r) Σ_b w more than the free motion h Γ(r) Ad φ̄ (for a force f at r', w = Γ(r')ᵀ f)."""
     Ad = adjoint(state.T_world_com)
     return h * h * Ad @ np.linalg.solve(body.M, Ad.T)
 
 
-def integrate(state, phi_new, h):
+def integrate(state: BodyState, phi_new: np.ndarray, h: float) -> BodyState:
     """The next state: T_world_com exp(h [φ]^) with φ = phi_new (body frame)."""
     return BodyState(state.T_world_com @ twist_exp(h * np.asarray(phi_new)), np.asarray(phi_new, float))

@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .capture import resample_analog
 from .compliance import ContactTrack
@@ -41,7 +42,7 @@ class ForceSensor:
     calibration: np.ndarray = None
 
 
-def sensor_wrench(capture, sensor):
+def sensor_wrench(capture, sensor: ForceSensor) -> np.ndarray:
     """(T, 6) the load on the sensor plate (f, τ) in the sensor frame, on the motion clock, anti-aliased."""
     raw = resample_analog(capture, list(sensor.channels))
     C = np.eye(6) if sensor.calibration is None else np.asarray(sensor.calibration, float)
@@ -50,7 +51,7 @@ def sensor_wrench(capture, sensor):
     return raw @ C.T
 
 
-def centre_of_pressure(wrench, plate_height, min_normal_force):
+def centre_of_pressure(wrench: ArrayLike, plate_height: float, min_normal_force: float) -> np.ndarray:
     """(T, 3) centre of pressure on the top plate in the sensor frame; NaN where |f_z| < min_normal_force."""
     f, tau = wrench[:, :3], wrench[:, 3:]
     h = plate_height

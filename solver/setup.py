@@ -34,7 +34,7 @@ class CaptureSetup:
     time_offset: float = 0.0
 
 
-def save_capture_setup(setup, path, model=None):
+def save_capture_setup(setup: CaptureSetup, path, model=None) -> None:
     d = {
         "format": SETUP_FORMAT,
         "version": SETUP_VERSION,
@@ -55,7 +55,7 @@ def save_capture_setup(setup, path, model=None):
     Path(path).write_text(json.dumps(d, indent=1))
 
 
-def load_capture_setup(path, model):
+def load_capture_setup(path, model) -> CaptureSetup:
     """Read a setup JSON; IcapError naming the file and the field on bad content."""
     path = Path(path)
     try:
@@ -106,7 +106,7 @@ class Take:
     issues: list = field(default_factory=list)
 
 
-def load_take(path, model, setup=None, **read_options):
+def load_take(path, model, setup=None, **read_options) -> Take:
     """Read a capture, solve IK for its markers and make contact tracks from its sensors.
 
     setup: a CaptureSetup, a path to its JSON, or None for ``<stem>.json`` next to the capture (or,

@@ -27,6 +27,7 @@ other way, a to b, as in §7.1.2 where ``Adᵀ`` brings a world wrench into body
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "cross",
@@ -54,13 +55,13 @@ _LEVI_CIVITA[[0, 1, 2], [1, 2, 0], [2, 0, 1]] = 1.0
 _LEVI_CIVITA[[0, 2, 1], [2, 1, 0], [1, 0, 2]] = -1.0
 
 
-def cross(a, b):
+def cross(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """a × b for stacks of vectors ``(..., 3)``: (a × b)_i = ε_ijk a_j b_k (the same as np.cross, in one
     einsum: several times faster on the small stacks of a simulation step)."""
     return np.einsum("ijk,...j,...k->...i", _LEVI_CIVITA, a, b)
 
 
-def skew(p):
+def skew(p: ArrayLike) -> np.ndarray:
     """[p]: the skew-symmetric matrix with ``[p] x = p × x``.  ``(..., 3) -> (..., 3, 3)``."""
     p = np.asarray(p, dtype=float)
     out = np.zeros(p.shape + (3,))
@@ -73,7 +74,7 @@ def skew(p):
     return out
 
 
-def unskew(S):
+def unskew(S: ArrayLike) -> np.ndarray:
     """The vector p of a skew matrix [p] (its skew-symmetric part).  ``(..., 3, 3) -> (..., 3)``."""
     S = np.asarray(S, dtype=float)
     return 0.5 * np.stack(
@@ -81,7 +82,7 @@ def unskew(S):
     )
 
 
-def make_transform(R=None, p=None):
+def make_transform(R: ArrayLike | None = None, p: ArrayLike | None = None) -> np.ndarray:
     """The homogeneous transform ``[[R, p], [0, 1]]``.  R ``(..., 3, 3)``, p ``(..., 3)`` -> ``(..., 4, 4)``.
 
     Either may be omitted (identity rotation, zero translation); leading axes broadcast.
@@ -96,14 +97,14 @@ def make_transform(R=None, p=None):
     return T
 
 
-def invert_transform(T):
+def invert_transform(T: ArrayLike) -> np.ndarray:
     """``T_b_a`` from ``T_a_b``: ``[[Rᵀ, -Rᵀ p], [0, 1]]``.  ``(..., 4, 4) -> (..., 4, 4)``."""
     T = np.asarray(T, dtype=float)
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
     return make_transform(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
 
 
-def transform_points(T_a_b, x_b):
+def transform_points(T_a_b: ArrayLike, x_b: ArrayLike) -> np.ndarray:
     """Points in a coordinates from b coordinates: ``x_a = R x_b + p``.
 
     T_a_b ``(..., 4, 4)``, x_b ``(..., 3)`` -> ``(..., 3)`` (leading axes broadcast).
@@ -113,7 +114,7 @@ def transform_points(T_a_b, x_b):
     return np.einsum("...ij,...j->...i", T_a_b[..., :3, :3], x_b) + T_a_b[..., :3, 3]
 
 
-def rotation_about_axis(axis, angle):
+def rotation_about_axis(axis: ArrayLike, angle: ArrayLike) -> np.ndarray:
     """Rodrigues: the rotation by ``angle`` about the unit ``axis``.
 
     axis ``(..., 3)`` (normalised here), angle ``(...)`` -> ``(..., 3, 3)``;
@@ -128,7 +129,7 @@ def rotation_about_axis(axis, angle):
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
-def adjoint(T_a_b):
+def adjoint(T_a_b: ArrayLike) -> np.ndarray:
     """Ad(T_a_b) = ``[[R, 0], [[p] R, R]]``, maps twists in b to twists in a.  ``(..., 4, 4) -> (..., 6, 6)``."""
     T_a_b = np.asarray(T_a_b, dtype=float)
     R = T_a_b[..., :3, :3]
@@ -139,7 +140,7 @@ def adjoint(T_a_b):
     return Ad
 
 
-def transform_twist(T_a_b, phi_b):
+def transform_twist(T_a_b: ArrayLike, phi_b: ArrayLike) -> np.ndarray:
     """φ_a = Ad(T_a_b) φ_b for a spatial velocity φ = (ω, v).  ``(..., 4, 4), (..., 6) -> (..., 6)``.
 
     Computed without forming Ad: ``ω_a = R ω_b``, ``v_a = R v_b + p × (R ω_b)``.
@@ -152,7 +153,7 @@ def transform_twist(T_a_b, phi_b):
     return np.concatenate([w, v], axis=-1)
 
 
-def transform_wrench(T_a_b, w_b):
+def transform_wrench(T_a_b: ArrayLike, w_b: ArrayLike) -> np.ndarray:
     """w_a from w_b for a wrench w = (τ, f), keeping power invariant: ``w_a = Ad(T_a_b)⁻ᵀ w_b = Ad(T_b_a)ᵀ w_b``.
 
     ``(..., 4, 4), (..., 6) -> (..., 6)``: ``f_a = R f_b``, ``τ_a = R τ_b + p × f_a``.
@@ -165,7 +166,7 @@ def transform_wrench(T_a_b, w_b):
     return np.concatenate([tau, f], axis=-1)
 
 
-def gamma(r):
+def gamma(r: ArrayLike) -> np.ndarray:
     """Γ(r) = ``([-r] I)``, a ``3 × 6`` matrix per point: ``ṙ = Γ(r) φ`` and ``w = Γ(r)ᵀ f``.
 
     ``(..., 3) -> (..., 3, 6)``; r and φ in the same frame, v of φ at that frame's origin.
@@ -177,7 +178,7 @@ def gamma(r):
     return G
 
 
-def spatial_cross(phi):
+def spatial_cross(phi: ArrayLike) -> np.ndarray:
     """[φ] = ``[[[ω], 0], [[v], [ω]]]``, the spatial cross product of a twist.  ``(..., 6) -> (..., 6, 6)``."""
     phi = np.asarray(phi, dtype=float)
     W = skew(phi[..., :3])
@@ -188,14 +189,14 @@ def spatial_cross(phi):
     return X
 
 
-def is_rotation(R, tol=1e-6):
+def is_rotation(R: ArrayLike, tol: float = 1e-6) -> bool:
     """Whether each ``(..., 3, 3)`` matrix is orthonormal with determinant +1 (to ``tol``).  -> ``(...)`` bool."""
     R = np.asarray(R, dtype=float)
     err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-1, -2))
     return (err <= tol) & (np.abs(np.linalg.det(R) - 1.0) <= tol) & np.isfinite(R).all(axis=(-1, -2))
 
 
-def matrix_from_quaternion(q):
+def matrix_from_quaternion(q: ArrayLike) -> np.ndarray:
     """Rotation matrix of a quaternion (w, x, y, z) (normalised here).  ``(..., 4) -> (..., 3, 3)``."""
     q = np.asarray(q, dtype=float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -217,7 +218,7 @@ def matrix_from_quaternion(q):
     return R.reshape(q.shape[:-1] + (3, 3))
 
 
-def quaternion_from_matrix(R):
+def quaternion_from_matrix(R: ArrayLike) -> np.ndarray:
     """Unit quaternion (w, x, y, z) with w ≥ 0 of a rotation matrix (Shepperd's method).
     ``(..., 3, 3) -> (..., 4)``."""
     R = np.asarray(R, dtype=float)
@@ -248,7 +249,7 @@ def quaternion_from_matrix(R):
     return q.reshape(batch + (4,))
 
 
-def twist_exp(phi):
+def twist_exp(phi: ArrayLike) -> np.ndarray:
     """exp([φ]^) for twists φ = (ω, v): the rigid motion of unit time at that spatial velocity.
 
     ``(..., 6) -> (..., 4, 4)``; rotation by Rodrigues, translation ``V v`` with
@@ -269,7 +270,7 @@ def twist_exp(phi):
     return make_transform(R, np.einsum("...ij,...j->...i", V, v))
 
 
-def rigid_fit(x_b, x_a, weights=None):
+def rigid_fit(x_b: ArrayLike, x_a: ArrayLike, weights: ArrayLike | None = None) -> np.ndarray:
     """T_a_b minimising Σ w |T_a_b x_b − x_a|² (Kabsch / Horn, SVD), batched.
 
     x_b, x_a ``(..., m, 3)`` corresponding points; weights ``(..., m)`` (0 for missing points; NaN

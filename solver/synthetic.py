@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .capture import Capture
 from .io import write_c3d, write_ft_csv, write_marker_csv
@@ -152,7 +153,15 @@ def _newton(fun, u, tol=1e-12, iters=30, h=1e-7):
     return u, np.abs(fun(u[None])[0]).max()
 
 
-def simulate_quasistatic(model, theta_r, compliance, surface, proxy, mu=0.6, root=None):
+def simulate_quasistatic(
+    model,
+    theta_r: ArrayLike,
+    compliance: ArrayLike,
+    surface,
+    proxy: int,
+    mu: float = 0.6,
+    root: ArrayLike | None = None,
+) -> QuasiStaticResult:
     """The quasi-static interaction of proxy ``proxy`` (an index into ``model.proxies``) with ``surface``.
 
     theta_r (T, n) reference trajectory; compliance (T, n) diagonal C(t) in rad/(N·m); root
