@@ -6,9 +6,11 @@ from pathlib import Path
 
 import pytest
 
+from helpers import SHARED_DATA
+
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT / "icap_addon" / "data" / "sample_stroke.c3d"
-BUNNY = ROOT.parent / "shared" / "data" / "meshes" / "bunny.obj"
+BUNNY = SHARED_DATA / "meshes" / "bunny.obj"
 
 
 def run_batch(*args, cwd):

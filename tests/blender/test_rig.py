@@ -8,6 +8,8 @@ bpy = pytest.importorskip("bpy")
 import solver  # noqa: E402
 from icap_addon import convert, rig  # noqa: E402
 
+from helpers import SHARED_DATA  # noqa: E402
+
 
 def test_register_and_unregister_twice():
     import icap_addon
@@ -193,12 +195,29 @@ def test_importing_a_non_capture_file_is_refused(empty_scene, tmp_path):
 
 
 def test_markers_that_do_not_fit_the_rig_are_refused(empty_scene):
-    vicon = SAMPLE.parents[3] / "shared" / "data" / "c3d" / "markers_analogs.c3d"
+    vicon = SHARED_DATA / "c3d" / "markers_analogs.c3d"
     if not vicon.exists():
         pytest.skip(f"shared C3D not found at {vicon}")
     bpy.ops.icap.add_hand()
     with pytest.raises(RuntimeError, match="has no marker named 'wrist_radial'"):
         bpy.ops.icap.import_capture(filepath=str(vicon))
+
+
+def test_a_damaged_stored_capture_is_reported_not_raised(empty_scene):
+    """A take stored on the hand that lacks a field (an edited or old file) is an error report naming
+    the field, through each operator that reads it, not a KeyError traceback."""
+    bpy.ops.icap.add_hand()
+    hand = bpy.context.active_object
+    hand["icap_capture"] = {"times": [0.0, 0.002], "rate": 500.0}
+    with pytest.raises(RuntimeError, match="has no field 'theta'"):
+        bpy.ops.icap.estimate()
+    bpy.ops.mesh.primitive_cube_add()
+    cube = bpy.context.active_object
+    bpy.context.view_layer.objects.active = hand
+    hand.select_set(True)
+    cube.select_set(True)
+    with pytest.raises(RuntimeError, match="has no field 'theta'"):
+        bpy.ops.icap.resimulate()
 
 
 def test_an_armature_without_dof_metadata_cannot_resimulate(empty_scene):
