@@ -182,10 +182,8 @@ def simulate_quasistatic(
         return F, c, c - rad * nrm, nrm, d - rad
 
     theta = theta_r.copy()
-    force = np.zeros((T, 3))
-    point = np.full((T, 3), np.nan)
-    state = np.zeros(T, np.int8)
-    residual = np.zeros(T)
+    force, point = np.zeros((T, 3)), np.full((T, 3), np.nan)
+    state, residual = np.zeros(T, np.int8), np.zeros(T)
     anchor = m_local = None
     for k in range(T):
         F0, _, p0, n0, g0 = (a[0] for a in geometry(theta_r[k][None]))
