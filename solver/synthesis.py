@@ -46,7 +46,6 @@ Results are reported per frame of the trajectory (``substeps`` steps per frame).
 
 from __future__ import annotations
 
-import contextlib
 import enum
 import functools
 import time
@@ -192,19 +191,31 @@ class StageClock:
 
     def __init__(self):
         self.seconds = dict.fromkeys(_STAGES, 0.0)
-        self._inner = []
+        self._open = []  # [start time, time of nested stages] per open stage
+        self._stages = {name: _Stage(self, name) for name in _STAGES}
 
-    @contextlib.contextmanager
-    def stage(self, name: str):
-        t0 = time.perf_counter()
-        self._inner.append(0.0)
-        try:
-            yield
-        finally:
-            dt = time.perf_counter() - t0
-            self.seconds[name] += dt - self._inner.pop()
-            if self._inner:
-                self._inner[-1] += dt
+    def stage(self, name: str) -> _Stage:
+        """The context manager that times stage ``name`` (one of "contacts", "assembly", "lcp", "cones",
+        "integration")."""
+        return self._stages[name]
+
+
+class _Stage:
+    """``with`` one stage of a :class:`StageClock` (a plain class: cheaper per step than a generator)."""
+
+    def __init__(self, clock, name):
+        self.clock, self.name = clock, name
+
+    def __enter__(self):
+        self.clock._open.append([time.perf_counter(), 0.0])
+
+    def __exit__(self, *exc):
+        t0, inner = self.clock._open.pop()
+        dt = time.perf_counter() - t0
+        self.clock.seconds[self.name] += dt - inner
+        if self.clock._open:
+            self.clock._open[-1][1] += dt
+        return False
 
 
 @dataclass(frozen=True)
@@ -260,7 +271,7 @@ class SynthesisModel:
     clock: StageClock
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StepTarget:
     """What a step drives towards: θr(k+1) (n,), C(k+1) (n,), T_world_root(k+1) (4, 4), and the output
     frame it belongs to (where its drift θ_err is recorded)."""
@@ -271,7 +282,7 @@ class StepTarget:
     frame: int
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StepReport:
     """What one step did: its :class:`Outcome`, LCP pivots, corrections (re-solves with added planes),
     the deepest penetration at its start (m), whether it still ends deeper than the tolerance inside a
@@ -286,7 +297,7 @@ class StepReport:
     drift: tuple | None
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Ahead:
     """Where a step ended, the next step's start: the hand's pose, its root T_world_root, the bodies'
     poses T_world_body and the contacts found there."""
@@ -297,7 +308,7 @@ class _Ahead:
     contacts: _Contacts
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _DriftProbe:
     """What the drift θ_err of eq. 7 of a step needs, measured where the step ended: its hand contacts'
     links (H,) and points (H, 3) world, its start frames T_world_link (n, 4, 4), forces (H, 3), C and
@@ -692,7 +703,7 @@ def coulomb_slip(G_own, du, f, tangent, mu_fn):
 # ---------------------------------------------------------------- stage 1: the step's start
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Start:
     """A step's start: the hand's pose, the bodies' poses T_world_body, the contacts there, and the
     captured root's own motion over the step T_Δ = T_root(k+1) T_root(k)⁻¹ (4, 4), None if it stays."""
@@ -733,7 +744,7 @@ def start_configuration(model: SynthesisModel, state: SynthesisState) -> tuple[_
 # ---------------------------------------------------------------- stage 2: eq. 10 and the LCP's data
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _ConeLCP:
     """The LCP data of §7.1.3 for K contacts with c = 2m + 1 cone directions: D (K, 3, c) the cones,
     DU (K, c, r) = D_iᵀ U_i, q_cone (K, c) = s_i0 e_0 + D_iᵀ q₀_i, and the working set to start from
@@ -885,7 +896,7 @@ def integrate_step(
     return theta_new, new_states
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Step:
     """One solve of a step for a contact set: forces f (K, 3) on side A, the hand's θ(k+1), the
     dynamic bodies' next states, the :class:`Outcome` and the LCP result (None without contacts)."""
@@ -912,7 +923,7 @@ def _solve(model, state, memory, cs, start) -> _Step:
 # ---------------------------------------------------------------- stage 5: look-ahead and corrections
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _LookAhead:
     """Where a solve ended: the hand's pose and the bodies' poses there, the contacts found there
     (``found``, the next step's), and the contacts ``deep`` (indices into ``touch``) that go deeper than
@@ -1024,7 +1035,7 @@ def _half_spaces(model, cs, ahead: _LookAhead, start: _Start, step: _Step) -> _C
     return _Contacts.concat(rows)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Corrected:
     """A step's last accepted solve: the solve, the contacts it was solved over, where it ended, and
     the LCP pivots and corrections it took."""
@@ -1085,8 +1096,7 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
         ends_inside=bool(found.separation.min(initial=0.0) < -model.options.penetration_tolerance),
         drift=drift,
     )
-    return replace(
-        state,
+    return SynthesisState(
         theta=run.step.theta,
         bodies=run.step.states,
         contacts=cs,
@@ -1095,6 +1105,7 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
         slip=memory.slip,
         drift=probe,
         ahead=_Ahead(run.ahead.pose, t.root, run.ahead.body_poses, found),
+        target=t,
         report=report,
     )
 
