@@ -1,7 +1,10 @@
 """The iCap tab of the 3D view's sidebar."""
+
 from __future__ import annotations
 
 import bpy
+
+from . import convert
 
 
 class ICAP_PT_rig(bpy.types.Panel):
@@ -28,11 +31,11 @@ class ICAP_PT_rig(bpy.types.Panel):
         layout.label(text="Estimate")
         layout.operator("icap.estimate", icon="GRAPH")
         if obj is not None and "icap_events" in obj:
-            import json
-            for e in json.loads(obj["icap_events"]):
-                bad = sum(1 for v, c in zip(e["valid"], e["compliance"]) if not v and c >= 0)
-                layout.label(text=f"frame {e['frame']}: track {e['track']}, {bad} flagged",
-                             icon="ERROR" if bad else "CHECKMARK")
+            for e in convert.events_from_json(obj["icap_events"]):
+                bad = e["flagged"]  # ContactEvent.flagged, counted when it was baked
+                layout.label(
+                    text=f"frame {e['frame']}: track {e['track']}, {bad} flagged", icon="ERROR" if bad else "CHECKMARK"
+                )
         layout.label(text="Resimulate")
         for prop in ("friction", "friction_directions", "compliance_scale", "substeps", "frame_start", "frame_end"):
             layout.prop(s, prop)

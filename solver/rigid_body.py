@@ -9,27 +9,30 @@ spatial velocity φ = (ω, v) is in that frame, its spatial inertia ``M = diag(I
 and the pose by ``T_world_com ← T_world_com exp(h [φ(k+1)]^)``.  A point r (world) on the body then
 moves by ``h Γ(r) Ad φ(k+1)``; with the contact wrench ``w = Adᵀ Γᵀ f_body`` that is the notes'
 ``U_φ f + u_φ`` with ``U_φ = −h² Γ Ad M⁻¹ Adᵀ Γᵀ`` (f the force on the hand, −f on the body) and
-``u_φ = h Γ Ad φ̄``; :func:`mobility` gives ``W = h² Ad M⁻¹ Adᵀ`` so that ``U_φ = −Γ W Γᵀ``.
+``u_φ = h Γ Ad φ̄``; :func:`mobility` gives ``Σ_b = h² Ad M⁻¹ Adᵀ`` so that ``U_φ = −Γ Σ_b Γᵀ``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .contact import MeshQuery, check_mesh
+from .errors import IcapError
 from .spatial import adjoint, make_transform, spatial_cross, twist_exp
 
-__all__ = ["Body", "BodyState", "spatial_inertia", "free_velocity", "mobility", "integrate",
-           "mass_properties"]
+__all__ = ["Body", "BodyState", "spatial_inertia", "free_velocity", "mobility", "integrate", "mass_properties"]
 
 
-def mass_properties(vertices, faces, density=1000.0):
+def mass_properties(vertices: ArrayLike, faces: ArrayLike, density: float = 1000.0) -> tuple:
     """Mass, centre of mass (3,) and inertia about it (3, 3) of a closed mesh (trimesh's integrals)."""
     import trimesh
+
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
     if not mesh.is_volume:
-        raise ValueError("mass properties need a closed, consistently oriented mesh; give mass and inertia")
+        raise IcapError("mass properties need a closed, consistently oriented mesh; give mass and inertia")
     mesh.density = density
     return float(mesh.mass), np.asarray(mesh.center_mass, float), np.asarray(mesh.moment_inertia, float)
 
@@ -58,11 +61,11 @@ class Body:
         self.vertices, self.faces = check_mesh(self.vertices, self.faces, label)
         self.pose = np.eye(4) if self.pose is None else np.asarray(self.pose, float)
         if self.pose.shape != (4, 4) or not np.all(np.isfinite(self.pose)):
-            raise ValueError(f"{label}: pose must be a finite (4, 4) transform")
+            raise IcapError(f"{label}: pose must be a finite (4, 4) transform")
         if self.query is None:
             self.query = MeshQuery(self.vertices, self.faces, label)
         if self.friction is not None and not self.friction >= 0:
-            raise ValueError(f"{label}: friction {self.friction} must be >= 0")
+            raise IcapError(f"{label}: friction {self.friction} must be >= 0")
         if self.dynamic:
             if self.mass is None or self.inertia is None or self.com is None:
                 m, c, I = mass_properties(self.vertices, self.faces)
@@ -74,10 +77,10 @@ class Body:
                 self.inertia = I if self.inertia is None else np.asarray(self.inertia, float)
             self.mass = float(self.mass)
             if not self.mass > 0:
-                raise ValueError(f"{label}: mass {self.mass} must be positive")
+                raise IcapError(f"{label}: mass {self.mass} must be positive")
             self.inertia = np.asarray(self.inertia, float)
             if self.inertia.shape != (3, 3) or np.linalg.eigvalsh(0.5 * (self.inertia + self.inertia.T)).min() <= 0:
-                raise ValueError(f"{label}: inertia must be a symmetric positive definite (3, 3) matrix")
+                raise IcapError(f"{label}: inertia must be a symmetric positive definite (3, 3) matrix")
             self.com = np.asarray(self.com, float)
         else:
             self.com = np.zeros(3) if self.com is None else np.asarray(self.com, float)
@@ -88,7 +91,7 @@ class Body:
         return spatial_inertia(self.mass, self.inertia)
 
     @property
-    def vertex_spacing(self):
+    def vertex_spacing(self) -> float:
         """sqrt(surface area / vertex count) (m): the typical distance between the body's vertices.  A
         moving body touches static geometry at its vertices, so a static edge or corner narrower than
         this can cut into its faces unseen."""
@@ -115,7 +118,7 @@ class BodyState:
         return T
 
 
-def spatial_inertia(mass, inertia):
+def spatial_inertia(mass: float, inertia: ArrayLike) -> np.ndarray:
     """``diag(I_c, m I)``: (6, 6)."""
     M = np.zeros((6, 6))
     M[:3, :3] = inertia
@@ -123,7 +126,7 @@ def spatial_inertia(mass, inertia):
     return M
 
 
-def free_velocity(body, state, h, gravity):
+def free_velocity(body: Body, state: BodyState, h: float, gravity: ArrayLike) -> np.ndarray:
     """φ̄ = φ + h M⁻¹ ([φ]ᵀ M φ + w_ext): the velocity after one step without contact forces (6,)."""
     M = body.M
     R = state.T_world_com[:3, :3]
@@ -132,13 +135,13 @@ def free_velocity(body, state, h, gravity):
     return state.phi + h * np.linalg.solve(M, bias + w_ext)
 
 
-def mobility(body, state, h):
-    """W = h² Ad M⁻¹ Adᵀ (6, 6), world frame: a world wrench w applied over the step moves a body point
-    r by Γ(r) W w more than the free motion h Γ(r) Ad φ̄ (for a force f at r', w = Γ(r')ᵀ f)."""
+def mobility(body: Body, state: BodyState, h: float) -> np.ndarray:
+    """Σ_b = h² Ad M⁻¹ Adᵀ (6, 6), world frame: a world wrench w applied over the step moves a body point
+    r by Γ(r) Σ_b w more than the free motion h Γ(r) Ad φ̄ (for a force f at r', w = Γ(r')ᵀ f)."""
     Ad = adjoint(state.T_world_com)
     return h * h * Ad @ np.linalg.solve(body.M, Ad.T)
 
 
-def integrate(state, phi_new, h):
+def integrate(state: BodyState, phi_new: np.ndarray, h: float) -> BodyState:
     """The next state: T_world_com exp(h [φ]^) with φ = phi_new (body frame)."""
     return BodyState(state.T_world_com @ twist_exp(h * np.asarray(phi_new)), np.asarray(phi_new, float))

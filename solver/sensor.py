@@ -12,18 +12,21 @@ A point force f at p = (p_x, p_y, h) on the top plate gives τ = p × f, hence t
 defined where |f_z| is above a threshold (a free moment about z, from a finger pad twisting on the
 plate, does not move it).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .capture import resample_analog
 from .compliance import ContactTrack
+from .errors import IcapError
 from .kinematics import forward_kinematics
 from .spatial import transform_points
 
-__all__ = ["ForceSensor", "sensor_wrench", "centre_of_pressure", "contact_tracks"]
+__all__ = ["ForceSensor", "sensor_wrench", "centre_of_pressure", "contact_tracks", "ContactTracks"]
 
 
 @dataclass(frozen=True)
@@ -39,16 +42,16 @@ class ForceSensor:
     calibration: np.ndarray = None
 
 
-def sensor_wrench(capture, sensor):
+def sensor_wrench(capture, sensor: ForceSensor) -> np.ndarray:
     """(T, 6) the load on the sensor plate (f, τ) in the sensor frame, on the motion clock, anti-aliased."""
     raw = resample_analog(capture, list(sensor.channels))
     C = np.eye(6) if sensor.calibration is None else np.asarray(sensor.calibration, float)
     if C.shape != (6, 6):
-        raise ValueError(f"sensor {sensor.name!r}: calibration matrix has shape {C.shape}, expected (6, 6)")
+        raise IcapError(f"sensor {sensor.name!r}: calibration matrix has shape {C.shape}, expected (6, 6)")
     return raw @ C.T
 
 
-def centre_of_pressure(wrench, plate_height, min_normal_force):
+def centre_of_pressure(wrench: ArrayLike, plate_height: float, min_normal_force: float) -> np.ndarray:
     """(T, 3) centre of pressure on the top plate in the sensor frame; NaN where |f_z| < min_normal_force."""
     f, tau = wrench[:, :3], wrench[:, 3:]
     h = plate_height
@@ -60,33 +63,45 @@ def centre_of_pressure(wrench, plate_height, min_normal_force):
     return p
 
 
-def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_force=0.2):
+class ContactTracks(list):
+    """The tracks :func:`contact_tracks` made (a list of :class:`ContactTrack`), with ``issues``: the
+    soft problems it found (list of str)."""
+
+    def __init__(self, tracks=(), issues=()):
+        super().__init__(tracks)
+        self.issues = list(issues)
+
+
+def contact_tracks(model, capture, sensors, theta, root=None, *, min_normal_force=0.2) -> ContactTracks:
     """One :class:`ContactTrack` per sensor: force on the hand (world, every frame, noise included),
     the contact point (world, NaN where the normal force is below ``min_normal_force``) and the link:
     the one whose proxy surface is nearest to the contact point over the frames in contact.
 
     theta (T, n) and root (T, 4, 4) from IK on the same clock.  A sensor that never sees
-    ``min_normal_force`` still gives a track (forces only, points NaN) and an entry in capture.issues.
+    ``min_normal_force`` still gives a track (forces only, points NaN) and an entry in the returned
+    :class:`ContactTracks`' ``issues`` (the capture is not changed).
     """
     theta = np.asarray(theta, float)
-    frames = forward_kinematics(model, theta, root)                               # (T, n, 4, 4)
-    centers = transform_points(frames[:, model.proxy_links], model.proxy_centers[None])   # (T, P, 3)
-    tracks = []
+    frames = forward_kinematics(model, theta, root)  # (T, n, 4, 4)
+    centers = transform_points(frames[:, model.proxy_links], model.proxy_centers[None])  # (T, P, 3)
+    tracks = ContactTracks()
     for s in sensors:
         w = sensor_wrench(capture, s)
         if np.any(~np.isfinite(w)):
             bad = np.flatnonzero(~np.all(np.isfinite(w), axis=1))
-            raise ValueError(f"{capture.source}: sensor {s.name!r} has no data at motion frames "
-                             f"{bad[0]}..{bad[-1]} (outside the analog span)")
+            raise IcapError(
+                f"{capture.source}: sensor {s.name!r} has no data at motion frames "
+                f"{bad[0]}..{bad[-1]} (outside the analog span)"
+            )
         pose = np.asarray(s.pose, dtype=float)
         force_on_hand = -(w[:, :3] @ pose[:3, :3].T)
         points = transform_points(pose, centre_of_pressure(w, s.plate_height, min_normal_force))
         contact = np.all(np.isfinite(points), axis=1)
         if not contact.any():
-            capture.issues.append(f"{capture.source}: sensor {s.name!r} never reaches {min_normal_force} N")
+            tracks.issues.append(f"{capture.source}: sensor {s.name!r} never reaches {min_normal_force} N")
             link = int(model.proxy_links[0])
         else:
             gap = np.linalg.norm(centers[contact] - points[contact][:, None], axis=-1) - model.proxy_radii
-            link = int(model.proxy_links[np.argmin(np.median(gap, axis=0))])     # the proxy nearest overall
+            link = int(model.proxy_links[np.argmin(np.median(gap, axis=0))])  # the proxy nearest overall
         tracks.append(ContactTrack(link, points, force_on_hand, name=s.name))
     return tracks

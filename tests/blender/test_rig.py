@@ -1,4 +1,5 @@
 """The hand rig in Blender against the solver's own kinematics."""
+
 import numpy as np
 import pytest
 
@@ -7,9 +8,12 @@ bpy = pytest.importorskip("bpy")
 import solver  # noqa: E402
 from icap_addon import convert, rig  # noqa: E402
 
+from helpers import SHARED_DATA  # noqa: E402
+
 
 def test_register_and_unregister_twice():
     import icap_addon
+
     for _ in range(2):
         icap_addon.register()
         assert hasattr(bpy.ops.icap, "add_hand")
@@ -37,8 +41,9 @@ def test_add_hand_builds_the_default_hand(empty_scene):
     frames = solver.forward_kinematics(model, np.zeros(model.n))
     for k, s in enumerate(model.proxies):
         e = bpy.data.objects[f"{obj.name} proxy {k:02d}"]
-        np.testing.assert_allclose(np.array(e.matrix_world.translation),
-                                   solver.transform_points(frames[s.link], s.center), atol=1e-6)
+        np.testing.assert_allclose(
+            np.array(e.matrix_world.translation), solver.transform_points(frames[s.link], s.center), atol=1e-6
+        )
 
 
 def test_posed_rig_matches_solver_forward_kinematics(empty_scene, rng):
@@ -70,6 +75,7 @@ def rng():
 
 def test_baked_pose_action_plays_back_the_solver_pose(empty_scene, rng):
     from icap_addon import bake
+
     bpy.ops.icap.add_hand()
     obj = bpy.context.active_object
     model = rig.hand_model(obj)
@@ -77,7 +83,9 @@ def test_baked_pose_action_plays_back_the_solver_pose(empty_scene, rng):
     theta = rng.uniform(model.limits[:, 0], model.limits[:, 1], size=(T, model.n))
     action = bake.new_action(obj, "test pose")
     bake.write_pose(action, obj, model, theta, frame_start=1)
-    bake.write_bone_property(action, obj, model, "icap_compliance", np.tile(np.arange(model.n, dtype=float), (T, 1)) + np.arange(T)[:, None])
+    bake.write_bone_property(
+        action, obj, model, "icap_compliance", np.tile(np.arange(model.n, dtype=float), (T, 1)) + np.arange(T)[:, None]
+    )
     groups = convert.bone_groups(model)
     for k in (0, 17, 49):
         bpy.context.scene.frame_set(k + 1)
@@ -106,8 +114,13 @@ def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
         return np.array(hand.pose.bones[bone][prop]).ravel()
 
     # baked, animated, and varying: θr follows the motion; C is positive
-    assert np.abs(sample("index_middle", "icap_theta_r", scene.frame_start + 100)
-                  - sample("index_middle", "icap_theta_r", scene.frame_start + 500)).max() > 0.05
+    assert (
+        np.abs(
+            sample("index_middle", "icap_theta_r", scene.frame_start + 100)
+            - sample("index_middle", "icap_theta_r", scene.frame_start + 500)
+        ).max()
+        > 0.05
+    )
     assert np.all(sample("index_proximal", "icap_compliance", scene.frame_start + 400) > 0)
     assert any(m.name.startswith("icap ") for m in scene.timeline_markers)
     # resimulate against a UV sphere under the stroke
@@ -125,8 +138,8 @@ def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
     q1 = np.array(hand.pose.bones["index_middle"].rotation_quaternion)
     scene.frame_set(scene.frame_start + 500)
     q2 = np.array(hand.pose.bones["index_middle"].rotation_quaternion)
-    assert np.abs(q1 - q2).max() > 0.01                              # the new action moves the hand
-    assert original.name in bpy.data.actions                       # the capture's action is kept
+    assert np.abs(q1 - q2).max() > 0.01  # the new action moves the hand
+    assert original.name in bpy.data.actions  # the capture's action is kept
     # save, reload: properties, events and both actions are still there
     path = tmp_path / "take.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
@@ -162,7 +175,7 @@ def test_resimulate_moves_a_rigid_body_mesh_with_an_action_of_its_own(empty_scen
     scene.frame_set(scene.frame_start)
     start = np.array(cube.matrix_world.translation)
     scene.frame_set(scene.frame_start + 20)
-    assert np.array(cube.matrix_world.translation)[2] == pytest.approx(start[2], abs=1e-3)   # resting on the floor
+    assert np.array(cube.matrix_world.translation)[2] == pytest.approx(start[2], abs=1e-3)  # resting on the floor
 
 
 def test_resimulate_without_a_mesh_is_refused(empty_scene):
@@ -182,12 +195,29 @@ def test_importing_a_non_capture_file_is_refused(empty_scene, tmp_path):
 
 
 def test_markers_that_do_not_fit_the_rig_are_refused(empty_scene):
-    vicon = SAMPLE.parents[3] / "shared" / "data" / "c3d" / "markers_analogs.c3d"
+    vicon = SHARED_DATA / "c3d" / "markers_analogs.c3d"
     if not vicon.exists():
         pytest.skip(f"shared C3D not found at {vicon}")
     bpy.ops.icap.add_hand()
     with pytest.raises(RuntimeError, match="has no marker named 'wrist_radial'"):
         bpy.ops.icap.import_capture(filepath=str(vicon))
+
+
+def test_a_damaged_stored_capture_is_reported_not_raised(empty_scene):
+    """A take stored on the hand that lacks a field (an edited or old file) is an error report naming
+    the field, through each operator that reads it, not a KeyError traceback."""
+    bpy.ops.icap.add_hand()
+    hand = bpy.context.active_object
+    hand["icap_capture"] = {"times": [0.0, 0.002], "rate": 500.0}
+    with pytest.raises(RuntimeError, match="has no field 'theta'"):
+        bpy.ops.icap.estimate()
+    bpy.ops.mesh.primitive_cube_add()
+    cube = bpy.context.active_object
+    bpy.context.view_layer.objects.active = hand
+    hand.select_set(True)
+    cube.select_set(True)
+    with pytest.raises(RuntimeError, match="has no field 'theta'"):
+        bpy.ops.icap.resimulate()
 
 
 def test_an_armature_without_dof_metadata_cannot_resimulate(empty_scene):
@@ -214,7 +244,7 @@ def test_import_shows_markers_and_sensor_and_clear_removes_them(empty_scene):
     assert "icap_capture" not in hand and "icap_theta_r" not in hand.pose.bones["index_middle"]
     assert not any(n.startswith(("iCap marker ", "iCap sensor ")) for n in bpy.data.objects.keys())
     assert not any(a.name.startswith("iCap") for a in bpy.data.actions)
-    assert "iCap Hand" in bpy.data.objects                          # the rig itself stays
+    assert "iCap Hand" in bpy.data.objects  # the rig itself stays
 
 
 def test_scene_settings_drive_import_and_the_resimulated_frame_range(empty_scene):
@@ -241,8 +271,8 @@ def test_resimulation_uses_the_baked_and_edited_compliance(empty_scene):
     bpy.ops.icap.import_capture(filepath=str(SAMPLE), markers=False)
     bpy.ops.icap.estimate()
     truth = np.load(SAMPLE.with_suffix(".truth.npz"))
-    top = truth["plate_point"][2] + 0.003                                # 3 mm above the captured plate
-    bpy.ops.mesh.primitive_cube_add(size=0.02, location=(0.15, 0.033, top - 0.01))   # under the index only
+    top = truth["plate_point"][2] + 0.003  # 3 mm above the captured plate
+    bpy.ops.mesh.primitive_cube_add(size=0.02, location=(0.15, 0.033, top - 0.01))  # under the index only
     cube = bpy.context.active_object
 
     def resim():
@@ -276,6 +306,7 @@ def test_bvh_query_agrees_with_the_solver_query_near_the_bunny(rng):
     so points just outside an edge or a vertex are not reported inside (a face normal alone got 2 of
     200 wrong here, which threw fingers through the mesh in the resimulation)."""
     from helpers import BUNNY, points_near_the_bunny
+
     if not BUNNY.exists():
         pytest.skip(f"shared mesh not found at {BUNNY}")
     v, f, pts, reach = points_near_the_bunny(rng, 400, seed=3)
