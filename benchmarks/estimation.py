@@ -7,14 +7,15 @@ Peer: the same estimation (onsets, noise, torques, events) with the window fit d
 numpy.linalg.lstsq (the textbook ordinary regression) instead of the vectorised errors-in-variables
 fit over the Frisch–Waugh–Lovell projection.  Target: under 1 s.
 """
-from __future__ import annotations
 
-import _common  # noqa: F401  (first: one BLAS thread)
+from __future__ import annotations
 
 import numpy as np
 
 import solver
 import solver.compliance as comp
+
+import _common  # noqa: F401  (first: one BLAS thread)
 from _common import best_time, pin_one_core, report
 
 RATE, SECONDS = 500.0, 60.0
@@ -55,7 +56,7 @@ def lstsq_window_fit(theta, tau, variance, onset, pre, post, degree):
             r = theta[a:b, j] - X @ coef
             C[j] = coef[-1]
             se[j] = np.sqrt(np.linalg.inv(X.T @ X)[-1, -1] * (r @ r) / max(len(r) - X.shape[1], 1))
-    return comp.summarize_fit(C, se, tau, variance, a, b, max(b - a - degree - 2, 1), "lstsq", onset)
+    return comp.summarize_fit(C, se, tau, variance, a, b, max(b - a - degree - 2, 1), "lstsq")
 
 
 def main():
@@ -71,7 +72,9 @@ def main():
     peer = best_time(lambda: solver.estimate_interaction(hand, t, theta, tracks, method="lstsq"), repeat=3)
     report("estimation time", ours, "per-joint lstsq", peer)
     print(f"target < 1 s: {'met' if ours < 1.0 else 'NOT met'} ({ours:.3f} s)")
-    print(f"TARGET name=estimation_60s_5_tracks_seconds value={ours:.4g} target=<1 met={'true' if ours < 1 else 'false'}")
+    print(
+        f"TARGET name=estimation_60s_5_tracks_seconds value={ours:.4g} target=<1 met={'true' if ours < 1 else 'false'}"
+    )
 
 
 if __name__ == "__main__":

@@ -9,9 +9,8 @@ index finger and wrist: the true torque SNR (range / σ_τ over ±150 ms) and an
 over σθ), the error's mean, median |.|, p90 |.| over all seeds and over the unflagged ones, the
 flag rate and the 90 % interval's coverage; then the issue's targets as TARGET lines.
 """
-from __future__ import annotations
 
-import _common  # noqa: F401  (first: one BLAS thread)
+from __future__ import annotations
 
 import argparse
 import itertools
@@ -20,29 +19,53 @@ from pathlib import Path
 
 import numpy as np
 
+import _common  # noqa: F401  (first: one BLAS thread)
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import solver  # noqa: E402
+
 from support.pressing import INDEX_JOINTS, Press, finger_compliance, run_trial  # noqa: E402
 
-CELLS = [c for c in itertools.product((0.5, 3.0, 10.0), (0.05, 0.5, 3.0), (1e-3, 1e-2), (5e-4, 2e-3), (200.0, 1000.0))
-         if c[0] * c[1] <= 10]
+CELLS = [
+    c
+    for c in itertools.product((0.5, 3.0, 10.0), (0.05, 0.5, 3.0), (1e-3, 1e-2), (5e-4, 2e-3), (200.0, 1000.0))
+    if c[0] * c[1] <= 10
+]
 
 
 def survey(hand, seeds, method):
     rows = []
     for Cd, F, sf, st, rate in CELLS:
-        trials = [run_trial(hand, [Press(0.35, 0.5, F)], finger_compliance(hand, Cd), INDEX_JOINTS, rate=rate,
-                            sigma_force=sf, sigma_theta=st, seed=s, method=method)[0] for s in range(seeds)]
+        trials = [
+            run_trial(
+                hand,
+                [Press(0.35, 0.5, F)],
+                finger_compliance(hand, Cd),
+                INDEX_JOINTS,
+                rate=rate,
+                sigma_force=sf,
+                sigma_theta=st,
+                seed=s,
+                method=method,
+            )[0]
+            for s in range(seeds)
+        ]
         onset = np.array([t.onset_error[0] if t.onset_error[0] is not None else 10**6 for t in trials])
         for j, name in enumerate(INDEX_JOINTS):
-            rows.append(dict(cell=(Cd, F, sf, st, rate), joint=name,
-                             error=np.array([t.error[j] for t in trials]),
-                             flagged=np.array([t.flagged[j] for t in trials]),
-                             covered=np.array([t.covered[j] for t in trials]),
-                             snr=float(np.median([t.snr[j] for t in trials])),
-                             angle_snr=float(np.median([t.angle_snr[j] for t in trials])),
-                             onset=onset, force_snr=F / sf))
+            rows.append(
+                dict(
+                    cell=(Cd, F, sf, st, rate),
+                    joint=name,
+                    error=np.array([t.error[j] for t in trials]),
+                    flagged=np.array([t.flagged[j] for t in trials]),
+                    covered=np.array([t.covered[j] for t in trials]),
+                    snr=float(np.median([t.snr[j] for t in trials])),
+                    angle_snr=float(np.median([t.angle_snr[j] for t in trials])),
+                    onset=onset,
+                    force_snr=F / sf,
+                )
+            )
     return rows
 
 
@@ -64,15 +87,19 @@ def main():
     ap.add_argument("--method", default="eiv")
     args = ap.parse_args()
     rows = survey(solver.default_hand(), args.seeds, args.method)
-    print(f"{'cell (C_dist, F, σf, σθ, rate)':40s} {'joint':20s}  snr  a-snr   mean    med    p90  | unflagged: "
-          f"mean    med    p90   n | flag  cover")
+    print(
+        f"{'cell (C_dist, F, σf, σθ, rate)':40s} {'joint':20s}  snr  a-snr   mean    med    p90  | unflagged: "
+        f"mean    med    p90   n | flag  cover"
+    )
     for r in rows:
         m, md, p, _ = bounds(r["error"])
         keep = ~r["flagged"]
         um, umd, up, _ = bounds(r["error"][keep])
-        print(f"{str(r['cell']):40s} {r['joint']:20s} {r['snr']:5.0f} {r['angle_snr']:5.0f} {m:+6.3f} {md:6.3f} "
-              f"{p:6.3f} |            {um:+6.3f} {umd:6.3f} {up:6.3f} {keep.sum():3d} | {r['flagged'].mean():4.2f}  "
-              f"{r['covered'].mean():4.2f}")
+        print(
+            f"{str(r['cell']):40s} {r['joint']:20s} {r['snr']:5.0f} {r['angle_snr']:5.0f} {m:+6.3f} {md:6.3f} "
+            f"{p:6.3f} |            {um:+6.3f} {umd:6.3f} {up:6.3f} {keep.sum():3d} | {r['flagged'].mean():4.2f}  "
+            f"{r['covered'].mean():4.2f}"
+        )
     strong = [r for r in rows if r["snr"] >= 5]
     weak = [r for r in rows if r["snr"] < 5]
     met_all = sum(bounds(r["error"])[3] for r in strong)
@@ -80,18 +107,24 @@ def main():
     flagged_weak = sum(r["flagged"].mean() >= 0.9 for r in weak)
     cover = np.mean([r["covered"].mean() for r in strong if r["angle_snr"] >= 5])
     print(f"\n{len(CELLS)} cells x {len(INDEX_JOINTS)} joints, {args.seeds} seeds, method {args.method}")
-    print(f"torque SNR >= 5: {len(strong)} cell-joints; bounds over all seeds met in {met_all}, over the unflagged "
-          f"seeds in {met_unflagged}")
+    print(
+        f"torque SNR >= 5: {len(strong)} cell-joints; bounds over all seeds met in {met_all}, over the unflagged "
+        f"seeds in {met_unflagged}"
+    )
     print(f"torque SNR < 5: {len(weak)} cell-joints, flagged in >= 90 % of seeds in {flagged_weak}")
     target("bounds_all_seeds_snr5_fraction", met_all / max(len(strong), 1), 1.0, met_all == len(strong))
     target("bounds_unflagged_snr5_fraction", met_unflagged / max(len(strong), 1), 1.0, met_unflagged == len(strong))
     target("flagged_below_snr5_fraction", flagged_weak / max(len(weak), 1), 1.0, flagged_weak == len(weak))
     target("interval_coverage", cover, "0.85-0.95", 0.85 <= cover <= 0.95)
-    onsets = [np.abs(r["onset"]) <= 3 for r in rows[::len(INDEX_JOINTS)]]
-    clear = [np.abs(r["onset"]) <= 3 for r in rows[::len(INDEX_JOINTS)] if r["force_snr"] >= 50]
+    onsets = [np.abs(r["onset"]) <= 3 for r in rows[:: len(INDEX_JOINTS)]]
+    clear = [np.abs(r["onset"]) <= 3 for r in rows[:: len(INDEX_JOINTS)] if r["force_snr"] >= 50]
     target("onsets_within_3_frames", np.mean(np.concatenate(onsets)), ">=0.95", np.mean(np.concatenate(onsets)) >= 0.95)
-    target("onsets_within_3_frames_force_snr50", np.mean(np.concatenate(clear)), ">=0.95",
-           np.mean(np.concatenate(clear)) >= 0.95)
+    target(
+        "onsets_within_3_frames_force_snr50",
+        np.mean(np.concatenate(clear)),
+        ">=0.95",
+        np.mean(np.concatenate(clear)) >= 0.95,
+    )
 
 
 if __name__ == "__main__":

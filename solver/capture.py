@@ -5,6 +5,7 @@ time is axis 0; a missing marker sample is NaN.  Readers live in :mod:`solver.io
 holds the data, checks it, and puts two streams on one clock (§3.2: motion and force are captured in
 sync; an explicit offset covers streams recorded apart).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
@@ -79,8 +80,9 @@ class Capture:
             raise IcapError(f"{src}: markers have shape {self.markers.shape}, expected ({T}, {m}, 3)")
         if T > 1 and not np.all(np.diff(self.times) > 0):
             k = int(np.argmin(np.diff(self.times) > 0))
-            raise IcapError(f"{src}: times are not strictly increasing (frame {k + 1}: "
-                             f"{self.times[k + 1]} after {self.times[k]})")
+            raise IcapError(
+                f"{src}: times are not strictly increasing (frame {k + 1}: {self.times[k + 1]} after {self.times[k]})"
+            )
         if not (np.isfinite(self.rate) and self.rate > 0):
             raise IcapError(f"{src}: frame rate {self.rate} is not a positive number")
         self.analog_names = tuple(self.analog_names)
@@ -163,10 +165,18 @@ def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
     lo, hi = max(start, motion.times[0]), min(end, motion.times[-1])
     span = motion.times[-1] - motion.times[0]
     if hi <= lo or (span > 0 and (hi - lo) < min_overlap * span):
-        raise IcapError(f"{sensor.source} (t = {start:.3f} to {end:.3f} s with offset {time_offset} s) and "
-                         f"{motion.source} (t = {motion.times[0]:.3f} to {motion.times[-1]:.3f} s) do not overlap "
-                         f"enough ({max(hi - lo, 0):.3f} s in common)")
-    return replace(motion, analog_names=sensor.analog_names, analog=sensor.analog, analog_rate=rate,
-                   analog_units=sensor.analog_units, analog_start=start,
-                   source=f"{motion.source} + {sensor.source}",
-                   issues=list(motion.issues) + list(sensor.issues))
+        raise IcapError(
+            f"{sensor.source} (t = {start:.3f} to {end:.3f} s with offset {time_offset} s) and "
+            f"{motion.source} (t = {motion.times[0]:.3f} to {motion.times[-1]:.3f} s) do not overlap "
+            f"enough ({max(hi - lo, 0):.3f} s in common)"
+        )
+    return replace(
+        motion,
+        analog_names=sensor.analog_names,
+        analog=sensor.analog,
+        analog_rate=rate,
+        analog_units=sensor.analog_units,
+        analog_start=start,
+        source=f"{motion.source} + {sensor.source}",
+        issues=list(motion.issues) + list(sensor.issues),
+    )

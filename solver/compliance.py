@@ -9,6 +9,7 @@ after contact, done jointly so that the kink of τ at onset separates C from the
 for the noise in τ (errors in variables) and given a standard error and a 90 % interval.  Estimates
 are checked (§4.3) and invalid joints fall back, flagged.  C(t) is log-linear between events.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -22,8 +23,19 @@ from .noise import TrackNoise, angle_noise, measured_torque_variance, point_nois
 from .onset import ContactSpan, away_from, centred_mean, detect_contacts
 from .trajectory import ContactEvent, InteractionTrajectory, NoiseLevels
 
-__all__ = ["ContactTrack", "ContactEvent", "InteractionTrajectory", "estimate_interaction", "track_contacts",
-           "contact_torques", "window_fit", "eiv_window_fit", "ValidityRule", "event_groups", "compliance_curve"]
+__all__ = [
+    "ContactTrack",
+    "ContactEvent",
+    "InteractionTrajectory",
+    "estimate_interaction",
+    "track_contacts",
+    "contact_torques",
+    "window_fit",
+    "eiv_window_fit",
+    "ValidityRule",
+    "event_groups",
+    "compliance_curve",
+]
 
 
 @dataclass
@@ -45,16 +57,21 @@ class ContactTrack:
         if self.points.ndim != 2 or self.points.shape[1] != 3:
             raise IcapError(f"ContactTrack {label}: points have shape {self.points.shape}, expected (T, 3)")
         if self.forces.shape != self.points.shape:
-            raise IcapError(f"ContactTrack {label}: forces have shape {self.forces.shape}, points "
-                             f"{self.points.shape}; they must match (T, 3)")
+            raise IcapError(
+                f"ContactTrack {label}: forces have shape {self.forces.shape}, points "
+                f"{self.points.shape}; they must match (T, 3)"
+            )
         if not np.all(np.isfinite(self.forces)):
-            raise IcapError(f"ContactTrack {label}: forces contain NaN or inf (frame "
-                             f"{int(np.flatnonzero(~np.all(np.isfinite(self.forces), axis=1))[0])})")
+            raise IcapError(
+                f"ContactTrack {label}: forces contain NaN or inf (frame "
+                f"{int(np.flatnonzero(~np.all(np.isfinite(self.forces), axis=1))[0])})"
+            )
 
 
 # --------------------------------------------------------------------------------------------------
 # Stage 1: each track's contacts and noise
 # --------------------------------------------------------------------------------------------------
+
 
 @dataclass
 class TrackContacts:
@@ -72,8 +89,9 @@ def track_contacts(track, rate, *, false_alarms_per_hour=1.0):
     away from every span found; the point's from its second differences during contact."""
     located = np.all(np.isfinite(track.points), axis=1)
     quiet = ~located if (~located).sum() >= 20 else None
-    spans, threshold, cov, offset, quiet = detect_contacts(track.forces, rate, quiet,
-                                                           false_alarms_per_hour=false_alarms_per_hour)
+    spans, threshold, cov, offset, quiet = detect_contacts(
+        track.forces, rate, quiet, false_alarms_per_hour=false_alarms_per_hour
+    )
     if cov is None:
         return TrackContacts(spans, None, threshold)
     contact = ~away_from(spans, len(located), 0)
@@ -84,6 +102,7 @@ def track_contacts(track, rate, *, false_alarms_per_hour=1.0):
 # --------------------------------------------------------------------------------------------------
 # Stage 2: joint torques (eq. 2) and their noise
 # --------------------------------------------------------------------------------------------------
+
 
 def _nearest_known(points):
     """points (W, 3) with NaN rows filled by the nearest (in frames) located row; None if none is."""
@@ -108,15 +127,17 @@ class ContactTorques:
     variance: np.ndarray
 
 
-def contact_torques(model, theta, tracks, spans, root=None, *, noise=None, rate=500.0, force_cutoff=None,
-                    torque_noise="model"):
+def contact_torques(
+    model, theta, tracks, spans, root=None, *, noise=None, rate=500.0, force_cutoff=None, torque_noise="model"
+):
     """τ(t) = Σ_i J_i(θ, r_i)ᵀ f_i (eq. 2) over the contact spans of each track, zero outside.
 
     theta (T, n); spans per track [(onset, end) or ContactSpan, ...]; the noise variance of τ
     ``torque_noise`` "model" from ``noise``, per track [TrackNoise or None]
     (solver.noise.torque_noise_variance, the default), or "measured" from τ itself
     (solver.noise.measured_torque_variance: on the validation family it came out 0–20 % off the
-    actual noise per joint, the model within 12 %, and the estimates' bias +1 % against +0.5 %).  Inside a span a missing point takes the nearest known point of
+    actual noise per joint, the model within 12 %, and the estimates' bias +1 % against +0.5 %).
+    Inside a span a missing point takes the nearest known point of
     that span (at onset the force is too small to locate the contact).  Forces are low-pass filtered
     (``force_cutoff`` Hz) when given.  Returns :class:`ContactTorques`.
     """
@@ -132,18 +153,19 @@ def contact_torques(model, theta, tracks, spans, root=None, *, noise=None, rate=
             if pts is None:
                 continue
             r = None if root is None else root[a:b]
-            J = point_jacobians(model, theta[a:b], [tr.link], pts[:, None], r)[:, 0]          # (W, 3, n)
+            J = point_jacobians(model, theta[a:b], [tr.link], pts[:, None], r)[:, 0]  # (W, 3, n)
             per[k, a:b] = np.einsum("win,wi->wn", J, f[a:b])
             if torque_noise == "measured":
                 var[a:b] += measured_torque_variance(per[k, a:b])
             elif tn is not None:
-                axes = spatial_jacobian(model, theta[a:b], r)[:, :3, :]                       # (W, 3, n)
+                axes = spatial_jacobian(model, theta[a:b], r)[:, :3, :]  # (W, 3, n)
                 var[a:b] += torque_noise_variance(J, axes, f[a:b], tn)
     return ContactTorques(per.sum(axis=0), per, var)
 
 
 def _lowpass(x, rate, cutoff):
     from scipy.signal import butter, sosfiltfilt
+
     if len(x) < 20 or cutoff >= 0.5 * rate:
         return x
     return sosfiltfilt(butter(2, cutoff, fs=rate, output="sos"), x, axis=0)
@@ -152,6 +174,7 @@ def _lowpass(x, rate, cutoff):
 # --------------------------------------------------------------------------------------------------
 # Stage 3: the window fits
 # --------------------------------------------------------------------------------------------------
+
 
 @dataclass
 class WindowFit:
@@ -207,18 +230,20 @@ def eiv_window_fit(theta, tau, variance, onset, pre, post, degree):
 
     is consistent (less its second-order bias: with δD the noise of the denominator D and A that of
     the numerator, E[Ĉ] − C ≈ C E[A δD] / D² = C (2Σ τ̃² w + 2Σ w²) / D², estimated by 2 Σ τ̃̂² w / D²
-    and divided out, w_t = (1 − q_t) v_t), where ordinary least squares (:func:`window_fit`) shrinks C by the signal's share
-    of ⟨τ̃̂, τ̃̂⟩.  Chosen over Deming / total least squares, which need the θ-to-τ noise ratio to be
-    constant over the window (the τ noise is not: it is zero before onset and grows with the lever),
-    and over instrumental variables, which need an instrument (a second force measurement) a capture
-    does not have.  Angle noise sits in θ̃ and needs no correction.  The standard error is the
-    sandwich of the estimating equation Σ_t g_t = 0, g_t = τ̃̂_t r_t + C (1 − q_t) v_t with
-    r_t = θ̃_t − C τ̃̂_t, each term scaled by 1/(1 − h_t) with h_t the frame's leverage (HC3, MacKinnon
-    & White 1985: the kink's information sits in few frames): var C = Σ g_t² / (⟨τ̃̂, τ̃̂⟩ − m)²; the
-    90 % interval is C ± t₀.₉₅ · stderr.  A θr the cubic does not follow leaves a smooth residual
-    that no residual-based error sees (its part along τ̃ is absorbed into C): measured on the
-    validation family, the intervals then cover somewhat less than 90 % (see tests/test_compliance).  Joints are solved all at once (each joint's equation is its own, eq. 1
-    with C diagonal; shared joints get the torque of every track through τ).
+    and divided out, w_t = (1 − q_t) v_t), where ordinary least squares (:func:`window_fit`) shrinks C
+    by the signal's share of ⟨τ̃̂, τ̃̂⟩.  Chosen over Deming / total least squares, which need the
+    θ-to-τ noise ratio to be constant over the window (the τ noise is not: it is zero before onset and
+    grows with the lever), and over instrumental variables, which need an instrument (a second force
+    measurement) a capture does not have.  Angle noise sits in θ̃ and needs no correction.
+
+    The standard error is the sandwich of the estimating equation Σ_t g_t = 0,
+    g_t = τ̃̂_t r_t + C (1 − q_t) v_t with r_t = θ̃_t − C τ̃̂_t, each term scaled by 1/(1 − h_t) with h_t
+    the frame's leverage (HC3, MacKinnon & White 1985: the kink's information sits in few frames):
+    var C = Σ g_t² / (⟨τ̃̂, τ̃̂⟩ − m)²; the 90 % interval is C ± t₀.₉₅ · stderr.  A θr the cubic does
+    not follow leaves a smooth residual no residual-based error sees (its part along τ̃ is absorbed
+    into C): on the validation family (benchmarks/estimation_family.py) the intervals cover 87 % pooled,
+    83 % at the wrist.  Joints are solved all at once (each joint's equation is its own, eq. 1 with C
+    diagonal; shared joints get the torque of every track through τ).
 
     theta, tau, variance (T, n) -> :class:`WindowFit`.
     """
@@ -229,34 +254,41 @@ def eiv_window_fit(theta, tau, variance, onset, pre, post, degree):
     dof = max(b - a - degree - 2, 1)
     with np.errstate(invalid="ignore", divide="ignore"):
         C = np.einsum("wj,wj->j", ta, th) / denom
-        C = C * (1 - 2 * np.einsum("wj,wj->j", ta * ta, w) / denom**2)      # the ratio's second-order bias
-        lev = q[:, None] + ta * ta / np.einsum("wj,wj->j", ta, ta)            # leverage of each frame
+        C = C * (1 - 2 * np.einsum("wj,wj->j", ta * ta, w) / denom**2)  # the ratio's second-order bias
+        lev = q[:, None] + ta * ta / np.einsum("wj,wj->j", ta, ta)  # leverage of each frame
         g = (ta * (th - C * ta) + C * w) / (1 - np.minimum(lev, 0.9))
         se = np.sqrt(np.einsum("wj,wj->j", g, g)) / denom
     C[denom <= 0] = np.nan
     se[denom <= 0] = np.nan
-    return summarize_fit(C, se, tau, variance, a, b, dof, "eiv", onset)
+    return summarize_fit(C, se, tau, variance, a, b, dof, "eiv")
 
 
-def summarize_fit(C, se, tau, variance, a, b, dof, method, onset):
+def summarize_fit(C, se, tau, variance, a, b, dof, method):
     """A :class:`WindowFit` from a fit's C and stderr (n,) over frames [a, b): the 90 % interval (Student t,
     ``dof``), the torque range, its noise σ_τ and SNR."""
     half = student_t.ppf(0.95, dof) * se
     contact = variance[a:b].sum(axis=1) > 0
     sigma = np.sqrt(variance[a:b][contact].mean(axis=0)) if contact.any() else np.zeros(tau.shape[1])
-    smooth = centred_mean(tau[a:b], max(3, ((b - a) // 15) | 1))        # ~20 ms at 500 Hz, 300 ms window
+    smooth = centred_mean(tau[a:b], max(3, ((b - a) // 15) | 1))  # ~20 ms at 500 Hz, 300 ms window
     with np.errstate(invalid="ignore", divide="ignore"):
         snr = np.ptp(smooth, axis=0) / sigma
-    return WindowFit(C=C, stderr=se, interval=np.stack([C - half, C + half], axis=1),
-                     torque_range=np.ptp(tau[a:b], axis=0), torque_noise=sigma, snr=snr, window=(a, b),
-                     method=method)
+    return WindowFit(
+        C=C,
+        stderr=se,
+        interval=np.stack([C - half, C + half], axis=1),
+        torque_range=np.ptp(tau[a:b], axis=0),
+        torque_noise=sigma,
+        snr=snr,
+        window=(a, b),
+        method=method,
+    )
 
 
 def ols_window_fit(theta, tau, variance, onset, pre, post, degree):
     """:func:`window_fit` as a :class:`WindowFit` (its interval from the OLS standard error)."""
     C, se, _ = window_fit(theta, tau, onset, pre, post, degree)
     a, b = max(onset - pre, 0), min(onset + post, len(theta))
-    return summarize_fit(C, se, tau, variance, a, b, max(b - a - degree - 2, 1), "ols", onset)
+    return summarize_fit(C, se, tau, variance, a, b, max(b - a - degree - 2, 1), "ols")
 
 
 FITS = {"eiv": eiv_window_fit, "ols": ols_window_fit}
@@ -265,6 +297,7 @@ FITS = {"eiv": eiv_window_fit, "ols": ols_window_fit}
 # --------------------------------------------------------------------------------------------------
 # Stage 4: events, their validity (§4.3) and fallbacks
 # --------------------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class ValidityRule:
@@ -315,13 +348,37 @@ def _event(model, tracks, group, fit, rule):
     loaded = np.any([model.ancestors[tracks[k].link] for k in members], axis=0)
     reason = rule.reasons(fit, loaded)
     valid = loaded & (reason == "")
-    return ContactEvent(frame=onset, end=end, track=members[0], tracks=tuple(dict.fromkeys(members)),
-                        estimate=np.where(loaded, fit.C, np.nan), valid=valid,
-                        compliance=np.where(valid, fit.C, np.nan),
-                        source=np.where(valid, "estimate", np.where(loaded, "", "unloaded")).astype("U16"),
-                        reason=reason, stderr=fit.stderr, torque_range=fit.torque_range,
-                        interval=fit.interval, torque_noise=fit.torque_noise, snr=fit.snr,
-                        window=fit.window, method=fit.method)
+    return ContactEvent(
+        frame=onset,
+        end=end,
+        track=members[0],
+        tracks=tuple(dict.fromkeys(members)),
+        estimate=np.where(loaded, fit.C, np.nan),
+        valid=valid,
+        compliance=np.where(valid, fit.C, np.nan),
+        source=np.where(valid, "estimate", np.where(loaded, "", "unloaded")).astype("U16"),
+        reason=reason,
+        stderr=fit.stderr,
+        torque_range=fit.torque_range,
+        interval=fit.interval,
+        torque_noise=fit.torque_noise,
+        snr=fit.snr,
+        window=fit.window,
+        method=fit.method,
+    )
+
+
+def fit_events(model, theta, tracks, spans, torques, window, degree, fit, rule):
+    """Stage 3 and 4 for every event (:func:`event_groups`): the window fit ``fit`` over
+    (pre, post) = ``window`` frames around the event's onset, its validity by ``rule``
+    -> [:class:`ContactEvent`] in onset order."""
+    pre, post = window
+    events = []
+    for group in event_groups(spans, post):
+        onset, _, stop, _ = group
+        result = fit(theta, torques.tau, torques.variance, onset, pre, stop - onset, degree)
+        events.append(_event(model, tracks, group, result, rule))
+    return events
 
 
 def apply_fallbacks(events, prior):
@@ -331,7 +388,7 @@ def apply_fallbacks(events, prior):
     if not events:
         return
     frames = np.array([e.frame for e in events])
-    valid = np.array([e.valid for e in events])                                       # (E, n)
+    valid = np.array([e.valid for e in events])  # (E, n)
     value = np.array([e.compliance for e in events])
     apart = np.where(valid.T[:, None, :], np.abs(frames[:, None] - frames[None, :])[None], np.inf)  # (n, E, E)
     nearest = np.argmin(apart, axis=2)
@@ -364,6 +421,7 @@ def compliance_curve(times, events, prior):
 # The whole estimate
 # --------------------------------------------------------------------------------------------------
 
+
 def _check(model, times, theta, tracks):
     times, theta = np.asarray(times, float), np.asarray(theta, float)
     T = len(theta)
@@ -371,8 +429,9 @@ def _check(model, times, theta, tracks):
         raise IcapError(f"estimate_interaction: {len(times)} times for {T} frames of theta")
     for k, tr in enumerate(tracks):
         if len(tr.forces) != T:
-            raise IcapError(f"estimate_interaction: track {k} ({tr.name or tr.link}) has {len(tr.forces)} "
-                            f"frames, theta has {T}")
+            raise IcapError(
+                f"estimate_interaction: track {k} ({tr.name or tr.link}) has {len(tr.forces)} frames, theta has {T}"
+            )
         model.index(tr.link)
     return times, theta, (1.0 / np.median(np.diff(times)) if T > 1 else 1.0)
 
@@ -384,20 +443,38 @@ def _track_issues(model, tracks, found, false_alarms_per_hour):
         if tc.noise is None:
             issues.append(f"{label}: too few quiet frames to measure the force noise: no contact detected")
         elif not tc.spans:
-            issues.append(f"{label}: no contact detected (the force never stands out of its noise at "
-                          f"{false_alarms_per_hour:g} false alarm per hour): no compliance estimated")
-        elif not any(np.isfinite(tr.points[s.onset:s.end]).all(axis=1).any() for s in tc.spans):
+            issues.append(
+                f"{label}: no contact detected (the force never stands out of its noise at "
+                f"{false_alarms_per_hour:g} false alarm per hour): no compliance estimated"
+            )
+        elif not any(np.isfinite(tr.points[s.onset : s.end]).all(axis=1).any() for s in tc.spans):
             issues.append(f"{label}: contact detected but its point is never known: no compliance estimated")
         if tc.noise is not None and np.any(np.abs(tc.noise.force_offset) > 3 * tc.noise.force_sigma):
             off = tc.noise.force_offset * 1e3
-            issues.append(f"{label}: the sensor reads ({off[0]:.1f}, {off[1]:.1f}, {off[2]:.1f}) mN without "
-                          f"contact (not zeroed); the forces are used as recorded")
+            issues.append(
+                f"{label}: the sensor reads ({off[0]:.1f}, {off[1]:.1f}, {off[2]:.1f}) mN without "
+                f"contact (not zeroed); the forces are used as recorded"
+            )
     return issues
 
 
-def estimate_interaction(model, times, theta, tracks, root=None, *, pre=0.15, post=0.15, degree=3, method="eiv",
-                         false_alarms_per_hour=1.0, force_cutoff=None, prior=None, rule=ValidityRule(),
-                         torque_noise="model"):
+def estimate_interaction(
+    model,
+    times,
+    theta,
+    tracks,
+    root=None,
+    *,
+    pre=0.15,
+    post=0.15,
+    degree=3,
+    method="eiv",
+    false_alarms_per_hour=1.0,
+    force_cutoff=None,
+    prior=None,
+    rule=ValidityRule(),
+    torque_noise="model",
+):
     """The interaction trajectory of a capture (§3.3, §3.4): compliance C per contact event from the
     window around its onset, C(t) between events, θr = θ − C τ (eq. 1).
 
@@ -418,18 +495,28 @@ def estimate_interaction(model, times, theta, tracks, root=None, *, pre=0.15, po
     prior = np.full(n, 1.0) if prior is None else np.broadcast_to(np.asarray(prior, float), (n,)).copy()
     found = [track_contacts(tr, rate, false_alarms_per_hour=false_alarms_per_hour) for tr in tracks]
     spans = [tc.spans for tc in found]
-    torques = contact_torques(model, theta, tracks, spans, root, noise=[tc.noise for tc in found], rate=rate,
-                              force_cutoff=force_cutoff, torque_noise=torque_noise)
-    w_pre, w_post = int(round(pre * rate)), int(round(post * rate))
-    events = []
-    for group in event_groups(spans, w_post):
-        onset, _, stop, _ = group
-        fit = FITS[method](theta, torques.tau, torques.variance, onset, w_pre, stop - onset, degree)
-        events.append(_event(model, tracks, group, fit, rule))
+    torques = contact_torques(
+        model,
+        theta,
+        tracks,
+        spans,
+        root,
+        noise=[tc.noise for tc in found],
+        rate=rate,
+        force_cutoff=force_cutoff,
+        torque_noise=torque_noise,
+    )
+    window = (int(round(pre * rate)), int(round(post * rate)))
+    events = fit_events(model, theta, tracks, spans, torques, window, degree, FITS[method], rule)
     apply_fallbacks(events, prior)
     compliance = compliance_curve(times, events, prior)
-    return InteractionTrajectory(times=times, theta_r=theta - compliance * torques.tau, compliance=compliance,
-                                 root=None if root is None else np.broadcast_to(root, (T, 4, 4)).copy(),
-                                 events=events, torque=torques.tau,
-                                 issues=_track_issues(model, tracks, found, false_alarms_per_hour),
-                                 noise=NoiseLevels(angle=angle_noise(theta), tracks=[tc.noise for tc in found]))
+    return InteractionTrajectory(
+        times=times,
+        theta_r=theta - compliance * torques.tau,
+        compliance=compliance,
+        root=None if root is None else np.broadcast_to(root, (T, 4, 4)).copy(),
+        events=events,
+        torque=torques.tau,
+        issues=_track_issues(model, tracks, found, false_alarms_per_hour),
+        noise=NoiseLevels(angle=angle_noise(theta), tracks=[tc.noise for tc in found]),
+    )

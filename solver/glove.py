@@ -32,6 +32,7 @@ Frames (all rotations (3, 3), time on axis 0):
 for which the hand has no joint), at the BVH wrist joint, so
 ``forward_kinematics(result.model, result.theta, result.root)`` puts the hand where the file has it.
 """
+
 from __future__ import annotations
 
 import re
@@ -48,11 +49,26 @@ from .io.bvh import bvh_local_rotations, read_bvh
 from .kinematics import HandModel, Sphere, forward_kinematics
 from .spatial import rotation_about_axis
 
-__all__ = ["HandAngles", "HandMatch", "SkeletonMotion", "hand_angles_from_bvh", "match_hand", "mirror_hand", "split_joint_name"]
+__all__ = [
+    "HandAngles",
+    "HandMatch",
+    "SkeletonMotion",
+    "hand_angles_from_bvh",
+    "match_hand",
+    "mirror_hand",
+    "split_joint_name",
+]
 
 _SIDE_WORDS = {"right": "right", "left": "left", "r": "right", "l": "left"}
-_SIDE_RE = tuple(re.compile(rx, re.IGNORECASE) for rx in (r"^(right|left)[\s._\-]*(.+)$", r"^([rl])[\s._\-]+(.+)$",
-                                                            r"^(.+?)[\s._\-]+([rl])$", r"^(.+?)[\s._\-]*(right|left)$"))
+_SIDE_RE = tuple(
+    re.compile(rx, re.IGNORECASE)
+    for rx in (
+        r"^(right|left)[\s._\-]*(.+)$",
+        r"^([rl])[\s._\-]+(.+)$",
+        r"^(.+?)[\s._\-]+([rl])$",
+        r"^(.+?)[\s._\-]*(right|left)$",
+    )
+)
 RESIDUAL_WARN_DEG = 10.0
 MIRROR_Y = np.diag([1.0, -1.0, 1.0])
 
@@ -147,8 +163,9 @@ def match_hand(names, name_map="auto", side="auto", source="BVH"):
     if pool_side is None:
         pool_side = "left" if side == "left" else "right"
         if side == "auto":
-            issues.append(f"{source}: the hand's joint names carry no side; read as a right hand "
-                          f"(give side='left' to mirror)")
+            issues.append(
+                f"{source}: the hand's joint names carry no side; read as a right hand (give side='left' to mirror)"
+            )
     elif side == "auto" and _apply(maps[mname], _pool(names, "left" if pool_side == "right" else "right")):
         other = "left" if pool_side == "right" else "right"
         issues.append(f"{source}: the file has both hands; mapped the {pool_side} one (side='{other}' for the other)")
@@ -166,8 +183,9 @@ def _custom_match(names, name_map, side, source):
         else:
             joints[bone] = hit
     if "palm" not in joints:
-        raise IcapError(f"{source}: the name map's wrist joint (its 'palm' entry, {name_map.get('palm')!r}) is not "
-                        f"in the file")
+        raise IcapError(
+            f"{source}: the name map's wrist joint (its 'palm' entry, {name_map.get('palm')!r}) is not in the file"
+        )
     issues = [f"{source}: name map joints not in the file: {', '.join(missing)}"] if missing else []
     return _checked(HandMatch("custom", side, joints, issues), source, names)
 
@@ -178,13 +196,16 @@ def _checked(match, source, names, maps=None):
         return match
     maps = maps or NAME_MAPS
     side = "Right" if match.side == "right" else "Left"
-    looked = "; ".join(f"{m}: {m_['palm'][0]}, {m_['index_proximal'][0]}, {m_['little_proximal'][0]}"
-                       for m, m_ in maps.items())
+    looked = "; ".join(
+        f"{m}: {m_['palm'][0]}, {m_['index_proximal'][0]}, {m_['little_proximal'][0]}" for m, m_ in maps.items()
+    )
     shown = ", ".join(names[:12]) + (" ..." if len(names) > 12 else "")
-    raise IcapError(f"{source}: no hand found: needs a wrist joint and two finger knuckle joints. Looked for "
-                    f"(side token such as '{side}' or '_{side[0]}' removed, any case and punctuation) {looked}. "
-                    f"The file's joints: {shown}. Give name_map={{'palm': ..., 'index_proximal': ...}} "
-                    f"to name them.")
+    raise IcapError(
+        f"{source}: no hand found: needs a wrist joint and two finger knuckle joints. Looked for "
+        f"(side token such as '{side}' or '_{side[0]}' removed, any case and punctuation) {looked}. "
+        f"The file's joints: {shown}. Give name_map={{'palm': ..., 'index_proximal': ...}} "
+        f"to name them."
+    )
 
 
 @dataclass
@@ -234,7 +255,7 @@ def _bones(model):
     """{bone: _Bone} of a HandModel whose joints are named "<bone>.<dof>", each bone a chain of hinges."""
     F = forward_kinematics(model, np.zeros(model.n))
     order = []
-    for i, n in enumerate(model.names):
+    for n in model.names:
         b = n.split(".")[0]
         if b not in order:
             order.append(b)
@@ -247,8 +268,15 @@ def _bones(model):
         axes = np.array([model.axes[js[0]]] + ([R1 @ model.axes[js[1]]] if len(js) > 1 else []), float)
         axes /= np.linalg.norm(axes, axis=1, keepdims=True)
         p = model.parents[js[0]]
-        bones[b] = _Bone(b, js, None if p < 0 else model.names[p].split(".")[0], F[js[0], :3, :3],
-                         F[js[0], :3, 3], axes, F[js[0], :3, 0])
+        bones[b] = _Bone(
+            b,
+            js,
+            None if p < 0 else model.names[p].split(".")[0],
+            F[js[0], :3, :3],
+            F[js[0], :3, 3],
+            axes,
+            F[js[0], :3, 0],
+        )
     for b in bones.values():
         kids = [c for c in bones.values() if c.parent == b.name]
         if len(kids) == 1 and np.linalg.norm(kids[0].origin - b.origin) > 1e-9:
@@ -296,12 +324,19 @@ class SkeletonMotion:
         for j, par in enumerate(skel.parents):
             p[j] = skel.offsets[j] + (p[par] if par >= 0 else 0)
         ends = sorted(skel.end_sites)
-        return cls(names=tuple(skel.names), parents=np.asarray(skel.parents), rotations=conv @ W @ conv.T,
-                   positions=cap.markers[:, :J], rest_rotations=np.tile(np.eye(3), (J, 1, 1)),
-                   rest_positions=p @ conv.T, times=cap.times,
-                   tips={j: cap.markers[:, J + k] for k, j in enumerate(ends)},
-                   rest_tips={j: conv @ (p[j] + skel.end_sites[j]) for j in ends},
-                   source=cap.source or "BVH capture", issues=list(cap.issues))
+        return cls(
+            names=tuple(skel.names),
+            parents=np.asarray(skel.parents),
+            rotations=conv @ W @ conv.T,
+            positions=cap.markers[:, :J],
+            rest_rotations=np.tile(np.eye(3), (J, 1, 1)),
+            rest_positions=p @ conv.T,
+            times=cap.times,
+            tips={j: cap.markers[:, J + k] for k, j in enumerate(ends)},
+            rest_tips={j: conv @ (p[j] + skel.end_sites[j]) for j in ends},
+            source=cap.source or "BVH capture",
+            issues=list(cap.issues),
+        )
 
 
 def _load(source, scale, up):
@@ -314,8 +349,10 @@ def _load(source, scale, up):
         if scale is not None or up is not None:
             raise IcapError(f"{source.source}: scale and up apply when reading a file; this capture is read")
         return SkeletonMotion.from_capture(source)
-    raise IcapError(f"hand_angles_from_bvh: expected a BVH path, a Capture read from a BVH file or a "
-                    f"SkeletonMotion, got {type(source).__name__}")
+    raise IcapError(
+        f"hand_angles_from_bvh: expected a BVH path, a Capture read from a BVH file or a "
+        f"SkeletonMotion, got {type(source).__name__}"
+    )
 
 
 def _rest(sk, rest):
@@ -324,8 +361,9 @@ def _rest(sk, rest):
         return sk.rest_rotations, sk.rest_positions, sk.rest_tips
     k = 0 if rest == "first" else rest
     if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)):
-        raise IcapError(f"{sk.source}: rest must be 'file', 'tpose', 'measured', 'first' or a frame index, "
-                        f"got {rest!r}")
+        raise IcapError(
+            f"{sk.source}: rest must be 'file', 'tpose', 'measured', 'first' or a frame index, got {rest!r}"
+        )
     T = len(sk.times)
     if not -T <= k < T:
         raise IcapError(f"{sk.source}: rest frame {k} is outside the file's {T} frames")
@@ -351,8 +389,11 @@ def _min_rotation(u, v):
     axis = np.cross(u, v)
     sn, c = np.linalg.norm(axis), float(np.dot(u, v))
     if sn < 1e-12:
-        return np.eye(3) if c > 0 else rotation_about_axis(np.cross(u, [1.0, 0, 0]) if abs(u[0]) < 0.9
-                                                           else np.cross(u, [0, 1.0, 0]), np.pi)
+        return (
+            np.eye(3)
+            if c > 0
+            else rotation_about_axis(np.cross(u, [1.0, 0, 0]) if abs(u[0]) < 0.9 else np.cross(u, [0, 1.0, 0]), np.pi)
+        )
     return rotation_about_axis(axis / sn, np.arctan2(sn, c))
 
 
@@ -439,14 +480,17 @@ def _clamp(theta, model, source, issues):
     theta = np.where((theta < lo) & (theta > lo - 1e-9), lo, np.where((theta > hi) & (theta < hi + 1e-9), hi, theta))
     for i in np.flatnonzero(np.any((theta < lo - 1e-3) | (theta > hi + 1e-3), axis=0)):
         over = np.maximum(theta[:, i] - hi[i], lo[i] - theta[:, i])
-        issues.append(f"{source}: {model.names[i]} is outside its limits [{np.degrees(lo[i]):.0f}°, "
-                      f"{np.degrees(hi[i]):.0f}°] in {int(np.sum(over > 1e-3))} of {len(theta)} frames (by up to "
-                      f"{np.degrees(over.max()):.1f}°); clamped")
+        issues.append(
+            f"{source}: {model.names[i]} is outside its limits [{np.degrees(lo[i]):.0f}°, "
+            f"{np.degrees(hi[i]):.0f}°] in {int(np.sum(over > 1e-3))} of {len(theta)} frames (by up to "
+            f"{np.degrees(over.max()):.1f}°); clamped"
+        )
     return np.clip(theta, lo, hi)
 
 
-def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", rest="file", scale=None, up=None,
-                         align_bones=True):
+def hand_angles_from_bvh(
+    source, model=None, *, name_map="auto", side="auto", rest="file", scale=None, up=None, align_bones=True
+):
     """Joint angles of an iCap hand from a BVH hand or skeleton (a glove, a solved mocap body).
 
     source: a BVH path, a Capture from :func:`solver.io.bvh.read_bvh` (``scale``/``up`` then come from that
@@ -478,29 +522,50 @@ def hand_angles_from_bvh(source, model=None, *, name_map="auto", side="auto", re
     elif abs(s - 1.0) > 0.15:
         issues.append(f"{src}: the file's hand is {s:.2f} times the size of the given model")
     if rms > 0.1 * s * HAND_LENGTH:
-        issues.append(f"{src}: the file's knuckles lie {rms * 1000:.0f} mm (rms) from the model's, placed and "
-                      f"sized to fit them: the wrist or knuckle joints may be mapped wrongly")
+        issues.append(
+            f"{src}: the file's knuckles lie {rms * 1000:.0f} mm (rms) from the model's, placed and "
+            f"sized to fit them: the wrist or knuckle joints may be mapped wrongly"
+        )
     turns = _bone_turns(sk, match, bones, A, rest_pos, rest_tips, align_bones or rest == "measured")
     palm_j = match.joints["palm"]
     forearm = int(sk.parents[palm_j]) if sk.parents[palm_j] >= 0 else None
     Ms = _bone_rotations(sk.rotations, W_rest, A, bones, match, forearm, turns, rest == "measured")
     theta, twist, residual = _angles(Ms, bones, model.n, sk, match, issues)
     if forearm is None:
-        issues.append(f"{src}: the wrist joint {sk.names[palm_j]!r} has no parent (no forearm): the "
-                      f"wrist angles are held at 0 and the hand's motion is in root")
+        issues.append(
+            f"{src}: the wrist joint {sk.names[palm_j]!r} has no parent (no forearm): the "
+            f"wrist angles are held at 0 and the hand's motion is in root"
+        )
     theta = _clamp(theta, model, src, issues)
     c = bones["palm"].G @ np.cross(*bones["palm"].axes) if len(bones["palm"].axes) == 2 else np.array([1.0, 0, 0])
-    root = _root(sk.rotations, W_rest, A, palm_j if forearm is None else forearm, rotation_about_axis(c, twist),
-                 sk.positions[:, palm_j])
-    if match.side == "left":                       # a proper left hand: the mirrored model, root A · M
+    root = _root(
+        sk.rotations,
+        W_rest,
+        A,
+        palm_j if forearm is None else forearm,
+        rotation_about_axis(c, twist),
+        sk.positions[:, palm_j],
+    )
+    if match.side == "left":  # a proper left hand: the mirrored model, root A · M
         model = mirror_hand(model)
         root[:, :3, :3] = root[:, :3, :3] @ MIRROR_Y
     dt = np.diff(sk.times)
-    return HandAngles(theta=theta, root=root, times=sk.times, rate=float(1.0 / np.median(dt)) if len(dt) else 0.0,
-                      model=model, hand_length=hand_length, side=match.side, name_map=match.name_map,
-                      mapping={b: sk.names[j] for b, j in match.joints.items()},
-                      unmapped=[model.names[i] for b in bones if b not in Ms for i in bones[b].joints],
-                      residual_deg=residual, knuckle_fit_mm=rms * 1000.0, issues=issues, source=src)
+    return HandAngles(
+        theta=theta,
+        root=root,
+        times=sk.times,
+        rate=float(1.0 / np.median(dt)) if len(dt) else 0.0,
+        model=model,
+        hand_length=hand_length,
+        side=match.side,
+        name_map=match.name_map,
+        mapping={b: sk.names[j] for b, j in match.joints.items()},
+        unmapped=[model.names[i] for b in bones if b not in Ms for i in bones[b].joints],
+        residual_deg=residual,
+        knuckle_fit_mm=rms * 1000.0,
+        issues=issues,
+        source=src,
+    )
 
 
 def _angles(Ms, bones, n, sk, match, issues):
@@ -515,8 +580,10 @@ def _angles(Ms, bones, n, sk, match, issues):
         theta[:, bones[b].joints] = th
         residual[b] = float(np.degrees(res.max()))
         if residual[b] > RESIDUAL_WARN_DEG:
-            issues.append(f"{sk.source}: {sk.names[match.joints[b]]} turns {b} up to {residual[b]:.0f}° off its "
-                          f"hinge axes (twist, or a motion the hand model lacks); that part is dropped")
+            issues.append(
+                f"{sk.source}: {sk.names[match.joints[b]]} turns {b} up to {residual[b]:.0f}° off its "
+                f"hinge axes (twist, or a motion the hand model lacks); that part is dropped"
+            )
     return theta, twist, residual
 
 

@@ -39,14 +39,31 @@ Names were written from the vendors' documented or commonly seen exports; the on
   ``THUMB_IP``, ``INDEX_MCP``, ``INDEX_PIP``, ``INDEX_DIP``, ``RING_CMC``, ``PINKY_`` or ``LITTLE_``, each
   optionally with a degree-of-freedom suffix (``_FE``, ``_AA``, ``_FLEX``, ``_ABD``).
 """
+
 from __future__ import annotations
 
 __all__ = ["BONES", "NAME_MAPS"]
 
-BONES = ("palm", "thumb_metacarpal", "thumb_proximal", "thumb_distal",
-         "index_proximal", "index_middle", "index_distal", "middle_proximal", "middle_middle", "middle_distal",
-         "ring_metacarpal", "ring_proximal", "ring_middle", "ring_distal",
-         "little_metacarpal", "little_proximal", "little_middle", "little_distal")
+BONES = (
+    "palm",
+    "thumb_metacarpal",
+    "thumb_proximal",
+    "thumb_distal",
+    "index_proximal",
+    "index_middle",
+    "index_distal",
+    "middle_proximal",
+    "middle_middle",
+    "middle_distal",
+    "ring_metacarpal",
+    "ring_proximal",
+    "ring_middle",
+    "ring_distal",
+    "little_metacarpal",
+    "little_proximal",
+    "little_middle",
+    "little_distal",
+)
 
 _FINGERS = ("index", "middle", "ring", "little")
 _PHALANGES = ("proximal", "middle", "distal")
@@ -102,40 +119,73 @@ def _research():
     return m
 
 
-_MIXAMO_FINGERS = {"index": ("handindex",), "middle": ("handmiddle",), "ring": ("handring",),
-                   "little": ("handpinky",)}
+_MIXAMO_FINGERS = {"index": ("handindex",), "middle": ("handmiddle",), "ring": ("handring",), "little": ("handpinky",)}
 
 NAME_MAPS = {
     "mixamo": _numbered(("hand",), ("handthumb",), _MIXAMO_FINGERS),
-    "perception_neuron": _numbered(("hand",), ("handthumb",), _MIXAMO_FINGERS,
-                                   {"ring_metacarpal": ["inhandring"], "little_metacarpal": ["inhandpinky"]}),
+    "perception_neuron": _numbered(
+        ("hand",),
+        ("handthumb",),
+        _MIXAMO_FINGERS,
+        {"ring_metacarpal": ["inhandring"], "little_metacarpal": ["inhandpinky"]},
+    ),
     "rokoko": _merge(
-        _worded(("hand",), ("thumb",), {"index": ("index",), "middle": ("middle",), "ring": ("ring",),
-                                        "little": ("little", "pinky")},
-                (("proximal",), ("medial",), ("distal",)), (("proximal",), ("medial",), ("distal",)),
-                {"ring_metacarpal": ["ringmetacarpal"], "little_metacarpal": ["littlemetacarpal"]}),
-        _worded((), ("finger1",), {f: (f"finger{i}",) for i, f in enumerate(_FINGERS, 2)},
-                (("metacarpal",), ("proximal",), ("distal",)), (("proximal",), ("medial",), ("distal",)),
-                {"ring_metacarpal": ["finger4metacarpal"], "little_metacarpal": ["finger5metacarpal"]})),
-    "manus": _worded(("hand", "palm", "wrist"), ("thumb",), {"index": ("index",), "middle": ("middle",),
-                                                             "ring": ("ring",), "little": ("pinky", "little")},
-                     (("metacarpal",), ("proximal",), ("distal",)), (("proximal",), ("intermediate",), ("distal",)),
-                     {"ring_metacarpal": ["ringmetacarpal"], "little_metacarpal": ["pinkymetacarpal",
-                                                                                  "littlemetacarpal"]}),
-    "xsens": _worded(("hand",), ("first",), {"index": ("second",), "middle": ("third",), "ring": ("fourth",),
-                                             "little": ("fifth",)},
-                     (("mc",), ("pp",), ("dp",)), (("pp",), ("mp",), ("dp",)),
-                     {"ring_metacarpal": ["fourthmc"], "little_metacarpal": ["fifthmc"]}),
-    "unity_humanoid": _worded(("hand",), ("thumb",), {"index": ("index",), "middle": ("middle",),
-                                                      "ring": ("ring",), "little": ("little",)},
-                              (("proximal",), ("intermediate",), ("distal",)),
-                              (("proximal",), ("intermediate",), ("distal",))),
-    "unreal": _numbered(("hand",), ("thumb0",), {"index": ("index0",), "middle": ("middle0",), "ring": ("ring0",),
-                                                 "little": ("pinky0",)},
-                        {"ring_metacarpal": ["ringmetacarpal"], "little_metacarpal": ["pinkymetacarpal"]}),
-    "makehuman": _numbered(("wrist", "hand"), ("finger1", "thumb"),
-                           {"index": ("finger2", "index"), "middle": ("finger3", "middle"),
-                            "ring": ("finger4", "ring"), "little": ("finger5", "pinky")},
-                           {"ring_metacarpal": ["metacarpal3"], "little_metacarpal": ["metacarpal4"]}),
+        _worded(
+            ("hand",),
+            ("thumb",),
+            {"index": ("index",), "middle": ("middle",), "ring": ("ring",), "little": ("little", "pinky")},
+            (("proximal",), ("medial",), ("distal",)),
+            (("proximal",), ("medial",), ("distal",)),
+            {"ring_metacarpal": ["ringmetacarpal"], "little_metacarpal": ["littlemetacarpal"]},
+        ),
+        _worded(
+            (),
+            ("finger1",),
+            {f: (f"finger{i}",) for i, f in enumerate(_FINGERS, 2)},
+            (("metacarpal",), ("proximal",), ("distal",)),
+            (("proximal",), ("medial",), ("distal",)),
+            {"ring_metacarpal": ["finger4metacarpal"], "little_metacarpal": ["finger5metacarpal"]},
+        ),
+    ),
+    "manus": _worded(
+        ("hand", "palm", "wrist"),
+        ("thumb",),
+        {"index": ("index",), "middle": ("middle",), "ring": ("ring",), "little": ("pinky", "little")},
+        (("metacarpal",), ("proximal",), ("distal",)),
+        (("proximal",), ("intermediate",), ("distal",)),
+        {"ring_metacarpal": ["ringmetacarpal"], "little_metacarpal": ["pinkymetacarpal", "littlemetacarpal"]},
+    ),
+    "xsens": _worded(
+        ("hand",),
+        ("first",),
+        {"index": ("second",), "middle": ("third",), "ring": ("fourth",), "little": ("fifth",)},
+        (("mc",), ("pp",), ("dp",)),
+        (("pp",), ("mp",), ("dp",)),
+        {"ring_metacarpal": ["fourthmc"], "little_metacarpal": ["fifthmc"]},
+    ),
+    "unity_humanoid": _worded(
+        ("hand",),
+        ("thumb",),
+        {"index": ("index",), "middle": ("middle",), "ring": ("ring",), "little": ("little",)},
+        (("proximal",), ("intermediate",), ("distal",)),
+        (("proximal",), ("intermediate",), ("distal",)),
+    ),
+    "unreal": _numbered(
+        ("hand",),
+        ("thumb0",),
+        {"index": ("index0",), "middle": ("middle0",), "ring": ("ring0",), "little": ("pinky0",)},
+        {"ring_metacarpal": ["ringmetacarpal"], "little_metacarpal": ["pinkymetacarpal"]},
+    ),
+    "makehuman": _numbered(
+        ("wrist", "hand"),
+        ("finger1", "thumb"),
+        {
+            "index": ("finger2", "index"),
+            "middle": ("finger3", "middle"),
+            "ring": ("finger4", "ring"),
+            "little": ("finger5", "pinky"),
+        },
+        {"ring_metacarpal": ["metacarpal3"], "little_metacarpal": ["metacarpal4"]},
+    ),
     "research": _research(),
 }

@@ -17,16 +17,24 @@ the frames used does not inflate it):
   and zero out of contact (the estimator sets τ = 0 there).  Or measured from τ itself
   (:func:`measured_torque_variance`), an option of the estimator.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["TrackNoise", "angle_noise", "force_noise", "point_noise", "torque_noise_variance",
-           "measured_torque_variance", "robust_sigma"]
+__all__ = [
+    "TrackNoise",
+    "angle_noise",
+    "force_noise",
+    "point_noise",
+    "torque_noise_variance",
+    "measured_torque_variance",
+    "robust_sigma",
+]
 
-MAD_TO_SIGMA = 1.4826           # σ = 1.4826 · MAD for a Gaussian
+MAD_TO_SIGMA = 1.4826  # σ = 1.4826 · MAD for a Gaussian
 
 
 def robust_sigma(x, axis=0):
@@ -62,7 +70,7 @@ def _robust_cov(x):
     sigma = robust_sigma(x) + 1e-300
     keep = np.all(np.abs(x - med) <= 4 * sigma, axis=1)
     y = (x[keep] - med) / sigma
-    with np.errstate(invalid="ignore", divide="ignore"):                     # an axis without noise
+    with np.errstate(invalid="ignore", divide="ignore"):  # an axis without noise
         corr = np.corrcoef(y.T) if keep.sum() > 3 else np.eye(3)
     corr = np.nan_to_num(corr, nan=0.0)
     np.fill_diagonal(corr, 1.0)
@@ -102,7 +110,7 @@ def torque_noise_variance(J, axes, forces, noise):
     axes (W, 3, n) the joints' world axes, forces (W, 3) the force on the hand, ``noise`` its
     :class:`TrackNoise` (see the module docstring for the formula)."""
     from_force = np.einsum("win,ij,wjn->wn", J, noise.force_cov, J)
-    lever = np.cross(forces[:, :, None], axes, axis=1)                           # (W, 3, n): f × a_j
+    lever = np.cross(forces[:, :, None], axes, axis=1)  # (W, 3, n): f × a_j
     from_point = np.einsum("win,ij,wjn->wn", lever, noise.point_cov, lever)
     return from_force + from_point
 
@@ -118,12 +126,13 @@ def measured_torque_variance(tau, block=50):
     W, n = tau.shape
     if W < 5:
         return np.zeros((W, n))
-    d2 = tau[2:] - 2 * tau[1:-1] + tau[:-2]                                      # (W - 2, n)
+    d2 = tau[2:] - 2 * tau[1:-1] + tau[:-2]  # (W - 2, n)
     edges = np.unique(np.r_[np.arange(0, len(d2), block), len(d2)])
-    if len(edges) > 2 and edges[-1] - edges[-2] < block // 2:                   # fold a short last block in
+    if len(edges) > 2 and edges[-1] - edges[-2] < block // 2:  # fold a short last block in
         edges = np.delete(edges, -2)
-    var = np.array([(MAD_TO_SIGMA * np.median(np.abs(d2[a:b]), axis=0)) ** 2 / 6.0
-                    for a, b in zip(edges[:-1], edges[1:])])                      # (blocks, n)
+    var = np.array(
+        [(MAD_TO_SIGMA * np.median(np.abs(d2[a:b]), axis=0)) ** 2 / 6.0 for a, b in zip(edges[:-1], edges[1:])]
+    )  # (blocks, n)
     centres = 0.5 * (edges[:-1] + edges[1:]) + 1
     t = np.arange(W)
     return np.stack([np.interp(t, centres, var[:, j]) for j in range(n)], axis=1)

@@ -19,6 +19,7 @@ sin-shaped or linear is within 1.5 % of a line there); t₀ (searched on a quart
 the LS fit for each) is where the force leaves zero, and the onset frame is the first frame after
 it.  The release is found the same way on the time-reversed fall.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -85,26 +86,26 @@ def _statistic(forces, quiet, k):
     cov_avg, _ = force_noise(avg, quiet)
     inv = np.linalg.pinv(cov_avg + 1e-30 * np.eye(3))
     T, h = len(forces), k // 2
-    count = np.minimum(np.arange(T) + h + 1, T) - np.maximum(np.arange(T) - h, 0)   # samples averaged
-    return np.einsum("ti,ij,tj->t", avg, inv, avg) * count / k, offset, cov       # edges: fewer samples
+    count = np.minimum(np.arange(T) + h + 1, T) - np.maximum(np.arange(T) - h, 0)  # samples averaged
+    return np.einsum("ti,ij,tj->t", avg, inv, avg) * count / k, offset, cov  # edges: fewer samples
 
 
 def _edge_time(s, crossing, lo, peak_at, reach, ahead):
     """t₀ (sub-frame) where the rise of s (T,) leaves zero: hockey-stick fit over [lo, hi) (see the
     module docstring); None when the edge is not resolved."""
-    top = s[crossing:peak_at + 1].max() if peak_at >= crossing else s[crossing]
-    above = np.flatnonzero(s[crossing:peak_at + 1] >= 0.3 * top)
+    top = s[crossing : peak_at + 1].max() if peak_at >= crossing else s[crossing]
+    above = np.flatnonzero(s[crossing : peak_at + 1] >= 0.3 * top)
     hi = crossing + (int(above[0]) if len(above) else 0) + 1
     hi = max(min(hi, crossing + reach), crossing + 3)
     t = np.arange(lo, min(hi, len(s)), dtype=float)
-    y = s[lo:lo + len(t)]
+    y = s[lo : lo + len(t)]
     if len(t) < 6:
         return None
-    cand = np.arange(lo, crossing + ahead + 1, 0.25)        # the averaged statistic fires up to `ahead` early
-    x = np.clip(t[None, :] - cand[:, None], 0, None)                     # (K, W)
+    cand = np.arange(lo, crossing + ahead + 1, 0.25)  # the averaged statistic fires up to `ahead` early
+    x = np.clip(t[None, :] - cand[:, None], 0, None)  # (K, W)
     slope = np.einsum("kw,w->k", x, y) / (np.einsum("kw,kw->k", x, x) + 1e-300)
     rss = ((y[None] - slope[:, None] * x) ** 2).sum(axis=1)
-    rss[slope <= 0] = np.inf                                               # the force must rise after t₀
+    rss[slope <= 0] = np.inf  # the force must rise after t₀
     best = int(np.argmin(rss))
     return float(cand[best]) if np.isfinite(rss[best]) else None
 
@@ -130,12 +131,23 @@ def away_from(spans, T, guard):
     """(T,) bool: frames at least ``guard`` frames from every span."""
     quiet = np.ones(T, bool)
     for sp in spans:
-        quiet[max(sp.onset - guard, 0):sp.end + guard] = False
+        quiet[max(sp.onset - guard, 0) : sp.end + guard] = False
     return quiet
 
 
-def detect_contacts(forces, rate, quiet=None, *, false_alarms_per_hour=1.0, smooth=0.02, min_gap=0.03,
-                    min_duration=0.02, max_backdate=0.1, reach=0.05, guard=0.05):
+def detect_contacts(
+    forces,
+    rate,
+    quiet=None,
+    *,
+    false_alarms_per_hour=1.0,
+    smooth=0.02,
+    min_gap=0.03,
+    min_duration=0.02,
+    max_backdate=0.1,
+    reach=0.05,
+    guard=0.05,
+):
     """Contact spans of one track from its force (T, 3) N at ``rate`` Hz, in two passes: the noise
     first from ``quiet`` (T,) bool, frames known to be without contact (default: the lowest third of
     the force magnitude), then again from the frames at least ``guard`` s from every span found.
@@ -150,8 +162,14 @@ def detect_contacts(forces, rate, quiet=None, *, false_alarms_per_hour=1.0, smoo
     if quiet is None:
         mag = np.linalg.norm(forces - np.median(forces, axis=0), axis=1)
         quiet = mag <= np.quantile(mag, 1 / 3)
-    options = dict(false_alarms_per_hour=false_alarms_per_hour, smooth=smooth, min_gap=min_gap,
-                   min_duration=min_duration, max_backdate=max_backdate, reach=reach)
+    options = dict(
+        false_alarms_per_hour=false_alarms_per_hour,
+        smooth=smooth,
+        min_gap=min_gap,
+        min_duration=min_duration,
+        max_backdate=max_backdate,
+        reach=reach,
+    )
     found = _detect(forces, rate, quiet, **options)
     away = away_from(found[0], len(forces), int(round(guard * rate)))
     if away.sum() >= 20:

@@ -5,6 +5,7 @@ Version 2 adds to version 1 the measured noise levels, each estimate's 90 % inte
 and signal-to-noise ratio, the tracks of each event and its fit window; version 1 files still load
 (the new fields empty / NaN).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -86,8 +87,10 @@ class NoiseLevels:
                 continue
             sf = tn.force_sigma * 1e3
             sr = np.sqrt(np.diag(tn.point_cov)) * 1e3
-            out.append(f"{label}: force noise σf ({sf[0]:.2f}, {sf[1]:.2f}, {sf[2]:.2f}) mN over "
-                       f"{tn.quiet_frames} quiet frames, point noise σr ({sr[0]:.2f}, {sr[1]:.2f}, {sr[2]:.2f}) mm")
+            out.append(
+                f"{label}: force noise σf ({sf[0]:.2f}, {sf[1]:.2f}, {sf[2]:.2f}) mN over "
+                f"{tn.quiet_frames} quiet frames, point noise σr ({sr[0]:.2f}, {sr[1]:.2f}, {sr[2]:.2f}) mm"
+            )
         return out
 
 
@@ -114,8 +117,10 @@ class InteractionTrajectory:
         if self.theta_r.ndim != 2 or len(self.theta_r) != T:
             raise IcapError(f"InteractionTrajectory: theta_r has shape {self.theta_r.shape}, expected ({T}, n)")
         if self.compliance.shape != self.theta_r.shape:
-            raise IcapError(f"InteractionTrajectory: compliance has shape {self.compliance.shape}, theta_r "
-                            f"{self.theta_r.shape}; they must match")
+            raise IcapError(
+                f"InteractionTrajectory: compliance has shape {self.compliance.shape}, theta_r "
+                f"{self.theta_r.shape}; they must match"
+            )
         if self.root is not None:
             self.root = np.asarray(self.root, float)
             if self.root.shape != (T, 4, 4):
@@ -126,12 +131,17 @@ class InteractionTrajectory:
     def save(self, path):
         """Write a versioned .npz (no pickled objects)."""
         n = self.theta_r.shape[1]
-        arrays = dict(format=np.array(TRAJECTORY_FORMAT), version=np.array(TRAJECTORY_VERSION),
-                      times=self.times, theta_r=self.theta_r, compliance=self.compliance,
-                      has_root=np.array(self.root is not None),
-                      root=self.root if self.root is not None else np.zeros((0, 4, 4)),
-                      torque=self.torque if self.torque is not None else np.zeros((0, n)),
-                      issues=np.array(self.issues, dtype=str))
+        arrays = dict(
+            format=np.array(TRAJECTORY_FORMAT),
+            version=np.array(TRAJECTORY_VERSION),
+            times=self.times,
+            theta_r=self.theta_r,
+            compliance=self.compliance,
+            has_root=np.array(self.root is not None),
+            root=self.root if self.root is not None else np.zeros((0, 4, 4)),
+            torque=self.torque if self.torque is not None else np.zeros((0, n)),
+            issues=np.array(self.issues, dtype=str),
+        )
         arrays.update(_events_to_arrays(self.events, n))
         arrays.update(_noise_to_arrays(self.noise, n))
         with open(path, "wb") as fh:
@@ -143,10 +153,16 @@ class InteractionTrajectory:
         another version, another kind of file, or damaged."""
         d = _read_npz(path)
         try:
-            return cls(times=d["times"], theta_r=d["theta_r"], compliance=d["compliance"],
-                       root=d["root"] if bool(d["has_root"]) else None, events=_events_from_arrays(d),
-                       torque=d["torque"] if len(d["torque"]) else None,
-                       issues=[str(x) for x in d.get("issues", [])], noise=_noise_from_arrays(d))
+            return cls(
+                times=d["times"],
+                theta_r=d["theta_r"],
+                compliance=d["compliance"],
+                root=d["root"] if bool(d["has_root"]) else None,
+                events=_events_from_arrays(d),
+                torque=d["torque"] if len(d["torque"]) else None,
+                issues=[str(x) for x in d.get("issues", [])],
+                noise=_noise_from_arrays(d),
+            )
         except (ValueError, KeyError, IndexError) as e:
             raise IcapError(f"{path}: {e}") from None
 
@@ -155,13 +171,15 @@ def _read_npz(path):
     try:
         with np.load(path, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
-    except Exception as e:                      # zipfile, OSError, ValueError on damaged files
+    except Exception as e:  # zipfile, OSError, ValueError on damaged files
         raise IcapError(f"{path}: not a readable interaction trajectory ({type(e).__name__}: {e})") from None
     if str(d.get("format", "")) != TRAJECTORY_FORMAT:
         raise IcapError(f"{path}: not an icap interaction trajectory (format {str(d.get('format', ''))!r})")
     if int(d["version"]) not in (1, TRAJECTORY_VERSION):
-        raise IcapError(f"{path}: interaction trajectory version {int(d['version'])} is not supported "
-                        f"(this icap reads versions 1 and {TRAJECTORY_VERSION})")
+        raise IcapError(
+            f"{path}: interaction trajectory version {int(d['version'])} is not supported "
+            f"(this icap reads versions 1 and {TRAJECTORY_VERSION})"
+        )
     missing = {"times", "theta_r", "compliance", "ev_int"} - d.keys()
     if missing:
         raise IcapError(f"{path}: missing field(s) {', '.join(sorted(missing))}")
@@ -172,26 +190,57 @@ def _events_to_arrays(events, n):
     E = len(events)
     return dict(
         ev_int=np.array([[e.frame, e.end, e.track, *e.window] for e in events], dtype=np.int64).reshape(E, 5),
-        ev_float=np.array([[e.estimate, e.compliance, e.stderr, e.torque_range, e.torque_noise, e.snr,
-                            e.interval[:, 0], e.interval[:, 1]] for e in events]).reshape(E, 8, n),
+        ev_float=np.array(
+            [
+                [
+                    e.estimate,
+                    e.compliance,
+                    e.stderr,
+                    e.torque_range,
+                    e.torque_noise,
+                    e.snr,
+                    e.interval[:, 0],
+                    e.interval[:, 1],
+                ]
+                for e in events
+            ]
+        ).reshape(E, 8, n),
         ev_valid=np.array([e.valid for e in events], dtype=bool).reshape(E, n),
         ev_source=np.array([e.source for e in events], dtype="U16").reshape(E, n),
         ev_reason=np.array([e.reason for e in events], dtype="U64").reshape(E, n),
         ev_tracks=np.array([",".join(map(str, e.tracks)) for e in events], dtype="U64"),
-        ev_method=np.array([e.method for e in events], dtype="U8"))
+        ev_method=np.array([e.method for e in events], dtype="U8"),
+    )
 
 
 def _events_from_arrays(d):
     out = []
-    for k, (i, f, v, s, r) in enumerate(zip(d["ev_int"], d["ev_float"], d["ev_valid"], d["ev_source"],
-                                            d["ev_reason"])):
+    for k, (i, f, v, s, r) in enumerate(zip(d["ev_int"], d["ev_float"], d["ev_valid"], d["ev_source"], d["ev_reason"])):
         extra = {}
-        if len(f) >= 8:                                                  # version 2
-            extra = dict(torque_noise=f[4], snr=f[5], interval=np.stack([f[6], f[7]], axis=1),
-                         window=(int(i[3]), int(i[4])), method=str(d["ev_method"][k]),
-                         tracks=tuple(int(x) for x in str(d["ev_tracks"][k]).split(",") if x))
-        out.append(ContactEvent(frame=int(i[0]), end=int(i[1]), track=int(i[2]), estimate=f[0], valid=v,
-                                compliance=f[1], source=s, reason=r, stderr=f[2], torque_range=f[3], **extra))
+        if len(f) >= 8:  # version 2
+            extra = dict(
+                torque_noise=f[4],
+                snr=f[5],
+                interval=np.stack([f[6], f[7]], axis=1),
+                window=(int(i[3]), int(i[4])),
+                method=str(d["ev_method"][k]),
+                tracks=tuple(int(x) for x in str(d["ev_tracks"][k]).split(",") if x),
+            )
+        out.append(
+            ContactEvent(
+                frame=int(i[0]),
+                end=int(i[1]),
+                track=int(i[2]),
+                estimate=f[0],
+                valid=v,
+                compliance=f[1],
+                source=s,
+                reason=r,
+                stderr=f[2],
+                torque_range=f[3],
+                **extra,
+            )
+        )
     return out
 
 
@@ -201,18 +250,25 @@ def _noise_to_arrays(noise, n):
     tr = noise.tracks
     ok = np.array([t is not None for t in tr], dtype=bool)
     z3 = np.zeros((3, 3))
-    return dict(noise_angle=np.asarray(noise.angle, float), noise_ok=ok,
-                noise_force_cov=np.array([t.force_cov if t is not None else z3 for t in tr]).reshape(-1, 3, 3),
-                noise_force_offset=np.array([t.force_offset if t is not None else np.zeros(3) for t in tr]).reshape(-1, 3),
-                noise_point_cov=np.array([t.point_cov if t is not None else z3 for t in tr]).reshape(-1, 3, 3),
-                noise_frames=np.array([[t.quiet_frames, t.point_frames] if t is not None else [0, 0]
-                                       for t in tr], dtype=np.int64).reshape(-1, 2))
+    return dict(
+        noise_angle=np.asarray(noise.angle, float),
+        noise_ok=ok,
+        noise_force_cov=np.array([t.force_cov if t is not None else z3 for t in tr]).reshape(-1, 3, 3),
+        noise_force_offset=np.array([t.force_offset if t is not None else np.zeros(3) for t in tr]).reshape(-1, 3),
+        noise_point_cov=np.array([t.point_cov if t is not None else z3 for t in tr]).reshape(-1, 3, 3),
+        noise_frames=np.array(
+            [[t.quiet_frames, t.point_frames] if t is not None else [0, 0] for t in tr], dtype=np.int64
+        ).reshape(-1, 2),
+    )
 
 
 def _noise_from_arrays(d):
     if len(d.get("noise_angle", ())) == 0:
         return None
-    tracks = [TrackNoise(fc, fo, pc, int(fr[0]), int(fr[1])) if ok else None
-              for ok, fc, fo, pc, fr in zip(d["noise_ok"], d["noise_force_cov"], d["noise_force_offset"],
-                                            d["noise_point_cov"], d["noise_frames"])]
+    tracks = [
+        TrackNoise(fc, fo, pc, int(fr[0]), int(fr[1])) if ok else None
+        for ok, fc, fo, pc, fr in zip(
+            d["noise_ok"], d["noise_force_cov"], d["noise_force_offset"], d["noise_point_cov"], d["noise_frames"]
+        )
+    ]
     return NoiseLevels(angle=d["noise_angle"], tracks=tracks)

@@ -1,14 +1,16 @@
 """C3D reading: every shared sample against an independent raw reading of its own bytes, the quirks
 each sample shows, files written byte by byte for what no sample has, and damaged variants."""
+
 import struct
 
 import numpy as np
 import pytest
-from helpers import SHARED_DATA
-from support.c3d_raw import RawC3D, write_raw_c3d
 
 import solver
 from solver.errors import IcapError
+
+from helpers import SHARED_DATA
+from support.c3d_raw import RawC3D, write_raw_c3d
 
 SAMPLES = SHARED_DATA / "c3d" / "samples"
 FILES = sorted(SAMPLES.glob("*.c3d")) + [SHARED_DATA / "c3d" / "markers_analogs.c3d"]
@@ -55,7 +57,7 @@ def test_sample_matches_its_own_parameters(path):
     k = h["analog_words"] // h["apf"] if h["apf"] else 0
     assert cap.analog.shape == (T * h["apf"], k)
     a_labels = unique(raw.labels("ANALOG")[:k])
-    assert list(cap.analog_names[:len(a_labels)]) == a_labels
+    assert list(cap.analog_names[: len(a_labels)]) == a_labels
     assert list(cap.analog_units) == ((raw.get("ANALOG", "UNITS") or []) + [""] * k)[:k]
     if k:
         assert cap.analog_rate == pytest.approx(h["apf"] * h["rate"])
@@ -95,8 +97,9 @@ def _values_match(raw, cap, T, m, k, units):
         for c in range(0, k, max(1, k // 5)):
             v = raw.analog_raw(T // 2, 0, c)
             o = off[c] if len(raw.get("ANALOG", "OFFSET") or []) > 1 else off[0]
-            assert cap.analog[(T // 2) * raw.header["apf"], c] == pytest.approx((v - o) * sc[c] * gen, rel=1e-6,
-                                                                                  abs=1e-9)
+            assert cap.analog[(T // 2) * raw.header["apf"], c] == pytest.approx(
+                (v - o) * sc[c] * gen, rel=1e-6, abs=1e-9
+            )
 
 
 @have_samples
@@ -106,18 +109,18 @@ def test_analog_only_and_marker_only_files():
     assert emg.analog_rate == 2000.0 and emg.analog_units[0] == "uV"
     dance = solver.read_capture(sample("sample_13_Dance1"))
     assert dance.markers.shape[1] == 40 and np.isfinite(dance.markers).all()
-    basket = solver.read_capture(sample("sample_34_Basketball"))       # Xsens: scalar ANALOG:OFFSET, no channels
+    basket = solver.read_capture(sample("sample_34_Basketball"))  # Xsens: scalar ANALOG:OFFSET, no channels
     assert basket.analog.shape == (0, 0) and basket.markers.shape == (774, 64, 3)
 
 
 @have_samples
 def test_lenient_parsing_reads_with_issues():
-    walk = solver.read_capture(sample("sample_06_newwalk"))                 # "mm\0\0"
+    walk = solver.read_capture(sample("sample_06_newwalk"))  # "mm\0\0"
     assert walk.meta["point_units"] == "mm" and 0.3 < np.nanmedian(np.abs(walk.markers)) < 3
     assert has_issue(walk, "labels repeated") and "RKNE_2" in walk.marker_names
-    big = solver.read_capture(sample("sample_33_bigparlove"))               # parameters declared twice
+    big = solver.read_capture(sample("sample_33_bigparlove"))  # parameters declared twice
     assert has_issue(big, "declared twice") and big.markers.shape[0] == 323
-    evart = solver.read_capture(sample("sample_11_evart"))                  # header vs ANALOG:RATE
+    evart = solver.read_capture(sample("sample_11_evart"))  # header vs ANALOG:RATE
     assert has_issue(evart, "ANALOG:RATE", "1000") and evart.analog_rate == 1020.0
     assert has_issue(evart, "ANALOG:SCALE", "24", "28")
     emg = solver.read_capture(sample("sample_30_emgwl"))
@@ -130,7 +133,7 @@ def test_gaps_invalid_samples_and_model_outputs():
     raw = RawC3D(sample("sample_26_Capture0002"))
     gaps = [(t, j) for t in range(0, 661, 50) for j in range(18) if raw.point_sample(t, j)[:3] == (0, 0, 0)]
     assert gaps and all(np.isnan(qtm.markers[t, j]).all() for t, j in gaps)
-    assert np.nanmin(np.linalg.norm(qtm.markers, axis=-1)) > 0.01              # nothing left at the origin
+    assert np.nanmin(np.linalg.norm(qtm.markers, axis=-1)) > 0.01  # nothing left at the origin
     golf = solver.read_capture(sample("sample_16_golf"))
     assert np.isnan(golf.markers).all() and has_issue(golf, "every marker sample")
     vicon = solver.read_capture(sample("sample_23_Vicon_analysis"))
@@ -138,7 +141,7 @@ def test_gaps_invalid_samples_and_model_outputs():
     assert set(angles) <= set(vicon.model_outputs) and not set(angles) & set(vicon.marker_names)
     knee = vicon.model_outputs["LKneeAngles"]
     assert knee.kind == "ANGLE" and knee.unit == "deg" and knee.values.shape == (694, 3)
-    assert 20 < np.nanmax(np.abs(knee.values)) < 180                            # degrees, not metres
+    assert 20 < np.nanmax(np.abs(knee.values)) < 180  # degrees, not metres
     assert vicon.model_outputs["LHipForce"].kind == "FORCE"
     assert "C7" in vicon.marker_names and len(vicon.marker_names) + len(vicon.model_outputs) == 89
 
@@ -149,14 +152,14 @@ def test_events_from_the_event_group_and_the_header():
     assert len(vicon.events) == 17
     assert vicon.events[0] == ("foot strike", pytest.approx(1.625), "Right")
     assert all(a.time <= b.time for a, b in zip(vicon.events, vicon.events[1:]))
-    gait = solver.read_capture(sample("sample_01_Eb015pi"))                  # header events only
+    gait = solver.read_capture(sample("sample_01_Eb015pi"))  # header events only
     assert [e.label for e in gait.events] == ["RIC", "RHS", "RTO"]
     assert gait.events[1].time == pytest.approx(5.4, abs=1e-5)
 
 
 def _params(m_labels, k=0, extra=None, units="mm", scale=None):
     p = {("POINT", "USED"): (2, [], [len(m_labels)]), ("POINT", "UNITS"): (-1, [len(units)], [units])}
-    chunks = [m_labels[i:i + 255] for i in range(0, len(m_labels), 255)] or [[]]
+    chunks = [m_labels[i : i + 255] for i in range(0, len(m_labels), 255)] or [[]]
     for i, chunk in enumerate(chunks):
         width = max([8] + [len(s) for s in chunk])
         p[("POINT", "LABELS" if i == 0 else f"LABELS{i + 1}")] = (-1, [width, len(chunk)], chunk)
@@ -172,7 +175,7 @@ def _params(m_labels, k=0, extra=None, units="mm", scale=None):
 def test_more_than_255_labels_duplicates_and_integer_scale(tmp_path):
     m, T = 300, 3
     labels = [f"m{j}" for j in range(m)]
-    labels[7] = "m3"                                                            # a repeated label
+    labels[7] = "m3"  # a repeated label
     rng = np.random.default_rng(3)
     pts = [[(int(a), int(b), int(c), 5) for a, b, c in rng.integers(-3000, 3000, (m, 3))] for _ in range(T)]
     path = tmp_path / "many.c3d"
@@ -186,23 +189,34 @@ def test_more_than_255_labels_duplicates_and_integer_scale(tmp_path):
 def test_unsigned_analog_with_offset_written_signed(tmp_path):
     # ANALOG:FORMAT UNSIGNED, counts 0..65535 around 32768; OFFSET stored as int16 -32768 (= 32768 unsigned)
     counts = np.array([[32768, 40000], [0, 65535], [32769, 32767]])
-    extra = {("ANALOG", "FORMAT"): (-1, [8], ["UNSIGNED"]), ("ANALOG", "OFFSET"): (2, [2], [-32768, -32768]),
-             ("ANALOG", "SCALE"): (4, [2], [0.001, 0.002]), ("ANALOG", "GEN_SCALE"): (4, [], [1.0])}
+    extra = {
+        ("ANALOG", "FORMAT"): (-1, [8], ["UNSIGNED"]),
+        ("ANALOG", "OFFSET"): (2, [2], [-32768, -32768]),
+        ("ANALOG", "SCALE"): (4, [2], [0.001, 0.002]),
+        ("ANALOG", "GEN_SCALE"): (4, [], [1.0]),
+    }
     path = tmp_path / "unsigned.c3d"
-    write_raw_c3d(path, [[(1, 2, 3, 0)]] * 3, counts.tolist(), _params(["a"], k=2, extra=extra, scale=1.0),
-                  scale=1.0, rate=10.0)
+    write_raw_c3d(
+        path, [[(1, 2, 3, 0)]] * 3, counts.tolist(), _params(["a"], k=2, extra=extra, scale=1.0), scale=1.0, rate=10.0
+    )
     cap = solver.read_capture(path)
     np.testing.assert_allclose(cap.analog, (counts - 32768) * np.array([0.001, 0.002]))
 
 
 def test_float_residual_words(tmp_path):
-    valid = struct.pack("<3ff", 10.0, 20.0, 30.0, 0x0203)                     # camera 2, residual 3
-    unsigned_invalid = struct.pack("<3ff", 10.0, 20.0, 30.0, 65535.0)           # the word -1 written unsigned
-    raw_bytes = struct.pack("<3fhh", 10.0, 20.0, 30.0, 0x0105, 0)               # the word's bytes, not a float
+    valid = struct.pack("<3ff", 10.0, 20.0, 30.0, 0x0203)  # camera 2, residual 3
+    unsigned_invalid = struct.pack("<3ff", 10.0, 20.0, 30.0, 65535.0)  # the word -1 written unsigned
+    raw_bytes = struct.pack("<3fhh", 10.0, 20.0, 30.0, 0x0105, 0)  # the word's bytes, not a float
     raw_invalid = struct.pack("<3fhh", 10.0, 20.0, 30.0, -1, -1)
     path = tmp_path / "resid.c3d"
-    write_raw_c3d(path, [[valid, unsigned_invalid, raw_bytes, raw_invalid]] * 2, [],
-                  _params(["a", "b", "c", "d"]), scale=-1.0, rate=50.0)
+    write_raw_c3d(
+        path,
+        [[valid, unsigned_invalid, raw_bytes, raw_invalid]] * 2,
+        [],
+        _params(["a", "b", "c", "d"]),
+        scale=-1.0,
+        rate=50.0,
+    )
     cap = solver.read_capture(path)
     np.testing.assert_allclose(cap.markers[:, 0], [[0.01, 0.02, 0.03]] * 2)
     assert np.isnan(cap.markers[:, 1]).all() and np.isnan(cap.markers[:, 3]).all()
@@ -211,9 +225,12 @@ def test_float_residual_words(tmp_path):
 
 
 def test_event_group_written_byte_by_byte(tmp_path):
-    extra = {("EVENT", "USED"): (2, [], [2]), ("EVENT", "LABELS"): (-1, [6, 2], ["strike", "off"]),
-             ("EVENT", "CONTEXTS"): (-1, [5, 2], ["Left", "Right"]),
-             ("EVENT", "TIMES"): (4, [2, 2], [1.0, 2.5, 0.0, 0.25])}
+    extra = {
+        ("EVENT", "USED"): (2, [], [2]),
+        ("EVENT", "LABELS"): (-1, [6, 2], ["strike", "off"]),
+        ("EVENT", "CONTEXTS"): (-1, [5, 2], ["Left", "Right"]),
+        ("EVENT", "TIMES"): (4, [2, 2], [1.0, 2.5, 0.0, 0.25]),
+    }
     path = tmp_path / "events.c3d"
     write_raw_c3d(path, [[(1.0, 2.0, 3.0, 0.0)]] * 4, [], _params(["a"], extra=extra), scale=-1.0, rate=10.0)
     cap = solver.read_capture(path)
@@ -222,11 +239,19 @@ def test_event_group_written_byte_by_byte(tmp_path):
 
 # ---- damaged files: a clear IcapError naming the file, never another exception -------------------------
 
+
 @pytest.fixture
 def good_c3d(tmp_path, rng):
-    cap = solver.Capture(times=np.arange(30) / 100.0, rate=100.0, marker_names=["a", "b"],
-                         markers=rng.normal(size=(30, 2, 3)), analog_names=["fz"],
-                         analog=rng.normal(size=(120, 1)), analog_rate=400.0, source="good")
+    cap = solver.Capture(
+        times=np.arange(30) / 100.0,
+        rate=100.0,
+        marker_names=["a", "b"],
+        markers=rng.normal(size=(30, 2, 3)),
+        analog_names=["fz"],
+        analog=rng.normal(size=(120, 1)),
+        analog_rate=400.0,
+        source="good",
+    )
     path = tmp_path / "good.c3d"
     solver.io.write_c3d(path, cap)
     return path
@@ -235,21 +260,24 @@ def good_c3d(tmp_path, rng):
 def _variant(tmp_path, data, name, edits):
     buf = bytearray(data)
     for at, value in edits:
-        buf[at:at + len(value)] = value
+        buf[at : at + len(value)] = value
     path = tmp_path / name
     path.write_bytes(bytes(buf))
     return path
 
 
-@pytest.mark.parametrize("name, edits, match", [
-    ("key.c3d", [(1, b"\x51")], "not a C3D file"),
-    ("parblock.c3d", [(0, b"\xf0")], "parameter section|outside the file"),
-    ("processor.c3d", [(512 + 3, b"\x99")], "processor type"),
-    ("datablock.c3d", [(16, struct.pack("<H", 60000))], "data at block|outside the file"),
-    ("points.c3d", [(2, struct.pack("<H", 30000))], "declares .* truncated"),
-    ("analog.c3d", [(4, struct.pack("<H", 64000)), (18, struct.pack("<H", 16000))], "declares .* truncated"),
-    ("frames.c3d", [(8, struct.pack("<H", 65000))], "declares .* truncated"),
-])
+@pytest.mark.parametrize(
+    "name, edits, match",
+    [
+        ("key.c3d", [(1, b"\x51")], "not a C3D file"),
+        ("parblock.c3d", [(0, b"\xf0")], "parameter section|outside the file"),
+        ("processor.c3d", [(512 + 3, b"\x99")], "processor type"),
+        ("datablock.c3d", [(16, struct.pack("<H", 60000))], "data at block|outside the file"),
+        ("points.c3d", [(2, struct.pack("<H", 30000))], "declares .* truncated"),
+        ("analog.c3d", [(4, struct.pack("<H", 64000)), (18, struct.pack("<H", 16000))], "declares .* truncated"),
+        ("frames.c3d", [(8, struct.pack("<H", 65000))], "declares .* truncated"),
+    ],
+)
 def test_damaged_headers_give_clear_errors(tmp_path, good_c3d, name, edits, match):
     path = _variant(tmp_path, good_c3d.read_bytes(), name, edits)
     with pytest.raises(IcapError, match=f"{name}: .*({match})"):
@@ -265,9 +293,9 @@ def test_unusable_header_rate_falls_back_to_point_rate(tmp_path, good_c3d):
 @pytest.mark.parametrize("value", [0.0, 1e9, float("inf")])
 def test_zero_or_absurd_scale_is_an_error(tmp_path, good_c3d, value):
     data = bytearray(good_c3d.read_bytes())
-    at = data.find(b"SCALE", 512)                        # POINT:SCALE is the first SCALE (POINT group first)
-    p = at + 5 + 2 + 2                                   # name, offset, type and ndims
-    data[p:p + 4] = struct.pack("<f", value)
+    at = data.find(b"SCALE", 512)  # POINT:SCALE is the first SCALE (POINT group first)
+    p = at + 5 + 2 + 2  # name, offset, type and ndims
+    data[p : p + 4] = struct.pack("<f", value)
     data[12:16] = struct.pack("<f", value)
     path = tmp_path / "scale.c3d"
     path.write_bytes(bytes(data))
@@ -281,11 +309,11 @@ def test_truncated_and_one_frame_short(tmp_path, good_c3d):
     start = 512 * (raw.header["data_block"] - 1)
     frame = (4 * 2 + 4) * 4
     short = tmp_path / "short.c3d"
-    short.write_bytes(data[:start + 29 * frame + 10])             # the last frame cut
+    short.write_bytes(data[: start + 29 * frame + 10])  # the last frame cut
     cap = solver.read_capture(short)
     assert len(cap.times) == 29 and has_issue(cap, "one fewer")
     cut = tmp_path / "cut.c3d"
-    cut.write_bytes(data[:start + 10 * frame])
+    cut.write_bytes(data[: start + 10 * frame])
     with pytest.raises(IcapError, match="cut.c3d: .*truncated"):
         solver.read_capture(cut)
     tiny = tmp_path / "tiny.c3d"
@@ -313,11 +341,21 @@ def test_random_damage_never_escapes_as_another_exception(tmp_path, good_c3d, rn
 
 
 def test_scalar_offset_and_model_outputs_without_type_groups(tmp_path):
-    extra = {("ANALOG", "OFFSET"): (2, [], [100]), ("ANALOG", "SCALE"): (4, [2], [0.5, 2.0]),
-             ("POINT", "ANGLES"): (-1, [12, 1], ["RWristAngle"]), ("POINT", "ANGLE_UNITS"): (-1, [3], ["deg"])}
+    extra = {
+        ("ANALOG", "OFFSET"): (2, [], [100]),
+        ("ANALOG", "SCALE"): (4, [2], [0.5, 2.0]),
+        ("POINT", "ANGLES"): (-1, [12, 1], ["RWristAngle"]),
+        ("POINT", "ANGLE_UNITS"): (-1, [3], ["deg"]),
+    }
     path = tmp_path / "xsens.c3d"
-    write_raw_c3d(path, [[(1.0, 2.0, 3.0, 0.0), (30.0, -5.0, 2.0, 0.0)]] * 2, [[110.0, 90.0]] * 2,
-                  _params(["a", "RWristAngle"], k=2, extra=extra), scale=-1.0, rate=10.0)
+    write_raw_c3d(
+        path,
+        [[(1.0, 2.0, 3.0, 0.0), (30.0, -5.0, 2.0, 0.0)]] * 2,
+        [[110.0, 90.0]] * 2,
+        _params(["a", "RWristAngle"], k=2, extra=extra),
+        scale=-1.0,
+        rate=10.0,
+    )
     cap = solver.read_capture(path)
     np.testing.assert_allclose(cap.analog, [[5.0, -20.0]] * 2)
     assert has_issue(cap, "ANALOG:OFFSET has 1 values for 2", "used for all")

@@ -1,4 +1,5 @@
 """Capture readers: round trips through real file formats, the real Vicon file, resampling, bad input."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -7,6 +8,7 @@ import solver
 from solver.capture import Capture, combine, resample_analog
 from solver.io import read_bvh, read_csv, write_c3d, write_ft_csv, write_marker_csv
 from solver.io.bvh import bvh_local_rotations
+
 from helpers import SHARED_DATA
 
 VICON = SHARED_DATA / "c3d" / "markers_analogs.c3d"
@@ -22,9 +24,17 @@ def sample_capture(rng, T=40, m=4, k=3, apf=4):
     x[5, 1] = np.nan
     x[6:9, 2] = np.nan
     analog = np.round(rng.normal(size=(T * apf, k)) * 256) / 256
-    return Capture(times=np.arange(T) / 100.0, rate=100.0, marker_names=[f"m{j}" for j in range(m)], markers=x,
-                   analog_names=["fx", "fy", "fz"][:k], analog=analog, analog_rate=100.0 * apf,
-                   analog_units=["N"] * k, source="sample")
+    return Capture(
+        times=np.arange(T) / 100.0,
+        rate=100.0,
+        marker_names=[f"m{j}" for j in range(m)],
+        markers=x,
+        analog_names=["fx", "fy", "fz"][:k],
+        analog=analog,
+        analog_rate=100.0 * apf,
+        analog_units=["N"] * k,
+        source="sample",
+    )
 
 
 def test_c3d_round_trip_is_exact(tmp_path, rng):
@@ -57,7 +67,7 @@ def test_long_format_csv_and_stated_units(tmp_path):
     cap = read_csv(path, rate=50)
     assert cap.marker_names == ("a", "b")
     np.testing.assert_allclose(cap.markers[0], [[0.01, 0.02, 0.03], [0.04, 0.05, 0.06]])
-    assert np.all(np.isnan(cap.markers[1, 1]))                       # b missing in frame 1
+    assert np.all(np.isnan(cap.markers[1, 1]))  # b missing in frame 1
     np.testing.assert_allclose(cap.times, [0, 0.02])
 
 
@@ -67,7 +77,7 @@ def test_force_torque_csv_units(tmp_path, rng):
     path = tmp_path / "ft.csv"
     write_ft_csv(path, t, w, torque_units="N·mm")
     cap = read_csv(path)
-    np.testing.assert_allclose(cap.analog, w, rtol=1e-12)            # N·mm read back as N·m
+    np.testing.assert_allclose(cap.analog, w, rtol=1e-12)  # N·mm read back as N·m
     assert cap.analog_rate == pytest.approx(1000.0)
     unstated = tmp_path / "nounits.csv"
     unstated.write_text("time,fx,fy,fz,tx,ty,tz\n0,1,2,3,4,5,6\n0.001,1,2,3,4,5,6\n")
@@ -80,12 +90,31 @@ def write_bvh(path, T, rng):
     """A 3-joint BVH (root with 6 channels, two rotating joints, an end site), angles in degrees."""
     angles = rng.uniform(-60, 60, size=(T, 3, 3))
     root_pos = rng.normal(scale=5, size=(T, 3))
-    lines = ["HIERARCHY", "ROOT Hips", "{", "  OFFSET 0 0 0",
-             "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
-             "  JOINT Arm", "  {", "    OFFSET 0 10 0", "    CHANNELS 3 Zrotation Yrotation Xrotation",
-             "    JOINT Hand", "    {", "      OFFSET 5 0 0", "      CHANNELS 3 Xrotation Zrotation Yrotation",
-             "      End Site", "      {", "        OFFSET 0 0 2", "      }", "    }", "  }", "}",
-             "MOTION", f"Frames: {T}", "Frame Time: 0.01"]
+    lines = [
+        "HIERARCHY",
+        "ROOT Hips",
+        "{",
+        "  OFFSET 0 0 0",
+        "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+        "  JOINT Arm",
+        "  {",
+        "    OFFSET 0 10 0",
+        "    CHANNELS 3 Zrotation Yrotation Xrotation",
+        "    JOINT Hand",
+        "    {",
+        "      OFFSET 5 0 0",
+        "      CHANNELS 3 Xrotation Zrotation Yrotation",
+        "      End Site",
+        "      {",
+        "        OFFSET 0 0 2",
+        "      }",
+        "    }",
+        "  }",
+        "}",
+        "MOTION",
+        f"Frames: {T}",
+        "Frame Time: 0.01",
+    ]
     for t in range(T):
         vals = list(root_pos[t]) + list(angles[t, 0]) + list(angles[t, 1]) + list(angles[t, 2])
         lines.append(" ".join(f"{v:.6f}" for v in vals))
@@ -106,10 +135,12 @@ def test_bvh_hierarchy_and_angles(tmp_path, rng):
     # Independent: scipy's intrinsic Euler rotations in each joint's channel order
     R = bvh_local_rotations(sk, cap.channels)
     for j, order in enumerate(("ZXY", "ZYX", "XZY")):
-        np.testing.assert_allclose(R[:, j], Rotation.from_euler(order, angles[:, j], degrees=True).as_matrix(),
-                                   atol=1e-12)
-    R0, R1, R2 = (Rotation.from_euler(o, angles[:, j], degrees=True).as_matrix()
-                  for j, o in enumerate(("ZXY", "ZYX", "XZY")))
+        np.testing.assert_allclose(
+            R[:, j], Rotation.from_euler(order, angles[:, j], degrees=True).as_matrix(), atol=1e-12
+        )
+    R0, R1, R2 = (
+        Rotation.from_euler(o, angles[:, j], degrees=True).as_matrix() for j, o in enumerate(("ZXY", "ZYX", "XZY"))
+    )
     p_hand = root_pos * 0.01 + R0 @ [0, 0.1, 0] + (R0 @ R1) @ [0.05, 0, 0]
     p_end = p_hand + (R0 @ R1 @ R2) @ [0, 0, 0.02]
     np.testing.assert_allclose(cap.marker("Hand"), p_hand, atol=1e-12)
@@ -127,12 +158,12 @@ def test_real_vicon_file():
     assert "Daphnee:WRIST" in cap.marker_names and cap.analog_names[0] == "Voltage.1"
     assert cap.meta["point_units"] == "mm" and cap.analog_units[0] == "V"
     wrist = cap.marker("Daphnee:WRIST")
-    assert 0.1 < np.nanmedian(np.linalg.norm(wrist, axis=1)) < 3.0            # metres, not millimetres
+    assert 0.1 < np.nanmedian(np.linalg.norm(wrist, axis=1)) < 3.0  # metres, not millimetres
     on_clock = resample_analog(cap)
     assert on_clock.shape == (580, 38) and np.all(np.isfinite(on_clock))
     # each resampled value is close to the mean of the analog samples around its frame (slow signals)
     ch = cap.analog[:, 0]
-    window_means = np.array([ch[max(0, 20 * t - 10):20 * t + 10].mean() for t in range(580)])
+    window_means = np.array([ch[max(0, 20 * t - 10) : 20 * t + 10].mean() for t in range(580)])
     assert np.median(np.abs(on_clock[:, 0] - window_means)) < 0.05 * np.std(ch) + 1e-9
 
 
@@ -140,19 +171,36 @@ def test_resampling_keeps_slow_signals_and_removes_aliases():
     T, apf = 200, 20
     ta = np.arange(T * apf) / 2000.0
     slow = np.sin(2 * np.pi * 2.0 * ta)
-    fast = np.sin(2 * np.pi * 730.0 * ta)                                      # far above 50 Hz Nyquist
-    cap = Capture(times=np.arange(T) / 100.0, rate=100.0, analog_names=["slow", "fast"],
-                  analog=np.stack([slow, fast], 1), analog_rate=2000.0, source="tones")
+    fast = np.sin(2 * np.pi * 730.0 * ta)  # far above 50 Hz Nyquist
+    cap = Capture(
+        times=np.arange(T) / 100.0,
+        rate=100.0,
+        analog_names=["slow", "fast"],
+        analog=np.stack([slow, fast], 1),
+        analog_rate=2000.0,
+        source="tones",
+    )
     out = resample_analog(cap)
     np.testing.assert_allclose(out[5:-5, 0], np.sin(2 * np.pi * 2.0 * cap.times[5:-5]), atol=2e-3)
     assert np.abs(out[5:-5, 1]).max() < 0.01
 
 
 def test_combine_with_offset_and_mismatched_spans(rng):
-    motion = Capture(times=np.arange(100) / 100.0, rate=100.0, marker_names=["a"],
-                     markers=rng.normal(size=(100, 1, 3)), source="motion.c3d")
-    sensor = Capture(times=np.arange(400) / 400.0, rate=400.0, analog_names=["fz"],
-                     analog=rng.normal(size=(400, 1)), analog_rate=400.0, source="ft.csv")
+    motion = Capture(
+        times=np.arange(100) / 100.0,
+        rate=100.0,
+        marker_names=["a"],
+        markers=rng.normal(size=(100, 1, 3)),
+        source="motion.c3d",
+    )
+    sensor = Capture(
+        times=np.arange(400) / 400.0,
+        rate=400.0,
+        analog_names=["fz"],
+        analog=rng.normal(size=(400, 1)),
+        analog_rate=400.0,
+        source="ft.csv",
+    )
     both = combine(motion, sensor, time_offset=0.05)
     assert both.analog_start == pytest.approx(0.05)
     assert np.isnan(resample_analog(both)[0, 0]) and np.isfinite(resample_analog(both)[10, 0])
@@ -168,10 +216,10 @@ def _zero_param(buf, name):
         return
     p = at + len(name) + 2
     size, ndims = abs(np.int8(buf[p]).item()), buf[p + 1]
-    dims = list(buf[p + 2:p + 2 + ndims])
+    dims = list(buf[p + 2 : p + 2 + ndims])
     p += 2 + ndims
     count = int(np.prod(dims)) if dims else 1
-    buf[p:p + size * count] = bytes(size * count)
+    buf[p : p + size * count] = bytes(size * count)
 
 
 def test_bad_files_give_clear_errors(tmp_path, rng):
@@ -188,14 +236,14 @@ def test_bad_files_give_clear_errors(tmp_path, rng):
         solver.read_capture(corrupt)
     zero = bytearray(data)
     first = int.from_bytes(zero[6:8], "little")
-    zero[8:10] = (first - 1).to_bytes(2, "little")                             # last frame before the first
-    for name in (b"ACTUAL_END_FIELD", b"FRAMES"):                              # and the parameters that agree
+    zero[8:10] = (first - 1).to_bytes(2, "little")  # last frame before the first
+    for name in (b"ACTUAL_END_FIELD", b"FRAMES"):  # and the parameters that agree
         _zero_param(zero, name)
     (tmp_path / "zero.c3d").write_bytes(bytes(zero))
     with pytest.raises(ValueError, match="zero.c3d: .*zero frames"):
         solver.read_capture(tmp_path / "zero.c3d")
     huge = bytearray(data)
-    huge[8:10] = (60000).to_bytes(2, "little")                                 # declares far more than it holds
+    huge[8:10] = (60000).to_bytes(2, "little")  # declares far more than it holds
     (tmp_path / "huge.c3d").write_bytes(bytes(huge))
     with pytest.raises(ValueError, match="huge.c3d: .*(declares|truncated)"):
         solver.read_capture(tmp_path / "huge.c3d")
@@ -218,7 +266,7 @@ def test_bad_files_give_clear_errors(tmp_path, rng):
 
 def test_flat_lined_sensor_channel_is_flagged(tmp_path, rng):
     cap = sample_capture(rng, T=100, apf=10)
-    cap.analog[200:500, 2] = cap.analog[:, 2].max()                            # saturated for 0.3 s
+    cap.analog[200:500, 2] = cap.analog[:, 2].max()  # saturated for 0.3 s
     path = tmp_path / "sat.c3d"
     write_c3d(path, cap)
     back = solver.read_capture(path)

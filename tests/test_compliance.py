@@ -1,10 +1,12 @@
 """Compliance estimation against synthetic captures with known C(t) and θr(t) (solver.synthetic)."""
+
 import numpy as np
 import pytest
 
 import solver
 from solver.compliance import InteractionTrajectory
 from solver.synthetic import simulate_quasistatic, stroke_take
+
 from support.pressing import INDEX_JOINTS
 
 
@@ -17,18 +19,19 @@ def _take(hand, scale):
     t, theta_r, C, root, plate, proxy = stroke_take(hand, stiffness_scale=scale)
     sim = simulate_quasistatic(hand, theta_r, C, plate, proxy, mu=0.6, root=root)
     assert sim.success, sim.message
-    return dict(t=t, theta_r=theta_r, C=C, root=np.broadcast_to(root, (len(t), 4, 4)), sim=sim,
-                link=hand.proxies[proxy].link)
+    return dict(
+        t=t, theta_r=theta_r, C=C, root=np.broadcast_to(root, (len(t), 4, 4)), sim=sim, link=hand.proxies[proxy].link
+    )
 
 
 @pytest.fixture(scope="module")
 def soft(hand):
-    return _take(hand, 1.0)           # "exploring"
+    return _take(hand, 1.0)  # "exploring"
 
 
 @pytest.fixture(scope="module")
 def stiff(hand):
-    return _take(hand, 0.5)           # "scratching": half the compliance
+    return _take(hand, 0.5)  # "scratching": half the compliance
 
 
 def estimate(hand, take, seed=None, s_theta=1e-3, s_force=5e-3, s_point=2e-4):
@@ -61,8 +64,12 @@ def test_clean_capture_compliance_within_2_percent_and_onset_within_2_frames(han
     true_onset = int(np.argmax(soft["sim"].state > 0))
     assert abs(e.frame - true_onset) <= 2
     joints = np.flatnonzero(e.valid)
-    assert {hand.names[j] for j in joints} >= {"palm.flex", "index_proximal.flex", "index_middle.flex",
-                                               "index_distal.flex"}
+    assert {hand.names[j] for j in joints} >= {
+        "palm.flex",
+        "index_proximal.flex",
+        "index_middle.flex",
+        "index_distal.flex",
+    }
     rel = e.estimate[joints] / soft["C"][e.frame, joints] - 1
     assert np.abs(rel).max() < 0.02, dict(zip([hand.names[j] for j in joints], rel))
     # the joints no contact loads are never estimated
@@ -74,7 +81,7 @@ def test_reference_trajectory_reproduces_the_free_motion(hand, soft):
     err = np.degrees(np.sqrt(np.mean((traj.theta_r - soft["theta_r"]) ** 2)))
     assert err < 0.2, err
     free = soft["sim"].state == 0
-    np.testing.assert_allclose(traj.theta_r[free][:100], soft["sim"].theta[free][:100])   # θr = θ out of contact
+    np.testing.assert_allclose(traj.theta_r[free][:100], soft["sim"].theta[free][:100])  # θr = θ out of contact
 
 
 def test_noisy_captures_over_ten_seeds(hand, soft):
@@ -121,7 +128,7 @@ def test_straight_finger_gives_flags_not_numbers(hand):
     loaded = hand.ancestors[link]
     assert all(("torque" in s) or ("fit" in s) or ("implausible" in s) for s in e.reason[loaded])
     assert set(e.source[loaded]) == {"prior"}
-    np.testing.assert_allclose(traj.compliance, 1.0)                     # the prior, not the bad fits
+    np.testing.assert_allclose(traj.compliance, 1.0)  # the prior, not the bad fits
 
 
 def test_unplugged_sensor_gives_no_valid_estimate(hand, soft):

@@ -2,13 +2,14 @@
 tests/support/pressing.py (force prescribed, posture from eq. 1 and 2 by fixed point, Gaussian noise
 on θ, f and the contact point), over compliance, force, noise and rate; one finger, a pinch, and two
 events with the compliance changed in the air between them."""
+
 import numpy as np
 import pytest
 
 import solver
 from solver.onset import detect_contacts
-from support.pressing import (INDEX_JOINTS, PINCH_JOINTS, Press, finger_compliance, pressing_take, run_trial,
-                              torque_snr)
+
+from support.pressing import INDEX_JOINTS, PINCH_JOINTS, Press, finger_compliance, pressing_take, run_trial, torque_snr
 
 SEEDS = range(20)
 
@@ -33,10 +34,10 @@ def soft(hand):
 def test_errors_in_variables_removes_the_attenuation_bias(soft):
     eiv, ols = _stack(soft["eiv"], "error"), _stack(soft["ols"], "error")
     report = dict(zip(INDEX_JOINTS, zip(eiv.mean(0).round(3), ols.mean(0).round(3))))
-    assert np.all(np.abs(eiv.mean(axis=0)) <= 0.03), report               # bias
+    assert np.all(np.abs(eiv.mean(axis=0)) <= 0.03), report  # bias
     assert np.all(np.median(np.abs(eiv), axis=0) <= 0.10), report
     assert np.all(np.quantile(np.abs(eiv), 0.9, axis=0) <= 0.25), report
-    assert np.all(ols.mean(axis=0) < -0.04), report                         # what it corrects: OLS too stiff
+    assert np.all(ols.mean(axis=0) < -0.04), report  # what it corrects: OLS too stiff
 
 
 def test_ninety_percent_intervals_cover_the_truth(soft):
@@ -47,8 +48,16 @@ def test_ninety_percent_intervals_cover_the_truth(soft):
 
 
 def test_measured_noise_levels_match_the_capture(hand):
-    take = pressing_take(hand, [Press(0.5, 0.6, 1.0)], finger_compliance(hand, 3.0), sigma_force=4e-3,
-                         sigma_theta=1.5e-3, sigma_point=3e-4, duration=2.0, seed=3)
+    take = pressing_take(
+        hand,
+        [Press(0.5, 0.6, 1.0)],
+        finger_compliance(hand, 3.0),
+        sigma_force=4e-3,
+        sigma_theta=1.5e-3,
+        sigma_point=3e-4,
+        duration=2.0,
+        seed=3,
+    )
     traj = solver.estimate_interaction(hand, take.times, take.theta, take.tracks)
     tn = traj.noise.tracks[0]
     np.testing.assert_allclose(tn.force_sigma, 4e-3, rtol=0.15)
@@ -57,24 +66,27 @@ def test_measured_noise_levels_match_the_capture(hand):
     e = traj.events[0]
     j = hand.index("index_proximal.flex")
     truth = torque_snr(hand, take, 4e-3, *e.window)[j]
-    assert abs(e.snr[j] / truth - 1) < 0.3, (e.snr[j], truth)                # the flag's SNR is the issue's
+    assert abs(e.snr[j] / truth - 1) < 0.3, (e.snr[j], truth)  # the flag's SNR is the issue's
 
 
 @pytest.mark.parametrize("rate", [200.0, 500.0, 1000.0])
 def test_no_event_on_sixty_seconds_of_noise(rate):
     rng = np.random.default_rng(int(rate))
-    f = rng.normal(scale=5e-3, size=(int(60 * rate), 3)) + [0.01, -0.02, 0.005]      # an offset too
+    f = rng.normal(scale=5e-3, size=(int(60 * rate), 3)) + [0.01, -0.02, 0.005]  # an offset too
     spans, *_ = detect_contacts(f, rate)
     assert spans == []
 
 
-@pytest.mark.parametrize("rate, peak, sigma_force", [(200.0, 0.5, 1e-2), (500.0, 0.5, 1e-2), (500.0, 3.0, 1e-3),
-                                                     (1000.0, 0.5, 5e-3), (500.0, 0.05, 1e-3)])
+@pytest.mark.parametrize(
+    "rate, peak, sigma_force",
+    [(200.0, 0.5, 1e-2), (500.0, 0.5, 1e-2), (500.0, 3.0, 1e-3), (1000.0, 0.5, 5e-3), (500.0, 0.05, 1e-3)],
+)
 def test_onsets_and_releases_within_three_frames(hand, rate, peak, sigma_force):
     on, off = [], []
     for s in SEEDS:
-        take = pressing_take(hand, [Press(0.35, 0.5, peak)], finger_compliance(hand, 3.0), rate=rate,
-                             sigma_force=sigma_force, seed=s)
+        take = pressing_take(
+            hand, [Press(0.35, 0.5, peak)], finger_compliance(hand, 3.0), rate=rate, sigma_force=sigma_force, seed=s
+        )
         spans, *_ = detect_contacts(take.tracks[0].forces, rate)
         assert len(spans) == 1
         truth_end = take.onsets["index"][0] + int(np.sum(np.isfinite(take.tracks[0].points[:, 0])))
@@ -87,15 +99,22 @@ def test_onsets_and_releases_within_three_frames(hand, rate, peak, sigma_force):
 
 def test_two_events_with_compliance_changed_between_them(hand):
     C1, C2 = finger_compliance(hand, 3.0), finger_compliance(hand, 6.0)
-    trials = _trials(hand, [Press(0.35, 0.5, 0.5), Press(1.35, 0.5, 0.5)], [C1, C2], INDEX_JOINTS, rate=500.0,
-                     sigma_force=5e-3, sigma_theta=1e-3)
-    for k in range(2):                                                       # each event its own C
+    trials = _trials(
+        hand,
+        [Press(0.35, 0.5, 0.5), Press(1.35, 0.5, 0.5)],
+        [C1, C2],
+        INDEX_JOINTS,
+        rate=500.0,
+        sigma_force=5e-3,
+        sigma_theta=1e-3,
+    )
+    for k in range(2):  # each event its own C
         err = _stack(trials[k::2], "error")
         # the issue's 3 % bias bound holds on the finger; the wrist (palm.flex, heavy-tailed: its long
         # lever makes its kink small against the cubic's misfit) measured +5.8 % on the first event
         bias = np.abs(np.nanmean(err, axis=0))
         assert np.all(bias[1:] <= 0.03) and bias[0] <= 0.08, (k, np.nanmean(err, axis=0))
-        median = np.nanmedian(np.abs(err), axis=0)                           # the wrist: 0.156 measured
+        median = np.nanmedian(np.abs(err), axis=0)  # the wrist: 0.156 measured
         assert np.all(median[1:] <= 0.10) and median[0] <= 0.2, (k, median)
 
 
@@ -104,8 +123,15 @@ def test_pinch_is_one_event_and_the_wrist_gets_both_torques(hand):
     take = pressing_take(hand, [Press(0.35, 0.5, 1.0, fingers=("index", "thumb"))], C, seed=1)
     traj = solver.estimate_interaction(hand, take.times, take.theta, take.tracks)
     assert len(traj.events) == 1 and set(traj.events[0].tracks) == {0, 1}
-    trials = _trials(hand, [Press(0.35, 0.5, 1.0, fingers=("index", "thumb"))], C, PINCH_JOINTS, rate=500.0,
-                     sigma_force=5e-3, sigma_theta=1e-3)
+    trials = _trials(
+        hand,
+        [Press(0.35, 0.5, 1.0, fingers=("index", "thumb"))],
+        C,
+        PINCH_JOINTS,
+        rate=500.0,
+        sigma_force=5e-3,
+        sigma_theta=1e-3,
+    )
     err, snr = _stack(trials, "error"), _stack(trials, "snr")
     strong = np.median(snr, axis=0) >= 5
     report = dict(zip(PINCH_JOINTS, np.nanmedian(np.abs(err), axis=0).round(3)))
@@ -116,8 +142,15 @@ def test_pinch_is_one_event_and_the_wrist_gets_both_torques(hand):
 
 def test_joints_below_the_noise_are_flagged(hand):
     """Weak contact, noisy sensor: every joint whose true torque SNR is below 5 is flagged (falls back)."""
-    trials = _trials(hand, [Press(0.35, 0.5, 0.05)], finger_compliance(hand, 3.0), INDEX_JOINTS, rate=500.0,
-                     sigma_force=1e-2, sigma_theta=1e-3)
+    trials = _trials(
+        hand,
+        [Press(0.35, 0.5, 0.05)],
+        finger_compliance(hand, 3.0),
+        INDEX_JOINTS,
+        rate=500.0,
+        sigma_force=1e-2,
+        sigma_theta=1e-3,
+    )
     snr, flagged = _stack(trials, "snr"), _stack(trials, "flagged").astype(bool)
     weak = np.median(snr, axis=0) < 5
     assert weak.any(), np.median(snr, axis=0)

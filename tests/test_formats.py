@@ -1,13 +1,15 @@
 """Qualisys TSV, TRC and Vicon Nexus CSV: round trips through the writers, files written here line by
 line in each exporter's layout, bad input; BVH units and bad motion."""
+
 import numpy as np
 import pytest
-from helpers import SHARED_DATA
 
 import solver
 from solver.capture import Capture, Event
 from solver.errors import IcapError
 from solver.io import write_nexus_csv, write_trc, write_tsv
+
+from helpers import SHARED_DATA
 
 BVH_DIR = SHARED_DATA / "bvh"
 
@@ -16,8 +18,14 @@ def markers_capture(rng, T=25, m=3, rate=200.0):
     x = np.round(rng.normal(scale=0.3, size=(T, m, 3)) * 2**20) / 2**20
     x[3, 1] = np.nan
     x[10:14, 2] = np.nan
-    return Capture(times=np.arange(T) / rate, rate=rate, marker_names=[f"Hand:M{j}" for j in range(m)], markers=x,
-                   source="synthetic", events=[Event("grasp", 0.05), Event("release", 0.1)])
+    return Capture(
+        times=np.arange(T) / rate,
+        rate=rate,
+        marker_names=[f"Hand:M{j}" for j in range(m)],
+        markers=x,
+        source="synthetic",
+        events=[Event("grasp", 0.05), Event("release", 0.1)],
+    )
 
 
 def has_issue(cap, *words):
@@ -29,9 +37,9 @@ def test_round_trips_are_exact(tmp_path, rng, writer, ext):
     cap = markers_capture(rng)
     path = tmp_path / f"take.{ext}"
     writer(path, cap, units="m")
-    back = solver.read_capture(path, **({"units": "m"} if ext == "tsv" else {}))    # QTM's TSV states no unit
+    back = solver.read_capture(path, **({"units": "m"} if ext == "tsv" else {}))  # QTM's TSV states no unit
     assert back.marker_names == cap.marker_names and back.rate == cap.rate
-    np.testing.assert_array_equal(back.markers, cap.markers)                      # NaN where NaN, bits equal
+    np.testing.assert_array_equal(back.markers, cap.markers)  # NaN where NaN, bits equal
     np.testing.assert_array_equal(back.times, cap.times)
     writer(path, cap, units="mm")
     mm = solver.read_capture(path)
@@ -89,8 +97,9 @@ def test_qtm_3d_export(tmp_path):
     assert np.isnan(cap.markers[0, 1]).all() and np.isnan(cap.markers[2, 1]).all()
     assert has_issue(cap, "glove.tsv", "(0, 0, 0)") and cap.events == [("start", 0.01, "")]
     # the same export saved as .txt is found by its content; an old export without the column header line
-    old = "\n".join(ln.split("\t", 2)[2] if ln[:1].isdigit() else ln for ln in QTM_3D.splitlines()
-                    if not ln.startswith("Frame"))
+    old = "\n".join(
+        ln.split("\t", 2)[2] if ln[:1].isdigit() else ln for ln in QTM_3D.splitlines() if not ln.startswith("Frame")
+    )
     (tmp_path / "old.txt").write_text(old + "\n")
     back = solver.read_capture(tmp_path / "old.txt")
     np.testing.assert_array_equal(back.markers, cap.markers)
@@ -98,14 +107,15 @@ def test_qtm_3d_export(tmp_path):
 
 
 def test_qtm_6d_export(tmp_path):
-    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])            # 90 degrees about z
-    rot = "\t".join(str(v) for v in R.T.reshape(-1))                                # Rot[0..8] column by column
-    text = ("NO_OF_FRAMES\t2\nNO_OF_CAMERAS\t8\nNO_OF_BODIES\t1\nFREQUENCY\t50\nNO_OF_ANALOG\t0\n"
-            "ANALOG_FREQUENCY\t0\nDESCRIPTION\t--\nDATA_INCLUDED\t6D\nBODY_NAMES\tpalm\n"
-            "Frame\tTime\tpalm X\tY\tZ\tRoll\tPitch\tYaw\tResidual\t"
-            + "\t".join(f"Rot[{i}]" for i in range(9)) + "\n"
-            f"1\t0.00\t10\t20\t30\t0\t0\t90\t0.5\t{rot}\n"
-            f"2\t0.02\t11\t21\t31\t0\t0\t90\t0.7\t{rot}\n")
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90 degrees about z
+    rot = "\t".join(str(v) for v in R.T.reshape(-1))  # Rot[0..8] column by column
+    text = (
+        "NO_OF_FRAMES\t2\nNO_OF_CAMERAS\t8\nNO_OF_BODIES\t1\nFREQUENCY\t50\nNO_OF_ANALOG\t0\n"
+        "ANALOG_FREQUENCY\t0\nDESCRIPTION\t--\nDATA_INCLUDED\t6D\nBODY_NAMES\tpalm\n"
+        "Frame\tTime\tpalm X\tY\tZ\tRoll\tPitch\tYaw\tResidual\t" + "\t".join(f"Rot[{i}]" for i in range(9)) + "\n"
+        f"1\t0.00\t10\t20\t30\t0\t0\t90\t0.5\t{rot}\n"
+        f"2\t0.02\t11\t21\t31\t0\t0\t90\t0.7\t{rot}\n"
+    )
     path = tmp_path / "body_6d.tsv"
     path.write_text(text)
     cap = solver.read_capture(path)
@@ -116,21 +126,25 @@ def test_qtm_6d_export(tmp_path):
 
 
 def test_qtm_force_and_analog_exports(tmp_path):
-    force = ("NO_OF_SAMPLES\t3\nFREQUENCY\t1000\nTIME_STAMP\t2024-03-01, 10:47:07\nFIRST_SAMPLE\t0\n"
-             "DESCRIPTION\tForce data in local (force plate) coordinates\nDATA_INCLUDED\tForce\n"
-             "FORCE_PLATE_TYPE\tAMTI\nFORCE_PLATE_NAME\tplate1\n"
-             "SAMPLE\tTIME\tForce_X\tForce_Y\tForce_Z\tMoment_X\tMoment_Y\tMoment_Z\tCOP_X\tCOP_Y\tCOP_Z\n"
-             "1\t0.000\t1\t2\t700\t0.1\t0.2\t0.3\t100\t200\t0\n"
-             "2\t0.001\t1\t2\t701\t0.1\t0.2\t0.3\t101\t200\t0\n"
-             "3\t0.002\t1\t2\t702\t0.1\t0.2\t0.3\t102\t200\t0\n")
+    force = (
+        "NO_OF_SAMPLES\t3\nFREQUENCY\t1000\nTIME_STAMP\t2024-03-01, 10:47:07\nFIRST_SAMPLE\t0\n"
+        "DESCRIPTION\tForce data in local (force plate) coordinates\nDATA_INCLUDED\tForce\n"
+        "FORCE_PLATE_TYPE\tAMTI\nFORCE_PLATE_NAME\tplate1\n"
+        "SAMPLE\tTIME\tForce_X\tForce_Y\tForce_Z\tMoment_X\tMoment_Y\tMoment_Z\tCOP_X\tCOP_Y\tCOP_Z\n"
+        "1\t0.000\t1\t2\t700\t0.1\t0.2\t0.3\t100\t200\t0\n"
+        "2\t0.001\t1\t2\t701\t0.1\t0.2\t0.3\t101\t200\t0\n"
+        "3\t0.002\t1\t2\t702\t0.1\t0.2\t0.3\t102\t200\t0\n"
+    )
     (tmp_path / "trial_f_1.tsv").write_text(force)
     cap = solver.read_capture(tmp_path / "trial_f_1.tsv")
     assert cap.analog_rate == 1000.0 and cap.analog_names[2] == "Force_Z" and cap.analog_units[6] == "m"
     np.testing.assert_allclose(cap.channel("Force_Z"), [700, 701, 702])
     np.testing.assert_allclose(cap.channel("COP_X"), [0.1, 0.101, 0.102])
-    analog = ("TOT_NO_OF_CHAN\t2\nNO_OF_SAMPLES\t2\nFREQUENCY\t2000\nDATA_INCLUDED\tAnalog\n"
-              "CHANNEL_NAMES\tfsr1\tfsr2\nCHANNEL_NUMBERS\t1\t2\nSAMPLE\tTIME\tfsr1\tfsr2\n"
-              "1\t0.0000\t0.5\t-0.25\n2\t0.0005\t0.75\t-0.5\n")
+    analog = (
+        "TOT_NO_OF_CHAN\t2\nNO_OF_SAMPLES\t2\nFREQUENCY\t2000\nDATA_INCLUDED\tAnalog\n"
+        "CHANNEL_NAMES\tfsr1\tfsr2\nCHANNEL_NUMBERS\t1\t2\nSAMPLE\tTIME\tfsr1\tfsr2\n"
+        "1\t0.0000\t0.5\t-0.25\n2\t0.0005\t0.75\t-0.5\n"
+    )
     (tmp_path / "trial_a.tsv").write_text(analog)
     a = solver.read_capture(tmp_path / "trial_a.tsv")
     assert a.analog_names == ("fsr1", "fsr2") and a.analog_rate == 2000.0
@@ -156,7 +170,7 @@ def test_opensim_trc(tmp_path):
     assert cap.marker_names == ("R.ASIS", "L.ASIS") and cap.rate == 60.0
     np.testing.assert_allclose(cap.marker("R.ASIS")[2], [0.12, 0.9, 0.2])
     assert np.isnan(cap.markers[1:, 1]).all() and np.isfinite(cap.markers[0, 1]).all()
-    (tmp_path / "walk.txt").write_text(TRC.replace("\t3\t2\tm\t", "\t4\t2\tmm\t"))   # by content; mm; 4 declared
+    (tmp_path / "walk.txt").write_text(TRC.replace("\t3\t2\tm\t", "\t4\t2\tmm\t"))  # by content; mm; 4 declared
     mm = solver.read_capture(tmp_path / "walk.txt")
     np.testing.assert_allclose(mm.markers, cap.markers * 1e-3)
     assert has_issue(mm, "walk.txt", "NumFrames says 4")
@@ -199,8 +213,12 @@ def test_nexus_csv_export(tmp_path):
     assert cap.analog_start == 0.0
     np.testing.assert_allclose(cap.markers[1], [[0.011, 0.021, 0.031], [0.04, 0.05, 0.06]])
     assert np.isnan(cap.markers[0, 1]).all()
-    assert cap.analog_names == ("Force Plate 1 - Force - Fx", "Force Plate 1 - Force - Fy",
-                                "Force Plate 1 - Force - Fz", "EMG - Voltage - EDC")
+    assert cap.analog_names == (
+        "Force Plate 1 - Force - Fx",
+        "Force Plate 1 - Force - Fy",
+        "Force Plate 1 - Force - Fz",
+        "EMG - Voltage - EDC",
+    )
     assert cap.analog_rate == 1000.0 and cap.analog.shape == (4, 4) and cap.analog_units[3] == "V"
     np.testing.assert_allclose(cap.analog[:, 2], [3.0, 3.5, 4.0, 4.5])
     wrist = cap.model_outputs["Sub:RWristAngles"]
@@ -208,17 +226,20 @@ def test_nexus_csv_export(tmp_path):
     assert "Sub:RWristAngles" not in cap.marker_names
 
 
-@pytest.mark.parametrize("name, text, match", [
-    ("bad.tsv", QTM_3D.replace("101.5", "1o1.5"), "line 15, column 3: '1o1.5' is not a number"),
-    ("rate.tsv", QTM_3D.replace("FREQUENCY\t100", "FREQUENCY\t0"), "FREQUENCY: the rate '0'"),
-    ("names.tsv", QTM_3D.replace("index_tip X", "index X"), "the column header has no column 'index_tip X'"),
-    ("bad.trc", TRC.replace("0.11\t", "x\t"), "line 8, column 3: 'x' is not a number"),
-    ("units.trc", TRC.replace("\tm\t60.00", "\tfeet\t60.00"), "line 3 \\(Units\\): unknown length unit 'feet'"),
-    ("back.trc", TRC.replace("0.03333", "0.01"), "line 9: times are not strictly increasing"),
-    ("bad.csv", NEXUS.replace("2,0,11,21", "2,0,1x,21"), "line 17, column 3: '1x' is not a number"),
-    ("rate.csv", NEXUS.replace("Trajectories\n500", "Trajectories\nfast"), "line 12 \\(Trajectories rate\\)"),
-    ("block.csv", NEXUS.replace("Model Outputs", "Gait Cycles"), "line 19: 'Gait Cycles' is not a Nexus block"),
-])
+@pytest.mark.parametrize(
+    "name, text, match",
+    [
+        ("bad.tsv", QTM_3D.replace("101.5", "1o1.5"), "line 15, column 3: '1o1.5' is not a number"),
+        ("rate.tsv", QTM_3D.replace("FREQUENCY\t100", "FREQUENCY\t0"), "FREQUENCY: the rate '0'"),
+        ("names.tsv", QTM_3D.replace("index_tip X", "index X"), "the column header has no column 'index_tip X'"),
+        ("bad.trc", TRC.replace("0.11\t", "x\t"), "line 8, column 3: 'x' is not a number"),
+        ("units.trc", TRC.replace("\tm\t60.00", "\tfeet\t60.00"), "line 3 \\(Units\\): unknown length unit 'feet'"),
+        ("back.trc", TRC.replace("0.03333", "0.01"), "line 9: times are not strictly increasing"),
+        ("bad.csv", NEXUS.replace("2,0,11,21", "2,0,1x,21"), "line 17, column 3: '1x' is not a number"),
+        ("rate.csv", NEXUS.replace("Trajectories\n500", "Trajectories\nfast"), "line 12 \\(Trajectories rate\\)"),
+        ("block.csv", NEXUS.replace("Model Outputs", "Gait Cycles"), "line 19: 'Gait Cycles' is not a Nexus block"),
+    ],
+)
 def test_bad_files_name_file_and_line(tmp_path, name, text, match):
     path = tmp_path / name
     path.write_text(text)
@@ -228,25 +249,44 @@ def test_bad_files_name_file_and_line(tmp_path, name, text, match):
 
 # ---- BVH ----------------------------------------------------------------------------------------
 
+
 @pytest.mark.skipif(not BVH_DIR.is_dir(), reason=f"shared BVH files not found at {BVH_DIR}")
 @pytest.mark.parametrize("name", ["makehuman_tpose", "makehuman_walk1"])
 def test_shared_bvh_skeletons_read_at_body_size(name):
     cap = solver.read_capture(BVH_DIR / f"{name}.bvh")
-    height = np.ptp(cap.markers[0, :, 2])                                          # z up after conversion
+    height = np.ptp(cap.markers[0, :, 2])  # z up after conversion
     assert 1.5 < height < 2.0, height
     assert has_issue(cap, "states no unit") and has_issue(cap, "z-up")
-    raw = solver.read_capture(BVH_DIR / f"{name}.bvh", scale=1.0)                 # the override is obeyed
+    raw = solver.read_capture(BVH_DIR / f"{name}.bvh", scale=1.0)  # the override is obeyed
     np.testing.assert_allclose(raw.markers, cap.markers * 1 / cap.meta["scale"], rtol=1e-12, atol=1e-12)
 
 
 def hand_bvh(path, unit_scale, frame_time="0.01", rows=None):
     """A wrist and a three-joint finger, 0.19 m long, in a unit of ``unit_scale`` metres."""
     s = 1.0 / unit_scale
-    lines = ["HIERARCHY", "ROOT Wrist", "{", "  OFFSET 0 0 0", ("  CHANNELS 6 Xposition Yposition Zposition "
-             "Zrotation Xrotation Yrotation"), "  JOINT Index1", "  {", f"    OFFSET 0 {0.09 * s} 0",
-             "    CHANNELS 3 Zrotation Xrotation Yrotation", "    JOINT Index2", "    {", f"      OFFSET 0 {0.05 * s} 0",
-             "      CHANNELS 3 Zrotation Xrotation Yrotation", "      End Site", "      {",
-             f"        OFFSET 0 {0.05 * s} 0", "      }", "    }", "  }", "}", "MOTION"]
+    lines = [
+        "HIERARCHY",
+        "ROOT Wrist",
+        "{",
+        "  OFFSET 0 0 0",
+        ("  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"),
+        "  JOINT Index1",
+        "  {",
+        f"    OFFSET 0 {0.09 * s} 0",
+        "    CHANNELS 3 Zrotation Xrotation Yrotation",
+        "    JOINT Index2",
+        "    {",
+        f"      OFFSET 0 {0.05 * s} 0",
+        "      CHANNELS 3 Zrotation Xrotation Yrotation",
+        "      End Site",
+        "      {",
+        f"        OFFSET 0 {0.05 * s} 0",
+        "      }",
+        "    }",
+        "  }",
+        "}",
+        "MOTION",
+    ]
     rows = rows or ["0 0 0 0 0 0 10 0 0 5 0 0", "0 0 0 0 0 0 20 0 0 5 0 0"]
     lines += [f"Frames: {len(rows)}", f"Frame Time: {frame_time}"] + rows
     path.write_text("\n".join(lines) + "\n")

@@ -3,6 +3,7 @@
 The BVH files are written here from known joint angles through an independent composition of rotations
 (scipy's Rotation, the model's offsets and axes as data), in the file's own unit and up axis, and read
 back with defaults."""
+
 from pathlib import Path
 
 import numpy as np
@@ -13,11 +14,11 @@ import solver
 from solver.errors import IcapError
 
 BVH_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bvh"
-Y_UP_TO_Z_UP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])      # Blender's BVH import: (x, y, z) -> (x, -z, y)
-FOREARM = 0.26                                                            # m, elbow to wrist
+Y_UP_TO_Z_UP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # Blender's BVH import: (x, y, z) -> (x, -z, y)
+FOREARM = 0.26  # m, elbow to wrist
 # Hand frame at rest in the file (y up): the arm out sideways, palm down; columns x distal, y radial, z dorsal.
 A_RIGHT = np.column_stack([(-1.0, 0, 0), (0, 0, 1.0), (0, 1.0, 0)])
-A_LEFT = np.column_stack([(1.0, 0, 0), (0, 0, 1.0), (0, 1.0, 0)])        # a mirror (det -1): x distal, y radial
+A_LEFT = np.column_stack([(1.0, 0, 0), (0, 0, 1.0), (0, 1.0, 0)])  # a mirror (det -1): x distal, y radial
 
 FINGERS = ("index", "middle", "ring", "little")
 PHALANGES = ("proximal", "middle", "distal")
@@ -34,8 +35,14 @@ def mixamo_names(prefix="mixamorig:", side="Right"):
 
 
 def research_names():
-    names = {"palm": "WRIST", "thumb_metacarpal": "THUMB_CMC", "thumb_proximal": "THUMB_MCP", "thumb_distal": "THUMB_IP",
-             "ring_metacarpal": "RING_CMC", "little_metacarpal": "PINKY_CMC"}
+    names = {
+        "palm": "WRIST",
+        "thumb_metacarpal": "THUMB_CMC",
+        "thumb_proximal": "THUMB_MCP",
+        "thumb_distal": "THUMB_IP",
+        "ring_metacarpal": "RING_CMC",
+        "little_metacarpal": "PINKY_CMC",
+    }
     for f, word in zip(FINGERS, ("INDEX", "MIDDLE", "RING", "PINKY")):
         for ph, j in zip(PHALANGES, ("MCP", "PIP", "DIP")):
             names[f"{f}_{ph}"] = f"{word}_{j}"
@@ -89,11 +96,11 @@ def write_hand_bvh(path, model, theta, names, forearm, A, *, unit=0.01, up="y", 
     R0, p0 = link_frames(model, rest_theta[None])
     bj = bone_joints(model)
     W_f = Rotation.from_rotvec(smooth(rng, T, 3, -0.6, 0.6)).as_matrix()
-    p_f = np.array([0.1, 1.2, 0.05]) + smooth(rng, T, 3, -0.1, 0.1)        # m, file axes
+    p_f = np.array([0.1, 1.2, 0.05]) + smooth(rng, T, 3, -0.1, 0.1)  # m, file axes
     conv = Y_UP_TO_Z_UP if up == "y" else np.eye(3)
     bones = [b for b in bj if b in names]
     parent = {}
-    for b in bones:                                                        # nearest mapped ancestor bone
+    for b in bones:  # nearest mapped ancestor bone
         i = model.parents[bj[b][0]]
         while i >= 0 and model.names[i].split(".")[0] not in names:
             i = model.parents[i]
@@ -102,8 +109,12 @@ def write_hand_bvh(path, model, theta, names, forearm, A, *, unit=0.01, up="y", 
     W = {b: W_f @ A @ R[:, bj[b][-1]] @ R0[0, bj[b][-1]].T @ A.T for b in bones}
     lines, cols = ["HIERARCHY"], []
     if forearm is not None:
-        lines += [f"ROOT {forearm}", "{", "  OFFSET 0 0 0",
-                  "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"]
+        lines += [
+            f"ROOT {forearm}",
+            "{",
+            "  OFFSET 0 0 0",
+            "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+        ]
         cols += [p_f / unit, Rotation.from_matrix(W_f).as_euler("ZXY", degrees=True)]
     wrist = p_f + W_f @ (FOREARM * A[:, 0])
 
@@ -111,11 +122,17 @@ def write_hand_bvh(path, model, theta, names, forearm, A, *, unit=0.01, up="y", 
         ind = "  " * depth
         par_pos = np.zeros(3) if parent[b] is None else rest_pos[parent[b]]
         glove_root = forearm is None and b == "palm"
-        lines.extend([f"{ind}{'ROOT' if glove_root else 'JOINT'} {names[b]}", f"{ind}{{",
-                      f"{ind}  OFFSET " + " ".join(f"{v:.6f}" for v in (rest_pos[b] - par_pos) / unit),
-                      f"{ind}  CHANNELS " + ("6 Xposition Yposition Zposition " if glove_root else "3 ")
-                      + "Zrotation Xrotation Yrotation"])
-        if glove_root:                                                     # a glove: the wrist is the root
+        lines.extend(
+            [
+                f"{ind}{'ROOT' if glove_root else 'JOINT'} {names[b]}",
+                f"{ind}{{",
+                f"{ind}  OFFSET " + " ".join(f"{v:.6f}" for v in (rest_pos[b] - par_pos) / unit),
+                f"{ind}  CHANNELS "
+                + ("6 Xposition Yposition Zposition " if glove_root else "3 ")
+                + "Zrotation Xrotation Yrotation",
+            ]
+        )
+        if glove_root:  # a glove: the wrist is the root
             cols.append((wrist - rest_pos[b]) / unit)
         W_par = np.eye(3)[None] if glove_root else W_f if parent[b] is None else W[parent[b]]
         cols.append(Rotation.from_matrix(np.swapaxes(W_par, 1, 2) @ W[b]).as_euler("ZXY", degrees=True))
@@ -124,8 +141,14 @@ def write_hand_bvh(path, model, theta, names, forearm, A, *, unit=0.01, up="y", 
             emit(c, depth + 1)
         if not kids:
             end = A @ R0[0, bj[b][-1]][:, 0] * 0.02 / unit
-            lines.extend([f"{ind}  End Site", f"{ind}  {{", f"{ind}    OFFSET " + " ".join(f"{v:.6f}" for v in end),
-                          f"{ind}  }}"])
+            lines.extend(
+                [
+                    f"{ind}  End Site",
+                    f"{ind}  {{",
+                    f"{ind}    OFFSET " + " ".join(f"{v:.6f}" for v in end),
+                    f"{ind}  }}",
+                ]
+            )
         lines.append(f"{ind}}}")
 
     emit("palm", 0 if forearm is None else 1)
@@ -155,7 +178,7 @@ def check_read(res, model, theta, root, origins):
     assert np.linalg.norm(res.root[:, :3, 3] - root[:, :3, 3], axis=1).max() < 1e-3
     assert rotation_error_deg(res.root[:, :3, :3], root[:, :3, :3]).max() < 0.5
     F = solver.forward_kinematics(res.model, res.theta, res.root)
-    assert np.linalg.norm(F[:, :, :3, 3] - origins, axis=2).max() < 1e-3       # every joint where the file has it
+    assert np.linalg.norm(F[:, :, :3, 3] - origins, axis=2).max() < 1e-3  # every joint where the file has it
     return rms
 
 
@@ -171,13 +194,13 @@ def test_mixamo_cm_y_up_right_hand(tmp_path, hand20):
     res = solver.hand_angles_from_bvh(tmp_path / "mixamo.bvh")
     assert (res.name_map, res.side) == ("mixamo", "right")
     assert any("read in cm" in s for s in res.issues)
-    assert res.hand_length == pytest.approx(0.20, abs=1e-4)                 # the right size
+    assert res.hand_length == pytest.approx(0.20, abs=1e-4)  # the right size
     assert res.mapping["index_proximal"] == "mixamorig:RightHandIndex1"
     assert sorted(res.unmapped) == ["little_metacarpal.flex", "ring_metacarpal.flex"]
     assert res.theta.shape == (120, 24) and res.times[1] == pytest.approx(0.0166667)
     assert max(res.residual_deg.values()) < 0.01
     check_read(res, hand20, theta, root, origins)
-    mm = solver.hand_angles_from_bvh(tmp_path / "mixamo.bvh", scale=0.001)    # the unit override is obeyed
+    mm = solver.hand_angles_from_bvh(tmp_path / "mixamo.bvh", scale=0.001)  # the unit override is obeyed
     assert mm.hand_length == pytest.approx(0.020, abs=1e-5)
     assert np.allclose(mm.theta, res.theta, atol=1e-9)
 
@@ -188,12 +211,15 @@ def test_mixamo_left_hand_numbered_namespace(tmp_path, hand20):
     root, origins = write_hand_bvh(tmp_path / "left.bvh", hand20, theta, names, forearm, A_LEFT, unit=0.01, seed=2)
     res = solver.hand_angles_from_bvh(tmp_path / "left.bvh")
     assert (res.name_map, res.side) == ("mixamo", "left")
-    assert np.linalg.det(res.root[:, :3, :3]) == pytest.approx(np.full(80, 1.0))    # proper: the model is mirrored
+    assert np.linalg.det(res.root[:, :3, :3]) == pytest.approx(np.full(80, 1.0))  # proper: the model is mirrored
     check_read(res, hand20, theta, root, origins)
     # the mirrored model's Jacobian is the derivative of its FK (a mirror root would flip its sign)
     link, tip = res.model.index("index_distal.flex"), np.array([0.02, 0.0, 0.0, 1.0])
-    fk = lambda th: solver.forward_kinematics(res.model, th, res.root[7])[link] @ tip
-    J = solver.point_jacobian(res.model, res.theta[7], link, fk(res.theta[7])[:3], res.root[7])   # world point
+
+    def fk(th):
+        return solver.forward_kinematics(res.model, th, res.root[7])[link] @ tip
+
+    J = solver.point_jacobian(res.model, res.theta[7], link, fk(res.theta[7])[:3], res.root[7])  # world point
     dq = np.zeros(res.model.n)
     dq[res.model.index("index_proximal.flex")] = 1e-6
     assert np.allclose((fk(res.theta[7] + dq) - fk(res.theta[7] - dq))[:3] / 2e-6, J @ (dq / 1e-6), atol=1e-6)
@@ -217,7 +243,7 @@ def test_research_left_hand_by_side_option_z_up(tmp_path, hand20):
     res = solver.hand_angles_from_bvh(tmp_path / "labl.bvh", side="left", up="z")
     assert res.side == "left"
     check_read(res, hand20, theta, root, origins)
-    wrong = solver.hand_angles_from_bvh(tmp_path / "labl.bvh", up="z")          # read as a right hand: wrong
+    wrong = solver.hand_angles_from_bvh(tmp_path / "labl.bvh", up="z")  # read as a right hand: wrong
     assert np.degrees(np.sqrt(np.mean((wrong.theta - theta) ** 2))) > 5
 
 
@@ -228,8 +254,13 @@ def relaxed_file(path, hand, seed, calibration=None):
     if calibration is not None:
         theta[calibration] = 0.0
     relaxed = np.zeros(hand.n)
-    relaxed[[i for i, n in enumerate(hand.names) if n.endswith(".flex") and not n.startswith("palm")
-             and "metacarpal" not in n]] = np.radians(30.0)
+    relaxed[
+        [
+            i
+            for i, n in enumerate(hand.names)
+            if n.endswith(".flex") and not n.startswith("palm") and "metacarpal" not in n
+        ]
+    ] = np.radians(30.0)
     names, forearm = mixamo_names()
     return theta, *write_hand_bvh(path, hand, theta, names, forearm, A_RIGHT, rest_theta=relaxed)
 
@@ -238,7 +269,7 @@ def test_relaxed_rest_pose_compensated_by_a_calibration_frame(tmp_path, hand20):
     theta, root, origins = relaxed_file(tmp_path / "relaxed.bvh", hand20, 4, calibration=5)
     res = solver.hand_angles_from_bvh(tmp_path / "relaxed.bvh", rest=5)
     check_read(res, hand20, theta, root, origins)
-    as_file = solver.hand_angles_from_bvh(tmp_path / "relaxed.bvh")            # the file's rest as zero: 30° off
+    as_file = solver.hand_angles_from_bvh(tmp_path / "relaxed.bvh")  # the file's rest as zero: 30° off
     i = hand20.index("index_middle.flex")
     assert np.degrees(np.median(theta[:, i] - as_file.theta[:, i])) == pytest.approx(30.0, abs=3.0)
 
@@ -252,9 +283,14 @@ def test_relaxed_rest_pose_measured_from_the_bones(tmp_path, hand20):
 def test_glove_without_forearm_manus_names(tmp_path, hand20):
     """A glove file whose root is the wrist: the wrist angles are held at 0 and the hand's motion is root."""
     theta = random_theta(hand20, np.random.default_rng(9), 50, held=("palm",))
-    names = {"palm": "hand_r", "thumb_metacarpal": "thumb_metacarpal_r", "thumb_proximal": "thumb_proximal_r",
-             "thumb_distal": "thumb_distal_r", "ring_metacarpal": "ring_metacarpal_r",
-             "little_metacarpal": "pinky_metacarpal_r"}
+    names = {
+        "palm": "hand_r",
+        "thumb_metacarpal": "thumb_metacarpal_r",
+        "thumb_proximal": "thumb_proximal_r",
+        "thumb_distal": "thumb_distal_r",
+        "ring_metacarpal": "ring_metacarpal_r",
+        "little_metacarpal": "pinky_metacarpal_r",
+    }
     for f, word in zip(FINGERS, ("index", "middle", "ring", "pinky")):
         for ph, j in zip(PHALANGES, ("proximal", "intermediate", "distal")):
             names[f"{f}_{ph}"] = f"{word}_{j}_r"
@@ -273,7 +309,9 @@ def test_other_rig_rest_splay_is_aligned(tmp_path, hand20):
     rng = np.random.default_rng(11)
     for i, n in enumerate(hand20.names):
         if n.endswith(".abd") and not n.startswith("palm"):
-            offsets[i][:3, :3] = offsets[i][:3, :3] @ Rotation.from_euler("z", rng.uniform(-8, 8), degrees=True).as_matrix()
+            offsets[i][:3, :3] = (
+                offsets[i][:3, :3] @ Rotation.from_euler("z", rng.uniform(-8, 8), degrees=True).as_matrix()
+            )
     other = solver.HandModel(hand20.names, hand20.parents, offsets, hand20.axes, limits=hand20.limits)
     theta = random_theta(other, np.random.default_rng(12), 60, held=("ring_metacarpal", "little_metacarpal"))
     names, forearm = mixamo_names()
@@ -292,15 +330,18 @@ def test_angles_beyond_limits_are_clamped_with_an_issue(tmp_path, hand20):
     write_hand_bvh(tmp_path / "over.bvh", hand20, theta, names, forearm, A_RIGHT)
     res = solver.hand_angles_from_bvh(tmp_path / "over.bvh")
     assert np.allclose(res.theta[10:20, i], hand20.limits[i, 1])
-    assert any("index_distal.flex is outside its limits" in s and "10 of 40 frames" in s and "15.0°" in s
-               for s in res.issues)
+    assert any(
+        "index_distal.flex is outside its limits" in s and "10 of 40 frames" in s and "15.0°" in s for s in res.issues
+    )
 
 
 def test_no_fingers_names_what_was_looked_for(tmp_path):
     path = tmp_path / "body.bvh"
-    path.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Zrotation Xrotation Yrotation\n"
-                    " JOINT Spine\n {\n  OFFSET 0 10 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n"
-                    "  End Site\n  {\n   OFFSET 0 10 0\n  }\n }\n}\nMOTION\nFrames: 1\nFrame Time: 0.04\n0 0 0 0 0 0\n")
+    path.write_text(
+        "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Zrotation Xrotation Yrotation\n"
+        " JOINT Spine\n {\n  OFFSET 0 10 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n"
+        "  End Site\n  {\n   OFFSET 0 10 0\n  }\n }\n}\nMOTION\nFrames: 1\nFrame Time: 0.04\n0 0 0 0 0 0\n"
+    )
     with pytest.raises(IcapError, match=r"body\.bvh: no hand found") as err:
         solver.hand_angles_from_bvh(path)
     for looked in ("mixamo: hand, handindex1, handpinky1", "research: wrist, indexmcp, pinkymcp", "Hips, Spine"):
@@ -348,20 +389,63 @@ def test_custom_dict_map_and_capture_input(tmp_path, hand20):
         solver.hand_angles_from_bvh(cap, name_map={**custom, "palm": "Wrist"})
 
 
-@pytest.mark.parametrize("joints, expected, count", [
-    (["RightForeArm", "RightHand", "RightHandThumb1", "RightHandThumb2", "RightHandThumb3", "RightInHandIndex",
-      "RightHandIndex1", "RightHandIndex2", "RightHandIndex3", "RightInHandRing", "RightHandRing1",
-      "RightInHandPinky", "RightHandPinky1"], "perception_neuron", 11),
-    (["RightHand", "RightThumbProximal", "RightThumbMedial", "RightThumbDistal", "RightIndexProximal",
-      "RightIndexMedial", "RightIndexDistal", "RightLittleProximal"], "rokoko", 8),
-    (["RightHand", "RightFinger1Metacarpal", "RightFinger2Proximal", "RightFinger5Proximal"], "rokoko", 4),
-    (["hand_R", "thumb_metacarpal_R", "index_proximal_R", "index_intermediate_R", "pinky_proximal_R"], "manus", 5),
-    (["RightHand", "RightFirstMC", "RightFirstPP", "RightSecondPP", "RightSecondMP", "RightFifthPP"], "xsens", 6),
-    (["hand_r", "thumb_01_r", "index_01_r", "ring_metacarpal_r", "pinky_01_r"], "unreal", 5),
-    (["J_Bip_R_Hand", "RightHand", "RightThumbProximal", "RightThumbIntermediate", "RightThumbDistal",
-      "RightIndexProximal", "RightIndexIntermediate", "RightLittleProximal"], "unity_humanoid", 7),
-    (["wrist.L", "finger2-1.L", "finger5-1.L", "metacarpal3.L"], "makehuman", 4),
-])
+@pytest.mark.parametrize(
+    "joints, expected, count",
+    [
+        (
+            [
+                "RightForeArm",
+                "RightHand",
+                "RightHandThumb1",
+                "RightHandThumb2",
+                "RightHandThumb3",
+                "RightInHandIndex",
+                "RightHandIndex1",
+                "RightHandIndex2",
+                "RightHandIndex3",
+                "RightInHandRing",
+                "RightHandRing1",
+                "RightInHandPinky",
+                "RightHandPinky1",
+            ],
+            "perception_neuron",
+            11,
+        ),
+        (
+            [
+                "RightHand",
+                "RightThumbProximal",
+                "RightThumbMedial",
+                "RightThumbDistal",
+                "RightIndexProximal",
+                "RightIndexMedial",
+                "RightIndexDistal",
+                "RightLittleProximal",
+            ],
+            "rokoko",
+            8,
+        ),
+        (["RightHand", "RightFinger1Metacarpal", "RightFinger2Proximal", "RightFinger5Proximal"], "rokoko", 4),
+        (["hand_R", "thumb_metacarpal_R", "index_proximal_R", "index_intermediate_R", "pinky_proximal_R"], "manus", 5),
+        (["RightHand", "RightFirstMC", "RightFirstPP", "RightSecondPP", "RightSecondMP", "RightFifthPP"], "xsens", 6),
+        (["hand_r", "thumb_01_r", "index_01_r", "ring_metacarpal_r", "pinky_01_r"], "unreal", 5),
+        (
+            [
+                "J_Bip_R_Hand",
+                "RightHand",
+                "RightThumbProximal",
+                "RightThumbIntermediate",
+                "RightThumbDistal",
+                "RightIndexProximal",
+                "RightIndexIntermediate",
+                "RightLittleProximal",
+            ],
+            "unity_humanoid",
+            7,
+        ),
+        (["wrist.L", "finger2-1.L", "finger5-1.L", "metacarpal3.L"], "makehuman", 4),
+    ],
+)
 def test_vendor_maps_detected(joints, expected, count):
     m = solver.match_hand(joints)
     assert m.name_map == expected and len(m.joints) == count

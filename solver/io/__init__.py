@@ -3,6 +3,7 @@
 C3D (:mod:`.c3d_file`), Qualisys TSV (:mod:`.tsv`), TRC (:mod:`.trc`), Vicon Nexus CSV
 (:mod:`.nexus_csv`), plain marker and force/torque CSV (:mod:`.csv_file`), BVH (:mod:`.bvh`).
 """
+
 from __future__ import annotations
 
 import inspect
@@ -16,9 +17,25 @@ from .nexus_csv import looks_like_nexus, read_nexus_csv, write_nexus_csv
 from .trc import looks_like_trc, read_trc, write_trc
 from .tsv import looks_like_tsv, read_tsv, write_tsv
 
-__all__ = ["FT_CHANNELS", "BVHSkeleton", "bvh_local_rotations", "read_bvh", "read_c3d", "read_capture", "read_csv",
-           "read_nexus_csv", "read_trc", "read_tsv", "reader_for", "write_c3d", "write_ft_csv", "write_marker_csv",
-           "write_nexus_csv", "write_trc", "write_tsv"]
+__all__ = [
+    "FT_CHANNELS",
+    "BVHSkeleton",
+    "bvh_local_rotations",
+    "read_bvh",
+    "read_c3d",
+    "read_capture",
+    "read_csv",
+    "read_nexus_csv",
+    "read_trc",
+    "read_tsv",
+    "reader_for",
+    "write_c3d",
+    "write_ft_csv",
+    "write_marker_csv",
+    "write_nexus_csv",
+    "write_trc",
+    "write_tsv",
+]
 
 _BY_EXTENSION = {".c3d": read_c3d, ".bvh": read_bvh, ".tsv": read_tsv, ".trc": read_trc}
 

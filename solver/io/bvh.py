@@ -13,6 +13,7 @@ BVH states no unit.  Unless ``scale`` is given, it is inferred from the skeleton
 or wide, a hand (only hand, wrist and finger joints) about 0.19 m long, and the unit is whichever
 of m, dm, cm, mm and inch brings the skeleton closest to that; the choice is listed in ``issues``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,8 +28,23 @@ from ..spatial import rotation_about_axis
 __all__ = ["BVHSkeleton", "bvh_local_rotations", "infer_scale", "infer_up", "read_bvh"]
 
 _UNITS = {"m": 1.0, "dm": 0.1, "cm": 0.01, "inch": 0.0254, "mm": 0.001}
-_BODY_WORDS = ("spine", "hip", "pelvis", "leg", "knee", "foot", "toe", "neck", "head", "thigh", "shin", "chest",
-               "clavicle", "shoulder", "ankle")
+_BODY_WORDS = (
+    "spine",
+    "hip",
+    "pelvis",
+    "leg",
+    "knee",
+    "foot",
+    "toe",
+    "neck",
+    "head",
+    "thigh",
+    "shin",
+    "chest",
+    "clavicle",
+    "shoulder",
+    "ankle",
+)
 _EXPECTED_SIZE = {"body": 1.7, "hand": 0.19}
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 _Y_UP_TO_Z_UP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
@@ -66,8 +82,10 @@ def _parse_hierarchy(path, tokens):
             if not np.isfinite(v):
                 raise ValueError
         except (ValueError, IndexError):
-            raise IcapError(f"{path}: expected a number in the BVH hierarchy, found "
-                             f"{tokens[pos] if pos < len(tokens) else 'end of file'!r}") from None
+            raise IcapError(
+                f"{path}: expected a number in the BVH hierarchy, found "
+                f"{tokens[pos] if pos < len(tokens) else 'end of file'!r}"
+            ) from None
         pos += 1
         return v
 
@@ -89,7 +107,7 @@ def _parse_hierarchy(path, tokens):
                 count = int(number())
                 if not 0 <= count <= 6:
                     raise IcapError(f"{path}: joint {name!r} declares {count} channels")
-                chans = tuple(tokens[pos:pos + count])
+                chans = tuple(tokens[pos : pos + count])
                 for c in chans:
                     if c[1:] not in ("position", "rotation") or c[0].lower() not in _AXES:
                         raise IcapError(f"{path}: joint {name!r} has an unknown channel {c!r}")
@@ -145,7 +163,7 @@ def _rest_positions(parents, offsets):
 
 
 def infer_up(names, parents, offsets):
-    """"y" or "z": the file axis from the feet to the head in the rest pose, when the skeleton has joints
+    """ "y" or "z": the file axis from the feet to the head in the rest pose, when the skeleton has joints
     named like a head and feet (or toes) and that direction is mostly along y or z; else None."""
     low = [n.lower() for n in names]
     head = [j for j, n in enumerate(low) if "head" in n]
@@ -177,6 +195,50 @@ def read_bvh(path, *, scale=None, up=None):
     if not sep:
         raise IcapError(f"{path}: no MOTION section (not a BVH file, or truncated)")
     names, parents, offsets, channels, starts, ends, ncol, _ = _parse_hierarchy(path, head.split() + ["MOTION"])
+    data, dt = _read_motion(path, motion, ncol)
+    T = len(data)
+    issues = []
+    if scale is None:
+        scale, unit, kind, size = infer_scale(names, parents, np.array(offsets, float), ends)
+        issues.append(
+            f"{path}: BVH states no unit; the skeleton ({kind}, {size:.3g} file units across at rest) "
+            f"is read in {unit} ({scale:g} m per unit); give scale= to override"
+        )
+    skel = BVHSkeleton(
+        tuple(names),
+        np.array(parents),
+        np.array(offsets, float) * scale,
+        tuple(channels),
+        np.array(starts),
+        {j: np.array(o, float) * scale for j, o in ends.items()},
+    )
+    if up is None:
+        up = infer_up(names, parents, np.array(offsets, float)) or "y"
+        if up == "z":
+            issues.append(
+                f"{path}: the skeleton's head is above its feet along the file's z axis; read as z-up "
+                f"(give up='y' to override)"
+            )
+    if up.lower() not in ("y", "z"):
+        raise IcapError(f"read_bvh: up must be 'y' or 'z', got {up!r}")
+    conv = _Y_UP_TO_Z_UP if up.lower() == "y" else np.eye(3)
+    positions = _joint_positions(skel, data, scale) @ conv.T
+    marker_names = list(names) + [f"{names[j]}_end" for j in sorted(skel.end_sites)]
+    return Capture(
+        times=np.arange(T) * dt,
+        rate=1.0 / dt,
+        marker_names=marker_names,
+        markers=positions,
+        source=str(path),
+        meta={"kind": "bvh", "scale": scale, "up": up},
+        skeleton=skel,
+        channels=data,
+        issues=issues,
+    )
+
+
+def _read_motion(path, motion, ncol):
+    """The MOTION section's frames (T, ncol) and frame time (s), every value checked finite."""
     lines = [l for l in motion.splitlines() if l.strip()]
     try:
         if not lines[0].strip().startswith("Frames:") or not lines[1].strip().startswith("Frame Time:"):
@@ -190,8 +252,9 @@ def read_bvh(path, *, scale=None, up=None):
     if T > MAX_FRAMES:
         raise IcapError(f"{path}: declares {T} frames, more than {MAX_FRAMES}")
     if not (np.isfinite(dt) and dt > 0):
-        raise IcapError(f"{path}: 'Frame Time: {lines[1].split(':', 1)[1].strip()}' is not a positive, finite "
-                        f"number of seconds")
+        raise IcapError(
+            f"{path}: 'Frame Time: {lines[1].split(':', 1)[1].strip()}' is not a positive, finite number of seconds"
+        )
     rows = lines[2:]
     if len(rows) < T:
         raise IcapError(f"{path}: declares {T} frames but holds {len(rows)} (truncated)")
@@ -207,26 +270,7 @@ def read_bvh(path, *, scale=None, up=None):
         if not np.all(np.isfinite(data[i])):
             c = int(np.flatnonzero(~np.isfinite(data[i]))[0])
             raise IcapError(f"{path}: frame {i + 1} has a non-finite value ({vals[c]!r} in column {c + 1})")
-    issues = []
-    if scale is None:
-        scale, unit, kind, size = infer_scale(names, parents, np.array(offsets, float), ends)
-        issues.append(f"{path}: BVH states no unit; the skeleton ({kind}, {size:.3g} file units across at rest) "
-                      f"is read in {unit} ({scale:g} m per unit); give scale= to override")
-    skel = BVHSkeleton(tuple(names), np.array(parents), np.array(offsets, float) * scale, tuple(channels),
-                       np.array(starts), {j: np.array(o, float) * scale for j, o in ends.items()})
-    if up is None:
-        up = infer_up(names, parents, np.array(offsets, float)) or "y"
-        if up == "z":
-            issues.append(f"{path}: the skeleton's head is above its feet along the file's z axis; read as z-up "
-                          f"(give up='y' to override)")
-    if up.lower() not in ("y", "z"):
-        raise IcapError(f"read_bvh: up must be 'y' or 'z', got {up!r}")
-    conv = _Y_UP_TO_Z_UP if up.lower() == "y" else np.eye(3)
-    positions = _joint_positions(skel, data, scale) @ conv.T
-    marker_names = list(names) + [f"{names[j]}_end" for j in sorted(skel.end_sites)]
-    return Capture(times=np.arange(T) * dt, rate=1.0 / dt, marker_names=marker_names, markers=positions,
-                   source=str(path), meta={"kind": "bvh", "scale": scale, "up": up}, skeleton=skel,
-                   channels=data, issues=issues)
+    return data, dt
 
 
 def bvh_local_rotations(skeleton, channels):

@@ -18,6 +18,7 @@ array.  What the C3D manual says and common writers do:
   samples and offsets as uint16.  A scalar or short OFFSET/SCALE is extended with an issue.
 * Events from the EVENT group (TIMES as minutes, seconds) or else from the header.
 """
+
 from __future__ import annotations
 
 import os
@@ -34,11 +35,16 @@ from .checks import flag_flat_channels, flag_missing_markers
 
 __all__ = ["read_c3d", "write_c3d"]
 
-_UNIT_SCALE = {"mm": 1e-3, "millimeters": 1e-3, "millimetres": 1e-3, "cm": 1e-2, "m": 1.0, "meters": 1.0,
-               "metres": 1.0}
-_MODEL_TYPES = (("ANGLES", "ANGLE"), ("FORCES", "FORCE"), ("MOMENTS", "MOMENT"), ("POWERS", "POWER"),
-                ("SCALARS", "SCALAR"), ("REACTIONS", "REACTION"))
-MAX_SCALE = 1e3       # |POINT:SCALE| beyond this (or below 1/this) is a damaged header, not a unit
+_UNIT_SCALE = {"mm": 1e-3, "millimeters": 1e-3, "millimetres": 1e-3, "cm": 1e-2, "m": 1.0, "meters": 1.0, "metres": 1.0}
+_MODEL_TYPES = (
+    ("ANGLES", "ANGLE"),
+    ("FORCES", "FORCE"),
+    ("MOMENTS", "MOMENT"),
+    ("POWERS", "POWER"),
+    ("SCALARS", "SCALAR"),
+    ("REACTIONS", "REACTION"),
+)
+MAX_SCALE = 1e3  # |POINT:SCALE| beyond this (or below 1/this) is a damaged header, not a unit
 
 
 @dataclass
@@ -49,9 +55,9 @@ class _Layout:
     m: int
     k: int
     apf: int
-    words: int          # analog words per frame (k * apf, from the header)
+    words: int  # analog words per frame (k * apf, from the header)
     is_float: bool
-    scale: float        # POINT:SCALE magnitude for integer files (1 for float files)
+    scale: float  # POINT:SCALE magnitude for integer files (1 for float files)
     rate: float
     first_frame: int
     data_start: int
@@ -114,15 +120,26 @@ def _assemble(path, params, header, lay, xyz, valid, raw_ana, issues):
             outputs[n] = ModelOutput(v, kinds[n], params.string(f"POINT:{kinds[n]}_UNITS"))
     pts = np.where(valid[:, markers, None], xyz[:, markers] * _UNIT_SCALE[units], np.nan)
     analog, a_names, a_units = _analog(path, params, lay, raw_ana, issues)
-    meta = {"point_units": units, "first_frame": lay.first_frame, "processor": params.processor,
-            "parameters": params}
+    meta = {"point_units": units, "first_frame": lay.first_frame, "processor": params.processor, "parameters": params}
     fp = _force_platforms(params)
     if fp:
         meta["force_platforms"] = fp
-    return Capture(times=times, rate=lay.rate, marker_names=[names[j] for j in markers], markers=pts,
-                   analog_names=a_names, analog=analog, analog_rate=lay.rate * lay.apf if lay.k else 0.0,
-                   analog_units=a_units, analog_start=t0, source=str(path), meta=meta, issues=issues,
-                   events=_events(params, header), model_outputs=outputs)
+    return Capture(
+        times=times,
+        rate=lay.rate,
+        marker_names=[names[j] for j in markers],
+        markers=pts,
+        analog_names=a_names,
+        analog=analog,
+        analog_rate=lay.rate * lay.apf if lay.k else 0.0,
+        analog_units=a_units,
+        analog_start=t0,
+        source=str(path),
+        meta=meta,
+        issues=issues,
+        events=_events(params, header),
+        model_outputs=outputs,
+    )
 
 
 def _frame_count(path, header, params, issues):
@@ -150,14 +167,17 @@ def _frame_count(path, header, params, issues):
 def _layout(path, header, params, size, issues):
     T = _frame_count(path, header, params, issues)
     if T <= 0:
-        raise IcapError(f"{path}: the C3D file has zero frames (header frames {header.first_frame} to "
-                        f"{header.last_frame})")
+        raise IcapError(
+            f"{path}: the C3D file has zero frames (header frames {header.first_frame} to {header.last_frame})"
+        )
     m, words, apf = header.points, header.analog_per_frame_total, header.analog_per_frame
     _agree(path, issues, "POINT:USED", params.number("POINT:USED"), m, "points")
     k = words // apf if apf else 0
     if apf and words % apf:
-        raise IcapError(f"{path}: the header's {words} analog words a frame are not a multiple of its {apf} "
-                        f"samples a channel (damaged header)")
+        raise IcapError(
+            f"{path}: the header's {words} analog words a frame are not a multiple of its {apf} "
+            f"samples a channel (damaged header)"
+        )
     if not apf and words:
         raise IcapError(f"{path}: the header declares {words} analog words a frame but 0 samples a channel")
     _agree(path, issues, "ANALOG:USED", params.number("ANALOG:USED"), k, "analog channels")
@@ -168,38 +188,41 @@ def _layout(path, header, params, size, issues):
     data_start = 512 * (header.data_block - 1)
     lay = _Layout(T, m, k, apf, words, header.scale < 0, abs(scale), rate, header.first_frame, data_start)
     if data_start < 512 or data_start > size:
-        raise IcapError(f"{path}: the header puts the data at block {header.data_block}, outside the file "
-                        f"({size} bytes)")
+        raise IcapError(
+            f"{path}: the header puts the data at block {header.data_block}, outside the file ({size} bytes)"
+        )
     held = (size - data_start) // lay.frame_bytes if lay.frame_bytes else T
     if held < T:
         if held == T - 1 and held > 0:
-            issues.append(f"{path}: the file holds {held} frames, one fewer than the {T} it declares; "
-                          f"{held} are read")
+            issues.append(f"{path}: the file holds {held} frames, one fewer than the {T} it declares; {held} are read")
             lay.T = held
         else:
-            raise IcapError(f"{path}: the header declares {T} frames of {m} points and {words} analog words "
-                            f"({T * lay.frame_bytes} bytes) but the file holds {size - data_start} bytes of "
-                            f"data ({held} frames): truncated or damaged")
+            raise IcapError(
+                f"{path}: the header declares {T} frames of {m} points and {words} analog words "
+                f"({T * lay.frame_bytes} bytes) but the file holds {size - data_start} bytes of "
+                f"data ({held} frames): truncated or damaged"
+            )
     return lay
 
 
 def _agree(path, issues, key, stated, used, what):
     if stated is not None and abs(stated - used) > 1e-3 * max(1.0, abs(used)):
-        issues.append(f"{path}: {key} says {stated:g} but the header's data layout has {used:g} {what}; the "
-                      f"layout is used")
+        issues.append(
+            f"{path}: {key} says {stated:g} but the header's data layout has {used:g} {what}; the layout is used"
+        )
 
 
 def _rate(path, header, params, issues):
     rate, stated = header.rate, params.number("POINT:RATE")
     if not (np.isfinite(rate) and 0 < rate < 1e6):
         if stated is None or not (np.isfinite(stated) and 0 < stated < 1e6):
-            raise IcapError(f"{path}: C3D frame rate {rate:g} (header) / {stated} (POINT:RATE) is not a "
-                            f"positive number")
+            raise IcapError(
+                f"{path}: C3D frame rate {rate:g} (header) / {stated} (POINT:RATE) is not a positive number"
+            )
         issues.append(f"{path}: the header's frame rate {rate:g} is unusable; POINT:RATE {stated:g} Hz is used")
         return float(stated)
     if stated is not None and abs(stated - rate) > 1e-4 * rate:
-        issues.append(f"{path}: POINT:RATE {stated:g} Hz disagrees with the header's {rate:g} Hz; the header "
-                      f"is used")
+        issues.append(f"{path}: POINT:RATE {stated:g} Hz disagrees with the header's {rate:g} Hz; the header is used")
     return float(rate)
 
 
@@ -208,8 +231,10 @@ def _scale(path, header, params, issues):
     s = params.number("POINT:SCALE", header.scale)
     for which, v in (("POINT:SCALE", s), ("the header's scale", header.scale)):
         if not (np.isfinite(v) and 1.0 / MAX_SCALE <= abs(v) <= MAX_SCALE):
-            raise IcapError(f"{path}: {which} is {v:g}; a usable scale is between {1 / MAX_SCALE:g} and "
-                            f"{MAX_SCALE:g} in magnitude (damaged file)")
+            raise IcapError(
+                f"{path}: {which} is {v:g}; a usable scale is between {1 / MAX_SCALE:g} and "
+                f"{MAX_SCALE:g} in magnitude (damaged file)"
+            )
     if abs(abs(s) - abs(header.scale)) > 1e-4 * abs(header.scale):
         issues.append(f"{path}: POINT:SCALE {s:g} disagrees with the header's {header.scale:g}; POINT:SCALE is used")
     return s
@@ -221,8 +246,8 @@ def _frames(buf, lay, params):
     w = 4 if lay.is_float else 2
     block = np.frombuffer(buf, dtype=np.uint8, count=lay.T * lay.frame_bytes, offset=lay.data_start)
     block = block.reshape(lay.T, lay.frame_bytes)
-    pts_b = np.ascontiguousarray(block[:, :4 * lay.m * w])
-    ana_b = np.ascontiguousarray(block[:, 4 * lay.m * w:])
+    pts_b = np.ascontiguousarray(block[:, : 4 * lay.m * w])
+    ana_b = np.ascontiguousarray(block[:, 4 * lay.m * w :])
     unsigned = params.string("ANALOG:FORMAT").upper() == "UNSIGNED"
     if lay.is_float:
         pts = _floats(pts_b, params.processor, order).reshape(lay.T, lay.m, 4)
@@ -249,8 +274,10 @@ def _points(path, raw, lay, issues):
         integral = np.isfinite(r) & (r == np.round(r)) & (np.abs(r) <= 65535)
         word = np.where(integral, np.where(integral, r, 0), raw_word & 0xFFFF).astype(np.int64)
         if np.any(~integral):
-            issues.append(f"{path}: {int(np.sum(~integral))} residual words are stored as raw bytes rather than "
-                          f"as float values; decoded from their bytes")
+            issues.append(
+                f"{path}: {int(np.sum(~integral))} residual words are stored as raw bytes rather than "
+                f"as float values; decoded from their bytes"
+            )
         word = np.where(word > 32767, word - 65536, word)
         valid = word >= 0
     else:
@@ -258,8 +285,10 @@ def _points(path, raw, lay, issues):
     valid &= np.all(np.isfinite(xyz), axis=-1)
     zero = valid & np.all(xyz == 0, axis=-1)
     if np.any(zero):
-        issues.append(f"{path}: {int(zero.sum())} samples at exactly (0, 0, 0) with a valid residual word "
-                      f"are gaps; read as missing")
+        issues.append(
+            f"{path}: {int(zero.sum())} samples at exactly (0, 0, 0) with a valid residual word "
+            f"are gaps; read as missing"
+        )
         valid &= ~zero
     return xyz, valid
 
@@ -273,8 +302,9 @@ def _labels(path, params, group, n, prefix, issues):
         i += 1
     got = got[:n]
     if len(got) < n:
-        issues.append(f"{path}: {group}:LABELS names {len(got)} of {n} {prefix}s; the others are called "
-                      f"{prefix}{len(got)}...")
+        issues.append(
+            f"{path}: {group}:LABELS names {len(got)} of {n} {prefix}s; the others are called {prefix}{len(got)}..."
+        )
     got += [f"{prefix}{j}" for j in range(len(got), n)]
     seen, out, dup = {}, [], []
     for j, name in enumerate(got):
@@ -309,8 +339,10 @@ def _per_channel(path, params, key, k, default, issues, unsigned=False):
         return np.full(k, default, float)
     v = p.numbers(unsigned=unsigned)
     if len(v) == 1 and k > 1 or len(v) < k:
-        issues.append(f"{path}: {key} has {len(v)} values for {k} analog channels; "
-                      f"{'the one value is used for all' if len(v) == 1 else f'{default:g} for the rest'}")
+        issues.append(
+            f"{path}: {key} has {len(v)} values for {k} analog channels; "
+            f"{'the one value is used for all' if len(v) == 1 else f'{default:g} for the rest'}"
+        )
         v = np.full(k, v[0]) if len(v) == 1 else np.concatenate([v, np.full(k - len(v), default)])
     return v[:k]
 
@@ -339,8 +371,14 @@ def _events(params, header):
         t = times.numbers()
         labels, contexts = params.strings("EVENT:LABELS"), params.strings("EVENT:CONTEXTS")
         n = min(n, len(t) // 2)
-        out = [Event(labels[i] if i < len(labels) else f"event{i}", float(60 * t[2 * i] + t[2 * i + 1]),
-                     contexts[i] if i < len(contexts) else "") for i in range(n)]
+        out = [
+            Event(
+                labels[i] if i < len(labels) else f"event{i}",
+                float(60 * t[2 * i] + t[2 * i + 1]),
+                contexts[i] if i < len(contexts) else "",
+            )
+            for i in range(n)
+        ]
     else:
         out = [Event(*e) for e in header.events]
     return sorted(out, key=lambda e: e.time)
@@ -373,11 +411,17 @@ def write_c3d(path, capture, *, units="mm"):
         ratio = capture.analog_rate / capture.rate
         apf = round(ratio)
         if abs(ratio - apf) > 1e-9 or len(capture.analog) != T * apf:
-            raise IcapError(f"write_c3d: {len(capture.analog)} analog samples at {capture.analog_rate} Hz do "
-                            f"not fit {T} frames at {capture.rate} Hz")
+            raise IcapError(
+                f"write_c3d: {len(capture.analog)} analog samples at {capture.analog_rate} Hz do "
+                f"not fit {T} frames at {capture.rate} Hz"
+            )
     scale = 1.0 / _UNIT_SCALE[units]
-    w = c3d.Writer(point_rate=float(capture.rate), analog_rate=float(capture.rate * apf) if k else 0.0,
-                   point_scale=-1.0, point_units=f"{units:<4s}"[:4])
+    w = c3d.Writer(
+        point_rate=float(capture.rate),
+        analog_rate=float(capture.rate * apf) if k else 0.0,
+        point_scale=-1.0,
+        point_units=f"{units:<4s}"[:4],
+    )
     frames = []
     for t in range(T):
         pts = np.zeros((m, 5), dtype=np.float32)
@@ -386,7 +430,7 @@ def write_c3d(path, capture, *, units="mm"):
         pts[ok, :3] = xyz[ok] * scale
         pts[~ok, 3] = -1.0
         pts[~ok, 4] = -1.0
-        ana = capture.analog[t * apf:(t + 1) * apf].T.astype(np.float32) if k else np.zeros((0, 0), np.float32)
+        ana = capture.analog[t * apf : (t + 1) * apf].T.astype(np.float32) if k else np.zeros((0, 0), np.float32)
         frames.append((pts, ana))
     w.add_frames(frames)
     w.set_point_labels(list(capture.marker_names))

@@ -13,6 +13,7 @@ What the ``c3d`` package refuses is read here with a note in ``issues``: names a
 with NUL bytes, a parameter declared twice (the first kept), a record whose offset runs past the
 section (parsing stops there).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -93,7 +94,7 @@ class Param:
             return [_clean(text)]
         width = self.dims[0]
         n = int(np.prod(self.dims[1:]))
-        return [_clean(text[i * width:(i + 1) * width]) for i in range(n)]
+        return [_clean(text[i * width : (i + 1) * width]) for i in range(n)]
 
 
 def _i8(b):
@@ -158,14 +159,24 @@ def parse_header(path, head, processor):
     f = c.floats(head[:24])
     key, n_events = (int(v) for v in c.ints(head[298:302], "i2"))
     events = []
-    if key == 12345 and 0 < n_events <= 18:                  # word 150: 12345 when the header holds events
+    if key == 12345 and 0 < n_events <= 18:  # word 150: 12345 when the header holds events
         times = c.floats(head[304:376])
         labels = head[396:468].decode("latin-1")
         for i in range(n_events):
-            events.append((_clean(labels[4 * i:4 * i + 4]), float(times[i]), ""))
-    return C3DHeader(param_block=head[0], points=int(w[1]), analog_per_frame_total=int(w[2]),
-                     first_frame=int(w[3]), last_frame=int(w[4]), max_gap=int(w[5]), scale=float(f[3]),
-                     data_block=int(w[8]), analog_per_frame=int(w[9]), rate=float(f[5]), events=events)
+            events.append((_clean(labels[4 * i : 4 * i + 4]), float(times[i]), ""))
+    return C3DHeader(
+        param_block=head[0],
+        points=int(w[1]),
+        analog_per_frame_total=int(w[2]),
+        first_frame=int(w[3]),
+        last_frame=int(w[4]),
+        max_gap=int(w[5]),
+        scale=float(f[3]),
+        data_block=int(w[8]),
+        analog_per_frame=int(w[9]),
+        rate=float(f[5]),
+        events=events,
+    )
 
 
 def parse_params(path, buf, start, data_start=0):
@@ -174,12 +185,16 @@ def parse_params(path, buf, start, data_start=0):
     The section ends where its block count says or, when a writer undercounts, at ``data_start``
     (the first data byte), whichever is later."""
     if start < 512 or start + 4 > len(buf):
-        raise IcapError(f"{path}: the header points the parameter section at byte {start}, outside the file "
-                        f"({len(buf)} bytes; damaged header)")
+        raise IcapError(
+            f"{path}: the header points the parameter section at byte {start}, outside the file "
+            f"({len(buf)} bytes; damaged header)"
+        )
     processor = buf[start + 3]
     if processor not in PROCESSORS:
-        raise IcapError(f"{path}: unknown processor type {processor} in the parameter section (expected 84 Intel, "
-                        f"85 DEC or 86 MIPS; damaged file)")
+        raise IcapError(
+            f"{path}: unknown processor type {processor} in the parameter section (expected 84 Intel, "
+            f"85 DEC or 86 MIPS; damaged file)"
+        )
     codec = _Codec(processor)
     nblocks = buf[start + 2] or 1
     end = min(len(buf), max(start + 512 * nblocks, data_start))
@@ -193,8 +208,10 @@ def parse_params(path, buf, start, data_start=0):
             break
         rec = _record(buf, pos, nlen, end, codec)
         if rec is None:
-            issues.append(f"{path}: a parameter record at byte {pos} runs past the parameter section; "
-                          f"the parameters after it are ignored")
+            issues.append(
+                f"{path}: a parameter record at byte {pos} runs past the parameter section; "
+                f"the parameters after it are ignored"
+            )
             break
         name, nxt, body = rec
         if gid < 0:
@@ -215,11 +232,14 @@ def parse_params(path, buf, start, data_start=0):
         elif body is not None:
             groups[group][name] = body
     if twice:
-        issues.append(f"{path}: {len(twice)} parameters are declared twice ({', '.join(sorted(set(twice))[:4])}"
-                      f"{', ...' if len(set(twice)) > 4 else ''}); the first declaration of each is used")
+        issues.append(
+            f"{path}: {len(twice)} parameters are declared twice ({', '.join(sorted(set(twice))[:4])}"
+            f"{', ...' if len(set(twice)) > 4 else ''}); the first declaration of each is used"
+        )
     if orphans:
-        issues.append(f"{path}: {len(orphans)} parameters belong to no declared group ({', '.join(orphans[:4])}); "
-                      f"ignored")
+        issues.append(
+            f"{path}: {len(orphans)} parameters belong to no declared group ({', '.join(orphans[:4])}); ignored"
+        )
     return C3DParams(processor, groups, issues)
 
 
@@ -228,9 +248,9 @@ def _record(buf, pos, nlen, end, codec):
     name_end = pos + 2 + nlen
     if name_end + 2 > end:
         return None
-    raw_name = bytes(buf[pos + 2:name_end])
+    raw_name = bytes(buf[pos + 2 : name_end])
     name = _clean(raw_name.decode("latin-1")).upper()
-    off = int(codec.ints(buf[name_end:name_end + 2], "i2")[0])
+    off = int(codec.ints(buf[name_end : name_end + 2], "i2")[0])
     nxt = name_end + off if off > 0 else 0
     if _i8(buf[pos + 1]) < 0:
         return name, nxt, None
@@ -241,9 +261,9 @@ def _record(buf, pos, nlen, end, codec):
     ndims = buf[p + 1]
     if ptype not in (-1, 1, 2, 4) or p + 2 + ndims > end:
         return name, nxt, None
-    dims = tuple(int(d) for d in buf[p + 2:p + 2 + ndims])
+    dims = tuple(int(d) for d in buf[p + 2 : p + 2 + ndims])
     size = abs(ptype) * (int(np.prod(dims)) if dims else 1)
     d0 = p + 2 + ndims
     if d0 + size > end:
         return None
-    return name, nxt, Param(name, ptype, dims, bytes(buf[d0:d0 + size]), codec)
+    return name, nxt, Param(name, ptype, dims, bytes(buf[d0 : d0 + size]), codec)

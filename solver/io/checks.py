@@ -1,12 +1,22 @@
 """Data checks shared by the readers: problems are listed in ``Capture.issues``, naming file and channel."""
+
 from __future__ import annotations
 
 import numpy as np
 
 from ..errors import IcapError
 
-__all__ = ["LENGTH_UNITS", "check_rate", "check_times", "flag_flat_channels", "flag_missing_markers", "length_scale",
-           "longest_flat_run", "parse_numbers", "zero_gaps"]
+__all__ = [
+    "LENGTH_UNITS",
+    "check_rate",
+    "check_times",
+    "flag_flat_channels",
+    "flag_missing_markers",
+    "length_scale",
+    "longest_flat_run",
+    "parse_numbers",
+    "zero_gaps",
+]
 
 
 def longest_flat_run(x):
@@ -32,8 +42,10 @@ def flag_flat_channels(capture, min_seconds=0.05):
         run, value = longest_flat_run(x)
         if run >= min_run and np.ptp(x) > 0:
             kind = "saturated" if value in (x.max(), x.min()) else "flat-lined"
-            capture.issues.append(f"{capture.source}: analog channel {name!r} is {kind} at {value:g} for "
-                                  f"{run / capture.analog_rate:.3f} s")
+            capture.issues.append(
+                f"{capture.source}: analog channel {name!r} is {kind} at {value:g} for "
+                f"{run / capture.analog_rate:.3f} s"
+            )
     return capture
 
 
@@ -44,17 +56,28 @@ def flag_missing_markers(capture):
         return capture
     seen = np.any(np.isfinite(capture.markers[..., 0]), axis=0)
     if not seen.any():
-        capture.issues.append(f"{capture.source}: every marker sample is missing or flagged invalid "
-                              f"({len(capture.marker_names)} markers, {len(capture.times)} frames)")
+        capture.issues.append(
+            f"{capture.source}: every marker sample is missing or flagged invalid "
+            f"({len(capture.marker_names)} markers, {len(capture.times)} frames)"
+        )
     elif not seen.all():
         never = [n for n, s in zip(capture.marker_names, seen) if not s]
-        capture.issues.append(f"{capture.source}: {len(never)} markers are missing in every frame "
-                              f"({', '.join(never[:6])}{', ...' if len(never) > 6 else ''})")
+        capture.issues.append(
+            f"{capture.source}: {len(never)} markers are missing in every frame "
+            f"({', '.join(never[:6])}{', ...' if len(never) > 6 else ''})"
+        )
     return capture
 
 
-LENGTH_UNITS = {"m": 1.0, "meters": 1.0, "metres": 1.0, "cm": 1e-2, "mm": 1e-3, "millimeters": 1e-3,
-                "millimetres": 1e-3}
+LENGTH_UNITS = {
+    "m": 1.0,
+    "meters": 1.0,
+    "metres": 1.0,
+    "cm": 1e-2,
+    "mm": 1e-3,
+    "millimeters": 1e-3,
+    "millimetres": 1e-3,
+}
 _MISSING = {"", "nan", "-nan", "null", "na", "n/a", "none"}
 
 
@@ -93,8 +116,9 @@ def check_times(path, times, first_line):
     d = np.diff(times)
     if np.any(d <= 0):
         k = int(np.flatnonzero(d <= 0)[0])
-        raise IcapError(f"{path}: line {first_line + k + 1}: times are not strictly increasing "
-                        f"({times[k + 1]} after {times[k]})")
+        raise IcapError(
+            f"{path}: line {first_line + k + 1}: times are not strictly increasing ({times[k + 1]} after {times[k]})"
+        )
     return times
 
 

@@ -6,6 +6,7 @@ Units must be stated, either in the header (``fx [N]``, ``tx [N·mm]``, ``head_x
 ``# units: mm``) or given by the caller (``units=``, ``force_units=``, ``torque_units=``); a file that
 does neither gets an IcapError rather than a guess.  Times must be strictly increasing.
 """
+
 from __future__ import annotations
 
 import csv
@@ -24,8 +25,17 @@ __all__ = ["FT_CHANNELS", "read_csv", "write_ft_csv", "write_marker_csv"]
 FT_CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
 _LENGTH = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 _FORCE = {"n": 1.0, "kn": 1e3, "mn": 1e-3}
-_TORQUE = {"nm": 1.0, "n·m": 1.0, "n*m": 1.0, "n.m": 1.0, "nmm": 1e-3, "n·mm": 1e-3, "n*mm": 1e-3,
-           "n.mm": 1e-3, "mnm": 1e-3}
+_TORQUE = {
+    "nm": 1.0,
+    "n·m": 1.0,
+    "n*m": 1.0,
+    "n.m": 1.0,
+    "nmm": 1e-3,
+    "n·mm": 1e-3,
+    "n*mm": 1e-3,
+    "n.mm": 1e-3,
+    "mnm": 1e-3,
+}
 _UNIT_IN_HEADER = re.compile(r"^\s*(.*?)\s*[\[(]\s*([^\])]+?)\s*[\])]\s*$")
 MAX_ROWS = 10_000_000
 
@@ -108,8 +118,10 @@ def _rate_of(path, t, rate):
 def _unit(path, what, stated, given, table):
     u = given if given is not None else stated
     if u is None:
-        raise IcapError(f"{path}: the units of {what} are not stated in the file; give them (e.g. "
-                         f"{'units' if table is _LENGTH else what.split()[0] + '_units'}=...)")
+        raise IcapError(
+            f"{path}: the units of {what} are not stated in the file; give them (e.g. "
+            f"{'units' if table is _LENGTH else what.split()[0] + '_units'}=...)"
+        )
     key = u.strip().lower().replace(" ", "")
     if key not in table:
         raise IcapError(f"{path}: unknown unit {u!r} for {what} (known: {', '.join(sorted(table))})")
@@ -137,10 +149,10 @@ def read_ft_rows(path, names, col_units, rows, comments, force_units, torque_uni
     data = _numbers(path, rows, len(names))
     t = _time_column(path, names, data, rate)
     stated = [col_units[names.index(c)] for c in FT_CHANNELS]
-    f_scale = _unit(path, "force", next((u for u in stated[:3] if u), comments.get("force_units")),
-                    force_units, _FORCE)
-    t_scale = _unit(path, "torque", next((u for u in stated[3:] if u), comments.get("torque_units")),
-                    torque_units, _TORQUE)
+    f_scale = _unit(path, "force", next((u for u in stated[:3] if u), comments.get("force_units")), force_units, _FORCE)
+    t_scale = _unit(
+        path, "torque", next((u for u in stated[3:] if u), comments.get("torque_units")), torque_units, _TORQUE
+    )
     ft = np.stack([data[:, names.index(c)] for c in FT_CHANNELS], axis=1)
     if np.any(~np.isfinite(ft)):
         i, j = np.argwhere(~np.isfinite(ft))[0]
@@ -148,9 +160,17 @@ def read_ft_rows(path, names, col_units, rows, comments, force_units, torque_uni
     ft[:, :3] *= f_scale
     ft[:, 3:] *= t_scale
     r = _rate_of(path, t, rate)
-    cap = Capture(times=t, rate=r, analog_names=FT_CHANNELS, analog=ft, analog_rate=r,
-                  analog_units=("N",) * 3 + ("N·m",) * 3, analog_start=float(t[0]), source=str(path),
-                  meta={"kind": "force_torque"})
+    cap = Capture(
+        times=t,
+        rate=r,
+        analog_names=FT_CHANNELS,
+        analog=ft,
+        analog_rate=r,
+        analog_units=("N",) * 3 + ("N·m",) * 3,
+        analog_start=float(t[0]),
+        source=str(path),
+        meta={"kind": "force_torque"},
+    )
     return flag_flat_channels(cap)
 
 
@@ -175,8 +195,14 @@ def read_long_rows(path, names, col_units, rows, comments, units, rate):
     column = {n: j for j, n in enumerate(marker_names)}
     xyz[np.searchsorted(uniq, stamps), [column[n] for n in labels]] = data[:, [rest.index(c) for c in "xyz"]] * scale
     t = uniq / rate if key == "frame" else uniq
-    cap = Capture(times=t, rate=_rate_of(path, t, rate), marker_names=marker_names, markers=xyz,
-                  source=str(path), meta={"kind": "markers", "point_units": stated or units})
+    cap = Capture(
+        times=t,
+        rate=_rate_of(path, t, rate),
+        marker_names=marker_names,
+        markers=xyz,
+        source=str(path),
+        meta={"kind": "markers", "point_units": stated or units},
+    )
     return flag_missing_markers(cap)
 
 
@@ -188,14 +214,22 @@ def read_wide_rows(path, header, names, col_units, rows, comments, units, rate):
             marker_names.append(header[j].strip().rsplit("_", 1)[0].split("[")[0].strip())
             cols.append([j, names.index(n[:-2] + "_y"), names.index(n[:-2] + "_z")])
     if not marker_names:
-        raise IcapError(f"{path}: not a capture CSV: no 'name_x, name_y, name_z' marker columns, no "
-                        f"'marker, x, y, z' columns and no 'fx ... tz' force/torque columns")
+        raise IcapError(
+            f"{path}: not a capture CSV: no 'name_x, name_y, name_z' marker columns, no "
+            f"'marker, x, y, z' columns and no 'fx ... tz' force/torque columns"
+        )
     stated = next((col_units[c[0]] for c in cols if col_units[c[0]]), comments.get("units"))
     scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
     data = _numbers(path, rows, len(names))
     t = _time_column(path, names, data, rate)
-    cap = Capture(times=t, rate=_rate_of(path, t, rate), marker_names=marker_names, markers=data[:, np.array(cols)]
-                  * scale, source=str(path), meta={"kind": "markers", "point_units": stated or units})
+    cap = Capture(
+        times=t,
+        rate=_rate_of(path, t, rate),
+        marker_names=marker_names,
+        markers=data[:, np.array(cols)] * scale,
+        source=str(path),
+        meta={"kind": "markers", "point_units": stated or units},
+    )
     return flag_missing_markers(cap)
 
 
@@ -218,7 +252,10 @@ def write_ft_csv(path, times, wrench, *, force_units="N", torque_units="N·m"):
     fs, ts = 1.0 / _FORCE[force_units.lower()], 1.0 / _TORQUE[torque_units.lower()]
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["time"] + [f"{c} [{force_units}]" for c in FT_CHANNELS[:3]]
-                   + [f"{c} [{torque_units}]" for c in FT_CHANNELS[3:]])
+        w.writerow(
+            ["time"]
+            + [f"{c} [{force_units}]" for c in FT_CHANNELS[:3]]
+            + [f"{c} [{torque_units}]" for c in FT_CHANNELS[3:]]
+        )
         for t, f in zip(times, wrench):
             w.writerow([repr(float(t))] + [repr(float(v * fs)) for v in f[:3]] + [repr(float(v * ts)) for v in f[3:]])

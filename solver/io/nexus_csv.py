@@ -13,8 +13,10 @@ Each block::
 Trajectories become markers (X, Y, Z in the stated unit, to metres); Model Outputs become
 ``Capture.model_outputs`` (their own units); Devices become analog channels named
 ``<device> - <component>`` at the block's rate, one line per analog sample (``Sub Frame`` counts
-samples within a frame).  Frame f (1-based) is at time (f - 1) / rate, for markers and devices alike.  Other blocks (Segments, Joints) are skipped with an issue.
+samples within a frame).  Frame f (1-based) is at time (f - 1) / rate, for markers and devices alike.
+Other blocks (Segments, Joints) are skipped with an issue.
 """
+
 from __future__ import annotations
 
 import csv
@@ -61,7 +63,7 @@ def _blocks(path, text):
         j = i + 1
         while j < len(rows) and any(c.strip() for c in rows[j]):
             j += 1
-        out.append((name, i + 1, rows[i + 1:j]))
+        out.append((name, i + 1, rows[i + 1 : j]))
         i = j
     return out
 
@@ -85,7 +87,7 @@ def _parse_block(path, name, line, rows):
         current[1].append(j)
     units = [u.strip() for u in units] + [""] * len(comps)
     data = parse_numbers(path, rows[4:], len(comps), line + 5)
-    return rate, groups, comps, units[:len(comps)], data
+    return rate, groups, comps, units[: len(comps)], data
 
 
 def read_nexus_csv(path):
@@ -110,8 +112,9 @@ def _markers(path, block, issues):
     for label, cols in groups:
         if [comps[c] for c in cols] != ["X", "Y", "Z"]:
             raise IcapError(f"{path}: trajectory {label!r} has components {[comps[c] for c in cols]}, expected X, Y, Z")
-    scale = np.array([length_scale(path, units[c] or "mm", f"units of {label}") for label, cols in groups
-                      for c in cols])
+    scale = np.array(
+        [length_scale(path, units[c] or "mm", f"units of {label}") for label, cols in groups for c in cols]
+    )
     cols = [c for _, cs in groups for c in cs]
     xyz = zero_gaps(path, (data[:, cols] * scale).reshape(len(data), len(groups), 3), issues)
     frames = data[:, 0]
@@ -132,9 +135,13 @@ def _capture(path, parts):
         cols = [c for _, cs in groups for c in cs]
         per = int(np.nanmax(data[:, 1])) + 1
         rate = kw.get("rate", d_rate / per)
-        kw.update(analog_names=[f"{label} - {comps[c]}" if comps[c] else label for label, cs in groups for c in cs],
-                  analog=data[:, cols], analog_rate=d_rate, analog_units=[units[c] for c in cols],
-                  analog_start=(data[0, 0] - 1) / rate + data[0, 1] / d_rate)
+        kw.update(
+            analog_names=[f"{label} - {comps[c]}" if comps[c] else label for label, cs in groups for c in cs],
+            analog=data[:, cols],
+            analog_rate=d_rate,
+            analog_units=[units[c] for c in cols],
+            analog_start=(data[0, 0] - 1) / rate + data[0, 1] / d_rate,
+        )
         if "times" not in kw:
             kw.update(rate=rate, times=(data[::per, 0] - 1) / rate)
     cap = Capture(source=str(path), issues=issues, meta=meta, **kw)
@@ -143,8 +150,10 @@ def _capture(path, parts):
 
 def _model_outputs(block):
     _rate, groups, _comps, units, data = block
-    return {label: ModelOutput(data[:, cols[:3]] if len(cols) >= 3 else data[:, cols], "", units[cols[0]])
-            for label, cols in groups}
+    return {
+        label: ModelOutput(data[:, cols[:3]] if len(cols) >= 3 else data[:, cols], "", units[cols[0]])
+        for label, cols in groups
+    }
 
 
 def write_nexus_csv(path, capture, *, units="mm"):
@@ -158,14 +167,28 @@ def write_nexus_csv(path, capture, *, units="mm"):
     if k:
         per = round(capture.analog_rate / capture.rate)
         split = [n.rsplit(" - ", 1) if " - " in n else (n, "") for n in capture.analog_names]
-        w.writerows([["Devices"], [repr(capture.analog_rate)], ["", ""] + [a for a, _ in split],
-                     ["Frame", "Sub Frame"] + [b for _, b in split], ["", ""] + list(capture.analog_units)])
+        w.writerows(
+            [
+                ["Devices"],
+                [repr(capture.analog_rate)],
+                ["", ""] + [a for a, _ in split],
+                ["Frame", "Sub Frame"] + [b for _, b in split],
+                ["", ""] + list(capture.analog_units),
+            ]
+        )
         for i, row in enumerate(capture.analog):
             w.writerow([i // per + 1, i % per] + [_cell(v) for v in row])
         w.writerow([])
     names = list(capture.marker_names)
-    w.writerows([["Trajectories"], [repr(capture.rate)], ["", ""] + [c for n in names for c in (n, "", "")],
-                 ["Frame", "Sub Frame"] + ["X", "Y", "Z"] * len(names), ["", ""] + [units] * (3 * len(names))])
+    w.writerows(
+        [
+            ["Trajectories"],
+            [repr(capture.rate)],
+            ["", ""] + [c for n in names for c in (n, "", "")],
+            ["Frame", "Sub Frame"] + ["X", "Y", "Z"] * len(names),
+            ["", ""] + [units] * (3 * len(names)),
+        ]
+    )
     for i, row in enumerate(capture.markers.reshape(T, -1) * s):
         w.writerow([i + 1, 0] + [_cell(v) for v in row])
     path.write_text(out.getvalue())

@@ -14,6 +14,7 @@ Units from the ``Units`` field (mm, cm, m; ``units=`` overrides), rate from ``Da
 the Time column.  Empty or NaN cells are missing samples (NaN); (0, 0, 0) gaps too, with an issue.
 A NumFrames or NumMarkers that disagrees with the data is listed in ``Capture.issues``.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -41,8 +42,10 @@ def looks_like_trc(text):
 
 def _header(path, lines):
     if len(lines) < 5:
-        raise IcapError(f"{path}: a TRC file needs 5 header lines (PathFileType, field names, values, marker "
-                        f"names, X1 Y1 Z1 ...); it has {len(lines)} lines")
+        raise IcapError(
+            f"{path}: a TRC file needs 5 header lines (PathFileType, field names, values, marker "
+            f"names, X1 Y1 Z1 ...); it has {len(lines)} lines"
+        )
     keys = [k.strip() for k in lines[1].split("\t")]
     vals = [v.strip() for v in lines[2].split("\t")]
     if "DataRate" not in keys:
@@ -83,8 +86,15 @@ def read_trc(path, *, units=None):
     times = check_times(path, data[:, 1], first)
     cols = np.array(x_cols)[:, None] + np.arange(3)
     xyz = zero_gaps(path, data[:, cols] * scale, issues)
-    cap = Capture(times=times, rate=rate, marker_names=names, markers=xyz, source=str(path), issues=issues,
-                  meta={"kind": "trc", "point_units": unit, "header": head})
+    cap = Capture(
+        times=times,
+        rate=rate,
+        marker_names=names,
+        markers=xyz,
+        source=str(path),
+        issues=issues,
+        meta={"kind": "trc", "point_units": unit, "header": head},
+    )
     return flag_missing_markers(cap)
 
 
@@ -93,13 +103,17 @@ def write_trc(path, capture, *, units="mm"):
     path = Path(path)
     s = 1.0 / length_scale(path, units, "units")
     names, T = list(capture.marker_names), len(capture.times)
-    lines = [f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
-             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-             f"{capture.rate!r}\t{capture.rate!r}\t{T}\t{len(names)}\t{units}\t{capture.rate!r}\t1\t{T}",
-             "\t".join(["Frame#", "Time"] + [c for n in names for c in (n, "", "")]),
-             "\t".join(["", ""] + [f"{a}{j + 1}" for j in range(len(names)) for a in "XYZ"]), ""]
+    lines = [
+        f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+        f"{capture.rate!r}\t{capture.rate!r}\t{T}\t{len(names)}\t{units}\t{capture.rate!r}\t1\t{T}",
+        "\t".join(["Frame#", "Time"] + [c for n in names for c in (n, "", "")]),
+        "\t".join(["", ""] + [f"{a}{j + 1}" for j in range(len(names)) for a in "XYZ"]),
+        "",
+    ]
     flat = capture.markers.reshape(T, -1) * s
     for i, (t, row) in enumerate(zip(capture.times, flat)):
-        lines.append("\t".join([str(i + 1), repr(float(t))] + ["" if not np.isfinite(v) else repr(float(v))
-                                                                   for v in row]))
+        lines.append(
+            "\t".join([str(i + 1), repr(float(t))] + ["" if not np.isfinite(v) else repr(float(v)) for v in row])
+        )
     path.write_text("\n".join(lines) + "\n")

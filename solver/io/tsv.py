@@ -16,6 +16,7 @@ then one line per frame.  What is read:
   ``FREQUENCY``; force in N, moment in N·m (QTM writes N·mm when the header says so), centre of
   pressure converted from mm to m.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -36,8 +37,16 @@ from .checks import (
 
 __all__ = ["looks_like_tsv", "read_tsv", "write_tsv"]
 
-_KEYS = ("NO_OF_FRAMES", "NO_OF_MARKERS", "NO_OF_CAMERAS", "FREQUENCY", "TOT_NO_OF_CHAN", "NO_OF_SAMPLES",
-         "NO_OF_BODIES", "FILE_VERSION")
+_KEYS = (
+    "NO_OF_FRAMES",
+    "NO_OF_MARKERS",
+    "NO_OF_CAMERAS",
+    "FREQUENCY",
+    "TOT_NO_OF_CHAN",
+    "NO_OF_SAMPLES",
+    "NO_OF_BODIES",
+    "FILE_VERSION",
+)
 _6D = ("X", "Y", "Z", "Roll", "Pitch", "Yaw", "Residual") + tuple(f"Rot[{i}]" for i in range(9))
 _FORCE = ("Force_X", "Force_Y", "Force_Z", "Moment_X", "Moment_Y", "Moment_Z", "COP_X", "COP_Y", "COP_Z")
 
@@ -107,8 +116,10 @@ def read_tsv(path, *, units="mm"):
     elif "CHANNEL_NAMES" in head or (columns and "Force_X" in columns):
         cap = _read_analog(path, head, columns, rows, first)
     else:
-        raise IcapError(f"{path}: a QTM TSV header without MARKER_NAMES, BODY_NAMES, CHANNEL_NAMES or force "
-                        f"columns (DATA_INCLUDED {included or 'not stated'})")
+        raise IcapError(
+            f"{path}: a QTM TSV header without MARKER_NAMES, BODY_NAMES, CHANNEL_NAMES or force "
+            f"columns (DATA_INCLUDED {included or 'not stated'})"
+        )
     cap.events = sorted(events, key=lambda e: e.time)
     return flag_flat_channels(flag_missing_markers(cap))
 
@@ -136,8 +147,10 @@ def _xyz_columns(path, columns, names, ncells, lead):
         except KeyError as e:
             raise IcapError(f"{path}: the column header has no column {e.args[0]!r} for a MARKER_NAMES entry") from None
     if ncells not in (3 * len(names), 3 * len(names) + lead):
-        raise IcapError(f"{path}: {ncells} values a line for {len(names)} markers (expected {3 * len(names)} or "
-                        f"{3 * len(names) + lead} with frame and time)")
+        raise IcapError(
+            f"{path}: {ncells} values a line for {len(names)} markers (expected {3 * len(names)} or "
+            f"{3 * len(names) + lead} with frame and time)"
+        )
     start = ncells - 3 * len(names)
     return start + np.arange(3 * len(names)).reshape(-1, 3)
 
@@ -152,8 +165,15 @@ def _read_3d(path, head, columns, rows, first, units):
     xyz = zero_gaps(path, data[:, cols] * length_scale(path, units, "units"), issues)
     _frame_count(path, head, "NO_OF_FRAMES", len(data), issues)
     times = _times(path, head, columns, data, first, rate)
-    return Capture(times=times, rate=rate, marker_names=names, markers=xyz, source=str(path), issues=issues,
-                   meta={"kind": "qtm_3d", "point_units": units, "header": head})
+    return Capture(
+        times=times,
+        rate=rate,
+        marker_names=names,
+        markers=xyz,
+        source=str(path),
+        issues=issues,
+        meta={"kind": "qtm_3d", "point_units": units, "header": head},
+    )
 
 
 def _read_6d(path, head, columns, rows, first, units):
@@ -169,17 +189,20 @@ def _read_6d(path, head, columns, rows, first, units):
         starts.append(columns.index(key))
     if any(s + len(_6D) > ncol for s in starts):
         raise IcapError(f"{path}: a 6DOF body needs {len(_6D)} columns ({' '.join(_6D)})")
-    block = np.stack([data[:, s:s + len(_6D)] for s in starts], axis=1)        # (T, bodies, 16)
+    block = np.stack([data[:, s : s + len(_6D)] for s in starts], axis=1)  # (T, bodies, 16)
     issues = []
     pos = block[..., :3] * length_scale(path, units, "units")
-    rot = block[..., 7:16].reshape(len(data), len(names), 3, 3).transpose(0, 1, 3, 2)   # column by column
+    rot = block[..., 7:16].reshape(len(data), len(names), 3, 3).transpose(0, 1, 3, 2)  # column by column
     _frame_count(path, head, "NO_OF_FRAMES", len(data), issues)
     times = _times(path, head, columns, data, first, rate)
-    meta = {"kind": "qtm_6d", "point_units": units, "header": head,
-            "body_rotations": {n: rot[:, j] for j, n in enumerate(names)},
-            "body_residuals": {n: block[:, j, 6] for j, n in enumerate(names)}}
-    return Capture(times=times, rate=rate, marker_names=names, markers=pos, source=str(path), issues=issues,
-                   meta=meta)
+    meta = {
+        "kind": "qtm_6d",
+        "point_units": units,
+        "header": head,
+        "body_rotations": {n: rot[:, j] for j, n in enumerate(names)},
+        "body_residuals": {n: block[:, j, 6] for j, n in enumerate(names)},
+    }
+    return Capture(times=times, rate=rate, marker_names=names, markers=pos, source=str(path), issues=issues, meta=meta)
 
 
 def _read_analog(path, head, columns, rows, first):
@@ -204,9 +227,18 @@ def _read_analog(path, head, columns, rows, first):
         values = np.stack([data[:, columns.index(n)] for n in names], axis=1)
         units = [""] * len(names)
     times = _times(path, head, columns, data, first, rate)
-    return Capture(times=times, rate=rate, analog_names=names, analog=values, analog_rate=rate, analog_units=units,
-                   analog_start=float(times[0]), source=str(path), issues=issues,
-                   meta={"kind": "qtm_force" if "Force_X" in columns else "qtm_analog", "header": head})
+    return Capture(
+        times=times,
+        rate=rate,
+        analog_names=names,
+        analog=values,
+        analog_rate=rate,
+        analog_units=units,
+        analog_start=float(times[0]),
+        source=str(path),
+        issues=issues,
+        meta={"kind": "qtm_force" if "Force_X" in columns else "qtm_analog", "header": head},
+    )
 
 
 def write_tsv(path, capture, *, units="mm"):
@@ -214,14 +246,23 @@ def write_tsv(path, capture, *, units="mm"):
     path = Path(path)
     s = 1.0 / length_scale(path, units, "units")
     names = list(capture.marker_names)
-    lines = [f"NO_OF_FRAMES\t{len(capture.times)}", "NO_OF_CAMERAS\t0", f"NO_OF_MARKERS\t{len(names)}",
-             f"FREQUENCY\t{capture.rate!r}", "NO_OF_ANALOG\t0", "ANALOG_FREQUENCY\t0", "DESCRIPTION\t--",
-             "DATA_INCLUDED\t3D", "MARKER_NAMES\t" + "\t".join(names),
-             "\t".join(["Frame", "Time"] + [f"{n} {a}" for n in names for a in "XYZ"])]
+    lines = [
+        f"NO_OF_FRAMES\t{len(capture.times)}",
+        "NO_OF_CAMERAS\t0",
+        f"NO_OF_MARKERS\t{len(names)}",
+        f"FREQUENCY\t{capture.rate!r}",
+        "NO_OF_ANALOG\t0",
+        "ANALOG_FREQUENCY\t0",
+        "DESCRIPTION\t--",
+        "DATA_INCLUDED\t3D",
+        "MARKER_NAMES\t" + "\t".join(names),
+        "\t".join(["Frame", "Time"] + [f"{n} {a}" for n in names for a in "XYZ"]),
+    ]
     for e in capture.events:
         lines.insert(8, f"EVENT\t{e.label}\t{round(e.time * capture.rate) + 1}\t{e.time!r}")
     flat = capture.markers.reshape(len(capture.times), -1) * s
     for i, (t, row) in enumerate(zip(capture.times, flat)):
-        lines.append("\t".join([str(i + 1), repr(float(t))] + ["" if not np.isfinite(v) else repr(float(v))
-                                                                   for v in row]))
+        lines.append(
+            "\t".join([str(i + 1), repr(float(t))] + ["" if not np.isfinite(v) else repr(float(v)) for v in row])
+        )
     path.write_text("\n".join(lines) + "\n")

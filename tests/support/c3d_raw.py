@@ -11,6 +11,7 @@ section starts with 4 bytes (byte 3: 84 Intel, 85 DEC, 86 MIPS); each record: si
 signed group id (negative for a group), name, int16 offset to the next record (0 ends), then for a
 parameter: type (-1 char, 1 byte, 2 int16, 4 float), ndims, dims, data.
 """
+
 from __future__ import annotations
 
 import struct
@@ -22,7 +23,7 @@ def _float(raw4, proc):
     if proc == PROCESSOR_MIPS:
         return struct.unpack(">f", raw4)[0]
     if proc == PROCESSOR_DEC:
-        if raw4[1] & 0x7F == 0 and raw4[0] & 0x80 == 0:        # DEC exponent zero: value 0
+        if raw4[1] & 0x7F == 0 and raw4[0] & 0x80 == 0:  # DEC exponent zero: value 0
             return 0.0
         return struct.unpack("<f", raw4[2:4] + raw4[0:2])[0] / 4.0
     return struct.unpack("<f", raw4)[0]
@@ -58,17 +59,17 @@ class RawC3D:
 
     def _parse_params(self):
         d, p = self.data, self.proc
-        end = 512 * (self.header["data_block"] - 1)     # the section may run past its block count
+        end = 512 * (self.header["data_block"] - 1)  # the section may run past its block count
         groups, out, pos = {}, {}, self.param_start + 4
         records = []
         while pos < end:
-            nlen = abs(struct.unpack("b", d[pos:pos + 1])[0])
-            gid = struct.unpack("b", d[pos + 1:pos + 2])[0]
+            nlen = abs(struct.unpack("b", d[pos : pos + 1])[0])
+            gid = struct.unpack("b", d[pos + 1 : pos + 2])[0]
             if nlen == 0:
                 break
-            name = d[pos + 2:pos + 2 + nlen].decode("latin-1").upper()
+            name = d[pos + 2 : pos + 2 + nlen].decode("latin-1").upper()
             q = pos + 2 + nlen
-            offset = _int16(d[q:q + 2], p)
+            offset = _int16(d[q : q + 2], p)
             if gid < 0:
                 groups[-gid] = name
             else:
@@ -79,27 +80,27 @@ class RawC3D:
         for gid, name, q in records:
             key = (groups.get(gid, "?"), name)
             if key in out:
-                continue                                    # declared twice: the first counts
-            typ = struct.unpack("b", d[q:q + 1])[0]
+                continue  # declared twice: the first counts
+            typ = struct.unpack("b", d[q : q + 1])[0]
             ndims = d[q + 1]
-            dims = list(d[q + 2:q + 2 + ndims])
+            dims = list(d[q + 2 : q + 2 + ndims])
             q += 2 + ndims
             n = 1
             for x in dims:
                 n *= x
             if typ == -1:
-                text = d[q:q + n].decode("latin-1")
+                text = d[q : q + n].decode("latin-1")
                 if len(dims) <= 1:
                     vals = [text.replace("\x00", " ").strip()]
                 else:
                     w = dims[0]
-                    vals = [text[i:i + w].replace("\x00", " ").strip() for i in range(0, n, w)]
+                    vals = [text[i : i + w].replace("\x00", " ").strip() for i in range(0, n, w)]
             elif typ == 1:
-                vals = list(struct.unpack(f"{n}b", d[q:q + n]))
+                vals = list(struct.unpack(f"{n}b", d[q : q + n]))
             elif typ == 2:
-                vals = [_int16(d[q + 2 * i:q + 2 * i + 2], p) for i in range(n)]
+                vals = [_int16(d[q + 2 * i : q + 2 * i + 2], p) for i in range(n)]
             elif typ == 4:
-                vals = [_float(d[q + 4 * i:q + 4 * i + 4], p) for i in range(n)]
+                vals = [_float(d[q + 4 * i : q + 4 * i + 4], p) for i in range(n)]
             else:
                 continue
             out[key] = (typ, dims, vals)
@@ -128,11 +129,11 @@ class RawC3D:
         w = 4 if self.is_float else 2
         frame_bytes = (4 * h["points"] + h["analog_words"]) * w
         at = 512 * (h["data_block"] - 1) + frame * frame_bytes + point * 4 * w
-        raw = self.data[at:at + 4 * w]
+        raw = self.data[at : at + 4 * w]
         if self.is_float:
-            return tuple(_float(raw[4 * i:4 * i + 4], self.proc) for i in range(4))
+            return tuple(_float(raw[4 * i : 4 * i + 4], self.proc) for i in range(4))
         scale = abs(self.get("POINT", "SCALE", [h["scale"]])[0])
-        v = [_int16(raw[2 * i:2 * i + 2], self.proc) for i in range(4)]
+        v = [_int16(raw[2 * i : 2 * i + 2], self.proc) for i in range(4)]
         return v[0] * scale, v[1] * scale, v[2] * scale, v[3]
 
     def analog_raw(self, frame, sample, channel):
@@ -142,7 +143,7 @@ class RawC3D:
         frame_bytes = (4 * h["points"] + h["analog_words"]) * w
         k = h["analog_words"] // h["apf"]
         at = 512 * (h["data_block"] - 1) + frame * frame_bytes + 4 * h["points"] * w + (sample * k + channel) * w
-        raw = self.data[at:at + w]
+        raw = self.data[at : at + w]
         return _float(raw, self.proc) if self.is_float else _int16(raw, self.proc)
 
 
@@ -156,7 +157,7 @@ def _param_body(typ, dims, values):
         if len(dims) == 1:
             data = values[0].encode("latin-1").ljust(dims[0], b" ")
         else:
-            data = b"".join(v.encode("latin-1").ljust(dims[0], b" ")[:dims[0]] for v in values)
+            data = b"".join(v.encode("latin-1").ljust(dims[0], b" ")[: dims[0]] for v in values)
     else:
         fmt = {1: "b", 2: "h", 4: "f"}[typ]
         data = struct.pack(f"<{len(values)}{fmt}", *values)
@@ -185,7 +186,7 @@ def write_raw_c3d(path, points, analog, params, *, scale, rate, apf=1, first=1):
     unsigned = params.get(("ANALOG", "FORMAT"), (None, None, [""]))[2][0].upper() == "UNSIGNED"
     body = bytearray()
     for t in range(T):
-        for row in points[t]:                       # a row given as bytes is written as it is
+        for row in points[t]:  # a row given as bytes is written as it is
             body += row if isinstance(row, bytes) else struct.pack("<4f" if is_float else "<4h", *row)
         for s in range(apf):
             vals = analog[t * apf + s] if k else []

@@ -12,6 +12,7 @@ on the fingertips, and Gaussian noise on θ (σθ, every frame), f (σf per axis
 contact point (σr, only where the contact is on; NaN elsewhere).  Compliance may change between
 events (in the air, where it is not observable).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -35,14 +36,14 @@ class Press:
 
 @dataclass
 class PressingTake:
-    times: np.ndarray                   # (T,)
-    theta: np.ndarray                   # (T, n) measured (noisy)
-    tracks: list                        # [solver.ContactTrack] one per finger, noisy
-    theta_true: np.ndarray              # (T, n)
-    theta_r: np.ndarray                 # (T, n)
-    compliance: np.ndarray              # (T, n) the truth
-    torque: np.ndarray                  # (T, n) true contact torque τ = Σ Jᵀ f
-    onsets: dict = field(default_factory=dict)    # finger -> [first frame with force > 0, ...]
+    times: np.ndarray  # (T,)
+    theta: np.ndarray  # (T, n) measured (noisy)
+    tracks: list  # [solver.ContactTrack] one per finger, noisy
+    theta_true: np.ndarray  # (T, n)
+    theta_r: np.ndarray  # (T, n)
+    compliance: np.ndarray  # (T, n) the truth
+    torque: np.ndarray  # (T, n) true contact torque τ = Σ Jᵀ f
+    onsets: dict = field(default_factory=dict)  # finger -> [first frame with force > 0, ...]
     press_frames: list = field(default_factory=list)  # per press: its first frame
     fingers: tuple = ()
 
@@ -66,8 +67,9 @@ def _tip_points(model, theta, fingers):
     tips = solver.fingertips(model)
     links = [tips[FINGER_TIP[f]][0] for f in fingers]
     frames = solver.forward_kinematics(model, theta)
-    pts = np.stack([solver.transform_points(frames[:, tips[FINGER_TIP[f]][0]], tips[FINGER_TIP[f]][1])
-                    for f in fingers], axis=1)                                # (T, k, 3)
+    pts = np.stack(
+        [solver.transform_points(frames[:, tips[FINGER_TIP[f]][0]], tips[FINGER_TIP[f]][1]) for f in fingers], axis=1
+    )  # (T, k, 3)
     return links, pts
 
 
@@ -80,14 +82,25 @@ def _directions(model, theta_r, press, fingers, rng):
         d /= np.linalg.norm(d)
         return np.stack([d, -d])
     R = solver.forward_kinematics(model, theta_r)[links[0], :3, :3]
-    n = R @ np.array([0.0, 0.0, 1.0])                       # into the pad: the link's dorsal axis
+    n = R @ np.array([0.0, 0.0, 1.0])  # into the pad: the link's dorsal axis
     t = R @ np.array([-1.0, 0.0, 0.0])
     d = n + rng.uniform(-0.4, 0.4) * t
     return (d / np.linalg.norm(d))[None]
 
 
-def pressing_take(model, presses, compliance, *, rate=500.0, duration=None, sigma_theta=1e-3, sigma_force=5e-3,
-                  sigma_point=2e-4, amplitude=0.03, seed=0):
+def pressing_take(
+    model,
+    presses,
+    compliance,
+    *,
+    rate=500.0,
+    duration=None,
+    sigma_theta=1e-3,
+    sigma_force=5e-3,
+    sigma_point=2e-4,
+    amplitude=0.03,
+    seed=0,
+):
     """A capture of ``presses`` on ``model`` (root fixed at the world origin).
 
     compliance: (n,) for the whole take, or a list of (n,) one per press (changing in the air
@@ -113,15 +126,25 @@ def pressing_take(model, presses, compliance, *, rate=500.0, duration=None, sigm
             onsets[f].append(int(np.flatnonzero(g > 0)[0]))
         press_frames.append(int(np.flatnonzero(g > 0)[0]))
     theta, tau, pts, links = _equilibrium(model, theta_r, C, force, fingers)
-    on = np.linalg.norm(force, axis=2) > 0                                       # (T, k)
+    on = np.linalg.norm(force, axis=2) > 0  # (T, k)
     noisy_theta = theta + rng.normal(scale=sigma_theta, size=theta.shape)
     tracks = []
     for k, f in enumerate(fingers):
         fk = force[:, k] + rng.normal(scale=sigma_force, size=(T, 3))
         pk = np.where(on[:, k, None], pts[:, k] + rng.normal(scale=sigma_point, size=(T, 3)), np.nan)
         tracks.append(solver.ContactTrack(links[k], pk, fk, name=f))
-    return PressingTake(times=t, theta=noisy_theta, tracks=tracks, theta_true=theta, theta_r=theta_r,
-                        compliance=C, torque=tau, onsets=onsets, press_frames=press_frames, fingers=fingers)
+    return PressingTake(
+        times=t,
+        theta=noisy_theta,
+        tracks=tracks,
+        theta_true=theta,
+        theta_r=theta_r,
+        compliance=C,
+        torque=tau,
+        onsets=onsets,
+        press_frames=press_frames,
+        fingers=fingers,
+    )
 
 
 def _compliance_track(model, t, presses, compliance):
@@ -140,7 +163,7 @@ def _equilibrium(model, theta_r, C, force, fingers, iterations=30):
     theta = theta_r.copy()
     for _ in range(iterations):
         links, pts = _tip_points(model, theta, fingers)
-        J = solver.point_jacobians(model, theta, links, pts)                         # (T, k, 3, n)
+        J = solver.point_jacobians(model, theta, links, pts)  # (T, k, 3, n)
         tau = np.einsum("tkin,tki->tn", J, force)
         new = theta_r + C * tau
         step = np.abs(new - theta).max()
@@ -156,7 +179,7 @@ def torque_snr(model, take, sigma_force, start, stop):
     force noise makes there, σ_τj = sqrt(mean_t Σ_k σf² |J_kj(t)|²) over the frames in contact: the
     issue's "torque signal-to-noise ratio"."""
     links, pts = _tip_points(model, take.theta_true[start:stop], take.fingers)
-    J = solver.point_jacobians(model, take.theta_true[start:stop], links, pts)          # (W, k, 3, n)
+    J = solver.point_jacobians(model, take.theta_true[start:stop], links, pts)  # (W, k, 3, n)
     on = np.stack([np.all(np.isfinite(tr.points[start:stop]), axis=1) for tr in take.tracks], axis=1)  # (W, k)
     var = sigma_force**2 * np.einsum("wkin,wk->wn", J**2, on.astype(float))
     contact = on.any(axis=1)
@@ -178,9 +201,17 @@ def finger_compliance(model, distal):
     5/8 of the distal joint's ``distal``; abduction 1/4), as measured fingers are stiffer proximally."""
     C = np.empty(model.n)
     for i, name in enumerate(model.names):
-        C[i] = distal * (0.125 if name.startswith("palm") else 0.25 if name.endswith(".abd")
-                         else 0.375 if ("proximal" in name or "metacarpal" in name) else
-                         0.625 if "middle" in name else 1.0)
+        C[i] = distal * (
+            0.125
+            if name.startswith("palm")
+            else 0.25
+            if name.endswith(".abd")
+            else 0.375
+            if ("proximal" in name or "metacarpal" in name)
+            else 0.625
+            if "middle" in name
+            else 1.0
+        )
     return C
 
 
@@ -199,8 +230,9 @@ class Trial:
 
 def run_trial(model, presses, compliance, joints, *, rate, sigma_force, sigma_theta, seed, method="eiv"):
     """Generate one take, estimate it, and score every press's event on ``joints`` (names)."""
-    take = pressing_take(model, presses, compliance, rate=rate, sigma_force=sigma_force, sigma_theta=sigma_theta,
-                         seed=seed)
+    take = pressing_take(
+        model, presses, compliance, rate=rate, sigma_force=sigma_force, sigma_theta=sigma_theta, seed=seed
+    )
     traj = solver.estimate_interaction(model, take.times, take.theta, take.tracks, method=method)
     idx = [model.index(j) for j in joints]
     out = []
@@ -209,16 +241,33 @@ def run_trial(model, presses, compliance, joints, *, rate, sigma_force, sigma_th
         truth = take.compliance[first, idx]
         w = int(round(0.15 * rate))
         snr = torque_snr(model, take, sigma_force, max(first - w, 0), first + w)[idx]
-        dtheta = np.ptp(truth * take.torque[first:first + w, idx], axis=0)
-        onset_err = [int(take.onsets[f][sum(1 for q in presses[:presses.index(p)] if f in q.fingers)]) for f in p.fingers]
+        dtheta = np.ptp(truth * take.torque[first : first + w, idx], axis=0)
+        onset_err = [
+            int(take.onsets[f][sum(1 for q in presses[: presses.index(p)] if f in q.fingers)]) for f in p.fingers
+        ]
         if not near:
             nan = np.full(len(idx), np.nan)
-            out.append(Trial(nan, np.ones(len(idx), bool), np.zeros(len(idx), bool), snr, dtheta / sigma_theta,
-                             [None] * len(p.fingers)))
+            out.append(
+                Trial(
+                    nan,
+                    np.ones(len(idx), bool),
+                    np.zeros(len(idx), bool),
+                    snr,
+                    dtheta / sigma_theta,
+                    [None] * len(p.fingers),
+                )
+            )
             continue
         e = near[0]
         est = e.estimate[idx]
-        out.append(Trial(error=est / truth - 1, flagged=e.flagged[idx],
-                         covered=(e.interval[idx, 0] <= truth) & (truth <= e.interval[idx, 1]), snr=snr,
-                         angle_snr=dtheta / sigma_theta, onset_error=[e.frame - k for k in onset_err]))
+        out.append(
+            Trial(
+                error=est / truth - 1,
+                flagged=e.flagged[idx],
+                covered=(e.interval[idx, 0] <= truth) & (truth <= e.interval[idx, 1]),
+                snr=snr,
+                angle_snr=dtheta / sigma_theta,
+                onset_error=[e.frame - k for k in onset_err],
+            )
+        )
     return out
