@@ -57,15 +57,20 @@ def main():
     truth = np.load(SAMPLE.with_suffix(".truth.npz"))
     for issue in traj.issues:
         print("issue:", issue)
+    print("measured noise: " + "; ".join(traj.noise.describe(names=[t.name for t in take.tracks])))
     for e in traj.events:
         true_onset = int(np.argmax(truth["state"] > 0))
         print(
             f"\ncontact event at frame {e.frame} (t = {cap.times[e.frame]:.3f} s; simulated onset frame "
             f"{true_onset}), released at frame {e.end}"
         )
-        print(f"  {'joint':22s} {'estimated':>10s} {'true':>8s} {'error':>7s}  status   (compliance in rad/(N·m))")
+        print(
+            f"  {'joint':22s} {'estimated':>10s} {'90 % interval':>17s} {'true':>8s} {'error':>7s} {'SNR':>6s}"
+            f"  status   (compliance in rad/(N·m))"
+        )
         for j in np.flatnonzero(hand.ancestors[take.tracks[e.track].link]):
             est, true = e.estimate[j], truth["compliance"][e.frame, j]
+            lo, hi = e.interval[j]
             status = (
                 "valid"
                 if e.valid[j]
@@ -73,7 +78,10 @@ def main():
                 if e.flagged[j]
                 else f"not loaded -> {e.source[j]} {e.compliance[j]:.3g}"
             )
-            print(f"  {hand.names[j]:22s} {est:10.3f} {true:8.3f} {100 * (est / true - 1):+6.1f}%  {status}")
+            print(
+                f"  {hand.names[j]:22s} {est:10.3f}  [{lo:6.3f}, {hi:6.3f}] {true:8.3f} "
+                f"{100 * (est / true - 1):+6.1f}% {e.snr[j]:6.1f}  {status}"
+            )
     err = np.degrees(np.sqrt(np.mean((traj.theta_r - truth["theta_r"]) ** 2)))
     print(f"\nreference trajectory θr: {err:.3f}° RMS from the true θr over all joints and frames")
     out = ROOT / "out"
@@ -98,6 +106,10 @@ def plot_compliance(hand, times, theta, traj, truth, path):
         axes[0].plot(times, np.degrees(theta[:, j]), color=color, label=f"{name} θ (captured)")
         axes[0].plot(times, np.degrees(traj.theta_r[:, j]), color=color, ls="--", label=f"{name} θr (estimated)")
         axes[1].plot(times, traj.compliance[:, j], color=color, label=f"{name} C estimated")
+        for e in traj.events:  # the estimate's 90 % interval over its window
+            if e.valid[j]:
+                a, b = e.window
+                axes[1].fill_between(times[a:b], *e.interval[j], color=color, alpha=0.2, lw=0)
         axes[1].plot(truth["times"], truth["compliance"][:, j], color=color, ls=":", lw=1)
     axes[2].plot(times, np.linalg.norm(traj.torque, axis=1), color="k", label="|τ| (contact torques)")
     for e in traj.events:
@@ -107,7 +119,9 @@ def plot_compliance(hand, times, theta, traj, truth, path):
             f"contact onset, frame {e.frame}", (times[e.frame], 0), color="r", xytext=(4, 4), textcoords="offset points"
         )
     axes[0].set_ylabel("joint angle (°)")
-    axes[1].set_ylabel("compliance (rad/(N·m))\n(dotted: the simulated truth)")
+    axes[1].set_ylabel(
+        "compliance (rad/(N·m))\n(dotted: the simulated truth;\nband: 90 % interval over the fit window)"
+    )
     axes[2].set_ylabel("|τ| (N·m)")
     axes[2].set_xlabel("time (s)")
     for ax, loc in zip(axes, ("lower right", "center right", "upper left")):
