@@ -68,8 +68,7 @@ def main():
     valid = sum(int(e.valid.sum()) for e in traj.events)
     ours = best_time(run, repeat=3)
     print(f"{len(t)} frames, {len(tracks)} tracks: {len(traj.events)} contact events, {valid} valid joint estimates")
-    comp.FITS["lstsq"] = lstsq_window_fit
-    peer = best_time(lambda: solver.estimate_interaction(hand, t, theta, tracks, method="lstsq"), repeat=3)
+    peer = best_time(lambda: solver.estimate_interaction(hand, t, theta, tracks, method=lstsq_window_fit), repeat=3)
     report("estimation time", ours, "per-joint lstsq", peer)
     print(f"target < 1 s: {'met' if ours < 1.0 else 'NOT met'} ({ours:.3f} s)")
     print(

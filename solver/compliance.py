@@ -18,7 +18,7 @@ import numpy as np
 from scipy.stats import t as student_t
 
 from .errors import IcapError
-from .kinematics import point_jacobians, spatial_jacobian
+from .kinematics import Pose
 from .noise import TrackNoise, angle_noise, measured_torque_variance, point_noise, torque_noise_variance
 from .onset import ContactSpan, away_from, centred_mean, detect_contacts
 from .trajectory import ContactEvent, InteractionTrajectory, NoiseLevels
@@ -153,13 +153,13 @@ def contact_torques(
             if pts is None:
                 continue
             r = None if root is None else root[a:b]
-            J = point_jacobians(model, theta[a:b], [tr.link], pts[:, None], r)[:, 0]  # (W, 3, n)
+            pose = Pose(model, theta[a:b], r)
+            J = pose.jacobians([tr.link], pts[:, None])[:, 0]  # (W, 3, n)
             per[k, a:b] = np.einsum("win,wi->wn", J, f[a:b])
             if torque_noise == "measured":
                 var[a:b] += measured_torque_variance(per[k, a:b])
             elif tn is not None:
-                axes = spatial_jacobian(model, theta[a:b], r)[:, :3, :]  # (W, 3, n)
-                var[a:b] += torque_noise_variance(J, axes, f[a:b], tn)
+                var[a:b] += torque_noise_variance(J, pose.axes, f[a:b], tn)
     return ContactTorques(per.sum(axis=0), per, var)
 
 
@@ -484,8 +484,9 @@ def estimate_interaction(
     (:func:`contact_torques`; ``torque_noise`` "model" from the force and point noise, or "measured"
     from τ); (3) per event (tracks whose onsets fall in one window fitted together,
     :func:`event_groups`) the window fit, ``method`` "eiv" (:func:`eiv_window_fit`, unbiased under
-    noisy τ) or "ols" (:func:`window_fit`); (4) validity by ``rule`` (:class:`ValidityRule`) and
-    fallbacks (:func:`apply_fallbacks`); (5) C(t) (:func:`compliance_curve`) and θr.
+    noisy τ), "ols" (:func:`ols_window_fit`) or a function of the same signature; (4) validity by
+    ``rule`` (:class:`ValidityRule`) and fallbacks (:func:`apply_fallbacks`); (5) C(t)
+    (:func:`compliance_curve`) and θr.
     pre, post (s): the window before and after each onset; degree: of the polynomial standing for θr
     in the window (150 ms each side and cubic: over the first 40 ms the force is only 0.05–0.2 N, too
     little against the noise); prior (n,): C where no event gives a valid value (default 1 rad/(N·m)).
@@ -507,7 +508,8 @@ def estimate_interaction(
         torque_noise=torque_noise,
     )
     window = (int(round(pre * rate)), int(round(post * rate)))
-    events = fit_events(model, theta, tracks, spans, torques, window, degree, FITS[method], rule)
+    fit = FITS[method] if isinstance(method, str) else method
+    events = fit_events(model, theta, tracks, spans, torques, window, degree, fit, rule)
     apply_fallbacks(events, prior)
     compliance = compliance_curve(times, events, prior)
     return InteractionTrajectory(

@@ -561,6 +561,13 @@ class Pose:
             self._W, self._P, self._A = world_poses(model, theta, root)
             self.frames = _frames(self._W, self._P)
 
+    @property
+    def axes(self) -> np.ndarray:
+        """World hinge axes a_j as columns, ``(3, n)`` or ``(T, 3, n)``: the ω rows of the spatial
+        Jacobian (eq. 2's J) without forming it."""
+        A = self._A.transpose(2, 1, 0)
+        return A[0] if self._single else A
+
     def joint_torques(self, links: ArrayLike, points: ArrayLike, forces: ArrayLike) -> np.ndarray:
         """τ = Σ_i J_iᵀ f_i: the joint torques of forces f_i (N, 3) applied at points (N, 3) on links
         (N,), both world, for a one-configuration Pose -> (n,).  Column j of J_i is a_j × (r_i − p_j),

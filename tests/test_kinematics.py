@@ -307,3 +307,12 @@ def test_fast_paths_match_the_plain_reference_loop(seed):
             reference_point_jacobian(model, theta[t], link, point, root[t]),
             atol=1e-12,
         )
+
+
+def test_pose_axes_are_the_spatial_jacobians_angular_rows(rng):
+    model = random_tree(rng, 9)
+    theta = rng.normal(size=(4, model.n))
+    root = random_transform(rng, 4)
+    J = solver.spatial_jacobian(model, theta, root)
+    np.testing.assert_allclose(solver.Pose(model, theta, root).axes, J[:, :3, :], atol=1e-14)
+    np.testing.assert_allclose(solver.Pose(model, theta[1], root[1]).axes, J[1, :3, :], atol=1e-14)
