@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .capture import combine
 from .errors import IcapError
 from .ik import solve_ik
 from .io import read_capture
@@ -26,12 +27,15 @@ SETUP_VERSION = 1
 
 @dataclass
 class CaptureSetup:
-    """sensors: [ForceSensor]; marker_set: MarkerSet (None: the default hand's); time_offset (s) of
-    the sensor stream against the markers when they come from different files."""
+    """sensors: [ForceSensor]; marker_set: MarkerSet (None: the default hand's); sensor_file: the file
+    holding the sensors' channels when it is not the capture itself (e.g. markers in a C3D or CSV, the
+    force/torque in a CSV), relative to the setup's folder; time_offset (s): a sensor sample at time t
+    of its file was recorded at capture time t + time_offset."""
 
     sensors: list = field(default_factory=list)
     marker_set: MarkerSet = None
     time_offset: float = 0.0
+    sensor_file: str = ""
 
 
 def save_capture_setup(setup: CaptureSetup, path, model=None) -> None:
@@ -39,6 +43,7 @@ def save_capture_setup(setup: CaptureSetup, path, model=None) -> None:
         "format": SETUP_FORMAT,
         "version": SETUP_VERSION,
         "time_offset": setup.time_offset,
+        "sensor_file": setup.sensor_file,
         "sensors": [
             {
                 "name": s.name,
@@ -84,7 +89,15 @@ def load_capture_setup(path, model) -> CaptureSetup:
         except (KeyError, TypeError, ValueError) as e:
             raise IcapError(f"{path}: sensors[{k}]: {e}") from None
     ms = marker_set_from_dict(d["marker_set"], model, source=f"{path} (marker_set)") if "marker_set" in d else None
-    return CaptureSetup(sensors=sensors, marker_set=ms, time_offset=float(d.get("time_offset", 0.0)))
+    sensor_file = str(d.get("sensor_file", "") or "")
+    if sensor_file and not Path(sensor_file).is_absolute():
+        sensor_file = str(path.parent / sensor_file)
+    return CaptureSetup(
+        sensors=sensors,
+        marker_set=ms,
+        time_offset=float(d.get("time_offset", 0.0)),
+        sensor_file=sensor_file,
+    )
 
 
 def setup_beside(path, model) -> CaptureSetup:
@@ -106,11 +119,14 @@ class Take:
     issues: list = field(default_factory=list)
 
 
-def load_take(path, model, setup=None, **read_options) -> Take:
+def load_take(path, model, setup=None, sensor_path=None, **read_options) -> Take:
     """Read a capture, solve IK for its markers and make contact tracks from its sensors.
 
     setup: a CaptureSetup, a path to its JSON, or None for ``<stem>.json`` next to the capture (or,
-    if there is none, the default marker set and no sensors).
+    if there is none, the default marker set and no sensors).  sensor_path (or the setup's
+    ``sensor_file``): a second file whose analog channels are the sensors', put on the capture's clock
+    with the setup's ``time_offset`` (:func:`solver.capture.combine`, which refuses spans that barely
+    overlap).
     """
     path = Path(path)
     if setup is None:
@@ -118,6 +134,9 @@ def load_take(path, model, setup=None, **read_options) -> Take:
     elif not isinstance(setup, CaptureSetup):
         setup = load_capture_setup(setup, model)
     capture = read_capture(path, **read_options)
+    sensor_path = sensor_path or setup.sensor_file
+    if sensor_path:
+        capture = combine(capture, read_capture(sensor_path), time_offset=setup.time_offset)
     ms = setup.marker_set or default_marker_set(model)
     ik = solve_ik(model, ms, capture)
     tracks = contact_tracks(model, capture, setup.sensors, ik.theta, ik.root) if setup.sensors else []
