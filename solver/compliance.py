@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import t as student_t
 
-from .errors import IcapError
+from .errors import IcapError, warn_issues
 from .kinematics import Pose
 from .noise import TrackNoise, angle_noise, measured_torque_variance, point_noise, torque_noise_variance
 from .onset import ContactSpan, away_from, centred_mean, detect_contacts
@@ -512,6 +512,7 @@ def estimate_interaction(
     events = fit_events(model, theta, tracks, spans, torques, window, degree, fit, rule)
     apply_fallbacks(events, prior)
     compliance = compliance_curve(times, events, prior)
+    issues = warn_issues(_track_issues(model, tracks, found, false_alarms_per_hour))
     return InteractionTrajectory(
         times=times,
         theta_r=theta - compliance * torques.tau,
@@ -519,6 +520,6 @@ def estimate_interaction(
         root=None if root is None else np.broadcast_to(root, (T, 4, 4)).copy(),
         events=events,
         torque=torques.tau,
-        issues=_track_issues(model, tracks, found, false_alarms_per_hour),
+        issues=issues,
         noise=NoiseLevels(angle=angle_noise(theta), tracks=[tc.noise for tc in found]),
     )

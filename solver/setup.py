@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .capture import combine
-from .errors import IcapError
+from .errors import IcapError, warn_issues
 from .ik import solve_ik
 from .io import read_capture
 from .markerset import MarkerSet, default_marker_set, marker_set_from_dict
@@ -140,5 +140,5 @@ def load_take(path, model, setup=None, sensor_path=None, **read_options) -> Take
     ms = setup.marker_set or default_marker_set(model)
     ik = solve_ik(model, ms, capture)
     tracks = contact_tracks(model, capture, setup.sensors, ik.theta, ik.root) if setup.sensors else []
-    issues = list(capture.issues) + list(getattr(tracks, "issues", []))
+    issues = list(capture.issues) + warn_issues(list(getattr(tracks, "issues", [])))
     return Take(capture=capture, ik=ik, tracks=list(tracks), setup=setup, issues=issues)

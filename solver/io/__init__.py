@@ -9,7 +9,7 @@ from __future__ import annotations
 import inspect
 from pathlib import Path
 
-from ..errors import IcapError
+from ..errors import IcapError, warn_issues
 from .bvh import BVHSkeleton, bvh_local_rotations, read_bvh
 from .c3d_file import read_c3d, write_c3d
 from .csv_file import FT_CHANNELS, read_csv, write_ft_csv, write_marker_csv
@@ -78,4 +78,6 @@ def read_capture(path, **options):
         inspect.signature(reader).bind(path, **options)
     except TypeError as e:
         raise IcapError(f"{path}: bad option for {reader.__name__}: {e}") from None
-    return reader(path, **options)
+    capture = reader(path, **options)
+    warn_issues(capture.issues)
+    return capture
