@@ -179,16 +179,24 @@ def _lowpass(x, rate, cutoff):
 @dataclass
 class WindowFit:
     """One window's fit, per joint (n,): C, stderr, interval (n, 2) at 90 %, torque_range (N·m, of the
-    measured τ), torque_noise σ_τ (N·m), snr (smoothed τ range / σ_τ); window (a, b); method."""
+    measured τ), torque_noise σ_τ (N·m), torque_span (range of the smoothed τ, N·m), snr (torque_span
+    / σ_τ); window (a, b); method."""
 
     C: np.ndarray
     stderr: np.ndarray
     interval: np.ndarray
     torque_range: np.ndarray
     torque_noise: np.ndarray
+    torque_span: np.ndarray
     snr: np.ndarray
     window: tuple
     method: str
+
+    def angle_snr(self, angle_noise):
+        """(n,): the deflection the fit explains, |C| · torque_span (rad, eq. 1), over the angle
+        noise σθ (n,) rad: how far the compliant motion stands out of the capture's angle noise."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.abs(self.C) * self.torque_span / angle_noise
 
 
 def _projected(theta, tau, a, b, onset, post, degree):
@@ -270,14 +278,16 @@ def summarize_fit(C, se, tau, variance, a, b, dof, method):
     contact = variance[a:b].sum(axis=1) > 0
     sigma = np.sqrt(variance[a:b][contact].mean(axis=0)) if contact.any() else np.zeros(tau.shape[1])
     smooth = centred_mean(tau[a:b], max(3, ((b - a) // 15) | 1))  # ~20 ms at 500 Hz, 300 ms window
+    span = np.ptp(smooth, axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        snr = np.ptp(smooth, axis=0) / sigma
+        snr = span / sigma
     return WindowFit(
         C=C,
         stderr=se,
         interval=np.stack([C - half, C + half], axis=1),
         torque_range=np.ptp(tau[a:b], axis=0),
         torque_noise=sigma,
+        torque_span=span,
         snr=snr,
         window=(a, b),
         method=method,
@@ -301,28 +311,36 @@ FITS = {"eiv": eiv_window_fit, "ols": ols_window_fit}
 
 @dataclass(frozen=True)
 class ValidityRule:
-    """When an estimate is valid (§4.3): its torque stands out of the noise (snr >= min_snr and range
-    >= min_torque N·m), its value is plausible (0 < C < c_max rad/(N·m)) and its 90 % interval is
-    within ±max_interval of it."""
+    """When an estimate is valid (§4.3): its torque stands out of the force noise (snr >= min_snr and
+    range >= min_torque N·m) and the deflection it explains out of the angle noise (angle snr >=
+    min_angle_snr, :meth:`WindowFit.angle_snr`), its value is plausible (0 < C < c_max rad/(N·m)) and
+    its 90 % interval is within ±max_interval of it.  (The two noise rules are §4.3's first cause:
+    "motion capture noise can sometimes hide small joint motions"; on the validation family a joint
+    with angle snr below 10 had a median error above 10 % in most cells.)"""
 
     min_snr: float = 5.0
+    min_angle_snr: float = 10.0
     min_torque: float = 0.0
     c_max: float = 50.0
     max_interval: float = 0.25
 
-    def reasons(self, fit, loaded):
-        """(n,) str: why each joint's estimate is invalid ("" when valid)."""
+    def reasons(self, fit, loaded, angle_noise):
+        """(n,) str: why each joint's estimate is invalid ("" when valid); angle_noise σθ (n,) rad."""
         n = len(fit.C)
         reason = np.full(n, "", dtype="U64")
         reason[~loaded] = "not loaded by this contact"
+        angle_snr = fit.angle_snr(angle_noise)
         with np.errstate(invalid="ignore"):
             weak = loaded & ~((fit.snr >= self.min_snr) & (fit.torque_range >= self.min_torque))
-            half = 0.5 * (fit.interval[:, 1] - fit.interval[:, 0]) / np.abs(fit.C)
             odd = loaded & ~weak & ~((fit.C > 0) & (fit.C < self.c_max))
-            wide = loaded & ~weak & ~odd & ~(half <= self.max_interval)
+            still = loaded & ~weak & ~odd & ~(angle_snr >= self.min_angle_snr)
+            half = 0.5 * (fit.interval[:, 1] - fit.interval[:, 0]) / np.abs(fit.C)
+            wide = loaded & ~weak & ~odd & ~still & ~(half <= self.max_interval)
         for j in np.flatnonzero(weak):
             reason[j] = f"too little torque for this noise (SNR {fit.snr[j]:.1f} < {self.min_snr:g})"
         reason[odd] = "implausible value"
+        for j in np.flatnonzero(still):
+            reason[j] = f"too little motion for the angle noise (SNR {angle_snr[j]:.1f} < {self.min_angle_snr:g})"
         for j in np.flatnonzero(wide):
             reason[j] = f"uncertain (90 % interval ±{100 * half[j]:.0f} %)"
         return reason
@@ -343,10 +361,10 @@ def event_groups(spans, w_post):
     return groups
 
 
-def _event(model, tracks, group, fit, rule):
+def _event(model, tracks, group, fit, rule, angle_noise):
     onset, end, _, members = group
     loaded = np.any([model.ancestors[tracks[k].link] for k in members], axis=0)
-    reason = rule.reasons(fit, loaded)
+    reason = rule.reasons(fit, loaded, angle_noise)
     valid = loaded & (reason == "")
     return ContactEvent(
         frame=onset,
@@ -363,21 +381,22 @@ def _event(model, tracks, group, fit, rule):
         interval=fit.interval,
         torque_noise=fit.torque_noise,
         snr=fit.snr,
+        angle_snr=fit.angle_snr(angle_noise),
         window=fit.window,
         method=fit.method,
     )
 
 
-def fit_events(model, theta, tracks, spans, torques, window, degree, fit, rule):
+def fit_events(model, theta, tracks, spans, torques, window, degree, fit, rule, angle_noise):
     """Stage 3 and 4 for every event (:func:`event_groups`): the window fit ``fit`` over
-    (pre, post) = ``window`` frames around the event's onset, its validity by ``rule``
-    -> [:class:`ContactEvent`] in onset order."""
+    (pre, post) = ``window`` frames around the event's onset, its validity by ``rule`` given the
+    angle noise σθ (n,) -> [:class:`ContactEvent`] in onset order."""
     pre, post = window
     events = []
     for group in event_groups(spans, post):
         onset, _, stop, _ = group
         result = fit(theta, torques.tau, torques.variance, onset, pre, stop - onset, degree)
-        events.append(_event(model, tracks, group, result, rule))
+        events.append(_event(model, tracks, group, result, rule, angle_noise))
     return events
 
 
@@ -509,7 +528,8 @@ def estimate_interaction(
     )
     window = (int(round(pre * rate)), int(round(post * rate)))
     fit = FITS[method] if isinstance(method, str) else method
-    events = fit_events(model, theta, tracks, spans, torques, window, degree, fit, rule)
+    noise = NoiseLevels(angle=angle_noise(theta), tracks=[tc.noise for tc in found])
+    events = fit_events(model, theta, tracks, spans, torques, window, degree, fit, rule, noise.angle)
     apply_fallbacks(events, prior)
     compliance = compliance_curve(times, events, prior)
     issues = warn_issues(_track_issues(model, tracks, found, false_alarms_per_hour))
@@ -521,5 +541,5 @@ def estimate_interaction(
         events=events,
         torque=torques.tau,
         issues=issues,
-        noise=NoiseLevels(angle=angle_noise(theta), tracks=[tc.noise for tc in found]),
+        noise=noise,
     )

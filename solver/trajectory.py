@@ -49,6 +49,7 @@ class ContactEvent:
     interval: np.ndarray = None
     torque_noise: np.ndarray = None
     snr: np.ndarray = None
+    angle_snr: np.ndarray = None
     tracks: tuple = ()
     window: tuple = (0, 0)
     method: str = "eiv"
@@ -59,6 +60,7 @@ class ContactEvent:
         self.interval = np.full((n, 2), np.nan) if self.interval is None else np.asarray(self.interval, float)
         self.torque_noise = nan.copy() if self.torque_noise is None else np.asarray(self.torque_noise, float)
         self.snr = nan.copy() if self.snr is None else np.asarray(self.snr, float)
+        self.angle_snr = nan.copy() if self.angle_snr is None else np.asarray(self.angle_snr, float)
         self.tracks = tuple(int(k) for k in self.tracks) or (int(self.track),)
 
     @property
@@ -201,10 +203,11 @@ def _events_to_arrays(events, n):
                     e.snr,
                     e.interval[:, 0],
                     e.interval[:, 1],
+                    e.angle_snr,
                 ]
                 for e in events
             ]
-        ).reshape(E, 8, n),
+        ).reshape(E, 9, n),
         ev_valid=np.array([e.valid for e in events], dtype=bool).reshape(E, n),
         ev_source=np.array([e.source for e in events], dtype="U16").reshape(E, n),
         ev_reason=np.array([e.reason for e in events], dtype="U64").reshape(E, n),
@@ -222,6 +225,7 @@ def _events_from_arrays(d):
                 torque_noise=f[4],
                 snr=f[5],
                 interval=np.stack([f[6], f[7]], axis=1),
+                angle_snr=f[8],
                 window=(int(i[3]), int(i[4])),
                 method=str(d["ev_method"][k]),
                 tracks=tuple(int(x) for x in str(d["ev_tracks"][k]).split(",") if x),

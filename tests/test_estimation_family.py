@@ -165,6 +165,7 @@ def test_trajectory_file_keeps_intervals_noise_and_tracks(tmp_path, hand):
     e, b = traj.events[0], back.events[0]
     np.testing.assert_array_equal(b.interval, e.interval)
     np.testing.assert_array_equal(b.snr, e.snr)
+    np.testing.assert_array_equal(b.angle_snr, e.angle_snr)
     assert b.tracks == e.tracks and b.window == e.window and b.method == "eiv"
     np.testing.assert_array_equal(back.noise.angle, traj.noise.angle)
     np.testing.assert_array_equal(back.noise.tracks[1].force_cov, traj.noise.tracks[1].force_cov)
