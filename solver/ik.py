@@ -1,35 +1,53 @@
 """Marker inverse kinematics: joint angles θ(t) and the root pose T_world_root(t) from markers (§3.2).
 
-Per frame, minimise ``Σ_k |x_k(θ, T_world_root) − x̂_k|²`` over the markers seen in that frame by
-damped Gauss–Newton (Levenberg–Marquardt) with analytic Jacobians: a marker on link i moves with
-``J_i`` (eq. 4) for θ and with ``Γ(x_k)`` for a world-frame twist of the root, updated as
-``T_world_root ← exp([δ]^) T_world_root``; joint limits are enforced by projection.
+Per frame t, minimise the cost ``c_t(θ, T) = Σ_k s_tk |x_k(θ, T) − x̂_tk|²`` over the markers k seen
+(``s_tk = 1``) and not dropped as outliers, by Levenberg–Marquardt with analytic Jacobians: a marker on
+link i moves with ``J_i`` (eq. 4) for θ and with ``Γ(x_k)`` for a world-frame twist δ of the root,
+``T ← exp([δ]^) T``.  A step solves ``(JᵀJ + λ_t diag(JᵀJ)) δ = Jᵀe`` and is taken only where it lowers
+``c_t``; λ_t is per frame (÷3 after a taken step, ×5 after a refused one, which is retried).  Joint
+limits (``HandModel.limits``) are kept by projection (clipping), and a joint at a limit that the
+gradient pushes outwards is held for that step.
 
-All frames are solved at once, vectorised, in chunks.  Warm start along time is a time pyramid: one
-anchor frame per 64 (the one with the most markers seen) is solved first from a rigid fit of the rest
-posture and from a flexed posture (the better fit is kept), then per 16, 4 and every frame, each
-starting from the nearest frame already solved.  A frame that then fits much worse than the median
-restarts from its neighbours' solutions (a few passes), which walks good solutions along time.  A joint that moves no marker
-seen in a frame is held during that frame's solve and interpolated in time afterwards.  A frame is
-flagged when fewer than ``min_markers`` markers are seen, or its RMS residual exceeds ``max_residual``.
+Stages (a chain over one :class:`_State`):
+
+1. **determinacy**: joints whose motion the marker set cannot tell from a root motion or from the
+   other joints (e.g. the wrist when no marker rides on the forearm) are *undetermined*: held at their
+   rest value clipped to the limits, and listed in ``IKResult.undetermined``.
+2. **sweep**: the frames are cut into lanes of consecutive frames; each lane's first frame is solved
+   from several starts (a rigid fit of the palm markers, the rest and a flexed posture), then every
+   following frame is warm-started from its predecessor extrapolated in time, all lanes at once
+   (vectorised over lanes, sequential in time: a branch of the solution is followed continuously).
+   After each frame's LM a marker whose residual is far above the frame's robust level (a jump, a
+   swapped label) is dropped for that frame, the frame re-solved and flagged.
+3. **seams**: where a lane's start disagrees with the end of the lane before it (a different branch,
+   e.g. another PIP/DIP split), the lane is swept again from its left neighbour and kept if it fits
+   as well, which removes flips at lane seams.
+4. **gaps**: a joint that moves no seen marker in a frame is held while solving and then interpolated
+   in time from the frames that determine it.
+
+A frame is flagged when fewer than ``min_markers`` markers are seen, a marker was dropped as an
+outlier, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says what and where.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from .markerset import marker_positions, place_markers
-from .spatial import rigid_fit, twist_exp
+from .errors import IcapError
+from .markerset import place_markers
+from .spatial import invert_transform, rigid_fit, twist_exp
 
-__all__ = ["IKResult", "solve_ik"]
+__all__ = ["IKResult", "solve_ik", "undetermined_joints"]
 
 
 @dataclass
 class IKResult:
-    """theta (T, n), root (T, 4, 4) T_world_root, residual_mm (T,) RMS over seen markers,
+    """theta (T, n), root (T, 4, 4) T_world_root, residual_mm (T,) RMS over the markers used,
     markers_seen (T,), flagged (T,) bool with ``flagged_frames`` listing them, success (no frame
-    flagged), message."""
+    flagged), message, iterations (LM iterations per frame, mean); undetermined: names of the joints
+    the markers cannot determine (held at rest); outliers: ``[(frame, marker name)]`` dropped;
+    issues: human-readable list of soft problems."""
 
     theta: np.ndarray
     root: np.ndarray
@@ -38,7 +56,10 @@ class IKResult:
     flagged: np.ndarray
     success: bool
     message: str
-    iterations: int
+    iterations: float
+    undetermined: tuple = ()
+    outliers: list = field(default_factory=list)
+    issues: list = field(default_factory=list)
 
     @property
     def flagged_frames(self):
@@ -95,139 +116,435 @@ def _group_jacobian(x, P, A, joints, mask):
     return np.ascontiguousarray(J.transpose(3, 0, 1, 2)).reshape(T, 3 * r, 6 + q)
 
 
-def _observed_joints(model, links, seen):
-    """(T, n) whether joint j moves at least one marker seen in frame t (else θ_j is unobservable)."""
-    moves = np.zeros((len(links), model.n), bool)
-    moves[links >= 0] = model.ancestors[links[links >= 0]]
-    return (seen.astype(np.int32) @ moves.astype(np.int32)) > 0
+def full_jacobian(problem, x, P, A):
+    """The whole marker Jacobian ``(T, 3m, 6 + n)`` (rows x, y, z per marker; columns root twist
+    (ω, v), then θ) at markers x ``(m, 3, T)`` with the forward pass's P, A: for peers and the
+    subject fit."""
+    T, m = x.shape[-1], len(problem.links)
+    J = np.zeros((T, 3 * m, 6 + problem.model.n))
+    for rows, joints, mask, _ in problem.groups:
+        rr = (3 * rows[:, None] + np.arange(3)).reshape(-1)
+        J[:, rr[:, None], np.concatenate([np.arange(6), 6 + joints])[None]] = \
+            _group_jacobian(x[rows], P, A, joints, mask)
+    return J
 
 
-def _gauss_newton(model, links, offsets, seen, target, theta, root, iters, damping):
-    """LM steps on one batch of frames; the normal equations JᵀJ are assembled per marker group on
-    the non-zero columns only.  Unobserved joints are held (a stiff prior on their step).
-    Returns (theta, root, rms)."""
-    T, N = len(theta), 6 + model.n
-    lo, hi = model.limits[:, 0], model.limits[:, 1]
-    observed = _observed_joints(model, links, seen)
-    reg = np.concatenate([np.full((T, 6), 1e-9), np.where(observed, 1e-6, 1e3)], axis=1)
-    groups = _column_groups(model, links)
-    w = np.repeat(seen, 3, axis=1).astype(float)                                  # (T, 3m) row weights
-    weights = [w[:, (3 * rows[:, None] + np.arange(3)).reshape(-1), None] for rows, *_ in groups]
-    for _ in range(iters):
-        x, P, A = place_markers(model, links, offsets, theta, root)
-        e = (target - x.transpose(2, 0, 1)) * seen[..., None]                     # (T, m, 3), 0 if unseen
-        JTJ = np.zeros((T, N, N))
-        g = np.zeros((T, N))
-        for (rows, joints, mask, runs), wg in zip(groups, weights):
-            Jg = _group_jacobian(x[rows], P, A, joints, mask)
-            Jg *= wg                                                              # unseen rows out
-            B = np.swapaxes(Jg, 1, 2) @ Jg
-            b = (e[:, rows].reshape(T, 1, -1) @ Jg)[:, 0]
-            for ca, ga, na in runs:                     # contiguous column runs: views, no fancy indexing
-                g[:, ca:ca + na] += b[:, ga:ga + na]
-                for cb, gb, nb in runs:
-                    JTJ[:, ca:ca + na, cb:cb + nb] += B[:, ga:ga + na, gb:gb + nb]
-        diag = JTJ.reshape(T, -1)[:, ::N + 1]                                     # a view of the diagonals
-        diag *= 1.0 + damping
-        diag += reg
-        delta = np.linalg.solve(JTJ, g[..., None])[..., 0]
-        root = twist_exp(delta[:, :6]) @ root
-        theta = np.clip(theta + delta[:, 6:], lo, hi)
-    x, _, _ = place_markers(model, links, offsets, theta, root)
-    d2 = np.where(seen, np.sum((target - x.transpose(2, 0, 1)) ** 2, axis=-1), 0.0)
-    rms = np.sqrt(d2.sum(axis=1) / np.maximum(seen.sum(axis=1), 1))
-    return theta, root, rms
+@dataclass
+class _Problem:
+    """What stays fixed over a solve: model, marker links (m,) and offsets (m, 3) in their link
+    frames, the Jacobian groups, the joints held as undetermined (n,) bool and their rest value."""
+
+    model: object
+    links: np.ndarray
+    offsets: np.ndarray
+    groups: list
+    held: np.ndarray
+    rest: np.ndarray
+
+    @classmethod
+    def build(cls, model, links, offsets):
+        links = np.asarray(links, dtype=np.int64)
+        rest = np.clip(np.zeros(model.n), *model.limits.T)
+        prob = cls(model, links, np.asarray(offsets, float), _column_groups(model, links),
+                   np.zeros(model.n, bool), rest)
+        prob.held = _undetermined(prob)
+        return prob
+
+    @property
+    def moves(self):
+        """(m, n) bool: joint j moves marker k (j is on the path from the root to k's link)."""
+        mv = np.zeros((len(self.links), self.model.n), bool)
+        mv[self.links >= 0] = self.model.ancestors[self.links[self.links >= 0]]
+        return mv
 
 
-def solve_ik(model, marker_set, capture, *, theta0=None, iterations=(8, 3, 1, 1), chunk=2048,
-             min_markers=None, max_residual=0.005, damping=1e-3):
-    """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
-
-    theta0 ``(n,)``: the starting posture of the coarsest level (default: mid-range flexion 0, i.e.
-    zeros clipped to the limits).  iterations: LM steps at strides 64, 16, 4, 1.  min_markers: fewer
-    seen markers flag the frame (default: enough for 6 + n unknowns, ⌈(6 + n) / 3⌉ + 1).
-    max_residual (m): a larger RMS residual flags the frame.
-    """
-    marker_set.check(model, capture)
-    cols = marker_set.indices_in(capture)
-    target_all = capture.markers[:, cols]                                         # (T, m, 3)
-    seen_all = np.all(np.isfinite(target_all), axis=-1)
-    target_all = np.where(seen_all[..., None], target_all, 0.0)
-    T = len(capture.times)
-    n = model.n
-    links = np.array(marker_set.links)
-    offsets = marker_set.offsets
-    if min_markers is None:
-        min_markers = -(-(6 + n) // 3) + 1
-    theta0 = np.clip(np.zeros(n) if theta0 is None else np.asarray(theta0, float), *model.limits.T)
-    nominal = marker_positions(model, marker_set, theta0)                          # (m, 3)
-
-    theta = np.tile(theta0, (T, 1))
-    root = np.tile(np.eye(4), (T, 1, 1))
-    rms = np.full(T, np.nan)
-    solved = np.zeros(T, bool)
-    total = 0
-    strides = (64, 16, 4, 1)
-    seen_count = seen_all.sum(axis=1)
-
-    def solve(idx, iters):
-        for s in range(0, len(idx), chunk):
-            b = idx[s:s + chunk]
-            theta[b], root[b], rms[b] = _gauss_newton(model, links, offsets, seen_all[b], target_all[b],
-                                                      theta[b], root[b], iters, damping)
-
-    def nearest_solved(idx):
-        src = np.flatnonzero(solved)
-        after = src[np.clip(np.searchsorted(src, idx), 0, len(src) - 1)]
-        before = src[np.clip(np.searchsorted(src, idx) - 1, 0, len(src) - 1)]
-        return np.where(np.abs(before - idx) < np.abs(after - idx), before, after)
-
-    for stride, iters in zip(strides, iterations):
-        # one frame per window of `stride` frames: the one with the most markers seen (anchors)
-        window = np.arange(T) // stride
-        score = np.where(solved, -1, seen_count) + 1e-3 * (np.arange(T) % stride == 0)
-        order = np.lexsort((-score, window))
-        first = np.concatenate([[True], window[order][1:] != window[order][:-1]])
-        idx = np.sort(order[first & ~solved[order]])
-        if stride == strides[0]:
-            # coarsest level: a rigid fit of the rest posture, and a second start from a flexed one
-            root[idx] = rigid_fit(np.broadcast_to(nominal, (len(idx),) + nominal.shape), target_all[idx],
-                                  seen_all[idx].astype(float))
-            solve(idx, iters)
-            keep = (theta[idx].copy(), root[idx].copy(), rms[idx].copy())
-            theta[idx] = np.clip(0.5 * (theta0 + model.limits[:, 1]), *model.limits.T)
-            solve(idx, iters)
-            better = ~(rms[idx] < keep[2])
-            theta[idx[better]], root[idx[better]], rms[idx[better]] = (k[better] for k in keep)
+def _undetermined(prob, postures=3, tol=1e-4):
+    """Joints the markers (all seen) cannot determine: adding joint j's Jacobian column (proximal to
+    distal, after the 6 root columns) does not raise the rank of the marker Jacobian, at every one of
+    a few postures within the limits (relative singular-value tolerance ``tol``).  -> (n,) bool."""
+    model = prob.model
+    lo, hi = model.limits.T
+    theta = lo + (hi - lo) * np.linspace(0.3, 0.7, postures)[:, None]
+    theta = theta + 0.1 * (hi - lo) * np.sin(np.arange(model.n) * 1.7)[None]
+    theta = np.clip(theta, lo, hi)
+    x, P, A = place_markers(model, prob.links, prob.offsets, theta, np.tile(np.eye(4), (postures, 1, 1)))
+    J = full_jacobian(prob, x, P, A)
+    J[:, :, 3:6] *= 0.05                                     # metres vs radians: a hand-sized lever
+    held = np.zeros(model.n, bool)
+    cols = list(range(6))
+    for j in range(model.n):
+        new = cols + [6 + j]
+        s_old = np.linalg.svd(J[:, :, cols], compute_uv=False)
+        s_new = np.linalg.svd(J[:, :, new], compute_uv=False)
+        gain = s_new[:, -1] / np.maximum(s_old[:, 0], 1e-300)
+        if np.all(gain < tol) or len(s_new[0]) > J.shape[1]:
+            held[j] = True
         else:
-            near = nearest_solved(idx)
-            theta[idx], root[idx] = theta[near], root[near]
-            solve(idx, iters)
-        solved[idx] = True
-        total += iters
-    # Repair: a frame that fits much worse than its neighbours restarts from each of them.
-    for _ in range(3):
-        bad = np.flatnonzero(rms > max(3 * np.nanmedian(rms), 1e-3))
-        if not len(bad):
+            cols = new
+    return held
+
+
+def undetermined_joints(model, marker_set):
+    """Names of the joints of ``model`` that ``marker_set`` cannot determine (see :func:`solve_ik`)."""
+    prob = _Problem.build(model, marker_set.links, marker_set.offsets)
+    return tuple(model.names[j] for j in np.flatnonzero(prob.held))
+
+
+def _normal_equations(prob, x, P, A, e, seen):
+    """JᵀJ ``(B, N, N)`` and Jᵀe ``(B, N)`` (N = 6 + n) for residuals e ``(B, m, 3)`` (0 where unseen),
+    assembled per marker group on its non-zero columns only."""
+    B, N = e.shape[0], 6 + prob.model.n
+    JTJ = np.zeros((B, N, N))
+    g = np.zeros((B, N))
+    w = np.repeat(seen, 3, axis=1).astype(float)
+    for rows, joints, mask, runs in prob.groups:
+        Jg = _group_jacobian(x[rows], P, A, joints, mask)
+        Jg *= w[:, (3 * rows[:, None] + np.arange(3)).reshape(-1), None]
+        Bg = np.swapaxes(Jg, 1, 2) @ Jg
+        bg = (e[:, rows].reshape(B, 1, -1) @ Jg)[:, 0]
+        for ca, ga, na in runs:                     # contiguous column runs: views, no fancy indexing
+            g[:, ca:ca + na] += bg[:, ga:ga + na]
+            for cb, gb, nb in runs:
+                JTJ[:, ca:ca + na, cb:cb + nb] += Bg[:, ga:ga + na, gb:gb + nb]
+    return JTJ, g
+
+
+def _evaluate(prob, target, seen, theta, root):
+    """Markers x (m, 3, B), P, A, residuals e (B, m, 3) (0 where unseen) and cost (B,) = Σ|e|²."""
+    x, P, A = place_markers(prob.model, prob.links, prob.offsets, theta, root)
+    e = (target - x.transpose(2, 0, 1)) * seen[..., None]
+    return x, P, A, e, np.einsum("tkc,tkc->t", e, e)
+
+
+@dataclass
+class _Fit:
+    """A batch's LM state: theta (B, n), root (B, 4, 4), cost (B,), lam (B,), residuals e (B, m, 3),
+    the last step's largest joint change (B,), iterations done, and the forward pass at the current
+    point (markers x (m, 3, B), joint origins P and axes A (n, 3, B)) for the next linearisation."""
+
+    theta: np.ndarray
+    root: np.ndarray
+    cost: np.ndarray
+    lam: np.ndarray
+    e: np.ndarray
+    step: np.ndarray
+    nit: int = 0
+    work: int = 0
+    x: np.ndarray = None
+    P: np.ndarray = None
+    A: np.ndarray = None
+
+
+def _hold_mask(prob, fit, JTJ, g):
+    """(B, N) columns held this step: undetermined joints, joints with no seen marker (zero column),
+    joints at a limit that the gradient pushes outwards."""
+    lo, hi = prob.model.limits.T
+    gj = g[:, 6:]
+    diag = np.einsum("tii->ti", JTJ)[:, 6:]
+    hold = prob.held[None] | (diag < 1e-14)
+    hold |= ((fit.theta <= lo + 1e-9) & (gj < 0)) | ((fit.theta >= hi - 1e-9) & (gj > 0))
+    return np.concatenate([np.zeros((len(g), 6), bool), hold], axis=1)
+
+
+def _lm(prob, target, seen, fit, iters, tries=3, tol=1e-4, good_cost=None):
+    """``iters`` Levenberg–Marquardt iterations on a batch (in place on ``fit``).  A frame whose last
+    step changed no joint by more than ``tol`` rad (and the root by less than tol/10 m) is converged
+    and skipped, unless its cost is still above ``good_cost`` (B,) (e.g. twice its neighbour's)."""
+    lo, hi = prob.model.limits.T
+    active = np.ones(len(fit.theta), bool) if fit.nit == 0 else fit.step > tol
+    for _ in range(iters):
+        idx = np.flatnonzero(active)
+        if not len(idx):
             break
-        for shift in (-1, 1):
-            src = np.clip(bad + shift, 0, T - 1)
-            old = theta[bad].copy(), root[bad].copy(), rms[bad].copy()
-            theta[bad], root[bad] = theta[src], root[src]
-            solve(bad, iterations[-1] + 2)
-            worse = ~(rms[bad] < old[2])
-            theta[bad[worse]], root[bad[worse]], rms[bad[worse]] = (o[worse] for o in old)
-    # Joints no seen marker depends on are not determined by their frame: interpolate them in time.
-    observed = _observed_joints(model, links, seen_all)
-    for j in np.flatnonzero(~observed.all(axis=0)):
+        th, rt, tg, sn = fit.theta[idx], fit.root[idx], target[idx], seen[idx]
+        x, P, A = fit.x[..., idx], fit.P[..., idx], fit.A[..., idx]
+        JTJ, g = _normal_equations(prob, x, P, A, fit.e[idx], sn)
+        keep = ~_hold_mask(prob, _Fit(th, rt, None, None, None, None), JTJ, g)
+        JTJ *= keep[:, :, None] & keep[:, None, :]
+        g *= keep
+        d = np.einsum("tii->ti", JTJ).copy()
+        lam, cost, step = fit.lam[idx], fit.cost[idx], np.zeros(len(idx))
+        todo = np.arange(len(idx))
+        for _ in range(tries):
+            H = JTJ[todo].copy()
+            np.einsum("tii->ti", H)[...] += lam[todo, None] * d[todo] + 1e-12 + ~keep[todo]
+            delta = np.linalg.solve(H, g[todo, :, None])[..., 0]
+            th_new = np.clip(th[todo] + delta[:, 6:], lo, hi)
+            rt_new = twist_exp(delta[:, :6]) @ rt[todo]
+            x_new, P_new, A_new, e_new, c_new = _evaluate(prob, tg[todo], sn[todo], th_new, rt_new)
+            ok = c_new < cost[todo]
+            good = todo[ok]
+            step[good] = np.maximum(np.abs(th_new[ok] - th[good]).max(axis=1, initial=0),
+                                    10.0 * np.linalg.norm(delta[ok, 3:6], axis=1))
+            th[good], rt[good], cost[good] = th_new[ok], rt_new[ok], c_new[ok]
+            fit.e[idx[good]] = e_new[ok]
+            fit.x[..., idx[good]], fit.P[..., idx[good]], fit.A[..., idx[good]] = \
+                x_new[..., ok], P_new[..., ok], A_new[..., ok]
+            lam[good] = np.maximum(lam[good] / 3.0, 1e-7)
+            lam[todo[~ok]] *= 5.0
+            todo = todo[~ok]
+            if not len(todo):
+                break
+        step[todo] = np.where(lam[todo] < 1e4, np.inf, 0.0)        # refused throughout: retry unless stiff
+        fit.theta[idx], fit.root[idx], fit.cost[idx], fit.lam[idx], fit.step[idx] = th, rt, cost, lam, step
+        active[idx] = (step > tol) | (False if good_cost is None else cost > good_cost[idx])
+        fit.nit += 1
+        fit.work += len(idx)
+    return fit
+
+
+def _start(prob, target, seen, theta, root, lam0=1e-3):
+    """A :class:`_Fit` at (theta, root) with its cost evaluated."""
+    x, P, A, e, cost = _evaluate(prob, target, seen, theta, root)
+    B = len(theta)
+    return _Fit(theta.copy(), root.copy(), cost, np.full(B, lam0), e, np.full(B, np.inf), x=x, P=P, A=A)
+
+
+@dataclass
+class _State:
+    """One solve: the problem, the capture's targets (T, m, 3) and which markers are used (T, m)
+    (seen and not dropped), the solution so far, lanes (starts (L,), length), options, issues."""
+
+    prob: _Problem
+    target: np.ndarray
+    seen: np.ndarray
+    used: np.ndarray
+    theta: np.ndarray
+    root: np.ndarray
+    cost: np.ndarray
+    starts: np.ndarray
+    lane_len: int
+    opts: dict
+    work: float = 0.0
+    issues: list = field(default_factory=list)
+
+    @property
+    def T(self):
+        return len(self.target)
+
+
+def _predict(st, idx, prev, prev2):
+    """Warm start of frames idx from prev, prev2 (earlier frames, already solved): θ and T extrapolated
+    linearly, ``T_pred = T1 T0⁻¹ T1``; joints that move no used marker in idx keep their value."""
+    obs = (st.used[idx].astype(np.int32) @ st.prob.moves.astype(np.int32)) > 0
+    th1, th0 = st.theta[prev], st.theta[prev2]
+    theta = np.clip(np.where(obs, 2 * th1 - th0, th1), *st.prob.model.limits.T)
+    theta[:, st.prob.held] = st.prob.rest[st.prob.held]
+    r1 = st.root[prev]
+    root = r1 @ invert_transform(st.root[prev2]) @ r1
+    R = root[:, :3, :3]
+    for _ in range(2):                           # back onto SO(3): R ← (3R − R Rᵀ R) / 2 (polar, Newton)
+        R = 1.5 * R - 0.5 * R @ np.swapaxes(R, 1, 2) @ R
+    root[:, :3, :3] = R
+    return theta, root
+
+
+def _rigid_starts(st, idx):
+    """Starting (theta, root) candidates for frames solved from scratch: the rest posture fitted
+    rigidly to the base markers (on links no determined joint moves: the palm), the rest and a flexed
+    posture fitted rigidly to all markers."""
+    prob, model = st.prob, st.prob.model
+    lo, hi = model.limits.T
+    flexed = np.clip(0.5 * (prob.rest + hi), lo, hi)
+    flexed[prob.held] = prob.rest[prob.held]
+    base = ~(prob.moves[:, ~prob.held].any(axis=1))
+    w = st.used[idx].astype(float)
+    out = []
+    for theta, weights in ((prob.rest, w * base), (prob.rest, w), (flexed, w)):
+        if weights is not w and not np.all((weights > 0).sum(axis=1) >= 3):
+            continue
+        nominal = place_markers(model, prob.links, prob.offsets, theta[None], np.eye(4)[None])[0][..., 0]
+        root = rigid_fit(np.broadcast_to(nominal, (len(idx),) + nominal.shape), st.target[idx], weights)
+        out.append((np.tile(theta, (len(idx), 1)), root))
+    return out
+
+
+def _solve_fresh(st, idx, iters=30):
+    """Frames idx from the rigid starts, keeping each frame's lowest cost; outliers dropped."""
+    best = None
+    for theta, root in _rigid_starts(st, idx):
+        fit = _lm(st.prob, st.target[idx], st.used[idx], _start(st.prob, st.target[idx], st.used[idx], theta, root),
+                  iters)
+        st.work += fit.work
+        if best is None:
+            best = fit
+        else:
+            better = fit.cost < best.cost
+            for name in ("theta", "root", "cost", "lam", "e"):
+                getattr(best, name)[better] = getattr(fit, name)[better]
+    _store(st, idx, best)
+    _outliers(st, idx, best.theta, best.root, best.e)
+
+
+def _store(st, idx, fit):
+    st.theta[idx], st.root[idx], st.cost[idx] = fit.theta, fit.root, fit.cost
+
+
+def _outliers(st, idx, theta0, root0, e):
+    """Drop, per frame, the worst marker while its residual is above ``outlier_factor`` × the frame's
+    median marker residual and above ``outlier_min`` (m), then re-solve those frames from
+    (theta0, root0); at most ``max_dropped`` markers a frame."""
+    o = st.opts
+    for _ in range(o["max_dropped"]):
+        d2 = np.einsum("tkc,tkc->tk", e, e)                     # (B, m), 0 for markers not used
+        worst = np.argmax(d2, axis=1)
+        dw = np.sqrt(d2[np.arange(len(idx)), worst])
+        cand = np.flatnonzero((dw > o["outlier_min"]) & (st.used[idx].sum(axis=1) > 4))
+        if not len(cand):
+            return
+        level = np.nanmedian(np.where(st.used[idx[cand]], np.sqrt(d2[cand]), np.nan), axis=1)
+        cand = cand[dw[cand] > o["outlier_factor"] * level]
+        if not len(cand):
+            return
+        f = idx[cand]
+        st.used[f, worst[cand]] = False
+        fit = _lm(st.prob, st.target[f], st.used[f],
+                  _start(st.prob, st.target[f], st.used[f], theta0[cand], root0[cand]), o["iterations"] + 4)
+        st.work += fit.work
+        _store(st, f, fit)
+        idx, theta0, root0, e = f, theta0[cand], root0[cand], fit.e
+
+
+def _sweep(st, lanes, warm=False):
+    """Solve lanes (indices into st.starts) frame by frame in time order, all lanes at once: each frame
+    warm-started from its predecessor(s), LM, outlier check.  ``warm``: the lane's first frame too
+    starts from the frames before it (else it is solved fresh)."""
+    s = st.starts[lanes]
+    end = np.minimum(s + st.lane_len, st.T)
+    for i in range(st.lane_len):
+        idx = (s + i)[s + i < end]
+        if not len(idx):
+            break
+        if i == 0 and not warm:
+            _solve_fresh(st, idx)
+            continue
+        prev = idx - 1
+        prev2 = np.maximum(idx - 2, 0) if (warm or i >= 2) else prev
+        theta0, root0 = _predict(st, idx, prev, prev2)
+        fit = _lm(st.prob, st.target[idx], st.used[idx], _start(st.prob, st.target[idx], st.used[idx], theta0, root0),
+                  st.opts["iterations"], tol=st.opts["tol"],
+                  good_cost=2.0 * st.cost[prev] + st.used[idx].sum(axis=1) * 4e-8)
+        st.work += fit.work
+        _store(st, idx, fit)
+        _outliers(st, idx, theta0, root0, fit.e)
+
+
+def _seam_jump(st, lanes):
+    """(L,) largest change of a determined joint at each lane's first frame against the extrapolation
+    of the two frames before it (rad); lane 0 has none."""
+    j = st.starts[lanes]
+    out = np.zeros(len(lanes))
+    ok = j >= 2
+    if ok.any():
+        pred = 2 * st.theta[j[ok] - 1] - st.theta[j[ok] - 2]
+        out[ok] = np.abs(st.theta[j[ok]] - pred)[:, ~st.prob.held].max(axis=1)
+    return out
+
+
+def _seams(st, passes=4):
+    """Re-sweep lanes whose start jumps against the lane before (another branch) from that lane's end;
+    keep the re-sweep where its lane cost is at most ``seam_cost`` × the old one (continuity wins ties)."""
+    lanes = np.arange(1, len(st.starts))
+    for _ in range(passes):
+        bad = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]
+        if not len(bad):
+            return
+        frames = np.concatenate([np.arange(st.starts[k], min(st.starts[k] + st.lane_len, st.T)) for k in bad])
+        old = st.theta[frames].copy(), st.root[frames].copy(), st.cost[frames].copy(), st.used[frames].copy()
+        st.used[frames] = st.seen[frames]
+        _sweep(st, bad, warm=True)
+        for k in bad:
+            f = np.arange(st.starts[k], min(st.starts[k] + st.lane_len, st.T))
+            sel = np.isin(frames, f)
+            if st.cost[f].sum() > st.opts["seam_cost"] * old[2][sel].sum() + 1e-10 * len(f):
+                st.theta[f], st.root[f], st.cost[f], st.used[f] = (o[sel] for o in old)
+        lanes = bad
+    left = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]
+    if len(left):
+        st.issues.append(f"{len(left)} lane seams still jump by more than {np.degrees(st.opts['seam_tol']):.0f} deg "
+                         f"after {passes} passes (frames {', '.join(map(str, st.starts[left][:8]))})")
+
+
+def _fill_gaps(st):
+    """Joints that move no used marker in a frame: interpolated in time from the frames that determine
+    them; undetermined joints: their rest value."""
+    observed = (st.used.astype(np.int32) @ st.prob.moves.astype(np.int32)) > 0
+    for j in np.flatnonzero(~observed.all(axis=0) & ~st.prob.held):
         ok = observed[:, j]
         if ok.any():
-            theta[~ok, j] = np.interp(np.flatnonzero(~ok), np.flatnonzero(ok), theta[ok, j])
-    flagged = (seen_count < min_markers) | ~(rms <= max_residual)
+            st.theta[~ok, j] = np.interp(np.flatnonzero(~ok), np.flatnonzero(ok), st.theta[ok, j])
+    st.theta[:, st.prob.held] = st.prob.rest[st.prob.held]
+
+
+def _result(st, min_markers, max_residual, names):
+    """IKResult from a finished state: residuals, flags, outliers and issues."""
+    prob, T = st.prob, st.T
+    count = st.used.sum(axis=1)
+    rms = np.sqrt(st.cost / np.maximum(count, 1))
+    rms[count == 0] = np.nan
+    seen_count = st.seen.sum(axis=1)
+    dropped = st.seen & ~st.used
+    outliers = [(int(t), names[k]) for t, k in zip(*np.nonzero(dropped))]
+    flagged = (seen_count < min_markers) | ~(rms <= max_residual) | dropped.any(axis=1)
+    held = tuple(prob.model.names[j] for j in np.flatnonzero(prob.held))
+    issues = list(st.issues)
+    if held:
+        issues.append(f"the markers do not determine joint(s) {', '.join(held)}: held at rest (limit-clamped)")
+    if outliers:
+        per = {}
+        for t, k in outliers:
+            per.setdefault(k, []).append(t)
+        for k, ts in per.items():
+            issues.append(f"marker {k!r} dropped as an outlier in {len(ts)} frame(s) (first {ts[0]}, last {ts[-1]})")
     k = int(flagged.sum())
     msg = (f"solved {T} frames, RMS residual median {np.nanmedian(rms) * 1e3:.3f} mm" if k == 0 else
-           f"{k} of {T} frames flagged (fewer than {min_markers} markers seen or RMS residual above "
-           f"{max_residual * 1e3:g} mm): frames {', '.join(map(str, np.flatnonzero(flagged)[:10]))}"
-           f"{' ...' if k > 10 else ''}")
-    return IKResult(theta=theta, root=root, residual_mm=rms * 1e3, markers_seen=seen_count, flagged=flagged,
-                    success=k == 0, message=msg, iterations=total)
+           f"{k} of {T} frames flagged (fewer than {min_markers} markers seen, a marker dropped as an outlier, "
+           f"or RMS residual above {max_residual * 1e3:g} mm): frames "
+           f"{', '.join(map(str, np.flatnonzero(flagged)[:10]))}{' ...' if k > 10 else ''}")
+    if k:
+        issues.append(msg)
+    return IKResult(theta=st.theta, root=st.root, residual_mm=rms * 1e3, markers_seen=seen_count, flagged=flagged,
+                    success=k == 0, message=msg, iterations=st.work / max(T, 1), undetermined=held,
+                    outliers=outliers, issues=issues)
+
+
+def solve_ik(model, marker_set, capture, *, iterations=2, lane=None, min_markers=None, max_residual=0.005,
+             outlier_factor=5.0, outlier_min=0.005, max_dropped=2, seam_tol=0.14, seam_cost=1.05, tol=0.1):
+    """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
+
+    Returns an :class:`IKResult`: theta ``(T, n)``, root ``(T, 4, 4)``, flagged ``(T,)``, residual_mm
+    ``(T,)``, undetermined joint names, outliers ``[(frame, marker)]`` and issues.
+
+    iterations: LM iterations per frame in the sweep; tol (rad): a frame whose step moved no joint by
+    more stops after it, unless its cost is above twice its predecessor's (a GN step from the
+    neighbour's solution is then within O(tol²) of the frame's optimum).
+    lane: frames per lane (default ``clip(T // 64, 64, 256)``).  min_markers: fewer seen markers flag the
+    frame (default ``min(⌈(6 + n_determined) / 3⌉ + 1, m // 2 + 1)``).  max_residual (m): a larger RMS
+    residual flags the frame.  A marker whose residual exceeds both ``outlier_factor`` × the frame's
+    median and ``outlier_min`` (m) is dropped in that frame (at most ``max_dropped``).  seam_tol (rad):
+    a lane start that leaves the extrapolation of the frames before it by more is re-swept from them,
+    kept when its cost is at most ``seam_cost`` × the old one.
+    IcapError naming the marker when the marker set does not fit the model or the capture.
+    """
+    try:
+        marker_set.check(model, capture)
+    except IcapError:
+        raise
+    except ValueError as e:
+        raise IcapError(str(e)) from None
+    target = capture.markers[:, marker_set.indices_in(capture)]                   # (T, m, 3)
+    seen = np.all(np.isfinite(target), axis=-1)
+    target = np.where(seen[..., None], target, 0.0)
+    T, m = seen.shape
+    prob = _Problem.build(model, marker_set.links, marker_set.offsets)
+    if min_markers is None:
+        min_markers = min(-(-(6 + int((~prob.held).sum())) // 3) + 1, m // 2 + 1)
+    lane = int(np.clip(T // 64, 64, 256)) if lane is None else max(1, int(lane))
+    opts = {"iterations": iterations, "tol": tol, "outlier_factor": outlier_factor, "outlier_min": outlier_min,
+            "max_dropped": max_dropped, "seam_tol": seam_tol, "seam_cost": seam_cost}
+    st = _State(prob, target, seen, seen.copy(), np.tile(prob.rest, (T, 1)), np.tile(np.eye(4), (T, 1, 1)),
+                np.zeros(T), np.arange(0, T, lane), lane, opts)
+    _sweep(st, np.arange(len(st.starts)))
+    _seams(st)
+    _fill_gaps(st)
+    return _result(st, min_markers, max_residual, marker_set.names)
