@@ -233,6 +233,8 @@ class _Fit:
     x: np.ndarray = None
     P: np.ndarray = None
     A: np.ndarray = None
+    ref: np.ndarray = None
+    w2: float = 0.0
 
 
 def _hold_mask(prob, fit, JTJ, g):
@@ -259,6 +261,9 @@ def _lm(prob, target, seen, fit, iters, tries=3, tol=1e-4, good_cost=None):
         th, rt, tg, sn = fit.theta[idx], fit.root[idx], target[idx], seen[idx]
         x, P, A = fit.x[..., idx], fit.P[..., idx], fit.A[..., idx]
         JTJ, g = _normal_equations(prob, x, P, A, fit.e[idx], sn)
+        if fit.ref is not None:                         # temporal prior w² |θ − θ_ref|²
+            g[:, 6:] += fit.w2 * (fit.ref[idx] - th)
+            np.einsum("tii->ti", JTJ)[:, 6:] += fit.w2
         keep = ~_hold_mask(prob, _Fit(th, rt, None, None, None, None), JTJ, g)
         JTJ *= keep[:, :, None] & keep[:, None, :]
         g *= keep
@@ -272,6 +277,8 @@ def _lm(prob, target, seen, fit, iters, tries=3, tol=1e-4, good_cost=None):
             th_new = np.clip(th[todo] + delta[:, 6:], lo, hi)
             rt_new = twist_exp(delta[:, :6]) @ rt[todo]
             x_new, P_new, A_new, e_new, c_new = _evaluate(prob, tg[todo], sn[todo], th_new, rt_new)
+            if fit.ref is not None:
+                c_new += fit.w2 * np.sum((th_new - fit.ref[idx[todo]]) ** 2, axis=1)
             ok = c_new < cost[todo]
             good = todo[ok]
             step[good] = np.maximum(np.abs(th_new[ok] - th[good]).max(axis=1, initial=0),
@@ -293,11 +300,15 @@ def _lm(prob, target, seen, fit, iters, tries=3, tol=1e-4, good_cost=None):
     return fit
 
 
-def _start(prob, target, seen, theta, root, lam0=1e-3):
-    """A :class:`_Fit` at (theta, root) with its cost evaluated."""
+def _start(prob, target, seen, theta, root, lam0=1e-3, ref=None, w2=0.0):
+    """A :class:`_Fit` at (theta, root) with its cost evaluated; ``ref`` (B, n), ``w2``: a prior
+    ``w2 |θ − ref|²`` added to every frame's cost (the temporal prior of the sweep)."""
     x, P, A, e, cost = _evaluate(prob, target, seen, theta, root)
+    if ref is not None:
+        cost = cost + w2 * np.sum((theta - ref) ** 2, axis=1)
     B = len(theta)
-    return _Fit(theta.copy(), root.copy(), cost, np.full(B, lam0), e, np.full(B, np.inf), x=x, P=P, A=A)
+    return _Fit(theta.copy(), root.copy(), cost, np.full(B, lam0), e, np.full(B, np.inf), x=x, P=P, A=A,
+                ref=ref, w2=w2)
 
 
 @dataclass
@@ -377,7 +388,7 @@ def _solve_fresh(st, idx, iters=30):
 
 
 def _store(st, idx, fit):
-    st.theta[idx], st.root[idx], st.cost[idx] = fit.theta, fit.root, fit.cost
+    st.theta[idx], st.root[idx], st.cost[idx] = fit.theta, fit.root, np.einsum("tkc,tkc->t", fit.e, fit.e)
 
 
 def _outliers(st, idx, theta0, root0, e):
@@ -418,15 +429,55 @@ def _sweep(st, lanes, warm=False):
         if i == 0 and not warm:
             _solve_fresh(st, idx)
             continue
-        prev = idx - 1
-        prev2 = np.maximum(idx - 2, 0) if (warm or i >= 2) else prev
-        theta0, root0 = _predict(st, idx, prev, prev2)
-        fit = _lm(st.prob, st.target[idx], st.used[idx], _start(st.prob, st.target[idx], st.used[idx], theta0, root0),
-                  st.opts["iterations"], tol=st.opts["tol"],
-                  good_cost=2.0 * st.cost[prev] + st.used[idx].sum(axis=1) * 4e-8)
-        st.work += fit.work
-        _store(st, idx, fit)
-        _outliers(st, idx, theta0, root0, fit.e)
+        _step(st, idx, idx - 1, np.maximum(idx - 2, 0) if (warm or i >= 2) else idx - 1)
+
+
+def _step(st, idx, prev, prev2):
+    """Frames idx warm-started from the solved frames prev, prev2 (the neighbours in the direction of
+    the sweep): prediction, LM with the temporal prior ``prior² |θ − θ_pred|²``, outlier check."""
+    theta0, root0 = _predict(st, idx, prev, prev2)
+    fit = _lm(st.prob, st.target[idx], st.used[idx],
+              _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=st.opts["prior"] ** 2),
+              st.opts["iterations"], tol=st.opts["tol"],
+              good_cost=2.0 * st.cost[prev] + st.used[idx].sum(axis=1) * 4e-8)
+    st.work += fit.work
+    _store(st, idx, fit)
+    _outliers(st, idx, theta0, root0, fit.e)
+
+
+def _jumps(st, tol):
+    """Frames t whose determined joints jump by more than ``tol`` rad from frame t − 1."""
+    d = np.abs(np.diff(st.theta[:, ~st.prob.held], axis=0)).max(axis=1, initial=0)
+    return np.flatnonzero(d > tol) + 1
+
+
+def _repair_slides(st, tol, passes=2):
+    """Where the solution jumps (a start or lane that followed another local minimum until it slid into
+    the one after the jump), sweep backwards from the frame after the jump over up to one lane,
+    warm-started from the later frames, and keep that span where its cost is at most ``seam_cost`` ×
+    the old one.  All jumps are repaired at once (vectorised over them)."""
+    for _ in range(passes):
+        land = _jumps(st, tol)
+        if not len(land):
+            return
+        lo = np.maximum(np.r_[0, land[:-1]], land - st.lane_len)          # spans do not overlap
+        spans = [np.arange(a, b) for a, b in zip(lo, land)]
+        frames = np.concatenate(spans)
+        old = st.theta[frames].copy(), st.root[frames].copy(), st.cost[frames].copy(), st.used[frames].copy()
+        st.used[frames] = st.seen[frames]
+        for i in range(st.lane_len):
+            idx = land - 1 - i
+            ok = idx >= lo
+            if not ok.any():
+                break
+            idx = idx[ok]
+            _step(st, idx, idx + 1, np.minimum(idx + 2, st.T - 1))
+        at = 0
+        for f in spans:
+            sel = slice(at, at + len(f))
+            at += len(f)
+            if st.cost[f].sum() > st.opts["seam_cost"] * old[2][sel].sum() + 1e-10 * len(f):
+                st.theta[f], st.root[f], st.cost[f], st.used[f] = (o[sel] for o in old)
 
 
 def _seam_jump(st, lanes):
@@ -476,6 +527,117 @@ def _fill_gaps(st):
     st.theta[:, st.prob.held] = st.prob.rest[st.prob.held]
 
 
+def _chains(st):
+    """Per marker group: its rows and the joints only it depends on that are determined (the finger's
+    own joints): ``[(rows, joints)]``; shared joints (the wrist) and the root are not smoothed."""
+    owners = np.zeros(st.prob.model.n, int)
+    for _, joints, _, _ in st.prob.groups:
+        owners[joints] += 1
+    out = []
+    for rows, joints, mask, _ in st.prob.groups:
+        own = joints[(owners[joints] == 1) & ~st.prob.held[joints]]
+        if len(own):
+            out.append((rows, own, mask[:, np.isin(joints, own)]))
+    return out
+
+
+def _second_difference(T):
+    """DᵀD ``(T, T)`` as its upper band ``(3, T)`` for :func:`scipy.linalg.solveh_banded`
+    (D: the (T − 2, T) second difference)."""
+    D = np.zeros((T - 2, T)) if T > 2 else np.zeros((0, T))
+    for k, c in enumerate((1.0, -2.0, 1.0)):
+        D[np.arange(T - 2), np.arange(T - 2) + k] = c
+    DtD = D.T @ D if T <= 8 else None
+    if DtD is not None:
+        return np.stack([np.r_[np.zeros(2), np.diag(DtD, 2)], np.r_[0.0, np.diag(DtD, 1)], np.diag(DtD)])
+    main = np.full(T, 6.0)
+    main[[0, -1]], main[[1, -2]] = 1.0, 5.0
+    off1 = np.full(T - 1, -4.0)
+    off1[[0, -1]] = -2.0
+    return np.stack([np.r_[0.0, 0.0, np.ones(T - 2)], np.r_[0.0, off1], main])
+
+
+def _rough_spans(st, tol, margin=32):
+    """Contiguous spans ``[(a, b)]`` of frames around those where a chain's own joints accelerate by
+    more than ``tol`` rad per frame² (jitter, flips, a wandering fit), ``margin`` frames each side."""
+    bad = np.zeros(st.T, bool)
+    for _, joints, _ in _chains(st):
+        bad[1:-1] |= np.abs(np.diff(st.theta[:, joints], 2, axis=0)).max(axis=1) > tol
+    if not bad.any():
+        return []
+    bad = np.convolve(bad, np.ones(2 * margin + 1), mode="same") > 0
+    edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(int), 0]))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2]) if b - a >= 5]
+
+
+def _smooth(st, mu, tol, passes=2):
+    """Temporal smoothing (forward–backward in one solve) of each finger's own joints over the spans
+    of :func:`_rough_spans`: per chain, a Gauss–Newton step of ``Σ_t |e_t(θ_t)|² + μ Σ_t |θ_{t+1} −
+    2θ_t + θ_{t−1}|²`` over the span's frames at once (block-banded normal equations ``(JᵀJ)_t + μ
+    DᵀD``), kept per chain where it lowers that cost.  It carries solutions through frames where a
+    finger's markers leave its joints ill-determined (gaps, near-singular postures) from the frames
+    on both sides, and removes jitter and short flips between nearly equal fits."""
+    if mu <= 0:
+        return
+    for a, b in _rough_spans(st, tol):
+        _smooth_span(st, np.arange(a, b), mu, passes)
+    st.cost = _evaluate(st.prob, st.target, st.used, st.theta, st.root)[-1]
+
+
+def _smooth_span(st, f, mu, passes):
+    """:func:`_smooth` on the frames f (consecutive); chains share no markers, so all step at once."""
+    band = _second_difference(len(f))
+    lo, hi = st.prob.model.limits.T
+    chains = _chains(st)
+    tg, used, root = st.target[f], st.used[f], st.root[f]
+    x, P, A, e, _ = _evaluate(st.prob, tg, used, st.theta[f], root)
+    for _ in range(passes):
+        theta = st.theta[f]
+        trial = theta.copy()
+        old = []
+        for rows, joints, mask in chains:
+            delta, c_old = _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band)
+            trial[:, joints] = np.clip(theta[:, joints] + delta, lo[joints], hi[joints])
+            old.append(c_old)
+        en = _evaluate(st.prob, tg, used, trial, root)[3]
+        changed = False
+        for (rows, joints, _), c_old in zip(chains, old):
+            c_new = np.sum(en[:, rows] ** 2) + mu * np.sum(np.diff(trial[:, joints], 2, axis=0) ** 2)
+            if c_new < c_old:
+                theta[:, joints] = trial[:, joints]
+                changed = True
+        st.theta[f] = theta
+        if not changed:
+            break
+        x, P, A, e, _ = _evaluate(st.prob, tg, used, theta, root)
+
+
+def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band):
+    """The smoothing Gauss–Newton step δ (T, q) of one chain and its current cost."""
+    from scipy.linalg import solveh_banded
+    T, q = len(theta), len(joints)
+    J = _group_jacobian(x[rows], P, A, joints, mask)[:, :, 6:] * np.repeat(used[:, rows], 3, axis=1)[..., None]
+    er = e[:, rows].reshape(T, -1)
+    H = np.swapaxes(J, 1, 2) @ J                                                  # (T, q, q)
+    th = theta[:, joints]
+    d2 = np.diff(th, 2, axis=0)
+    grad = np.zeros_like(th)                                                      # DᵀD θ
+    grad[:-2] += d2
+    grad[1:-1] -= 2 * d2
+    grad[2:] += d2
+    g = np.einsum("tri,tr->ti", J, er) - mu * grad
+    ab = np.zeros((2 * q + 1, T * q))                                             # upper band, index t q + a
+    for a in range(q):
+        for b in range(a, q):
+            ab[2 * q - (b - a), b + q * np.arange(T)] += H[:, a, b]
+    for k in range(3):
+        off = 2 - k
+        ab[2 * q - off * q, off * q:] += mu * np.repeat(band[k, off:], q)
+    ab[2 * q] += 1e-12
+    delta = solveh_banded(ab, g.reshape(-1), check_finite=False).reshape(T, q)
+    return delta, float(np.sum(er ** 2) + mu * np.sum(d2 ** 2))
+
+
 def _result(st, min_markers, max_residual, names):
     """IKResult from a finished state: residuals, flags, outliers and issues."""
     prob, T = st.prob, st.T
@@ -509,7 +671,8 @@ def _result(st, min_markers, max_residual, names):
 
 
 def solve_ik(model, marker_set, capture, *, iterations=2, lane=None, min_markers=None, max_residual=0.005,
-             outlier_factor=5.0, outlier_min=0.005, max_dropped=2, seam_tol=0.14, seam_cost=1.05, tol=0.1):
+             outlier_factor=5.0, outlier_min=0.005, max_dropped=2, seam_tol=0.14, seam_cost=1.05, tol=0.1,
+             prior=3e-3, smooth=1e-4, smooth_tol=0.1):
     """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
 
     Returns an :class:`IKResult`: theta ``(T, n)``, root ``(T, 4, 4)``, flagged ``(T,)``, residual_mm
@@ -540,11 +703,13 @@ def solve_ik(model, marker_set, capture, *, iterations=2, lane=None, min_markers
     if min_markers is None:
         min_markers = min(-(-(6 + int((~prob.held).sum())) // 3) + 1, m // 2 + 1)
     lane = int(np.clip(T // 64, 64, 256)) if lane is None else max(1, int(lane))
-    opts = {"iterations": iterations, "tol": tol, "outlier_factor": outlier_factor, "outlier_min": outlier_min,
+    opts = {"iterations": iterations, "tol": tol, "prior": prior, "outlier_factor": outlier_factor, "outlier_min": outlier_min,
             "max_dropped": max_dropped, "seam_tol": seam_tol, "seam_cost": seam_cost}
     st = _State(prob, target, seen, seen.copy(), np.tile(prob.rest, (T, 1)), np.tile(np.eye(4), (T, 1, 1)),
                 np.zeros(T), np.arange(0, T, lane), lane, opts)
     _sweep(st, np.arange(len(st.starts)))
     _seams(st)
+    _repair_slides(st, seam_tol)
     _fill_gaps(st)
+    _smooth(st, smooth, smooth_tol)
     return _result(st, min_markers, max_residual, marker_set.names)

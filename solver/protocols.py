@@ -1,0 +1,104 @@
+"""Marker protocols: templates of marker names → bones for the common hand marker layouts.
+
+A protocol maps canonical marker names to *bone* names (the ``<bone>`` part of the hand's joint names
+``"<bone>.<dof>"``, e.g. ``"index_distal"``, ``"palm"``), the assignment :func:`solver.fit_subject`
+takes; where on its bone each marker sits is fitted from the recording.
+
+* ``"glove"``: three markers on the back of the hand (radial, ulnar, proximal), two per finger (on the
+  proximal and middle phalanx) and two on the thumb (proximal and distal phalanx): 13 markers.  The
+  fingers' distal joints move no marker: they are reported as undetermined and held.  (With the
+  second marker on the distal phalanx instead, PIP and DIP have two mirror solutions that fit
+  equally well over the whole take, within the limits: no per-frame or temporal test can choose.)
+* ``"dorsal_clusters"``: three on the back of the hand and one on every phalanx (thumb: metacarpal,
+  proximal, distal): 18 markers.
+* ``"tip_only"``: three on the back of the hand and one on each distal phalanx: 8 markers (the
+  distal flexions are then not determined separately and are held, see :func:`solver.solve_ik`).
+
+Bones resolve to links with :func:`bone_link` ("forearm" or "root": the root frame).
+"""
+from __future__ import annotations
+
+import re
+
+from .errors import IcapError
+
+__all__ = ["PROTOCOLS", "bone_link", "bones", "marker_protocol"]
+
+_FINGERS = ("index", "middle", "ring", "little")
+_HAND_BACK = {"hand_radial": "palm", "hand_ulnar": "palm", "hand_proximal": "palm"}
+
+
+def _glove():
+    out = dict(_HAND_BACK)
+    for f, segs in (("thumb", ("proximal", "distal")),) + tuple((f, ("proximal", "middle")) for f in _FINGERS):
+        for seg in segs:
+            out[f"{f}_{seg}"] = f"{f}_{seg}"
+    return out
+
+
+def _dorsal():
+    out = dict(_HAND_BACK)
+    for seg in ("metacarpal", "proximal", "distal"):
+        out[f"thumb_{seg}"] = f"thumb_{seg}"
+    for f in _FINGERS:
+        for seg in ("proximal", "middle", "distal"):
+            out[f"{f}_{seg}"] = f"{f}_{seg}"
+    return out
+
+
+def _tips():
+    out = dict(_HAND_BACK)
+    for f in ("thumb",) + _FINGERS:
+        out[f"{f}_tip"] = f"{f}_distal"
+    return out
+
+
+PROTOCOLS = {"glove": _glove(), "dorsal_clusters": _dorsal(), "tip_only": _tips()}
+
+
+def _norm(s):
+    return re.sub(r"[^a-z0-9]", "", s.lower())
+
+
+def marker_protocol(name, names=None):
+    """The assignment ``{marker name: bone name}`` of protocol ``name`` ("glove", "dorsal_clusters",
+    "tip_only"; spaces and dashes allowed).  With ``names`` (a capture's marker names), each template
+    marker is matched to the capture name that equals it or ends with it, ignoring case and
+    punctuation (so ``"RH:Index_Distal"`` matches ``index_distal``), and the capture's names are
+    returned.  IcapError naming the protocol, or the template markers the capture lacks."""
+    key = _norm(name)
+    table = {_norm(k): k for k in PROTOCOLS}
+    if key not in table:
+        raise IcapError(f"unknown marker protocol {name!r}; known: {', '.join(PROTOCOLS)}")
+    template = PROTOCOLS[table[key]]
+    if names is None:
+        return dict(template)
+    normed = [(_norm(n), n) for n in names]
+    out, missing = {}, []
+    for marker, bone in template.items():
+        k = _norm(marker)
+        hits = [n for nn, n in normed if nn == k] or [n for nn, n in normed if nn.endswith(k)]
+        if len(hits) == 1:
+            out[hits[0]] = bone
+        else:
+            missing.append(marker if not hits else f"{marker} (ambiguous: {', '.join(hits)})")
+    if missing:
+        raise IcapError(f"marker protocol {table[key]!r}: the capture has no marker for "
+                        f"{', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''}")
+    return out
+
+
+def bones(model):
+    """The bone names of ``model``: the ``<bone>`` parts of its joint names, in joint order."""
+    return list(dict.fromkeys(n.split(".")[0] for n in model.names))
+
+
+def bone_link(model, bone):
+    """The link a marker on ``bone`` rides on: the last joint named ``"<bone>.<dof>"`` (or a joint of
+    that exact name); ``-1`` for "forearm"/"root".  IcapError naming the bone when there is none."""
+    if bone in ("forearm", "root"):
+        return -1
+    hits = [i for i, n in enumerate(model.names) if n == bone or n.split(".")[0] == bone]
+    if not hits:
+        raise IcapError(f"the hand has no bone {bone!r} (bones: {', '.join(bones(model))})")
+    return max(hits)
