@@ -1,0 +1,532 @@
+"""The subject's hand from a recording: segment lengths, marker offsets and poses fitted together.
+
+``fit_subject(capture, assignment)`` needs only which bone each marker rides on (``assignment``:
+marker name → bone name, see :mod:`solver.protocols`); no calibration posture.  Over a set of frames
+chosen for posture variety (F frames, ``frames``) it minimises, by Levenberg–Marquardt,
+
+    Σ_f Σ_k s_fk |x_k(θ_f, T_f; ℓ, o_k) − x̂_fk|²  +  Σ_c (w_ℓ (ℓ_c − ℓ_c⁰) / ℓ_c⁰)²  +  Σ_k |w_o (o_k − o_k⁰)|²
+
+over the per-frame poses (θ_f, T_world_root f), the marker offsets o_k (m, 3) in their link frames and
+the segment lengths ℓ_c: for every joint c whose frame sits at a distance from its parent's
+(``offsets[c, :3, 3] = ℓ_c u_c``, u_c fixed), i.e. metacarpals, phalanges, thumb and CMC bases.  A
+marker on a descendant of joint c moves with ``∂x/∂ℓ_c = R_world_parent(c) u_c`` and with
+``∂x/∂o_k = R_world_link(k)``.  Each LM step eliminates the per-frame pose blocks (Schur complement,
+batched over frames) and solves the shared block; a step is kept only if it lowers the total cost.
+
+Stages: choose frames → palm frame and hand scale (rigid palm markers, sphere fits of the markers on
+the first phalanges about their MCP joints, a similarity fit to the model's MCP joints) → initial
+offsets and poses → bundle adjustment → outlier observations dropped → bundle adjustment again.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import IcapError
+from .hand import HAND_LENGTH, default_hand
+from .ik import _column_groups, _lm, _Problem, _start, full_jacobian
+from .kinematics import HandModel, Sphere, _world_poses
+from .markerset import MarkerSet, place_markers
+from .protocols import bone_link
+from .spatial import (
+    invert_transform,
+    make_transform,
+    rigid_fit,
+    transform_points,
+    twist_exp,
+)
+
+__all__ = ["SubjectFit", "fit_subject"]
+
+
+@dataclass
+class SubjectFit:
+    """model (HandModel with the fitted lengths), marker_set (MarkerSet with the fitted offsets),
+    residual_mm (F,) RMS per fitted frame, frames (F,) the frames used, theta (F, n), root (F, 4, 4)
+    there, hand_length (m, wrist crease to middle fingertip, scaled from the fitted middle finger),
+    lengths {joint name: ℓ_c (m)}, issues, success, message."""
+
+    model: HandModel
+    marker_set: MarkerSet
+    residual_mm: np.ndarray
+    frames: np.ndarray
+    theta: np.ndarray
+    root: np.ndarray
+    hand_length: float
+    lengths: dict
+    issues: list = field(default_factory=list)
+    success: bool = True
+    message: str = ""
+
+
+@dataclass
+class _Subject:
+    """The fit's state: names (m,), links (m,), targets (F, m, 3) and used observations (F, m) of the
+    chosen frames, the current model (its length joints (L,), directions u (L, 3), prior lengths
+    (L,)), offsets (m, 3) and their prior, poses theta (F, n), root (F, 4, 4), issues."""
+
+    source: str
+    names: tuple
+    links: np.ndarray
+    all_target: np.ndarray
+    frames: np.ndarray = None
+    target: np.ndarray = None
+    seen: np.ndarray = None
+    model: HandModel = None
+    joints: np.ndarray = None
+    u: np.ndarray = None
+    prior_len: np.ndarray = None
+    offsets: np.ndarray = None
+    prior_off: np.ndarray = None
+    w_off: np.ndarray = None
+    theta: np.ndarray = None
+    root: np.ndarray = None
+    held: np.ndarray = None
+    prob_groups: list = None
+    issues: list = field(default_factory=list)
+
+
+def _setup(capture, assignment, model):
+    """Validate the assignment against the model and capture; targets (T, m, 3), NaN where unseen."""
+    if not assignment:
+        raise IcapError("fit_subject: the assignment (marker name -> bone name) is empty")
+    names = tuple(assignment)
+    cap_names = list(capture.marker_names)
+    links = []
+    for name in names:
+        if name not in cap_names:
+            raise IcapError(f"{capture.source}: the capture has no marker named {name!r} (assigned to bone "
+                            f"{assignment[name]!r})")
+        try:
+            links.append(bone_link(model, assignment[name]))
+        except IcapError as e:
+            raise IcapError(f"marker {name!r}: {e}") from None
+    target = capture.markers[:, [cap_names.index(n) for n in names]]
+    return _Subject(capture.source, names, np.array(links, np.int64), target)
+
+
+def _choose_frames(st, frames, n_frames):
+    """The frames to fit: given, or up to ``n_frames`` of those with the most markers seen, picked by
+    farthest-point sampling of the finger markers' distances to the first three palm-side markers
+    (varied postures; rotation-invariant)."""
+    seen = np.all(np.isfinite(st.all_target), axis=-1)
+    if frames is not None:
+        idx = np.unique(np.asarray(frames, dtype=np.int64))
+        if not len(idx) or idx.min() < 0 or idx.max() >= len(seen):
+            raise IcapError(f"fit_subject: frames must lie in 0..{len(seen) - 1}")
+    else:
+        count = seen.sum(axis=1)
+        idx = np.flatnonzero(count == count.max())
+        if len(idx) < 4 * n_frames:
+            idx = np.flatnonzero(count >= max(count.max() - 1, 3))
+        base = np.argsort(st.links)[:3]
+        x = np.where(seen[idx, :, None], st.all_target[idx], np.nan)
+        feat = np.linalg.norm(x[:, :, None] - x[:, None, base], axis=-1).reshape(len(idx), -1)
+        feat = np.where(np.isfinite(feat), feat, np.nanmean(feat, axis=0))
+        pick = [int(np.argmax(np.abs(feat - feat.mean(0)).sum(1)))]
+        dist = np.linalg.norm(feat - feat[pick[0]], axis=1)
+        for _ in range(min(n_frames, len(idx)) - 1):
+            pick.append(int(np.argmax(dist)))
+            dist = np.minimum(dist, np.linalg.norm(feat - feat[pick[-1]], axis=1))
+        idx = np.sort(idx[pick])
+    st.frames = idx
+    st.seen = seen[idx]
+    st.target = np.where(st.seen[..., None], st.all_target[idx], 0.0)
+
+
+def length_joints(model):
+    """Joints whose frame sits at a distance from their parent link's origin (parent ≥ 0): their
+    indices (L,), unit directions u (L, 3) in the parent frame and lengths (L,)."""
+    p = model.offsets[:, :3, 3]
+    ln = np.linalg.norm(p, axis=1)
+    joints = np.flatnonzero((model.parents >= 0) & (ln > 1e-9))
+    return joints, p[joints] / ln[joints, None], ln[joints]
+
+
+def with_lengths(model, joints, lengths, scale=1.0):
+    """``model`` with every translation scaled by ``scale`` (proxies too), then joint ``joints[i]``'s
+    translation set to ``lengths[i]`` along its direction; the proxies of a bone whose one child
+    joint is re-lengthened move and grow along the bone by the same ratio."""
+    offsets = model.offsets.copy()
+    offsets[:, :3, 3] *= scale
+    centers = model.proxy_centers * scale
+    radii = model.proxy_radii * scale
+    for c, ell in zip(joints, lengths):
+        old = np.linalg.norm(offsets[c, :3, 3])
+        offsets[c, :3, 3] *= ell / old
+        par = model.parents[c]
+        if par >= 0 and len(model.children(par)) == 1:
+            on = model.proxy_links == par
+            centers[on, 0] *= ell / old
+    proxies = [Sphere(int(l), tuple(c), float(r)) for l, c, r in zip(model.proxy_links, centers, radii)]
+    return HandModel(model.names, model.parents, offsets, model.axes, proxies=proxies, limits=model.limits)
+
+
+def _bone_length(model, link):
+    """Length of a link's bone: its first child's distance, else the reach of its proxies (m)."""
+    kids = model.children(link)
+    if kids:
+        return float(np.linalg.norm(model.offsets[kids[0], :3, 3]))
+    on = model.proxy_links == link
+    if on.any():
+        return float(np.max(model.proxy_centers[on, 0] + model.proxy_radii[on]))
+    return 0.02
+
+
+def _link_radius(model, link):
+    on = model.proxy_links == link
+    return float(model.proxy_radii[on].mean()) if on.any() else 0.008
+
+
+def _sphere_fit(z):
+    """Centre (3,) and radius of the sphere through points z (N, 3): 2 zᵀc + (r² − |c|²) = |z|²."""
+    A = np.concatenate([2 * z, np.ones((len(z), 1))], axis=1)
+    sol, *_ = np.linalg.lstsq(A, np.einsum("ij,ij->i", z, z), rcond=None)
+    c = sol[:3]
+    return c, float(np.sqrt(max(sol[3] + c @ c, 0.0)))
+
+
+def _similarity(M, C, w):
+    """s, R, t minimising Σ w |s R M + t − C|² (Umeyama), M, C (N, 3), w (N,)."""
+    w = w / w.sum()
+    mm, mc = w @ M, w @ C
+    Mc, Cc = M - mm, C - mc
+    U, S, Vt = np.linalg.svd((Cc * w[:, None]).T @ Mc)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    s = float(np.trace(np.diag(S) @ D) / (w @ np.einsum("ij,ij->i", Mc, Mc)))
+    return s, R, mc - s * R @ mm
+
+
+def _palm_markers(st, model):
+    """(m,) bool: markers on links no determined joint moves (the palm, the forearm), and the held
+    (undetermined) joints of the marker layout."""
+    m = len(st.names)
+    spread = np.array([[0.02 + 0.01 * (k % 5), 0.01 * ((k % 3) - 1), 0.012] for k in range(m)])
+    prob = _Problem.build(model, st.links, spread)
+    return ~prob.moves[:, ~prob.held].any(axis=1), prob.held
+
+
+def _palm_track(st, base):
+    """Rigid track of the palm markers: their mean shape ``ref`` (nb, 3) (centred) and per frame
+    T_world_ref (F, 4, 4); frames with fewer than three palm markers seen are dropped from the fit."""
+    bidx = np.flatnonzero(base)
+    keep = st.seen[:, bidx].sum(axis=1) >= 3
+    if keep.sum() < 10:
+        raise IcapError(f"{st.source}: fit_subject needs three markers on the palm (or forearm) seen together "
+                        f"in at least 10 frames; it has {int(keep.sum())}")
+    st.frames, st.seen, st.target = st.frames[keep], st.seen[keep], st.target[keep]
+    xb, w = st.target[:, bidx], st.seen[:, bidx].astype(float)
+    full = np.flatnonzero(w.all(axis=1))
+    ref = xb[full[0] if len(full) else 0] - xb[full[0] if len(full) else 0].mean(axis=0)
+    for _ in range(3):
+        T = rigid_fit(np.broadcast_to(ref, xb.shape), xb, w)
+        aligned = transform_points(invert_transform(T)[:, None], xb)
+        ref = np.sum(aligned * w[..., None], axis=0) / np.maximum(w.sum(axis=0), 1)[:, None]
+        ref -= ref.mean(axis=0)
+    return ref, rigid_fit(np.broadcast_to(ref, xb.shape), xb, w)
+
+
+def _mcp_centres(st, model, base, held, z):
+    """Centres (in ref coordinates) of the joints that the markers on first phalanges turn about,
+    from sphere fits, with the matching joints' rest positions in the root frame:
+    ``(C (N, 3), M (N, 3))``."""
+    lo, hi = model.limits.T
+    rest_P = place_markers(model, np.zeros(0, np.int64), np.zeros((0, 3)), np.clip(np.zeros((1, model.n)), lo, hi),
+                           np.eye(4)[None])[1][..., 0]
+    translated = np.linalg.norm(model.offsets[:, :3, 3], axis=1) > 1e-9
+    found, axes = {}, {}
+    for k in np.flatnonzero(~base):
+        anc = np.flatnonzero(model.ancestors[st.links[k]] & ~held)
+        moved = anc[translated[anc]]
+        if not len(moved):
+            continue
+        c, before = moved[-1], anc[anc < moved[-1]]
+        if np.sum(hi[before] - lo[before]) > 0.45 or st.seen[:, k].sum() < 20:
+            continue
+        centre, r = _sphere_fit(z[st.seen[:, k], k])
+        if 0.003 < r < 0.06:
+            found.setdefault(int(c), []).append(centre)
+            v = z[st.seen[:, k], k] - centre
+            radial = v.mean(axis=0) / np.linalg.norm(v.mean(axis=0))
+            sweep = np.linalg.svd(v - v.mean(axis=0), full_matrices=False)[2][0]
+            axes.setdefault(int(c), []).append(np.cross(radial, sweep))
+    joints = sorted(found)
+    flex = [np.sum(axes[c], axis=0) for c in joints]
+    return (np.array([np.mean(found[c], axis=0) for c in joints]).reshape(-1, 3),
+            rest_P[joints].reshape(-1, 3), np.array(flex).reshape(-1, 3))
+
+
+def _initial_palm(st, model):
+    """Hand scale s and the root (palm) frame in the palm markers' frame from the MCP sphere centres
+    (similarity fit, a weak pseudo-point for the palm markers' centroid on the back of the hand);
+    with fewer than two centres, axes from the markers' spread.  Sets st.model (scaled), the palm
+    markers' offsets and the roots; returns the offsets (m, 3) with NaN for the finger markers."""
+    base, held = _palm_markers(st, model)
+    ref, T = _palm_track(st, base)
+    z = transform_points(invert_transform(T)[:, None], st.target)                   # (F, m, 3) ref coords
+    C, M, flex = _mcp_centres(st, model, base, held, z)
+    if len(C) >= 2:
+        pseudo = np.array([0.6 * M[:, 0].mean(), M[:, 1].mean(), 0.25 * M[:, 0].mean()])
+        s, R, t = _similarity(np.vstack([M, pseudo]), np.vstack([C, np.zeros(3)]),
+                              np.r_[np.ones(len(C)), 0.3])
+        # the MCP flexion axes (normal to each first phalanx marker's sweep) give the palm's y axis;
+        # the markers on the back of the hand lie roughly parallel to the palm: their plane's
+        # normal (dorsal: away from the MCP joints) gives z
+        y_m = (C[np.argmax(M[:, 1])] - C[np.argmin(M[:, 1])])
+        axis = np.sum(flex * np.sign(flex @ y_m)[:, None], axis=0)
+        y = axis / np.linalg.norm(axis)
+        n = np.linalg.svd(ref - ref.mean(axis=0))[2][2] if len(ref) >= 3 else R[:, 2]
+        n = -n if n @ (C.mean(axis=0) - ref.mean(axis=0)) > 0 else n
+        zz = n - (n @ y) * y
+        zz /= np.linalg.norm(zz)
+        R = np.column_stack([np.cross(y, zz), y, zz])
+        t = C.mean(axis=0) - s * R @ M.mean(axis=0)
+    else:
+        st.issues.append("fewer than two finger markers turn about a fixed joint (e.g. tip-only): the palm "
+                         "frame and hand scale start from the markers' spread")
+        zf = np.nanmean(np.where(st.seen[..., None], z, np.nan)[:, ~base], axis=(0, 1))
+        n = np.linalg.svd(ref)[2][2]
+        n = -n if n @ zf > 0 else n
+        x = zf - (zf @ n) * n
+        x /= np.linalg.norm(x)
+        R, s = np.column_stack([x, np.cross(n, x), n]), 1.0
+        t = -R @ np.array([0.045, 0.0, 0.02]) * s
+    st.model = with_lengths(model, [], [], scale=s)
+    st.issues.append(f"hand scale {s:.3f} x the model's from the markers")
+    T_ref_palm = make_transform(R, t)
+    st.root = T @ T_ref_palm
+    offsets = np.full((len(st.names), 3), np.nan)
+    offsets[base] = transform_points(invert_transform(T_ref_palm), ref)
+    return offsets
+
+
+def _initial_offsets(st, offsets):
+    """Finger markers start at half their bone's length on its dorsal midline, ``_HEIGHT`` above the
+    skin; that is also their prior (weights ``_W_ALONG``, ``_W_SIDE``, ``_W_UP`` per axis of the link
+    frame).  A single marker on a bone is otherwise free to turn about the joint's axis with the
+    joint angle absorbing it (the joint's zero is not in the data): the prior on the marker's height
+    and side fixes that gauge.  Palm markers: a weak isotropic prior (``_W_OFF``)."""
+    st.w_off = np.full(offsets.shape, _W_OFF)
+    for k in np.flatnonzero(np.isnan(offsets[:, 0])):
+        link = st.links[k]
+        offsets[k] = (0.5 * _bone_length(st.model, link), 0.0, _link_radius(st.model, link) + _HEIGHT)
+        st.w_off[k] = (_W_ALONG, _W_SIDE, _W_UP)
+    st.offsets = offsets
+    st.prior_off = offsets.copy()
+    st.joints, st.u, st.prior_len = length_joints(st.model)
+
+
+def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
+    """The palm frame's rotation about its flexion (y) axis is what the markers tell least (it trades
+    with every MCP flexion); try a few, each with initial poses and a short bundle adjustment, and
+    keep the lowest cost.  Returns the chosen state."""
+    from dataclasses import replace
+
+    from .spatial import rotation_about_axis
+    best = None
+    for a in angles:
+        R = make_transform(rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(a)))
+        st = replace(st0, root=st0.root @ R, issues=list(st0.issues), seen=st0.seen.copy())
+        off = offsets.copy()
+        known = ~np.isnan(off[:, 0])
+        off[known] = off[known] @ R[:3, :3]                         # o' = Rᵀ o (row vectors)
+        _initial_offsets(st, off)
+        st.theta = None
+        _initial_poses(st, 15)
+        _trim(st, quiet=True)
+        cost = _bundle_adjust(st, iters)
+        if best is None or cost < best[0]:
+            best = (cost, st)
+        st.issues.append(f"flexion zero {a:+d} deg: cost {cost:.3g}")
+    return best[1]
+
+
+def _initial_poses(st, iters=30, frames=None):
+    """Per-frame LM from postures at 0, 25, 50 and 75 % of each joint's range beyond rest (undetermined
+    joints at rest), at the current roots; the best per frame kept.  ``frames``: only those (indices
+    into the fitted frames), each kept only where it lowers that frame's cost."""
+    prob = _Problem.build(st.model, st.links, st.offsets)
+    st.held = prob.held
+    hi = st.model.limits[:, 1]
+    f = np.arange(len(st.frames)) if frames is None else np.asarray(frames)
+    if frames is None:
+        best_cost = np.full(len(f), np.inf)
+    else:
+        best_cost = _start(prob, st.target[f], st.seen[f], st.theta[f], st.root[f]).cost
+    for frac in (0.0, 0.25, 0.5, 0.75):
+        theta = np.where(prob.held, prob.rest, prob.rest + frac * (hi - prob.rest))
+        root = st.root[f].copy()
+        fit = _lm(prob, st.target[f], st.seen[f], _start(prob, st.target[f], st.seen[f],
+                                                         np.tile(theta, (len(f), 1)), root), iters)
+        better = fit.cost < best_cost
+        if st.theta is None:
+            st.theta = fit.theta.copy()
+        st.theta[f[better]], st.root[f[better]], best_cost[better] = (fit.theta[better], fit.root[better],
+                                                                   fit.cost[better])
+
+
+def _reseed(st, factor=3.0):
+    """Frames fitting much worse than the median (a per-frame local minimum) start again from the
+    rest and partly flexed postures with the current lengths and offsets."""
+    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    _, per, _ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
+    rms = np.sqrt(per / np.maximum(st.seen.sum(axis=1), 1))
+    bad = np.flatnonzero(rms > factor * np.median(rms))
+    if len(bad):
+        _initial_poses(st, 30, bad)
+    return len(bad)
+
+
+_W_LEN = 0.01      # prior weight: a 10 % length change costs like 1 mm of one marker's residual
+_W_OFF = 0.02      # prior weight on palm marker offsets: 1 cm away from the start costs like 0.2 mm
+_W_ALONG, _W_SIDE, _W_UP = 0.04, 0.1, 0.15   # finger markers: ~0.3 mm noise per 8 / 3 / 2 mm off the midline
+_HEIGHT = 0.002    # a finger marker's centre above the skin (m)
+
+
+def _shared_jacobian(st, W, P, links):
+    """∂x/∂(offsets, lengths): ``(F, 3m, 3m + L)``.  W (n, 3, 3, F) frame-last rotations (R[c, r] =
+    W[i, r, c]), root rotations for markers on the root frame."""
+    F, m, L = W.shape[-1], len(links), len(st.joints)
+    B = np.zeros((F, 3 * m, 3 * m + L))
+    R_link = np.where((links < 0)[:, None, None, None], np.swapaxes(st.root[:, :3, :3], 0, 2)[None],
+                      W[np.maximum(links, 0)])                                      # (m, 3r, 3c, F)
+    for k in range(m):
+        B[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = R_link[k].transpose(2, 1, 0)
+    model = st.model
+    for i, (c, u) in enumerate(zip(st.joints, st.u)):
+        par = model.parents[c]
+        d = np.einsum("rct,r->tc", W[par], u)                                       # (F, 3) R_world_par u
+        rows = np.flatnonzero((links >= 0) & model.ancestors[np.maximum(links, 0), c])
+        for k in rows:
+            B[:, 3 * k:3 * k + 3, 3 * m + i] = d
+    return B
+
+
+def _total_cost(st, model, offsets, theta, root, lengths):
+    """Data cost (Σ over used observations), per-frame costs (F,), residuals (F, m, 3)."""
+    x, *_ = place_markers(model, st.links, offsets, theta, root)
+    e = (st.target - x.transpose(2, 0, 1)) * st.seen[..., None]
+    per = np.einsum("fkc,fkc->f", e, e)
+    prior = np.sum((_W_LEN * (lengths - st.prior_len) / st.prior_len) ** 2) + np.sum((st.w_off * (offsets - st.prior_off)) ** 2)
+    return per.sum() + prior, per, e
+
+
+def _ba_step(st, lam):
+    """One damped Gauss–Newton step of all unknowns (Schur complement on the per-frame pose blocks):
+    the proposed (model, offsets, theta, root, lengths)."""
+    model, F, m = st.model, len(st.frames), len(st.names)
+    lengths = np.linalg.norm(model.offsets[st.joints, :3, 3], axis=1)
+    prob = _Problem(model, st.links, st.offsets, st.prob_groups, st.held, np.zeros(model.n))
+    W, P, A = _world_poses(model, st.theta, st.root)
+    x, _, _ = place_markers(model, st.links, st.offsets, st.theta, st.root)
+    e = ((st.target - x.transpose(2, 0, 1)) * st.seen[..., None]).reshape(F, -1)
+    w = np.repeat(st.seen, 3, axis=1)[..., None]
+    Jp = full_jacobian(prob, x, P, A) * w
+    Js = _shared_jacobian(st, W, P, st.links) * w
+    lo, hi = model.limits.T
+    hold = np.concatenate([np.zeros((F, 6), bool), st.held[None] | (np.abs(Jp[:, :, 6:]).sum(axis=1) < 1e-12)], 1)
+    Jp *= ~hold[:, None, :]
+    Hpp = np.swapaxes(Jp, 1, 2) @ Jp
+    d = np.einsum("fii->fi", Hpp)
+    d += lam * d + 1e-12 + hold
+    Hps = np.swapaxes(Jp, 1, 2) @ Js
+    gp = np.einsum("fri,fr->fi", Jp, e)
+    S = Js.shape[2]
+    prior_J = np.r_[st.w_off.reshape(-1), _W_LEN / st.prior_len]
+    prior_r = np.r_[(st.w_off * (st.prior_off - st.offsets)).reshape(-1), _W_LEN * (st.prior_len - lengths) / st.prior_len]
+    Hss = np.einsum("fri,frj->ij", Js, Js) + np.diag(prior_J ** 2)
+    Hss[np.diag_indices(S)] *= 1 + lam
+    gs = np.einsum("fri,fr->i", Js, e) + prior_J * prior_r
+    X = np.linalg.solve(Hpp, np.concatenate([Hps, gp[..., None]], axis=2))
+    Schur = Hss - np.einsum("fpi,fpj->ij", Hps, X[..., :S])
+    ds = np.linalg.solve(Schur, gs - np.einsum("fpi,fp->i", Hps, X[..., S]))
+    dp = X[..., S] - X[..., :S] @ ds
+    offsets = st.offsets + ds[:3 * m].reshape(m, 3)
+    new_len = np.maximum(lengths + ds[3 * m:], 0.2 * st.prior_len)
+    return (with_lengths(model, st.joints, new_len), offsets, np.clip(st.theta + dp[:, 6:], lo, hi),
+            twist_exp(dp[:, :6]) @ st.root, new_len)
+
+
+def _bundle_adjust(st, iters, rtol=1e-6):
+    """LM on all unknowns; a step is kept only if it lowers the total cost."""
+    st.prob_groups = _column_groups(st.model, st.links)
+    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    cost, *_ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
+    lam = 1e-3
+    for _ in range(iters):
+        model, offsets, theta, root, new_len = _ba_step(st, lam)
+        new, *_ = _total_cost(st, model, offsets, theta, root, new_len)
+        if new < cost:
+            done = cost - new < rtol * cost
+            st.model, st.offsets, st.theta, st.root, cost = model, offsets, theta, root, new
+            lam = max(lam / 3, 1e-9)
+            if done:
+                break
+        else:
+            lam *= 5
+            if lam > 1e6:
+                break
+    return cost
+
+
+def _trim(st, factor=5.0, floor=0.005, quiet=False):
+    """Drop observations whose residual exceeds ``factor`` × the median and ``floor`` (m): mislabelled
+    or jumping markers; listed in st.issues per marker."""
+    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    _, _, e = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
+    d = np.linalg.norm(e, axis=-1)
+    bad = st.seen & (d > max(floor, factor * np.median(d[st.seen])))
+    for k in np.flatnonzero(bad.any(axis=0) if not quiet else []):
+        st.issues.append(f"marker {st.names[k]!r}: {int(bad[:, k].sum())} of {len(st.frames)} fitted frames "
+                         f"dropped as outliers (residual above {max(floor, factor * np.median(d[st.seen])) * 1e3:.1f} mm)")
+    st.seen = st.seen & ~bad
+    return int(bad.sum())
+
+
+def _subject_result(st, base_model):
+    """The fitted model, marker set and per-frame residuals; issues for lengths far from the start."""
+    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    _, per, _ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
+    rms = np.sqrt(per / np.maximum(st.seen.sum(axis=1), 1)) * 1e3
+    names = [st.model.names[c] for c in st.joints]
+    far = [f"{n} ({l / p:.2f}x)" for n, l, p in zip(names, lengths, st.prior_len) if abs(l / p - 1) > 0.25]
+    if far:
+        st.issues.append(f"segment lengths far from the scaled model: {', '.join(far)}")
+    held = [st.model.names[j] for j in np.flatnonzero(st.held)]
+    if held:
+        st.issues.append(f"the markers do not determine joint(s) {', '.join(held)}: held at rest")
+    ref = [c for c, n in zip(range(len(names)), names) if n.startswith("middle_")]
+    ratio = (lengths[ref].sum() / np.linalg.norm(base_model.offsets[st.joints[ref], :3, 3], axis=1).sum()
+             if ref else 1.0)
+    med = float(np.median(rms))
+    msg = f"fitted {len(st.frames)} frames, RMS residual median {med:.2f} mm"
+    return SubjectFit(model=st.model, marker_set=MarkerSet(st.names, st.links, st.offsets), residual_mm=rms,
+                      frames=st.frames, theta=st.theta, root=st.root, hand_length=HAND_LENGTH * ratio,
+                      lengths=dict(zip(names, lengths.tolist())), issues=st.issues, success=med < 2.0, message=msg)
+
+
+def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, iterations=40):
+    """Fit the subject's hand to ``capture``: segment lengths, marker offsets and poses together.
+
+    capture: a :class:`solver.Capture`; assignment: ``{marker name: bone name}`` (bone = the part of
+    the joint names before the dot, e.g. "index_distal", "palm"; "forearm" for the root frame), e.g.
+    ``solver.marker_protocol("glove", capture.marker_names)``; model: the hand to fit (default
+    :func:`solver.default_hand`), its structure, axes and limits are kept; frames: the frames to fit
+    (default: up to ``n_frames`` varied postures among the best-seen frames).  Returns a
+    :class:`SubjectFit` (``.model``, ``.marker_set``, ``.residual_mm`` (F,), ``.issues``); feed
+    ``fit.model, fit.marker_set`` to :func:`solver.solve_ik`.  IcapError naming the marker or bone
+    when the assignment does not fit the model or the capture.
+    """
+    base_model = default_hand() if model is None else model
+    st = _setup(capture, assignment, base_model)
+    _choose_frames(st, frames, n_frames)
+    offsets = _initial_palm(st, base_model)
+    st = _best_flexion_zero(st, offsets)
+    _bundle_adjust(st, iterations // 2)
+    if _reseed(st):
+        _bundle_adjust(st, iterations // 2)
+    if _trim(st):
+        _bundle_adjust(st, iterations // 2)
+    return _subject_result(st, base_model)
