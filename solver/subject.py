@@ -107,9 +107,9 @@ def _setup(capture, assignment, model):
 
 
 def _choose_frames(st, frames, n_frames):
-    """The frames to fit: given, or up to ``n_frames`` of those with the most markers seen, picked by
-    farthest-point sampling of the finger markers' distances to the first three palm-side markers
-    (varied postures; rotation-invariant)."""
+    """The frames to fit: given, or up to ``n_frames`` of the frames with all markers seen (with one
+    missing if those are few), spread evenly over the take (a span moving through the recording:
+    varied postures, and a mislabelled span contributes only its share)."""
     seen = np.all(np.isfinite(st.all_target), axis=-1)
     if frames is not None:
         idx = np.unique(np.asarray(frames, dtype=np.int64))
@@ -120,16 +120,8 @@ def _choose_frames(st, frames, n_frames):
         idx = np.flatnonzero(count == count.max())
         if len(idx) < 4 * n_frames:
             idx = np.flatnonzero(count >= max(count.max() - 1, 3))
-        base = np.argsort(st.links)[:3]
-        x = np.where(seen[idx, :, None], st.all_target[idx], np.nan)
-        feat = np.linalg.norm(x[:, :, None] - x[:, None, base], axis=-1).reshape(len(idx), -1)
-        feat = np.where(np.isfinite(feat), feat, np.nanmean(feat, axis=0))
-        pick = [int(np.argmax(np.abs(feat - feat.mean(0)).sum(1)))]
-        dist = np.linalg.norm(feat - feat[pick[0]], axis=1)
-        for _ in range(min(n_frames, len(idx)) - 1):
-            pick.append(int(np.argmax(dist)))
-            dist = np.minimum(dist, np.linalg.norm(feat - feat[pick[-1]], axis=1))
-        idx = np.sort(idx[pick])
+        if len(idx) > n_frames:                # spread over the take: postures vary, outliers stay rare
+            idx = idx[np.round(np.linspace(0, len(idx) - 1, n_frames)).astype(int)]
     st.frames = idx
     st.seen = seen[idx]
     st.target = np.where(st.seen[..., None], st.all_target[idx], 0.0)
@@ -472,17 +464,20 @@ def _bundle_adjust(st, iters, rtol=1e-6):
 
 
 def _trim(st, factor=5.0, floor=0.005, quiet=False):
-    """Drop observations whose residual exceeds ``factor`` × the median and ``floor`` (m): mislabelled
-    or jumping markers; listed in st.issues per marker."""
+    """Drop the frames where a marker's residual exceeds ``factor`` × the median and ``floor`` (m): a
+    mislabelled or jumping marker also bends the fit of its neighbours, so the whole frame goes;
+    listed in st.issues per marker (unless ``quiet``)."""
     lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
     _, _, e = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
     d = np.linalg.norm(e, axis=-1)
-    bad = st.seen & (d > max(floor, factor * np.median(d[st.seen])))
+    limit = max(floor, factor * np.median(d[st.seen]))
+    bad = st.seen & (d > limit)
     for k in np.flatnonzero(bad.any(axis=0) if not quiet else []):
-        st.issues.append(f"marker {st.names[k]!r}: {int(bad[:, k].sum())} of {len(st.frames)} fitted frames "
-                         f"dropped as outliers (residual above {max(floor, factor * np.median(d[st.seen])) * 1e3:.1f} mm)")
-    st.seen = st.seen & ~bad
-    return int(bad.sum())
+        st.issues.append(f"marker {st.names[k]!r}: off by more than {limit * 1e3:.1f} mm in {int(bad[:, k].sum())} "
+                         f"of {len(st.frames)} fitted frames (dropped from the fit)")
+    drop = bad.any(axis=1)
+    st.seen = st.seen & ~drop[:, None]
+    return int(drop.sum())
 
 
 def _subject_result(st, base_model):
