@@ -328,6 +328,9 @@ class _State:
     opts: dict
     work: float = 0.0
     issues: list = field(default_factory=list)
+    dropped: np.ndarray = None
+    run: np.ndarray = None
+    res: np.ndarray = None
 
     @property
     def T(self):
@@ -388,7 +391,8 @@ def _solve_fresh(st, idx, iters=30):
 
 
 def _store(st, idx, fit):
-    st.theta[idx], st.root[idx], st.cost[idx] = fit.theta, fit.root, np.einsum("tkc,tkc->t", fit.e, fit.e)
+    d2 = np.einsum("tkc,tkc->tk", fit.e, fit.e)
+    st.theta[idx], st.root[idx], st.cost[idx], st.res[idx] = fit.theta, fit.root, d2.sum(axis=1), np.sqrt(d2)
 
 
 def _outliers(st, idx, theta0, root0, e):
@@ -436,13 +440,37 @@ def _step(st, idx, prev, prev2):
     """Frames idx warm-started from the solved frames prev, prev2 (the neighbours in the direction of
     the sweep): prediction, LM with the temporal prior ``prior² |θ − θ_pred|²``, outlier check."""
     theta0, root0 = _predict(st, idx, prev, prev2)
-    fit = _lm(st.prob, st.target[idx], st.used[idx],
-              _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=st.opts["prior"] ** 2),
-              st.opts["iterations"], tol=st.opts["tol"],
+    w2 = st.opts["prior"] ** 2
+    start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
+    if _jumped(st, idx, prev, start.e):           # a marker far from where its neighbours put it
+        start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
+    fit = _lm(st.prob, st.target[idx], st.used[idx], start, st.opts["iterations"], tol=st.opts["tol"],
               good_cost=2.0 * st.cost[prev] + st.used[idx].sum(axis=1) * 4e-8)
     st.work += fit.work
     _store(st, idx, fit)
     _outliers(st, idx, theta0, root0, fit.e)
+
+
+def _jumped(st, idx, prev, e):
+    """Drop markers that jumped: at the prediction from the neighbouring frames, a residual above
+    twice ``outlier_min`` and ``outlier_factor`` × the frame's median (a swapped label, a marker
+    knocked off).  A marker is judged so when it fitted the previous frame (residual below
+    ``outlier_min``) or was dropped so there, at most ``max_run`` frames in a row (the prediction of
+    the joints it alone observes goes stale).  Returns whether any was dropped."""
+    fitted = st.used[prev] & (st.res[prev] < st.opts["outlier_min"])
+    ok = st.used[idx] & (fitted | ((st.run[prev] > 0) & (st.run[prev] < st.opts["max_run"])))
+    d = np.where(ok, np.linalg.norm(e, axis=-1), np.nan)
+    worst = np.nanmax(np.where(np.isnan(d), -1.0, d), axis=1)
+    cand = np.flatnonzero((worst > 2 * st.opts["outlier_min"]) & (st.used[idx].sum(axis=1) > 4))
+    if not len(cand):
+        return False
+    level = np.nanmedian(d[cand], axis=1)
+    jump = (d[cand] > 2 * st.opts["outlier_min"]) & (d[cand] > st.opts["outlier_factor"] * level[:, None])
+    jump &= jump.sum(axis=1, keepdims=True) <= st.opts["max_dropped"]
+    rows, cols = np.nonzero(jump)
+    st.used[idx[cand[rows]], cols] = False
+    st.run[idx[cand[rows]], cols] = st.run[prev[cand[rows]], cols] + 1
+    return bool(len(rows))
 
 
 def _jumps(st, tol):
@@ -516,6 +544,22 @@ def _seams(st, passes=4):
                          f"after {passes} passes (frames {', '.join(map(str, st.starts[left][:8]))})")
 
 
+def _drop_chains(st):
+    """In a frame where a marker was dropped as an outlier, the other markers of its chain (those on
+    links that the dropped marker's joints move) are set aside too: the solve bent that chain towards
+    the bad marker, so its joints are taken from the neighbouring frames instead (:func:`_fill_gaps`)."""
+    dropped = st.seen & ~st.used
+    st.dropped = dropped
+    if not dropped.any():
+        return
+    own = np.zeros(st.prob.model.n, bool)
+    for _, joints, _ in _chains(st):
+        own[joints] = True
+    moves = st.prob.moves & own[None]
+    share = (moves.astype(np.int32) @ moves.T.astype(np.int32)) > 0          # (m, m) markers sharing a joint
+    st.used &= ~((dropped.astype(np.int32) @ share.astype(np.int32)) > 0)
+
+
 def _fill_gaps(st):
     """Joints that move no used marker in a frame: interpolated in time from the frames that determine
     them; undetermined joints: their rest value."""
@@ -558,11 +602,13 @@ def _second_difference(T):
 
 
 def _rough_spans(st, tol, margin=32):
-    """Contiguous spans ``[(a, b)]`` of frames around those where a chain's own joints accelerate by
-    more than ``tol`` rad per frame² (jitter, flips, a wandering fit), ``margin`` frames each side."""
+    """Contiguous spans ``[(a, b)]`` of frames around those where a chain's own joint accelerates by
+    more than ``tol`` rad per frame² and 5 × its median (a flip, a wandering fit; not the steady
+    jitter of noise), ``margin`` frames each side."""
     bad = np.zeros(st.T, bool)
     for _, joints, _ in _chains(st):
-        bad[1:-1] |= np.abs(np.diff(st.theta[:, joints], 2, axis=0)).max(axis=1) > tol
+        d2 = np.abs(np.diff(st.theta[:, joints], 2, axis=0))
+        bad[1:-1] |= np.any(d2 > np.maximum(tol, 5 * np.median(d2, axis=0)), axis=1)
     if not bad.any():
         return []
     bad = np.convolve(bad, np.ones(2 * margin + 1), mode="same") > 0
@@ -645,7 +691,7 @@ def _result(st, min_markers, max_residual, names):
     rms = np.sqrt(st.cost / np.maximum(count, 1))
     rms[count == 0] = np.nan
     seen_count = st.seen.sum(axis=1)
-    dropped = st.seen & ~st.used
+    dropped = st.seen & ~st.used if st.dropped is None else st.dropped
     outliers = [(int(t), names[k]) for t, k in zip(*np.nonzero(dropped))]
     flagged = (seen_count < min_markers) | ~(rms <= max_residual) | dropped.any(axis=1)
     held = tuple(prob.model.names[j] for j in np.flatnonzero(prob.held))
@@ -672,7 +718,7 @@ def _result(st, min_markers, max_residual, names):
 
 def solve_ik(model, marker_set, capture, *, iterations=2, lane=None, min_markers=None, max_residual=0.005,
              outlier_factor=5.0, outlier_min=0.005, max_dropped=2, seam_tol=0.14, seam_cost=1.05, tol=0.1,
-             prior=3e-3, smooth=1e-4, smooth_tol=0.1):
+             prior=3e-3, smooth=1e-4, smooth_tol=0.05, max_jump_span=0.5):
     """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
 
     Returns an :class:`IKResult`: theta ``(T, n)``, root ``(T, 4, 4)``, flagged ``(T,)``, residual_mm
@@ -703,13 +749,16 @@ def solve_ik(model, marker_set, capture, *, iterations=2, lane=None, min_markers
     if min_markers is None:
         min_markers = min(-(-(6 + int((~prob.held).sum())) // 3) + 1, m // 2 + 1)
     lane = int(np.clip(T // 64, 64, 256)) if lane is None else max(1, int(lane))
-    opts = {"iterations": iterations, "tol": tol, "prior": prior, "outlier_factor": outlier_factor, "outlier_min": outlier_min,
-            "max_dropped": max_dropped, "seam_tol": seam_tol, "seam_cost": seam_cost}
+    opts = {"iterations": iterations, "tol": tol, "prior": prior, "outlier_factor": outlier_factor,
+            "outlier_min": outlier_min, "max_dropped": max_dropped, "seam_tol": seam_tol, "seam_cost": seam_cost,
+            "max_run": max(1, round(max_jump_span * capture.rate)) if capture.rate else 50}
     st = _State(prob, target, seen, seen.copy(), np.tile(prob.rest, (T, 1)), np.tile(np.eye(4), (T, 1, 1)),
-                np.zeros(T), np.arange(0, T, lane), lane, opts)
+                np.zeros(T), np.arange(0, T, lane), lane, opts, run=np.zeros((T, m), np.int32),
+                res=np.zeros((T, m)))
     _sweep(st, np.arange(len(st.starts)))
     _seams(st)
     _repair_slides(st, seam_tol)
+    _drop_chains(st)
     _fill_gaps(st)
     _smooth(st, smooth, smooth_tol)
     return _result(st, min_markers, max_residual, marker_set.names)
