@@ -1,27 +1,36 @@
-"""Marker IK throughput: the default hand, 25 markers, 30 000 frames (a minute at 500 Hz), one core.
+"""Marker IK throughput and the subject fit, one core.
 
     .venv/bin/python benchmarks/ik.py
 
-icap: ``solver.solve_ik`` over the whole capture (vectorised LM, time pyramid).  Peer: scipy's
-``least_squares`` (method "lm", MINPACK, with the same analytic Jacobian) frame by frame, each frame
-warm-started from the previous one, timed on the first 600 frames.  Target: >= 20 000 frames/s.
+1. ``solver.solve_ik`` with its defaults on the default hand and its 25-marker set, 30 000 frames (a
+   minute at 500 Hz), 0.1 mm noise.  Target: >= 20 000 frames/s.  Peer: scipy's ``least_squares``
+   (MINPACK "lm", the same analytic Jacobian) frame by frame, each warm-started from the previous one.
+2. ``solver.fit_subject`` on a synthetic glove take (13 markers, 6000 frames at 100 Hz, 10 % gaps, a
+   swapped label for 30 frames; the generator of tests/test_subject.py), then ``solve_ik`` on it.
+   Target: fit_subject <= 10 s.
+
+Each target is also printed as one line ``TARGET name=... value=... target=... met=true|false``.
 """
 from __future__ import annotations
 
 import _common  # noqa: F401  (first: one BLAS thread)
 
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
 
 import solver
 from solver.capture import Capture
-from solver.ik import _column_groups, _group_jacobian
-from solver.markerset import place_markers
-from solver.markerset import marker_positions
+from solver.ik import _Problem, full_jacobian
+from solver.markerset import marker_positions, place_markers
 from solver.spatial import twist_exp
-from _common import pin_one_core, report
+from _common import best_of, pin_one_core, report
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from test_subject import glove_take  # noqa: E402  (the synthetic glove subject of the tests)
 
 FRAMES, RATE = 30_000, 500.0
 
@@ -39,8 +48,7 @@ def synthetic(hand, ms, rng):
 
 def scipy_frame_by_frame(hand, ms, cap, theta_start, root_start, frames):
     """The peer: least_squares per frame on (root twist, θ), with the same analytic Jacobian."""
-    links = np.array(ms.links)
-    groups = _column_groups(hand, links)
+    prob = _Problem.build(hand, ms.links, ms.offsets)
     theta, root = theta_start.copy(), root_start.copy()
     out = []
     for t in range(frames):
@@ -51,17 +59,12 @@ def scipy_frame_by_frame(hand, ms, cap, theta_start, root_start, frames):
 
         def fun(p):
             R, th = pose(p)
-            return (place_markers(hand, links, ms.offsets, th[None], R[None])[0][..., 0] - target).reshape(-1)
+            return (place_markers(hand, prob.links, ms.offsets, th[None], R[None])[0][..., 0] - target).reshape(-1)
 
         def jac(p):
             R, th = pose(p)
-            x, P, A = place_markers(hand, links, ms.offsets, th[None], R[None])
-            J = np.zeros((len(links) * 3, 6 + hand.n))
-            for rows, joints, mask, _ in groups:
-                Jg = _group_jacobian(x[rows], P, A, joints, mask)[0]
-                rr = (3 * rows[:, None] + np.arange(3)).reshape(-1)
-                J[np.ix_(rr, np.concatenate([np.arange(6), 6 + joints]))] = Jg
-            return J
+            x, P, A = place_markers(hand, prob.links, ms.offsets, th[None], R[None])
+            return full_jacobian(prob, x, P, A)[0]
 
         sol = least_squares(fun, np.zeros(6 + hand.n), jac=jac, method="lm")
         root, theta = pose(sol.x)
@@ -69,20 +72,20 @@ def scipy_frame_by_frame(hand, ms, cap, theta_start, root_start, frames):
     return np.array(out)
 
 
-def main():
-    pin_one_core()
+def target(name, value, goal, smaller_is_better=False):
+    met = value <= goal if smaller_is_better else value >= goal
+    print(f"TARGET name={name} value={value:.4g} target={goal:g} met={'true' if met else 'false'}", flush=True)
+
+
+def throughput():
     hand = solver.default_hand()
     ms = solver.default_marker_set(hand)
     truth, cap = synthetic(hand, ms, np.random.default_rng(0))
-    solver.solve_ik(hand, ms, Capture(times=cap.times[:200], rate=RATE, marker_names=ms.names,
-                                      markers=cap.markers[:200], source="warm-up"))
-    t0 = time.perf_counter()
-    res = solver.solve_ik(hand, ms, cap)
-    t_icap = time.perf_counter() - t0
+    res, t_icap = best_of(lambda: solver.solve_ik(hand, ms, cap), repeat=3)
     err = np.degrees(np.sqrt(np.mean((res.theta - truth) ** 2)))
-    print(f"icap: {FRAMES} frames in {t_icap:.2f} s = {FRAMES / t_icap:,.0f} frames/s; joint angle RMS error "
-          f"{err:.3f} deg; {res.message}")
-    n_peer = 600
+    print(f"icap solve_ik: {FRAMES} frames in {t_icap:.2f} s = {FRAMES / t_icap:,.0f} frames/s; joint angle RMS "
+          f"error {err:.3f} deg; {res.iterations:.2f} LM iterations a frame; {res.message}")
+    n_peer = 300
     t0 = time.perf_counter()
     peer = scipy_frame_by_frame(hand, ms, cap, res.theta[0], res.root[0], n_peer)
     t_peer = time.perf_counter() - t0
@@ -90,7 +93,28 @@ def main():
     print(f"scipy least_squares (lm) frame by frame: {n_peer} frames in {t_peer:.2f} s = "
           f"{n_peer / t_peer:,.0f} frames/s; joint angle RMS error {err_peer:.3f} deg")
     report("IK time per frame", 1e6 * t_icap / FRAMES, "scipy", 1e6 * t_peer / n_peer, unit="µs")
-    print(f"target >= 20000 frames/s: {'met' if FRAMES / t_icap >= 20000 else 'NOT met'} ({FRAMES / t_icap:,.0f})")
+    target("ik_frames_per_s", FRAMES / t_icap, 20000)
+
+
+def subject_fit(frames=6000):
+    cap, model, theta, swapped = glove_take(0.19, 1, frames=frames)
+    assignment = solver.marker_protocol("glove", cap.marker_names)
+    fit, t_fit = best_of(lambda: solver.fit_subject(cap, assignment), repeat=2)
+    t0 = time.perf_counter()
+    ik = solver.solve_ik(fit.model, fit.marker_set, cap)
+    t_ik = time.perf_counter() - t0
+    det = np.array([n not in ik.undetermined for n in model.names])
+    err = np.degrees(np.sqrt(np.mean((ik.theta - theta)[:, det] ** 2)))
+    print(f"icap fit_subject (glove, {frames} frames, {len(fit.frames)} fitted): {t_fit:.2f} s; {fit.message}")
+    print(f"icap solve_ik on it: {t_ik:.2f} s = {frames / t_ik:,.0f} frames/s; joint angle RMS error {err:.2f} deg "
+          f"over the {int(det.sum())} determined joints; {int(ik.flagged.sum())} frames flagged")
+    target("fit_subject_6000_frames_s", t_fit, 10.0, smaller_is_better=True)
+
+
+def main():
+    pin_one_core()
+    throughput()
+    subject_fit()
 
 
 if __name__ == "__main__":

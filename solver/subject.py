@@ -373,7 +373,7 @@ def _reseed(st, factor=3.0):
 
 _W_LEN = 0.01      # prior weight: a 10 % length change costs like 1 mm of one marker's residual
 _W_OFF = 0.02      # prior weight on palm marker offsets: 1 cm away from the start costs like 0.2 mm
-_W_ALONG, _W_SIDE, _W_UP = 0.04, 0.1, 0.15   # finger markers: ~0.3 mm noise per 8 / 3 / 2 mm off the midline
+_W_ALONG, _W_SIDE, _W_UP = 0.01, 0.1, 0.15   # finger markers: ~0.3 mm noise per 30 / 3 / 2 mm off the midline
 _HEIGHT = 0.002    # a finger marker's centre above the skin (m)
 
 
@@ -463,6 +463,37 @@ def _bundle_adjust(st, iters, rtol=1e-6):
     return cost
 
 
+def _fix_gauges(st, steps=721):
+    """Exact gauge moves.  Markers on a link whose descendants carry none can turn about that link's
+    hinge axis a with the hinge angle taking up the turn: ``o' = Rot(a, −φ) o``, ``θ' = θ + φ`` leaves
+    every marker where it is.  The data cannot choose φ, only the offset prior can, and a damped
+    solver drifts along such a direction very slowly; so φ is set here directly: the φ minimising the
+    prior ``Σ |w (o' − o⁰)|²`` with θ + φ inside the limits on every fitted frame."""
+    from .spatial import rotation_about_axis
+    model, lo, hi = st.model, st.model.limits[:, 0], st.model.limits[:, 1]
+    has = np.zeros(model.n, bool)
+    has[st.links[st.links >= 0]] = True
+    phis = np.linspace(-np.pi, np.pi, steps)
+    for link in np.flatnonzero(has & ~st.held):
+        below = model.ancestors[:, link].copy()
+        below[link] = False
+        if has[below].any():
+            continue
+        ks = np.flatnonzero(st.links == link)
+        th = st.theta[:, link]
+        ok = (th.min() + phis >= lo[link] - 1e-9) & (th.max() + phis <= hi[link] + 1e-9)
+        if not ok.any():
+            continue
+        cost = np.full(steps, np.inf)
+        for i in np.flatnonzero(ok):
+            R = rotation_about_axis(model.axes[link], -phis[i])
+            cost[i] = np.sum((st.w_off[ks] * (st.offsets[ks] @ R.T - st.prior_off[ks])) ** 2)
+        best = int(np.argmin(cost))
+        R = rotation_about_axis(model.axes[link], -phis[best])
+        st.offsets[ks] = st.offsets[ks] @ R.T
+        st.theta[:, link] += phis[best]
+
+
 def _trim(st, factor=5.0, floor=0.005, quiet=False):
     """Drop the frames where a marker's residual exceeds ``factor`` × the median and ``floor`` (m): a
     mislabelled or jumping marker also bends the fit of its neighbours, so the whole frame goes;
@@ -520,8 +551,10 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, i
     offsets = _initial_palm(st, base_model)
     st = _best_flexion_zero(st, offsets)
     _bundle_adjust(st, iterations // 2)
+    _fix_gauges(st)
     if _reseed(st):
         _bundle_adjust(st, iterations // 2)
     if _trim(st):
         _bundle_adjust(st, iterations // 2)
+    _fix_gauges(st)
     return _subject_result(st, base_model)
