@@ -466,7 +466,8 @@ def _jumped(st, idx, prev, e):
         return False
     level = np.nanmedian(d[cand], axis=1)
     jump = (d[cand] > 2 * st.opts["outlier_min"]) & (d[cand] > st.opts["outlier_factor"] * level[:, None])
-    jump &= jump.sum(axis=1, keepdims=True) <= st.opts["max_dropped"]
+    rank = np.argsort(np.argsort(-np.where(jump, d[cand], -1.0), axis=1), axis=1)
+    jump &= rank < st.opts["max_dropped"]                           # the worst few
     rows, cols = np.nonzero(jump)
     st.used[idx[cand[rows]], cols] = False
     st.run[idx[cand[rows]], cols] = st.run[prev[cand[rows]], cols] + 1
@@ -585,20 +586,35 @@ def _chains(st):
     return out
 
 
-def _second_difference(T):
-    """DᵀD ``(T, T)`` as its upper band ``(3, T)`` for :func:`scipy.linalg.solveh_banded`
-    (D: the (T − 2, T) second difference)."""
-    D = np.zeros((T - 2, T)) if T > 2 else np.zeros((0, T))
-    for k, c in enumerate((1.0, -2.0, 1.0)):
-        D[np.arange(T - 2), np.arange(T - 2) + k] = c
-    DtD = D.T @ D if T <= 8 else None
-    if DtD is not None:
-        return np.stack([np.r_[np.zeros(2), np.diag(DtD, 2)], np.r_[0.0, np.diag(DtD, 1)], np.diag(DtD)])
-    main = np.full(T, 6.0)
-    main[[0, -1]], main[[1, -2]] = 1.0, 5.0
-    off1 = np.full(T - 1, -4.0)
-    off1[[0, -1]] = -2.0
-    return np.stack([np.r_[0.0, 0.0, np.ones(T - 2)], np.r_[0.0, off1], main])
+def _second_difference(lengths):
+    """DᵀD for second differences inside each of consecutive spans of the given lengths (none across
+    span ends), as its upper band ``(3, Σ lengths)`` for :func:`scipy.linalg.solveh_banded`."""
+    n = int(np.sum(lengths))
+    ends = np.cumsum(lengths)
+    starts = ends - np.asarray(lengths)
+    i = np.concatenate([np.arange(a, e - 2) for a, e in zip(starts, ends) if e - a >= 3] or [np.zeros(0, int)])
+    band = np.zeros((3, n))
+    for k, c in enumerate((1.0, 4.0, 1.0)):
+        np.add.at(band[2], i + k, c)
+    np.add.at(band[1], i + 1, -2.0)                     # (i, i+1) and (i+1, i+2) sit at the later index
+    np.add.at(band[1], i + 2, -2.0)
+    np.add.at(band[0], i + 2, 1.0)                      # (i, i+2)
+    return band
+
+
+def _dtd(band, th):
+    """DᵀD θ for θ (T, q) with DᵀD given by its upper band (3, T) (see :func:`_second_difference`)."""
+    y = band[2][:, None] * th
+    y[:-1] += band[1][1:, None] * th[1:]
+    y[1:] += band[1][1:, None] * th[:-1]
+    y[:-2] += band[0][2:, None] * th[2:]
+    y[2:] += band[0][2:, None] * th[:-2]
+    return y
+
+
+def _roughness(th, band):
+    """θᵀ DᵀD θ: the sum of squared second differences inside the spans."""
+    return float(np.sum(th * _dtd(band, th)))
 
 
 def _rough_spans(st, tol, margin=32):
@@ -625,14 +641,16 @@ def _smooth(st, mu, tol, passes=2):
     on both sides, and removes jitter and short flips between nearly equal fits."""
     if mu <= 0:
         return
-    for a, b in _rough_spans(st, tol):
-        _smooth_span(st, np.arange(a, b), mu, passes)
+    spans = _rough_spans(st, tol)
+    if spans:
+        _smooth_span(st, np.concatenate([np.arange(a, b) for a, b in spans]), [b - a for a, b in spans], mu, passes)
     st.cost = _evaluate(st.prob, st.target, st.used, st.theta, st.root)[-1]
 
 
-def _smooth_span(st, f, mu, passes):
-    """:func:`_smooth` on the frames f (consecutive); chains share no markers, so all step at once."""
-    band = _second_difference(len(f))
+def _smooth_span(st, f, lengths, mu, passes):
+    """:func:`_smooth` on the frames f: consecutive spans of the given lengths, solved together (no
+    coupling across their ends); chains share no markers, so all step at once."""
+    band = _second_difference(lengths)
     lo, hi = st.prob.model.limits.T
     chains = _chains(st)
     tg, used, root = st.target[f], st.used[f], st.root[f]
@@ -648,7 +666,7 @@ def _smooth_span(st, f, mu, passes):
         en = _evaluate(st.prob, tg, used, trial, root)[3]
         changed = False
         for (rows, joints, _), c_old in zip(chains, old):
-            c_new = np.sum(en[:, rows] ** 2) + mu * np.sum(np.diff(trial[:, joints], 2, axis=0) ** 2)
+            c_new = np.sum(en[:, rows] ** 2) + mu * _roughness(trial[:, joints], band)
             if c_new < c_old:
                 theta[:, joints] = trial[:, joints]
                 changed = True
@@ -666,11 +684,7 @@ def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band):
     er = e[:, rows].reshape(T, -1)
     H = np.swapaxes(J, 1, 2) @ J                                                  # (T, q, q)
     th = theta[:, joints]
-    d2 = np.diff(th, 2, axis=0)
-    grad = np.zeros_like(th)                                                      # DᵀD θ
-    grad[:-2] += d2
-    grad[1:-1] -= 2 * d2
-    grad[2:] += d2
+    grad = _dtd(band, th)                                                         # DᵀD θ
     g = np.einsum("tri,tr->ti", J, er) - mu * grad
     ab = np.zeros((2 * q + 1, T * q))                                             # upper band, index t q + a
     for a in range(q):
@@ -681,7 +695,7 @@ def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band):
         ab[2 * q - off * q, off * q:] += mu * np.repeat(band[k, off:], q)
     ab[2 * q] += 1e-12
     delta = solveh_banded(ab, g.reshape(-1), check_finite=False).reshape(T, q)
-    return delta, float(np.sum(er ** 2) + mu * np.sum(d2 ** 2))
+    return delta, float(np.sum(er ** 2) + mu * np.sum(th * grad))
 
 
 def _result(st, min_markers, max_residual, names):
@@ -718,7 +732,7 @@ def _result(st, min_markers, max_residual, names):
 
 def solve_ik(model, marker_set, capture, *, iterations=2, lane=None, min_markers=None, max_residual=0.005,
              outlier_factor=5.0, outlier_min=0.005, max_dropped=2, seam_tol=0.14, seam_cost=1.05, tol=0.1,
-             prior=3e-3, smooth=1e-4, smooth_tol=0.05, max_jump_span=0.5):
+             prior=3e-3, smooth=1e-4, smooth_tol=0.08, max_jump_span=0.5):
     """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
 
     Returns an :class:`IKResult`: theta ``(T, n)``, root ``(T, 4, 4)``, flagged ``(T,)``, residual_mm
