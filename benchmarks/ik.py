@@ -13,13 +13,13 @@ Each target is also printed as one line ``TARGET name=... value=... target=... m
 """
 from __future__ import annotations
 
-import _common  # noqa: F401  (first: one BLAS thread)
-
 import sys
 import time
 from pathlib import Path
 
+import _common  # noqa: F401  (first: one BLAS thread)
 import numpy as np
+from _common import best_of, pin_one_core, report
 from scipy.optimize import least_squares
 
 import solver
@@ -27,10 +27,9 @@ from solver.capture import Capture
 from solver.ik import _Problem, full_jacobian
 from solver.markerset import marker_positions, place_markers
 from solver.spatial import twist_exp
-from _common import best_of, pin_one_core, report
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_subject import glove_take  # noqa: E402  (the synthetic glove subject of the tests)
+from test_subject import glove_take
 
 FRAMES, RATE = 30_000, 500.0
 
@@ -54,14 +53,14 @@ def scipy_frame_by_frame(hand, ms, cap, theta_start, root_start, frames):
     for t in range(frames):
         target = cap.markers[t]
 
-        def pose(p):
+        def pose(p, root=root, theta=theta):
             return twist_exp(p[:6]) @ root, theta + p[6:]
 
-        def fun(p):
+        def fun(p, target=target, pose=pose):
             R, th = pose(p)
             return (place_markers(hand, prob.links, ms.offsets, th[None], R[None])[0][..., 0] - target).reshape(-1)
 
-        def jac(p):
+        def jac(p, pose=pose):
             R, th = pose(p)
             x, P, A = place_markers(hand, prob.links, ms.offsets, th[None], R[None])
             return full_jacobian(prob, x, P, A)[0]
@@ -97,7 +96,7 @@ def throughput():
 
 
 def subject_fit(frames=6000):
-    cap, model, theta, swapped = glove_take(0.19, 1, frames=frames)
+    cap, model, theta, _swapped = glove_take(0.19, 1, frames=frames)
     assignment = solver.marker_protocol("glove", cap.marker_names)
     fit, t_fit = best_of(lambda: solver.fit_subject(cap, assignment), repeat=2)
     t0 = time.perf_counter()

@@ -51,7 +51,7 @@ def test_ik_recovers_joint_angles_within_half_a_degree(setup):
 
 
 def test_ik_with_missing_markers_solves_or_flags_every_frame(setup):
-    hand, ms, rng, t, theta, root, clean = setup
+    hand, ms, rng, t, theta, _root, clean = setup
     x = clean + rng.normal(scale=1e-4, size=clean.shape)
     x[rng.random(x.shape[:2]) < 0.10] = np.nan                                 # 10 % of samples
     gone = ms.names.index("index_distal")
@@ -133,3 +133,72 @@ def test_contact_tracks_from_a_sensor_under_the_index_fingertip():
     np.testing.assert_allclose(track.forces[25], -(R @ f_s[25]), atol=1e-12)    # force ON the hand
     np.testing.assert_allclose(track.points[25], r_tip, atol=1e-9)
     assert np.all(np.isnan(track.points[:20]))
+
+
+def test_lm_steps_only_lower_the_cost_and_reach_scipys_optimum(setup):
+    """Levenberg–Marquardt from the rest posture: every frame's cost never rises from one iteration
+    to the next (step acceptance), and after 40 the cost is that of least_squares (trf, bounds = the
+    joint limits) from the same start, with a residual written independently from forward_kinematics."""
+    from scipy.optimize import least_squares
+
+    from solver.ik import _lm, _Problem, _start
+    from solver.spatial import rigid_fit
+    hand, ms, rng, _t, theta, _root, clean = setup
+    frames = np.array([10, 400, 900, 1300])
+    x = clean[frames] + rng.normal(scale=1e-4, size=clean[frames].shape)
+    prob = _Problem.build(hand, ms.links, ms.offsets)
+    rest = np.tile(prob.rest, (len(frames), 1))
+    nominal = marker_positions(hand, ms, prob.rest)
+    root0 = rigid_fit(np.broadcast_to(nominal, x.shape), x)
+    seen = np.ones(x.shape[:2], bool)
+    fit = _start(prob, x, seen, rest, root0)
+    costs = [fit.cost.copy()]
+    for _ in range(40):
+        fit.step[:] = np.inf
+        _lm(prob, x, seen, fit, 1)
+        costs.append(fit.cost.copy())
+    costs = np.array(costs)
+    assert np.all(np.diff(costs, axis=0) <= 1e-18)
+    links = np.array(ms.links)
+    lo, hi = hand.limits.T
+    for k, f in enumerate(frames):
+        def fun(p, k=k):
+            T = twist_exp(p[:6]) @ root0[k]
+            fr = solver.forward_kinematics(hand, p[6:], T)
+            on = np.where(links[:, None, None] >= 0, fr[np.maximum(links, 0)], T[None])
+            return (np.einsum("kij,kj->ki", on[:, :3, :3], ms.offsets) + on[:, :3, 3] - x[k]).ravel()
+        sol = least_squares(fun, np.r_[np.zeros(6), prob.rest], bounds=(np.r_[np.full(6, -np.inf), lo],
+                            np.r_[np.full(6, np.inf), hi]), xtol=1e-12, ftol=1e-12)
+        assert costs[-1, k] <= 1.01 * np.sum(sol.fun ** 2) + 1e-12, (f, costs[-1, k], np.sum(sol.fun ** 2))
+        assert np.degrees(np.abs(fit.theta[k] - theta[f]).max()) < 2.0
+
+
+def test_a_jumping_marker_is_dropped_listed_and_its_frames_flagged(setup):
+    hand, ms, rng, t, theta, _root, clean = setup
+    x = clean + rng.normal(scale=1e-4, size=clean.shape)
+    k = ms.names.index("index_middle")
+    x[600:620, k] += (0.0, 0.03, 0.0)                                          # knocked 3 cm sideways
+    cap = Capture(times=t, rate=500.0, marker_names=ms.names, markers=x, source="bumped")
+    res = solver.solve_ik(hand, ms, cap)
+    assert res.flagged[600:620].all() and res.flagged.sum() <= 30
+    assert {f for f, name in res.outliers if name == "index_middle"} >= set(range(600, 620))
+    assert any("'index_middle' dropped as an outlier in" in s for s in res.issues)
+    err = np.degrees(np.abs(res.theta[595:625] - theta[595:625]).max())
+    assert err < 3.0, err
+    step = np.degrees(np.abs(np.diff(res.theta[590:630], axis=0)).max())
+    assert step < 3.0, step
+
+
+def test_ik_without_forearm_markers_holds_and_reports_the_wrist(setup):
+    hand, ms, rng, t, theta, _root, clean = setup
+    keep = [i for i, n in enumerate(ms.names) if not n.startswith(("wrist", "forearm"))]
+    sub = solver.MarkerSet([ms.names[i] for i in keep], [ms.links[i] for i in keep], ms.offsets[keep])
+    x = clean[:, keep] + rng.normal(scale=1e-4, size=clean[:, keep].shape)
+    cap = Capture(times=t, rate=500.0, marker_names=sub.names, markers=x, source="no forearm")
+    res = solver.solve_ik(hand, sub, cap)
+    assert res.undetermined == ("palm.flex", "palm.dev")
+    assert np.all(res.theta[:, :2] == 0.0)
+    assert any("do not determine joint(s) palm.flex, palm.dev" in s for s in res.issues)
+    # the fingers relative to the palm are still found
+    fingers = np.arange(2, hand.n)
+    assert np.degrees(np.sqrt(np.mean((res.theta[:, fingers] - theta[:, fingers]) ** 2))) < 1.0
