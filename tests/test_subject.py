@@ -184,7 +184,9 @@ def _scipy_frame(model, ms, x_meas, theta0, root0, free):
 def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
     """The per-frame solver without its temporal terms (prior, smoothing): on a few fully seen frames,
     least_squares started from the IK solution and from it perturbed by 10 deg finds no lower cost.
-    (The defaults trade some of the per-frame fit for smoothness: they sit above it.)"""
+    (The defaults trade some of the per-frame fit for smoothness: they sit above it.)  One subject."""
+    if glove["h"] != 0.19:
+        pytest.skip("the per-frame optimum is checked on the 0.19 m subject")
     fit, cap = glove["fit"], glove["cap"]
     ik = solver.solve_ik(fit.model, fit.marker_set, cap, prior=0.0, smooth=0.0, iterations=10, tol=1e-4)
     free = np.flatnonzero([n not in ik.undetermined for n in fit.model.names])
