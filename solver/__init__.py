@@ -3,114 +3,38 @@
 Never imports bpy or mathutils; the Blender add-on converts at its edge.  The stable public API is
 listed in DESIGN.md; equation numbers refer to the interaction-capture notes.
 """
-from .capture import Capture, combine, resample_analog
-from .compliance import (
-                      ContactEvent,
-                      ContactTrack,
-                      InteractionTrajectory,
-                      estimate_interaction,
-)
 from .errors import IcapError
+from .spatial import (adjoint, gamma, invert_transform, make_transform, rotation_about_axis, skew,
+                      spatial_cross, transform_points, transform_twist, transform_wrench)
+from .kinematics import (HandModel, Pose, Sphere, effective_compliance, forward_kinematics, load_hand_model,
+                         point_jacobian, point_jacobians, save_hand_model, selection, spatial_jacobian)
 from .hand import default_hand, fingertips
-from .ik import IKResult, solve_ik, undetermined_joints
-from .io import read_capture
-from .kinematics import (
-                      HandModel,
-                      Pose,
-                      Sphere,
-                      effective_compliance,
-                      forward_kinematics,
-                      load_hand_model,
-                      point_jacobian,
-                      point_jacobians,
-                      save_hand_model,
-                      selection,
-                      spatial_jacobian,
-)
 from .lcp import LCPResult, lemke
-from .markerset import (
-                      MarkerSet,
-                      calibrate_marker_set,
-                      default_marker_set,
-                      load_marker_set,
-                      save_marker_set,
-)
+from .capture import Capture, combine, resample_analog
+from .io import read_capture
+from .markerset import MarkerSet, calibrate_marker_set, default_marker_set, load_marker_set, save_marker_set
+from .ik import IKResult, solve_ik, undetermined_joints
 from .protocols import PROTOCOLS, bone_link, marker_protocol
-from .rigid_body import Body
-from .sensor import ForceSensor, contact_tracks
-from .setup import CaptureSetup, Take, load_take
-from .spatial import (
-                      adjoint,
-                      gamma,
-                      invert_transform,
-                      make_transform,
-                      rotation_about_axis,
-                      skew,
-                      spatial_cross,
-                      transform_points,
-                      transform_twist,
-                      transform_wrench,
-)
 from .subject import SubjectFit, fit_subject
+from .compliance import ContactEvent, ContactTrack, InteractionTrajectory, estimate_interaction
+from .sensor import ForceSensor, contact_tracks
+from .rigid_body import Body
 from .synthesis import Scene, SynthesisResult, synthesize
+from .setup import CaptureSetup, Take, load_take
 
 __version__ = "0.1.0"
 
 __all__ = [
-                      "PROTOCOLS",
-                      "Body",
-                      "Capture",
-                      "CaptureSetup",
-                      "ContactEvent",
-                      "ContactTrack",
-                      "ForceSensor",
-                      "HandModel",
-                      "IKResult",
-                      "IcapError",
-                      "InteractionTrajectory",
-                      "LCPResult",
-                      "MarkerSet",
-                      "Pose",
-                      "Scene",
-                      "Sphere",
-                      "SubjectFit",
-                      "SynthesisResult",
-                      "Take",
-                      "adjoint",
-                      "bone_link",
-                      "calibrate_marker_set",
-                      "combine",
-                      "contact_tracks",
-                      "default_hand",
-                      "default_marker_set",
-                      "effective_compliance",
-                      "estimate_interaction",
-                      "fingertips",
-                      "fit_subject",
-                      "forward_kinematics",
-                      "gamma",
-                      "invert_transform",
-                      "lemke",
-                      "load_hand_model",
-                      "load_marker_set",
-                      "load_take",
-                      "make_transform",
-                      "marker_protocol",
-                      "point_jacobian",
-                      "point_jacobians",
-                      "read_capture",
-                      "resample_analog",
-                      "rotation_about_axis",
-                      "save_hand_model",
-                      "save_marker_set",
-                      "selection",
-                      "skew",
-                      "solve_ik",
-                      "spatial_cross",
-                      "spatial_jacobian",
-                      "synthesize",
-                      "transform_points",
-                      "transform_twist",
-                      "transform_wrench",
-                      "undetermined_joints",
+    "IcapError",
+    "HandModel", "Pose", "Sphere", "default_hand", "fingertips", "lemke", "LCPResult",
+    "Capture", "read_capture", "combine", "resample_analog", "MarkerSet", "default_marker_set",
+    "calibrate_marker_set", "load_marker_set", "save_marker_set", "IKResult", "solve_ik",
+    "undetermined_joints", "fit_subject", "SubjectFit", "marker_protocol", "PROTOCOLS", "bone_link",
+    "ContactTrack", "ForceSensor", "contact_tracks", "ContactEvent", "InteractionTrajectory",
+    "estimate_interaction", "Body", "Scene", "SynthesisResult", "synthesize", "CaptureSetup", "Take",
+    "load_take",
+    "forward_kinematics", "spatial_jacobian", "point_jacobian", "point_jacobians", "selection",
+    "effective_compliance", "save_hand_model", "load_hand_model",
+    "adjoint", "gamma", "invert_transform", "make_transform", "rotation_about_axis", "skew",
+    "spatial_cross", "transform_points", "transform_twist", "transform_wrench",
 ]
