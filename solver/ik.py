@@ -10,20 +10,27 @@ gradient pushes outwards is held for that step.
 
 Stages (a chain over one :class:`_State`):
 
-1. **determinacy**: joints whose motion the marker set cannot tell from a root motion or from the
-   other joints (e.g. the wrist when no marker rides on the forearm) are *undetermined*: held at their
-   rest value clipped to the limits, and listed in ``IKResult.undetermined``.
+1. **determinacy**: joints whose Jacobian column adds no rank to the root's and the more proximal
+   joints' (e.g. the wrist when no marker rides on the forearm, a DIP with no marker beyond it) are
+   *undetermined*: held at their rest value clipped to the limits, listed in ``IKResult.undetermined``.
 2. **sweep**: the frames are cut into lanes of consecutive frames; each lane's first frame is solved
    from several starts (a rigid fit of the palm markers, the rest and a flexed posture), then every
-   following frame is warm-started from its predecessor extrapolated in time, all lanes at once
-   (vectorised over lanes, sequential in time: a branch of the solution is followed continuously).
-   After each frame's LM a marker whose residual is far above the frame's robust level (a jump, a
-   swapped label) is dropped for that frame, the frame re-solved and flagged.
-3. **seams**: where a lane's start disagrees with the end of the lane before it (a different branch,
-   e.g. another PIP/DIP split), the lane is swept again from its left neighbour and kept if it fits
-   as well, which removes flips at lane seams.
-4. **gaps**: a joint that moves no seen marker in a frame is held while solving and then interpolated
-   in time from the frames that determine it.
+   following frame from its predecessors extrapolated in time, with a temporal prior
+   ``prior² |θ − θ_pred|²`` in its cost; all lanes at once (vectorised over lanes, sequential in
+   time, so one branch of the solution is followed).  A marker far from where the prediction puts it
+   (a swapped label, a knock) is dropped before the solve; after it, a marker whose residual is far
+   above the frame's median is dropped and the frame re-solved.  Both are listed and flag the frame.
+3. **seams**: a lane whose start leaves the extrapolation of the lane before it by more than
+   ``seam_tol`` is swept again from that lane's end and kept if it fits as well.
+4. **slides**: where the solution still jumps by more than ``seam_tol`` (it followed another local
+   minimum until that one vanished), the frames before the jump are swept backwards from it and kept
+   if they fit as well (forward–backward).
+5. **outlier chains and gaps**: in a frame with a dropped marker the rest of its finger chain is set
+   aside too; a joint that moves no used marker in a frame is interpolated in time.
+6. **smoothing**: spans where a finger joint accelerates by more than ``smooth_tol`` per frame² (and
+   5 × its own median) get one Gauss–Newton solve of ``Σ_t |e_t|² + smooth Σ_t |Δ²θ_t|²`` per finger
+   chain over the whole span (block-banded normal equations): a forward–backward pass that carries
+   ill-determined frames from both sides.
 
 A frame is flagged when fewer than ``min_markers`` markers are seen, a marker was dropped as an
 outlier, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says what and where.
