@@ -753,7 +753,13 @@ def solve_ik(model, marker_set, capture, *, iterations=2, lane=None, min_markers
     residual flags the frame.  A marker whose residual exceeds both ``outlier_factor`` × the frame's
     median and ``outlier_min`` (m) is dropped in that frame (at most ``max_dropped``).  seam_tol (rad):
     a lane start that leaves the extrapolation of the frames before it by more is re-swept from them,
-    kept when its cost is at most ``seam_cost`` × the old one.
+    kept when its cost is at most ``seam_cost`` × the old one; so is a span before a jump (swept
+    backwards).  prior (m/rad): weight of the temporal prior ``prior² |θ − θ_pred|²`` of each swept
+    frame (0: the per-frame optimum).  smooth (m²/rad²), smooth_tol (rad/frame²): the weight of the
+    second-difference penalty of the smoothing pass and the acceleration that starts a smoothed span
+    (smooth = 0: none).  max_jump_span (s): the longest a marker is dropped in a row for being far from
+    its prediction.  With ``prior=0, smooth=0`` and enough iterations every frame is at its own
+    least-squares optimum; the defaults trade a little of it for temporal consistency.
     IcapError naming the marker when the marker set does not fit the model or the capture.
     """
     try:
