@@ -566,6 +566,8 @@ def _drop_chains(st):
     moves = st.prob.moves & own[None]
     share = (moves.astype(np.int32) @ moves.T.astype(np.int32)) > 0          # (m, m) markers sharing a joint
     st.used &= ~((dropped.astype(np.int32) @ share.astype(np.int32)) > 0)
+    f = np.flatnonzero(dropped.any(axis=1))
+    st.cost[f] = _evaluate(st.prob, st.target[f], st.used[f], st.theta[f], st.root[f])[-1]
 
 
 def _fill_gaps(st):
@@ -650,8 +652,9 @@ def _smooth(st, mu, tol, passes=2):
         return
     spans = _rough_spans(st, tol)
     if spans:
-        _smooth_span(st, np.concatenate([np.arange(a, b) for a, b in spans]), [b - a for a, b in spans], mu, passes)
-    st.cost = _evaluate(st.prob, st.target, st.used, st.theta, st.root)[-1]
+        f = np.concatenate([np.arange(a, b) for a, b in spans])
+        _smooth_span(st, f, [b - a for a, b in spans], mu, passes)
+        st.cost[f] = _evaluate(st.prob, st.target[f], st.used[f], st.theta[f], st.root[f])[-1]
 
 
 def _smooth_span(st, f, lengths, mu, passes):
