@@ -13,7 +13,9 @@ from .lcp import LCPResult, lemke
 from .capture import Capture, combine, resample_analog
 from .io import read_capture
 from .markerset import MarkerSet, calibrate_marker_set, default_marker_set, load_marker_set, save_marker_set
-from .ik import IKResult, solve_ik
+from .ik import IKResult, solve_ik, undetermined_joints
+from .protocols import PROTOCOLS, bone_link, marker_protocol
+from .subject import SubjectFit, fit_subject
 from .compliance import ContactEvent, ContactTrack, InteractionTrajectory, estimate_interaction
 from .sensor import ForceSensor, contact_tracks
 from .rigid_body import Body
@@ -28,6 +30,7 @@ __all__ = [
     "HandModel", "Pose", "Sphere", "default_hand", "fingertips", "lemke", "LCPResult",
     "Capture", "read_capture", "combine", "resample_analog", "MarkerSet", "default_marker_set",
     "calibrate_marker_set", "load_marker_set", "save_marker_set", "IKResult", "solve_ik",
+    "undetermined_joints", "fit_subject", "SubjectFit", "marker_protocol", "PROTOCOLS", "bone_link",
     "ContactTrack", "ForceSensor", "contact_tracks", "ContactEvent", "InteractionTrajectory",
     "estimate_interaction", "Body", "Scene", "SynthesisResult", "synthesize", "CaptureSetup", "Take",
     "load_take", "HandAngles", "HandMatch", "SkeletonMotion", "hand_angles_from_bvh", "match_hand", "mirror_hand",
