@@ -35,6 +35,7 @@ Stages (a chain over one :class:`_State`):
 A frame is flagged when fewer than ``min_markers`` markers are seen, a marker was dropped as an
 outlier, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says what and where.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -92,8 +93,9 @@ def _column_groups(model, links):
     for o in dict.fromkeys(owner[l] for l in sets):
         rows = np.flatnonzero(np.isin(links, [l for l in sets if owner[l] == o]))
         joints = np.array(sorted(sets[o]), dtype=np.int64)
-        mask = np.array([[links[r] >= 0 and model.ancestors[links[r], j] for j in joints] for r in rows],
-                        dtype=float).reshape(len(rows), len(joints))
+        mask = np.array(
+            [[links[r] >= 0 and model.ancestors[links[r], j] for j in joints] for r in rows], dtype=float
+        ).reshape(len(rows), len(joints))
         cols = np.concatenate([np.arange(6), 6 + joints])
         breaks = np.flatnonzero(np.diff(cols) != 1) + 1
         starts = np.concatenate([[0], breaks])
@@ -110,13 +112,13 @@ def _group_jacobian(x, P, A, joints, mask):
     r, _, T = x.shape
     q = len(joints)
     J = np.zeros((r, 3, 6 + q, T))
-    J[:, 0, 1], J[:, 0, 2] = x[:, 2], -x[:, 1]                                    # −[x]
+    J[:, 0, 1], J[:, 0, 2] = x[:, 2], -x[:, 1]  # −[x]
     J[:, 1, 0], J[:, 1, 2] = -x[:, 2], x[:, 0]
     J[:, 2, 0], J[:, 2, 1] = x[:, 1], -x[:, 0]
     J[:, 0, 3] = J[:, 1, 4] = J[:, 2, 5] = 1.0
     if q:
-        a = A[joints][None]                                                       # (1, q, 3, T)
-        d = (x[:, None] - P[joints][None]) * mask[:, :, None, None]              # (r, q, 3, T)
+        a = A[joints][None]  # (1, q, 3, T)
+        d = (x[:, None] - P[joints][None]) * mask[:, :, None, None]  # (r, q, 3, T)
         J[:, 0, 6:] = a[:, :, 1] * d[:, :, 2] - a[:, :, 2] * d[:, :, 1]
         J[:, 1, 6:] = a[:, :, 2] * d[:, :, 0] - a[:, :, 0] * d[:, :, 2]
         J[:, 2, 6:] = a[:, :, 0] * d[:, :, 1] - a[:, :, 1] * d[:, :, 0]
@@ -131,8 +133,9 @@ def full_jacobian(problem, x, P, A):
     J = np.zeros((T, 3 * m, 6 + problem.model.n))
     for rows, joints, mask, _ in problem.groups:
         rr = (3 * rows[:, None] + np.arange(3)).reshape(-1)
-        J[:, rr[:, None], np.concatenate([np.arange(6), 6 + joints])[None]] = \
-            _group_jacobian(x[rows], P, A, joints, mask)
+        J[:, rr[:, None], np.concatenate([np.arange(6), 6 + joints])[None]] = _group_jacobian(
+            x[rows], P, A, joints, mask
+        )
     return J
 
 
@@ -152,8 +155,9 @@ class _Problem:
     def build(cls, model, links, offsets):
         links = np.asarray(links, dtype=np.int64)
         rest = np.clip(np.zeros(model.n), *model.limits.T)
-        prob = cls(model, links, np.asarray(offsets, float), _column_groups(model, links),
-                   np.zeros(model.n, bool), rest)
+        prob = cls(
+            model, links, np.asarray(offsets, float), _column_groups(model, links), np.zeros(model.n, bool), rest
+        )
         prob.held = _undetermined(prob)
         return prob
 
@@ -176,7 +180,7 @@ def _undetermined(prob, postures=3, tol=1e-4):
     theta = np.clip(theta, lo, hi)
     x, P, A = place_markers(model, prob.links, prob.offsets, theta, np.tile(np.eye(4), (postures, 1, 1)))
     J = full_jacobian(prob, x, P, A)
-    J[:, :, 3:6] *= 0.05                                     # metres vs radians: a hand-sized lever
+    J[:, :, 3:6] *= 0.05  # metres vs radians: a hand-sized lever
     held = np.zeros(model.n, bool)
     cols = list(range(6))
     for j in range(model.n):
@@ -209,10 +213,10 @@ def _normal_equations(prob, x, P, A, e, seen):
         Jg *= w[:, (3 * rows[:, None] + np.arange(3)).reshape(-1), None]
         Bg = np.swapaxes(Jg, 1, 2) @ Jg
         bg = (e[:, rows].reshape(B, 1, -1) @ Jg)[:, 0]
-        for ca, ga, na in runs:                     # contiguous column runs: views, no fancy indexing
-            g[:, ca:ca + na] += bg[:, ga:ga + na]
+        for ca, ga, na in runs:  # contiguous column runs: views, no fancy indexing
+            g[:, ca : ca + na] += bg[:, ga : ga + na]
             for cb, gb, nb in runs:
-                JTJ[:, ca:ca + na, cb:cb + nb] += Bg[:, ga:ga + na, gb:gb + nb]
+                JTJ[:, ca : ca + na, cb : cb + nb] += Bg[:, ga : ga + na, gb : gb + nb]
     return JTJ, g
 
 
@@ -268,7 +272,7 @@ def _lm(prob, target, seen, fit, iters, tries=3, tol=1e-4, good_cost=None):
         th, rt, tg, sn = fit.theta[idx], fit.root[idx], target[idx], seen[idx]
         x, P, A = fit.x[..., idx], fit.P[..., idx], fit.A[..., idx]
         JTJ, g = _normal_equations(prob, x, P, A, fit.e[idx], sn)
-        if fit.ref is not None:                         # temporal prior w² |θ − θ_ref|²
+        if fit.ref is not None:  # temporal prior w² |θ − θ_ref|²
             g[:, 6:] += fit.w2 * (fit.ref[idx] - th)
             np.einsum("tii->ti", JTJ)[:, 6:] += fit.w2
         keep = ~_hold_mask(prob, _Fit(th, rt, None, None, None, None), JTJ, g)
@@ -288,18 +292,22 @@ def _lm(prob, target, seen, fit, iters, tries=3, tol=1e-4, good_cost=None):
                 c_new += fit.w2 * np.sum((th_new - fit.ref[idx[todo]]) ** 2, axis=1)
             ok = c_new < cost[todo]
             good = todo[ok]
-            step[good] = np.maximum(np.abs(th_new[ok] - th[good]).max(axis=1, initial=0),
-                                    10.0 * np.linalg.norm(delta[ok, 3:6], axis=1))
+            step[good] = np.maximum(
+                np.abs(th_new[ok] - th[good]).max(axis=1, initial=0), 10.0 * np.linalg.norm(delta[ok, 3:6], axis=1)
+            )
             th[good], rt[good], cost[good] = th_new[ok], rt_new[ok], c_new[ok]
             fit.e[idx[good]] = e_new[ok]
-            fit.x[..., idx[good]], fit.P[..., idx[good]], fit.A[..., idx[good]] = \
-                x_new[..., ok], P_new[..., ok], A_new[..., ok]
+            fit.x[..., idx[good]], fit.P[..., idx[good]], fit.A[..., idx[good]] = (
+                x_new[..., ok],
+                P_new[..., ok],
+                A_new[..., ok],
+            )
             lam[good] = np.maximum(lam[good] / 3.0, 1e-7)
             lam[todo[~ok]] *= 5.0
             todo = todo[~ok]
             if not len(todo):
                 break
-        step[todo] = np.where(lam[todo] < 1e4, np.inf, 0.0)        # refused throughout: retry unless stiff
+        step[todo] = np.where(lam[todo] < 1e4, np.inf, 0.0)  # refused throughout: retry unless stiff
         fit.theta[idx], fit.root[idx], fit.cost[idx], fit.lam[idx], fit.step[idx] = th, rt, cost, lam, step
         active[idx] = (step > tol) | (False if good_cost is None else cost > good_cost[idx])
         fit.nit += 1
@@ -314,8 +322,7 @@ def _start(prob, target, seen, theta, root, lam0=1e-3, ref=None, w2=0.0):
     if ref is not None:
         cost = cost + w2 * np.sum((theta - ref) ** 2, axis=1)
     B = len(theta)
-    return _Fit(theta.copy(), root.copy(), cost, np.full(B, lam0), e, np.full(B, np.inf), x=x, P=P, A=A,
-                ref=ref, w2=w2)
+    return _Fit(theta.copy(), root.copy(), cost, np.full(B, lam0), e, np.full(B, np.inf), x=x, P=P, A=A, ref=ref, w2=w2)
 
 
 @dataclass
@@ -354,7 +361,7 @@ def _predict(st, idx, prev, prev2):
     r1 = st.root[prev]
     root = r1 @ invert_transform(st.root[prev2]) @ r1
     R = root[:, :3, :3]
-    for _ in range(2):                           # back onto SO(3): R ← (3R − R Rᵀ R) / 2 (polar, Newton)
+    for _ in range(2):  # back onto SO(3): R ← (3R − R Rᵀ R) / 2 (polar, Newton)
         R = 1.5 * R - 0.5 * R @ np.swapaxes(R, 1, 2) @ R
     root[:, :3, :3] = R
     return theta, root
@@ -384,8 +391,9 @@ def _solve_fresh(st, idx, iters=30):
     """Frames idx from the rigid starts, keeping each frame's lowest cost; outliers dropped."""
     best = None
     for theta, root in _rigid_starts(st, idx):
-        fit = _lm(st.prob, st.target[idx], st.used[idx], _start(st.prob, st.target[idx], st.used[idx], theta, root),
-                  iters)
+        fit = _lm(
+            st.prob, st.target[idx], st.used[idx], _start(st.prob, st.target[idx], st.used[idx], theta, root), iters
+        )
         st.work += fit.work
         if best is None:
             best = fit
@@ -408,7 +416,7 @@ def _outliers(st, idx, theta0, root0, e):
     (theta0, root0); at most ``max_dropped`` markers a frame."""
     o = st.opts
     for _ in range(o["max_dropped"]):
-        d2 = np.einsum("tkc,tkc->tk", e, e)                     # (B, m), 0 for markers not used
+        d2 = np.einsum("tkc,tkc->tk", e, e)  # (B, m), 0 for markers not used
         worst = np.argmax(d2, axis=1)
         dw = np.sqrt(d2[np.arange(len(idx)), worst])
         cand = np.flatnonzero((dw > o["outlier_min"]) & (st.used[idx].sum(axis=1) > 4))
@@ -420,8 +428,13 @@ def _outliers(st, idx, theta0, root0, e):
             return
         f = idx[cand]
         st.used[f, worst[cand]] = False
-        fit = _lm(st.prob, st.target[f], st.used[f],
-                  _start(st.prob, st.target[f], st.used[f], theta0[cand], root0[cand]), o["iterations"] + 4)
+        fit = _lm(
+            st.prob,
+            st.target[f],
+            st.used[f],
+            _start(st.prob, st.target[f], st.used[f], theta0[cand], root0[cand]),
+            o["iterations"] + 4,
+        )
         st.work += fit.work
         _store(st, f, fit)
         idx, theta0, root0, e = f, theta0[cand], root0[cand], fit.e
@@ -449,10 +462,17 @@ def _step(st, idx, prev, prev2):
     theta0, root0 = _predict(st, idx, prev, prev2)
     w2 = st.opts["prior"] ** 2
     start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
-    if _jumped(st, idx, prev, start.e):           # a marker far from where its neighbours put it
+    if _jumped(st, idx, prev, start.e):  # a marker far from where its neighbours put it
         start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
-    fit = _lm(st.prob, st.target[idx], st.used[idx], start, st.opts["iterations"], tol=st.opts["tol"],
-              good_cost=2.0 * st.cost[prev] + st.used[idx].sum(axis=1) * 4e-8)
+    fit = _lm(
+        st.prob,
+        st.target[idx],
+        st.used[idx],
+        start,
+        st.opts["iterations"],
+        tol=st.opts["tol"],
+        good_cost=2.0 * st.cost[prev] + st.used[idx].sum(axis=1) * 4e-8,
+    )
     st.work += fit.work
     _store(st, idx, fit)
     _outliers(st, idx, theta0, root0, fit.e)
@@ -474,7 +494,7 @@ def _jumped(st, idx, prev, e):
     level = np.nanmedian(d[cand], axis=1)
     jump = (d[cand] > 2 * st.opts["outlier_min"]) & (d[cand] > st.opts["outlier_factor"] * level[:, None])
     rank = np.argsort(np.argsort(-np.where(jump, d[cand], -1.0), axis=1), axis=1)
-    jump &= rank < st.opts["max_dropped"]                           # the worst few
+    jump &= rank < st.opts["max_dropped"]  # the worst few
     rows, cols = np.nonzero(jump)
     st.used[idx[cand[rows]], cols] = False
     st.run[idx[cand[rows]], cols] = st.run[prev[cand[rows]], cols] + 1
@@ -496,7 +516,7 @@ def _repair_slides(st, tol, passes=2):
         land = _jumps(st, tol)
         if not len(land):
             return
-        lo = np.maximum(np.r_[0, land[:-1]], land - st.lane_len)          # spans do not overlap
+        lo = np.maximum(np.r_[0, land[:-1]], land - st.lane_len)  # spans do not overlap
         spans = [np.arange(a, b) for a, b in zip(lo, land)]
         frames = np.concatenate(spans)
         old = st.theta[frames].copy(), st.root[frames].copy(), st.cost[frames].copy(), st.used[frames].copy()
@@ -548,8 +568,10 @@ def _seams(st, passes=4):
         lanes = bad
     left = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]
     if len(left):
-        st.issues.append(f"{len(left)} lane seams still jump by more than {np.degrees(st.opts['seam_tol']):.0f} deg "
-                         f"after {passes} passes (frames {', '.join(map(str, st.starts[left][:8]))})")
+        st.issues.append(
+            f"{len(left)} lane seams still jump by more than {np.degrees(st.opts['seam_tol']):.0f} deg "
+            f"after {passes} passes (frames {', '.join(map(str, st.starts[left][:8]))})"
+        )
 
 
 def _drop_chains(st):
@@ -564,7 +586,7 @@ def _drop_chains(st):
     for _, joints, _ in _chains(st):
         own[joints] = True
     moves = st.prob.moves & own[None]
-    share = (moves.astype(np.int32) @ moves.T.astype(np.int32)) > 0          # (m, m) markers sharing a joint
+    share = (moves.astype(np.int32) @ moves.T.astype(np.int32)) > 0  # (m, m) markers sharing a joint
     st.used &= ~((dropped.astype(np.int32) @ share.astype(np.int32)) > 0)
     f = np.flatnonzero(dropped.any(axis=1))
     st.cost[f] = _evaluate(st.prob, st.target[f], st.used[f], st.theta[f], st.root[f])[-1]
@@ -605,9 +627,9 @@ def _second_difference(lengths):
     band = np.zeros((3, n))
     for k, c in enumerate((1.0, 4.0, 1.0)):
         np.add.at(band[2], i + k, c)
-    np.add.at(band[1], i + 1, -2.0)                     # (i, i+1) and (i+1, i+2) sit at the later index
+    np.add.at(band[1], i + 1, -2.0)  # (i, i+1) and (i+1, i+2) sit at the later index
     np.add.at(band[1], i + 2, -2.0)
-    np.add.at(band[0], i + 2, 1.0)                      # (i, i+2)
+    np.add.at(band[0], i + 2, 1.0)  # (i, i+2)
     return band
 
 
@@ -689,23 +711,24 @@ def _smooth_span(st, f, lengths, mu, passes):
 def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band):
     """The smoothing Gauss–Newton step δ (T, q) of one chain and its current cost."""
     from scipy.linalg import solveh_banded
+
     T, q = len(theta), len(joints)
     J = _group_jacobian(x[rows], P, A, joints, mask)[:, :, 6:] * np.repeat(used[:, rows], 3, axis=1)[..., None]
     er = e[:, rows].reshape(T, -1)
-    H = np.swapaxes(J, 1, 2) @ J                                                  # (T, q, q)
+    H = np.swapaxes(J, 1, 2) @ J  # (T, q, q)
     th = theta[:, joints]
-    grad = _dtd(band, th)                                                         # DᵀD θ
+    grad = _dtd(band, th)  # DᵀD θ
     g = np.einsum("tri,tr->ti", J, er) - mu * grad
-    ab = np.zeros((2 * q + 1, T * q))                                             # upper band, index t q + a
+    ab = np.zeros((2 * q + 1, T * q))  # upper band, index t q + a
     for a in range(q):
         for b in range(a, q):
             ab[2 * q - (b - a), b + q * np.arange(T)] += H[:, a, b]
     for k in range(3):
         off = 2 - k
-        ab[2 * q - off * q, off * q:] += mu * np.repeat(band[k, off:], q)
+        ab[2 * q - off * q, off * q :] += mu * np.repeat(band[k, off:], q)
     ab[2 * q] += 1e-12
     delta = solveh_banded(ab, g.reshape(-1), check_finite=False).reshape(T, q)
-    return delta, float(np.sum(er ** 2) + mu * np.sum(th * grad))
+    return delta, float(np.sum(er**2) + mu * np.sum(th * grad))
 
 
 def _result(st, min_markers, max_residual, names):
@@ -729,20 +752,81 @@ def _result(st, min_markers, max_residual, names):
         for k, ts in per.items():
             issues.append(f"marker {k!r} dropped as an outlier in {len(ts)} frame(s) (first {ts[0]}, last {ts[-1]})")
     k = int(flagged.sum())
-    msg = (f"solved {T} frames, RMS residual median {np.nanmedian(rms) * 1e3:.3f} mm" if k == 0 else
-           f"{k} of {T} frames flagged (fewer than {min_markers} markers seen, a marker dropped as an outlier, "
-           f"or RMS residual above {max_residual * 1e3:g} mm): frames "
-           f"{', '.join(map(str, np.flatnonzero(flagged)[:10]))}{' ...' if k > 10 else ''}")
+    msg = (
+        f"solved {T} frames, RMS residual median {np.nanmedian(rms) * 1e3:.3f} mm"
+        if k == 0
+        else f"{k} of {T} frames flagged (fewer than {min_markers} markers seen, a marker dropped as an outlier, "
+        f"or RMS residual above {max_residual * 1e3:g} mm): frames "
+        f"{', '.join(map(str, np.flatnonzero(flagged)[:10]))}{' ...' if k > 10 else ''}"
+    )
     if k:
         issues.append(msg)
-    return IKResult(theta=st.theta, root=st.root, residual_mm=rms * 1e3, markers_seen=seen_count, flagged=flagged,
-                    success=k == 0, message=msg, iterations=st.work / max(T, 1), undetermined=held,
-                    outliers=outliers, issues=issues)
+    return IKResult(
+        theta=st.theta,
+        root=st.root,
+        residual_mm=rms * 1e3,
+        markers_seen=seen_count,
+        flagged=flagged,
+        success=k == 0,
+        message=msg,
+        iterations=st.work / max(T, 1),
+        undetermined=held,
+        outliers=outliers,
+        issues=issues,
+    )
 
 
-def solve_ik(model, marker_set, capture, *, iterations=2, lane=None, min_markers=None, max_residual=0.005,
-             outlier_factor=5.0, outlier_min=0.005, max_dropped=2, seam_tol=0.14, seam_cost=1.05, tol=0.1,
-             prior=3e-3, smooth=1e-4, smooth_tol=0.08, max_jump_span=0.5):
+def _initial_state(model, marker_set, capture, lane, opts):
+    """The sweep's state before any frame is solved: the targets (T, m, 3) and what is seen, every frame
+    at rest, lanes of ``lane`` frames (default ``clip(T // 64, 64, 256)``)."""
+    try:
+        marker_set.check(model, capture)
+    except IcapError:
+        raise
+    except ValueError as e:
+        raise IcapError(str(e)) from None
+    target = capture.markers[:, marker_set.indices_in(capture)]  # (T, m, 3)
+    seen = np.all(np.isfinite(target), axis=-1)
+    target = np.where(seen[..., None], target, 0.0)
+    T, m = seen.shape
+    prob = _Problem.build(model, marker_set.links, marker_set.offsets)
+    lane = int(np.clip(T // 64, 64, 256)) if lane is None else max(1, int(lane))
+    return _State(
+        prob,
+        target,
+        seen,
+        seen.copy(),
+        np.tile(prob.rest, (T, 1)),
+        np.tile(np.eye(4), (T, 1, 1)),
+        np.zeros(T),
+        np.arange(0, T, lane),
+        lane,
+        opts,
+        run=np.zeros((T, m), np.int32),
+        res=np.zeros((T, m)),
+    )
+
+
+def solve_ik(
+    model,
+    marker_set,
+    capture,
+    *,
+    iterations=2,
+    lane=None,
+    min_markers=None,
+    max_residual=0.005,
+    outlier_factor=5.0,
+    outlier_min=0.005,
+    max_dropped=2,
+    seam_tol=0.14,
+    seam_cost=1.05,
+    tol=0.1,
+    prior=3e-3,
+    smooth=1e-4,
+    smooth_tol=0.08,
+    max_jump_span=0.5,
+):
     """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
 
     Returns an :class:`IKResult`: theta ``(T, n)``, root ``(T, 4, 4)``, flagged ``(T,)``, residual_mm
@@ -765,26 +849,25 @@ def solve_ik(model, marker_set, capture, *, iterations=2, lane=None, min_markers
     least-squares optimum; the defaults trade a little of it for temporal consistency.
     IcapError naming the marker when the marker set does not fit the model or the capture.
     """
-    try:
-        marker_set.check(model, capture)
-    except IcapError:
-        raise
-    except ValueError as e:
-        raise IcapError(str(e)) from None
-    target = capture.markers[:, marker_set.indices_in(capture)]                   # (T, m, 3)
-    seen = np.all(np.isfinite(target), axis=-1)
-    target = np.where(seen[..., None], target, 0.0)
-    T, m = seen.shape
-    prob = _Problem.build(model, marker_set.links, marker_set.offsets)
+    st = _initial_state(
+        model,
+        marker_set,
+        capture,
+        lane,
+        opts={
+            "iterations": iterations,
+            "tol": tol,
+            "prior": prior,
+            "outlier_factor": outlier_factor,
+            "outlier_min": outlier_min,
+            "max_dropped": max_dropped,
+            "seam_tol": seam_tol,
+            "seam_cost": seam_cost,
+            "max_run": max(1, round(max_jump_span * capture.rate)) if capture.rate else 50,
+        },
+    )
     if min_markers is None:
-        min_markers = min(-(-(6 + int((~prob.held).sum())) // 3) + 1, m // 2 + 1)
-    lane = int(np.clip(T // 64, 64, 256)) if lane is None else max(1, int(lane))
-    opts = {"iterations": iterations, "tol": tol, "prior": prior, "outlier_factor": outlier_factor,
-            "outlier_min": outlier_min, "max_dropped": max_dropped, "seam_tol": seam_tol, "seam_cost": seam_cost,
-            "max_run": max(1, round(max_jump_span * capture.rate)) if capture.rate else 50}
-    st = _State(prob, target, seen, seen.copy(), np.tile(prob.rest, (T, 1)), np.tile(np.eye(4), (T, 1, 1)),
-                np.zeros(T), np.arange(0, T, lane), lane, opts, run=np.zeros((T, m), np.int32),
-                res=np.zeros((T, m)))
+        min_markers = min(-(-(6 + int((~st.prob.held).sum())) // 3) + 1, len(marker_set.names) // 2 + 1)
     _sweep(st, np.arange(len(st.starts)))
     _seams(st)
     _repair_slides(st, seam_tol)

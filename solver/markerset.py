@@ -3,6 +3,7 @@
 A marker on link ``-1`` rides on the root frame (the forearm).  Calibration refines the offsets from a
 static span of a capture in a known posture (by default the one the marker set was designed for).
 """
+
 from __future__ import annotations
 
 import json
@@ -11,11 +12,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .kinematics import _world_poses, forward_kinematics
+from .kinematics import forward_kinematics, world_poses
 from .spatial import invert_transform, rigid_fit, transform_points
 
-__all__ = ["MarkerSet", "default_marker_set", "marker_positions", "calibrate_marker_set",
-           "save_marker_set", "load_marker_set", "marker_set_from_dict", "MARKER_SET_FORMAT", "MARKER_SET_VERSION"]
+__all__ = [
+    "MarkerSet",
+    "default_marker_set",
+    "marker_positions",
+    "calibrate_marker_set",
+    "save_marker_set",
+    "load_marker_set",
+    "marker_set_from_dict",
+    "MARKER_SET_FORMAT",
+    "MARKER_SET_VERSION",
+]
 
 MARKER_SET_FORMAT = "icap.MarkerSet"
 MARKER_SET_VERSION = 1
@@ -40,7 +50,9 @@ class MarkerSet:
         if len(self.links) != m or off.shape != (m, 3):
             raise ValueError(f"MarkerSet: {m} names, {len(self.links)} links and {len(off)} offsets")
         if not np.all(np.isfinite(off)):
-            raise ValueError(f"MarkerSet: offset of marker {self.names[int(np.argwhere(~np.isfinite(off))[0, 0])]!r} is not finite")
+            raise ValueError(
+                f"MarkerSet: offset of marker {self.names[int(np.argwhere(~np.isfinite(off))[0, 0])]!r} is not finite"
+            )
 
     def check(self, model, capture=None):
         """ValueError naming the marker when a link is outside the model or a marker is not in the capture."""
@@ -50,9 +62,11 @@ class MarkerSet:
         if capture is not None:
             missing = [n for n in self.names if n not in capture.marker_names]
             if missing:
-                raise ValueError(f"{capture.source}: the capture has no marker named "
-                                 f"{', '.join(repr(n) for n in missing[:6])}{' ...' if len(missing) > 6 else ''} "
-                                 f"(marker set expects {len(self.names)}, the capture has {len(capture.marker_names)})")
+                raise ValueError(
+                    f"{capture.source}: the capture has no marker named "
+                    f"{', '.join(repr(n) for n in missing[:6])}{' ...' if len(missing) > 6 else ''} "
+                    f"(marker set expects {len(self.names)}, the capture has {len(capture.marker_names)})"
+                )
         return self
 
     def indices_in(self, capture):
@@ -62,11 +76,18 @@ class MarkerSet:
 
     def to_dict(self, model=None):
         """JSON-ready; links by name ("root" for the root frame) when ``model`` is given, else by index."""
+
         def link(l):
             return l if model is None else ("root" if l < 0 else model.names[l])
-        return {"format": MARKER_SET_FORMAT, "version": MARKER_SET_VERSION,
-                "markers": [{"name": n, "link": link(l), "offset": o.tolist()}
-                            for n, l, o in zip(self.names, self.links, self.offsets)]}
+
+        return {
+            "format": MARKER_SET_FORMAT,
+            "version": MARKER_SET_VERSION,
+            "markers": [
+                {"name": n, "link": link(l), "offset": o.tolist()}
+                for n, l, o in zip(self.names, self.links, self.offsets)
+            ],
+        }
 
 
 def save_marker_set(marker_set, path, model=None):
@@ -89,8 +110,10 @@ def marker_set_from_dict(d, model=None, source="marker set"):
     if not isinstance(d, dict) or d.get("format") != MARKER_SET_FORMAT:
         raise ValueError(f"{source}: field 'format' is not {MARKER_SET_FORMAT!r}")
     if d.get("version") != MARKER_SET_VERSION:
-        raise ValueError(f"{source}: marker set version {d.get('version')!r} is not supported "
-                         f"(this icap reads version {MARKER_SET_VERSION})")
+        raise ValueError(
+            f"{source}: marker set version {d.get('version')!r} is not supported "
+            f"(this icap reads version {MARKER_SET_VERSION})"
+        )
     names, links, offsets = [], [], []
     for k, m in enumerate(d.get("markers", [])):
         if not isinstance(m, dict) or not {"name", "link", "offset"} <= m.keys():
@@ -120,7 +143,7 @@ def place_markers(model, links, offsets, theta, root):
     """Marker positions in the frame-last layout, ``x = R_link offset + p_link``: links (m,) (-1 for
     the root frame), offsets (m, 3), theta (T, n), root (T, 4, 4) -> x (m, 3, T) and the forward
     pass's joint origins P and axes A (for Jacobians of the same configuration)."""
-    W, P, A = _world_poses(model, theta, root)
+    W, P, A = world_poses(model, theta, root)
     x = np.empty((len(links), 3, len(theta)))
     on_link = np.flatnonzero(links >= 0)
     on_root = np.flatnonzero(links < 0)
@@ -161,8 +184,11 @@ def default_marker_set(model):
     add("little_mc", "little_metacarpal.flex", (0.042, 0.0, 0.013))
     radii = {s.link: s.radius for s in model.proxies}
     for finger in ("thumb", "index", "middle", "ring", "little"):
-        segs = (["thumb_metacarpal.flex", "thumb_proximal.flex", "thumb_distal.flex"] if finger == "thumb" else
-                [f"{finger}_proximal.flex", f"{finger}_middle.flex", f"{finger}_distal.flex"])
+        segs = (
+            ["thumb_metacarpal.flex", "thumb_proximal.flex", "thumb_distal.flex"]
+            if finger == "thumb"
+            else [f"{finger}_proximal.flex", f"{finger}_middle.flex", f"{finger}_distal.flex"]
+        )
         for seg in segs:
             i = model.index(seg)
             child = model.children(i)
@@ -186,7 +212,7 @@ def calibrate_marker_set(model, marker_set, capture, frames=slice(0, 25), theta=
     """
     marker_set.check(model, capture)
     theta = np.zeros(model.n) if theta is None else np.asarray(theta, dtype=float)
-    measured = np.nanmean(capture.markers[frames][:, marker_set.indices_in(capture)], axis=0)   # (m, 3)
+    measured = np.nanmean(capture.markers[frames][:, marker_set.indices_in(capture)], axis=0)  # (m, 3)
     unseen = [n for n, x in zip(marker_set.names, measured) if not np.all(np.isfinite(x))]
     if unseen:
         raise ValueError(f"{capture.source}: marker {unseen[0]!r} is not seen in the calibration span")

@@ -16,6 +16,7 @@ takes; where on its bone each marker sits is fitted from the recording.
 
 Bones resolve to links with :func:`bone_link` ("forearm" or "root": the root frame).
 """
+
 from __future__ import annotations
 
 import re
@@ -83,8 +84,10 @@ def marker_protocol(name, names=None):
         else:
             missing.append(marker if not hits else f"{marker} (ambiguous: {', '.join(hits)})")
     if missing:
-        raise IcapError(f"marker protocol {table[key]!r}: the capture has no marker for "
-                        f"{', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''}")
+        raise IcapError(
+            f"marker protocol {table[key]!r}: the capture has no marker for "
+            f"{', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''}"
+        )
     return out
 
 

@@ -17,6 +17,7 @@ Stages: choose frames → palm frame and hand scale (rigid palm markers, sphere 
 the first phalanges about their MCP joints, a similarity fit to the model's MCP joints) → initial
 offsets and poses → bundle adjustment → outlier observations dropped → bundle adjustment again.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -26,7 +27,7 @@ import numpy as np
 from .errors import IcapError
 from .hand import HAND_LENGTH, default_hand
 from .ik import _column_groups, _lm, _Problem, _start, full_jacobian
-from .kinematics import HandModel, Sphere, _world_poses
+from .kinematics import HandModel, Sphere, world_poses
 from .markerset import MarkerSet, place_markers
 from .protocols import bone_link
 from .spatial import (
@@ -96,8 +97,9 @@ def _setup(capture, assignment, model):
     links = []
     for name in names:
         if name not in cap_names:
-            raise IcapError(f"{capture.source}: the capture has no marker named {name!r} (assigned to bone "
-                            f"{assignment[name]!r})")
+            raise IcapError(
+                f"{capture.source}: the capture has no marker named {name!r} (assigned to bone {assignment[name]!r})"
+            )
         try:
             links.append(bone_link(model, assignment[name]))
         except IcapError as e:
@@ -120,7 +122,7 @@ def _choose_frames(st, frames, n_frames):
         idx = np.flatnonzero(count == count.max())
         if len(idx) < 4 * n_frames:
             idx = np.flatnonzero(count >= max(count.max() - 1, 3))
-        if len(idx) > n_frames:                # spread over the take: postures vary, outliers stay rare
+        if len(idx) > n_frames:  # spread over the take: postures vary, outliers stay rare
             idx = idx[np.round(np.linspace(0, len(idx) - 1, n_frames)).astype(int)]
     st.frames = idx
     st.seen = seen[idx]
@@ -206,8 +208,10 @@ def _palm_track(st, base):
     bidx = np.flatnonzero(base)
     keep = st.seen[:, bidx].sum(axis=1) >= 3
     if keep.sum() < 10:
-        raise IcapError(f"{st.source}: fit_subject needs three markers on the palm (or forearm) seen together "
-                        f"in at least 10 frames; it has {int(keep.sum())}")
+        raise IcapError(
+            f"{st.source}: fit_subject needs three markers on the palm (or forearm) seen together "
+            f"in at least 10 frames; it has {int(keep.sum())}"
+        )
     st.frames, st.seen, st.target = st.frames[keep], st.seen[keep], st.target[keep]
     xb, w = st.target[:, bidx], st.seen[:, bidx].astype(float)
     full = np.flatnonzero(w.all(axis=1))
@@ -225,8 +229,9 @@ def _mcp_centres(st, model, base, held, z):
     from sphere fits, with the matching joints' rest positions in the root frame:
     ``(C (N, 3), M (N, 3))``."""
     lo, hi = model.limits.T
-    rest_P = place_markers(model, np.zeros(0, np.int64), np.zeros((0, 3)), np.clip(np.zeros((1, model.n)), lo, hi),
-                           np.eye(4)[None])[1][..., 0]
+    rest_P = place_markers(
+        model, np.zeros(0, np.int64), np.zeros((0, 3)), np.clip(np.zeros((1, model.n)), lo, hi), np.eye(4)[None]
+    )[1][..., 0]
     translated = np.linalg.norm(model.offsets[:, :3, 3], axis=1) > 1e-9
     found, axes = {}, {}
     for k in np.flatnonzero(~base):
@@ -246,8 +251,11 @@ def _mcp_centres(st, model, base, held, z):
             axes.setdefault(int(c), []).append(np.cross(radial, sweep))
     joints = sorted(found)
     flex = [np.sum(axes[c], axis=0) for c in joints]
-    return (np.array([np.mean(found[c], axis=0) for c in joints]).reshape(-1, 3),
-            rest_P[joints].reshape(-1, 3), np.array(flex).reshape(-1, 3))
+    return (
+        np.array([np.mean(found[c], axis=0) for c in joints]).reshape(-1, 3),
+        rest_P[joints].reshape(-1, 3),
+        np.array(flex).reshape(-1, 3),
+    )
 
 
 def _initial_palm(st, model):
@@ -257,16 +265,15 @@ def _initial_palm(st, model):
     markers' offsets and the roots; returns the offsets (m, 3) with NaN for the finger markers."""
     base, held = _palm_markers(st, model)
     ref, T = _palm_track(st, base)
-    z = transform_points(invert_transform(T)[:, None], st.target)                   # (F, m, 3) ref coords
+    z = transform_points(invert_transform(T)[:, None], st.target)  # (F, m, 3) ref coords
     C, M, flex = _mcp_centres(st, model, base, held, z)
     if len(C) >= 2:
         pseudo = np.array([0.6 * M[:, 0].mean(), M[:, 1].mean(), 0.25 * M[:, 0].mean()])
-        s, R, t = _similarity(np.vstack([M, pseudo]), np.vstack([C, np.zeros(3)]),
-                              np.r_[np.ones(len(C)), 0.3])
+        s, R, t = _similarity(np.vstack([M, pseudo]), np.vstack([C, np.zeros(3)]), np.r_[np.ones(len(C)), 0.3])
         # the MCP flexion axes (normal to each first phalanx marker's sweep) give the palm's y axis;
         # the markers on the back of the hand lie roughly parallel to the palm: their plane's
         # normal (dorsal: away from the MCP joints) gives z
-        y_m = (C[np.argmax(M[:, 1])] - C[np.argmin(M[:, 1])])
+        y_m = C[np.argmax(M[:, 1])] - C[np.argmin(M[:, 1])]
         axis = np.sum(flex * np.sign(flex @ y_m)[:, None], axis=0)
         y = axis / np.linalg.norm(axis)
         n = np.linalg.svd(ref - ref.mean(axis=0))[2][2] if len(ref) >= 3 else R[:, 2]
@@ -276,8 +283,10 @@ def _initial_palm(st, model):
         R = np.column_stack([np.cross(y, zz), y, zz])
         t = C.mean(axis=0) - s * R @ M.mean(axis=0)
     else:
-        st.issues.append("fewer than two finger markers turn about a fixed joint (e.g. tip-only): the palm "
-                         "frame and hand scale start from the markers' spread")
+        st.issues.append(
+            "fewer than two finger markers turn about a fixed joint (e.g. tip-only): the palm "
+            "frame and hand scale start from the markers' spread"
+        )
         zf = np.nanmean(np.where(st.seen[..., None], z, np.nan)[:, ~base], axis=(0, 1))
         n = np.linalg.svd(ref)[2][2]
         n = -n if n @ zf > 0 else n
@@ -317,13 +326,14 @@ def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
     from dataclasses import replace
 
     from .spatial import rotation_about_axis
+
     best = None
     for a in angles:
         R = make_transform(rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(a)))
         st = replace(st0, root=st0.root @ R, issues=list(st0.issues), seen=st0.seen.copy())
         off = offsets.copy()
         known = ~np.isnan(off[:, 0])
-        off[known] = off[known] @ R[:3, :3]                         # o' = Rᵀ o (row vectors)
+        off[known] = off[known] @ R[:3, :3]  # o' = Rᵀ o (row vectors)
         _initial_offsets(st, off)
         st.theta = None
         _initial_poses(st, 15)
@@ -350,13 +360,21 @@ def _initial_poses(st, iters=30, frames=None):
     for frac in (0.0, 0.25, 0.5, 0.75):
         theta = np.where(prob.held, prob.rest, prob.rest + frac * (hi - prob.rest))
         root = st.root[f].copy()
-        fit = _lm(prob, st.target[f], st.seen[f], _start(prob, st.target[f], st.seen[f],
-                                                         np.tile(theta, (len(f), 1)), root), iters)
+        fit = _lm(
+            prob,
+            st.target[f],
+            st.seen[f],
+            _start(prob, st.target[f], st.seen[f], np.tile(theta, (len(f), 1)), root),
+            iters,
+        )
         better = fit.cost < best_cost
         if st.theta is None:
             st.theta = fit.theta.copy()
-        st.theta[f[better]], st.root[f[better]], best_cost[better] = (fit.theta[better], fit.root[better],
-                                                                   fit.cost[better])
+        st.theta[f[better]], st.root[f[better]], best_cost[better] = (
+            fit.theta[better],
+            fit.root[better],
+            fit.cost[better],
+        )
 
 
 def _reseed(st, factor=3.0):
@@ -371,10 +389,10 @@ def _reseed(st, factor=3.0):
     return len(bad)
 
 
-_W_LEN = 0.01      # prior weight: a 10 % length change costs like 1 mm of one marker's residual
-_W_OFF = 0.02      # prior weight on palm marker offsets: 1 cm away from the start costs like 0.2 mm
-_W_ALONG, _W_SIDE, _W_UP = 0.01, 0.1, 0.15   # finger markers: ~0.3 mm noise per 30 / 3 / 2 mm off the midline
-_HEIGHT = 0.002    # a finger marker's centre above the skin (m)
+_W_LEN = 0.01  # prior weight: a 10 % length change costs like 1 mm of one marker's residual
+_W_OFF = 0.02  # prior weight on palm marker offsets: 1 cm away from the start costs like 0.2 mm
+_W_ALONG, _W_SIDE, _W_UP = 0.01, 0.1, 0.15  # finger markers: ~0.3 mm noise per 30 / 3 / 2 mm off the midline
+_HEIGHT = 0.002  # a finger marker's centre above the skin (m)
 
 
 def _shared_jacobian(st, W, P, links):
@@ -382,17 +400,18 @@ def _shared_jacobian(st, W, P, links):
     W[i, r, c]), root rotations for markers on the root frame."""
     F, m, L = W.shape[-1], len(links), len(st.joints)
     B = np.zeros((F, 3 * m, 3 * m + L))
-    R_link = np.where((links < 0)[:, None, None, None], np.swapaxes(st.root[:, :3, :3], 0, 2)[None],
-                      W[np.maximum(links, 0)])                                      # (m, 3r, 3c, F)
+    R_link = np.where(
+        (links < 0)[:, None, None, None], np.swapaxes(st.root[:, :3, :3], 0, 2)[None], W[np.maximum(links, 0)]
+    )  # (m, 3r, 3c, F)
     for k in range(m):
-        B[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = R_link[k].transpose(2, 1, 0)
+        B[:, 3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = R_link[k].transpose(2, 1, 0)
     model = st.model
     for i, (c, u) in enumerate(zip(st.joints, st.u)):
         par = model.parents[c]
-        d = np.einsum("rct,r->tc", W[par], u)                                       # (F, 3) R_world_par u
+        d = np.einsum("rct,r->tc", W[par], u)  # (F, 3) R_world_par u
         rows = np.flatnonzero((links >= 0) & model.ancestors[np.maximum(links, 0), c])
         for k in rows:
-            B[:, 3 * k:3 * k + 3, 3 * m + i] = d
+            B[:, 3 * k : 3 * k + 3, 3 * m + i] = d
     return B
 
 
@@ -401,7 +420,9 @@ def _total_cost(st, model, offsets, theta, root, lengths):
     x, *_ = place_markers(model, st.links, offsets, theta, root)
     e = (st.target - x.transpose(2, 0, 1)) * st.seen[..., None]
     per = np.einsum("fkc,fkc->f", e, e)
-    prior = np.sum((_W_LEN * (lengths - st.prior_len) / st.prior_len) ** 2) + np.sum((st.w_off * (offsets - st.prior_off)) ** 2)
+    prior = np.sum((_W_LEN * (lengths - st.prior_len) / st.prior_len) ** 2) + np.sum(
+        (st.w_off * (offsets - st.prior_off)) ** 2
+    )
     return per.sum() + prior, per, e
 
 
@@ -411,7 +432,7 @@ def _ba_step(st, lam):
     model, F, m = st.model, len(st.frames), len(st.names)
     lengths = np.linalg.norm(model.offsets[st.joints, :3, 3], axis=1)
     prob = _Problem(model, st.links, st.offsets, st.prob_groups, st.held, np.zeros(model.n))
-    W, P, A = _world_poses(model, st.theta, st.root)
+    W, P, A = world_poses(model, st.theta, st.root)
     x, _, _ = place_markers(model, st.links, st.offsets, st.theta, st.root)
     e = ((st.target - x.transpose(2, 0, 1)) * st.seen[..., None]).reshape(F, -1)
     w = np.repeat(st.seen, 3, axis=1)[..., None]
@@ -427,18 +448,25 @@ def _ba_step(st, lam):
     gp = np.einsum("fri,fr->fi", Jp, e)
     S = Js.shape[2]
     prior_J = np.r_[st.w_off.reshape(-1), _W_LEN / st.prior_len]
-    prior_r = np.r_[(st.w_off * (st.prior_off - st.offsets)).reshape(-1), _W_LEN * (st.prior_len - lengths) / st.prior_len]
-    Hss = np.einsum("fri,frj->ij", Js, Js) + np.diag(prior_J ** 2)
+    prior_r = np.r_[
+        (st.w_off * (st.prior_off - st.offsets)).reshape(-1), _W_LEN * (st.prior_len - lengths) / st.prior_len
+    ]
+    Hss = np.einsum("fri,frj->ij", Js, Js) + np.diag(prior_J**2)
     Hss[np.diag_indices(S)] *= 1 + lam
     gs = np.einsum("fri,fr->i", Js, e) + prior_J * prior_r
     X = np.linalg.solve(Hpp, np.concatenate([Hps, gp[..., None]], axis=2))
     Schur = Hss - np.einsum("fpi,fpj->ij", Hps, X[..., :S])
     ds = np.linalg.solve(Schur, gs - np.einsum("fpi,fp->i", Hps, X[..., S]))
     dp = X[..., S] - X[..., :S] @ ds
-    offsets = st.offsets + ds[:3 * m].reshape(m, 3)
-    new_len = np.maximum(lengths + ds[3 * m:], 0.2 * st.prior_len)
-    return (with_lengths(model, st.joints, new_len), offsets, np.clip(st.theta + dp[:, 6:], lo, hi),
-            twist_exp(dp[:, :6]) @ st.root, new_len)
+    offsets = st.offsets + ds[: 3 * m].reshape(m, 3)
+    new_len = np.maximum(lengths + ds[3 * m :], 0.2 * st.prior_len)
+    return (
+        with_lengths(model, st.joints, new_len),
+        offsets,
+        np.clip(st.theta + dp[:, 6:], lo, hi),
+        twist_exp(dp[:, :6]) @ st.root,
+        new_len,
+    )
 
 
 def _bundle_adjust(st, iters, rtol=1e-6):
@@ -470,6 +498,7 @@ def _fix_gauges(st, steps=721):
     solver drifts along such a direction very slowly; so φ is set here directly: the φ minimising the
     prior ``Σ |w (o' − o⁰)|²`` with θ + φ inside the limits on every fitted frame."""
     from .spatial import rotation_about_axis
+
     model, lo, hi = st.model, st.model.limits[:, 0], st.model.limits[:, 1]
     has = np.zeros(model.n, bool)
     has[st.links[st.links >= 0]] = True
@@ -504,8 +533,10 @@ def _trim(st, factor=5.0, floor=0.005, quiet=False):
     limit = max(floor, factor * np.median(d[st.seen]))
     bad = st.seen & (d > limit)
     for k in np.flatnonzero(bad.any(axis=0) if not quiet else []):
-        st.issues.append(f"marker {st.names[k]!r}: off by more than {limit * 1e3:.1f} mm in {int(bad[:, k].sum())} "
-                         f"of {len(st.frames)} fitted frames (dropped from the fit)")
+        st.issues.append(
+            f"marker {st.names[k]!r}: off by more than {limit * 1e3:.1f} mm in {int(bad[:, k].sum())} "
+            f"of {len(st.frames)} fitted frames (dropped from the fit)"
+        )
     drop = bad.any(axis=1)
     st.seen = st.seen & ~drop[:, None]
     return int(drop.sum())
@@ -524,13 +555,22 @@ def _subject_result(st, base_model):
     if held:
         st.issues.append(f"the markers do not determine joint(s) {', '.join(held)}: held at rest")
     ref = [c for c, n in zip(range(len(names)), names) if n.startswith("middle_")]
-    ratio = (lengths[ref].sum() / np.linalg.norm(base_model.offsets[st.joints[ref], :3, 3], axis=1).sum()
-             if ref else 1.0)
+    ratio = lengths[ref].sum() / np.linalg.norm(base_model.offsets[st.joints[ref], :3, 3], axis=1).sum() if ref else 1.0
     med = float(np.median(rms))
     msg = f"fitted {len(st.frames)} frames, RMS residual median {med:.2f} mm"
-    return SubjectFit(model=st.model, marker_set=MarkerSet(st.names, st.links, st.offsets), residual_mm=rms,
-                      frames=st.frames, theta=st.theta, root=st.root, hand_length=HAND_LENGTH * ratio,
-                      lengths=dict(zip(names, lengths.tolist())), issues=st.issues, success=med < 2.0, message=msg)
+    return SubjectFit(
+        model=st.model,
+        marker_set=MarkerSet(st.names, st.links, st.offsets),
+        residual_mm=rms,
+        frames=st.frames,
+        theta=st.theta,
+        root=st.root,
+        hand_length=HAND_LENGTH * ratio,
+        lengths=dict(zip(names, lengths.tolist())),
+        issues=st.issues,
+        success=med < 2.0,
+        message=msg,
+    )
 
 
 def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, iterations=40):

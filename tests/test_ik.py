@@ -1,6 +1,7 @@
 """Marker IK, marker sets and calibration, and contacts from force/torque data, on synthetic captures
 made with the solver's own forward kinematics (an independent path: FK is checked against finite
 differences and closed forms in test_kinematics)."""
+
 import numpy as np
 import pytest
 
@@ -17,8 +18,9 @@ def smooth_motion(hand, T, rate, rng):
     ph = rng.uniform(0, 2 * np.pi, hand.n)
     fr = rng.uniform(0.3, 1.5, hand.n)
     theta = (lo + hi) / 2 + 0.3 * (hi - lo) * np.sin(2 * np.pi * fr * t[:, None] + ph)
-    root = twist_exp(np.stack([0.3 * np.sin(t), 0.2 * np.cos(0.7 * t), 0.1 * t,
-                               0.1 * np.sin(t), 0.05 * t, 0.02 * np.cos(t)], 1))
+    root = twist_exp(
+        np.stack([0.3 * np.sin(t), 0.2 * np.cos(0.7 * t), 0.1 * t, 0.1 * np.sin(t), 0.05 * t, 0.02 * np.cos(t)], 1)
+    )
     return t, theta, root
 
 
@@ -40,7 +42,7 @@ def test_default_marker_set_has_25_markers_on_the_hand(setup):
 
 def test_ik_recovers_joint_angles_within_half_a_degree(setup):
     hand, ms, rng, t, theta, root, clean = setup
-    noisy = clean + rng.normal(scale=1e-4, size=clean.shape)                  # 0.1 mm
+    noisy = clean + rng.normal(scale=1e-4, size=clean.shape)  # 0.1 mm
     cap = Capture(times=t, rate=500.0, marker_names=ms.names, markers=noisy, source="synthetic")
     res = solver.solve_ik(hand, ms, cap)
     assert res.success, res.message
@@ -53,10 +55,10 @@ def test_ik_recovers_joint_angles_within_half_a_degree(setup):
 def test_ik_with_missing_markers_solves_or_flags_every_frame(setup):
     hand, ms, rng, t, theta, _root, clean = setup
     x = clean + rng.normal(scale=1e-4, size=clean.shape)
-    x[rng.random(x.shape[:2]) < 0.10] = np.nan                                 # 10 % of samples
+    x[rng.random(x.shape[:2]) < 0.10] = np.nan  # 10 % of samples
     gone = ms.names.index("index_distal")
-    x[200:700, gone] = np.nan                                                   # one marker for a second
-    x[900:905, :20] = np.nan                                                    # too few markers: flagged
+    x[200:700, gone] = np.nan  # one marker for a second
+    x[900:905, :20] = np.nan  # too few markers: flagged
     cap = Capture(times=t, rate=500.0, marker_names=ms.names, markers=x, source="gappy")
     res = solver.solve_ik(hand, ms, cap)
     assert np.all(np.isfinite(res.theta)) and np.all(np.isfinite(res.root))
@@ -105,10 +107,10 @@ def test_centre_of_pressure_of_a_point_force(rng):
     p = np.array([0.0123, -0.0071, h])
     f = np.array([[0.3, -0.2, -1.5], [1.0, 0.5, -4.0], [0.0, 0.0, -0.02]])
     w = np.concatenate([f, np.cross(p, f)], axis=1)
-    w[:, 3:] += rng.normal(scale=1e-6, size=(3, 3))                              # sensor torque noise
+    w[:, 3:] += rng.normal(scale=1e-6, size=(3, 3))  # sensor torque noise
     cop = centre_of_pressure(w, h, min_normal_force=0.05)
     np.testing.assert_allclose(cop[:2], [p, p], atol=5e-4)
-    assert np.all(np.isnan(cop[2]))                                              # 0.02 N: not located
+    assert np.all(np.isnan(cop[2]))  # 0.02 N: not located
 
 
 def test_contact_tracks_from_a_sensor_under_the_index_fingertip():
@@ -124,13 +126,19 @@ def test_contact_tracks_from_a_sensor_under_the_index_fingertip():
     pose = make_transform(R, r_tip - R @ [0.002, -0.001, h])
     p_s = np.array([0.002, -0.001, h])
     f_s = np.zeros((T, 3))
-    f_s[20:] = [0.1, 0.05, -1.2]                                                  # finger presses down
+    f_s[20:] = [0.1, 0.05, -1.2]  # finger presses down
     wrench = np.concatenate([f_s, np.cross(p_s, f_s)], axis=1)
-    cap = Capture(times=np.arange(T) / 500, rate=500.0, analog_names=solver.io.FT_CHANNELS, analog=wrench,
-                  analog_rate=500.0, source="ft")
-    track, = solver.contact_tracks(hand, cap, [solver.ForceSensor("plate", pose, plate_height=h)], theta)
+    cap = Capture(
+        times=np.arange(T) / 500,
+        rate=500.0,
+        analog_names=solver.io.FT_CHANNELS,
+        analog=wrench,
+        analog_rate=500.0,
+        source="ft",
+    )
+    (track,) = solver.contact_tracks(hand, cap, [solver.ForceSensor("plate", pose, plate_height=h)], theta)
     assert hand.names[track.link] == hand.names[link]
-    np.testing.assert_allclose(track.forces[25], -(R @ f_s[25]), atol=1e-12)    # force ON the hand
+    np.testing.assert_allclose(track.forces[25], -(R @ f_s[25]), atol=1e-12)  # force ON the hand
     np.testing.assert_allclose(track.points[25], r_tip, atol=1e-9)
     assert np.all(np.isnan(track.points[:20]))
 
@@ -143,6 +151,7 @@ def test_lm_steps_only_lower_the_cost_and_reach_scipys_optimum(setup):
 
     from solver.ik import _lm, _Problem, _start
     from solver.spatial import rigid_fit
+
     hand, ms, rng, _t, theta, _root, clean = setup
     frames = np.array([10, 400, 900, 1300])
     x = clean[frames] + rng.normal(scale=1e-4, size=clean[frames].shape)
@@ -162,14 +171,21 @@ def test_lm_steps_only_lower_the_cost_and_reach_scipys_optimum(setup):
     links = np.array(ms.links)
     lo, hi = hand.limits.T
     for k, f in enumerate(frames):
+
         def fun(p, k=k):
             T = twist_exp(p[:6]) @ root0[k]
             fr = solver.forward_kinematics(hand, p[6:], T)
             on = np.where(links[:, None, None] >= 0, fr[np.maximum(links, 0)], T[None])
             return (np.einsum("kij,kj->ki", on[:, :3, :3], ms.offsets) + on[:, :3, 3] - x[k]).ravel()
-        sol = least_squares(fun, np.r_[np.zeros(6), prob.rest], bounds=(np.r_[np.full(6, -np.inf), lo],
-                            np.r_[np.full(6, np.inf), hi]), xtol=1e-12, ftol=1e-12)
-        assert costs[-1, k] <= 1.01 * np.sum(sol.fun ** 2) + 1e-12, (f, costs[-1, k], np.sum(sol.fun ** 2))
+
+        sol = least_squares(
+            fun,
+            np.r_[np.zeros(6), prob.rest],
+            bounds=(np.r_[np.full(6, -np.inf), lo], np.r_[np.full(6, np.inf), hi]),
+            xtol=1e-12,
+            ftol=1e-12,
+        )
+        assert costs[-1, k] <= 1.01 * np.sum(sol.fun**2) + 1e-12, (f, costs[-1, k], np.sum(sol.fun**2))
         assert np.degrees(np.abs(fit.theta[k] - theta[f]).max()) < 2.0
 
 
@@ -177,7 +193,7 @@ def test_a_jumping_marker_is_dropped_listed_and_its_frames_flagged(setup):
     hand, ms, rng, t, theta, _root, clean = setup
     x = clean + rng.normal(scale=1e-4, size=clean.shape)
     k = ms.names.index("index_middle")
-    x[600:620, k] += (0.0, 0.03, 0.0)                                          # knocked 3 cm sideways
+    x[600:620, k] += (0.0, 0.03, 0.0)  # knocked 3 cm sideways
     cap = Capture(times=t, rate=500.0, marker_names=ms.names, markers=x, source="bumped")
     res = solver.solve_ik(hand, ms, cap)
     assert res.flagged[600:620].all() and res.flagged.sum() <= 30

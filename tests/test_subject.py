@@ -4,85 +4,17 @@ by up to ±10 %, glove markers a few mm off their nominal places on the bones (u
 gaps, 0.2 mm noise, two markers' labels swapped for 30 frames; smooth random finger motion (sums of
 sines inside the limits) over 3000 frames at 100 Hz.  Independent checks: the truth of the generator,
 and scipy.optimize.least_squares on single frames with a residual written from forward_kinematics."""
+
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
 import solver
-from solver.capture import Capture
 from solver.errors import IcapError
-from solver.kinematics import HandModel
-from solver.markerset import MarkerSet, marker_positions
+from solver.markerset import MarkerSet
 from solver.spatial import twist_exp
 
-RATE, FRAMES, SWAP_AT, SWAP = 100.0, 3000, 1200, ("index_middle", "middle_middle")
-# the lengths a glove determines: thumb metacarpal and proximal phalanx, the fingers' proximal phalanges
-DETERMINED_LENGTHS = ("thumb_proximal.flex", "thumb_distal.flex", "index_middle.flex", "middle_middle.flex",
-                      "ring_middle.flex", "little_middle.flex")
-
-
-def subject(hand_length, rng):
-    """default_hand(hand_length) with every joint-to-joint distance scaled by U(0.9, 1.1)."""
-    base = solver.default_hand(hand_length)
-    off = base.offsets.copy()
-    ln = np.linalg.norm(off[:, :3, 3], axis=1)
-    vary = (base.parents >= 0) & (ln > 1e-9)
-    off[:, :3, 3] *= np.where(vary, rng.uniform(0.9, 1.1, base.n), 1.0)[:, None]
-    return HandModel(base.names, base.parents, off, base.axes, proxies=base.proxies, limits=base.limits)
-
-
-def glove_markers(model, rng):
-    """The glove: three on the back of the hand, proximal + middle phalanx of each finger, proximal +
-    distal phalanx of the thumb; each at mid-bone on the dorsal midline, then moved by up to 3 mm along
-    the bone, 2 mm sideways and 1-3 mm above the skin."""
-    size = model.offsets[model.index("index_proximal.abd"), 0, 3] / 0.0713
-    names, links, offs = [], [], []
-    palm = model.index("palm.dev")
-    for n, p in (("hand_radial", (0.065, 0.022, 0.018)), ("hand_ulnar", (0.06, -0.028, 0.016)),
-                 ("hand_proximal", (0.02, 0.0, 0.02))):
-        names.append(n)
-        links.append(palm)
-        offs.append(np.array(p) * size + rng.uniform(-0.003, 0.003, 3))
-    for f in ("thumb", "index", "middle", "ring", "little"):
-        for seg in (("proximal", "distal") if f == "thumb" else ("proximal", "middle")):
-            link = model.index(f"{f}_{seg}.flex")
-            kids, on = model.children(link), model.proxy_links == link
-            length = (np.linalg.norm(model.offsets[kids[0], :3, 3]) if kids else
-                      np.max(model.proxy_centers[on, 0] + model.proxy_radii[on]))
-            names.append(f"{f}_{seg}")
-            links.append(link)
-            offs.append(np.array([0.55 * length, 0.0, model.proxy_radii[on].mean()])
-                        + rng.uniform([-0.003, -0.002, 0.001], [0.003, 0.002, 0.003]))
-    return MarkerSet(names, links, np.array(offs))
-
-
-def motion(model, rng, frames=FRAMES):
-    """θ(t): mid-range plus 0.4 × range × (a sum of three sines of 0.1-0.8 Hz) / 3, inside the limits;
-    the hand turns and drifts."""
-    t = np.arange(frames) / RATE
-    lo, hi = model.limits.T
-    s = sum(np.sin(2 * np.pi * rng.uniform(0.1, 0.8, model.n) * t[:, None] + rng.uniform(0, 2 * np.pi, model.n))
-            for _ in range(3)) / 3
-    root = twist_exp(np.stack([0.4 * np.sin(0.3 * t), 0.3 * np.cos(0.2 * t), 0.2 * np.sin(0.1 * t),
-                               0.1 * np.sin(0.5 * t), 0.05 * np.cos(0.3 * t), 0.8 + 0.02 * np.cos(t)], 1))
-    return t, (lo + hi) / 2 + 0.4 * (hi - lo) * s, root
-
-
-def glove_take(hand_length, seed, swap=SWAP, frames=FRAMES):
-    """(capture, true model, true θ (T, n), swapped frames) of a synthetic glove subject."""
-    rng = np.random.default_rng(seed)
-    model = subject(hand_length, rng)
-    ms = glove_markers(model, rng)
-    t, theta, root = motion(model, rng, frames)
-    x = marker_positions(model, ms, theta, root) + rng.normal(scale=2e-4, size=(frames, len(ms.names), 3))
-    x[rng.random(x.shape[:2]) < 0.10] = np.nan
-    swapped = np.arange(SWAP_AT, SWAP_AT + 30)
-    if swap:
-        a, b = ms.names.index(swap[0]), ms.names.index(swap[1])
-        x[swapped, a], x[swapped, b] = x[swapped, b].copy(), x[swapped, a].copy()
-    cap = Capture(times=t, rate=RATE, marker_names=ms.names, markers=x, source=f"glove{seed}")
-    return cap, model, theta, swapped
-
+from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, SWAP_AT, glove_take
 
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)]
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
@@ -122,7 +54,7 @@ def glove(request):
 
 def test_glove_joint_angles_within_3_degrees_rms(glove):
     err = np.degrees(glove["ik"].theta - glove["theta"])[:, glove["det"]]
-    rms = np.sqrt(np.mean(err ** 2))
+    rms = np.sqrt(np.mean(err**2))
     _check(glove, "rms", rms < 3.0, f"joint angle RMS error {rms:.2f} deg")
 
 
@@ -139,8 +71,12 @@ def test_glove_no_jump_the_truth_does_not_have(glove):
     true = np.degrees(np.abs(np.diff(glove["theta"][:, det], axis=0)))
     excess = est - np.maximum(true, 5.0)
     t, j = np.unravel_index(np.argmax(excess), excess.shape)
-    _check(glove, "jumps", excess.max() <= 0,
-           f"frame {t + 1}: joint {np.array(glove['model'].names)[det][j]} jumps {est[t, j]:.1f} deg")
+    _check(
+        glove,
+        "jumps",
+        excess.max() <= 0,
+        f"frame {t + 1}: joint {np.array(glove['model'].names)[det][j]} jumps {est[t, j]:.1f} deg",
+    )
 
 
 def test_glove_mislabelled_frames_flagged_and_listed(glove):
@@ -158,7 +94,7 @@ def test_glove_reports_what_the_markers_cannot_determine(glove):
     rest = np.clip(0.0, *glove["model"].limits[~glove["det"]].T)
     np.testing.assert_allclose(ik.theta[:, ~glove["det"]], np.broadcast_to(rest, (FRAMES, len(rest))))
     assert any("do not determine" in s and "palm.flex" in s for s in ik.issues + fit.issues)
-    assert 0.15 < np.median(fit.residual_mm) < 0.6                      # ~ the 0.2 mm/axis noise
+    assert 0.15 < np.median(fit.residual_mm) < 0.6  # ~ the 0.2 mm/axis noise
 
 
 def _scipy_frame(model, ms, x_meas, theta0, root0, free):
@@ -171,14 +107,22 @@ def _scipy_frame(model, ms, x_meas, theta0, root0, free):
         th[free] = p[6:]
         T = twist_exp(p[:6]) @ root0
         frames = solver.forward_kinematics(model, th, T)
-        x = np.einsum("kij,kj->ki", frames[np.array(ms.links)][:, :3, :3], ms.offsets) + \
-            frames[np.array(ms.links)][:, :3, 3]
+        x = (
+            np.einsum("kij,kj->ki", frames[np.array(ms.links)][:, :3, :3], ms.offsets)
+            + frames[np.array(ms.links)][:, :3, 3]
+        )
         return (x - x_meas)[ok].ravel()
 
     p0 = np.r_[np.zeros(6), theta0[free]]
-    sol = least_squares(fun, p0, bounds=(np.r_[np.full(6, -np.inf), lo], np.r_[np.full(6, np.inf), hi]),
-                        x_scale="jac", xtol=1e-12, ftol=1e-12)
-    return np.sum(sol.fun ** 2)
+    sol = least_squares(
+        fun,
+        p0,
+        bounds=(np.r_[np.full(6, -np.inf), lo], np.r_[np.full(6, np.inf), hi]),
+        x_scale="jac",
+        xtol=1e-12,
+        ftol=1e-12,
+    )
+    return np.sum(sol.fun**2)
 
 
 def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
@@ -191,13 +135,16 @@ def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
     ik = solver.solve_ik(fit.model, fit.marker_set, cap, prior=0.0, smooth=0.0, iterations=10, tol=1e-4)
     free = np.flatnonzero([n not in ik.undetermined for n in fit.model.names])
     rng = np.random.default_rng(0)
-    frames = rng.choice(np.flatnonzero(~ik.flagged & (ik.markers_seen == len(fit.marker_set.names))), 4,
-                        replace=False)
+    frames = rng.choice(np.flatnonzero(~ik.flagged & (ik.markers_seen == len(fit.marker_set.names))), 4, replace=False)
     for t in frames:
         ours = (ik.residual_mm[t] * 1e-3) ** 2 * ik.markers_seen[t]
-        best = min(_scipy_frame(fit.model, fit.marker_set, cap.markers[t], th, ik.root[t], free)
-                   for th in (ik.theta[t], np.clip(ik.theta[t] + np.radians(10) * rng.choice([-1, 1], fit.model.n),
-                                                   *fit.model.limits.T)))
+        best = min(
+            _scipy_frame(fit.model, fit.marker_set, cap.markers[t], th, ik.root[t], free)
+            for th in (
+                ik.theta[t],
+                np.clip(ik.theta[t] + np.radians(10) * rng.choice([-1, 1], fit.model.n), *fit.model.limits.T),
+            )
+        )
         assert ours <= 1.02 * best + 13 * (1e-5) ** 2, (t, ours, best)
     default = glove["ik"]
     assert np.all(default.residual_mm[frames] >= 0.98 * ik.residual_mm[frames])
@@ -219,7 +166,7 @@ def test_marker_protocols_by_name():
     assert len(glove) == 13 and sum(b == "palm" for b in glove.values()) == 3
     assert solver.marker_protocol("Dorsal clusters")["ring_middle"] == "ring_middle"
     assert len(solver.marker_protocol("tip-only")) == 8
-    names = [f"RH:{n.title()}" for n in glove]                              # a lab's prefixes and case
+    names = [f"RH:{n.title()}" for n in glove]  # a lab's prefixes and case
     assert solver.marker_protocol("glove", names)["RH:Index_Middle"] == "index_middle"
     with pytest.raises(IcapError, match="unknown marker protocol 'mitten'"):
         solver.marker_protocol("mitten")
@@ -234,7 +181,7 @@ def test_marker_protocols_by_name():
 def test_undetermined_joints_of_the_layouts():
     hand = solver.default_hand()
     ms = solver.default_marker_set(hand)
-    assert solver.undetermined_joints(hand, ms) == ()                     # forearm markers: the wrist is seen
+    assert solver.undetermined_joints(hand, ms) == ()  # forearm markers: the wrist is seen
     no_forearm = MarkerSet(ms.names[3:], ms.links[3:], ms.offsets[3:])
     assert set(solver.undetermined_joints(hand, no_forearm)) == {"palm.flex", "palm.dev"}
     tips = solver.marker_protocol("tip_only")
