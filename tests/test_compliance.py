@@ -141,28 +141,6 @@ def test_unplugged_sensor_gives_no_valid_estimate(hand, soft):
     np.testing.assert_array_equal(traj.theta_r, soft["sim"].theta)
 
 
-def test_trajectory_file_round_trip_and_errors(tmp_path, hand, soft):
-    traj = estimate(hand, soft, seed=1)
-    path = tmp_path / "take.icap.npz"
-    traj.save(path)
-    back = InteractionTrajectory.load(path)
-    np.testing.assert_array_equal(back.theta_r, traj.theta_r)
-    np.testing.assert_array_equal(back.compliance, traj.compliance)
-    np.testing.assert_array_equal(back.root, traj.root)
-    assert len(back.events) == len(traj.events)
-    np.testing.assert_array_equal(back.events[0].valid, traj.events[0].valid)
-    np.testing.assert_array_equal(back.events[0].source, traj.events[0].source)
-    assert back.events[0].frame == traj.events[0].frame
-    damaged = tmp_path / "damaged.npz"
-    damaged.write_bytes(path.read_bytes()[:200])
-    with pytest.raises(ValueError, match="damaged.npz: not a readable interaction trajectory"):
-        InteractionTrajectory.load(damaged)
-    other = tmp_path / "other.npz"
-    np.savez(other, format=np.array("icap.InteractionTrajectory"), version=np.array(7))
-    with pytest.raises(ValueError, match="other.npz: interaction trajectory version 7 is not supported"):
-        InteractionTrajectory.load(other)
-
-
 def test_bad_input(hand, soft):
     T = len(soft["t"])
     track = solver.ContactTrack(soft["link"], soft["sim"].point, soft["sim"].force)

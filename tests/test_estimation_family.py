@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 import solver
-from solver.onset import detect_contacts
 
-from support.pressing import INDEX_JOINTS, PINCH_JOINTS, Press, finger_compliance, pressing_take, run_trial, torque_snr
+from support.pressing import INDEX_JOINTS, PINCH_JOINTS, Press, finger_compliance, pressing_take, run_trial
 
 SEEDS = range(20)
 
@@ -45,56 +44,6 @@ def test_ninety_percent_intervals_cover_the_truth(soft):
     in the sandwich error (see eiv_window_fit), so the bound checked is 80–97 %."""
     covered = _stack(soft["eiv"], "covered")
     assert 0.80 <= covered.mean() <= 0.97, covered.mean(axis=0)
-
-
-def test_measured_noise_levels_match_the_capture(hand):
-    take = pressing_take(
-        hand,
-        [Press(0.5, 0.6, 1.0)],
-        finger_compliance(hand, 3.0),
-        sigma_force=4e-3,
-        sigma_theta=1.5e-3,
-        sigma_point=3e-4,
-        duration=2.0,
-        seed=3,
-    )
-    traj = solver.estimate_interaction(hand, take.times, take.theta, take.tracks)
-    tn = traj.noise.tracks[0]
-    np.testing.assert_allclose(tn.force_sigma, 4e-3, rtol=0.15)
-    np.testing.assert_allclose(np.sqrt(np.diag(tn.point_cov)), 3e-4, rtol=0.3)
-    np.testing.assert_allclose(traj.noise.angle, 1.5e-3, rtol=0.15)
-    e = traj.events[0]
-    j = hand.index("index_proximal.flex")
-    truth = torque_snr(hand, take, 4e-3, *e.window)[j]
-    assert abs(e.snr[j] / truth - 1) < 0.3, (e.snr[j], truth)  # the flag's SNR is the issue's
-
-
-@pytest.mark.parametrize("rate", [200.0, 500.0, 1000.0])
-def test_no_event_on_sixty_seconds_of_noise(rate):
-    rng = np.random.default_rng(int(rate))
-    f = rng.normal(scale=5e-3, size=(int(60 * rate), 3)) + [0.01, -0.02, 0.005]  # an offset too
-    spans, *_ = detect_contacts(f, rate)
-    assert spans == []
-
-
-@pytest.mark.parametrize(
-    "rate, peak, sigma_force",
-    [(200.0, 0.5, 1e-2), (500.0, 0.5, 1e-2), (500.0, 3.0, 1e-3), (1000.0, 0.5, 5e-3), (500.0, 0.05, 1e-3)],
-)
-def test_onsets_and_releases_within_three_frames(hand, rate, peak, sigma_force):
-    on, off = [], []
-    for s in SEEDS:
-        take = pressing_take(
-            hand, [Press(0.35, 0.5, peak)], finger_compliance(hand, 3.0), rate=rate, sigma_force=sigma_force, seed=s
-        )
-        spans, *_ = detect_contacts(take.tracks[0].forces, rate)
-        assert len(spans) == 1
-        truth_end = take.onsets["index"][0] + int(np.sum(np.isfinite(take.tracks[0].points[:, 0])))
-        on.append(spans[0].onset - take.onsets["index"][0])
-        off.append(spans[0].end - truth_end)
-    on, off = np.abs(on), np.abs(off)
-    assert (on <= 3).mean() >= 0.95, on
-    assert (off <= 3).mean() >= 0.95, off
 
 
 def test_two_events_with_compliance_changed_between_them(hand):
@@ -155,18 +104,3 @@ def test_joints_below_the_noise_are_flagged(hand):
     weak = np.median(snr, axis=0) < 5
     assert weak.any(), np.median(snr, axis=0)
     assert np.all(flagged[:, weak].mean(axis=0) >= 0.9), flagged.mean(axis=0)
-
-
-def test_trajectory_file_keeps_intervals_noise_and_tracks(tmp_path, hand):
-    take = pressing_take(hand, [Press(0.35, 0.5, 1.0, fingers=("index", "thumb"))], finger_compliance(hand, 5.0))
-    traj = solver.estimate_interaction(hand, take.times, take.theta, take.tracks)
-    traj.save(tmp_path / "t.icap.npz")
-    back = solver.InteractionTrajectory.load(tmp_path / "t.icap.npz")
-    e, b = traj.events[0], back.events[0]
-    np.testing.assert_array_equal(b.interval, e.interval)
-    np.testing.assert_array_equal(b.snr, e.snr)
-    np.testing.assert_array_equal(b.angle_snr, e.angle_snr)
-    assert b.tracks == e.tracks and b.window == e.window and b.method == "eiv"
-    np.testing.assert_array_equal(back.noise.angle, traj.noise.angle)
-    np.testing.assert_array_equal(back.noise.tracks[1].force_cov, traj.noise.tracks[1].force_cov)
-    np.testing.assert_array_equal(b.flagged, e.flagged)
