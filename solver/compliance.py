@@ -12,13 +12,15 @@ are checked (§4.3) and invalid joints fall back, flagged.  C(t) is log-linear b
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.stats import t as student_t
 
 from .errors import IcapError, warn_issues
-from .kinematics import Pose
+from .kinematics import HandModel, Pose
 from .noise import TrackNoise, angle_noise, measured_torque_variance, point_noise, torque_noise_variance
 from .onset import ContactSpan, away_from, centred_mean, detect_contacts
 from .trajectory import ContactEvent, InteractionTrajectory, NoiseLevels
@@ -478,22 +480,22 @@ def _track_issues(model, tracks, found, false_alarms_per_hour):
 
 
 def estimate_interaction(
-    model,
-    times,
-    theta,
-    tracks,
-    root=None,
+    model: HandModel,
+    times: ArrayLike,
+    theta: ArrayLike,
+    tracks: Sequence[ContactTrack],
+    root: ArrayLike | None = None,
     *,
-    pre=0.15,
-    post=0.15,
-    degree=3,
-    method="eiv",
-    false_alarms_per_hour=1.0,
-    force_cutoff=None,
-    prior=None,
-    rule=ValidityRule(),
-    torque_noise="model",
-):
+    pre: float = 0.15,
+    post: float = 0.15,
+    degree: int = 3,
+    method: str | Callable = "eiv",
+    false_alarms_per_hour: float = 1.0,
+    force_cutoff: float | None = None,
+    prior: ArrayLike | None = None,
+    rule: ValidityRule = ValidityRule(),
+    torque_noise: str = "model",
+) -> InteractionTrajectory:
     """The interaction trajectory of a capture (§3.3, §3.4): compliance C per contact event from the
     window around its onset, C(t) between events, θr = θ − C τ (eq. 1).
 

@@ -490,7 +490,7 @@ def _clamp(theta, model, source, issues):
 
 def hand_angles_from_bvh(
     source, model=None, *, name_map="auto", side="auto", rest="file", scale=None, up=None, align_bones=True
-):
+) -> HandAngles:
     """Joint angles of an iCap hand from a BVH hand or skeleton (a glove, a solved mocap body).
 
     source: a BVH path, a Capture from :func:`solver.io.bvh.read_bvh` (``scale``/``up`` then come from that

@@ -826,7 +826,7 @@ def solve_ik(
     smooth=1e-4,
     smooth_tol=0.08,
     max_jump_span=0.5,
-):
+) -> IKResult:
     """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
 
     Returns an :class:`IKResult`: theta ``(T, n)``, root ``(T, 4, 4)``, flagged ``(T,)``, residual_mm

@@ -573,7 +573,7 @@ def _subject_result(st, base_model):
     )
 
 
-def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, iterations=40):
+def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, iterations=40) -> SubjectFit:
     """Fit the subject's hand to ``capture``: segment lengths, marker offsets and poses together.
 
     capture: a :class:`solver.Capture`; assignment: ``{marker name: bone name}`` (bone = the part of

@@ -9,6 +9,7 @@ and signal-to-noise ratio, the tracks of each event and its fit window; version 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -130,7 +131,7 @@ class InteractionTrajectory:
         self.events = list(self.events or [])
         self.issues = list(self.issues or [])
 
-    def save(self, path):
+    def save(self, path: str | Path) -> None:
         """Write a versioned .npz (no pickled objects)."""
         n = self.theta_r.shape[1]
         arrays = dict(
@@ -150,7 +151,7 @@ class InteractionTrajectory:
             np.savez_compressed(fh, **arrays)
 
     @classmethod
-    def load(cls, path):
+    def load(cls, path: str | Path) -> InteractionTrajectory:
         """Read a file written by :meth:`save` (version 1 or 2); IcapError naming the file when it is
         another version, another kind of file, or damaged."""
         d = _read_npz(path)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import inspect
 from pathlib import Path
 
+from ..capture import Capture
 from ..errors import IcapError, warn_issues
 from .bvh import BVHSkeleton, bvh_local_rotations, read_bvh
 from .c3d_file import read_c3d, write_c3d
@@ -61,7 +62,7 @@ def reader_for(path):
     raise IcapError(f"{path}: not a capture file icap can read (C3D, TSV, TRC, BVH or CSV)")
 
 
-def read_capture(path, **options):
+def read_capture(path: str | Path, **options) -> Capture:
     """Read a capture file (see :func:`reader_for` for how its format is chosen) into a Capture.
 
     Options go to the reader: ``read_bvh(scale=, up=)``, ``read_tsv(units=)``, ``read_trc(units=)``,
