@@ -18,9 +18,11 @@ def register():
     for cls in _classes:
         bpy.utils.register_class(cls)
     properties.register()
+    bpy.types.TOPBAR_MT_file_import.append(operators.menu_import)
 
 
 def unregister():
+    bpy.types.TOPBAR_MT_file_import.remove(operators.menu_import)
     properties.unregister()
     for cls in reversed(_classes):
         bpy.utils.unregister_class(cls)

@@ -10,6 +10,7 @@ import bpy
 import numpy as np
 
 from . import convert
+from . import timing as _timing
 
 LINEAR = 1  # index of 'LINEAR' in Keyframe.interpolation
 
@@ -39,39 +40,59 @@ def new_action(obj, name):
     return action
 
 
-def write_pose(action, obj, model, theta, frame_start=1):
-    """Rotation keys of every bone for joint angles theta (T, n), one key per frame from frame_start."""
+def _frames(n, frame_start, frames):
+    return frame_start + np.arange(n, dtype=np.float64) if frames is None else np.asarray(frames, np.float64)
+
+
+def write_pose(action, obj, model, theta, frame_start=1, frames=None, root=None, bones=None):
+    """Rotation keys of every bone for joint angles theta (T, n), at ``frames`` (T,) (default one a frame
+    from frame_start).  root (T, 4, 4): the hand's root poses in the armature's space (the capture's
+    lab), keyed on the root bones (location and rotation), so the object stays where the user put it:
+    a root bone's pose matrix rest·B = root·rest·R_hinges, i.e. B = rest⁻¹·root·rest·R_hinges.
+    bones: {model bone: pose bone name} (:func:`convert.bone_map`; default the model's names)."""
     groups = convert.bone_groups(model)
-    frames = frame_start + np.arange(len(theta), dtype=np.float64)
+    parents = convert.bone_parents(model, groups)
+    frames = _frames(len(theta), frame_start, frames)
     for bone, q in convert.bone_quaternions(model, groups, theta).items():
-        path = f'pose.bones["{bone}"].rotation_quaternion'
+        name = bones[bone] if bones else bone
+        path = f'pose.bones["{name}"]'
+        if root is not None and parents[bone] is None:
+            rest = convert.array(obj.data.bones[name].matrix_local)
+            Rh = np.tile(np.eye(4), (len(q), 1, 1))
+            Rh[:, :3, :3] = convert.solver.spatial.matrix_from_quaternion(q)
+            loc, q, _ = convert.decompose(np.linalg.inv(rest) @ np.asarray(root) @ rest @ Rh)
+            for i in range(3):
+                _write_curve(action, obj, path + ".location", i, name, frames, loc[:, i])
         for i in range(4):
-            _write_curve(action, obj, path, i, bone, frames, q[:, i])
+            _write_curve(action, obj, path + ".rotation_quaternion", i, name, frames, q[:, i])
 
 
-def _hinge_curves(model, prop):
+def _hinge_curves(model, prop, bones=None):
     """Where each hinge's value of a per-hinge bone property ``prop`` is animated: (bone, the bone's
     joints, joint, F-curve data path, array index), one per joint (an array property, indexed by
     hinge, when the bone has several)."""
     for bone, js in convert.bone_groups(model):
+        name = bones[bone] if bones else bone
         for k, j in enumerate(js):
-            yield bone, js, j, f'pose.bones["{bone}"]["{prop}"]', k if len(js) > 1 else 0
+            yield name, js, j, f'pose.bones["{name}"]["{prop}"]', k if len(js) > 1 else 0
 
 
-def write_bone_property(action, obj, model, prop, values, frame_start=1):
+def write_bone_property(action, obj, model, prop, values, frame_start=1, frames=None, bones=None):
     """An animated ID property ``prop`` on each pose bone: one value per hinge of the bone (an array
-    when it has several), keyed every frame from values (T, n)."""
-    frames = frame_start + np.arange(len(values), dtype=np.float64)
-    for bone, js, j, path, index in _hinge_curves(model, prop):
+    when it has several), keyed at ``frames`` (T,) (default every frame from frame_start) from values
+    (T, n).  bones: as in :func:`write_pose`."""
+    frames = _frames(len(values), frame_start, frames)
+    for bone, js, j, path, index in _hinge_curves(model, prop, bones):
         if index == 0:  # the property itself, at the first frame's value
             obj.pose.bones[bone][prop] = [float(values[0, i]) for i in js] if len(js) > 1 else float(values[0, j])
         _write_curve(action, obj, path, index, bone, frames, values[:, j])
 
 
-def write_object_motion(action, obj, T_world, frame_start=1, scale=None):
-    """Location and rotation keys of an object for its world poses T_world (T, 4, 4) (no parent)."""
+def write_object_motion(action, obj, T_world, frame_start=1, scale=None, frames=None):
+    """Location and rotation keys of an object for poses T_world (T, 4, 4) of its matrix_basis (its
+    world poses when it has no parent), at ``frames`` (default one a frame from frame_start)."""
     T_world = np.asarray(T_world, float)
-    frames = frame_start + np.arange(len(T_world), dtype=np.float64)
+    frames = _frames(len(T_world), frame_start, frames)
     obj.rotation_mode = "QUATERNION"
     q = convert.solver.spatial.quaternion_from_matrix(T_world[:, :3, :3])
     for i in range(3):
@@ -93,10 +114,13 @@ def refresh(obj):
         obj.animation_data.action_slot = slot
 
 
-def marker_empties(context, capture, frame_start, action_prefix):
-    """One small empty per marker, its location keyed every frame; a gap takes the place where the
-    marker is next seen (after its last sighting, that last place)."""
-    frames = frame_start + np.arange(len(capture.times), dtype=np.float64)
+def marker_empties(context, capture, timing, action_prefix, parent=None, every_sample=False, on_made=None):
+    """One small empty per marker (child of ``parent``: the lab is the armature's space), its location
+    keyed on the scene frames of ``timing`` (:class:`timing.Timing`); a gap takes the place where the
+    marker is next seen (after its last sighting, that last place).  on_made(empty, action): e.g. to
+    mark them owned."""
+    frames = timing.key_frames(capture.times, every_sample)
+    at = timing.times(frames)
     made = []
     for k, name in enumerate(capture.marker_names):
         x = capture.markers[:, k].copy()
@@ -106,11 +130,16 @@ def marker_empties(context, capture, frame_start, action_prefix):
         idx = np.flatnonzero(seen)
         fill = idx[np.clip(np.searchsorted(idx, np.arange(len(x))), 0, len(idx) - 1)]
         x[~seen] = x[fill[~seen]]
-        e = bpy.data.objects.new(f"iCap marker {name}", None)
+        x = _timing.resample(capture.times, x, at)
+        e = bpy.data.objects.new(f"{action_prefix} {name}", None)
         e.empty_display_type = "PLAIN_AXES"
         e.empty_display_size = 0.004
         context.collection.objects.link(e)
+        if parent is not None:
+            e.parent = parent
         act = new_action(e, f"{action_prefix} {name}")
+        if on_made is not None:
+            on_made(e, act)
         for i in range(3):
             _write_curve(act, e, "location", i, "Object Transforms", frames, x[:, i])
         refresh(e)
@@ -118,7 +147,7 @@ def marker_empties(context, capture, frame_start, action_prefix):
     return made
 
 
-def read_bone_property(action, obj, model, prop, frames):
+def read_bone_property(action, obj, model, prop, frames, bones=None):
     """Values (T, n) of an animated per-hinge property at the given frames, from its F-curves in
     ``action`` (keys interpolated linearly, as written); None if any hinge has no curve."""
     curves = {}
@@ -129,7 +158,7 @@ def read_bone_property(action, obj, model, prop, frames):
                 if bag is not None:
                     curves.update({(fc.data_path, fc.array_index): fc for fc in bag.fcurves})
     out = np.empty((len(frames), model.n))
-    for _, _, j, path, index in _hinge_curves(model, prop):
+    for _, _, j, path, index in _hinge_curves(model, prop, bones):
         fc = curves.get((path, index))
         if fc is None or len(fc.keyframe_points) == 0:
             return None

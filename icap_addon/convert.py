@@ -228,9 +228,137 @@ class BVHQuery:
         return closest, normal, dist
 
 
-def mesh_body(obj, depsgraph):
-    """A solver Body from a Blender mesh object: its evaluated mesh triangulated, in its own frame at
-    its world pose (scale baked into the vertices); Rigid Body settings give dynamic / mass / friction."""
+SHELL_THICKNESS = 0.001  # m: an open surface is simulated as a closed shell this thick around it
+
+
+def _edges(F):
+    """Undirected edges (E, 2) of faces (F, 3), their use counts, and each face edge's index (F*3,)."""
+    e = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    uniq, inv, counts = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+    return uniq, counts, inv.ravel()
+
+
+def _signed_volume(V, F):
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def _vertex_normals(V, F):
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    vn = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(vn, F[:, k], n)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+
+
+def _shell(V, F, thickness):
+    """A closed shell of ``thickness`` around the open surface (V, F): the surface offset by ±h/2 along
+    its vertex normals, the lower copy flipped, walls along its boundary edges -> (V', F')."""
+    n = _vertex_normals(V, F) * (thickness / 2)
+    nv = len(V)
+    directed = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
+    _, counts, inv = _edges(F)
+    a, b = directed[counts[inv] == 1].T  # boundary edges, as their face runs them
+    walls = np.concatenate([np.stack([a, a + nv, b + nv], 1), np.stack([a, b + nv, b], 1)])
+    return np.concatenate([V + n, V - n]), np.concatenate([F, F[:, ::-1] + nv, walls])
+
+
+def clean_mesh(V, F, name, thickness=SHELL_THICKNESS):
+    """A triangle mesh (V (N, 3), F (M, 3), metres) as the solver needs it (solver.contact.check_mesh)
+    -> (V', F', issues naming ``name``): coincident vertices merged; zero-area, duplicate and flipped
+    duplicate triangles dropped; unused (loose) vertices dropped; a closed mesh whose normals point
+    inward flipped; an open surface (a sheet, or a two-sided sheet made of a face and its flipped copy)
+    made a closed shell ``thickness`` thick, so it is a contact surface from both sides."""
+    V, F = np.asarray(V, float).reshape(-1, 3), np.asarray(F, np.int64).reshape(-1, 3)
+    issues, fixed = [], []
+    if len(V) == 0 or len(F) == 0:
+        raise solver.IcapError(f"mesh {name!r}: has no faces")
+    ext = max(float(np.ptp(V, axis=0).max()), 1e-12)
+    _, first, inv = np.unique(
+        np.round(V / (1e-7 * ext)).astype(np.int64), axis=0, return_index=True, return_inverse=True
+    )
+    if len(first) < len(V):
+        fixed.append(f"{len(V) - len(first)} coincident vertices merged")
+    V, F = V[first], inv.ravel()[F]
+    area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    good = area2 > 1e-10 * ext**2
+    if (~good).any():
+        fixed.append(f"{int((~good).sum())} zero-area triangles dropped")
+    F = F[good]
+    if len(F) == 0:
+        raise solver.IcapError(f"mesh {name!r}: every triangle has zero area")
+    _, keep = np.unique(np.sort(F, axis=1), axis=0, return_index=True)
+    if len(keep) < len(F):
+        fixed.append(f"{len(F) - len(keep)} duplicate (or flipped duplicate) triangles dropped")
+    F = F[np.sort(keep)]
+    used = np.unique(F)
+    if len(used) < len(V):
+        fixed.append(f"{len(V) - len(used)} loose vertices dropped")
+    remap = np.full(len(V), -1)
+    remap[used] = np.arange(len(used))
+    V, F = V[used], remap[F]
+    if fixed:
+        issues.append(f"mesh {name!r} cleaned for the solver (not in your mesh): {', '.join(fixed)}")
+    _, counts, _ = _edges(F)
+    if np.all(counts == 2):
+        if _signed_volume(V, F) < 0:
+            F = F[:, ::-1].copy()
+            issues.append(f"mesh {name!r}: its normals point inward; flipped for the solver (recalculate them)")
+        return V, F, issues
+    V, F = _shell(V, F, thickness)
+    issues.append(f"mesh {name!r} is an open surface: simulated from both sides, as a {thickness * 1e3:g} mm shell")
+    return V, F, issues
+
+
+def rigid_and_scale(M, what):
+    """(4, 4) world matrix -> (its rigid part (4, 4), its uniform scale); IcapError naming ``what`` when
+    it is scaled differently along its axes (or sheared)."""
+    M = np.asarray(M, float)
+    s = np.linalg.norm(M[:3, :3], axis=0)
+    R = M[:3, :3] / s
+    if np.ptp(s) > 1e-4 * s.max() or not np.allclose(R.T @ R, np.eye(3), atol=1e-4):
+        raise solver.IcapError(f"{what} is scaled non-uniformly ({s.round(4).tolist()}): apply or even its scale")
+    out = M.copy()
+    out[:3, :3] = R
+    return out, float(s.mean())
+
+
+def scaled_model(model, k):
+    """The hand model ``k`` times as large (offsets' translations, proxy centres and radii)."""
+    if k == 1.0:
+        return model
+    d = model.to_dict()
+    off = np.array(d["offsets"], float)
+    off[:, :3, 3] *= k
+    d["offsets"] = off.tolist()
+    for p in d["proxies"]:
+        p["center"] = [c * k for c in p["center"]]
+        p["radius"] *= k
+    return solver.HandModel.from_dict(d)
+
+
+def solver_root(T_world_arm, unit, root_lab):
+    """The solver's root (T, 4, 4) (metres, rigid) and the hand's scale k: the capture's root poses
+    ``root_lab`` (T, 4, 4), in the armature's space (the lab), carried into the world by T_world_arm
+    ((4, 4), or (T, 4, 4) when the armature moves; Blender units) and ``unit`` (m per Blender unit):
+    x_m = unit · T_world_arm · x_lab, i.e. root = [R·R_root, k·R·t_root + unit·a] with k = unit·s."""
+    root_lab = np.asarray(root_lab, float)
+    A = np.broadcast_to(np.asarray(T_world_arm, float), (len(root_lab), 4, 4))
+    _, s = rigid_and_scale(A[0], "the armature")
+    W = A.copy()
+    W[:, :3, :3] /= s
+    W[:, :3, 3] *= unit
+    k = unit * s
+    R = root_lab.copy()
+    R[:, :3, 3] *= k
+    return W @ R, k
+
+
+def mesh_body(obj, depsgraph, unit=1.0, world=None, dynamic=None, name=None):
+    """A solver Body from a Blender mesh object, in the world (metres: Blender units × ``unit``): its
+    evaluated mesh triangulated and cleaned (:func:`clean_mesh`; never in the user's mesh), at identity
+    pose; ``world`` replaces its evaluated world matrix.  Rigid Body settings give dynamic / mass /
+    friction (``dynamic`` overrides).  -> (Body, issues)."""
     ev = obj.evaluated_get(depsgraph)
     mesh = ev.to_mesh()
     try:
@@ -239,24 +367,60 @@ def mesh_body(obj, depsgraph):
         mesh.vertices.foreach_get("co", V)
         F = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
         mesh.loop_triangles.foreach_get("vertices", F)
+        M = array(ev.matrix_world) if world is None else np.asarray(world, float)
     finally:
         ev.to_mesh_clear()
-    M = array(obj.matrix_world)
-    scale = np.linalg.norm(M[:3, :3], axis=0)
-    pose = M.copy()
-    pose[:3, :3] = M[:3, :3] / scale
-    V = V.reshape(-1, 3) * scale
-    F = F.reshape(-1, 3)
+    V = (V.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]) * unit
+    V, F, issues = clean_mesh(V, F.reshape(-1, 3), obj.name)
     rb = obj.rigid_body
-    dynamic = rb is not None and rb.type == "ACTIVE" and rb.enabled
-    friction = rb.friction if rb is not None else None
-    return solver.Body(
+    if dynamic is None:
+        dynamic = rb is not None and rb.type == "ACTIVE" and rb.enabled
+    body = solver.Body(
         V,
         F,
-        pose=pose,
         dynamic=dynamic,
-        mass=rb.mass if dynamic else None,
-        friction=friction,
-        name=obj.name,
+        mass=rb.mass if dynamic and rb is not None else None,
+        friction=rb.friction if rb is not None else None,
+        name=name or obj.name,
         query=BVHQuery(V, F),
     )
+    return body, issues
+
+
+def body_worlds(M0, poses, unit):
+    """World matrices (T, 4, 4) (Blender units) of an object at world matrix M0 (4, 4) when its solver
+    body (identity pose at the start, metres) moves by ``poses`` (T, 4, 4): x' = P(t)·x in metres."""
+    P = np.array(poses, float)
+    P[:, :3, 3] /= unit
+    return P @ np.asarray(M0, float)
+
+
+def decompose(M):
+    """Matrices (T, 4, 4) -> locations (T, 3), quaternions (T, 4) (w, x, y, z), scales (T, 3)."""
+    M = np.asarray(M, float)
+    s = np.linalg.norm(M[:, :3, :3], axis=1)
+    return M[:, :3, 3].copy(), solver.spatial.quaternion_from_matrix(M[:, :3, :3] / s[:, None, :]), s
+
+
+def bone_map(obj, model):
+    """{model bone: pose bone name}: each model bone found on the armature by its stored hinge names
+    (``icap_dofs``), so renamed bones still work; a bone without the metadata keeps its name.  IcapError
+    naming the missing bones (before anything is written)."""
+    by_dofs = {}
+    for pb in obj.pose.bones:
+        for d in pb.get("icap_dofs", []):
+            by_dofs[str(d)] = pb.name
+    out, missing = {}, []
+    for bone, js in bone_groups(model):
+        name = by_dofs.get(model.names[js[0]], bone if bone in obj.pose.bones and not by_dofs else None)
+        if name is None and bone in obj.pose.bones and "icap_dofs" not in obj.pose.bones[bone]:
+            name = bone
+        if name is None:
+            missing.append(bone)
+        out[bone] = name
+    if missing:
+        raise solver.IcapError(
+            f"armature {obj.name!r} has no bone carrying the hinges of {', '.join(map(repr, missing))} "
+            f"(deleted, or its icap_dofs property removed)"
+        )
+    return out

@@ -1,19 +1,39 @@
 """Operators: read properties, call the solver (through :mod:`workflow`), write the result, report.
 Each catches :class:`solver.IcapError` once and reports it (CANCELLED); work is done on arrays first,
 Blender data written last.  Classes: ICAP_OT_add_hand, ICAP_OT_import_capture, ICAP_OT_estimate,
-ICAP_OT_resimulate, ICAP_OT_clear, ICAP_FH_capture."""
+ICAP_OT_resimulate, ICAP_OT_clear, ICAP_FH_capture; menu_import (File › Import › iCap Capture).
+Every poll says why it fails (``poll_message_set``)."""
+
+import sys
+import threading
+import time
 
 import bpy
 from bpy_extras.io_utils import ImportHelper
 
-from . import rig, workflow
+from . import ownership, rig, workflow
 from ._solver import solver
-from .workflow import ACTION_PREFIX, CAPTURE_PROP, EVENTS_PROP
+from .workflow import CAPTURE_PROP
 
 
-def _armature_active(context):
+def _armature_active(cls, context):
     o = context.active_object
-    return o is not None and o.type == "ARMATURE"
+    if context.mode != "OBJECT":
+        cls.poll_message_set("Switch to Object Mode")
+        return False
+    if o is None or o.type != "ARMATURE":
+        cls.poll_message_set("Make an armature active (Add iCap Hand, or bind your rig)")
+        return False
+    return True
+
+
+def _icap_hand(cls, context):
+    if not _armature_active(cls, context):
+        return False
+    if rig.HAND_PROP not in context.active_object:
+        cls.poll_message_set("The active armature is not an iCap hand (Add iCap Hand, or bind your rig)")
+        return False
+    return True
 
 
 def _issues(issues):
@@ -41,12 +61,15 @@ class ICAP_OT_add_hand(bpy.types.Operator):
     proxy_meshes: bpy.props.BoolProperty(
         name="Renderable Proxies",
         description="Sphere meshes instead of empties, so that the hand renders",
-        default=False,
+        default=True,
     )
 
     @classmethod
     def poll(cls, context):
-        return context.mode == "OBJECT"
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Switch to Object Mode")
+            return False
+        return True
 
     def execute(self, context):
         try:
@@ -67,19 +90,29 @@ class ICAP_OT_add_hand(bpy.types.Operator):
 
 
 class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
-    """Import a capture (C3D, BVH or CSV with its setup JSON) onto the active iCap hand: IK motion into a
-    new action, the sensors' contact tracks kept for estimation"""
+    """File › Import › iCap Capture, the panel button and drag and drop (tooltip: bl_description)."""
+
+    bl_description = (
+        "Import a capture (C3D, BVH or CSV with its setup JSON) onto the active iCap hand: IK motion into a "
+        "new action, the sensors' contact tracks kept for estimation"
+    )
 
     bl_idname = "icap.import_capture"
     bl_label = "Import Capture"
     bl_options = {"REGISTER", "UNDO"}
-    filter_glob: bpy.props.StringProperty(default="*.c3d;*.bvh;*.csv", options={"HIDDEN"})
+    filter_glob: bpy.props.StringProperty(default="*.c3d;*.bvh;*.csv;*.tsv;*.trc", options={"HIDDEN"})
     markers: bpy.props.BoolProperty(
         name="Marker Empties", description="Show the capture's markers as animated empties", default=True
+    )
+    every_sample: bpy.props.BoolProperty(
+        name="Key Every Sample",
+        description="A key per capture sample (sub-frame) instead of one per scene frame",
+        default=False,
     )
 
     def draw(self, context):
         self.layout.prop(self, "markers")
+        self.layout.prop(self, "every_sample")
 
     def invoke(self, context, event):
         if self.filepath:  # dropped on the viewport: no file browser
@@ -88,13 +121,15 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
 
     @classmethod
     def poll(cls, context):
-        return _armature_active(context)
+        return _icap_hand(cls, context)
 
     def execute(self, context):
         wm = context.window_manager
         wm.progress_begin(0, 1)
         try:
-            take = workflow.import_capture(context, context.active_object, self.filepath, markers=self.markers)
+            take = workflow.import_capture(
+                context, context.active_object, self.filepath, markers=self.markers, every_sample=self.every_sample
+            )
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: {e}")
             return {"CANCELLED"}
@@ -109,8 +144,12 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
 
 
 class ICAP_OT_estimate(bpy.types.Operator):
-    """Estimate joint compliance and the reference trajectory of the imported capture; bake them as
-    animated properties icap_theta_r and icap_compliance on the pose bones, contact events as markers"""
+    """The Estimate step (tooltip: bl_description)."""
+
+    bl_description = (
+        "Estimate joint compliance and the reference trajectory of the imported capture; bake them as "
+        "animated properties icap_theta_r and icap_compliance on the pose bones, contact events as markers"
+    )
 
     bl_idname = "icap.estimate"
     bl_label = "Estimate Interaction"
@@ -118,7 +157,12 @@ class ICAP_OT_estimate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _armature_active(context) and CAPTURE_PROP in context.active_object
+        if not _icap_hand(cls, context):
+            return False
+        if CAPTURE_PROP not in context.active_object:
+            cls.poll_message_set("Import a capture onto this hand first")
+            return False
+        return True
 
     def execute(self, context):
         try:
@@ -135,8 +179,12 @@ class ICAP_OT_estimate(bpy.types.Operator):
 
 
 class ICAP_OT_resimulate(bpy.types.Operator):
-    """Resimulate the estimated interaction of the active iCap hand against the selected meshes; writes
-    new actions (the hand, and each dynamic mesh) and never changes the original"""
+    """The Resimulate step: blocking in execute, modal with a worker thread in invoke."""
+
+    bl_description = (
+        "Resimulate the estimated interaction of the active iCap hand against the selected meshes; writes new "
+        "actions (the hand, and each dynamic mesh) and never changes the original; Esc cancels"
+    )
 
     bl_idname = "icap.resimulate"
     bl_label = "Resimulate"
@@ -144,29 +192,98 @@ class ICAP_OT_resimulate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _armature_active(context)
+        if not _armature_active(cls, context):
+            return False
+        if not any(o.type == "MESH" for o in context.selected_objects):
+            cls.poll_message_set("Select the mesh objects to resimulate against (and the hand, active)")
+            return False
+        return True
 
-    def execute(self, context):
-        meshes = [o for o in context.selected_objects if o.type == "MESH"]
-        wm = context.window_manager
-        wm.progress_begin(0, max(context.scene.frame_end - context.scene.frame_start + 1, 1))
-        try:
-            run = workflow.resimulate(
-                context, context.active_object, meshes, on_frame=lambda k, T: wm.progress_update(k)
-            )
-        except solver.IcapError as e:
-            self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
-            return {"CANCELLED"}
-        finally:
-            wm.progress_end()
+    def _finish(self, run):
         for issue in run.issues:
             self.report({"WARNING"}, f"iCap: {issue}")
         self.report({"WARNING"} if run.result.failed_frames else {"INFO"}, f"iCap: {run.result.message}")
         return {"FINISHED"}
 
+    def execute(self, context):
+        """Blocking run (headless, scripts): progress lines on stdout in the background."""
+        meshes = [o for o in context.selected_objects if o.type == "MESH"]
+        wm = context.window_manager
+        last = [0.0]
+
+        def on_frame(k, T):
+            wm.progress_update(k)
+            if bpy.app.background and (time.monotonic() - last[0] > 2.0 or k == T - 1):
+                last[0] = time.monotonic()
+                print(f"iCap: resimulating frame {k + 1}/{T}", file=sys.stderr, flush=True)
+
+        wm.progress_begin(0, max(context.scene.frame_end - context.scene.frame_start + 1, 1))
+        try:
+            run = workflow.resimulate(context, context.active_object, meshes, on_frame=on_frame)
+        except solver.IcapError as e:
+            self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        return self._finish(run)
+
+    def invoke(self, context, event):
+        """Interactive run: the solver in a thread, progress in the status bar, Esc cancels (nothing
+        is written then)."""
+        if context.window is None or bpy.app.background:
+            return self.execute(context)
+        meshes = [o for o in context.selected_objects if o.type == "MESH"]
+        try:
+            self._job = workflow.prepare_resimulation(context, context.active_object, meshes)
+        except solver.IcapError as e:
+            self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
+            return {"CANCELLED"}
+        self._progress, self._cancel, self._out = [0, 1], threading.Event(), {}
+
+        def work():
+            try:
+                self._out["result"] = workflow.run_resimulation(
+                    self._job, lambda k, T: self._progress.__setitem__(slice(0, 2), [k + 1, T]), self._cancel.is_set
+                )
+            except (solver.IcapError, workflow.Cancelled) as e:
+                self._out["error"] = e
+
+        self._thread = threading.Thread(target=work, daemon=True)
+        self._thread.start()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self._cancel.set()
+        if event.type != "TIMER":
+            return {"RUNNING_MODAL"}
+        k, T = self._progress
+        context.workspace.status_text_set(f"iCap: resimulating frame {k}/{T} (Esc to cancel)")
+        if self._thread.is_alive():
+            return {"RUNNING_MODAL"}
+        context.window_manager.event_timer_remove(self._timer)
+        context.workspace.status_text_set(None)
+        if "error" in self._out:
+            e = self._out["error"]
+            cancelled = isinstance(e, workflow.Cancelled)
+            self.report(
+                {"INFO"} if cancelled else {"ERROR"},
+                f"iCap: resimulation {'cancelled' if cancelled else 'failed'}: {e}",
+            )
+            return {"CANCELLED"}
+        return self._finish(workflow.write_resimulation(context, self._job, self._out["result"]))
+
 
 class ICAP_OT_clear(bpy.types.Operator):
-    """Remove what iCap baked on the active hand (its actions, properties and markers), nothing else"""
+    """Clear by ownership, after a confirmation (tooltip: bl_description)."""
+
+    bl_description = (
+        "Remove what the active hand owns (its actions, empties, markers and baked properties) and restore "
+        "the props it changed; nothing else"
+    )
 
     bl_idname = "icap.clear"
     bl_label = "Clear iCap Data"
@@ -174,25 +291,19 @@ class ICAP_OT_clear(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _armature_active(context) and rig.HAND_PROP in context.active_object
+        return _icap_hand(cls, context)
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_confirm(
+            self,
+            event,
+            title="Clear iCap Data",
+            message=f"Remove everything iCap made for {context.active_object.name}?",
+        )
 
     def execute(self, context):
-        obj = context.active_object
-        for key in (CAPTURE_PROP, EVENTS_PROP, "icap_failed_frames", "icap_capture_action"):
-            if key in obj:
-                del obj[key]
-        for pb in obj.pose.bones:
-            for key in ("icap_theta_r", "icap_compliance"):
-                if key in pb:
-                    del pb[key]
-        for a in [a for a in bpy.data.actions if a.name.startswith(ACTION_PREFIX)]:
-            bpy.data.actions.remove(a)
-        for o in [o for o in bpy.data.objects if o.name.startswith(("iCap marker ", "iCap sensor "))]:
-            bpy.data.objects.remove(o)
-        markers = context.scene.timeline_markers
-        for m in [m for m in markers if m.name.startswith("icap ")]:
-            markers.remove(m)
-        self.report({"INFO"}, "iCap: cleared")
+        counts = ownership.clear(context.scene, context.active_object)
+        self.report({"INFO"}, "iCap: cleared " + ", ".join(f"{v} {k}" for k, v in counts.items()))
         return {"FINISHED"}
 
 
@@ -202,7 +313,7 @@ class ICAP_FH_capture(bpy.types.FileHandler):
     bl_idname = "ICAP_FH_capture"
     bl_label = "iCap capture"
     bl_import_operator = "icap.import_capture"
-    bl_file_extensions = ".c3d;.bvh;.csv"
+    bl_file_extensions = ".c3d;.bvh;.csv;.tsv;.trc"
 
     @classmethod
     def poll_drop(cls, context):
@@ -217,3 +328,8 @@ classes = (
     ICAP_OT_clear,
     ICAP_FH_capture,
 )
+
+
+def menu_import(self, context):
+    """File › Import › iCap Capture."""
+    self.layout.operator(ICAP_OT_import_capture.bl_idname, text="iCap Capture (.c3d/.bvh/.csv/.tsv/.trc)")

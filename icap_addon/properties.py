@@ -37,6 +37,12 @@ class ICapSettings(bpy.types.PropertyGroup):
     compliance_scale: bpy.props.FloatProperty(
         name="Compliance Scale", description="Multiplies the estimated compliance", default=1.0, min=0.01, max=100.0
     )
+    key_every_sample: bpy.props.BoolProperty(
+        name="Key Every Sample",
+        description="Import keys every capture sample (sub-frame) instead of one key per scene frame",
+        default=False,
+    )
+    active_joint: bpy.props.IntProperty(name="Joint", description="The joint shown in the Diagnostics list")
     substeps: bpy.props.IntProperty(name="Substeps", description="Simulation steps per frame", default=1, min=1, max=50)
 
 

@@ -7,7 +7,7 @@ import json
 import bpy
 import numpy as np
 
-from . import convert
+from . import convert, ownership
 
 HAND_PROP = "icap_hand"  # on the armature object: the HandModel as JSON
 DOFS_PROP = "icap_dofs"  # on each pose bone: the solver joints (hinges) it carries
@@ -28,10 +28,11 @@ def _unit_sphere():
     return me
 
 
-def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=False):
+def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=True):
     """A new armature object (linked to the active collection) with one bone per hinge group, the
-    model stored as JSON on the object and its hinge names on each pose bone; sphere empties (or,
-    with ``proxy_meshes``, renderable sphere meshes) show the collision proxies.  Returns the object."""
+    model stored as JSON on the object and its hinge names on each pose bone; renderable sphere meshes
+    (or, without ``proxy_meshes``, sphere empties) show the collision proxies.  The armature space is
+    the model's (metres): the object is scaled 1 / unit scale.  Returns the object."""
     groups = convert.bone_groups(model)
     parents = convert.bone_parents(model, groups)
     rest, length = convert.bone_rest(model, groups)
@@ -39,6 +40,9 @@ def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=Fals
     obj = bpy.data.objects.new(name, data)
     context.collection.objects.link(obj)
     obj[HAND_PROP] = json.dumps(model.to_dict())
+    ownership.hand_id(obj)
+    u = float(context.scene.unit_settings.scale_length) or 1.0
+    obj.scale = (1.0 / u,) * 3  # the model is in metres: life size in a scene of any unit scale
     prev_active = context.view_layer.objects.active
     context.view_layer.objects.active = obj
     try:
@@ -71,7 +75,7 @@ def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=Fals
         context.view_layer.update()
         sphere = _unit_sphere() if proxy_meshes else None
         for k, s in enumerate(model.proxies):
-            e = bpy.data.objects.new(f"{name} proxy {k:02d}", sphere)
+            e = ownership.own(bpy.data.objects.new(f"{name} proxy {k:02d}", sphere), obj, "proxy")
             if sphere is None:
                 e.empty_display_type = "SPHERE"
                 e.empty_display_size = s.radius

@@ -1,76 +1,154 @@
 """The add-on's steps on Blender data, shared by the operators, the batch and the demo: import a
 capture, estimate the interaction, resimulate it.  Each reads Blender data (through :mod:`convert`),
 calls the solver and writes Blender data; bad input raises :class:`solver.IcapError` with a message
-naming what is wrong (the operators report it), and soft problems come back as ``issues`` lists.
+naming what is wrong (the operators report it) before anything is written, and soft problems come
+back as ``issues`` lists.
+
+What the viewport shows is what is simulated: the capture's root motion is keyed on the root bone, in
+the armature's space (the lab), so the armature object keeps the placement, parents and scale the
+user gives it before or after Import; the solver gets the hand at its evaluated world pose and scale,
+props at their evaluated world meshes, in metres (scene unit scale).  Keys go on the scene's frames
+(:mod:`timing`), anchored on the capture action; everything made is owned by the hand
+(:mod:`ownership`), found again by ownership, not by name.
 """
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import bpy
 import numpy as np
 
-from . import bake, convert, rig
+from . import bake, convert, ownership, rig, timing
 from ._solver import solver
+from .ownership import own
 
 ACTION_PREFIX = "iCap"
 CAPTURE_PROP = "icap_capture"
 EVENTS_PROP = "icap_events"
+FORCES_PROP = "icap_contact_force"  # on the hand: per proxy, the resimulated contact force (N), keyed
 COARSE_VERTEX_SPACING = 0.005  # m: a moving mesh coarser than this is warned about (README, limitations)
 
 
-def capture_setup(path, model, settings) -> solver.CaptureSetup:
+class Cancelled(Exception):
+    """The user cancelled a long step (Esc); nothing was written."""
+
+
+def _name(obj, what):
+    """An iCap data-block name after the hand: "iCap Hand capture", "iCap R_hand resimulated Box"."""
+    return f"{obj.name} {what}" if obj.name.startswith(ACTION_PREFIX) else f"{ACTION_PREFIX} {obj.name} {what}"
+
+
+def unit(scene) -> float:
+    """Metres per Blender unit (the scene's unit scale)."""
+    return float(scene.unit_settings.scale_length) or 1.0
+
+
+@contextlib.contextmanager
+def assigned(obj, action):
+    """``action`` assigned to ``obj`` for the block (Blender 5.0 writes F-curves only through an
+    assigned action), the previous action and slot put back afterwards."""
+    ad = obj.animation_data or obj.animation_data_create()
+    prev, slot = ad.action, ad.action_slot
+    ad.action = action
+    try:
+        yield action
+    finally:
+        ad.action = None
+        ad.action = prev
+        if prev is not None and slot is not None and ad.action_slot != slot:
+            ad.action_slot = slot
+
+
+def capture_setup(path, model, settings, obj=None) -> solver.CaptureSetup:
     """The capture setup of ``path`` (:func:`solver.setup.setup_beside`), with the scene's marker-set
-    file and sensor object in place of its own."""
+    file and sensor object in place of its own (the sensor object's pose taken into the armature's
+    space ``obj``, the lab)."""
     setup = solver.setup.setup_beside(path, model)
     if settings.marker_set_file:
         setup.marker_set = solver.load_marker_set(bpy.path.abspath(settings.marker_set_file), model)
     if settings.sensor_object is not None and setup.sensors:
-        setup.sensors[0] = replace(setup.sensors[0], pose=convert.array(settings.sensor_object.matrix_world))
+        M = convert.array(settings.sensor_object.matrix_world)
+        if obj is not None:
+            M = np.linalg.inv(convert.array(obj.matrix_world)) @ M
+        pose, _ = convert.rigid_and_scale(M, f"sensor object {settings.sensor_object.name!r}")
+        setup.sensors[0] = replace(setup.sensors[0], pose=pose)
     return setup
 
 
-def _load_take(path, model, settings):
+def _load_take(path, model, settings, obj=None):
     try:
-        return solver.load_take(path, model, setup=capture_setup(path, model, settings))
+        return solver.load_take(path, model, setup=capture_setup(path, model, settings, obj))
     except OSError as e:
         raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
 
 
-def _sensor_empties(context, sensors):
+def _sensor_empties(context, obj, sensors):
     for s in sensors:
-        e = bpy.data.objects.new(f"iCap sensor {s.name}", None)
+        e = own(bpy.data.objects.new(_name(obj, f"sensor {s.name}"), None), obj, "sensor")
         e.empty_display_type = "ARROWS"
         e.empty_display_size = 0.02
-        e.matrix_world = convert.matrix(s.pose)
         context.collection.objects.link(e)
+        e.parent = obj  # the lab is the armature's space
+        e.matrix_basis = convert.matrix(s.pose)
 
 
-def import_capture(context, obj, path, markers=True) -> solver.Take:
-    """Read the capture ``path`` onto the hand ``obj``: IK motion into a new action, marker empties
-    (``markers``), sensor empties, the take kept on the object for estimation; the scene's frame range
-    and rate set to the capture's.  IcapError when it cannot be read or its markers do not fit."""
+def _retire_previous_import(obj):
+    """Before a re-import: the hand's own marker and sensor empties (and their actions) go; its old
+    capture action stays, owned, as "previous capture" (Clear removes it)."""
+    for o in ownership.owned(obj, bpy.data.objects):
+        if o.get(ownership.ROLE) in ("marker", "sensor"):
+            bpy.data.objects.remove(o)
+    for a in ownership.owned(obj, bpy.data.actions, "marker"):
+        bpy.data.actions.remove(a)
+    for a in ownership.owned(obj, bpy.data.actions, "capture"):
+        a[ownership.ROLE] = "previous capture"
+
+
+def _remember_hand(obj):
+    ad = obj.animation_data
+    prev = ad.action if ad is not None else None
+    if prev is not None and prev.get(ownership.OWNER) == ownership.hand_id(obj):
+        return
+    ownership.remember_prop(obj, obj, action=prev.name if prev is not None else "")
+
+
+def import_capture(context, obj, path, markers=True, every_sample=None) -> solver.Take:
+    """Read the capture ``path`` onto the hand ``obj``: IK motion into a new action keyed on the scene's
+    frames (every capture sample with ``every_sample``, default the scene setting), the root motion
+    on the root bone; marker empties (``markers``) and sensor empties as children of the hand (replacing
+    its earlier ones), the take kept on the object for estimation; the scene's end frame set to the
+    take's, its frame rate never changed.  IcapError when it cannot be read or its markers do not fit."""
     model = rig.hand_model(obj)
-    settings = context.scene.icap
-    take = _load_take(path, model, settings)
+    bones = convert.bone_map(obj, model)
+    scene, settings = context.scene, context.scene.icap
+    take = _load_take(path, model, settings, obj)
     ik = take.ik
     if ik.flagged.all():
         raise solver.IcapError(f"the capture's markers do not fit this rig: {ik.message}")
-    scene = context.scene
-    start = scene.frame_start
-    action = bake.new_action(obj, f"{ACTION_PREFIX} capture")
-    obj["icap_capture_action"] = action.name
-    bake.write_pose(action, obj, model, ik.theta, frame_start=start)
-    bake.write_object_motion(action, obj, ik.root, frame_start=start)
+    every = settings.key_every_sample if every_sample is None else every_sample
+    times = take.capture.times
+    tm = timing.Timing(float(scene.frame_start), float(times[0]), timing.scene_fps(scene))
+    frames = tm.key_frames(times, every)
+    at = tm.times(frames)
+    _retire_previous_import(obj)
+    _remember_hand(obj)
+    action = own(bake.new_action(obj, _name(obj, "capture")), obj, "capture")
+    tm.to_idprops(action)
+    action["icap_every_sample"] = bool(every)
+    root = timing.resample_poses(times, ik.root, at)
+    bake.write_pose(action, obj, model, timing.resample(times, ik.theta, at), frames=frames, root=root, bones=bones)
     bake.refresh(obj)
     if markers:
-        bake.marker_empties(context, take.capture, start, f"{ACTION_PREFIX} markers")
-    _sensor_empties(context, take.setup.sensors)
-    obj[CAPTURE_PROP] = convert.take_to_idprops(take.capture.times, ik.theta, ik.root, take.tracks, take.capture.rate)
-    scene.frame_end = start + len(ik.theta) - 1
-    scene.render.fps = int(round(take.capture.rate))
+        prefix = _name(obj, "marker")
+        bake.marker_empties(
+            context, take.capture, tm, prefix, obj, every, lambda e, a: (own(e, obj, "marker"), own(a, obj, "marker"))
+        )
+    _sensor_empties(context, obj, take.setup.sensors)
+    obj[CAPTURE_PROP] = convert.take_to_idprops(times, ik.theta, ik.root, take.tracks, take.capture.rate)
+    scene.frame_end = max(int(np.ceil(frames[-1] - 1e-6)), scene.frame_start)
     settings.capture_file = str(path)
     settings.capture_rate = take.capture.rate
     return take
@@ -82,59 +160,126 @@ def _stored_take(obj, model):
     return convert.take_from_idprops(obj[CAPTURE_PROP].to_dict(), model.n)
 
 
+def _capture_action(obj):
+    action = ownership.capture_action(obj)
+    if action is None:
+        raise solver.IcapError(
+            f"hand {obj.name!r} has no capture action of its own (deleted?): import the capture again"
+        )
+    return action, timing.Timing.from_idprops(action), bool(action.get("icap_every_sample", False))
+
+
 def estimate(context, obj) -> solver.InteractionTrajectory:
     """Estimate the interaction of the capture imported on ``obj`` (solver.estimate_interaction), bake
-    θr and C as animated pose-bone properties, a timeline marker per contact event (" !" when some of
-    its joint estimates are flagged) and the events as JSON; returns the solver's trajectory."""
+    θr and C as animated pose-bone properties into the hand's capture action (found by ownership, at
+    its own frames: Scene Start may have moved since), a timeline marker per contact event (" !" when
+    some of its joint estimates are flagged) and the events as JSON; returns the solver's trajectory.
+    Works in any order with Resimulate (the action playing is left playing)."""
     model = rig.hand_model(obj)
+    bones = convert.bone_map(obj, model)
     times, theta, root, tracks, _ = _stored_take(obj, model)
+    action, tm, every = _capture_action(obj)
     traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
-    start = context.scene.frame_start
-    action = bpy.data.actions.get(obj.get("icap_capture_action", "")) or obj.animation_data.action
-    bake.write_bone_property(action, obj, model, "icap_theta_r", traj.theta_r, frame_start=start)
-    bake.write_bone_property(action, obj, model, "icap_compliance", traj.compliance, frame_start=start)
+    frames = tm.key_frames(times, every)
+    at = tm.times(frames)
+    with assigned(obj, action):
+        for prop, values in (("icap_theta_r", traj.theta_r), ("icap_compliance", traj.compliance)):
+            bake.write_bone_property(
+                action, obj, model, prop, timing.resample(times, values, at), frames=frames, bones=bones
+            )
     bake.refresh(obj)
-    markers = context.scene.timeline_markers
-    for m in [m for m in markers if m.name.startswith("icap ")]:
-        markers.remove(m)
+    ownership.remove_markers(context.scene, obj, prefix="icap ", but="icap LCP")
     for e in traj.events:
-        markers.new(f"icap {tracks[e.track].name or e.track}{' !' if e.flagged.any() else ''}", frame=start + e.frame)
+        name = f"icap {tracks[e.track].name or e.track}{' !' if e.flagged.any() else ''}"
+        ownership.add_marker(context.scene, obj, name, round(float(tm.frames(times[e.frame]))))
     obj[EVENTS_PROP] = convert.events_to_json(traj.events, tracks)
     return traj
 
 
-def baked_trajectory(obj, model, times, root, frame_start):
-    """The interaction trajectory as baked on the pose bones (edits of the animator included), or None."""
-    capture = bpy.data.actions.get(obj.get("icap_capture_action", ""))
-    if capture is None:
+def baked_trajectory(obj, model, times, root, traj=None, bones=None):
+    """The interaction trajectory as baked on the pose bones, edits of the animator included, or None
+    when nothing is baked.  The keys are on scene frames, coarser than the capture: with the solver's
+    own estimate ``traj`` (full rate), the animator's edits are applied to it (θr offsets, C ratios, each
+    as keyed minus/over the estimate at the key frames), so an unedited bake gives back ``traj``."""
+    try:
+        capture, tm, every = _capture_action(obj)
+    except solver.IcapError:
         return None
-    frames = frame_start + np.arange(len(times), dtype=float)
-    theta_r = bake.read_bone_property(capture, obj, model, "icap_theta_r", frames)
-    C = bake.read_bone_property(capture, obj, model, "icap_compliance", frames)
+    frames = tm.key_frames(times, every)
+    theta_r = bake.read_bone_property(capture, obj, model, "icap_theta_r", frames, bones)
+    C = bake.read_bone_property(capture, obj, model, "icap_compliance", frames, bones)
     if theta_r is None or C is None:
         return None
-    return solver.InteractionTrajectory(times=times, theta_r=theta_r, compliance=C, root=root)
+    at = tm.times(frames)
+    if traj is None:
+        return solver.InteractionTrajectory(
+            times=times,
+            theta_r=timing.resample(at, theta_r, times),
+            compliance=timing.resample(at, C, times),
+            root=root,
+        )
+    d_theta = theta_r - timing.resample(times, traj.theta_r, at)
+    ratio = C / np.maximum(timing.resample(times, traj.compliance, at), 1e-300)
+    d_theta[np.abs(d_theta) < 1e-6] = 0.0  # float32 keys: an unedited bake is the estimate itself
+    ratio[np.abs(ratio - 1) < 1e-5] = 1.0
+    return solver.InteractionTrajectory(
+        times=times,
+        theta_r=traj.theta_r + timing.resample(at, d_theta, times),
+        compliance=traj.compliance * timing.resample(at, ratio, times),
+        root=root,
+    )
 
 
 @dataclass
 class Resimulation:
-    """What :func:`resimulate` did: the solver's result, the bodies it collided with, the frame range
-    (s0, s1) of the trajectory, and issues (the result's and warnings about coarse moving meshes)."""
+    """What :func:`resimulate` did: the solver's result, the bodies it collided with, the sample range
+    (s0, s1) of the trajectory, its scene frames, and issues (the result's, meshes cleaned, props made
+    Animated, coarse moving meshes)."""
 
     result: solver.SynthesisResult
     bodies: list
     frames: tuple
     issues: list = field(default_factory=list)
+    key_frames: np.ndarray = None
 
 
-def _frame_range(settings, scene_start, T):
-    s0 = max(settings.frame_start - scene_start, 0) if settings.frame_start else 0
-    s1 = min(settings.frame_end - scene_start + 1, T) if settings.frame_end else T
-    if not 0 <= s0 < s1:
+@dataclass
+class ResimJob:
+    """Everything a resimulation needs, read from Blender by :func:`prepare_resimulation`; the solver
+    run (:func:`run_resimulation`) touches no Blender data, so it can run in a thread."""
+
+    obj: object
+    model: object  # the hand at its world scale
+    lab_model: object
+    bones: dict
+    times: np.ndarray
+    root_lab: np.ndarray  # (T, 4, 4)
+    traj: object  # θr, C at the capture rate, root in the world (metres)
+    meshes: list
+    bodies: list
+    worlds: list  # (4, 4) each mesh's world matrix at the start (Blender units)
+    timing: object
+    every: bool
+    unit: float
+    span: tuple  # (s0, s1) samples
+    settings: dict
+    issues: list = field(default_factory=list)
+
+
+def _sample_range(settings, tm, times):
+    f = tm.frames(times)
+    ok = np.ones(len(f), bool)
+    if settings.frame_start:
+        ok &= f >= settings.frame_start - 1e-6
+    if settings.frame_end:
+        ok &= f <= settings.frame_end + 1e-6
+    idx = np.flatnonzero(ok)
+    if len(idx) < 2:
         raise solver.IcapError(
-            f"frame range {settings.frame_start}..{settings.frame_end} is empty or outside the capture"
+            f"frame range {settings.frame_start}..{settings.frame_end} is empty or outside the capture "
+            f"(frames {f[0]:.1f}..{f[-1]:.1f})"
         )
-    return s0, s1
+    return int(idx[0]), int(idx[-1]) + 1
 
 
 def _coarse_meshes(bodies):
@@ -146,48 +291,222 @@ def _coarse_meshes(bodies):
     ]
 
 
-def _write_resimulation(obj, model, meshes, run, root, start):
-    res = run.result
-    action = bake.new_action(obj, f"{ACTION_PREFIX} resimulated")
-    bake.write_pose(action, obj, model, res.theta, frame_start=start)
-    bake.write_object_motion(action, obj, root, frame_start=start)
-    bake.refresh(obj)
-    for m, b, poses in zip(meshes, run.bodies, np.moveaxis(res.body_poses, 1, 0)):
-        if b.dynamic:
-            act = bake.new_action(m, f"{ACTION_PREFIX} resimulated {m.name}")
-            bake.write_object_motion(act, m, poses, frame_start=start, scale=convert.object_scale(m))
-            bake.refresh(m)
-    obj["icap_failed_frames"] = [int(f) for f in res.failed_frames]
+def _world_matrices(scene, objs, frames):
+    """{object name: (K, 4, 4)} evaluated world matrices at scene ``frames`` (K,) (fractional allowed);
+    the current frame is put back."""
+    cur, sub = scene.frame_current, scene.frame_subframe
+    out = {o.name: [] for o in objs}
+    try:
+        for f in frames:
+            scene.frame_set(int(np.floor(f)), subframe=float(f - np.floor(f)))
+            for o in objs:
+                out[o.name].append(convert.array(o.matrix_world))
+    finally:
+        scene.frame_set(cur, subframe=sub)
+    return {k: np.array(v) for k, v in out.items()}
 
 
-def resimulate(context, obj, meshes, on_frame=None) -> Resimulation:
-    """Resimulate the interaction of ``obj`` (as baked, or estimated afresh if nothing is) against the
-    mesh objects ``meshes`` with the scene's settings (solver.synthesize); writes new actions for the
-    hand and each dynamic mesh (the original animation is not touched).  on_frame(k, T): progress."""
+def _hand_world(scene, obj, tm, times):
+    """T_world_arm at the capture times (T, 4, 4), or (4, 4) when the armature does not move."""
+    ends = tm.frames(times[[0, -1]])
+    W = _world_matrices(scene, [obj], ends)[obj.name]
+    if np.allclose(W[0], W[1], atol=1e-9):
+        return W[0]
+    frames = np.arange(np.floor(ends[0]), np.ceil(ends[1]) + 1)
+    W = _world_matrices(scene, [obj], frames)[obj.name]
+    return timing.resample(tm.times(frames), W, times)
+
+
+def _prop_state(m, obj):
+    """A prop's world matrix and dynamic flag as they were before this hand changed it, or None."""
+    if ownership.PROP_STATE not in m:
+        return None
+    state = __import__("json").loads(m[ownership.PROP_STATE])
+    if state.get("owner") != ownership.hand_id(obj) or "world" not in state:
+        return None
+    return np.array(state["world"], float).reshape(4, 4), not state.get("kinematic", False)
+
+
+def _bodies(context, obj, meshes, frame, end_frame, u):
+    """Solver bodies of ``meshes`` at scene ``frame`` (evaluated), their world matrices, and issues."""
+    scene = context.scene
+    cur, sub = scene.frame_current, scene.frame_subframe
+    bodies, worlds, issues = [], [], []
+    try:
+        scene.frame_set(int(frame))
+        depsgraph = context.evaluated_depsgraph_get()
+        for m in meshes:
+            before = _prop_state(m, obj)
+            M = convert.array(m.matrix_world) if before is None else before[0]
+            rb = m.rigid_body
+            dyn = None if before is None else bool(rb is not None and rb.type == "ACTIVE" and before[1])
+            b, cleaned = convert.mesh_body(m, depsgraph, u, world=M, dynamic=dyn)
+            bodies.append(b)
+            worlds.append(M)
+            issues += cleaned
+        ends = _world_matrices(scene, meshes, [frame, end_frame])
+        for m, b in zip(meshes, bodies):
+            if not b.dynamic and not np.allclose(*ends[m.name], atol=1e-7):
+                issues.append(f"{m.name!r} moves during the take: simulated where it is at frame {frame}")
+    finally:
+        scene.frame_set(cur, subframe=sub)
+    return bodies, worlds, issues
+
+
+def prepare_resimulation(context, obj, meshes) -> ResimJob:
+    """Read what a resimulation of ``obj`` against ``meshes`` needs from the scene (nothing is written):
+    the trajectory (baked, with the animator's edits, or estimated afresh), the hand's world pose and
+    scale over the take, the props' evaluated world meshes (cleaned) at the first simulated frame."""
     if not meshes:
         raise solver.IcapError("select one or more mesh objects to resimulate against")
-    settings = context.scene.icap
-    model = rig.hand_model(obj)
-    times, theta, root, tracks, _ = _stored_take(obj, model)
-    traj = baked_trajectory(obj, model, times, root, context.scene.frame_start)
-    if traj is None:  # nothing baked (or deleted): estimate afresh
-        traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
-    depsgraph = context.evaluated_depsgraph_get()
-    bodies = [convert.mesh_body(m, depsgraph) for m in meshes]
-    s0, s1 = _frame_range(settings, context.scene.frame_start, len(times))
-    res = solver.synthesize(
-        model,
+    scene, settings = context.scene, context.scene.icap
+    lab = rig.hand_model(obj)
+    bones = convert.bone_map(obj, lab)
+    times, theta, root_lab, tracks, _ = _stored_take(obj, lab)
+    _, tm, every = _capture_action(obj)
+    est = solver.estimate_interaction(lab, times, theta, tracks, root=root_lab)
+    traj = baked_trajectory(obj, lab, times, root_lab, est, bones) or est
+    s0, s1 = _sample_range(settings, tm, times)
+    u = unit(scene)
+    root, k = convert.solver_root(_hand_world(scene, obj, tm, times), u, root_lab)
+    f0, f1 = tm.frames(times[[s0, s1 - 1]])
+    bodies, worlds, issues = _bodies(context, obj, meshes, round(float(f0)), round(float(f1)), u)
+    traj = solver.InteractionTrajectory(times=times, theta_r=traj.theta_r, compliance=traj.compliance, root=root)
+    opts = {
+        "friction_directions": settings.friction_directions,
+        "compliance_scale": settings.compliance_scale,
+        "substeps": settings.substeps,
+        "friction": settings.friction,
+    }
+    job = ResimJob(
+        obj,
+        convert.scaled_model(lab, k),
+        lab,
+        bones,
+        times,
+        root_lab,
         traj,
-        solver.Scene(bodies, friction=settings.friction),
-        settings.friction_directions,
-        compliance_scale=settings.compliance_scale,
-        substeps=settings.substeps,
-        frame_range=(s0, s1),
-        on_frame=on_frame,
+        list(meshes),
+        bodies,
+        worlds,
+        tm,
+        every,
+        u,
+        (s0, s1),
+        opts,
+        issues,
     )
-    run = Resimulation(res, bodies, (s0, s1), issues=_coarse_meshes(bodies) + list(res.issues))
-    _write_resimulation(obj, model, meshes, run, traj.root[s0:s1], context.scene.frame_start + s0)
-    return run
+    return job
+
+
+def run_resimulation(job, on_frame=None, cancel=None) -> solver.SynthesisResult:
+    """The solver run of a prepared job (no Blender data touched).  on_frame(k, T): progress; cancel():
+    True to stop (raises :class:`Cancelled`)."""
+
+    def progress(k, T):
+        if on_frame is not None:
+            on_frame(k, T)
+        if cancel is not None and cancel():
+            raise Cancelled(f"cancelled at frame {k + 1} of {T}")
+
+    o = job.settings
+    return solver.synthesize(
+        job.model,
+        job.traj,
+        solver.Scene(job.bodies, friction=o["friction"]),
+        o["friction_directions"],
+        compliance_scale=o["compliance_scale"],
+        substeps=o["substeps"],
+        frame_range=job.span,
+        on_frame=progress,
+    )
+
+
+def _write_hand(job, res, frames, at):
+    obj = job.obj
+    s0, s1 = job.span
+    t = job.times[s0:s1]
+    action = own(bake.new_action(obj, _name(obj, "resimulated")), obj, "resimulated")
+    job.timing.to_idprops(action)
+    root = timing.resample_poses(t, job.root_lab[s0:s1], at)
+    bake.write_pose(
+        action, job.obj, job.lab_model, timing.resample(t, res.theta, at), frames=frames, root=root, bones=job.bones
+    )
+    force = np.linalg.norm(res.proxy_forces, axis=2)  # (T, P) N
+    if force.shape[1]:
+        obj[FORCES_PROP] = [0.0] * force.shape[1]
+        force_k = timing.resample(t, force, at)
+        for p in range(force.shape[1]):
+            bake._write_curve(action, obj, f'["{FORCES_PROP}"]', p, "iCap contact forces", frames, force_k[:, p])
+    bake.refresh(obj)
+    return action
+
+
+def _write_prop(job, m, M0, poses, frames, at):
+    """A dynamic prop's resimulated motion as an action of its own; an Active Rigid Body made Animated
+    (kinematic) so that it plays these keys back, not Blender's simulation (Clear puts it back)."""
+    s0, s1 = job.span
+    worlds = timing.resample(job.times[s0:s1], convert.body_worlds(M0, poses, job.unit), at)
+    parent = convert.array(m.matrix_world) @ np.linalg.inv(convert.array(m.matrix_basis))
+    loc, q, scale = convert.decompose(np.linalg.inv(parent) @ worlds)
+    rb = m.rigid_body
+    prev = m.animation_data.action if m.animation_data is not None else None
+    ownership.remember_prop(
+        m,
+        job.obj,
+        action=prev.name if prev is not None and prev.get(ownership.OWNER) is None else "",
+        kinematic=bool(rb.kinematic) if rb is not None else False,
+        basis=convert.array(m.matrix_basis).ravel().tolist(),
+        world=np.asarray(M0).ravel().tolist(),
+        rotation_mode=m.rotation_mode,
+    )
+    act = own(bake.new_action(m, _name(job.obj, f"resimulated {m.name}")), job.obj, "resimulated prop")
+    T = np.tile(np.eye(4), (len(loc), 1, 1))
+    T[:, :3, :3] = solver.spatial.matrix_from_quaternion(q)
+    T[:, :3, 3] = loc
+    bake.write_object_motion(act, m, T, frames=frames, scale=scale[0])
+    if rb is not None:
+        rb.kinematic = True
+    bake.refresh(m)
+
+
+def _failed_markers(scene, obj, tm, times, failed):
+    ownership.remove_markers(scene, obj, prefix="icap LCP failed")
+    failed = sorted(int(f) for f in failed)
+    starts = [f for i, f in enumerate(failed) if i == 0 or failed[i - 1] != f - 1]
+    for f in starts:
+        ownership.add_marker(scene, obj, "icap LCP failed", round(float(tm.frames(times[f]))))
+
+
+def write_resimulation(context, job, res) -> Resimulation:
+    """Write a finished run: a new action for the hand (named after it) with the pose and the contact
+    force on each proxy (``icap_contact_force``, N, keyed), one for each dynamic prop (named after the
+    hand and the prop), timeline markers where the LCP failed; the original animation is kept."""
+    s0, s1 = job.span
+    frames = job.timing.key_frames(job.times[s0:s1], job.every)
+    at = job.timing.times(frames)
+    issues = list(job.issues)
+    _write_hand(job, res, frames, at)
+    for i, (m, b, M0) in enumerate(zip(job.meshes, job.bodies, job.worlds)):
+        if b.dynamic:
+            if m.rigid_body is not None and not m.rigid_body.kinematic:
+                issues.append(f"{m.name!r}: Rigid Body set to Animated to play iCap's motion back (Clear restores it)")
+            _write_prop(job, m, M0, res.body_poses[:, i], frames, at)
+    obj = job.obj
+    obj["icap_failed_frames"] = [int(f) for f in res.failed_frames]
+    _failed_markers(context.scene, obj, job.timing, job.times, res.failed_frames)
+    issues += _coarse_meshes(job.bodies) + list(res.issues)
+    return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames)
+
+
+def resimulate(context, obj, meshes, on_frame=None, cancel=None) -> Resimulation:
+    """Resimulate the interaction of ``obj`` (as baked, or estimated afresh if nothing is) against the
+    mesh objects ``meshes`` with the scene's settings (solver.synthesize): prepare (read), run (solver),
+    write (new actions; the original animation is not touched).  on_frame(k, T): progress; cancel():
+    True to stop, raising :class:`Cancelled` with nothing written."""
+    job = prepare_resimulation(context, obj, meshes)
+    res = run_resimulation(job, on_frame, cancel)
+    return write_resimulation(context, job, res)
 
 
 def mesh_object(path, scale=None, at=None, up=None):

@@ -35,7 +35,7 @@ def test_add_hand_builds_the_default_hand(empty_scene):
     # abduction about link z = bone z; flexion about link y = bone −x (bone X is −link y)
     np.testing.assert_allclose(list(obj.pose.bones["index_proximal"][rig.AXES_PROP]), [0, 0, 1, -1, 0, 0], atol=1e-12)
     assert len(obj.pose.bones["index_distal"][rig.RADII_PROP]) == 2
-    proxies = [o for o in bpy.data.objects if o.parent == obj and o.type == "EMPTY"]
+    proxies = [o for o in bpy.data.objects if o.parent == obj and o.type == "MESH"]  # renderable by default
     assert len(proxies) == len(model.proxies)
     # the proxies sit where the solver puts them
     frames = solver.forward_kinematics(model, np.zeros(model.n))
@@ -101,11 +101,12 @@ SAMPLE = __import__("pathlib").Path(__file__).resolve().parents[2] / "icap_addon
 
 
 def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
+    empty_scene.render.fps = 500  # one scene frame per capture sample
     bpy.ops.icap.add_hand()
     hand = bpy.context.active_object
     assert bpy.ops.icap.import_capture(filepath=str(SAMPLE)) == {"FINISHED"}
     original = hand.animation_data.action
-    assert original.name.startswith("iCap capture")
+    assert original.name == "iCap Hand capture"
     assert bpy.ops.icap.estimate() == {"FINISHED"}
     scene = bpy.context.scene
 
@@ -133,7 +134,7 @@ def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
     bpy.context.view_layer.objects.active = hand
     assert bpy.ops.icap.resimulate() == {"FINISHED"}
     new = hand.animation_data.action
-    assert new != original and new.name.startswith("iCap resimulated")
+    assert new != original and new.name.startswith("iCap Hand resimulated")
     scene.frame_set(scene.frame_start + 100)
     q1 = np.array(hand.pose.bones["index_middle"].rotation_quaternion)
     scene.frame_set(scene.frame_start + 500)
@@ -146,13 +147,14 @@ def test_workflow_on_the_shipped_sample(empty_scene, tmp_path):
     bpy.ops.wm.open_mainfile(filepath=str(path))
     hand = bpy.data.objects["iCap Hand"]
     assert "icap_events" in hand and "icap_capture" in hand
-    assert {a.name.split(".")[0] for a in bpy.data.actions} >= {"iCap capture", "iCap resimulated"}
+    assert {a.name.split(".")[0] for a in bpy.data.actions} >= {"iCap Hand capture", "iCap Hand resimulated"}
 
 
 def test_resimulate_moves_a_rigid_body_mesh_with_an_action_of_its_own(empty_scene):
     """A mesh with an active Rigid Body is a dynamic body: the resimulation writes it an action of its
     own, in which it rests on the floor under it (falling freely it would drop 8 mm in 20 frames), and
     the run goes through the coarse-mesh warning (a cube's 8 vertices are 35 mm apart)."""
+    empty_scene.render.fps = 500  # one scene frame per capture sample
     bpy.ops.icap.add_hand()
     hand = bpy.context.active_object
     assert bpy.ops.icap.import_capture(filepath=str(SAMPLE)) == {"FINISHED"}
@@ -170,7 +172,7 @@ def test_resimulate_moves_a_rigid_body_mesh_with_an_action_of_its_own(empty_scen
         o.select_set(True)
     bpy.context.view_layer.objects.active = hand
     assert bpy.ops.icap.resimulate() == {"FINISHED"}
-    assert cube.animation_data.action.name.startswith("iCap resimulated Cube")
+    assert cube.animation_data.action.name.startswith("iCap Hand resimulated Cube")
     scene = bpy.context.scene
     scene.frame_set(scene.frame_start)
     start = np.array(cube.matrix_world.translation)
@@ -180,7 +182,7 @@ def test_resimulate_moves_a_rigid_body_mesh_with_an_action_of_its_own(empty_scen
 
 def test_resimulate_without_a_mesh_is_refused(empty_scene):
     bpy.ops.icap.add_hand()
-    with pytest.raises(RuntimeError, match="select one or more mesh objects"):
+    with pytest.raises(RuntimeError, match="Select the mesh objects to resimulate against"):
         bpy.ops.icap.resimulate()
 
 
@@ -237,17 +239,18 @@ def test_import_shows_markers_and_sensor_and_clear_removes_them(empty_scene):
     bpy.ops.icap.add_hand()
     bpy.ops.icap.import_capture(filepath=str(SAMPLE))
     names = set(bpy.data.objects.keys())
-    assert "iCap sensor plate" in names and sum(n.startswith("iCap marker ") for n in names) == 25
+    assert "iCap Hand sensor plate" in names and sum(n.startswith("iCap Hand marker ") for n in names) == 25
     bpy.ops.icap.estimate()
     assert bpy.ops.icap.clear() == {"FINISHED"}
     hand = bpy.data.objects["iCap Hand"]
     assert "icap_capture" not in hand and "icap_theta_r" not in hand.pose.bones["index_middle"]
-    assert not any(n.startswith(("iCap marker ", "iCap sensor ")) for n in bpy.data.objects.keys())
+    assert not any(n.startswith(("iCap Hand marker ", "iCap Hand sensor ")) for n in bpy.data.objects.keys())
     assert not any(a.name.startswith("iCap") for a in bpy.data.actions)
     assert "iCap Hand" in bpy.data.objects  # the rig itself stays
 
 
 def test_scene_settings_drive_import_and_the_resimulated_frame_range(empty_scene):
+    empty_scene.render.fps = 500  # one scene frame per capture sample
     bpy.ops.icap.add_hand()
     hand = bpy.context.active_object
     bpy.ops.icap.import_capture(filepath=str(SAMPLE), markers=False)
@@ -266,6 +269,7 @@ def test_scene_settings_drive_import_and_the_resimulated_frame_range(empty_scene
 
 
 def test_resimulation_uses_the_baked_and_edited_compliance(empty_scene):
+    empty_scene.render.fps = 500  # one scene frame per capture sample
     bpy.ops.icap.add_hand()
     hand = bpy.context.active_object
     bpy.ops.icap.import_capture(filepath=str(SAMPLE), markers=False)
@@ -287,7 +291,7 @@ def test_resimulation_uses_the_baked_and_edited_compliance(empty_scene):
         return np.array(out)
 
     soft = resim()
-    capture = bpy.data.actions[hand["icap_capture_action"]]
+    capture = bpy.data.actions["iCap Hand capture"]
     bag = capture.layers[0].strips[0].channelbag(capture.slots[0])
     # the animator stiffens the fingertip joint only (a uniform scale of C would change the forces
     # but not the posture: the contact fixes where the fingertip is)
