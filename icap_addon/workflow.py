@@ -509,14 +509,51 @@ def resimulate(context, obj, meshes, on_frame=None, cancel=None) -> Resimulation
     return write_resimulation(context, job, res)
 
 
-def mesh_object(path, scale=None, at=None, up=None):
-    """A Blender mesh object from a mesh file (trimesh), linked to the active collection.  OBJ files are
-    y-up unless ``up`` says otherwise (Blender's OBJ importer assumes the same): y-up is turned to the
-    z-up world.  scale: the size (m) of its largest side; at: where its top centre goes (m)."""
-    import trimesh
+def _mesh_parts(path):
+    """[(vertices (V, 3), faces (F, 3)), ...] of an OBJ, PLY or STL file by trimesh's format readers
+    alone: their UVs, materials and textures are never turned into visuals (which needs Pillow)."""
+    from trimesh.exchange import obj, ply, stl
 
-    mesh = trimesh.load(path, force="mesh", process=False)
-    v = np.asarray(mesh.vertices, float)
+    ext = Path(path).suffix.lower()
+    readers = {".obj": obj.load_obj, ".ply": ply.load_ply, ".stl": stl.load_stl}
+    if ext not in readers:
+        raise solver.IcapError(f"{path}: not a mesh file this reads (OBJ, PLY or STL)")
+    with open(path, "rb") as f:
+        kw = {"skip_materials": True} if ext != ".stl" else {}
+        d = readers[ext](f, **kw)
+    parts = d["geometry"].values() if "geometry" in d else [d]
+    return [(np.asarray(g["vertices"], float), _triangles(g["faces"])) for g in parts if len(g.get("faces", []))]
+
+
+def _triangles(faces):
+    """Faces (F, k) as triangles (F·(k−2), 3), polygons fanned from their first corner."""
+    f = np.asarray(faces, np.int64)
+    return np.concatenate([f[:, [0, i, i + 1]] for i in range(1, f.shape[1] - 1)])
+
+
+def read_mesh_file(path):
+    """(vertices (V, 3), faces (F, 3)) of a mesh file, its parts joined; IcapError, one line naming the
+    file, when it cannot be read or has no faces."""
+    try:
+        parts = _mesh_parts(path)
+    except solver.IcapError:
+        raise
+    except OSError as e:
+        raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
+    except Exception as e:  # a format reader's own error, whatever its type
+        msg = " ".join(str(e).split()) or type(e).__name__
+        raise solver.IcapError(f"{path}: not a readable mesh ({msg})") from None
+    if not parts:
+        raise solver.IcapError(f"{path}: has no faces")
+    offsets = np.cumsum([0] + [len(v) for v, _ in parts])
+    return np.concatenate([v for v, _ in parts]), np.concatenate([f + o for (_, f), o in zip(parts, offsets)])
+
+
+def mesh_object(path, scale=None, at=None, up=None):
+    """A Blender mesh object from a mesh file (:func:`read_mesh_file`), linked to the active collection.
+    OBJ files are y-up unless ``up`` says otherwise (Blender's OBJ importer assumes the same): y-up is
+    turned to the z-up world.  scale: the size (m) of its largest side; at: where its top centre goes (m)."""
+    v, faces = read_mesh_file(path)
     if (up or ("y" if Path(path).suffix.lower() == ".obj" else "z")) == "y":
         v = v[:, [0, 2, 1]] * [1, -1, 1]  # (x, y, z)_y-up -> (x, -z, y)
     if scale:
@@ -524,7 +561,7 @@ def mesh_object(path, scale=None, at=None, up=None):
     if at is not None:
         v = v - [v[:, 0].mean(), v[:, 1].mean(), v[:, 2].max()] + np.asarray(at)
     data = bpy.data.meshes.new(Path(path).stem)
-    data.from_pydata(v.tolist(), [], np.asarray(mesh.faces).tolist())
+    data.from_pydata(v.tolist(), [], faces.tolist())
     obj = bpy.data.objects.new(Path(path).stem, data)
     bpy.context.collection.objects.link(obj)
     return obj

@@ -133,6 +133,7 @@ def blender_part(out):
 
     icap_addon.register()
     bpy.ops.wm.read_homefile(use_empty=True, app_template="")
+    bpy.context.scene.render.fps = 500  # one scene frame per capture sample (the frame arithmetic below)
     bpy.ops.icap.add_hand(proxy_meshes=True)
     hand_obj = bpy.context.active_object
     bpy.ops.icap.import_capture(filepath=str(SAMPLE), markers=False)

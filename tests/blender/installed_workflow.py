@@ -30,5 +30,5 @@ bpy.context.active_object.select_set(True)
 hand.select_set(True)
 bpy.context.view_layer.objects.active = hand
 assert bpy.ops.icap.resimulate() == {"FINISHED"}
-assert hand.animation_data.action.name.startswith("iCap resimulated")
+assert hand.animation_data.action.name.startswith("iCap Hand resimulated")
 print("OK workflow from the installed extension")

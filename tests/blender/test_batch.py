@@ -40,8 +40,8 @@ def test_batch_bakes_the_sample_and_reports_a_missing_take(tmp_path):
         "hand = bpy.data.objects['iCap Hand']\n"
         "assert 'icap_compliance' in hand.pose.bones['index_middle']\n"
         "names = {a.name.split('.')[0] for a in bpy.data.actions}\n"
-        "assert 'iCap capture' in names, names\n"
-        f"assert {bool(against)} == ('iCap resimulated' in names), names\n"
+        "assert 'iCap Hand capture' in names, names\n"
+        f"assert {bool(against)} == ('iCap Hand resimulated' in names), names\n"
         "print('BLEND OK')\n"
     )
     c = subprocess.run([sys.executable, str(check)], capture_output=True, text=True, timeout=300)
