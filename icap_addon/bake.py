@@ -84,7 +84,8 @@ def write_bone_property(action, obj, model, prop, values, frame_start=1, frames=
     frames = _frames(len(values), frame_start, frames)
     for bone, js, j, path, index in _hinge_curves(model, prop, bones):
         if index == 0:  # the property itself, at the first frame's value
-            obj.pose.bones[bone][prop] = [float(values[0, i]) for i in js] if len(js) > 1 else float(values[0, j])
+            v0 = np.asarray(values[0], np.float32).astype(float)  # as the float32 keys evaluate
+            obj.pose.bones[bone][prop] = [float(v0[i]) for i in js] if len(js) > 1 else float(v0[j])
         _write_curve(action, obj, path, index, bone, frames, values[:, j])
 
 

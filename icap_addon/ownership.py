@@ -62,9 +62,10 @@ def remove_markers(scene, hand, prefix="", but=None):
         return n.startswith(prefix) and not (but and n.startswith(but))
 
     keep = [m for m in mine if not hit(m[0])]
-    gone = {(n, f) for n, f in mine if hit(n)}
-    for m in [m for m in scene.timeline_markers if (m.name, m.frame) in gone]:
-        scene.timeline_markers.remove(m)
+    for n, f in (m for m in mine if hit(m[0])):  # one marker per one recorded (another hand's may match)
+        found = next((m for m in scene.timeline_markers if m.name == n and m.frame == f), None)
+        if found is not None:
+            scene.timeline_markers.remove(found)
     hand[MARKERS] = json.dumps(keep)
 
 

@@ -1,0 +1,356 @@
+"""The scenes animators really make (issue 18), each judged by what the viewport shows: world
+positions and radii of the proxy spheres from the evaluated scene, frame by frame (tests/blender/
+scenes.py), never by the solver's own report.  A prop sits 3 mm above the captured plate under the
+index fingertip, so the captured motion goes into it (checked) and the resimulation must not
+(proxy spheres never more than 0.5 mm inside)."""
+
+import json
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from mathutils import Euler, Matrix  # noqa: E402
+
+import scenes as sc  # noqa: E402
+from icap_addon import ownership, workflow  # noqa: E402
+
+MM = 1e-3
+
+
+def _capture_and_resim_depth(hand, judge, scale=1.0):
+    """(max depth with the capture action playing, with the resimulated one) over the take's frames."""
+    resim = hand.animation_data.action
+    capture = ownership.capture_action(hand)
+    frames = sc.frames_of(resim)
+    d_resim = sc.over_frames(hand, frames, judge).max()
+    hand.animation_data.action = capture
+    d_capture = sc.over_frames(hand, frames, judge).max()
+    hand.animation_data.action = resim
+    return d_capture / scale, d_resim / scale
+
+
+def _resimulate(hand, *props):
+    sc.activate(hand, *props)
+    assert bpy.ops.icap.resimulate() == {"FINISHED"}
+
+
+def _assert_stopped(hand, judge, scale=1.0):
+    d_cap, d_res = _capture_and_resim_depth(hand, judge, scale)
+    assert d_cap > 1.5 * MM, f"the captured motion should go {d_cap / MM:.2f} mm into the prop: misplaced test"
+    assert d_res <= 0.5 * MM, f"a proxy sphere is {d_res / MM:.2f} mm inside the prop"
+    assert d_res > -1.0 * MM, f"the finger no longer reaches the prop ({-d_res / MM:.2f} mm away)"
+
+
+@pytest.mark.parametrize("when", ["before", "after"])
+def test_hand_parented_to_a_moved_rotated_empty(empty_scene, when):
+    """The hand under an empty moved and turned (placed before or after Import): the prop placed under
+    the fingertip as the viewport shows it stops the finger there."""
+    hand = sc.add_hand()
+    G = Matrix.Translation((0.3, -0.2, 0.5)) @ Euler((0.3, 0.2, 1.0)).to_matrix().to_4x4()
+    parent = bpy.data.objects.new("Rig root", None)
+    empty_scene.collection.objects.link(parent)
+    parent.matrix_world = G
+
+    def place():
+        hand.parent = parent  # matrix_parent_inverse identity: the hand at G
+        bpy.context.view_layer.update()
+
+    if when == "before":
+        place()
+    sc.import_and_estimate(hand)
+    if when == "after":
+        place()
+    cube = sc.box(0.02, np.array(G))
+    _resimulate(hand, cube)
+    _assert_stopped(hand, sc.box_depth(cube))
+
+
+def test_armature_scaled_ten_times(empty_scene):
+    hand = sc.add_hand()
+    hand.scale = (10, 10, 10)
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02, scale=10.0)
+    _resimulate(hand, cube)
+    _assert_stopped(hand, sc.box_depth(cube), scale=10.0)
+
+
+def test_24_fps_scene_keeps_its_rate_and_the_take_its_duration(empty_scene):
+    """At 24 fps the 1.6 s take is keyed on 24 fps frames (the scene's rate unchanged); the pose at a
+    scene time is the one a 500 fps scene shows at that time (sub-frame accurate resampling)."""
+    def tip_at(fps, frame):
+        bpy.ops.wm.read_homefile(use_empty=True, app_template="")
+        bpy.context.scene.render.fps = fps
+        hand = sc.add_hand()
+        sc.import_and_estimate(hand)
+        assert bpy.context.scene.render.fps == fps
+        bpy.context.scene.frame_set(frame)
+        return hand, sc.spheres(hand)[0]
+
+    hand, at24 = tip_at(24, 13)  # t = 0.5 s
+    fr = ownership.capture_action(hand).frame_range
+    duration = (fr[1] - fr[0]) / 24
+    assert duration == pytest.approx(799 / 500, abs=1 / 24)
+    assert bpy.context.scene.frame_end == int(np.ceil(fr[1]))
+    cube = sc.box(0.02)
+    _resimulate(hand, cube)
+    assert bpy.context.scene.render.fps == 24
+    _assert_stopped(hand, sc.box_depth(cube))
+    _, at500 = tip_at(500, 251)  # t = 0.5 s
+    assert np.abs(at24 - at500).max() < 0.05 * MM
+
+
+def test_key_every_sample_gives_sub_frame_keys(empty_scene):
+    empty_scene.render.fps = 24
+    hand = sc.add_hand()
+    sc.activate(hand)
+    assert bpy.ops.icap.import_capture(filepath=str(sc.SAMPLE), every_sample=True) == {"FINISHED"}
+    bpy.context.scene.frame_set(13)
+    a = sc.spheres(hand)[0]
+    act = ownership.capture_action(hand)
+    bag = act.layers[0].strips[0].channelbag(act.slots[0])
+    fc = bag.fcurves[0]
+    assert len(fc.keyframe_points) == 800
+    co = np.empty(1600)
+    fc.keyframe_points.foreach_get("co", co)
+    np.testing.assert_allclose(np.diff(co[0::2]), 24 / 500, rtol=1e-4)
+    bpy.ops.wm.read_homefile(use_empty=True, app_template="")
+    bpy.context.scene.render.fps = 500
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    bpy.context.scene.frame_set(251)
+    assert np.abs(a - sc.spheres(hand)[0]).max() < 0.01 * MM
+
+
+def test_scene_unit_scale(empty_scene):
+    """With unit scale 0.01 (1 unit = 1 cm) the hand is 19 units long and the take moves in the same
+    places, in metres, as at unit scale 1."""
+    empty_scene.render.fps = 500
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    bpy.context.scene.frame_set(300)
+    metres = sc.spheres(hand)
+    bpy.ops.wm.read_homefile(use_empty=True, app_template="")
+    bpy.context.scene.render.fps = 500
+    bpy.context.scene.unit_settings.scale_length = 0.01
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    bpy.context.scene.frame_set(300)
+    cm = sc.spheres(hand)
+    np.testing.assert_allclose(cm[0] * 0.01, metres[0], atol=1e-6)
+    np.testing.assert_allclose(cm[1] * 0.01, metres[1], atol=1e-7)
+    cube = sc.box(0.02, scale=100.0)
+    _resimulate(hand, cube)
+    _assert_stopped(hand, sc.box_depth(cube), scale=100.0)
+
+
+def test_scene_start_moved_between_steps(empty_scene):
+    hand = sc.add_hand()
+    sc.activate(hand)
+    assert bpy.ops.icap.import_capture(filepath=str(sc.SAMPLE)) == {"FINISHED"}
+    empty_scene.frame_start = 200
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    capture = ownership.capture_action(hand)
+    bag = capture.layers[0].strips[0].channelbag(capture.slots[0])
+    starts = {fc.data_path.split("]")[-1]: fc.keyframe_points[0].co[0] for fc in bag.fcurves}
+    assert set(starts.values()) == {1.0}, starts  # θr, C and the rotations start together
+    events = [m.frame for m in empty_scene.timeline_markers if m.name.startswith("icap ")]
+    assert events and max(events) < 60
+    cube = sc.box(0.02)
+    empty_scene.frame_start = 5
+    _resimulate(hand, cube)
+    assert hand.animation_data.action.frame_range[0] == pytest.approx(1.0)  # on the capture, not Scene Start
+    _assert_stopped(hand, sc.box_depth(cube))
+
+
+def test_renamed_action_and_bone(empty_scene):
+    """Renaming the capture action keeps the animator's compliance edits in use; a renamed bone is
+    still animated (found by its hinges) and estimated."""
+    hand = sc.add_hand()
+    hand.pose.bones["index_distal"].name = "F_index.03.R"
+    sc.import_and_estimate(hand)
+    capture = ownership.capture_action(hand)
+    capture.name = "my take"
+    scene = bpy.context.scene
+    qs = []
+    for f in (5, 25):
+        scene.frame_set(f)
+        qs.append(np.array(hand.pose.bones["F_index.03.R"].rotation_quaternion))
+    assert np.abs(qs[0] - qs[1]).max() > 0.01  # animated
+    assert "icap_compliance" in hand.pose.bones["F_index.03.R"]
+    cube = sc.box(0.02)
+    _resimulate(hand, cube)
+    soft = sc.over_frames(hand, range(1, 39), lambda c, r: c)
+    bag = capture.layers[0].strips[0].channelbag(capture.slots[0])
+    for fc in bag.fcurves:
+        if fc.data_path == 'pose.bones["F_index.03.R"]["icap_compliance"]':
+            co = np.empty(2 * len(fc.keyframe_points))
+            fc.keyframe_points.foreach_get("co", co)
+            co[1::2] *= 0.05
+            fc.keyframe_points.foreach_set("co", co)
+    _resimulate(hand, cube)
+    stiff = sc.over_frames(hand, range(1, 39), lambda c, r: c)
+    assert np.abs(soft - stiff).max() > 0.1 * MM  # the edit was used, not re-estimated away
+
+
+def test_a_bone_without_its_hinges_is_an_error_before_anything_is_written(empty_scene):
+    hand = sc.add_hand()
+    del hand.pose.bones["index_distal"]["icap_dofs"]
+    hand.pose.bones["index_distal"].name = "renamed"
+    before = sc.snapshot()
+    with pytest.raises(RuntimeError, match="no bone carrying the hinges of 'index_distal'"):
+        bpy.ops.icap.import_capture(filepath=str(sc.SAMPLE))
+    assert sc.snapshot() == before
+
+
+def test_estimate_after_resimulate_and_after_reload(empty_scene, tmp_path):
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02)
+    _resimulate(hand, cube)
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    assert hand.animation_data.action.get("icap_role") == "resimulated"  # the playing action stays
+    _resimulate(hand, cube)
+    path = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    hand, cube = bpy.data.objects["iCap Hand"], bpy.data.objects["Box"]
+    sc.activate(hand)
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    _resimulate(hand, cube)
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    _assert_stopped(hand, sc.box_depth(cube))
+
+
+def test_clear_removes_only_what_the_active_hand_owns(empty_scene):
+    a = sc.add_hand("Hand A")
+    sc.import_and_estimate(a)
+    b = sc.add_hand("Hand B")
+    b.location = (0, 0.3, 0)
+    sc.import_and_estimate(b)
+    bpy.ops.mesh.primitive_cube_add(size=0.04, location=(0.15, 0.333, sc.TOP - 0.02))
+    box = bpy.context.active_object
+    bpy.ops.rigidbody.object_add()
+    box.rigid_body.type = "ACTIVE"
+    bpy.ops.mesh.primitive_plane_add(size=0.5, location=(0.15, 0.333, sc.TOP - 0.04))
+    floor = bpy.context.active_object
+    _resimulate(b, box, floor)
+    user = bpy.data.actions.new("iCapture_walk_v3")
+    user.use_fake_user = True
+    empty_scene.timeline_markers.new("icap review", frame=3)
+    b_things = sc.snapshot()
+    sc.activate(a)
+    assert bpy.ops.icap.clear() == {"FINISHED"}
+    after = sc.snapshot()
+    assert "iCapture_walk_v3" in after["actions"] and ("icap review", 3) in after["markers"]
+    a_id = a["icap_id"]
+    assert not [n for n, v in b_things["actions"].items() if v[0].get("icap_owner") == a_id and n in after["actions"]]
+    for n, v in b_things["actions"].items():
+        if v[0].get("icap_owner") != a_id:
+            assert after["actions"][n] == v, n  # B's actions (the box's too) untouched
+    b_markers = [tuple(x) for x in json.loads(b["icap_markers"])]
+    assert b_markers and set(b_markers) <= set(after["markers"])
+    assert len([m for m in b_things["markers"] if m[0].startswith("icap plate")]) == 2  # A's and B's
+    assert len([m for m in after["markers"] if m[0].startswith("icap plate")]) == 1  # B's only
+    assert [o for o in after["objects"] if o.startswith("iCap Hand B marker")]
+    assert not [o for o in after["objects"] if o.startswith(("iCap Hand A marker", "iCap Hand A sensor"))]
+    assert "icap_capture" not in a and "icap_capture" in b
+    assert box.rigid_body.kinematic  # B's resimulation still plays on the box
+    sc.activate(b)
+    assert bpy.ops.icap.clear() == {"FINISHED"}
+    assert not box.rigid_body.kinematic  # put back as the user had it
+    assert "iCapture_walk_v3" in bpy.data.actions
+
+
+def test_active_rigid_body_prop_plays_back_icaps_motion(empty_scene):
+    empty_scene.render.fps = 500
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    bpy.ops.mesh.primitive_cube_add(size=0.04, location=(0.15, 0.033, sc.TOP - 0.02))
+    box = bpy.context.active_object
+    bpy.ops.rigidbody.object_add()
+    box.rigid_body.type = "ACTIVE"
+    box.rigid_body.mass = 0.05
+    sc.activate(hand, box)  # no floor: it falls, unless iCap's keys are not what plays
+    run = workflow.resimulate(bpy.context, hand, [box])
+    assert box.rigid_body.kinematic and any("set to Animated" in i for i in run.issues)
+    scene = bpy.context.scene
+    start = box.matrix_world.translation.copy()
+    drops = []
+    for k in (0, 100, 300, 600):
+        scene.frame_set(1 + k)
+        P = run.result.body_poses[k, 0]
+        drops.append(start.z - box.matrix_world.translation.z)
+        expect = P[:3, :3] @ np.array(start) + P[:3, 3]
+        np.testing.assert_allclose(np.array(box.matrix_world.translation), expect, atol=1e-5)
+    assert drops[-1] > 0.1  # it fell as iCap computed (free fall: 1.6 m in 0.6 s... held by the finger less)
+
+
+@pytest.mark.parametrize("kind", ["two-sided", "facing down"])
+def test_sheets(empty_scene, kind):
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    s = sc.sheet(0.03, flipped_copy=kind == "two-sided", facing_down=kind == "facing down")
+    sc.activate(hand, s)
+    run = workflow.resimulate(bpy.context, hand, [s])
+    assert any("'Sheet'" in i and "open surface" in i for i in run.issues), run.issues
+    assert len(s.data.polygons) == (2 if kind == "two-sided" else 1)  # the user's mesh untouched
+    _assert_stopped(hand, sc.sheet_depth(s))
+    assert max(abs(d) for d in [run.result.message.count("drift")]) <= 1
+
+
+def test_dirty_mesh_is_cleaned_for_the_solver_with_a_warning(empty_scene):
+    """A cube with a zero-area triangle, duplicated vertices, a loose vertex and inward normals."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02, name="Dirty")
+    me = cube.data
+    v = [tuple(x.co) for x in me.vertices]
+    f = [tuple(p.vertices)[::-1] for p in me.polygons]  # inward
+    n = len(v)
+    v += [v[0], (0.0, 0.0, 0.0), v[1]]  # a duplicate, a loose one (inside), the second corner again
+    f += [(0, 1, n + 2)]  # zero area (two corners coincide)
+    dirty = bpy.data.meshes.new("dirty")
+    dirty.from_pydata(v, [], f)
+    cube.data = dirty
+    polys = len(dirty.polygons)
+    run = workflow.resimulate(bpy.context, hand, [cube])
+    text = " ".join(run.issues)
+    assert "'Dirty' cleaned for the solver" in text and "zero-area" in text and "loose" in text
+    assert "'Dirty': its normals point inward" in text
+    assert len(cube.data.polygons) == polys  # the user's mesh untouched
+    bpy.context.view_layer.objects.active = hand
+    _assert_stopped(hand, sc.box_depth(cube))
+
+
+def test_a_failing_operator_leaves_the_scene_as_it_was(empty_scene):
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02)
+    hand.scale = (1, 2, 1)  # non-uniform: refused
+    sc.activate(hand, cube)
+    before = sc.snapshot()
+    with pytest.raises(RuntimeError, match="scaled non-uniformly"):
+        bpy.ops.icap.resimulate()
+    assert sc.snapshot() == before
+    hand.scale = (1, 1, 1)
+    ownership.capture_action(hand)["icap_role"] = "user's now"
+    before = sc.snapshot()
+    with pytest.raises(RuntimeError, match="no capture action of its own"):
+        bpy.ops.icap.estimate()
+    assert sc.snapshot() == before
+
+
+def test_cancelling_a_long_resimulate_leaves_the_scene_unchanged(empty_scene):
+    empty_scene.render.fps = 500
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02)
+    sc.activate(hand, cube)
+    before = sc.snapshot()
+    seen = []
+    with pytest.raises(workflow.Cancelled):
+        workflow.resimulate(bpy.context, hand, [cube], on_frame=lambda k, T: seen.append(k), cancel=lambda: len(seen) > 50)
+    assert 50 < len(seen) < 800
+    assert sc.snapshot() == before
