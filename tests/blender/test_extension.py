@@ -54,7 +54,7 @@ def test_built_linux_zip_installs_and_runs_the_workflow(tmp_path):
     assert any(n.endswith("solver/synthesis.py") for n in names)
     assert _test_only(names) == [], _test_only(names)
     run = subprocess.run(
-        [sys.executable, str(Path(__file__).with_name("installed_workflow.py")), str(zip_path)],
+        [sys.executable, str(Path(__file__).with_name("installed_workflow.py")), str(zip_path), "--scenes"],
         capture_output=True,
         text=True,
         timeout=1200,
@@ -63,3 +63,4 @@ def test_built_linux_zip_installs_and_runs_the_workflow(tmp_path):
     out = run.stdout + run.stderr
     assert run.returncode == 0, out[-3000:]
     assert "OK vendored solver" in out and "OK workflow from the installed extension" in out
+    assert "OK scenes on the installed extension" in out  # tests/blender/test_scenes.py, on the installed copy

@@ -11,9 +11,9 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+import scenes as sc  # noqa: E402
 from mathutils import Euler, Matrix  # noqa: E402
 
-import scenes as sc  # noqa: E402
 from icap_addon import ownership, workflow  # noqa: E402
 
 MM = 1e-3
@@ -79,6 +79,7 @@ def test_armature_scaled_ten_times(empty_scene):
 def test_24_fps_scene_keeps_its_rate_and_the_take_its_duration(empty_scene):
     """At 24 fps the 1.6 s take is keyed on 24 fps frames (the scene's rate unchanged); the pose at a
     scene time is the one a 500 fps scene shows at that time (sub-frame accurate resampling)."""
+
     def tip_at(fps, frame):
         bpy.ops.wm.read_homefile(use_empty=True, app_template="")
         bpy.context.scene.render.fps = fps
@@ -351,6 +352,8 @@ def test_cancelling_a_long_resimulate_leaves_the_scene_unchanged(empty_scene):
     before = sc.snapshot()
     seen = []
     with pytest.raises(workflow.Cancelled):
-        workflow.resimulate(bpy.context, hand, [cube], on_frame=lambda k, T: seen.append(k), cancel=lambda: len(seen) > 50)
+        workflow.resimulate(
+            bpy.context, hand, [cube], on_frame=lambda k, T: seen.append(k), cancel=lambda: len(seen) > 50
+        )
     assert 50 < len(seen) < 800
     assert sc.snapshot() == before
