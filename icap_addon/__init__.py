@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import operators, panels, properties
+from . import operators, overlay, panels, properties
 
 _classes = (*properties.classes, *operators.classes, *panels.classes)
 
@@ -19,9 +19,11 @@ def register():
         bpy.utils.register_class(cls)
     properties.register()
     bpy.types.TOPBAR_MT_file_import.append(operators.menu_import)
+    overlay.register()
 
 
 def unregister():
+    overlay.unregister()
     bpy.types.TOPBAR_MT_file_import.remove(operators.menu_import)
     properties.unregister()
     for cls in reversed(_classes):

@@ -16,7 +16,15 @@ ROLE = "icap_role"  # ... and what it is: "capture", "previous capture", "resimu
 HAND_ID = "icap_id"  # on the hand: its id (kept through renames, saved with the file)
 MARKERS = "icap_markers"  # on the hand: JSON [[name, frame], ...] of its timeline markers
 PROP_STATE = "icap_restore"  # on a user's prop: JSON of what iCap changed on it, to put back
-HAND_KEYS = ("icap_capture", "icap_events", "icap_failed_frames", "icap_capture_action", MARKERS, "icap_forces_unit")
+HAND_KEYS = (
+    "icap_capture",
+    "icap_events",
+    "icap_failed_frames",
+    "icap_capture_action",
+    MARKERS,
+    "icap_contact_force",
+    "icap_contact_force_vector",
+)
 BONE_KEYS = ("icap_theta_r", "icap_compliance")
 
 
@@ -117,6 +125,8 @@ def clear(scene, hand) -> dict:
     for key in HAND_KEYS:
         if key in hand:
             del hand[key]
+    if hasattr(hand, "icap_joints"):
+        hand.icap_joints.clear()
     for pb in hand.pose.bones:
         pb.location, pb.rotation_quaternion = (0, 0, 0), (1, 0, 0, 0)  # the rest pose, as before Import
         for key in BONE_KEYS:

@@ -1,4 +1,6 @@
-"""The iCap tab of the 3D view's sidebar."""
+"""The iCap tab of the 3D view's sidebar: one panel per stage (Hand, Capture, Estimate, Resimulate,
+Diagnostics), the per-joint estimates in a UI list.  Classes: ICAP_UL_joints, ICAP_PT_rig (Hand),
+ICAP_PT_capture, ICAP_PT_estimate, ICAP_PT_resimulate, ICAP_PT_diagnostics."""
 
 from __future__ import annotations
 
@@ -7,40 +9,107 @@ import bpy
 from . import convert
 
 
-class ICAP_PT_rig(bpy.types.Panel):
-    bl_label = "Rig"
-    bl_idname = "ICAP_PT_rig"
+def _hand(context):
+    o = context.active_object
+    return o if o is not None and o.type == "ARMATURE" and "icap_hand" in o else None
+
+
+class _Panel:
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "iCap"
 
+
+class ICAP_UL_joints(bpy.types.UIList):
+    """Per joint: its compliance (median over the contact events), flagged or not, and why."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        row = layout.row(align=True)
+        row.label(text=item.name, icon="ERROR" if item.flagged else "CHECKMARK")
+        row.label(text=f"C {item.compliance:.3g} rad/(N·m)" if item.compliance > 0 else "C –")
+        row.label(text=item.reason or "valid")
+
+
+class ICAP_PT_rig(_Panel, bpy.types.Panel):
+    bl_label = "Hand"
+    bl_idname = "ICAP_PT_rig"
+
     def draw(self, context):
         layout = self.layout
         layout.operator("icap.add_hand", icon="ARMATURE_DATA")
-        obj = context.active_object
-        if obj is not None and obj.type == "ARMATURE" and "icap_hand" in obj:
+        obj = _hand(context)
+        if obj is not None:
             layout.label(text=f"{obj.name}: {len(obj.data.bones)} bones", icon="CHECKMARK")
-        layout.separator()
-        layout.label(text="Capture")
+        else:
+            layout.label(text="Make an iCap hand active", icon="INFO")
+
+
+class ICAP_PT_capture(_Panel, bpy.types.Panel):
+    bl_label = "Capture"
+    bl_idname = "ICAP_PT_capture"
+
+    def draw(self, context):
+        layout = self.layout
         s = context.scene.icap
-        for prop in ("marker_set_file", "sensor_object"):
+        for prop in ("marker_set_file", "sensor_object", "key_every_sample"):
             layout.prop(s, prop)
         layout.operator("icap.import_capture", icon="IMPORT")
         if s.capture_file:
-            layout.label(text=f"{bpy.path.basename(s.capture_file)} at {s.capture_rate:g} Hz")
-        layout.label(text="Estimate")
+            fps = context.scene.render.fps / context.scene.render.fps_base
+            layout.label(text=f"{bpy.path.basename(s.capture_file)}: {s.capture_rate:g} Hz, keyed at {fps:g} fps")
+
+
+class ICAP_PT_estimate(_Panel, bpy.types.Panel):
+    bl_label = "Estimate"
+    bl_idname = "ICAP_PT_estimate"
+
+    def draw(self, context):
+        layout = self.layout
         layout.operator("icap.estimate", icon="GRAPH")
+        obj = _hand(context)
         if obj is not None and "icap_events" in obj:
             for e in convert.events_from_json(obj["icap_events"]):
-                bad = e["flagged"]  # ContactEvent.flagged, counted when it was baked
+                bad = e["flagged"]
                 layout.label(
-                    text=f"frame {e['frame']}: track {e['track']}, {bad} flagged", icon="ERROR" if bad else "CHECKMARK"
+                    text=f"frame {e['frame']}: {e['name']}, {bad} flagged", icon="ERROR" if bad else "CHECKMARK"
                 )
-        layout.label(text="Resimulate")
+
+
+class ICAP_PT_resimulate(_Panel, bpy.types.Panel):
+    bl_label = "Resimulate"
+    bl_idname = "ICAP_PT_resimulate"
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.icap
         for prop in ("friction", "friction_directions", "compliance_scale", "substeps", "frame_start", "frame_end"):
             layout.prop(s, prop)
         layout.operator("icap.resimulate", icon="PHYSICS")
         layout.operator("icap.clear", icon="TRASH")
 
 
-classes = (ICAP_PT_rig,)
+class ICAP_PT_diagnostics(_Panel, bpy.types.Panel):
+    bl_label = "Diagnostics"
+    bl_idname = "ICAP_PT_diagnostics"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        obj = _hand(context)
+        if obj is None:
+            layout.label(text="Make an iCap hand active", icon="INFO")
+            return
+        layout.template_list("ICAP_UL_joints", "", obj, "icap_joints", context.scene.icap, "active_joint", rows=6)
+        failed = list(obj.get("icap_failed_frames", []))
+        layout.label(
+            text=f"{len(failed)} frames where the contact LCP failed (timeline markers)"
+            if failed
+            else "No LCP failure",
+            icon="ERROR" if failed else "CHECKMARK",
+        )
+        if "icap_contact_force" in obj:
+            layout.label(text="Contact force per proxy: icap_contact_force (Graph Editor)", icon="FORCE_FORCE")
+        layout.prop(context.scene.icap, "show_overlay")
+
+
+classes = (ICAP_UL_joints, ICAP_PT_rig, ICAP_PT_capture, ICAP_PT_estimate, ICAP_PT_resimulate, ICAP_PT_diagnostics)

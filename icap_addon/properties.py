@@ -3,6 +3,14 @@
 import bpy
 
 
+class ICapJoint(bpy.types.PropertyGroup):
+    """One row of the Diagnostics list (``Object.icap_joints``), filled by Estimate."""
+
+    compliance: bpy.props.FloatProperty(name="Compliance", description="Median over the contact events, rad/(N·m)")
+    flagged: bpy.props.BoolProperty(name="Flagged", description="Flagged in some contact event")
+    reason: bpy.props.StringProperty(name="Reason", description="Why it was flagged")
+
+
 class ICapSettings(bpy.types.PropertyGroup):
     capture_file: bpy.props.StringProperty(
         name="Capture", description="The last imported capture file", subtype="FILE_PATH"
@@ -43,15 +51,22 @@ class ICapSettings(bpy.types.PropertyGroup):
         default=False,
     )
     active_joint: bpy.props.IntProperty(name="Joint", description="The joint shown in the Diagnostics list")
+    show_overlay: bpy.props.BoolProperty(
+        name="Contact Overlay",
+        description="Draw the resimulated contact forces on the proxies in the 3D view",
+        default=True,
+    )
     substeps: bpy.props.IntProperty(name="Substeps", description="Simulation steps per frame", default=1, min=1, max=50)
 
 
-classes = (ICapSettings,)
+classes = (ICapJoint, ICapSettings)
 
 
 def register():
     bpy.types.Scene.icap = bpy.props.PointerProperty(type=ICapSettings)
+    bpy.types.Object.icap_joints = bpy.props.CollectionProperty(type=ICapJoint)
 
 
 def unregister():
+    del bpy.types.Object.icap_joints
     del bpy.types.Scene.icap

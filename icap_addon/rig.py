@@ -76,6 +76,7 @@ def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=True
         sphere = _unit_sphere() if proxy_meshes else None
         for k, s in enumerate(model.proxies):
             e = ownership.own(bpy.data.objects.new(f"{name} proxy {k:02d}", sphere), obj, "proxy")
+            e["icap_proxy"] = k  # its index in the model's proxies (the overlay, the forces)
             if sphere is None:
                 e.empty_display_type = "SPHERE"
                 e.empty_display_size = s.radius

@@ -21,7 +21,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from . import bake, convert, ownership, rig, timing
+from . import bake, convert, overlay, ownership, rig, timing
 from ._solver import solver
 from .ownership import own
 
@@ -193,7 +193,21 @@ def estimate(context, obj) -> solver.InteractionTrajectory:
         name = f"icap {tracks[e.track].name or e.track}{' !' if e.flagged.any() else ''}"
         ownership.add_marker(context.scene, obj, name, round(float(tm.frames(times[e.frame]))))
     obj[EVENTS_PROP] = convert.events_to_json(traj.events, tracks)
+    _joint_rows(obj, model, traj.events)
     return traj
+
+
+def _joint_rows(obj, model, events):
+    """The Diagnostics list: per joint its median compliance over the events, flagged or not and why."""
+    obj.icap_joints.clear()
+    for j, name in enumerate(model.names):
+        row = obj.icap_joints.add()
+        row.name = name
+        c = [float(e.compliance[j]) for e in events if np.isfinite(e.compliance[j])]
+        row.compliance = float(np.median(c)) if c else 0.0
+        bad = [str(e.reason[j]) for e in events if e.flagged[j]]
+        row.flagged = bool(bad)
+        row.reason = bad[0] if bad else ""
 
 
 def baked_trajectory(obj, model, times, root, traj=None, bones=None):
@@ -436,8 +450,12 @@ def _write_hand(job, res, frames, at):
     if force.shape[1]:
         obj[FORCES_PROP] = [0.0] * force.shape[1]
         force_k = timing.resample(t, force, at)
+        vec = timing.resample(t, res.proxy_forces.reshape(len(t), -1), at)  # (K, 3P) N, world
+        obj[overlay.VECTOR_PROP] = [0.0] * vec.shape[1]
         for p in range(force.shape[1]):
             bake._write_curve(action, obj, f'["{FORCES_PROP}"]', p, "iCap contact forces", frames, force_k[:, p])
+        for i in range(vec.shape[1]):
+            bake._write_curve(action, obj, f'["{overlay.VECTOR_PROP}"]', i, "iCap contact forces", frames, vec[:, i])
     bake.refresh(obj)
     return action
 

@@ -357,3 +357,53 @@ def test_cancelling_a_long_resimulate_leaves_the_scene_unchanged(empty_scene):
         )
     assert 50 < len(seen) < 800
     assert sc.snapshot() == before
+
+
+def test_feels_like_blender(empty_scene):
+    """File › Import entry, poll messages, one-line tooltips, re-import replacing its own empties, the
+    joints list, actions named after hand and prop, the contact forces baked for the graph and the
+    overlay (its segments start at the proxy spheres the viewport shows)."""
+    from icap_addon import operators, overlay
+
+    draw_funcs = bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()
+    assert any(getattr(f, "__name__", "") == "menu_import" for f in draw_funcs)
+    for cls in operators.classes:
+        if issubclass(cls, bpy.types.Operator):
+            assert "\n" not in (cls.bl_description if hasattr(cls, "bl_description") else cls.__doc__ or ""), cls
+    with pytest.raises(RuntimeError, match="Make an armature active"):
+        bpy.ops.icap.estimate()
+    hand = sc.add_hand()
+    with pytest.raises(RuntimeError, match="Import a capture onto this hand first"):
+        bpy.ops.icap.estimate()
+    sc.import_and_estimate(hand)
+    sc.import_and_estimate(hand)  # again: its own empties replaced, not doubled
+    assert sum(o.name.startswith("iCap Hand marker ") for o in bpy.data.objects) == 25
+    assert sum(o.name.startswith("iCap Hand sensor ") for o in bpy.data.objects) == 1
+    rows = {r.name: r for r in hand.icap_joints}
+    assert len(rows) == 24 and any(r.flagged and r.reason for r in rows.values())
+    cube = sc.box(0.02)
+    _resimulate(hand, cube)
+    assert hand.animation_data.action.name == "iCap Hand resimulated"
+    bpy.context.scene.frame_set(20)
+    force = np.array(hand["icap_contact_force"])
+    vec = np.array(hand[overlay.VECTOR_PROP]).reshape(-1, 3)
+    assert force.max() > 0.05  # N: the finger presses on the box
+    np.testing.assert_allclose(np.linalg.norm(vec, axis=1), force, rtol=1e-3, atol=1e-4)
+    seg = overlay.force_segments(bpy.context.scene)
+    centres, _ = sc.spheres(hand)
+    assert len(seg) and all(np.min(np.linalg.norm(centres - s[0], axis=1)) < 1e-9 for s in seg)
+    assert bpy.ops.icap.clear() == {"FINISHED"}
+    assert len(hand.icap_joints) == 0 and "icap_contact_force" not in hand
+
+
+def test_lcp_failed_frames_are_timeline_markers_of_the_hand(empty_scene):
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02)
+    sc.activate(hand, cube)
+    job = workflow.prepare_resimulation(bpy.context, hand, [cube])
+    res = workflow.run_resimulation(job)
+    res.failed_frames = [100, 101, 102, 400]  # two runs of failed frames
+    workflow.write_resimulation(bpy.context, job, res)
+    marks = sorted(m.frame for m in bpy.context.scene.timeline_markers if m.name == "icap LCP failed")
+    assert marks == [round(1 + 100 * 24 / 500), round(1 + 400 * 24 / 500)]
