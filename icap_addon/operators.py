@@ -128,7 +128,11 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         wm.progress_begin(0, 1)
         try:
             take = workflow.import_capture(
-                context, context.active_object, self.filepath, markers=self.markers, every_sample=self.every_sample
+                context,
+                context.active_object,
+                self.filepath,
+                markers=self.markers,
+                every_sample=self.every_sample or context.scene.icap.key_every_sample,
             )
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: {e}")
@@ -212,12 +216,12 @@ class ICAP_OT_resimulate(bpy.types.Operator):
         last = [0.0]
 
         def on_frame(k, T):
-            wm.progress_update(k)
+            wm.progress_update((k + 1) / T)
             if bpy.app.background and (time.monotonic() - last[0] > 2.0 or k == T - 1):
                 last[0] = time.monotonic()
                 print(f"iCap: resimulating frame {k + 1}/{T}", file=sys.stderr, flush=True)
 
-        wm.progress_begin(0, max(context.scene.frame_end - context.scene.frame_start + 1, 1))
+        wm.progress_begin(0.0, 1.0)
         try:
             run = workflow.resimulate(context, context.active_object, meshes, on_frame=on_frame)
         except solver.IcapError as e:
