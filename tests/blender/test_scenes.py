@@ -43,10 +43,11 @@ def _assert_stopped(hand, judge, scale=1.0):
     assert d_res > -1.0 * MM, f"the finger no longer reaches the prop ({-d_res / MM:.2f} mm away)"
 
 
+@pytest.mark.parametrize("how", ["parented", "moved"])
 @pytest.mark.parametrize("when", ["before", "after"])
-def test_hand_parented_to_a_moved_rotated_empty(empty_scene, when):
-    """The hand under an empty moved and turned (placed before or after Import): the prop placed under
-    the fingertip as the viewport shows it stops the finger there."""
+def test_hand_parented_to_a_moved_rotated_empty(empty_scene, when, how):
+    """The hand under an empty moved and turned, or itself moved and turned (before or after Import):
+    the prop placed under the fingertip as the viewport shows it stops the finger there."""
     hand = sc.add_hand()
     G = Matrix.Translation((0.3, -0.2, 0.5)) @ Euler((0.3, 0.2, 1.0)).to_matrix().to_4x4()
     parent = bpy.data.objects.new("Rig root", None)
@@ -54,7 +55,10 @@ def test_hand_parented_to_a_moved_rotated_empty(empty_scene, when):
     parent.matrix_world = G
 
     def place():
-        hand.parent = parent  # matrix_parent_inverse identity: the hand at G
+        if how == "parented":
+            hand.parent = parent  # matrix_parent_inverse identity: the hand at G
+        else:
+            hand.matrix_world = G
         bpy.context.view_layer.update()
 
     if when == "before":
