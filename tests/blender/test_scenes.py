@@ -411,3 +411,19 @@ def test_lcp_failed_frames_are_timeline_markers_of_the_hand(empty_scene):
     workflow.write_resimulation(bpy.context, job, res)
     marks = sorted(m.frame for m in bpy.context.scene.timeline_markers if m.name == "icap LCP failed")
     assert marks == [round(1 + 100 * 24 / 500), round(1 + 400 * 24 / 500)]
+
+
+def test_hand_under_an_animated_parent(empty_scene):
+    """The parent lowers the hand 4 mm during the take: the solver follows it frame by frame."""
+    hand = sc.add_hand()
+    parent = bpy.data.objects.new("Mover", None)
+    empty_scene.collection.objects.link(parent)
+    hand.parent = parent
+    sc.import_and_estimate(hand)
+    end = bpy.context.scene.frame_end
+    for frame, x in ((1, 0.0), (end, -0.004)):
+        parent.location = (0.0, 0.0, x)
+        parent.keyframe_insert("location", index=2, frame=frame)
+    cube = sc.box(0.02)
+    _resimulate(hand, cube)
+    _assert_stopped(hand, sc.box_depth(cube))
