@@ -8,7 +8,8 @@ a contact track, estimates the compliance at contact onset and the reference tra
 and prints the estimates against the truth the sample was simulated with.  Then, in Blender (bpy as a
 module), the same through the add-on's operators, resimulated against a sphere and against the
 Stanford bunny scaled to hand size; writes out/demo.blend, out/demo.png (a Workbench render of the
-hand on the bunny at the frame of largest resimulated contact force), out/compliance.png (θ, θr and C over time
+hand on the bunny at the frame of largest resimulated contact force), out/diagnostics.png (the same with the
+contact overlay's force on each proxy as rods), out/compliance.png (θ, θr and C over time
 with the contact event) and out/sample_stroke.icap.npz (InteractionTrajectory.save, as the batch
 writes it).  The bunny comes from the shared data folder (tests/helpers.py: $ICAP_SHARED_DATA).
 """
@@ -194,6 +195,39 @@ def blender_part(out):
     scene.render.filepath = str(out / "demo.png")
     bpy.ops.render.render(write_still=True)
     print(f"wrote {out / 'demo.png'} (frame {frame})")
+    render_diagnostics(bpy, scene, out / "diagnostics.png", frame)
+
+
+def render_diagnostics(bpy, scene, path, frame):
+    """The contact overlay's segments (icap_addon.overlay.force_segments: the baked force on each
+    proxy, from its centre) as red rods from just outside the sphere, the largest 4 cm long, for a
+    Workbench still (headless Blender has no viewport to draw the gpu overlay in); removed afterwards."""
+    import numpy as np
+    from mathutils import Vector
+
+    from icap_addon import overlay
+
+    rods = []
+    seg = overlay.force_segments(scene)
+    newtons = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1) / overlay.METRES_PER_NEWTON
+    per_newton = 0.04 / max(newtons.max(initial=0.0), 1e-9)  # the largest force 4 cm long
+    for (a, b), n in zip(seg, newtons):
+        u = (Vector(b) - Vector(a)).normalized()
+        d = u * float(n) * per_newton
+        a = Vector(a) + u * 0.009  # from the fingertip's surface, not hidden inside it
+        bpy.ops.mesh.primitive_cylinder_add(radius=0.0012, depth=d.length, location=a + d / 2)
+        rod = bpy.context.active_object
+        rod.rotation_euler = d.to_track_quat("Z", "Y").to_euler()
+        rod.color = (0.95, 0.15, 0.05, 1.0)
+        rods.append(rod)
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    print(
+        f"wrote {path} (frame {frame}: {len(rods)} loaded proxies, up to {newtons.max(initial=0):.3f} N, "
+        f"{per_newton * 100:.3g} cm a newton)"
+    )
+    for rod in rods:
+        bpy.data.objects.remove(rod)
 
 
 if __name__ == "__main__":
