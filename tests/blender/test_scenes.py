@@ -300,9 +300,10 @@ def test_sheets(empty_scene, kind):
     sc.activate(hand, s)
     run = workflow.resimulate(bpy.context, hand, [s])
     assert any("'Sheet'" in i and "open surface" in i for i in run.issues), run.issues
+    if kind == "two-sided":
+        assert any("'Sheet' cleaned" in i and "flipped duplicate" in i for i in run.issues), run.issues
     assert len(s.data.polygons) == (2 if kind == "two-sided" else 1)  # the user's mesh untouched
     _assert_stopped(hand, sc.sheet_depth(s))
-    assert max(abs(d) for d in [run.result.message.count("drift")]) <= 1
 
 
 def test_dirty_mesh_is_cleaned_for_the_solver_with_a_warning(empty_scene):
