@@ -48,3 +48,61 @@ def test_batch_bakes_the_sample_and_reports_a_missing_take(tmp_path):
     assert "BLEND OK" in c.stdout, c.stdout[-2000:] + c.stderr[-2000:]
     ok = run_batch(SAMPLE, "--out", tmp_path / "out2", cwd=tmp_path)
     assert ok.returncode == 0 and "summary: 1 of 1 takes done" in ok.stdout
+
+
+def _textured_files(d):
+    """An OBJ exported the way Blender does (UVs, normals, a material with a texture), an ASCII PLY with
+    texture coordinates and a texture file, an STL; each a 4 cm square plate at z = 0 (m)."""
+    (d / "tex.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    (d / "plate.mtl").write_text("newmtl m\nKd 0.8 0.8 0.8\nmap_Kd tex.png\n")
+    h = 0.02
+    corners = [(-h, -h), (h, -h), (h, h), (-h, h)]
+    (d / "plate.obj").write_text(
+        "mtllib plate.mtl\n"
+        + "".join(f"v {x} 0 {-y}\n" for x, y in corners)  # y-up, as Blender exports
+        + "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvn 0 1 0\nusemtl m\ns 0\nf 1/1/1 2/2/1 3/3/1 4/4/1\n"
+    )
+    (d / "plate.ply").write_text(
+        "ply\nformat ascii 1.0\ncomment TextureFile tex.png\nelement vertex 4\nproperty float x\nproperty float y\n"
+        "property float z\nproperty float s\nproperty float t\nelement face 1\nproperty list uchar int vertex_indices\n"
+        "end_header\n" + "".join(f"{x} {y} 0 0 0\n" for x, y in corners) + "4 0 1 2 3\n"
+    )
+    (d / "plate.stl").write_text(
+        "solid p\n"
+        + "".join(
+            "facet normal 0 0 1\nouter loop\n" + "".join(f"vertex {x} {y} 0\n" for x, y in t) + "endloop\nendfacet\n"
+            for t in ([corners[0], corners[1], corners[2]], [corners[0], corners[2], corners[3]])
+        )
+        + "endsolid p\n"
+    )
+    (d / "broken.ply").write_text("ply\nformat ascii 1.0\nelement vertex 4\nend_header\n1 2\n")
+
+
+def test_mesh_files_with_uvs_and_materials_load_without_pillow(tmp_path):
+    """With Pillow made unimportable: the three formats load (two triangles, 4 cm wide, z up), and a
+    broken file is one error line naming it."""
+    _textured_files(tmp_path)
+    script = tmp_path / "load.py"
+    script.write_text(
+        "import sys\n"
+        "sys.modules['PIL'] = None  # as in a Blender without Pillow\n"
+        f"sys.path.insert(0, {str(ROOT)!r})\n"
+        "import numpy as np\n"
+        "import bpy\n"
+        "from icap_addon import workflow\n"
+        "from icap_addon._solver import solver\n"
+        "for name in ('plate.obj', 'plate.ply', 'plate.stl'):\n"
+        "    o = workflow.mesh_object(name)\n"
+        "    v = np.array([x.co for x in o.data.vertices])\n"
+        "    assert len(o.data.polygons) in (1, 2) and np.allclose(np.ptp(v, 0), [0.04, 0.04, 0]), (name, v)\n"
+        "    print('LOADED', name)\n"
+        "try:\n"
+        "    workflow.mesh_object('broken.ply')\n"
+        "except solver.IcapError as e:\n"
+        "    print('ERROR', e)\n"
+    )
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert all(f"LOADED plate.{e}" in r.stdout for e in ("obj", "ply", "stl")), r.stdout
+    (err,) = [line for line in r.stdout.splitlines() if line.startswith("ERROR")]
+    assert "broken.ply" in err
