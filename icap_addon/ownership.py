@@ -92,6 +92,8 @@ def restore_prop(prop):
         if prop.animation_data is None:
             prop.animation_data_create()
         prop.animation_data.action = bpy.data.actions.get(state["action"]) if state["action"] else None
+    if "rotation_mode" in state:
+        prop.rotation_mode = state["rotation_mode"]
     if "basis" in state:
         from mathutils import Matrix
 

@@ -230,12 +230,15 @@ def test_estimate_after_resimulate_and_after_reload(empty_scene, tmp_path):
 
 def test_clear_removes_only_what_the_active_hand_owns(empty_scene):
     a = sc.add_hand("Hand A")
+    mine = bpy.data.actions.new("my pose")  # the animator's own action on hand A, before iCap
+    a.animation_data_create().action = mine
     sc.import_and_estimate(a)
     b = sc.add_hand("Hand B")
     b.location = (0, 0.3, 0)
     sc.import_and_estimate(b)
     bpy.ops.mesh.primitive_cube_add(size=0.04, location=(0.15, 0.333, sc.TOP - 0.02))
     box = bpy.context.active_object
+    box.rotation_mode = "XYZ"
     bpy.ops.rigidbody.object_add()
     box.rigid_body.type = "ACTIVE"
     bpy.ops.mesh.primitive_plane_add(size=0.5, location=(0.15, 0.333, sc.TOP - 0.04))
@@ -261,10 +264,13 @@ def test_clear_removes_only_what_the_active_hand_owns(empty_scene):
     assert [o for o in after["objects"] if o.startswith("iCap Hand B marker")]
     assert not [o for o in after["objects"] if o.startswith(("iCap Hand A marker", "iCap Hand A sensor"))]
     assert "icap_capture" not in a and "icap_capture" in b
+    assert a.animation_data.action == mine  # put back
     assert box.rigid_body.kinematic  # B's resimulation still plays on the box
     sc.activate(b)
     assert bpy.ops.icap.clear() == {"FINISHED"}
     assert not box.rigid_body.kinematic  # put back as the user had it
+    assert box.rotation_mode == "XYZ" and box.animation_data.action is None
+    assert np.allclose(np.array(box.matrix_world.translation), (0.15, 0.333, sc.TOP - 0.02), atol=1e-6)
     assert "iCapture_walk_v3" in bpy.data.actions
 
 
