@@ -434,3 +434,13 @@ def test_hand_under_an_animated_parent(empty_scene):
     cube = sc.box(0.02)
     _resimulate(hand, cube)
     _assert_stopped(hand, sc.box_depth(cube))
+
+
+def test_headless_resimulate_prints_progress_lines(empty_scene, capfd):
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02)
+    capfd.readouterr()
+    _resimulate(hand, cube)
+    err = capfd.readouterr().err
+    assert "iCap: resimulating frame 1/800" in err and "iCap: resimulating frame 800/800" in err
