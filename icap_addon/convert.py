@@ -171,7 +171,7 @@ def take_from_idprops(d, n):
 def events_to_json(events, tracks):
     """The contact events as JSON for ``obj["icap_events"]``: per event its frame, end, track (index and
     name), valid and flagged per joint (:attr:`solver.ContactEvent.flagged`), the number flagged, the
-    compliance used (NaN as NAN_STORED) and the reasons."""
+    compliance used, the 90 % interval and SNR of each estimate (NaN as NAN_STORED) and the reasons."""
     return json.dumps(
         [
             {
@@ -183,6 +183,8 @@ def events_to_json(events, tracks):
                 "flagged_joints": [bool(f) for f in e.flagged],
                 "flagged": int(e.flagged.sum()),
                 "compliance": to_stored(e.compliance),
+                "interval": to_stored(e.interval),  # (n, 2) flattened: low, high per joint
+                "snr": to_stored(e.snr),
                 "reason": [str(r) for r in e.reason],
             }
             for e in events

@@ -179,6 +179,8 @@ class ICAP_OT_estimate(bpy.types.Operator):
             {"INFO"},
             f"iCap: {len(traj.events)} contact events, {flagged} joint estimates flagged" + _issues(traj.issues),
         )
+        if traj.noise is not None:
+            self.report({"INFO"}, "iCap: measured " + "; ".join(traj.noise.describe()))
         return {"FINISHED"}
 
 

@@ -21,12 +21,16 @@ class _Panel:
 
 
 class ICAP_UL_joints(bpy.types.UIList):
-    """Per joint: its compliance (median over the contact events), flagged or not, and why."""
+    """Per joint: its compliance (median over the contact events) with its 90 % interval, flagged or
+    not, and why."""
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         row = layout.row(align=True)
         row.label(text=item.name, icon="ERROR" if item.flagged else "CHECKMARK")
-        row.label(text=f"C {item.compliance:.3g} rad/(N·m)" if item.compliance > 0 else "C –")
+        text = f"C {item.compliance:.3g}" if item.compliance > 0 else "C –"
+        if item.high > item.low:
+            text += f" [{item.low:.3g}, {item.high:.3g}]"
+        row.label(text=text + " rad/(N·m)")
         row.label(text=item.reason or "valid")
 
 

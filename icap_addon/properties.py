@@ -9,6 +9,8 @@ class ICapJoint(bpy.types.PropertyGroup):
     compliance: bpy.props.FloatProperty(name="Compliance", description="Median over the contact events, rad/(N·m)")
     flagged: bpy.props.BoolProperty(name="Flagged", description="Flagged in some contact event")
     reason: bpy.props.StringProperty(name="Reason", description="Why it was flagged")
+    low: bpy.props.FloatProperty(name="90 % low", description="Lower end of the estimate's 90 % interval")
+    high: bpy.props.FloatProperty(name="90 % high", description="Upper end of the estimate's 90 % interval")
 
 
 class ICapSettings(bpy.types.PropertyGroup):

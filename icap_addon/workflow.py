@@ -198,13 +198,20 @@ def estimate(context, obj) -> solver.InteractionTrajectory:
 
 
 def _joint_rows(obj, model, events):
-    """The Diagnostics list: per joint its median compliance over the events, flagged or not and why."""
+    """The Diagnostics list: per joint its median compliance over the events with the 90 % interval of
+    the valid estimate nearest it, flagged or not and why."""
     obj.icap_joints.clear()
     for j, name in enumerate(model.names):
         row = obj.icap_joints.add()
         row.name = name
         c = [float(e.compliance[j]) for e in events if np.isfinite(e.compliance[j])]
         row.compliance = float(np.median(c)) if c else 0.0
+        estimated = [e for e in events if e.valid[j]]
+        if estimated:  # the interval of the valid estimate nearest the median
+            e = min(estimated, key=lambda e: abs(e.estimate[j] - row.compliance))
+            row.low, row.high = (float(x) for x in e.interval[j])
+        else:
+            row.low = row.high = 0.0
         bad = [str(e.reason[j]) for e in events if e.flagged[j]]
         row.flagged = bool(bad)
         row.reason = bad[0] if bad else ""

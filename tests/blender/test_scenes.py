@@ -392,6 +392,11 @@ def test_feels_like_blender(empty_scene):
     assert sum(o.name.startswith("iCap Hand sensor ") for o in bpy.data.objects) == 1
     rows = {r.name: r for r in hand.icap_joints}
     assert len(rows) == 24 and any(r.flagged and r.reason for r in rows.values())
+    mcp = rows["index_proximal.flex"]  # a valid estimate shows its 90 % interval, as the events store it
+    assert not mcp.flagged and mcp.low < mcp.compliance < mcp.high
+    stored = json.loads(hand["icap_events"])[0]["interval"]
+    j = list(rows).index("index_proximal.flex")
+    assert np.allclose(stored[2 * j : 2 * j + 2], (mcp.low, mcp.high), rtol=1e-6)
     cube = sc.box(0.02)
     _resimulate(hand, cube)
     assert hand.animation_data.action.name == "iCap Hand resimulated"
