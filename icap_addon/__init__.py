@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import bpy
 
-from . import operators, panels, properties
+from . import bind, operators, panels, properties
 
-_classes = (*properties.classes, *operators.classes, *panels.classes)
+_classes = (*properties.classes, *operators.classes, *bind.classes, *panels.classes)
 
 
 def register():

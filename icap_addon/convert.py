@@ -36,8 +36,9 @@ def bone_groups(model):
     """[(bone name, [joint indices]), ...] in the model's order; IcapError if a bone's hinges are
     not consecutive with identity offsets between them."""
     groups = []
+    bone_map = getattr(model, "bone_map", {})  # a bound rig's {canonical bone: rig bone} (solver.rig_model)
     for i, name in enumerate(model.names):
-        bone = name.split(".")[0]
+        bone = bone_map.get(name.split(".")[0], name.split(".")[0])
         if groups and groups[-1][0] == bone and model.parents[i] == groups[-1][1][-1]:
             if not np.allclose(model.offsets[i], np.eye(4), atol=1e-12):
                 raise solver.IcapError(
@@ -260,3 +261,35 @@ def mesh_body(obj, depsgraph):
         name=obj.name,
         query=BVHQuery(V, F),
     )
+
+
+# ---------------------------------------------------------------------- a character rig's rest bones
+
+
+def rest_bones(obj, bone_map):
+    """solver.rig_model.BoneRest of the armature ``obj`` for ``bone_map`` {canonical bone: rig bone}:
+    each bone's rest matrix in armature space (``Bone.matrix_local``) as a link frame ``M · T_FIXᵀ``
+    (x along the bone), its length, its own X, Y, Z axes (for the roll)."""
+    frames, lengths, axes = {}, {}, {}
+    for canon, name in bone_map.items():
+        b = obj.data.bones[name]
+        M = array(b.matrix_local)
+        frames[canon] = M @ T_FIX.T
+        lengths[canon] = float(b.length)
+        axes[canon] = M[:3, :3].copy()
+    return solver.rig_model.BoneRest(frames, lengths, axes)
+
+
+def skin_points(mesh_obj, arm_obj, group):
+    """(k, 3) rest positions (armature space) of the vertices of ``mesh_obj`` weighted ≥ 0.5 to the
+    vertex group ``group``, or None when the mesh has no such group."""
+    vg = mesh_obj.vertex_groups.get(group)
+    if vg is None:
+        return None
+    idx = vg.index
+    co = [v.co for v in mesh_obj.data.vertices if any(g.group == idx and g.weight >= 0.5 for g in v.groups)]
+    if not co:
+        return np.empty((0, 3))
+    M = np.linalg.solve(array(arm_obj.matrix_world), array(mesh_obj.matrix_world))
+    P = np.array(co, float)
+    return P @ M[:3, :3].T + M[:3, 3]

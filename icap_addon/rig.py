@@ -96,4 +96,9 @@ def hand_model(obj):
             f"{getattr(obj, 'name', 'nothing')!r} is not an iCap hand armature (no '{HAND_PROP}' "
             f"property: build one with Add Hand)"
         )
-    return convert.solver.HandModel.from_dict(json.loads(obj[HAND_PROP]), source=f"armature {obj.name!r}")
+    model = convert.solver.HandModel.from_dict(json.loads(obj[HAND_PROP]), source=f"armature {obj.name!r}")
+    if "icap_binding" in obj:  # a character rig bound by icap.bind_armature: its bone map and frames
+        from .bind import attach
+
+        attach(model, obj)
+    return model

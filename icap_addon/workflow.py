@@ -33,10 +33,13 @@ def capture_setup(path, model, settings) -> solver.CaptureSetup:
 
 
 def _load_take(path, model, settings):
+    bound = getattr(model, "binding", None) is not None  # a bound rig: solved on the default hand, retargeted
+    source = solver.default_hand() if bound else model
     try:
-        return solver.load_take(path, model, setup=capture_setup(path, model, settings))
+        take = solver.load_take(path, source, setup=capture_setup(path, source, settings))
     except OSError as e:
         raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
+    return solver.rig_model.retarget_take(take, source, model, model.binding) if bound else take
 
 
 def _sensor_empties(context, sensors):

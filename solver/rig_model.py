@@ -436,3 +436,58 @@ def adapt_marker_set(marker_set: MarkerSet, source: HandModel, target: HandModel
         offsets.append(Ft[j, :3, :3].T @ (x - Ft[j, :3, 3]))
         links.append(j)
     return MarkerSet(marker_set.names, links, np.array(offsets))
+
+
+MIRROR_Y4 = np.diag([1.0, -1.0, 1.0, 1.0])
+
+
+def _link_canon_local(model, canon):
+    """{link: (3, 3) the canonical basis in the link's own frame} at θ = 0."""
+    F = forward_kinematics(model, np.zeros(model.n))
+    return {i: F[i, :3, :3].T @ canon[i] for i in range(model.n)}
+
+
+def _mapped_link(source, target, link):
+    while link >= 0 and source.names[link] not in target.names:
+        link = int(source.parents[link])
+    return link
+
+
+def retarget_take(take, source: HandModel, target: HandModel, binding: Binding):
+    """A take solved on ``source`` (the default hand, or one with its names) played on a bound rig.
+
+    θ is mapped by joint name (the same θ is the same pose, mirrored on a left rig); the rig's root
+    follows the captured wrist: ``T_world_arm = W · T_world_root · S · R⁻¹`` with S, R the source's and
+    the rig's canonical palm frames at the wrist and W the world mirror y -> −y on a left rig (identity
+    on a right one), so a right-hand capture plays as its mirror image.  Contact points keep their
+    coordinates in their link's canonical basis, scaled by the hands' size ratio; forces (and marker
+    positions) go through W.  Returns a new Take with the retargeting in its issues."""
+    from dataclasses import replace
+
+    from .compliance import ContactTrack
+
+    Cs, root_s, L_s = _source_canon(source)
+    W = MIRROR_Y4 if binding.side == "L" else np.eye(4)
+    A = root_s @ np.linalg.inv(binding.root_canon)
+    root = W @ take.ik.root @ A
+    cols = [source.index(n) for n in target.names]
+    theta = take.ik.theta[:, cols]
+    k = binding.scale * HAND_LENGTH / L_s
+    cs = _link_canon_local(source, Cs)
+    ct = _link_canon_local(target, dict(enumerate(binding.canon)))
+    Fs = forward_kinematics(source, take.ik.theta, take.ik.root)
+    Ft = forward_kinematics(target, theta, root)
+    tracks = []
+    for t in take.tracks:
+        src = _mapped_link(source, target, t.link)
+        j = target.index(source.names[src])
+        local = np.einsum("tji,tj->ti", Fs[:, src, :3, :3], t.points - Fs[:, src, :3, 3])
+        q = local @ cs[src]  # canonical coordinates (T, 3)
+        local_t = k * q @ ct[j].T
+        points = np.einsum("tij,tj->ti", Ft[:, j, :3, :3], local_t) + Ft[:, j, :3, 3]
+        tracks.append(ContactTrack(j, points, t.forces @ W[:3, :3].T, name=t.name))
+    capture = replace(take.capture, markers=take.capture.markers @ W[:3, :3].T)
+    issue = (f"retargeted from the capture's hand onto the {'left' if binding.side == 'L' else 'right'} rig "
+             f"({binding.preset}, size ratio {k:.2f}{', mirrored' if binding.side == 'L' else ''})")
+    return replace(take, capture=capture, ik=replace(take.ik, theta=theta, root=root), tracks=tracks,
+                   issues=list(take.issues) + [issue])

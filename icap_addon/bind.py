@@ -1,0 +1,252 @@
+"""``icap.bind_armature``: make the animator's own armature an iCap hand, without changing its bones.
+
+A preset (``presets/<id>.json``: ``sides`` {"R": token, "L": token}, an optional bone-name ``prefix``
+regular expression, ``bones`` {canonical bone: rig bone pattern with ``{side}``}) maps the canonical
+bones of :mod:`solver.rig_model` to the rig's.  ``AUTO`` picks the preset and side that name the most
+required bones (the right hand when both are complete).  The binding is checked completely before
+anything is written: missing bones, a rig bone named for two hand bones, a hand bone that is not a
+descendant of its parent's, all named in one IcapError.  Then, as :func:`rig.build_hand` does: the
+HandModel as JSON in ``obj["icap_hand"]`` (plus ``obj["icap_binding"]``, the bone map and canonical
+frames), the hinge names, axes and proxy radii on the mapped pose bones (their rotation mode set to
+quaternions, which is what the bake keys), and the proxies as sphere empties ``<hand> proxy NN``
+parented to the bones.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from importlib import import_module
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from . import convert, rig
+from ._solver import solver
+from .skin import skin_radii
+
+rig_model = import_module(solver.__name__ + ".rig_model")  # the solver package does not import it itself
+
+BINDING_PROP = "icap_binding"
+PRESET_DIR = Path(__file__).with_name("presets")
+REQUIRED = rig_model.CANONICAL_BONES
+OPTIONAL = rig_model.OPTIONAL_BONES
+
+
+def presets():
+    """{preset id: preset dict} from ``presets/*.json``, sorted by id."""
+    return {p.stem: json.loads(p.read_text()) for p in sorted(PRESET_DIR.glob("*.json"))}
+
+
+def preset_items(self=None, context=None):
+    items = [("AUTO", "Auto", "Detect the preset from the bone names"),
+             ("CUSTOM", "Custom", "The bone map given as JSON {hand bone: rig bone}")]
+    return items + [(k.upper(), p["name"], f"Bone names of {p['name']}") for k, p in presets().items()]
+
+
+def match_preset(bone_names, preset, side):
+    """{canonical bone: rig bone} of ``preset`` on ``side`` ('R'/'L') for the armature's bone names."""
+    prefix = re.compile(f"^(?:{preset['prefix']})?") if preset.get("prefix") else None
+    stripped = {}
+    for name in bone_names:
+        stripped.setdefault(prefix.sub("", name, count=1) if prefix else name, name)
+    token = preset["sides"][side]
+    found = {}
+    for canon, pattern in preset["bones"].items():
+        name = pattern.format(side=token)
+        if name in stripped:
+            found[canon] = stripped[name]
+    return found
+
+
+def detect(bone_names, preset="AUTO", side="AUTO"):
+    """(preset id, side, bone map, notes) with the most required bones named; side 'AUTO' prefers a
+    complete right hand, then a complete left one.  The map may be incomplete (see :func:`check_map`)."""
+    table = presets()
+    ids = list(table) if preset == "AUTO" else [preset.lower()]
+    if any(i not in table for i in ids):
+        raise solver.IcapError(f"no bone preset {preset!r} (have: {', '.join(sorted(table))})")
+    sides = ("R", "L") if side == "AUTO" else (side,)
+    best, notes = None, []
+    for pid in ids:
+        for s in sides:
+            found = match_preset(bone_names, table[pid], s)
+            score = sum(c in found for c in REQUIRED)
+            if best is None or score > best[0]:
+                best = (score, pid, s, found)
+    score, pid, s, found = best
+    if side == "AUTO" and s == "R" and score == len(REQUIRED):
+        if sum(c in match_preset(bone_names, table[pid], "L") for c in REQUIRED) == len(REQUIRED):
+            notes.append(f"both hands are complete ({table[pid]['name']}): bound the right one (side 'L' for the other)")
+    return pid, s, found, notes
+
+
+def _ancestors(arm, name):
+    b = arm.bones[name].parent
+    while b is not None:
+        yield b.name
+        b = b.parent
+
+
+def check_map(arm, bone_map, what):
+    """IcapError naming every problem of ``bone_map`` on the armature data ``arm``: required hand bones
+    unmapped, rig bones that do not exist, one rig bone for two hand bones, a hand bone whose rig bone
+    does not descend from its parent hand bone's."""
+    problems = []
+    missing = [c for c in REQUIRED if not bone_map.get(c)]
+    if len(missing) == len(REQUIRED):
+        raise solver.IcapError(f"{what}: no hand bones found (a hand armature names its finger bones as one of the "
+                               f"presets {', '.join(sorted(presets()))}, or give a Custom bone map)")
+    if missing:
+        problems.append("hand bones not found: " + ", ".join(missing))
+    absent = [f"{c} -> {b!r}" for c, b in bone_map.items() if b and b not in arm.bones]
+    if absent:
+        problems.append("no such bones: " + ", ".join(absent))
+    seen = {}
+    for c, b in bone_map.items():
+        seen.setdefault(b, []).append(c)
+    twice = [f"{b!r} for {' and '.join(cs)}" for b, cs in seen.items() if b and len(cs) > 1]
+    if twice:
+        problems.append("a bone named twice: " + "; ".join(twice))
+    if not problems:
+        problems += _hierarchy_problems(arm, bone_map)
+    if problems:
+        raise solver.IcapError(f"{what}: " + "; ".join(problems) + " (nothing was changed)")
+
+
+def _hierarchy_problems(arm, bone_map):
+    out = []
+    for name, bone, parent, _ in rig_model._joints(bone_map):
+        if parent is not None and bone_map[parent] not in _ancestors(arm, bone_map[bone]):
+            out.append(f"{bone_map[bone]!r} ({bone}) is not a child of {bone_map[parent]!r} ({parent})")
+    return sorted(set(out))
+
+
+def _limits(obj, model, groups):
+    """{joint name: (lo, hi)} from Limit Rotation constraints on the bones, for hinges on the bone's ±X/±Z."""
+    out = {}
+    for bone, js in groups:
+        for con in obj.pose.bones[bone].constraints:
+            if con.type != "LIMIT_ROTATION" or con.mute:
+                continue
+            for j in js:
+                a = convert.R_FIX.T @ model.axes[j]  # in bone coordinates
+                for k, ax in enumerate("xyz"):
+                    if abs(a[k]) > 0.999 and getattr(con, f"use_limit_{ax}"):
+                        lo, hi = getattr(con, f"min_{ax}"), getattr(con, f"max_{ax}")
+                        out[model.names[j]] = (lo, hi) if a[k] > 0 else (-hi, -lo)
+    return out
+
+
+def build_binding(obj, preset="AUTO", side="AUTO", bone_map=None):
+    """(RigModel, Binding, notes) for the armature ``obj`` (nothing written); IcapError when it is not a
+    complete hand."""
+    if obj is None or obj.type != "ARMATURE":
+        raise solver.IcapError(f"{getattr(obj, 'name', 'nothing')!r} is not an armature")
+    what = f"armature {obj.name!r}"
+    arm = obj.data
+    if preset == "CUSTOM":
+        if not bone_map:
+            raise solver.IcapError(f"{what}: the Custom preset needs a bone map")
+        pid, s, notes = "CUSTOM", (side if side != "AUTO" else "R"), []
+    else:
+        pid, s, bone_map, notes = detect([b.name for b in arm.bones], preset, side)
+    check_map(arm, bone_map, f"{what} ({pid}, side {s})")
+    mapped = {c: b for c, b in bone_map.items() if b and c in REQUIRED + OPTIONAL}
+    rest = convert.rest_bones(obj, mapped)
+    radii = skin_radii(obj, mapped)
+    rm = rig_model.build_rig_model(rest, s, radii=radii)
+    model = rig_model.attach_binding(rm.model, rig_model.Binding.of(rm, mapped, pid))
+    limits = _limits(obj, model, convert.bone_groups(model))
+    if limits:
+        rm = rig_model.build_rig_model(rest, s, limits=limits, radii=radii)
+        rig_model.attach_binding(rm.model, rig_model.Binding.of(rm, mapped, pid))
+        notes.append(f"joint limits from Limit Rotation constraints: {', '.join(sorted(limits))}")
+    return rm, rm.model.binding, notes
+
+
+def write_binding(context, obj, model, binding):
+    """Store the model on ``obj`` as :func:`rig.build_hand` does and make its proxies."""
+    groups = convert.bone_groups(model)
+    obj[rig.HAND_PROP] = json.dumps(model.to_dict())
+    obj[BINDING_PROP] = binding.to_json()
+    radii = {}
+    for s in model.proxies:
+        radii.setdefault(s.link, []).append(s.radius)
+    for bone, js in groups:
+        pb = obj.pose.bones[bone]
+        pb.rotation_mode = "QUATERNION"
+        pb[rig.DOFS_PROP] = [model.names[j] for j in js]
+        pb[rig.AXES_PROP] = [float(v) for j in js for v in convert.R_FIX.T @ model.axes[j]]
+        pb[rig.RADII_PROP] = [float(r) for r in radii.get(js[-1], [])]
+    for old in [o for o in bpy.data.objects if o.parent == obj and o.name.startswith(f"{obj.name} proxy ")]:
+        bpy.data.objects.remove(old)
+    owner = {js[-1]: b for b, js in groups}
+    context.view_layer.update()
+    frames = solver.forward_kinematics(model, np.zeros(model.n))
+    for k, s in enumerate(model.proxies):
+        e = bpy.data.objects.new(f"{obj.name} proxy {k:02d}", None)
+        e.empty_display_type = "SPHERE"
+        e.empty_display_size = s.radius
+        context.collection.objects.link(e)
+        e.parent, e.parent_type, e.parent_bone = obj, "BONE", owner[s.link]
+        T = frames[s.link].copy()
+        T[:3, 3] = solver.transform_points(frames[s.link], s.center)
+        e.matrix_world = obj.matrix_world @ convert.matrix(T)
+        e.hide_select = True
+
+
+def bind(context, obj, preset="AUTO", side="AUTO", bone_map=None):
+    """Bind ``obj``; returns (Binding, notes).  IcapError (nothing written) when it is not a complete hand."""
+    rm, binding, notes = build_binding(obj, preset, side, bone_map)
+    pose = obj.data.pose_position
+    obj.data.pose_position = "REST"  # proxies placed at the rest pose the model was built from
+    try:
+        write_binding(context, obj, rm.model, binding)
+    finally:
+        obj.data.pose_position = pose
+    return binding, notes + list(rm.issues)
+
+
+class ICAP_OT_bind_armature(bpy.types.Operator):
+    """Make the active armature (a character rig) an iCap hand: a HandModel from its rest pose and a bone map"""
+
+    bl_idname = "icap.bind_armature"
+    bl_label = "Use Armature as iCap Hand"
+    bl_options = {"REGISTER", "UNDO"}
+
+    preset: bpy.props.EnumProperty(name="Preset", items=preset_items, default=0)
+    side: bpy.props.EnumProperty(
+        name="Side",
+        items=[("AUTO", "Auto", "Detect"), ("R", "Right", "Right hand"), ("L", "Left", "Left hand")],
+        default="AUTO",
+    )
+    bone_map: bpy.props.StringProperty(name="Bone Map", description="Custom: JSON {hand bone: rig bone}")
+
+    @classmethod
+    def poll(cls, context):
+        return context.active_object is not None and context.active_object.type == "ARMATURE"
+
+    def execute(self, context):
+        obj = context.active_object
+        try:
+            custom = json.loads(self.bone_map) if self.preset == "CUSTOM" and self.bone_map else None
+            binding, notes = bind(context, obj, self.preset, self.side, custom)
+        except (solver.IcapError, json.JSONDecodeError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for n in notes:
+            self.report({"WARNING"}, n)
+        self.report({"INFO"}, f"{obj.name!r}: bound as a {'right' if binding.side == 'R' else 'left'} hand "
+                              f"({binding.preset}, {len(binding.bone_map)} bones)")
+        return {"FINISHED"}
+
+
+classes = (ICAP_OT_bind_armature,)
+
+
+def attach(model, obj):
+    """Give the HandModel read from a bound armature ``obj`` its binding (bone map, canonical frames)."""
+    return rig_model.attach_binding(model, rig_model.Binding.from_json(obj[BINDING_PROP], f"armature {obj.name!r}"))
+
