@@ -29,6 +29,7 @@ from .skin import skin_radii
 rig_model = import_module(solver.__name__ + ".rig_model")  # the solver package does not import it itself
 
 BINDING_PROP = "icap_binding"
+NLA_TRACK = "iCap: original animation"
 PRESET_DIR = Path(__file__).with_name("presets")
 REQUIRED = rig_model.CANONICAL_BONES
 OPTIONAL = rig_model.OPTIONAL_BONES
@@ -40,8 +41,10 @@ def presets():
 
 
 def preset_items(self=None, context=None):
-    items = [("AUTO", "Auto", "Detect the preset from the bone names"),
-             ("CUSTOM", "Custom", "The bone map given as JSON {hand bone: rig bone}")]
+    items = [
+        ("AUTO", "Auto", "Detect the preset from the bone names"),
+        ("CUSTOM", "Custom", "The bone map given as JSON {hand bone: rig bone}"),
+    ]
     return items + [(k.upper(), p["name"], f"Bone names of {p['name']}") for k, p in presets().items()]
 
 
@@ -78,7 +81,9 @@ def detect(bone_names, preset="AUTO", side="AUTO"):
     score, pid, s, found = best
     if side == "AUTO" and s == "R" and score == len(REQUIRED):
         if sum(c in match_preset(bone_names, table[pid], "L") for c in REQUIRED) == len(REQUIRED):
-            notes.append(f"both hands are complete ({table[pid]['name']}): bound the right one (side 'L' for the other)")
+            notes.append(
+                f"both hands are complete ({table[pid]['name']}): bound the right one (side 'L' for the other)"
+            )
     return pid, s, found, notes
 
 
@@ -96,8 +101,10 @@ def check_map(arm, bone_map, what):
     problems = []
     missing = [c for c in REQUIRED if not bone_map.get(c)]
     if len(missing) == len(REQUIRED):
-        raise solver.IcapError(f"{what}: no hand bones found (a hand armature names its finger bones as one of the "
-                               f"presets {', '.join(sorted(presets()))}, or give a Custom bone map)")
+        raise solver.IcapError(
+            f"{what.split(' (')[0]}: no hand bones found (a hand armature names its finger bones as one of the "
+            f"presets {', '.join(sorted(presets()))}, or give a Custom bone map)"
+        )
     if missing:
         problems.append("hand bones not found: " + ", ".join(missing))
     absent = [f"{c} -> {b!r}" for c, b in bone_map.items() if b and b not in arm.bones]
@@ -206,7 +213,30 @@ def bind(context, obj, preset="AUTO", side="AUTO", bone_map=None):
         write_binding(context, obj, rm.model, binding)
     finally:
         obj.data.pose_position = pose
+    kept = keep_animation(obj)
+    if kept:
+        notes.append(f"the armature's action {kept!r} now plays from the NLA track {NLA_TRACK!r}, under iCap's")
+    if any(abs(s - 1.0) > 1e-6 for s in convert.object_scale(obj)):
+        notes.append(
+            f"{obj.name!r} is scaled {tuple(round(s, 4) for s in convert.object_scale(obj))}: iCap "
+            f"simulates its hand at its armature-space size (apply the scale first)"
+        )
     return binding, notes + list(rm.issues)
+
+
+def keep_animation(obj):
+    """Move the armature's action (the body, the arm) onto an NLA strip, so that it keeps playing for
+    every bone iCap's actions do not key; returns its name, or None when it had none."""
+    ad = obj.animation_data
+    if ad is None or ad.action is None:
+        return None
+    action = ad.action
+    action.use_fake_user = True
+    track = ad.nla_tracks.new()
+    track.name = NLA_TRACK
+    track.strips.new(action.name, int(action.frame_range[0]), action)
+    ad.action = None
+    return action.name
 
 
 class ICAP_OT_bind_armature(bpy.types.Operator):
@@ -238,8 +268,11 @@ class ICAP_OT_bind_armature(bpy.types.Operator):
             return {"CANCELLED"}
         for n in notes:
             self.report({"WARNING"}, n)
-        self.report({"INFO"}, f"{obj.name!r}: bound as a {'right' if binding.side == 'R' else 'left'} hand "
-                              f"({binding.preset}, {len(binding.bone_map)} bones)")
+        self.report(
+            {"INFO"},
+            f"{obj.name!r}: bound as a {'right' if binding.side == 'R' else 'left'} hand "
+            f"({binding.preset}, {len(binding.bone_map)} bones)",
+        )
         return {"FINISHED"}
 
 
@@ -249,4 +282,3 @@ classes = (ICAP_OT_bind_armature,)
 def attach(model, obj):
     """Give the HandModel read from a bound armature ``obj`` its binding (bone map, canonical frames)."""
     return rig_model.attach_binding(model, rig_model.Binding.from_json(obj[BINDING_PROP], f"armature {obj.name!r}"))
-

@@ -228,6 +228,18 @@ def hand_length(rest):
     return float(np.linalg.norm(_tip(rest, "middle_distal") - _head(rest, "palm")))
 
 
+def _orthonormal(rest):
+    """The rest frames made exactly orthonormal (x kept; Blender stores bone matrices in float32)."""
+    frames = {}
+    for b, F in rest.frames.items():
+        x = _unit(F[:3, 0])
+        y = _perp(F[:3, 1], x)
+        G = np.eye(4)
+        G[:3, :3], G[:3, 3] = np.column_stack([x, y, np.cross(x, y)]), F[:3, 3]
+        frames[b] = G
+    return BoneRest(frames, dict(rest.lengths), dict(rest.bone_axes))
+
+
 def _check_rest(rest, side):
     if side not in ("R", "L"):
         raise IcapError(f"side must be 'R' or 'L', not {side!r}")
@@ -285,6 +297,7 @@ def build_rig_model(rest: BoneRest, side: str, limits=None, radii=None) -> RigMo
     IcapError naming the bones when a required one is missing or has no length.
     """
     _check_rest(rest, side)
+    rest = _orthonormal(rest)
     canon, hinge = _canon(rest, side)
     default = default_hand()
     names, parents, offsets, axes, lims = [], [], [], [], []
@@ -487,7 +500,14 @@ def retarget_take(take, source: HandModel, target: HandModel, binding: Binding):
         points = np.einsum("tij,tj->ti", Ft[:, j, :3, :3], local_t) + Ft[:, j, :3, 3]
         tracks.append(ContactTrack(j, points, t.forces @ W[:3, :3].T, name=t.name))
     capture = replace(take.capture, markers=take.capture.markers @ W[:3, :3].T)
-    issue = (f"retargeted from the capture's hand onto the {'left' if binding.side == 'L' else 'right'} rig "
-             f"({binding.preset}, size ratio {k:.2f}{', mirrored' if binding.side == 'L' else ''})")
-    return replace(take, capture=capture, ik=replace(take.ik, theta=theta, root=root), tracks=tracks,
-                   issues=list(take.issues) + [issue])
+    issue = (
+        f"retargeted from the capture's hand onto the {'left' if binding.side == 'L' else 'right'} rig "
+        f"({binding.preset}, size ratio {k:.2f}{', mirrored' if binding.side == 'L' else ''})"
+    )
+    return replace(
+        take,
+        capture=capture,
+        ik=replace(take.ik, theta=theta, root=root),
+        tracks=tracks,
+        issues=list(take.issues) + [issue],
+    )

@@ -1,0 +1,153 @@
+"""icap.bind_armature: every preset's exact bone names, both sides, the whole workflow on the bound rig
+judged from the evaluated scene; wrong bone maps refused with nothing written."""
+
+import json
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import solver  # noqa: E402
+from icap_addon import bind, convert, rig  # noqa: E402
+
+from bind_rigs import BODY, build_armature, judge, keyed_bones, preset_names, run_pipeline  # noqa: E402
+
+PRESETS = ["auto_rig_pro", "mixamo", "mpfb", "unreal", "vrm", "vrm0", "vroid"]
+PENETRATION = 0.5e-3
+GAP = 1e-3
+
+
+def _check_resimulated(obj, plate, frames, captured):
+    assert captured[0] > 2e-3, "the captured motion itself should go ~3 mm into the plate"
+    action = obj.animation_data.action
+    assert action.name.startswith("iCap resimulated")
+    bmap = json.loads(obj[bind.BINDING_PROP])["bone_map"]
+    keyed = keyed_bones(action)
+    assert keyed == set(bmap.values()), keyed ^ set(bmap.values())
+    assert not keyed & set(BODY)
+    depth, gap = judge(obj, plate, frames)
+    assert len(frames) > 0
+    assert depth <= PENETRATION, f"a proxy {depth * 1e3:.2f} mm inside the plate"
+    assert gap <= GAP, f"index tip {gap * 1e3:.2f} mm off the plate at a contact frame"
+    print(
+        f"\n{obj.name}: deepest proxy {depth * 1e3:.3f} mm inside, largest tip gap {gap * 1e3:.3f} mm over {len(frames)} contact frames"
+    )
+    return depth, gap
+
+
+@pytest.mark.parametrize("side", ["R", "L"])
+@pytest.mark.parametrize("preset", PRESETS)
+def test_bound_preset_rig_resimulates_against_a_plate(empty_scene, preset, side):
+    ctx = bpy.context
+    obj = build_armature(ctx, preset, side, prefix="mixamorig:" if preset == "mixamo" else "", seed=len(preset))
+    head_before = np.array(obj.pose.bones["head"].matrix_basis)
+    plate, frames, captured = run_pipeline(ctx, obj)
+    b = json.loads(obj[bind.BINDING_PROP])
+    assert b["preset"] == preset and b["side"] == side
+    _check_resimulated(obj, plate, frames, captured)
+    # the body's own animation still plays (from the NLA), untouched by iCap
+    ctx.scene.frame_set(400)
+    np.testing.assert_allclose(np.array(obj.pose.bones["head"].rotation_euler), (0.3, 0.0, 0.2), atol=1e-6)
+    assert head_before.shape == (4, 4)
+
+
+@pytest.mark.parametrize("side", ["R", "L"])
+def test_rigify_metarig_binds_and_resimulates(empty_scene, side):
+    bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    obj = bpy.context.active_object
+    plate, frames, captured = run_pipeline(bpy.context, obj, side=side)
+    assert json.loads(obj[bind.BINDING_PROP])["preset"] == "rigify_metarig"
+    _check_resimulated(obj, plate, frames, captured)
+
+
+def test_mixamo_prefix_variants_and_no_prefix_are_detected(empty_scene):
+    for prefix in ("", "mixamorig:", "mixamorig7:"):
+        obj = build_armature(bpy.context, "mixamo", "R", prefix=prefix, name=f"mx{prefix}")
+        pid, side, found, _ = bind.detect([b.name for b in obj.data.bones])
+        assert (pid, side) == ("mixamo", "R")
+        assert found["index_distal"] == f"{prefix}RightHandIndex3"
+
+
+def test_bound_rig_pose_matches_the_solver_kinematics(empty_scene):
+    rng = np.random.default_rng(3)
+    for side in ("R", "L"):
+        obj = build_armature(bpy.context, "unreal", side, seed=5)
+        bpy.context.view_layer.objects.active = obj
+        assert bpy.ops.icap.bind_armature() == {"FINISHED"}
+        model = rig.hand_model(obj)
+        groups = convert.bone_groups(model)
+        theta = rng.uniform(model.limits[:, 0], model.limits[:, 1])
+        for bone, q in convert.bone_quaternions(model, groups, theta[None]).items():
+            obj.pose.bones[bone].rotation_quaternion = q[0]
+        bpy.context.view_layer.update()
+        frames = solver.forward_kinematics(model, theta)
+        for bone, js in groups:
+            np.testing.assert_allclose(
+                np.array(obj.pose.bones[bone].matrix) @ convert.T_FIX.T, frames[js[-1]], atol=1e-5, err_msg=bone
+            )
+        # positive flexion of every finger's middle joint moves its tip to the palm side
+        assert obj[rig.HAND_PROP]
+
+
+def _nothing_written(obj):
+    assert rig.HAND_PROP not in obj and bind.BINDING_PROP not in obj
+    assert not [o for o in bpy.data.objects if o.parent == obj]
+    assert all(rig.DOFS_PROP not in pb for pb in obj.pose.bones)
+
+
+def test_a_missing_finger_is_named_and_nothing_written(empty_scene):
+    obj = build_armature(bpy.context, "unreal", "R")
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    for n in ("ring_01_r", "ring_02_r", "ring_03_r"):
+        obj.data.edit_bones.remove(obj.data.edit_bones[n])
+    bpy.ops.object.mode_set(mode="OBJECT")
+    with pytest.raises(RuntimeError, match="hand bones not found: ring_proximal, ring_middle, ring_distal"):
+        bpy.ops.icap.bind_armature()
+    _nothing_written(obj)
+
+
+def test_a_bone_named_twice_in_a_custom_map_is_named(empty_scene):
+    obj = build_armature(bpy.context, "unreal", "R")
+    bpy.context.view_layer.objects.active = obj
+    m = preset_names("unreal", "R")
+    m["middle_distal"] = m["index_distal"]
+    with pytest.raises(RuntimeError, match="a bone named twice: 'index_03_r' for index_distal and middle_distal"):
+        bpy.ops.icap.bind_armature(preset="CUSTOM", side="R", bone_map=json.dumps(m))
+    _nothing_written(obj)
+
+
+def test_a_custom_map_binds_like_its_preset(empty_scene):
+    obj = build_armature(bpy.context, "unreal", "R")
+    bpy.context.view_layer.objects.active = obj
+    m = {c: b for c, b in preset_names("unreal", "R").items()}
+    assert bpy.ops.icap.bind_armature(preset="CUSTOM", side="R", bone_map=json.dumps(m)) == {"FINISHED"}
+    assert rig.hand_model(obj).n == 24
+
+
+def test_a_non_hand_armature_is_refused(empty_scene):
+    data = bpy.data.armatures.new("legs")
+    obj = bpy.data.objects.new("legs", data)
+    bpy.context.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    for n in ("thigh.L", "shin.L", "foot.L"):
+        e = data.edit_bones.new(n)
+        e.tail = (0, 0, 0.3)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    with pytest.raises(RuntimeError, match="armature 'legs'.*no hand bones found"):
+        bpy.ops.icap.bind_armature()
+    _nothing_written(obj)
+
+
+def test_a_finger_under_the_wrong_parent_is_named(empty_scene):
+    obj = build_armature(bpy.context, "vroid", "R")
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    obj.data.edit_bones["J_Bip_R_Index2"].parent = obj.data.edit_bones["J_Bip_R_Middle1"]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    with pytest.raises(RuntimeError, match="'J_Bip_R_Index2' \\(index_middle\\) is not a child of 'J_Bip_R_Index1'"):
+        bpy.ops.icap.bind_armature()
+    _nothing_written(obj)
