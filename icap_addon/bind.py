@@ -124,7 +124,7 @@ def check_map(arm, bone_map, what):
 
 def _hierarchy_problems(arm, bone_map):
     out = []
-    for name, bone, parent, _ in rig_model._joints(bone_map):
+    for _name, bone, parent, _ in rig_model._joints(bone_map):
         if parent is not None and bone_map[parent] not in _ancestors(arm, bone_map[bone]):
             out.append(f"{bone_map[bone]!r} ({bone}) is not a child of {bone_map[parent]!r} ({parent})")
     return sorted(set(out))

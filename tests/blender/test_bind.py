@@ -8,10 +8,10 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from bind_rigs import BODY, build_armature, judge, keyed_bones, preset_names, run_pipeline  # noqa: E402
+
 import solver  # noqa: E402
 from icap_addon import bind, convert, rig  # noqa: E402
-
-from bind_rigs import BODY, build_armature, judge, keyed_bones, preset_names, run_pipeline  # noqa: E402
 
 PRESETS = ["auto_rig_pro", "mixamo", "mpfb", "unreal", "vrm", "vrm0", "vroid"]
 PENETRATION = 0.5e-3
@@ -31,7 +31,8 @@ def _check_resimulated(obj, plate, frames, captured):
     assert depth <= PENETRATION, f"a proxy {depth * 1e3:.2f} mm inside the plate"
     assert gap <= GAP, f"index tip {gap * 1e3:.2f} mm off the plate at a contact frame"
     print(
-        f"\n{obj.name}: deepest proxy {depth * 1e3:.3f} mm inside, largest tip gap {gap * 1e3:.3f} mm over {len(frames)} contact frames"
+        f"\n{obj.name}: deepest proxy {depth * 1e3:.3f} mm inside, largest tip gap {gap * 1e3:.3f} mm "
+        f"over {len(frames)} contact frames"
     )
     return depth, gap
 
