@@ -152,3 +152,13 @@ def test_a_finger_under_the_wrong_parent_is_named(empty_scene):
     with pytest.raises(RuntimeError, match="'J_Bip_R_Index2' \\(index_middle\\) is not a child of 'J_Bip_R_Index1'"):
         bpy.ops.icap.bind_armature()
     _nothing_written(obj)
+
+
+@pytest.mark.parametrize("scale", [0.8, 1.2])
+def test_retargeted_onto_a_smaller_and_a_larger_hand(empty_scene, scale):
+    """The capture (solved on the default hand) plays on a rig 20 % smaller / larger: joint angles by
+    joint, the wrist on the captured path; contact is still reached on a plate under its index tip."""
+    obj = build_armature(bpy.context, "mixamo", "R", prefix="mixamorig:", scale=scale)
+    plate, frames, captured = run_pipeline(bpy.context, obj)
+    assert rig.hand_model(obj).binding.scale == pytest.approx(scale * 1.0181, rel=1e-3)
+    _check_resimulated(obj, plate, frames, captured)
