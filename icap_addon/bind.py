@@ -24,7 +24,7 @@ import numpy as np
 
 from . import convert, rig
 from ._solver import solver
-from .skin import skin_radii
+from .skin import skin_radii, skinned_meshes
 
 rig_model = import_module(solver.__name__ + ".rig_model")  # the solver package does not import it itself
 
@@ -162,14 +162,18 @@ def build_binding(obj, preset="AUTO", side="AUTO", bone_map=None):
     check_map(arm, bone_map, f"{what} ({pid}, side {s})")
     mapped = {c: b for c, b in bone_map.items() if b and c in REQUIRED + OPTIONAL}
     rest = convert.rest_bones(obj, mapped)
-    radii = skin_radii(obj, mapped)
-    rm = rig_model.build_rig_model(rest, s, radii=radii)
+    radii, reach = skin_radii(obj, mapped)
+    rm = rig_model.build_rig_model(rest, s, radii=radii, reach=reach)
     model = rig_model.attach_binding(rm.model, rig_model.Binding.of(rm, mapped, pid))
     limits = _limits(obj, model, convert.bone_groups(model))
     if limits:
-        rm = rig_model.build_rig_model(rest, s, limits=limits, radii=radii)
+        rm = rig_model.build_rig_model(rest, s, limits=limits, radii=radii, reach=reach)
         rig_model.attach_binding(rm.model, rig_model.Binding.of(rm, mapped, pid))
         notes.append(f"joint limits from Limit Rotation constraints: {', '.join(sorted(limits))}")
+    if radii:
+        notes.append(
+            f"proxy radii from the skin of {', '.join(o.name for o in skinned_meshes(obj))} ({len(radii)} bones)"
+        )
     return rm, rm.model.binding, notes
 
 

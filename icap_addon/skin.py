@@ -30,10 +30,11 @@ def _segment_distance(P, a, b):
 
 
 def skin_radii(arm_obj, bone_map):
-    """{canonical bone: radius (m)} for the finger and thumb bones whose skin is found (the
-    PERCENTILE-th percentile of its vertices' distances to the bone, at least MIN_VERTICES of them);
-    the palm keeps its default grid.  {} when no mesh is skinned to the armature."""
-    out = {}
+    """({canonical bone: radius (m)}, {bone: reach (m)}) for the finger and thumb bones whose skin is
+    found: the PERCENTILE-th percentile of its vertices' distances to the bone (at least MIN_VERTICES
+    of them), and how far along the bone from its head the skin goes (its farthest vertex); the palm
+    keeps its default grid.  ({}, {}) when no mesh is skinned to the armature."""
+    out, reach = {}, {}
     meshes = skinned_meshes(arm_obj)
     for canon, name in bone_map.items():
         if canon == "palm":
@@ -42,5 +43,7 @@ def skin_radii(arm_obj, bone_map):
         a, t = np.array(b.head_local, float), np.array(b.tail_local, float)
         pts = [p for m in meshes if (p := convert.skin_points(m, arm_obj, name)) is not None and len(p)]
         if pts and sum(len(p) for p in pts) >= MIN_VERTICES:
-            out[canon] = float(np.percentile(_segment_distance(np.concatenate(pts), a, t), PERCENTILE))
-    return out
+            P = np.concatenate(pts)
+            out[canon] = float(np.percentile(_segment_distance(P, a, t), PERCENTILE))
+            reach[canon] = float(((P - a) @ (t - a)).max() / np.linalg.norm(t - a))
+    return out, reach

@@ -251,18 +251,21 @@ def _check_rest(rest, side):
         raise IcapError(f"bones of zero length: {', '.join(short)}")
 
 
-def _spheres(link, F, dorsal, length, radius, distal, n_min=2):
-    """Spheres along a bone (link frame): on a distal bone the last one reaches the tip; centres a
-    little palmar of the bone axis (``dorsal``: the dorsal direction in armature coords)."""
+def _spheres(link, F, dorsal, length, radius, distal, n_min=2, reach=None):
+    """Spheres along a bone (link frame): on a distal bone the last one reaches the tip (or ``reach``,
+    where the skin ends along the bone); centres a little palmar of the bone axis (``dorsal``: the
+    dorsal direction in armature coords)."""
     k = max(n_min, int(round(length / radius)))
-    xs = np.linspace(0.3 * length, length - 0.35 * radius, k) if distal else (np.arange(k) + 0.5) * length / k
+    end = length - 0.35 * radius if reach is None else max(reach - radius, 0.3 * length)
+    xs = np.linspace(0.3 * length, end, k) if distal else (np.arange(k) + 0.5) * length / k
     z = F[:3, :3].T @ dorsal
     return [Sphere(link, tuple(float(v) for v in (x * np.array([1.0, 0, 0]) - 0.15 * radius * z)), radius) for x in xs]
 
 
-def _proxies(model, rest, canon, s, radii):
-    """Sphere proxies: a grid on the palm and spheres along every phalanx (radii: {bone: r} overrides)."""
-    radii = radii or {}
+def _proxies(model, rest, canon, s, radii, reach):
+    """Sphere proxies: a grid on the palm and spheres along every phalanx (radii: {bone: r} overrides;
+    reach: {distal bone: where its skin ends along it})."""
+    radii, reach = radii or {}, reach or {}
     out = []
     Fp, Cp = rest.frames["palm"], canon["palm"]
     palm = model.index("palm.dev")
@@ -285,15 +288,17 @@ def _proxies(model, rest, canon, s, radii):
                 r,
                 seg == "distal",
                 n_min=1 if bone == "thumb_metacarpal" else 2,
+                reach=reach.get(bone),
             )
     return out
 
 
-def build_rig_model(rest: BoneRest, side: str, limits=None, radii=None) -> RigModel:
+def build_rig_model(rest: BoneRest, side: str, limits=None, radii=None, reach=None) -> RigModel:
     """The HandModel of a rig from its rest pose (see the module docstring).
 
     rest: BoneRest by canonical bone; side 'R' or 'L'; limits {joint name: (lo, hi) rad} overriding the
-    default hand's; radii {canonical bone: proxy radius (m)} overriding the scaled defaults.
+    default hand's; radii {canonical bone: proxy radius (m)} overriding the scaled defaults; reach
+    {distal bone: how far along it (m) the skin goes}, where its last sphere ends.
     IcapError naming the bones when a required one is missing or has no length.
     """
     _check_rest(rest, side)
@@ -323,7 +328,7 @@ def build_rig_model(rest: BoneRest, side: str, limits=None, radii=None) -> RigMo
         parents,
         np.array(offsets),
         np.array(axes),
-        proxies=_proxies(bare, rest, canon, s, radii),
+        proxies=_proxies(bare, rest, canon, s, radii, reach),
         limits=np.array(lims, float),
     )
     link_canon = {i: canon[n.split(".")[0]] for i, n in enumerate(names)}

@@ -179,3 +179,60 @@ def keyed_bones(action):
 
 
 __all__ = ["build_armature", "run_pipeline", "judge", "keyed_bones", "preset_names", "BODY", "solver"]
+
+
+def capsule_skin(context, obj, radius_of):
+    """A skin for ``obj``: a capsule around every finger and thumb bone (radius_of(bone name) m, caps
+    centred on head and tail), joined into one mesh and parented with automatic weights."""
+    import bmesh
+
+    verts, faces = [], []
+    names = [
+        b.name for b in obj.data.bones if b.name not in BODY and b.parent is not None and b.parent.name not in BODY
+    ]
+    for name in names:
+        b = obj.data.bones[name]
+        r = radius_of(name)
+        bm = bmesh.new()
+        bmesh.ops.create_uvsphere(bm, u_segments=16, v_segments=10, radius=r)
+        M = np.array(obj.matrix_world) @ np.array(b.matrix_local)
+        base = len(verts)
+        for v in bm.verts:
+            p = np.array(v.co, float)
+            if p[1] > 0:
+                p[1] += b.length
+            verts.append((M[:3, :3] @ p + M[:3, 3]).tolist())
+        faces += [[base + v.index for v in f.verts] for f in bm.faces]
+        bm.free()
+    me = bpy.data.meshes.new("skin")
+    me.from_pydata(verts, [], faces)
+    skin = bpy.data.objects.new("skin", me)
+    context.collection.objects.link(skin)
+    for o in context.selected_objects:
+        o.select_set(False)
+    skin.select_set(True)
+    obj.select_set(True)
+    context.view_layer.objects.active = obj
+    bpy.ops.object.parent_set(type="ARMATURE_AUTO")
+    skin.select_set(False)
+    return skin
+
+
+def skin_depth(skin, plate, frames):
+    """Deepest skin vertex inside the box plate over ``frames`` (m), from the evaluated mesh."""
+    scene = bpy.context.scene
+    c = np.array(plate.matrix_world.translation)
+    half = np.array(plate.scale) / 2
+    worst = -np.inf
+    for f in frames:
+        scene.frame_set(int(f))
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = skin.evaluated_get(dg)
+        me = ev.to_mesh()
+        co = np.empty(len(me.vertices) * 3)
+        me.vertices.foreach_get("co", co)
+        M = np.array(ev.matrix_world)
+        ev.to_mesh_clear()
+        P = co.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
+        worst = max(worst, float(-box_sdf(P, c, half).min()))
+    return worst

@@ -162,3 +162,27 @@ def test_retargeted_onto_a_smaller_and_a_larger_hand(empty_scene, scale):
     plate, frames, captured = run_pipeline(bpy.context, obj)
     assert rig.hand_model(obj).binding.scale == pytest.approx(scale * 1.0181, rel=1e-3)
     _check_resimulated(obj, plate, frames, captured)
+
+
+def test_a_skinned_character_keeps_its_skin_out_of_the_plate(empty_scene):
+    """Capsules around the finger bones, automatic weights: the proxies are sized from the skin, and
+    after Resimulate no vertex of the evaluated skin is more than 1 mm inside the plate at any frame."""
+    from bind_rigs import capsule_skin, skin_depth
+
+    ctx = bpy.context
+    obj = build_armature(ctx, "unreal", "R", seed=2)
+    thick = {"thumb": 0.011, "index": 0.0095, "middle": 0.010, "ring": 0.0093, "pinky": 0.0083}
+    skin = capsule_skin(ctx, obj, lambda name: thick.get(name.split("_")[0], 0.009))
+    assert len(skin.vertex_groups) > 10 and skin.parent == obj
+    plate, frames, captured = run_pipeline(ctx, obj)
+    model = rig.hand_model(obj)
+    tip = [s.radius for s in model.proxies if s.link == model.index("index_distal.flex")]
+    assert tip[0] == pytest.approx(0.0095, abs=1.5e-3)  # from the skin, not the default 7.5 mm
+    allf = np.arange(ctx.scene.frame_start, ctx.scene.frame_end + 1)
+    depth = skin_depth(skin, plate, allf)
+    print(f"\nskin: deepest vertex {depth * 1e3:.3f} mm inside the plate")
+    assert depth <= 1e-3
+    _check_resimulated(obj, plate, frames, captured)
+    # the captured motion itself pushes the skin into the plate (the test can fail)
+    obj.animation_data.action = bpy.data.actions[obj["icap_capture_action"]]
+    assert skin_depth(skin, plate, frames[::4]) > 2e-3
