@@ -280,7 +280,68 @@ class ICAP_OT_bind_armature(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (ICAP_OT_bind_armature,)
+def unbind(obj):
+    """Remove what :func:`bind` wrote on ``obj`` (model, binding, pose-bone properties, proxies) and give
+    it back the action that :func:`keep_animation` moved to the NLA; iCap's baked actions stay."""
+    for key in (rig.HAND_PROP, BINDING_PROP):
+        if key in obj:
+            del obj[key]
+    for pb in obj.pose.bones:
+        for key in (rig.DOFS_PROP, rig.AXES_PROP, rig.RADII_PROP):
+            if key in pb:
+                del pb[key]
+    for o in [o for o in bpy.data.objects if o.parent == obj and o.name.startswith(f"{obj.name} proxy ")]:
+        bpy.data.objects.remove(o)
+    ad = obj.animation_data
+    track = ad.nla_tracks.get(NLA_TRACK) if ad is not None else None
+    if track is not None:
+        action = track.strips[0].action if len(track.strips) else None
+        ad.nla_tracks.remove(track)
+        ad.action = action
+
+
+class ICAP_OT_unbind_armature(bpy.types.Operator):
+    """Make the active bound armature a plain armature again (its own animation back as its action)"""
+
+    bl_idname = "icap.unbind_armature"
+    bl_label = "Stop Using Armature as iCap Hand"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == "ARMATURE" and BINDING_PROP in obj
+
+    def execute(self, context):
+        unbind(context.active_object)
+        self.report({"INFO"}, f"{context.active_object.name!r}: no longer an iCap hand")
+        return {"FINISHED"}
+
+
+class ICAP_PT_bind(bpy.types.Panel):
+    """Your own rig: bind it, see its bone map."""
+
+    bl_label = "Your Rig"
+    bl_idname = "ICAP_PT_bind"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "iCap"
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        layout.operator("icap.bind_armature", icon="OUTLINER_OB_ARMATURE")
+        if obj is None or obj.type != "ARMATURE" or BINDING_PROP not in obj:
+            return
+        b = json.loads(obj[BINDING_PROP])
+        layout.label(text=f"{b['preset']}, {'right' if b['side'] == 'R' else 'left'} hand", icon="CHECKMARK")
+        col = layout.column(align=True)
+        for canon, bone in b["bone_map"].items():
+            col.label(text=f"{canon}: {bone}")
+        layout.operator("icap.unbind_armature", icon="X")
+
+
+classes = (ICAP_OT_bind_armature, ICAP_OT_unbind_armature, ICAP_PT_bind)
 
 
 def attach(model, obj):

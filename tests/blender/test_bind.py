@@ -186,3 +186,15 @@ def test_a_skinned_character_keeps_its_skin_out_of_the_plate(empty_scene):
     # the captured motion itself pushes the skin into the plate (the test can fail)
     obj.animation_data.action = bpy.data.actions[obj["icap_capture_action"]]
     assert skin_depth(skin, plate, frames[::4]) > 2e-3
+
+
+def test_unbind_gives_the_armature_back(empty_scene):
+    obj = build_armature(bpy.context, "vroid", "L")
+    body = obj.animation_data.action
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.icap.bind_armature() == {"FINISHED"}
+    assert obj.animation_data.action is None and obj.animation_data.nla_tracks[bind.NLA_TRACK].strips[0].action == body
+    assert len([o for o in bpy.data.objects if o.parent == obj]) == len(rig.hand_model(obj).proxies)
+    assert bpy.ops.icap.unbind_armature() == {"FINISHED"}
+    _nothing_written(obj)
+    assert obj.animation_data.action == body and len(obj.animation_data.nla_tracks) == 0
