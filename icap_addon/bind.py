@@ -87,17 +87,30 @@ def detect(bone_names, preset="AUTO", side="AUTO"):
     return pid, s, found, notes
 
 
-def _ancestors(arm, name):
-    b = arm.bones[name].parent
-    while b is not None:
-        yield b.name
-        b = b.parent
+def _drivers(obj, name, limit=400):
+    """Every bone whose motion reaches bone ``name``: its ancestors and, transitively, the bones their
+    Copy Transforms constraints follow (and those bones' ancestors) -- how a generated rig's deform and
+    ORG bones follow its controls."""
+    seen, todo = set(), [name]
+    while todo and len(seen) < limit:
+        b = obj.data.bones[todo.pop()]
+        for p in [b.parent] if b.parent is not None else []:
+            if p.name not in seen:
+                seen.add(p.name)
+                todo.append(p.name)
+        for c in obj.pose.bones[b.name].constraints:
+            t = getattr(c, "subtarget", "")
+            if c.type == "COPY_TRANSFORMS" and not c.mute and c.target == obj and t in obj.data.bones and t not in seen:
+                seen.add(t)
+                todo.append(t)
+    return seen
 
 
-def check_map(arm, bone_map, what):
-    """IcapError naming every problem of ``bone_map`` on the armature data ``arm``: required hand bones
+def check_map(obj, bone_map, what):
+    """IcapError naming every problem of ``bone_map`` on the armature ``obj``: required hand bones
     unmapped, rig bones that do not exist, one rig bone for two hand bones, a hand bone whose rig bone
-    does not descend from its parent hand bone's."""
+    does not move with its parent hand bone's (:func:`_drivers`)."""
+    arm = obj.data
     problems = []
     missing = [c for c in REQUIRED if not bone_map.get(c)]
     if len(missing) == len(REQUIRED):
@@ -117,15 +130,15 @@ def check_map(arm, bone_map, what):
     if twice:
         problems.append("a bone named twice: " + "; ".join(twice))
     if not problems:
-        problems += _hierarchy_problems(arm, bone_map)
+        problems += _hierarchy_problems(obj, bone_map)
     if problems:
         raise solver.IcapError(f"{what}: " + "; ".join(problems) + " (nothing was changed)")
 
 
-def _hierarchy_problems(arm, bone_map):
+def _hierarchy_problems(obj, bone_map):
     out = []
     for _name, bone, parent, _ in rig_model._joints(bone_map):
-        if parent is not None and bone_map[parent] not in _ancestors(arm, bone_map[bone]):
+        if parent is not None and bone_map[parent] not in _drivers(obj, bone_map[bone]):
             out.append(f"{bone_map[bone]!r} ({bone}) is not a child of {bone_map[parent]!r} ({parent})")
     return sorted(set(out))
 
@@ -159,7 +172,7 @@ def build_binding(obj, preset="AUTO", side="AUTO", bone_map=None):
         pid, s, notes = "CUSTOM", (side if side != "AUTO" else "R"), []
     else:
         pid, s, bone_map, notes = detect([b.name for b in arm.bones], preset, side)
-    check_map(arm, bone_map, f"{what} ({pid}, side {s})")
+    check_map(obj, bone_map, f"{what} ({pid}, side {s})")
     mapped = {c: b for c, b in bone_map.items() if b and c in REQUIRED + OPTIONAL}
     rest = convert.rest_bones(obj, mapped)
     radii, reach = skin_radii(obj, mapped)
@@ -208,9 +221,24 @@ def write_binding(context, obj, model, binding):
         e.hide_select = True
 
 
+def _preset_pose_properties(obj, binding):
+    """Apply a preset's ``pose_properties`` (e.g. Rigify's IK_FK switch to FK, so that the bound FK
+    controls move the hand); returns notes naming what was set."""
+    p = presets().get(binding.preset, {})
+    notes = []
+    for item in p.get("pose_properties", []):
+        bone = item["bone"].format(side=p["sides"][binding.side])
+        pb = obj.pose.bones.get(bone)
+        if pb is not None and item["property"] in pb:
+            pb[item["property"]] = item["value"]
+            notes.append(f"set {bone}[{item['property']!r}] = {item['value']} ({p.get('note', p['name'])})")
+    return notes
+
+
 def bind(context, obj, preset="AUTO", side="AUTO", bone_map=None):
     """Bind ``obj``; returns (Binding, notes).  IcapError (nothing written) when it is not a complete hand."""
     rm, binding, notes = build_binding(obj, preset, side, bone_map)
+    notes += _preset_pose_properties(obj, binding)
     pose = obj.data.pose_position
     obj.data.pose_position = "REST"  # proxies placed at the rest pose the model was built from
     try:

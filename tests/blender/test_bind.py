@@ -13,6 +13,17 @@ from bind_rigs import BODY, build_armature, judge, keyed_bones, preset_names, ru
 import solver  # noqa: E402
 from icap_addon import bind, convert, rig  # noqa: E402
 
+
+@pytest.fixture(scope="module")
+def addon():
+    """The add-on registered for this module only (test_rig.py registers and unregisters it itself)."""
+    import icap_addon
+
+    icap_addon.register()
+    yield icap_addon
+    icap_addon.unregister()
+
+
 PRESETS = ["auto_rig_pro", "mixamo", "mpfb", "unreal", "vrm", "vrm0", "vroid"]
 PENETRATION = 0.5e-3
 GAP = 1e-3
@@ -198,3 +209,20 @@ def test_unbind_gives_the_armature_back(empty_scene):
     assert bpy.ops.icap.unbind_armature() == {"FINISHED"}
     _nothing_written(obj)
     assert obj.animation_data.action == body and len(obj.animation_data.nla_tracks) == 0
+
+
+def test_a_generated_rigify_rig_binds_its_fk_controls(empty_scene):
+    """Rigify generates headless: the FK controls are bound and keyed, never ORG/DEF/MCH bones."""
+    bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    bpy.ops.pose.rigify_generate()
+    obj = bpy.data.objects["rig"]
+    for o in bpy.context.selected_objects:
+        o.select_set(False)
+    plate, frames, captured = run_pipeline(bpy.context, obj, side="R")
+    b = json.loads(obj[bind.BINDING_PROP])
+    assert b["preset"] == "rigify_rig" and b["bone_map"]["palm"] == "hand_fk.R"
+    assert obj.pose.bones["upper_arm_parent.R"]["IK_FK"] == 1.0  # the arm switched to FK
+    keyed = keyed_bones(obj.animation_data.action)
+    assert not [k for k in keyed if k.startswith(("ORG-", "DEF-", "MCH-"))]
+    _check_resimulated(obj, plate, frames, captured)
