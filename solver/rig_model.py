@@ -16,7 +16,7 @@ the parent bone (``F_p`` = identity for the palm).  Hinge axes (armature coordin
   the rest pose is bent), abduction at the knuckle about ``x × y``; positive flexion curls to the palm;
 * thumb: the default hand's thumb-base frame rule (its flexion axis as fixed coefficients on the palm
   normal projected off the bone and that normal's cross with the bone), two DOF at the base;
-* every axis within 10° of the bone's own X or Z (its roll) is snapped onto it.
+* every axis within 15° of the bone's own X or Z (its roll) is snapped onto it.
 
 A left hand is computed as the mirror image of a right hand (armature x negated), and its axes mapped
 back as pseudovectors, ``a = −M a_m`` (as :func:`solver.glove.mirror_hand`): the same θ gives the
@@ -58,7 +58,7 @@ CANONICAL_BONES = (
     *(f"{f}_{s}" for f in FINGERS for s in ("proximal", "middle", "distal")),
 )
 OPTIONAL_BONES = ("ring_metacarpal", "little_metacarpal")
-SNAP_COS = np.cos(np.radians(10.0))
+SNAP_COS = np.cos(np.radians(15.0))
 MIRROR_X = np.diag([-1.0, 1.0, 1.0])
 # the default hand's radii (m) at HAND_LENGTH: proximal, middle, distal phalanx; thumb mc, pp, dp
 _RADII = {
@@ -173,7 +173,7 @@ def _canonical_axes(rest):
 
 
 def _snap(axis, bone_axes):
-    """``axis`` onto the rig bone's own ±X or ±Z when within 10° of it (the rigger's roll)."""
+    """``axis`` onto the rig bone's own ±X or ±Z when within 15° of it (the rigger's roll)."""
     if bone_axes is None:
         return axis
     for k in (0, 2):

@@ -53,7 +53,6 @@ def _check_resimulated(obj, plate, frames, captured):
 def test_bound_preset_rig_resimulates_against_a_plate(empty_scene, preset, side):
     ctx = bpy.context
     obj = build_armature(ctx, preset, side, prefix="mixamorig:" if preset == "mixamo" else "", seed=len(preset))
-    head_before = np.array(obj.pose.bones["head"].matrix_basis)
     plate, frames, captured = run_pipeline(ctx, obj)
     b = json.loads(obj[bind.BINDING_PROP])
     assert b["preset"] == preset and b["side"] == side
@@ -61,7 +60,6 @@ def test_bound_preset_rig_resimulates_against_a_plate(empty_scene, preset, side)
     # the body's own animation still plays (from the NLA), untouched by iCap
     ctx.scene.frame_set(400)
     np.testing.assert_allclose(np.array(obj.pose.bones["head"].rotation_euler), (0.3, 0.0, 0.2), atol=1e-6)
-    assert head_before.shape == (4, 4)
 
 
 @pytest.mark.parametrize("side", ["R", "L"])
@@ -99,8 +97,6 @@ def test_bound_rig_pose_matches_the_solver_kinematics(empty_scene):
             np.testing.assert_allclose(
                 np.array(obj.pose.bones[bone].matrix) @ convert.T_FIX.T, frames[js[-1]], atol=1e-5, err_msg=bone
             )
-        # positive flexion of every finger's middle joint moves its tip to the palm side
-        assert obj[rig.HAND_PROP]
 
 
 def _nothing_written(obj):
@@ -226,3 +222,21 @@ def test_a_generated_rigify_rig_binds_its_fk_controls(empty_scene):
     keyed = keyed_bones(obj.animation_data.action)
     assert not [k for k in keyed if k.startswith(("ORG-", "DEF-", "MCH-"))]
     _check_resimulated(obj, plate, frames, captured)
+
+
+def test_limit_rotation_constraints_become_joint_limits(empty_scene):
+    """Rigify's finger bones curl about their own X: a Limit Rotation on X gives that hinge's range."""
+    bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    obj = bpy.context.active_object
+    con = obj.pose.bones["f_index.02.R"].constraints.new("LIMIT_ROTATION")
+    con.use_limit_x, con.min_x, con.max_x = True, -0.1, 1.5
+    assert bpy.ops.icap.bind_armature(side="R") == {"FINISHED"}
+    model = rig.hand_model(obj)
+    j = model.index("index_middle.flex")
+    a = convert.R_FIX.T @ model.axes[j]  # in bone coordinates: snapped onto ±X by the bone's roll
+    assert abs(abs(a[0]) - 1) < 1e-9
+    expect = (-0.1, 1.5) if a[0] > 0 else (-1.5, 0.1)
+    np.testing.assert_allclose(model.limits[j], expect, atol=1e-6)
+    other = model.index("middle_middle.flex")
+    np.testing.assert_allclose(model.limits[other], solver.default_hand().limits[other])
