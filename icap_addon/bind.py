@@ -260,8 +260,8 @@ def keep_animation(obj):
     """Move the armature's action (the body, the arm) onto an NLA strip, so that it keeps playing for
     every bone iCap's actions do not key; returns its name, or None when it had none."""
     ad = obj.animation_data
-    if ad is None or ad.action is None:
-        return None
+    if ad is None or ad.action is None or ad.nla_tracks.get(NLA_TRACK) is not None or ad.action.name.startswith("iCap"):
+        return None  # nothing to keep, already kept (a rig bound again), or iCap's own action
     action = ad.action
     action.use_fake_user = True
     track = ad.nla_tracks.new()

@@ -8,7 +8,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from bind_rigs import BODY, build_armature, judge, keyed_bones, preset_names, run_pipeline  # noqa: E402
+from bind_rigs import BODY, SAMPLE, build_armature, judge, keyed_bones, preset_names, run_pipeline  # noqa: E402
 
 import solver  # noqa: E402
 from icap_addon import bind, convert, rig  # noqa: E402
@@ -240,3 +240,17 @@ def test_limit_rotation_constraints_become_joint_limits(empty_scene):
     np.testing.assert_allclose(model.limits[j], expect, atol=1e-6)
     other = model.index("middle_middle.flex")
     np.testing.assert_allclose(model.limits[other], solver.default_hand().limits[other])
+
+
+def test_binding_again_keeps_one_set_of_proxies_and_the_original_animation(empty_scene):
+    obj = build_armature(bpy.context, "mpfb", "R")
+    body = obj.animation_data.action
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.icap.bind_armature() == {"FINISHED"}
+    n = len(rig.hand_model(obj).proxies)
+    assert bpy.ops.icap.import_capture(filepath=str(SAMPLE)) == {"FINISHED"}
+    assert bpy.ops.icap.bind_armature() == {"FINISHED"}
+    assert len([o for o in bpy.data.objects if o.parent == obj]) == n
+    tracks = obj.animation_data.nla_tracks
+    assert len(tracks) == 1 and tracks[0].strips[0].action == body
+    assert obj.animation_data.action.name.startswith("iCap capture")
