@@ -30,6 +30,7 @@ rig_model = import_module(solver.__name__ + ".rig_model")  # the solver package 
 
 BINDING_PROP = "icap_binding"
 NLA_TRACK = "iCap: original animation"
+HANDEDNESS_CLEAR = 0.2  # |h| of rig_model.handedness above which the rest pose clearly shows the side
 PRESET_DIR = Path(__file__).with_name("presets")
 REQUIRED = rig_model.CANONICAL_BONES
 OPTIONAL = rig_model.OPTIONAL_BONES
@@ -159,6 +160,21 @@ def _limits(obj, model, groups):
     return out
 
 
+def _side(rest, side):
+    """The side to bind: ``side``, or (``'AUTO'``) the rest geometry's (:func:`solver.rig_model.handedness`);
+    a note when the geometry clearly says the other hand (the names may be wrong: the fingers would bend
+    backwards)."""
+    geo, h = rig_model.handedness(rest)
+    if side == "AUTO":
+        return geo, [f"side {geo} from the rest pose (thumb {abs(h):.2f} to the palm side)"]
+    if geo != side and abs(h) > HANDEDNESS_CLEAR:
+        return side, [
+            f"the bones are named for the {'right' if side == 'R' else 'left'} hand but their rest pose "
+            f"is a {'right' if geo == 'R' else 'left'} hand's (thumb on the other side): check the side"
+        ]
+    return side, []
+
+
 def build_binding(obj, preset="AUTO", side="AUTO", bone_map=None):
     """(RigModel, Binding, notes) for the armature ``obj`` (nothing written); IcapError when it is not a
     complete hand."""
@@ -169,12 +185,14 @@ def build_binding(obj, preset="AUTO", side="AUTO", bone_map=None):
     if preset == "CUSTOM":
         if not bone_map:
             raise solver.IcapError(f"{what}: the Custom preset needs a bone map")
-        pid, s, notes = "CUSTOM", (side if side != "AUTO" else "R"), []
+        pid, s, notes = "CUSTOM", side, []
     else:
         pid, s, bone_map, notes = detect([b.name for b in arm.bones], preset, side)
     check_map(obj, bone_map, f"{what} ({pid}, side {s})")
     mapped = {c: b for c, b in bone_map.items() if b and c in REQUIRED + OPTIONAL}
     rest = convert.rest_bones(obj, mapped)
+    s, side_note = _side(rest, s)
+    notes += side_note
     radii, reach = skin_radii(obj, mapped)
     rm = rig_model.build_rig_model(rest, s, radii=radii, reach=reach)
     model = rig_model.attach_binding(rm.model, rig_model.Binding.of(rm, mapped, pid))

@@ -38,6 +38,7 @@ from .kinematics import HandModel, Sphere, forward_kinematics
 from .markerset import MarkerSet
 
 __all__ = [
+    "handedness",
     "CANONICAL_BONES",
     "OPTIONAL_BONES",
     "BoneRest",
@@ -238,6 +239,17 @@ def _orthonormal(rest):
         G[:3, :3], G[:3, 3] = np.column_stack([x, y, np.cross(x, y)]), F[:3, 3]
         frames[b] = G
     return BoneRest(frames, dict(rest.lengths), dict(rest.bone_axes))
+
+
+def handedness(rest):
+    """('R' or 'L', h) from the rest geometry alone: the thumb lies on the palm side, so with x distal
+    (wrist to middle knuckle) and r radial (little to index knuckle), h = (thumb tip − wrist)·(x × r) / |…|
+    is negative on a right hand and positive on a left one; |h| small (a thumb flat in the palm's plane)
+    means the geometry cannot tell."""
+    x = _unit(_head(rest, "middle_proximal") - _head(rest, "palm"))
+    n = _unit(np.cross(x, _head(rest, "index_proximal") - _head(rest, "little_proximal")))
+    h = float(_unit(_tip(rest, "thumb_distal") - _head(rest, "palm")) @ n)
+    return ("R" if h < 0 else "L"), h
 
 
 def _check_rest(rest, side):

@@ -150,3 +150,11 @@ def test_binding_round_trips_through_json():
     np.testing.assert_allclose(c.canon, b.canon)
     with pytest.raises(solver.IcapError, match="bind the armature again"):
         rm.Binding.from_json('{"bone_map": {}}')
+
+
+def test_handedness_from_the_rest_pose():
+    rest = rm.default_rest()
+    side, h = rm.handedness(rest)
+    assert side == "R" and h < -0.2
+    side, h2 = rm.handedness(rm._mirrored(rest))
+    assert side == "L" and h2 == pytest.approx(-h)

@@ -254,3 +254,14 @@ def test_binding_again_keeps_one_set_of_proxies_and_the_original_animation(empty
     tracks = obj.animation_data.nla_tracks
     assert len(tracks) == 1 and tracks[0].strips[0].action == body
     assert obj.animation_data.action.name.startswith("iCap capture")
+
+
+def test_a_custom_map_on_a_left_hand_finds_its_side_from_the_rest_pose(empty_scene):
+    obj = build_armature(bpy.context, "unreal", "L")
+    bpy.context.view_layer.objects.active = obj
+    m = preset_names("unreal", "L")
+    assert bpy.ops.icap.bind_armature(preset="CUSTOM", bone_map=json.dumps(m)) == {"FINISHED"}
+    assert json.loads(obj[bind.BINDING_PROP])["side"] == "L"
+    # the right hand's map names, mirrored geometry: the binding says so
+    rest = convert.rest_bones(obj, m)
+    assert bind._side(rest, "R")[1] and "check the side" in bind._side(rest, "R")[1][0]
