@@ -44,11 +44,16 @@ def _frames(n, frame_start, frames):
     return frame_start + np.arange(n, dtype=np.float64) if frames is None else np.asarray(frames, np.float64)
 
 
-def write_pose(action, obj, model, theta, frame_start=1, frames=None, root=None, bones=None):
+def write_pose(action, obj, model, theta, frame_start=1, frames=None, root=None, bones=None, placement=None):
     """Rotation keys of every bone for joint angles theta (T, n), at ``frames`` (T,) (default one a frame
     from frame_start).  root (T, 4, 4): the hand's root poses in the armature's space (the capture's
     lab), keyed on the root bones (location and rotation), so the object stays where the user put it:
     a root bone's pose matrix rest·B = root·rest·R_hinges, i.e. B = rest⁻¹·root·rest·R_hinges.
+    A root bone with a parent bone (a character's hand on its forearm: Blender ignores a connected
+    bone's location, and a parent posed by constraints moves it) cannot carry that: with ``placement``
+    (the object's matrix_basis before iCap keyed it, :func:`convert.root_on_object`) the object does,
+    matrix_basis(t) = placement·root(t), and the bone keeps B = R_hinges: the same world pose
+    placement·root·rest·R_hinges, the parent bones at rest.
     bones: {model bone: pose bone name} (:func:`convert.bone_map`; default the model's names)."""
     groups = convert.bone_groups(model)
     parents = convert.bone_parents(model, groups)
@@ -56,7 +61,9 @@ def write_pose(action, obj, model, theta, frame_start=1, frames=None, root=None,
     for bone, q in convert.bone_quaternions(model, groups, theta).items():
         name = bones[bone] if bones else bone
         path = f'pose.bones["{name}"]'
-        if root is not None and parents[bone] is None:
+        if root is not None and parents[bone] is None and placement is not None:
+            write_object_motion(action, obj, np.asarray(placement, float) @ np.asarray(root), frames=frames)
+        elif root is not None and parents[bone] is None:
             rest = convert.array(obj.data.bones[name].matrix_local)
             Rh = np.tile(np.eye(4), (len(q), 1, 1))
             Rh[:, :3, :3] = convert.solver.spatial.matrix_from_quaternion(q)
@@ -95,7 +102,8 @@ def write_object_motion(action, obj, T_world, frame_start=1, scale=None, frames=
     T_world = np.asarray(T_world, float)
     frames = _frames(len(T_world), frame_start, frames)
     obj.rotation_mode = "QUATERNION"
-    q = convert.solver.spatial.quaternion_from_matrix(T_world[:, :3, :3])
+    R = T_world[:, :3, :3] / np.linalg.norm(T_world[:, :3, :3], axis=1, keepdims=True)  # scale left out
+    q = convert.solver.spatial.quaternion_from_matrix(R)
     for i in range(3):
         _write_curve(action, obj, "location", i, "Object Transforms", frames, T_world[:, i, 3])
     for i in range(4):

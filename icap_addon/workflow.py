@@ -79,10 +79,13 @@ def capture_setup(path, model, settings, obj=None) -> solver.CaptureSetup:
 
 
 def _load_take(path, model, settings, obj=None):
+    bound = getattr(model, "binding", None) is not None  # a bound rig: solved on the default hand, retargeted
+    source = solver.default_hand() if bound else model
     try:
-        return solver.load_take(path, model, setup=capture_setup(path, model, settings, obj))
+        take = solver.load_take(path, source, setup=capture_setup(path, source, settings, obj))
     except OSError as e:
         raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
+    return solver.rig_model.retarget_take(take, source, model, model.binding) if bound else take
 
 
 def _sensor_empties(context, obj, sensors):
@@ -139,7 +142,10 @@ def import_capture(context, obj, path, markers=True, every_sample=None) -> solve
     tm.to_idprops(action)
     action["icap_every_sample"] = bool(every)
     root = timing.resample_poses(times, ik.root, at)
-    bake.write_pose(action, obj, model, timing.resample(times, ik.theta, at), frames=frames, root=root, bones=bones)
+    place = convert.placement(obj) if convert.root_on_object(obj, model, bones) else None
+    bake.write_pose(
+        action, obj, model, timing.resample(times, ik.theta, at), frames=frames, root=root, bones=bones, placement=place
+    )
     bake.refresh(obj)
     if markers:
         prefix = _name(obj, "marker")
@@ -389,7 +395,9 @@ def prepare_resimulation(context, obj, meshes) -> ResimJob:
     traj = baked_trajectory(obj, lab, times, root_lab, est, bones) or est
     s0, s1 = _sample_range(settings, tm, times)
     u = unit(scene)
-    root, k = convert.solver_root(_hand_world(scene, obj, tm, times), u, root_lab)
+    on_object = convert.root_on_object(obj, lab, bones)  # then the evaluated object world holds the root motion
+    lab_root = np.broadcast_to(np.eye(4), root_lab.shape) if on_object else root_lab
+    root, k = convert.solver_root(_hand_world(scene, obj, tm, times), u, lab_root)
     f0, f1 = tm.frames(times[[s0, s1 - 1]])
     bodies, worlds, issues = _bodies(context, obj, meshes, round(float(f0)), round(float(f1)), u)
     traj = solver.InteractionTrajectory(times=times, theta_r=traj.theta_r, compliance=traj.compliance, root=root)
@@ -450,8 +458,16 @@ def _write_hand(job, res, frames, at):
     action = own(bake.new_action(obj, _name(obj, "resimulated")), obj, "resimulated")
     job.timing.to_idprops(action)
     root = timing.resample_poses(t, job.root_lab[s0:s1], at)
+    place = convert.placement(obj) if convert.root_on_object(obj, job.lab_model, job.bones) else None
     bake.write_pose(
-        action, job.obj, job.lab_model, timing.resample(t, res.theta, at), frames=frames, root=root, bones=job.bones
+        action,
+        job.obj,
+        job.lab_model,
+        timing.resample(t, res.theta, at),
+        frames=frames,
+        root=root,
+        bones=job.bones,
+        placement=place,
     )
     force = np.linalg.norm(res.proxy_forces, axis=2)  # (T, P) N
     if force.shape[1]:
