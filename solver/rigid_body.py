@@ -40,10 +40,12 @@ def mass_properties(vertices: ArrayLike, faces: ArrayLike, density: float = 1000
 @dataclass
 class Body:
     """A scene body: a triangle mesh (vertices (V, 3), faces (F, 3) in the body frame) at ``pose``
-    T_world_body.  ``dynamic`` bodies need mass (kg; default from the mesh at 1000 kg/m³) and inertia
-    (3, 3) about the centre of mass ``com`` (body frame; default from the closed mesh).  ``friction``
-    overrides the scene's μ for contacts with this body; ``query`` replaces the built-in nearest-point
-    search (any object with ``nearest(points, max_distance)`` in the body frame)."""
+    T_world_body: (4, 4) where it stands, or (T, 4, 4) a kinematic (animated) body's path, one pose per
+    frame of the trajectory it is simulated with (it moves as given, pushing and dragging what it
+    touches; only a static body can have a path).  ``dynamic`` bodies need mass (kg; default from the
+    mesh at 1000 kg/m³) and inertia (3, 3) about the centre of mass ``com`` (body frame; default from
+    the closed mesh).  ``friction`` overrides the scene's μ for contacts with this body; ``query``
+    replaces the built-in nearest-point search (any object with ``nearest(points, max_distance)`` in the body frame)."""
 
     vertices: np.ndarray
     faces: np.ndarray
@@ -60,8 +62,10 @@ class Body:
         label = self.name or "body"
         self.vertices, self.faces = check_mesh(self.vertices, self.faces, label)
         self.pose = np.eye(4) if self.pose is None else np.asarray(self.pose, float)
-        if self.pose.shape != (4, 4) or not np.all(np.isfinite(self.pose)):
-            raise IcapError(f"{label}: pose must be a finite (4, 4) transform")
+        if self.pose.shape[-2:] != (4, 4) or self.pose.ndim not in (2, 3) or not np.all(np.isfinite(self.pose)):
+            raise IcapError(f"{label}: pose must be a finite (4, 4) transform or a (T, 4, 4) path")
+        if self.pose.ndim == 3 and (self.dynamic or not len(self.pose)):
+            raise IcapError(f"{label}: a (T, 4, 4) path needs a static (kinematic) body with T >= 1")
         if self.query is None:
             self.query = MeshQuery(self.vertices, self.faces, label)
         if self.friction is not None and not self.friction >= 0:
@@ -84,6 +88,15 @@ class Body:
             self.com = np.asarray(self.com, float)
         else:
             self.com = np.zeros(3) if self.com is None else np.asarray(self.com, float)
+
+    @property
+    def animated(self) -> bool:
+        """Whether the body follows a (T, 4, 4) path."""
+        return self.pose.ndim == 3
+
+    def pose_at(self, frame: int) -> np.ndarray:
+        """T_world_body (4, 4) at trajectory frame ``frame`` (the pose itself for a (4, 4) body)."""
+        return self.pose[frame] if self.pose.ndim == 3 else self.pose
 
     @property
     def M(self):
@@ -109,7 +122,7 @@ class BodyState:
 
     @classmethod
     def initial(cls, body):
-        return cls(body.pose @ make_transform(p=body.com), np.zeros(6))
+        return cls(body.pose_at(0) @ make_transform(p=body.com), np.zeros(6))
 
     def pose(self, body):
         """T_world_body of this state: T_world_com with its origin moved back by the centre of mass."""

@@ -60,6 +60,7 @@ from .contact import CoherentQuery, crease_points, friction_basis
 from .errors import IcapError
 from .kinematics import HandModel, Pose
 from .lcp import LCPResult, lcp_residual, lemke
+from .limits import RAMP_MIN_DEPTH, LimitId, allowed_overlap, clip_to_limits, damped_target, limit_rows, outside_limits
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
 from .spatial import adjoint, cross, gamma, invert_transform, transform_points
 
@@ -116,11 +117,24 @@ class SynthesisResult:
     body whose point it is), body (the body whose surface it is), point (on ``pushed``), normal (out
     of ``body``), force (world, on ``pushed``; ``body`` takes −force), separation), lcp_status
     (T,) the worst :class:`Outcome` label of the frame's steps, failed_frames, theta_err (T,) max
-    |θ_err| of eq. 7 (rad), penetration (T,) deepest penetration at the start of the frame's steps (m),
-    timings (s per stage), success (no failed frame), status, message, steps, pivots (LCP pivots over
-    the run), corrections (steps solved again after the look-ahead found them penetrating: with a
-    surface's plane added, or from where they ended), issues (list of str: the soft problems of the
-    run, e.g. frames whose LCP failed, a start inside a surface)."""
+    |θ_err| of eq. 7 (rad, the linearisation's equilibrium error), penetration (T,) deepest
+    penetration at the start of the frame's steps (m, true depth, not less the start-inside ramp's
+    allowance), timings (s per stage), success (no failed frame), status, message, steps, pivots (LCP
+    pivots over the run), corrections (steps solved again after the look-ahead found them
+    penetrating: with a surface's plane added, or from where they ended), issues (list of str: the
+    soft problems of the run, e.g. frames whose LCP failed, a start inside a surface), deviation (n,)
+    the largest |θ − θr| of each joint over the run (rad), joint_step (T,) the largest |θ(k) − θ(k−1)|
+    over the joints of each frame (rad; 0 at the first), start_overlap (m) the depth by which θr's
+    first frame puts the hand inside a body, start_frames the frames the start-inside ramp takes to
+    resolve it (0 when it starts outside).
+
+    ``message`` reads: "<T> frames (<steps> steps), <n> failed frames[: list]; max penetration <p> mm
+    after the start (<d> mm inside at the start, resolved over <N> frames), max deviation <x>° (<joint>,
+    the largest |θ − θr>), max joint step <y>°/frame (after the start), eq. 7 error <e>°, <c> corrected
+    steps": p the largest ``penetration`` after the ramp's frames (and at the run's end), d and N as
+    ``start_overlap`` and ``start_frames`` (the parenthesis only when it starts inside), x the largest
+    of ``deviation`` and its joint, y the largest ``joint_step`` after the ramp's frames, e the largest
+    ``theta_err``."""
 
     times: np.ndarray
     theta: np.ndarray
@@ -139,6 +153,10 @@ class SynthesisResult:
     pivots: int = 0
     corrections: int = 0
     issues: list = field(default_factory=list)
+    deviation: np.ndarray = None
+    joint_step: np.ndarray = None
+    start_overlap: float = 0.0
+    start_frames: int = 0
 
 
 class Outcome(enum.IntEnum):
@@ -221,7 +239,9 @@ class _Stage:
 @dataclass(frozen=True)
 class SynthesisOptions:
     """The run's options (see :func:`synthesize`): friction_directions 2m, substeps per frame, margin
-    (m), penetration_tolerance (m), max_corrections, align_cones."""
+    (m), penetration_tolerance (m), max_corrections, align_cones, joint_limits (the hand's limits as
+    LCP rows, :mod:`solver.limits`), response_time τ_r (s, joint damping (D1); 0: quasi-static),
+    depenetration_time (s, the start-inside ramp)."""
 
     friction_directions: int = 8
     substeps: int = 1
@@ -229,6 +249,9 @@ class SynthesisOptions:
     penetration_tolerance: float = 5e-5
     max_corrections: int = 4
     align_cones: bool = True
+    joint_limits: bool = True
+    response_time: float = 0.0
+    depenetration_time: float = 0.04
 
     def check(self):
         """IcapError naming the option that is out of range."""
@@ -243,6 +266,11 @@ class SynthesisOptions:
                 f"synthesize: penetration_tolerance must be >= 0 and max_corrections a non-negative "
                 f"integer, got {self.penetration_tolerance} and {self.max_corrections}"
             )
+        if not (self.response_time >= 0 and self.depenetration_time >= 0):
+            raise IcapError(
+                f"synthesize: response_time and depenetration_time must be >= 0 s, got {self.response_time} "
+                f"and {self.depenetration_time}"
+            )
 
 
 @dataclass(frozen=True)
@@ -252,8 +280,9 @@ class SynthesisModel:
     [b] for the hand on body b, ``body_queries`` [(a, b)] for moving body a on static body b; each a
     :class:`CoherentQuery`, whose cache of far points is its only memory), the bodies' contact points
     (:func:`_contact_points`), μ and gravity of the scene, the step h (s), the driving trajectory
-    theta_r (T, n), compliance C (T, n) scaled, root (T, 4, 4) T_world_root, the options and the
-    run's :class:`StageClock`."""
+    theta_r (T, n), compliance C (T, n) scaled, root (T, 4, 4) T_world_root, the options, the
+    run's :class:`StageClock` and the depth d₀ (m) by which the first frame puts the hand inside a body
+    (the start-inside ramp's, :mod:`solver.limits`; 0 when within RAMP_MIN_DEPTH)."""
 
     hand: HandModel
     bodies: tuple
@@ -269,17 +298,22 @@ class SynthesisModel:
     root: np.ndarray
     options: SynthesisOptions
     clock: StageClock
+    start_overlap: float = 0.0
 
 
 @dataclass(slots=True)
 class StepTarget:
-    """What a step drives towards: θr(k+1) (n,), C(k+1) (n,), T_world_root(k+1) (4, 4), and the output
-    frame it belongs to (where its drift θ_err is recorded)."""
+    """What a step drives towards: θr(k+1) (n,), C(k+1) (n,) (both after the joint damping (D1) of
+    :mod:`solver.limits`), T_world_root(k+1) (4, 4), the output frame it belongs to (where its drift
+    θ_err is recorded), the overlap δ (m) the start-inside ramp still allows the hand at the step's end,
+    and the poses T_world_body (4, 4) at the step's end of the animated (kinematic) bodies {b: pose}."""
 
     theta_r: np.ndarray
     compliance: np.ndarray
     root: np.ndarray
     frame: int
+    overlap: float = 0.0
+    kinematic: dict = field(default_factory=dict)
 
 
 @dataclass(slots=True)
@@ -327,6 +361,7 @@ class _DriftProbe:
 class SynthesisState:
     """The state between two steps: θ (n,), the bodies' :class:`BodyState` list, the last step's
     contacts (:class:`_Contacts`) and forces (K, 3), its LCP's (contact ids, basis) for warm starts,
+    the limits (LimitId) that held the hand in it,
     the Coulomb slip direction of each contact that slid ({ContactId: (3,)}), what its drift needs,
     where it ended (its contacts there are the next step's), the next step's :class:`StepTarget` and
     the last step's :class:`StepReport`."""
@@ -336,6 +371,7 @@ class SynthesisState:
     contacts: _Contacts
     forces: np.ndarray
     last_lcp: tuple | None = None
+    limits: tuple = ()
     slip: dict = field(default_factory=dict)
     drift: _DriftProbe | None = None
     ahead: _Ahead | None = None
@@ -464,17 +500,19 @@ def _body_contacts(model, poses):
                     mu=mu,
                 )
             fixed = points[b]
-            near = np.asarray(fixed.query_ball_point(T_a[:3, 3], extent + margin), dtype=np.int64)
+            centre = transform_points(invert_transform(T_b), T_a[:3, 3]) if body_b.animated else T_a[:3, 3]
+            near = np.asarray(fixed.query_ball_point(centre, extent + margin), dtype=np.int64)
             if not len(near):
                 continue
-            c, n, d = body_a.query.nearest(transform_points(invert_transform(T_a), fixed.data[near]), margin)
+            world = transform_points(T_b, fixed.data[near]) if body_b.animated else fixed.data[near]
+            c, n, d = body_a.query.nearest(transform_points(invert_transform(T_a), world), margin)
             hit = np.flatnonzero(np.isfinite(d) & (d < margin))
             if len(hit):
                 yield _rows(
                     [ContactId(ContactKind.STATIC, b, int(v), a) for v in near[hit]],
                     side_a=b,
                     side_b=a,
-                    point=fixed.data[near[hit]],
+                    point=world[hit],
                     normal=n[hit] @ T_a[:3, :3].T,
                     separation=d[hit],
                     mu=mu,
@@ -484,14 +522,15 @@ def _body_contacts(model, poses):
 def _contact_points(bodies, spacing):
     """Per body, the points at which it touches other bodies: its vertices and points every ``spacing``
     along its creases (:func:`crease_points`); for a moving body in its own frame, with their largest
-    distance from its origin ((P, 3), reach), for a static one as a k-d tree in the world."""
+    distance from its origin ((P, 3), reach), for a static one as a k-d tree in the world (in its own
+    frame for an animated one)."""
     out = {}
     for b, body in enumerate(bodies):
         pts = np.concatenate([body.vertices, crease_points(body.vertices, body.faces, spacing)])
         out[b] = (
             (pts, float(np.linalg.norm(body.vertices, axis=1).max()))
             if body.dynamic
-            else cKDTree(transform_points(body.pose, pts))
+            else cKDTree(pts if body.animated else transform_points(body.pose, pts))
         )
     return out
 
@@ -528,10 +567,13 @@ class _Mobility:
         return Ui @ self.Sigma @ Ui.transpose(0, 2, 1)
 
 
-def _contact_mobility(cs, pose, th_r, C, root_motion, movers, h):
+def _contact_mobility(cs, pose, th_r, C, root_motion, movers, h, motions=None):
     """The :class:`_Mobility` of the contacts ``cs`` at ``pose``: q₀ = J (θr(k+1) − θ(k)) + (T_Δ x − x)
     on the hand rows (root_motion T_Δ (4, 4) or None) plus sum_b ε_b h Γ Ad_b φ̄_b; movers lists the
-    dynamic bodies as (index, Body, BodyState, φ̄ (6,)), which gives the order of U's column blocks."""
+    dynamic bodies as (index, Body, BodyState, φ̄ (6,)), which gives the order of U's column blocks.
+    motions {b: T_Δb (4, 4)}: the animated (kinematic) bodies' own motion over the step, which moves
+    their side of a contact by T_Δb x − x (+ where b is side A, − where it is side B): a moving surface
+    pushes, and its tangential motion enters the friction cone's rows, so it drags."""
     nc, n = len(cs.ids), len(C)
     hand = np.flatnonzero(cs.side_a < 0)
     r = n + 6 * len(movers)
@@ -553,14 +595,21 @@ def _contact_mobility(cs, pose, th_r, C, root_motion, movers, h):
             U[:, :, cols] = Gam * eps_b[:, None, None]
             Sigma[cols, cols] = mobility(body, state, h)  # −U_φ
             q0 += h * U[:, :, cols] @ (adjoint(state.T_world_com) @ phibar)  # ε_b h Γ Ad φ̄
+    for b, T_d in (motions or {}).items():
+        eps_b = (cs.side_a == b).astype(float) - (cs.side_b == b)
+        rows = np.flatnonzero(eps_b)
+        if len(rows):
+            q0[rows] += eps_b[rows, None] * (transform_points(T_d, cs.point[rows]) - cs.point[rows])
     return _Mobility(U.reshape(3 * nc, r), Sigma, q0.reshape(-1))
 
 
-def contact_lcp_matrices(DU, Sigma, q_cone, mu):
+def contact_lcp_matrices(DU, Sigma, q_cone, mu, AL=None, qL=None):
     """The LCP of §7.1.3 for K contacts, unknowns (β_1 … β_K, λ_1 … λ_K): with DU (K, c, r) = D_iᵀ U_i
     (the mobility factor seen along each cone's c directions), Σ (r, r), q_cone (K, c) = s_i0 e_0 +
     D_iᵀ q₀_i and μ (K,), M = [[(DU) Σ (DU)ᵀ, −Eᵀ], [F, 0]] (the first block is Dᵀ(G − U_φ)D) and
-    q = (q_cone, 0)."""
+    q = (q_cone, 0).  With L joint-limit rows (:mod:`solver.limits`, (L1)) AL (L, r) and qL (L,), the
+    unknowns end with the limits' torques τ (L,) and M gains the rows and columns [A Σ A_Lᵀ; 0] and
+    [A_L Σ Aᵀ, 0, A_L Σ A_Lᵀ], q the entries qL."""
     nc, c, r = DU.shape
     A = DU.reshape(nc * c, r)
     M = _lcp_pattern(nc, c).copy()
@@ -568,7 +617,16 @@ def contact_lcp_matrices(DU, Sigma, q_cone, mu):
     M[c * nc + np.arange(nc), c * np.arange(nc)] = mu  # F_i = (μ_i, −1, …, −1)
     q = np.zeros(c * nc + nc)
     q[: c * nc] = q_cone.reshape(-1)
-    return M, q
+    if AL is None or not len(AL):
+        return M, q
+    m0, L = len(q), len(AL)
+    SA = Sigma @ AL.T  # (r, L)
+    out = np.zeros((m0 + L, m0 + L))
+    out[:m0, :m0] = M
+    out[: c * nc, m0:] = A @ SA
+    out[m0:, : c * nc] = out[: c * nc, m0:].T
+    out[m0:, m0:] = AL @ SA
+    return out, np.concatenate([q, qL])
 
 
 def _closing(cs, free_gap):
@@ -604,7 +662,7 @@ def _lcp_pattern(nc, c):
     return M
 
 
-def working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
+def working_set_lcp(DU, Sigma, q_cone, mu, work, solve, AL=None, qL=None):
     """The LCP of :func:`contact_lcp_matrices` over all K contacts, solved on a working set of them.
 
     The contacts outside the set get β_i = 0; with β_i = 0, w_λi = 0, and λ_i = max(0, −min_j w_βij)
@@ -614,45 +672,58 @@ def working_set_lcp(DU, Sigma, q_cone, mu, work, solve):
     is solved again.  The whole w is A Σ A_Sᵀ β_S + q_cone with A = DU: no whole M is formed.
 
     DU (K, c, r), Σ (r, r), q_cone (K, c), μ (K,) as for :func:`contact_lcp_matrices`; work (K,) bool the
-    starting set; solve(ws, M, q) -> an LCPResult for the set's LCP, or None when it failed.
-    Returns (ws, result, z): ws the working set's contact indices, z (c nc + nc,) the whole LCP's
-    (β, λ); or (ws, None, None)."""
-    nc, c, _ = DU.shape
+    starting set; solve(ws, M, q) -> an LCPResult for the set's LCP, or None when it failed; AL (L, r)
+    and qL (L,): joint-limit rows, always in the set (:func:`contact_lcp_matrices`).
+    Returns (ws, result, z): ws the working set's contact indices, z (c nc + nc + L,) the whole LCP's
+    (β, λ, τ); or (ws, None, None)."""
+    nc, c, r = DU.shape
     tol = 1e-8 * (1.0 + np.abs(q_cone).max(initial=0.0))
     work = np.array(work, dtype=bool)
+    n_lim = 0 if AL is None else len(AL)
     while True:
         ws = np.flatnonzero(work)
-        res = solve(ws, *contact_lcp_matrices(DU[ws], Sigma, q_cone[ws], mu[ws]))
+        res = solve(ws, *contact_lcp_matrices(DU[ws], Sigma, q_cone[ws], mu[ws], AL, qL))
         if res is None:
             return ws, None, None
         beta = np.zeros((nc, c))
         lam = np.zeros(nc)
-        beta[ws] = res.z[: c * len(ws)].reshape(-1, c)
-        lam[ws] = res.z[c * len(ws) :]
-        w = DU @ (Sigma @ (beta[ws].reshape(-1) @ DU[ws].reshape(-1, DU.shape[2]))) + q_cone  # (nc, c)
+        m = c * len(ws)
+        beta[ws] = res.z[:m].reshape(-1, c)
+        lam[ws] = res.z[m : m + len(ws)]
+        tau = res.z[m + len(ws) :]
+        gen = beta[ws].reshape(-1) @ DU[ws].reshape(-1, r)  # Aᵀ β: (r,)
+        if n_lim:
+            gen = gen + tau @ AL
+        w = DU @ (Sigma @ gen) + q_cone  # (nc, c)
         closing = ~work & (w[:, 0] < -tol)
         if not closing.any():
             out = ~work
             lam[out] = np.maximum(0.0, -w[out, 1:].min(axis=1, initial=np.inf))
-            return ws, res, np.concatenate([beta.reshape(-1), lam])
+            return ws, res, np.concatenate([beta.reshape(-1), lam, tau])
         work |= closing
 
 
 def _warm_start(last, keys, c):
     """The basis of an earlier solve, ``last`` = (its contacts' keys, LCPResult.basis), as the warm
-    start of an LCP over the contacts ``keys`` (c + 1 unknowns each): contact by contact for those that
+    start of an LCP over the contacts ``keys`` (c + 1 unknowns each) and the joint limits among them
+    (:class:`LimitId`, last, one unknown each): contact by contact and limit by limit for those that
     persist, w basic for the new ones (None without an earlier solve)."""
     if last is None:
         return None
     old_keys, basis = last
     if old_keys == keys:
         return basis
-    nc, nc_old = len(keys), len(old_keys)
-    warm = np.zeros(c * nc + nc, bool)
+    nc = sum(not isinstance(k, LimitId) for k in keys)
+    nc_old = sum(not isinstance(k, LimitId) for k in old_keys)
+    warm = np.zeros(c * nc + nc + len(keys) - nc, bool)
     where = {key: j for j, key in enumerate(old_keys)}
     for i, key in enumerate(keys):
         j = where.get(key)
-        if j is not None:
+        if j is None:
+            continue
+        if i >= nc:  # a limit: its one unknown after the contacts'
+            warm[c * nc + i] = basis[c * nc_old + j]
+        else:
             warm[c * i : c * i + c], warm[c * nc + i] = basis[c * j : c * j + c], basis[c * nc_old + j]
     return warm
 
@@ -706,12 +777,14 @@ def coulomb_slip(G_own, du, f, tangent, mu_fn):
 @dataclass(slots=True)
 class _Start:
     """A step's start: the hand's pose, the bodies' poses T_world_body, the contacts there, and the
-    captured root's own motion over the step T_Δ = T_root(k+1) T_root(k)⁻¹ (4, 4), None if it stays."""
+    captured root's own motion over the step T_Δ = T_root(k+1) T_root(k)⁻¹ (4, 4), None if it stays,
+    and the animated bodies' own motions T_Δb = T_b(k+1) T_b(k)⁻¹."""
 
     pose: Pose
     body_poses: list
     contacts: _Contacts
     root_motion: np.ndarray | None
+    motions: dict = None  # {b: T_Δb (4, 4)} of the animated bodies over the step
 
 
 def _measure_drift(pose: Pose, probe: _DriftProbe) -> float:
@@ -732,13 +805,24 @@ def start_configuration(model: SynthesisModel, state: SynthesisState) -> tuple[_
             a = state.ahead
             pose, root_start, poses, cs = a.pose, a.root, a.body_poses, a.contacts
         else:
-            poses = [st.pose(b) for st, b in zip(state.bodies, model.bodies)]
+            poses = _body_poses(model, state.bodies, state.target)
             pose = Pose(model.hand, state.theta, root)
             cs = _find_contacts(model, pose.frames, poses)
             root_start = root
         root_motion = None if np.array_equal(root_start, root) else root @ invert_transform(root_start)
+        motions = {b: T @ invert_transform(poses[b]) for b, T in state.target.kinematic.items()}
+        motions = {b: T for b, T in motions.items() if not np.array_equal(T, np.eye(4))}
         drift = None if state.drift is None else (state.drift.frame, _measure_drift(pose, state.drift))
-    return _Start(pose, poses, cs, root_motion), drift
+    return _Start(pose, poses, cs, root_motion, motions), drift
+
+
+def _body_poses(model: SynthesisModel, states: list, target: StepTarget) -> list:
+    """T_world_body (4, 4) of every body: the dynamic and static ones from their states, the animated
+    ones where the target puts them (the step's end)."""
+    poses = [st.pose(b) for st, b in zip(states, model.bodies)]
+    for b, T in target.kinematic.items():
+        poses[b] = T
+    return poses
 
 
 # ---------------------------------------------------------------- stage 2: eq. 10 and the LCP's data
@@ -767,16 +851,25 @@ class _Memory:
 
 
 def assemble(
-    model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: _Contacts, pose: Pose, phibar: dict, root_motion
+    model: SynthesisModel,
+    state: SynthesisState,
+    memory: _Memory,
+    cs: _Contacts,
+    pose: Pose,
+    phibar: dict,
+    root_motion,
+    motions: dict | None = None,
 ) -> tuple[_Mobility, _ConeLCP | None]:
     """Stage 2 (eq. 10, §7.1.3): the contacts' mobility Δu = U Σ Uᵀ f + q₀ (:func:`_contact_mobility`)
     and, with contacts, the cones D_i (turned along the last slip), DU, q_cone and the starting working
     set: the contacts that would close with no force (:func:`_closing`) and those that carried force in
-    the last step.  phibar {b: φ̄ (6,)}; root_motion T_Δ (4, 4) or None."""
+    the last step.  phibar {b: φ̄ (6,)}; root_motion T_Δ (4, 4) or None; motions {b: T_Δb} of the
+    animated bodies.  The hand rows' gaps are offset by the overlap the start-inside ramp still allows
+    at the step's end (``target.overlap``, :mod:`solver.limits`)."""
     t, opts = state.target, model.options
     with model.clock.stage("assembly"):
         movers = [(b, model.bodies[b], state.bodies[b], phibar[b]) for b in model.dynamic]
-        mob = _contact_mobility(cs, pose, t.theta_r, t.compliance, root_motion, movers, model.h)
+        mob = _contact_mobility(cs, pose, t.theta_r, t.compliance, root_motion, movers, model.h, motions)
         nc = len(cs.ids)
         if not nc:
             return mob, None
@@ -787,6 +880,8 @@ def assemble(
         DU = D.transpose(0, 2, 1) @ mob.U.reshape(nc, 3, -1)  # D_iᵀ U_i (K, c, r)
         q_cone = np.einsum("kac,ka->kc", D, mob.q0.reshape(nc, 3))
         q_cone[:, 0] += cs.separation  # column 0: the free gap s_i0 + n_iᵀ q₀_i
+        if t.overlap > 0:
+            q_cone[:, 0] += t.overlap * (cs.side_a < 0)
         pressed = {key for key, on in zip(state.contacts.ids, state.forces.any(axis=1).tolist()) if on}
         work = _closing(cs, q_cone[:, 0]) | np.array([key in pressed for key in cs.ids], dtype=bool)
     return mob, _ConeLCP(D, DU, q_cone, work)
@@ -803,8 +898,8 @@ class _StepLCP:
     with M + 1e-9 max|M| I; records every result (``tried``), the solved (ids, basis) (``solves``),
     the pivots (``nit``) and the :class:`Outcome`."""
 
-    def __init__(self, ids: list, last_lcp, c: int, clock: StageClock):
-        self.ids, self.c, self.clock = ids, c, clock
+    def __init__(self, ids: list, last_lcp, c: int, clock: StageClock, limits: list = ()):
+        self.ids, self.c, self.clock, self.limits = ids, c, clock, list(limits)
         self.solves = [last_lcp]
         self.tried = []
         self.nit = 0
@@ -812,7 +907,7 @@ class _StepLCP:
 
     def __call__(self, ws, M, q):
         with self.clock.stage("lcp"):
-            ids = [self.ids[i] for i in ws]
+            ids = [self.ids[i] for i in ws] + self.limits
             res = lemke(M, q, warm_start=_warm_start(self.solves[-1], ids, self.c), **_STEP_BUDGET)
             if not res.success:
                 res = self._regularised(M, q, res)
@@ -849,44 +944,57 @@ def _slip_lines(model: SynthesisModel, cs: _Contacts, mob: _Mobility, D, slide, 
 
 
 def solve_contact_lcp(
-    model: SynthesisModel, state: SynthesisState, memory: _Memory, cs: _Contacts, mob: _Mobility, cone: _ConeLCP
-) -> tuple[np.ndarray, Outcome, LCPResult]:
-    """Stage 3 (§7.1.3): the LCP over the contacts on a working set (:func:`working_set_lcp`), each
-    solve warm-started from the one before, a failure retried regularised.  Returns the forces f = D β
-    (K, 3) on side A, the :class:`Outcome` and the last LCP result (nit: all pivots of the step).  When
-    it fails, the contacts that persist keep the last step's forces.  Updates ``memory`` (the solved
-    basis; the slip directions of the sliding contacts, which turn their cones in the next solve)."""
+    model: SynthesisModel,
+    state: SynthesisState,
+    memory: _Memory,
+    cs: _Contacts,
+    mob: _Mobility,
+    cone: _ConeLCP,
+    limits: list = (),
+) -> tuple[np.ndarray, np.ndarray, Outcome, LCPResult]:
+    """Stage 3 (§7.1.3): the LCP over the contacts on a working set (:func:`working_set_lcp`) and the
+    joint-limit rows ``limits`` (LimitId, (L1) of :mod:`solver.limits`), each solve warm-started from
+    the one before, a failure retried regularised.  Returns the forces f = D β (K, 3) on side A, the
+    limits' torques τ (L,) (N·m), the :class:`Outcome` and the last LCP result (nit: all pivots of the
+    step).  When it fails, the contacts that persist keep the last step's forces (τ = 0).  Updates
+    ``memory`` (the solved basis; the slip directions of the sliding contacts, which turn their cones
+    in the next solve)."""
     opts = model.options
     c, nc = opts.friction_directions + 1, len(cs.ids)
-    lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock)
+    lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock, limits)
+    AL, qL = limit_rows(limits, model.hand.limits, state.target.theta_r, mob.U.shape[1]) if limits else (None, None)
+    tau = np.zeros(len(limits))
     with model.clock.stage("assembly"):
-        ws, res, z = working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, cs.mu, cone.work, lcp)
+        ws, res, z = working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, cs.mu, cone.work, lcp, AL, qL)
     if lcp.outcome is Outcome.KEPT_PREVIOUS_FORCES:
         kept = dict(zip(state.contacts.ids, state.forces))
         f = np.array([kept.get(key, np.zeros(3)) for key in cs.ids])
     else:
+        tau = z[(c + 1) * nc :]
         with model.clock.stage("cones"):
             f = (cone.D @ z[: c * nc].reshape(nc, c, 1))[:, :, 0]  # f = D β
-            slide = ws[res.z[c * len(ws) :] > 0]  # λ > 0: sliding
+            slide = ws[res.z[c * len(ws) : (c + 1) * len(ws)] > 0]  # λ > 0: sliding
             if opts.align_cones and len(slide):
                 memory.slip.update(_slip_lines(model, cs, mob, cone.D, slide, z, f))
         memory.last_lcp = lcp.solves[-1]
-    return f, lcp.outcome, replace(lcp.tried[-1], nit=lcp.nit)
+    return f, tau, lcp.outcome, replace(lcp.tried[-1], nit=lcp.nit)
 
 
 # ---------------------------------------------------------------- stage 4: integration
 
 
 def integrate_step(
-    model: SynthesisModel, state: SynthesisState, mob: _Mobility, f: np.ndarray, phibar: dict
+    model: SynthesisModel, state: SynthesisState, mob: _Mobility, f: np.ndarray, phibar: dict, tau_limits=None
 ) -> tuple[np.ndarray, list]:
-    """Stage 4: θ(k+1) = θr(k+1) + C(k+1) Jᵀ f (n,) (eq. 7 without θ_err), and every dynamic body's
-    Euler step φ(k+1) = φ̄ + h M⁻¹ Adᵀ w_world (eq. 3) with w_world = sum ε_b Γᵀ f; Uᵀ f holds Jᵀ f and
-    every body's world wrench.  Returns θ(k+1) and the bodies' next states."""
+    """Stage 4: θ(k+1) = θr(k+1) + C(k+1) (Jᵀ f + U_Lᵀ τ) (n,) (eq. 7 without θ_err; tau_limits (n,)
+    the joint limits' torques U_Lᵀ τ, None for none), and every dynamic body's Euler step
+    φ(k+1) = φ̄ + h M⁻¹ Adᵀ w_world (eq. 3) with w_world = sum ε_b Γᵀ f; Uᵀ f holds Jᵀ f and every
+    body's world wrench.  Returns θ(k+1) and the bodies' next states."""
     with model.clock.stage("integration"):
         n, h = model.hand.n, model.h
         g = mob.U.T @ f.reshape(-1)
-        theta_new = state.target.theta_r + state.target.compliance * g[:n]
+        hand_torque = g[:n] if tau_limits is None else g[:n] + tau_limits
+        theta_new = state.target.theta_r + state.target.compliance * hand_torque
         new_states = list(state.bodies)
         for j, b in enumerate(model.dynamic):
             w_world = g[n + 6 * j : n + 6 * j + 6]
@@ -899,25 +1007,49 @@ def integrate_step(
 @dataclass(slots=True)
 class _Step:
     """One solve of a step for a contact set: forces f (K, 3) on side A, the hand's θ(k+1), the
-    dynamic bodies' next states, the :class:`Outcome` and the LCP result (None without contacts)."""
+    dynamic bodies' next states, the :class:`Outcome`, the LCP result (None without contacts) and the
+    joint limits that held."""
 
     f: np.ndarray
     theta: np.ndarray
     states: list
     outcome: Outcome
     lcp: LCPResult | None
+    limits: tuple = ()  # the LimitIds whose torque held the hand (τ > 0)
 
 
 def _solve(model, state, memory, cs, start) -> _Step:
-    """Stages 2-4 over the contacts ``cs`` at the step's start."""
+    """Stages 2-4 over the contacts ``cs`` at the step's start, with the joint limits as LCP rows
+    (:mod:`solver.limits`): the limits that held the last step and those the target θr passes start
+    the set of limit rows; a limit that the solved step still passes joins it and the step is solved
+    again (at most n times).  Without contacts the limit rows alone give θr clipped to the limits."""
     phibar = {b: free_velocity(model.bodies[b], state.bodies[b], model.h, model.gravity) for b in model.dynamic}
-    mob, cone = assemble(model, state, memory, cs, start.pose, phibar, start.root_motion)
+    mob, cone = assemble(model, state, memory, cs, start.pose, phibar, start.root_motion, start.motions)
+    hand_limits, n = model.hand.limits, model.hand.n
+    use_limits = model.options.joint_limits
     if cone is None:
         f, outcome, res = np.zeros((0, 3)), Outcome.SOLVED, None
-    else:
-        f, outcome, res = solve_contact_lcp(model, state, memory, cs, mob, cone)
-    theta_new, states = integrate_step(model, state, mob, f, phibar)
-    return _Step(f, theta_new, states, outcome, res)
+        theta_new, states = integrate_step(model, state, mob, f, phibar)
+        if use_limits:
+            theta_new = clip_to_limits(theta_new, hand_limits)
+        return _Step(f, theta_new, states, outcome, res, ())
+    limits = []
+    if use_limits:
+        limits = list(dict.fromkeys([*state.limits, *outside_limits(state.target.theta_r, hand_limits)]))
+    for _ in range(n + 1):
+        f, tau, outcome, res = solve_contact_lcp(model, state, memory, cs, mob, cone, limits)
+        tau_gen = np.zeros(n)
+        for (j, side), t_j in zip(limits, tau.tolist()):
+            tau_gen[j] -= side * t_j  # lower (side -1) pushes θ_j up
+        theta_new, states = integrate_step(model, state, mob, f, phibar, tau_gen)
+        new = [k for k in outside_limits(theta_new, hand_limits) if k not in limits] if use_limits else []
+        if not new or outcome is Outcome.KEPT_PREVIOUS_FORCES:
+            break
+        limits += new
+    if use_limits and outcome is Outcome.KEPT_PREVIOUS_FORCES:
+        theta_new = clip_to_limits(theta_new, hand_limits)
+    held = tuple(k for k, t_j in zip(limits, tau.tolist()) if t_j > 0)
+    return _Step(f, theta_new, states, outcome, res, held)
 
 
 # ---------------------------------------------------------------- stage 5: look-ahead and corrections
@@ -938,11 +1070,18 @@ class _LookAhead:
     alpha: float
 
 
-def _first_touch(model, start_pose, end, root, poses_next):
+def _deep(model, cs, overlap):
+    """Indices of the contacts of ``cs`` deeper than the tolerance inside a surface, the hand's less the
+    overlap the start-inside ramp still allows."""
+    sep = cs.separation + overlap * (cs.side_a < 0) if overlap > 0 else cs.separation
+    return np.flatnonzero(sep < -model.options.penetration_tolerance)
+
+
+def _first_touch(model, start_pose, end, root, poses_next, overlap=0.0):
     """For a step that moved some proxy more than the margin: the first of the configurations every
     margin along the way (θ interpolated from the start's to the end pose ``end``'s) that is deeper
     than the tolerance inside a surface, as (contacts, deep indices, α); None if none is."""
-    hand, margin, tol = model.hand, model.options.margin, model.options.penetration_tolerance
+    hand, margin = model.hand, model.options.margin
     travel = np.linalg.norm(
         transform_points(end.frames[hand.proxy_links], hand.proxy_centers)
         - transform_points(start_pose.frames[hand.proxy_links], hand.proxy_centers),
@@ -953,22 +1092,23 @@ def _first_touch(model, start_pose, end, root, poses_next):
         for alpha in np.arange(1, parts) / parts:
             pose = Pose(hand, start_pose.theta + alpha * (end.theta - start_pose.theta), root)
             touch = _find_contacts(model, pose.frames, poses_next)
-            early = np.flatnonzero(touch.separation < -tol)
+            early = _deep(model, touch, overlap)
             if len(early):
                 return touch, early, alpha
     return None
 
 
-def look_ahead(model: SynthesisModel, start_pose: Pose, step: _Step, root: np.ndarray) -> _LookAhead:
+def look_ahead(model: SynthesisModel, start_pose: Pose, step: _Step, target: StepTarget) -> _LookAhead:
     """Stage 5a: the configuration a solve ends in, its contacts, and those it penetrates deeper than
     the tolerance, looked for every margin along the way when some proxy moved more than the margin
     (so that the first surface it meets gives the constraint, not one it has already gone through)."""
     with model.clock.stage("contacts"):
-        poses_next = [st.pose(b) for st, b in zip(step.states, model.bodies)]
+        root = target.root
+        poses_next = _body_poses(model, step.states, target)
         pose_next = Pose(model.hand, step.theta, root)
         found = _find_contacts(model, pose_next.frames, poses_next)
-        deep = np.flatnonzero(found.separation < -model.options.penetration_tolerance)
-        earlier = _first_touch(model, start_pose, pose_next, root, poses_next) if len(deep) else None
+        deep = _deep(model, found, target.overlap)
+        earlier = _first_touch(model, start_pose, pose_next, root, poses_next, target.overlap) if len(deep) else None
         touch, deep, alpha = earlier if earlier is not None else (found, deep, 1.0)
     return _LookAhead(pose_next, poses_next, found, touch, deep, alpha)
 
@@ -983,7 +1123,7 @@ def _half_space(model, found, j, start, poses_next, moved) -> dict:
     as it really moves, not as predicted.  Returns the row's fields (:func:`_rows`)."""
     b, n = found.side_b[j], found.normal[j]
     surf = found.point[j] - found.separation[j] * n  # on body b, where the step ended
-    if model.bodies[b].dynamic:  # body b back at its start pose
+    if model.bodies[b].dynamic or model.bodies[b].animated:  # body b back at its start pose
         M = start.body_poses[b] @ invert_transform(poses_next[b])
         surf, n = transform_points(M, surf), M[:3, :3] @ n
     if found.side_a[j] < 0:  # a hand proxy: its centre now
@@ -1061,7 +1201,7 @@ def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory:
         failed = st.outcome is Outcome.KEPT_PREVIOUS_FORCES
         if failed and settled is not None:
             return replace(settled, pivots=pivots, corrections=attempt)
-        ahead = look_ahead(model, start.pose, st, state.target.root)
+        ahead = look_ahead(model, start.pose, st, state.target)
         done = _Corrected(st, cs, ahead, pivots, attempt)
         if not len(ahead.deep) or attempt == model.options.max_corrections or failed:
             return done
@@ -1093,7 +1233,7 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
         pivots=run.pivots,
         corrections=run.corrections,
         start_penetration=float(max(0.0, -start.contacts.separation.min(initial=0.0))),
-        ends_inside=bool(found.separation.min(initial=0.0) < -model.options.penetration_tolerance),
+        ends_inside=bool(len(_deep(model, found, t.overlap))),
         drift=drift,
     )
     return SynthesisState(
@@ -1102,6 +1242,7 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
         contacts=cs,
         forces=f,
         last_lcp=memory.last_lcp,
+        limits=run.step.limits,
         slip=memory.slip,
         drift=probe,
         ahead=_Ahead(run.ahead.pose, t.root, run.ahead.body_poses, found),
@@ -1157,6 +1298,12 @@ def build_model(
         if body.dynamic:
             bodies[b] = replace(body, mass=float(m), inertia=body.inertia * (m / body.mass))
     T_all = len(traj.times)
+    for body in bodies:
+        if body.animated and len(body.pose) != T_all:
+            raise IcapError(
+                f"synthesize: body {body.name or '?'!r} has a path of {len(body.pose)} poses, the trajectory "
+                f"{T_all} frames"
+            )
     dt = np.diff(traj.times).mean() if T_all > 1 else 1.0 / 500
     dynamic = tuple(b for b, body in enumerate(bodies) if body.dynamic)
     body_queries = {
@@ -1205,6 +1352,8 @@ class _Record:
     theta_err: np.ndarray
     penetration: np.ndarray
     status: np.ndarray
+    deviation: np.ndarray
+    joint_step: np.ndarray
     contacts: list = field(default_factory=list)
     failed: list = field(default_factory=list)
     steps: int = 0
@@ -1220,6 +1369,8 @@ class _Record:
             np.zeros(T),
             np.zeros(T),
             np.empty(T, dtype=object),
+            np.zeros(n),
+            np.zeros(T),
         )
 
     def add_step(self, k: int, report: StepReport, resolving: bool):
@@ -1235,11 +1386,16 @@ class _Record:
     def add_drift(self, k: int, err: float):
         self.theta_err[k] = max(self.theta_err[k], err)
 
-    def add_frame(self, k: int, frame: int, state: SynthesisState, worst: Outcome):
-        """Output frame k (trajectory frame ``frame``): the state after its last step."""
+    def add_frame(self, k: int, frame: int, state: SynthesisState, worst: Outcome, model_theta_r=None):
+        """Output frame k (trajectory frame ``frame``): the state after its last step; θr of the frame
+        (n,) for the deviation |θ − θr|."""
         cs, f = state.contacts, state.forces
         hand = cs.side_a < 0
         self.theta[k] = state.theta
+        if model_theta_r is not None:
+            np.maximum(self.deviation, np.abs(state.theta - model_theta_r), out=self.deviation)
+        if k:
+            self.joint_step[k] = np.abs(state.theta - self.theta[k - 1]).max()
         self.body_poses[k] = state.ahead.body_poses
         np.add.at(self.proxy_forces[k], cs.proxy[hand], f[hand])
         self.contacts.append(
@@ -1268,13 +1424,8 @@ def _run_frame(
     opts = model.options
     worst, sub, resolves = Outcome.SOLVED, 0, 0
     while sub < opts.substeps:
-        a = (sub + 1) / opts.substeps  # θr and C at the end of this step, between frames
-        target = StepTarget(
-            theta_r=(1 - a) * model.theta_r[prev] + a * model.theta_r[frame],
-            compliance=(1 - a) * model.compliance[prev] + a * model.compliance[frame],
-            root=model.root[frame],
-            frame=k,
-        )
+        if not resolves:  # a re-solve keeps its step's target
+            target = _step_target(model, state, k, frame, prev, (sub + 1) / opts.substeps)
         state = step(model, replace(state, target=target))
         rep = state.report
         record.add_step(k, rep, resolving=resolves > 0)
@@ -1287,24 +1438,85 @@ def _run_frame(
     return state, worst
 
 
-def _summary(record: _Record, state: SynthesisState, T: int) -> tuple[str, list]:
-    """The run's message and issues (failed frames; the first frame's penetration when it is the worst)."""
+def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: int, prev: int, a: float) -> StepTarget:
+    """The target of a step ending a fraction ``a`` of the way from trajectory frame ``prev`` to
+    ``frame`` (output frame k): θr and C interpolated, then damped from the state's θ by the response
+    time ((D1) of :mod:`solver.limits`), the overlap the start-inside ramp allows at its end, and the
+    animated bodies' poses there."""
+    theta_r = (1 - a) * model.theta_r[prev] + a * model.theta_r[frame]
+    C = (1 - a) * model.compliance[prev] + a * model.compliance[frame]
+    theta_r, C = damped_target(theta_r, C, state.theta, model.h, model.options.response_time)
+    t_end = max(0.0, (k - 1 + a) * model.h * model.options.substeps)
+    return StepTarget(
+        theta_r=theta_r,
+        compliance=C,
+        root=model.root[frame],
+        frame=k,
+        overlap=allowed_overlap(model.start_overlap, t_end, model.options.depenetration_time),
+        kinematic={b: _path_pose(body, prev, frame, a) for b, body in enumerate(model.bodies) if body.animated},
+    )
+
+
+def _path_pose(body: Body, prev: int, frame: int, a: float) -> np.ndarray:
+    """An animated body's T_world_body a fraction ``a`` of the way from frame ``prev`` to ``frame``: its
+    origin linearly, its rotation along the shortest arc (the pose of ``frame`` itself at a = 1)."""
+    T0, T1 = body.pose_at(prev), body.pose_at(frame)
+    if a >= 1 or prev == frame:
+        return T1
+    from scipy.spatial.transform import Rotation
+
+    rel = Rotation.from_matrix(T0[:3, :3].T @ T1[:3, :3]).as_rotvec()
+    out = np.eye(4)
+    out[:3, :3] = T0[:3, :3] @ Rotation.from_rotvec(a * rel).as_matrix()
+    out[:3, 3] = (1 - a) * T0[:3, 3] + a * T1[:3, 3]
+    return out
+
+
+def _start_overlap(model: SynthesisModel, frame: int) -> float:
+    """The deepest hand proxy inside a body (m) at θr(frame), the root and the bodies' poses of that
+    frame; 0 when within RAMP_MIN_DEPTH (5 mm: a reference that starts pressing into a surface, as a
+    capture that starts in contact does, is resolved in the first step, as a penetration of the first
+    frame)."""
+    poses = [b.pose_at(frame) if b.animated else b.pose_at(0) for b in model.bodies]
+    frames = Pose(model.hand, model.theta_r[frame], model.root[frame]).frames
+    cs = _Contacts.concat(list(_hand_contacts(model, frames, poses)))
+    depth = float(max(0.0, -cs.separation.min(initial=0.0)))
+    return depth if depth > RAMP_MIN_DEPTH else 0.0
+
+
+def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int, ramp: int) -> tuple[str, list]:
+    """The run's message and issues (the figures of :class:`SynthesisResult`; ``ramp`` the frames of the
+    start-inside ramp, after which penetration and joint steps are counted)."""
     end_pen = max(0.0, -float(state.ahead.contacts.separation.min(initial=0.0))) if state.ahead is not None else 0.0
     pen = record.penetration
-    later = max(pen[1:].max(initial=0.0), end_pen)
-    start_note = f" ({pen[0] * 1e3:.3f} mm in the first frame, where the trajectory starts)" if pen[0] > later else ""
+    after = min(ramp + 1, T) if sim.start_overlap > 0 else 1
+    later = max(pen[after:].max(initial=0.0), end_pen)
     failed = record.failed
     listed = f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else ""
+    dev = record.deviation
+    worst = int(dev.argmax())
+    start_note = (
+        f" ({sim.start_overlap * 1e3:.3f} mm inside at the start, resolved over {ramp} frames)"
+        if sim.start_overlap > 0
+        else ""
+    )
     msg = (
         f"{T} frames ({record.steps} steps), {len(failed)} failed frames{listed}; max penetration "
-        f"{later * 1e3:.3f} mm{start_note}, max drift {np.degrees(record.theta_err.max()):.3g}°, "
-        f"{record.corrections} corrected steps"
+        f"{later * 1e3:.3f} mm after the start{start_note}, max deviation {np.degrees(dev[worst]):.3g}° "
+        f"({sim.hand.names[worst]}, the largest |θ − θr|), max joint step "
+        f"{np.degrees(record.joint_step[after:].max(initial=0.0)):.3g}°/frame, eq. 7 error "
+        f"{np.degrees(record.theta_err.max()):.3g}°, {record.corrections} corrected steps"
     )
     issues = []
     if failed:
         issues.append(f"{len(failed)} frames kept the previous forces (their contact LCP failed){listed}")
-    if start_note:
-        issues.append(f"the trajectory starts {pen[0] * 1e3:.3f} mm inside a surface (first frame)")
+    if sim.start_overlap > 0:
+        issues.append(
+            f"the trajectory starts {sim.start_overlap * 1e3:.3f} mm inside a surface (first frame); the overlap "
+            f"is resolved over {ramp} frames ({sim.start_overlap / max(ramp, 1) * 1e3:.3f} mm per frame at most)"
+        )
+    if later > 1e-3:
+        issues.append(f"the hand goes {later * 1e3:.3f} mm inside a surface after the start")
     return msg, issues
 
 
@@ -1323,6 +1535,9 @@ def synthesize(
     penetration_tolerance: float = 5e-5,
     max_corrections: int = 4,
     align_cones: bool = True,
+    joint_limits: bool = True,
+    response_time: float = 0.0,
+    depenetration_time: float = 0.04,
 ) -> SynthesisResult:
     """Replay ``traj`` (an :class:`InteractionTrajectory`: θr, C, root) against ``scene``.
 
@@ -1337,14 +1552,33 @@ def synthesize(
     align_cones: turn each contact's polyhedral cone so that an edge lies along the slip that exact
     Coulomb friction gave it in the last step (a sliding contact then gets μ f_n against its slip
     instead of the nearest of the 2m fixed directions); False keeps every cone on the world x axis.
+    joint_limits: the hand's limits (``HandModel.limits``) as unilateral rows of each step's LCP
+    (:mod:`solver.limits`); False lets the joints pass them, as before.  response_time τ_r (s): joint
+    damping, a first-order response (D1) with which a finger that loses its equilibrium moves to the
+    new one (default 0: quasi-static, each step at equilibrium, as before, bit for bit).
+    depenetration_time (s): when θr's first frame puts the hand d₀ inside a body, deeper than
+    ``solver.limits.RAMP_MIN_DEPTH`` (5 mm; a shallower start, e.g. a reference that starts pressing,
+    is resolved in the first step, as before), the overlap allowed
+    falls linearly from d₀ to 0 over this time (default 0.04 s: 20 frames at 500 Hz), so the fingers
+    are pushed out at d₀ / depenetration_time at most (reported in ``issues`` and ``message``).
     Returns a :class:`SynthesisResult`.  IcapError (a ValueError) on mismatched lengths, C <= 0 or bad
     options.  The stages of a step: :func:`step`.
     """
     options = SynthesisOptions(
-        friction_directions, substeps, margin, penetration_tolerance, max_corrections, align_cones
+        friction_directions,
+        substeps,
+        margin,
+        penetration_tolerance,
+        max_corrections,
+        align_cones,
+        joint_limits,
+        response_time,
+        depenetration_time,
     )
     C_all, (start, stop) = _check_run(model, traj, options, compliance_scale, frame_range)
     sim = build_model(model, traj, scene, options, C_all, masses)
+    sim = replace(sim, start_overlap=_start_overlap(sim, start))
+    ramp = int(np.ceil(depenetration_time / (sim.h * substeps) - 1e-9)) + 1 if sim.start_overlap > 0 else 0
     T = stop - start
     state = initial_state(sim, start)
     record = _Record.empty(T, model.n, len(sim.bodies), len(model.proxies))
@@ -1352,12 +1586,12 @@ def synthesize(
         frame = start + k
         prev = frame - 1 if k else frame  # frame 0: settle into the trajectory's first pose
         state, worst = _run_frame(sim, state, k, frame, prev, record)
-        record.add_frame(k, frame, state, worst)
+        record.add_frame(k, frame, state, worst, model_theta_r=traj.theta_r[frame])
         if on_frame is not None:
             on_frame(k, T)
     if state.drift is not None:
         record.add_drift(state.drift.frame, _measure_drift(state.ahead.pose, state.drift))
-    msg, issues = _summary(record, state, T)
+    msg, issues = _summary(record, sim, state, T, ramp)
     failed = record.failed
     return SynthesisResult(
         times=traj.times[start:stop],
@@ -1377,4 +1611,8 @@ def synthesize(
         pivots=record.pivots,
         corrections=record.corrections,
         issues=issues,
+        deviation=record.deviation,
+        joint_step=record.joint_step,
+        start_overlap=sim.start_overlap,
+        start_frames=ramp,
     )

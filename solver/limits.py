@@ -1,0 +1,101 @@
+"""Joint limits, joint damping and the start-inside ramp of the synthesis (issue 16).
+
+Joint limits (§7.1.3 extended).  A limit θ_min,j <= θ_j(k+1) (or θ_j(k+1) <= θ_max,j) is a contact in
+joint space: a unilateral row of the step's LCP whose unknown is the limit's constraint torque
+τ_j >= 0, complementary to the gap.  With the hand's generalised force Jᵀ f + U_Lᵀ τ, eq. 7 (without
+θ_err) gives θ(k+1) = θr + C (Jᵀ f + U_Lᵀ τ), so with u_j = ±e_j (n,) the row of a lower (+) or upper
+(−) limit of joint j,
+
+    w_j = ±(θ_j(k+1) − θ_lim,j) = q_Lj + u_jᵀ C (Jᵀ f + U_Lᵀ τ) >= 0  ⊥  τ_j >= 0,
+    q_Lj = ±(θr_j − θ_lim,j),                                                        (L1)
+
+exact in θ (the hand's joint-space response is linear).  In the factored mobility U Σ Uᵀ of the
+contacts (:class:`solver.synthesis._Mobility`) the limit rows are rows ``A_L`` (L, r) with u_j on the
+hand's n columns and zeros on the bodies': the cross terms A Σ A_Lᵀ = Dᵀ J C u_j couple a limit to the
+contacts on its finger, so a finger pressed by a prop stops at its limit and its contact force rises.
+
+Joint damping (response time τ_r, s).  The quasi-static joint K (θ − θr) = Jᵀ f (K = C⁻¹) with a
+damper B θ̇ (B = τ_r K) is the first-order system τ_r θ̇ = θr + C Jᵀ f − θ.  Over a step of length h
+with θr and f held, its exact solution is
+
+    θ(k+1) = a θ(k) + (1 − a)(θr + C Jᵀ f),   a = exp(−h / τ_r),                    (D1)
+
+i.e. the undamped step with θr' = a θ(k) + (1 − a) θr and C' = (1 − a) C (:func:`damped_target`); a
+finger that loses its equilibrium then reaches the new one with time constant τ_r instead of in one
+step.  τ_r = 0 gives a = 0: the undamped step, bit for bit (the target is not touched).
+
+Start inside (the ramp).  When the first frame puts hand proxies up to d₀ > RAMP_MIN_DEPTH inside a body, every hand
+contact's separation is offset by the allowed overlap δ(t) = d₀ (1 − t / t_ramp) for t < t_ramp
+(0 after it): the surfaces grow back from where the hand starts to where they are, so the fingers
+are pushed out at d₀ / t_ramp at most (the depenetration rate) rather than in one step.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = [
+    "RAMP_MIN_DEPTH",
+    "LimitId",
+    "limit_rows",
+    "outside_limits",
+    "damped_target",
+    "allowed_overlap",
+    "clip_to_limits",
+]
+
+LIMIT_TOLERANCE = 1e-9  # rad: a joint this far beyond a bound after a solve adds its limit row
+# m: a first frame at most this deep inside a body is resolved in the first step (a capture that starts in
+# contact has its reference a few mm inside the surface it presses); a deeper one by the ramp.
+RAMP_MIN_DEPTH = 0.005
+
+
+class LimitId(NamedTuple):
+    """A limit row: joint index and side (-1 the lower bound, +1 the upper)."""
+
+    joint: int
+    side: int
+
+
+def limit_rows(ids: list, limits: np.ndarray, theta_r: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """The LCP rows (L1) of the limits ``ids`` (L LimitId): A_L (L, r) with u_j = ±e_j on the hand's
+    columns (+ for a lower bound), and q_L (L,) = ±(θr_j − θ_lim,j) (rad), θr the step's target (n,),
+    limits (n, 2)."""
+    A = np.zeros((len(ids), r))
+    q = np.zeros(len(ids))
+    for i, (j, side) in enumerate(ids):
+        sign = -float(side)  # lower (side -1): +e_j; upper (side +1): −e_j
+        A[i, j] = sign
+        q[i] = sign * (theta_r[j] - limits[j, 0 if side < 0 else 1])
+    return A, q
+
+
+def outside_limits(theta: np.ndarray, limits: np.ndarray, tol: float = LIMIT_TOLERANCE) -> list:
+    """The LimitIds that θ (n,) violates by more than ``tol`` (rad)."""
+    lo = np.flatnonzero(theta < limits[:, 0] - tol)
+    hi = np.flatnonzero(theta > limits[:, 1] + tol)
+    return [LimitId(int(j), -1) for j in lo] + [LimitId(int(j), 1) for j in hi]
+
+
+def clip_to_limits(theta: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """θ (n,) clipped to the limits (n, 2): the solution of the limit rows alone (no contact)."""
+    return np.clip(theta, limits[:, 0], limits[:, 1])
+
+
+def damped_target(theta_r: np.ndarray, C: np.ndarray, theta: np.ndarray, h: float, tau: float):
+    """(θr', C') of (D1) for response time ``tau`` (s) over a step h (s) from θ(k) = theta; the inputs
+    themselves when tau == 0."""
+    if tau <= 0:
+        return theta_r, C
+    a = np.exp(-h / tau)
+    return a * theta + (1.0 - a) * theta_r, (1.0 - a) * C
+
+
+def allowed_overlap(depth: float, t: float, ramp: float) -> float:
+    """δ(t) = depth (1 − t / ramp) for 0 <= t < ramp, else 0 (m): the overlap a hand that starts
+    ``depth`` inside a body may still have at time t (s) from the run's start."""
+    if depth <= 0 or ramp <= 0 or t >= ramp:
+        return 0.0
+    return depth * (1.0 - max(t, 0.0) / ramp)
