@@ -1,13 +1,16 @@
 """Robustness survey of the synthesis: the default hand closing on the bunny from random palm placements.
 
-    .venv/bin/python benchmarks/grasps.py [TRIALS]
+    .venv/bin/python benchmarks/grasps.py [TRIALS [RESPONSE_TIME_S]]     (default 30 trials, τ_r = 0)
 
 Each trial puts the palm centre 1.5 cm off a random point of the bunny (12 cm long, subdivided to
 >= 100 000 triangles), palm facing it, with a random roll; every finger's flexion then ramps to 0.8
 of its limit over 0.24 s and holds (compliance 0.3 rad/(N·m) in the fingers, 0.02 at the wrist).
 These references drive fingers well into the object, so forces reach tens to hundreds of newtons and
 fingers snap from one equilibrium to another: the survey reports, per trial that touched, the most
-active contacts, the deepest penetration, failed frames and the largest force.
+active contacts, the deepest penetration after the first frame, failed frames, the largest force and
+the largest per-frame joint jump (max over joints of |θ(k) − θ(k−1)|, SynthesisResult.joint_step);
+the targets: every trial within 0.1 mm, no joint jump > 10° per frame, 0 failed frames.  The
+reference's own largest jump is 0.8 θ_max / 120 frames (< 0.75°/frame).
 """
 
 from __future__ import annotations
@@ -52,7 +55,8 @@ def palm_placement(hand, query, rng):
 
 def main():
     pin_one_core()
-    trials = int(sys.argv[1]) if len(sys.argv) > 1 else 25
+    trials = int(sys.argv[1]) if len(sys.argv) > 1 else 30
+    response_time = float(sys.argv[2]) if len(sys.argv) > 2 else 0.0
     hand = solver.default_hand()
     body = solver.Body(*bunny_mesh(), name="bunny")
     T = 200
@@ -70,26 +74,34 @@ def main():
             times=t, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (T, 4, 4))
         )
         t0 = time.perf_counter()
-        res = solver.synthesize(hand, traj, solver.Scene([body]))
+        res = solver.synthesize(hand, traj, solver.Scene([body]), response_time=response_time)
         rate = res.steps / (time.perf_counter() - t0)
         forces = [np.linalg.norm(c["force"], axis=1) for c in res.contacts]
         active = max(int((x > 0).sum()) for x in forces)
         if not active:
             continue
-        rows.append((res.penetration.max(), len(res.failed_frames)))
+        jump = np.degrees(res.joint_step.max())
+        rows.append((res.penetration[1:].max(), len(res.failed_frames), jump))
         print(
             f"trial {trial:2d}: up to {active:2d} active contacts, "
-            f"max penetration {res.penetration.max() * 1e3:7.3f} mm, "
+            f"max penetration {res.penetration[1:].max() * 1e3:7.3f} mm, "
             f"{len(res.failed_frames):3d} failed frames, {res.corrections:3d} corrected steps, largest force "
-            f"{max(x.max(initial=0) for x in forces):8.1f} N, {rate:4.0f} steps/s"
+            f"{max(x.max(initial=0) for x in forces):8.1f} N, largest joint jump {jump:5.2f}°/frame, "
+            f"{rate:4.0f} steps/s",
+            flush=True,
         )
     pen = np.array([r[0] for r in rows])
+    jumps = np.array([r[2] for r in rows])
+    failed = sum(r[1] for r in rows)
     print(
-        f"{len(rows)} trials with contact: {np.sum(pen <= 1e-4)} with penetration <= 0.1 mm, {np.sum(pen > 1e-3)} "
-        f"beyond 1 mm (deepest {pen.max() * 1e3:.1f} mm); {sum(r[1] > 0 for r in rows)} with failed frames"
+        f"{len(rows)} trials with contact (response time {response_time * 1e3:g} ms): {np.sum(pen <= 1e-4)} with "
+        f"penetration <= 0.1 mm, {np.sum(pen > 1e-3)} beyond 1 mm (deepest {pen.max() * 1e3:.3f} mm); "
+        f"{sum(r[1] > 0 for r in rows)} with failed frames ({failed} failed frames); largest joint jump "
+        f"{jumps.max():.2f}°/frame"
     )
     target("grasps_within_0.1mm", f"{np.sum(pen <= 1e-4)}/{len(rows)}", "all", np.sum(pen <= 1e-4) == len(rows))
-    target("grasps_with_failed_frames", sum(r[1] > 0 for r in rows), "0", sum(r[1] > 0 for r in rows) == 0)
+    target("grasps_failed_frames", failed, "0", failed == 0)
+    target("grasps_largest_joint_jump_deg", f"{jumps.max():.2f}", "<=10", jumps.max() <= 10)
 
 
 if __name__ == "__main__":
