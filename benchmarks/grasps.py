@@ -1,6 +1,6 @@
 """Robustness survey of the synthesis: the default hand closing on the bunny from random palm placements.
 
-    .venv/bin/python benchmarks/grasps.py [TRIALS [RESPONSE_TIME_S]]     (default 30 trials, τ_r = 0)
+    .venv/bin/python benchmarks/grasps.py [TRIALS [RESPONSE_TIME_S]]     (default 30 trials, τ_r = 0.02 s)
 
 Each trial puts the palm centre 1.5 cm off a random point of the bunny (12 cm long, subdivided to
 >= 100 000 triangles), palm facing it, with a random roll; every finger's flexion then ramps to 0.8
@@ -56,7 +56,7 @@ def palm_placement(hand, query, rng):
 def main():
     pin_one_core()
     trials = int(sys.argv[1]) if len(sys.argv) > 1 else 30
-    response_time = float(sys.argv[2]) if len(sys.argv) > 2 else 0.0
+    response_time = float(sys.argv[2]) if len(sys.argv) > 2 else 0.02
     hand = solver.default_hand()
     body = solver.Body(*bunny_mesh(), name="bunny")
     T = 200

@@ -441,13 +441,15 @@ def _rows(ids, *, side_a, side_b, point, normal, separation, mu, proxy=None, lin
 
 
 def _hand_contacts(model, frames, poses):
-    """The hand proxies within the margin of each body: link frames (n, 4, 4), body poses T_world_body."""
+    """The hand proxies within the margin of each body: link frames (n, 4, 4), body poses T_world_body.
+    A run that starts inside a body looks d₀ deeper too, so that the proxies the start-inside ramp lets
+    be inside are seen."""
     hand, margin = model.hand, model.options.margin
     centers = transform_points(frames[hand.proxy_links], hand.proxy_centers)  # (P, 3)
     radii = hand.proxy_radii
     for b, (body, T_wb) in enumerate(zip(model.bodies, poses)):
         local = transform_points(invert_transform(T_wb), centers)
-        c, n, d = model.hand_queries[b].nearest(local, radii + margin)
+        c, n, d = model.hand_queries[b].nearest(local, radii + margin + model.start_overlap)
         sep = d - radii
         hit = np.flatnonzero(np.isfinite(d) & (sep < margin))
         if not len(hit):
@@ -1477,10 +1479,15 @@ def _start_overlap(model: SynthesisModel, frame: int) -> float:
     frame; 0 when within RAMP_MIN_DEPTH (5 mm: a reference that starts pressing into a surface, as a
     capture that starts in contact does, is resolved in the first step, as a penetration of the first
     frame)."""
-    poses = [b.pose_at(frame) if b.animated else b.pose_at(0) for b in model.bodies]
-    frames = Pose(model.hand, model.theta_r[frame], model.root[frame]).frames
-    cs = _Contacts.concat(list(_hand_contacts(model, frames, poses)))
-    depth = float(max(0.0, -cs.separation.min(initial=0.0)))
+    hand = model.hand
+    frames = Pose(hand, model.theta_r[frame], model.root[frame]).frames
+    centers = transform_points(frames[hand.proxy_links], hand.proxy_centers)
+    depth = 0.0
+    for body in model.bodies:
+        T_wb = body.pose_at(frame) if body.animated else body.pose_at(0)
+        reach = float(np.ptp(body.vertices, axis=0).max())  # any depth inside it
+        _, _, d = body.query.nearest(transform_points(invert_transform(T_wb), centers), hand.proxy_radii + reach)
+        depth = max(depth, float(np.nanmax(hand.proxy_radii - d, initial=0.0)))
     return depth if depth > RAMP_MIN_DEPTH else 0.0
 
 

@@ -121,6 +121,7 @@ def test_a_path_must_fit_the_trajectory_and_a_dynamic_body_has_no_path(hand):
     box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
     path = np.broadcast_to(np.eye(4), (5, 4, 4))
     with pytest.raises(ValueError, match="'mover' has a path of 5 poses, the trajectory 10 frames"):
-        solver.synthesize(hand, far_hand(hand, 10), solver.Scene([solver.Body(box.vertices, box.faces, pose=path, name="mover")]))
+        mover = solver.Body(box.vertices, box.faces, pose=path, name="mover")
+        solver.synthesize(hand, far_hand(hand, 10), solver.Scene([mover]))
     with pytest.raises(ValueError, match="path needs a static"):
         solver.Body(box.vertices, box.faces, pose=path, dynamic=True, name="mover")

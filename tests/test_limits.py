@@ -1,0 +1,196 @@
+"""Resimulation that stays plausible where animators put props (issue 16): joint limits in the step's
+LCP, a start inside a prop resolved over stated frames, joint damping, and report figures that mean
+what they say."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import solver
+from solver.kinematics import HandModel, Pose
+from solver.setup import load_take
+from solver.spatial import make_transform, transform_points
+from solver.synthetic import plate_mesh
+
+SAMPLE = Path(__file__).resolve().parents[1] / "icap_addon" / "data" / "sample_stroke.c3d"
+RAMP_FRAMES = 25  # the issue's "first frames": the ramp (20 frames at 500 Hz by default) fits in them
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return solver.default_hand()
+
+
+@pytest.fixture(scope="module")
+def sample(hand):
+    take = load_take(SAMPLE, hand)
+    return solver.estimate_interaction(hand, take.capture.times, take.ik.theta, take.tracks, root=take.ik.root)
+
+
+def blob(radius=0.03):
+    """A closed, non-convex blobby mesh (Suzanne-like lumps: an icosphere with its radius modulated)."""
+    m = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    u = m.vertices
+    r = 1.0 + 0.18 * np.sin(3 * u[:, 0]) * np.cos(2 * u[:, 1]) + 0.12 * u[:, 2] ** 2
+    return trimesh.Trimesh(u * (radius * r / r.max())[:, None], m.faces, process=False)
+
+
+PROPS = {
+    "uv sphere": lambda: trimesh.creation.uv_sphere(radius=0.03),
+    "icosphere": lambda: trimesh.creation.icosphere(subdivisions=2, radius=0.03),
+    "box": lambda: trimesh.creation.box(extents=(0.06, 0.06, 0.06)),
+    "blob": blob,
+}
+
+
+def overlapping_pose(hand, theta, root, mesh, depth):
+    """T_world_body that puts ``mesh`` below the palm (along the palm's normal) with its deepest proxy
+    ``depth`` m inside it (bisection on the offset, trimesh's signed distance)."""
+    c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
+    base, normal = c[hand.proxy_links == 1].mean(axis=0), -root[:3, 2]
+    lo, hi = 0.0, 0.2
+    for _ in range(40):
+        d = 0.5 * (lo + hi)
+        pen = (hand.proxy_radii + trimesh.proximity.signed_distance(mesh, c - (base + normal * d))).max()
+        lo, hi = (d, hi) if pen > depth else (lo, d)
+    return make_transform(p=base + normal * hi)
+
+
+def proxy_depths(hand, theta, root, mesh_world):
+    """(P,) how far each proxy sphere is inside the mesh (m, < 0 outside): trimesh's signed distance of
+    its centre plus its radius, an independent query."""
+    c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
+    return hand.proxy_radii + trimesh.proximity.signed_distance(mesh_world, c)
+
+
+@pytest.mark.parametrize("prop", list(PROPS))
+def test_the_sample_against_a_prop_its_start_overlaps_by_2_cm(hand, sample, prop):
+    """Every joint within its limits (<= 0.5°), no joint faster than 10° per 500 Hz frame after the first
+    25 frames, no proxy > 0.5 mm inside after them (trimesh's signed distance); the start reported."""
+    mesh = PROPS[prop]()
+    T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02)
+    res = solver.synthesize(hand, sample, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]))
+    assert res.success, res.message
+    lo, hi = hand.limits.T
+    beyond = np.maximum(res.theta - hi, lo - res.theta).max()
+    assert np.degrees(beyond) <= 0.5, (prop, np.degrees(beyond))
+    assert np.degrees(res.joint_step[RAMP_FRAMES:]).max() <= 10.0
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    deepest = max(
+        proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(RAMP_FRAMES, len(res.theta), 4)
+    )
+    assert deepest <= 5e-4, (prop, deepest)
+    assert res.start_overlap == pytest.approx(0.02, abs=1e-3) and res.start_frames <= RAMP_FRAMES
+    assert any("starts 20.0" in s or "starts 19.9" in s or "starts 20.1" in s for s in res.issues), res.issues
+    # the report's deviation is the largest |θ − θr| of a joint, not an accumulated sum
+    np.testing.assert_allclose(res.deviation, np.abs(res.theta - sample.theta_r).max(axis=0))
+    assert f"max deviation {np.degrees(res.deviation.max()):.3g}°" in res.message
+
+
+def pip_press(hand, depth, pip_lower, pip_compliance=2.0, index_compliance=2.0):
+    """The index fingertip over a plate with its reference ``depth`` m into it, its PIP
+    (index_middle.flex) at 0.6 rad with a lower limit ``pip_lower`` and compliance ``pip_compliance``
+    (rad/(N·m); ``index_compliance`` in the index finger's other joints and the wrist, 1 elsewhere): the hand with that
+    limit, the trajectory, the plate, the tip proxy and its link."""
+    theta = np.zeros(hand.n)
+    for name, v in (("index_proximal.flex", 0.5), ("index_middle.flex", 0.6), ("index_distal.flex", 0.3)):
+        theta[hand.index(name)] = v
+    for i, name in enumerate(hand.names):
+        if name.endswith(".flex") and not name.startswith(("index", "palm")):
+            theta[i] = 0.7 * hand.limits[i, 1]
+    limits = hand.limits.copy()
+    limits[hand.index("index_middle.flex"), 0] = pip_lower
+    model = HandModel(hand.names, hand.parents, hand.offsets, hand.axes, proxies=hand.proxies, limits=limits)
+    link, _ = solver.fingertips(model)[1]
+    k = max((k for k, p in enumerate(model.proxies) if p.link == link), key=lambda k: model.proxies[k].center[0])
+    c = transform_points(solver.forward_kinematics(model, theta)[link], model.proxies[k].center)
+    z = c[2] - model.proxies[k].radius + depth
+    T = 30
+    index = np.array([n.startswith(("index", "palm")) for n in hand.names])
+    C = np.tile(np.where(index, index_compliance, 1.0), (T, 1))
+    C[:, hand.index("index_middle.flex")] = pip_compliance
+    traj = solver.InteractionTrajectory(times=np.arange(T) / 500.0, theta_r=np.tile(theta, (T, 1)), compliance=C)
+    V, F = plate_mesh(z, ((c[0] - 0.03, c[0] + 0.03), (c[1] - 0.015, c[1] + 0.015)))
+    return model, traj, solver.Body(V, F), k, link
+
+
+def test_a_finger_pressed_until_its_pip_reaches_its_limit_stops_there_and_presses_harder(hand):
+    """Frictionless press, PIP stopped at its limit: the normal force from the closed form with the PIP
+    rigid (n J C' Jᵀ n f = depth − (n J)_pip Δθ_pip, C' the other joints'), the limit's reaction
+    τ = Δθ_pip / C_pip − (Jᵀ f)_pip >= 0 (J at the result); without the limit the PIP passes it and
+    the force is smaller."""
+    depth = 0.004
+    pip = hand.index("index_middle.flex")
+    model, traj, plate, k, link = pip_press(hand, depth, pip_lower=0.57, pip_compliance=40.0, index_compliance=0.3)
+    res = solver.synthesize(model, traj, solver.Scene([plate], friction=0.0))
+    free = solver.synthesize(model, traj, solver.Scene([plate], friction=0.0), joint_limits=False)
+    theta, theta_r, C = res.theta[-1], traj.theta_r[-1], traj.compliance[-1]
+    assert abs(theta[pip] - 0.57) < 1e-9  # at its limit
+    assert free.theta[-1, pip] < 0.57 - 0.01  # which it passes without the limit row
+    point = res.contacts[-1]["point"][res.contacts[-1]["proxy"] == k][0]
+    nJ = np.array([0, 0, 1.0]) @ solver.point_jacobian(model, theta, link, point)
+    others = np.arange(model.n) != pip
+    f_n = (depth - nJ[pip] * (0.57 - theta_r[pip])) / (C[others] * nJ[others] ** 2).sum()
+    f = res.proxy_forces[-1, k]
+    np.testing.assert_allclose(f, (0, 0, f_n), rtol=0.03, atol=1e-3 * f_n)
+    reaction = (0.57 - theta_r[pip]) / C[pip] - nJ[pip] * f_n
+    assert reaction > 0  # the limit pushes the joint back up, as a contact pushes
+    f_free = free.proxy_forces[-1, k, 2]
+    assert f_n > 1.5 * f_free, (f_n, f_free)  # the limit stiffens the finger: the force rises
+
+
+def edge_slide(hand, response_time, speed=5e-4):
+    """The index fingertip pressing 3 mm into the top of a narrow box (under the index finger alone)
+    near its edge, the root drawn back along −x at ``speed`` m per frame (0.25 m/s), so the tip slides
+    (frictionless) back over the edge and off it; compliance 3 rad/(N·m) in the index finger, 0.02 at
+    the wrist, 1 elsewhere."""
+    model, traj, _, k, link = pip_press(hand, 0.003, pip_lower=0.0)
+    T = 150
+    theta = traj.theta_r[0]
+    tip = transform_points(solver.forward_kinematics(model, theta)[link], model.proxies[k].center)
+    z = tip[2] - model.proxies[k].radius + 0.003
+    box = trimesh.creation.box(extents=(0.06, 0.016, 0.02))  # under the index finger only
+    pose = make_transform(p=(tip[0] + 0.03 - 0.004, tip[1], z - 0.01))  # its −x edge 4 mm behind the tip
+    root = np.stack([make_transform(p=(-speed * i, 0.0, 0.0)) for i in range(T)])
+    C = np.ones((T, model.n))
+    C[:, [i for i, n in enumerate(model.names) if n.startswith("index")]] = 3.0
+    C[:, [i for i, n in enumerate(model.names) if n.startswith("palm")]] = 0.02  # a stiff wrist
+    traj = solver.InteractionTrajectory(
+        times=np.arange(T) / 500.0, theta_r=np.tile(theta, (T, 1)), compliance=C, root=root
+    )
+    scene = solver.Scene([solver.Body(box.vertices, box.faces, pose=pose)], friction=0.0)
+    return solver.synthesize(model, traj, scene, response_time=response_time), traj, k
+
+
+def test_a_finger_sliding_off_an_edge_moves_to_its_new_equilibrium_with_the_response_time(hand):
+    """After the last frame with contact, θ − θr of the damped finger decays as exp(−t / τ_r) (within 10 %
+    of the deflection it had); without damping (τ_r = 0) it is back at θr in the next frame (the pop)."""
+    tau = 0.02
+    res, traj, k = edge_slide(hand, tau)
+    quasi, _, _ = edge_slide(hand, 0.0)
+    for r in (res, quasi):
+        touching = np.flatnonzero(np.abs(r.proxy_forces).sum(axis=(1, 2)) > 0)
+        assert len(touching) > 10 and touching[-1] < len(r.theta) - 60  # it slid off, mid-run
+    last = np.flatnonzero(np.abs(res.proxy_forces).sum(axis=(1, 2)) > 0)[-1]
+    err0 = res.theta[last] - traj.theta_r[last]
+    assert np.abs(err0).max() > np.radians(1)  # a deflection worth the name
+    t = (np.arange(last, last + 60) - last) / 500.0
+    expected = err0[None] * np.exp(-t / tau)[:, None]
+    got = res.theta[last : last + 60] - traj.theta_r[last : last + 60]
+    assert np.abs(got - expected).max() <= 0.1 * np.abs(err0).max()
+    q_last = np.flatnonzero(np.abs(quasi.proxy_forces).sum(axis=(1, 2)) > 0)[-1]
+    np.testing.assert_allclose(quasi.theta[q_last + 1], traj.theta_r[q_last + 1], atol=1e-12)
+    assert np.degrees(res.joint_step.max()) < 0.5 * np.degrees(quasi.joint_step.max())
+
+
+def test_response_time_zero_is_the_quasi_static_step_and_bad_options_are_named(hand, sample):
+    plate = trimesh.creation.box(extents=(0.3, 0.3, 0.01))
+    body = solver.Body(plate.vertices, plate.faces, pose=make_transform(p=(0, 0, -0.2)))
+    a = solver.synthesize(hand, sample, solver.Scene([body]), frame_range=(0, 40))
+    b = solver.synthesize(hand, sample, solver.Scene([body]), frame_range=(0, 40), response_time=0.0)
+    np.testing.assert_array_equal(a.theta, b.theta)
+    with pytest.raises(ValueError, match="response_time and depenetration_time must be >= 0"):
+        solver.synthesize(hand, sample, solver.Scene([body]), response_time=-1.0)
