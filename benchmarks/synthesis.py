@@ -1,6 +1,6 @@
 """Contact synthesis speed and accuracy, against MuJoCo on equivalent scenes.
 
-    .venv/bin/python benchmarks/synthesis.py          (MuJoCo from `pip install -e .[bench]`)
+    .venv/bin/python benchmarks/synthesis.py [bunny] [stroke] [sample]   (MuJoCo from `pip install -e .[bench]`)
 
 1. The default hand closing on the Stanford bunny subdivided to >= 100 000 triangles (12 cm long),
    10-20 active contacts once closed: steps per second over the run and over the frames with >= 10
@@ -9,6 +9,8 @@
    with the solver's own nearest-point query and once with Blender's BVHTree (the add-on's).
 2. The single-fingertip stroke on a plate (solver.synthetic's ground truth): steps per second and
    the RMS force error against the truth, for 8, 16 and 32 friction directions.
+3. The shipped sample (sample_stroke.c3d through IK and estimation) resimulated against its captured
+   plate: steps per second, the RMS force error against the force that made the capture, penetration.
 Every time is the best of three runs, MuJoCo's too (its stepping loop alone).
 MuJoCo runs the same hand (one body per link, sphere geoms for the proxies, a position actuator
 kp = 1/C per joint tracking θr, light links with 0.0005 kg·m² of joint armature, which its stiff
@@ -25,6 +27,7 @@ import _common  # noqa: F401  (first: one BLAS thread)
 
 # isort: split
 
+import sys
 import time
 from pathlib import Path
 
@@ -268,11 +271,40 @@ def stroke_benchmark(hand):
         print("  MuJoCo not installed: pip install -e .[bench]")
 
 
+SAMPLE = Path(__file__).resolve().parents[1] / "icap_addon" / "data" / "sample_stroke.c3d"
+
+
+def sample_benchmark(hand):
+    """3. the shipped sample (markers and plate sensor through IK and estimation) resimulated against
+    its captured plate (the truth's plane): RMS force error against the force that made the capture
+    (% of its peak, over its contact frames), max penetration after the first frame, steps/s."""
+    from solver.setup import load_take
+
+    take = load_take(SAMPLE, hand)
+    traj = solver.estimate_interaction(hand, take.capture.times, take.ik.theta, take.tracks, root=take.ik.root)
+    truth = np.load(SAMPLE.with_suffix(".truth.npz"))
+    V, F = plate_mesh(float(truth["plate_point"][2]))
+    proxy, contact = int(truth["proxy"]), truth["state"] > 0
+    peak = np.abs(truth["force"]).max()
+    r, dt = best_of(lambda: solver.synthesize(hand, traj, solver.Scene([solver.Body(V, F)], friction=0.6)), REPEAT)
+    err = np.sqrt(np.mean(np.sum((r.proxy_forces[contact, proxy] - truth["force"][contact]) ** 2, axis=1))) / peak
+    pen = r.penetration[1:].max()
+    print(
+        f"sample on its captured plate: {r.steps / dt:.0f} steps/s, RMS force error {100 * err:.2f} % of peak, "
+        f"max penetration {pen * 1e3:.4f} mm, {len(r.failed_frames)} failed frames; {r.message}"
+    )
+
+
 def main():
     pin_one_core()
     hand = solver.default_hand()
-    bunny_benchmark(hand)
-    stroke_benchmark(hand)
+    parts = sys.argv[1:] or ["bunny", "stroke", "sample"]
+    if "bunny" in parts:
+        bunny_benchmark(hand)
+    if "stroke" in parts:
+        stroke_benchmark(hand)
+    if "sample" in parts:
+        sample_benchmark(hand)
 
 
 if __name__ == "__main__":

@@ -8,9 +8,33 @@ positive abduction (about +z) moves it towards the thumb.
 Segment lengths are fractions of hand length (wrist crease to the tip of the middle finger) from
 Buchholz, Armstrong & Goldstein, "Anthropometric data for describing the kinematics of the human
 hand", Ergonomics 35(3):261-273, 1992 (Table 2, segment length / hand length), scaled to a hand
-length of 0.19 m, near the adult mean in that study.  Ranges of motion are typical active ranges
-(Hume et al., "Functional range of motion of the joints of the hand", J Hand Surg 15A:240-243, 1990,
-and the AAOS tables); phalanx radii are half typical finger breadths.
+length of 0.19 m, near the adult mean in that study.  Phalanx radii are half typical finger breadths.
+
+Joint limits (``HandModel.limits``; IK projects onto them and the synthesis holds them as LCP rows,
+:mod:`solver.limits`) are active ranges of motion as the American Academy of Orthopaedic Surgeons
+publishes them (AAOS, "Joint Motion: Method of Measuring and Recording", 1965; Greene & Heckman,
+"The Clinical Measurement of Joint Motion", AAOS 1994), with Hume et al., "Functional range of motion
+of the joints of the hand", J Hand Surg 15A:240-243, 1990 for what daily tasks use (well inside
+them).  Degrees, flexion positive (extension negative), here against the AAOS value:
+
+=========================  ============  ====================================================
+joint                      here          AAOS active range
+=========================  ============  ====================================================
+wrist flexion (palm.flex)  −70 … 80      extension 70, flexion 80
+wrist deviation            −30 … 20      ulnar 30, radial 20
+finger MCP flexion         −20 … 90      flexion 90 (hyperextension up to 45, mostly passive)
+finger MCP abduction       −20 … 20      (not tabulated; ±20 about each finger's splay)
+finger PIP flexion         0 … 110       flexion 100 (110 here: the upper end of normal hands)
+finger DIP flexion         −10 … 80      flexion 90, hyperextension 10
+thumb CMC abd. / flex.     −15 … 60,     palmar abduction 70
+                           −20 … 50
+thumb MCP flexion          −10 … 60      flexion 50 (60 here)
+thumb IP flexion           −15 … 80      flexion 80, hyperextension 20
+ring / little CMC flexion  0 … 10 / 20   (the palm arch: not tabulated)
+=========================  ============  ====================================================
+
+Where a value here exceeds the AAOS one (PIP, thumb MCP: by 10°) it is kept so that captured and
+benchmark poses (generated at 0.7-0.8 of these upper limits) stay as they were.
 
 Joints are named ``"<bone>.<dof>"``: the add-on makes one Blender bone per ``<bone>`` and keys one
 property value per hinge of that bone.

@@ -1422,9 +1422,12 @@ def _run_frame(
     """The steps of output frame k (trajectory frame ``frame``, from ``prev``): θr and C interpolated to
     the end of each substep; a step that still ends deeper than the tolerance inside a surface (a snap
     that the linearisation at its start could not follow) is solved again from where it ended, at the
-    same θr and C, at most ``max_corrections`` times.  Returns the state and the frame's worst outcome."""
+    same θr and C, at most ``max_corrections`` times.  If it still ends inside after them (a proxy
+    wedged between surfaces, swinging from one linearisation to the other), the attempt that ended
+    shallowest is kept (the first of equally deep ones): deterministic, and never deeper than the
+    last.  Returns the state and the frame's worst outcome."""
     opts = model.options
-    worst, sub, resolves = Outcome.SOLVED, 0, 0
+    worst, sub, resolves, shallowest = Outcome.SOLVED, 0, 0, None
     while sub < opts.substeps:
         if not resolves:  # a re-solve keeps its step's target
             target = _step_target(model, state, k, frame, prev, (sub + 1) / opts.substeps)
@@ -1432,12 +1435,25 @@ def _run_frame(
         rep = state.report
         record.add_step(k, rep, resolving=resolves > 0)
         worst = max(worst, rep.outcome)
-        if rep.ends_inside and resolves < opts.max_corrections and rep.outcome is not Outcome.KEPT_PREVIOUS_FORCES:
-            resolves += 1
-            record.corrections += 1
-            continue
-        sub, resolves = sub + 1, 0
+        if rep.ends_inside and rep.outcome is not Outcome.KEPT_PREVIOUS_FORCES:
+            depth = _end_depth(state)
+            if shallowest is None or depth < shallowest[0]:
+                shallowest = (depth, state)
+            if resolves < opts.max_corrections:
+                resolves += 1
+                record.corrections += 1
+                continue
+            state = shallowest[1]
+        sub, resolves, shallowest = sub + 1, 0, None
     return state, worst
+
+
+def _end_depth(state: SynthesisState) -> float:
+    """How deep (m) the step that gave ``state`` ended inside a surface, less the start-inside ramp's
+    allowance on the hand's contacts."""
+    cs = state.ahead.contacts
+    sep = cs.separation + state.target.overlap * (cs.side_a < 0)
+    return float(max(0.0, -sep.min(initial=0.0)))
 
 
 def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: int, prev: int, a: float) -> StepTarget:
