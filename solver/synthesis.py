@@ -41,6 +41,17 @@ through five stage functions (notation: docs/notation.md):
    step again from where it ended, at the same θr and C: one more iteration of the quasi-static
    equilibrium, linearised there (only the last is output).
 
+Beyond the notes (issue 16, 17.4; :mod:`solver.limits`): the hand's joint limits are unilateral rows
+of each step's LCP beside the contacts ((L1): a limit is a contact in joint space, complementary to
+its torque), started from the limits that held the last step and those θr passes, grown while the
+solved step passes another; an optional response time τ_r makes each joint a first-order system
+((D1), the step's θr and C replaced by the damped ones; τ_r = 0 is the quasi-static step bit for bit);
+a first frame deeper than 5 mm inside a body is resolved by a ramp that lets the hand's contacts keep
+an overlap falling linearly to 0 over ``depenetration_time``; a wedged step whose re-solves all end
+inside keeps the shallowest of them.  An animated body (``Body.pose`` (T, 4, 4)) is kinematic: its
+pose at the step's end is the target's, and its motion T_Δb x − x over the step enters q₀ on its
+side of every contact, so it pushes, and drags through friction, whatever it touches.
+
 Results are reported per frame of the trajectory (``substeps`` steps per frame).
 """
 
