@@ -1626,9 +1626,14 @@ def synthesize(
     if state.drift is not None:
         record.add_drift(state.drift.frame, _measure_drift(state.ahead.pose, state.drift))
     msg, issues = _summary(record, sim, state, T, ramp)
+    return _result(traj.times[start:stop], record, sim, msg, issues, ramp)
+
+
+def _result(times, record: _Record, sim: SynthesisModel, msg: str, issues: list, ramp: int) -> SynthesisResult:
+    """The :class:`SynthesisResult` of a finished run."""
     failed = record.failed
     return SynthesisResult(
-        times=traj.times[start:stop],
+        times=times,
         theta=record.theta,
         body_poses=record.body_poses,
         proxy_forces=record.proxy_forces,
