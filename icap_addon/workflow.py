@@ -371,13 +371,31 @@ def _bodies(context, obj, meshes, frame, end_frame, u):
             bodies.append(b)
             worlds.append(M)
             issues += cleaned
-        ends = _world_matrices(scene, meshes, [frame, end_frame])
-        for m, b in zip(meshes, bodies):
-            if not b.dynamic and not np.allclose(*ends[m.name], atol=1e-7):
-                issues.append(f"{m.name!r} moves during the take: simulated where it is at frame {frame}")
     finally:
         scene.frame_set(cur, subframe=sub)
     return bodies, worlds, issues
+
+
+def _prop_paths(scene, meshes, bodies, worlds, tm, times, u):
+    """The static bodies whose evaluated world moves over the take (their own animation, a parent, a
+    constraint) as kinematic bodies following it: pose (T, 4, 4) = W(t)·W₀⁻¹ (metres) at the capture
+    times, W₀ the world their vertices were taken at.  -> (bodies, issues)."""
+    ends = tm.frames(times[[0, -1]])
+    frames = np.arange(np.floor(ends[0]), np.ceil(ends[1]) + 1)
+    moving = [(k, m) for k, (m, b) in enumerate(zip(meshes, bodies)) if not b.dynamic]
+    if not moving:
+        return bodies, []
+    W = _world_matrices(scene, [m for _, m in moving], frames)
+    out, issues = list(bodies), []
+    for k, m in moving:
+        if np.allclose(W[m.name], W[m.name][0], atol=1e-7):
+            continue
+        rel = W[m.name] @ np.linalg.inv(worlds[k])
+        rel[:, :3, :3] /= np.linalg.norm(rel[:, :3, :3], axis=1, keepdims=True)
+        rel[:, :3, 3] *= u
+        out[k] = replace(bodies[k], pose=timing.resample_poses(tm.times(frames), rel, times))
+        issues.append(f"{m.name!r} moves during the take: simulated as an animated (kinematic) prop")
+    return out, issues
 
 
 def prepare_resimulation(context, obj, meshes) -> ResimJob:
@@ -400,6 +418,8 @@ def prepare_resimulation(context, obj, meshes) -> ResimJob:
     root, k = convert.solver_root(_hand_world(scene, obj, tm, times), u, lab_root)
     f0, f1 = tm.frames(times[[s0, s1 - 1]])
     bodies, worlds, issues = _bodies(context, obj, meshes, round(float(f0)), round(float(f1)), u)
+    bodies, moved = _prop_paths(scene, meshes, bodies, worlds, tm, times, u)
+    issues += moved
     traj = solver.InteractionTrajectory(times=times, theta_r=traj.theta_r, compliance=traj.compliance, root=root)
     opts = {
         "friction_directions": settings.friction_directions,

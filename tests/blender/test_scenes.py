@@ -449,3 +449,20 @@ def test_headless_resimulate_prints_progress_lines(empty_scene, capfd):
     _resimulate(hand, cube)
     err = capfd.readouterr().err
     assert "iCap: resimulating frame 1/800" in err and "iCap: resimulating frame 800/800" in err
+
+
+def test_an_animated_prop_pushes_the_finger_as_it_moves(empty_scene):
+    """The box under the fingertip rises 4 mm during the take (its own keys): the solver follows its
+    evaluated world frame by frame as a kinematic body, so the finger is pushed up with it (simulated
+    where it stood at the first frame, the fingertip ended ~4 mm inside)."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02)
+    end = bpy.context.scene.frame_end
+    z0 = cube.location.z
+    for frame, dz in ((1, 0.0), (end, 0.004)):
+        cube.location.z = z0 + dz
+        cube.keyframe_insert("location", index=2, frame=frame)
+    _resimulate(hand, cube)
+    _assert_stopped(hand, sc.box_depth(cube))
+    assert ownership.OWNER not in cube.animation_data.action  # the prop keeps its own animation
