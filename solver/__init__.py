@@ -26,6 +26,7 @@ from .kinematics import (
 )
 from .lcp import LCPResult, lemke
 from .markerset import MarkerSet, calibrate_marker_set, default_marker_set, load_marker_set, save_marker_set
+from .prior import interaction_from_prior, prior_compliance
 from .protocols import PROTOCOLS, bone_link, marker_protocol
 from .rigid_body import Body
 from .sensor import ForceSensor, contact_tracks
@@ -79,6 +80,8 @@ __all__ = [
     "ContactEvent",
     "InteractionTrajectory",
     "estimate_interaction",
+    "interaction_from_prior",
+    "prior_compliance",
     "Body",
     "Scene",
     "SynthesisResult",
