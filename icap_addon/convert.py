@@ -426,3 +426,60 @@ def bone_map(obj, model):
             f"(deleted, or its icap_dofs property removed)"
         )
     return out
+
+
+# ---------------------------------------------------------------------- animation already on the rig
+
+
+def animated_values(id_block, data_path, frames, index=0):
+    """(K,) the value of an animatable property at scene ``frames`` (K,) (fractional allowed): its
+    F-curve in the ID's assigned action (slotted, Blender 5.0) evaluated there, or the property's current
+    value held when it is not animated.  ``data_path`` e.g. ``"icap.firmness"`` on a scene."""
+    frames = np.asarray(frames, float)
+    ad = id_block.animation_data
+    action = ad.action if ad is not None else None
+    slot = ad.action_slot if ad is not None else None
+    if action is not None and slot is not None:
+        for layer in action.layers:
+            for strip in layer.strips:
+                bag = strip.channelbag(slot)
+                fc = bag.fcurves.find(data_path, index=index) if bag is not None else None
+                if fc is not None and len(fc.keyframe_points):
+                    return np.array([fc.evaluate(float(f)) for f in frames])
+    return np.full(len(frames), float(id_block.path_resolve(data_path)))
+
+
+def pose_to_angles(model, groups, bases, rests):
+    """Joint angles and root from pose-bone transforms (the inverse of :func:`bone_quaternions` and of
+    ``bake.write_pose``'s root): bases {bone: (T, 4, 4) matrix_basis}, rests {bone: (4, 4) matrix_local}.
+
+    Each bone's rotation in link axes, ``R = R_FIX · R_basis · R_FIXᵀ``, is decomposed onto its hinge axes
+    (``R ≈ Π Rot(a_j, θ_j)``, least squares, as :mod:`solver.glove`); the root bone's whole basis B gives
+    ``T_lab_root = rest · B · Rh⁻¹ · rest⁻¹`` with Rh its hinge rotation (bone axes), so a turn off the
+    wrist hinges (and any location) is root motion.  -> theta (T, n), root (T, 4, 4) in armature space,
+    residual {bone: max rad off its hinges (non-root bones; dropped)}."""
+    from solver.glove import _decompose  # the hinge decomposition of a rotation, closed form
+
+    parents = bone_parents(model, groups)
+    T = len(next(iter(bases.values())))
+    theta, root, residual = np.zeros((T, model.n)), np.tile(np.eye(4), (T, 1, 1)), {}
+    for b, js in groups:
+        B = np.asarray(bases[b], float)
+        R = R_FIX @ B[:, :3, :3] @ R_FIX.T
+        th, res = _decompose(R, np.array([model.axes[j] for j in js]))
+        theta[:, js] = th
+        if parents[b] is None:
+            Rh = np.tile(np.eye(4), (T, 1, 1))
+            Rh[:, :3, :3] = R_FIX.T @ _hinges(model, js, th) @ R_FIX
+            rest = np.asarray(rests[b], float)
+            root = rest @ B @ np.linalg.inv(Rh) @ np.linalg.inv(rest)
+        else:
+            residual[b] = float(res.max()) if len(res) else 0.0
+    return theta, root, residual
+
+
+def _hinges(model, js, th):
+    R = np.broadcast_to(np.eye(3), (len(th), 3, 3))
+    for k, j in enumerate(js):
+        R = R @ solver.rotation_about_axis(model.axes[j], th[:, k])
+    return R

@@ -1,7 +1,8 @@
 """Operators: read properties, call the solver (through :mod:`workflow`), write the result, report.
 Each catches :class:`solver.IcapError` once and reports it (CANCELLED); work is done on arrays first,
 Blender data written last.  Classes: ICAP_OT_add_hand, ICAP_OT_import_capture, ICAP_OT_estimate,
-ICAP_OT_resimulate, ICAP_OT_clear, ICAP_FH_capture; menu_import (File › Import › iCap Capture).
+ICAP_OT_interaction_from_animation, ICAP_OT_resimulate, ICAP_OT_clear, ICAP_FH_capture; menu_import
+(File › Import › iCap Capture).
 Every poll says why it fails (``poll_message_set``)."""
 
 import sys
@@ -14,6 +15,8 @@ from bpy_extras.io_utils import ImportHelper
 from . import ownership, rig, workflow
 from ._solver import solver
 from .workflow import CAPTURE_PROP
+
+BVH_UNITS = {"AUTO": None, "M": 1.0, "CM": 0.01, "MM": 0.001, "IN": 0.0254}  # metres per BVH file unit
 
 
 def _armature_active(cls, context):
@@ -109,10 +112,33 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         description="A key per capture sample (sub-frame) instead of one per scene frame",
         default=False,
     )
+    bvh_unit: bpy.props.EnumProperty(
+        name="BVH Unit",
+        description="Length unit of a BVH file (Auto: from the skeleton's size)",
+        items=[(k, k.title() if k == "AUTO" else k.lower(), "") for k in BVH_UNITS],
+        default="AUTO",
+    )
+    up_axis: bpy.props.EnumProperty(
+        name="BVH Up",
+        description="Up axis of a BVH file (Auto: inferred from the skeleton)",
+        items=[("AUTO", "Auto", ""), ("Y", "Y", "Y up (most BVH exports)"), ("Z", "Z", "Z up")],
+        default="AUTO",
+    )
+    sensor_file: bpy.props.StringProperty(
+        name="Sensor File",
+        description="A second file with the force/torque channels (CSV or C3D); empty: the capture's or its setup's",
+        subtype="FILE_PATH",
+    )
+    time_offset: bpy.props.FloatProperty(
+        name="Sensor Offset",
+        description="A sensor sample at time t of its file was recorded at capture time t + offset (s)",
+        default=0.0,
+        unit="TIME_ABSOLUTE",
+    )
 
     def draw(self, context):
-        self.layout.prop(self, "markers")
-        self.layout.prop(self, "every_sample")
+        for prop in ("markers", "every_sample", "bvh_unit", "up_axis", "sensor_file", "time_offset"):
+            self.layout.prop(self, prop)
 
     def invoke(self, context, event):
         if self.filepath:  # dropped on the viewport: no file browser
@@ -127,12 +153,17 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         wm = context.window_manager
         wm.progress_begin(0, 1)
         try:
+            sensor = bpy.path.abspath(self.sensor_file) if self.sensor_file else None
             take = workflow.import_capture(
                 context,
                 context.active_object,
                 self.filepath,
                 markers=self.markers,
                 every_sample=self.every_sample or context.scene.icap.key_every_sample,
+                sensor_path=sensor,
+                time_offset=self.time_offset if sensor or self.properties.is_property_set("time_offset") else None,
+                bvh_scale=BVH_UNITS[self.bvh_unit],
+                up=None if self.up_axis == "AUTO" else self.up_axis.lower(),
             )
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: {e}")
@@ -174,6 +205,9 @@ class ICAP_OT_estimate(bpy.types.Operator):
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: estimation failed: {e}")
             return {"CANCELLED"}
+        if workflow.uses_prior(context.active_object):
+            self.report({"INFO"}, f"iCap: {'; '.join(traj.issues)} (baked as icap_theta_r, icap_compliance)")
+            return {"FINISHED"}
         flagged = sum(int(e.flagged.sum()) for e in traj.events)
         self.report(
             {"INFO"},
@@ -181,6 +215,39 @@ class ICAP_OT_estimate(bpy.types.Operator):
         )
         if traj.noise is not None:
             self.report({"INFO"}, "iCap: measured " + "; ".join(traj.noise.describe()))
+        return {"FINISHED"}
+
+
+class ICAP_OT_interaction_from_animation(bpy.types.Operator):
+    """Interaction from Animation: the hand's own keyframed animation as θ, with the compliance prior."""
+
+    bl_description = (
+        "Take the animation already on the active iCap hand (scene Start to End) as the reference motion, with "
+        "the compliance prior at the scene's Firmness (no capture, no sensor), so that Resimulate works on it"
+    )
+
+    bl_idname = "icap.interaction_from_animation"
+    bl_label = "Interaction from Animation"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if not _icap_hand(cls, context):
+            return False
+        ad = context.active_object.animation_data
+        if ad is None or ad.action is None:
+            cls.poll_message_set("Keyframe the hand first (it has no action)")
+            return False
+        return True
+
+    def execute(self, context):
+        try:
+            traj = workflow.interaction_from_animation(context, context.active_object)
+        except solver.IcapError as e:
+            self.report({"ERROR"}, f"iCap: interaction from animation failed: {e}")
+            return {"CANCELLED"}
+        msg = f"iCap: {len(traj.times)} frames of the hand's animation taken; " + "; ".join(traj.issues)
+        self.report({"INFO"}, msg)
         return {"FINISHED"}
 
 
@@ -330,6 +397,7 @@ classes = (
     ICAP_OT_add_hand,
     ICAP_OT_import_capture,
     ICAP_OT_estimate,
+    ICAP_OT_interaction_from_animation,
     ICAP_OT_resimulate,
     ICAP_OT_clear,
     ICAP_FH_capture,

@@ -70,7 +70,13 @@ class ICAP_PT_estimate(_Panel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         layout.operator("icap.estimate", icon="GRAPH")
+        layout.operator("icap.interaction_from_animation", icon="ACTION")
+        layout.prop(context.scene.icap, "firmness")
         obj = _hand(context)
+        if obj is not None and "icap_prior_firmness" in obj:
+            phi = list(obj["icap_prior_firmness"]) or [0.0]
+            layout.label(text="No force sensor: compliance from the prior", icon="INFO")
+            layout.label(text=f"Firmness {min(phi):.2f}..{max(phi):.2f} (key Firmness to change it)")
         if obj is not None and "icap_events" in obj:
             for e in convert.events_from_json(obj["icap_events"]):
                 bad = e["flagged"]

@@ -58,6 +58,17 @@ class ICapSettings(bpy.types.PropertyGroup):
         description="Draw the resimulated contact forces on the proxies in the 3D view",
         default=True,
     )
+    firmness: bpy.props.FloatProperty(
+        name="Firmness",
+        description=(
+            "How firm the hand is where no force sensor measured it (0 relaxed, 1 firm): scales the "
+            "compliance prior; key it over time. Read per capture sample by Estimate and Resimulate"
+        ),
+        default=0.5,
+        min=0.0,
+        max=1.0,
+        subtype="FACTOR",
+    )
     substeps: bpy.props.IntProperty(name="Substeps", description="Simulation steps per frame", default=1, min=1, max=50)
 
 

@@ -28,6 +28,7 @@ from .ownership import own
 ACTION_PREFIX = "iCap"
 CAPTURE_PROP = "icap_capture"
 EVENTS_PROP = "icap_events"
+PRIOR_PROP = "icap_prior_firmness"  # on the hand: the firmness (per capture sample) the prior was baked at
 FORCES_PROP = "icap_contact_force"  # on the hand: per proxy, the resimulated contact force (N), keyed
 COARSE_VERTEX_SPACING = 0.005  # m: a moving mesh coarser than this is warned about (README, limitations)
 
@@ -78,11 +79,48 @@ def capture_setup(path, model, settings, obj=None) -> solver.CaptureSetup:
     return setup
 
 
-def _load_take(path, model, settings, obj=None):
+def _load_take(path, model, settings, obj=None, sensor_path=None, time_offset=None, bvh_scale=None, up=None):
+    """The take of ``path``: a BVH hand by joint rotations (:func:`_bvh_take`), anything else through
+    :func:`solver.load_take` with the capture setup, a second (sensor) file and its time offset."""
+    setup = capture_setup(path, model, settings, obj)
+    if time_offset is not None:
+        setup = replace(setup, time_offset=float(time_offset))
     try:
-        return solver.load_take(path, model, setup=capture_setup(path, model, settings, obj))
+        if Path(path).suffix.lower() == ".bvh":
+            return _bvh_take(path, model, setup, sensor_path, bvh_scale, up)
+        return solver.load_take(path, model, setup=setup, sensor_path=sensor_path or None)
     except OSError as e:
         raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
+
+
+def _bvh_take(path, model, setup, sensor_path, scale, up) -> solver.Take:
+    """A BVH hand (glove, solved skeleton) onto ``model`` by joint rotations (solver.hand_angles_from_bvh,
+    its name maps, rest compensation), not by markers; the unit (metres per file unit) and up axis
+    ("y"/"z") inferred when None.  With a sensor file, its channels on the BVH's clock (time offset)
+    give the contact tracks."""
+    cap = solver.read_capture(path, scale=scale, up=up)
+    res = solver.hand_angles_from_bvh(cap, model)
+    if res.side != "right":
+        raise solver.IcapError(f"{path}: a {res.side} hand; this iCap hand is a right hand")
+    T = len(res.times)
+    ik = solver.IKResult(
+        theta=res.theta,
+        root=res.root,
+        residual_mm=np.zeros(T),
+        markers_seen=np.zeros(T, int),
+        flagged=np.zeros(T, bool),
+        success=True,
+        message=f"BVH by joint rotations ({res.name_map} names, {len(res.mapping)} bones mapped)",
+        iterations=0.0,
+    )
+    issues = list(cap.issues) + list(res.issues)
+    tracks = []
+    sensor_path = sensor_path or setup.sensor_file
+    if sensor_path and setup.sensors:
+        both = solver.combine(cap, solver.read_capture(sensor_path), time_offset=setup.time_offset)
+        tracks = solver.contact_tracks(model, both, setup.sensors, res.theta, res.root)
+        issues += list(getattr(tracks, "issues", []))
+    return solver.Take(capture=cap, ik=ik, tracks=list(tracks), setup=setup, issues=issues)
 
 
 def _sensor_empties(context, obj, sensors):
@@ -115,16 +153,21 @@ def _remember_hand(obj):
     ownership.remember_prop(obj, obj, action=prev.name if prev is not None else "")
 
 
-def import_capture(context, obj, path, markers=True, every_sample=None) -> solver.Take:
-    """Read the capture ``path`` onto the hand ``obj``: IK motion into a new action keyed on the scene's
-    frames (every capture sample with ``every_sample``, default the scene setting), the root motion
-    on the root bone; marker empties (``markers``) and sensor empties as children of the hand (replacing
-    its earlier ones), the take kept on the object for estimation; the scene's end frame set to the
-    take's, its frame rate never changed.  IcapError when it cannot be read or its markers do not fit."""
+def import_capture(
+    context, obj, path, markers=True, every_sample=None, sensor_path=None, time_offset=None, bvh_scale=None, up=None
+) -> solver.Take:
+    """Read the capture ``path`` onto the hand ``obj``: IK motion (a BVH hand: by joint rotations) into
+    a new action keyed on the scene's frames (every capture sample with ``every_sample``, default the
+    scene setting), the root motion on the root bone; marker empties (``markers``) and sensor empties as
+    children of the hand (replacing its earlier ones), the take kept on the object for estimation; the
+    scene's end frame set to the take's, its frame rate never changed.  sensor_path: a second file with
+    the force/torque channels (CSV or C3D), ``time_offset`` (s; None: the setup's) after the capture's
+    clock.  bvh_scale (metres per file unit), up ("y"/"z"): a BVH's unit and up axis, None inferred.
+    IcapError when it cannot be read or its markers do not fit."""
     model = rig.hand_model(obj)
     bones = convert.bone_map(obj, model)
     scene, settings = context.scene, context.scene.icap
-    take = _load_take(path, model, settings, obj)
+    take = _load_take(path, model, settings, obj, sensor_path, time_offset, bvh_scale, up)
     ik = take.ik
     if ik.flagged.all():
         raise solver.IcapError(f"the capture's markers do not fit this rig: {ik.message}")
@@ -148,6 +191,7 @@ def import_capture(context, obj, path, markers=True, every_sample=None) -> solve
         )
     _sensor_empties(context, obj, take.setup.sensors)
     obj[CAPTURE_PROP] = convert.take_to_idprops(times, ik.theta, ik.root, take.tracks, take.capture.rate)
+    obj.pop(PRIOR_PROP, None)
     scene.frame_end = max(int(np.ceil(frames[-1] - 1e-6)), scene.frame_start)
     settings.capture_file = str(path)
     settings.capture_rate = take.capture.rate
@@ -169,8 +213,28 @@ def _capture_action(obj):
     return action, timing.Timing.from_idprops(action), bool(action.get("icap_every_sample", False))
 
 
+def firmness(scene, tm, times) -> np.ndarray:
+    """(T,) the scene's Firmness (``scene.icap.firmness``, 0 relaxed … 1 firm) at the capture ``times``:
+    its F-curve evaluated at their scene frames (the animator's keys), or its value when not keyed."""
+    return np.clip(convert.animated_values(scene, "icap.firmness", tm.frames(times)), 0.0, 1.0)
+
+
+def _interaction(scene, model, times, theta, root, tracks, tm):
+    """The interaction trajectory of a take: estimated from its contact tracks, or, without a sensor,
+    from the compliance prior (solver.interaction_from_prior: θr = θ) at the scene's Firmness."""
+    if tracks:
+        return solver.estimate_interaction(model, times, theta, tracks, root=root)
+    return solver.interaction_from_prior(model, times, theta, firmness=firmness(scene, tm, times), root=root)
+
+
+def uses_prior(obj) -> bool:
+    """True when the hand's interaction comes from the compliance prior (a take without a sensor)."""
+    return PRIOR_PROP in obj
+
+
 def estimate(context, obj) -> solver.InteractionTrajectory:
-    """Estimate the interaction of the capture imported on ``obj`` (solver.estimate_interaction), bake
+    """Estimate the interaction of the capture imported on ``obj`` (solver.estimate_interaction; a take
+    without a force sensor: the compliance prior at the scene's Firmness, said in its issues), bake
     θr and C as animated pose-bone properties into the hand's capture action (found by ownership, at
     its own frames: Scene Start may have moved since), a timeline marker per contact event (" !" when
     some of its joint estimates are flagged) and the events as JSON; returns the solver's trajectory.
@@ -179,7 +243,11 @@ def estimate(context, obj) -> solver.InteractionTrajectory:
     bones = convert.bone_map(obj, model)
     times, theta, root, tracks, _ = _stored_take(obj, model)
     action, tm, every = _capture_action(obj)
-    traj = solver.estimate_interaction(model, times, theta, tracks, root=root)
+    traj = _interaction(context.scene, model, times, theta, root, tracks, tm)
+    if tracks:
+        obj.pop(PRIOR_PROP, None)
+    else:
+        obj[PRIOR_PROP] = firmness(context.scene, tm, times).tolist()
     frames = tm.key_frames(times, every)
     at = tm.times(frames)
     with assigned(obj, action):
@@ -194,6 +262,11 @@ def estimate(context, obj) -> solver.InteractionTrajectory:
         ownership.add_marker(context.scene, obj, name, round(float(tm.frames(times[e.frame]))))
     obj[EVENTS_PROP] = convert.events_to_json(traj.events, tracks)
     _joint_rows(obj, model, traj.events)
+    if not tracks:  # the prior's C per joint, its range over the take
+        for j, row in enumerate(obj.icap_joints):
+            row.compliance = float(np.median(traj.compliance[:, j]))
+            row.low, row.high = float(traj.compliance[:, j].min()), float(traj.compliance[:, j].max())
+            row.reason = "prior (no force sensor)"
     return traj
 
 
@@ -251,6 +324,76 @@ def baked_trajectory(obj, model, times, root, traj=None, bones=None):
     )
 
 
+def _animation_source(obj):
+    """The hand animation to take as θ: the action playing, or, when that is one of this hand's own
+    and its capture was taken from the animator's action, that action."""
+    ad = obj.animation_data
+    action = ad.action if ad is not None else None
+    if action is not None and action.get(ownership.OWNER) == ownership.hand_id(obj):
+        capture = ownership.capture_action(obj)
+        name = capture.get("icap_source_action", "") if capture is not None else ""
+        action = bpy.data.actions.get(name, action) if name else action
+    if action is None:
+        raise solver.IcapError(
+            f"hand {obj.name!r} has no animation of its own to take (keyframe its bones, then Interaction "
+            f"from Animation)"
+        )
+    return action
+
+
+def _sample_pose(scene, obj, bones, action, frames):
+    """{model bone: (K, 4, 4) matrix_basis} of the hand's bones at scene ``frames``, ``action`` playing."""
+    out = {b: [] for b in bones}
+    cur = scene.frame_current
+    with assigned(obj, action):
+        try:
+            for f in frames:
+                scene.frame_set(int(f))
+                for b, name in bones.items():
+                    out[b].append(convert.array(obj.pose.bones[name].matrix_basis))
+        finally:
+            scene.frame_set(cur)
+    return {b: np.array(v) for b, v in out.items()}
+
+
+def interaction_from_animation(context, obj) -> solver.InteractionTrajectory:
+    """Take the hand animation already on ``obj`` (keyframed by the animator, frames Start..End of the
+    scene) as θ, with the compliance prior at the scene's Firmness (θr = θ, no capture, no sensor):
+    stored as the hand's take, θr and C baked as by Estimate into a capture action of its own (a copy
+    of the pose at each frame), so Resimulate works on it; the animator's action stays playing and is
+    never changed.  IcapError when the hand has no animation or the range is shorter than 2 frames."""
+    model = rig.hand_model(obj)
+    bones = convert.bone_map(obj, model)
+    scene = context.scene
+    source = _animation_source(obj)
+    frames = np.arange(scene.frame_start, scene.frame_end + 1, dtype=float)
+    if len(frames) < 2:
+        raise solver.IcapError(f"scene frames {scene.frame_start}..{scene.frame_end}: need at least 2 frames")
+    groups = convert.bone_groups(model)
+    bases = _sample_pose(scene, obj, bones, source, frames)
+    rests = {b: convert.array(obj.data.bones[bones[b]].matrix_local) for b, _ in groups}
+    theta, root, _ = convert.pose_to_angles(model, groups, bases, rests)
+    fps = timing.scene_fps(scene)
+    tm = timing.Timing(float(frames[0]), 0.0, fps)
+    times = tm.times(frames)
+    _retire_previous_import(obj)
+    _remember_hand(obj)
+    ad = obj.animation_data
+    slot = ad.action_slot
+    action = own(bake.new_action(obj, _name(obj, "capture")), obj, "capture")
+    try:
+        tm.to_idprops(action)
+        action["icap_every_sample"] = False
+        action["icap_source_action"] = source.name
+        bake.write_pose(action, obj, model, theta, frames=frames, root=root, bones=bones)
+    finally:
+        ad.action = source
+        if slot is not None and ad.action_slot != slot:
+            ad.action_slot = slot
+    obj[CAPTURE_PROP] = convert.take_to_idprops(times, theta, root, [], fps)
+    return estimate(context, obj)
+
+
 @dataclass
 class Resimulation:
     """What :func:`resimulate` did: the solver's result, the bodies it collided with, the sample range
@@ -285,6 +428,25 @@ class ResimJob:
     span: tuple  # (s0, s1) samples
     settings: dict
     issues: list = field(default_factory=list)
+
+
+def _current_trajectory(scene, obj, lab, bones, times, theta, root_lab, tracks, tm):
+    """θr, C to resimulate: as baked (the animator's edits applied to the estimate), or estimated afresh.
+    A prior take follows the Firmness as keyed now: C baked at the firmness of Estimate is rescaled by
+    the prior's ratio C(φ now) / C(φ baked) (P2), so keys edited on the bones are kept as ratios."""
+    est = _interaction(scene, lab, times, theta, root_lab, tracks, tm)
+    if tracks or PRIOR_PROP not in obj:
+        return baked_trajectory(obj, lab, times, root_lab, est, bones) or est
+    phi = np.asarray(obj[PRIOR_PROP], float)
+    if phi.shape != times.shape:
+        return est
+    then = solver.interaction_from_prior(lab, times, theta, firmness=phi, root=root_lab)
+    baked = baked_trajectory(obj, lab, times, root_lab, then, bones)
+    if baked is None:
+        return est
+    baked.compliance = baked.compliance * est.compliance / then.compliance
+    baked.issues = est.issues
+    return baked
 
 
 def _sample_range(settings, tm, times):
@@ -385,13 +547,13 @@ def prepare_resimulation(context, obj, meshes) -> ResimJob:
     bones = convert.bone_map(obj, lab)
     times, theta, root_lab, tracks, _ = _stored_take(obj, lab)
     _, tm, every = _capture_action(obj)
-    est = solver.estimate_interaction(lab, times, theta, tracks, root=root_lab)
-    traj = baked_trajectory(obj, lab, times, root_lab, est, bones) or est
+    traj = _current_trajectory(context.scene, obj, lab, bones, times, theta, root_lab, tracks, tm)
     s0, s1 = _sample_range(settings, tm, times)
     u = unit(scene)
     root, k = convert.solver_root(_hand_world(scene, obj, tm, times), u, root_lab)
     f0, f1 = tm.frames(times[[s0, s1 - 1]])
     bodies, worlds, issues = _bodies(context, obj, meshes, round(float(f0)), round(float(f1)), u)
+    issues = ([traj.issues[0]] if not tracks and traj.issues else []) + issues  # the prior, said plainly
     traj = solver.InteractionTrajectory(times=times, theta_r=traj.theta_r, compliance=traj.compliance, root=root)
     opts = {
         "friction_directions": settings.friction_directions,
