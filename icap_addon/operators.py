@@ -154,6 +154,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         wm.progress_begin(0, 1)
         try:
             sensor = bpy.path.abspath(self.sensor_file) if self.sensor_file else None
+            offset = round(self.time_offset, 6)  # a float32 property: to the microsecond it was typed
             take = workflow.import_capture(
                 context,
                 context.active_object,
@@ -161,7 +162,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
                 markers=self.markers,
                 every_sample=self.every_sample or context.scene.icap.key_every_sample,
                 sensor_path=sensor,
-                time_offset=self.time_offset if sensor or self.properties.is_property_set("time_offset") else None,
+                time_offset=offset if sensor or self.properties.is_property_set("time_offset") else None,
                 bvh_scale=BVH_UNITS[self.bvh_unit],
                 up=None if self.up_axis == "AUTO" else self.up_axis.lower(),
             )

@@ -163,6 +163,14 @@ def test_keyframed_hand_with_keyed_firmness_presses_as_the_prior_says(empty_scen
     ratio = (1 + (FIRM_RATIO - 1) * phi[60 - 1]) / (1 + (FIRM_RATIO - 1) * phi[41 - 1])  # frame 1 is sample 0
     assert force[2] / force[0] == pytest.approx(ratio, rel=0.1)
     assert force[0] < force[1] < force[2]
+    # Firmness re-keyed after the bake (held firm throughout): Resimulate follows it without a new bake
+    scene.animation_data.action = None
+    scene.icap.firmness = 1.0
+    hand.animation_data.action = keys
+    again = _resimulated(hand, cube)
+    firm = np.array([sum(_keyed(hand, again, "icap_contact_force", f)) for f in (41, 50, 60)])
+    np.testing.assert_allclose(firm, force[2], rtol=0.05)
+    assert _depths(hand, sc.box_depth(cube), again, frames).max() <= 0.5 * MM
 
 
 def _keyed(obj, action, prop, frame):
@@ -178,3 +186,135 @@ def _keyed(obj, action, prop, frame):
                     if fc.data_path == f'["{prop}"]':
                         vals.append(fc.evaluate(frame))
     return vals
+
+
+# ---------------------------------------------------------------- BVH hands through the import dialog
+
+
+def _bvh_angles_from_pose(hand, model, frames):
+    """Per frame, the joint angles read back from the evaluated pose bones: each bone's rotation since
+    rest (matrix_basis) in link axes, compared below with the written angles' rotation (scipy)."""
+    scene = bpy.context.scene
+    out = []
+    for f in frames:
+        scene.frame_set(int(f))
+        out.append({pb.name: np.array(pb.matrix_basis)[:3, :3] for pb in hand.pose.bones})
+    return out
+
+
+@pytest.mark.parametrize("option", ["auto", "given"])
+def test_mixamo_bvh_in_cm_y_up_imports_by_joint_rotations(empty_scene, tmp_path, option):
+    """A BVH hand written in cm, y up, Mixamo names: through the import operator (unit and up Auto, or
+    given) the wrist lands where the file has it in metres (the right size: evaluated bone heads), and
+    every bone turns as the written angles say (rotation error per bone, and θ RMS ≤ 0.5°)."""
+    from test_glove import A_RIGHT, mixamo_names, random_theta, write_hand_bvh
+
+    bpy.ops.icap.add_hand(hand_length=0.20)
+    hand = bpy.context.active_object
+    model = rig.hand_model(hand)
+    theta = random_theta(model, np.random.default_rng(3), 60, held=("ring_metacarpal", "little_metacarpal"))
+    names, forearm = mixamo_names()
+    path = tmp_path / "mixamo.bvh"
+    root, origins = write_hand_bvh(path, model, theta, names, forearm, A_RIGHT, unit=0.01, up="y")
+    kw = {} if option == "auto" else {"bvh_unit": "CM", "up_axis": "Y"}
+    sc.activate(hand)
+    assert bpy.ops.icap.import_capture(filepath=str(path), markers=False, every_sample=True, **kw) == {"FINISHED"}
+    scene = bpy.context.scene
+    action = hand.animation_data.action
+    frames = np.array([k.co[0] for k in next(_curves(action)).keyframe_points])
+    assert len(frames) == 60
+    groups = convert.bone_groups(model)
+    err_deg, wrist_mm, th_err = [], [], []
+    for t, f in enumerate(frames):
+        scene.frame_set(int(np.floor(f)), subframe=float(f - np.floor(f)))
+        # the size and place: the palm bone's head (the wrist) in the world, against the file's, metres
+        head = np.array(hand.matrix_world @ hand.pose.bones["palm"].head)
+        wrist_mm.append(np.linalg.norm(head - origins[t, 0]) * 1e3)
+        for b, js in groups:
+            Rb = np.array(hand.pose.bones[b].matrix_basis)[:3, :3]
+            R = convert.R_FIX @ Rb @ convert.R_FIX.T
+            want = np.eye(3)
+            for j in js:
+                a = model.axes[j] / np.linalg.norm(model.axes[j])
+                want = want @ Rotation.from_rotvec(a * theta[t, j]).as_matrix()
+            if b != "palm":  # the palm's own pose also carries the root (the forearm): judged by the wrist
+                err_deg.append(np.degrees(Rotation.from_matrix(R.T @ want).magnitude()))
+                if len(js) == 1:
+                    a = model.axes[js[0]] / np.linalg.norm(model.axes[js[0]])
+                    rv = Rotation.from_matrix(R).as_rotvec()
+                    th_err.append(rv @ a - theta[t, js[0]])
+    assert max(wrist_mm) < 1.0, f"wrist {max(wrist_mm):.2f} mm from the file's (unit or up wrong)"
+    assert max(err_deg) < 0.5, f"a bone turned {max(err_deg):.3f}° off the written angles"
+    rms = np.degrees(np.sqrt(np.mean(np.square(th_err))))
+    assert rms <= 0.5, f"theta RMS {rms:.3f}°"
+
+
+def _curves(action):
+    for layer in action.layers:
+        for strip in layer.strips:
+            for slot in action.slots:
+                bag = strip.channelbag(slot)
+                if bag is not None:
+                    yield from bag.fcurves
+
+
+def test_bvh_unit_option_overrides_the_inferred_unit(empty_scene, tmp_path):
+    """Given "M" for a file in cm, the hand comes out 100 times too far: the option is applied."""
+    from test_glove import A_RIGHT, mixamo_names, random_theta, write_hand_bvh
+
+    bpy.ops.icap.add_hand(hand_length=0.20)
+    hand = bpy.context.active_object
+    model = rig.hand_model(hand)
+    theta = random_theta(model, np.random.default_rng(4), 10, held=("ring_metacarpal", "little_metacarpal"))
+    names, forearm = mixamo_names()
+    path = tmp_path / "mixamo.bvh"
+    write_hand_bvh(path, model, theta, names, forearm, A_RIGHT, unit=0.01, up="y")
+    sc.activate(hand)
+    bpy.ops.icap.import_capture(filepath=str(path), markers=False, bvh_unit="M")
+    stored = hand["icap_capture"].to_dict()
+    root = np.array(stored["root"]).reshape(-1, 4, 4)
+    assert np.linalg.norm(root[0, :3, 3]) > 10.0  # read as metres: about 100 m away
+
+
+# ---------------------------------------------------------------- markers and forces from two files
+
+
+def _shifted_ft_csv(tmp_path, offset):
+    """The sample's F/T CSV with its clock started ``offset`` s after the markers' clock."""
+    lines = (SAMPLE_DIR / "sample_stroke_ft.csv").read_text().splitlines()
+    out = [lines[0]] + [f"{float(t) - offset!r},{rest}" for t, rest in (x.split(",", 1) for x in lines[1:])]
+    path = tmp_path / "ft_late.csv"
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+def _rows(hand):
+    return {r.name: (r.compliance, r.low, r.high, r.flagged) for r in hand.icap_joints}
+
+
+def test_markers_csv_and_ft_csv_with_an_offset_estimate_as_the_single_file(empty_scene, tmp_path):
+    """The sample's markers CSV (its setup beside it, the sensor's pose) and its F/T CSV started 37 ms
+    late, imported together through the operator with the offset: every joint's compliance lies within
+    the single-file capture's 90 % interval.  Without the offset the import is refused, nothing written."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand, markers=False)
+    single = _rows(hand)
+    n_valid = sum(1 for _c, lo, hi, _bad in single.values() if hi > lo)
+    assert n_valid >= 3
+    markers = tmp_path / "take.csv"
+    shutil.copy(SAMPLE_DIR / "sample_stroke_markers.csv", markers)
+    shutil.copy(SAMPLE_DIR / "sample_stroke.json", tmp_path / "take.json")
+    ft = _shifted_ft_csv(tmp_path, 0.037)
+    other = sc.add_hand("Second")
+    sc.activate(other)
+    with pytest.raises(RuntimeError, match="no data at motion frames"):
+        bpy.ops.icap.import_capture(filepath=str(markers), markers=False, sensor_file=str(ft))
+    assert "icap_capture" not in other
+    ok = bpy.ops.icap.import_capture(filepath=str(markers), markers=False, sensor_file=str(ft), time_offset=0.037)
+    assert ok == {"FINISHED"}
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    assert "icap_prior_firmness" not in other
+    two = _rows(other)
+    for name, (_c, lo, hi, _) in single.items():
+        if hi > lo:
+            assert lo <= two[name][0] <= hi, (name, two[name][0], lo, hi)
