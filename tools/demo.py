@@ -11,7 +11,10 @@ Stanford bunny scaled to hand size; writes out/demo.blend, out/demo.png (a Workb
 hand on the bunny at the frame of largest resimulated contact force), out/diagnostics.png (the same with the
 contact overlay's force on each proxy as rods), out/compliance.png (θ, θr and C over time
 with the contact event) and out/sample_stroke.icap.npz (InteractionTrajectory.save, as the batch
-writes it).  The bunny comes from the shared data folder (tests/helpers.py: $ICAP_SHARED_DATA).
+writes it).  Last, with no capture and no sensor: a keyframed hand closing its index finger on a sphere,
+Firmness keyed relaxed to firm, taken by Interaction from Animation (the compliance prior) and
+resimulated: out/keyframed.png and out/firmness.png (the keyed firmness and the contact force).
+The bunny comes from the shared data folder (tests/helpers.py: $ICAP_SHARED_DATA).
 """
 
 from __future__ import annotations
@@ -210,6 +213,117 @@ def blender_part(out):
     bpy.ops.render.render(write_still=True)
     print(f"wrote {out / 'demo.png'} (frame {frame})")
     render_diagnostics(bpy, scene, out / "diagnostics.png", frame)
+    keyframed_part(bpy, out)
+
+
+def key_closing_hand(bpy, hand, f0, f1, hold):
+    """The animator's keys on the add-on's hand: the index finger flexing from straight (frame f0) to
+    bent (f1, held to f1 + hold), the other fingers curled, as pose-bone quaternions (convert's axes)."""
+    from icap_addon import convert, rig
+
+    model = rig.hand_model(hand)
+    bent = {"index_proximal": 0.7, "index_middle": 0.8, "index_distal": 0.4}
+    bent.update({f"{f}_{ph}": 1.2 for f in ("middle", "ring", "little") for ph in ("proximal", "middle", "distal")})
+    for frame, amount in ((f0, 0.0), (f1, 1.0), (f1 + hold, 1.0)):
+        for bone, angle in bent.items():
+            j = model.index(f"{bone}.flex")
+            k = amount if bone.startswith("index") else 1.0
+            R = convert.R_FIX.T @ solver.rotation_about_axis(model.axes[j], angle * k) @ convert.R_FIX
+            pb = hand.pose.bones[bone]
+            pb.rotation_mode = "QUATERNION"
+            pb.rotation_quaternion = solver.spatial.quaternion_from_matrix(R).tolist()
+            pb.keyframe_insert("rotation_quaternion", frame=frame)
+
+
+def keyframed_part(bpy, out):
+    """No capture, no sensor: a keyframed hand closing its index finger on a sphere, Firmness keyed from
+    relaxed to firm while it presses; Interaction from Animation (the compliance prior), Resimulate;
+    writes out/keyframed.png (a render at the last frame) and out/firmness.png (firmness and contact force)."""
+    from mathutils import Matrix
+
+    from icap_addon import convert
+
+    bpy.ops.wm.read_homefile(use_empty=True, app_template="")
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 72
+    bpy.ops.icap.add_hand(proxy_meshes=True)
+    hand = bpy.context.active_object
+    key_closing_hand(bpy, hand, 1, 40, 32)
+    scene.frame_set(40)
+    tips = [o for o in bpy.data.objects if o.parent == hand and o.parent_bone == "index_distal"]
+    tip = min(tips, key=lambda o: o.matrix_world.translation.z - o.matrix_world.to_scale().x)
+    low = tip.matrix_world.translation.z - tip.matrix_world.to_scale().x
+    R = 0.03  # a 3 cm sphere whose top is 3 mm above where the keys put the fingertip
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=R, segments=64, ring_count=32)
+    sphere = bpy.context.active_object
+    sphere.name = "sphere"
+    c = tip.matrix_world.translation
+    sphere.matrix_world = Matrix.Translation((c.x, c.y, low + 0.003 - R))
+    for frame, phi in ((30, 0.1), (66, 1.0)):
+        scene.icap.firmness = phi
+        scene.keyframe_insert(data_path="icap.firmness", frame=frame)
+    for o in bpy.context.selected_objects:
+        o.select_set(False)
+    hand.select_set(True)
+    bpy.context.view_layer.objects.active = hand
+    bpy.ops.icap.interaction_from_animation()
+    sphere.select_set(True)
+    bpy.ops.icap.resimulate()
+    frames = np.arange(1, 73)
+    n = len(hand["icap_contact_force"])
+    force = sum(convert.animated_values(hand, '["icap_contact_force"]', frames, index=p) for p in range(n))
+    phi = np.array(hand["icap_prior_firmness"])
+    print(
+        f"keyframed hand on a sphere (compliance prior): firmness {phi.min():.2f}..{phi.max():.2f}, contact force "
+        f"{force[45]:.3f} N at frame 46 .. {force[-1]:.3f} N at frame 72"
+    )
+    plot_firmness(frames, phi, force, out / "firmness.png")
+    print(f"wrote {out / 'firmness.png'}")
+    scene.frame_set(72)
+    render_still(bpy, scene, hand, sphere, out / "keyframed.png")
+    print(f"wrote {out / 'keyframed.png'}")
+
+
+def plot_firmness(frames, phi, force, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(frames, phi, color="C0", label="Firmness (keyed)")
+    ax.set_ylabel("firmness (0 relaxed, 1 firm)")
+    ax.set_xlabel("frame")
+    ax2 = ax.twinx()
+    ax2.plot(frames, force, color="C3", label="resimulated contact force")
+    ax2.set_ylabel("contact force (N)")
+    fig.legend(loc="center left", bbox_to_anchor=(0.1, 0.6), fontsize=8)
+    fig.suptitle("Keyframed hand on a sphere: no sensor, the compliance prior scaled by Firmness")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def render_still(bpy, scene, hand, prop, path):
+    """A Workbench still of the hand and ``prop`` from a camera looking at the prop's top."""
+    from mathutils import Vector
+
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.shading.light = "STUDIO"
+    scene.display.shading.color_type = "OBJECT"
+    for o in bpy.data.objects:
+        if o.parent == hand:
+            o.color = (0.93, 0.72, 0.60, 1.0)
+    prop.color = (0.55, 0.65, 0.80, 1.0)
+    cam = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
+    scene.collection.objects.link(cam)
+    target = prop.matrix_world.translation + Vector((-0.04, 0, 0.03))
+    cam.location = target + Vector((0.10, -0.36, 0.20))
+    cam.rotation_euler = (target - cam.location).to_track_quat("-Z", "Y").to_euler()
+    scene.camera = cam
+    scene.render.resolution_x, scene.render.resolution_y = 960, 640
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
 
 
 def render_diagnostics(bpy, scene, path, frame):
