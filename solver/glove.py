@@ -53,6 +53,7 @@ __all__ = [
     "HandAngles",
     "HandMatch",
     "SkeletonMotion",
+    "decompose_on_hinges",
     "hand_angles_from_bvh",
     "match_hand",
     "mirror_hand",
@@ -420,8 +421,9 @@ def _hinge_angle(M, a):
     return np.arctan2(v @ a, np.trace(M, axis1=1, axis2=2) - np.einsum("i,tij,j->t", a, M, a))
 
 
-def _decompose(M, axes):
-    """(angles (T, k), residual (T,) rad) of M ≈ R(a₁, θ₁) R(a₂, θ₂) (k = 1 or 2 axes, (k, 3))."""
+def decompose_on_hinges(M, axes):
+    """(angles (T, k), residual (T,) rad) of rotations M (T, 3, 3) ≈ R(a₁, θ₁) R(a₂, θ₂) about k = 1 or 2
+    hinge axes (k, 3) of M's own frame, closed form; the residual is the rotation left off the hinges."""
     if len(axes) == 1:
         th = _hinge_angle(M, axes[0])[:, None]
         fit = rotation_about_axis(axes[0], th[:, 0])
@@ -576,7 +578,7 @@ def _angles(Ms, bones, n, sk, match, issues):
         twist, palm = _wrist_twist(Ms["palm"], bones["palm"].axes)
         Ms = {**Ms, "palm": palm}
     for b, M in Ms.items():
-        th, res = _decompose(M, bones[b].axes)
+        th, res = decompose_on_hinges(M, bones[b].axes)
         theta[:, bones[b].joints] = th
         residual[b] = float(np.degrees(res.max()))
         if residual[b] > RESIDUAL_WARN_DEG:

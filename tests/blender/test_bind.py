@@ -13,17 +13,6 @@ from bind_rigs import BODY, SAMPLE, build_armature, judge, keyed_bones, preset_n
 import solver  # noqa: E402
 from icap_addon import bind, convert, ownership, rig  # noqa: E402
 
-
-@pytest.fixture(scope="module")
-def addon():
-    """The add-on registered for this module only (test_rig.py registers and unregisters it itself)."""
-    import icap_addon
-
-    icap_addon.register()
-    yield icap_addon
-    icap_addon.unregister()
-
-
 PRESETS = ["auto_rig_pro", "mixamo", "mpfb", "unreal", "vrm", "vrm0", "vroid"]
 PENETRATION = 0.5e-3
 GAP = 1e-3

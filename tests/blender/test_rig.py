@@ -14,12 +14,19 @@ from helpers import SHARED_DATA  # noqa: E402
 def test_register_and_unregister_twice():
     import icap_addon
 
-    for _ in range(2):
-        icap_addon.register()
-        assert hasattr(bpy.ops.icap, "add_hand")
+    was = hasattr(bpy.types.Scene, "icap")  # the session's registration (conftest), if a test made it
+    if was:
         icap_addon.unregister()
-    assert "ICAP_OT_add_hand" not in dir(bpy.types)
-    assert not hasattr(bpy.types.Scene, "icap")
+    try:
+        for _ in range(2):
+            icap_addon.register()
+            assert hasattr(bpy.ops.icap, "add_hand")
+            icap_addon.unregister()
+        assert "ICAP_OT_add_hand" not in dir(bpy.types)
+        assert not hasattr(bpy.types.Scene, "icap")
+    finally:
+        if was:
+            icap_addon.register()
 
 
 def test_add_hand_builds_the_default_hand(empty_scene):
