@@ -60,6 +60,7 @@ from __future__ import annotations
 import enum
 import functools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
@@ -252,7 +253,8 @@ class SynthesisOptions:
     """The run's options (see :func:`synthesize`): friction_directions 2m, substeps per frame, margin
     (m), penetration_tolerance (m), max_corrections, align_cones, joint_limits (the hand's limits as
     LCP rows, :mod:`solver.limits`), response_time τ_r (s, joint damping (D1); 0: quasi-static),
-    depenetration_time (s, the start-inside ramp)."""
+    depenetration_time (s, the start-inside ramp), lcp_solver (the LCP solver of every step, with
+    :func:`solver.lemke`'s signature and result)."""
 
     friction_directions: int = 8
     substeps: int = 1
@@ -263,6 +265,7 @@ class SynthesisOptions:
     joint_limits: bool = True
     response_time: float = 0.0
     depenetration_time: float = 0.04
+    lcp_solver: Callable = lemke
 
     def check(self):
         """IcapError naming the option that is out of range."""
@@ -911,8 +914,8 @@ class _StepLCP:
     with M + 1e-9 max|M| I; records every result (``tried``), the solved (ids, basis) (``solves``),
     the pivots (``nit``) and the :class:`Outcome`."""
 
-    def __init__(self, ids: list, last_lcp, c: int, clock: StageClock, limits: list = ()):
-        self.ids, self.c, self.clock, self.limits = ids, c, clock, list(limits)
+    def __init__(self, ids: list, last_lcp, c: int, clock: StageClock, limits: list = (), solve=lemke):
+        self.ids, self.c, self.clock, self.limits, self.solve = ids, c, clock, list(limits), solve
         self.solves = [last_lcp]
         self.tried = []
         self.nit = 0
@@ -921,7 +924,7 @@ class _StepLCP:
     def __call__(self, ws, M, q):
         with self.clock.stage("lcp"):
             ids = [self.ids[i] for i in ws] + self.limits
-            res = lemke(M, q, warm_start=_warm_start(self.solves[-1], ids, self.c), **_STEP_BUDGET)
+            res = self.solve(M, q, warm_start=_warm_start(self.solves[-1], ids, self.c), **_STEP_BUDGET)
             if not res.success:
                 res = self._regularised(M, q, res)
             self.nit += res.nit
@@ -933,7 +936,7 @@ class _StepLCP:
 
     def _regularised(self, M, q, failed: LCPResult) -> LCPResult:
         eps = 1e-9 * max(1.0, np.abs(M).max())
-        reg = lemke(M + eps * np.eye(len(q)), q, **dict(_STEP_BUDGET, covering_tries=4))
+        reg = self.solve(M + eps * np.eye(len(q)), q, **dict(_STEP_BUDGET, covering_tries=4))
         res = replace(reg, nit=failed.nit + reg.nit)
         ok = res.success and lcp_residual(M, q, res.z) <= 1e-6 * (1 + np.abs(q).max())
         self.outcome = Outcome.REGULARISED if ok else Outcome.KEPT_PREVIOUS_FORCES
@@ -974,7 +977,7 @@ def solve_contact_lcp(
     in the next solve)."""
     opts = model.options
     c, nc = opts.friction_directions + 1, len(cs.ids)
-    lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock, limits)
+    lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock, limits, model.options.lcp_solver)
     AL, qL = limit_rows(limits, model.hand.limits, state.target.theta_r, mob.U.shape[1]) if limits else (None, None)
     tau = np.zeros(len(limits))
     with model.clock.stage("assembly"):
@@ -1572,6 +1575,7 @@ def synthesize(
     joint_limits: bool = True,
     response_time: float = 0.0,
     depenetration_time: float = 0.04,
+    lcp_solver: Callable = lemke,
 ) -> SynthesisResult:
     """Replay ``traj`` (an :class:`InteractionTrajectory`: θr, C, root) against ``scene``.
 
@@ -1590,6 +1594,8 @@ def synthesize(
     (:mod:`solver.limits`); False lets the joints pass them, as before.  response_time τ_r (s): joint
     damping, a first-order response (D1) with which a finger that loses its equilibrium moves to the
     new one (default 0: quasi-static, each step at equilibrium, as before, bit for bit).
+    lcp_solver: the LCP solver of every step (default :func:`solver.lemke`; another with its signature
+    and :class:`LCPResult`, e.g. to compare solvers or to make steps fail in a test).
     depenetration_time (s): when θr's first frame puts the hand d₀ inside a body, deeper than
     ``solver.limits.RAMP_MIN_DEPTH`` (5 mm; a shallower start, e.g. a reference that starts pressing,
     is resolved in the first step, as before), the overlap allowed
@@ -1608,6 +1614,7 @@ def synthesize(
         joint_limits,
         response_time,
         depenetration_time,
+        lcp_solver,
     )
     C_all, (start, stop) = _check_run(model, traj, options, compliance_scale, frame_range)
     sim = build_model(model, traj, scene, options, C_all, masses)

@@ -734,30 +734,26 @@ def test_resynthesis_of_the_captured_plate_reproduces_the_capture(hand, stroke, 
     assert np.abs(res.proxy_forces[:, others]).max() == 0
 
 
-def test_a_step_whose_lcp_fails_keeps_the_previous_forces_and_is_flagged(hand, stroke, monkeypatch):
+def test_a_step_whose_lcp_fails_keeps_the_previous_forces_and_is_flagged(hand, stroke):
     """Item 6 of the issue: LCPs that fail (here: every solve in frames 400-402 reports a ray, the
     regularised retry too) do not stop the run and do not zero the forces: those frames keep the
     previous frame's contact force, are listed in failed_frames and flagged in lcp_status, and the run
     goes on solving afterwards."""
     from dataclasses import replace
 
-    import solver.synthesis as synthesis
-
     traj = stroke["traj"]
     V, F = plate_mesh(stroke["plate"].point[2])
     scene = solver.Scene([solver.Body(V, F, name="plate")], friction=0.6)
     frames = []
-    real = synthesis.lemke
 
     def failing(M, q, **kw):
-        res = real(M, q, **kw)
+        res = solver.lemke(M, q, **kw)
         if 400 <= frames[-1] <= 402:
             return replace(res, success=False, status="ray", message="made to fail")
         return res
 
-    monkeypatch.setattr(synthesis, "lemke", failing)
     frames.append(0)
-    res = solver.synthesize(hand, traj, scene, on_frame=lambda k, T: frames.append(k + 1))
+    res = solver.synthesize(hand, traj, scene, on_frame=lambda k, T: frames.append(k + 1), lcp_solver=failing)
     proxy = stroke["proxy"]
     f = res.proxy_forces[:, proxy]
     assert res.failed_frames == [400, 401, 402] and not res.success and "3 failed frames" in res.message
