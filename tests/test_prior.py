@@ -11,8 +11,8 @@ import pytest
 import solver
 from solver.errors import IcapError
 from solver.prior import FIRM_RATIO, RELAXED_MCP_STIFFNESS, prior_stiffness
-from solver.spatial import make_transform, rotation_about_axis
-from solver.synthetic import plate_mesh
+
+from support.fingertip import index_over_plate
 
 
 @pytest.fixture(scope="module")
@@ -74,30 +74,11 @@ def test_unknown_joint_names_are_reported():
     assert any("knuckle.flex" in s for s in p.issues)
 
 
-def _index_over_plate(hand, depth):
-    """θ with the index finger bent, the rest curled; the plate a ``depth`` above the lowest point of the
-    index tip's proxy (so the reference is ``depth`` into it).  -> theta (n,), root, proxy k, link, plate."""
-    theta = np.zeros(hand.n)
-    for name, v in (("index_proximal.flex", 0.5), ("index_middle.flex", 0.6), ("index_distal.flex", 0.3)):
-        theta[hand.index(name)] = v
-    for i, name in enumerate(hand.names):
-        if name.endswith(".flex") and not name.startswith(("index", "palm")):
-            theta[i] = 0.7 * hand.limits[i, 1]
-    link, _ = solver.fingertips(hand)[1]
-    k = max((k for k, p in enumerate(hand.proxies) if p.link == link), key=lambda k: hand.proxies[k].center[0])
-    sph = hand.proxies[k]
-    root = make_transform(rotation_about_axis([0, 0, 1], -np.radians(6.0)))
-    c = solver.transform_points(solver.forward_kinematics(hand, theta, root)[link], sph.center)
-    z = c[2] - sph.radius + depth
-    V, F = plate_mesh(z, ((c[0] - 0.03, c[0] + 0.03), (c[1] - 0.012, c[1] + 0.012)))
-    return theta, root, k, link, c - [0, 0, sph.radius], (V, F)
-
-
 def test_firmness_keyed_relaxed_to_firm_scales_the_pressing_force_as_the_prior_says(hand):
     """θ held 1 mm into a plate, firmness keyed 0 → 1 over the take: each frame's force is the closed
     form d / (nᵀ J C(φ) Jᵀ n) (within 3 %), the tip stays at the surface, and firm over relaxed is R."""
     depth, T = 1e-3, 60
-    theta, root, k, link, p, (V, F) = _index_over_plate(hand, depth)
+    theta, root, k, link, p, (V, F), _ = index_over_plate(hand, depth)
     phi = np.clip(np.linspace(-0.1, 1.1, T), 0, 1)  # held relaxed, ramped, held firm
     traj = solver.interaction_from_prior(
         hand, np.arange(T) / 100.0, np.tile(theta, (T, 1)), firmness=phi, root=np.broadcast_to(root, (T, 4, 4))

@@ -11,6 +11,7 @@ from solver.spatial import make_transform, rotation_about_axis
 from solver.synthetic import Plane, plate_mesh, simulate_quasistatic, stroke_take
 
 from helpers import BUNNY, points_near_the_bunny
+from support.fingertip import index_over_plate
 
 
 @pytest.fixture(scope="module")
@@ -185,18 +186,7 @@ def press_setup(hand, depth, frames=40, drag=None):
     """The index fingertip over a plate, reference posture pressing ``depth`` into it.  The root is
     turned by the index finger's splay so that flexing the finger moves its tip along world x, one
     of the friction cone's directions."""
-    theta = np.zeros(hand.n)
-    for name, v in (("index_proximal.flex", 0.5), ("index_middle.flex", 0.6), ("index_distal.flex", 0.3)):
-        theta[hand.index(name)] = v
-    for i, name in enumerate(hand.names):
-        if name.endswith(".flex") and not name.startswith(("index", "palm")):
-            theta[i] = 0.7 * hand.limits[i, 1]
-    link, tip_local = solver.fingertips(hand)[1]
-    k = max((k for k, p in enumerate(hand.proxies) if p.link == link), key=lambda k: hand.proxies[k].center[0])
-    sph = hand.proxies[k]
-    root = make_transform(rotation_about_axis([0, 0, 1], -np.radians(6.0)))
-    c = solver.transform_points(solver.forward_kinematics(hand, theta, root)[link], sph.center)
-    z = c[2] - sph.radius + depth
+    theta, root, k, link, _, (V, F), z = index_over_plate(hand, depth)
     T = frames
     theta_r = np.tile(theta, (T, 1))
     if drag is not None:
@@ -205,8 +195,6 @@ def press_setup(hand, depth, frames=40, drag=None):
     traj = solver.InteractionTrajectory(
         times=np.arange(T) / 500.0, theta_r=theta_r, compliance=C, root=np.broadcast_to(root, (T, 4, 4))
     )
-    extent = ((c[0] - 0.03, c[0] + 0.03), (c[1] - 0.012, c[1] + 0.012))
-    V, F = plate_mesh(z, extent)
     return traj, V, F, k, link, z
 
 

@@ -31,3 +31,24 @@ def addon():
 def empty_scene(addon):
     bpy.ops.wm.read_homefile(use_empty=True, app_template="")
     return bpy.context.scene
+
+
+@pytest.fixture(scope="session")
+def linux_zip(tmp_path_factory):
+    """The extension zip for linux-x64, built once per session by tools/build_extension.py (Blender's
+    own builder and validator inside): (zip path, the builder's output)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path_factory.mktemp("dist")
+    root = Path(__file__).resolve().parents[2]
+    build = subprocess.run(
+        [sys.executable, str(root / "tools" / "build_extension.py"), "--out", str(out), "--platforms", "linux-x64"],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
+    assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
+    (zip_path,) = out.glob("icap-*-linux_x64.zip")
+    return zip_path, build.stdout + build.stderr

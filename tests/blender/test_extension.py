@@ -32,23 +32,9 @@ def test_the_stage_holds_no_test_only_module(tmp_path):
 
 
 @pytest.mark.slow
-def test_built_linux_zip_installs_and_runs_the_workflow(tmp_path):
-    build = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "tools" / "build_extension.py"),
-            "--out",
-            str(tmp_path),
-            "--platforms",
-            "linux-x64",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=1200,
-    )
-    assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
-    assert "Success parsing TOML" in build.stdout + build.stderr  # Blender's validator ran
-    (zip_path,) = tmp_path.glob("icap-*-linux_x64.zip")
+def test_built_linux_zip_installs_and_runs_the_workflow(tmp_path, linux_zip):
+    zip_path, log = linux_zip
+    assert "Success parsing TOML" in log  # Blender's validator ran
     with zipfile.ZipFile(zip_path) as z:
         names = z.namelist()
     assert any(n.endswith("solver/synthesis.py") for n in names)
