@@ -113,7 +113,9 @@ def test_sensorless_take_against_suzanne(empty_scene, tmp_path):
     resim = _resimulated(hand, monkey)
     frames = sc.frames_of(resim)[::4]
     judge = mesh_depth(monkey)
-    _assert_stopped_and_touching(_depths(hand, judge, capture, frames), _depths(hand, judge, resim, frames))
+    d_capture, d_resim = _depths(hand, judge, capture, frames), _depths(hand, judge, resim, frames)
+    print(f"sensorless on Suzanne: capture {d_capture.max() / MM:.3f} mm in, resimulated {d_resim.max() / MM:.3f} mm")
+    _assert_stopped_and_touching(d_capture, d_resim)
 
 
 def test_keyframed_hand_against_suzanne(empty_scene):
@@ -129,7 +131,9 @@ def test_keyframed_hand_against_suzanne(empty_scene):
     resim = _resimulated(hand, monkey)
     frames = sc.frames_of(resim)
     judge = mesh_depth(monkey)
-    _assert_stopped_and_touching(_depths(hand, judge, keys, frames), _depths(hand, judge, resim, frames))
+    d_keys, d_resim = _depths(hand, judge, keys, frames), _depths(hand, judge, resim, frames)
+    print(f"keyframed on Suzanne: keys {d_keys.max() / MM:.3f} mm in, resimulated {d_resim.max() / MM:.3f} mm")
+    _assert_stopped_and_touching(d_keys, d_resim)
 
 
 # ---------------------------------------------------------------- an animated cup
@@ -150,17 +154,17 @@ LIFT, TURN = 0.015, np.radians(15.0)
 MOVING, STOP = 45, 70  # the frames the cup and the carrier lift and turn over
 
 
-def _key_lift_and_turn(obj, f0, f1):
-    """Keys on ``obj``: still to f0, then lifted LIFT and turned TURN about its own vertical axis by f1."""
+def _key_lift_and_turn(obj, f0, f1, lift=LIFT, turn=TURN):
+    """Keys on ``obj``: still to f0, then lifted ``lift`` and turned ``turn`` about its vertical axis by f1."""
     z0, a0 = obj.location.z, obj.rotation_euler.z
     for frame, k in ((1, 0.0), (f0, 0.0), (f1, 1.0)):
-        obj.location.z = z0 + LIFT * k
-        obj.rotation_euler.z = a0 + TURN * k
+        obj.location.z = z0 + lift * k
+        obj.rotation_euler.z = a0 + turn * k
         obj.keyframe_insert("location", index=2, frame=frame)
         obj.keyframe_insert("rotation_euler", index=2, frame=frame)
 
 
-def _cup_scene():
+def _cup_scene(carried=True, lift=LIFT, turn=TURN, offset=(0.0, 0.025), into=0.004):
     """A keyframed hand carried by an animated 'Carrier' empty, its index closing on the lid of a cup
     (its lowest proxy's keys 4 mm under the lid at frame 40, held to 70); from frame 45 to 70 cup and
     carrier lift and turn together about the cup's axis (2.5 cm from the fingertip): the hand carries it."""
@@ -168,17 +172,18 @@ def _cup_scene():
     hand = sc.add_hand()
     keys = _keyframed_index(hand, f1=40, hold=30)
     xy, low, tip = _index_tip_low(hand, 40)
-    axis = xy + np.array([0.0, 0.025])
+    axis = xy + np.asarray(offset)
     mug = cup()
-    mug.location = (axis[0], axis[1], low + 0.004 - 0.06)
-    carrier = bpy.data.objects.new("Carrier", None)
-    scene.collection.objects.link(carrier)
-    carrier.location = mug.location
-    bpy.context.view_layer.update()
-    hand.parent = carrier
-    hand.matrix_parent_inverse = carrier.matrix_world.inverted()
-    _key_lift_and_turn(mug, MOVING, STOP)
-    _key_lift_and_turn(carrier, MOVING, STOP)
+    mug.location = (axis[0], axis[1], low + into - 0.06)
+    _key_lift_and_turn(mug, MOVING, STOP, lift, turn)
+    if carried:
+        carrier = bpy.data.objects.new("Carrier", None)
+        scene.collection.objects.link(carrier)
+        carrier.location = mug.location
+        bpy.context.view_layer.update()
+        hand.parent = carrier
+        hand.matrix_parent_inverse = carrier.matrix_world.inverted()
+        _key_lift_and_turn(carrier, MOVING, STOP, lift, turn)
     sc.activate(hand)
     assert bpy.ops.icap.interaction_from_animation() == {"FINISHED"}
     return hand, keys, mug, tip
@@ -230,3 +235,53 @@ def test_keyframed_hand_carried_cup_lifts_and_turns(empty_scene):
     d_static = _depths(hand, judge, static, frames)
     print(f"cup treated as static: {d_static.max() / MM:.3f} mm inside the moving cup")
     assert d_static.max() > 0.5 * MM
+
+
+def _turning_cup(scene, beside=(0.0, -0.01), into=0.004):
+    """The hand still in the world, its index tip resting on the lid (keys ``into`` under it); the cup's
+    axis ``beside`` the resting tip (found by a first run on the still cup), keyed to turn TURN over
+    frames MOVING..STOP.  -> hand, its keys, the cup, the tip proxy, the tip's resting centre."""
+    hand, keys, mug, tip = _cup_scene(carried=False, lift=0.0, turn=0.0, into=into)
+    _resimulated(hand, mug)
+    scene.frame_set(MOVING)
+    c, _r = sc.spheres(hand)
+    mug.animation_data_clear()
+    mug.location = (c[tip, 0] + beside[0], c[tip, 1] + beside[1], mug.location.z)
+    _key_lift_and_turn(mug, MOVING, STOP, 0.0, TURN)
+    hand.animation_data.action = keys
+    return hand, keys, mug, tip, c[tip]
+
+
+def test_a_turning_cup_drags_the_resting_fingertip(empty_scene):
+    """The hand still in the world, its index tip resting on the lid; the cup turns 15° (frames 45..70)
+    about its axis 1 cm beside the tip (−y of it: the lid pulls the tip along −x, back towards the palm,
+    2.6 mm in the world): friction carries the tip, so in the cup's frame it slides ≤ 1 mm, and no proxy
+    is > 0.5 mm inside.  (Turned the other way, pushing the tip out along the finger, the same press
+    does not hold it: it slips, friction cone saturated, and is not judged here.)  Control: simulated
+    with the cup's keys removed (static), the tip stays where it is and slides > 2 mm on the turning lid."""
+    scene = bpy.context.scene
+    hand, keys, mug, tip, rest = _turning_cup(scene)
+    resim = _resimulated(hand, mug)
+    frames = sc.frames_of(resim)
+    judge = mesh_depth(mug)
+    d_resim = _depths(hand, judge, resim, frames)
+    _assert_stopped_and_touching(_depths(hand, judge, keys, frames), d_resim)
+    hand.animation_data.action = resim
+    slide, n = _slide_on_cup(hand, mug, frames, d_resim, tip, MOVING)
+    scene.frame_set(STOP)
+    moved = np.linalg.norm(sc.spheres(hand)[0][tip] - rest)
+    print(
+        f"turning cup: deepest {d_resim.max() / MM:.3f} mm, tip carried {moved / MM:.2f} mm in the world, "
+        f"slide {slide / MM:.3f} mm over {n} contact frames"
+    )
+    assert slide <= 1.0 * MM, f"the fingertip slid {slide / MM:.2f} mm on the turning lid"
+    cup_keys = mug.animation_data.action
+    scene.frame_set(1)
+    mug.animation_data.action = None
+    hand.animation_data.action = keys
+    static = _resimulated(hand, mug)
+    mug.animation_data.action = cup_keys
+    d_static = _depths(hand, judge, static, frames)
+    slide_static, _ = _slide_on_cup(hand, mug, frames, d_static, tip, MOVING)
+    print(f"cup treated as static: slide {slide_static / MM:.3f} mm on the turning lid")
+    assert slide_static > 2.0 * MM
