@@ -11,9 +11,10 @@ Stanford bunny scaled to hand size; writes out/demo.blend, out/demo.png (a Workb
 hand on the bunny at the frame of largest resimulated contact force), out/diagnostics.png (the same with the
 contact overlay's force on each proxy as rods), out/compliance.png (θ, θr and C over time
 with the contact event) and out/sample_stroke.icap.npz (InteractionTrajectory.save, as the batch
-writes it).  Last, with no capture and no sensor: a keyframed hand closing its index finger on a sphere,
-Firmness keyed relaxed to firm, taken by Interaction from Animation (the compliance prior) and
-resimulated: out/keyframed.png and out/firmness.png (the keyed firmness and the contact force).
+writes it).  Last, with no capture and no sensor: a keyframed hand closing its index finger on a mug the demo
+builds (keyed to lift 1.5 cm and turn 15°, the hand lifting and turning with it), Firmness keyed relaxed
+to firm, taken by Interaction from Animation (the compliance prior) and resimulated with the mug as an
+animated prop: out/keyframed.png and out/firmness.png (the keyed firmness and the contact force).
 The bunny comes from the shared data folder (tests/helpers.py: $ICAP_SHARED_DATA).
 """
 
@@ -235,31 +236,68 @@ def key_closing_hand(bpy, hand, f0, f1, hold):
             pb.keyframe_insert("rotation_quaternion", frame=frame)
 
 
-def keyframed_part(bpy, out):
-    """No capture, no sensor: a keyframed hand closing its index finger on a sphere, Firmness keyed from
-    relaxed to firm while it presses; Interaction from Animation (the compliance prior), Resimulate;
-    writes out/keyframed.png (a render at the last frame) and out/firmness.png (firmness and contact force)."""
-    from mathutils import Matrix
+MUG_R, MUG_H = 0.035, 0.06  # the demo's mug: radius and height (m)
+LIFT, TURN = 0.015, np.radians(15.0)  # what the animator keys on the mug: lifted 1.5 cm, turned 15°
 
+
+def build_mug(bpy, name="mug"):
+    """A lidded mug: a closed 64-sided cylinder (MUG_R, MUG_H; origin on its axis at the bottom) and a
+    torus handle parented to it on its +x side (not a prop: only the body is resimulated)."""
+    bpy.ops.mesh.primitive_cylinder_add(vertices=64, radius=MUG_R, depth=MUG_H, end_fill_type="NGON")
+    body = bpy.context.active_object
+    body.name = name
+    for v in body.data.vertices:
+        v.co.z += MUG_H / 2
+    body.data.update()
+    bpy.ops.mesh.primitive_torus_add(major_radius=0.018, minor_radius=0.005, rotation=(np.pi / 2, 0.0, 0.0))
+    handle = bpy.context.active_object
+    handle.name = f"{name} handle"
+    handle.parent = body
+    handle.location = (MUG_R + 0.008, 0.0, MUG_H / 2)
+    return body, handle
+
+
+def key_lift_and_turn(obj, f0, f1):
+    """Keys on ``obj``: still until f0, then lifted LIFT and turned TURN about its vertical axis by f1."""
+    z0, a0 = obj.location.z, obj.rotation_euler.z
+    for frame, k in ((1, 0.0), (f0, 0.0), (f1, 1.0)):
+        obj.location.z = z0 + LIFT * k
+        obj.rotation_euler.z = a0 + TURN * k
+        obj.keyframe_insert("location", index=2, frame=frame)
+        obj.keyframe_insert("rotation_euler", index=2, frame=frame)
+
+
+def keyframed_part(bpy, out):
+    """No capture, no sensor: a keyframed hand closing its index finger on the lid of an animated mug the
+    demo builds (keyed to lift 1.5 cm and turn 15° while the hand, on an animated carrier, lifts and turns
+    with it), Firmness keyed from relaxed to firm while it presses; Interaction from Animation (the
+    compliance prior), Resimulate (the mug followed frame by frame as a kinematic prop); writes
+    out/keyframed.png (a render at the last frame) and out/firmness.png (firmness and contact force)."""
     from icap_addon import convert
 
     bpy.ops.wm.read_homefile(use_empty=True, app_template="")
     scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = 1, 72
+    last = 90
+    scene.frame_start, scene.frame_end = 1, last
     bpy.ops.icap.add_hand(proxy_meshes=True)
     hand = bpy.context.active_object
-    key_closing_hand(bpy, hand, 1, 40, 32)
+    key_closing_hand(bpy, hand, 1, 40, last - 40)
     scene.frame_set(40)
     tips = [o for o in bpy.data.objects if o.parent == hand and o.parent_bone == "index_distal"]
     tip = min(tips, key=lambda o: o.matrix_world.translation.z - o.matrix_world.to_scale().x)
     low = tip.matrix_world.translation.z - tip.matrix_world.to_scale().x
-    R = 0.03  # a 3 cm sphere whose top is 3 mm above where the keys put the fingertip
-    bpy.ops.mesh.primitive_uv_sphere_add(radius=R, segments=64, ring_count=32)
-    sphere = bpy.context.active_object
-    sphere.name = "sphere"
     c = tip.matrix_world.translation
-    sphere.matrix_world = Matrix.Translation((c.x, c.y, low + 0.003 - R))
-    for frame, phi in ((30, 0.1), (66, 1.0)):
+    mug, handle = build_mug(bpy)
+    mug.location = (c.x, c.y + 0.025, low + 0.003 - MUG_H)  # the lid 3 mm above where the keys put the tip
+    carrier = bpy.data.objects.new("carrier", None)  # the animator's hand control: lifts and turns with the mug
+    scene.collection.objects.link(carrier)
+    carrier.location = mug.location
+    bpy.context.view_layer.update()
+    hand.parent = carrier
+    hand.matrix_parent_inverse = carrier.matrix_world.inverted()
+    for obj in (mug, carrier):
+        key_lift_and_turn(obj, 50, 80)
+    for frame, phi in ((30, 0.1), (85, 1.0)):
         scene.icap.firmness = phi
         scene.keyframe_insert(data_path="icap.firmness", frame=frame)
     for o in bpy.context.selected_objects:
@@ -267,24 +305,25 @@ def keyframed_part(bpy, out):
     hand.select_set(True)
     bpy.context.view_layer.objects.active = hand
     bpy.ops.icap.interaction_from_animation()
-    sphere.select_set(True)
+    mug.select_set(True)
     bpy.ops.icap.resimulate()
-    frames = np.arange(1, 73)
+    frames = np.arange(1, last + 1)
     n = len(hand["icap_contact_force"])
     force = sum(convert.animated_values(hand, '["icap_contact_force"]', frames, index=p) for p in range(n))
     phi = np.array(hand["icap_prior_firmness"])
     print(
-        f"keyframed hand on a sphere (compliance prior): firmness {phi.min():.2f}..{phi.max():.2f}, contact force "
-        f"{force[45]:.3f} N at frame 46 .. {force[-1]:.3f} N at frame 72"
+        f"keyframed hand on an animated mug (compliance prior; mug lifted {LIFT * 100:g} cm, turned "
+        f"{np.degrees(TURN):g}°): firmness {phi.min():.2f}..{phi.max():.2f}, contact force {force[44]:.3f} N "
+        f"at frame 45 .. {force[-1]:.3f} N at frame {last}"
     )
-    plot_firmness(frames, phi, force, out / "firmness.png")
+    plot_firmness(frames, phi, force, out / "firmness.png", (50, 80))
     print(f"wrote {out / 'firmness.png'}")
-    scene.frame_set(72)
-    render_still(bpy, scene, hand, sphere, out / "keyframed.png")
+    scene.frame_set(last)
+    render_still(bpy, scene, hand, (mug, handle), out / "keyframed.png")
     print(f"wrote {out / 'keyframed.png'}")
 
 
-def plot_firmness(frames, phi, force, path):
+def plot_firmness(frames, phi, force, path, moving=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -294,18 +333,20 @@ def plot_firmness(frames, phi, force, path):
     ax.plot(frames, phi, color="C0", label="Firmness (keyed)")
     ax.set_ylabel("firmness (0 relaxed, 1 firm)")
     ax.set_xlabel("frame")
+    if moving is not None:
+        ax.axvspan(*moving, color="0.9", label="the mug lifts and turns")
     ax2 = ax.twinx()
     ax2.plot(frames, force, color="C3", label="resimulated contact force")
     ax2.set_ylabel("contact force (N)")
     fig.legend(loc="center left", bbox_to_anchor=(0.1, 0.6), fontsize=8)
-    fig.suptitle("Keyframed hand on a sphere: no sensor, the compliance prior scaled by Firmness")
+    fig.suptitle("Keyframed hand on an animated mug: no sensor, the compliance prior scaled by Firmness")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def render_still(bpy, scene, hand, prop, path):
-    """A Workbench still of the hand and ``prop`` from a camera looking at the prop's top."""
+def render_still(bpy, scene, hand, props, path):
+    """A Workbench still of the hand and ``props`` (the first one's top in view) from a camera above."""
     from mathutils import Vector
 
     scene.render.engine = "BLENDER_WORKBENCH"
@@ -314,10 +355,11 @@ def render_still(bpy, scene, hand, prop, path):
     for o in bpy.data.objects:
         if o.parent == hand:
             o.color = (0.93, 0.72, 0.60, 1.0)
-    prop.color = (0.55, 0.65, 0.80, 1.0)
+    for prop in props:
+        prop.color = (0.55, 0.65, 0.80, 1.0)
     cam = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
     scene.collection.objects.link(cam)
-    target = prop.matrix_world.translation + Vector((-0.04, 0, 0.03))
+    target = props[0].matrix_world.translation + Vector((-0.04, 0, MUG_H))
     cam.location = target + Vector((0.10, -0.36, 0.20))
     cam.rotation_euler = (target - cam.location).to_track_quat("-Z", "Y").to_euler()
     scene.camera = cam
