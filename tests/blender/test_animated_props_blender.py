@@ -94,6 +94,18 @@ def _index_tip_low(hand, frame):
     return c[low, :2].copy(), float(c[low, 2] - r[low]), low
 
 
+def test_the_mesh_judge_agrees_with_the_box_formula(empty_scene):
+    """mesh_depth on a turned, moved cube equals the closed-form box depth (tests/blender/scenes.py) for
+    spheres inside, outside and across its faces (to 0.1 µm: mathutils works in float32)."""
+    bpy.ops.mesh.primitive_cube_add(size=0.02, location=(0.1, -0.05, 0.2), rotation=(0.3, -0.2, 0.7))
+    cube = bpy.context.active_object
+    bpy.context.view_layer.update()
+    rng = np.random.default_rng(5)
+    c = np.array(cube.matrix_world.translation) + rng.uniform(-0.02, 0.02, (200, 3))
+    r = rng.uniform(0.001, 0.008, 200)
+    np.testing.assert_allclose(mesh_depth(cube)(c, r), sc.box_depth(cube)(c, r), atol=1e-7)  # mathutils is float32
+
+
 # ---------------------------------------------------------------- Suzanne
 
 
@@ -111,7 +123,7 @@ def test_sensorless_take_against_suzanne(empty_scene, tmp_path):
     _place_top_at(monkey, sc.WHERE[:2], sc.TOP)
     capture = ownership.capture_action(hand)
     resim = _resimulated(hand, monkey)
-    frames = sc.frames_of(resim)[::4]
+    frames = sc.frames_of(resim)
     judge = mesh_depth(monkey)
     d_capture, d_resim = _depths(hand, judge, capture, frames), _depths(hand, judge, resim, frames)
     print(f"sensorless on Suzanne: capture {d_capture.max() / MM:.3f} mm in, resimulated {d_resim.max() / MM:.3f} mm")
