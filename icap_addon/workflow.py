@@ -497,6 +497,17 @@ def _world_matrices(scene, objs, frames):
     return {k: np.array(v) for k, v in out.items()}
 
 
+def _placed_world(scene, obj, tm, times):
+    """T_world_arm (4, 4) or (T, 4, 4) of an armature whose root motion iCap keys on the object: its
+    parent's evaluated world (if any) · matrix_parent_inverse · the placement stored at Import
+    (convert.placement), so the solver's root is placement·root_lab as written, not read back from
+    whichever action is assigned."""
+    P = convert.placement(obj)
+    if obj.parent is None:
+        return P
+    return _hand_world(scene, obj.parent, tm, times) @ convert.array(obj.matrix_parent_inverse) @ P
+
+
 def _hand_world(scene, obj, tm, times):
     """T_world_arm at the capture times (T, 4, 4), or (4, 4) when the armature does not move."""
     ends = tm.frames(times[[0, -1]])
@@ -576,9 +587,11 @@ def prepare_resimulation(context, obj, meshes) -> ResimJob:
     traj = _current_trajectory(context.scene, obj, lab, bones, times, theta, root_lab, tracks, tm)
     s0, s1 = _sample_range(settings, tm, times)
     u = unit(scene)
-    on_object = convert.root_on_object(obj, lab, bones)  # then the evaluated object world holds the root motion
-    lab_root = np.broadcast_to(np.eye(4), root_lab.shape) if on_object else root_lab
-    root, k = convert.solver_root(_hand_world(scene, obj, tm, times), u, lab_root)
+    if convert.root_on_object(obj, lab, bones):  # the root motion is keyed on the object: its placement
+        arm = _placed_world(scene, obj, tm, times)  # before the keys, whatever action plays now
+    else:
+        arm = _hand_world(scene, obj, tm, times)
+    root, k = convert.solver_root(arm, u, root_lab)
     f0, f1 = tm.frames(times[[s0, s1 - 1]])
     bodies, worlds, issues = _bodies(context, obj, meshes, round(float(f0)), round(float(f1)), u)
     bodies, moved = _prop_paths(scene, meshes, bodies, worlds, tm, times, u)

@@ -141,14 +141,18 @@ def contact_torques(
     actual noise per joint, the model within 12 %, and the estimates' bias +1 % against +0.5 %).
     Inside a span a missing point takes the nearest known point of
     that span (at onset the force is too small to locate the contact).  Forces are low-pass filtered
-    (``force_cutoff`` Hz) when given.  Returns :class:`ContactTorques`.
+    (``force_cutoff`` Hz) when given, and have the track's quiet offset (its noise's ``force_offset``)
+    taken out.  root (4, 4) or (T, 4, 4).  Returns :class:`ContactTorques`.
     """
     T = len(theta)
+    root = None if root is None else np.broadcast_to(np.asarray(root, float), (T, 4, 4))
     per = np.zeros((len(tracks), T, model.n))
     var = np.zeros((T, model.n))
     for k, (tr, sp) in enumerate(zip(tracks, spans)):
         f = _lowpass(tr.forces, rate, force_cutoff) if force_cutoff else tr.forces
         tn = noise[k] if noise is not None else None
+        if tn is not None:
+            f = f - tn.force_offset  # a sensor not zeroed: its quiet reading is not a force on the hand
         for s in sp:
             a, b = (s.onset, s.end) if isinstance(s, ContactSpan) else s
             pts = _nearest_known(tr.points[a:b])
@@ -161,7 +165,8 @@ def contact_torques(
             if torque_noise == "measured":
                 var[a:b] += measured_torque_variance(per[k, a:b])
             elif tn is not None:
-                var[a:b] += torque_noise_variance(J, pose.axes, f[a:b], tn)
+                loaded = model.ancestors[tr.link]  # only these joints' torques carry this track's noise
+                var[a:b] += torque_noise_variance(J, pose.axes * loaded, f[a:b], tn)
     return ContactTorques(per.sum(axis=0), per, var)
 
 
@@ -474,7 +479,7 @@ def _track_issues(model, tracks, found, false_alarms_per_hour):
             off = tc.noise.force_offset * 1e3
             issues.append(
                 f"{label}: the sensor reads ({off[0]:.1f}, {off[1]:.1f}, {off[2]:.1f}) mN without "
-                f"contact (not zeroed); the forces are used as recorded"
+                f"contact (not zeroed); that offset is taken out of the forces for the estimate"
             )
     return issues
 

@@ -122,8 +122,8 @@ def _span_times(s, run, prev_end, next_start, back, reach, ahead):
     ra, rpeak = T - b, T - 1 - peak
     rlo = max(T - next_start, ra - back, 0)
     t_off = _edge_time(r, ra, rlo, rpeak, reach, ahead)
-    t_on = float(a) if t_on is None else t_on
-    t_off = float(b - 1) if t_off is None else T - 1 - t_off
+    t_on = float(a - 1) if t_on is None else t_on  # unresolved edge: the detector's own run
+    t_off = float(b) if t_off is None else T - 1 - t_off
     return t_on, t_off
 
 
@@ -160,7 +160,7 @@ def detect_contacts(
     """
     forces = np.asarray(forces, float)
     if quiet is None:
-        mag = np.linalg.norm(forces - np.median(forces, axis=0), axis=1)
+        mag = np.linalg.norm(forces, axis=1)  # not about the median: contact may be most of the take
         quiet = mag <= np.quantile(mag, 1 / 3)
     options = dict(
         false_alarms_per_hour=false_alarms_per_hour,
@@ -193,7 +193,8 @@ def _detect(forces, rate, quiet, *, false_alarms_per_hour, smooth, min_gap, min_
         prev_end = runs[i - 1][1] if i else 0
         next_start = runs[i + 1][0] if i + 1 < len(runs) else len(f)
         t_on, t_off = _span_times(s, (a, b), prev_end, next_start, back, max(3, int(reach * rate)), k // 2)
-        onset = int(np.clip(np.floor(t_on) + 1, max(prev_end, 0), a + k // 2))
+        lowest = max(prev_end, spans[-1].end if spans else 0)  # never into the span before
+        onset = int(np.clip(np.floor(t_on) + 1, lowest, max(lowest, a + k // 2)))
         end = int(np.clip(np.ceil(t_off), b - k // 2, next_start))
         spans.append(ContactSpan(onset=onset, end=end, crossing=int(a), t_onset=t_on, t_release=t_off))
     return spans, threshold, cov, offset

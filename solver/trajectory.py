@@ -226,7 +226,7 @@ def _events_from_arrays(d):
                 torque_noise=f[4],
                 snr=f[5],
                 interval=np.stack([f[6], f[7]], axis=1),
-                angle_snr=f[8],
+                angle_snr=f[8] if len(f) > 8 else None,  # written since the angle-SNR rule
                 window=(int(i[3]), int(i[4])),
                 method=str(d["ev_method"][k]),
                 tracks=tuple(int(x) for x in str(d["ev_tracks"][k]).split(",") if x),

@@ -27,3 +27,17 @@ def test_measured_noise_levels_match_the_capture(hand):
     j = hand.index("index_proximal.flex")
     truth = torque_snr(hand, take, 4e-3, *e.window)[j]
     assert abs(e.snr[j] / truth - 1) < 0.3, (e.snr[j], truth)  # the flag's SNR is the issue's
+
+
+def test_a_track_puts_torque_noise_only_on_the_joints_it_loads(hand):
+    """The thumb's and the index finger's tracks in one take: each track's noise lands on its own
+    finger's joints and the shared wrist, never on the other finger's (their τ from it is exactly 0)."""
+    from solver.compliance import contact_torques, track_contacts
+
+    take = pressing_take(hand, [Press(0.35, 0.5, 1.0, fingers=("index", "thumb"))], finger_compliance(hand, 5.0))
+    for k, tr in enumerate(take.tracks):
+        found = track_contacts(tr, 500.0)
+        ct = contact_torques(hand, take.theta, [tr], [found.spans], noise=[found.noise])
+        unloaded = ~hand.ancestors[tr.link]
+        assert ct.variance[:, ~unloaded].max() > 0
+        assert np.all(ct.variance[:, unloaded] == 0), [hand.names[j] for j in np.flatnonzero(unloaded)]

@@ -36,3 +36,15 @@ def test_onsets_and_releases_within_three_frames(hand, rate, peak, sigma_force):
     on, off = np.abs(on), np.abs(off)
     assert (on <= 3).mean() >= 0.95, on
     assert (off <= 3).mean() >= 0.95, off
+
+
+def test_a_contact_over_most_of_the_take_is_found_not_its_complement():
+    """Contact from frame 150 to 851 of 1000 (the reviewer's case): the quiet frames are the smallest
+    forces, not those nearest the median (which is the contact force here)."""
+    rng = np.random.default_rng(4)
+    f = rng.normal(scale=5e-3, size=(1000, 3))
+    f[150:851, 2] += 0.5
+    spans, *_ = detect_contacts(f, 500.0)
+    assert [(s.onset, s.end) for s in spans] == [(150, 851)] or (
+        len(spans) == 1 and abs(spans[0].onset - 150) <= 1 and abs(spans[0].end - 851) <= 1
+    ), spans
