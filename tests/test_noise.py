@@ -35,7 +35,7 @@ def test_a_track_puts_torque_noise_only_on_the_joints_it_loads(hand):
     from solver.compliance import contact_torques, track_contacts
 
     take = pressing_take(hand, [Press(0.35, 0.5, 1.0, fingers=("index", "thumb"))], finger_compliance(hand, 5.0))
-    for k, tr in enumerate(take.tracks):
+    for tr in take.tracks:
         found = track_contacts(tr, 500.0)
         ct = contact_torques(hand, take.theta, [tr], [found.spans], noise=[found.noise])
         unloaded = ~hand.ancestors[tr.link]
