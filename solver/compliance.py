@@ -21,7 +21,7 @@ from scipy.stats import t as student_t
 
 from .errors import IcapError, warn_issues
 from .kinematics import HandModel, Pose
-from .noise import TrackNoise, angle_noise, measured_torque_variance, point_noise, torque_noise_variance
+from .noise import TrackNoise, angle_noise, point_noise, torque_noise_variance
 from .onset import ContactSpan, away_from, centred_mean, detect_contacts
 from .trajectory import ContactEvent, InteractionTrajectory, NoiseLevels
 
@@ -129,16 +129,11 @@ class ContactTorques:
     variance: np.ndarray
 
 
-def contact_torques(
-    model, theta, tracks, spans, root=None, *, noise=None, rate=500.0, force_cutoff=None, torque_noise="model"
-):
+def contact_torques(model, theta, tracks, spans, root=None, *, noise=None, rate=500.0, force_cutoff=None):
     """τ(t) = Σ_i J_i(θ, r_i)ᵀ f_i (eq. 2) over the contact spans of each track, zero outside.
 
-    theta (T, n); spans per track [(onset, end) or ContactSpan, ...]; the noise variance of τ
-    ``torque_noise`` "model" from ``noise``, per track [TrackNoise or None]
-    (solver.noise.torque_noise_variance, the default), or "measured" from τ itself
-    (solver.noise.measured_torque_variance: on the validation family it came out 0–20 % off the
-    actual noise per joint, the model within 12 %, and the estimates' bias +1 % against +0.5 %).
+    theta (T, n); spans per track [(onset, end) or ContactSpan, ...]; noise per track [TrackNoise or
+    None]: the variance of τ's noise from it (solver.noise.torque_noise_variance; none for None).
     Inside a span a missing point takes the nearest known point of
     that span (at onset the force is too small to locate the contact).  Forces are low-pass filtered
     (``force_cutoff`` Hz) when given, and have the track's quiet offset (its noise's ``force_offset``)
@@ -162,9 +157,7 @@ def contact_torques(
             pose = Pose(model, theta[a:b], r)
             J = pose.jacobians([tr.link], pts[:, None])[:, 0]  # (W, 3, n)
             per[k, a:b] = np.einsum("win,wi->wn", J, f[a:b])
-            if torque_noise == "measured":
-                var[a:b] += measured_torque_variance(per[k, a:b])
-            elif tn is not None:
+            if tn is not None:
                 loaded = model.ancestors[tr.link]  # only these joints' torques carry this track's noise
                 var[a:b] += torque_noise_variance(J, pose.axes * loaded, f[a:b], tn)
     return ContactTorques(per.sum(axis=0), per, var)
@@ -499,7 +492,6 @@ def estimate_interaction(
     force_cutoff: float | None = None,
     prior: ArrayLike | None = None,
     rule: ValidityRule = ValidityRule(),
-    torque_noise: str = "model",
 ) -> InteractionTrajectory:
     """The interaction trajectory of a capture (§3.3, §3.4): compliance C per contact event from the
     window around its onset, C(t) between events, θr = θ − C τ (eq. 1).
@@ -507,12 +499,11 @@ def estimate_interaction(
     times (T,), theta (T, n) joint angles, tracks [:class:`ContactTrack`], root (T, 4, 4) or None.
     Stages: (1) each track's contact spans and noise (:func:`track_contacts`: onsets at a stated
     false-alarm rate, backdated; solver.noise); (2) τ = Σ Jᵀf and its noise variance
-    (:func:`contact_torques`; ``torque_noise`` "model" from the force and point noise, or "measured"
-    from τ); (3) per event (tracks whose onsets fall in one window fitted together,
-    :func:`event_groups`) the window fit, ``method`` "eiv" (:func:`eiv_window_fit`, unbiased under
-    noisy τ), "ols" (:func:`ols_window_fit`) or a function of the same signature; (4) validity by
-    ``rule`` (:class:`ValidityRule`) and fallbacks (:func:`apply_fallbacks`); (5) C(t)
-    (:func:`compliance_curve`) and θr.
+    (:func:`contact_torques`, from the force and point noise); (3) per event (tracks whose onsets
+    fall in one window fitted together, :func:`event_groups`) the window fit, ``method`` "eiv"
+    (:func:`eiv_window_fit`, unbiased under noisy τ), "ols" (:func:`ols_window_fit`) or a function
+    of the same signature; (4) validity by ``rule`` (:class:`ValidityRule`) and fallbacks
+    (:func:`apply_fallbacks`); (5) C(t) (:func:`compliance_curve`) and θr.
     pre, post (s): the window before and after each onset; degree: of the polynomial standing for θr
     in the window (150 ms each side and cubic: over the first 40 ms the force is only 0.05–0.2 N, too
     little against the noise); prior (n,): C where no event gives a valid value (default 1 rad/(N·m)).
@@ -531,7 +522,6 @@ def estimate_interaction(
         noise=[tc.noise for tc in found],
         rate=rate,
         force_cutoff=force_cutoff,
-        torque_noise=torque_noise,
     )
     window = (int(round(pre * rate)), int(round(post * rate)))
     fit = FITS[method] if isinstance(method, str) else method

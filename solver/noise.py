@@ -14,8 +14,7 @@ the frames used does not inflate it):
 
       var(δτ_j) = J_jᵀ Σ_f J_j + (f × a_j)ᵀ Σ_r (f × a_j)                          (frames in contact)
 
-  and zero out of contact (the estimator sets τ = 0 there).  Or measured from τ itself
-  (:func:`measured_torque_variance`), an option of the estimator.
+  and zero out of contact (the estimator sets τ = 0 there).
 """
 
 from __future__ import annotations
@@ -30,7 +29,6 @@ __all__ = [
     "force_noise",
     "point_noise",
     "torque_noise_variance",
-    "measured_torque_variance",
     "robust_sigma",
 ]
 
@@ -113,26 +111,3 @@ def torque_noise_variance(J, axes, forces, noise):
     lever = np.cross(forces[:, :, None], axes, axis=1)  # (W, 3, n): f × a_j
     from_point = np.einsum("win,ij,wjn->wn", lever, noise.point_cov, lever)
     return from_force + from_point
-
-
-def measured_torque_variance(tau, block=50):
-    """var(δτ) (W, n) measured from τ (W, n) itself over one contact: robust σ² of the second
-    differences / 6 in blocks of ``block`` frames, interpolated between block centres.
-
-    It holds whatever makes τ noisy, correlations included (a sensor's centre of pressure is computed
-    from the same force and moment readings, so its noise is not independent of the force's, which
-    the model of :func:`torque_noise_variance` assumes); the true torque's own second difference at
-    capture rates is far below the noise.  Contacts shorter than 5 frames give zeros."""
-    W, n = tau.shape
-    if W < 5:
-        return np.zeros((W, n))
-    d2 = tau[2:] - 2 * tau[1:-1] + tau[:-2]  # (W - 2, n)
-    edges = np.unique(np.r_[np.arange(0, len(d2), block), len(d2)])
-    if len(edges) > 2 and edges[-1] - edges[-2] < block // 2:  # fold a short last block in
-        edges = np.delete(edges, -2)
-    var = np.array(
-        [(MAD_TO_SIGMA * np.median(np.abs(d2[a:b]), axis=0)) ** 2 / 6.0 for a, b in zip(edges[:-1], edges[1:])]
-    )  # (blocks, n)
-    centres = 0.5 * (edges[:-1] + edges[1:]) + 1
-    t = np.arange(W)
-    return np.stack([np.interp(t, centres, var[:, j]) for j in range(n)], axis=1)

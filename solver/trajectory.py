@@ -79,7 +79,7 @@ class NoiseLevels:
     angle: np.ndarray
     tracks: list = field(default_factory=list)
 
-    def describe(self, model=None, names=None):
+    def describe(self, names=None):
         """Lines for a user: σθ of the joints and σf, σr of each track."""
         a = np.degrees(self.angle)
         out = [f"angle noise σθ {np.median(a):.3f}° median over joints (max {a.max():.3f}°)"] if len(a) else []
