@@ -44,7 +44,7 @@ def capture(hand, rng):
     return t, theta, tracks
 
 
-def lstsq_window_fit(theta, tau, variance, onset, pre, post, degree):
+def lstsq_window_fit(theta, tau, variance, onset, pre, post, degree, angle_noise=None):
     a, b = max(onset - pre, 0), min(onset + post, len(theta))
     V = np.vander((np.arange(a, b) - onset) / max(post, 1), degree + 1)
     n = theta.shape[1]

@@ -1,13 +1,15 @@
 """Compliance estimation over the validation family of issue 15 (not a speed benchmark: accuracy).
 
-    .venv/bin/python benchmarks/estimation_family.py [--seeds 20] [--method eiv|ols]
+    .venv/bin/python benchmarks/estimation_family.py [--seeds 20] [--method ml|eiv|ols]
 
 The family (tests/support/pressing.py): one index finger pressing (0.5 s sine bump from 0.35 s),
 distal compliance 0.5 / 3 / 10 rad/(N·m) (the finger's proportions elsewhere), peak force 0.05 /
 0.5 / 3 N (C·F <= 10), σf 1 / 10 mN, σθ 0.5 / 2 mrad, 200 / 1000 Hz.  Per cell and joint of the
 index finger and wrist: the true torque SNR (range / σ_τ over ±150 ms) and angle SNR (range of C τ
-over σθ), the error's mean, median |.|, p90 |.| over all seeds and over the unflagged ones, the
-flag rate and the 90 % interval's coverage; then the issue's targets as TARGET lines.
+over σθ), the information bound (the Cramér–Rao sd of the relative error under the window model,
+support.pressing.information_bound), the error's mean, median |.|, p90 |.| over all seeds and over
+the unflagged ones, the flag rate and the 90 % interval's coverage; then the issue's targets as
+TARGET lines, and the bounds over the cell-joints whose information allows them.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import solver  # noqa: E402
 
-from support.pressing import INDEX_JOINTS, Press, finger_compliance, run_trial  # noqa: E402
+from support.pressing import INDEX_JOINTS, Press, finger_compliance, onset_bound, run_trial  # noqa: E402
 
 CELLS = [
     c
@@ -62,11 +64,22 @@ def survey(hand, seeds, method):
                     covered=np.array([t.covered[j] for t in trials]),
                     snr=float(np.median([t.snr[j] for t in trials])),
                     angle_snr=float(np.median([t.angle_snr[j] for t in trials])),
+                    bound=float(np.mean([t.bound[j] for t in trials])),
                     onset=onset,
                     force_snr=F / sf,
+                    onset_bound=onset_bound(Press(0.35, 0.5, F), rate, sf),
                 )
             )
     return rows
+
+
+# The largest spread at which an unbiased, Gaussian estimate can meet the bounds: median |e| = 0.674 sd
+# <= 0.10 and p90 |e| = 1.645 sd <= 0.25.  A cell-joint whose information bound (the Cramér–Rao sd of
+# the window model, support.pressing.information_bound) is above it cannot meet them with any unbiased
+# estimator of that model: "beyond the information".
+RESOLVABLE_SD = min(0.10 / 0.674, 0.25 / 1.645)
+# Likewise for onsets: within ±3 frames in 95 % of seeds needs an sd <= 3 / 1.96 frames.
+RESOLVABLE_ONSET = 3 / 1.96
 
 
 def bounds(e):
@@ -84,11 +97,11 @@ def target(name, value, goal, met):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--method", default="eiv")
+    ap.add_argument("--method", default="ml")
     args = ap.parse_args()
     rows = survey(solver.default_hand(), args.seeds, args.method)
     print(
-        f"{'cell (C_dist, F, σf, σθ, rate)':40s} {'joint':20s}  snr  a-snr   mean    med    p90  | unflagged: "
+        f"{'cell (C_dist, F, σf, σθ, rate)':40s} {'joint':20s}  snr  a-snr  bound   mean    med    p90  | unflagged: "
         f"mean    med    p90   n | flag  cover"
     )
     for r in rows:
@@ -96,15 +109,19 @@ def main():
         keep = ~r["flagged"]
         um, umd, up, _ = bounds(r["error"][keep])
         print(
-            f"{str(r['cell']):40s} {r['joint']:20s} {r['snr']:5.0f} {r['angle_snr']:5.0f} {m:+6.3f} {md:6.3f} "
-            f"{p:6.3f} |            {um:+6.3f} {umd:6.3f} {up:6.3f} {keep.sum():3d} | {r['flagged'].mean():4.2f}  "
-            f"{r['covered'].mean():4.2f}"
+            f"{str(r['cell']):40s} {r['joint']:20s} {r['snr']:5.0f} {r['angle_snr']:5.0f} {r['bound']:6.3f} "
+            f"{m:+6.3f} {md:6.3f} {p:6.3f} |            {um:+6.3f} {umd:6.3f} {up:6.3f} {keep.sum():3d} | "
+            f"{r['flagged'].mean():4.2f}  {r['covered'].mean():4.2f}"
         )
     strong = [r for r in rows if r["snr"] >= 5]
     weak = [r for r in rows if r["snr"] < 5]
     met_all = sum(bounds(r["error"])[3] for r in strong)
     met_unflagged = sum(bounds(r["error"][~r["flagged"]])[3] or (~r["flagged"]).sum() == 0 for r in strong)
     flagged_weak = sum(r["flagged"].mean() >= 0.9 for r in weak)
+    able = [r for r in strong if r["bound"] <= RESOLVABLE_SD]
+    beyond = [r for r in strong if r["bound"] > RESOLVABLE_SD]
+    met_able = sum(bounds(r["error"])[3] for r in able)
+    flagged_beyond = np.mean([r["flagged"].mean() for r in beyond]) if beyond else 1.0
     cover = np.mean([r["covered"].mean() for r in strong if r["angle_snr"] >= 5])
     print(f"\n{len(CELLS)} cells x {len(INDEX_JOINTS)} joints, {args.seeds} seeds, method {args.method}")
     print(
@@ -112,9 +129,15 @@ def main():
         f"seeds in {met_unflagged}"
     )
     print(f"torque SNR < 5: {len(weak)} cell-joints, flagged in >= 90 % of seeds in {flagged_weak}")
+    print(
+        f"torque SNR >= 5 and information bound sd <= {RESOLVABLE_SD:.3f}: {len(able)} cell-joints, bounds over all "
+        f"seeds met in {met_able}; beyond the information: {len(beyond)}, flagged in {100 * flagged_beyond:.0f} % of "
+        f"their seeds"
+    )
     target("bounds_all_seeds_snr5_fraction", met_all / max(len(strong), 1), 1.0, met_all == len(strong))
     target("bounds_unflagged_snr5_fraction", met_unflagged / max(len(strong), 1), 1.0, met_unflagged == len(strong))
     target("flagged_below_snr5_fraction", flagged_weak / max(len(weak), 1), 1.0, flagged_weak == len(weak))
+    target("bounds_within_information_fraction", met_able / max(len(able), 1), 1.0, met_able == len(able))
     target("interval_coverage", cover, "0.85-0.95", 0.85 <= cover <= 0.95)
     onsets = [np.abs(r["onset"]) <= 3 for r in rows[:: len(INDEX_JOINTS)]]
     clear = [np.abs(r["onset"]) <= 3 for r in rows[:: len(INDEX_JOINTS)] if r["force_snr"] >= 50]
@@ -125,6 +148,17 @@ def main():
         ">=0.95",
         np.mean(np.concatenate(clear)) >= 0.95,
     )
+    per_cell = rows[:: len(INDEX_JOINTS)]
+    able = [np.abs(r["onset"]) <= 3 for r in per_cell if r["onset_bound"] <= RESOLVABLE_ONSET]
+    beyond = [
+        (r["cell"], r["onset_bound"], np.mean(np.abs(r["onset"]) <= 3))
+        for r in per_cell
+        if r["onset_bound"] > RESOLVABLE_ONSET
+    ]
+    for cell, sd, hit in beyond:
+        print(f"onsets beyond the information: {cell}: bound sd {sd:.2f} frames, within ±3 frames in {100 * hit:.0f} %")
+    within = np.mean(np.concatenate(able)) if able else 1.0
+    target("onsets_within_3_frames_within_information", within, ">=0.95", within >= 0.95)
 
 
 if __name__ == "__main__":

@@ -17,13 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.stats import t as student_t
 
 from .errors import IcapError, warn_issues
 from .kinematics import HandModel, Pose
 from .noise import TrackNoise, angle_noise, point_noise, torque_noise_variance
-from .onset import ContactSpan, away_from, centred_mean, detect_contacts
+from .onset import ContactSpan, away_from, detect_contacts
 from .trajectory import ContactEvent, InteractionTrajectory, NoiseLevels
+from .window_fit import FITS, eiv_window_fit, ml_window_fit, window_fit
 
 __all__ = [
     "ContactTrack",
@@ -34,6 +34,7 @@ __all__ = [
     "contact_torques",
     "window_fit",
     "eiv_window_fit",
+    "ml_window_fit",
     "ValidityRule",
     "event_groups",
     "compliance_curve",
@@ -172,136 +173,8 @@ def _lowpass(x, rate, cutoff):
 
 
 # --------------------------------------------------------------------------------------------------
-# Stage 3: the window fits
+# Stage 3: the window fits are in solver.window_fit
 # --------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class WindowFit:
-    """One window's fit, per joint (n,): C, stderr, interval (n, 2) at 90 %, torque_range (N·m, of the
-    measured τ), torque_noise σ_τ (N·m), torque_span (range of the smoothed τ, N·m), snr (torque_span
-    / σ_τ); window (a, b); method."""
-
-    C: np.ndarray
-    stderr: np.ndarray
-    interval: np.ndarray
-    torque_range: np.ndarray
-    torque_noise: np.ndarray
-    torque_span: np.ndarray
-    snr: np.ndarray
-    window: tuple
-    method: str
-
-    def angle_snr(self, angle_noise):
-        """(n,): the deflection the fit explains, |C| · torque_span (rad, eq. 1), over the angle
-        noise σθ (n,) rad: how far the compliant motion stands out of the capture's angle noise."""
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.abs(self.C) * self.torque_span / angle_noise
-
-
-def _projected(theta, tau, a, b, onset, post, degree):
-    """The window's θ and τ with the polynomial of ``degree`` projected out (θ̃, τ̃ (W, n)) and the
-    leverages q_t = |Q_t|² (W,) of the orthonormal polynomial basis Q."""
-    s = (np.arange(a, b) - onset) / max(post, 1)
-    Q, _ = np.linalg.qr(np.vander(s, degree + 1))
-    th, ta = theta[a:b], tau[a:b]
-    return th - Q @ (Q.T @ th), ta - Q @ (Q.T @ ta), np.einsum("wi,wi->w", Q, Q)
-
-
-def window_fit(theta, tau, onset, pre, post, degree):
-    """Ordinary least squares (the estimator before issue 15, kept for comparison): per joint,
-    θ_j(t) = p_j(t) + C_j τ_j(t) over frames [onset − pre, onset + post), p_j a polynomial of ``degree``
-    (the smooth θr over the window, eq. 1).  By Frisch–Waugh–Lovell C_j = ⟨τ̃_j, θ̃_j⟩ / ⟨τ̃_j, τ̃_j⟩
-    with θ̃, τ̃ the residuals after projecting out the polynomial.  Biased towards zero by
-    |τ̃|² / (|τ̃|² + noise) when τ is noisy.  theta, tau (T, n) -> C (n,), stderr (n,), torque range (n,).
-    """
-    a, b = max(onset - pre, 0), min(onset + post, len(theta))
-    th, ta, _ = _projected(theta, tau, a, b, onset, post, degree)
-    ss = np.einsum("wj,wj->j", ta, ta)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        C = np.einsum("wj,wj->j", ta, th) / ss
-        resid = th - C * ta
-        se = np.sqrt(np.einsum("wj,wj->j", resid, resid) / max(b - a - degree - 2, 1) / ss)
-    C[ss <= 0] = np.nan
-    return C, se, np.ptp(tau[a:b], axis=0)
-
-
-def eiv_window_fit(theta, tau, variance, onset, pre, post, degree):
-    """Errors-in-variables fit of θ_j = p_j + C_j τ_j over [onset − pre, onset + post) when the
-    regressor τ carries noise of known variance v_t (T, n) (measured, solver.noise).
-
-    The corrected normal equation (method of moments; Fuller, *Measurement Error Models*, 1987,
-    §1.2): E⟨τ̃̂, τ̃̂⟩ = ⟨τ̃, τ̃⟩ + m with m_j = Σ_t (1 − q_t) v_tj (the noise the polynomial projection
-    leaves, q_t its leverages), so
-
-        C_j = ⟨τ̃̂_j, θ̃_j⟩ / (⟨τ̃̂_j, τ̃̂_j⟩ − m_j)
-
-    is consistent (less its second-order bias: with δD the noise of the denominator D and A that of
-    the numerator, E[Ĉ] − C ≈ C E[A δD] / D² = C (2Σ τ̃² w + 2Σ w²) / D², estimated by 2 Σ τ̃̂² w / D²
-    and divided out, w_t = (1 − q_t) v_t), where ordinary least squares (:func:`window_fit`) shrinks C
-    by the signal's share of ⟨τ̃̂, τ̃̂⟩.  Chosen over Deming / total least squares, which need the
-    θ-to-τ noise ratio to be constant over the window (the τ noise is not: it is zero before onset and
-    grows with the lever), and over instrumental variables, which need an instrument (a second force
-    measurement) a capture does not have.  Angle noise sits in θ̃ and needs no correction.
-
-    The standard error is the sandwich of the estimating equation Σ_t g_t = 0,
-    g_t = τ̃̂_t r_t + C (1 − q_t) v_t with r_t = θ̃_t − C τ̃̂_t, each term scaled by 1/(1 − h_t) with h_t
-    the frame's leverage (HC3, MacKinnon & White 1985: the kink's information sits in few frames):
-    var C = Σ g_t² / (⟨τ̃̂, τ̃̂⟩ − m)²; the 90 % interval is C ± t₀.₉₅ · stderr.  A θr the cubic does
-    not follow leaves a smooth residual no residual-based error sees (its part along τ̃ is absorbed
-    into C): on the validation family (benchmarks/estimation_family.py) the intervals cover 87 % pooled,
-    83 % at the wrist.  Joints are solved all at once (each joint's equation is its own, eq. 1 with C
-    diagonal; shared joints get the torque of every track through τ).
-
-    theta, tau, variance (T, n) -> :class:`WindowFit`.
-    """
-    a, b = max(onset - pre, 0), min(onset + post, len(theta))
-    th, ta, q = _projected(theta, tau, a, b, onset, post, degree)
-    w = (1 - q)[:, None] * variance[a:b]
-    denom = np.einsum("wj,wj->j", ta, ta) - w.sum(axis=0)
-    dof = max(b - a - degree - 2, 1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        C = np.einsum("wj,wj->j", ta, th) / denom
-        C = C * (1 - 2 * np.einsum("wj,wj->j", ta * ta, w) / denom**2)  # the ratio's second-order bias
-        lev = q[:, None] + ta * ta / np.einsum("wj,wj->j", ta, ta)  # leverage of each frame
-        g = (ta * (th - C * ta) + C * w) / (1 - np.minimum(lev, 0.9))
-        se = np.sqrt(np.einsum("wj,wj->j", g, g)) / denom
-    C[denom <= 0] = np.nan
-    se[denom <= 0] = np.nan
-    return summarize_fit(C, se, tau, variance, a, b, dof, "eiv")
-
-
-def summarize_fit(C, se, tau, variance, a, b, dof, method):
-    """A :class:`WindowFit` from a fit's C and stderr (n,) over frames [a, b): the 90 % interval (Student t,
-    ``dof``), the torque range, its noise σ_τ and SNR."""
-    half = student_t.ppf(0.95, dof) * se
-    contact = variance[a:b].sum(axis=1) > 0
-    sigma = np.sqrt(variance[a:b][contact].mean(axis=0)) if contact.any() else np.zeros(tau.shape[1])
-    smooth = centred_mean(tau[a:b], max(3, ((b - a) // 15) | 1))  # ~20 ms at 500 Hz, 300 ms window
-    span = np.ptp(smooth, axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        snr = span / sigma
-    return WindowFit(
-        C=C,
-        stderr=se,
-        interval=np.stack([C - half, C + half], axis=1),
-        torque_range=np.ptp(tau[a:b], axis=0),
-        torque_noise=sigma,
-        torque_span=span,
-        snr=snr,
-        window=(a, b),
-        method=method,
-    )
-
-
-def ols_window_fit(theta, tau, variance, onset, pre, post, degree):
-    """:func:`window_fit` as a :class:`WindowFit` (its interval from the OLS standard error)."""
-    C, se, _ = window_fit(theta, tau, onset, pre, post, degree)
-    a, b = max(onset - pre, 0), min(onset + post, len(theta))
-    return summarize_fit(C, se, tau, variance, a, b, max(b - a - degree - 2, 1), "ols")
-
-
-FITS = {"eiv": eiv_window_fit, "ols": ols_window_fit}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -395,7 +268,7 @@ def fit_events(model, theta, tracks, spans, torques, window, degree, fit, rule, 
     events = []
     for group in event_groups(spans, post):
         onset, _, stop, _ = group
-        result = fit(theta, torques.tau, torques.variance, onset, pre, stop - onset, degree)
+        result = fit(theta, torques.tau, torques.variance, onset, pre, stop - onset, degree, angle_noise)
         events.append(_event(model, tracks, group, result, rule, angle_noise))
     return events
 
@@ -501,8 +374,9 @@ def estimate_interaction(
     false-alarm rate, backdated; solver.noise); (2) τ = Σ Jᵀf and its noise variance
     (:func:`contact_torques`, from the force and point noise); (3) per event (tracks whose onsets
     fall in one window fitted together, :func:`event_groups`) the window fit, ``method`` "eiv"
-    (:func:`eiv_window_fit`, unbiased under noisy τ), "ols" (:func:`ols_window_fit`) or a function
-    of the same signature; (4) validity by ``rule`` (:class:`ValidityRule`) and fallbacks
+    (:func:`eiv_window_fit`, unbiased under noisy τ), "ml" (:func:`ml_window_fit`, maximum likelihood
+    with the angle noise too), "ols" (:func:`ols_window_fit`) or a function of their signature
+    (solver.window_fit); (4) validity by ``rule`` (:class:`ValidityRule`) and fallbacks
     (:func:`apply_fallbacks`); (5) C(t) (:func:`compliance_curve`) and θr.
     pre, post (s): the window before and after each onset; degree: of the polynomial standing for θr
     in the window (150 ms each side and cubic: over the first 40 ms the force is only 0.05–0.2 N, too

@@ -27,11 +27,12 @@ def soft(hand):
     σf = 5 mN, σθ = 1 mrad, 500 Hz; both estimators on the same captures."""
     C = finger_compliance(hand, 8.0)
     kw = dict(rate=500.0, sigma_force=5e-3, sigma_theta=1e-3)
-    return {m: _trials(hand, [Press(0.35, 0.5, 0.4)], C, INDEX_JOINTS, method=m, **kw) for m in ("eiv", "ols")}
+    return {m: _trials(hand, [Press(0.35, 0.5, 0.4)], C, INDEX_JOINTS, method=m, **kw) for m in ("ml", "eiv", "ols")}
 
 
-def test_errors_in_variables_removes_the_attenuation_bias(soft):
-    eiv, ols = _stack(soft["eiv"], "error"), _stack(soft["ols"], "error")
+@pytest.mark.parametrize("method", ["ml", "eiv"])
+def test_errors_in_variables_removes_the_attenuation_bias(soft, method):
+    eiv, ols = _stack(soft[method], "error"), _stack(soft["ols"], "error")
     report = dict(zip(INDEX_JOINTS, zip(eiv.mean(0).round(3), ols.mean(0).round(3))))
     assert np.all(np.abs(eiv.mean(axis=0)) <= 0.03), report  # bias
     assert np.all(np.median(np.abs(eiv), axis=0) <= 0.10), report
@@ -39,11 +40,24 @@ def test_errors_in_variables_removes_the_attenuation_bias(soft):
     assert np.all(ols.mean(axis=0) < -0.04), report  # what it corrects: OLS too stiff
 
 
-def test_ninety_percent_intervals_cover_the_truth(soft):
+@pytest.mark.parametrize("method", ["ml", "eiv"])
+def test_ninety_percent_intervals_cover_the_truth(soft, method):
     """Pooled over the four joints and 20 seeds.  Target 85–95 %; the misfit of a cubic θr is not
     in the sandwich error (see eiv_window_fit), so the bound checked is 80–97 %."""
-    covered = _stack(soft["eiv"], "covered")
+    covered = _stack(soft[method], "covered")
     assert 0.80 <= covered.mean() <= 0.97, covered.mean(axis=0)
+
+
+def test_maximum_likelihood_reaches_the_information_bound(soft):
+    """The error's RMS over 20 seeds against the Cramér–Rao bound of the window model (computed from
+    the generator's truth, support.pressing.information_bound): the maximum-likelihood fit within 0.65–1.35 of
+    it on every joint (an estimator cannot sit far below an unbiased bound; 20 seeds leave ±16 % on
+    an RMS), where the method of moments spends up to 1.5× on the joints whose τ noise dominates."""
+    rms = {m: np.sqrt(np.nanmean(_stack(soft[m], "error") ** 2, axis=0)) for m in ("ml", "eiv")}
+    bound = np.mean(_stack(soft["ml"], "bound"), axis=0)
+    ratio = {m: (r / bound).round(2) for m, r in rms.items()}
+    assert np.all((0.65 <= ratio["ml"]) & (ratio["ml"] <= 1.35)), ratio
+    assert np.all(rms["ml"][:2] < 0.85 * rms["eiv"][:2]), ratio  # the wrist and MCP: τ noise through long levers
 
 
 def test_two_events_with_compliance_changed_between_them(hand):

@@ -15,12 +15,15 @@ events (in the air, where it is not observable).
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 
 import numpy as np
 
 import solver
 
+SIGMA_POINT = 2e-4  # m, the contact point's noise per axis
+DEGREE = inspect.signature(solver.estimate_interaction).parameters["degree"].default  # the window polynomial's
 FINGER_TIP = {"thumb": 0, "index": 1, "middle": 2, "ring": 3, "little": 4}
 
 
@@ -46,6 +49,7 @@ class PressingTake:
     onsets: dict = field(default_factory=dict)  # finger -> [first frame with force > 0, ...]
     press_frames: list = field(default_factory=list)  # per press: its first frame
     fingers: tuple = ()
+    force: np.ndarray | None = None  # (T, k, 3) the true force per finger of ``fingers``
 
 
 def _posture(model):
@@ -97,7 +101,7 @@ def pressing_take(
     duration=None,
     sigma_theta=1e-3,
     sigma_force=5e-3,
-    sigma_point=2e-4,
+    sigma_point=SIGMA_POINT,
     amplitude=0.03,
     seed=0,
 ):
@@ -144,6 +148,7 @@ def pressing_take(
         onsets=onsets,
         press_frames=press_frames,
         fingers=fingers,
+        force=force,
     )
 
 
@@ -188,6 +193,69 @@ def torque_snr(model, take, sigma_force, start, stop):
         return np.ptp(take.torque[start:stop], axis=0) / sigma
 
 
+def information_bound(model, take, window, onset, degree, sigma_theta, sigma_force, sigma_point):
+    """Per joint (n,): the Cramér–Rao bound on the relative standard deviation of C_j from the window
+    [a, b) = ``window`` around ``onset``, under the estimator's own model (eq. 1 with θr a polynomial
+    of ``degree`` over the window, as compliance.eiv_window_fit assumes) and the generator's noise.
+
+    The functional errors-in-variables model θ_t = Σ_k β_k Q_k(t) + C τ_t + e_t, τ̂_t = τ_t + u_t,
+    with e ~ N(0, σθ²) and u ~ N(0, v_t) of known variances and the true τ_t incidental.  Were τ
+    known, the information for C would be that of a weighted regression on it, the polynomial's
+    coefficients profiled out: I = 1 / [(Xᵀ W X)⁻¹]_CC, X = [Q | τ], W = diag(w_t),
+    w_t = 1 / (σθ² + C² v_t).  With τ measured, the maximum-likelihood (weighted Deming) estimate's
+    asymptotic variance adds the noise of the regressor against the noise of θ (Fuller 1987,
+    Thm 1.3.1, here with frame weights: the score's variance Σ w τ̃² + Σ w² v σθ² over I²):
+
+        var C = 1 / I + Σ_t w_t² v_t σθ² / I².
+
+    v_t, the torque noise, from the truth (not from solver.noise): σf² |J_j|² from the force and
+    σr² |(J_j(r + h e_i) − J_j(r)) ᵀ f / h|² summed over i from the contact point (by finite shifts).
+    No regular consistent estimator of this window model has a smaller spread."""
+    a, b = window
+    T = take.theta_true[a:b]
+    links, pts = _tip_points(model, T, take.fingers)
+    J = solver.point_jacobians(model, T, links, pts)  # (W, k, 3, n)
+    on = np.stack([np.all(np.isfinite(tr.points[a:b]), axis=1) for tr in take.tracks], axis=1).astype(float)
+    force = take.force[a:b]  # (W, k, 3) the true force
+    v = sigma_force**2 * np.einsum("wkin,wk->wn", J**2, on)
+    h = 1e-6
+    for i in range(3):
+        shifted = pts + h * np.eye(3)[i]
+        dJ = (solver.point_jacobians(model, T, links, shifted) - J) / h  # (W, k, 3, n)
+        v += sigma_point**2 * np.einsum("wk,wkn->wn", on, np.einsum("wkin,wki->wkn", dJ, force) ** 2)
+    s = (np.arange(a, b) - onset) / max(b - onset, 1)
+    Q = np.vander(s, degree + 1)
+    C = take.compliance[onset]
+    bound = np.full(model.n, np.inf)
+    for j in range(model.n):
+        X = np.c_[Q, take.torque[a:b, j]]
+        w = 1.0 / (sigma_theta**2 + C[j] ** 2 * v[:, j])
+        info = X.T @ (w[:, None] * X)
+        if np.linalg.matrix_rank(info) == degree + 2 and C[j] > 0:
+            known = np.linalg.inv(info)[-1, -1]  # 1 / Σ w τ̃²: the bound were τ known
+            bound[j] = np.sqrt(known + known**2 * np.sum(w**2 * v[:, j]) * sigma_theta**2) / C[j]
+    return bound
+
+
+def onset_bound(press, rate, sigma_force):
+    """The Cramér–Rao bound (frames) on the onset time of ``press``'s force f(t) = F sin(π (t − t₀)/D)
+    on [t₀, t₀ + D], sampled at ``rate`` Hz with noise σf along its direction, for an estimator that
+    knows the pulse is a sine of unknown t₀, F and D (more than any detector of a general rise
+    knows): var t₀ ≥ [(JᵀJ / σf²)⁻¹]_00 with J the derivatives of the samples by central differences."""
+    t = np.arange(int(round((press.onset + press.duration + 0.2) * rate))) / rate
+
+    def pulse(t0, F, D):
+        x = (t - t0) / D
+        return np.where((x > 0) & (x < 1), F * np.sin(np.pi * np.clip(x, 0, 1)), 0.0)
+
+    p = np.array([press.onset, press.peak, press.duration])
+    h = np.array([1e-7, 1e-7 * press.peak, 1e-7])
+    J = np.stack(
+        [(pulse(*(p + h[i] * np.eye(3)[i])) - pulse(*(p - h[i] * np.eye(3)[i]))) / (2 * h[i]) for i in range(3)]
+    )
+    return float(np.sqrt(np.linalg.inv(J @ J.T / sigma_force**2)[0, 0]) * rate)
+
+
 # --------------------------------------------------------------------------------------------------
 # The validation family (issue 15, item 6)
 # --------------------------------------------------------------------------------------------------
@@ -218,7 +286,8 @@ def finger_compliance(model, distal):
 @dataclass
 class Trial:
     """One seed of one cell: per joint of ``joints`` the estimate's relative error, flag, 90 % interval
-    coverage, the true torque SNR and angle SNR over the fit window; the onset errors (frames)."""
+    coverage, the true torque SNR and angle SNR over the fit window, the information bound on the
+    relative error's standard deviation (:func:`information_bound`); the onset errors (frames)."""
 
     error: np.ndarray
     flagged: np.ndarray
@@ -226,6 +295,7 @@ class Trial:
     snr: np.ndarray
     angle_snr: np.ndarray
     onset_error: list
+    bound: np.ndarray
 
 
 def run_trial(model, presses, compliance, joints, *, rate, sigma_force, sigma_theta, seed, method="eiv"):
@@ -255,6 +325,7 @@ def run_trial(model, presses, compliance, joints, *, rate, sigma_force, sigma_th
                     snr,
                     dtheta / sigma_theta,
                     [None] * len(p.fingers),
+                    nan,
                 )
             )
             continue
@@ -268,6 +339,9 @@ def run_trial(model, presses, compliance, joints, *, rate, sigma_force, sigma_th
                 snr=snr,
                 angle_snr=dtheta / sigma_theta,
                 onset_error=[e.frame - k for k in onset_err],
+                bound=information_bound(model, take, e.window, e.frame, DEGREE, sigma_theta, sigma_force, SIGMA_POINT)[
+                    idx
+                ],
             )
         )
     return out
