@@ -15,6 +15,15 @@ takes; where on its bone each marker sits is fitted from the recording.
   distal flexions are then not determined separately and are held, see :func:`solver.solve_ik`).
 
 Bones resolve to links with :func:`bone_link` ("forearm" or "root": the root frame).
+
+:func:`marker_protocol` returns an :class:`Assignment`: the dict, plus the protocol's *nominal places*
+of the markers whose place on the hand the layout fixes (``Assignment.places``: the glove's and the
+clusters' three hand-back markers, in the palm frame of the built-in hand, :func:`solver.default_hand`
+at 0.19 m; scaled with the fitted hand).  :func:`solver.fit_subject` holds those markers' offsets
+near them by a Gaussian prior of standard deviation :data:`PLACE_SIGMA` (a glove's markers sit within
+a few mm of where the layout puts them).  Without it the palm's rotation about the flexion axis is
+nearly a gauge of the fit: it trades with every MCP flexion, and only the palm markers' nominal
+plane pins it.
 """
 
 from __future__ import annotations
@@ -23,10 +32,19 @@ import re
 
 from .errors import IcapError
 
-__all__ = ["PROTOCOLS", "bone_link", "bones", "marker_protocol"]
+__all__ = ["PLACE_SIGMA", "PROTOCOLS", "Assignment", "bone_link", "bones", "marker_protocol"]
 
 _FINGERS = ("index", "middle", "ring", "little")
 _HAND_BACK = {"hand_radial": "palm", "hand_ulnar": "palm", "hand_proximal": "palm"}
+# Where a glove puts its hand-back markers: palm frame of the built-in 0.19 m hand (x distal, y radial,
+# z dorsal; m): over the index and the little metacarpal heads and over the carpus on the middle ray;
+# marker centres ~12 mm above the skin (a marker on its base plate).
+_HAND_BACK_PLACES = {
+    "hand_radial": (0.075, 0.025, 0.021),
+    "hand_ulnar": (0.069, -0.032, 0.018),
+    "hand_proximal": (0.023, 0.0, 0.023),
+}
+PLACE_SIGMA = 0.003  # m: how far a marker sits from its nominal place (a glove's placement error)
 
 
 def _glove():
@@ -55,6 +73,18 @@ def _tips():
 
 
 PROTOCOLS = {"glove": _glove(), "dorsal_clusters": _dorsal(), "tip_only": _tips()}
+PLACES = {"glove": _HAND_BACK_PLACES, "dorsal_clusters": _HAND_BACK_PLACES, "tip_only": _HAND_BACK_PLACES}
+
+
+class Assignment(dict):
+    """``{marker name: bone name}`` (a dict) with ``places``: ``{marker name: (3,) nominal offset in
+    its bone's link frame (m) for the built-in 0.19 m hand}`` for the markers a protocol places, and
+    ``protocol``, its name.  A plain dict is an assignment without places."""
+
+    def __init__(self, mapping=(), places=None, protocol=""):
+        super().__init__(mapping)
+        self.places = {k: tuple(map(float, v)) for k, v in (places or {}).items() if k in self}
+        self.protocol = protocol
 
 
 def _norm(s):
@@ -66,21 +96,24 @@ def marker_protocol(name, names=None):
     "tip_only"; spaces and dashes allowed).  With ``names`` (a capture's marker names), each template
     marker is matched to the capture name that equals it or ends with it, ignoring case and
     punctuation (so ``"RH:Index_Distal"`` matches ``index_distal``), and the capture's names are
-    returned.  IcapError naming the protocol, or the template markers the capture lacks."""
+    returned.  -> :class:`Assignment` (a dict, with the protocol's nominal ``places``).  IcapError
+    naming the protocol, or the template markers the capture lacks."""
     key = _norm(name)
     table = {_norm(k): k for k in PROTOCOLS}
     if key not in table:
         raise IcapError(f"unknown marker protocol {name!r}; known: {', '.join(PROTOCOLS)}")
-    template = PROTOCOLS[table[key]]
+    template, places = PROTOCOLS[table[key]], PLACES[table[key]]
     if names is None:
-        return dict(template)
+        return Assignment(template, places, table[key])
     normed = [(_norm(n), n) for n in names]
-    out, missing = {}, []
+    out, missing, placed = {}, [], {}
     for marker, bone in template.items():
         k = _norm(marker)
         hits = [n for nn, n in normed if nn == k] or [n for nn, n in normed if nn.endswith(k)]
         if len(hits) == 1:
             out[hits[0]] = bone
+            if marker in places:
+                placed[hits[0]] = places[marker]
         else:
             missing.append(marker if not hits else f"{marker} (ambiguous: {', '.join(hits)})")
     if missing:
@@ -88,7 +121,7 @@ def marker_protocol(name, names=None):
             f"marker protocol {table[key]!r}: the capture has no marker for "
             f"{', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''}"
         )
-    return out
+    return Assignment(out, placed, table[key])
 
 
 def bones(model):

@@ -29,7 +29,7 @@ from .hand import HAND_LENGTH, default_hand
 from .ik import _column_groups, _lm, _Problem, _start, full_jacobian
 from .kinematics import HandModel, Sphere, world_poses
 from .markerset import MarkerSet, place_markers
-from .protocols import bone_link
+from .protocols import PLACE_SIGMA, bone_link
 from .spatial import (
     invert_transform,
     make_transform,
@@ -85,6 +85,7 @@ class _Subject:
     root: np.ndarray = None
     held: np.ndarray = None
     prob_groups: list = None
+    places: np.ndarray = None
     issues: list = field(default_factory=list)
 
 
@@ -105,7 +106,9 @@ def _setup(capture, assignment, model):
         except IcapError as e:
             raise IcapError(f"marker {name!r}: {e}") from None
     target = capture.markers[:, [cap_names.index(n) for n in names]]
-    return _Subject(capture.source, names, np.array(links, np.int64), target)
+    known = getattr(assignment, "places", None) or {}
+    places = np.array([known.get(n, (np.nan,) * 3) for n in names], float).reshape(-1, 3)
+    return _Subject(capture.source, names, np.array(links, np.int64), target, places=places)
 
 
 def _choose_frames(st, frames, n_frames):
@@ -282,6 +285,10 @@ def _initial_palm(st, model):
         zz /= np.linalg.norm(zz)
         R = np.column_stack([np.cross(y, zz), y, zz])
         t = C.mean(axis=0) - s * R @ M.mean(axis=0)
+        placed = base & ~np.isnan(st.places[:, 0])
+        if placed.sum() >= 3:  # the layout's nominal places of the palm markers fix the palm frame
+            T_pr = rigid_fit(s * _hand_scale(model) * st.places[placed], ref[placed[base]])
+            R, t = T_pr[:3, :3], T_pr[:3, 3]
     else:
         st.issues.append(
             "fewer than two finger markers turn about a fixed joint (e.g. tip-only): the palm "
@@ -308,7 +315,10 @@ def _initial_offsets(st, offsets):
     skin; that is also their prior (weights ``_W_ALONG``, ``_W_SIDE``, ``_W_UP`` per axis of the link
     frame).  A single marker on a bone is otherwise free to turn about the joint's axis with the
     joint angle absorbing it (the joint's zero is not in the data): the prior on the marker's height
-    and side fixes that gauge.  Palm markers: a weak isotropic prior (``_W_OFF``)."""
+    and side fixes that gauge.  Palm markers: a weak isotropic prior (``_W_OFF``) at their start.  A
+    marker with a nominal place (``st.places``, scaled by the hand scale): prior there, weight
+    ``_NOISE / PLACE_SIGMA`` (the Gaussian prior of standard deviation PLACE_SIGMA, in units of the
+    data's residual)."""
     st.w_off = np.full(offsets.shape, _W_OFF)
     for k in np.flatnonzero(np.isnan(offsets[:, 0])):
         link = st.links[k]
@@ -316,7 +326,24 @@ def _initial_offsets(st, offsets):
         st.w_off[k] = (_W_ALONG, _W_SIDE, _W_UP)
     st.offsets = offsets
     st.prior_off = offsets.copy()
+    placed = ~np.isnan(st.places[:, 0])
+    st.prior_off[placed] = st.places[placed] * _hand_scale(st.model)
+    st.w_off[placed] = _NOISE / PLACE_SIGMA
     st.joints, st.u, st.prior_len = length_joints(st.model)
+
+
+def _hand_scale(model):
+    """The model's size against the built-in hand's: the ratio of their middle-finger ray lengths
+    (metacarpal + proximal + middle phalanx), 1 where the model has no middle finger."""
+    ref = default_hand()
+    names = [n for n in ("middle_proximal.abd", "middle_middle.flex", "middle_distal.flex") if n in model.names]
+    if not names:
+        return 1.0
+    size = [np.linalg.norm(m.offsets[[m.index(n) for n in names], :3, 3], axis=1).sum() for m in (model, ref)]
+    return float(size[0] / size[1])
+
+
+_STIFF = 30.0
 
 
 def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
@@ -393,6 +420,7 @@ _W_LEN = 0.01  # prior weight: a 10 % length change costs like 1 mm of one marke
 _W_OFF = 0.02  # prior weight on palm marker offsets: 1 cm away from the start costs like 0.2 mm
 _W_ALONG, _W_SIDE, _W_UP = 0.01, 0.1, 0.15  # finger markers: ~0.3 mm noise per 30 / 3 / 2 mm off the midline
 _HEIGHT = 0.002  # a finger marker's centre above the skin (m)
+_NOISE = 3e-4  # m: the data's residual per coordinate the priors are weighed against (noise + model error)
 
 
 def _shared_jacobian(st, W, P, links):
@@ -439,7 +467,10 @@ def _ba_step(st, lam):
     Jp = full_jacobian(prob, x, P, A) * w
     Js = _shared_jacobian(st, W, P, st.links) * w
     lo, hi = model.limits.T
-    hold = np.concatenate([np.zeros((F, 6), bool), st.held[None] | (np.abs(Jp[:, :, 6:]).sum(axis=1) < 1e-12)], 1)
+    g_th = np.einsum("fri,fr->fi", Jp[:, :, 6:], e)
+    at_limit = ((st.theta <= lo + 1e-9) & (g_th < 0)) | ((st.theta >= hi - 1e-9) & (g_th > 0))
+    hold = st.held[None] | (np.abs(Jp[:, :, 6:]).sum(axis=1) < 1e-12) | at_limit
+    hold = np.concatenate([np.zeros((F, 6), bool), hold], 1)
     Jp *= ~hold[:, None, :]
     Hpp = np.swapaxes(Jp, 1, 2) @ Jp
     d = np.einsum("fii->fi", Hpp)
@@ -491,12 +522,17 @@ def _bundle_adjust(st, iters, rtol=1e-6):
     return cost
 
 
+_GAUGE_Q = 0.03  # the fraction of fitted frames each side that may leave the limits (misfits)
+
+
 def _fix_gauges(st, steps=721):
     """Exact gauge moves.  Markers on a link whose descendants carry none can turn about that link's
     hinge axis a with the hinge angle taking up the turn: ``o' = Rot(a, −φ) o``, ``θ' = θ + φ`` leaves
     every marker where it is.  The data cannot choose φ, only the offset prior can, and a damped
     solver drifts along such a direction very slowly; so φ is set here directly: the φ minimising the
-    prior ``Σ |w (o' − o⁰)|²`` with θ + φ inside the limits on every fitted frame."""
+    prior ``Σ |w (o' − o⁰)|²`` with θ + φ inside the limits on all but the ``_GAUGE_Q`` fraction of
+    fitted frames at either end (frames that sit at a limit in a wrong fit must not block the move;
+    they are clipped and refitted)."""
     from .spatial import rotation_about_axis
 
     model, lo, hi = st.model, st.model.limits[:, 0], st.model.limits[:, 1]
@@ -509,8 +545,8 @@ def _fix_gauges(st, steps=721):
         if has[below].any():
             continue
         ks = np.flatnonzero(st.links == link)
-        th = st.theta[:, link]
-        ok = (th.min() + phis >= lo[link] - 1e-9) & (th.max() + phis <= hi[link] + 1e-9)
+        th = np.quantile(st.theta[:, link], [_GAUGE_Q, 1 - _GAUGE_Q])
+        ok = (th[0] + phis >= lo[link] - 1e-9) & (th[1] + phis <= hi[link] + 1e-9)
         if not ok.any():
             continue
         cost = np.full(steps, np.inf)
@@ -520,7 +556,7 @@ def _fix_gauges(st, steps=721):
         best = int(np.argmin(cost))
         R = rotation_about_axis(model.axes[link], -phis[best])
         st.offsets[ks] = st.offsets[ks] @ R.T
-        st.theta[:, link] += phis[best]
+        st.theta[:, link] = np.clip(st.theta[:, link] + phis[best], lo[link], hi[link])
 
 
 def _trim(st, factor=5.0, floor=0.005, quiet=False):
@@ -589,7 +625,15 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, i
     st = _setup(capture, assignment, base_model)
     _choose_frames(st, frames, n_frames)
     offsets = _initial_palm(st, base_model)
-    st = _best_flexion_zero(st, offsets)
+    placed = ~np.isnan(st.places[:, 0])
+    if placed.sum() >= 3:
+        st = _best_flexion_zero(st, offsets, angles=(0,))
+        w = st.w_off[placed].copy()
+        st.w_off[placed] = w * _STIFF
+        _bundle_adjust(st, iterations // 2)
+        st.w_off[placed] = w
+    else:
+        st = _best_flexion_zero(st, offsets)
     _bundle_adjust(st, iterations // 2)
     _fix_gauges(st)
     if _reseed(st):
