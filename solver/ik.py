@@ -577,7 +577,8 @@ def _seams(st, passes=4):
 def _drop_chains(st):
     """In a frame where a marker was dropped as an outlier, the other markers of its chain (those on
     links that the dropped marker's joints move) are set aside too: the solve bent that chain towards
-    the bad marker, so its joints are taken from the neighbouring frames instead (:func:`_fill_gaps`)."""
+    the bad marker, so its joints are taken from the neighbouring frames instead (:func:`_fill_gaps`);
+    the root and the other chains are re-solved from the markers left (the bad marker tilted them too)."""
     dropped = st.seen & ~st.used
     st.dropped = dropped
     if not dropped.any():
@@ -589,7 +590,15 @@ def _drop_chains(st):
     share = (moves.astype(np.int32) @ moves.T.astype(np.int32)) > 0  # (m, m) markers sharing a joint
     st.used &= ~((dropped.astype(np.int32) @ share.astype(np.int32)) > 0)
     f = np.flatnonzero(dropped.any(axis=1))
-    st.cost[f] = _evaluate(st.prob, st.target[f], st.used[f], st.theta[f], st.root[f])[-1]
+    fit = _lm(
+        st.prob,
+        st.target[f],
+        st.used[f],
+        _start(st.prob, st.target[f], st.used[f], st.theta[f], st.root[f]),
+        st.opts["iterations"] + 4,
+    )
+    st.work += fit.work
+    st.theta[f], st.root[f], st.cost[f] = fit.theta, fit.root, fit.cost
 
 
 def _fill_gaps(st):
