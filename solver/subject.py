@@ -346,16 +346,10 @@ def _hand_scale(model):
 _STIFF = 30.0
 
 
-def _stiffen(st, factor):
-    """Multiply the prior weights of the markers with nominal places by ``factor``."""
-    st.w_off[~np.isnan(st.places[:, 0])] *= factor
-
-
-def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6, stiff=1.0):
+def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
     """The palm frame's rotation about its flexion (y) axis is what the markers tell least (it trades
     with every MCP flexion); try a few, each with initial poses and a short bundle adjustment, and
-    keep the lowest cost.  ``stiff``: the markers with nominal places held that much more firmly
-    (:func:`_stiffen`; the caller releases them).  Returns the chosen state."""
+    keep the lowest cost.  Returns the chosen state."""
     from dataclasses import replace
 
     from .spatial import rotation_about_axis
@@ -368,7 +362,6 @@ def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6, stiff=1.0):
         known = ~np.isnan(off[:, 0])
         off[known] = off[known] @ R[:3, :3]  # o' = Rᵀ o (row vectors)
         _initial_offsets(st, off)
-        _stiffen(st, stiff)
         st.theta = None
         _initial_poses(st, 15)
         _trim(st, quiet=True)
@@ -632,10 +625,13 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, i
     st = _setup(capture, assignment, base_model)
     _choose_frames(st, frames, n_frames)
     offsets = _initial_palm(st, base_model)
-    if np.sum(~np.isnan(st.places[:, 0])) >= 3:  # the palm frame from the nominal places: held first
-        st = _best_flexion_zero(st, offsets, angles=(0,), stiff=_STIFF)
+    placed = ~np.isnan(st.places[:, 0])
+    if placed.sum() >= 3:
+        st = _best_flexion_zero(st, offsets, angles=(0,))
+        w = st.w_off[placed].copy()
+        st.w_off[placed] = w * _STIFF
         _bundle_adjust(st, iterations // 2)
-        _stiffen(st, 1.0 / _STIFF)
+        st.w_off[placed] = w
     else:
         st = _best_flexion_zero(st, offsets)
     _bundle_adjust(st, iterations // 2)

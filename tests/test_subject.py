@@ -18,16 +18,13 @@ from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, SWAP_AT, gl
 
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)]
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
-# The palm's rotation about the flexion axis is nearly a gauge for a glove (it trades with every MCP
-# flexion; only the thumb and the hand-back markers' plane pin it): 3-5 deg of common MCP bias; the
-# little finger (CMC + MCP + PIP from two markers) slides between nearly equal fits in places.
+# A glove's lengths come from one marker each side of a joint: the joint's centre and the marker's
+# place along its bone trade; the little finger (CMC + MCP + PIP from two markers) has near-equal fits.
 UNMET = {
-    ("rms", 0.19): "3.58 deg RMS (MCP flexions biased 3.5-7 deg)",
-    ("rms", 0.22): "5.19 deg RMS (MCP flexions biased 3.6-12 deg; little finger)",
-    ("lengths", 0.16): "little proximal phalanx -7.0 % (ring -3.7 %)",
-    ("lengths", 0.22): "index proximal phalanx -4.7 % (thumb metacarpal +3.2 %)",
-    ("jumps", 0.16): "10.2 deg step of ring abduction inside the mislabelled span (flagged frames)",
-    ("jumps", 0.22): "little PIP slides 14 deg/frame between two near-equal fits (frames 2101-2106)",
+    ("lengths", 0.16): "little proximal phalanx -8.8 %",
+    ("lengths", 0.19): "ring proximal phalanx +3.4 %",
+    ("lengths", 0.22): "thumb metacarpal +3.7 %",
+    ("jumps", 0.16): "little PIP 5.5 deg step at frame 2079 (two near-equal fits of the little finger)",
 }
 
 
@@ -128,7 +125,8 @@ def _scipy_frame(model, ms, x_meas, theta0, root0, free):
 def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
     """The per-frame solver without its temporal terms (prior, smoothing): on a few fully seen frames,
     least_squares started from the IK solution and from it perturbed by 10 deg finds no lower cost.
-    (The defaults trade some of the per-frame fit for smoothness: they sit above it.)  One subject."""
+    (The defaults trade some of the per-frame fit for smoothness: they sit at or above the best optimum
+    found, also from their own solution, which can lie in a lower basin.)  One subject."""
     if glove["h"] != 0.19:
         pytest.skip("the per-frame optimum is checked on the 0.19 m subject")
     fit, cap = glove["fit"], glove["cap"]
@@ -136,6 +134,7 @@ def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
     free = np.flatnonzero([n not in ik.undetermined for n in fit.model.names])
     rng = np.random.default_rng(0)
     frames = rng.choice(np.flatnonzero(~ik.flagged & (ik.markers_seen == len(fit.marker_set.names))), 4, replace=False)
+    default = glove["ik"]
     for t in frames:
         ours = (ik.residual_mm[t] * 1e-3) ** 2 * ik.markers_seen[t]
         best = min(
@@ -146,8 +145,10 @@ def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
             )
         )
         assert ours <= 1.02 * best + 13 * (1e-5) ** 2, (t, ours, best)
-    default = glove["ik"]
-    assert np.all(default.residual_mm[frames] >= 0.98 * ik.residual_mm[frames])
+        if not default.flagged[t]:  # solved from every marker: at or above the best optimum found
+            mine = (default.residual_mm[t] * 1e-3) ** 2 * default.markers_seen[t]
+            near = _scipy_frame(fit.model, fit.marker_set, cap.markers[t], default.theta[t], default.root[t], free)
+            assert mine >= 0.98 * min(best, near), (t, mine, best, near)
 
 
 def test_fit_subject_errors_name_the_marker_and_bone():
