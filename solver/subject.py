@@ -12,10 +12,19 @@ the segment lengths ℓ_c: for every joint c whose frame sits at a distance from
 marker on a descendant of joint c moves with ``∂x/∂ℓ_c = R_world_parent(c) u_c`` and with
 ``∂x/∂o_k = R_world_link(k)``.  Each LM step eliminates the per-frame pose blocks (Schur complement,
 batched over frames) and solves the shared block; a step is kept only if it lowers the total cost.
+A joint at a limit that the gradient pushes outwards is held for the step (a clipped step stalls LM).
+
+The offsets' prior o_k⁰: where the assignment gives a marker a nominal place (a protocol's
+:class:`~solver.protocols.Assignment` ``.places``, scaled with the hand), there, with
+``w_o = _NOISE / PLACE_SIGMA`` (a Gaussian prior of 3 mm against 0.3 mm of residual); that pins the
+palm's rotation about the flexion axis, which otherwise trades with every MCP flexion.  Finger
+markers: mid-bone on the dorsal midline, 2 mm above the skin (their height fixes the gauge of a
+single marker turning about its joint's axis).
 
 Stages: choose frames → palm frame and hand scale (rigid palm markers, sphere fits of the markers on
-the first phalanges about their MCP joints, a similarity fit to the model's MCP joints) → initial
-offsets and poses → bundle adjustment → outlier observations dropped → bundle adjustment again.
+the first phalanges about their MCP joints, a similarity fit to the model's MCP joints; with nominal
+places, the palm frame is their rigid fit) → initial offsets and poses → bundle adjustment (placed
+markers held 30 × stiffer at first) → outlier observations dropped → bundle adjustment again.
 """
 
 from __future__ import annotations

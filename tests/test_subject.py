@@ -179,6 +179,26 @@ def test_marker_protocols_by_name():
             assert solver.bone_link(hand, bone) >= 0
 
 
+def test_protocol_places_sit_on_the_back_of_the_hand():
+    """The nominal places travel with the capture's names, and each lies over the palm's proxies (the
+    built-in hand's back): above their dorsal surface by a marker's height, within their extent."""
+    names = [f"RH:{n.title()}" for n in solver.marker_protocol("glove")]
+    assignment = solver.marker_protocol("glove", names)
+    assert set(assignment.places) == {"RH:Hand_Radial", "RH:Hand_Ulnar", "RH:Hand_Proximal"}
+    assert {k: v for k, v in assignment.items()} == dict(assignment)  # still a plain mapping
+    hand = solver.default_hand()
+    on = hand.proxy_links == hand.index("palm.dev")
+    c, r = hand.proxy_centers[on], hand.proxy_radii[on]
+    top = np.max(c[:, 2] + r)
+    for name, place in assignment.places.items():
+        assert assignment[name] == "palm"
+        x, y, z = place
+        assert top + 0.004 < z < top + 0.02, (name, z, top)
+        assert (c[:, 0] - r).min() <= x <= (c[:, 0] + r).max() + 0.01, name
+        assert (c[:, 1] - r).min() - 0.01 <= y <= (c[:, 1] + r).max() + 0.01, name
+    assert solver.marker_protocol("glove").places.keys() <= solver.marker_protocol("glove").keys()
+
+
 def test_undetermined_joints_of_the_layouts():
     hand = solver.default_hand()
     ms = solver.default_marker_set(hand)
