@@ -381,6 +381,37 @@ def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
     return best[1]
 
 
+def _other_pitches(st0, iters, angles=(-5.0, 5.0)):
+    """The converged fit against restarts with the palm frame turned by ``angles`` (deg) about its
+    flexion (y) axis through the mean of the finger MCP joints (the near-gauge of a glove: the data
+    choose it only weakly, and a start a few degrees off can settle in the wrong basin); each with
+    the placed markers' offsets counter-turned, fresh per-frame poses and a bundle adjustment.  The
+    lowest total cost wins.  Returns the chosen state."""
+    from dataclasses import replace
+
+    from .spatial import rotation_about_axis
+
+    lengths = np.linalg.norm(st0.model.offsets[st0.joints, :3, 3], axis=1)
+    best = (_total_cost(st0, st0.model, st0.offsets, st0.theta, st0.root, lengths)[0], st0)
+    base, _ = _palm_markers(st0, st0.model)
+    mcp = [i for i, n in enumerate(st0.model.names) if n.endswith("_proximal.abd")]
+    _, P, _ = world_poses(st0.model, np.zeros((1, st0.model.n)), np.eye(4)[None])
+    c = P[mcp, :, 0].mean(axis=0) if mcp else np.zeros(3)  # (3,) in the root frame at rest
+    for a in angles:
+        R = rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(a))
+        T = make_transform(R, c - R @ c)
+        st = replace(st0, root=st0.root @ T, issues=list(st0.issues), seen=st0.seen.copy(), theta=None)
+        st.offsets = st0.offsets.copy()
+        st.offsets[base] = transform_points(invert_transform(T), st0.offsets[base])
+        _initial_poses(st, 15)
+        cost = _bundle_adjust(st, iters)
+        if cost < best[0]:
+            best = (cost, st)
+    if best[1] is not st0:
+        st0.issues.append("the palm frame's flexion zero moved to a lower-cost fit on a restart")
+    return best[1]
+
+
 def _initial_poses(st, iters=30, frames=None):
     """Per-frame LM from postures at 0, 25, 50 and 75 % of each joint's range beyond rest (undetermined
     joints at rest), at the current roots; the best per frame kept.  ``frames``: only those (indices
@@ -649,5 +680,6 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, i
         _bundle_adjust(st, iterations // 2)
     if _trim(st):
         _bundle_adjust(st, iterations // 2)
+    st = _other_pitches(st, iterations // 2)
     _fix_gauges(st)
     return _subject_result(st, base_model)
