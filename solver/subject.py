@@ -403,7 +403,7 @@ def _other_pitches(st0, iters, angles=(-5.0, 5.0)):
         st = replace(st0, root=st0.root @ T, issues=list(st0.issues), seen=st0.seen.copy(), theta=None)
         st.offsets = st0.offsets.copy()
         st.offsets[base] = transform_points(invert_transform(T), st0.offsets[base])
-        _initial_poses(st, 15)
+        _initial_poses(st, 12, fracs=(0.0, 0.4))
         cost = _bundle_adjust(st, iters)
         if cost < best[0]:
             best = (cost, st)
@@ -412,7 +412,7 @@ def _other_pitches(st0, iters, angles=(-5.0, 5.0)):
     return best[1]
 
 
-def _initial_poses(st, iters=30, frames=None):
+def _initial_poses(st, iters=30, frames=None, fracs=(0.0, 0.25, 0.5, 0.75)):
     """Per-frame LM from postures at 0, 25, 50 and 75 % of each joint's range beyond rest (undetermined
     joints at rest), at the current roots; the best per frame kept.  ``frames``: only those (indices
     into the fitted frames), each kept only where it lowers that frame's cost."""
@@ -424,7 +424,7 @@ def _initial_poses(st, iters=30, frames=None):
         best_cost = np.full(len(f), np.inf)
     else:
         best_cost = _start(prob, st.target[f], st.seen[f], st.theta[f], st.root[f]).cost
-    for frac in (0.0, 0.25, 0.5, 0.75):
+    for frac in fracs:
         theta = np.where(prob.held, prob.rest, prob.rest + frac * (hi - prob.rest))
         root = st.root[f].copy()
         fit = _lm(

@@ -21,10 +21,9 @@ SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)]
 # A glove's lengths come from one marker each side of a joint: the joint's centre and the marker's
 # place along its bone trade; the little finger (CMC + MCP + PIP from two markers) has near-equal fits.
 UNMET = {
-    ("lengths", 0.16): "little proximal phalanx -6.2 %",
+    ("lengths", 0.16): "little proximal phalanx -6.9 %",
     ("lengths", 0.19): "ring proximal phalanx +3.4 %",
     ("lengths", 0.22): "thumb metacarpal +3.7 %",
-    ("jumps", 0.16): "little PIP 18.1 deg step at frame 545 (two near-equal fits of the little finger)",
 }
 
 
