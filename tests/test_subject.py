@@ -18,16 +18,12 @@ from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, SWAP_AT, gl
 
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)]
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
-# The palm's rotation about the flexion axis is nearly a gauge for a glove (it trades with every MCP
-# flexion; only the thumb and the hand-back markers' plane pin it): 3-5 deg of common MCP bias; the
-# little finger (CMC + MCP + PIP from two markers) slides between nearly equal fits in places.
+# A glove's lengths come from one marker each side of a joint: the joint's centre and the marker's
+# place along its bone trade; the little finger (CMC + MCP + PIP from two markers) has near-equal fits.
 UNMET = {
-    ("rms", 0.19): "3.58 deg RMS (MCP flexions biased 3.5-7 deg)",
-    ("rms", 0.22): "5.19 deg RMS (MCP flexions biased 3.6-12 deg; little finger)",
-    ("lengths", 0.16): "little proximal phalanx -7.0 % (ring -3.7 %)",
-    ("lengths", 0.22): "index proximal phalanx -4.7 % (thumb metacarpal +3.2 %)",
-    ("jumps", 0.16): "10.2 deg step of ring abduction inside the mislabelled span (flagged frames)",
-    ("jumps", 0.22): "little PIP slides 14 deg/frame between two near-equal fits (frames 2101-2106)",
+    ("lengths", 0.16): "little proximal phalanx -6.9 %",
+    ("lengths", 0.19): "ring proximal phalanx +3.4 %",
+    ("lengths", 0.22): "thumb metacarpal +3.7 %",
 }
 
 
@@ -128,7 +124,8 @@ def _scipy_frame(model, ms, x_meas, theta0, root0, free):
 def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
     """The per-frame solver without its temporal terms (prior, smoothing): on a few fully seen frames,
     least_squares started from the IK solution and from it perturbed by 10 deg finds no lower cost.
-    (The defaults trade some of the per-frame fit for smoothness: they sit above it.)  One subject."""
+    (The defaults trade some of the per-frame fit for smoothness: they sit at or above the best optimum
+    found, also from their own solution, which can lie in a lower basin.)  One subject."""
     if glove["h"] != 0.19:
         pytest.skip("the per-frame optimum is checked on the 0.19 m subject")
     fit, cap = glove["fit"], glove["cap"]
@@ -136,6 +133,7 @@ def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
     free = np.flatnonzero([n not in ik.undetermined for n in fit.model.names])
     rng = np.random.default_rng(0)
     frames = rng.choice(np.flatnonzero(~ik.flagged & (ik.markers_seen == len(fit.marker_set.names))), 4, replace=False)
+    default = glove["ik"]
     for t in frames:
         ours = (ik.residual_mm[t] * 1e-3) ** 2 * ik.markers_seen[t]
         best = min(
@@ -146,8 +144,10 @@ def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
             )
         )
         assert ours <= 1.02 * best + 13 * (1e-5) ** 2, (t, ours, best)
-    default = glove["ik"]
-    assert np.all(default.residual_mm[frames] >= 0.98 * ik.residual_mm[frames])
+        if not default.flagged[t]:  # solved from every marker: at or above the best optimum found
+            mine = (default.residual_mm[t] * 1e-3) ** 2 * default.markers_seen[t]
+            near = _scipy_frame(fit.model, fit.marker_set, cap.markers[t], default.theta[t], default.root[t], free)
+            assert mine >= 0.98 * min(best, near), (t, mine, best, near)
 
 
 def test_fit_subject_errors_name_the_marker_and_bone():
@@ -176,6 +176,26 @@ def test_marker_protocols_by_name():
     for name in ("glove", "dorsal_clusters", "tip_only"):
         for bone in solver.marker_protocol(name).values():
             assert solver.bone_link(hand, bone) >= 0
+
+
+def test_protocol_places_sit_on_the_back_of_the_hand():
+    """The nominal places travel with the capture's names, and each lies over the palm's proxies (the
+    built-in hand's back): above their dorsal surface by a marker's height, within their extent."""
+    names = [f"RH:{n.title()}" for n in solver.marker_protocol("glove")]
+    assignment = solver.marker_protocol("glove", names)
+    assert set(assignment.places) == {"RH:Hand_Radial", "RH:Hand_Ulnar", "RH:Hand_Proximal"}
+    assert {k: v for k, v in assignment.items()} == dict(assignment)  # still a plain mapping
+    hand = solver.default_hand()
+    on = hand.proxy_links == hand.index("palm.dev")
+    c, r = hand.proxy_centers[on], hand.proxy_radii[on]
+    top = np.max(c[:, 2] + r)
+    for name, place in assignment.places.items():
+        assert assignment[name] == "palm"
+        x, y, z = place
+        assert top + 0.004 < z < top + 0.02, (name, z, top)
+        assert (c[:, 0] - r).min() <= x <= (c[:, 0] + r).max() + 0.01, name
+        assert (c[:, 1] - r).min() - 0.01 <= y <= (c[:, 1] + r).max() + 0.01, name
+    assert solver.marker_protocol("glove").places.keys() <= solver.marker_protocol("glove").keys()
 
 
 def test_undetermined_joints_of_the_layouts():
