@@ -44,7 +44,19 @@ def _frames(n, frame_start, frames):
     return frame_start + np.arange(n, dtype=np.float64) if frames is None else np.asarray(frames, np.float64)
 
 
-def write_pose(action, obj, model, theta, frame_start=1, frames=None, root=None, bones=None, placement=None):
+def write_pose(
+    action,
+    obj,
+    model,
+    theta,
+    frame_start=1,
+    frames=None,
+    root=None,
+    bones=None,
+    placement=None,
+    parent_motion=None,
+    key_root=True,
+):
     """Rotation keys of every bone for joint angles theta (T, n), at ``frames`` (T,) (default one a frame
     from frame_start).  root (T, 4, 4): the hand's root poses in the armature's space (the capture's
     lab), keyed on the root bones (location and rotation), so the object stays where the user put it:
@@ -52,17 +64,25 @@ def write_pose(action, obj, model, theta, frame_start=1, frames=None, root=None,
     A root bone with a parent bone (a character's hand on its forearm: Blender ignores a connected
     bone's location, and a parent posed by constraints moves it) cannot carry that: with ``placement``
     (the object's matrix_basis before iCap keyed it, :func:`convert.root_on_object`) the object does,
-    matrix_basis(t) = placement·root(t), and the bone keeps B = R_hinges: the same world pose
-    placement·root·rest·R_hinges, the parent bones at rest.
+    matrix_basis(t) = placement·root(t)·Q(t)⁻¹ with ``parent_motion`` Q (T, 4, 4) what the parents do
+    to the bone (:func:`icap_addon.wrist.parent_motion`; identity when None), and the bone keeps
+    B = R_hinges: the world pose placement·root·rest·R_hinges whatever the arm does.
+    key_root False: the root bone is not keyed at all (the rig's own animation drives the wrist).
     bones: {model bone: pose bone name} (:func:`convert.bone_map`; default the model's names)."""
     groups = convert.bone_groups(model)
     parents = convert.bone_parents(model, groups)
     frames = _frames(len(theta), frame_start, frames)
     for bone, q in convert.bone_quaternions(model, groups, theta).items():
+        if parents[bone] is None and not key_root:
+            continue
         name = bones[bone] if bones else bone
         path = f'pose.bones["{name}"]'
+        obj.pose.bones[name].rotation_mode = "QUATERNION"
         if root is not None and parents[bone] is None and placement is not None:
-            write_object_motion(action, obj, np.asarray(placement, float) @ np.asarray(root), frames=frames)
+            M = np.asarray(placement, float) @ np.asarray(root)
+            if parent_motion is not None:
+                M = M @ np.linalg.inv(parent_motion)
+            write_object_motion(action, obj, M, frames=frames)
         elif root is not None and parents[bone] is None:
             rest = convert.array(obj.data.bones[name].matrix_local)
             Rh = np.tile(np.eye(4), (len(q), 1, 1))

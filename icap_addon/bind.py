@@ -7,9 +7,9 @@ required bones (the right hand when both are complete).  The binding is checked 
 anything is written: missing bones, a rig bone named for two hand bones, a hand bone that is not a
 descendant of its parent's, all named in one IcapError.  Then, as :func:`rig.build_hand` does: the
 HandModel as JSON in ``obj["icap_hand"]`` (plus ``obj["icap_binding"]``, the bone map and canonical
-frames), the hinge names, axes and proxy radii on the mapped pose bones (their rotation mode set to
-quaternions, which is what the bake keys), and the proxies as sphere empties ``<hand> proxy NN``
-parented to the bones.
+frames), the hinge names, axes and proxy radii on the mapped pose bones (the fingers' rotation mode
+set to quaternions, which is what the bake keys; the wrist's left as the rig's animation has it), and
+the proxies as sphere empties ``<hand> proxy NN`` parented to the bones.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from . import convert, rig
+from . import convert, ownership, rig
 from ._solver import solver
 from .skin import skin_radii, skinned_meshes
 
@@ -218,7 +218,8 @@ def write_binding(context, obj, model, binding):
         radii.setdefault(s.link, []).append(s.radius)
     for bone, js in groups:
         pb = obj.pose.bones[bone]
-        pb.rotation_mode = "QUATERNION"
+        if model.parents[js[0]] >= 0:  # the wrist keeps its mode: the arm's own animation may key it
+            pb.rotation_mode = "QUATERNION"
         pb[rig.DOFS_PROP] = [model.names[j] for j in js]
         pb[rig.AXES_PROP] = [float(v) for j in js for v in convert.R_FIX.T @ model.axes[j]]
         pb[rig.RADII_PROP] = [float(r) for r in radii.get(js[-1], [])]
@@ -274,18 +275,24 @@ def bind(context, obj, preset="AUTO", side="AUTO", bone_map=None):
     return binding, notes + list(rm.issues)
 
 
-def keep_animation(obj):
-    """Move the armature's action (the body, the arm) onto an NLA strip, so that it keeps playing for
-    every bone iCap's actions do not key; returns its name, or None when it had none."""
+def keep_animation(obj, action=None):
+    """Put the armature's action (the body, the arm), or ``action``, on an NLA strip of a track of its
+    own, so that it keeps playing for every bone iCap's actions do not key; returns its name, or None
+    when there is nothing to keep (no action, one of iCap's, or already on the NLA: a rig bound again).
+    The armature's own action is then unassigned (the NLA plays it); a given ``action`` stays as it is."""
     ad = obj.animation_data
-    if ad is None or ad.action is None or ad.nla_tracks.get(NLA_TRACK) is not None or ad.action.name.startswith("iCap"):
-        return None  # nothing to keep, already kept (a rig bound again), or iCap's own action
-    action = ad.action
+    given = action is not None
+    action = action if given else (ad.action if ad is not None else None)
+    if action is None or action.name.startswith("iCap") or ownership.OWNER in action:
+        return None
+    if any(s.action == action for t in ad.nla_tracks for s in t.strips):
+        return None
     action.use_fake_user = True
     track = ad.nla_tracks.new()
-    track.name = NLA_TRACK
+    track.name = NLA_TRACK if ad.nla_tracks.get(NLA_TRACK) is None else f"{NLA_TRACK} ({action.name})"
     track.strips.new(action.name, int(action.frame_range[0]), action)
-    ad.action = None
+    if not given:
+        ad.action = None
     return action.name
 
 
@@ -342,7 +349,8 @@ def unbind(obj):
     track = ad.nla_tracks.get(NLA_TRACK) if ad is not None else None
     if track is not None:
         action = track.strips[0].action if len(track.strips) else None
-        ad.nla_tracks.remove(track)
+        for t in [t for t in ad.nla_tracks if t.name.startswith(NLA_TRACK)]:
+            ad.nla_tracks.remove(t)
         ad.action = action
 
 

@@ -135,9 +135,18 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         default=0.0,
         unit="TIME_ABSOLUTE",
     )
+    wrist: bpy.props.EnumProperty(
+        name="Wrist",
+        description="On a bound rig: where the hand's wrist comes from (the fingers always from the capture)",
+        items=[
+            ("RIG", "Rig's Arm", "The wrist where the character's own animation of its arm puts it"),
+            ("CAPTURE", "Captured Path", "The wrist on the captured path relative to the prop"),
+        ],
+        default="RIG",
+    )
 
     def draw(self, context):
-        for prop in ("markers", "every_sample", "bvh_unit", "up_axis", "sensor_file", "time_offset"):
+        for prop in ("markers", "every_sample", "bvh_unit", "up_axis", "sensor_file", "time_offset", "wrist"):
             self.layout.prop(self, prop)
 
     def invoke(self, context, event):
@@ -165,6 +174,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
                 time_offset=offset if sensor or self.properties.is_property_set("time_offset") else None,
                 bvh_scale=BVH_UNITS[self.bvh_unit],
                 up=None if self.up_axis == "AUTO" else self.up_axis.lower(),
+                wrist_from=self.wrist if "icap_binding" in context.active_object else None,
             )
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: {e}")

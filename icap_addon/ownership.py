@@ -18,6 +18,8 @@ MARKERS = "icap_markers"  # on the hand: JSON [[name, frame], ...] of its timeli
 PROP_STATE = "icap_restore"  # on a user's prop: JSON of what iCap changed on it, to put back
 HAND_KEYS = (
     "icap_capture",
+    "icap_source_capture",
+    "icap_wrist",
     "icap_events",
     "icap_failed_frames",
     "icap_capture_action",

@@ -21,13 +21,14 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from . import bake, convert, overlay, ownership, rig, timing
+from . import bake, bind, convert, overlay, ownership, rig, timing, wrist
 from ._solver import solver
 from .ownership import own
 
 ACTION_PREFIX = "iCap"
 CAPTURE_PROP = "icap_capture"
 EVENTS_PROP = "icap_events"
+SOURCE_PROP = "icap_source_capture"  # on a bound rig: the take on the capture's hand, what Estimate uses
 PRIOR_PROP = "icap_prior_firmness"  # on the hand: the firmness (per capture sample) the prior was baked at
 FORCES_PROP = "icap_contact_force"  # on the hand: per proxy, the resimulated contact force (N), keyed
 COARSE_VERTEX_SPACING = 0.005  # m: a moving mesh coarser than this is warned about (README, limitations)
@@ -80,9 +81,10 @@ def capture_setup(path, model, settings, obj=None) -> solver.CaptureSetup:
 
 
 def _load_take(path, model, settings, obj=None, sensor_path=None, time_offset=None, bvh_scale=None, up=None):
-    """The take of ``path``: a BVH hand by joint rotations (:func:`_bvh_take`), anything else through
-    :func:`solver.load_take` with the capture setup, a second (sensor) file and its time offset.  On a
-    bound rig the capture is solved on the default hand and retargeted (solver.rig_model)."""
+    """(take on ``model``, take on the capture's hand or None) of ``path``: a BVH hand by joint rotations
+    (:func:`_bvh_take`), anything else through :func:`solver.load_take` with the capture setup, a second
+    (sensor) file and its time offset.  On a bound rig the capture is solved on the default hand (the
+    second take, kept for Estimate) and retargeted (solver.rig_model)."""
     bound = getattr(model, "binding", None) is not None
     source = solver.default_hand() if bound else model
     setup = capture_setup(path, source, settings, obj)
@@ -95,7 +97,9 @@ def _load_take(path, model, settings, obj=None, sensor_path=None, time_offset=No
             take = solver.load_take(path, source, setup=setup, sensor_path=sensor_path or None)
     except OSError as e:
         raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
-    return solver.rig_model.retarget_take(take, source, model, model.binding) if bound else take
+    if not bound:
+        return take, None
+    return solver.rig_model.retarget_take(take, source, model, model.binding), take
 
 
 def _bvh_take(path, model, setup, sensor_path, scale, up) -> solver.Take:
@@ -159,7 +163,16 @@ def _remember_hand(obj):
 
 
 def import_capture(
-    context, obj, path, markers=True, every_sample=None, sensor_path=None, time_offset=None, bvh_scale=None, up=None
+    context,
+    obj,
+    path,
+    markers=True,
+    every_sample=None,
+    sensor_path=None,
+    time_offset=None,
+    bvh_scale=None,
+    up=None,
+    wrist_from=None,
 ) -> solver.Take:
     """Read the capture ``path`` onto the hand ``obj``: IK motion (a BVH hand: by joint rotations) into
     a new action keyed on the scene's frames (every capture sample with ``every_sample``, default the
@@ -168,11 +181,14 @@ def import_capture(
     scene's end frame set to the take's, its frame rate never changed.  sensor_path: a second file with
     the force/torque channels (CSV or C3D), ``time_offset`` (s; None: the setup's) after the capture's
     clock.  bvh_scale (metres per file unit), up ("y"/"z"): a BVH's unit and up axis, None inferred.
+    wrist_from: on a bound rig, 'RIG' (default: the wrist from the rig's own animation, fingers from
+    the capture) or 'CAPTURE' (the captured wrist path), see :mod:`wrist`; on a bound rig the take on the
+    capture's hand is kept too (``icap_source_capture``), for Estimate to carry over.
     IcapError when it cannot be read or its markers do not fit."""
     model = rig.hand_model(obj)
     bones = convert.bone_map(obj, model)
     scene, settings = context.scene, context.scene.icap
-    take = _load_take(path, model, settings, obj, sensor_path, time_offset, bvh_scale, up)
+    take, source_take = _load_take(path, model, settings, obj, sensor_path, time_offset, bvh_scale, up)
     ik = take.ik
     if ik.flagged.all():
         raise solver.IcapError(f"the capture's markers do not fit this rig: {ik.message}")
@@ -180,30 +196,69 @@ def import_capture(
     times = take.capture.times
     tm = timing.Timing(float(scene.frame_start), float(times[0]), timing.scene_fps(scene))
     frames = tm.key_frames(times, every)
-    at = tm.times(frames)
+    mode = wrist.set_mode(obj, model, bones, wrist_from)
     _retire_previous_import(obj)
     _remember_hand(obj)
-    action = own(bake.new_action(obj, _name(obj, "capture")), obj, "capture")
-    tm.to_idprops(action)
-    action["icap_every_sample"] = bool(every)
-    root = timing.resample_poses(times, ik.root, at)
-    place = convert.placement(obj) if convert.root_on_object(obj, model, bones) else None
-    bake.write_pose(
-        action, obj, model, timing.resample(times, ik.theta, at), frames=frames, root=root, bones=bones, placement=place
-    )
-    bake.refresh(obj)
+    theta, root_lab = ik.theta, ik.root
+    if mode == "RIG":  # the wrist as the rig's own animation has it, its hinges at 0
+        theta = theta.copy()
+        theta[:, wrist.root_bone(model, bones)[1]] = 0.0
+        root_lab = wrist.rig_wrist(scene, obj, model, bones, tm, times)[1]
+    _key_take(scene, obj, model, bones, mode, tm, times, theta, root_lab, frames, every)
     if markers:
         prefix = _name(obj, "marker")
         bake.marker_empties(
             context, take.capture, tm, prefix, obj, every, lambda e, a: (own(e, obj, "marker"), own(a, obj, "marker"))
         )
     _sensor_empties(context, obj, take.setup.sensors)
-    obj[CAPTURE_PROP] = convert.take_to_idprops(times, ik.theta, ik.root, take.tracks, take.capture.rate)
+    obj[CAPTURE_PROP] = convert.take_to_idprops(times, theta, root_lab, take.tracks, take.capture.rate)
+    if source_take is not None:
+        src = source_take.ik
+        obj[SOURCE_PROP] = convert.take_to_idprops(times, src.theta, src.root, source_take.tracks, take.capture.rate)
+    else:
+        obj.pop(SOURCE_PROP, None)
     obj.pop(PRIOR_PROP, None)
     scene.frame_end = max(int(np.ceil(frames[-1] - 1e-6)), scene.frame_start)
     settings.capture_file = str(path)
     settings.capture_rate = take.capture.rate
     return take
+
+
+def _key_take(scene, obj, model, bones, mode, tm, times, theta, root_lab, frames, every):
+    """The hand's new capture action: θ (T, n) keyed at scene ``frames``; the root as ``mode`` says
+    (:mod:`wrist`): not keyed ('RIG'), or the captured root on the object or the root bone."""
+    at = tm.times(frames)
+    action = own(bake.new_action(obj, _name(obj, "capture")), obj, "capture")
+    tm.to_idprops(action)
+    action["icap_every_sample"] = bool(every)
+    root, place, Q = _root_keys(scene, obj, model, bones, mode, at, times, root_lab, frames)
+    bake.write_pose(
+        action,
+        obj,
+        model,
+        timing.resample(times, theta, at),
+        frames=frames,
+        root=root,
+        bones=bones,
+        placement=place,
+        parent_motion=Q,
+        key_root=mode != "RIG",
+    )
+    bake.refresh(obj)
+    return action
+
+
+def _root_keys(scene, obj, model, bones, mode, at, times, root_lab, frames):
+    """(root (K, 4, 4) at the key times ``at``, placement, parent motion Q) for bake.write_pose: none
+    with the rig's wrist; the captured root, on the object with the arm's motion undone when the root
+    bone has a parent (:mod:`wrist`)."""
+    if mode == "RIG":
+        return None, None, None
+    root = timing.resample_poses(times, root_lab, at)
+    if not convert.root_on_object(obj, model, bones):
+        return root, None, None
+    Q = wrist.parent_motion(scene, obj, model, bones, frames)
+    return root, convert.placement(obj), Q
 
 
 def _stored_take(obj, model):
@@ -227,12 +282,27 @@ def firmness(scene, tm, times) -> np.ndarray:
     return np.clip(convert.animated_values(scene, "icap.firmness", tm.frames(times)), 0.0, 1.0)
 
 
-def _interaction(scene, model, times, theta, root, tracks, tm):
+def _interaction(scene, model, times, theta, root, tracks, tm, phi=None):
     """The interaction trajectory of a take: estimated from its contact tracks, or, without a sensor,
-    from the compliance prior (solver.interaction_from_prior: θr = θ) at the scene's Firmness."""
+    from the compliance prior (solver.interaction_from_prior: θr = θ) at the scene's Firmness (or the
+    firmness ``phi`` (T,))."""
     if tracks:
         return solver.estimate_interaction(model, times, theta, tracks, root=root)
-    return solver.interaction_from_prior(model, times, theta, firmness=firmness(scene, tm, times), root=root)
+    phi = firmness(scene, tm, times) if phi is None else phi
+    return solver.interaction_from_prior(model, times, theta, firmness=phi, root=root)
+
+
+def _estimated(scene, obj, model, times, theta, root, tracks, tm, phi=None):
+    """The interaction trajectory of the hand's take (:func:`_interaction`).  On a bound rig whose take
+    came from a capture, it is estimated on the capture's hand (the take kept at Import as
+    ``icap_source_capture``: the default hand, the lab's root, the sensor's tracks) and carried over
+    joint by joint (solver.rig_model.carry_over: θr by joint name, C per joint), never estimated again
+    on the rig's retargeted data."""
+    if getattr(model, "binding", None) is None or SOURCE_PROP not in obj:
+        return _interaction(scene, model, times, theta, root, tracks, tm, phi)
+    source = solver.default_hand()
+    t, th, r, tr, _ = convert.take_from_idprops(obj[SOURCE_PROP].to_dict(), source.n)
+    return solver.rig_model.carry_over(_interaction(scene, source, t, th, r, tr, tm, phi), source, model)
 
 
 def uses_prior(obj) -> bool:
@@ -246,12 +316,13 @@ def estimate(context, obj) -> solver.InteractionTrajectory:
     θr and C as animated pose-bone properties into the hand's capture action (found by ownership, at
     its own frames: Scene Start may have moved since), a timeline marker per contact event (" !" when
     some of its joint estimates are flagged) and the events as JSON; returns the solver's trajectory.
+    On a bound rig, the estimate on the capture's hand carried over (:func:`_estimated`).
     Works in any order with Resimulate (the action playing is left playing)."""
     model = rig.hand_model(obj)
     bones = convert.bone_map(obj, model)
     times, theta, root, tracks, _ = _stored_take(obj, model)
     action, tm, every = _capture_action(obj)
-    traj = _interaction(context.scene, model, times, theta, root, tracks, tm)
+    traj = _estimated(context.scene, obj, model, times, theta, root, tracks, tm)
     if tracks:
         obj.pop(PRIOR_PROP, None)
     else:
@@ -369,7 +440,10 @@ def interaction_from_animation(context, obj) -> solver.InteractionTrajectory:
     scene) as θ, with the compliance prior at the scene's Firmness (θr = θ, no capture, no sensor):
     stored as the hand's take, θr and C baked as by Estimate into a capture action of its own (a copy
     of the pose at each frame), so Resimulate works on it; the animator's action stays playing and is
-    never changed.  IcapError when the hand has no animation or the range is shorter than 2 frames."""
+    never changed.  On a bound rig the wrist is the rig's own ('RIG', :mod:`wrist`: the evaluated root
+    bone with its parents, the same rule Resimulate then uses) and the animator's action also plays
+    from the NLA (bind.keep_animation), under iCap's actions.  IcapError when the hand has no animation
+    or the range is shorter than 2 frames."""
     model = rig.hand_model(obj)
     bones = convert.bone_map(obj, model)
     scene = context.scene
@@ -377,13 +451,9 @@ def interaction_from_animation(context, obj) -> solver.InteractionTrajectory:
     frames = np.arange(scene.frame_start, scene.frame_end + 1, dtype=float)
     if len(frames) < 2:
         raise solver.IcapError(f"scene frames {scene.frame_start}..{scene.frame_end}: need at least 2 frames")
-    groups = convert.bone_groups(model)
-    bases = _sample_pose(scene, obj, bones, source, frames)
-    rests = {b: convert.array(obj.data.bones[bones[b]].matrix_local) for b, _ in groups}
-    theta, root, _ = convert.pose_to_angles(model, groups, bases, rests)
-    fps = timing.scene_fps(scene)
-    tm = timing.Timing(float(frames[0]), 0.0, fps)
+    tm = timing.Timing(float(frames[0]), 0.0, timing.scene_fps(scene))
     times = tm.times(frames)
+    theta, root, mode = _animated_take(scene, obj, model, bones, source, frames, tm)
     _retire_previous_import(obj)
     _remember_hand(obj)
     ad = obj.animation_data
@@ -393,13 +463,42 @@ def interaction_from_animation(context, obj) -> solver.InteractionTrajectory:
         tm.to_idprops(action)
         action["icap_every_sample"] = False
         action["icap_source_action"] = source.name
-        bake.write_pose(action, obj, model, theta, frames=frames, root=root, bones=bones)
+        bake.write_pose(
+            action,
+            obj,
+            model,
+            theta,
+            frames=frames,
+            root=root if mode != "RIG" else None,
+            bones=bones,
+            key_root=mode != "RIG",
+        )
     finally:
         ad.action = source
         if slot is not None and ad.action_slot != slot:
             ad.action_slot = slot
-    obj[CAPTURE_PROP] = convert.take_to_idprops(times, theta, root, [], fps)
+    obj[CAPTURE_PROP] = convert.take_to_idprops(times, theta, root, [], tm.fps)
+    obj.pop(SOURCE_PROP, None)
     return estimate(context, obj)
+
+
+def _animated_take(scene, obj, model, bones, source, frames, tm):
+    """(θ (K, n), root (K, 4, 4) armature space, wrist mode) of the animation ``source`` at ``frames``:
+    joint angles from the pose bones (convert.pose_to_angles); on a bound rig the root from its
+    evaluated root bone (:func:`wrist.rig_wrist`, the wrist hinges at 0), with ``source`` put on the NLA
+    so that it keeps driving the arm under iCap's actions."""
+    groups = convert.bone_groups(model)
+    bases = _sample_pose(scene, obj, bones, source, frames)
+    rests = {b: convert.array(obj.data.bones[bones[b]].matrix_local) for b, _ in groups}
+    theta, root, _ = convert.pose_to_angles(model, groups, bases, rests)
+    if not wrist.is_bound(model):
+        return theta, root, "CAPTURE"
+    mode = wrist.set_mode(obj, model, bones, "RIG")
+    bind.keep_animation(obj, source)
+    with assigned(obj, source):
+        root = wrist.rig_wrist(scene, obj, model, bones, tm, tm.times(frames))[1]
+    theta[:, wrist.root_bone(model, bones)[1]] = 0.0
+    return theta, root, mode
 
 
 @dataclass
@@ -436,19 +535,21 @@ class ResimJob:
     span: tuple  # (s0, s1) samples
     settings: dict
     issues: list = field(default_factory=list)
+    wrist: str = "CAPTURE"  # where the root comes from (:mod:`wrist`)
+    parent_motion: np.ndarray = None  # (K, 4, 4) Q at the key frames, for a captured root on the object
 
 
 def _current_trajectory(scene, obj, lab, bones, times, theta, root_lab, tracks, tm):
     """θr, C to resimulate: as baked (the animator's edits applied to the estimate), or estimated afresh.
     A prior take follows the Firmness as keyed now: C baked at the firmness of Estimate is rescaled by
     the prior's ratio C(φ now) / C(φ baked) (P2), so keys edited on the bones are kept as ratios."""
-    est = _interaction(scene, lab, times, theta, root_lab, tracks, tm)
+    est = _estimated(scene, obj, lab, times, theta, root_lab, tracks, tm)
     if tracks or PRIOR_PROP not in obj:
         return baked_trajectory(obj, lab, times, root_lab, est, bones) or est
     phi = np.asarray(obj[PRIOR_PROP], float)
     if phi.shape != times.shape:
         return est
-    then = solver.interaction_from_prior(lab, times, theta, firmness=phi, root=root_lab)
+    then = _estimated(scene, obj, lab, times, theta, root_lab, tracks, tm, phi)
     baked = baked_trajectory(obj, lab, times, root_lab, then, bones)
     if baked is None:
         return est
@@ -587,10 +688,11 @@ def prepare_resimulation(context, obj, meshes) -> ResimJob:
     traj = _current_trajectory(context.scene, obj, lab, bones, times, theta, root_lab, tracks, tm)
     s0, s1 = _sample_range(settings, tm, times)
     u = unit(scene)
-    if convert.root_on_object(obj, lab, bones):  # the root motion is keyed on the object: its placement
-        arm = _placed_world(scene, obj, tm, times)  # before the keys, whatever action plays now
-    else:
-        arm = _hand_world(scene, obj, tm, times)
+    mode = wrist.mode(obj, lab)
+    arm, root_lab, Q = _hand_root(scene, obj, lab, bones, mode, tm, times, root_lab, (s0, s1), every)
+    if mode == "RIG":
+        theta_r, C = wrist.kinematic_wrist(lab, bones, traj.theta_r, traj.compliance)
+        traj = replace(traj, theta_r=theta_r, compliance=C)
     root, k = convert.solver_root(arm, u, root_lab)
     f0, f1 = tm.frames(times[[s0, s1 - 1]])
     bodies, worlds, issues = _bodies(context, obj, meshes, round(float(f0)), round(float(f1)), u)
@@ -621,8 +723,25 @@ def prepare_resimulation(context, obj, meshes) -> ResimJob:
         (s0, s1),
         opts,
         issues,
+        mode,
+        Q,
     )
     return job
+
+
+def _hand_root(scene, obj, model, bones, mode, tm, times, root_lab, span, every):
+    """(T_world_arm, root_lab, Q) the solver's root is made of (convert.solver_root), the one rule for
+    every stage: the rig's evaluated wrist ('RIG', :func:`wrist.rig_wrist`); the captured root on the
+    object at the placement it had before the keys, whatever action plays now, with the arm's motion Q
+    at the key frames undone by the keys (:func:`wrist.parent_motion`); or the root bone's captured
+    root in the object's evaluated world."""
+    if mode == "RIG":
+        arm, root_lab = wrist.rig_wrist(scene, obj, model, bones, tm, times)
+        return arm, root_lab, None
+    if convert.root_on_object(obj, model, bones):
+        frames = tm.key_frames(times[span[0] : span[1]], every)
+        return _placed_world(scene, obj, tm, times), root_lab, wrist.parent_motion(scene, obj, model, bones, frames)
+    return _hand_world(scene, obj, tm, times), root_lab, None
 
 
 def run_resimulation(job, on_frame=None, cancel=None) -> solver.SynthesisResult:
@@ -654,8 +773,8 @@ def _write_hand(job, res, frames, at):
     t = job.times[s0:s1]
     action = own(bake.new_action(obj, _name(obj, "resimulated")), obj, "resimulated")
     job.timing.to_idprops(action)
-    root = timing.resample_poses(t, job.root_lab[s0:s1], at)
-    place = convert.placement(obj) if convert.root_on_object(obj, job.lab_model, job.bones) else None
+    root = timing.resample_poses(t, job.root_lab[s0:s1], at) if job.wrist != "RIG" else None
+    place = convert.placement(obj) if job.parent_motion is not None else None
     bake.write_pose(
         action,
         job.obj,
@@ -665,6 +784,8 @@ def _write_hand(job, res, frames, at):
         root=root,
         bones=job.bones,
         placement=place,
+        parent_motion=job.parent_motion,
+        key_root=job.wrist != "RIG",
     )
     force = np.linalg.norm(res.proxy_forces, axis=2)  # (T, P) N
     if force.shape[1]:

@@ -48,6 +48,7 @@ __all__ = [
     "default_rest",
     "adapt_marker_set",
     "attach_binding",
+    "carry_over",
 ]
 
 FINGERS = ("index", "middle", "ring", "little")
@@ -528,3 +529,36 @@ def retarget_take(take, source: HandModel, target: HandModel, binding: Binding):
         tracks=tracks,
         issues=list(take.issues) + [issue],
     )
+
+
+_PER_JOINT = ("estimate", "valid", "compliance", "source", "reason", "stderr", "torque_range", "interval")
+_PER_JOINT_OPTIONAL = ("torque_noise", "snr", "angle_snr")
+
+
+def carry_over(traj, source: HandModel, target: HandModel):
+    """The interaction trajectory estimated on the capture's hand ``source`` (the lab subject's, solved
+    on the default hand) carried onto a bound rig ``target``, joint by joint, instead of estimated again
+    on the rig's retargeted data: θr (T, n) by joint name (the same θ is the same pose, mirrored on a
+    left rig, see :func:`build_rig_model`), C (T, n) rad/(N·m) per joint unchanged, and each event's
+    per-joint arrays likewise.  Returns a new InteractionTrajectory (root, torque, noise left as given:
+    torque is the source's, in the source's joints).
+
+    Why C is not scaled with the hand's size k (the rig's length over the capture's): C is a property
+    of the joint, δθ = C τ (eq. 1), and τ = Jᵀ f with J's lever arms k times the source's.  Against a
+    prop scaled with the hand, the deflection the contact needs, δθ = θ − θr, is an angle and so the
+    same at any k; the LCP then finds the force f that gives it, f ∝ 1/(k·C).  Scaling C would only
+    change the size of the contact forces (not the motion, nor static friction, whose cone is a ratio);
+    keeping C keeps the estimate the animator sees and edits on the bones equal to the one measured,
+    and a force-preserving rescale (C/k) stays available as Resimulate's compliance scale."""
+    from dataclasses import replace
+
+    missing = [n for n in target.names if n not in source.names]
+    if missing:
+        raise IcapError(f"carry_over: the capture's hand has no joints {', '.join(missing)}")
+    cols = np.array([source.index(n) for n in target.names])
+    events = []
+    for e in traj.events:
+        fields = {f: np.asarray(getattr(e, f))[cols] for f in _PER_JOINT}
+        fields.update({f: np.asarray(getattr(e, f))[cols] for f in _PER_JOINT_OPTIONAL if getattr(e, f) is not None})
+        events.append(replace(e, **fields))
+    return replace(traj, theta_r=traj.theta_r[:, cols], compliance=traj.compliance[:, cols], events=events)

@@ -24,7 +24,9 @@ def _check_resimulated(obj, plate, frames, captured):
     assert action.name.startswith("iCap ") and "resimulated" in action.name
     bmap = json.loads(obj[bind.BINDING_PROP])["bone_map"]
     keyed = keyed_bones(action)
-    assert keyed == set(bmap.values()), keyed ^ set(bmap.values())
+    # the wrist (palm) is keyed only on the captured path; by default the rig's own animation drives it
+    expect = set(bmap.values()) - ({bmap["palm"]} if obj.get("icap_wrist", "RIG") == "RIG" else set())
+    assert keyed == expect, keyed ^ expect
     assert not keyed & set(BODY)
     depth, gap = judge(obj, plate, frames)
     assert len(frames) > 0
