@@ -44,7 +44,7 @@ def presets():
 def preset_items(self=None, context=None):
     items = [
         ("AUTO", "Auto", "Detect the preset from the bone names"),
-        ("CUSTOM", "Custom", "The bone map given as JSON {hand bone: rig bone}"),
+        ("CUSTOM", "Custom", "The bone map edited in the list (Fill from Preset), or given as JSON"),
     ]
     return items + [(k.upper(), p["name"], f"Bone names of {p['name']}") for k, p in presets().items()]
 
@@ -309,7 +309,9 @@ class ICAP_OT_bind_armature(bpy.types.Operator):
         items=[("AUTO", "Auto", "Detect"), ("R", "Right", "Right hand"), ("L", "Left", "Left hand")],
         default="AUTO",
     )
-    bone_map: bpy.props.StringProperty(name="Bone Map", description="Custom: JSON {hand bone: rig bone}")
+    bone_map: bpy.props.StringProperty(
+        name="Bone Map", description="Custom: JSON {hand bone: rig bone} (empty: the list in the Your Rig panel)"
+    )
 
     @classmethod
     def poll(cls, context):
@@ -318,7 +320,9 @@ class ICAP_OT_bind_armature(bpy.types.Operator):
     def execute(self, context):
         obj = context.active_object
         try:
-            custom = json.loads(self.bone_map) if self.preset == "CUSTOM" and self.bone_map else None
+            custom = None
+            if self.preset == "CUSTOM":
+                custom = json.loads(self.bone_map) if self.bone_map else list_map(obj)
             binding, notes = bind(context, obj, self.preset, self.side, custom)
         except (solver.IcapError, json.JSONDecodeError) as e:
             self.report({"ERROR"}, str(e))
@@ -354,6 +358,77 @@ def unbind(obj):
         ad.action = action
 
 
+def list_map(obj):
+    """{hand bone: rig bone} of the armature's Custom bone map list (``obj.icap_bone_map``); IcapError
+    naming the rows when the list is empty, a row's hand bone is not one, or one is there twice."""
+    rows = [(r.role.strip(), r.bone.strip()) for r in obj.icap_bone_map]
+    what = f"armature {obj.name!r} (Custom bone map)"
+    if not rows:
+        raise solver.IcapError(f"{what}: the list is empty (Fill from Preset, then edit it)")
+    known = REQUIRED + OPTIONAL
+    unknown = [r for r, _ in rows if r not in known]
+    if unknown:
+        raise solver.IcapError(f"{what}: not hand bones: {', '.join(map(repr, unknown))} (nothing was changed)")
+    roles = [r for r, _ in rows]
+    twice = sorted({r for r in roles if roles.count(r) > 1})
+    if twice:
+        raise solver.IcapError(f"{what}: rows for the same hand bone: {', '.join(twice)} (nothing was changed)")
+    return {r: b for r, b in rows}
+
+
+def fill_list(obj, preset="AUTO", side="AUTO"):
+    """Fill the armature's Custom bone map list with the best-matching preset's map (:func:`detect`):
+    a row per hand bone, required then optional, the rig's bone or empty where the preset found none.
+    Returns (preset id, side, number of rows filled)."""
+    pid, s, found, _ = detect([b.name for b in obj.data.bones], preset, side)
+    obj.icap_bone_map.clear()
+    for role in REQUIRED + OPTIONAL:
+        row = obj.icap_bone_map.add()
+        row.role, row.bone = role, found.get(role, "")
+    obj.icap_bone_map_index = 0
+    return pid, s, len(found)
+
+
+class ICAP_OT_fill_bone_map(bpy.types.Operator):
+    """Fill the Custom bone map list of the active armature from the preset that matches its bone names best"""
+
+    bl_idname = "icap.fill_bone_map"
+    bl_label = "Fill from Preset"
+    bl_options = {"REGISTER", "UNDO"}
+
+    preset: bpy.props.EnumProperty(name="Preset", items=preset_items, default=0)
+    side: bpy.props.EnumProperty(
+        name="Side",
+        items=[("AUTO", "Auto", "Detect"), ("R", "Right", "Right hand"), ("L", "Left", "Left hand")],
+        default="AUTO",
+    )
+
+    @classmethod
+    def poll(cls, context):
+        return context.active_object is not None and context.active_object.type == "ARMATURE"
+
+    def execute(self, context):
+        obj = context.active_object
+        try:
+            pid, side, n = fill_list(obj, "AUTO" if self.preset == "CUSTOM" else self.preset, self.side)
+        except solver.IcapError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        total = len(REQUIRED) + len(OPTIONAL)
+        self.report({"INFO"}, f"{obj.name!r}: bone map filled from {pid}, side {side} ({n} of {total} bones found)")
+        return {"FINISHED"}
+
+
+class ICAP_UL_bone_map(bpy.types.UIList):
+    """A row of the Custom bone map: the hand bone, and the rig's bone picked from the armature."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        row = layout.row(align=True)
+        missing = item.bone and item.bone not in data.data.bones
+        row.label(text=item.role, icon="ERROR" if missing or (not item.bone and item.role in REQUIRED) else "BONE_DATA")
+        row.prop_search(item, "bone", data.data, "bones", text="")
+
+
 class ICAP_OT_unbind_armature(bpy.types.Operator):
     """Make the active bound armature a plain armature again (its own animation back as its action)"""
 
@@ -385,7 +460,15 @@ class ICAP_PT_bind(bpy.types.Panel):
         layout = self.layout
         obj = context.active_object
         layout.operator("icap.bind_armature", icon="OUTLINER_OB_ARMATURE")
-        if obj is None or obj.type != "ARMATURE" or BINDING_PROP not in obj:
+        if obj is None or obj.type != "ARMATURE":
+            return
+        box = layout.box()
+        box.label(text="Custom bone map")
+        box.operator("icap.fill_bone_map", icon="FILE_REFRESH")
+        if len(obj.icap_bone_map):
+            box.template_list("ICAP_UL_bone_map", "", obj, "icap_bone_map", obj, "icap_bone_map_index", rows=6)
+            box.operator("icap.bind_armature", text="Bind with this Map", icon="CHECKMARK").preset = "CUSTOM"
+        if BINDING_PROP not in obj:
             return
         b = json.loads(obj[BINDING_PROP])
         layout.label(text=f"{b['preset']}, {'right' if b['side'] == 'R' else 'left'} hand", icon="CHECKMARK")
@@ -395,7 +478,7 @@ class ICAP_PT_bind(bpy.types.Panel):
         layout.operator("icap.unbind_armature", icon="X")
 
 
-classes = (ICAP_OT_bind_armature, ICAP_OT_unbind_armature, ICAP_PT_bind)
+classes = (ICAP_OT_bind_armature, ICAP_OT_fill_bone_map, ICAP_UL_bone_map, ICAP_OT_unbind_armature, ICAP_PT_bind)
 
 
 def attach(model, obj):

@@ -13,6 +13,14 @@ class ICapJoint(bpy.types.PropertyGroup):
     high: bpy.props.FloatProperty(name="90 % high", description="Upper end of the estimate's 90 % interval")
 
 
+class ICapBoneRow(bpy.types.PropertyGroup):
+    """One row of a Custom bone map (``Object.icap_bone_map``, edited in the Your Rig panel's list):
+    a hand bone (a canonical bone of solver.rig_model, e.g. ``index_proximal``) and the rig's bone."""
+
+    role: bpy.props.StringProperty(name="Hand Bone", description="The hand bone this row maps")
+    bone: bpy.props.StringProperty(name="Bone", description="The rig's bone that plays it (empty: none)")
+
+
 class ICapSettings(bpy.types.PropertyGroup):
     capture_file: bpy.props.StringProperty(
         name="Capture", description="The last imported capture file", subtype="FILE_PATH"
@@ -72,14 +80,18 @@ class ICapSettings(bpy.types.PropertyGroup):
     substeps: bpy.props.IntProperty(name="Substeps", description="Simulation steps per frame", default=1, min=1, max=50)
 
 
-classes = (ICapJoint, ICapSettings)
+classes = (ICapJoint, ICapBoneRow, ICapSettings)
 
 
 def register():
     bpy.types.Scene.icap = bpy.props.PointerProperty(type=ICapSettings)
     bpy.types.Object.icap_joints = bpy.props.CollectionProperty(type=ICapJoint)
+    bpy.types.Object.icap_bone_map = bpy.props.CollectionProperty(type=ICapBoneRow)
+    bpy.types.Object.icap_bone_map_index = bpy.props.IntProperty(name="Row", description="The row selected")
 
 
 def unregister():
+    del bpy.types.Object.icap_bone_map_index
+    del bpy.types.Object.icap_bone_map
     del bpy.types.Object.icap_joints
     del bpy.types.Scene.icap
