@@ -296,6 +296,13 @@ def keep_animation(obj, action=None):
     return action.name
 
 
+def kept_action(obj):
+    """The armature's own action that :func:`keep_animation` moved to the NLA at bind time, or None."""
+    ad = obj.animation_data
+    track = ad.nla_tracks.get(NLA_TRACK) if ad is not None else None
+    return track.strips[0].action if track is not None and len(track.strips) else None
+
+
 class ICAP_OT_bind_armature(bpy.types.Operator):
     """Make the active armature (a character rig) an iCap hand: a HandModel from its rest pose and a bone map"""
 
@@ -350,9 +357,8 @@ def unbind(obj):
     for o in [o for o in bpy.data.objects if o.parent == obj and o.name.startswith(f"{obj.name} proxy ")]:
         bpy.data.objects.remove(o)
     ad = obj.animation_data
-    track = ad.nla_tracks.get(NLA_TRACK) if ad is not None else None
-    if track is not None:
-        action = track.strips[0].action if len(track.strips) else None
+    if ad is not None and ad.nla_tracks.get(NLA_TRACK) is not None:
+        action = kept_action(obj)
         for t in [t for t in ad.nla_tracks if t.name.startswith(NLA_TRACK)]:
             ad.nla_tracks.remove(t)
         ad.action = action

@@ -12,7 +12,7 @@ import time
 import bpy
 from bpy_extras.io_utils import ImportHelper
 
-from . import ownership, rig, workflow
+from . import bind, ownership, rig, workflow
 from ._solver import solver
 from .workflow import CAPTURE_PROP
 
@@ -246,7 +246,7 @@ class ICAP_OT_interaction_from_animation(bpy.types.Operator):
         if not _icap_hand(cls, context):
             return False
         ad = context.active_object.animation_data
-        if ad is None or ad.action is None:
+        if ad is None or (ad.action is None and bind.kept_action(context.active_object) is None):
             cls.poll_message_set("Keyframe the hand first (it has no action)")
             return False
         return True

@@ -405,13 +405,15 @@ def baked_trajectory(obj, model, times, root, traj=None, bones=None):
 
 def _animation_source(obj):
     """The hand animation to take as θ: the action playing, or, when that is one of this hand's own
-    and its capture was taken from the animator's action, that action."""
+    and its capture was taken from the animator's action, that action; on a bound rig with no action
+    playing, the one bind moved to the NLA (:func:`bind.kept_action`)."""
     ad = obj.animation_data
     action = ad.action if ad is not None else None
     if action is not None and action.get(ownership.OWNER) == ownership.hand_id(obj):
         capture = ownership.capture_action(obj)
         name = capture.get("icap_source_action", "") if capture is not None else ""
         action = bpy.data.actions.get(name, action) if name else action
+    action = action or bind.kept_action(obj)
     if action is None:
         raise solver.IcapError(
             f"hand {obj.name!r} has no animation of its own to take (keyframe its bones, then Interaction "
@@ -457,7 +459,7 @@ def interaction_from_animation(context, obj) -> solver.InteractionTrajectory:
     _retire_previous_import(obj)
     _remember_hand(obj)
     ad = obj.animation_data
-    slot = ad.action_slot
+    slot, playing = ad.action_slot, ad.action is not None
     action = own(bake.new_action(obj, _name(obj, "capture")), obj, "capture")
     try:
         tm.to_idprops(action)
@@ -474,8 +476,8 @@ def interaction_from_animation(context, obj) -> solver.InteractionTrajectory:
             key_root=mode != "RIG",
         )
     finally:
-        ad.action = source
-        if slot is not None and ad.action_slot != slot:
+        ad.action = source if playing else None  # None: it plays from the NLA, as before
+        if playing and slot is not None and ad.action_slot != slot:
             ad.action_slot = slot
     obj[CAPTURE_PROP] = convert.take_to_idprops(times, theta, root, [], tm.fps)
     obj.pop(SOURCE_PROP, None)

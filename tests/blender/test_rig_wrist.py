@@ -180,8 +180,8 @@ def test_theta_r_and_compliance_are_carried_over_from_the_capture(empty_scene, s
 
 
 def _rigify_hand_animation(obj, model, frames=(1, 24)):
-    """An animator's action on a bound Rigify metarig: the forearm (connected to the hand) and the hand
-    turn in Euler XYZ, the fingers curl about their hinges (keys through the bound model)."""
+    """An animator's action on a Rigify metarig: the forearm (connected to the hand) and the hand turn
+    in Euler XYZ, the fingers curl about their hinges (keys through the bound ``model``)."""
     ad = obj.animation_data or obj.animation_data_create()
     ad.action = bpy.data.actions.new("animator")
     groups = convert.bone_groups(model)
@@ -202,17 +202,26 @@ def _rigify_hand_animation(obj, model, frames=(1, 24)):
             obj.pose.bones[bone].keyframe_insert("rotation_quaternion", frame=f)
 
 
-def test_interaction_from_animation_on_a_hand_connected_to_its_forearm(empty_scene):
-    """A Rigify metarig, bound, then animated (forearm, hand, fingers): after Interaction from Animation
-    and Resimulate (against a plate out of reach) every hand bone is where the viewport showed it."""
+@pytest.mark.parametrize("animated", ["after binding", "before binding"])
+def test_interaction_from_animation_on_a_hand_connected_to_its_forearm(empty_scene, animated):
+    """A Rigify metarig animated (forearm, hand, fingers) after it was bound, or before (its action then
+    plays from the NLA): after Interaction from Animation and Resimulate (against a plate out of reach)
+    every hand bone is where the viewport showed it."""
     scene = bpy.context.scene
     bpy.ops.preferences.addon_enable(module="rigify")
     bpy.ops.object.armature_human_metarig_add()
     obj = bpy.context.active_object
     assert obj.data.bones["hand.R"].use_connect and obj.data.bones["hand.R"].parent.name == "forearm.R"
+    if animated == "before binding":
+        assert bpy.ops.icap.bind_armature(side="R") == {"FINISHED"}  # the model, to key pure hinges
+        _rigify_hand_animation(obj, rig.hand_model(obj))
+        bind.unbind(obj)
     assert bpy.ops.icap.bind_armature(side="R") == {"FINISHED"}
     model = rig.hand_model(obj)
-    _rigify_hand_animation(obj, model)
+    if animated == "after binding":
+        _rigify_hand_animation(obj, model)
+    else:
+        assert obj.animation_data.action is None and bind.kept_action(obj).name == "animator"
     scene.frame_start, scene.frame_end = 1, 24
     names = list(json.loads(obj[bind.BINDING_PROP])["bone_map"].values())
     frames = np.arange(1, 25)
