@@ -478,6 +478,9 @@ class ICAP_PT_bind(bpy.types.Panel):
             return
         b = json.loads(obj[BINDING_PROP])
         layout.label(text=f"{b['preset']}, {'right' if b['side'] == 'R' else 'left'} hand", icon="CHECKMARK")
+        if "icap_wrist" in obj:  # set by Import (its Wrist option) and Interaction from Animation
+            arm = obj["icap_wrist"] == "RIG"
+            layout.label(text=f"Wrist: {'your arm animation' if arm else 'the captured path'}", icon="BONE_DATA")
         col = layout.column(align=True)
         for canon, bone in b["bone_map"].items():
             col.label(text=f"{canon}: {bone}")
