@@ -10,7 +10,15 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from bind_rigs import SAMPLE, build_armature, judge, keyed_bones, plate_under_index  # noqa: E402
+from bind_rigs import (  # noqa: E402
+    SAMPLE,
+    build_armature,
+    index_tip_proxies,
+    judge,
+    keyed_bones,
+    plate_under_index,
+    proxy_world,
+)
 from test_bind import _check_resimulated  # noqa: E402
 
 import solver  # noqa: E402
@@ -28,8 +36,11 @@ def _key_forearm(obj, drop=DROP, frames=(1, TAKE_END)):
     b = obj.data.bones["forearm"]
     a = np.arcsin(drop / b.length)
     M_rest = np.array(b.matrix_local)
+    k = np.cross(M_rest[:3, 1], [0.0, 0.0, -1.0])  # turns the bone's +Y (head to tail) downwards
+    k /= np.linalg.norm(k)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     R = np.eye(4)
-    R[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]  # about +y: x goes down
+    R[:3, :3] = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K  # Rodrigues
     head = np.eye(4)
     head[:3, 3] = M_rest[:3, 3]
     for f, M in ((frames[0], M_rest), (frames[1], head @ R @ np.linalg.inv(head) @ M_rest)):
@@ -57,7 +68,11 @@ def _pipeline(obj, plate_press=0.003, **import_options):
     assert bpy.ops.icap.bind_armature() == {"FINISHED"}
     assert bpy.ops.icap.import_capture(filepath=str(SAMPLE), **import_options) == {"FINISHED"}
     assert bpy.ops.icap.estimate() == {"FINISHED"}
-    plate, _, frames = plate_under_index(ctx, obj, press=plate_press)
+    plate, top, _ = plate_under_index(ctx, obj, press=plate_press)
+    allf = np.arange(ctx.scene.frame_start, ctx.scene.frame_end + 1)
+    X, r = proxy_world(obj, allf)  # the imported motion: contact frames where its tip dips > 1 mm
+    tip = index_tip_proxies(obj)
+    frames = allf[(X[:, tip, 2] - r[tip] < top - 1e-3).any(axis=1)]
     captured = judge(obj, plate, frames)
     for o in ctx.selected_objects:
         o.select_set(False)
@@ -68,20 +83,21 @@ def _pipeline(obj, plate_press=0.003, **import_options):
     return plate, frames, captured
 
 
-def _placed_rig(seed=4):
-    obj = build_armature(bpy.context, "mixamo", "R", prefix="mixamorig:", seed=seed)
+def _placed_rig(side="R", seed=4):
+    obj = build_armature(bpy.context, "mixamo", side, prefix="mixamorig:", seed=seed)
     obj.location = (0.3, -0.2, 0.5)
     obj.rotation_euler = (0.0, 0.0, 0.4)
     bpy.context.view_layer.update()
     return _key_forearm(obj)
 
 
-def test_the_wrist_follows_the_rigs_own_arm_by_default(empty_scene):
+@pytest.mark.parametrize("side", ["R", "L"])
+def test_the_wrist_follows_the_rigs_own_arm_by_default(empty_scene, side):
     """The forearm lowers the hand 3 cm over the take: after Import (default wrist), Estimate and
     Resimulate, the wrist bone's evaluated world matrix is the rig's own animation at every frame,
     the fingers are keyed, the proxies stay out of the plate and reach it."""
-    obj = _placed_rig()
-    hand = "mixamorig:RightHand"
+    obj = _placed_rig(side)
+    hand = f"mixamorig:{'Right' if side == 'R' else 'Left'}Hand"
     frames = np.arange(1, TAKE_END + 1)
     own = _bone_world(obj, hand, frames)  # the rig's own animation, before iCap
     assert np.linalg.norm(own[-1, :3, 3] - own[0, :3, 3]) > 0.9 * DROP
