@@ -148,13 +148,14 @@ def judge(obj, plate, frames):
     return float(depth.max()), float(gap.max()) if len(gap) else np.nan
 
 
-def run_pipeline(context, obj, **bind_options):
-    """bind -> Import the sample -> Estimate -> plate under the index tip -> Resimulate; returns the plate
-    and the contact frames."""
+def run_pipeline(context, obj, wrist=None, **bind_options):
+    """bind -> Import the sample (``wrist``: Import's option, None its default) -> Estimate -> plate
+    under the index tip -> Resimulate; returns the plate and the contact frames."""
     context.view_layer.objects.active = obj
     obj.select_set(True)
     assert bpy.ops.icap.bind_armature(**bind_options) == {"FINISHED"}
-    assert bpy.ops.icap.import_capture(filepath=str(SAMPLE)) == {"FINISHED"}
+    options = {"wrist": wrist} if wrist else {}
+    assert bpy.ops.icap.import_capture(filepath=str(SAMPLE), **options) == {"FINISHED"}
     assert bpy.ops.icap.estimate() == {"FINISHED"}
     plate, top, frames = plate_under_index(context, obj)
     captured = judge(obj, plate, frames)

@@ -152,12 +152,15 @@ def test_a_finger_under_the_wrong_parent_is_named(empty_scene):
     _nothing_written(obj)
 
 
+@pytest.mark.parametrize("wrist", ["RIG", "CAPTURE"])
 @pytest.mark.parametrize("scale", [0.8, 1.2])
-def test_retargeted_onto_a_smaller_and_a_larger_hand(empty_scene, scale):
+def test_retargeted_onto_a_smaller_and_a_larger_hand(empty_scene, scale, wrist):
     """The capture (solved on the default hand) plays on a rig 20 % smaller / larger: joint angles by
-    joint, the wrist on the captured path; contact is still reached on a plate under its index tip."""
+    joint, the wrist held where the rig has it or on the captured path (scaled); contact is still
+    reached on a plate under its index tip."""
     obj = build_armature(bpy.context, "mixamo", "R", prefix="mixamorig:", scale=scale)
-    plate, frames, captured = run_pipeline(bpy.context, obj)
+    plate, frames, captured = run_pipeline(bpy.context, obj, wrist=wrist)
+    assert obj["icap_wrist"] == wrist
     assert rig.hand_model(obj).binding.scale == pytest.approx(scale * 1.0181, rel=1e-3)
     _check_resimulated(obj, plate, frames, captured)
 
