@@ -45,8 +45,9 @@ def is_bound(model) -> bool:
 
 
 def mode(obj, model) -> str:
-    """'RIG' or 'CAPTURE': the wrist the hand ``obj`` plays its take with (always 'CAPTURE' unbound)."""
-    return str(obj.get(WRIST_PROP, "RIG")) if is_bound(model) else "CAPTURE"
+    """'RIG' or 'CAPTURE': the wrist the hand ``obj`` plays its take with, as Import stored it (always
+    'CAPTURE' unbound, and on a take imported before the option existed: its keys carry the wrist)."""
+    return str(obj.get(WRIST_PROP, "CAPTURE")) if is_bound(model) else "CAPTURE"
 
 
 def root_bone(model, bones):
