@@ -274,6 +274,21 @@ class ICAP_OT_resimulate(bpy.types.Operator):
     bl_label = "Resimulate"
     bl_options = {"REGISTER", "UNDO"}
 
+    wrist: bpy.props.EnumProperty(
+        name="Wrist",
+        description="On a bound rig: where the hand's wrist comes from (Import's choice, or another)",
+        items=[
+            ("IMPORTED", "As Imported", "The Wrist option chosen at Import"),
+            ("RIG", "Rig's Arm", "The wrist where the character's own animation of its arm puts it"),
+            ("CAPTURE", "Captured Path", "The wrist on the captured path relative to the prop"),
+        ],
+        default="IMPORTED",
+    )
+
+    def _wrist(self, context):
+        bound = "icap_binding" in context.active_object
+        return self.wrist if bound and self.wrist != "IMPORTED" else None
+
     @classmethod
     def poll(cls, context):
         if not _armature_active(cls, context):
@@ -303,7 +318,9 @@ class ICAP_OT_resimulate(bpy.types.Operator):
 
         wm.progress_begin(0.0, 1.0)
         try:
-            run = workflow.resimulate(context, context.active_object, meshes, on_frame=on_frame)
+            run = workflow.resimulate(
+                context, context.active_object, meshes, on_frame=on_frame, wrist_from=self._wrist(context)
+            )
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
             return {"CANCELLED"}
@@ -318,7 +335,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
             return self.execute(context)
         meshes = [o for o in context.selected_objects if o.type == "MESH"]
         try:
-            self._job = workflow.prepare_resimulation(context, context.active_object, meshes)
+            self._job = workflow.prepare_resimulation(context, context.active_object, meshes, self._wrist(context))
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
             return {"CANCELLED"}

@@ -20,6 +20,7 @@ HAND_KEYS = (
     "icap_capture",
     "icap_source_capture",
     "icap_wrist",
+    "icap_wrist_pose",
     "icap_events",
     "icap_failed_frames",
     "icap_capture_action",

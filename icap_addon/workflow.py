@@ -182,8 +182,9 @@ def import_capture(
     the force/torque channels (CSV or C3D), ``time_offset`` (s; None: the setup's) after the capture's
     clock.  bvh_scale (metres per file unit), up ("y"/"z"): a BVH's unit and up axis, None inferred.
     wrist_from: on a bound rig, 'RIG' (default: the wrist from the rig's own animation, fingers from
-    the capture) or 'CAPTURE' (the captured wrist path), see :mod:`wrist`; on a bound rig the take on the
-    capture's hand is kept too (``icap_source_capture``), for Estimate to carry over.
+    the capture; the root bone is not keyed) or 'CAPTURE' (the captured wrist path), see :mod:`wrist`;
+    the take keeps the captured wrist either way (Resimulate may switch).  On a bound rig the take on
+    the capture's hand is kept too (``icap_source_capture``), for Estimate to carry over.
     IcapError when it cannot be read or its markers do not fit."""
     model = rig.hand_model(obj)
     bones = convert.bone_map(obj, model)
@@ -199,19 +200,14 @@ def import_capture(
     mode = wrist.set_mode(obj, model, bones, wrist_from)
     _retire_previous_import(obj)
     _remember_hand(obj)
-    theta, root_lab = ik.theta, ik.root
-    if mode == "RIG":  # the wrist as the rig's own animation has it, its hinges at 0
-        theta = theta.copy()
-        theta[:, wrist.root_bone(model, bones)[1]] = 0.0
-        root_lab = wrist.rig_wrist(scene, obj, model, bones, tm, times)[1]
-    _key_take(scene, obj, model, bones, mode, tm, times, theta, root_lab, frames, every)
+    _key_take(scene, obj, model, bones, mode, tm, times, ik.theta, ik.root, frames, every)
     if markers:
         prefix = _name(obj, "marker")
         bake.marker_empties(
             context, take.capture, tm, prefix, obj, every, lambda e, a: (own(e, obj, "marker"), own(a, obj, "marker"))
         )
     _sensor_empties(context, obj, take.setup.sensors)
-    obj[CAPTURE_PROP] = convert.take_to_idprops(times, theta, root_lab, take.tracks, take.capture.rate)
+    obj[CAPTURE_PROP] = convert.take_to_idprops(times, ik.theta, ik.root, take.tracks, take.capture.rate)
     if source_take is not None:
         src = source_take.ik
         obj[SOURCE_PROP] = convert.take_to_idprops(times, src.theta, src.root, source_take.tracks, take.capture.rate)
@@ -245,6 +241,7 @@ def _key_take(scene, obj, model, bones, mode, tm, times, theta, root_lab, frames
         key_root=mode != "RIG",
     )
     bake.refresh(obj)
+    wrist.settle(obj, mode)
     return action
 
 
@@ -475,6 +472,7 @@ def interaction_from_animation(context, obj) -> solver.InteractionTrajectory:
             bones=bones,
             key_root=mode != "RIG",
         )
+        wrist.settle(obj, mode)
     finally:
         ad.action = source if playing else None  # None: it plays from the NLA, as before
         if playing and slot is not None and ad.action_slot != slot:
@@ -676,15 +674,19 @@ def _prop_paths(scene, meshes, bodies, worlds, tm, times, u):
     return out, issues
 
 
-def prepare_resimulation(context, obj, meshes) -> ResimJob:
-    """Read what a resimulation of ``obj`` against ``meshes`` needs from the scene (nothing is written):
-    the trajectory (baked, with the animator's edits, or estimated afresh), the hand's world pose and
-    scale over the take, the props' evaluated world meshes (cleaned) at the first simulated frame."""
+def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
+    """Read what a resimulation of ``obj`` against ``meshes`` needs from the scene: the trajectory
+    (baked, with the animator's edits, or estimated afresh), the hand's world pose and scale over the
+    take (its wrist as :mod:`wrist` says), the props' evaluated world meshes (cleaned) at the first
+    simulated frame.  Nothing is written but, with ``wrist_from`` ('RIG' or 'CAPTURE' on a bound rig),
+    the hand's wrist option (:func:`wrist.set_mode`), before anything is read."""
     if not meshes:
         raise solver.IcapError("select one or more mesh objects to resimulate against")
     scene, settings = context.scene, context.scene.icap
     lab = rig.hand_model(obj)
     bones = convert.bone_map(obj, lab)
+    if wrist_from:
+        wrist.set_mode(obj, lab, bones, wrist_from)
     times, theta, root_lab, tracks, _ = _stored_take(obj, lab)
     _, tm, every = _capture_action(obj)
     traj = _current_trajectory(context.scene, obj, lab, bones, times, theta, root_lab, tracks, tm)
@@ -789,6 +791,7 @@ def _write_hand(job, res, frames, at):
         parent_motion=job.parent_motion,
         key_root=job.wrist != "RIG",
     )
+    wrist.settle(obj, job.wrist)
     force = np.linalg.norm(res.proxy_forces, axis=2)  # (T, P) N
     if force.shape[1]:
         obj[FORCES_PROP] = [0.0] * force.shape[1]
@@ -860,12 +863,13 @@ def write_resimulation(context, job, res) -> Resimulation:
     return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames)
 
 
-def resimulate(context, obj, meshes, on_frame=None, cancel=None) -> Resimulation:
+def resimulate(context, obj, meshes, on_frame=None, cancel=None, wrist_from=None) -> Resimulation:
     """Resimulate the interaction of ``obj`` (as baked, or estimated afresh if nothing is) against the
     mesh objects ``meshes`` with the scene's settings (solver.synthesize): prepare (read), run (solver),
     write (new actions; the original animation is not touched).  on_frame(k, T): progress; cancel():
-    True to stop, raising :class:`Cancelled` with nothing written."""
-    job = prepare_resimulation(context, obj, meshes)
+    True to stop, raising :class:`Cancelled` with nothing written.  wrist_from: 'RIG' or 'CAPTURE' on
+    a bound rig (None: as imported), see :func:`prepare_resimulation`."""
+    job = prepare_resimulation(context, obj, meshes, wrist_from)
     res = run_resimulation(job, on_frame, cancel)
     return write_resimulation(context, job, res)
 

@@ -23,6 +23,10 @@ A bound rig (``icap.bind_armature``) plays a take with one of two wrists, stored
   matrix_basis, M_rest its rest matrix; identity when the arm does not move), so the palm is on the
   captured path wherever the arm goes.
 
+The take keeps the captured wrist either way, so Resimulate's Wrist option can switch.  Before the
+captured wrist is first keyed on the object, the object's placement and the root bone's pose (and
+rotation mode) are remembered; they are put back while the rig's own animation is sampled
+(:func:`own_animation`) and for good when an action of the rig's wrist is written (:func:`settle`).
 The add-on's own hand (no binding) always plays the captured wrist.
 """
 
@@ -36,6 +40,7 @@ from . import convert, ownership, timing
 from ._solver import solver
 
 WRIST_PROP = "icap_wrist"
+POSE_PROP = "icap_wrist_pose"  # {"bone", "basis", "rotation_mode"}: the root bone before iCap keyed it
 MODES = ("RIG", "CAPTURE")
 RIGID_COMPLIANCE = 1e-9  # rad/(N·m): a wrist driven by the rig; the solver needs C > 0
 
@@ -60,9 +65,9 @@ def root_bone(model, bones):
 
 def set_mode(obj, model, bones, wrist=None) -> str:
     """Store the wrist ``wrist`` ('RIG', 'CAPTURE'; None: 'RIG' on a bound rig) on the hand and return
-    it; IcapError naming the option when it is neither or 'RIG' on the add-on's own hand.  Going from
-    'CAPTURE' to 'RIG', the object's placement and the root bone's rest pose are put back (the captured
-    keys had moved them)."""
+    it; IcapError naming the option when it is neither or 'RIG' on the add-on's own hand.  Before the
+    captured wrist is first keyed on the object, the object's placement and the root bone's pose are
+    remembered (:func:`settle` puts them back when the rig's wrist takes over again)."""
     wrist = (wrist or ("RIG" if is_bound(model) else "CAPTURE")).upper()
     if wrist not in MODES:
         raise solver.IcapError(f"wrist {wrist!r}: must be one of {', '.join(MODES)}")
@@ -70,18 +75,46 @@ def set_mode(obj, model, bones, wrist=None) -> str:
         raise solver.IcapError(
             f"wrist 'RIG': {obj.name!r} is iCap's own hand, it has no arm to follow (bind a character rig)"
         )
-    if wrist == "RIG" and obj.get(WRIST_PROP) == "CAPTURE" and convert.root_on_object(obj, model, bones):
-        obj.matrix_basis = convert.matrix(convert.placement(obj))
-        obj.pose.bones[root_bone(model, bones)[0]].matrix_basis = convert.matrix(np.eye(4))
-    if is_bound(model):
-        obj[WRIST_PROP] = wrist
+    if not is_bound(model):
+        return wrist
+    if wrist == "CAPTURE" and POSE_PROP not in obj and convert.root_on_object(obj, model, bones):
+        convert.placement(obj)  # stored
+        pb = obj.pose.bones[root_bone(model, bones)[0]]
+        basis = convert.array(pb.matrix_basis).ravel().tolist()
+        obj[POSE_PROP] = {"bone": pb.name, "basis": basis, "rotation_mode": pb.rotation_mode}
+    obj[WRIST_PROP] = wrist
     return wrist
+
+
+def _put_back(obj):
+    """The object's placement and the root bone's pose as they were before iCap keyed the captured wrist
+    (nothing when it never did)."""
+    if POSE_PROP not in obj:
+        return
+    pose = obj[POSE_PROP].to_dict()
+    obj.matrix_basis = convert.matrix(convert.placement(obj))
+    pb = obj.pose.bones.get(pose["bone"])
+    if pb is not None:  # its rotation mode too: the captured keys are quaternions, the arm's may not be
+        pb.rotation_mode = pose.get("rotation_mode", pb.rotation_mode)
+        pb.matrix_basis = convert.matrix(np.array(pose["basis"], float).reshape(4, 4))
+
+
+def settle(obj, mode):
+    """After an action of the rig's wrist ('RIG') is assigned: the object and the root bone, which it
+    does not key, put back where they were before iCap keyed the captured wrist (the rig's own animation
+    drives them from there), and that memory dropped; nothing for 'CAPTURE'."""
+    if mode != "RIG":
+        return
+    _put_back(obj)
+    obj.pop(POSE_PROP, None)
+    obj.pop(convert.PLACEMENT_PROP, None)
 
 
 @contextlib.contextmanager
 def own_animation(obj):
-    """The rig's own animation playing for the block: an action of this hand's (iCap's) unassigned, the
-    NLA and any action of the animator's left as they are; put back afterwards."""
+    """The rig's own animation playing for the block: an action of this hand's (iCap's) unassigned (and
+    what its captured-wrist keys had moved put back, :func:`set_mode`), the NLA and any action of the
+    animator's left as they are; the action put back afterwards."""
     ad = obj.animation_data
     action = ad.action if ad is not None else None
     if action is None or action.get(ownership.OWNER) != ownership.hand_id(obj):
@@ -89,6 +122,7 @@ def own_animation(obj):
         return
     slot = ad.action_slot
     ad.action = None
+    _put_back(obj)
     try:
         yield
     finally:

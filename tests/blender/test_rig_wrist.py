@@ -112,6 +112,17 @@ def test_the_wrist_follows_the_rigs_own_arm_by_default(empty_scene, side):
     _check_resimulated(obj, plate, contact, captured)
 
 
+def _captured_wrist(place, frames):
+    """(K, 3) world positions of the captured wrist at scene ``frames``: the default hand's palm by the
+    solver's FK on the source take (the test rig has the default hand's rest), placed by ``place``."""
+    source = solver.default_hand()
+    take = solver.load_take(SAMPLE, source)
+    palm = solver.forward_kinematics(source, take.ik.theta, take.ik.root)[:, 0, :3, 3]  # (T, 3) lab
+    t = take.capture.times[0] + (np.asarray(frames) - 1) / 24.0
+    expect = np.column_stack([np.interp(t, take.capture.times, palm[:, i]) for i in range(3)])
+    return expect @ place[:3, :3].T + place[:3, 3]
+
+
 def test_the_captured_wrist_path_is_kept_as_an_option(empty_scene):
     """wrist 'CAPTURE': the wrist follows the captured root path (the default hand's palm by the solver's
     FK on the source take, placed where the rig is), whatever the arm animation does."""
@@ -119,13 +130,8 @@ def test_the_captured_wrist_path_is_kept_as_an_option(empty_scene):
     place = np.array(obj.matrix_world)
     hand = "mixamorig:RightHand"
     plate, contact, captured = _pipeline(obj, wrist="CAPTURE")
-    source = solver.default_hand()
-    take = solver.load_take(SAMPLE, source)
-    palm = solver.forward_kinematics(source, take.ik.theta, take.ik.root)[:, 0, :3, 3]  # (T, 3) lab
     frames = np.arange(1, TAKE_END)
-    t = take.capture.times[0] + (frames - 1) / 24.0
-    expect = np.column_stack([np.interp(t, take.capture.times, palm[:, i]) for i in range(3)])
-    expect = expect @ place[:3, :3].T + place[:3, 3]
+    expect = _captured_wrist(place, frames)
     after = _bone_world(obj, hand, frames)[:, :3, 3]
     err = np.abs(after - expect).max()
     print(f"\ncaptured wrist path: {err * 1e3:.4f} mm off")
@@ -262,3 +268,36 @@ def test_interaction_from_animation_on_a_hand_connected_to_its_forearm(empty_sce
         worst = max(worst, float(np.abs(after @ tail - before[n] @ tail).max()))
     print(f"\nhand bones after Interaction from Animation + Resimulate: {worst * 1e3:.4f} mm off")
     assert worst <= 1e-4
+
+
+def _resimulate(obj, plate, **options):
+    for o in bpy.context.selected_objects:
+        o.select_set(False)
+    plate.select_set(True)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.icap.resimulate(**options) == {"FINISHED"}
+
+
+def test_the_wrist_can_be_switched_at_resimulate(empty_scene):
+    """Imported with the rig's wrist, resimulated on the captured path, then on the rig's again: each
+    run's wrist is where that option puts it (the take keeps the captured path either way), and the
+    hand bone's own pose (Euler, not keyed) is back after the captured run had keyed it."""
+    obj = _placed_rig()
+    place = np.array(obj.matrix_world)
+    hand = "mixamorig:RightHand"
+    pb = obj.pose.bones[hand]
+    pb.rotation_mode = "XYZ"
+    pb.rotation_euler = (0.1, 0.2, -0.15)
+    frames = np.arange(1, TAKE_END)
+    own = _bone_world(obj, hand, frames)[:, :3, 3]
+    plate, _, _ = _pipeline(obj)
+    _resimulate(obj, plate, wrist="CAPTURE")
+    on_path = np.abs(_bone_world(obj, hand, frames)[:, :3, 3] - _captured_wrist(place, frames)).max()
+    assert obj["icap_wrist"] == "CAPTURE"
+    _resimulate(obj, plate, wrist="RIG")
+    on_arm = np.abs(_bone_world(obj, hand, frames)[:, :3, 3] - own).max()
+    assert pb.rotation_mode == "XYZ" and tuple(round(a, 5) for a in pb.rotation_euler) == (0.1, 0.2, -0.15)
+    print(f"\nswitched: captured path {on_path * 1e3:.4f} mm off, then the rig's arm {on_arm * 1e3:.4f} mm off")
+    assert on_path <= 2e-4 and on_arm <= 1e-4
+    assert np.abs(own - _captured_wrist(place, frames)).max() > 0.02  # the two are far apart
