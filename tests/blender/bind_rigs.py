@@ -115,10 +115,10 @@ def box_sdf(points, center, half):
 
 def plate_under_index(context, obj, press=0.003, size=(0.05, 0.05, 0.01)):
     """A box plate whose top is ``press`` above the lowest point the imported motion's index distal
-    proxies reach, centred under that point; returns (plate object, top z, frames where the capture goes
-    > 1 mm below the top)."""
+    proxies reach, centred under that point; returns (plate object, top z, every frame where the capture
+    goes > 1 mm below the top)."""
     scene = context.scene
-    frames = np.arange(scene.frame_start, scene.frame_end + 1, 4)
+    frames = np.arange(scene.frame_start, scene.frame_end + 1)
     X, r = proxy_world(obj, frames)
     tip = index_tip_proxies(obj)
     bottom = X[:, tip, 2] - r[tip]

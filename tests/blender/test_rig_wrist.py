@@ -10,15 +10,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from bind_rigs import (  # noqa: E402
-    SAMPLE,
-    build_armature,
-    index_tip_proxies,
-    judge,
-    keyed_bones,
-    plate_under_index,
-    proxy_world,
-)
+from bind_rigs import SAMPLE, build_armature, judge, keyed_bones, plate_under_index  # noqa: E402
 from test_bind import _check_resimulated  # noqa: E402
 
 import solver  # noqa: E402
@@ -68,11 +60,7 @@ def _pipeline(obj, plate_press=0.003, **import_options):
     assert bpy.ops.icap.bind_armature() == {"FINISHED"}
     assert bpy.ops.icap.import_capture(filepath=str(SAMPLE), **import_options) == {"FINISHED"}
     assert bpy.ops.icap.estimate() == {"FINISHED"}
-    plate, top, _ = plate_under_index(ctx, obj, press=plate_press)
-    allf = np.arange(ctx.scene.frame_start, ctx.scene.frame_end + 1)
-    X, r = proxy_world(obj, allf)  # the imported motion: contact frames where its tip dips > 1 mm
-    tip = index_tip_proxies(obj)
-    frames = allf[(X[:, tip, 2] - r[tip] < top - 1e-3).any(axis=1)]
+    plate, _, frames = plate_under_index(ctx, obj, press=plate_press)  # contact frames: every frame
     captured = judge(obj, plate, frames)
     for o in ctx.selected_objects:
         o.select_set(False)
