@@ -539,9 +539,9 @@ def carry_over(traj, source: HandModel, target: HandModel):
     """The interaction trajectory estimated on the capture's hand ``source`` (the lab subject's, solved
     on the default hand) carried onto a bound rig ``target``, joint by joint, instead of estimated again
     on the rig's retargeted data: θr (T, n) by joint name (the same θ is the same pose, mirrored on a
-    left rig, see :func:`build_rig_model`), C (T, n) rad/(N·m) per joint unchanged, and each event's
-    per-joint arrays likewise.  Returns a new InteractionTrajectory (root, torque, noise left as given:
-    torque is the source's, in the source's joints).
+    left rig, see :func:`build_rig_model`), C (T, n) rad/(N·m) per joint unchanged, and every other
+    per-joint array likewise (each event's, the contact torque used (T, n), the angle noise (n,): the
+    source's values at the rig's joints).  Returns a new InteractionTrajectory (root as given).
 
     Why C is not scaled with the hand's size k (the rig's length over the capture's): C is a property
     of the joint, δθ = C τ (eq. 1), and τ = Jᵀ f with J's lever arms k times the source's.  Against a
@@ -561,4 +561,13 @@ def carry_over(traj, source: HandModel, target: HandModel):
         fields = {f: np.asarray(getattr(e, f))[cols] for f in _PER_JOINT}
         fields.update({f: np.asarray(getattr(e, f))[cols] for f in _PER_JOINT_OPTIONAL if getattr(e, f) is not None})
         events.append(replace(e, **fields))
-    return replace(traj, theta_r=traj.theta_r[:, cols], compliance=traj.compliance[:, cols], events=events)
+    torque = None if traj.torque is None else np.asarray(traj.torque)[:, cols]
+    noise = None if traj.noise is None else replace(traj.noise, angle=np.asarray(traj.noise.angle)[cols])
+    return replace(
+        traj,
+        theta_r=traj.theta_r[:, cols],
+        compliance=traj.compliance[:, cols],
+        events=events,
+        torque=torque,
+        noise=noise,
+    )
