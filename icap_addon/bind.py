@@ -7,9 +7,9 @@ required bones (the right hand when both are complete).  The binding is checked 
 anything is written: missing bones, a rig bone named for two hand bones, a hand bone that is not a
 descendant of its parent's, all named in one IcapError.  Then, as :func:`rig.build_hand` does: the
 HandModel as JSON in ``obj["icap_hand"]`` (plus ``obj["icap_binding"]``, the bone map and canonical
-frames), the hinge names, axes and proxy radii on the mapped pose bones (their rotation mode set to
-quaternions, which is what the bake keys), and the proxies as sphere empties ``<hand> proxy NN``
-parented to the bones.
+frames), the hinge names, axes and proxy radii on the mapped pose bones (the fingers' rotation mode
+set to quaternions, which is what the bake keys; the wrist's left as the rig's animation has it), and
+the proxies as sphere empties ``<hand> proxy NN`` parented to the bones.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from . import convert, rig
+from . import convert, ownership, rig
 from ._solver import solver
 from .skin import skin_radii, skinned_meshes
 
@@ -44,7 +44,7 @@ def presets():
 def preset_items(self=None, context=None):
     items = [
         ("AUTO", "Auto", "Detect the preset from the bone names"),
-        ("CUSTOM", "Custom", "The bone map given as JSON {hand bone: rig bone}"),
+        ("CUSTOM", "Custom", "The bone map edited in the list (Fill from Preset), or given as JSON"),
     ]
     return items + [(k.upper(), p["name"], f"Bone names of {p['name']}") for k, p in presets().items()]
 
@@ -218,7 +218,8 @@ def write_binding(context, obj, model, binding):
         radii.setdefault(s.link, []).append(s.radius)
     for bone, js in groups:
         pb = obj.pose.bones[bone]
-        pb.rotation_mode = "QUATERNION"
+        if model.parents[js[0]] >= 0:  # the wrist keeps its mode: the arm's own animation may key it
+            pb.rotation_mode = "QUATERNION"
         pb[rig.DOFS_PROP] = [model.names[j] for j in js]
         pb[rig.AXES_PROP] = [float(v) for j in js for v in convert.R_FIX.T @ model.axes[j]]
         pb[rig.RADII_PROP] = [float(r) for r in radii.get(js[-1], [])]
@@ -274,19 +275,32 @@ def bind(context, obj, preset="AUTO", side="AUTO", bone_map=None):
     return binding, notes + list(rm.issues)
 
 
-def keep_animation(obj):
-    """Move the armature's action (the body, the arm) onto an NLA strip, so that it keeps playing for
-    every bone iCap's actions do not key; returns its name, or None when it had none."""
+def keep_animation(obj, action=None):
+    """Put the armature's action (the body, the arm), or ``action``, on an NLA strip of a track of its
+    own, so that it keeps playing for every bone iCap's actions do not key; returns its name, or None
+    when there is nothing to keep (no action, one of iCap's, or already on the NLA: a rig bound again).
+    The armature's own action is then unassigned (the NLA plays it); a given ``action`` stays as it is."""
     ad = obj.animation_data
-    if ad is None or ad.action is None or ad.nla_tracks.get(NLA_TRACK) is not None or ad.action.name.startswith("iCap"):
-        return None  # nothing to keep, already kept (a rig bound again), or iCap's own action
-    action = ad.action
+    given = action is not None
+    action = action if given else (ad.action if ad is not None else None)
+    if action is None or action.name.startswith("iCap") or ownership.OWNER in action:
+        return None
+    if any(s.action == action for t in ad.nla_tracks for s in t.strips):
+        return None
     action.use_fake_user = True
     track = ad.nla_tracks.new()
-    track.name = NLA_TRACK
+    track.name = NLA_TRACK if ad.nla_tracks.get(NLA_TRACK) is None else f"{NLA_TRACK} ({action.name})"
     track.strips.new(action.name, int(action.frame_range[0]), action)
-    ad.action = None
+    if not given:
+        ad.action = None
     return action.name
+
+
+def kept_action(obj):
+    """The armature's own action that :func:`keep_animation` moved to the NLA at bind time, or None."""
+    ad = obj.animation_data
+    track = ad.nla_tracks.get(NLA_TRACK) if ad is not None else None
+    return track.strips[0].action if track is not None and len(track.strips) else None
 
 
 class ICAP_OT_bind_armature(bpy.types.Operator):
@@ -302,7 +316,9 @@ class ICAP_OT_bind_armature(bpy.types.Operator):
         items=[("AUTO", "Auto", "Detect"), ("R", "Right", "Right hand"), ("L", "Left", "Left hand")],
         default="AUTO",
     )
-    bone_map: bpy.props.StringProperty(name="Bone Map", description="Custom: JSON {hand bone: rig bone}")
+    bone_map: bpy.props.StringProperty(
+        name="Bone Map", description="Custom: JSON {hand bone: rig bone} (empty: the list in the Your Rig panel)"
+    )
 
     @classmethod
     def poll(cls, context):
@@ -311,7 +327,9 @@ class ICAP_OT_bind_armature(bpy.types.Operator):
     def execute(self, context):
         obj = context.active_object
         try:
-            custom = json.loads(self.bone_map) if self.preset == "CUSTOM" and self.bone_map else None
+            custom = None
+            if self.preset == "CUSTOM":
+                custom = json.loads(self.bone_map) if self.bone_map else list_map(obj)
             binding, notes = bind(context, obj, self.preset, self.side, custom)
         except (solver.IcapError, json.JSONDecodeError) as e:
             self.report({"ERROR"}, str(e))
@@ -339,11 +357,82 @@ def unbind(obj):
     for o in [o for o in bpy.data.objects if o.parent == obj and o.name.startswith(f"{obj.name} proxy ")]:
         bpy.data.objects.remove(o)
     ad = obj.animation_data
-    track = ad.nla_tracks.get(NLA_TRACK) if ad is not None else None
-    if track is not None:
-        action = track.strips[0].action if len(track.strips) else None
-        ad.nla_tracks.remove(track)
+    if ad is not None and ad.nla_tracks.get(NLA_TRACK) is not None:
+        action = kept_action(obj)
+        for t in [t for t in ad.nla_tracks if t.name.startswith(NLA_TRACK)]:
+            ad.nla_tracks.remove(t)
         ad.action = action
+
+
+def list_map(obj):
+    """{hand bone: rig bone} of the armature's Custom bone map list (``obj.icap_bone_map``); IcapError
+    naming the rows when the list is empty, a row's hand bone is not one, or one is there twice."""
+    rows = [(r.role.strip(), r.bone.strip()) for r in obj.icap_bone_map]
+    what = f"armature {obj.name!r} (Custom bone map)"
+    if not rows:
+        raise solver.IcapError(f"{what}: the list is empty (Fill from Preset, then edit it)")
+    known = REQUIRED + OPTIONAL
+    unknown = [r for r, _ in rows if r not in known]
+    if unknown:
+        raise solver.IcapError(f"{what}: not hand bones: {', '.join(map(repr, unknown))} (nothing was changed)")
+    roles = [r for r, _ in rows]
+    twice = sorted({r for r in roles if roles.count(r) > 1})
+    if twice:
+        raise solver.IcapError(f"{what}: rows for the same hand bone: {', '.join(twice)} (nothing was changed)")
+    return {r: b for r, b in rows}
+
+
+def fill_list(obj, preset="AUTO", side="AUTO"):
+    """Fill the armature's Custom bone map list with the best-matching preset's map (:func:`detect`):
+    a row per hand bone, required then optional, the rig's bone or empty where the preset found none.
+    Returns (preset id, side, number of rows filled)."""
+    pid, s, found, _ = detect([b.name for b in obj.data.bones], preset, side)
+    obj.icap_bone_map.clear()
+    for role in REQUIRED + OPTIONAL:
+        row = obj.icap_bone_map.add()
+        row.role, row.bone = role, found.get(role, "")
+    obj.icap_bone_map_index = 0
+    return pid, s, len(found)
+
+
+class ICAP_OT_fill_bone_map(bpy.types.Operator):
+    """Fill the Custom bone map list of the active armature from the preset that matches its bone names best"""
+
+    bl_idname = "icap.fill_bone_map"
+    bl_label = "Fill from Preset"
+    bl_options = {"REGISTER", "UNDO"}
+
+    preset: bpy.props.EnumProperty(name="Preset", items=preset_items, default=0)
+    side: bpy.props.EnumProperty(
+        name="Side",
+        items=[("AUTO", "Auto", "Detect"), ("R", "Right", "Right hand"), ("L", "Left", "Left hand")],
+        default="AUTO",
+    )
+
+    @classmethod
+    def poll(cls, context):
+        return context.active_object is not None and context.active_object.type == "ARMATURE"
+
+    def execute(self, context):
+        obj = context.active_object
+        try:
+            pid, side, n = fill_list(obj, "AUTO" if self.preset == "CUSTOM" else self.preset, self.side)
+        except solver.IcapError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        total = len(REQUIRED) + len(OPTIONAL)
+        self.report({"INFO"}, f"{obj.name!r}: bone map filled from {pid}, side {side} ({n} of {total} bones found)")
+        return {"FINISHED"}
+
+
+class ICAP_UL_bone_map(bpy.types.UIList):
+    """A row of the Custom bone map: the hand bone, and the rig's bone picked from the armature."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        row = layout.row(align=True)
+        missing = item.bone and item.bone not in data.data.bones
+        row.label(text=item.role, icon="ERROR" if missing or (not item.bone and item.role in REQUIRED) else "BONE_DATA")
+        row.prop_search(item, "bone", data.data, "bones", text="")
 
 
 class ICAP_OT_unbind_armature(bpy.types.Operator):
@@ -377,17 +466,28 @@ class ICAP_PT_bind(bpy.types.Panel):
         layout = self.layout
         obj = context.active_object
         layout.operator("icap.bind_armature", icon="OUTLINER_OB_ARMATURE")
-        if obj is None or obj.type != "ARMATURE" or BINDING_PROP not in obj:
+        if obj is None or obj.type != "ARMATURE":
+            return
+        box = layout.box()
+        box.label(text="Custom bone map")
+        box.operator("icap.fill_bone_map", icon="FILE_REFRESH")
+        if len(obj.icap_bone_map):
+            box.template_list("ICAP_UL_bone_map", "", obj, "icap_bone_map", obj, "icap_bone_map_index", rows=6)
+            box.operator("icap.bind_armature", text="Bind with this Map", icon="CHECKMARK").preset = "CUSTOM"
+        if BINDING_PROP not in obj:
             return
         b = json.loads(obj[BINDING_PROP])
         layout.label(text=f"{b['preset']}, {'right' if b['side'] == 'R' else 'left'} hand", icon="CHECKMARK")
+        if "icap_wrist" in obj:  # set by Import (its Wrist option) and Interaction from Animation
+            arm = obj["icap_wrist"] == "RIG"
+            layout.label(text=f"Wrist: {'your arm animation' if arm else 'the captured path'}", icon="BONE_DATA")
         col = layout.column(align=True)
         for canon, bone in b["bone_map"].items():
             col.label(text=f"{canon}: {bone}")
         layout.operator("icap.unbind_armature", icon="X")
 
 
-classes = (ICAP_OT_bind_armature, ICAP_OT_unbind_armature, ICAP_PT_bind)
+classes = (ICAP_OT_bind_armature, ICAP_OT_fill_bone_map, ICAP_UL_bone_map, ICAP_OT_unbind_armature, ICAP_PT_bind)
 
 
 def attach(model, obj):

@@ -12,7 +12,7 @@ import time
 import bpy
 from bpy_extras.io_utils import ImportHelper
 
-from . import ownership, rig, workflow
+from . import bind, ownership, rig, workflow
 from ._solver import solver
 from .workflow import CAPTURE_PROP
 
@@ -135,9 +135,18 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         default=0.0,
         unit="TIME_ABSOLUTE",
     )
+    wrist: bpy.props.EnumProperty(
+        name="Wrist",
+        description="On a bound rig: where the hand's wrist comes from (the fingers always from the capture)",
+        items=[
+            ("RIG", "Rig's Arm", "The wrist where the character's own animation of its arm puts it"),
+            ("CAPTURE", "Captured Path", "The wrist on the captured path relative to the prop"),
+        ],
+        default="RIG",
+    )
 
     def draw(self, context):
-        for prop in ("markers", "every_sample", "bvh_unit", "up_axis", "sensor_file", "time_offset"):
+        for prop in ("markers", "every_sample", "bvh_unit", "up_axis", "sensor_file", "time_offset", "wrist"):
             self.layout.prop(self, prop)
 
     def invoke(self, context, event):
@@ -165,6 +174,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
                 time_offset=offset if sensor or self.properties.is_property_set("time_offset") else None,
                 bvh_scale=BVH_UNITS[self.bvh_unit],
                 up=None if self.up_axis == "AUTO" else self.up_axis.lower(),
+                wrist_from=self.wrist if "icap_binding" in context.active_object else None,
             )
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: {e}")
@@ -236,7 +246,7 @@ class ICAP_OT_interaction_from_animation(bpy.types.Operator):
         if not _icap_hand(cls, context):
             return False
         ad = context.active_object.animation_data
-        if ad is None or ad.action is None:
+        if ad is None or (ad.action is None and bind.kept_action(context.active_object) is None):
             cls.poll_message_set("Keyframe the hand first (it has no action)")
             return False
         return True
@@ -263,6 +273,21 @@ class ICAP_OT_resimulate(bpy.types.Operator):
     bl_idname = "icap.resimulate"
     bl_label = "Resimulate"
     bl_options = {"REGISTER", "UNDO"}
+
+    wrist: bpy.props.EnumProperty(
+        name="Wrist",
+        description="On a bound rig: where the hand's wrist comes from (Import's choice, or another)",
+        items=[
+            ("IMPORTED", "As Imported", "The Wrist option chosen at Import"),
+            ("RIG", "Rig's Arm", "The wrist where the character's own animation of its arm puts it"),
+            ("CAPTURE", "Captured Path", "The wrist on the captured path relative to the prop"),
+        ],
+        default="IMPORTED",
+    )
+
+    def _wrist(self, context):
+        bound = "icap_binding" in context.active_object
+        return self.wrist if bound and self.wrist != "IMPORTED" else None
 
     @classmethod
     def poll(cls, context):
@@ -293,7 +318,9 @@ class ICAP_OT_resimulate(bpy.types.Operator):
 
         wm.progress_begin(0.0, 1.0)
         try:
-            run = workflow.resimulate(context, context.active_object, meshes, on_frame=on_frame)
+            run = workflow.resimulate(
+                context, context.active_object, meshes, on_frame=on_frame, wrist_from=self._wrist(context)
+            )
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
             return {"CANCELLED"}
@@ -308,7 +335,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
             return self.execute(context)
         meshes = [o for o in context.selected_objects if o.type == "MESH"]
         try:
-            self._job = workflow.prepare_resimulation(context, context.active_object, meshes)
+            self._job = workflow.prepare_resimulation(context, context.active_object, meshes, self._wrist(context))
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
             return {"CANCELLED"}

@@ -115,10 +115,10 @@ def box_sdf(points, center, half):
 
 def plate_under_index(context, obj, press=0.003, size=(0.05, 0.05, 0.01)):
     """A box plate whose top is ``press`` above the lowest point the imported motion's index distal
-    proxies reach, centred under that point; returns (plate object, top z, frames where the capture goes
-    > 1 mm below the top)."""
+    proxies reach, centred under that point; returns (plate object, top z, every frame where the capture
+    goes > 1 mm below the top)."""
     scene = context.scene
-    frames = np.arange(scene.frame_start, scene.frame_end + 1, 4)
+    frames = np.arange(scene.frame_start, scene.frame_end + 1)
     X, r = proxy_world(obj, frames)
     tip = index_tip_proxies(obj)
     bottom = X[:, tip, 2] - r[tip]
@@ -148,13 +148,14 @@ def judge(obj, plate, frames):
     return float(depth.max()), float(gap.max()) if len(gap) else np.nan
 
 
-def run_pipeline(context, obj, **bind_options):
-    """bind -> Import the sample -> Estimate -> plate under the index tip -> Resimulate; returns the plate
-    and the contact frames."""
+def run_pipeline(context, obj, wrist=None, **bind_options):
+    """bind -> Import the sample (``wrist``: Import's option, None its default) -> Estimate -> plate
+    under the index tip -> Resimulate; returns the plate and the contact frames."""
     context.view_layer.objects.active = obj
     obj.select_set(True)
     assert bpy.ops.icap.bind_armature(**bind_options) == {"FINISHED"}
-    assert bpy.ops.icap.import_capture(filepath=str(SAMPLE)) == {"FINISHED"}
+    options = {"wrist": wrist} if wrist else {}
+    assert bpy.ops.icap.import_capture(filepath=str(SAMPLE), **options) == {"FINISHED"}
     assert bpy.ops.icap.estimate() == {"FINISHED"}
     plate, top, frames = plate_under_index(context, obj)
     captured = judge(obj, plate, frames)
