@@ -1,6 +1,6 @@
 """Compliance estimation over the validation family of issue 15 (not a speed benchmark: accuracy).
 
-    .venv/bin/python benchmarks/estimation_family.py [--seeds 20] [--method ml|eiv|ols]
+    .venv/bin/python benchmarks/estimation_family.py [--seeds 20] [--method eiv|ml|ols]
 
 The family (tests/support/pressing.py): one index finger pressing (0.5 s sine bump from 0.35 s),
 distal compliance 0.5 / 3 / 10 rad/(N·m) (the finger's proportions elsewhere), peak force 0.05 /
@@ -97,7 +97,7 @@ def target(name, value, goal, met):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--method", default="ml")
+    ap.add_argument("--method", default="eiv")
     args = ap.parse_args()
     rows = survey(solver.default_hand(), args.seeds, args.method)
     print(
