@@ -92,7 +92,15 @@ class ICAP_PT_resimulate(_Panel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         s = context.scene.icap
-        for prop in ("friction", "friction_directions", "compliance_scale", "substeps", "frame_start", "frame_end"):
+        for prop in (
+            "friction",
+            "friction_directions",
+            "compliance_scale",
+            "substeps",
+            "response_time",
+            "frame_start",
+            "frame_end",
+        ):
             layout.prop(s, prop)
         layout.operator("icap.resimulate", icon="PHYSICS")
         layout.operator("icap.clear", icon="TRASH")

@@ -70,6 +70,20 @@ class ICapSettings(bpy.types.PropertyGroup):
         subtype="FACTOR",
     )
     substeps: bpy.props.IntProperty(name="Substeps", description="Simulation steps per frame", default=1, min=1, max=50)
+    response_time: bpy.props.FloatProperty(
+        name="Response Time",
+        description=(
+            "Joint damping of the resimulation, in seconds: a finger that slides off an edge or snaps off "
+            "a wedge moves to its new pose with this time constant instead of in one step. 0 is the "
+            "capture's own quasi-static model; about 0.02 s is a finger's relaxation time, for props the "
+            "capture did not have"
+        ),
+        default=0.0,
+        min=0.0,
+        max=1.0,
+        precision=3,
+        step=0.1,
+    )
 
 
 classes = (ICapJoint, ICapSettings)

@@ -603,6 +603,7 @@ def prepare_resimulation(context, obj, meshes) -> ResimJob:
         "compliance_scale": settings.compliance_scale,
         "substeps": settings.substeps,
         "friction": settings.friction,
+        "response_time": settings.response_time,
     }
     job = ResimJob(
         obj,
@@ -643,6 +644,7 @@ def run_resimulation(job, on_frame=None, cancel=None) -> solver.SynthesisResult:
         o["friction_directions"],
         compliance_scale=o["compliance_scale"],
         substeps=o["substeps"],
+        response_time=o["response_time"],
         frame_range=job.span,
         on_frame=progress,
     )

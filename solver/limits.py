@@ -24,10 +24,27 @@ i.e. the undamped step with θr' = a θ(k) + (1 − a) θr and C' = (1 − a) C 
 finger that loses its equilibrium then reaches the new one with time constant τ_r instead of in one
 step.  τ_r = 0 gives a = 0: the undamped step, bit for bit (the target is not touched).
 
+The default is τ_r = 0, the notes' quasi-static model, on purpose: the estimation fits θr and C to a
+capture under that model, so whatever relaxation the subject's fingers had is already in θr and C,
+and a damped resimulation of a capture against its own scene departs from it (the shipped sample on
+its captured plate, ``benchmarks/synthesis.py``: RMS force error 1.95 % at τ_r = 0, 2.5 % at 5 ms,
+7.7 % at 20 ms).  For a scene the capture did not have, where fingers lose their equilibrium (slide
+off an edge, snap off a wedge, close hard on a new prop), τ_r ≈ 0.02 s is the physical value: a
+finger's relaxation time, the ratio B/K of the damping to the stiffness of its impedance, which
+identified fingertip impedances put at the order of 10–30 ms (Hajian & Howe 1997, "Identification of
+the mechanical impedance at the human finger tip", J. Biomech. Eng. 119: damping of a few N·s/m
+against stiffnesses of a few hundred N/m; digits are overdamped after a quick release, "Mechanical
+properties of the human hand digits: age-related differences", Clin. Biomech. 29, 2014).  With it
+the grasp survey ``benchmarks/grasps.py`` has no snaps (README, Limitations).
+
 Start inside (the ramp).  When the first frame puts hand proxies up to d₀ > RAMP_MIN_DEPTH inside a body, every hand
 contact's separation is offset by the allowed overlap δ(t) = d₀ (1 − t / t_ramp) for t < t_ramp
 (0 after it): the surfaces grow back from where the hand starts to where they are, so the fingers
-are pushed out at d₀ / t_ramp at most (the depenetration rate) rather than in one step.
+are pushed out at d₀ / t_ramp at most (the depenetration rate) rather than in one step.  t is the
+ramp's own clock: it advances by s h in a step that the joint speed bound ω (DEPENETRATION_SPEED,
+``depenetration_speed``) scales back by s = ω h / max_j |Δθ_j| < 1, and not at all in a step held
+back because it had no solution (:func:`solver.synthesis._depenetrate`), so no joint turns faster than
+ω to resolve the overlap, and the ramp takes longer instead.
 """
 
 from __future__ import annotations
@@ -38,6 +55,7 @@ import numpy as np
 
 __all__ = [
     "RAMP_MIN_DEPTH",
+    "DEPENETRATION_SPEED",
     "LimitId",
     "limit_rows",
     "outside_limits",
@@ -50,6 +68,11 @@ LIMIT_TOLERANCE = 1e-9  # rad: a joint this far beyond a bound after a solve add
 # m: a first frame at most this deep inside a body is resolved in the first step (a capture that starts in
 # contact has its reference a few mm inside the surface it presses); a deeper one by the ramp.
 RAMP_MIN_DEPTH = 0.005
+# rad/s: the fastest a joint may turn while the ramp pushes the hand out of a body it starts inside
+# (40 rad/s ≈ 2300°/s, 4.6° a step at 500 Hz): about the fastest finger joints move in voluntary
+# motion (peak MCP/PIP velocities of ballistic finger flexion, taps and keystrokes are of the order of
+# 1000–3000°/s), so that the resolution of an overlap is never faster than a finger can move.
+DEPENETRATION_SPEED = 40.0
 
 
 class LimitId(NamedTuple):

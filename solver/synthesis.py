@@ -47,7 +47,10 @@ its torque), started from the limits that held the last step and those θr passe
 solved step passes another; an optional response time τ_r makes each joint a first-order system
 ((D1), the step's θr and C replaced by the damped ones; τ_r = 0 is the quasi-static step bit for bit);
 a first frame deeper than 5 mm inside a body is resolved by a ramp that lets the hand's contacts keep
-an overlap falling linearly to 0 over ``depenetration_time``; a wedged step whose re-solves all end
+an overlap falling linearly to 0 over ``depenetration_time``, no joint turning faster than
+``depenetration_speed`` (the ramp waits for them), a step it cannot take held back and the hand kept
+where it was, and a ramp held back for as long as it should have taken reported as stalled, with what
+it left inside (:func:`_depenetrate`); a wedged step whose re-solves all end
 inside keeps the shallowest of them.  An animated body (``Body.pose`` (T, 4, 4)) is kinematic: its
 pose at the step's end is the target's, and its motion T_Δb x − x over the step enters q₀ on its
 side of every contact, so it pushes, and drags through friction, whatever it touches.
@@ -72,7 +75,16 @@ from .contact import CoherentQuery, crease_points, friction_basis
 from .errors import IcapError
 from .kinematics import HandModel, Pose
 from .lcp import LCPResult, lcp_residual, lemke
-from .limits import RAMP_MIN_DEPTH, LimitId, allowed_overlap, clip_to_limits, damped_target, limit_rows, outside_limits
+from .limits import (
+    DEPENETRATION_SPEED,
+    RAMP_MIN_DEPTH,
+    LimitId,
+    allowed_overlap,
+    clip_to_limits,
+    damped_target,
+    limit_rows,
+    outside_limits,
+)
 from .rigid_body import Body, BodyState, free_velocity, integrate, mobility
 from .spatial import adjoint, cross, gamma, invert_transform, transform_points
 
@@ -137,14 +149,18 @@ class SynthesisResult:
     soft problems of the run, e.g. frames whose LCP failed, a start inside a surface), deviation (n,)
     the largest |θ − θr| of each joint over the run (rad), joint_step (T,) the largest |θ(k) − θ(k−1)|
     over the joints of each frame (rad; 0 at the first), start_overlap (m) the depth by which θr's
-    first frame puts the hand inside a body, start_frames the frames the start-inside ramp takes to
-    resolve it (0 when it starts outside).
+    first frame puts the hand inside a body, start_frames the frames the start-inside ramp took to
+    resolve it (0 when it starts outside; T when it did not, then said in ``issues``).
 
     ``message`` reads: "<T> frames (<steps> steps), <n> failed frames[: list]; max penetration <p> mm
-    after the start (<d> mm inside at the start, resolved over <N> frames), max deviation <x>° (<joint>,
+    after the start (<d> mm inside at the start, resolved over <N> frames, no joint faster than <ω>
+    rad/s (<a>° a step)), max deviation <x>° (<joint>,
     the largest |θ − θr>), max joint step <y>°/frame (after the start), eq. 7 error <e>°, <c> corrected
     steps": p the largest ``penetration`` after the ramp's frames (and at the run's end), d and N as
-    ``start_overlap`` and ``start_frames`` (the parenthesis only when it starts inside), x the largest
+    ``start_overlap`` and ``start_frames`` (the parenthesis only when it starts inside; "(<d> mm inside at
+    the start, NOT resolved: <l> mm still inside at the end)" when the ramp could not push the hand out,
+    with the proxies, frames and joints at their limits in ``issues``), ω ``depenetration_speed`` and
+    a = ω h the most any joint turned in a step of the ramp, x the largest
     of ``deviation`` and its joint, y the largest ``joint_step`` after the ramp's frames, e the largest
     ``theta_err``."""
 
@@ -253,7 +269,8 @@ class SynthesisOptions:
     """The run's options (see :func:`synthesize`): friction_directions 2m, substeps per frame, margin
     (m), penetration_tolerance (m), max_corrections, align_cones, joint_limits (the hand's limits as
     LCP rows, :mod:`solver.limits`), response_time τ_r (s, joint damping (D1); 0: quasi-static),
-    depenetration_time (s, the start-inside ramp), lcp_solver (the LCP solver of every step, with
+    depenetration_time (s, the start-inside ramp), depenetration_speed (rad/s, the fastest a joint may
+    turn while the ramp resolves a start inside), lcp_solver (the LCP solver of every step, with
     :func:`solver.lemke`'s signature and result)."""
 
     friction_directions: int = 8
@@ -266,6 +283,7 @@ class SynthesisOptions:
     response_time: float = 0.0
     depenetration_time: float = 0.04
     lcp_solver: Callable = lemke
+    depenetration_speed: float = DEPENETRATION_SPEED
 
     def check(self):
         """IcapError naming the option that is out of range."""
@@ -285,6 +303,8 @@ class SynthesisOptions:
                 f"synthesize: response_time and depenetration_time must be >= 0 s, got {self.response_time} "
                 f"and {self.depenetration_time}"
             )
+        if not self.depenetration_speed > 0:
+            raise IcapError(f"synthesize: depenetration_speed must be > 0 rad/s, got {self.depenetration_speed}")
 
 
 @dataclass(frozen=True)
@@ -319,14 +339,15 @@ class SynthesisModel:
 class StepTarget:
     """What a step drives towards: θr(k+1) (n,), C(k+1) (n,) (both after the joint damping (D1) of
     :mod:`solver.limits`), T_world_root(k+1) (4, 4), the output frame it belongs to (where its drift
-    θ_err is recorded), the overlap δ (m) the start-inside ramp still allows the hand at the step's end,
-    and the poses T_world_body (4, 4) at the step's end of the animated (kinematic) bodies {b: pose}."""
+    θ_err is recorded), the overlap the start-inside ramp still allows each hand proxy at the step's end
+    (m: (P,), or one value for all; :func:`_proxy_allowance`), and the poses T_world_body (4, 4) at the
+    step's end of the animated (kinematic) bodies {b: pose}."""
 
     theta_r: np.ndarray
     compliance: np.ndarray
     root: np.ndarray
     frame: int
-    overlap: float = 0.0
+    overlap: float | np.ndarray = 0.0
     kinematic: dict = field(default_factory=dict)
 
 
@@ -377,8 +398,9 @@ class SynthesisState:
     contacts (:class:`_Contacts`) and forces (K, 3), its LCP's (contact ids, basis) for warm starts,
     the limits (LimitId) that held the hand in it,
     the Coulomb slip direction of each contact that slid ({ContactId: (3,)}), what its drift needs,
-    where it ended (its contacts there are the next step's), the next step's :class:`StepTarget` and
-    the last step's :class:`StepReport`."""
+    where it ended (its contacts there are the next step's), the next step's :class:`StepTarget`, the
+    last step's :class:`StepReport`, and the start-inside ramp's clock (s of its schedule done) and
+    held steps (in a row: steps it could not advance; :func:`_depenetrate`)."""
 
     theta: np.ndarray
     bodies: list
@@ -391,6 +413,8 @@ class SynthesisState:
     ahead: _Ahead | None = None
     target: StepTarget | None = None
     report: StepReport | None = None
+    ramp_clock: float = 0.0
+    ramp_holds: int = 0
 
 
 @dataclass
@@ -896,8 +920,7 @@ def assemble(
         DU = D.transpose(0, 2, 1) @ mob.U.reshape(nc, 3, -1)  # D_iᵀ U_i (K, c, r)
         q_cone = np.einsum("kac,ka->kc", D, mob.q0.reshape(nc, 3))
         q_cone[:, 0] += cs.separation  # column 0: the free gap s_i0 + n_iᵀ q₀_i
-        if t.overlap > 0:
-            q_cone[:, 0] += t.overlap * (cs.side_a < 0)
+        q_cone[:, 0] += _allowance(cs, t.overlap)
         pressed = {key for key, on in zip(state.contacts.ids, state.forces.any(axis=1).tolist()) if on}
         work = _closing(cs, q_cone[:, 0]) | np.array([key in pressed for key in cs.ids], dtype=bool)
     return mob, _ConeLCP(D, DU, q_cone, work)
@@ -1086,10 +1109,18 @@ class _LookAhead:
     alpha: float
 
 
+def _allowance(cs, overlap) -> np.ndarray | float:
+    """(K,) the overlap (m) the start-inside ramp lets each contact of ``cs`` keep: a hand contact its
+    proxy's entry of ``overlap`` ((P,), or one value for all proxies), a body–body contact none."""
+    if np.ndim(overlap) == 0:
+        return overlap * (cs.side_a < 0) if overlap > 0 else 0.0
+    return np.where(cs.side_a < 0, overlap[np.maximum(cs.proxy, 0)], 0.0)
+
+
 def _deep(model, cs, overlap):
     """Indices of the contacts of ``cs`` deeper than the tolerance inside a surface, the hand's less the
     overlap the start-inside ramp still allows."""
-    sep = cs.separation + overlap * (cs.side_a < 0) if overlap > 0 else cs.separation
+    sep = cs.separation + _allowance(cs, overlap)
     return np.flatnonzero(sep < -model.options.penetration_tolerance)
 
 
@@ -1264,6 +1295,8 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
         ahead=_Ahead(run.ahead.pose, t.root, run.ahead.body_poses, found),
         target=t,
         report=report,
+        ramp_clock=state.ramp_clock,
+        ramp_holds=state.ramp_holds,
     )
 
 
@@ -1370,6 +1403,8 @@ class _Record:
     status: np.ndarray
     deviation: np.ndarray
     joint_step: np.ndarray
+    allowance: np.ndarray  # (T,) the largest overlap the ramp allowed a proxy at the frame's end (m)
+    holds: np.ndarray  # (T,) the ramp's held steps in a row at the frame's end
     contacts: list = field(default_factory=list)
     failed: list = field(default_factory=list)
     steps: int = 0
@@ -1387,6 +1422,8 @@ class _Record:
             np.empty(T, dtype=object),
             np.zeros(n),
             np.zeros(T),
+            np.zeros(T),
+            np.zeros(T, dtype=int),
         )
 
     def add_step(self, k: int, report: StepReport, resolving: bool):
@@ -1413,6 +1450,8 @@ class _Record:
         if k:
             self.joint_step[k] = np.abs(state.theta - self.theta[k - 1]).max()
         self.body_poses[k] = state.ahead.body_poses
+        self.allowance[k] = np.max(state.target.overlap)
+        self.holds[k] = state.ramp_holds
         np.add.at(self.proxy_forces[k], cs.proxy[hand], f[hand])
         self.contacts.append(
             dict(
@@ -1434,39 +1473,135 @@ def _run_frame(
     model: SynthesisModel, state: SynthesisState, k: int, frame: int, prev: int, record: _Record
 ) -> tuple[SynthesisState, Outcome]:
     """The steps of output frame k (trajectory frame ``frame``, from ``prev``): θr and C interpolated to
-    the end of each substep; a step that still ends deeper than the tolerance inside a surface (a snap
-    that the linearisation at its start could not follow) is solved again from where it ended, at the
-    same θr and C, at most ``max_corrections`` times.  If it still ends inside after them (a proxy
-    wedged between surfaces, swinging from one linearisation to the other), the attempt that ended
-    shallowest is kept (the first of equally deep ones): deterministic, and never deeper than the
-    last.  Returns the state and the frame's worst outcome."""
+    the end of each substep, each substep solved with its re-solves (:func:`_resolved_step`); a
+    substep of the start-inside ramp goes through :func:`_depenetrate`.  Returns the state and the
+    frame's worst outcome."""
     opts = model.options
-    worst, sub, resolves, shallowest = Outcome.SOLVED, 0, 0, None
-    while sub < opts.substeps:
-        if not resolves:  # a re-solve keeps its step's target
-            target = _step_target(model, state, k, frame, prev, (sub + 1) / opts.substeps)
+    worst = Outcome.SOLVED
+    for sub in range(opts.substeps):
+        target = _step_target(model, state, k, frame, prev, (sub + 1) / opts.substeps)
+        before, state = state, _resolved_step(model, state, target, k, record)
+        if _ramping(model, before, target):
+            state = _depenetrate(model, before, state, target, k, record)
+        worst = max(worst, state.report.outcome)
+    return state, worst
+
+
+def _resolved_step(model: SynthesisModel, state: SynthesisState, target: StepTarget, k: int, record: _Record):
+    """One step towards ``target`` from ``state``; a step that still ends deeper than the tolerance
+    inside a surface (a snap that the linearisation at its start could not follow) is solved again from
+    where it ended, at the same target, at most ``max_corrections`` times.  If it still ends inside
+    after them (a proxy wedged between surfaces, swinging from one linearisation to the other), the
+    attempt that ended shallowest is kept (the first of equally deep ones): deterministic, and never
+    deeper than the last."""
+    resolves, shallowest = 0, None
+    while True:
         state = step(model, replace(state, target=target))
         rep = state.report
         record.add_step(k, rep, resolving=resolves > 0)
-        worst = max(worst, rep.outcome)
-        if rep.ends_inside and rep.outcome is not Outcome.KEPT_PREVIOUS_FORCES:
-            depth = _end_depth(state)
-            if shallowest is None or depth < shallowest[0]:
-                shallowest = (depth, state)
-            if resolves < opts.max_corrections:
-                resolves += 1
-                record.corrections += 1
-                continue
-            state = shallowest[1]
-        sub, resolves, shallowest = sub + 1, 0, None
-    return state, worst
+        if not rep.ends_inside or rep.outcome is Outcome.KEPT_PREVIOUS_FORCES:
+            return state
+        depth = _end_depth(state)
+        if shallowest is None or depth < shallowest[0]:
+            shallowest = (depth, state)
+        if resolves == model.options.max_corrections:
+            return shallowest[1]
+        resolves += 1
+        record.corrections += 1
+
+
+# ---------------------------------------------------------------- the start-inside ramp
+
+
+def _ramp_steps(model: SynthesisModel) -> int:
+    """The held steps in a row after which the ramp is stalled (:func:`_depenetrate`): a quarter of its
+    schedule's steps, at least 1 (5 at 500 Hz; each held step costs an LCP that fails)."""
+    return max(1, int(np.ceil(0.25 * model.options.depenetration_time / model.h - 1e-9)))
+
+
+def _ramp_depth(model: SynthesisModel, state: SynthesisState, k: int) -> float:
+    """δ (m), the overlap the ramp's schedule allows at the end of the next step of output frame k
+    (:func:`solver.limits.allowed_overlap` at the ramp's clock + h; d₀ in frame 0, which settles into the
+    first pose); inf once the ramp is stalled (the hand then kept no deeper than it is); 0 without a
+    start inside."""
+    if model.start_overlap <= 0:
+        return 0.0
+    if state.ramp_holds >= _ramp_steps(model):
+        return np.inf
+    t_end = 0.0 if k == 0 else state.ramp_clock + model.h
+    return allowed_overlap(model.start_overlap, t_end, model.options.depenetration_time)
+
+
+def _proxy_allowance(model: SynthesisModel, state: SynthesisState, delta: float) -> float:
+    """The overlap (m) every hand contact may keep at the next step's end: δ of the schedule; for δ = inf
+    (a held or stalled ramp) the depth of the deepest hand proxy at the step's start, so that the hand
+    goes no deeper than it is (d₀ for the run's first step); 0 when δ is."""
+    if not delta > 0:
+        return 0.0
+    if np.isfinite(delta):
+        return delta
+    if state.ahead is None:
+        return model.start_overlap
+    cs = state.ahead.contacts
+    return float(max(0.0, -cs.separation[cs.side_a < 0].min(initial=0.0)))
+
+
+def _ramping(model: SynthesisModel, before: SynthesisState, target: StepTarget) -> bool:
+    """Whether the step from ``before`` to ``target`` belongs to the ramp: its target allows an overlap,
+    or the step before's did (the step that closes it)."""
+    if model.start_overlap <= 0:
+        return False
+    last = before.target.overlap if before.target is not None else 0.0
+    return bool(np.max(target.overlap) > 0 or np.max(last) > 0)
+
+
+def _ahead_at(model: SynthesisModel, theta: np.ndarray, state: SynthesisState) -> _Ahead:
+    """``state``'s end moved to the hand configuration θ (n,): the pose and the contacts found there."""
+    pose = Pose(model.hand, theta, state.target.root)
+    poses = state.ahead.body_poses
+    return _Ahead(pose, state.target.root, poses, _find_contacts(model, pose.frames, poses))
+
+
+def _depenetrate(
+    model: SynthesisModel, before: SynthesisState, state: SynthesisState, target: StepTarget, k: int, record: _Record
+) -> SynthesisState:
+    """A step of the start-inside ramp (``state``, from ``before`` towards ``target``), made plausible:
+
+    1. a step whose LCP has no solution at the schedule's overlap (the fingers cannot be pushed out that
+       far in one step, e.g. held at their joint limits) is solved again with the hand kept no deeper
+       than it is (δ = inf in :func:`_proxy_allowance`), and the ramp's clock does not advance (a held
+       step); if that fails too, the hand stays where it was (no snap; the frame is a failed frame);
+       after a quarter of the schedule's steps held back in a row (:func:`_ramp_steps`) it is stalled:
+       the hand is kept no deeper than it is from then on, and the run reports what was left inside;
+    2. no joint turns faster than ``depenetration_speed`` ω (rad/s): a step with max_j |θ_j(k+1) − θ_j(k)|
+       > ω h is scaled back to θ(k) + s (θ(k+1) − θ(k)), s = ω h / max_j |Δθ_j| (every joint alike, along
+       the step's own direction, so within the limits as both ends are), and the clock advances by s h
+       instead of h: the ramp waits for the joints."""
+    opts = model.options
+    held = False
+    if state.report.outcome is Outcome.KEPT_PREVIOUS_FORCES:
+        held = True
+        hold = replace(target, overlap=_proxy_allowance(model, before, np.inf))
+        state = retry = _resolved_step(model, before, hold, k, record)
+        if retry.report.outcome is Outcome.KEPT_PREVIOUS_FORCES:
+            state = replace(retry, theta=before.theta.copy(), ahead=_ahead_at(model, before.theta, retry), drift=None)
+    dtheta = state.theta - before.theta
+    fastest, bound, s = float(np.abs(dtheta).max()), opts.depenetration_speed * model.h, 1.0
+    if fastest > bound:
+        s = bound / fastest
+        theta = before.theta + s * dtheta
+        state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
+    stalled = before.ramp_holds >= _ramp_steps(model)
+    holds = before.ramp_holds if stalled else (before.ramp_holds + 1 if held else 0)
+    advance = 0.0 if held or k == 0 else s * model.h
+    return replace(state, ramp_clock=before.ramp_clock + advance, ramp_holds=holds)
 
 
 def _end_depth(state: SynthesisState) -> float:
     """How deep (m) the step that gave ``state`` ended inside a surface, less the start-inside ramp's
     allowance on the hand's contacts."""
     cs = state.ahead.contacts
-    sep = cs.separation + state.target.overlap * (cs.side_a < 0)
+    sep = cs.separation + _allowance(cs, state.target.overlap)
     return float(max(0.0, -sep.min(initial=0.0)))
 
 
@@ -1478,13 +1613,12 @@ def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: in
     theta_r = (1 - a) * model.theta_r[prev] + a * model.theta_r[frame]
     C = (1 - a) * model.compliance[prev] + a * model.compliance[frame]
     theta_r, C = damped_target(theta_r, C, state.theta, model.h, model.options.response_time)
-    t_end = max(0.0, (k - 1 + a) * model.h * model.options.substeps)
     return StepTarget(
         theta_r=theta_r,
         compliance=C,
         root=model.root[frame],
         frame=k,
-        overlap=allowed_overlap(model.start_overlap, t_end, model.options.depenetration_time),
+        overlap=_proxy_allowance(model, state, _ramp_depth(model, state, k)),
         kinematic={b: _path_pose(body, prev, frame, a) for b, body in enumerate(model.bodies) if body.animated},
     )
 
@@ -1521,6 +1655,51 @@ def _start_overlap(model: SynthesisModel, frame: int) -> float:
     return depth if depth > RAMP_MIN_DEPTH else 0.0
 
 
+def _ramp_frames(record: _Record, sim: SynthesisModel, T: int) -> int:
+    """The frames the start-inside ramp took: from the first up to the first frame after which no proxy
+    is allowed an overlap any more (T when some still is at the run's end); 0 without a start inside."""
+    if sim.start_overlap <= 0:
+        return 0
+    on = np.flatnonzero(record.allowance > 0)
+    return min(int(on[-1]) + 2, T) if len(on) else 1
+
+
+def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, ramp: int) -> tuple[str, list]:
+    """The message's note and the issues of a start inside (none without one): the depth, the frames and
+    the joint speed bound of the ramp; if it stalled (:func:`_depenetrate`), the frame, the proxies it left
+    inside (index and link), how deep, and the joints at their limits on their chains."""
+    if sim.start_overlap <= 0:
+        return "", []
+    d0, hand, opts = sim.start_overlap * 1e3, sim.hand, sim.options
+    omega = opts.depenetration_speed
+    bound = f"no joint faster than {omega:.3g} rad/s ({np.degrees(omega * sim.h):.3g}° a step)"
+    stalled = np.flatnonzero(record.holds >= _ramp_steps(sim))
+    if not len(stalled) and not record.allowance[-1] > 0:
+        note = f" ({d0:.3f} mm inside at the start, resolved over {ramp} frames, {bound})"
+        return note, [
+            f"the trajectory starts {d0:.3f} mm inside a surface (first frame); the overlap is resolved over "
+            f"{ramp} frames ({d0 / max(ramp, 1):.3f} mm per frame at most, {bound})"
+        ]
+    cs = state.ahead.contacts
+    hand_rows = cs.side_a < 0
+    inside = np.unique(cs.proxy[hand_rows & (cs.separation < -opts.penetration_tolerance)])
+    deepest = max(0.0, -float(cs.separation[hand_rows].min(initial=0.0))) * 1e3
+    note = f" ({d0:.3f} mm inside at the start, NOT resolved: {deepest:.3f} mm still inside at the end)"
+    links = sorted({int(hand.proxy_links[p]) for p in inside})
+    chain = np.flatnonzero(hand.ancestors[links].any(axis=0)) if links else np.zeros(0, int)
+    lo, hi = hand.limits.T
+    at_limit = [hand.names[j] for j in chain if min(state.theta[j] - lo[j], hi[j] - state.theta[j]) < 1e-6]
+    since = f"from frame {int(stalled[0])} " if len(stalled) else ""
+    limits = f"; at their limits: {', '.join(at_limit)}" if at_limit else ""
+    return note, [
+        f"the trajectory starts {d0:.3f} mm inside a surface (first frame) and the hand cannot be pushed out "
+        f"of it: {since}no step moved it further out ({_ramp_steps(sim)} in a row had no solution within the "
+        f"joint limits), so proxies {inside.tolist()} (on {', '.join(hand.names[j] for j in links)}{limits}) "
+        f"are left inside, the hand kept no deeper than it is ({deepest:.3f} mm inside at the end); the rest "
+        f"of the hand is resimulated as usual ({bound})"
+    ]
+
+
 def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int, ramp: int) -> tuple[str, list]:
     """The run's message and issues (the figures of :class:`SynthesisResult`; ``ramp`` the frames of the
     start-inside ramp, after which penetration and joint steps are counted)."""
@@ -1532,11 +1711,7 @@ def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int
     listed = f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else ""
     dev = record.deviation
     worst = int(dev.argmax())
-    start_note = (
-        f" ({sim.start_overlap * 1e3:.3f} mm inside at the start, resolved over {ramp} frames)"
-        if sim.start_overlap > 0
-        else ""
-    )
+    start_note, start_issues = _start_report(record, sim, state, ramp)
     msg = (
         f"{T} frames ({record.steps} steps), {len(failed)} failed frames{listed}; max penetration "
         f"{later * 1e3:.3f} mm after the start{start_note}, max deviation {np.degrees(dev[worst]):.3g}° "
@@ -1547,11 +1722,7 @@ def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int
     issues = []
     if failed:
         issues.append(f"{len(failed)} frames kept the previous forces (their contact LCP failed){listed}")
-    if sim.start_overlap > 0:
-        issues.append(
-            f"the trajectory starts {sim.start_overlap * 1e3:.3f} mm inside a surface (first frame); the overlap "
-            f"is resolved over {ramp} frames ({sim.start_overlap / max(ramp, 1) * 1e3:.3f} mm per frame at most)"
-        )
+    issues += start_issues
     if later > 1e-3:
         issues.append(f"the hand goes {later * 1e3:.3f} mm inside a surface after the start")
     return msg, issues
@@ -1576,6 +1747,7 @@ def synthesize(
     response_time: float = 0.0,
     depenetration_time: float = 0.04,
     lcp_solver: Callable = lemke,
+    depenetration_speed: float = DEPENETRATION_SPEED,
 ) -> SynthesisResult:
     """Replay ``traj`` (an :class:`InteractionTrajectory`: θr, C, root) against ``scene``.
 
@@ -1593,7 +1765,8 @@ def synthesize(
     joint_limits: the hand's limits (``HandModel.limits``) as unilateral rows of each step's LCP
     (:mod:`solver.limits`); False lets the joints pass them, as before.  response_time τ_r (s): joint
     damping, a first-order response (D1) with which a finger that loses its equilibrium moves to the
-    new one (default 0: quasi-static, each step at equilibrium, as before, bit for bit).
+    new one (default 0: quasi-static, each step at equilibrium, as before, bit for bit; see
+    :mod:`solver.limits` for why 0 and when to use about 0.02 s).
     lcp_solver: the LCP solver of every step (default :func:`solver.lemke`; another with its signature
     and :class:`LCPResult`, e.g. to compare solvers or to make steps fail in a test).
     depenetration_time (s): when θr's first frame puts the hand d₀ inside a body, deeper than
@@ -1601,6 +1774,13 @@ def synthesize(
     is resolved in the first step, as before), the overlap allowed
     falls linearly from d₀ to 0 over this time (default 0.04 s: 20 frames at 500 Hz), so the fingers
     are pushed out at d₀ / depenetration_time at most (reported in ``issues`` and ``message``).
+    depenetration_speed ω (rad/s, default ``solver.limits.DEPENETRATION_SPEED`` = 40 rad/s, about the
+    fastest voluntary finger motion: 4.6° a step at 500 Hz): while the ramp resolves a start inside, no
+    joint turns faster than ω; a step that would is scaled back to it and the ramp waits (it then takes
+    more than depenetration_time: ``start_frames``).  A ramp step with no solution is held back (the hand
+    kept no deeper than it is, no snap); held back for as many steps in a row as the ramp has, the ramp
+    is stalled and ``issues`` says what it left inside (e.g. a body the hand cannot leave within its
+    joint limits).
     Returns a :class:`SynthesisResult`.  IcapError (a ValueError) on mismatched lengths, C <= 0 or bad
     options.  The stages of a step: :func:`step`.
     """
@@ -1615,11 +1795,11 @@ def synthesize(
         response_time,
         depenetration_time,
         lcp_solver,
+        depenetration_speed,
     )
     C_all, (start, stop) = _check_run(model, traj, options, compliance_scale, frame_range)
     sim = build_model(model, traj, scene, options, C_all, masses)
     sim = replace(sim, start_overlap=_start_overlap(sim, start))
-    ramp = int(np.ceil(depenetration_time / (sim.h * substeps) - 1e-9)) + 1 if sim.start_overlap > 0 else 0
     T = stop - start
     state = initial_state(sim, start)
     record = _Record.empty(T, model.n, len(sim.bodies), len(model.proxies))
@@ -1632,6 +1812,7 @@ def synthesize(
             on_frame(k, T)
     if state.drift is not None:
         record.add_drift(state.drift.frame, _measure_drift(state.ahead.pose, state.drift))
+    ramp = _ramp_frames(record, sim, T)
     msg, issues = _summary(record, sim, state, T, ramp)
     return _result(traj.times[start:stop], record, sim, msg, issues, ramp)
 

@@ -73,6 +73,12 @@ def proxy_depths(hand, theta, root, mesh_world):
     return hand.proxy_radii + trimesh.proximity.signed_distance(mesh_world, c)
 
 
+def joint_steps(hand, theta_r0, theta):
+    """(T,) max_j |θ_j(k) − θ_j(k − 1)| (rad), θ(−1) = θr(0), the pose the run starts from: from the
+    result's θ itself, not its report."""
+    return np.abs(np.diff(np.vstack([theta_r0, theta]), axis=0)).max(axis=1)
+
+
 @pytest.mark.parametrize("place", list(PLACES))
 @pytest.mark.parametrize("prop", list(PROPS))
 def test_the_sample_against_a_prop_its_start_overlaps_by_2_cm(hand, sample, prop, place):
@@ -81,19 +87,25 @@ def test_the_sample_against_a_prop_its_start_overlaps_by_2_cm(hand, sample, prop
     mesh = PROPS[prop]()
     T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, place)
     res = solver.synthesize(hand, sample, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]))
-    # a frame of the ramp may find no force that moves a finger held at its limits far enough (the
-    # box across the middle finger: frames 10 and 11, reported); none after it
-    assert all(k < RAMP_FRAMES for k in res.failed_frames), res.message
+    assert_plausible(hand, sample, res, mesh, T_wb)
+
+
+def assert_plausible(hand, sample, res, mesh, T_wb):
+    """The issue's bounds on a run of the sample against ``mesh`` at T_wb that its start overlaps by 2 cm;
+    no failed frame, no joint faster than the ramp's bound in its frames."""
+    assert not res.failed_frames, res.message
+    steps = joint_steps(hand, sample.theta_r[0], res.theta)
+    assert steps[: res.start_frames].max() <= solver.limits.DEPENETRATION_SPEED / 500 * (1 + 1e-9)
+    assert np.degrees(steps[RAMP_FRAMES:]).max() <= 10.0
     lo, hi = hand.limits.T
     beyond = np.maximum(res.theta - hi, lo - res.theta).max()
-    assert np.degrees(beyond) <= 0.5, (prop, np.degrees(beyond))
-    assert np.degrees(res.joint_step[RAMP_FRAMES:]).max() <= 10.0
+    assert np.degrees(beyond) <= 0.5, np.degrees(beyond)
     world = mesh.copy()
     world.apply_transform(T_wb)
     deepest = max(
         proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(RAMP_FRAMES, len(res.theta), 4)
     )
-    assert deepest <= 5e-4, (prop, deepest)
+    assert deepest <= 5e-4, deepest
     assert res.start_overlap == pytest.approx(0.02, abs=1e-3) and res.start_frames <= RAMP_FRAMES
     assert any("starts 20.0" in s or "starts 19.9" in s or "starts 20.1" in s for s in res.issues), res.issues
     # the report's deviation is the largest |θ − θr| of a joint, not an accumulated sum
