@@ -1480,10 +1480,11 @@ def _run_frame(
     worst = Outcome.SOLVED
     for sub in range(opts.substeps):
         target = _step_target(model, state, k, frame, prev, (sub + 1) / opts.substeps)
-        before, state = state, _resolved_step(model, state, target, k, record)
+        before = state
+        state, outcome = _resolved_step(model, state, target, k, record)
         if _ramping(model, before, target):
-            state = _depenetrate(model, before, state, target, k, record)
-        worst = max(worst, state.report.outcome)
+            state, outcome = _depenetrate(model, before, (state, outcome), target, k, record)
+        worst = max(worst, outcome)
     return state, worst
 
 
@@ -1493,19 +1494,20 @@ def _resolved_step(model: SynthesisModel, state: SynthesisState, target: StepTar
     where it ended, at the same target, at most ``max_corrections`` times.  If it still ends inside
     after them (a proxy wedged between surfaces, swinging from one linearisation to the other), the
     attempt that ended shallowest is kept (the first of equally deep ones): deterministic, and never
-    deeper than the last."""
-    resolves, shallowest = 0, None
+    deeper than the last.  Returns the state and the worst :class:`Outcome` of the attempts."""
+    resolves, shallowest, worst = 0, None, Outcome.SOLVED
     while True:
         state = step(model, replace(state, target=target))
         rep = state.report
+        worst = max(worst, rep.outcome)
         record.add_step(k, rep, resolving=resolves > 0)
         if not rep.ends_inside or rep.outcome is Outcome.KEPT_PREVIOUS_FORCES:
-            return state
+            return state, worst
         depth = _end_depth(state)
         if shallowest is None or depth < shallowest[0]:
             shallowest = (depth, state)
         if resolves == model.options.max_corrections:
-            return shallowest[1]
+            return shallowest[1], worst
         resolves += 1
         record.corrections += 1
 
@@ -1514,9 +1516,9 @@ def _resolved_step(model: SynthesisModel, state: SynthesisState, target: StepTar
 
 
 def _ramp_steps(model: SynthesisModel) -> int:
-    """The held steps in a row after which the ramp is stalled (:func:`_depenetrate`): a quarter of its
-    schedule's steps, at least 1 (5 at 500 Hz; each held step costs an LCP that fails)."""
-    return max(1, int(np.ceil(0.25 * model.options.depenetration_time / model.h - 1e-9)))
+    """The held steps in a row after which the ramp is stalled (:func:`_depenetrate`): as many as its
+    schedule has, at least 1 (20 at 500 Hz)."""
+    return max(1, int(np.ceil(model.options.depenetration_time / model.h - 1e-9)))
 
 
 def _ramp_depth(model: SynthesisModel, state: SynthesisState, k: int) -> float:
@@ -1535,7 +1537,8 @@ def _ramp_depth(model: SynthesisModel, state: SynthesisState, k: int) -> float:
 def _proxy_allowance(model: SynthesisModel, state: SynthesisState, delta: float) -> float:
     """The overlap (m) every hand contact may keep at the next step's end: δ of the schedule; for δ = inf
     (a held or stalled ramp) the depth of the deepest hand proxy at the step's start, so that the hand
-    goes no deeper than it is (d₀ for the run's first step); 0 when δ is."""
+    goes no deeper than it is (d₀ for the run's first step; 0 once within the penetration tolerance: the
+    ramp is over); 0 when δ is."""
     if not delta > 0:
         return 0.0
     if np.isfinite(delta):
@@ -1543,7 +1546,8 @@ def _proxy_allowance(model: SynthesisModel, state: SynthesisState, delta: float)
     if state.ahead is None:
         return model.start_overlap
     cs = state.ahead.contacts
-    return float(max(0.0, -cs.separation[cs.side_a < 0].min(initial=0.0)))
+    depth = -float(cs.separation[cs.side_a < 0].min(initial=0.0))
+    return depth if depth > model.options.penetration_tolerance else 0.0
 
 
 def _ramping(model: SynthesisModel, before: SynthesisState, target: StepTarget) -> bool:
@@ -1563,28 +1567,38 @@ def _ahead_at(model: SynthesisModel, theta: np.ndarray, state: SynthesisState) -
 
 
 def _depenetrate(
-    model: SynthesisModel, before: SynthesisState, state: SynthesisState, target: StepTarget, k: int, record: _Record
-) -> SynthesisState:
+    model: SynthesisModel, before: SynthesisState, solved: tuple, target: StepTarget, k: int, record: _Record
+) -> tuple[SynthesisState, Outcome]:
     """A step of the start-inside ramp (``state``, from ``before`` towards ``target``), made plausible:
 
     1. a step whose LCP has no solution at the schedule's overlap (the fingers cannot be pushed out that
-       far in one step, e.g. held at their joint limits) is solved again with the hand kept no deeper
+       far in one step within their joint limits, as linearised where the step starts) is solved again
+       without the limit rows and its θ(k+1) clipped to the limits (the limit-free push out, projected
+       onto the joints' ranges); if that has no solution either, it is solved with the hand kept no deeper
        than it is (δ = inf in :func:`_proxy_allowance`), and the ramp's clock does not advance (a held
        step); if that fails too, the hand stays where it was (no snap; the frame is a failed frame);
-       after a quarter of the schedule's steps held back in a row (:func:`_ramp_steps`) it is stalled:
+       after as many steps held back in a row as the schedule has (:func:`_ramp_steps`) it is stalled:
        the hand is kept no deeper than it is from then on, and the run reports what was left inside;
     2. no joint turns faster than ``depenetration_speed`` ω (rad/s): a step with max_j |θ_j(k+1) − θ_j(k)|
        > ω h is scaled back to θ(k) + s (θ(k+1) − θ(k)), s = ω h / max_j |Δθ_j| (every joint alike, along
        the step's own direction, so within the limits as both ends are), and the clock advances by s h
-       instead of h: the ramp waits for the joints."""
+       instead of h: the ramp waits for the joints.
+
+    ``solved``: (state, worst outcome) of the step as solved; returns them as made plausible."""
     opts = model.options
-    held = False
-    if state.report.outcome is Outcome.KEPT_PREVIOUS_FORCES:
+    (state, outcome), held = solved, False
+    if outcome is Outcome.KEPT_PREVIOUS_FORCES and opts.joint_limits:
+        free = replace(model, options=replace(opts, joint_limits=False))
+        state, outcome = _resolved_step(free, before, target, k, record)
+        theta = clip_to_limits(state.theta, model.hand.limits)
+        if outcome is not Outcome.KEPT_PREVIOUS_FORCES and not np.array_equal(theta, state.theta):
+            state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
+    if outcome is Outcome.KEPT_PREVIOUS_FORCES:
         held = True
         hold = replace(target, overlap=_proxy_allowance(model, before, np.inf))
-        state = retry = _resolved_step(model, before, hold, k, record)
-        if retry.report.outcome is Outcome.KEPT_PREVIOUS_FORCES:
-            state = replace(retry, theta=before.theta.copy(), ahead=_ahead_at(model, before.theta, retry), drift=None)
+        state, outcome = _resolved_step(model, before, hold, k, record)
+        if outcome is Outcome.KEPT_PREVIOUS_FORCES:  # the hand stays where it was
+            state = replace(state, theta=before.theta.copy(), ahead=_ahead_at(model, before.theta, state), drift=None)
     dtheta = state.theta - before.theta
     fastest, bound, s = float(np.abs(dtheta).max()), opts.depenetration_speed * model.h, 1.0
     if fastest > bound:
@@ -1594,7 +1608,7 @@ def _depenetrate(
     stalled = before.ramp_holds >= _ramp_steps(model)
     holds = before.ramp_holds if stalled else (before.ramp_holds + 1 if held else 0)
     advance = 0.0 if held or k == 0 else s * model.h
-    return replace(state, ramp_clock=before.ramp_clock + advance, ramp_holds=holds)
+    return replace(state, ramp_clock=before.ramp_clock + advance, ramp_holds=holds), outcome
 
 
 def _end_depth(state: SynthesisState) -> float:

@@ -113,6 +113,28 @@ def assert_plausible(hand, sample, res, mesh, T_wb):
     assert f"max deviation {np.degrees(res.deviation.max()):.3g}°" in res.message
 
 
+def test_the_ramp_turns_no_joint_faster_than_its_bound_and_waits_for_them(hand, sample):
+    """The box across the middle finger: without a bound (depenetration_speed=inf) the ramp turns a joint
+    faster than 40 rad/s (6.7° in one 500 Hz frame seen); with the default bound none turns faster than
+    ω h in the ramp's frames (from θ itself), the ramp takes at least as many frames, the overlap is
+    still gone after them (trimesh's signed distance) and the message states the bound."""
+    mesh = PROPS["box"]()
+    T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, "across the middle finger")
+    scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
+    free = solver.synthesize(hand, sample, scene, frame_range=(0, 40), depenetration_speed=np.inf)
+    bounded = solver.synthesize(hand, sample, scene, frame_range=(0, 40))
+    bound = solver.limits.DEPENETRATION_SPEED / 500.0
+    assert joint_steps(hand, sample.theta_r[0], free.theta)[: free.start_frames].max() > 1.2 * bound
+    assert joint_steps(hand, sample.theta_r[0], bounded.theta)[: bounded.start_frames].max() <= bound * (1 + 1e-9)
+    assert free.start_frames <= bounded.start_frames <= RAMP_FRAMES, (free.start_frames, bounded.start_frames)
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    assert proxy_depths(hand, bounded.theta[-1], sample.root[39], world).max() <= 5e-4
+    assert "no joint faster than 40 rad/s" in bounded.message and not bounded.failed_frames, bounded.message
+    with pytest.raises(ValueError, match="depenetration_speed must be > 0"):
+        solver.synthesize(hand, sample, scene, depenetration_speed=0.0)
+
+
 def pip_press(hand, depth, pip_lower, pip_compliance=2.0, index_compliance=2.0):
     """The index fingertip over a plate with its reference ``depth`` m into it, its PIP
     (index_middle.flex) at 0.6 rad with a lower limit ``pip_lower`` and compliance ``pip_compliance``
