@@ -1574,9 +1574,10 @@ def _depenetrate(
     1. a step whose LCP has no solution at the schedule's overlap (the fingers cannot be pushed out that
        far in one step within their joint limits, as linearised where the step starts) is solved again
        without the limit rows and its θ(k+1) clipped to the limits (the limit-free push out, projected
-       onto the joints' ranges); if that has no solution either, it is solved with the hand kept no deeper
-       than it is (δ = inf in :func:`_proxy_allowance`), and the ramp's clock does not advance (a held
-       step); if that fails too, the hand stays where it was (no snap; the frame is a failed frame);
+       onto the joints' ranges; a held step if the limits kept it from the schedule's overlap); if that
+       has no solution either, it is solved with the hand kept no deeper than it is (δ = inf in
+       :func:`_proxy_allowance`), and the ramp's clock does not advance (a held step); if that fails too,
+       the hand stays where it was (no snap; the frame is a failed frame);
        after as many steps held back in a row as the schedule has (:func:`_ramp_steps`) it is stalled:
        the hand is kept no deeper than it is from then on, and the run reports what was left inside;
     2. no joint turns faster than ``depenetration_speed`` ω (rad/s): a step with max_j |θ_j(k+1) − θ_j(k)|
@@ -1593,6 +1594,7 @@ def _depenetrate(
         theta = clip_to_limits(state.theta, model.hand.limits)
         if outcome is not Outcome.KEPT_PREVIOUS_FORCES and not np.array_equal(theta, state.theta):
             state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
+            held = _end_depth(state) > opts.penetration_tolerance  # the limits kept it from the schedule
     if outcome is Outcome.KEPT_PREVIOUS_FORCES:
         held = True
         hold = replace(target, overlap=_proxy_allowance(model, before, np.inf))

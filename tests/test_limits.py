@@ -49,13 +49,17 @@ PROPS = {
 # Below the palm (along its normal), and across the middle finger from the radial side (where the
 # solver without limits bent the thumb 327° past its flexion limit).
 PLACES = {"below the palm": ("palm", 2, -1.0), "across the middle finger": ("middle", 1, 1.0)}
+# Two box placements found beyond those (issue 16): on the back of the palm (which ended 2.9 mm inside
+# with 24.6°/frame jumps), and beyond the little finger's distal segment along the fingers (the hand
+# never got out: 781 failed frames).
+BOX_PLACES = {"on the back of the palm": ("palm", 2, 1.0), "beyond the little finger's tip": ("little_distal", 0, 1.0)}
 
 
 def overlapping_pose(hand, theta, root, mesh, depth, place="below the palm"):
     """T_world_body that puts ``mesh`` at ``place`` (PLACES) with its deepest proxy ``depth`` m inside
     it (bisection on the offset along the place's axis, trimesh's signed distance)."""
     c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
-    group, axis, sign = PLACES[place]
+    group, axis, sign = {**PLACES, **BOX_PLACES}[place]
     sel = np.array([hand.names[link].startswith(group) for link in hand.proxy_links])
     base, normal = c[sel].mean(axis=0), sign * root[:3, axis]
     lo, hi = -0.1, 0.2
@@ -71,6 +75,18 @@ def proxy_depths(hand, theta, root, mesh_world):
     its centre plus its radius, an independent query."""
     c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
     return hand.proxy_radii + trimesh.proximity.signed_distance(mesh_world, c)
+
+
+@pytest.mark.parametrize("place", list(BOX_PLACES))
+def test_the_sample_against_a_box_on_the_back_of_the_palm_or_beyond_the_little_finger(hand, sample, place):
+    """The issue's bounds (:func:`assert_plausible`) over the first 200 frames, where these placements
+    failed: a ramp step whose LCP has no solution within the limits is pushed out limit-free and clipped
+    to the limits instead of keeping the last forces (which threw the hand back inside)."""
+    mesh = PROPS["box"]()
+    T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, place)
+    scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
+    res = solver.synthesize(hand, sample, scene, frame_range=(0, 200))
+    assert_plausible(hand, sample, res, mesh, T_wb)
 
 
 def joint_steps(hand, theta_r0, theta):
@@ -109,7 +125,7 @@ def assert_plausible(hand, sample, res, mesh, T_wb):
     assert res.start_overlap == pytest.approx(0.02, abs=1e-3) and res.start_frames <= RAMP_FRAMES
     assert any("starts 20.0" in s or "starts 19.9" in s or "starts 20.1" in s for s in res.issues), res.issues
     # the report's deviation is the largest |θ − θr| of a joint, not an accumulated sum
-    np.testing.assert_allclose(res.deviation, np.abs(res.theta - sample.theta_r).max(axis=0))
+    np.testing.assert_allclose(res.deviation, np.abs(res.theta - sample.theta_r[: len(res.theta)]).max(axis=0))
     assert f"max deviation {np.degrees(res.deviation.max()):.3g}°" in res.message
 
 
