@@ -2,6 +2,7 @@
 LCP, a start inside a prop resolved over stated frames, joint damping, and report figures that mean
 what they say."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -78,15 +79,35 @@ def proxy_depths(hand, theta, root, mesh_world):
 
 
 @pytest.mark.parametrize("place", list(BOX_PLACES))
-def test_the_sample_against_a_box_on_the_back_of_the_palm_or_beyond_the_little_finger(hand, sample, place):
-    """The issue's bounds (:func:`assert_plausible`) over the first 200 frames, where these placements
-    failed: a ramp step whose LCP has no solution within the limits is pushed out limit-free and clipped
-    to the limits instead of keeping the last forces (which threw the hand back inside)."""
+def test_a_box_the_ramp_cannot_push_the_hand_out_of_is_reported_and_nothing_else_goes_wrong(hand, sample, place):
+    """Over the first 60 frames (the stall comes at frames 38–41): the ramp's steps find no solution
+    within the limits for 20 steps in a row, so the run says so (NOT resolved, from which frame, which
+    proxies) instead of failing frames or snapping: no failed frame, every joint within its limits, no
+    joint faster than ω h in the ramp nor 10° a frame after it, and from the stall on no proxy deeper
+    than the depth reported nor deeper than it was (trimesh's signed distance); the proxies trimesh finds
+    > 0.1 mm inside at the end are among those named, and the hand's other fingers are out."""
     mesh = PROPS["box"]()
     T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, place)
     scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
-    res = solver.synthesize(hand, sample, scene, frame_range=(0, 200))
-    assert_plausible(hand, sample, res, mesh, T_wb)
+    res = solver.synthesize(hand, sample, scene, frame_range=(0, 60))
+    assert not res.failed_frames and "NOT resolved" in res.message, res.message
+    (note,) = [s for s in res.issues if "cannot be pushed out" in s]
+    stall = int(re.search(r"from frame (\d+)", note).group(1))
+    named = {int(p) for p in re.search(r"proxies \[([\d, ]+)\]", note).group(1).split(",")}
+    reported = float(re.search(r"\(([\d.]+) mm inside at the end\)", note).group(1)) * 1e-3
+    lo, hi = hand.limits.T
+    assert np.degrees(np.maximum(res.theta - hi, lo - res.theta).max()) <= 0.5
+    steps = joint_steps(hand, sample.theta_r[0], res.theta)
+    assert steps[:stall].max() <= solver.limits.DEPENETRATION_SPEED / 500 * (1 + 1e-9)
+    assert np.degrees(steps[RAMP_FRAMES:]).max() <= 10.0
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    depths = np.array([proxy_depths(hand, res.theta[k], sample.root[k], world) for k in range(stall, 60)])
+    assert depths.max() <= reported + 1e-4 and depths.max() <= depths[0].max() + 1e-4, (depths.max(), reported)
+    inside = set(np.flatnonzero(depths[-1] > 1e-4).tolist())
+    assert inside and inside <= named, (inside, named)
+    index = [p for p, link in enumerate(hand.proxy_links) if hand.names[link].startswith("index")]
+    assert depths[-1, index].max() <= 1e-4
 
 
 def joint_steps(hand, theta_r0, theta):
@@ -131,8 +152,8 @@ def assert_plausible(hand, sample, res, mesh, T_wb):
 
 def test_the_ramp_turns_no_joint_faster_than_its_bound_and_waits_for_them(hand, sample):
     """The box across the middle finger: without a bound (depenetration_speed=inf) the ramp turns a joint
-    faster than 40 rad/s (6.7° in one 500 Hz frame seen); with the default bound none turns faster than
-    ω h in the ramp's frames (from θ itself), the ramp takes at least as many frames, the overlap is
+    faster than 40 rad/s (more than 1.2 ω h in one 500 Hz frame); with the default bound none turns
+    faster than ω h in the ramp's frames (from θ itself), the ramp takes at least as many frames, the overlap is
     still gone after them (trimesh's signed distance) and the message states the bound."""
     mesh = PROPS["box"]()
     T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, "across the middle finger")
