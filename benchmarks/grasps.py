@@ -2,6 +2,9 @@
 
     .venv/bin/python benchmarks/grasps.py [TRIALS [RESPONSE_TIME_S]]     (default 30 trials, τ_r = 0.02 s)
 
+τ_r = 0.02 s, a finger's relaxation time, is not the library's default (0, the capture's own
+quasi-static model; see solver.limits): a survey of props the capture never had is where it belongs.
+
 Each trial puts the palm centre 1.5 cm off a random point of the bunny (12 cm long, subdivided to
 >= 100 000 triangles), palm facing it, with a random roll; every finger's flexion then ramps to 0.8
 of its limit over 0.24 s and holds (compliance 0.3 rad/(N·m) in the fingers, 0.02 at the wrist).
