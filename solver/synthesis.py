@@ -339,15 +339,15 @@ class SynthesisModel:
 class StepTarget:
     """What a step drives towards: θr(k+1) (n,), C(k+1) (n,) (both after the joint damping (D1) of
     :mod:`solver.limits`), T_world_root(k+1) (4, 4), the output frame it belongs to (where its drift
-    θ_err is recorded), the overlap the start-inside ramp still allows each hand proxy at the step's end
-    (m: (P,), or one value for all; :func:`_proxy_allowance`), and the poses T_world_body (4, 4) at the
+    θ_err is recorded), the overlap (m) the start-inside ramp still allows every hand contact at the
+    step's end (:func:`_hand_allowance`), and the poses T_world_body (4, 4) at the
     step's end of the animated (kinematic) bodies {b: pose}."""
 
     theta_r: np.ndarray
     compliance: np.ndarray
     root: np.ndarray
     frame: int
-    overlap: float | np.ndarray = 0.0
+    overlap: float = 0.0
     kinematic: dict = field(default_factory=dict)
 
 
@@ -1109,12 +1109,10 @@ class _LookAhead:
     alpha: float
 
 
-def _allowance(cs, overlap) -> np.ndarray | float:
-    """(K,) the overlap (m) the start-inside ramp lets each contact of ``cs`` keep: a hand contact its
-    proxy's entry of ``overlap`` ((P,), or one value for all proxies), a body–body contact none."""
-    if np.ndim(overlap) == 0:
-        return overlap * (cs.side_a < 0) if overlap > 0 else 0.0
-    return np.where(cs.side_a < 0, overlap[np.maximum(cs.proxy, 0)], 0.0)
+def _allowance(cs, overlap: float) -> np.ndarray | float:
+    """(K,) the overlap (m) the start-inside ramp lets each contact of ``cs`` keep: ``overlap`` for a
+    hand contact, none for a body–body contact (0 for all when it is 0)."""
+    return overlap * (cs.side_a < 0) if overlap > 0 else 0.0
 
 
 def _deep(model, cs, overlap):
@@ -1450,7 +1448,7 @@ class _Record:
         if k:
             self.joint_step[k] = np.abs(state.theta - self.theta[k - 1]).max()
         self.body_poses[k] = state.ahead.body_poses
-        self.allowance[k] = np.max(state.target.overlap)
+        self.allowance[k] = state.target.overlap
         self.holds[k] = state.ramp_holds
         np.add.at(self.proxy_forces[k], cs.proxy[hand], f[hand])
         self.contacts.append(
@@ -1534,7 +1532,7 @@ def _ramp_depth(model: SynthesisModel, state: SynthesisState, k: int) -> float:
     return allowed_overlap(model.start_overlap, t_end, model.options.depenetration_time)
 
 
-def _proxy_allowance(model: SynthesisModel, state: SynthesisState, delta: float) -> float:
+def _hand_allowance(model: SynthesisModel, state: SynthesisState, delta: float) -> float:
     """The overlap (m) every hand contact may keep at the next step's end: δ of the schedule; for δ = inf
     (a held or stalled ramp) the depth of the deepest hand proxy at the step's start, so that the hand
     goes no deeper than it is (d₀ for the run's first step; 0 once within the penetration tolerance: the
@@ -1556,7 +1554,7 @@ def _ramping(model: SynthesisModel, before: SynthesisState, target: StepTarget) 
     if model.start_overlap <= 0:
         return False
     last = before.target.overlap if before.target is not None else 0.0
-    return bool(np.max(target.overlap) > 0 or np.max(last) > 0)
+    return bool(target.overlap > 0 or last > 0)
 
 
 def _ahead_at(model: SynthesisModel, theta: np.ndarray, state: SynthesisState) -> _Ahead:
@@ -1576,7 +1574,7 @@ def _depenetrate(
        without the limit rows and its θ(k+1) clipped to the limits (the limit-free push out, projected
        onto the joints' ranges; a held step if the limits kept it from the schedule's overlap); if that
        has no solution either, it is solved with the hand kept no deeper than it is (δ = inf in
-       :func:`_proxy_allowance`), and the ramp's clock does not advance (a held step); if that fails too,
+       :func:`_hand_allowance`), and the ramp's clock does not advance (a held step); if that fails too,
        the hand stays where it was (no snap; the frame is a failed frame);
        after as many steps held back in a row as the schedule has (:func:`_ramp_steps`) it is stalled:
        the hand is kept no deeper than it is from then on, and the run reports what was left inside;
@@ -1597,7 +1595,7 @@ def _depenetrate(
             held = _end_depth(state) > opts.penetration_tolerance  # the limits kept it from the schedule
     if outcome is Outcome.KEPT_PREVIOUS_FORCES:
         held = True
-        hold = replace(target, overlap=_proxy_allowance(model, before, np.inf))
+        hold = replace(target, overlap=_hand_allowance(model, before, np.inf))
         state, outcome = _resolved_step(model, before, hold, k, record)
         if outcome is Outcome.KEPT_PREVIOUS_FORCES:  # the hand stays where it was
             state = replace(state, theta=before.theta.copy(), ahead=_ahead_at(model, before.theta, state), drift=None)
@@ -1634,7 +1632,7 @@ def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: in
         compliance=C,
         root=model.root[frame],
         frame=k,
-        overlap=_proxy_allowance(model, state, _ramp_depth(model, state, k)),
+        overlap=_hand_allowance(model, state, _ramp_depth(model, state, k)),
         kinematic={b: _path_pose(body, prev, frame, a) for b, body in enumerate(model.bodies) if body.animated},
     )
 
