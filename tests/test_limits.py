@@ -2,6 +2,7 @@
 LCP, a start inside a prop resolved over stated frames, joint damping, and report figures that mean
 what they say."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -49,13 +50,17 @@ PROPS = {
 # Below the palm (along its normal), and across the middle finger from the radial side (where the
 # solver without limits bent the thumb 327° past its flexion limit).
 PLACES = {"below the palm": ("palm", 2, -1.0), "across the middle finger": ("middle", 1, 1.0)}
+# Two box placements found beyond those (issue 16): on the back of the palm (which ended 2.9 mm inside
+# with 24.6°/frame jumps), and beyond the little finger's distal segment along the fingers (the hand
+# never got out: 781 failed frames).
+BOX_PLACES = {"on the back of the palm": ("palm", 2, 1.0), "beyond the little finger's tip": ("little_distal", 0, 1.0)}
 
 
 def overlapping_pose(hand, theta, root, mesh, depth, place="below the palm"):
     """T_world_body that puts ``mesh`` at ``place`` (PLACES) with its deepest proxy ``depth`` m inside
     it (bisection on the offset along the place's axis, trimesh's signed distance)."""
     c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
-    group, axis, sign = PLACES[place]
+    group, axis, sign = {**PLACES, **BOX_PLACES}[place]
     sel = np.array([hand.names[link].startswith(group) for link in hand.proxy_links])
     base, normal = c[sel].mean(axis=0), sign * root[:3, axis]
     lo, hi = -0.1, 0.2
@@ -73,6 +78,44 @@ def proxy_depths(hand, theta, root, mesh_world):
     return hand.proxy_radii + trimesh.proximity.signed_distance(mesh_world, c)
 
 
+@pytest.mark.parametrize("place", list(BOX_PLACES))
+def test_a_box_the_ramp_cannot_push_the_hand_out_of_is_reported_and_nothing_else_goes_wrong(hand, sample, place):
+    """Over the first 60 frames (the stall comes at frames 38–41): the ramp's steps find no solution
+    within the limits for 20 steps in a row, so the run says so (NOT resolved, from which frame, which
+    proxies) instead of failing frames or snapping: no failed frame, every joint within its limits, no
+    joint faster than ω h in the ramp nor 10° a frame after it, and from the stall on no proxy deeper
+    than the depth reported nor deeper than it was (trimesh's signed distance); the proxies trimesh finds
+    > 0.1 mm inside at the end are among those named, and the hand's other fingers are out."""
+    mesh = PROPS["box"]()
+    T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, place)
+    scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
+    res = solver.synthesize(hand, sample, scene, frame_range=(0, 60))
+    assert not res.failed_frames and "NOT resolved" in res.message, res.message
+    (note,) = [s for s in res.issues if "cannot be pushed out" in s]
+    stall = int(re.search(r"from frame (\d+)", note).group(1))
+    named = {int(p) for p in re.search(r"proxies \[([\d, ]+)\]", note).group(1).split(",")}
+    reported = float(re.search(r"\(([\d.]+) mm inside at the end\)", note).group(1)) * 1e-3
+    lo, hi = hand.limits.T
+    assert np.degrees(np.maximum(res.theta - hi, lo - res.theta).max()) <= 0.5
+    steps = joint_steps(hand, sample.theta_r[0], res.theta)
+    assert steps[:stall].max() <= solver.limits.DEPENETRATION_SPEED / 500 * (1 + 1e-9)
+    assert np.degrees(steps[RAMP_FRAMES:]).max() <= 10.0
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    depths = np.array([proxy_depths(hand, res.theta[k], sample.root[k], world) for k in range(stall, 60)])
+    assert depths.max() <= reported + 1e-4 and depths.max() <= depths[0].max() + 1e-4, (depths.max(), reported)
+    inside = set(np.flatnonzero(depths[-1] > 1e-4).tolist())
+    assert inside and inside <= named, (inside, named)
+    index = [p for p, link in enumerate(hand.proxy_links) if hand.names[link].startswith("index")]
+    assert depths[-1, index].max() <= 1e-4
+
+
+def joint_steps(hand, theta_r0, theta):
+    """(T,) max_j |θ_j(k) − θ_j(k − 1)| (rad), θ(−1) = θr(0), the pose the run starts from: from the
+    result's θ itself, not its report."""
+    return np.abs(np.diff(np.vstack([theta_r0, theta]), axis=0)).max(axis=1)
+
+
 @pytest.mark.parametrize("place", list(PLACES))
 @pytest.mark.parametrize("prop", list(PROPS))
 def test_the_sample_against_a_prop_its_start_overlaps_by_2_cm(hand, sample, prop, place):
@@ -81,24 +124,52 @@ def test_the_sample_against_a_prop_its_start_overlaps_by_2_cm(hand, sample, prop
     mesh = PROPS[prop]()
     T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, place)
     res = solver.synthesize(hand, sample, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]))
-    # a frame of the ramp may find no force that moves a finger held at its limits far enough (the
-    # box across the middle finger: frames 10 and 11, reported); none after it
-    assert all(k < RAMP_FRAMES for k in res.failed_frames), res.message
+    assert_plausible(hand, sample, res, mesh, T_wb)
+
+
+def assert_plausible(hand, sample, res, mesh, T_wb):
+    """The issue's bounds on a run of the sample against ``mesh`` at T_wb that its start overlaps by 2 cm;
+    no failed frame, no joint faster than the ramp's bound in its frames."""
+    assert not res.failed_frames, res.message
+    steps = joint_steps(hand, sample.theta_r[0], res.theta)
+    assert steps[: res.start_frames].max() <= solver.limits.DEPENETRATION_SPEED / 500 * (1 + 1e-9)
+    assert np.degrees(steps[RAMP_FRAMES:]).max() <= 10.0
     lo, hi = hand.limits.T
     beyond = np.maximum(res.theta - hi, lo - res.theta).max()
-    assert np.degrees(beyond) <= 0.5, (prop, np.degrees(beyond))
-    assert np.degrees(res.joint_step[RAMP_FRAMES:]).max() <= 10.0
+    assert np.degrees(beyond) <= 0.5, np.degrees(beyond)
     world = mesh.copy()
     world.apply_transform(T_wb)
     deepest = max(
         proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(RAMP_FRAMES, len(res.theta), 4)
     )
-    assert deepest <= 5e-4, (prop, deepest)
+    assert deepest <= 5e-4, deepest
     assert res.start_overlap == pytest.approx(0.02, abs=1e-3) and res.start_frames <= RAMP_FRAMES
     assert any("starts 20.0" in s or "starts 19.9" in s or "starts 20.1" in s for s in res.issues), res.issues
     # the report's deviation is the largest |θ − θr| of a joint, not an accumulated sum
-    np.testing.assert_allclose(res.deviation, np.abs(res.theta - sample.theta_r).max(axis=0))
+    np.testing.assert_allclose(res.deviation, np.abs(res.theta - sample.theta_r[: len(res.theta)]).max(axis=0))
     assert f"max deviation {np.degrees(res.deviation.max()):.3g}°" in res.message
+
+
+def test_the_ramp_turns_no_joint_faster_than_its_bound_and_waits_for_them(hand, sample):
+    """The box across the middle finger: without a bound (depenetration_speed=inf) the ramp turns a joint
+    faster than 40 rad/s (more than 1.2 ω h in one 500 Hz frame); with the default bound none turns
+    faster than ω h in the ramp's frames (from θ itself), the ramp takes at least as many frames, the overlap is
+    still gone after them (trimesh's signed distance) and the message states the bound."""
+    mesh = PROPS["box"]()
+    T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, "across the middle finger")
+    scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
+    free = solver.synthesize(hand, sample, scene, frame_range=(0, 40), depenetration_speed=np.inf)
+    bounded = solver.synthesize(hand, sample, scene, frame_range=(0, 40))
+    bound = solver.limits.DEPENETRATION_SPEED / 500.0
+    assert joint_steps(hand, sample.theta_r[0], free.theta)[: free.start_frames].max() > 1.2 * bound
+    assert joint_steps(hand, sample.theta_r[0], bounded.theta)[: bounded.start_frames].max() <= bound * (1 + 1e-9)
+    assert free.start_frames <= bounded.start_frames <= RAMP_FRAMES, (free.start_frames, bounded.start_frames)
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    assert proxy_depths(hand, bounded.theta[-1], sample.root[39], world).max() <= 5e-4
+    assert "no joint faster than 40 rad/s" in bounded.message and not bounded.failed_frames, bounded.message
+    with pytest.raises(ValueError, match="depenetration_speed must be > 0"):
+        solver.synthesize(hand, sample, scene, depenetration_speed=0.0)
 
 
 def pip_press(hand, depth, pip_lower, pip_compliance=2.0, index_compliance=2.0):
