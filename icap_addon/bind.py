@@ -267,10 +267,11 @@ def bind(context, obj, preset="AUTO", side="AUTO", bone_map=None):
     kept = keep_animation(obj)
     if kept:
         notes.append(f"the armature's action {kept!r} now plays from the NLA track {NLA_TRACK!r}, under iCap's")
-    if any(abs(s - 1.0) > 1e-6 for s in convert.object_scale(obj)):
+    scale = convert.object_scale(obj)  # a uniform scale (its own or its parents') is followed; not an uneven one
+    if max(scale) - min(scale) > 1e-6 * max(scale):
         notes.append(
-            f"{obj.name!r} is scaled {tuple(round(s, 4) for s in convert.object_scale(obj))}: iCap "
-            f"simulates its hand at its armature-space size (apply the scale first)"
+            f"{obj.name!r} is scaled unevenly {tuple(round(s, 4) for s in scale)}: Resimulate needs a uniform "
+            "scale (apply it, or even it)"
         )
     return binding, notes + list(rm.issues)
 

@@ -184,7 +184,9 @@ def import_capture(
     wrist_from: on a bound rig, 'RIG' (default: the wrist from the rig's own animation, fingers from
     the capture; the root bone is not keyed) or 'CAPTURE' (the captured wrist path), see :mod:`wrist`;
     the take keeps the captured wrist either way (Resimulate may switch).  On a bound rig the take on
-    the capture's hand is kept too (``icap_source_capture``), for Estimate to carry over.
+    the capture's hand is kept too (``icap_source_capture``), for Estimate to carry over, and the scene's
+    range is never cut short of the rig's own animation; with 'CAPTURE', an issue says when the captured
+    wrist starts far from the rig's hand (:func:`wrist.captured_start_issues`).
     IcapError when it cannot be read or its markers do not fit."""
     model = rig.hand_model(obj)
     bones = convert.bone_map(obj, model)
@@ -198,6 +200,7 @@ def import_capture(
     tm = timing.Timing(float(scene.frame_start), float(times[0]), timing.scene_fps(scene))
     frames = tm.key_frames(times, every)
     mode = wrist.set_mode(obj, model, bones, wrist_from)
+    take.issues.extend(wrist.captured_start_issues(scene, obj, model, bones, mode, tm, times, ik.root))
     _retire_previous_import(obj)
     _remember_hand(obj)
     _key_take(scene, obj, model, bones, mode, tm, times, ik.theta, ik.root, frames, every)
@@ -214,7 +217,8 @@ def import_capture(
     else:
         obj.pop(SOURCE_PROP, None)
     obj.pop(PRIOR_PROP, None)
-    scene.frame_end = max(int(np.ceil(frames[-1] - 1e-6)), scene.frame_start)
+    own_end = wrist.own_animation_end(obj) if wrist.is_bound(model) else None  # the character's range kept
+    scene.frame_end = max(int(np.ceil(max(frames[-1], own_end or -np.inf) - 1e-6)), scene.frame_start)
     settings.capture_file = str(path)
     settings.capture_rate = take.capture.rate
     return take
@@ -703,6 +707,7 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
     bodies, moved = _prop_paths(scene, meshes, bodies, worlds, tm, times, u)
     issues += moved
     issues = ([traj.issues[0]] if not tracks and traj.issues else []) + issues  # the prior, said plainly
+    issues += wrist.captured_start_issues(scene, obj, lab, bones, mode, tm, times, root_lab)
     traj = solver.InteractionTrajectory(times=times, theta_r=traj.theta_r, compliance=traj.compliance, root=root)
     opts = {
         "friction_directions": settings.friction_directions,

@@ -131,6 +131,39 @@ def own_animation(obj):
             ad.action_slot = slot
 
 
+def own_animation_end(obj) -> float | None:
+    """The last frame of the rig's own animation (its NLA strips and an action not iCap's), None
+    without any: Import keeps the scene's range over it."""
+    ad = obj.animation_data
+    if ad is None:
+        return None
+    ends = [s.frame_end for t in ad.nla_tracks for s in t.strips]
+    if ad.action is not None and ad.action.get(ownership.OWNER) != ownership.hand_id(obj):
+        ends.append(ad.action.frame_range[1])
+    return max(ends) if ends else None
+
+
+FAR = 0.05  # m (at the hand's scale): a captured wrist this far from the rig's own hand is said so
+
+
+def captured_start_issues(scene, obj, model, bones, mode, tm, times, root_lab) -> list:
+    """[issue] when a bound rig plays the captured wrist ('CAPTURE') and its path (root_lab (T, 4, 4),
+    the capture's lab = armature space) starts more than :data:`FAR` from where the rig's own animation
+    puts the hand at the take's first time (props near the character's hand are then out of its
+    reach); [] otherwise."""
+    if mode != "CAPTURE" or not is_bound(model):
+        return []
+    _, rig = rig_wrist(scene, obj, model, bones, tm, times[:1])
+    gap = float(np.linalg.norm(rig[0, :3, 3] - root_lab[0, :3, 3]))
+    if gap <= FAR * model.binding.scale:
+        return []
+    return [
+        f"Wrist 'Captured Path': the captured wrist starts {gap:.3g} (armature units) from where the rig's "
+        f"arm puts {obj.name!r}'s hand: the capture's lab is the armature's origin, so props must be placed "
+        "there; Wrist 'Rig's Arm' keeps the hand where the rig has it"
+    ]
+
+
 def sample_bone(scene, obj, name, frames):
     """(W, M, B): the object's evaluated world matrix, the pose bone ``name``'s pose matrix (armature
     space) and its matrix_basis, each (K, 4, 4), at scene ``frames`` (K,) (fractional allowed), with the

@@ -17,6 +17,7 @@ from .errors import IcapError, warn_issues
 from .ik import solve_ik
 from .io import read_capture
 from .markerset import MarkerSet, default_marker_set, marker_set_from_dict
+from .protocols import PROTOCOLS
 from .sensor import ForceSensor, contact_tracks
 
 __all__ = ["CaptureSetup", "save_capture_setup", "load_capture_setup", "setup_beside", "Take", "load_take"]
@@ -138,6 +139,16 @@ def load_take(path, model, setup=None, sensor_path=None, **read_options) -> Take
     if sensor_path:
         capture = combine(capture, read_capture(sensor_path), time_offset=setup.time_offset)
     ms = setup.marker_set or default_marker_set(model)
+    try:
+        ms.check(model, capture)
+    except ValueError as e:
+        if setup.marker_set is not None:
+            raise
+        raise IcapError(
+            f"{e}; these are the default hand's markers: describe this capture's markers in a capture setup "
+            f"{path.with_suffix('.json').name!r} beside it (its marker_set), or fit the subject's hand to them "
+            f"with solver.fit_subject and a marker protocol ({', '.join(PROTOCOLS)})"
+        ) from None
     ik = solve_ik(model, ms, capture)
     tracks = contact_tracks(model, capture, setup.sensors, ik.theta, ik.root) if setup.sensors else []
     issues = list(capture.issues) + warn_issues(list(getattr(tracks, "issues", [])))

@@ -113,12 +113,20 @@ def box_sdf(points, center, half):
     return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
 
 
+def take_frames(obj):
+    """The scene frames of the imported take (scene start to the capture action's last key): Import
+    keeps a longer scene range over a rig's own animation (the test rigs' body is keyed to 400)."""
+    from icap_addon import ownership
+
+    capture = next(iter(ownership.owned(obj, bpy.data.actions, "capture")))
+    return np.arange(bpy.context.scene.frame_start, int(np.ceil(capture.frame_range[1])) + 1)
+
+
 def plate_under_index(context, obj, press=0.003, size=(0.05, 0.05, 0.01)):
     """A box plate whose top is ``press`` above the lowest point the imported motion's index distal
     proxies reach, centred under that point; returns (plate object, top z, every frame where the capture
     goes > 1 mm below the top)."""
-    scene = context.scene
-    frames = np.arange(scene.frame_start, scene.frame_end + 1)
+    frames = take_frames(obj)
     X, r = proxy_world(obj, frames)
     tip = index_tip_proxies(obj)
     bottom = X[:, tip, 2] - r[tip]
@@ -136,8 +144,7 @@ def plate_under_index(context, obj, press=0.003, size=(0.05, 0.05, 0.01)):
 def judge(obj, plate, frames):
     """(deepest proxy penetration into the plate over all frames (m), the index tip's largest gap to the
     plate over ``frames`` (m)) from the evaluated scene."""
-    scene = bpy.context.scene
-    allf = np.arange(scene.frame_start, scene.frame_end + 1)
+    allf = take_frames(obj)
     X, r = proxy_world(obj, allf)
     c = np.array(plate.matrix_world.translation)
     half = np.array(plate.scale) / 2

@@ -8,7 +8,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from bind_rigs import BODY, SAMPLE, build_armature, judge, keyed_bones, preset_names, run_pipeline  # noqa: E402
+from bind_rigs import BODY, SAMPLE, build_armature, judge, keyed_bones, preset_names, run_pipeline, take_frames  # noqa: E402
 
 import solver  # noqa: E402
 from icap_addon import bind, convert, ownership, rig  # noqa: E402
@@ -179,7 +179,7 @@ def test_a_skinned_character_keeps_its_skin_out_of_the_plate(empty_scene):
     model = rig.hand_model(obj)
     tip = [s.radius for s in model.proxies if s.link == model.index("index_distal.flex")]
     assert tip[0] == pytest.approx(0.0095, abs=1.5e-3)  # from the skin, not the default 7.5 mm
-    allf = np.arange(ctx.scene.frame_start, ctx.scene.frame_end + 1)
+    allf = take_frames(obj)
     depth = skin_depth(skin, plate, allf)
     print(f"\nskin: deepest vertex {depth * 1e3:.3f} mm inside the plate")
     assert depth <= 1e-3

@@ -289,3 +289,39 @@ def test_the_wrist_can_be_switched_at_resimulate(empty_scene):
     print(f"\nswitched: captured path {on_path * 1e3:.4f} mm off, then the rig's arm {on_arm * 1e3:.4f} mm off")
     assert on_path <= 2e-4 and on_arm <= 1e-4
     assert np.abs(own - _captured_wrist(place, frames)).max() > 0.02  # the two are far apart
+
+
+def _lift_bones(obj, dz):
+    """Every bone of ``obj`` moved ``dz`` up in armature space (edit mode): a character standing on its
+    origin, its hand far above it."""
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    for eb in obj.data.edit_bones:
+        eb.head.z += dz
+        eb.tail.z += dz
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_import_keeps_the_rigs_range_and_says_when_the_captured_wrist_is_far(empty_scene):
+    """The rig's own animation runs to frame 400 (its body) and its forearm to 60, past the take's ~40
+    frames: Import keeps the scene's range over them (it used to cut it to the take).  On a rig whose hand sits 1.5 m above the armature's origin the
+    captured wrist (the lab = armature space) starts far from the character's hand: with 'CAPTURE'
+    Import's take says so, naming the rig; with the rig's wrist it does not."""
+    from icap_addon import workflow
+
+    obj = build_armature(bpy.context, "mixamo", "R", prefix="mixamorig:", seed=4)
+    _lift_bones(obj, 1.5)
+    _key_forearm(obj, frames=(1, 60))
+    own_end = obj.animation_data.action.frame_range[1]
+    assert own_end > 60
+    ctx = bpy.context
+    ctx.view_layer.objects.active = obj
+    obj.select_set(True)
+    assert bpy.ops.icap.bind_armature() == {"FINISHED"}
+    take = workflow.import_capture(ctx, obj, SAMPLE, wrist_from="RIG")
+    assert ctx.scene.frame_end == int(own_end)
+    assert not any("Captured Path" in s for s in take.issues), take.issues
+    take = workflow.import_capture(ctx, obj, SAMPLE, wrist_from="CAPTURE")
+    said = [s for s in take.issues if "Captured Path" in s]
+    print(f"\n{said}")
+    assert len(said) == 1 and repr(obj.name) in said[0], take.issues
