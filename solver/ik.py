@@ -39,10 +39,12 @@ outlier, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from .errors import IcapError
+from .ik_blocks import BlockLayout, block_solve, normal_equations
 from .markerset import place_markers
 from .spatial import invert_transform, rigid_fit, twist_exp
 
@@ -161,6 +163,11 @@ class _Problem:
         prob.held = _undetermined(prob)
         return prob
 
+    @cached_property
+    def layout(self):
+        """The block-arrow layout of JᵀJ (:class:`ik_blocks.BlockLayout`)."""
+        return BlockLayout.build(self.model, self.links, self.groups)
+
     @property
     def moves(self):
         """(m, n) bool: joint j moves marker k (j is on the path from the root to k's link)."""
@@ -201,25 +208,6 @@ def undetermined_joints(model, marker_set):
     return tuple(model.names[j] for j in np.flatnonzero(prob.held))
 
 
-def _normal_equations(prob, x, P, A, e, seen):
-    """JᵀJ ``(B, N, N)`` and Jᵀe ``(B, N)`` (N = 6 + n) for residuals e ``(B, m, 3)`` (0 where unseen),
-    assembled per marker group on its non-zero columns only."""
-    B, N = e.shape[0], 6 + prob.model.n
-    JTJ = np.zeros((B, N, N))
-    g = np.zeros((B, N))
-    w = np.repeat(seen, 3, axis=1).astype(float)
-    for rows, joints, mask, runs in prob.groups:
-        Jg = _group_jacobian(x[rows], P, A, joints, mask)
-        Jg *= w[:, (3 * rows[:, None] + np.arange(3)).reshape(-1), None]
-        Bg = np.swapaxes(Jg, 1, 2) @ Jg
-        bg = (e[:, rows].reshape(B, 1, -1) @ Jg)[:, 0]
-        for ca, ga, na in runs:  # contiguous column runs: views, no fancy indexing
-            g[:, ca : ca + na] += bg[:, ga : ga + na]
-            for cb, gb, nb in runs:
-                JTJ[:, ca : ca + na, cb : cb + nb] += Bg[:, ga : ga + na, gb : gb + nb]
-    return JTJ, g
-
-
 def _evaluate(prob, target, seen, theta, root):
     """Markers x (m, 3, B), P, A, residuals e (B, m, 3) (0 where unseen) and cost (B,) = Σ|e|²."""
     x, P, A = place_markers(prob.model, prob.links, prob.offsets, theta, root)
@@ -248,71 +236,108 @@ class _Fit:
     w2: float = 0.0
 
 
-def _hold_mask(prob, fit, JTJ, g):
-    """(B, N) columns held this step: undetermined joints, joints with no seen marker (zero column),
-    joints at a limit that the gradient pushes outwards."""
+def _hold_mask(prob, theta, diag, g):
+    """(N + 1, B) columns held this step (frame-last, as :func:`ik_blocks.normal_equations`):
+    undetermined joints, joints with no seen marker (zero column), joints at a limit that the
+    gradient pushes outwards, and the dummy column N."""
     lo, hi = prob.model.limits.T
-    gj = g[:, 6:]
-    diag = np.einsum("tii->ti", JTJ)[:, 6:]
-    hold = prob.held[None] | (diag < 1e-14)
-    hold |= ((fit.theta <= lo + 1e-9) & (gj < 0)) | ((fit.theta >= hi - 1e-9) & (gj > 0))
-    return np.concatenate([np.zeros((len(g), 6), bool), hold], axis=1)
+    n = prob.model.n
+    gj, dj = g[6 : 6 + n].T, diag[6 : 6 + n].T
+    hold = prob.held[None] | (dj < 1e-14)
+    hold |= ((theta <= lo + 1e-9) & (gj < 0)) | ((theta >= hi - 1e-9) & (gj > 0))
+    out = np.zeros(g.shape, bool)
+    out[6 : 6 + n] = hold.T
+    out[-1] = True
+    return out
+
+
+@dataclass
+class _System:
+    """One LM linearisation of a batch of K frames in the block-arrow form of :mod:`ik_blocks`
+    (frame-last): the blocks of JᵀJ (+ prior) with held columns removed, Jᵀe, their diagonal d and
+    the held columns ``unkeep``; :meth:`step` solves ``(JᵀJ + λ diag(d) + 10⁻¹² + unkeep) δ = Jᵀe``."""
+
+    layout: BlockLayout
+    blocks: tuple
+    d: tuple
+    unkeep: tuple
+
+    @classmethod
+    def build(cls, prob, fit, idx, seen):
+        """At the frames idx of ``fit``, markers seen ``(K, m)``: the temporal prior ``w2 |θ − ref|²``
+        adds w2 to the joints' diagonal and ``w2 (ref − θ)`` to their gradient."""
+        lay = prob.layout
+        H, g = normal_equations(lay, fit.x[..., idx], fit.P[..., idx], fit.A[..., idx], fit.e[idx], seen)
+        diag = np.einsum("iik->ik", H)
+        n = prob.model.n
+        if fit.ref is not None:
+            g[6 : 6 + n] += fit.w2 * (fit.ref[idx] - fit.theta[idx]).T
+            diag[6 : 6 + n] += fit.w2
+        unkeep = _hold_mask(prob, fit.theta[idx], diag, g)
+        if unkeep[:-1].any():
+            keep = ~unkeep
+            H *= keep[:, None] & keep[None]
+            g *= keep
+        s, f = lay.shared, lay.private
+        blocks = (H[s[:, None], s[None]], H[f[:, None, :], s[None, :, None]], H[f[:, None, :], f[None]], g[s], g[f])
+        return cls(lay, blocks, (diag[s], diag[f]), (unkeep[s], unkeep[f]))
+
+    def step(self, lam, todo=None):
+        """δ ``(K', 6 + n)`` (root twist, joints) for damping lam ``(K',)`` at the frames todo (all: None)."""
+        pick = (lambda a: a) if todo is None else (lambda a: a[..., todo])
+        (ds, df), (us, uf) = self.d, self.unkeep
+        add_s = lam * pick(ds) + 1e-12 + pick(us)
+        add_f = lam * pick(df) + 1e-12 + pick(uf)
+        return block_solve(self.layout, *(pick(b) for b in self.blocks), add_s, add_f)[:-1].T
 
 
 def _lm(prob, target, seen, fit, iters, tries=3, tol=1e-4, good_cost=None):
     """``iters`` Levenberg–Marquardt iterations on a batch (in place on ``fit``).  A frame whose last
     step changed no joint by more than ``tol`` rad (and the root by less than tol/10 m) is converged
     and skipped, unless its cost is still above ``good_cost`` (B,) (e.g. twice its neighbour's)."""
-    lo, hi = prob.model.limits.T
     active = np.ones(len(fit.theta), bool) if fit.nit == 0 else fit.step > tol
     for _ in range(iters):
         idx = np.flatnonzero(active)
         if not len(idx):
             break
-        th, rt, tg, sn = fit.theta[idx], fit.root[idx], target[idx], seen[idx]
-        x, P, A = fit.x[..., idx], fit.P[..., idx], fit.A[..., idx]
-        JTJ, g = _normal_equations(prob, x, P, A, fit.e[idx], sn)
-        if fit.ref is not None:  # temporal prior w² |θ − θ_ref|²
-            g[:, 6:] += fit.w2 * (fit.ref[idx] - th)
-            np.einsum("tii->ti", JTJ)[:, 6:] += fit.w2
-        keep = ~_hold_mask(prob, _Fit(th, rt, None, None, None, None), JTJ, g)
-        JTJ *= keep[:, :, None] & keep[:, None, :]
-        g *= keep
-        d = np.einsum("tii->ti", JTJ).copy()
-        lam, cost, step = fit.lam[idx], fit.cost[idx], np.zeros(len(idx))
+        system = _System.build(prob, fit, idx, seen[idx])
+        lam, step = fit.lam[idx], np.zeros(len(idx))
         todo = np.arange(len(idx))
         for _ in range(tries):
-            H = JTJ[todo].copy()
-            np.einsum("tii->ti", H)[...] += lam[todo, None] * d[todo] + 1e-12 + ~keep[todo]
-            delta = np.linalg.solve(H, g[todo, :, None])[..., 0]
-            th_new = np.clip(th[todo] + delta[:, 6:], lo, hi)
-            rt_new = twist_exp(delta[:, :6]) @ rt[todo]
-            x_new, P_new, A_new, e_new, c_new = _evaluate(prob, tg[todo], sn[todo], th_new, rt_new)
-            if fit.ref is not None:
-                c_new += fit.w2 * np.sum((th_new - fit.ref[idx[todo]]) ** 2, axis=1)
-            ok = c_new < cost[todo]
-            good = todo[ok]
-            step[good] = np.maximum(
-                np.abs(th_new[ok] - th[good]).max(axis=1, initial=0), 10.0 * np.linalg.norm(delta[ok, 3:6], axis=1)
-            )
-            th[good], rt[good], cost[good] = th_new[ok], rt_new[ok], c_new[ok]
-            fit.e[idx[good]] = e_new[ok]
-            fit.x[..., idx[good]], fit.P[..., idx[good]], fit.A[..., idx[good]] = (
-                x_new[..., ok],
-                P_new[..., ok],
-                A_new[..., ok],
-            )
-            lam[good] = np.maximum(lam[good] / 3.0, 1e-7)
-            lam[todo[~ok]] *= 5.0
+            delta = system.step(lam[todo], None if len(todo) == len(idx) else todo)
+            ok = _try_step(prob, target, seen, fit, idx[todo], delta, step, todo)
+            lam[todo[ok]] = np.maximum(lam[todo[ok]] / 3.0, 1e-7)
             todo = todo[~ok]
+            lam[todo] *= 5.0
             if not len(todo):
                 break
         step[todo] = np.where(lam[todo] < 1e4, np.inf, 0.0)  # refused throughout: retry unless stiff
-        fit.theta[idx], fit.root[idx], fit.cost[idx], fit.lam[idx], fit.step[idx] = th, rt, cost, lam, step
-        active[idx] = (step > tol) | (False if good_cost is None else cost > good_cost[idx])
+        fit.lam[idx], fit.step[idx] = lam, step
+        active[idx] = (step > tol) | (False if good_cost is None else fit.cost[idx] > good_cost[idx])
         fit.nit += 1
         fit.work += len(idx)
     return fit
+
+
+def _try_step(prob, target, seen, fit, f, delta, step, at):
+    """Take the step δ ``(K', 6 + n)`` at the frames f ``(K',)`` where it lowers the cost (joints
+    clipped to their limits, root ``T ← exp([δ]^) T``): updates ``fit`` there and ``step[at]`` (the
+    largest joint change, or 10 × the root's translation); returns where it was taken ``(K',)`` bool."""
+    lo, hi = prob.model.limits.T
+    th, rt = fit.theta[f], fit.root[f]
+    th_new = np.clip(th + delta[:, 6:], lo, hi)
+    rt_new = twist_exp(delta[:, :6]) @ rt
+    x_new, P_new, A_new, e_new, c_new = _evaluate(prob, target[f], seen[f], th_new, rt_new)
+    if fit.ref is not None:
+        c_new += fit.w2 * np.sum((th_new - fit.ref[f]) ** 2, axis=1)
+    ok = c_new < fit.cost[f]
+    fg = f[ok]
+    step[at[ok]] = np.maximum(
+        np.abs(th_new[ok] - th[ok]).max(axis=1, initial=0), 10.0 * np.linalg.norm(delta[ok, 3:6], axis=1)
+    )
+    fit.theta[fg], fit.root[fg], fit.cost[fg], fit.e[fg] = th_new[ok], rt_new[ok], c_new[ok], e_new[ok]
+    fit.x[..., fg], fit.P[..., fg], fit.A[..., fg] = x_new[..., ok], P_new[..., ok], A_new[..., ok]
+    return ok
 
 
 def _start(prob, target, seen, theta, root, lam0=1e-3, ref=None, w2=0.0):

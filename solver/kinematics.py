@@ -388,8 +388,8 @@ def world_poses(model: HandModel, theta: np.ndarray, root: np.ndarray | None) ->
     theta ``(T, n)``, root ``(T, 4, 4)`` or None -> ``W (n, 3, 3, T)`` with ``W[i, r, c, t] =
     R_world_link_i(t)[c, r]``, link origins ``P (n, 3, T)`` and world hinge axes ``A (n, 3, T)``.
     ``R_world_link_i = R_world_parent R_off (I + sin θ [a] + (1 - cos θ) [a]²)`` and
-    ``p_world_link_i = R_world_parent p_off + p_world_parent``: per joint one (11 x 3) @ (3 x 3T)
-    product and a few vector operations.
+    ``p_world_link_i = R_world_parent p_off + p_world_parent``: per depth level of the tree one
+    batched (11 x 3) @ (3 x 3T) product (one per joint of the level) and a few vector operations.
     """
     T, n = theta.shape
     if T == 1:
@@ -405,16 +405,13 @@ def world_poses(model: HandModel, theta: np.ndarray, root: np.ndarray | None) ->
     else:
         W_root = np.ascontiguousarray(root[:, :3, :3].transpose(2, 1, 0)).reshape(3, 3 * T)
         P_root = np.ascontiguousarray(root[:, :3, 3].T)
-    for i in range(n):
-        par = model.parents[i]
-        Wp, Pp = (W_root, P_root) if par < 0 else (W[par].reshape(3, 3 * T), P[par])
-        Y = (model._local_t[i] @ Wp).reshape(11, 3, T)
-        Wi = W[i]
-        np.multiply(Y[3:6], s[i], out=Wi)
-        Wi += Y[0:3]
-        Wi += Y[6:9] * c1[i]
-        np.add(Y[9], Pp, out=P[i])
-        A[i] = Y[10]
+    for level, par in model._levels:  # all joints of one depth at once
+        k = len(level)
+        Wp, Pp = (W_root[None], P_root[None]) if par[0] < 0 else (W[par].reshape(k, 3, 3 * T), P[par])
+        Y = (model._local_t[level] @ Wp).reshape(k, 11, 3, T)
+        W[level] = Y[:, 3:6] * s[level, None, None] + Y[:, 0:3] + Y[:, 6:9] * c1[level, None, None]
+        P[level] = Y[:, 9] + Pp
+        A[level] = Y[:, 10]
     return W, P, A
 
 
