@@ -1,20 +1,19 @@
 """The marker IK's normal equations (§3.2): assembled from marker moments, solved in block-arrow form.
 
-A marker k at x_k (world) on link i moves with the root twist φ = (ω, v) as ``ẋ = v − x × ω`` (the
-root rows ``Γ(x) = [−[x]  I]``) and with joint j (an ancestor of i) as ``c_kj = a_j × (x_k − p_j)``
-(eq. 4: axis a_j through the joint origin p_j).  So every entry of ``JᵀJ`` and ``Jᵀe`` is a sum over
-markers of low-order polynomials in x_k, and follows from a few weighted moments of the markers that
-each joint moves (w = 1 for a marker seen, y = x − o about a frame's centre o):
-``m0 = Σ w``, ``m1 = Σ w y``, ``M2 = Σ w y yᵀ``, ``E = Σ e``, ``F = Σ y × e``.  With p = p_j − o:
+Every column X of the marker Jacobian J is a twist ξ_X = (ω_X, v_X) moving a marker k at y_k (about a
+frame's centre o, y = x − o) with ``c_kX = ω_X × y_k + v_X``: a root rotation about world axis e_a
+(``ẋ = v − x × ω``: rows ``Γ(x) = [−[x]  I]``) is (e_a, e_a × o), a root translation (0, e_a), joint j
+(eq. 4: axis a_j through the origin p_j, ``c_kj = a_j × (x_k − p_j)``) is (a_j, (p_j − o) × a_j).
+Over the markers X moves (all for the root; those beyond joint j) with weights w (1 when seen) and
+moments ``m0 = Σ w``, ``m1 = Σ w y``, ``M2 = Σ w y yᵀ``, ``E = Σ e``, ``F = Σ y × e``:
 
-* ``Σ c_kj = a_j × (m1 − m0 p)`` and ``Σ y × c_kj = a_j (tr M2 − m1·p) − M2 a_j + p (m1·a_j)``;
-* for j an ancestor of l (or j = l), over the markers l moves (since u·(a × y) = a·(y × u)):
-  ``Σ c_kj·c_kl = a_j·Σ (y × c_kl) + (p_j × a_j)·Σ c_kl``: the joint's screw (a_j, p_j × a_j) against
-  those two sums of joint l; joints on different branches share no marker: 0;
-* ``Σ c_kj·e_k = a_j·F + (p_j × a_j)·E``.
+* ``C_X = Σ c_kX = ω × m1 + m0 v`` and ``Y_X = Σ y × c_kX = ω tr M2 − M2 ω + m1 × v``;
+* ``(JᵀJ)_XY = ξ_X · (Y_Y, C_Y)`` for Y moving a subset of X's markers (X a root column, or a joint
+  on the path to Y's link), since u·(ω × y) = ω·(y × u); 0 for joints on different branches;
+* ``(Jᵀe)_X = ω_X·F + v_X·E``.
 
-The subtree sums are one product ``moves (n, m) @ moments (m, 16 B)``.  Arrays are frame-last
-(``(..., B)``, contiguous over frames).
+The moments of all marker sets are one product ``sets (1 + n, m) @ moments (m, 16 B)``.  Arrays are
+frame-last (``(..., B)``, contiguous over frames).
 
 ``JᵀJ`` is a block arrow: the columns a single marker group (a finger) depends on alone are coupled
 only to themselves and to the shared columns (root twist, wrist).  The damped system is solved by
@@ -34,15 +33,17 @@ __all__ = ["BlockLayout", "normal_equations", "block_solve"]
 @dataclass(frozen=True)
 class BlockLayout:
     """Where the non-zeros of JᵀJ are, for a model and its markers (N = 6 + n columns; column N is a
-    dummy, zero in JᵀJ, that pads the groups): moves (n, m) float, 1 where joint j moves marker k;
-    pairs (p,) ``pair_j``, ``pair_l`` with j an ancestor of l or j = l, l moving a marker; shared (S,)
+    dummy, zero in JᵀJ, that pads the groups): sets (1 + n, m) float, the markers each column moves
+    (row 0: all, for the root; row 1 + j: those beyond joint j) and ``col_set`` (N,) the row of each
+    column; pairs (p,) ``pair_x``, ``pair_y`` of columns with Y's markers among X's; shared (S,)
     columns (root twist, joints of more than one group); private (q, G) each group's own columns
     (a column no group depends on forms a group of its own) padded with N."""
 
     n: int
-    moves: np.ndarray
-    pair_j: np.ndarray
-    pair_l: np.ndarray
+    sets: np.ndarray
+    col_set: np.ndarray
+    pair_x: np.ndarray
+    pair_y: np.ndarray
     shared: np.ndarray
     private: np.ndarray
 
@@ -51,8 +52,9 @@ class BlockLayout:
         """From the marker links (m,) and the groups of ``ik._column_groups``."""
         n = model.n
         links = np.asarray(links)
-        moves = np.zeros((n, len(links)))
-        moves[:, links >= 0] = model.ancestors[links[links >= 0]].T
+        sets = np.ones((1 + n, len(links)))
+        sets[1:] = 0.0
+        sets[1:, links >= 0] = model.ancestors[links[links >= 0]].T
         count = np.zeros(n, int)
         for _, joints, _, _ in groups:
             count[joints] += 1
@@ -62,9 +64,15 @@ class BlockLayout:
         private = np.full((q, len(own)), 6 + n, dtype=np.int64)
         for g, o in enumerate(own):
             private[: len(o), g] = 6 + o
-        l_, j_ = np.nonzero(model.ancestors & (moves.sum(axis=1) > 0)[:, None])
+        moving = sets[1:].sum(axis=1) > 0
+        rx, ry = np.triu_indices(6)
+        l_, j_ = np.nonzero(model.ancestors & moving[:, None])  # j on the path to l
+        root_joint = np.stack(np.meshgrid(np.arange(6), 6 + np.flatnonzero(moving), indexing="ij")).reshape(2, -1)
+        pair_x = np.concatenate([rx, root_joint[0], 6 + j_])
+        pair_y = np.concatenate([ry, root_joint[1], 6 + l_])
+        col_set = np.concatenate([np.zeros(6, np.int64), 1 + np.arange(n)])
         shared = np.concatenate([np.arange(6), 6 + np.flatnonzero(count > 1)])
-        return cls(n, moves, j_, l_, shared, private)
+        return cls(n, sets, col_set, pair_x, pair_y, shared, private)
 
 
 def _cross(a, b):
@@ -72,11 +80,6 @@ def _cross(a, b):
     a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
     b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-2)
-
-
-def _dot(a, b):
-    """a·b over the component axis of frame-last arrays ``(..., 3, B)`` -> ``(..., B)``."""
-    return a[..., 0, :] * b[..., 0, :] + a[..., 1, :] * b[..., 1, :] + a[..., 2, :] * b[..., 2, :]
 
 
 def _sym(M6, a):
@@ -105,51 +108,39 @@ def _marker_moments(x, e, seen):
     return q, o
 
 
-def _root_block(t, o):
-    """The root twist's 6 x 6 block (6, 6, B) and gradient (6, B) from the moment totals t (16, B) about
-    o: ``Σ Γᵀ Γ = [[Σ(|x|² I − x xᵀ), Σ [x]], [−Σ [x], m0 I]]``, ``Σ Γᵀ e = (Σ x × e, Σ e)``."""
-    m0, m1, E, F = t[0], t[1:4], t[10:13], t[13:16]
-    s = m1 + m0 * o  # Σ w x
-    S = {}
-    for k, (a, b) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
-        S[a, b] = S[b, a] = t[4 + k] + m1[a] * o[b] + o[a] * m1[b] + m0 * o[a] * o[b]  # Σ w x_a x_b
-    H = np.zeros((6, 6) + m0.shape)
+def _twists(o, P, A):
+    """The columns' twists ξ = (ω, v) ``(N, 6, B)`` about o (3, B): root rotations (e_a, e_a × o), root
+    translations (0, e_a), joints (a_j, (p_j − o) × a_j) for joint origins P and axes A ``(n, 3, B)``."""
+    n, B = len(P), o.shape[-1]
+    xi = np.zeros((6 + n, 6, B))
     for a in range(3):
-        for b in range(3):
-            H[a, b] = (S[0, 0] + S[1, 1] + S[2, 2] - S[a, a]) if a == b else -S[a, b]
-    H[0, 4], H[0, 5], H[1, 5] = -s[2], s[1], -s[0]
-    H[1, 3], H[2, 3], H[2, 4] = s[2], -s[1], s[0]
-    H[3:, :3] = -H[:3, 3:]
-    H[3, 3] = H[4, 4] = H[5, 5] = m0
-    return H, np.concatenate([F + _cross(o, E), E])
+        xi[a, a] = xi[3 + a, 3 + a] = 1.0
+    xi[0, 4], xi[0, 5], xi[1, 5] = -o[2], o[1], -o[0]  # e_a × o
+    xi[1, 3], xi[2, 3], xi[2, 4] = o[2], -o[1], o[0]
+    xi[6:, :3] = A
+    xi[6:, 3:] = _cross(P - o, A)
+    return xi
 
 
 def normal_equations(layout, x, P, A, e, seen):
     """JᵀJ ``(N + 1, N + 1, B)`` and Jᵀe ``(N + 1, B)`` (N = 6 + n; row and column N zero: the dummy
     of :class:`BlockLayout`) for markers x ``(m, 3, B)``, joint origins P and axes A ``(n, 3, B)``,
     residuals e ``(B, m, 3)`` (0 where unseen), seen ``(B, m)``; the formulas in the module docstring."""
-    n, B = layout.n, x.shape[2]
-    N = 6 + n
+    N, B = 6 + layout.n, x.shape[2]
     q, o = _marker_moments(x, e, seen)
+    M = (layout.sets @ q.reshape(len(q), -1)).reshape(-1, 16, B)[layout.col_set]  # (N, 16, B)
+    m0, m1, M2, E, F = M[:, 0], M[:, 1:4], M[:, 4:10], M[:, 10:13], M[:, 13:16]
+    xi = _twists(o, P, A)
+    w, v = xi[:, :3], xi[:, 3:]
+    C = _cross(w, m1) + m0[:, None] * v
+    Y = w * (M2[:, 0] + M2[:, 1] + M2[:, 2])[:, None] - _sym(M2, w) + _cross(m1, v)
     H = np.zeros((N + 1, N + 1, B))
     g = np.zeros((N + 1, B))
-    H[:6, :6], g[:6] = _root_block(q.sum(axis=0), o)
-    if n == 0:
-        return H, g
-    M = (layout.moves @ q.reshape(len(q), -1)).reshape(n, 16, B)  # subtree moments of each joint
-    m0, m1, M2, E, F = M[:, 0], M[:, 1:4], M[:, 4:10], M[:, 10:13], M[:, 13:16]
-    p = P - o
-    sc = _cross(A, m1 - m0[:, None] * p)  # C_j = Σ c_kj
-    ysc = A * (M2[:, 0] + M2[:, 1] + M2[:, 2] - _dot(m1, p))[:, None] - _sym(M2, A) + p * _dot(m1, A)[:, None]
-    H[:3, 6:N] = (ysc + _cross(o, sc)).transpose(1, 0, 2)  # Σ x × c_kj, x = y + o
-    H[3:6, 6:N] = sc.transpose(1, 0, 2)
-    H[6:N, :6] = H[:6, 6:N].transpose(1, 0, 2)
-    screw = np.concatenate([A, _cross(p, A)], axis=1)  # (a_j, p_j × a_j)
-    g[6:N] = _dot(screw[:, :3], F) + _dot(screw[:, 3:], E)
-    j, l = layout.pair_j, layout.pair_l
-    Hjl = np.einsum("pcb,pcb->pb", screw[j], np.concatenate([ysc, sc], axis=1)[l])
-    H[6 + j, 6 + l] = Hjl
-    H[6 + l, 6 + j] = Hjl
+    g[:N] = np.einsum("xcb,xcb->xb", xi, np.concatenate([F, E], axis=1))
+    X, Z = layout.pair_x, layout.pair_y
+    Hxy = np.einsum("pcb,pcb->pb", xi[X], np.concatenate([Y, C], axis=1)[Z])
+    H[X, Z] = Hxy
+    H[Z, X] = Hxy
     return H, g
 
 
