@@ -190,15 +190,15 @@ def _undetermined(prob, postures=3, tol=1e-4):
     J[:, :, 3:6] *= 0.05  # metres vs radians: a hand-sized lever
     held = np.zeros(model.n, bool)
     cols = list(range(6))
+    s_old = np.linalg.svd(J[:, :, cols], compute_uv=False)
     for j in range(model.n):
         new = cols + [6 + j]
-        s_old = np.linalg.svd(J[:, :, cols], compute_uv=False)
         s_new = np.linalg.svd(J[:, :, new], compute_uv=False)
         gain = s_new[:, -1] / np.maximum(s_old[:, 0], 1e-300)
         if np.all(gain < tol) or len(s_new[0]) > J.shape[1]:
             held[j] = True
         else:
-            cols = new
+            cols, s_old = new, s_new
     return held
 
 

@@ -75,18 +75,23 @@ class BlockLayout:
         return cls(n, sets, col_set, pair_x, pair_y, shared, private)
 
 
-def _cross(a, b):
+def _cross(a, b, out=None):
     """a × b over the component axis of frame-last arrays ``(..., 3, B)``."""
-    a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
-    b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-2)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape)) if out is None else out
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        np.multiply(a[..., j, :], b[..., k, :], out=out[..., i, :])
+        out[..., i, :] -= a[..., k, :] * b[..., j, :]
+    return out
 
 
 def _sym(M6, a):
     """M a for symmetric 3 x 3 M given as rows (xx, yy, zz, xy, xz, yz) ``(..., 6, B)``, a ``(..., 3, B)``."""
-    xx, yy, zz, xy, xz, yz = (M6[..., i, :] for i in range(6))
-    a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
-    return np.stack([xx * a0 + xy * a1 + xz * a2, xy * a0 + yy * a1 + yz * a2, xz * a0 + yz * a1 + zz * a2], axis=-2)
+    out = np.empty(a.shape)
+    for i, cols in enumerate(((0, 3, 4), (3, 1, 5), (4, 5, 2))):
+        np.multiply(M6[..., cols[0], :], a[..., 0, :], out=out[..., i, :])
+        out[..., i, :] += M6[..., cols[1], :] * a[..., 1, :]
+        out[..., i, :] += M6[..., cols[2], :] * a[..., 2, :]
+    return out
 
 
 def _marker_moments(x, e, seen):
@@ -104,7 +109,7 @@ def _marker_moments(x, e, seen):
     np.multiply(wy[:, 1], y[:, 2], out=q[:, 9])
     et = q[:, 10:13]
     et[...] = e.transpose(1, 2, 0)
-    q[:, 13:16] = _cross(y, et)
+    _cross(y, et, out=q[:, 13:16])
     return q, o
 
 
@@ -118,7 +123,7 @@ def _twists(o, P, A):
     xi[0, 4], xi[0, 5], xi[1, 5] = -o[2], o[1], -o[0]  # e_a × o
     xi[1, 3], xi[2, 3], xi[2, 4] = o[2], -o[1], o[0]
     xi[6:, :3] = A
-    xi[6:, 3:] = _cross(P - o, A)
+    _cross(P - o, A, out=xi[6:, 3:])
     return xi
 
 
@@ -129,16 +134,21 @@ def normal_equations(layout, x, P, A, e, seen):
     N, B = 6 + layout.n, x.shape[2]
     q, o = _marker_moments(x, e, seen)
     M = (layout.sets @ q.reshape(len(q), -1)).reshape(-1, 16, B)[layout.col_set]  # (N, 16, B)
-    m0, m1, M2, E, F = M[:, 0], M[:, 1:4], M[:, 4:10], M[:, 10:13], M[:, 13:16]
+    m0, m1, M2 = M[:, 0], M[:, 1:4], M[:, 4:10]
     xi = _twists(o, P, A)
     w, v = xi[:, :3], xi[:, 3:]
-    C = _cross(w, m1) + m0[:, None] * v
-    Y = w * (M2[:, 0] + M2[:, 1] + M2[:, 2])[:, None] - _sym(M2, w) + _cross(m1, v)
+    YC = np.empty((N, 6, B))  # (Y, C) of each column
+    Y, C = YC[:, :3], YC[:, 3:]
+    _cross(w, m1, out=C)
+    C += m0[:, None] * v
+    np.multiply(w, (M2[:, 0] + M2[:, 1] + M2[:, 2])[:, None], out=Y)
+    Y -= _sym(M2, w)
+    Y += _cross(m1, v)
     H = np.zeros((N + 1, N + 1, B))
     g = np.zeros((N + 1, B))
-    g[:N] = np.einsum("xcb,xcb->xb", xi, np.concatenate([F, E], axis=1))
+    g[:N] = np.einsum("xcb,xcb->xb", xi, M[:, (13, 14, 15, 10, 11, 12)])  # ξ · (F, E)
     X, Z = layout.pair_x, layout.pair_y
-    Hxy = np.einsum("pcb,pcb->pb", xi[X], np.concatenate([Y, C], axis=1)[Z])
+    Hxy = np.einsum("pcb,pcb->pb", xi[X], YC[Z])
     H[X, Z] = Hxy
     H[Z, X] = Hxy
     return H, g

@@ -106,6 +106,7 @@ class HandModel:
         self._rodrigues, self._local_t = _forward_pass_terms(offsets, axes)
         self.ancestors = _ancestors(parents)
         self._levels = _levels(parents)
+        self._level_order = _level_order(self._levels, self._local_t)
 
     @property
     def n(self) -> int:
@@ -347,6 +348,21 @@ def _levels(parents):
     return [(lv, parents[lv]) for lv in (np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))]
 
 
+def _level_order(levels, local_t):
+    """For the batched forward pass: the joints ordered by depth (order (n,)), the inverse
+    permutation (or None when the order is the identity), each level as a slice ``(start, stop,
+    parents' positions in that order or None for the root frame)``, and the local rows of
+    :func:`_forward_pass_terms` in that order."""
+    order = np.concatenate([lv for lv, _ in levels] or [np.zeros(0, np.int64)])
+    pos = np.argsort(order)
+    slices, at = [], 0
+    for lv, par in levels:
+        slices.append((at, at + len(lv), None if par[0] < 0 else pos[par]))
+        at += len(lv)
+    identity = bool(np.all(order == np.arange(len(order))))
+    return order, None if identity else pos, slices, np.ascontiguousarray(local_t[order])
+
+
 def save_hand_model(model: HandModel, path) -> None:
     """Write ``model`` as a versioned JSON file (format ``icap.HandModel``, version 1)."""
     Path(path).write_text(json.dumps(model.to_dict(), indent=1))
@@ -394,7 +410,8 @@ def world_poses(model: HandModel, theta: np.ndarray, root: np.ndarray | None) ->
     T, n = theta.shape
     if T == 1:
         return _frame_last(*_world_poses_one(model, theta[0], None if root is None else root[0]))
-    theta_t = np.ascontiguousarray(theta.T)  # (n, T): one contiguous row per joint
+    order, inverse, levels, local_t = model._level_order
+    theta_t = theta.T[order]  # (n, T) in depth order: one contiguous row per joint
     s, c1 = np.sin(theta_t), 1.0 - np.cos(theta_t)
     W = np.empty((n, 3, 3, T))
     P = np.empty((n, 3, T))
@@ -405,13 +422,17 @@ def world_poses(model: HandModel, theta: np.ndarray, root: np.ndarray | None) ->
     else:
         W_root = np.ascontiguousarray(root[:, :3, :3].transpose(2, 1, 0)).reshape(3, 3 * T)
         P_root = np.ascontiguousarray(root[:, :3, 3].T)
-    for level, par in model._levels:  # all joints of one depth at once
-        k = len(level)
-        Wp, Pp = (W_root[None], P_root[None]) if par[0] < 0 else (W[par].reshape(k, 3, 3 * T), P[par])
-        Y = (model._local_t[level] @ Wp).reshape(k, 11, 3, T)
-        W[level] = Y[:, 3:6] * s[level, None, None] + Y[:, 0:3] + Y[:, 6:9] * c1[level, None, None]
-        P[level] = Y[:, 9] + Pp
-        A[level] = Y[:, 10]
+    for a, b, par in levels:  # all joints of one depth at once, a slice of the depth order
+        Wp, Pp = (W_root, P_root) if par is None else (W[par].reshape(b - a, 3, 3 * T), P[par])
+        Y = np.matmul(local_t[a:b], Wp).reshape(b - a, 11, 3, T)
+        Wl = W[a:b]
+        np.multiply(Y[:, 3:6], s[a:b, None, None], out=Wl)
+        Wl += Y[:, 0:3]
+        Wl += Y[:, 6:9] * c1[a:b, None, None]
+        np.add(Y[:, 9], Pp, out=P[a:b])
+        A[a:b] = Y[:, 10]
+    if inverse is not None:
+        W, P, A = W[inverse], P[inverse], A[inverse]
     return W, P, A
 
 
