@@ -168,12 +168,18 @@ class _Problem:
         """The block-arrow layout of JᵀJ (:class:`ik_blocks.BlockLayout`)."""
         return BlockLayout.build(self.model, self.links, self.groups)
 
-    @property
+    @cached_property
     def moves(self):
-        """(m, n) bool: joint j moves marker k (j is on the path from the root to k's link)."""
+        """(m, n) bool, read-only: joint j moves marker k (j is on the path from the root to k's link)."""
         mv = np.zeros((len(self.links), self.model.n), bool)
         mv[self.links >= 0] = self.model.ancestors[self.links[self.links >= 0]]
+        mv.setflags(write=False)
         return mv
+
+    @cached_property
+    def moves_int(self):
+        """:attr:`moves` as int32, for counting products ``used (T, m) @ moves``."""
+        return self.moves.astype(np.int32)
 
 
 def _undetermined(prob, postures=3, tol=1e-4):
@@ -267,6 +273,7 @@ class _System:
         """At the frames idx of ``fit``, markers seen ``(K, m)``: the temporal prior ``w2 |θ − ref|²``
         adds w2 to the joints' diagonal and ``w2 (ref − θ)`` to their gradient."""
         lay = prob.layout
+        idx = slice(None) if len(idx) == len(fit.theta) else idx  # every frame: views, no copies
         H, g = normal_equations(lay, fit.x[..., idx], fit.P[..., idx], fit.A[..., idx], fit.e[idx], seen)
         diag = np.einsum("iik->ik", H)
         n = prob.model.n
@@ -379,7 +386,7 @@ class _State:
 def _predict(st, idx, prev, prev2):
     """Warm start of frames idx from prev, prev2 (earlier frames, already solved): θ and T extrapolated
     linearly, ``T_pred = T1 T0⁻¹ T1``; joints that move no used marker in idx keep their value."""
-    obs = (st.used[idx].astype(np.int32) @ st.prob.moves.astype(np.int32)) > 0
+    obs = (st.used[idx].astype(np.int32) @ st.prob.moves_int) > 0
     th1, th0 = st.theta[prev], st.theta[prev2]
     theta = np.clip(np.where(obs, 2 * th1 - th0, th1), *st.prob.model.limits.T)
     theta[:, st.prob.held] = st.prob.rest[st.prob.held]
@@ -629,7 +636,7 @@ def _drop_chains(st):
 def _fill_gaps(st):
     """Joints that move no used marker in a frame: interpolated in time from the frames that determine
     them; undetermined joints: their rest value."""
-    observed = (st.used.astype(np.int32) @ st.prob.moves.astype(np.int32)) > 0
+    observed = (st.used.astype(np.int32) @ st.prob.moves_int) > 0
     for j in np.flatnonzero(~observed.all(axis=0) & ~st.prob.held):
         ok = observed[:, j]
         if ok.any():

@@ -37,7 +37,7 @@ class BlockLayout:
     (row 0: all, for the root; row 1 + j: those beyond joint j) and ``col_set`` (N,) the row of each
     column; pairs (p,) ``pair_x``, ``pair_y`` of columns with Y's markers among X's; shared (S,)
     columns (root twist, joints of more than one group); private (q, G) each group's own columns
-    (a column no group depends on forms a group of its own) padded with N."""
+    (the columns no group depends on form groups of their own) padded with N."""
 
     n: int
     sets: np.ndarray
@@ -58,8 +58,10 @@ class BlockLayout:
         count = np.zeros(n, int)
         for _, joints, _, _ in groups:
             count[joints] += 1
-        own = [joints[count[joints] == 1] for _, joints, _, _ in groups]
-        own = [o for o in own if len(o)] + ([np.flatnonzero(count == 0)] if (count == 0).any() else [])
+        own = [o for o in (joints[count[joints] == 1] for _, joints, _, _ in groups) if len(o)]
+        q = max((len(o) for o in own), default=1)
+        free = np.flatnonzero(count == 0)  # columns no marker moves: decoupled, in groups of at most q
+        own += [free[i : i + q] for i in range(0, len(free), q)]
         q = max((len(o) for o in own), default=0)
         private = np.full((q, len(own)), 6 + n, dtype=np.int64)
         for g, o in enumerate(own):
