@@ -259,22 +259,25 @@ def _hold_mask(prob, theta, diag, g):
 
 @dataclass
 class _System:
-    """One LM linearisation of a batch of K frames in the block-arrow form of :mod:`ik_blocks`
-    (frame-last): the blocks of JᵀJ (+ prior) with held columns removed, Jᵀe, their diagonal d and
-    the held columns ``unkeep``; :meth:`step` solves ``(JᵀJ + λ diag(d) + 10⁻¹² + unkeep) δ = Jᵀe``."""
+    """One LM linearisation of a batch of K frames (frame-last, as :mod:`ik_blocks`): JᵀJ (+ prior)
+    ``(N + 1, N + 1, K)`` with held columns removed, Jᵀe, its diagonal d and the held columns
+    ``unkeep`` ``(N + 1, K)``; :meth:`step` solves ``(JᵀJ + λ diag(d) + 10⁻¹² + unkeep) δ = Jᵀe``."""
 
     layout: BlockLayout
-    blocks: tuple
-    d: tuple
-    unkeep: tuple
+    H: np.ndarray
+    g: np.ndarray
+    d: np.ndarray
+    unkeep: np.ndarray
+
+    #: Below this many frames the per-call cost of the block elimination exceeds a dense LU solve.
+    dense_below = 40
 
     @classmethod
     def build(cls, prob, fit, idx, seen):
         """At the frames idx of ``fit``, markers seen ``(K, m)``: the temporal prior ``w2 |θ − ref|²``
         adds w2 to the joints' diagonal and ``w2 (ref − θ)`` to their gradient."""
-        lay = prob.layout
         idx = slice(None) if len(idx) == len(fit.theta) else idx  # every frame: views, no copies
-        H, g = normal_equations(lay, fit.x[..., idx], fit.P[..., idx], fit.A[..., idx], fit.e[idx], seen)
+        H, g = normal_equations(prob.layout, fit.x[..., idx], fit.P[..., idx], fit.A[..., idx], fit.e[idx], seen)
         diag = np.einsum("iik->ik", H)
         n = prob.model.n
         if fit.ref is not None:
@@ -285,17 +288,21 @@ class _System:
             keep = ~unkeep
             H *= keep[:, None] & keep[None]
             g *= keep
-        s, f = lay.shared, lay.private
-        blocks = (H[s[:, None], s[None]], H[f[:, None, :], s[None, :, None]], H[f[:, None, :], f[None]], g[s], g[f])
-        return cls(lay, blocks, (diag[s], diag[f]), (unkeep[s], unkeep[f]))
+        return cls(prob.layout, H, g, diag.copy(), unkeep)
 
     def step(self, lam, todo=None):
-        """δ ``(K', 6 + n)`` (root twist, joints) for damping lam ``(K',)`` at the frames todo (all: None)."""
-        pick = (lambda a: a) if todo is None else (lambda a: a[..., todo])
-        (ds, df), (us, uf) = self.d, self.unkeep
-        add_s = lam * pick(ds) + 1e-12 + pick(us)
-        add_f = lam * pick(df) + 1e-12 + pick(uf)
-        return block_solve(self.layout, *(pick(b) for b in self.blocks), add_s, add_f)[:-1].T
+        """δ ``(K', 6 + n)`` (root twist, joints) for damping lam ``(K',)`` at the frames todo (all: None):
+        by :func:`ik_blocks.block_solve`, or for fewer than ``dense_below`` frames by LU."""
+        sel = slice(None) if todo is None else todo
+        H, g = self.H[..., sel], self.g[:, sel]
+        add = lam * self.d[:, sel] + 1e-12 + self.unkeep[:, sel]
+        if len(lam) < self.dense_below:
+            Hd = np.ascontiguousarray(H[:-1, :-1].transpose(2, 0, 1))
+            np.einsum("kii->ki", Hd)[...] += add[:-1].T
+            return np.linalg.solve(Hd, g[:-1].T[..., None])[..., 0]
+        s, f = self.layout.shared, self.layout.private
+        blocks = H[s[:, None], s[None]], H[f[:, None, :], s[None, :, None]], H[f[:, None, :], f[None]], g[s], g[f]
+        return block_solve(self.layout, *blocks, add[s], add[f])[:-1].T
 
 
 def _lm(prob, target, seen, fit, iters, tries=3, tol=1e-4, good_cost=None):
