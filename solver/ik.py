@@ -449,6 +449,16 @@ def _store(st, idx, fit):
     st.theta[idx], st.root[idx], st.cost[idx], st.res[idx] = fit.theta, fit.root, d2.sum(axis=1), np.sqrt(d2)
 
 
+def _nanmedian_rows(a):
+    """``np.nanmedian(a, axis=1)`` for a ``(B, m)`` (NaN for a row without a value), by one sort: the
+    middle value, or the mean of the two middle values, of each row's non-NaN entries (sorted first)."""
+    s = np.sort(a, axis=1)  # NaN last
+    k = np.sum(~np.isnan(a), axis=1)
+    rows = np.arange(len(a))
+    mid = (s[rows, np.maximum(k - 1, 0) // 2] + s[rows, np.minimum(k // 2, a.shape[1] - 1)]) / 2
+    return np.where(k > 0, mid, np.nan)
+
+
 def _outliers(st, idx, theta0, root0, e):
     """Drop, per frame, the worst marker while its residual is above ``outlier_factor`` × the frame's
     median marker residual and above ``outlier_min`` (m), then re-solve those frames from
@@ -461,7 +471,7 @@ def _outliers(st, idx, theta0, root0, e):
         cand = np.flatnonzero((dw > o["outlier_min"]) & (st.used[idx].sum(axis=1) > 4))
         if not len(cand):
             return
-        level = np.nanmedian(np.where(st.used[idx[cand]], np.sqrt(d2[cand]), np.nan), axis=1)
+        level = _nanmedian_rows(np.where(st.used[idx[cand]], np.sqrt(d2[cand]), np.nan))
         cand = cand[dw[cand] > o["outlier_factor"] * level]
         if not len(cand):
             return
@@ -530,7 +540,7 @@ def _jumped(st, idx, prev, e):
     cand = np.flatnonzero((worst > 2 * st.opts["outlier_min"]) & (st.used[idx].sum(axis=1) > 4))
     if not len(cand):
         return False
-    level = np.nanmedian(d[cand], axis=1)
+    level = _nanmedian_rows(d[cand])
     jump = (d[cand] > 2 * st.opts["outlier_min"]) & (d[cand] > st.opts["outlier_factor"] * level[:, None])
     rank = np.argsort(np.argsort(-np.where(jump, d[cand], -1.0), axis=1), axis=1)
     jump &= rank < st.opts["max_dropped"]  # the worst few

@@ -218,3 +218,20 @@ def test_ik_without_forearm_markers_holds_and_reports_the_wrist(setup):
     # the fingers relative to the palm are still found
     fingers = np.arange(2, hand.n)
     assert np.degrees(np.sqrt(np.mean((res.theta[:, fingers] - theta[:, fingers]) ** 2))) < 1.0
+
+
+def test_row_nanmedian_is_numpys():
+    """The outlier checks' row median of the non-NaN entries equals np.nanmedian (odd and even
+    counts, ties, rows without a value)."""
+    import warnings
+
+    from solver.ik import _nanmedian_rows
+
+    rng = np.random.default_rng(11)
+    for m in (1, 2, 5, 25):
+        a = np.round(rng.uniform(size=(60, m)), 1)
+        a[rng.uniform(size=a.shape) < 0.3] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ref = np.nanmedian(a, axis=1)
+        np.testing.assert_array_equal(_nanmedian_rows(a), ref)
