@@ -39,10 +39,12 @@ outlier, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from .errors import IcapError
+from .ik_blocks import BlockLayout, block_solve, normal_equations
 from .markerset import place_markers
 from .spatial import invert_transform, rigid_fit, twist_exp
 
@@ -161,12 +163,23 @@ class _Problem:
         prob.held = _undetermined(prob)
         return prob
 
-    @property
+    @cached_property
+    def layout(self):
+        """The block-arrow layout of JᵀJ (:class:`ik_blocks.BlockLayout`)."""
+        return BlockLayout.build(self.model, self.links, self.groups)
+
+    @cached_property
     def moves(self):
-        """(m, n) bool: joint j moves marker k (j is on the path from the root to k's link)."""
+        """(m, n) bool, read-only: joint j moves marker k (j is on the path from the root to k's link)."""
         mv = np.zeros((len(self.links), self.model.n), bool)
         mv[self.links >= 0] = self.model.ancestors[self.links[self.links >= 0]]
+        mv.setflags(write=False)
         return mv
+
+    @cached_property
+    def moves_int(self):
+        """:attr:`moves` as int32, for counting products ``used (T, m) @ moves``."""
+        return self.moves.astype(np.int32)
 
 
 def _undetermined(prob, postures=3, tol=1e-4):
@@ -183,15 +196,15 @@ def _undetermined(prob, postures=3, tol=1e-4):
     J[:, :, 3:6] *= 0.05  # metres vs radians: a hand-sized lever
     held = np.zeros(model.n, bool)
     cols = list(range(6))
+    s_old = np.linalg.svd(J[:, :, cols], compute_uv=False)
     for j in range(model.n):
         new = cols + [6 + j]
-        s_old = np.linalg.svd(J[:, :, cols], compute_uv=False)
         s_new = np.linalg.svd(J[:, :, new], compute_uv=False)
         gain = s_new[:, -1] / np.maximum(s_old[:, 0], 1e-300)
         if np.all(gain < tol) or len(s_new[0]) > J.shape[1]:
             held[j] = True
         else:
-            cols = new
+            cols, s_old = new, s_new
     return held
 
 
@@ -199,25 +212,6 @@ def undetermined_joints(model, marker_set):
     """Names of the joints of ``model`` that ``marker_set`` cannot determine (see :func:`solve_ik`)."""
     prob = _Problem.build(model, marker_set.links, marker_set.offsets)
     return tuple(model.names[j] for j in np.flatnonzero(prob.held))
-
-
-def _normal_equations(prob, x, P, A, e, seen):
-    """JᵀJ ``(B, N, N)`` and Jᵀe ``(B, N)`` (N = 6 + n) for residuals e ``(B, m, 3)`` (0 where unseen),
-    assembled per marker group on its non-zero columns only."""
-    B, N = e.shape[0], 6 + prob.model.n
-    JTJ = np.zeros((B, N, N))
-    g = np.zeros((B, N))
-    w = np.repeat(seen, 3, axis=1).astype(float)
-    for rows, joints, mask, runs in prob.groups:
-        Jg = _group_jacobian(x[rows], P, A, joints, mask)
-        Jg *= w[:, (3 * rows[:, None] + np.arange(3)).reshape(-1), None]
-        Bg = np.swapaxes(Jg, 1, 2) @ Jg
-        bg = (e[:, rows].reshape(B, 1, -1) @ Jg)[:, 0]
-        for ca, ga, na in runs:  # contiguous column runs: views, no fancy indexing
-            g[:, ca : ca + na] += bg[:, ga : ga + na]
-            for cb, gb, nb in runs:
-                JTJ[:, ca : ca + na, cb : cb + nb] += Bg[:, ga : ga + na, gb : gb + nb]
-    return JTJ, g
 
 
 def _evaluate(prob, target, seen, theta, root):
@@ -248,71 +242,116 @@ class _Fit:
     w2: float = 0.0
 
 
-def _hold_mask(prob, fit, JTJ, g):
-    """(B, N) columns held this step: undetermined joints, joints with no seen marker (zero column),
-    joints at a limit that the gradient pushes outwards."""
+def _hold_mask(prob, theta, diag, g):
+    """(N + 1, B) columns held this step (frame-last, as :func:`ik_blocks.normal_equations`):
+    undetermined joints, joints with no seen marker (zero column), joints at a limit that the
+    gradient pushes outwards, and the dummy column N."""
     lo, hi = prob.model.limits.T
-    gj = g[:, 6:]
-    diag = np.einsum("tii->ti", JTJ)[:, 6:]
-    hold = prob.held[None] | (diag < 1e-14)
-    hold |= ((fit.theta <= lo + 1e-9) & (gj < 0)) | ((fit.theta >= hi - 1e-9) & (gj > 0))
-    return np.concatenate([np.zeros((len(g), 6), bool), hold], axis=1)
+    n = prob.model.n
+    gj, dj = g[6 : 6 + n].T, diag[6 : 6 + n].T
+    hold = prob.held[None] | (dj < 1e-14)
+    hold |= ((theta <= lo + 1e-9) & (gj < 0)) | ((theta >= hi - 1e-9) & (gj > 0))
+    out = np.zeros(g.shape, bool)
+    out[6 : 6 + n] = hold.T
+    out[-1] = True
+    return out
+
+
+@dataclass
+class _System:
+    """One LM linearisation of a batch of K frames (frame-last, as :mod:`ik_blocks`): JᵀJ (+ prior)
+    ``(N + 1, N + 1, K)`` with held columns removed, Jᵀe, its diagonal d and the held columns
+    ``unkeep`` ``(N + 1, K)``; :meth:`step` solves ``(JᵀJ + λ diag(d) + 10⁻¹² + unkeep) δ = Jᵀe``."""
+
+    layout: BlockLayout
+    H: np.ndarray
+    g: np.ndarray
+    d: np.ndarray
+    unkeep: np.ndarray
+
+    #: Below this many frames the per-call cost of the block elimination exceeds a dense LU solve.
+    dense_below = 40
+
+    @classmethod
+    def build(cls, prob, fit, idx, seen):
+        """At the frames idx of ``fit``, markers seen ``(K, m)``: the temporal prior ``w2 |θ − ref|²``
+        adds w2 to the joints' diagonal and ``w2 (ref − θ)`` to their gradient."""
+        idx = slice(None) if len(idx) == len(fit.theta) else idx  # every frame: views, no copies
+        H, g = normal_equations(prob.layout, fit.x[..., idx], fit.P[..., idx], fit.A[..., idx], fit.e[idx], seen)
+        diag = np.einsum("iik->ik", H)
+        n = prob.model.n
+        if fit.ref is not None:
+            g[6 : 6 + n] += fit.w2 * (fit.ref[idx] - fit.theta[idx]).T
+            diag[6 : 6 + n] += fit.w2
+        unkeep = _hold_mask(prob, fit.theta[idx], diag, g)
+        if unkeep[:-1].any():
+            keep = ~unkeep
+            H *= keep[:, None] & keep[None]
+            g *= keep
+        return cls(prob.layout, H, g, diag.copy(), unkeep)
+
+    def step(self, lam, todo=None):
+        """δ ``(K', 6 + n)`` (root twist, joints) for damping lam ``(K',)`` at the frames todo (all: None):
+        by :func:`ik_blocks.block_solve`, or for fewer than ``dense_below`` frames by LU."""
+        sel = slice(None) if todo is None else todo
+        H, g = self.H[..., sel], self.g[:, sel]
+        add = lam * self.d[:, sel] + 1e-12 + self.unkeep[:, sel]
+        if len(lam) < self.dense_below:
+            Hd = np.ascontiguousarray(H[:-1, :-1].transpose(2, 0, 1))
+            np.einsum("kii->ki", Hd)[...] += add[:-1].T
+            return np.linalg.solve(Hd, g[:-1].T[..., None])[..., 0]
+        s, f = self.layout.shared, self.layout.private
+        blocks = H[s[:, None], s[None]], H[f[:, None, :], s[None, :, None]], H[f[:, None, :], f[None]], g[s], g[f]
+        return block_solve(self.layout, *blocks, add[s], add[f])[:-1].T
 
 
 def _lm(prob, target, seen, fit, iters, tries=3, tol=1e-4, good_cost=None):
     """``iters`` Levenberg–Marquardt iterations on a batch (in place on ``fit``).  A frame whose last
     step changed no joint by more than ``tol`` rad (and the root by less than tol/10 m) is converged
     and skipped, unless its cost is still above ``good_cost`` (B,) (e.g. twice its neighbour's)."""
-    lo, hi = prob.model.limits.T
     active = np.ones(len(fit.theta), bool) if fit.nit == 0 else fit.step > tol
     for _ in range(iters):
         idx = np.flatnonzero(active)
         if not len(idx):
             break
-        th, rt, tg, sn = fit.theta[idx], fit.root[idx], target[idx], seen[idx]
-        x, P, A = fit.x[..., idx], fit.P[..., idx], fit.A[..., idx]
-        JTJ, g = _normal_equations(prob, x, P, A, fit.e[idx], sn)
-        if fit.ref is not None:  # temporal prior w² |θ − θ_ref|²
-            g[:, 6:] += fit.w2 * (fit.ref[idx] - th)
-            np.einsum("tii->ti", JTJ)[:, 6:] += fit.w2
-        keep = ~_hold_mask(prob, _Fit(th, rt, None, None, None, None), JTJ, g)
-        JTJ *= keep[:, :, None] & keep[:, None, :]
-        g *= keep
-        d = np.einsum("tii->ti", JTJ).copy()
-        lam, cost, step = fit.lam[idx], fit.cost[idx], np.zeros(len(idx))
+        system = _System.build(prob, fit, idx, seen[idx])
+        lam, step = fit.lam[idx], np.zeros(len(idx))
         todo = np.arange(len(idx))
         for _ in range(tries):
-            H = JTJ[todo].copy()
-            np.einsum("tii->ti", H)[...] += lam[todo, None] * d[todo] + 1e-12 + ~keep[todo]
-            delta = np.linalg.solve(H, g[todo, :, None])[..., 0]
-            th_new = np.clip(th[todo] + delta[:, 6:], lo, hi)
-            rt_new = twist_exp(delta[:, :6]) @ rt[todo]
-            x_new, P_new, A_new, e_new, c_new = _evaluate(prob, tg[todo], sn[todo], th_new, rt_new)
-            if fit.ref is not None:
-                c_new += fit.w2 * np.sum((th_new - fit.ref[idx[todo]]) ** 2, axis=1)
-            ok = c_new < cost[todo]
-            good = todo[ok]
-            step[good] = np.maximum(
-                np.abs(th_new[ok] - th[good]).max(axis=1, initial=0), 10.0 * np.linalg.norm(delta[ok, 3:6], axis=1)
-            )
-            th[good], rt[good], cost[good] = th_new[ok], rt_new[ok], c_new[ok]
-            fit.e[idx[good]] = e_new[ok]
-            fit.x[..., idx[good]], fit.P[..., idx[good]], fit.A[..., idx[good]] = (
-                x_new[..., ok],
-                P_new[..., ok],
-                A_new[..., ok],
-            )
-            lam[good] = np.maximum(lam[good] / 3.0, 1e-7)
-            lam[todo[~ok]] *= 5.0
+            delta = system.step(lam[todo], None if len(todo) == len(idx) else todo)
+            ok = _try_step(prob, target, seen, fit, idx[todo], delta, step, todo)
+            lam[todo[ok]] = np.maximum(lam[todo[ok]] / 3.0, 1e-7)
             todo = todo[~ok]
+            lam[todo] *= 5.0
             if not len(todo):
                 break
         step[todo] = np.where(lam[todo] < 1e4, np.inf, 0.0)  # refused throughout: retry unless stiff
-        fit.theta[idx], fit.root[idx], fit.cost[idx], fit.lam[idx], fit.step[idx] = th, rt, cost, lam, step
-        active[idx] = (step > tol) | (False if good_cost is None else cost > good_cost[idx])
+        fit.lam[idx], fit.step[idx] = lam, step
+        active[idx] = (step > tol) | (False if good_cost is None else fit.cost[idx] > good_cost[idx])
         fit.nit += 1
         fit.work += len(idx)
     return fit
+
+
+def _try_step(prob, target, seen, fit, f, delta, step, at):
+    """Take the step δ ``(K', 6 + n)`` at the frames f ``(K',)`` where it lowers the cost (joints
+    clipped to their limits, root ``T ← exp([δ]^) T``): updates ``fit`` there and ``step[at]`` (the
+    largest joint change, or 10 × the root's translation); returns where it was taken ``(K',)`` bool."""
+    lo, hi = prob.model.limits.T
+    th, rt = fit.theta[f], fit.root[f]
+    th_new = np.clip(th + delta[:, 6:], lo, hi)
+    rt_new = twist_exp(delta[:, :6]) @ rt
+    x_new, P_new, A_new, e_new, c_new = _evaluate(prob, target[f], seen[f], th_new, rt_new)
+    if fit.ref is not None:
+        c_new += fit.w2 * np.sum((th_new - fit.ref[f]) ** 2, axis=1)
+    ok = c_new < fit.cost[f]
+    fg = f[ok]
+    step[at[ok]] = np.maximum(
+        np.abs(th_new[ok] - th[ok]).max(axis=1, initial=0), 10.0 * np.linalg.norm(delta[ok, 3:6], axis=1)
+    )
+    fit.theta[fg], fit.root[fg], fit.cost[fg], fit.e[fg] = th_new[ok], rt_new[ok], c_new[ok], e_new[ok]
+    fit.x[..., fg], fit.P[..., fg], fit.A[..., fg] = x_new[..., ok], P_new[..., ok], A_new[..., ok]
+    return ok
 
 
 def _start(prob, target, seen, theta, root, lam0=1e-3, ref=None, w2=0.0):
@@ -354,7 +393,7 @@ class _State:
 def _predict(st, idx, prev, prev2):
     """Warm start of frames idx from prev, prev2 (earlier frames, already solved): θ and T extrapolated
     linearly, ``T_pred = T1 T0⁻¹ T1``; joints that move no used marker in idx keep their value."""
-    obs = (st.used[idx].astype(np.int32) @ st.prob.moves.astype(np.int32)) > 0
+    obs = (st.used[idx].astype(np.int32) @ st.prob.moves_int) > 0
     th1, th0 = st.theta[prev], st.theta[prev2]
     theta = np.clip(np.where(obs, 2 * th1 - th0, th1), *st.prob.model.limits.T)
     theta[:, st.prob.held] = st.prob.rest[st.prob.held]
@@ -410,6 +449,16 @@ def _store(st, idx, fit):
     st.theta[idx], st.root[idx], st.cost[idx], st.res[idx] = fit.theta, fit.root, d2.sum(axis=1), np.sqrt(d2)
 
 
+def _nanmedian_rows(a):
+    """``np.nanmedian(a, axis=1)`` for a ``(B, m)`` (NaN for a row without a value), by one sort: the
+    middle value, or the mean of the two middle values, of each row's non-NaN entries (sorted first)."""
+    s = np.sort(a, axis=1)  # NaN last
+    k = np.sum(~np.isnan(a), axis=1)
+    rows = np.arange(len(a))
+    mid = (s[rows, np.maximum(k - 1, 0) // 2] + s[rows, np.minimum(k // 2, a.shape[1] - 1)]) / 2
+    return np.where(k > 0, mid, np.nan)
+
+
 def _outliers(st, idx, theta0, root0, e):
     """Drop, per frame, the worst marker while its residual is above ``outlier_factor`` × the frame's
     median marker residual and above ``outlier_min`` (m), then re-solve those frames from
@@ -422,7 +471,7 @@ def _outliers(st, idx, theta0, root0, e):
         cand = np.flatnonzero((dw > o["outlier_min"]) & (st.used[idx].sum(axis=1) > 4))
         if not len(cand):
             return
-        level = np.nanmedian(np.where(st.used[idx[cand]], np.sqrt(d2[cand]), np.nan), axis=1)
+        level = _nanmedian_rows(np.where(st.used[idx[cand]], np.sqrt(d2[cand]), np.nan))
         cand = cand[dw[cand] > o["outlier_factor"] * level]
         if not len(cand):
             return
@@ -491,7 +540,7 @@ def _jumped(st, idx, prev, e):
     cand = np.flatnonzero((worst > 2 * st.opts["outlier_min"]) & (st.used[idx].sum(axis=1) > 4))
     if not len(cand):
         return False
-    level = np.nanmedian(d[cand], axis=1)
+    level = _nanmedian_rows(d[cand])
     jump = (d[cand] > 2 * st.opts["outlier_min"]) & (d[cand] > st.opts["outlier_factor"] * level[:, None])
     rank = np.argsort(np.argsort(-np.where(jump, d[cand], -1.0), axis=1), axis=1)
     jump &= rank < st.opts["max_dropped"]  # the worst few
@@ -604,7 +653,7 @@ def _drop_chains(st):
 def _fill_gaps(st):
     """Joints that move no used marker in a frame: interpolated in time from the frames that determine
     them; undetermined joints: their rest value."""
-    observed = (st.used.astype(np.int32) @ st.prob.moves.astype(np.int32)) > 0
+    observed = (st.used.astype(np.int32) @ st.prob.moves_int) > 0
     for j in np.flatnonzero(~observed.all(axis=0) & ~st.prob.held):
         ok = observed[:, j]
         if ok.any():
