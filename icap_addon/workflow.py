@@ -543,13 +543,19 @@ class ResimJob:
     parent_motion: np.ndarray = None  # (K, 4, 4) Q at the key frames, for a captured root on the object
 
 
+ESTIMATED_NOW = "no estimate baked on this hand (Estimate not run): estimated now, not baked"
+
+
 def _current_trajectory(scene, obj, lab, bones, times, theta, root_lab, tracks, tm):
     """θr, C to resimulate: as baked (the animator's edits applied to the estimate), or estimated afresh.
     A prior take follows the Firmness as keyed now: C baked at the firmness of Estimate is rescaled by
     the prior's ratio C(φ now) / C(φ baked) (P2), so keys edited on the bones are kept as ratios."""
     est = _estimated(scene, obj, lab, times, theta, root_lab, tracks, tm)
     if tracks or PRIOR_PROP not in obj:
-        return baked_trajectory(obj, lab, times, root_lab, est, bones) or est
+        baked = baked_trajectory(obj, lab, times, root_lab, est, bones)
+        if baked is None and tracks:  # said: Resimulate ran before Estimate
+            est.issues = [ESTIMATED_NOW, *est.issues]
+        return baked or est
     phi = np.asarray(obj[PRIOR_PROP], float)
     if phi.shape != times.shape:
         return est
@@ -706,7 +712,8 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
     bodies, worlds, issues = _bodies(context, obj, meshes, round(float(f0)), round(float(f1)), u)
     bodies, moved = _prop_paths(scene, meshes, bodies, worlds, tm, times, u)
     issues += moved
-    issues = ([traj.issues[0]] if not tracks and traj.issues else []) + issues  # the prior, said plainly
+    first = traj.issues[:1]  # the prior, or that the estimate was made now: said plainly
+    issues = (first if (not tracks or first == [ESTIMATED_NOW]) else []) + issues
     issues += wrist.captured_start_issues(scene, obj, lab, bones, mode, tm, times, root_lab)
     traj = solver.InteractionTrajectory(times=times, theta_r=traj.theta_r, compliance=traj.compliance, root=root)
     opts = {

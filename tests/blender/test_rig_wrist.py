@@ -304,9 +304,10 @@ def _lift_bones(obj, dz):
 
 def test_import_keeps_the_rigs_range_and_says_when_the_captured_wrist_is_far(empty_scene):
     """The rig's own animation runs to frame 400 (its body) and its forearm to 60, past the take's ~40
-    frames: Import keeps the scene's range over them (it used to cut it to the take).  On a rig whose hand sits 1.5 m above the armature's origin the
-    captured wrist (the lab = armature space) starts far from the character's hand: with 'CAPTURE'
-    Import's take says so, naming the rig; with the rig's wrist it does not."""
+    frames: Import keeps the scene's range over them (it used to cut it to the take).  On a rig whose
+    hand sits 1.5 m above the armature's origin the captured wrist (the lab = armature space) starts far
+    from the character's hand: with 'CAPTURE' Import's take says so, naming the rig; with the rig's
+    wrist it does not."""
     from icap_addon import workflow
 
     obj = build_armature(bpy.context, "mixamo", "R", prefix="mixamorig:", seed=4)

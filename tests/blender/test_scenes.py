@@ -466,3 +466,19 @@ def test_an_animated_prop_pushes_the_finger_as_it_moves(empty_scene):
     _resimulate(hand, cube)
     _assert_stopped(hand, sc.box_depth(cube))
     assert ownership.OWNER not in cube.animation_data.action  # the prop keeps its own animation
+
+
+def test_resimulate_before_estimate_says_it_estimated_now(empty_scene):
+    """Resimulate straight after Import estimates on the fly; its run says so (nothing baked), and after
+    Estimate it does not."""
+    hand = sc.add_hand()
+    sc.activate(hand)
+    assert bpy.ops.icap.import_capture(filepath=str(sc.SAMPLE)) == {"FINISHED"}
+    cube = sc.box(0.02)
+    sc.activate(hand, cube)
+    job = workflow.prepare_resimulation(bpy.context, hand, [cube])
+    assert workflow.ESTIMATED_NOW in job.issues, job.issues
+    sc.activate(hand)
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    sc.activate(hand, cube)
+    assert workflow.ESTIMATED_NOW not in workflow.prepare_resimulation(bpy.context, hand, [cube]).issues
