@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 import solver
-import solver.compliance as comp
+import solver.window_fit as comp
 
 import _common  # noqa: F401  (first: one BLAS thread)
 from _common import best_time, pin_one_core, report

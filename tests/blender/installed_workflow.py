@@ -1,6 +1,7 @@
 """Run in a fresh process: install the built extension zip into empty user folders and run the
 workflow from the installed copy (argv: zip path [--scenes]).  With --scenes, tests/blender/
-test_scenes.py then runs against the installed copy (``icap_addon`` is it).  Prints OK lines; exits
+test_scenes.py and the character-rig tests (test_bind, test_bind_list, test_rig_wrist) then run
+against the installed copy (``icap_addon`` is it).  Prints OK lines; exits
 non-zero on failure."""
 
 import os
@@ -34,6 +35,7 @@ bpy.context.view_layer.objects.active = hand
 assert bpy.ops.icap.resimulate() == {"FINISHED"}
 assert hand.animation_data.action.name.startswith("iCap Hand resimulated")
 print("OK workflow from the installed extension")
+INSTALLED_TESTS = ("test_scenes", "test_bind", "test_bind_list", "test_rig_wrist")
 if "--scenes" in sys.argv:
     from pathlib import Path
 
@@ -43,6 +45,7 @@ if "--scenes" in sys.argv:
     sys.modules["icap_addon"] = mod  # the tests' `icap_addon` is the installed extension
     os.environ["ICAP_INSTALLED"] = "1"
     sys.path.insert(0, str(root))  # tests/conftest.py's imports; the extension keeps its vendored solver
-    code = int(pytest.main([str(Path(__file__).with_name("test_scenes.py")), "-q", "-p", "no:cacheprovider"]))
+    files = [str(Path(__file__).with_name(f"{name}.py")) for name in INSTALLED_TESTS]
+    code = int(pytest.main([*files, "-q", "-p", "no:cacheprovider"]))
     print("OK scenes on the installed extension" if code == 0 else f"FAILED scenes on the installed extension ({code})")
     sys.exit(code)

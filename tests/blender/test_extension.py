@@ -43,10 +43,10 @@ def test_built_linux_zip_installs_and_runs_the_workflow(tmp_path, linux_zip):
         [sys.executable, str(Path(__file__).with_name("installed_workflow.py")), str(zip_path), "--scenes"],
         capture_output=True,
         text=True,
-        timeout=1200,
+        timeout=3000,
         cwd=tmp_path,
     )
     out = run.stdout + run.stderr
     assert run.returncode == 0, out[-3000:]
     assert "OK vendored solver" in out and "OK workflow from the installed extension" in out
-    assert "OK scenes on the installed extension" in out  # tests/blender/test_scenes.py, on the installed copy
+    assert "OK scenes on the installed extension" in out  # test_scenes and the rig tests, on the installed copy
