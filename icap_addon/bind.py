@@ -482,6 +482,11 @@ class ICAP_PT_bind(bpy.types.Panel):
         if "icap_wrist" in obj:  # set by Import (its Wrist option) and Interaction from Animation
             arm = obj["icap_wrist"] == "RIG"
             layout.label(text=f"Wrist: {'your arm animation' if arm else 'the captured path'}", icon="BONE_DATA")
+        ad = obj.animation_data
+        if ad is not None and ad.action is not None and ad.action.get(ownership.OWNER) == ownership.hand_id(obj):
+            row = layout.row(align=True)  # iCap's action over the rig's own animation (the NLA): Blender's mix
+            row.prop(ad, "action_influence", text="iCap Influence")
+            row.prop(ad, "action_blend_type", text="")
         col = layout.column(align=True)
         for canon, bone in b["bone_map"].items():
             col.label(text=f"{canon}: {bone}")

@@ -326,3 +326,43 @@ def test_import_keeps_the_rigs_range_and_says_when_the_captured_wrist_is_far(emp
     said = [s for s in take.issues if "Captured Path" in s]
     print(f"\n{said}")
     assert len(said) == 1 and repr(obj.name) in said[0], take.issues
+
+
+def _basis(obj, name, frame):
+    bpy.context.scene.frame_set(frame)
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    return np.array(ev.pose.bones[name].matrix_basis)
+
+
+def _angle(R):
+    return float(np.degrees(np.arccos(np.clip((np.trace(R[:3, :3]) - 1) / 2, -1, 1))))
+
+
+def test_icap_influence_mixes_the_resimulated_fingers_over_the_rigs_own(empty_scene):
+    """The rig's own action keys a finger (quaternions) before binding; after Resimulate iCap's action
+    plays over it (the NLA) with Blender's action influence, which the Your Rig panel shows: at 1 the
+    finger is iCap's, at 0 the rig's own, at 0.5 half-way (the quaternion mix turns by about half the
+    angle between the two); other bones are the rig's at any influence."""
+    obj = _placed_rig("R")
+    finger = "mixamorig:RightHandIndex2"
+    pb = obj.pose.bones[finger]
+    pb.rotation_mode = "QUATERNION"
+    for f, a in ((1, 0.0), (TAKE_END, 0.6)):
+        pb.rotation_quaternion = (np.cos(a / 2), np.sin(a / 2), 0.0, 0.0)
+        pb.keyframe_insert("rotation_quaternion", frame=f)
+    frame = 20
+    own = _basis(obj, finger, frame)
+    head_own = _basis(obj, "head", frame)
+    _pipeline(obj)
+    ad = obj.animation_data
+    assert ownership.OWNER in ad.action and ad.action_influence == 1.0
+    full = _basis(obj, finger, frame)
+    between = _angle(np.linalg.inv(own) @ full)
+    assert between > 2.0, between  # iCap's keys differ from the rig's own there
+    ad.action_influence = 0.0
+    np.testing.assert_allclose(_basis(obj, finger, frame), own, atol=1e-5)
+    ad.action_influence = 0.5
+    half = _angle(np.linalg.inv(own) @ _basis(obj, finger, frame))
+    print(f"\nfinger: {between:.2f} deg between the rig's own and iCap's; at influence 0.5 {half:.2f} deg")
+    assert half == pytest.approx(between / 2, abs=0.5)  # keys interpolated between frames are not unit
+    np.testing.assert_allclose(_basis(obj, "head", frame), head_own, atol=1e-6)
