@@ -39,6 +39,14 @@ def _icap_hand(cls, context):
     return True
 
 
+def _props(context):
+    """The selected meshes to resimulate against: not the active hand's own parts (its skin)."""
+    hand = context.active_object
+    mine = ownership.hand_id(hand) if hand is not None and rig.HAND_PROP in hand else None
+    selected = [o for o in context.selected_objects if o.type == "MESH"]
+    return [o for o in selected if mine is None or o.get(ownership.OWNER) != mine]
+
+
 def _issues(issues):
     return f"; {'; '.join(issues)}" if issues else ""
 
@@ -306,7 +314,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
 
     def execute(self, context):
         """Blocking run (headless, scripts): progress lines on stdout in the background."""
-        meshes = [o for o in context.selected_objects if o.type == "MESH"]
+        meshes = _props(context)
         wm = context.window_manager
         last = [0.0]
 
@@ -333,7 +341,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
         is written then)."""
         if context.window is None or bpy.app.background:
             return self.execute(context)
-        meshes = [o for o in context.selected_objects if o.type == "MESH"]
+        meshes = _props(context)
         try:
             self._job = workflow.prepare_resimulation(context, context.active_object, meshes, self._wrist(context))
         except solver.IcapError as e:
@@ -404,7 +412,9 @@ class ICAP_OT_clear(bpy.types.Operator):
 
     def execute(self, context):
         counts = ownership.clear(context.scene, context.active_object)
-        self.report({"INFO"}, "iCap: cleared " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+        restored = counts.pop("props restored", 0)
+        said = ", ".join(f"{v} {k}" for k, v in counts.items())
+        self.report({"INFO"}, f"iCap: removed {said}; {restored} prop(s) restored")
         return {"FINISHED"}
 
 

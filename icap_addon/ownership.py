@@ -31,6 +31,9 @@ HAND_KEYS = (
 BONE_KEYS = ("icap_theta_r", "icap_compliance")
 
 
+HAND_PARTS = ("proxy", "skin")  # roles of the objects that are part of the hand (Clear keeps them)
+
+
 def hand_id(hand) -> str:
     """The hand's id, made on first use."""
     if HAND_ID not in hand:
@@ -121,7 +124,7 @@ def clear(scene, hand) -> dict:
         restore_prop(o)
         counts["props restored"] += 1
     remove_markers(scene, hand)
-    objs = [o for o in owned(hand, bpy.data.objects) if o.get(ROLE) != "proxy"]  # the hand's own parts stay
+    objs = [o for o in owned(hand, bpy.data.objects) if o.get(ROLE) not in HAND_PARTS]  # the hand's own parts stay
     acts = owned(hand, bpy.data.actions)
     for o in objs:
         bpy.data.objects.remove(o)

@@ -31,7 +31,8 @@ def _unit_sphere():
 def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=True):
     """A new armature object (linked to the active collection) with one bone per hinge group, the
     model stored as JSON on the object and its hinge names on each pose bone; renderable sphere meshes
-    (or, without ``proxy_meshes``, sphere empties) show the collision proxies.  The armature space is
+    and a skinned hand surface (:func:`hand_surface`), or, without ``proxy_meshes``, sphere empties,
+    show the collision proxies.  The armature space is
     the model's (metres): the object is scaled 1 / unit scale.  Returns the object."""
     groups = convert.bone_groups(model)
     parents = convert.bone_parents(model, groups)
@@ -90,8 +91,99 @@ def build_hand(context, model, name="iCap Hand", proxies=True, proxy_meshes=True
                 T[:3, :3] *= s.radius
             e.matrix_world = obj.matrix_world @ convert.matrix(T)
             e.hide_select = True
+        if proxy_meshes:
+            hand_surface(context, obj, model, name)
     context.view_layer.objects.active = prev_active if prev_active is not None else obj
     return obj
+
+
+SKIN_SHRINK = 0.97  # the surface sits this fraction inside the proxies' union: contact keeps it out
+
+
+def _sphere_verts(center, radius, seg=16, rings=8):
+    """UV sphere vertices (K, 3) and quad/tri faces (index lists) about ``center``."""
+    th = np.linspace(0, np.pi, rings + 1)[1:-1]
+    ph = np.linspace(0, 2 * np.pi, seg, endpoint=False)
+    ring = np.stack(
+        [np.outer(np.sin(th), np.cos(ph)), np.outer(np.sin(th), np.sin(ph)), np.outer(np.cos(th), 1 + 0 * ph)], -1
+    )
+    v = np.vstack([[0, 0, 1], ring.reshape(-1, 3), [0, 0, -1]]) * radius + center
+    idx = lambda i, j: 1 + i * seg + j % seg  # noqa: E731
+    faces = [[0, idx(0, j + 1), idx(0, j)] for j in range(seg)]
+    faces += [
+        [idx(i, j), idx(i, j + 1), idx(i + 1, j + 1), idx(i + 1, j)] for i in range(rings - 2) for j in range(seg)
+    ]
+    last = len(v) - 1
+    faces += [[last, idx(rings - 2, j), idx(rings - 2, j + 1)] for j in range(seg)]
+    return v, faces
+
+
+def _tube_verts(a, b, radius, seg=16, rings=4):
+    """An open cylinder from ``a`` to ``b`` (vertices (K, 3), faces, the parameter t (K,) along it)."""
+    axis = (b - a) / np.linalg.norm(b - a)
+    u = np.cross(axis, [1.0, 0, 0] if abs(axis[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+    ph = np.linspace(0, 2 * np.pi, seg, endpoint=False)
+    t = np.repeat(np.linspace(0, 1, rings + 1), seg)
+    circle = np.tile(radius * (np.outer(np.cos(ph), u) + np.outer(np.sin(ph), w)), (rings + 1, 1))
+    v = a + t[:, None] * (b - a) + circle
+    faces = [
+        [i * seg + j, i * seg + (j + 1) % seg, (i + 1) * seg + (j + 1) % seg, (i + 1) * seg + j]
+        for i in range(rings)
+        for j in range(seg)
+    ]
+    return v, faces, t
+
+
+def _waist(ra, rb, d):
+    """The radius of the circle where two overlapping spheres (radii ra, rb, centres d apart) meet."""
+    x = (d * d + ra * ra - rb * rb) / (2 * d)
+    return float(np.sqrt(max(ra * ra - x * x, 0.0)))
+
+
+def hand_surface(context, obj, model, name):
+    """A renderable skin for the add-on's own hand: a sphere inside each collision proxy and a tube
+    through the waist of every pair of overlapping proxies on one link or on a parent and child link,
+    all :data:`SKIN_SHRINK` inside the proxies' union (so a resimulation that keeps the proxies out of a
+    prop keeps this skin out too), shaded smooth, in armature space, weighted to the proxies' bones
+    (a tube between two bones blends linearly along itself) and deformed by an Armature modifier.
+    Owned by the hand (role "skin"; Clear keeps it).  Returns the mesh object."""
+    owner = {js[-1]: b for b, js in convert.bone_groups(model)}
+    F = convert.solver.forward_kinematics(model, np.zeros(model.n))
+    P = np.array([convert.solver.transform_points(F[s.link], s.center) for s in model.proxies])
+    R = np.array([s.radius for s in model.proxies])
+    verts, faces, weights = [], [], []  # weights: per vertex {bone: w}
+    for k, s in enumerate(model.proxies):
+        v, f = _sphere_verts(P[k], SKIN_SHRINK * R[k])
+        faces += [[len(verts) + i for i in q] for q in f]
+        verts += list(v)
+        weights += [{owner[s.link]: 1.0}] * len(v)
+    for a, sa in enumerate(model.proxies):
+        for b, sb in enumerate(model.proxies[a + 1 :], a + 1):
+            d = float(np.linalg.norm(P[a] - P[b]))
+            near = sa.link == sb.link or model.parents[sb.link] == sa.link or model.parents[sa.link] == sb.link
+            if not (near and 0 < d < R[a] + R[b]):
+                continue
+            v, f, t = _tube_verts(P[a], P[b], SKIN_SHRINK * _waist(R[a], R[b], d))
+            faces += [[len(verts) + i for i in q] for q in f]
+            verts += list(v)
+            ba, bb = owner[sa.link], owner[sb.link]
+            weights += [{ba: 1.0} if ba == bb else {ba: 1 - x, bb: x} for x in t]
+    me = bpy.data.meshes.new(f"{name} skin")
+    me.from_pydata([tuple(map(float, v)) for v in verts], [], faces)
+    me.shade_smooth()
+    skin = ownership.own(bpy.data.objects.new(f"{name} skin", me), obj, "skin")
+    context.collection.objects.link(skin)
+    skin.parent = obj
+    for bone in owner.values():
+        skin.vertex_groups.new(name=bone)
+    for i, wd in enumerate(weights):
+        for bone, wt in wd.items():
+            if wt > 0:
+                skin.vertex_groups[bone].add([i], float(wt), "REPLACE")
+    skin.modifiers.new("Armature", "ARMATURE").object = obj
+    return skin
 
 
 def hand_model(obj):

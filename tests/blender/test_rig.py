@@ -42,7 +42,9 @@ def test_add_hand_builds_the_default_hand(empty_scene):
     # abduction about link z = bone z; flexion about link y = bone −x (bone X is −link y)
     np.testing.assert_allclose(list(obj.pose.bones["index_proximal"][rig.AXES_PROP]), [0, 0, 1, -1, 0, 0], atol=1e-12)
     assert len(obj.pose.bones["index_distal"][rig.RADII_PROP]) == 2
-    proxies = [o for o in bpy.data.objects if o.parent == obj and o.type == "MESH"]  # renderable by default
+    children = [o for o in bpy.data.objects if o.parent == obj and o.type == "MESH"]  # renderable by default
+    proxies = [o for o in children if o.get("icap_role") == "proxy"]
+    assert [o.get("icap_role") for o in children if o not in proxies] == ["skin"]  # and a skinned surface
     assert len(proxies) == len(model.proxies)
     # the proxies sit where the solver puts them
     frames = solver.forward_kinematics(model, np.zeros(model.n))

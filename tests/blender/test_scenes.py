@@ -482,3 +482,45 @@ def test_resimulate_before_estimate_says_it_estimated_now(empty_scene):
     assert bpy.ops.icap.estimate() == {"FINISHED"}
     sc.activate(hand, cube)
     assert workflow.ESTIMATED_NOW not in workflow.prepare_resimulation(bpy.context, hand, [cube]).issues
+
+
+def _skin_world(skin):
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = skin.evaluated_get(dg)
+    me = ev.to_mesh()
+    v = np.array([x.co for x in me.vertices])
+    ev.to_mesh_clear()
+    M = np.array(ev.matrix_world)
+    return v @ M[:3, :3].T + M[:3, 3]
+
+
+def test_the_hand_has_a_skin_that_follows_its_bones_and_stays_out_of_the_prop(empty_scene):
+    """Add Hand makes a skinned surface (an Armature modifier, a vertex group a bone); at every frame
+    of a resimulation against a box the capture goes into, each evaluated skin vertex lies inside the
+    evaluated proxies' union (the weights follow the bones) and none is > 0.5 mm inside the box (judged
+    by the box's own signed distance); selected with the box it is not taken as a prop; Clear keeps it."""
+    hand = sc.add_hand()
+    skins = [o for o in ownership.owned(hand, bpy.data.objects) if o.get(ownership.ROLE) == "skin"]
+    assert len(skins) == 1
+    skin = skins[0]
+    assert skin.modifiers[0].type == "ARMATURE" and skin.modifiers[0].object == hand
+    assert {g.name for g in skin.vertex_groups} == {b.name for b in hand.data.bones}
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02)
+    sc.activate(hand, cube, skin)
+    from icap_addon import operators
+
+    assert operators._props(bpy.context) == [cube]  # the hand's skin is not a prop
+    _resimulate(hand, cube, skin)
+    box = sc.box_depth(cube)
+    worst_union, worst_box = -np.inf, -np.inf
+    for f in sc.frames_of(hand.animation_data.action)[::2]:
+        bpy.context.scene.frame_set(int(f))
+        X = _skin_world(skin)
+        c, r = sc.spheres(hand)
+        outside_union = (np.linalg.norm(X[:, None] - c[None], axis=2) - r[None]).min(axis=1)
+        worst_union = max(worst_union, outside_union.max())
+        worst_box = max(worst_box, box(X, np.zeros(len(X))).max())
+    print(f"\nskin: {worst_union * 1e3:.3f} mm outside the proxies at worst, {worst_box * 1e3:.3f} mm into the box")
+    assert worst_union <= 2e-4 and worst_box <= 0.5 * MM
+    assert bpy.ops.icap.clear() == {"FINISHED"} and skin.name in bpy.data.objects
