@@ -304,6 +304,9 @@ def kept_action(obj):
     return track.strips[0].action if track is not None and len(track.strips) else None
 
 
+SIDE_ITEMS = [("AUTO", "Auto", "Detect"), ("R", "Right", "Right hand"), ("L", "Left", "Left hand")]
+
+
 class ICAP_OT_bind_armature(bpy.types.Operator):
     """Make the active armature (a character rig) an iCap hand: a HandModel from its rest pose and a bone map"""
 
@@ -312,11 +315,7 @@ class ICAP_OT_bind_armature(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     preset: bpy.props.EnumProperty(name="Preset", items=preset_items, default=0)
-    side: bpy.props.EnumProperty(
-        name="Side",
-        items=[("AUTO", "Auto", "Detect"), ("R", "Right", "Right hand"), ("L", "Left", "Left hand")],
-        default="AUTO",
-    )
+    side: bpy.props.EnumProperty(name="Side", items=SIDE_ITEMS, default="AUTO")
     bone_map: bpy.props.StringProperty(
         name="Bone Map", description="Custom: JSON {hand bone: rig bone} (empty: the list in the Your Rig panel)"
     )
@@ -404,11 +403,7 @@ class ICAP_OT_fill_bone_map(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     preset: bpy.props.EnumProperty(name="Preset", items=preset_items, default=0)
-    side: bpy.props.EnumProperty(
-        name="Side",
-        items=[("AUTO", "Auto", "Detect"), ("R", "Right", "Right hand"), ("L", "Left", "Left hand")],
-        default="AUTO",
-    )
+    side: bpy.props.EnumProperty(name="Side", items=SIDE_ITEMS, default="AUTO")
 
     @classmethod
     def poll(cls, context):

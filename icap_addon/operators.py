@@ -39,6 +39,12 @@ def _icap_hand(cls, context):
     return True
 
 
+WRIST_ITEMS = [
+    ("RIG", "Rig's Arm", "The wrist where the character's own animation of its arm puts it"),
+    ("CAPTURE", "Captured Path", "The wrist on the captured path in the capture's lab (the armature's origin)"),
+]
+
+
 def _props(context):
     """The selected meshes to resimulate against: not the active hand's own parts (its skin)."""
     hand = context.active_object
@@ -146,10 +152,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
     wrist: bpy.props.EnumProperty(
         name="Wrist",
         description="On a bound rig: where the hand's wrist comes from (the fingers always from the capture)",
-        items=[
-            ("RIG", "Rig's Arm", "The wrist where the character's own animation of its arm puts it"),
-            ("CAPTURE", "Captured Path", "The wrist on the captured path relative to the prop"),
-        ],
+        items=WRIST_ITEMS,
         default="RIG",
     )
 
@@ -285,11 +288,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
     wrist: bpy.props.EnumProperty(
         name="Wrist",
         description="On a bound rig: where the hand's wrist comes from (Import's choice, or another)",
-        items=[
-            ("IMPORTED", "As Imported", "The Wrist option chosen at Import"),
-            ("RIG", "Rig's Arm", "The wrist where the character's own animation of its arm puts it"),
-            ("CAPTURE", "Captured Path", "The wrist on the captured path relative to the prop"),
-        ],
+        items=[("IMPORTED", "As Imported", "The Wrist option chosen at Import"), *WRIST_ITEMS],
         default="IMPORTED",
     )
 
