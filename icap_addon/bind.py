@@ -322,7 +322,7 @@ class ICAP_OT_bind_armature(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return context.active_object is not None and context.active_object.type == "ARMATURE"
+        return rig.armature_active(cls, context)
 
     def execute(self, context):
         obj = context.active_object
@@ -407,7 +407,7 @@ class ICAP_OT_fill_bone_map(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return context.active_object is not None and context.active_object.type == "ARMATURE"
+        return rig.armature_active(cls, context)
 
     def execute(self, context):
         obj = context.active_object

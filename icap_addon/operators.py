@@ -19,15 +19,7 @@ from .workflow import CAPTURE_PROP
 BVH_UNITS = {"AUTO": None, "M": 1.0, "CM": 0.01, "MM": 0.001, "IN": 0.0254}  # metres per BVH file unit
 
 
-def _armature_active(cls, context):
-    o = context.active_object
-    if context.mode != "OBJECT":
-        cls.poll_message_set("Switch to Object Mode")
-        return False
-    if o is None or o.type != "ARMATURE":
-        cls.poll_message_set("Make an armature active (Add iCap Hand, or bind your rig)")
-        return False
-    return True
+_armature_active = rig.armature_active
 
 
 def _icap_hand(cls, context):
@@ -54,7 +46,8 @@ def _props(context):
 
 
 def _issues(issues):
-    return f"; {'; '.join(issues)}" if issues else ""
+    """ "; "-joined issues for a report, each said once (a capture's note may reach it by two paths)."""
+    return f"; {'; '.join(dict.fromkeys(issues))}" if issues else ""
 
 
 class ICAP_OT_add_hand(bpy.types.Operator):

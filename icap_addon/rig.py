@@ -186,6 +186,18 @@ def hand_surface(context, obj, model, name):
     return skin
 
 
+def armature_active(cls, context):
+    """An operator's poll: Object Mode and an armature active, else False with a message saying so."""
+    o = context.active_object
+    if context.mode != "OBJECT":
+        cls.poll_message_set("Switch to Object Mode")
+        return False
+    if o is None or o.type != "ARMATURE":
+        cls.poll_message_set("Make an armature active (Add iCap Hand, or bind your rig)")
+        return False
+    return True
+
+
 def hand_model(obj):
     """The solver HandModel stored on an armature built by :func:`build_hand`; IcapError if there is none."""
     if obj is None or obj.type != "ARMATURE" or HAND_PROP not in obj:

@@ -90,3 +90,11 @@ def test_an_empty_list_or_a_row_that_is_no_hand_bone_is_refused(empty_scene):
     with pytest.raises(RuntimeError, match="not hand bones: 'wrist_thing'"):
         bpy.ops.icap.bind_armature(preset="CUSTOM")
     _nothing_written(obj)
+
+
+def test_bind_with_a_mesh_active_says_what_to_make_active(empty_scene):
+    """The poll names what is missing (it said only Blender's 'poll() failed, context is incorrect')."""
+    bpy.ops.mesh.primitive_cube_add()
+    for op in (bpy.ops.icap.bind_armature, bpy.ops.icap.fill_bone_map):
+        with pytest.raises(RuntimeError, match="Make an armature active"):
+            op()
