@@ -39,10 +39,11 @@ CELLS = [
 def survey(hand, seeds, method):
     rows = []
     for Cd, F, sf, st, rate in CELLS:
+        press = Press(0.35, 0.5, F)
         trials = [
             run_trial(
                 hand,
-                [Press(0.35, 0.5, F)],
+                [press],
                 finger_compliance(hand, Cd),
                 INDEX_JOINTS,
                 rate=rate,
@@ -67,7 +68,7 @@ def survey(hand, seeds, method):
                     bound=float(np.mean([t.bound[j] for t in trials])),
                     onset=onset,
                     force_snr=F / sf,
-                    onset_bound=onset_bound(Press(0.35, 0.5, F), rate, sf),
+                    onset_bound=onset_bound(press, rate, sf),
                 )
             )
     return rows

@@ -186,14 +186,18 @@ def _window(theta, tau, variance, onset, pre, post, degree, angle_noise):
     return _Window(theta[a:b], tau[a:b], variance[a:b], Q, s2, a, b)
 
 
+def _weighted_residual(Q, w, y):
+    """y (K, W, n) less its w-weighted least-squares fit by the polynomial basis Q (W, p), per k, n."""
+    G = np.einsum("wp,kwn,wq->knpq", Q, w, Q)
+    beta = np.linalg.solve(G, np.einsum("wp,kwn,kwn->knp", Q, w, y)[..., None])[..., 0]
+    return y - np.einsum("wp,knp->kwn", Q, beta)
+
+
 def _profile(win, C):
     """S_j(C) = Σ_t w_t r_t², w_t = 1 / (σθ² + C² v_t), r = θ − C τ̂ − p with p the w-weighted
     least-squares polynomial (the θr of eq. 1 profiled out).  C (K, n) -> :class:`_Profile`."""
     w = 1.0 / (win.s2 + C[:, None, :] ** 2 * win.v[None])
-    y = win.theta[None] - C[:, None, :] * win.tau[None]
-    G = np.einsum("wp,kwn,wq->knpq", win.Q, w, win.Q)
-    beta = np.linalg.solve(G, np.einsum("wp,kwn,kwn->knp", win.Q, w, y)[..., None])[..., 0]
-    r = y - np.einsum("wp,knp->kwn", win.Q, beta)
+    r = _weighted_residual(win.Q, w, win.theta[None] - C[:, None, :] * win.tau[None])
     return _Profile(np.einsum("kwn,kwn->kn", w, r * r), r, w)
 
 
@@ -220,9 +224,7 @@ def _ml_stderr(win, C):
     by a central difference."""
     at = _profile(win, C[None])
     r, w = at.r[0], at.w[0]
-    G = np.einsum("wp,wn,wq->npq", win.Q, w, win.Q)
-    beta = np.linalg.solve(G, np.einsum("wp,wn,wn->np", win.Q, w, win.tau)[..., None])[..., 0]
-    tt = win.tau - np.einsum("wp,np->wn", win.Q, beta)
+    tt = _weighted_residual(win.Q, w[None], win.tau[None])[0]
     g = w * r * tt + C * win.v * (w * r) ** 2
     with np.errstate(invalid="ignore", divide="ignore"):
         lev = np.einsum("wp,wp->w", win.Q, win.Q)[:, None] + tt * tt * w / np.einsum("wn,wn->n", tt * tt, w)

@@ -10,7 +10,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from bind_rigs import SAMPLE, build_armature, judge, keyed_bones, plate_under_index  # noqa: E402
+from bind_rigs import SAMPLE, build_armature, keyed_bones, run_pipeline  # noqa: E402
 from test_bind import _check_resimulated  # noqa: E402
 
 import solver  # noqa: E402
@@ -53,24 +53,6 @@ def _bone_world(obj, name, frames):
     return np.array(out)
 
 
-def _pipeline(obj, plate_press=0.003, **import_options):
-    ctx = bpy.context
-    ctx.view_layer.objects.active = obj
-    obj.select_set(True)
-    assert bpy.ops.icap.bind_armature() == {"FINISHED"}
-    assert bpy.ops.icap.import_capture(filepath=str(SAMPLE), **import_options) == {"FINISHED"}
-    assert bpy.ops.icap.estimate() == {"FINISHED"}
-    plate, _, frames = plate_under_index(ctx, obj, press=plate_press)  # contact frames: every frame
-    captured = judge(obj, plate, frames)
-    for o in ctx.selected_objects:
-        o.select_set(False)
-    plate.select_set(True)
-    obj.select_set(True)
-    ctx.view_layer.objects.active = obj
-    assert bpy.ops.icap.resimulate() == {"FINISHED"}
-    return plate, frames, captured
-
-
 def _placed_rig(side="R", seed=4):
     obj = build_armature(bpy.context, "mixamo", side, prefix="mixamorig:", seed=seed)
     obj.location = (0.3, -0.2, 0.5)
@@ -89,7 +71,7 @@ def test_the_wrist_follows_the_rigs_own_arm_by_default(empty_scene, side):
     frames = np.arange(1, TAKE_END + 1)
     own = _bone_world(obj, hand, frames)  # the rig's own animation, before iCap
     assert np.linalg.norm(own[-1, :3, 3] - own[0, :3, 3]) > 0.9 * DROP
-    plate, contact, captured = _pipeline(obj)
+    plate, contact, captured = run_pipeline(bpy.context, obj)
     after = _bone_world(obj, hand, frames)
     err = np.abs(after[:, :3, 3] - own[:, :3, 3]).max()
     rot = np.abs(after[:, :3, :3] - own[:, :3, :3]).max()
@@ -117,7 +99,7 @@ def test_the_captured_wrist_path_is_kept_as_an_option(empty_scene):
     obj = _placed_rig()
     place = np.array(obj.matrix_world)
     hand = "mixamorig:RightHand"
-    plate, contact, captured = _pipeline(obj, wrist="CAPTURE")
+    plate, contact, captured = run_pipeline(bpy.context, obj, wrist="CAPTURE")
     frames = np.arange(1, TAKE_END)
     expect = _captured_wrist(place, frames)
     after = _bone_world(obj, hand, frames)[:, :3, 3]
@@ -137,7 +119,7 @@ def test_an_unanimated_rig_holds_its_wrist_where_it_is_posed(empty_scene):
     pb.rotation_euler = (0.2, -0.1, 0.3)  # posed, not keyed
     bpy.context.view_layer.update()
     before = _bone_world(obj, "hand_l", [1])[0]
-    plate, contact, captured = _pipeline(obj)
+    plate, contact, captured = run_pipeline(bpy.context, obj)
     after = _bone_world(obj, "hand_l", np.arange(1, TAKE_END, 3))
     assert np.abs(after - before).max() <= 1e-5
     assert obj.pose.bones["hand_l"].rotation_mode == "XYZ"
@@ -279,7 +261,7 @@ def test_the_wrist_can_be_switched_at_resimulate(empty_scene):
     pb.rotation_euler = (0.1, 0.2, -0.15)
     frames = np.arange(1, TAKE_END)
     own = _bone_world(obj, hand, frames)[:, :3, 3]
-    plate, _, _ = _pipeline(obj)
+    plate, _, _ = run_pipeline(bpy.context, obj)
     _resimulate(obj, plate, wrist="CAPTURE")
     on_path = np.abs(_bone_world(obj, hand, frames)[:, :3, 3] - _captured_wrist(place, frames)).max()
     assert obj["icap_wrist"] == "CAPTURE"
@@ -353,7 +335,7 @@ def test_icap_influence_mixes_the_resimulated_fingers_over_the_rigs_own(empty_sc
     frame = 20
     own = _basis(obj, finger, frame)
     head_own = _basis(obj, "head", frame)
-    _pipeline(obj)
+    run_pipeline(bpy.context, obj)
     ad = obj.animation_data
     assert ownership.OWNER in ad.action and ad.action_influence == 1.0
     full = _basis(obj, finger, frame)
