@@ -6,7 +6,8 @@ contact, done jointly, so that the kink of τ at onset separates C from the moti
 one signature ``fit(theta, tau, variance, onset, pre, post, degree, angle_noise) -> WindowFit``:
 
 * :func:`eiv_window_fit` (the default): the method-of-moments correction of the normal equations
-  (Fuller 1987); it needs only the τ noise, and none of the angle noise's whiteness;
+  (Fuller 1987), its frames weighted by their residual's variance; unbiased with the τ noise alone
+  (the angle noise sets its weights, so its whiteness costs precision, never bias);
 * :func:`ml_window_fit`: maximum likelihood of the errors-in-variables model with the measured noise
   of both θ and τ (weighted Deming): more precise where τ's noise dominates, if the angle noise is
   white of the measured σθ;
@@ -80,47 +81,73 @@ def window_fit(theta, tau, onset, pre, post, degree):
 
 def eiv_window_fit(theta, tau, variance, onset, pre, post, degree, angle_noise=None):
     """Errors-in-variables fit of θ_j = p_j + C_j τ_j over [onset − pre, onset + post) when the
-    regressor τ carries noise of known variance v_t (T, n) (measured, solver.noise).
+    regressor τ carries noise of known variance v_t (T, n) (measured, solver.noise): the corrected
+    normal equation of :func:`_moments`, weighted.
 
-    The corrected normal equation (method of moments; Fuller, *Measurement Error Models*, 1987,
-    §1.2): E⟨τ̃̂, τ̃̂⟩ = ⟨τ̃, τ̃⟩ + m with m_j = Σ_t (1 − q_t) v_tj (the noise the polynomial projection
-    leaves, q_t its leverages), so
-
-        C_j = ⟨τ̃̂_j, θ̃_j⟩ / (⟨τ̃̂_j, τ̃̂_j⟩ − m_j)
-
-    is consistent (less its second-order bias: with δD the noise of the denominator D and A that of
-    the numerator, E[Ĉ] − C ≈ C E[A δD] / D² = C (2Σ τ̃² w + 2Σ w²) / D², estimated by 2 Σ τ̃̂² w / D²
-    and divided out, w_t = (1 − q_t) v_t), where ordinary least squares (:func:`window_fit`) shrinks C
-    by the signal's share of ⟨τ̃̂, τ̃̂⟩.  Chosen over Deming / total least squares, which need the
+    With the angle noise σθ (n,) the frames are weighted by w_t = 1 / (σθ² + C₀² v_t), the inverse
+    variance of the residual θ − p − C τ̂ at a first, unweighted estimate C₀: the frames before the
+    onset (v = 0) then fix the polynomial, and the noisy ones at the peak of a long lever count for
+    what they hold.  The weights enter only the efficiency, never the consistency (the correction is
+    exact for any weights that do not depend on the noise): an angle noise that is not white, or of
+    another σθ than measured, costs precision, not bias, which is why this is the default and not the
+    likelihood of :func:`ml_window_fit`, which relies on both.  On the validation family the
+    weighting brings the wrist's spread from 4× the information bound to 1.6× (σf = 10 mN, σθ =
+    0.5 mrad, 1 kHz) and is no worse on the shipped sample (+0.3 / +1.3 / −1.1 / +0.3 % at wrist / MCP /
+    PIP / DIP, unweighted +0.9 / +1.6 / −1.0 / +0.2 %).  Without ``angle_noise`` every frame weighs
+    the same (the estimator of before).  Chosen over Deming / total least squares, which need the
     θ-to-τ noise ratio to be constant over the window (the τ noise is not: it is zero before onset and
     grows with the lever), and over instrumental variables, which need an instrument (a second force
-    measurement) a capture does not have.  Angle noise sits in θ̃ and needs no correction.
+    measurement) a capture does not have.  Joints are solved all at once (each joint's equation is
+    its own, eq. 1 with C diagonal; shared joints get the torque of every track through τ).
+
+    theta, tau, variance (T, n), angle_noise (n,) rad or None -> :class:`WindowFit`.
+    """
+    win = _window(theta, tau, variance, onset, pre, post, degree, angle_noise)
+    C, se = _moments(win, np.ones_like(win.v))
+    if angle_noise is not None:
+        c0 = np.where(np.isfinite(C), np.abs(C), 0.0)
+        w = 1.0 / (win.s2 + c0**2 * win.v)
+        C, se = _moments(win, w / w.max(axis=0))
+    return summarize_fit(C, se, tau, variance, win.a, win.b, max(win.b - win.a - degree - 2, 1), "eiv")
+
+
+def _moments(win, w):
+    """The method-of-moments estimate of C (Fuller, *Measurement Error Models*, 1987, §1.2) with frame
+    weights w (W, n) -> C, stderr (n,).
+
+    With M the w-weighted projection off the polynomial (τ̃ = M τ̂, θ̃ = M θ) and h_t its leverages,
+    E⟨τ̃, τ̃⟩_w = ⟨M τ, M τ⟩_w + m with m_j = Σ_t w_t (1 − h_t) v_tj (the noise the projection
+    leaves), so
+
+        C_j = ⟨τ̃_j, θ̃_j⟩_w / (⟨τ̃_j, τ̃_j⟩_w − m_j)
+
+    is consistent (less its second-order bias: with δD the noise of the denominator D and A that of
+    the numerator, E[Ĉ] − C ≈ C E[A δD] / D², estimated by 2 Σ w_t² τ̃_t² (1 − h_t) v_t / D² and
+    divided out), where ordinary least squares (:func:`window_fit`) shrinks C by the signal's share
+    of ⟨τ̃, τ̃⟩.  Angle noise sits in θ̃ and needs no correction.
 
     The standard error is the sandwich of the estimating equation Σ_t g_t = 0,
-    g_t = τ̃̂_t r_t + C (1 − q_t) v_t with r_t = θ̃_t − C τ̃̂_t, each term scaled by 1/(1 − h_t) with h_t
-    the frame's leverage (HC3, MacKinnon & White 1985: the kink's information sits in few frames):
-    var C = Σ g_t² / (⟨τ̃̂, τ̃̂⟩ − m)²; the 90 % interval is C ± t₀.₉₅ · stderr.  A θr the cubic does
-    not follow leaves a smooth residual no residual-based error sees (its part along τ̃ is absorbed
-    into C): on the validation family (benchmarks/estimation_family.py) the intervals cover 87 % pooled,
-    83 % at the wrist.  Joints are solved all at once (each joint's equation is its own, eq. 1 with C
-    diagonal; shared joints get the torque of every track through τ).
-
-    theta, tau, variance (T, n) -> :class:`WindowFit` (``angle_noise`` is not used).
-    """
-    a, b = max(onset - pre, 0), min(onset + post, len(theta))
-    th, ta, q = _projected(theta, tau, a, b, onset, post, degree)
-    w = (1 - q)[:, None] * variance[a:b]
-    denom = np.einsum("wj,wj->j", ta, ta) - w.sum(axis=0)
-    dof = max(b - a - degree - 2, 1)
+    g_t = w_t (τ̃_t r_t + C (1 − h_t) v_t) with r_t = θ̃_t − C τ̃_t, each term scaled by 1/(1 − ℓ_t)
+    with ℓ_t the frame's leverage (HC3, MacKinnon & White 1985: the kink's information sits in few
+    frames): var C = Σ g_t² / D².  A θr the cubic does not follow leaves a smooth residual no
+    residual-based error sees (its part along τ̃ is absorbed into C): on the validation family
+    (benchmarks/estimation_family.py) the intervals cover 85–90 % pooled, less at the wrist."""
+    Q, v = win.Q, win.v
+    G = np.einsum("wp,wn,wq->npq", Q, w, Q)
+    h = np.einsum("wp,npq,wq->wn", Q, np.linalg.inv(G), Q) * w
+    th, ta = _weighted_residual(Q, np.broadcast_to(w, (2, *w.shape)), np.stack([win.theta, win.tau]))
+    m = np.einsum("wn,wn->n", w * (1 - h), v)
+    wtt = np.einsum("wn,wn->n", w * ta, ta)
+    denom = wtt - m
     with np.errstate(invalid="ignore", divide="ignore"):
-        C = np.einsum("wj,wj->j", ta, th) / denom
-        C = C * (1 - 2 * np.einsum("wj,wj->j", ta * ta, w) / denom**2)  # the ratio's second-order bias
-        lev = q[:, None] + ta * ta / np.einsum("wj,wj->j", ta, ta)  # leverage of each frame
-        g = (ta * (th - C * ta) + C * w) / (1 - np.minimum(lev, 0.9))
-        se = np.sqrt(np.einsum("wj,wj->j", g, g)) / denom
-    C[denom <= 0] = np.nan
-    se[denom <= 0] = np.nan
-    return summarize_fit(C, se, tau, variance, a, b, dof, "eiv")
+        C = np.einsum("wn,wn->n", w * ta, th) / denom
+        C = C * (1 - 2 * np.einsum("wn,wn->n", (w * ta) ** 2, (1 - h) * v) / denom**2)
+        lev = h + w * ta * ta / wtt
+        g = w * (ta * (th - C * ta) + C * (1 - h) * v) / (1 - np.minimum(lev, 0.9))
+        se = np.sqrt(np.einsum("wn,wn->n", g, g)) / denom
+    bad = ~(denom > 0)
+    C[bad], se[bad] = np.nan, np.nan
+    return C, se
 
 
 def summarize_fit(C, se, tau, variance, a, b, dof, method):
@@ -182,7 +209,8 @@ def _window(theta, tau, variance, onset, pre, post, degree, angle_noise):
     a, b = max(onset - pre, 0), min(onset + post, len(theta))
     s = (np.arange(a, b) - onset) / max(post, 1)
     Q, _ = np.linalg.qr(np.vander(s, degree + 1))
-    s2 = np.maximum(np.asarray(angle_noise, float) ** 2, 1e-12)  # (1 µrad)²: a noise-free θ stays finite
+    n = theta.shape[1]
+    s2 = np.ones(n) if angle_noise is None else np.maximum(np.asarray(angle_noise, float) ** 2, 1e-12)  # (1 µrad)²
     return _Window(theta[a:b], tau[a:b], variance[a:b], Q, s2, a, b)
 
 
@@ -247,14 +275,15 @@ def ml_window_fit(theta, tau, variance, onset, pre, post, degree, angle_noise):
 
     over the polynomial p and C (Deming regression, Fuller 1987 §1.3, with a noise ratio that varies
     over the window: v_t is 0 before onset and grows with the lever).  Its score is unbiased (E[r τ̂] =
-    −C v, E[r²] = σθ² + C² v) and it weights each frame by its own noise, so it reaches the
-    precision the method of moments (:func:`eiv_window_fit`, its start here) loses to a noisy τ: on
-    the validation family's soft finger the error's RMS is 1.0–1.2× the information bound where the
-    method of moments spends 1.1–1.5× (tests/test_estimation_family.py).  It relies on the angle
-    noise being white with the measured σθ (weights and score); angles from a temporally smoothed IK
-    are not, which is why it is not the default: on the shipped sample (IK angles) its estimates
-    are +1.0 / +1.6 / +0.9 / +2.7 % off at wrist / MCP / PIP / DIP against the method of moments'
-    +0.9 / +1.6 / −1.0 / +0.2 %.  The standard error is the sandwich
+    −C v, E[r²] = σθ² + C² v) and it weights each frame by its own noise: on the validation family's
+    soft finger the error's RMS is 0.8–1.2× the information bound (the weighted moments of
+    :func:`eiv_window_fit`, its start here unweighted, 0.9–1.2×; tests/test_estimation_family.py),
+    and less at a wrist whose τ noise dominates.  But it relies on the angle noise being white with the
+    measured σθ (weights and score): with angle noise smoothed over 9 frames it comes out 25 % too
+    soft where the moments stay unbiased (tests/test_window_fit.py), and angles from a temporally
+    smoothed IK are not white, which is why it is not the default; on the shipped sample (IK angles)
+    its estimates are +1.0 / +1.6 / +0.9 / +2.7 % off at wrist / MCP / PIP / DIP against the weighted
+    moments' +0.3 / +1.3 / −1.1 / +0.3 %.  The standard error is the sandwich
     of the score (:func:`_ml_stderr`), the 90 % interval Student t.  The search starts from the moments'
     estimate (from OLS where the moments' corrected denominator is not positive: more τ noise than
     signal, where this fit still has an answer).  theta, tau, variance (T, n),

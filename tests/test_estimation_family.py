@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import solver
+from solver.window_fit import eiv_window_fit
 
 from support.pressing import INDEX_JOINTS, PINCH_JOINTS, Press, finger_compliance, pressing_take, run_trial
 
@@ -27,7 +28,13 @@ def soft(hand):
     σf = 5 mN, σθ = 1 mrad, 500 Hz; both estimators on the same captures."""
     C = finger_compliance(hand, 8.0)
     kw = dict(rate=500.0, sigma_force=5e-3, sigma_theta=1e-3)
-    return {m: _trials(hand, [Press(0.35, 0.5, 0.4)], C, INDEX_JOINTS, method=m, **kw) for m in ("ml", "eiv", "ols")}
+    methods = {"ml": "ml", "eiv": "eiv", "ols": "ols", "unweighted": _unweighted_moments}
+    return {k: _trials(hand, [Press(0.35, 0.5, 0.4)], C, INDEX_JOINTS, method=m, **kw) for k, m in methods.items()}
+
+
+def _unweighted_moments(theta, tau, variance, onset, pre, post, degree, angle_noise):
+    """The method of moments with every frame weighing the same (the estimator before the weights)."""
+    return eiv_window_fit(theta, tau, variance, onset, pre, post, degree)
 
 
 @pytest.mark.parametrize("method", ["ml", "eiv"])
@@ -48,16 +55,18 @@ def test_ninety_percent_intervals_cover_the_truth(soft, method):
     assert 0.80 <= covered.mean() <= 0.97, covered.mean(axis=0)
 
 
-def test_maximum_likelihood_reaches_the_information_bound(soft):
+def test_weighted_fits_reach_the_information_bound(soft):
     """The error's RMS over 20 seeds against the Cramér–Rao bound of the window model (computed from
-    the generator's truth, support.pressing.information_bound): the maximum-likelihood fit within 0.65–1.35 of
-    it on every joint (an estimator cannot sit far below an unbiased bound; 20 seeds leave ±16 % on
-    an RMS), where the method of moments spends up to 1.5× on the joints whose τ noise dominates."""
-    rms = {m: np.sqrt(np.nanmean(_stack(soft[m], "error") ** 2, axis=0)) for m in ("ml", "eiv")}
+    the generator's truth, support.pressing.information_bound): the maximum-likelihood fit and the
+    weighted method of moments within 0.65–1.35 of it on every joint (an estimator cannot sit far
+    below an unbiased bound; 20 seeds leave ±16 % on an RMS), where the moments with every frame
+    weighing the same spend more on the wrist and MCP, whose τ noise (long levers) dominates."""
+    rms = {m: np.sqrt(np.nanmean(_stack(soft[m], "error") ** 2, axis=0)) for m in ("ml", "eiv", "unweighted")}
     bound = np.mean(_stack(soft["ml"], "bound"), axis=0)
     ratio = {m: (r / bound).round(2) for m, r in rms.items()}
-    assert np.all((0.65 <= ratio["ml"]) & (ratio["ml"] <= 1.35)), ratio
-    assert np.all(rms["ml"][:2] < 0.85 * rms["eiv"][:2]), ratio  # the wrist and MCP: τ noise through long levers
+    for m in ("ml", "eiv"):
+        assert np.all((0.65 <= ratio[m]) & (ratio[m] <= 1.35)), ratio
+    assert np.all(rms["eiv"][:2] < 0.9 * rms["unweighted"][:2]), ratio
 
 
 def test_two_events_with_compliance_changed_between_them(hand):
