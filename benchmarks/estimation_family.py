@@ -83,12 +83,27 @@ RESOLVABLE_SD = min(0.10 / 0.674, 0.25 / 1.645)
 RESOLVABLE_ONSET = 3 / 1.96
 
 
+def meets(mean, med, p90):
+    """The issue's bounds on the relative error over the seeds of a cell-joint (arrays broadcast)."""
+    return (np.abs(mean) <= 0.03) & (med <= 0.10) & (p90 <= 0.25)
+
+
 def bounds(e):
     e = e[np.isfinite(e)]
     if len(e) == 0:
         return np.nan, np.nan, np.nan, False
     mean, med, p90 = np.mean(e), np.median(np.abs(e)), np.quantile(np.abs(e), 0.9)
-    return mean, med, p90, abs(mean) <= 0.03 and med <= 0.10 and p90 <= 0.25
+    return mean, med, p90, bool(meets(mean, med, p90))
+
+
+def oracle_met(sd, seeds, draws=2000):
+    """The peer: an unbiased Gaussian estimate whose spread is the information bound ``sd`` (K,) per
+    cell-joint, scored on ``seeds`` draws as ours is -> (mean, 5 %, 95 %) of how many of the K meet
+    the bounds: what the best estimator of the window model would show by chance at this many seeds."""
+    e = np.random.default_rng(0).normal(size=(draws, len(sd), seeds)) * np.asarray(sd)[None, :, None]
+    a = np.abs(e)
+    n = meets(e.mean(-1), np.median(a, -1), np.quantile(a, 0.9, axis=-1)).sum(axis=1)
+    return n.mean(), np.percentile(n, 5), np.percentile(n, 95)
 
 
 def target(name, value, goal, met):
@@ -139,6 +154,11 @@ def main():
     target("bounds_unflagged_snr5_fraction", met_unflagged / max(len(strong), 1), 1.0, met_unflagged == len(strong))
     target("flagged_below_snr5_fraction", flagged_weak / max(len(weak), 1), 1.0, flagged_weak == len(weak))
     target("bounds_within_information_fraction", met_able / max(len(able), 1), 1.0, met_able == len(able))
+    peer, lo, hi = oracle_met([r["bound"] for r in able], args.seeds)
+    print(
+        f"peer: an unbiased estimate at the information bound, {args.seeds} seeds, meets them in {peer:.1f} of "
+        f"{len(able)} (5-95 %: {lo:.0f}-{hi:.0f}); ours {met_able}, ratio {met_able / peer:.3f}"
+    )
     target("interval_coverage", cover, "0.85-0.95", 0.85 <= cover <= 0.95)
     onsets = [np.abs(r["onset"]) <= 3 for r in rows[:: len(INDEX_JOINTS)]]
     clear = [np.abs(r["onset"]) <= 3 for r in rows[:: len(INDEX_JOINTS)] if r["force_snr"] >= 50]
