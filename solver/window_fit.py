@@ -19,6 +19,7 @@ variance per frame; angle_noise σθ (n,) rad.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,7 +104,7 @@ def eiv_window_fit(theta, tau, variance, onset, pre, post, degree, angle_noise=N
     theta, tau, variance (T, n), angle_noise (n,) rad or None -> :class:`WindowFit`.
     """
     win = _window(theta, tau, variance, onset, pre, post, degree, angle_noise)
-    C, se = _moments(win, np.ones_like(win.v))
+    C, se = _moments(win, None)
     if angle_noise is not None:
         c0 = np.where(np.isfinite(C), np.abs(C), 0.0)
         w = 1.0 / (win.s2 + c0**2 * win.v)
@@ -113,7 +114,7 @@ def eiv_window_fit(theta, tau, variance, onset, pre, post, degree, angle_noise=N
 
 def _moments(win, w):
     """The method-of-moments estimate of C (Fuller, *Measurement Error Models*, 1987, §1.2) with frame
-    weights w (W, n) -> C, stderr (n,).
+    weights w (W, n), or None for equal ones -> C, stderr (n,).
 
     With M the w-weighted projection off the polynomial (τ̃ = M τ̂, θ̃ = M θ) and h_t its leverages,
     E⟨τ̃, τ̃⟩_w = ⟨M τ, M τ⟩_w + m with m_j = Σ_t w_t (1 − h_t) v_tj (the noise the projection
@@ -133,9 +134,12 @@ def _moments(win, w):
     residual-based error sees (its part along τ̃ is absorbed into C): on the validation family
     (benchmarks/estimation_family.py) the intervals cover 85–90 % pooled, less at the wrist."""
     Q, v = win.Q, win.v
-    G = np.einsum("wp,wn,wq->npq", Q, w, Q)
-    h = np.einsum("wp,npq,wq->wn", Q, np.linalg.inv(G), Q) * w
-    th, ta = _weighted_residual(Q, np.broadcast_to(w, (2, *w.shape)), np.stack([win.theta, win.tau]))
+    if w is None:  # every frame the same: Q is orthonormal, its projection plain
+        w, h = np.ones_like(v), np.einsum("wp,wp->w", Q, Q)[:, None]
+        th, ta = (y - Q @ (Q.T @ y) for y in (win.theta, win.tau))
+    else:
+        h = ((Q @ np.linalg.inv(_gram(Q, w))) * Q).sum(axis=-1).T * w  # leverages Q_t G⁻¹ Q_tᵀ w_t
+        th, ta = _weighted_residual(Q, np.broadcast_to(w, (2, *w.shape)), np.stack([win.theta, win.tau]))
     m = np.einsum("wn,wn->n", w * (1 - h), v)
     wtt = np.einsum("wn,wn->n", w * ta, ta)
     denom = wtt - m
@@ -150,10 +154,16 @@ def _moments(win, w):
     return C, se
 
 
+@functools.lru_cache(maxsize=64)
+def _t95(dof):
+    """Student t's 95 % point at ``dof`` degrees of freedom (a window's dof repeats over its events)."""
+    return float(student_t.ppf(0.95, dof))
+
+
 def summarize_fit(C, se, tau, variance, a, b, dof, method):
     """A :class:`WindowFit` from a fit's C and stderr (n,) over frames [a, b): the 90 % interval (Student t,
     ``dof``), the torque range, its noise σ_τ and SNR."""
-    half = student_t.ppf(0.95, dof) * se
+    half = _t95(dof) * se
     contact = variance[a:b].sum(axis=1) > 0
     sigma = np.sqrt(variance[a:b][contact].mean(axis=0)) if contact.any() else np.zeros(tau.shape[1])
     smooth = centred_mean(tau[a:b], max(3, ((b - a) // 15) | 1))  # ~20 ms at 500 Hz, 300 ms window
@@ -214,11 +224,18 @@ def _window(theta, tau, variance, onset, pre, post, degree, angle_noise):
     return _Window(theta[a:b], tau[a:b], variance[a:b], Q, s2, a, b)
 
 
+def _gram(Q, w):
+    """The weighted Gram matrices Qᵀ diag(w) Q (..., n, p, p) of the basis Q (W, p), w (..., W, n)."""
+    W, p = Q.shape
+    QQ = (Q[:, :, None] * Q[:, None, :]).reshape(W, p * p)
+    return np.moveaxis(np.tensordot(QQ.T, w, axes=(1, -2)), 0, -1).reshape(*w.shape[:-2], w.shape[-1], p, p)
+
+
 def _weighted_residual(Q, w, y):
     """y (K, W, n) less its w-weighted least-squares fit by the polynomial basis Q (W, p), per k, n."""
-    G = np.einsum("wp,kwn,wq->knpq", Q, w, Q)
-    beta = np.linalg.solve(G, np.einsum("wp,kwn,kwn->knp", Q, w, y)[..., None])[..., 0]
-    return y - np.einsum("wp,knp->kwn", Q, beta)
+    b = np.swapaxes(Q.T @ (w * y), -1, -2)  # (K, n, p)
+    beta = np.linalg.solve(_gram(Q, w), b[..., None])[..., 0]
+    return y - Q @ np.swapaxes(beta, -1, -2)
 
 
 def _profile(win, C):
