@@ -21,8 +21,15 @@ from pathlib import Path
 
 
 def _parser():
+    from icap_addon._solver import solver
+
     ap = argparse.ArgumentParser(prog="python -m icap_addon", description=__doc__.split("\n")[0])
-    ap.add_argument("takes", nargs="+", help="capture files (C3D, BVH, CSV; a <name>.json setup beside each)")
+    ap.add_argument("takes", nargs="+", help="capture files (C3D, TSV, TRC, BVH, CSV; a <name>.json setup beside each)")
+    ap.add_argument(
+        "--protocol",
+        choices=list(solver.PROTOCOLS),
+        help="marker protocol: fit the subject's hand to the markers (the default hand re-made to it)",
+    )
     ap.add_argument("--out", required=True, type=Path, help="output folder")
     ap.add_argument("--blend", type=Path, help="a .blend with an iCap hand to start from (default: a new scene)")
     ap.add_argument(
@@ -86,7 +93,7 @@ def _run(bpy, take, args):
         raise solver.IcapError(f"{take}: no such capture file")
     hand = _hand(bpy, args)
     bpy.context.view_layer.objects.active = hand
-    capture = workflow.import_capture(bpy.context, hand, str(Path(take).resolve()))
+    capture = workflow.import_capture(bpy.context, hand, str(Path(take).resolve()), protocol=args.protocol)
     traj = workflow.estimate(bpy.context, hand)
     flagged = sum(int(e.flagged.sum()) for e in traj.events)
     issues = list(capture.issues) + list(traj.issues)
@@ -167,6 +174,8 @@ def _worker_argv(take, args, summary):
         argv += ["--at", *map(str, args.at)]
     if args.up:
         argv += ["--up", args.up]
+    if args.protocol:
+        argv += ["--protocol", args.protocol]
     return argv
 
 

@@ -31,6 +31,11 @@ def _icap_hand(cls, context):
     return True
 
 
+PROTOCOL_ITEMS = [
+    ("SETUP", "Setup / Default", "The markers of the capture setup JSON beside the file, else the default hand's"),
+    *solver.setup.protocol_choices(),  # one per solver.PROTOCOLS, named and described by the solver
+]
+
 WRIST_ITEMS = [
     ("RIG", "Rig's Arm", "The wrist where the character's own animation of its arm puts it"),
     ("CAPTURE", "Captured Path", "The wrist on the captured path in the capture's lab (the armature's origin)"),
@@ -103,14 +108,21 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
     """File › Import › iCap Capture, the panel button and drag and drop (tooltip: bl_description)."""
 
     bl_description = (
-        "Import a capture (C3D, BVH or CSV with its setup JSON) onto the active iCap hand: IK motion into a "
-        "new action, the sensors' contact tracks kept for estimation"
+        "Import a capture (C3D, TSV, TRC, BVH or CSV with its setup JSON, or by a marker protocol) onto the "
+        "active iCap hand: IK motion into a new action, the sensors' contact tracks kept for estimation"
     )
 
     bl_idname = "icap.import_capture"
     bl_label = "Import Capture"
     bl_options = {"REGISTER", "UNDO"}
     filter_glob: bpy.props.StringProperty(default="*.c3d;*.bvh;*.csv;*.tsv;*.trc", options={"HIDDEN"})
+    marker_protocol: bpy.props.EnumProperty(
+        name="Marker Protocol",
+        description="Which bones the capture's markers are on: a protocol fits the subject's hand to them first "
+        "(the iCap hand is re-made to it; a bound rig keeps its bones)",
+        items=PROTOCOL_ITEMS,
+        default="SETUP",
+    )
     markers: bpy.props.BoolProperty(
         name="Marker Empties", description="Show the capture's markers as animated empties", default=True
     )
@@ -150,7 +162,16 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
     )
 
     def draw(self, context):
-        for prop in ("markers", "every_sample", "bvh_unit", "up_axis", "sensor_file", "time_offset", "wrist"):
+        for prop in (
+            "marker_protocol",
+            "markers",
+            "every_sample",
+            "bvh_unit",
+            "up_axis",
+            "sensor_file",
+            "time_offset",
+            "wrist",
+        ):
             self.layout.prop(self, prop)
 
     def invoke(self, context, event):
@@ -179,6 +200,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
                 bvh_scale=BVH_UNITS[self.bvh_unit],
                 up=None if self.up_axis == "AUTO" else self.up_axis.lower(),
                 wrist_from=self.wrist if "icap_binding" in context.active_object else None,
+                protocol=None if self.marker_protocol == "SETUP" else self.marker_protocol,
             )
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: {e}")

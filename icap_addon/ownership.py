@@ -19,6 +19,7 @@ PROP_STATE = "icap_restore"  # on a user's prop: JSON of what iCap changed on it
 HAND_KEYS = (
     "icap_capture",
     "icap_source_capture",
+    "icap_source_hand",
     "icap_wrist",
     "icap_wrist_pose",
     "icap_events",

@@ -15,6 +15,7 @@ props at their evaluated world meshes, in metres (scene unit scale).  Keys go on
 from __future__ import annotations
 
 import contextlib
+import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -29,6 +30,7 @@ ACTION_PREFIX = "iCap"
 CAPTURE_PROP = "icap_capture"
 EVENTS_PROP = "icap_events"
 SOURCE_PROP = "icap_source_capture"  # on a bound rig: the take on the capture's hand, what Estimate uses
+SOURCE_HAND_PROP = "icap_source_hand"  # ... and that hand (HandModel JSON) when a marker protocol fitted it
 PRIOR_PROP = "icap_prior_firmness"  # on the hand: the firmness (per capture sample) the prior was baked at
 FORCES_PROP = "icap_contact_force"  # on the hand: per proxy, the resimulated contact force (N), keyed
 COARSE_VERTEX_SPACING = 0.005  # m: a moving mesh coarser than this is warned about (README, limitations)
@@ -80,11 +82,15 @@ def capture_setup(path, model, settings, obj=None) -> solver.CaptureSetup:
     return setup
 
 
-def _load_take(path, model, settings, obj=None, sensor_path=None, time_offset=None, bvh_scale=None, up=None):
+def _load_take(
+    path, model, settings, obj=None, sensor_path=None, time_offset=None, bvh_scale=None, up=None, protocol=None
+):
     """(take on ``model``, take on the capture's hand or None) of ``path``: a BVH hand by joint rotations
     (:func:`_bvh_take`), anything else through :func:`solver.load_take` with the capture setup, a second
-    (sensor) file and its time offset.  On a bound rig the capture is solved on the default hand (the
-    second take, kept for Estimate) and retargeted (solver.rig_model)."""
+    (sensor) file and its time offset, and the marker ``protocol`` (None: the setup's or default marker
+    set; a name: the subject's hand fitted, ``take.subject``).  On a bound rig the capture is solved on
+    the default hand, or the subject's fitted from it (the second take, kept for Estimate), and
+    retargeted (solver.rig_model): the rig keeps its own bones."""
     bound = getattr(model, "binding", None) is not None
     source = solver.default_hand() if bound else model
     setup = capture_setup(path, source, settings, obj)
@@ -92,14 +98,23 @@ def _load_take(path, model, settings, obj=None, sensor_path=None, time_offset=No
         setup = replace(setup, time_offset=float(time_offset))
     try:
         if Path(path).suffix.lower() == ".bvh":
+            if protocol:
+                raise solver.IcapError(f"{path}: a BVH has joint rotations, not markers: import it without a protocol")
             take = _bvh_take(path, source, setup, sensor_path, bvh_scale, up)
         else:
-            take = solver.load_take(path, source, setup=setup, sensor_path=sensor_path or None)
+            take = solver.load_take(path, source, setup=setup, sensor_path=sensor_path or None, protocol=protocol)
     except OSError as e:
         raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
     if not bound:
         return take, None
-    return solver.rig_model.retarget_take(take, source, model, model.binding), take
+    solved_on = take.subject.model if take.subject is not None else source
+    out = solver.rig_model.retarget_take(take, solved_on, model, model.binding)
+    if take.subject is not None:
+        out.issues.append(
+            f"the rig's own bones kept (the subject's hand length {take.subject.hand_length * 1e3:.0f} mm is "
+            f"used for the IK; its angles retargeted)"
+        )
+    return out, take
 
 
 def _bvh_take(path, model, setup, sensor_path, scale, up) -> solver.Take:
@@ -173,6 +188,7 @@ def import_capture(
     bvh_scale=None,
     up=None,
     wrist_from=None,
+    protocol=None,
 ) -> solver.Take:
     """Read the capture ``path`` onto the hand ``obj``: IK motion (a BVH hand: by joint rotations) into
     a new action keyed on the scene's frames (every capture sample with ``every_sample``, default the
@@ -187,20 +203,30 @@ def import_capture(
     the capture's hand is kept too (``icap_source_capture``), for Estimate to carry over, and the scene's
     range is never cut short of the rig's own animation; with 'CAPTURE', an issue says when the captured
     wrist starts far from the rig's hand (:func:`wrist.captured_start_issues`).
-    IcapError when it cannot be read or its markers do not fit."""
+    protocol: a marker protocol's name (solver.PROTOCOLS; None: the capture setup's or default markers):
+    the subject's hand is fitted to the markers (solver.setup.fit_protocol) and, on the add-on's hand,
+    the armature re-made to it (:func:`rig.refit_hand`: bones, stored model, proxies, skin), so that the
+    marker empties sit on its fingers; a bound rig keeps its bones (the angles are retargeted).
+    IcapError when it cannot be read, its markers do not fit or the fit fails; nothing is written then."""
     model = rig.hand_model(obj)
     bones = convert.bone_map(obj, model)
     scene, settings = context.scene, context.scene.icap
-    take, source_take = _load_take(path, model, settings, obj, sensor_path, time_offset, bvh_scale, up)
+    take, source_take = _load_take(path, model, settings, obj, sensor_path, time_offset, bvh_scale, up, protocol)
     ik = take.ik
     if ik.flagged.all():
-        raise solver.IcapError(f"the capture's markers do not fit this rig: {ik.message}")
+        what = f"the {protocol} protocol's fitted hand" if protocol else "this rig"
+        raise solver.IcapError(f"{path}: the capture's markers do not fit {what}: {ik.message}")
+    if take.subject is not None and source_take is None:
+        model = take.subject.model  # the add-on's hand becomes the subject's (below, before any key)
     every = settings.key_every_sample if every_sample is None else every_sample
     times = take.capture.times
     tm = timing.Timing(float(scene.frame_start), float(times[0]), timing.scene_fps(scene))
     frames = tm.key_frames(times, every)
     mode = wrist.set_mode(obj, model, bones, wrist_from)
     take.issues.extend(wrist.captured_start_issues(scene, obj, model, bones, mode, tm, times, ik.root))
+    if take.subject is not None and source_take is None:
+        rig.refit_hand(context, obj, model, bones)  # the first write: refused here, nothing written
+        take.issues.append(f"{obj.name!r} re-made to the subject's hand: bones, proxies and skin (Undo restores it)")
     _retire_previous_import(obj)
     _remember_hand(obj)
     _key_take(scene, obj, model, bones, mode, tm, times, ik.theta, ik.root, frames, every)
@@ -214,8 +240,13 @@ def import_capture(
     if source_take is not None:
         src = source_take.ik
         obj[SOURCE_PROP] = convert.take_to_idprops(times, src.theta, src.root, source_take.tracks, take.capture.rate)
+        if source_take.subject is not None:
+            obj[SOURCE_HAND_PROP] = json.dumps(source_take.subject.model.to_dict())
+        else:
+            obj.pop(SOURCE_HAND_PROP, None)
     else:
         obj.pop(SOURCE_PROP, None)
+        obj.pop(SOURCE_HAND_PROP, None)
     obj.pop(PRIOR_PROP, None)
     own_end = wrist.own_animation_end(obj) if wrist.is_bound(model) else None  # the character's range kept
     scene.frame_end = max(int(np.ceil(max(frames[-1], own_end or -np.inf) - 1e-6)), scene.frame_start)
@@ -296,14 +327,23 @@ def _interaction(scene, model, times, theta, root, tracks, tm, phi=None):
 def _estimated(scene, obj, model, times, theta, root, tracks, tm, phi=None):
     """The interaction trajectory of the hand's take (:func:`_interaction`).  On a bound rig whose take
     came from a capture, it is estimated on the capture's hand (the take kept at Import as
-    ``icap_source_capture``: the default hand, the lab's root, the sensor's tracks) and carried over
-    joint by joint (solver.rig_model.carry_over: θr by joint name, C per joint), never estimated again
-    on the rig's retargeted data."""
+    ``icap_source_capture``: the default hand or the subject's fitted by a marker protocol
+    (``icap_source_hand``), the lab's root, the sensor's tracks) and carried over joint by joint
+    (solver.rig_model.carry_over: θr by joint name, C per joint), never estimated again on the rig's
+    retargeted data."""
     if getattr(model, "binding", None) is None or SOURCE_PROP not in obj:
         return _interaction(scene, model, times, theta, root, tracks, tm, phi)
-    source = solver.default_hand()
+    source = _source_hand(obj)
     t, th, r, tr, _ = convert.take_from_idprops(obj[SOURCE_PROP].to_dict(), source.n)
     return solver.rig_model.carry_over(_interaction(scene, source, t, th, r, tr, tm, phi), source, model)
+
+
+def _source_hand(obj):
+    """The capture's hand of a bound rig's take: the subject's fitted hand stored at Import, or the
+    default hand."""
+    if SOURCE_HAND_PROP not in obj:
+        return solver.default_hand()
+    return solver.HandModel.from_dict(json.loads(obj[SOURCE_HAND_PROP]), source=f"{obj.name!r} {SOURCE_HAND_PROP}")
 
 
 def uses_prior(obj) -> bool:
@@ -483,6 +523,7 @@ def interaction_from_animation(context, obj) -> solver.InteractionTrajectory:
             ad.action_slot = slot
     obj[CAPTURE_PROP] = convert.take_to_idprops(times, theta, root, [], tm.fps)
     obj.pop(SOURCE_PROP, None)
+    obj.pop(SOURCE_HAND_PROP, None)
     return estimate(context, obj)
 
 

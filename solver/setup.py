@@ -17,10 +17,20 @@ from .errors import IcapError, warn_issues
 from .ik import solve_ik
 from .io import read_capture
 from .markerset import MarkerSet, default_marker_set, marker_set_from_dict
-from .protocols import PROTOCOLS
+from .protocols import PROTOCOLS, marker_protocol
 from .sensor import ForceSensor, contact_tracks
+from .subject import fit_subject
 
-__all__ = ["CaptureSetup", "save_capture_setup", "load_capture_setup", "setup_beside", "Take", "load_take"]
+__all__ = [
+    "CaptureSetup",
+    "save_capture_setup",
+    "load_capture_setup",
+    "setup_beside",
+    "Take",
+    "load_take",
+    "protocol_choices",
+    "fit_protocol",
+]
 
 SETUP_FORMAT = "icap.CaptureSetup"
 SETUP_VERSION = 1
@@ -118,10 +128,67 @@ class Take:
     tracks: list
     setup: CaptureSetup
     issues: list = field(default_factory=list)
+    subject: object = None  # the SubjectFit when a marker protocol fitted the subject's hand (its .model solved)
+    protocol: str = ""
 
 
-def load_take(path, model, setup=None, sensor_path=None, **read_options) -> Take:
+def protocol_choices():
+    """[(name, label, description)] of the marker protocols (:data:`solver.PROTOCOLS`, the one list),
+    the description counted from each template: markers on the back of the hand, per finger, on the
+    thumb.  For menus (the import dialog's Marker Protocol) and ``--protocol`` help."""
+    out = []
+    for name, template in PROTOCOLS.items():
+        back = sum(b == "palm" for b in template.values())
+        thumb = sum(b.startswith("thumb_") for b in template.values())
+        per = {sum(b.startswith(f"{f}_") for b in template.values()) for f in ("index", "middle", "ring", "little")}
+        fingers = f"{per.pop()} per finger" if len(per) == 1 else "on the fingers"
+        text = (
+            f"{len(template)} markers: {back} on the back of the hand, {fingers}, {thumb} on the thumb; "
+            f"the subject's hand fitted to them"
+        )
+        out.append((name, name.replace("_", " ").title(), text))
+    return out
+
+
+def describe_subject(fit, protocol) -> str:
+    """One line of a subject fit's figures: hand length (mm), median RMS residual (mm), frames used."""
+    return (
+        f"subject's hand fitted ({protocol} protocol): hand length {fit.hand_length * 1e3:.0f} mm, "
+        f"residual median {float(np.median(fit.residual_mm)):.2f} mm over {len(fit.frames)} frames"
+        + ("" if fit.success else " (poor fit: check the protocol and the labels)")
+    )
+
+
+def fit_protocol(capture, model, protocol, path=None):
+    """The subject's hand from ``capture`` by marker protocol ``protocol`` (a name of
+    :data:`solver.PROTOCOLS`): :func:`solver.marker_protocol` on the capture's names, then
+    :func:`solver.fit_subject` starting from ``model`` and :func:`solver.solve_ik` on the fitted model and
+    marker set.  -> (SubjectFit, IKResult, issues: the fit's figures and issues, then the IK's, each said
+    once).  IcapError naming the file (``path``, else the capture's source), the protocol and the markers
+    when the capture lacks the protocol's markers or the fit fails."""
+    where = path or capture.source
+    try:
+        assignment = marker_protocol(protocol, capture.marker_names)
+        fit = fit_subject(capture, assignment, model=model)
+    except (IcapError, ValueError, np.linalg.LinAlgError) as e:  # the fit's own numerical failure too
+        raise IcapError(
+            f"{where}: {e} (capture markers: {', '.join(capture.marker_names[:12])}"
+            f"{' ...' if len(capture.marker_names) > 12 else ''})"
+        ) from None
+    ik = solve_ik(fit.model, fit.marker_set, capture)
+    said = {i.split(":")[0] for i in ik.issues}
+    issues = [describe_subject(fit, assignment.protocol)]
+    issues += [i for i in fit.issues if i.split(":")[0] not in said] + list(ik.issues)
+    return fit, ik, issues
+
+
+def load_take(path, model, setup=None, sensor_path=None, protocol=None, **read_options) -> Take:
     """Read a capture, solve IK for its markers and make contact tracks from its sensors.
+
+    protocol: a marker protocol's name (:data:`solver.PROTOCOLS`, e.g. "glove"): the subject's hand is
+    fitted to the capture first (:func:`fit_protocol`) and the IK solved on it; ``Take.subject`` is the
+    fit (``.model``: the hand the take's θ and tracks are on) and the setup's marker set is not used.
+    None: the setup's marker set, or the default hand's.
 
     setup: a CaptureSetup, a path to its JSON, or None for ``<stem>.json`` next to the capture (or,
     if there is none, the default marker set and no sensors).  sensor_path (or the setup's
@@ -138,18 +205,31 @@ def load_take(path, model, setup=None, sensor_path=None, **read_options) -> Take
     sensor_path = sensor_path or setup.sensor_file
     if sensor_path:
         capture = combine(capture, read_capture(sensor_path), time_offset=setup.time_offset)
+    fit, fitted = None, []
+    if protocol:
+        fit, ik, fitted = fit_protocol(capture, model, protocol, path)
+        model = fit.model
+    else:
+        ik = solve_ik(model, _marker_set(setup, model, capture, path), capture)
+    tracks = contact_tracks(model, capture, setup.sensors, ik.theta, ik.root) if setup.sensors else []
+    issues = list(capture.issues) + fitted + warn_issues(list(getattr(tracks, "issues", [])))
+    return Take(
+        capture=capture, ik=ik, tracks=list(tracks), setup=setup, issues=issues, subject=fit, protocol=protocol or ""
+    )
+
+
+def _marker_set(setup, model, capture, path):
+    """The setup's marker set, else the default hand's; IcapError when the capture lacks its markers
+    (for the default set: saying how to describe them or to fit the hand by a marker protocol)."""
     ms = setup.marker_set or default_marker_set(model)
     try:
-        ms.check(model, capture)
+        return ms.check(model, capture)
     except ValueError as e:
         if setup.marker_set is not None:
             raise
         raise IcapError(
-            f"{e}; these are the default hand's markers: describe this capture's markers in a capture setup "
-            f"{path.with_suffix('.json').name!r} beside it (its marker_set), or fit the subject's hand to them "
-            f"with solver.fit_subject and a marker protocol ({', '.join(PROTOCOLS)})"
+            f"{e}; these are the default hand's markers: import it with a Marker Protocol "
+            f"({', '.join(PROTOCOLS)}) to fit the subject's hand to its markers (load_take(protocol=...), "
+            f"batch --protocol), or describe its markers in a capture setup "
+            f"{path.with_suffix('.json').name!r} beside it (its marker_set)"
         ) from None
-    ik = solve_ik(model, ms, capture)
-    tracks = contact_tracks(model, capture, setup.sensors, ik.theta, ik.root) if setup.sensors else []
-    issues = list(capture.issues) + warn_issues(list(getattr(tracks, "issues", [])))
-    return Take(capture=capture, ik=ik, tracks=list(tracks), setup=setup, issues=issues)
