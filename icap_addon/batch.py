@@ -1,6 +1,7 @@
 """Headless batch baking: ``python -m icap_addon TAKE [TAKE ...] --out DIR`` (bpy as a module).
 
-Per take: open ``--blend`` (or start from an empty scene with the default hand), import the capture,
+Per take: open ``--blend`` (or start from an empty scene with the default hand), import the capture
+(with ``--protocol NAME``, the subject's hand fitted to its markers by that marker protocol first),
 estimate, optionally resimulate against ``--against`` objects (names in the .blend) or mesh files
 (OBJ/PLY/STL through trimesh, scaled by ``--scale`` and centred at ``--at``), then save
 ``DIR/<take>.blend`` and ``DIR/<take>.icap.npz`` (the solver's InteractionTrajectory, events, torques
