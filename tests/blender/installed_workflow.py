@@ -1,8 +1,8 @@
 """Run in a fresh process: install the built extension zip into empty user folders and run the
 workflow from the installed copy (argv: zip path [--scenes]).  With --scenes, tests/blender/
-test_scenes.py and the character-rig tests (test_bind, test_bind_list, test_rig_wrist) then run
-against the installed copy (``icap_addon`` is it).  Prints OK lines; exits
-non-zero on failure."""
+test_scenes.py, the character-rig tests (test_bind, test_bind_list, test_rig_wrist) and the import by
+marker protocol (test_protocol_import) then run against the installed copy (``icap_addon`` is it).
+Prints OK lines; exits non-zero on failure."""
 
 import os
 import sys
@@ -35,7 +35,7 @@ bpy.context.view_layer.objects.active = hand
 assert bpy.ops.icap.resimulate() == {"FINISHED"}
 assert hand.animation_data.action.name.startswith("iCap Hand resimulated")
 print("OK workflow from the installed extension")
-INSTALLED_TESTS = ("test_scenes", "test_bind", "test_bind_list", "test_rig_wrist")
+INSTALLED_TESTS = ("test_scenes", "test_bind", "test_bind_list", "test_rig_wrist", "test_protocol_import")
 if "--scenes" in sys.argv:
     from pathlib import Path
 
