@@ -175,8 +175,10 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
             self.layout.prop(self, prop)
 
     def invoke(self, context, event):
-        if self.filepath:  # dropped on the viewport: no file browser
-            return self.execute(context)
+        if self.filepath:  # dropped on the viewport: the options (Marker Protocol ...) in a popup, no browser
+            if context.window is None or bpy.app.background:
+                return self.execute(context)
+            return self.invoke_popup(context)
         return ImportHelper.invoke(self, context, event)
 
     @classmethod

@@ -289,6 +289,9 @@ def test_a_bound_rig_keeps_its_bones_and_takes_the_angles(empty_scene, tmp_path_
     err = float(np.sqrt(np.mean(np.square(errs))))
     print(f"\nbound rig: MCP and PIP turns of index and middle off the truth: RMS {err:.2f} deg")
     assert err < ANGLE_RMS
+    # Estimate runs on the capture's (fitted) hand and carries over to the rig's bones
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    assert "icap_compliance" in obj.pose.bones[bmap["index_middle"]]
 
 
 def _angle(R):
