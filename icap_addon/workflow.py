@@ -216,17 +216,17 @@ def import_capture(
     if ik.flagged.all():
         what = f"the {protocol} protocol's fitted hand" if protocol else "this rig"
         raise solver.IcapError(f"{path}: the capture's markers do not fit {what}: {ik.message}")
-    if take.subject is not None and source_take is None:
-        model = take.subject.model  # the add-on's hand becomes the subject's (below, before any key)
+    refit = take.subject is not None and source_take is None  # the add-on's hand becomes the subject's
+    model = take.subject.model if refit else model
     every = settings.key_every_sample if every_sample is None else every_sample
     times = take.capture.times
     tm = timing.Timing(float(scene.frame_start), float(times[0]), timing.scene_fps(scene))
     frames = tm.key_frames(times, every)
-    mode = wrist.set_mode(obj, model, bones, wrist_from)
-    take.issues.extend(wrist.captured_start_issues(scene, obj, model, bones, mode, tm, times, ik.root))
-    if take.subject is not None and source_take is None:
-        rig.refit_hand(context, obj, model, bones)  # the first write: refused here, nothing written
+    mode = wrist.set_mode(obj, model, bones, wrist_from)  # checks the option (writes only on a bound rig)
+    if refit:
+        rig.refit_hand(context, obj, model, bones)  # the first write on the add-on's hand: refused, nothing written
         take.issues.append(f"{obj.name!r} re-made to the subject's hand: bones, proxies and skin (Undo restores it)")
+    take.issues.extend(wrist.captured_start_issues(scene, obj, model, bones, mode, tm, times, ik.root))
     _retire_previous_import(obj)
     _remember_hand(obj)
     _key_take(scene, obj, model, bones, mode, tm, times, ik.theta, ik.root, frames, every)

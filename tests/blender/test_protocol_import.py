@@ -164,7 +164,8 @@ def test_glove_import_puts_the_markers_on_the_subjects_bones(empty_scene, glove)
         f"\n{glove['key']}: marker to bone point median {np.median(dist) * 1e3:.2f} mm, 95% "
         f"{np.percentile(dist, 95) * 1e3:.2f} mm, max {dist.max() * 1e3:.2f} mm over {len(dist)}; "
         f"bone rotation RMS {rms:.2f} deg; palm world rotation median {np.median(palm):.2f} deg; "
-        f"fitted hand {fit.hand_length * 1e3:.1f} mm; measured segments vs truth worst "
+        f"fitted hand {fit.hand_length * 1e3:.1f} mm; bones off the fitted lengths by {worst * 1e3:.1e} mm at most; "
+        f"measured segments vs truth worst "
         f"{max(vs_truth.values(), key=abs) * 100:+.1f} % ({max(vs_truth, key=lambda n: abs(vs_truth[n]))})"
     )
     assert np.percentile(dist, 95) < MARKER_TO_BONE, f"95% of marker-to-bone {np.percentile(dist, 95) * 1e3:.2f} mm"
