@@ -105,10 +105,17 @@ def _state(obj):
     }
 
 
-def test_glove_import_puts_the_markers_on_the_subjects_bones(empty_scene, glove):
+def test_glove_import_puts_the_markers_on_the_subjects_bones(empty_scene, glove, capfd):
     obj = _add_hand(empty_scene)
+    capfd.readouterr()
     assert bpy.ops.icap.import_capture(filepath=str(glove["path"]), marker_protocol="glove") == {"FINISHED"}
     fit, true_model = glove["fit"], glove["model"]
+    # the report (Blender prints it headless): the fit's figures with the IK's, and what was re-made
+    report = capfd.readouterr().out
+    med = float(np.median(fit.residual_mm))
+    for said in ("IK solved", f"hand length {fit.hand_length * 1e3:.0f} mm", f"residual median {med:.2f} mm"):
+        assert said in report, report
+    assert "re-made to the subject's hand" in report and "do not determine joint(s)" in report
     stored = rig.hand_model(obj)
     np.testing.assert_allclose(stored.offsets, fit.model.offsets, atol=1e-9)  # the test's own fit is the hand's
     # the armature's rest bones: each bone's head where its first hinge is, i.e. |head(child) − head(parent)|
