@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from helpers import SHARED_DATA
@@ -106,3 +107,43 @@ def test_mesh_files_with_uvs_and_materials_load_without_pillow(tmp_path):
     assert all(f"LOADED plate.{e}" in r.stdout for e in ("obj", "ply", "stl")), r.stdout
     (err,) = [line for line in r.stdout.splitlines() if line.startswith("ERROR")]
     assert "broken.ply" in err
+
+
+@pytest.mark.slow
+def test_batch_imports_a_glove_recording_by_protocol(tmp_path):
+    """``--protocol glove``: the saved hand is the subject's (a 0.22 m hand, its proximal phalanges
+    measured by the glove's two markers a finger), and the take's line gives the fit's figures."""
+    import json
+
+    import solver
+    from solver.io import write_tsv
+
+    from support.glove_subjects import glove_take
+
+    cap, model, _, _ = glove_take(0.22, 3, swap=None, frames=600)
+    take = tmp_path / "glove.tsv"
+    write_tsv(take, cap)
+    bad = run_batch(take, "--out", tmp_path / "o", "--protocol", "mitten", cwd=tmp_path)
+    assert bad.returncode == 2 and "invalid choice: 'mitten'" in bad.stderr
+    r = run_batch(take, "--out", tmp_path / "out", "--protocol", "glove", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "subject's hand fitted (glove protocol): hand length 2" in r.stdout, r.stdout
+    check = tmp_path / "check.py"
+    check.write_text(
+        "import os, tempfile, json\n"
+        "for v in ('BLENDER_USER_EXTENSIONS','BLENDER_USER_SCRIPTS','BLENDER_USER_CONFIG'): "
+        "os.environ[v]=tempfile.mkdtemp()\n"
+        "import bpy\n"
+        f"bpy.ops.wm.open_mainfile(filepath={str(tmp_path / 'out' / 'glove.blend')!r})\n"
+        "hand = bpy.data.objects['iCap Hand']\n"
+        "b = hand.data.bones\n"
+        "print('LENGTHS', json.dumps({n: b[n].length for n in ('middle_proximal',)}))\n"
+    )
+    c = subprocess.run([sys.executable, str(check)], capture_output=True, text=True, timeout=300)
+    line = next(x for x in c.stdout.splitlines() if x.startswith("LENGTHS"))
+    saved = json.loads(line.split(" ", 1)[1])
+    default = solver.default_hand()
+    # a bone's length reaches its child's joint: middle_proximal's is the offset of middle_middle.flex
+    j = default.index("middle_middle.flex")
+    length, true, base = saved["middle_proximal"], *(np.linalg.norm(m.offsets[j, :3, 3]) for m in (model, default))
+    assert abs(length / true - 1) < 0.05 and length / base > 1.1, (length, true, base)
