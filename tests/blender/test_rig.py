@@ -55,6 +55,24 @@ def test_add_hand_builds_the_default_hand(empty_scene):
         )
 
 
+def test_add_hand_with_sphere_empties_puts_them_on_the_proxies_at_any_pose(empty_scene, rng):
+    assert bpy.ops.icap.add_hand(proxy_meshes=False) == {"FINISHED"}
+    obj = bpy.context.active_object
+    model = solver.default_hand()
+    groups = convert.bone_groups(model)
+    theta = rng.uniform(model.limits[:, 0], model.limits[:, 1])
+    for bone, q in convert.bone_quaternions(model, groups, theta[None]).items():
+        obj.pose.bones[bone].rotation_quaternion = q[0]
+    bpy.context.view_layer.update()
+    frames = solver.forward_kinematics(model, theta)
+    for k, s in enumerate(model.proxies):
+        e = bpy.data.objects[f"{obj.name} proxy {k:02d}"]
+        assert e.type == "EMPTY" and e.empty_display_size == pytest.approx(s.radius)
+        np.testing.assert_allclose(
+            np.array(e.matrix_world.translation), solver.transform_points(frames[s.link], s.center), atol=1e-6
+        )
+
+
 def test_posed_rig_matches_solver_forward_kinematics(empty_scene, rng):
     bpy.ops.icap.add_hand()
     obj = bpy.context.active_object
