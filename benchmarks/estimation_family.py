@@ -139,6 +139,7 @@ def main():
     met_able = sum(bounds(r["error"])[3] for r in able)
     flagged_beyond = np.mean([r["flagged"].mean() for r in beyond]) if beyond else 1.0
     cover = np.mean([r["covered"].mean() for r in strong if r["angle_snr"] >= 5])
+    shown = np.concatenate([np.abs(r["error"][~r["flagged"]]) for r in rows])  # what a user is given as valid
     print(f"\n{len(CELLS)} cells x {len(INDEX_JOINTS)} joints, {args.seeds} seeds, method {args.method}")
     print(
         f"torque SNR >= 5: {len(strong)} cell-joints; bounds over all seeds met in {met_all}, over the unflagged "
@@ -160,6 +161,10 @@ def main():
         f"{len(able)} (5-95 %: {lo:.0f}-{hi:.0f}); ours {met_able}, ratio {met_able / peer:.3f}"
     )
     target("interval_coverage", cover, "0.85-0.95", 0.85 <= cover <= 0.95)
+    print(
+        f"unflagged estimates over every cell and seed: {len(shown)}; |error| > 25 %: {np.sum(shown > 0.25)} "
+        f"({100 * np.mean(shown > 0.25):.1f} %), > 40 %: {np.sum(shown > 0.40)} ({100 * np.mean(shown > 0.40):.1f} %)"
+    )
     onsets = [np.abs(r["onset"]) <= 3 for r in rows[:: len(INDEX_JOINTS)]]
     clear = [np.abs(r["onset"]) <= 3 for r in rows[:: len(INDEX_JOINTS)] if r["force_snr"] >= 50]
     target("onsets_within_3_frames", np.mean(np.concatenate(onsets)), ">=0.95", np.mean(np.concatenate(onsets)) >= 0.95)
