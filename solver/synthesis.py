@@ -340,8 +340,9 @@ class StepTarget:
     """What a step drives towards: θr(k+1) (n,), C(k+1) (n,) (both after the joint damping (D1) of
     :mod:`solver.limits`), T_world_root(k+1) (4, 4), the output frame it belongs to (where its drift
     θ_err is recorded), the overlap (m) the start-inside ramp still allows every hand contact at the
-    step's end (:func:`_hand_allowance`), and the poses T_world_body (4, 4) at the
-    step's end of the animated (kinematic) bodies {b: pose}."""
+    step's end (:func:`_hand_allowance`), the poses T_world_body (4, 4) at the
+    step's end of the animated (kinematic) bodies {b: pose}, and whether the hand's contacts have
+    friction in the step (False in the steps of the start-inside ramp: :func:`_step_friction`)."""
 
     theta_r: np.ndarray
     compliance: np.ndarray
@@ -349,6 +350,7 @@ class StepTarget:
     frame: int
     overlap: float = 0.0
     kinematic: dict = field(default_factory=dict)
+    hand_friction: bool = True
 
 
 @dataclass(slots=True)
@@ -966,12 +968,26 @@ class _StepLCP:
         return res
 
 
-def _slip_lines(model: SynthesisModel, cs: _Contacts, mob: _Mobility, D, slide, z, f) -> dict:
+def _step_friction(cs: _Contacts, target: StepTarget) -> np.ndarray:
+    """(K,) μ of each contact of ``cs`` in the step towards ``target``: the contact's own, but 0 on the
+    hand's contacts in a step of the start-inside ramp (``target.hand_friction`` False).  The overlap
+    the ramp resolves is the scene's placement, not a contact the capture had, and friction on the
+    faces the hand is pushed out through wedges it: the step's LCP with friction then has no solution
+    although a way out within the joint limits exists (a box held in the sample's fist, its start 2 cm
+    inside: Lemke ends on a ray step after step, while the frictionless LCP of the same step is solved),
+    and the ramp stalls with the hand still inside."""
+    if target.hand_friction:
+        return cs.mu
+    return np.where(cs.side_a < 0, 0.0, cs.mu)
+
+
+def _slip_lines(model: SynthesisModel, cs: _Contacts, mob: _Mobility, D, slide, z, f, mu) -> dict:
     """{ContactId: (3,)} the exact Coulomb slip direction (:func:`coulomb_slip`) of the sliding
-    contacts ``slide`` (λ > 0) under the solved forces f (K, 3), z the LCP's (β, λ)."""
+    contacts ``slide`` (λ > 0) under the solved forces f (K, 3), z the LCP's (β, λ), μ (K,) the step's
+    friction (:func:`_step_friction`)."""
     c = model.options.friction_directions + 1
     du = mob.motion(f)  # Δu of eq. 10
-    mu_fn = cs.mu[slide] * z[c * slide]  # μ f_n = μ β_0
+    mu_fn = mu[slide] * z[c * slide]  # μ f_n = μ β_0
     m = model.options.friction_directions // 2  # columns 1 and 1 + m: 90° apart
     Ds = D[slide]
     tangents = (
@@ -1003,8 +1019,9 @@ def solve_contact_lcp(
     lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock, limits, model.options.lcp_solver)
     AL, qL = limit_rows(limits, model.hand.limits, state.target.theta_r, mob.U.shape[1]) if limits else (None, None)
     tau = np.zeros(len(limits))
+    mu = _step_friction(cs, state.target)
     with model.clock.stage("assembly"):
-        ws, res, z = working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, cs.mu, cone.work, lcp, AL, qL)
+        ws, res, z = working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, mu, cone.work, lcp, AL, qL)
     if lcp.outcome is Outcome.KEPT_PREVIOUS_FORCES:
         kept = dict(zip(state.contacts.ids, state.forces))
         f = np.array([kept.get(key, np.zeros(3)) for key in cs.ids])
@@ -1014,7 +1031,7 @@ def solve_contact_lcp(
             f = (cone.D @ z[: c * nc].reshape(nc, c, 1))[:, :, 0]  # f = D β
             slide = ws[res.z[c * len(ws) : (c + 1) * len(ws)] > 0]  # λ > 0: sliding
             if opts.align_cones and len(slide):
-                memory.slip.update(_slip_lines(model, cs, mob, cone.D, slide, z, f))
+                memory.slip.update(_slip_lines(model, cs, mob, cone.D, slide, z, f, mu))
         memory.last_lcp = lcp.solves[-1]
     return f, tau, lcp.outcome, replace(lcp.tried[-1], nit=lcp.nit)
 
@@ -1403,6 +1420,7 @@ class _Record:
     joint_step: np.ndarray
     allowance: np.ndarray  # (T,) the largest overlap the ramp allowed a proxy at the frame's end (m)
     holds: np.ndarray  # (T,) the ramp's held steps in a row at the frame's end
+    ramp: np.ndarray  # (T,) bool: the frame's last step was one of the start-inside ramp's
     contacts: list = field(default_factory=list)
     failed: list = field(default_factory=list)
     steps: int = 0
@@ -1422,6 +1440,7 @@ class _Record:
             np.zeros(T),
             np.zeros(T),
             np.zeros(T, dtype=int),
+            np.zeros(T, dtype=bool),
         )
 
     def add_step(self, k: int, report: StepReport, resolving: bool):
@@ -1449,6 +1468,7 @@ class _Record:
             self.joint_step[k] = np.abs(state.theta - self.theta[k - 1]).max()
         self.body_poses[k] = state.ahead.body_poses
         self.allowance[k] = state.target.overlap
+        self.ramp[k] = state.target.overlap > 0 or not state.target.hand_friction
         self.holds[k] = state.ramp_holds
         np.add.at(self.proxy_forces[k], cs.proxy[hand], f[hand])
         self.contacts.append(
@@ -1480,7 +1500,7 @@ def _run_frame(
         target = _step_target(model, state, k, frame, prev, (sub + 1) / opts.substeps)
         before = state
         state, outcome = _resolved_step(model, state, target, k, record)
-        if _ramping(model, before, target):
+        if _ramping(model, before, target.overlap):
             state, outcome = _depenetrate(model, before, (state, outcome), target, k, record)
         worst = max(worst, outcome)
     return state, worst
@@ -1548,13 +1568,17 @@ def _hand_allowance(model: SynthesisModel, state: SynthesisState, delta: float) 
     return depth if depth > model.options.penetration_tolerance else 0.0
 
 
-def _ramping(model: SynthesisModel, before: SynthesisState, target: StepTarget) -> bool:
-    """Whether the step from ``before`` to ``target`` belongs to the ramp: its target allows an overlap,
-    or the step before's did (the step that closes it)."""
-    if model.start_overlap <= 0:
-        return False
-    last = before.target.overlap if before.target is not None else 0.0
-    return bool(target.overlap > 0 or last > 0)
+def _ramping(model: SynthesisModel, before: SynthesisState, overlap: float) -> bool:
+    """Whether the step from ``before`` to a target that allows ``overlap`` (m) belongs to the ramp: that
+    overlap is > 0, or the step before's was (the step that closes it), or the step before was one of
+    the ramp's and ended deeper than the tolerance inside a surface (the joint speed bound held it back:
+    the ramp goes on, within the bound, until the hand is out, rather than the next step pushing it out
+    at any speed)."""
+    if model.start_overlap <= 0 or before.target is None:
+        return bool(model.start_overlap > 0 and overlap > 0)
+    last = before.target
+    behind = not last.hand_friction and _end_depth(before) > model.options.penetration_tolerance
+    return bool(overlap > 0 or last.overlap > 0 or behind)
 
 
 def _ahead_at(model: SynthesisModel, theta: np.ndarray, state: SynthesisState) -> _Ahead:
@@ -1623,17 +1647,20 @@ def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: in
     """The target of a step ending a fraction ``a`` of the way from trajectory frame ``prev`` to
     ``frame`` (output frame k): θr and C interpolated, then damped from the state's θ by the response
     time ((D1) of :mod:`solver.limits`), the overlap the start-inside ramp allows at its end, and the
-    animated bodies' poses there."""
+    animated bodies' poses there; the hand's contacts frictionless in a step of a ramp that is not stalled
+    (:func:`_step_friction`)."""
     theta_r = (1 - a) * model.theta_r[prev] + a * model.theta_r[frame]
     C = (1 - a) * model.compliance[prev] + a * model.compliance[frame]
     theta_r, C = damped_target(theta_r, C, state.theta, model.h, model.options.response_time)
+    overlap = _hand_allowance(model, state, _ramp_depth(model, state, k))
     return StepTarget(
         theta_r=theta_r,
         compliance=C,
         root=model.root[frame],
         frame=k,
-        overlap=_hand_allowance(model, state, _ramp_depth(model, state, k)),
+        overlap=overlap,
         kinematic={b: _path_pose(body, prev, frame, a) for b, body in enumerate(model.bodies) if body.animated},
+        hand_friction=not (_ramping(model, state, overlap) and state.ramp_holds < _ramp_steps(model)),
     )
 
 
@@ -1670,12 +1697,12 @@ def _start_overlap(model: SynthesisModel, frame: int) -> float:
 
 
 def _ramp_frames(record: _Record, sim: SynthesisModel, T: int) -> int:
-    """The frames the start-inside ramp took: from the first up to the first frame after which no proxy
-    is allowed an overlap any more (T when some still is at the run's end); 0 without a start inside."""
+    """The frames the start-inside ramp took: from the first up to its last step (:func:`_ramping`; T
+    when it still runs at the run's end); 0 without a start inside."""
     if sim.start_overlap <= 0:
         return 0
-    on = np.flatnonzero(record.allowance > 0)
-    return min(int(on[-1]) + 2, T) if len(on) else 1
+    on = np.flatnonzero(record.ramp)
+    return min(int(on[-1]) + 1, T) if len(on) else 1
 
 
 def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, ramp: int) -> tuple[str, list]:
@@ -1711,6 +1738,29 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
         f"joint limits), so proxies {inside.tolist()} (on {', '.join(hand.names[j] for j in links)}{limits}) "
         f"are left inside, the hand kept no deeper than it is ({deepest:.3f} mm inside at the end); the rest "
         f"of the hand is resimulated as usual ({bound})"
+    ] + _pinned_note(sim, state, inside, since)
+
+
+def _pinned_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray, since: str) -> list:
+    """The issue (a list of one str, or none) naming the proxies of ``inside`` that no joint can move out:
+    every joint on their link's chain is at a limit at the run's end (a palm against a prop with the
+    wrist at its limits), so only the root, which the capture drives, could carry them out; with their
+    depth (m, the deepest of their contacts) and the frame the ramp stalled (``since``)."""
+    hand, cs = sim.hand, state.ahead.contacts
+    lo, hi = hand.limits.T
+    stuck = np.minimum(state.theta - lo, hi - state.theta) < 1e-6  # (n,) at a limit
+    pinned = [int(p) for p in inside if stuck[hand.ancestors[hand.proxy_links[p]]].all()]
+    if not pinned:
+        return []
+    rows = (cs.side_a < 0) & np.isin(cs.proxy, pinned)
+    depth = -float(cs.separation[rows].min(initial=0.0)) * 1e3
+    links = sorted({int(hand.proxy_links[p]) for p in pinned})
+    chain = np.flatnonzero(hand.ancestors[links].any(axis=0))
+    return [
+        f"proxies {pinned} (on {', '.join(hand.names[j] for j in links)}) stay up to {depth:.3f} mm inside "
+        f"{since}to the end because no joint can move them out: every joint that carries them "
+        f"({', '.join(hand.names[j] for j in chain)}) is at a limit, so only the root, which the capture "
+        f"drives, could carry them out"
     ]
 
 
