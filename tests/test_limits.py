@@ -50,9 +50,11 @@ PROPS = {
 # Below the palm (along its normal), and across the middle finger from the radial side (where the
 # solver without limits bent the thumb 327° past its flexion limit).
 PLACES = {"below the palm": ("palm", 2, -1.0), "across the middle finger": ("middle", 1, 1.0)}
-# Two box placements found beyond those (issue 16): on the back of the palm (which ended 2.9 mm inside
-# with 24.6°/frame jumps), and beyond the little finger's distal segment along the fingers (the hand
-# never got out: 781 failed frames).
+# Two box placements found beyond those (issue 16), both a box held in the sample's curled fingers: on
+# the back of the palm (ended 2.9 mm inside with 24.6°/frame jumps, later stalled 1.9 mm inside), and
+# beyond the little finger's distal segment along the fingers (781 failed frames, later stalled 1.5 mm
+# inside).  (The bisection of overlapping_pose finds the side of the palm the fingers curl to for both
+# "palm" places: the names say which way the search starts, not where the box ends.)
 BOX_PLACES = {"on the back of the palm": ("palm", 2, 1.0), "beyond the little finger's tip": ("little_distal", 0, 1.0)}
 
 
@@ -79,35 +81,92 @@ def proxy_depths(hand, theta, root, mesh_world):
 
 
 @pytest.mark.parametrize("place", list(BOX_PLACES))
-def test_a_box_the_ramp_cannot_push_the_hand_out_of_is_reported_and_nothing_else_goes_wrong(hand, sample, place):
-    """Over the first 60 frames (the stall comes at frames 38–41): the ramp's steps find no solution
-    within the limits for 20 steps in a row, so the run says so (NOT resolved, from which frame, which
-    proxies) instead of failing frames or snapping: no failed frame, every joint within its limits, no
-    joint faster than ω h in the ramp nor 10° a frame after it, and from the stall on no proxy deeper
-    than the depth reported nor deeper than it was (trimesh's signed distance); the proxies trimesh finds
-    > 0.1 mm inside at the end are among those named, and the hand's other fingers are out."""
+def test_box_placements_that_wedged_the_ramp_are_resolved(hand, sample, place):
+    """The two boxes held in the sample's fist whose ramp stalled with friction (Lemke ended on a ray step
+    after step, the hand left 1.9 and 1.5 mm inside): over the first 200 frames no failed frame, every
+    joint within its limits, no joint faster than ω h in the ramp nor 10° a frame after the first 25
+    frames, and every proxy out (<= 0.5 mm, trimesh's signed distance) once the ramp is over; beyond the
+    little finger's tip that is within the first 25 frames (the issue's bound)."""
     mesh = PROPS["box"]()
     T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, place)
     scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
-    res = solver.synthesize(hand, sample, scene, frame_range=(0, 60))
-    assert not res.failed_frames and "NOT resolved" in res.message, res.message
-    (note,) = [s for s in res.issues if "cannot be pushed out" in s]
-    stall = int(re.search(r"from frame (\d+)", note).group(1))
-    named = {int(p) for p in re.search(r"proxies \[([\d, ]+)\]", note).group(1).split(",")}
-    reported = float(re.search(r"\(([\d.]+) mm inside at the end\)", note).group(1)) * 1e-3
+    res = solver.synthesize(hand, sample, scene, frame_range=(0, 200))
+    assert not res.failed_frames and "resolved over" in res.message, res.message
     lo, hi = hand.limits.T
     assert np.degrees(np.maximum(res.theta - hi, lo - res.theta).max()) <= 0.5
     steps = joint_steps(hand, sample.theta_r[0], res.theta)
-    assert steps[:stall].max() <= solver.limits.DEPENETRATION_SPEED / 500 * (1 + 1e-9)
+    assert steps[: res.start_frames].max() <= solver.limits.DEPENETRATION_SPEED / 500 * (1 + 1e-9)
     assert np.degrees(steps[RAMP_FRAMES:]).max() <= 10.0
     world = mesh.copy()
     world.apply_transform(T_wb)
-    depths = np.array([proxy_depths(hand, res.theta[k], sample.root[k], world) for k in range(stall, 60)])
-    assert depths.max() <= reported + 1e-4 and depths.max() <= depths[0].max() + 1e-4, (depths.max(), reported)
-    inside = set(np.flatnonzero(depths[-1] > 1e-4).tolist())
-    assert inside and inside <= named, (inside, named)
-    index = [p for p, link in enumerate(hand.proxy_links) if hand.names[link].startswith("index")]
-    assert depths[-1, index].max() <= 1e-4
+    out_from = RAMP_FRAMES if place == "beyond the little finger's tip" else res.start_frames
+    assert res.start_frames <= 40, res.start_frames
+    deepest = max(proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(out_from, 200, 2))
+    assert deepest <= 5e-4, deepest
+
+
+@pytest.mark.xfail(strict=True, reason="issue 16: the box on the back of the palm is out after 34 frames, not 25")
+def test_the_box_on_the_back_of_the_palm_is_out_after_the_first_25_frames(hand, sample):
+    """The issue's bound for the placement that misses it: at frame 25 a little fingertip proxy is still
+    4.1 mm inside (the speed bound's scaled-back step took it through a corner of the box at frames
+    20-22); out (<= 0.5 mm) from frame 32."""
+    mesh = PROPS["box"]()
+    T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, "on the back of the palm")
+    res = solver.synthesize(
+        hand, sample, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]), frame_range=(0, 40)
+    )
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    assert max(proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(RAMP_FRAMES, 40)) <= 5e-4
+
+
+def test_a_palm_that_no_joint_can_move_out_of_a_box_is_reported_as_such(hand, sample):
+    """The wrist's limits pinned at its captured angles and a box on the back of the hand with the palm
+    2 cm inside: no joint carries the palm's proxies, so the ramp stalls and ``issues`` says which
+    proxies stay inside, how deep (against trimesh's signed distance at the end), from which frame, and
+    why (the joints that carry them at their limits); no failed frame, no joint beyond its limits, and
+    from the stall on no proxy deeper than it was.  With the wrist free, the same box is resolved."""
+    limits = hand.limits.copy()
+    wrist = [hand.index("palm.flex"), hand.index("palm.dev")]
+    limits[wrist] = sample.theta_r[0, wrist][:, None]
+    pinned = HandModel(hand.names, hand.parents, hand.offsets, hand.axes, proxies=hand.proxies, limits=limits)
+    mesh = PROPS["box"]()
+    T_wb = back_of_hand_pose(hand, sample, mesh, 0.02)
+    scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
+    res = solver.synthesize(pinned, sample, scene, frame_range=(0, 40))
+    assert not res.failed_frames and "NOT resolved" in res.message, res.message
+    (note,) = [s for s in res.issues if "no joint can move them out" in s]
+    palm = [p for p, link in enumerate(hand.proxy_links) if hand.names[link].startswith("palm")]
+    named = [int(p) for p in re.search(r"^proxies \[([\d, ]+)\]", note).group(1).split(",")]
+    assert named == palm and "(palm.flex, palm.dev) is at a limit" in note, note
+    stall = int(re.search(r"from frame (\d+)", note).group(1))
+    reported = float(re.search(r"up to ([\d.]+) mm inside", note).group(1)) * 1e-3
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    depths = np.array([proxy_depths(hand, res.theta[k], sample.root[k], world) for k in range(stall, 40)])
+    assert depths[-1, palm].max() == pytest.approx(reported, abs=1e-4)
+    assert depths.max() <= depths[0].max() + 1e-4
+    lo, hi = limits.T
+    assert np.degrees(np.maximum(res.theta - hi, lo - res.theta).max()) <= 0.5
+    free = solver.synthesize(hand, sample, scene, frame_range=(0, 40))
+    assert "resolved over" in free.message and not any("no joint can move" in s for s in free.issues), free.message
+    assert proxy_depths(hand, free.theta[-1], sample.root[39], world).max() <= 5e-4
+
+
+def back_of_hand_pose(hand, sample, mesh, depth):
+    """T_world_body that puts ``mesh`` over the back of the hand (along the root's +z from the palm
+    proxies' centre, away from the fingers) with its deepest proxy ``depth`` m inside it (bisection on
+    the offset, trimesh's signed distance)."""
+    root = sample.root[0]
+    c = transform_points(Pose(hand, sample.theta_r[0], root).frames[hand.proxy_links], hand.proxy_centers)
+    palm = np.array([hand.names[link].startswith("palm") for link in hand.proxy_links])
+    base, normal = c[palm].mean(axis=0), root[:3, 2]
+    lo, hi = 0.0, 0.1
+    for _ in range(40):
+        d = 0.5 * (lo + hi)
+        pen = (hand.proxy_radii + trimesh.proximity.signed_distance(mesh, c - (base + normal * d))).max()
+        lo, hi = (d, hi) if pen > depth else (lo, d)
+    return make_transform(p=base + normal * hi)
 
 
 def joint_steps(hand, theta_r0, theta):
