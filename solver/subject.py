@@ -353,6 +353,7 @@ def _hand_scale(model):
 
 
 _STIFF = 30.0
+_FIRST_FRAMES = 200  # frames of the first stages; the last one takes up to ``n_frames`` (_extend)
 
 
 def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
@@ -444,23 +445,30 @@ def _initial_poses(st, iters=30, frames=None, fracs=(0.0, 0.25, 0.5, 0.75)):
         )
 
 
-def _reseed(st, factor=3.0):
-    """Frames fitting much worse than the median (a per-frame local minimum) start again from the
-    rest and partly flexed postures with the current lengths and offsets."""
+def _reseed(st):
+    """Every fitted frame started again from the rest and partly flexed postures (see
+    :func:`_initial_poses`) with the current lengths and offsets, kept where that lowers its cost: a
+    frame's poses can sit in another branch (e.g. a little finger's MCP extended and PIP flexed where
+    the truth has both half flexed, ~2-5 × the frame's cost), and a few such frames pull the lengths
+    by several %.  Returns how many frames moved to a lower branch (cost down by over 5 %)."""
     lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
-    _, per, _ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
-    rms = np.sqrt(per / np.maximum(st.seen.sum(axis=1), 1))
-    bad = np.flatnonzero(rms > factor * np.median(rms))
-    if len(bad):
-        _initial_poses(st, 30, bad)
-    return len(bad)
+    before = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[1]
+    _initial_poses(st, 30, np.arange(len(st.frames)))
+    after = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[1]
+    return int(np.sum(after < 0.95 * before))
 
 
-_W_LEN = 0.01  # prior weight: a 10 % length change costs like 1 mm of one marker's residual
+_LEN_SIGMA = 0.06  # the length prior's relative standard deviation (see _W_LEN)
 _W_OFF = 0.02  # prior weight on palm marker offsets: 1 cm away from the start costs like 0.2 mm
 _W_ALONG, _W_SIDE, _W_UP = 0.01, 0.1, 0.15  # finger markers: ~0.3 mm noise per 30 / 3 / 2 mm off the midline
 _HEIGHT = 0.002  # a finger marker's centre above the skin (m)
 _NOISE = 3e-4  # m: the data's residual per coordinate the priors are weighed against (noise + model error)
+_POSE_ITERS = 3  # per-frame pose iterations after each bundle-adjustment step
+# The length prior ((ℓ − ℓ⁰) / ℓ⁰)² / _LEN_SIGMA² about the model scaled to the hand: a segment's
+# share of the hand length varies between adults by several % (the subjects of tests/support vary
+# every segment by U(0.9, 1.1), sd 5.8 %); in units of the data's residual _NOISE.  (The former
+# weight 0.01, σ = 3 %, pulled a segment 10 % off the proportions to 4-7 % off: 0.16 m subject.)
+_W_LEN = _NOISE / _LEN_SIGMA
 
 
 def _shared_jacobian(st, W, P, links):
@@ -522,11 +530,12 @@ def _ba_step(st, lam):
     prior_r = np.r_[
         (st.w_off * (st.prior_off - st.offsets)).reshape(-1), _W_LEN * (st.prior_len - lengths) / st.prior_len
     ]
-    Hss = np.einsum("fri,frj->ij", Js, Js) + np.diag(prior_J**2)
+    Js2 = Js.reshape(-1, S)
+    Hss = Js2.T @ Js2 + np.diag(prior_J**2)
     Hss[np.diag_indices(S)] *= 1 + lam
     gs = np.einsum("fri,fr->i", Js, e) + prior_J * prior_r
     X = np.linalg.solve(Hpp, np.concatenate([Hps, gp[..., None]], axis=2))
-    Schur = Hss - np.einsum("fpi,fpj->ij", Hps, X[..., :S])
+    Schur = Hss - Hps.reshape(-1, S).T @ X[..., :S].reshape(-1, S)
     ds = np.linalg.solve(Schur, gs - np.einsum("fpi,fp->i", Hps, X[..., S]))
     dp = X[..., S] - X[..., :S] @ ds
     offsets = st.offsets + ds[: 3 * m].reshape(m, 3)
@@ -540,14 +549,32 @@ def _ba_step(st, lam):
     )
 
 
-def _bundle_adjust(st, iters, rtol=1e-6):
-    """LM on all unknowns; a step is kept only if it lowers the total cost."""
+def _refine_poses(st, model, offsets, theta, root, iters=_POSE_ITERS):
+    """Per-frame LM on the poses alone (θ_f, T_f) with the shared unknowns (lengths, offsets) fixed:
+    the poses (F, n), (F, 4, 4) that follow a step of the shared ones (see :func:`_bundle_adjust`)."""
+    rest = np.clip(np.zeros(model.n), *model.limits.T)
+    prob = _Problem(model, st.links, offsets, st.prob_groups, st.held, rest)
+    fit = _lm(prob, st.target, st.seen, _start(prob, st.target, st.seen, theta, root), iters)
+    return fit.theta, fit.root
+
+
+def _bundle_adjust(st, iters, rtol=1e-4):
+    """LM on all unknowns with embedded pose iterations: each damped Gauss–Newton step of all
+    unknowns (:func:`_ba_step`) is followed by ``_POSE_ITERS`` per-frame LM iterations of the poses
+    at the stepped lengths and offsets, and kept only if that lowers the total cost.  (The poses
+    follow the shared unknowns along curved paths, e.g. the palm frame turning about its flexion
+    axis with every MCP flexion counter-turning; the linearised pose update of the step leaves such a
+    valley at once, and plain LM then crawls along it with λ bouncing, 10⁻⁴ of the cost per step.
+    Re-solving the poses before the test is the "embedded point iterations" of bundle adjustment,
+    Jeong et al., "Pushing the envelope of modern methods for bundle adjustment", IEEE PAMI 34(8),
+    2012.)"""
     st.prob_groups = _column_groups(st.model, st.links)
     lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
     cost, *_ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
     lam = 1e-3
     for _ in range(iters):
         model, offsets, theta, root, new_len = _ba_step(st, lam)
+        theta, root = _refine_poses(st, model, offsets, theta, root)
         new, *_ = _total_cost(st, model, offsets, theta, root, new_len)
         if new < cost:
             done = cost - new < rtol * cost
@@ -649,7 +676,7 @@ def _subject_result(st, base_model):
     )
 
 
-def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, iterations=40) -> SubjectFit:
+def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=600, iterations=40) -> SubjectFit:
     """Fit the subject's hand to ``capture``: segment lengths, marker offsets and poses together.
 
     capture: a :class:`solver.Capture`; assignment: ``{marker name: bone name}`` (bone = the part of
@@ -662,8 +689,33 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, i
     when the assignment does not fit the model or the capture.
     """
     base_model = default_hand() if model is None else model
+    return _subject_result(_fit_state(capture, assignment, base_model, frames, n_frames, iterations), base_model)
+
+
+def _extend(st, n_frames, iterations):
+    """The last stage: the fit moved to up to ``n_frames`` frames, chosen as in :func:`_choose_frames`
+    (more postures: a length that one marker each side of a joint determines has a standard error
+    ∝ 1/√F, from the reduced Hessian at 0.2 mm noise about 2.5 % for the thumb's at 200 frames, 1.5 %
+    at 600).  Each frame's poses start from the nearest frame fitted so far and are solved per frame,
+    then re-seeded (:func:`_reseed`), outliers trimmed and all unknowns adjusted together."""
+    old, theta, root = st.frames, st.theta, st.root
+    _choose_frames(st, None, n_frames)
+    base, _ = _palm_markers(st, st.model)
+    keep = st.seen[:, base].sum(axis=1) >= 3
+    st.frames, st.seen, st.target = st.frames[keep], st.seen[keep], st.target[keep]
+    i = np.clip(np.searchsorted(old, st.frames), 1, len(old) - 1)
+    near = np.where(st.frames - old[i - 1] < old[i] - st.frames, i - 1, i)
+    st.theta, st.root = _refine_poses(st, st.model, st.offsets, theta[near], root[near], 30)
+    _reseed(st)
+    _trim(st)
+    _bundle_adjust(st, iterations)
+    _fix_gauges(st)
+
+
+def _fit_state(capture, assignment, base_model, frames, n_frames, iterations):
+    """The stages of :func:`fit_subject` (module docstring); returns the fitted :class:`_Subject`."""
     st = _setup(capture, assignment, base_model)
-    _choose_frames(st, frames, n_frames)
+    _choose_frames(st, frames, min(n_frames, _FIRST_FRAMES))
     offsets = _initial_palm(st, base_model)
     placed = ~np.isnan(st.places[:, 0])
     if placed.sum() >= 3:
@@ -678,8 +730,11 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, i
     _fix_gauges(st)
     if _reseed(st):
         _bundle_adjust(st, iterations // 2)
-    if _trim(st):
+    if _trim(st, quiet=frames is None):
         _bundle_adjust(st, iterations // 2)
-    st = _other_pitches(st, iterations // 2)
+    if _reseed(st):
+        _bundle_adjust(st, iterations // 2)
     _fix_gauges(st)
-    return _subject_result(st, base_model)
+    if frames is None and n_frames > _FIRST_FRAMES:
+        _extend(st, n_frames, iterations // 2)
+    return st
