@@ -233,17 +233,20 @@ def _check_offsets(offsets, names):
     offsets = np.asarray(offsets, dtype=float)
     if offsets.shape != (n, 4, 4):
         raise IcapError(f"HandModel: offsets has shape {offsets.shape}, expected ({n}, 4, 4)")
-    for i in range(n):
+    finite = np.isfinite(offsets).all(axis=(1, 2))
+    bottom = np.isclose(offsets[:, 3], [0, 0, 0, 1], atol=1e-9).all(axis=1)  # as np.allclose per joint
+    rot = np.zeros(n, bool)
+    rot[finite] = is_rotation(offsets[finite, :3, :3], tol=1e-6)
+    for i in np.flatnonzero(~(finite & bottom & rot)):  # the first bad joint, named
         T = offsets[i]
-        if not np.all(np.isfinite(T)):
+        if not finite[i]:
             raise IcapError(f"HandModel: offset of joint {i} ({names[i]!r}) is not finite")
-        if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
+        if not bottom[i]:
             raise IcapError(f"HandModel: offset of joint {i} ({names[i]!r}) has last row {T[3]}, expected [0, 0, 0, 1]")
-        if not is_rotation(T[:3, :3], tol=1e-6):
-            raise IcapError(
-                f"HandModel: offset of joint {i} ({names[i]!r}) has a rotation part that "
-                f"is not orthonormal with determinant +1"
-            )
+        raise IcapError(
+            f"HandModel: offset of joint {i} ({names[i]!r}) has a rotation part that "
+            f"is not orthonormal with determinant +1"
+        )
     return offsets
 
 

@@ -353,6 +353,7 @@ def _hand_scale(model):
 
 
 _STIFF = 30.0
+_RESEED_ITERS = 30
 _FIRST_FRAMES = 200  # frames of the first stages; the last one takes up to ``n_frames`` (_extend)
 
 
@@ -379,37 +380,6 @@ def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
         if best is None or cost < best[0]:
             best = (cost, st)
         st.issues.append(f"flexion zero {a:+d} deg: cost {cost:.3g}")
-    return best[1]
-
-
-def _other_pitches(st0, iters, angles=(-5.0, 5.0)):
-    """The converged fit against restarts with the palm frame turned by ``angles`` (deg) about its
-    flexion (y) axis through the mean of the finger MCP joints (the near-gauge of a glove: the data
-    choose it only weakly, and a start a few degrees off can settle in the wrong basin); each with
-    the placed markers' offsets counter-turned, fresh per-frame poses and a bundle adjustment.  The
-    lowest total cost wins.  Returns the chosen state."""
-    from dataclasses import replace
-
-    from .spatial import rotation_about_axis
-
-    lengths = np.linalg.norm(st0.model.offsets[st0.joints, :3, 3], axis=1)
-    best = (_total_cost(st0, st0.model, st0.offsets, st0.theta, st0.root, lengths)[0], st0)
-    base, _ = _palm_markers(st0, st0.model)
-    mcp = [i for i, n in enumerate(st0.model.names) if n.endswith("_proximal.abd")]
-    _, P, _ = world_poses(st0.model, np.zeros((1, st0.model.n)), np.eye(4)[None])
-    c = P[mcp, :, 0].mean(axis=0) if mcp else np.zeros(3)  # (3,) in the root frame at rest
-    for a in angles:
-        R = rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(a))
-        T = make_transform(R, c - R @ c)
-        st = replace(st0, root=st0.root @ T, issues=list(st0.issues), seen=st0.seen.copy(), theta=None)
-        st.offsets = st0.offsets.copy()
-        st.offsets[base] = transform_points(invert_transform(T), st0.offsets[base])
-        _initial_poses(st, 12, fracs=(0.0, 0.4))
-        cost = _bundle_adjust(st, iters)
-        if cost < best[0]:
-            best = (cost, st)
-    if best[1] is not st0:
-        st0.issues.append("the palm frame's flexion zero moved to a lower-cost fit on a restart")
     return best[1]
 
 
@@ -453,22 +423,36 @@ def _reseed(st):
     by several %.  Returns how many frames moved to a lower branch (cost down by over 5 %)."""
     lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
     before = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[1]
-    _initial_poses(st, 30, np.arange(len(st.frames)))
+    _initial_poses(st, _RESEED_ITERS, np.arange(len(st.frames)))
     after = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[1]
     return int(np.sum(after < 0.95 * before))
 
 
-_LEN_SIGMA = 0.06  # the length prior's relative standard deviation (see _W_LEN)
+_LEN_SIGMA = 0.06  # the proportion prior's relative standard deviation (see _length_prior)
 _W_OFF = 0.02  # prior weight on palm marker offsets: 1 cm away from the start costs like 0.2 mm
 _W_ALONG, _W_SIDE, _W_UP = 0.01, 0.1, 0.15  # finger markers: ~0.3 mm noise per 30 / 3 / 2 mm off the midline
 _HEIGHT = 0.002  # a finger marker's centre above the skin (m)
 _NOISE = 3e-4  # m: the data's residual per coordinate the priors are weighed against (noise + model error)
 _POSE_ITERS = 3  # per-frame pose iterations after each bundle-adjustment step
-# The length prior ((ℓ − ℓ⁰) / ℓ⁰)² / _LEN_SIGMA² about the model scaled to the hand: a segment's
-# share of the hand length varies between adults by several % (the subjects of tests/support vary
-# every segment by U(0.9, 1.1), sd 5.8 %); in units of the data's residual _NOISE.  (The former
-# weight 0.01, σ = 3 %, pulled a segment 10 % off the proportions to 4-7 % off: 0.16 m subject.)
 _W_LEN = _NOISE / _LEN_SIGMA
+
+
+def _length_prior(st, lengths):
+    """The proportion prior's residuals r (L,) and Jacobian ∂r/∂ℓ (L, L): ``r = w_ℓ (ρ − ρ̄)`` with
+    ``ρ_c = log(ℓ_c / ℓ_c⁰)`` and ρ̄ their mean, ``w_ℓ = _NOISE / _LEN_SIGMA``; cost ``|r|²``.
+
+    A Gaussian prior of relative sd _LEN_SIGMA on each segment's share of the hand, not on its
+    length: ρ̄ is the (free) log hand scale, so the prior leaves the size to the data and pulls only
+    the proportions towards the model's (Buchholz et al. 1992, :mod:`solver.hand`).  A segment's
+    share varies between adults by several % (the subjects of tests/support vary every segment by
+    U(0.9, 1.1), sd 5.8 %).  Where the markers tell a length poorly (the thumb metacarpal, whose
+    length trades with the CMC base and the marker's place along the phalanx) the prior then holds it
+    in proportion to the fitted hand, not to the hand scale guessed at the start.  (The former prior,
+    ``((ℓ − ℓ⁰) / ℓ⁰)²`` about the start's scaled model with sd 3 %, pulled a segment 10 % off the
+    proportions to 4-7 % off on the 0.16 m test subject.)"""
+    n = len(lengths)
+    centre = np.eye(n) - 1.0 / n
+    return _W_LEN * centre @ np.log(lengths / st.prior_len), _W_LEN * centre / lengths[None, :]
 
 
 def _shared_jacobian(st, W, P, links):
@@ -496,9 +480,7 @@ def _total_cost(st, model, offsets, theta, root, lengths):
     x, *_ = place_markers(model, st.links, offsets, theta, root)
     e = (st.target - x.transpose(2, 0, 1)) * st.seen[..., None]
     per = np.einsum("fkc,fkc->f", e, e)
-    prior = np.sum((_W_LEN * (lengths - st.prior_len) / st.prior_len) ** 2) + np.sum(
-        (st.w_off * (offsets - st.prior_off)) ** 2
-    )
+    prior = np.sum(_length_prior(st, lengths)[0] ** 2) + np.sum((st.w_off * (offsets - st.prior_off)) ** 2)
     return per.sum() + prior, per, e
 
 
@@ -526,14 +508,15 @@ def _ba_step(st, lam):
     Hps = np.swapaxes(Jp, 1, 2) @ Js
     gp = np.einsum("fri,fr->fi", Jp, e)
     S = Js.shape[2]
-    prior_J = np.r_[st.w_off.reshape(-1), _W_LEN / st.prior_len]
-    prior_r = np.r_[
-        (st.w_off * (st.prior_off - st.offsets)).reshape(-1), _W_LEN * (st.prior_len - lengths) / st.prior_len
-    ]
+    r_len, J_len = _length_prior(st, lengths)
     Js2 = Js.reshape(-1, S)
-    Hss = Js2.T @ Js2 + np.diag(prior_J**2)
+    Hss = Js2.T @ Js2
+    Hss[np.diag_indices(3 * m)] += st.w_off.reshape(-1) ** 2
+    Hss[3 * m :, 3 * m :] += J_len.T @ J_len
     Hss[np.diag_indices(S)] *= 1 + lam
-    gs = np.einsum("fri,fr->i", Js, e) + prior_J * prior_r
+    gs = np.einsum("fri,fr->i", Js, e)
+    gs[: 3 * m] += (st.w_off**2 * (st.prior_off - st.offsets)).reshape(-1)
+    gs[3 * m :] -= J_len.T @ r_len
     X = np.linalg.solve(Hpp, np.concatenate([Hps, gp[..., None]], axis=2))
     Schur = Hss - Hps.reshape(-1, S).T @ X[..., :S].reshape(-1, S)
     ds = np.linalg.solve(Schur, gs - np.einsum("fpi,fp->i", Hps, X[..., S]))
@@ -709,7 +692,6 @@ def _extend(st, n_frames, iterations):
     _reseed(st)
     _trim(st)
     _bundle_adjust(st, iterations)
-    _fix_gauges(st)
 
 
 def _fit_state(capture, assignment, base_model, frames, n_frames, iterations):
@@ -732,9 +714,9 @@ def _fit_state(capture, assignment, base_model, frames, n_frames, iterations):
         _bundle_adjust(st, iterations // 2)
     if _trim(st, quiet=frames is None):
         _bundle_adjust(st, iterations // 2)
-    if _reseed(st):
-        _bundle_adjust(st, iterations // 2)
-    _fix_gauges(st)
     if frames is None and n_frames > _FIRST_FRAMES:
         _extend(st, n_frames, iterations // 2)
+    elif _reseed(st):
+        _bundle_adjust(st, iterations // 2)
+    _fix_gauges(st)
     return st
