@@ -353,6 +353,8 @@ def _hand_scale(model):
 
 
 _STIFF = 30.0
+_RESEED_ITERS = 30
+_FIRST_FRAMES = 200  # frames of the first stages; the last one takes up to ``n_frames`` (_extend)
 
 
 def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
@@ -378,37 +380,6 @@ def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
         if best is None or cost < best[0]:
             best = (cost, st)
         st.issues.append(f"flexion zero {a:+d} deg: cost {cost:.3g}")
-    return best[1]
-
-
-def _other_pitches(st0, iters, angles=(-5.0, 5.0)):
-    """The converged fit against restarts with the palm frame turned by ``angles`` (deg) about its
-    flexion (y) axis through the mean of the finger MCP joints (the near-gauge of a glove: the data
-    choose it only weakly, and a start a few degrees off can settle in the wrong basin); each with
-    the placed markers' offsets counter-turned, fresh per-frame poses and a bundle adjustment.  The
-    lowest total cost wins.  Returns the chosen state."""
-    from dataclasses import replace
-
-    from .spatial import rotation_about_axis
-
-    lengths = np.linalg.norm(st0.model.offsets[st0.joints, :3, 3], axis=1)
-    best = (_total_cost(st0, st0.model, st0.offsets, st0.theta, st0.root, lengths)[0], st0)
-    base, _ = _palm_markers(st0, st0.model)
-    mcp = [i for i, n in enumerate(st0.model.names) if n.endswith("_proximal.abd")]
-    _, P, _ = world_poses(st0.model, np.zeros((1, st0.model.n)), np.eye(4)[None])
-    c = P[mcp, :, 0].mean(axis=0) if mcp else np.zeros(3)  # (3,) in the root frame at rest
-    for a in angles:
-        R = rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(a))
-        T = make_transform(R, c - R @ c)
-        st = replace(st0, root=st0.root @ T, issues=list(st0.issues), seen=st0.seen.copy(), theta=None)
-        st.offsets = st0.offsets.copy()
-        st.offsets[base] = transform_points(invert_transform(T), st0.offsets[base])
-        _initial_poses(st, 12, fracs=(0.0, 0.4))
-        cost = _bundle_adjust(st, iters)
-        if cost < best[0]:
-            best = (cost, st)
-    if best[1] is not st0:
-        st0.issues.append("the palm frame's flexion zero moved to a lower-cost fit on a restart")
     return best[1]
 
 
@@ -444,23 +415,44 @@ def _initial_poses(st, iters=30, frames=None, fracs=(0.0, 0.25, 0.5, 0.75)):
         )
 
 
-def _reseed(st, factor=3.0):
-    """Frames fitting much worse than the median (a per-frame local minimum) start again from the
-    rest and partly flexed postures with the current lengths and offsets."""
+def _reseed(st):
+    """Every fitted frame started again from the rest and partly flexed postures (see
+    :func:`_initial_poses`) with the current lengths and offsets, kept where that lowers its cost: a
+    frame's poses can sit in another branch (e.g. a little finger's MCP extended and PIP flexed where
+    the truth has both half flexed, ~2-5 × the frame's cost), and a few such frames pull the lengths
+    by several %.  Returns how many frames moved to a lower branch (cost down by over 5 %)."""
     lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
-    _, per, _ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
-    rms = np.sqrt(per / np.maximum(st.seen.sum(axis=1), 1))
-    bad = np.flatnonzero(rms > factor * np.median(rms))
-    if len(bad):
-        _initial_poses(st, 30, bad)
-    return len(bad)
+    before = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[1]
+    _initial_poses(st, _RESEED_ITERS, np.arange(len(st.frames)))
+    after = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[1]
+    return int(np.sum(after < 0.95 * before))
 
 
-_W_LEN = 0.01  # prior weight: a 10 % length change costs like 1 mm of one marker's residual
+_LEN_SIGMA = 0.06  # the proportion prior's relative standard deviation (see _length_prior)
 _W_OFF = 0.02  # prior weight on palm marker offsets: 1 cm away from the start costs like 0.2 mm
 _W_ALONG, _W_SIDE, _W_UP = 0.01, 0.1, 0.15  # finger markers: ~0.3 mm noise per 30 / 3 / 2 mm off the midline
 _HEIGHT = 0.002  # a finger marker's centre above the skin (m)
 _NOISE = 3e-4  # m: the data's residual per coordinate the priors are weighed against (noise + model error)
+_POSE_ITERS = 3  # per-frame pose iterations after each bundle-adjustment step
+_W_LEN = _NOISE / _LEN_SIGMA
+
+
+def _length_prior(st, lengths):
+    """The proportion prior's residuals r (L,) and Jacobian ∂r/∂ℓ (L, L): ``r = w_ℓ (ρ − ρ̄)`` with
+    ``ρ_c = log(ℓ_c / ℓ_c⁰)`` and ρ̄ their mean, ``w_ℓ = _NOISE / _LEN_SIGMA``; cost ``|r|²``.
+
+    A Gaussian prior of relative sd _LEN_SIGMA on each segment's share of the hand, not on its
+    length: ρ̄ is the (free) log hand scale, so the prior leaves the size to the data and pulls only
+    the proportions towards the model's (Buchholz et al. 1992, :mod:`solver.hand`).  A segment's
+    share varies between adults by several % (the subjects of tests/support vary every segment by
+    U(0.9, 1.1), sd 5.8 %).  Where the markers tell a length poorly (the thumb metacarpal, whose
+    length trades with the CMC base and the marker's place along the phalanx) the prior then holds it
+    in proportion to the fitted hand, not to the hand scale guessed at the start.  (The former prior,
+    ``((ℓ − ℓ⁰) / ℓ⁰)²`` about the start's scaled model with sd 3 %, pulled a segment 10 % off the
+    proportions to 4-7 % off on the 0.16 m test subject.)"""
+    n = len(lengths)
+    centre = np.eye(n) - 1.0 / n
+    return _W_LEN * centre @ np.log(lengths / st.prior_len), _W_LEN * centre / lengths[None, :]
 
 
 def _shared_jacobian(st, W, P, links):
@@ -488,9 +480,7 @@ def _total_cost(st, model, offsets, theta, root, lengths):
     x, *_ = place_markers(model, st.links, offsets, theta, root)
     e = (st.target - x.transpose(2, 0, 1)) * st.seen[..., None]
     per = np.einsum("fkc,fkc->f", e, e)
-    prior = np.sum((_W_LEN * (lengths - st.prior_len) / st.prior_len) ** 2) + np.sum(
-        (st.w_off * (offsets - st.prior_off)) ** 2
-    )
+    prior = np.sum(_length_prior(st, lengths)[0] ** 2) + np.sum((st.w_off * (offsets - st.prior_off)) ** 2)
     return per.sum() + prior, per, e
 
 
@@ -518,15 +508,17 @@ def _ba_step(st, lam):
     Hps = np.swapaxes(Jp, 1, 2) @ Js
     gp = np.einsum("fri,fr->fi", Jp, e)
     S = Js.shape[2]
-    prior_J = np.r_[st.w_off.reshape(-1), _W_LEN / st.prior_len]
-    prior_r = np.r_[
-        (st.w_off * (st.prior_off - st.offsets)).reshape(-1), _W_LEN * (st.prior_len - lengths) / st.prior_len
-    ]
-    Hss = np.einsum("fri,frj->ij", Js, Js) + np.diag(prior_J**2)
+    r_len, J_len = _length_prior(st, lengths)
+    Js2 = Js.reshape(-1, S)
+    Hss = Js2.T @ Js2
+    Hss[np.diag_indices(3 * m)] += st.w_off.reshape(-1) ** 2
+    Hss[3 * m :, 3 * m :] += J_len.T @ J_len
     Hss[np.diag_indices(S)] *= 1 + lam
-    gs = np.einsum("fri,fr->i", Js, e) + prior_J * prior_r
+    gs = np.einsum("fri,fr->i", Js, e)
+    gs[: 3 * m] += (st.w_off**2 * (st.prior_off - st.offsets)).reshape(-1)
+    gs[3 * m :] -= J_len.T @ r_len
     X = np.linalg.solve(Hpp, np.concatenate([Hps, gp[..., None]], axis=2))
-    Schur = Hss - np.einsum("fpi,fpj->ij", Hps, X[..., :S])
+    Schur = Hss - Hps.reshape(-1, S).T @ X[..., :S].reshape(-1, S)
     ds = np.linalg.solve(Schur, gs - np.einsum("fpi,fp->i", Hps, X[..., S]))
     dp = X[..., S] - X[..., :S] @ ds
     offsets = st.offsets + ds[: 3 * m].reshape(m, 3)
@@ -540,14 +532,32 @@ def _ba_step(st, lam):
     )
 
 
-def _bundle_adjust(st, iters, rtol=1e-6):
-    """LM on all unknowns; a step is kept only if it lowers the total cost."""
+def _refine_poses(st, model, offsets, theta, root, iters=_POSE_ITERS):
+    """Per-frame LM on the poses alone (θ_f, T_f) with the shared unknowns (lengths, offsets) fixed:
+    the poses (F, n), (F, 4, 4) that follow a step of the shared ones (see :func:`_bundle_adjust`)."""
+    rest = np.clip(np.zeros(model.n), *model.limits.T)
+    prob = _Problem(model, st.links, offsets, st.prob_groups, st.held, rest)
+    fit = _lm(prob, st.target, st.seen, _start(prob, st.target, st.seen, theta, root), iters)
+    return fit.theta, fit.root
+
+
+def _bundle_adjust(st, iters, rtol=1e-4):
+    """LM on all unknowns with embedded pose iterations: each damped Gauss–Newton step of all
+    unknowns (:func:`_ba_step`) is followed by ``_POSE_ITERS`` per-frame LM iterations of the poses
+    at the stepped lengths and offsets, and kept only if that lowers the total cost.  (The poses
+    follow the shared unknowns along curved paths, e.g. the palm frame turning about its flexion
+    axis with every MCP flexion counter-turning; the linearised pose update of the step leaves such a
+    valley at once, and plain LM then crawls along it with λ bouncing, 10⁻⁴ of the cost per step.
+    Re-solving the poses before the test is the "embedded point iterations" of bundle adjustment,
+    Jeong et al., "Pushing the envelope of modern methods for bundle adjustment", IEEE PAMI 34(8),
+    2012.)"""
     st.prob_groups = _column_groups(st.model, st.links)
     lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
     cost, *_ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
     lam = 1e-3
     for _ in range(iters):
         model, offsets, theta, root, new_len = _ba_step(st, lam)
+        theta, root = _refine_poses(st, model, offsets, theta, root)
         new, *_ = _total_cost(st, model, offsets, theta, root, new_len)
         if new < cost:
             done = cost - new < rtol * cost
@@ -649,7 +659,7 @@ def _subject_result(st, base_model):
     )
 
 
-def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, iterations=40) -> SubjectFit:
+def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=600, iterations=40) -> SubjectFit:
     """Fit the subject's hand to ``capture``: segment lengths, marker offsets and poses together.
 
     capture: a :class:`solver.Capture`; assignment: ``{marker name: bone name}`` (bone = the part of
@@ -662,8 +672,32 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, i
     when the assignment does not fit the model or the capture.
     """
     base_model = default_hand() if model is None else model
+    return _subject_result(_fit_state(capture, assignment, base_model, frames, n_frames, iterations), base_model)
+
+
+def _extend(st, n_frames, iterations):
+    """The last stage: the fit moved to up to ``n_frames`` frames, chosen as in :func:`_choose_frames`
+    (more postures: a length that one marker each side of a joint determines has a standard error
+    ∝ 1/√F, from the reduced Hessian at 0.2 mm noise about 2.5 % for the thumb's at 200 frames, 1.5 %
+    at 600).  Each frame's poses start from the nearest frame fitted so far and are solved per frame,
+    then re-seeded (:func:`_reseed`), outliers trimmed and all unknowns adjusted together."""
+    old, theta, root = st.frames, st.theta, st.root
+    _choose_frames(st, None, n_frames)
+    base, _ = _palm_markers(st, st.model)
+    keep = st.seen[:, base].sum(axis=1) >= 3
+    st.frames, st.seen, st.target = st.frames[keep], st.seen[keep], st.target[keep]
+    i = np.clip(np.searchsorted(old, st.frames), 1, len(old) - 1)
+    near = np.where(st.frames - old[i - 1] < old[i] - st.frames, i - 1, i)
+    st.theta, st.root = _refine_poses(st, st.model, st.offsets, theta[near], root[near], 30)
+    _reseed(st)
+    _trim(st)
+    _bundle_adjust(st, iterations)
+
+
+def _fit_state(capture, assignment, base_model, frames, n_frames, iterations):
+    """The stages of :func:`fit_subject` (module docstring); returns the fitted :class:`_Subject`."""
     st = _setup(capture, assignment, base_model)
-    _choose_frames(st, frames, n_frames)
+    _choose_frames(st, frames, min(n_frames, _FIRST_FRAMES))
     offsets = _initial_palm(st, base_model)
     placed = ~np.isnan(st.places[:, 0])
     if placed.sum() >= 3:
@@ -678,8 +712,11 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=200, i
     _fix_gauges(st)
     if _reseed(st):
         _bundle_adjust(st, iterations // 2)
-    if _trim(st):
+    if _trim(st, quiet=frames is None):
         _bundle_adjust(st, iterations // 2)
-    st = _other_pitches(st, iterations // 2)
+    if frames is None and n_frames > _FIRST_FRAMES:
+        _extend(st, n_frames, iterations // 2)
+    elif _reseed(st):
+        _bundle_adjust(st, iterations // 2)
     _fix_gauges(st)
-    return _subject_result(st, base_model)
+    return st
