@@ -25,8 +25,9 @@ Stages (a chain over one :class:`_State`):
 4. **slides**: where the solution still jumps by more than ``seam_tol`` (it followed another local
    minimum until that one vanished), the frames before the jump are swept backwards from it and kept
    if they fit as well (forward–backward).
-5. **outlier chains and gaps**: in a frame with a dropped marker the rest of its finger chain is set
-   aside too; a joint that moves no used marker in a frame is interpolated in time.
+5. **outlier chains and gaps**: a marker dropped on both sides of a short run of frames
+   (``bridge_span``) is dropped in it too; in a frame with a dropped marker the rest of its finger
+   chain is set aside too; a joint that moves no used marker in a frame is interpolated in time.
 6. **smoothing**: spans where a finger joint accelerates by more than ``smooth_tol`` per frame² (and
    5 × its own median) get one Gauss–Newton solve of ``Σ_t |e_t|² + smooth Σ_t |Δ²θ_t|²`` per finger
    chain over the whole span (block-banded normal equations): a forward–backward pass that carries
@@ -627,8 +628,10 @@ def _drop_chains(st):
     """In a frame where a marker was dropped as an outlier, the other markers of its chain (those on
     links that the dropped marker's joints move) are set aside too: the solve bent that chain towards
     the bad marker, so its joints are taken from the neighbouring frames instead (:func:`_fill_gaps`);
-    the root and the other chains are re-solved from the markers left (the bad marker tilted them too)."""
-    dropped = st.seen & ~st.used
+    the root and the other chains are re-solved from the markers left (the bad marker tilted them too).
+    A marker dropped on both sides of a few frames (:func:`_bridge_drops`) is dropped in them too."""
+    dropped = _bridge_drops(st.seen & ~st.used, st.seen, st.opts["bridge"])
+    st.used &= ~dropped
     st.dropped = dropped
     if not dropped.any():
         return
@@ -648,6 +651,20 @@ def _drop_chains(st):
     )
     st.work += fit.work
     st.theta[f], st.root[f], st.cost[f] = fit.theta, fit.root, fit.cost
+
+
+def _bridge_drops(dropped, seen, gap):
+    """``dropped`` (T, m) with every run of at most ``gap`` frames between two drops of the same marker
+    dropped too (where seen).  A swapped or knocked marker is not caught in every frame it is wrong:
+    where it happens to sit near a pose the chain can reach, its residual stays small and the solve
+    bends the chain to it (a swapped index/middle label: a 20–40° PIP/MCP swing inside the swap)."""
+    if gap <= 0 or not dropped.any():
+        return dropped
+    T = len(dropped)
+    t = np.arange(T)[:, None]
+    last = np.maximum.accumulate(np.where(dropped, t, -(gap + 2)), axis=0)  # the latest drop at or before t
+    nxt = np.minimum.accumulate(np.where(dropped, t, T + gap + 2)[::-1], axis=0)[::-1]  # the next one at or after
+    return dropped | (seen & (nxt - last <= gap + 1))
 
 
 def _fill_gaps(st):
@@ -884,6 +901,7 @@ def solve_ik(
     smooth=1e-4,
     smooth_tol=0.08,
     max_jump_span=0.5,
+    bridge_span=0.04,
 ) -> IKResult:
     """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
 
@@ -903,7 +921,8 @@ def solve_ik(
     frame (0: the per-frame optimum).  smooth (m²/rad²), smooth_tol (rad/frame²): the weight of the
     second-difference penalty of the smoothing pass and the acceleration that starts a smoothed span
     (smooth = 0: none).  max_jump_span (s): the longest a marker is dropped in a row for being far from
-    its prediction.  With ``prior=0, smooth=0`` and enough iterations every frame is at its own
+    its prediction.  bridge_span (s): a marker dropped on both sides of at most this long is dropped in
+    between too (0: not).  With ``prior=0, smooth=0`` and enough iterations every frame is at its own
     least-squares optimum; the defaults trade a little of it for temporal consistency.
     IcapError naming the marker when the marker set does not fit the model or the capture.
     """
@@ -922,6 +941,7 @@ def solve_ik(
             "seam_tol": seam_tol,
             "seam_cost": seam_cost,
             "max_run": max(1, round(max_jump_span * capture.rate)) if capture.rate else 50,
+            "bridge": round(bridge_span * capture.rate) if capture.rate else 4,
         },
     )
     if min_markers is None:

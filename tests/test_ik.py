@@ -235,3 +235,25 @@ def test_row_nanmedian_is_numpys():
             warnings.simplefilter("ignore", RuntimeWarning)
             ref = np.nanmedian(a, axis=1)
         np.testing.assert_array_equal(_nanmedian_rows(a), ref)
+
+
+def test_a_marker_dropped_around_a_short_run_is_dropped_in_it_too():
+    """_bridge_drops against a frame-by-frame reading of its rule: a seen frame is dropped when the same
+    marker is dropped at most gap + 1 frames before and after it (runs longer than gap stay)."""
+    from solver.ik import _bridge_drops
+
+    rng = np.random.default_rng(3)
+    dropped = rng.random((400, 5)) < 0.15
+    seen = rng.random((400, 5)) < 0.9
+    dropped &= seen
+    gap = 3
+    want = dropped.copy()
+    for k in range(5):
+        at = np.flatnonzero(dropped[:, k])
+        for a, b in zip(at[:-1], at[1:]):
+            if b - a - 1 <= gap:
+                want[a:b, k] |= seen[a:b, k]
+    got = _bridge_drops(dropped, seen, gap)
+    assert np.array_equal(got, want)
+    assert got.sum() > dropped.sum()  # the rule did bridge some runs here
+    assert np.array_equal(_bridge_drops(dropped, seen, 0), dropped)

@@ -18,13 +18,12 @@ from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, SWAP_AT, gl
 
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)]
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
-# A glove's lengths come from one marker each side of a joint: the joint's centre and the marker's
-# place along its bone trade; the little finger (CMC + MCP + PIP from two markers) has near-equal fits.
-UNMET = {
-    ("lengths", 0.16): "little proximal phalanx -6.9 %",
-    ("lengths", 0.19): "ring proximal phalanx +3.4 %",
-    ("lengths", 0.22): "thumb metacarpal +3.7 %",
-}
+# The 0.16 m subject: the lane of frames 1216-1279 starts inside the swapped labels and its fresh
+# solve puts the little finger on the other MCP/PIP branch (12°/100° where the truth has 40°/55°); the
+# seam at 1280 is left ("lane seams still jump" in the issues) and the smoothing pass turns it over
+# seven frames, 13.3° in one.  (Sweeping the lane back from 1280 fixes it but, tried on every seam,
+# moved the swap's distortion into the lanes before other seams of the three subjects.)
+UNMET = {("jumps", 0.16): "little finger on another branch for the lane 1216-1279 (13.3 deg at 1278)"}
 
 
 def _check(glove, what, ok, message):
