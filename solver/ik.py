@@ -559,43 +559,68 @@ def _jumps(st, tol):
 
 def _repair_slides(st, tol, passes=2):
     """Where the solution jumps (a start or lane that followed another local minimum until it slid into
-    the one after the jump), sweep backwards from the frame after the jump over up to one lane,
-    warm-started from the later frames, and keep that span where its cost is at most ``seam_cost`` ×
-    the old one.  All jumps are repaired at once (vectorised over them)."""
+    the one after the jump), sweep backwards from the frame after the jump over up to one lane
+    (:func:`_sweep_back`).  All jumps are repaired at once (vectorised over them)."""
     for _ in range(passes):
         land = _jumps(st, tol)
         if not len(land):
             return
-        lo = np.maximum(np.r_[0, land[:-1]], land - st.lane_len)  # spans do not overlap
-        spans = [np.arange(a, b) for a, b in zip(lo, land)]
-        frames = np.concatenate(spans)
-        old = st.theta[frames].copy(), st.root[frames].copy(), st.cost[frames].copy(), st.used[frames].copy()
-        st.used[frames] = st.seen[frames]
-        for i in range(st.lane_len):
-            idx = land - 1 - i
-            ok = idx >= lo
-            if not ok.any():
-                break
-            idx = idx[ok]
-            _step(st, idx, idx + 1, np.minimum(idx + 2, st.T - 1))
-        at = 0
-        for f in spans:
-            sel = slice(at, at + len(f))
-            at += len(f)
-            if st.cost[f].sum() > st.opts["seam_cost"] * old[2][sel].sum() + 1e-10 * len(f):
-                st.theta[f], st.root[f], st.cost[f], st.used[f] = (o[sel] for o in old)
+        _sweep_back(st, land, np.maximum(np.r_[0, land[:-1]], land - st.lane_len))  # spans do not overlap
+
+
+def _sweep_back(st, land, lo, smooth_only=False):
+    """Re-solve the frames ``lo[i] .. land[i] − 1`` of each span backwards in time, warm-started from
+    the frames after them, and keep a span where its cost is at most ``seam_cost`` × the old one;
+    ``smooth_only``: and only where it then joins the frame after it within ``seam_tol``, the frames
+    before it no worse than before (or within ``seam_tol``), and has no jump inside larger than the
+    old span had (:func:`_entry_jump`)."""
+    spans = [np.arange(a, b) for a, b in zip(lo, land)]
+    frames = np.concatenate(spans)
+    inside, entry = _largest_jumps(st, [f[1:] for f in spans]), _entry_jump(st, lo)
+    old = st.theta[frames].copy(), st.root[frames].copy(), st.cost[frames].copy(), st.used[frames].copy()
+    st.used[frames] = st.seen[frames]
+    for i in range(int(np.max(land - lo, initial=0))):
+        idx = land - 1 - i
+        idx = idx[idx >= lo]
+        _step(st, idx, idx + 1, np.minimum(idx + 2, st.T - 1))
+    rough = np.zeros(len(spans), bool)
+    if smooth_only:
+        tol = st.opts["seam_tol"]
+        rough = (
+            (_largest_jumps(st, [f[1:] for f in spans]) > inside)
+            | (_entry_jump(st, lo) > np.maximum(entry, tol))
+            | (_entry_jump(st, land) > tol)
+        )
+    at = 0
+    for f, r in zip(spans, rough):
+        sel = slice(at, at + len(f))
+        at += len(f)
+        if r or st.cost[f].sum() > st.opts["seam_cost"] * old[2][sel].sum() + 1e-10 * len(f):
+            st.theta[f], st.root[f], st.cost[f], st.used[f] = (o[sel] for o in old)
+
+
+def _largest_jumps(st, spans):
+    """(S,) the largest :func:`_entry_jump` at the frames of each span."""
+    jumps = _entry_jump(st, np.concatenate(spans))
+    at = np.cumsum([0] + [len(f) for f in spans])
+    return np.array([jumps[a:b].max(initial=0.0) for a, b in zip(at[:-1], at[1:])])
+
+
+def _entry_jump(st, frames):
+    """(F,) largest change of a determined joint at each of ``frames`` against the extrapolation of
+    the two frames before it (rad); 0 where there are not two."""
+    out = np.zeros(len(frames))
+    ok = frames >= 2
+    if ok.any():
+        j = frames[ok]
+        pred = 2 * st.theta[j - 1] - st.theta[j - 2]
+        out[ok] = np.abs(st.theta[j] - pred)[:, ~st.prob.held].max(axis=1)
+    return out
 
 
 def _seam_jump(st, lanes):
-    """(L,) largest change of a determined joint at each lane's first frame against the extrapolation
-    of the two frames before it (rad); lane 0 has none."""
-    j = st.starts[lanes]
-    out = np.zeros(len(lanes))
-    ok = j >= 2
-    if ok.any():
-        pred = 2 * st.theta[j[ok] - 1] - st.theta[j[ok] - 2]
-        out[ok] = np.abs(st.theta[j[ok]] - pred)[:, ~st.prob.held].max(axis=1)
-    return out
+    """(L,) :func:`_entry_jump` at each lane's first frame (lane 0 has none)."""
+    return _entry_jump(st, st.starts[lanes])
 
 
 def _seams(st, passes=4):
@@ -617,6 +642,9 @@ def _seams(st, passes=4):
                 st.theta[f], st.root[f], st.cost[f], st.used[f] = (o[sel] for o in old)
         lanes = bad
     left = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]
+    if len(left):  # the lane before may be the one on another branch: sweep it back from this one
+        _sweep_back(st, st.starts[left], st.starts[left - 1], smooth_only=True)
+        left = left[_seam_jump(st, left) > st.opts["seam_tol"]]
     if len(left):
         st.issues.append(
             f"{len(left)} lane seams still jump by more than {np.degrees(st.opts['seam_tol']):.0f} deg "
