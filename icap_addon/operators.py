@@ -211,7 +211,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
             wm.progress_end()
         ik = take.ik
         msg = f"iCap: imported {len(ik.theta)} frames, {len(take.tracks)} contact tracks; IK {ik.message}" + _issues(
-            take.issues
+            [s for s in take.issues if s != ik.message]
         )
         self.report({"WARNING"} if not ik.success or take.issues else {"INFO"}, msg)
         return {"FINISHED"}

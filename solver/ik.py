@@ -834,6 +834,11 @@ def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band):
     return delta, float(np.sum(er**2) + mu * np.sum(th * grad))
 
 
+def undetermined_issue(names):
+    """The issue that says the markers do not determine the joints ``names`` (held at rest)."""
+    return f"the markers do not determine joint(s) {', '.join(names)}: held at rest (limit-clamped)"
+
+
 def _result(st, min_markers, max_residual, names):
     """IKResult from a finished state: residuals, flags, outliers and issues."""
     prob, T = st.prob, st.T
@@ -847,7 +852,7 @@ def _result(st, min_markers, max_residual, names):
     held = tuple(prob.model.names[j] for j in np.flatnonzero(prob.held))
     issues = list(st.issues)
     if held:
-        issues.append(f"the markers do not determine joint(s) {', '.join(held)}: held at rest (limit-clamped)")
+        issues.append(undetermined_issue(held))
     if outliers:
         per = {}
         for t, k in outliers:

@@ -35,7 +35,7 @@ import numpy as np
 
 from .errors import IcapError
 from .hand import HAND_LENGTH, default_hand
-from .ik import _column_groups, _lm, _Problem, _start, full_jacobian
+from .ik import _column_groups, _lm, _Problem, _start, full_jacobian, undetermined_issue
 from .kinematics import HandModel, Sphere, world_poses
 from .markerset import MarkerSet, place_markers
 from .protocols import PLACE_SIGMA, bone_link
@@ -311,7 +311,6 @@ def _initial_palm(st, model):
         R, s = np.column_stack([x, np.cross(n, x), n]), 1.0
         t = -R @ np.array([0.045, 0.0, 0.02]) * s
     st.model = with_lengths(model, [], [], scale=s)
-    st.issues.append(f"hand scale {s:.3f} x the model's from the markers")
     T_ref_palm = make_transform(R, t)
     st.root = T @ T_ref_palm
     offsets = np.full((len(st.names), 3), np.nan)
@@ -379,7 +378,6 @@ def _best_flexion_zero(st0, offsets, angles=(-10, 0, 10), iters=6):
         cost = _bundle_adjust(st, iters)
         if best is None or cost < best[0]:
             best = (cost, st)
-        st.issues.append(f"flexion zero {a:+d} deg: cost {cost:.3g}")
     return best[1]
 
 
@@ -639,7 +637,7 @@ def _subject_result(st, base_model):
         st.issues.append(f"segment lengths far from the scaled model: {', '.join(far)}")
     held = [st.model.names[j] for j in np.flatnonzero(st.held)]
     if held:
-        st.issues.append(f"the markers do not determine joint(s) {', '.join(held)}: held at rest")
+        st.issues.append(undetermined_issue(held))
     ref = [c for c, n in zip(range(len(names)), names) if n.startswith("middle_")]
     ratio = lengths[ref].sum() / np.linalg.norm(base_model.offsets[st.joints[ref], :3, 3], axis=1).sum() if ref else 1.0
     med = float(np.median(rms))
