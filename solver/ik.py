@@ -644,11 +644,16 @@ def _seams(st, passes=4):
     left = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]
     if len(left):  # the lane before may be the one on another branch: sweep it back from this one
         _sweep_back(st, st.starts[left], st.starts[left - 1], smooth_only=True)
-        left = left[_seam_jump(st, left) > st.opts["seam_tol"]]
+
+
+def _report_seams(st):
+    """The issue naming the lane seams that jump by more than ``seam_tol`` in the finished solution."""
+    lanes = np.arange(1, len(st.starts))
+    left = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]
     if len(left):
         st.issues.append(
-            f"{len(left)} lane seams still jump by more than {np.degrees(st.opts['seam_tol']):.0f} deg "
-            f"after {passes} passes (frames {', '.join(map(str, st.starts[left][:8]))})"
+            f"{len(left)} lane seams jump by more than {np.degrees(st.opts['seam_tol']):.0f} deg "
+            f"(frames {', '.join(map(str, st.starts[left][:8]))})"
         )
 
 
@@ -985,4 +990,5 @@ def solve_ik(
     _drop_chains(st)
     _fill_gaps(st)
     _smooth(st, smooth, smooth_tol)
+    _report_seams(st)
     return _result(st, min_markers, max_residual, marker_set.names)
