@@ -570,14 +570,16 @@ def _repair_slides(st, tol, passes=2):
 
 def _sweep_back(st, land, lo, smooth_only=False):
     """Re-solve the frames ``lo[i] .. land[i] − 1`` of each span backwards in time, warm-started from
-    the frames after them, and keep a span where its cost is at most ``seam_cost`` × the old one;
+    the frames after them, and keep a span where its cost (over the markers both solves used) is at
+    most ``seam_cost`` × the old one;
     ``smooth_only``: and only where it then joins the frame after it within ``seam_tol``, the frames
     before it no worse than before (or within ``seam_tol``), and has no jump inside larger than the
     old span had (:func:`_entry_jump`)."""
     spans = [np.arange(a, b) for a, b in zip(lo, land)]
     frames = np.concatenate(spans)
     inside, entry = _largest_jumps(st, [f[1:] for f in spans]), _entry_jump(st, lo)
-    old = st.theta[frames].copy(), st.root[frames].copy(), st.cost[frames].copy(), st.used[frames].copy()
+    keys = ("theta", "root", "cost", "used", "res")
+    old = {k: getattr(st, k)[frames].copy() for k in keys}
     st.used[frames] = st.seen[frames]
     for i in range(int(np.max(land - lo, initial=0))):
         idx = land - 1 - i
@@ -595,8 +597,11 @@ def _sweep_back(st, land, lo, smooth_only=False):
     for f, r in zip(spans, rough):
         sel = slice(at, at + len(f))
         at += len(f)
-        if r or st.cost[f].sum() > st.opts["seam_cost"] * old[2][sel].sum() + 1e-10 * len(f):
-            st.theta[f], st.root[f], st.cost[f], st.used[f] = (o[sel] for o in old)
+        both = old["used"][sel] & st.used[f]  # the costs compared over the markers both solves used
+        new, was = np.sum(st.res[f] ** 2 * both), np.sum(old["res"][sel] ** 2 * both)
+        if r or new > st.opts["seam_cost"] * was + 1e-10 * len(f):
+            for k in keys:
+                getattr(st, k)[f] = old[k][sel]
 
 
 def _largest_jumps(st, spans):
