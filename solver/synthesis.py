@@ -402,7 +402,8 @@ class SynthesisState:
     the Coulomb slip direction of each contact that slid ({ContactId: (3,)}), what its drift needs,
     where it ended (its contacts there are the next step's), the next step's :class:`StepTarget`, the
     last step's :class:`StepReport`, and the start-inside ramp's clock (s of its schedule done) and
-    held steps (in a row: steps it could not advance; :func:`_depenetrate`)."""
+    held steps (in a row: steps it could not advance; :func:`_depenetrate`), and whether the joint
+    speed bound held a joint in its last step."""
 
     theta: np.ndarray
     bodies: list
@@ -417,6 +418,7 @@ class SynthesisState:
     report: StepReport | None = None
     ramp_clock: float = 0.0
     ramp_holds: int = 0
+    ramp_bound: bool = False
 
 
 @dataclass
@@ -1017,7 +1019,9 @@ def solve_contact_lcp(
     opts = model.options
     c, nc = opts.friction_directions + 1, len(cs.ids)
     lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock, limits, model.options.lcp_solver)
-    AL, qL = limit_rows(limits, model.hand.limits, state.target.theta_r, mob.U.shape[1]) if limits else (None, None)
+    AL, qL = (
+        limit_rows(limits, _step_limits(model, state), state.target.theta_r, mob.U.shape[1]) if limits else (None, None)
+    )
     tau = np.zeros(len(limits))
     mu = _step_friction(cs, state.target)
     with model.clock.stage("assembly"):
@@ -1074,6 +1078,20 @@ class _Step:
     limits: tuple = ()  # the LimitIds whose torque held the hand (τ > 0)
 
 
+def _step_limits(model: SynthesisModel, state: SynthesisState) -> np.ndarray:
+    """(n, 2) the bounds on θ(k+1) of the step from ``state`` (θ(k) at its start, its target set): the
+    hand's limits; in a step of the start-inside ramp (hand contacts frictionless, :func:`_step_friction`)
+    also θ(k) ± ω h, the joint speed bound ``depenetration_speed`` as limits of the same LCP, so that the
+    step that pushes the hand out is an equilibrium within both (a box in joint space), not a longer
+    step scaled back along a straight line that can cut through a corner of the prop."""
+    if state.target.hand_friction or state.theta is None:
+        return model.hand.limits
+    reach = model.options.depenetration_speed * model.h
+    lo = np.maximum(model.hand.limits[:, 0], state.theta - reach)
+    hi = np.minimum(model.hand.limits[:, 1], state.theta + reach)
+    return np.column_stack([np.minimum(lo, hi), hi])
+
+
 def _solve(model, state, memory, cs, start) -> _Step:
     """Stages 2-4 over the contacts ``cs`` at the step's start, with the joint limits as LCP rows
     (:mod:`solver.limits`): the limits that held the last step and those the target θr passes start
@@ -1081,7 +1099,7 @@ def _solve(model, state, memory, cs, start) -> _Step:
     again (at most n times).  Without contacts the limit rows alone give θr clipped to the limits."""
     phibar = {b: free_velocity(model.bodies[b], state.bodies[b], model.h, model.gravity) for b in model.dynamic}
     mob, cone = assemble(model, state, memory, cs, start.pose, phibar, start.root_motion, start.motions)
-    hand_limits, n = model.hand.limits, model.hand.n
+    hand_limits, n = _step_limits(model, state), model.hand.n
     use_limits = model.options.joint_limits
     if cone is None:
         f, outcome, res = np.zeros((0, 3)), Outcome.SOLVED, None
@@ -1573,11 +1591,12 @@ def _ramping(model: SynthesisModel, before: SynthesisState, overlap: float) -> b
     overlap is > 0, or the step before's was (the step that closes it), or the step before was one of
     the ramp's and ended deeper than the tolerance inside a surface (the joint speed bound held it back:
     the ramp goes on, within the bound, until the hand is out, rather than the next step pushing it out
-    at any speed)."""
+    at any speed) or had a joint at the speed bound (the ramp goes on until the joints have caught up
+    with the equilibrium, rather than the first step after it snapping them there)."""
     if model.start_overlap <= 0 or before.target is None:
         return bool(model.start_overlap > 0 and overlap > 0)
     last = before.target
-    behind = not last.hand_friction and _end_depth(before) > model.options.penetration_tolerance
+    behind = not last.hand_friction and (_end_depth(before) > model.options.penetration_tolerance or before.ramp_bound)
     return bool(overlap > 0 or last.overlap > 0 or behind)
 
 
@@ -1609,7 +1628,11 @@ def _depenetrate(
 
     ``solved``: (state, worst outcome) of the step as solved; returns them as made plausible."""
     opts = model.options
-    (state, outcome), held = solved, False
+    (state, outcome), held, clock = solved, False, None
+    if outcome is Outcome.KEPT_PREVIOUS_FORCES and opts.joint_limits:
+        slower = _reachable_overlap(model, before, target, k, record)
+        if slower is not None:
+            (state, outcome), clock = slower
     if outcome is Outcome.KEPT_PREVIOUS_FORCES and opts.joint_limits:
         free = replace(model, options=replace(opts, joint_limits=False))
         state, outcome = _resolved_step(free, before, target, k, record)
@@ -1629,10 +1652,37 @@ def _depenetrate(
         s = bound / fastest
         theta = before.theta + s * dtheta
         state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
+    if clock is not None:  # the schedule waits where the joints could take the hand
+        held, s = clock <= before.ramp_clock, max(0.0, clock - before.ramp_clock) / model.h
     stalled = before.ramp_holds >= _ramp_steps(model)
     holds = before.ramp_holds if stalled else (before.ramp_holds + 1 if held else 0)
     advance = 0.0 if held or k == 0 else s * model.h
-    return replace(state, ramp_clock=before.ramp_clock + advance, ramp_holds=holds), outcome
+    bound_held = float(np.abs(state.theta - before.theta).max()) >= bound * (1 - 1e-6)
+    return replace(state, ramp_clock=before.ramp_clock + advance, ramp_holds=holds, ramp_bound=bound_held), outcome
+
+
+def _reachable_overlap(model: SynthesisModel, before: SynthesisState, target: StepTarget, k: int, record, iters=4):
+    """For a ramp step with no solution at the schedule's overlap δ (the joints cannot take the hand that
+    far out in one step within their limits and the speed bound, :func:`_step_limits`): the step solved
+    at the smallest overlap between δ and the hand's depth at the step's start for which it has one
+    (bisection, ``iters`` halvings), and the ramp's clock (s) at which the schedule allows that overlap;
+    None when even the depth at the start has none."""
+    deepest = _hand_allowance(model, before, np.inf)
+    lo, hi = target.overlap, deepest
+    if not hi > lo:
+        return None
+    best = _resolved_step(model, before, replace(target, overlap=hi), k, record)
+    if best[1] is Outcome.KEPT_PREVIOUS_FORCES:
+        return None
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        tried = _resolved_step(model, before, replace(target, overlap=mid), k, record)
+        if tried[1] is Outcome.KEPT_PREVIOUS_FORCES:
+            lo = mid
+        else:
+            hi, best = mid, tried
+    ramp = model.options.depenetration_time
+    return best, ramp * (1.0 - hi / model.start_overlap) if model.start_overlap > 0 else ramp
 
 
 def _end_depth(state: SynthesisState) -> float:

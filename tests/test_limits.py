@@ -85,8 +85,9 @@ def test_box_placements_that_wedged_the_ramp_are_resolved(hand, sample, place):
     """The two boxes held in the sample's fist whose ramp stalled with friction (Lemke ended on a ray step
     after step, the hand left 1.9 and 1.5 mm inside): over the first 200 frames no failed frame, every
     joint within its limits, no joint faster than ω h in the ramp nor 10° a frame after the first 25
-    frames, and every proxy out (<= 0.5 mm, trimesh's signed distance) once the ramp is over; beyond the
-    little finger's tip that is within the first 25 frames (the issue's bound)."""
+    frames, and every proxy out (<= 0.5 mm, trimesh's signed distance) after the first 25 frames (the
+    issue's bound; the box on the back of the palm was out only from frame 32 while the ramp scaled
+    its steps back along straight lines through a corner of the box)."""
     mesh = PROPS["box"]()
     T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, place)
     scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
@@ -99,25 +100,9 @@ def test_box_placements_that_wedged_the_ramp_are_resolved(hand, sample, place):
     assert np.degrees(steps[RAMP_FRAMES:]).max() <= 10.0
     world = mesh.copy()
     world.apply_transform(T_wb)
-    out_from = RAMP_FRAMES if place == "beyond the little finger's tip" else res.start_frames
     assert res.start_frames <= 40, res.start_frames
-    deepest = max(proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(out_from, 200, 2))
+    deepest = max(proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(RAMP_FRAMES, 200))
     assert deepest <= 5e-4, deepest
-
-
-@pytest.mark.xfail(strict=True, reason="issue 16: the box on the back of the palm is out after 34 frames, not 25")
-def test_the_box_on_the_back_of_the_palm_is_out_after_the_first_25_frames(hand, sample):
-    """The issue's bound for the placement that misses it: at frame 25 a little fingertip proxy is still
-    4.1 mm inside (the speed bound's scaled-back step took it through a corner of the box at frames
-    20-22); out (<= 0.5 mm) from frame 32."""
-    mesh = PROPS["box"]()
-    T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, "on the back of the palm")
-    res = solver.synthesize(
-        hand, sample, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]), frame_range=(0, 40)
-    )
-    world = mesh.copy()
-    world.apply_transform(T_wb)
-    assert max(proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(RAMP_FRAMES, 40)) <= 5e-4
 
 
 def test_a_palm_that_no_joint_can_move_out_of_a_box_is_reported_as_such(hand, sample):
