@@ -40,11 +40,15 @@ the grasp survey ``benchmarks/grasps.py`` has no snaps (README, Limitations).
 Start inside (the ramp).  When the first frame puts hand proxies up to d₀ > RAMP_MIN_DEPTH inside a body, every hand
 contact's separation is offset by the allowed overlap δ(t) = d₀ (1 − t / t_ramp) for t < t_ramp
 (0 after it): the surfaces grow back from where the hand starts to where they are, so the fingers
-are pushed out at d₀ / t_ramp at most (the depenetration rate) rather than in one step.  t is the
-ramp's own clock: it advances by s h in a step that the joint speed bound ω (DEPENETRATION_SPEED,
-``depenetration_speed``) scales back by s = ω h / max_j |Δθ_j| < 1, and not at all in a step held
-back because it had no solution (:func:`solver.synthesis._depenetrate`), so no joint turns faster than
-ω to resolve the overlap, and the ramp takes longer instead.
+are pushed out at d₀ / t_ramp at most (the depenetration rate) rather than in one step.  In the
+ramp's steps the joint speed bound ω (DEPENETRATION_SPEED, ``depenetration_speed``) bounds θ(k+1) to
+θ(k) ± ω h as limit rows of the step's LCP, beside the joint limits (a box in joint space,
+:func:`solver.synthesis._step_limits`).  t is the ramp's own clock: it advances by h in a step solved
+at the schedule's overlap; a step with no solution there is solved at the smallest overlap between
+it and the hand's depth that has one, and the clock moves to where the schedule allows that overlap
+(not at all in a step held back at the hand's depth, :func:`solver.synthesis._depenetrate`), so no
+joint turns faster than ω to resolve the overlap, and the ramp takes longer instead.  The ramp goes
+on while the hand is still inside or a joint was at the speed bound in its last step.
 """
 
 from __future__ import annotations

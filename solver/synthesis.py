@@ -1613,7 +1613,10 @@ def _depenetrate(
     """A step of the start-inside ramp (``state``, from ``before`` towards ``target``), made plausible:
 
     1. a step whose LCP has no solution at the schedule's overlap (the fingers cannot be pushed out that
-       far in one step within their joint limits, as linearised where the step starts) is solved again
+       far in one step within their joint limits and the speed bound, :func:`_step_limits`, as
+       linearised where the step starts) is solved at the smallest overlap that has a solution
+       (:func:`_reachable_overlap`; the clock moves to where the schedule allows it); if even the hand's
+       depth has none, it is solved again
        without the limit rows and its θ(k+1) clipped to the limits (the limit-free push out, projected
        onto the joints' ranges; a held step if the limits kept it from the schedule's overlap); if that
        has no solution either, it is solved with the hand kept no deeper than it is (δ = inf in
@@ -1621,10 +1624,10 @@ def _depenetrate(
        the hand stays where it was (no snap; the frame is a failed frame);
        after as many steps held back in a row as the schedule has (:func:`_ramp_steps`) it is stalled:
        the hand is kept no deeper than it is from then on, and the run reports what was left inside;
-    2. no joint turns faster than ``depenetration_speed`` ω (rad/s): a step with max_j |θ_j(k+1) − θ_j(k)|
-       > ω h is scaled back to θ(k) + s (θ(k+1) − θ(k)), s = ω h / max_j |Δθ_j| (every joint alike, along
-       the step's own direction, so within the limits as both ends are), and the clock advances by s h
-       instead of h: the ramp waits for the joints.
+    2. no joint turns faster than ``depenetration_speed`` ω (rad/s): a step (of the limit-free fallback)
+       with max_j |θ_j(k+1) − θ_j(k)| > ω h is scaled back to θ(k) + s (θ(k+1) − θ(k)),
+       s = ω h / max_j |Δθ_j| (every joint alike, along the step's own direction, so within the limits
+       as both ends are), and the clock advances by s h instead of h: the ramp waits for the joints.
 
     ``solved``: (state, worst outcome) of the step as solved; returns them as made plausible."""
     opts = model.options
