@@ -266,12 +266,51 @@ def _shell(V, F, thickness):
     return np.concatenate([V + n, V - n]), np.concatenate([F, F[:, ::-1] + nv, walls])
 
 
+CAP_FRACTION = 0.10  # an open mesh whose holes' caps add at most this share of its area is closed (a cup
+# 8 cm across and 10 cm tall: its mouth adds 17 %, so it stays open; Suzanne's eye sockets and eyes: 4.7 %)
+
+
+def _cap_holes(V, F):
+    """(V', F', number of holes, the caps' share of the surface area) with every boundary loop of
+    (V, F) capped by a fan of triangles around the loop's centroid (wound against the loop's faces, so
+    the orientation stays consistent); None when the boundary is not a set of simple loops (a vertex
+    with other than one boundary edge leaving it, as its faces run them)."""
+    directed = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
+    _, counts, inv = _edges(F)
+    a, b = directed[counts[inv] == 1].T
+    if len(np.unique(a)) != len(a) or set(a.tolist()) != set(b.tolist()):
+        return None
+    after = dict(zip(a.tolist(), b.tolist()))
+    loops, seen = [], set()
+    for start in a.tolist():
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen:
+            seen.add(v)
+            loop.append(v)
+            v = after[v]
+        if v != start:
+            return None
+        loops.append(loop)
+    Vs, Fs = [V], [F]
+    for loop in loops:
+        c = len(V) + len(Vs) - 1
+        Vs.append(V[loop].mean(axis=0, keepdims=True))
+        Fs.append(np.array([(after[v], v, c) for v in loop]))
+    V2, F2 = np.concatenate(Vs), np.concatenate(Fs)
+    area = np.linalg.norm(np.cross(V2[F2[:, 1]] - V2[F2[:, 0]], V2[F2[:, 2]] - V2[F2[:, 0]]), axis=1) / 2
+    return V2, F2, len(loops), float(area[len(F) :].sum() / area.sum())
+
+
 def clean_mesh(V, F, name, thickness=SHELL_THICKNESS):
     """A triangle mesh (V (N, 3), F (M, 3), metres) as the solver needs it (solver.contact.check_mesh)
     -> (V', F', issues naming ``name``): coincident vertices merged; zero-area, duplicate and flipped
-    duplicate triangles dropped; unused (loose) vertices dropped; a closed mesh whose normals point
-    inward flipped; an open surface (a sheet, or a two-sided sheet made of a face and its flipped copy)
-    made a closed shell ``thickness`` thick, so it is a contact surface from both sides."""
+    duplicate triangles dropped; unused (loose) vertices dropped; an open mesh whose holes are small
+    (simple boundary loops whose caps add at most CAP_FRACTION to its area, e.g. Suzanne's eye sockets)
+    closed by capping them (:func:`_cap_holes`); a closed mesh whose normals point inward flipped; any
+    other open surface (a sheet, or a two-sided sheet made of a face and its flipped copy) made a closed
+    shell ``thickness`` thick, so it is a contact surface from both sides."""
     V, F = np.asarray(V, float).reshape(-1, 3), np.asarray(F, np.int64).reshape(-1, 3)
     issues, fixed = [], []
     if len(V) == 0 or len(F) == 0:
@@ -303,6 +342,15 @@ def clean_mesh(V, F, name, thickness=SHELL_THICKNESS):
     if fixed:
         issues.append(f"mesh {name!r} cleaned for the solver (not in your mesh): {', '.join(fixed)}")
     _, counts, _ = _edges(F)
+    if not np.all(counts == 2):
+        capped = _cap_holes(V, F)
+        if capped is not None and capped[3] <= CAP_FRACTION and np.all(_edges(capped[1])[1] == 2):
+            V, F, holes, share = capped
+            counts = np.full(1, 2)
+            issues.append(
+                f"mesh {name!r} has {holes} small hole(s) (their caps add {100 * share:.1f} % to its area): "
+                f"closed for the solver, a solid"
+            )
     if np.all(counts == 2):
         if _signed_volume(V, F) < 0:
             F = F[:, ::-1].copy()

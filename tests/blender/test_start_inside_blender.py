@@ -1,0 +1,79 @@
+"""Issue 16's must-show in Blender: the shipped sample resimulated against Suzanne placed so that the
+captured start pose is 2 cm inside her.  Judged by what the viewport shows: the joint angles read back
+from the evaluated pose bones (convert.pose_to_angles, the inverse of the bake), and the evaluated proxy
+spheres against Suzanne's evaluated world mesh (mathutils BVHTree, test_animated_props_blender's judge),
+never by the solver's report."""
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import scenes as sc  # noqa: E402
+from mathutils import Matrix  # noqa: E402
+from test_animated_props_blender import MM, mesh_depth, suzanne  # noqa: E402
+
+from icap_addon import convert, ownership, rig  # noqa: E402
+
+RAMP_S = 25 / 500  # the issue's "first 25 frames" at 500 Hz, in seconds
+
+
+def _place_overlapping(monkey, hand, frame, depth, direction=(0.0, 0.0, -1.0)):
+    """Move ``monkey`` along ``direction`` from the hand's proxy centroid at ``frame`` until the deepest
+    proxy sphere is ``depth`` (m) inside her (bisection on the offset, the viewport judge)."""
+    bpy.context.scene.frame_set(frame)
+    c, r = sc.spheres(hand)
+    base, u = c.mean(axis=0), np.asarray(direction) / np.linalg.norm(direction)
+    judge = mesh_depth(monkey)
+    lo, hi = 0.0, 0.15
+    for _ in range(30):
+        d = 0.5 * (lo + hi)
+        M = np.array(monkey.matrix_world)
+        M[:3, 3] = base + d * u
+        monkey.matrix_world = Matrix(M.tolist())
+        bpy.context.view_layer.update()
+        lo, hi = (d, hi) if judge(c, r).max() > depth else (lo, d)
+    return judge(c, r).max()
+
+
+def _viewport_angles(hand, model, frames):
+    """(K, n) joint angles of the evaluated pose at each scene frame (pose_to_angles on matrix_basis)."""
+    groups = convert.bone_groups(model)
+    bases = {b: [] for b, _ in groups}
+    for f in frames:
+        bpy.context.scene.frame_set(int(f))
+        for b, _ in groups:
+            bases[b].append(np.array(hand.pose.bones[b].matrix_basis))
+    rests = {b: np.array(hand.data.bones[b].matrix_local) for b, _ in groups}
+    theta, _, _ = convert.pose_to_angles(model, groups, {b: np.array(v) for b, v in bases.items()}, rests)
+    return theta
+
+
+def test_the_sample_against_suzanne_overlapping_its_start_by_2_cm(empty_scene):
+    """Every joint within its limits (0.5°) at every keyed frame; after the first 25 frames of 500 Hz no
+    proxy sphere deeper than 0.5 mm inside Suzanne; and the capture itself does go 2 cm into her."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    capture = ownership.capture_action(hand)
+    start = int(np.floor(capture.frame_range[0]))
+    monkey = suzanne(0.08)
+    placed = _place_overlapping(monkey, hand, start, 0.02)
+    assert abs(placed - 0.02) < 1e-4, placed
+    sc.activate(hand, monkey)
+    assert bpy.ops.icap.resimulate() == {"FINISHED"}
+    resim = hand.animation_data.action
+    assert resim is not capture
+    frames = sc.frames_of(resim)
+    model = rig.hand_model(hand)
+    theta = _viewport_angles(hand, model, frames)
+    lo, hi = model.limits.T
+    beyond = np.degrees(np.maximum(theta - hi, lo - theta)).max()
+    fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    after = frames[frames >= start + RAMP_S * fps]
+    depths = sc.over_frames(hand, after, mesh_depth(monkey))
+    print(
+        f"Suzanne 2 cm over the start: joints at most {beyond:.3f} deg beyond a limit over {len(frames)} frames; "
+        f"deepest after {RAMP_S * 1e3:.0f} ms {depths.max() / MM:.3f} mm over {len(after)} frames"
+    )
+    assert beyond <= 0.5
+    assert depths.max() <= 0.5 * MM, f"a proxy sphere is {depths.max() / MM:.2f} mm inside Suzanne"
