@@ -161,7 +161,8 @@ class SynthesisResult:
     the start, NOT resolved: <l> mm still inside at the end)" when the ramp could not push the hand out,
     with the proxies, frames and joints at their limits in ``issues``), ω ``depenetration_speed`` and
     a = ω h the most any joint turned in a step of the ramp, x the largest
-    of ``deviation`` and its joint, y the largest ``joint_step`` after the ramp's frames, e the largest
+    of ``deviation`` and its joint, y the largest ``joint_step`` after the ramp's frames (over the
+    whole run when the ramp did not end: then "<y>°/frame (in the unresolved ramp)"), e the largest
     ``theta_err``."""
 
     times: np.ndarray
@@ -1829,11 +1830,12 @@ def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int
     dev = record.deviation
     worst = int(dev.argmax())
     start_note, start_issues = _start_report(record, sim, state, ramp)
+    steps_from, in_ramp = (after, "") if after < T else (1, " (in the unresolved ramp)")
     msg = (
         f"{T} frames ({record.steps} steps), {len(failed)} failed frames{listed}; max penetration "
         f"{later * 1e3:.3f} mm after the start{start_note}, max deviation {np.degrees(dev[worst]):.3g}° "
         f"({sim.hand.names[worst]}, the largest |θ − θr|), max joint step "
-        f"{np.degrees(record.joint_step[after:].max(initial=0.0)):.3g}°/frame, eq. 7 error "
+        f"{np.degrees(record.joint_step[steps_from:].max(initial=0.0)):.3g}°/frame{in_ramp}, eq. 7 error "
         f"{np.degrees(record.theta_err.max()):.3g}°, {record.corrections} corrected steps"
     )
     issues = []

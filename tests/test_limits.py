@@ -120,6 +120,9 @@ def test_a_palm_that_no_joint_can_move_out_of_a_box_is_reported_as_such(hand, sa
     scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
     res = solver.synthesize(pinned, sample, scene, frame_range=(0, 40))
     assert not res.failed_frames and "NOT resolved" in res.message, res.message
+    said = re.search(r"max joint step ([\d.]+)°/frame \(in the unresolved ramp\)", res.message)
+    assert said and float(said.group(1)) == pytest.approx(np.degrees(res.joint_step.max()), rel=2e-3), res.message
+    assert res.joint_step.max() > 0
     (note,) = [s for s in res.issues if "no joint can move them out" in s]
     palm = [p for p, link in enumerate(hand.proxy_links) if hand.names[link].startswith("palm")]
     named = [int(p) for p in re.search(r"^proxies \[([\d, ]+)\]", note).group(1).split(",")]
