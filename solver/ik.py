@@ -568,16 +568,15 @@ def _repair_slides(st, tol, passes=2):
         _sweep_back(st, land, np.maximum(np.r_[0, land[:-1]], land - st.lane_len))  # spans do not overlap
 
 
-def _sweep_back(st, land, lo, smooth_only=False):
+def _sweep_back(st, land, lo, per_chain=False):
     """Re-solve the frames ``lo[i] .. land[i] − 1`` of each span backwards in time, warm-started from
     the frames after them, and keep a span where its cost (over the markers both solves used) is at
-    most ``seam_cost`` × the old one;
-    ``smooth_only``: and only where it then joins the frame after it within ``seam_tol``, the frames
-    before it no worse than before (or within ``seam_tol``), and has no jump inside larger than the
-    old span had (:func:`_entry_jump`)."""
+    most ``seam_cost`` × the old one; ``per_chain``: keep the re-solve finger by finger where it is
+    the smoother one (:func:`_keep_smoother_chains`)."""
     spans = [np.arange(a, b) for a, b in zip(lo, land)]
     frames = np.concatenate(spans)
-    inside, entry = _largest_jumps(st, [f[1:] for f in spans]), _entry_jump(st, lo)
+    chains = [(rows, joints) for rows, joints, _ in _chains(st)]
+    before = _span_jumps(st, spans, chains) if per_chain else None
     keys = ("theta", "root", "cost", "used", "res")
     old = {k: getattr(st, k)[frames].copy() for k in keys}
     st.used[frames] = st.seen[frames]
@@ -585,41 +584,87 @@ def _sweep_back(st, land, lo, smooth_only=False):
         idx = land - 1 - i
         idx = idx[idx >= lo]
         _step(st, idx, idx + 1, np.minimum(idx + 2, st.T - 1))
-    rough = np.zeros(len(spans), bool)
-    if smooth_only:
-        tol = st.opts["seam_tol"]
-        rough = (
-            (_largest_jumps(st, [f[1:] for f in spans]) > inside)
-            | (_entry_jump(st, lo) > np.maximum(entry, tol))
-            | (_entry_jump(st, land) > tol)
-        )
+    after = _span_jumps(st, spans, chains) if per_chain else None
     at = 0
-    for f, r in zip(spans, rough):
+    for i, f in enumerate(spans):
         sel = slice(at, at + len(f))
         at += len(f)
-        both = old["used"][sel] & st.used[f]  # the costs compared over the markers both solves used
-        new, was = np.sum(st.res[f] ** 2 * both), np.sum(old["res"][sel] ** 2 * both)
-        if r or new > st.opts["seam_cost"] * was + 1e-10 * len(f):
-            for k in keys:
-                getattr(st, k)[f] = old[k][sel]
+        was = {k: v[sel] for k, v in old.items()}
+        if per_chain:
+            _keep_smoother_chains(st, f, was, chains, before[i], after[i])
+        elif _span_cost(st.res[f], st.used[f], was) > st.opts["seam_cost"] * _span_cost(was["res"], was["used"], was):
+            _restore(st, f, was)
 
 
-def _largest_jumps(st, spans):
-    """(S,) the largest :func:`_entry_jump` at the frames of each span."""
-    jumps = _entry_jump(st, np.concatenate(spans))
-    at = np.cumsum([0] + [len(f) for f in spans])
-    return np.array([jumps[a:b].max(initial=0.0) for a, b in zip(at[:-1], at[1:])])
+def _span_cost(res, used, was, rows=slice(None)):
+    """Σ of squared marker residuals ``res`` (F, m) over ``rows``, counting the markers both the solve
+    with ``used`` and the old one (``was["used"]``) used (+ a floor of 1e-10 m² a frame)."""
+    both = (used & was["used"])[:, rows]
+    return float(np.sum(res[:, rows] ** 2 * both)) + 1e-10 * len(res)
 
 
-def _entry_jump(st, frames):
-    """(F,) largest change of a determined joint at each of ``frames`` against the extrapolation of
-    the two frames before it (rad); 0 where there are not two."""
+def _restore(st, f, was):
+    for k, v in was.items():
+        getattr(st, k)[f] = v
+
+
+def _keep_smoother_chains(st, f, was, chains, before, after):
+    """Of the backward re-solve of span f, keep each finger chain's joints where that chain fits as
+    well (``seam_cost``), joins the frame after the span within ``seam_tol``, and jumps no more at the
+    span's first frame and inside it than before (or within ``seam_tol``); the other chains, the shared
+    joints and the root stay as they were, unless every chain is kept.  before/after (C, 3): each
+    chain's largest jump inside the span, at its first frame and at the frame after it (rad,
+    :func:`_span_jumps`).  The mixture is kept only if the span's whole cost passes ``seam_cost``."""
+    tol, factor = st.opts["seam_tol"], st.opts["seam_cost"]
+    new_res, new_used = st.res[f].copy(), st.used[f].copy()
+    keep = [
+        _span_cost(new_res, new_used, was, rows) <= factor * _span_cost(was["res"], was["used"], was, rows)
+        and a[0] <= max(b[0], tol)
+        and a[1] <= max(b[1], tol)
+        and a[2] <= tol
+        for (rows, _), b, a in zip(chains, before, after)
+    ]
+    if all(keep):
+        if _span_cost(new_res, new_used, was) > factor * _span_cost(was["res"], was["used"], was):
+            _restore(st, f, was)
+        return
+    theta, used = was["theta"].copy(), was["used"].copy()
+    for (rows, joints), k in zip(chains, keep):
+        if k:
+            theta[:, joints], used[:, rows] = st.theta[f][:, joints], new_used[:, rows]
+    _restore(st, f, was)
+    if any(keep):
+        e = _evaluate(st.prob, st.target[f], used, theta, was["root"])[3]
+        d2 = np.einsum("tkc,tkc->tk", e, e)
+        if _span_cost(np.sqrt(d2), used, was) <= factor * _span_cost(was["res"], was["used"], was):
+            st.theta[f], st.used[f], st.cost[f], st.res[f] = theta, used, d2.sum(axis=1), np.sqrt(d2)
+
+
+def _span_jumps(st, spans, chains):
+    """(S, C, 3): per span and finger chain, the chain's largest :func:`_entry_jump` inside the span
+    (after its first frame), at its first frame, and at the frame after it."""
+    out = np.zeros((len(spans), len(chains), 3))
+    for i, f in enumerate(spans):
+        inner, first, exit_ = f[1:], f[:1], np.array([min(f[-1] + 1, st.T - 1)])
+        for c, (_, joints) in enumerate(chains):
+            out[i, c] = (
+                _entry_jump(st, inner, joints).max(initial=0.0),
+                _entry_jump(st, first, joints)[0],
+                _entry_jump(st, exit_, joints)[0],
+            )
+    return out
+
+
+def _entry_jump(st, frames, joints=None):
+    """(F,) largest change of the determined joints (or of ``joints``) at each of ``frames`` against the
+    extrapolation of the two frames before it (rad); 0 where there are not two."""
+    cols = ~st.prob.held if joints is None else joints
     out = np.zeros(len(frames))
     ok = frames >= 2
     if ok.any():
         j = frames[ok]
-        pred = 2 * st.theta[j - 1] - st.theta[j - 2]
-        out[ok] = np.abs(st.theta[j] - pred)[:, ~st.prob.held].max(axis=1)
+        pred = 2 * st.theta[j - 1][:, cols] - st.theta[j - 2][:, cols]
+        out[ok] = np.abs(st.theta[j][:, cols] - pred).max(axis=1, initial=0.0)
     return out
 
 
@@ -648,7 +693,8 @@ def _seams(st, passes=4):
         lanes = bad
     left = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]
     if len(left):  # the lane before may be the one on another branch: sweep it back from this one
-        _sweep_back(st, st.starts[left], st.starts[left - 1], smooth_only=True)
+        for k in left[::-1]:  # the latest first: a lane before is swept back from one already mended
+            _sweep_back(st, st.starts[k : k + 1], st.starts[k - 1 : k], per_chain=True)
 
 
 def _report_seams(st):
