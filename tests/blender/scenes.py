@@ -179,3 +179,16 @@ def snapshot():
         "markers": sorted((m.name, m.frame) for m in s.timeline_markers),
         "icap": {k: str(getattr(s.icap, k)) for k in s.icap.bl_rna.properties.keys() if k != "rna_type"},
     }
+
+
+def pose_randomly(obj, model, rng):
+    """Set ``obj``'s pose bones to joint angles drawn uniformly within ``model``'s limits (the bake's
+    bone quaternions); -> (θ (n,), the bone groups)."""
+    from icap_addon import convert
+
+    groups = convert.bone_groups(model)
+    theta = rng.uniform(model.limits[:, 0], model.limits[:, 1])
+    for bone, q in convert.bone_quaternions(model, groups, theta[None]).items():
+        obj.pose.bones[bone].rotation_quaternion = q[0]
+    bpy.context.view_layer.update()
+    return theta, groups

@@ -8,6 +8,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+import scenes as sc  # noqa: E402
 from bind_rigs import BODY, SAMPLE, build_armature, judge, keyed_bones, preset_names, run_pipeline, take_frames  # noqa: E402
 
 import solver  # noqa: E402
@@ -78,11 +79,7 @@ def test_bound_rig_pose_matches_the_solver_kinematics(empty_scene):
         bpy.context.view_layer.objects.active = obj
         assert bpy.ops.icap.bind_armature() == {"FINISHED"}
         model = rig.hand_model(obj)
-        groups = convert.bone_groups(model)
-        theta = rng.uniform(model.limits[:, 0], model.limits[:, 1])
-        for bone, q in convert.bone_quaternions(model, groups, theta[None]).items():
-            obj.pose.bones[bone].rotation_quaternion = q[0]
-        bpy.context.view_layer.update()
+        theta, groups = sc.pose_randomly(obj, model, rng)
         frames = solver.forward_kinematics(model, theta)
         for bone, js in groups:
             np.testing.assert_allclose(

@@ -5,6 +5,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+import scenes as sc  # noqa: E402
+
 import solver  # noqa: E402
 from icap_addon import convert, rig  # noqa: E402
 
@@ -59,11 +61,7 @@ def test_add_hand_with_sphere_empties_puts_them_on_the_proxies_at_any_pose(empty
     assert bpy.ops.icap.add_hand(proxy_meshes=False) == {"FINISHED"}
     obj = bpy.context.active_object
     model = solver.default_hand()
-    groups = convert.bone_groups(model)
-    theta = rng.uniform(model.limits[:, 0], model.limits[:, 1])
-    for bone, q in convert.bone_quaternions(model, groups, theta[None]).items():
-        obj.pose.bones[bone].rotation_quaternion = q[0]
-    bpy.context.view_layer.update()
+    theta, _ = sc.pose_randomly(obj, model, rng)
     frames = solver.forward_kinematics(model, theta)
     for k, s in enumerate(model.proxies):
         e = bpy.data.objects[f"{obj.name} proxy {k:02d}"]
