@@ -20,8 +20,8 @@ SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)]
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
 # The 0.16 m subject: the lane of frames 1216-1279 starts inside the swapped labels and its fresh
 # solve puts the little finger on the other MCP/PIP branch (12°/100° where the truth has 40°/55°); the
-# seam at 1280 stays (the lane swept back from it is refused for the little finger: it jumps more inside, in the swap), and
-# the smoothing pass turns the finger over six frames, 12.5° in one.
+# seam at 1280 stays (the lane swept back from it is refused for the little finger: it jumps more
+# inside, in the swap), and the smoothing pass turns the finger over six frames, 12.5° in one.
 UNMET = {("jumps", 0.16): "little finger on another branch for the lane 1216-1279 (12.5 deg at 1279)"}
 
 

@@ -75,11 +75,7 @@ def test_posed_rig_matches_solver_forward_kinematics(empty_scene, rng):
     bpy.ops.icap.add_hand()
     obj = bpy.context.active_object
     model = rig.hand_model(obj)
-    groups = convert.bone_groups(model)
-    theta = rng.uniform(model.limits[:, 0], model.limits[:, 1])
-    for bone, q in convert.bone_quaternions(model, groups, theta[None]).items():
-        obj.pose.bones[bone].rotation_quaternion = q[0]
-    bpy.context.view_layer.update()
+    theta, groups = sc.pose_randomly(obj, model, rng)
     mats = {b: np.array(obj.pose.bones[b].matrix) for b, _ in groups}
     frames = solver.forward_kinematics(model, theta)
     for link, T in convert.link_frames_from_bones(model, groups, mats).items():
