@@ -1895,8 +1895,9 @@ def synthesize(
     are pushed out at d₀ / depenetration_time at most (reported in ``issues`` and ``message``).
     depenetration_speed ω (rad/s, default ``solver.limits.DEPENETRATION_SPEED`` = 40 rad/s, about the
     fastest voluntary finger motion: 4.6° a step at 500 Hz): while the ramp resolves a start inside, no
-    joint turns faster than ω; a step that would is scaled back to it and the ramp waits (it then takes
-    more than depenetration_time: ``start_frames``).  A ramp step with no solution is held back (the hand
+    joint turns faster than ω (θ(k) ± ω h are limit rows of the ramp's steps); where the schedule asks
+    more, the ramp waits (it then takes more than depenetration_time: ``start_frames``), and it goes on
+    while a joint is at that bound.  A ramp step with no solution is held back (the hand
     kept no deeper than it is, no snap); held back for as many steps in a row as the ramp has, the ramp
     is stalled and ``issues`` says what it left inside (e.g. a body the hand cannot leave within its
     joint limits).
