@@ -325,7 +325,9 @@ class ICAP_OT_resimulate(bpy.types.Operator):
     def _finish(self, run):
         for issue in run.issues:
             self.report({"WARNING"}, f"iCap: {issue}")
-        self.report({"WARNING"} if run.result.failed_frames else {"INFO"}, f"iCap: {run.result.message}")
+        self.report(
+            {"WARNING"} if run.result.failed_frames else {"INFO"}, f"iCap: {run.result.message}{run.scene_note}"
+        )
         return {"FINISHED"}
 
     def execute(self, context):

@@ -98,6 +98,7 @@ class ICAP_PT_resimulate(_Panel, bpy.types.Panel):
             "compliance_scale",
             "substeps",
             "response_time",
+            "depenetration_time",
             "frame_start",
             "frame_end",
         ):

@@ -92,6 +92,19 @@ class ICapSettings(bpy.types.PropertyGroup):
         precision=3,
         step=0.1,
     )
+    depenetration_time: bpy.props.FloatProperty(
+        name="Depenetration Time",
+        description=(
+            "When the captured start pose is inside a prop, the time in seconds over which the fingers are "
+            "pushed out (no joint faster than 40 rad/s, so it may take longer). 0.04 s is under one frame "
+            "at 24 fps: raise it to a few frames to see the hand come out rather than pop"
+        ),
+        default=0.04,
+        min=0.002,
+        max=2.0,
+        precision=3,
+        step=1,
+    )
 
 
 classes = (ICapJoint, ICapBoneRow, ICapSettings)

@@ -549,14 +549,16 @@ def _animated_take(scene, obj, model, bones, source, frames, tm):
 @dataclass
 class Resimulation:
     """What :func:`resimulate` did: the solver's result, the bodies it collided with, the sample range
-    (s0, s1) of the trajectory, its scene frames, and issues (the result's, meshes cleaned, props made
-    Animated, coarse moving meshes)."""
+    (s0, s1) of the trajectory, its scene frames, issues (the result's, meshes cleaned, props made
+    Animated, coarse moving meshes), and the run's frame figures on the scene's clock (the solver's
+    message counts capture samples: :func:`scene_note`)."""
 
     result: solver.SynthesisResult
     bodies: list
     frames: tuple
     issues: list = field(default_factory=list)
     key_frames: np.ndarray = None
+    scene_note: str = ""
 
 
 @dataclass
@@ -763,6 +765,7 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
         "substeps": settings.substeps,
         "friction": settings.friction,
         "response_time": settings.response_time,
+        "depenetration_time": settings.depenetration_time,
     }
     job = ResimJob(
         obj,
@@ -821,6 +824,7 @@ def run_resimulation(job, on_frame=None, cancel=None) -> solver.SynthesisResult:
         compliance_scale=o["compliance_scale"],
         substeps=o["substeps"],
         response_time=o["response_time"],
+        depenetration_time=o["depenetration_time"],
         frame_range=job.span,
         on_frame=progress,
     )
@@ -912,10 +916,43 @@ def write_resimulation(context, job, res) -> Resimulation:
                 issues.append(f"{m.name!r}: Rigid Body set to Animated to play iCap's motion back (Clear restores it)")
             _write_prop(job, m, M0, res.body_poses[:, i], frames, at)
     obj = job.obj
-    obj["icap_failed_frames"] = [int(f) for f in res.failed_frames]
+    obj["icap_failed_frames"] = _scene_frames(job, res.failed_frames)
     _failed_markers(context.scene, obj, job.timing, job.times, res.failed_frames)
     issues += _coarse_meshes(job.bodies) + list(res.issues)
-    return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames)
+    return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames, scene_note=scene_note(job, res))
+
+
+def _scene_frames(job, samples):
+    """The scene frames (sorted, each once) that the capture samples ``samples`` fall on."""
+    return sorted({int(round(float(job.timing.frames(job.times[f])))) for f in samples})
+
+
+def scene_note(job, res) -> str:
+    """The run's frame figures on the scene's clock: where the start-inside ramp ends (the scene frame
+    from which the hand is out, with the capture samples and milliseconds it took) and the scene frames
+    of failed steps; "" when there are neither."""
+    s0, s1 = job.span
+    parts = []
+    n = res.start_frames
+    if 0 < n < s1 - s0:
+        t = job.times[s0 + n] - job.times[s0]
+        frame, first = _scene_frames(job, [s0 + n])[0], _scene_frames(job, [s0])[0]
+        pop = (
+            ": the hand pops out between two frames, raise Depenetration Time to see it come out"
+            if frame - first <= 1
+            else ""
+        )
+        parts.append(
+            f"the start inside is resolved by scene frame {frame} ({n} capture samples, {t * 1e3:.0f} ms){pop}"
+        )
+    if res.failed_frames:
+        failed = _scene_frames(job, res.failed_frames)
+        parts.append(
+            f"failed steps on scene frames {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}"
+        )
+    if not parts:
+        return ""
+    return f"; in the scene ({job.timing.fps:g} fps): " + "; ".join(parts)
 
 
 def resimulate(context, obj, meshes, on_frame=None, cancel=None, wrist_from=None) -> Resimulation:

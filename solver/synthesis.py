@@ -1787,10 +1787,12 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
     since = f"from frame {int(stalled[0])} " if len(stalled) else ""
     limits = f"; at their limits: {', '.join(at_limit)}" if at_limit else ""
     return note, [
-        f"the trajectory starts {d0:.3f} mm inside a surface (first frame) and the hand cannot be pushed out "
-        f"of it: {since}no step moved it further out ({_ramp_steps(sim)} in a row had no solution within the "
-        f"joint limits), so proxies {inside.tolist()} (on {', '.join(hand.names[j] for j in links)}{limits}) "
-        f"are left inside, the hand kept no deeper than it is ({deepest:.3f} mm inside at the end); the rest "
+        f"the trajectory starts {d0:.3f} mm inside a surface (first frame) and the ramp found no way out of "
+        f"it: {since}no step moved the hand further out ({_ramp_steps(sim)} in a row had no solution within "
+        f"the joint limits as linearised where each step starts; a way out further away is not searched "
+        f"for: move the prop or the hand's start), so proxies {inside.tolist()} "
+        f"(on {', '.join(hand.names[j] for j in links)}{limits}) are left inside, the hand kept no deeper "
+        f"than it is ({deepest:.3f} mm inside at the end); the rest "
         f"of the hand is resimulated as usual ({bound})"
     ] + _pinned_note(sim, state, inside, since)
 

@@ -4,6 +4,8 @@ from the evaluated pose bones (convert.pose_to_angles, the inverse of the bake),
 spheres against Suzanne's evaluated world mesh (mathutils BVHTree, test_animated_props_blender's judge),
 never by the solver's report."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -77,3 +79,42 @@ def test_the_sample_against_suzanne_overlapping_its_start_by_2_cm(empty_scene):
     )
     assert beyond <= 0.5
     assert depths.max() <= 0.5 * MM, f"a proxy sphere is {depths.max() / MM:.2f} mm inside Suzanne"
+
+
+def _resimulate_against(hand, monkey, depenetration_time, capfd):
+    bpy.context.scene.icap.depenetration_time = depenetration_time
+    sc.activate(hand, monkey)
+    capfd.readouterr()
+    assert bpy.ops.icap.resimulate() == {"FINISHED"}
+    return hand.animation_data.action, capfd.readouterr().out
+
+
+def test_a_longer_depenetration_time_brings_the_hand_out_over_scene_frames(empty_scene, capfd):
+    """At 24 fps the default 40 ms ramp is under one scene frame: the hand pops out between two frames.
+    With Depenetration Time 0.25 s (six frames) the report names the scene frame from which the hand is
+    out, the viewport shows it out there (<= 0.5 mm) and still inside the frame before, and the largest
+    joint turn between two scene frames while it comes out is under half the pop's."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    start = int(np.floor(ownership.capture_action(hand).frame_range[0]))
+    monkey = suzanne(0.08)
+    _place_overlapping(monkey, hand, start, 0.02)
+    model = rig.hand_model(hand)
+    judge = mesh_depth(monkey)
+    turns, seen = {}, []
+    for ramp in (0.04, 0.25):
+        action, report = _resimulate_against(hand, monkey, ramp, capfd)
+        said = re.search(r"in the scene \(24 fps\): the start inside is resolved by scene frame (\d+)", report)
+        assert said, report
+        out = int(said.group(1))
+        assert ("raise Depenetration Time" in report) == (out - start <= 1), report
+        frames = np.arange(start, out + 1)
+        depths = sc.over_frames(hand, frames, judge).max(axis=1)
+        assert depths[-1] <= 0.5 * MM and depths[-2] > 0.5 * MM, (ramp, depths / MM)
+        turns[ramp] = np.degrees(np.abs(np.diff(_viewport_angles(hand, model, frames), axis=0)).max())
+        seen.append(
+            f"Depenetration Time {ramp} s: out from scene frame {out}, largest turn {turns[ramp]:.1f} deg a frame"
+        )
+    print("; ".join(seen))
+    assert out >= start + 5
+    assert turns[0.25] < 0.5 * turns[0.04], turns
