@@ -727,6 +727,20 @@ def _prop_paths(scene, meshes, bodies, worlds, tm, times, u):
     return out, issues
 
 
+def _rate_changed(scene, tm) -> list:
+    """The issue (a list of one str, or none) when the scene's frame rate is no longer the one the take
+    was keyed at: its keys stay on their frames (:mod:`timing`), so the take and its resimulation play
+    faster or slower than captured."""
+    fps = timing.scene_fps(scene)
+    if abs(fps - tm.fps) <= 1e-6 * tm.fps:
+        return []
+    return [
+        f"the scene runs at {fps:g} fps but the take was keyed at {tm.fps:g} fps: its keys (and the "
+        f"resimulation's) stay on their frames and play {fps / tm.fps:.3g}x as fast as captured; import it "
+        f"again to key it at {fps:g} fps"
+    ]
+
+
 def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
     """Read what a resimulation of ``obj`` against ``meshes`` needs from the scene: the trajectory
     (baked, with the animator's edits, or estimated afresh), the hand's world pose and scale over the
@@ -758,6 +772,7 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
     first = traj.issues[:1]  # the prior, or that the estimate was made now: said plainly
     issues = (first if (not tracks or first == [ESTIMATED_NOW]) else []) + issues
     issues += wrist.captured_start_issues(scene, obj, lab, bones, mode, tm, times, root_lab)
+    issues += _rate_changed(scene, tm)
     traj = solver.InteractionTrajectory(times=times, theta_r=traj.theta_r, compliance=traj.compliance, root=root)
     opts = {
         "friction_directions": settings.friction_directions,

@@ -118,3 +118,15 @@ def test_a_longer_depenetration_time_brings_the_hand_out_over_scene_frames(empty
     print("; ".join(seen))
     assert out >= start + 5
     assert turns[0.25] < 0.5 * turns[0.04], turns
+
+
+def test_a_scene_rate_changed_after_import_is_said(empty_scene, capfd):
+    """Keys stay on their frames when the scene's rate changes after Import (timing's anchor): 24 -> 60
+    fps plays the take 2.5 times as fast, and Resimulate says so with the figure."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    bpy.context.scene.render.fps, bpy.context.scene.render.fps_base = 60, 1.0
+    monkey = suzanne(0.08)
+    monkey.location = (1.0, 1.0, 1.0)  # far from the hand: no contact, a quick run
+    _, report = _resimulate_against(hand, monkey, 0.04, capfd)
+    assert "the scene runs at 60 fps but the take was keyed at 24 fps" in report and "2.5x as fast" in report, report
