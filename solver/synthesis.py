@@ -1647,7 +1647,8 @@ def _depenetrate(
     if outcome is Outcome.KEPT_PREVIOUS_FORCES:
         held = True
         hold = replace(target, overlap=_hand_allowance(model, before, np.inf))
-        state, outcome = _resolved_step(model, before, hold, k, record)
+        if hold.overlap != target.overlap:  # else the step as solved was this one (a stalled ramp)
+            state, outcome = _resolved_step(model, before, hold, k, record)
         if outcome is Outcome.KEPT_PREVIOUS_FORCES:  # the hand stays where it was
             state = replace(state, theta=before.theta.copy(), ahead=_ahead_at(model, before.theta, state), drift=None)
     dtheta = state.theta - before.theta
