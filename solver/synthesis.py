@@ -163,7 +163,7 @@ class SynthesisResult:
     a = ω h the most any joint turned in a step of the ramp, x the largest
     of ``deviation`` and its joint, y the largest ``joint_step`` after the ramp's frames (over the
     whole run when the ramp did not end: then "<y>°/frame (in the unresolved ramp)"), e the largest
-    ``theta_err``."""
+    ``theta_err`` over the same frames (a hand left inside a prop makes it large)."""
 
     times: np.ndarray
     theta: np.ndarray
@@ -1839,7 +1839,8 @@ def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int
         f"{later * 1e3:.3f} mm after the start{start_note}, max deviation {np.degrees(dev[worst]):.3g}° "
         f"({sim.hand.names[worst]}, the largest |θ − θr|), max joint step "
         f"{np.degrees(record.joint_step[steps_from:].max(initial=0.0)):.3g}°/frame{in_ramp}, eq. 7 error "
-        f"{np.degrees(record.theta_err.max()):.3g}°, {record.corrections} corrected steps"
+        f"{np.degrees(record.theta_err[steps_from:].max(initial=0.0)):.3g}°{in_ramp}, {record.corrections} "
+        f"corrected steps"
     )
     issues = []
     if failed:
