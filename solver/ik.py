@@ -21,7 +21,9 @@ Stages (a chain over one :class:`_State`):
    (a swapped label, a knock) is dropped before the solve; after it, a marker whose residual is far
    above the frame's median is dropped and the frame re-solved.  Both are listed and flag the frame.
 3. **seams**: a lane whose start leaves the extrapolation of the lane before it by more than
-   ``seam_tol`` is swept again from that lane's end and kept if it fits as well.
+   ``seam_tol`` is swept again from that lane's end and kept if it fits as well; where the seam stays,
+   the lane before is swept back from it and kept finger by finger where it is smoother and fits as
+   well (the lane before had taken another branch).
 4. **slides**: where the solution still jumps by more than ``seam_tol`` (it followed another local
    minimum until that one vanished), the frames before the jump are swept backwards from it and kept
    if they fit as well (forward–backward).
@@ -577,8 +579,7 @@ def _sweep_back(st, land, lo, per_chain=False):
     frames = np.concatenate(spans)
     chains = [(rows, joints) for rows, joints, _ in _chains(st)]
     before = _span_jumps(st, spans, chains) if per_chain else None
-    keys = ("theta", "root", "cost", "used", "res")
-    old = {k: getattr(st, k)[frames].copy() for k in keys}
+    old = {k: getattr(st, k)[frames].copy() for k in _SAVED}
     st.used[frames] = st.seen[frames]
     for i in range(int(np.max(land - lo, initial=0))):
         idx = land - 1 - i
@@ -596,6 +597,9 @@ def _sweep_back(st, land, lo, per_chain=False):
             _restore(st, f, was)
 
 
+_SAVED = ("theta", "root", "cost", "used", "res")  # what a re-sweep changes, kept to restore
+
+
 def _span_cost(res, used, was, rows=slice(None)):
     """Σ of squared marker residuals ``res`` (F, m) over ``rows``, counting the markers both the solve
     with ``used`` and the old one (``was["used"]``) used (+ a floor of 1e-10 m² a frame)."""
@@ -604,6 +608,7 @@ def _span_cost(res, used, was, rows=slice(None)):
 
 
 def _restore(st, f, was):
+    """Put the frames f of ``st`` back as ``was`` ({name in _SAVED: old values}) had them."""
     for k, v in was.items():
         getattr(st, k)[f] = v
 
@@ -675,21 +680,22 @@ def _seam_jump(st, lanes):
 
 def _seams(st, passes=4):
     """Re-sweep lanes whose start jumps against the lane before (another branch) from that lane's end;
-    keep the re-sweep where its lane cost is at most ``seam_cost`` × the old one (continuity wins ties)."""
+    keep the re-sweep where its lane cost (over the markers both solves used) is at most ``seam_cost`` ×
+    the old one (continuity wins ties).  A seam still left is mended the other way: the lane before is
+    swept back from it, finger by finger where smoother (:func:`_keep_smoother_chains`), the latest
+    seam first."""
     lanes = np.arange(1, len(st.starts))
     for _ in range(passes):
         bad = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]
         if not len(bad):
             return
-        frames = np.concatenate([np.arange(st.starts[k], min(st.starts[k] + st.lane_len, st.T)) for k in bad])
-        old = st.theta[frames].copy(), st.root[frames].copy(), st.cost[frames].copy(), st.used[frames].copy()
-        st.used[frames] = st.seen[frames]
+        spans = [np.arange(st.starts[k], min(st.starts[k] + st.lane_len, st.T)) for k in bad]
+        olds = [{k: getattr(st, k)[f].copy() for k in _SAVED} for f in spans]
+        st.used[np.concatenate(spans)] = st.seen[np.concatenate(spans)]
         _sweep(st, bad, warm=True)
-        for k in bad:
-            f = np.arange(st.starts[k], min(st.starts[k] + st.lane_len, st.T))
-            sel = np.isin(frames, f)
-            if st.cost[f].sum() > st.opts["seam_cost"] * old[2][sel].sum() + 1e-10 * len(f):
-                st.theta[f], st.root[f], st.cost[f], st.used[f] = (o[sel] for o in old)
+        for f, was in zip(spans, olds):
+            if _span_cost(st.res[f], st.used[f], was) > st.opts["seam_cost"] * _span_cost(was["res"], was["used"], was):
+                _restore(st, f, was)
         lanes = bad
     left = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]
     if len(left):  # the lane before may be the one on another branch: sweep it back from this one
