@@ -159,7 +159,8 @@ def _sensor_empties(context, obj, sensors):
 
 def _retire_previous_import(obj):
     """Before a re-import: the hand's own marker and sensor empties (and their actions) go; its old
-    capture action stays, owned, as "previous capture" (Clear removes it)."""
+    capture action stays, owned, as "previous capture" (Clear removes it).  (The hand's timeline
+    markers, the previous take's events and failed steps, go too: :func:`import_capture`.)"""
     for o in ownership.owned(obj, bpy.data.objects):
         if o.get(ownership.ROLE) in ("marker", "sensor"):
             bpy.data.objects.remove(o)
@@ -228,6 +229,7 @@ def import_capture(
         take.issues.append(f"{obj.name!r} re-made to the subject's hand: bones, proxies and skin (Undo restores it)")
     take.issues.extend(wrist.captured_start_issues(scene, obj, model, bones, mode, tm, times, ik.root))
     _retire_previous_import(obj)
+    ownership.remove_markers(scene, obj)  # the previous take's contact events and failed steps
     _remember_hand(obj)
     _key_take(scene, obj, model, bones, mode, tm, times, ik.theta, ik.root, frames, every)
     if markers:
@@ -498,6 +500,7 @@ def interaction_from_animation(context, obj) -> solver.InteractionTrajectory:
     times = tm.times(frames)
     theta, root, mode = _animated_take(scene, obj, model, bones, source, frames, tm)
     _retire_previous_import(obj)
+    ownership.remove_markers(scene, obj)  # the previous take's contact events and failed steps
     _remember_hand(obj)
     ad = obj.animation_data
     slot, playing = ad.action_slot, ad.action is not None

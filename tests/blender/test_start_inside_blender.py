@@ -130,3 +130,19 @@ def test_a_scene_rate_changed_after_import_is_said(empty_scene, capfd):
     monkey.location = (1.0, 1.0, 1.0)  # far from the hand: no contact, a quick run
     _, report = _resimulate_against(hand, monkey, 0.04, capfd)
     assert "the scene runs at 60 fps but the take was keyed at 24 fps" in report and "2.5x as fast" in report, report
+
+
+def test_a_second_import_takes_the_first_takes_timeline_markers_away(empty_scene):
+    """Estimate marks the take's contact events on the timeline; importing another take onto the hand
+    removes the hand's markers of the first (the user's own markers stay), and Estimate marks the new."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    empty_scene.timeline_markers.new("my note", frame=3)
+    first = sorted(m.name for m in empty_scene.timeline_markers if m.name.startswith("icap "))
+    assert first
+    sc.activate(hand)
+    assert bpy.ops.icap.import_capture(filepath=str(sc.SAMPLE)) == {"FINISHED"}
+    names = [m.name for m in empty_scene.timeline_markers]
+    assert not [n for n in names if n.startswith("icap ")] and "my note" in names, names
+    assert bpy.ops.icap.estimate() == {"FINISHED"}
+    assert sorted(m.name for m in empty_scene.timeline_markers if m.name.startswith("icap ")) == first
