@@ -316,3 +316,37 @@ def test_bvh_non_finite_motion_names_the_frame(tmp_path, bad):
     hand_bvh(path, 0.01, rows=["0 0 0 0 0 0 10 0 0 5 0 0", f"0 0 0 0 0 0 20 0 {bad} 5 0 0"])
     with pytest.raises(IcapError, match=f"nan.bvh: frame 2 has a non-finite value \\('{bad}' in column 9\\)"):
         solver.read_capture(path)
+
+
+def _chain_bvh(path, names_and_lengths, unit_scale):
+    """A BVH of one chain of joints along +y, each offset its length (m) in units of ``unit_scale`` m."""
+    s = 1.0 / unit_scale
+    lines, depth = ["HIERARCHY"], 0
+    for i, (name, length) in enumerate(names_and_lengths):
+        pad = "  " * depth
+        lines += [f"{pad}{'ROOT' if i == 0 else 'JOINT'} {name}", f"{pad}{{", f"{pad}  OFFSET 0 {length * s} 0"]
+        lines.append(
+            f"{pad}  CHANNELS {6 if i == 0 else 3} "
+            + ("Xposition Yposition Zposition " if i == 0 else "")
+            + "Zrotation Xrotation Yrotation"
+        )
+        depth += 1
+    pad = "  " * depth
+    lines += [f"{pad}End Site", f"{pad}{{", f"{pad}  OFFSET 0 {0.02 * s} 0", f"{pad}}}"]
+    for d in range(depth - 1, -1, -1):
+        lines.append("  " * d + "}")
+    ncol = 6 + 3 * (len(names_and_lengths) - 1)
+    lines += ["MOTION", "Frames: 2", "Frame Time: 0.01", " ".join(["0"] * ncol), " ".join(["0"] * ncol)]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_an_arm_chain_in_cm_is_measured_by_its_hand(tmp_path):
+    """Shoulder to fingertip, 0.85 m long in cm: measured whole as a body part it came out in inches
+    (2.54 x too big); measured by its hand (wrist to fingertip, 0.19 m) it is read in cm."""
+    chain = [("RightShoulder", 0.0), ("RightArm", 0.15), ("RightForeArm", 0.3), ("RightHand", 0.25)]
+    chain += [("RightHandMiddle1", 0.09), ("RightHandMiddle2", 0.045), ("RightHandMiddle3", 0.03)]
+    path = tmp_path / "arm.bvh"
+    _chain_bvh(path, chain, 0.01)
+    cap = solver.read_capture(path)
+    assert cap.meta["scale"] == pytest.approx(0.01)
+    assert has_issue(cap, "in cm")

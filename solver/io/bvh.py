@@ -9,9 +9,11 @@ forward -> world +y); ``up="z"`` keeps the axes; by default the up axis is taken
 above its feet, else y.  ``scale`` converts the file's length unit to metres.
 
 BVH states no unit.  Unless ``scale`` is given, it is inferred from the skeleton's size in its rest pose
-(offsets only): a body (joints named like spine, hip, leg, neck ...) is taken to be about 1.7 m tall
-or wide, a hand (only hand, wrist and finger joints) about 0.19 m long, and the unit is whichever
-of m, dm, cm, mm and inch brings the skeleton closest to that; the choice is listed in ``issues``.
+(offsets only): a skeleton with hands (a joint named like hand or wrist with finger joints below it:
+a hand alone, an arm chain, a body with fingers) is measured by its hands, about 0.19 m long; one
+without is measured whole, a body (joints named like spine, hip, leg, neck ...) about 1.7 m tall or
+wide; the unit is whichever of m, dm, cm, mm and inch brings it closest to that; the choice is listed
+in ``issues``.
 """
 
 from __future__ import annotations
@@ -143,16 +145,51 @@ def _parse_hierarchy(path, tokens):
 
 
 def infer_scale(names, parents, offsets, ends):
-    """(metres per file unit, unit name, kind, size in file units) from the rest-pose size of the skeleton."""
+    """(metres per file unit, unit name, kind, size in file units) from the rest-pose size of the skeleton:
+    of its hands where it has any (:func:`_hand_sizes`: an arm chain or a body with fingers is measured
+    by its hands, which vary far less than what else a file holds), else of the whole."""
     pos = _rest_positions(parents, offsets)
-    pts = np.concatenate([pos] + [pos[j] + np.asarray(o)[None] for j, o in ends.items()]) if ends else pos
-    size = float(np.ptp(pts, axis=0).max())
-    lower = " ".join(names).lower()
-    kind = "body" if any(w in lower for w in _BODY_WORDS) else "hand"
+    hands = _hand_sizes(names, parents, pos, ends)
+    if hands:
+        kind, size = "hand", float(np.median(hands))
+    else:
+        pts = np.concatenate([pos] + [pos[j] + np.asarray(o)[None] for j, o in ends.items()]) if ends else pos
+        size = float(np.ptp(pts, axis=0).max())
+        lower = " ".join(names).lower()
+        kind = "body" if any(w in lower for w in _BODY_WORDS) else "hand"
     if size <= 0:
         return 1.0, "m", kind, size
     unit = min(_UNITS, key=lambda u: abs(np.log(size * _UNITS[u] / _EXPECTED_SIZE[kind])))
     return _UNITS[unit], unit, kind, size
+
+
+_HAND_WORDS = ("hand", "wrist")
+_FINGER_WORDS = ("finger", "thumb", "index", "middle", "ring", "pinky", "little")
+
+
+def _hand_sizes(names, parents, pos, ends):
+    """The rest-pose extent (file units) of each hand: the subtree (joints and end sites) of every
+    topmost joint named like a hand or wrist whose subtree holds finger joints."""
+    low = [n.lower() for n in names]
+    is_hand = [any(w in n for w in _HAND_WORDS) for n in low]
+    children = {j: [] for j in range(len(names))}
+    for j, par in enumerate(parents):
+        if par >= 0:
+            children[par].append(j)
+    sizes = []
+    for j in range(len(names)):
+        if not is_hand[j] or (parents[j] >= 0 and is_hand[parents[j]]):
+            continue
+        sub, todo = [], [j]
+        while todo:
+            k = todo.pop()
+            sub.append(k)
+            todo.extend(children[k])
+        if not any(any(w in low[k] for w in _FINGER_WORDS) for k in sub if k != j):
+            continue
+        pts = [pos[k] for k in sub] + [pos[k] + np.asarray(ends[k]) for k in sub if k in ends]
+        sizes.append(float(np.ptp(np.array(pts), axis=0).max()))
+    return sizes
 
 
 def _rest_positions(parents, offsets):
