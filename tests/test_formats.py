@@ -350,3 +350,61 @@ def test_an_arm_chain_in_cm_is_measured_by_its_hand(tmp_path):
     cap = solver.read_capture(path)
     assert cap.meta["scale"] == pytest.approx(0.01)
     assert has_issue(cap, "in cm")
+
+
+def _written(tmp_path, rng, writer, ext):
+    """A take written by ``writer`` (mm) and its text lines, with the capture it holds."""
+    cap = markers_capture(rng)
+    path = tmp_path / f"take.{ext}"
+    writer(path, cap, units="mm")
+    return path, path.read_text().splitlines(), cap
+
+
+WRITERS = [(write_tsv, "tsv", "\t"), (write_trc, "trc", "\t"), (write_nexus_csv, "csv", ",")]
+
+
+@pytest.mark.parametrize("writer, ext, sep", WRITERS)
+def test_a_file_cut_in_its_last_line_loses_that_line_and_says_so(tmp_path, rng, writer, ext, sep):
+    """The file ends in the middle of its last line (a copy that stopped): that line's values are not
+    read (its last number may itself be cut: 1.001 read as 0.1), an issue names it, and every other
+    frame reads as written."""
+    path, lines, cap = _written(tmp_path, rng, writer, ext)
+    last = lines[-1].rstrip(sep).split(sep)
+    path.write_text("\n".join(lines[:-1] + [sep.join(last[: len(last) // 2])]))
+    back = solver.read_capture(path)
+    assert len(back.times) == len(cap.times) - 1
+    np.testing.assert_allclose(back.markers, cap.markers[:-1], rtol=1e-12)
+    assert has_issue(back, f"line {len(lines)}, the last", "cut off"), back.issues
+
+
+@pytest.mark.parametrize("writer, ext, sep", WRITERS)
+def test_short_lines_are_gaps_and_said(tmp_path, rng, writer, ext, sep):
+    path, lines, cap = _written(tmp_path, rng, writer, ext)
+    k = len(lines) - 5  # a frame in the middle loses its last marker's cells
+    cells = lines[k].split(sep)
+    lines[k] = sep.join(cells[:-3])
+    path.write_text("\n".join(lines) + "\n")
+    back = solver.read_capture(path)
+    assert np.isnan(back.markers[-5, -1]).all() and np.isfinite(back.markers[-5, 0]).all()
+    assert has_issue(back, "1 line(s) have fewer values", f"line {k + 1}"), back.issues
+
+
+@pytest.mark.parametrize("writer, ext, sep", WRITERS)
+@pytest.mark.parametrize("bad", ["inf", "-inf", "Infinity"])
+def test_a_non_finite_cell_is_an_error_naming_line_and_column(tmp_path, rng, writer, ext, sep, bad):
+    path, lines, _ = _written(tmp_path, rng, writer, ext)
+    cells = lines[-2].split(sep)
+    cells[-1] = bad
+    lines[-2] = sep.join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(IcapError, match=f"line {len(lines) - 1}, column {len(cells)}: '{bad}' is not a finite number"):
+        solver.read_capture(path)
+
+
+def test_nexus_with_the_empty_columns_a_spreadsheet_adds(tmp_path, rng):
+    """Re-saved from a spreadsheet, every line of a Nexus CSV ends in empty cells: the same capture."""
+    path, lines, cap = _written(tmp_path, rng, write_nexus_csv, "csv")
+    path.write_text("\n".join(ln + ",,," for ln in lines) + "\n")
+    back = solver.read_capture(path)
+    np.testing.assert_allclose(back.markers, cap.markers, rtol=1e-12)
+    assert back.marker_names == cap.marker_names

@@ -89,14 +89,26 @@ def length_scale(path, unit, where):
     return LENGTH_UNITS[key]
 
 
-def parse_numbers(path, rows, ncol, first_line):
-    """(len(rows), ncol) float array from text cells; empty/NaN/NULL cells are NaN, short rows padded
-    with NaN.  IcapError naming the file, line (``first_line`` is the line of rows[0], 1-based) and
-    column for a cell that is not a number, or a row longer than ``ncol``."""
+def parse_numbers(path, rows, ncol, first_line, issues):
+    """(n, ncol) float array from text cells; empty/NaN/NULL cells are NaN (gaps).  A row with fewer
+    values than ``ncol`` is padded with NaN and said in ``issues`` (first line, how many rows); a last
+    row that is also shorter than the one before it is a cut-off line (a truncated file): dropped, with
+    an issue (its last value may itself be cut).  IcapError naming the file, line (``first_line`` is
+    the line of rows[0], 1-based) and column for a cell that is not a number or not finite (inf), or a
+    row longer than ``ncol``."""
+    if len(rows) > 1 and len(rows[-1]) < min(ncol, len(rows[-2])):
+        issues.append(
+            f"{path}: line {first_line + len(rows) - 1}, the last, has {len(rows[-1])} of {ncol} values: "
+            f"cut off (a truncated file?), not read"
+        )
+        rows = rows[:-1]
     data = np.full((len(rows), ncol), np.nan)
+    short = []
     for i, row in enumerate(rows):
         if len(row) > ncol and any(c.strip() for c in row[ncol:]):
             raise IcapError(f"{path}: line {first_line + i} has {len(row)} values, the header names {ncol} columns")
+        if len(row) < ncol:
+            short.append(i)
         for j, cell in enumerate(row[:ncol]):
             c = cell.strip()
             if c.lower() in _MISSING:
@@ -105,6 +117,13 @@ def parse_numbers(path, rows, ncol, first_line):
                 data[i, j] = float(c)
             except ValueError:
                 raise IcapError(f"{path}: line {first_line + i}, column {j + 1}: {c!r} is not a number") from None
+            if not np.isfinite(data[i, j]):
+                raise IcapError(f"{path}: line {first_line + i}, column {j + 1}: {c!r} is not a finite number")
+    if short:
+        issues.append(
+            f"{path}: {len(short)} line(s) have fewer values than the {ncol} columns (first: line "
+            f"{first_line + short[0]}); their missing cells are read as gaps"
+        )
     return data
 
 

@@ -68,12 +68,15 @@ def _blocks(path, text):
     return out
 
 
-def _parse_block(path, name, line, rows):
-    """(rate, [(label, [component column])], components, units, data (n, ncol)) of one block."""
+def _parse_block(path, name, line, rows, issues):
+    """(rate, [(label, [component column])], components, units, data (n, ncol)) of one block; empty
+    columns after the last named component (a spreadsheet's re-save adds them) are not columns."""
     if len(rows) < 4:
         raise IcapError(f"{path}: line {line}: the {name} block needs rate, names, components and units lines")
     rate = check_rate(path, rows[0][0] if rows[0] else "", f"line {line + 1} ({name} rate)")
     names_row, comps, units = rows[1], [c.strip() for c in rows[2]], rows[3]
+    while comps and not any(len(r) >= len(comps) and r[len(comps) - 1].strip() for r in rows[1:]):
+        comps.pop()  # a column empty in every line (names, components, units, data): not a column
     if comps[:2] != ["Frame", "Sub Frame"]:
         raise IcapError(f"{path}: line {line + 3}: the {name} components must start with 'Frame,Sub Frame'")
     groups, current = [], None
@@ -86,7 +89,7 @@ def _parse_block(path, name, line, rows):
             raise IcapError(f"{path}: line {line + 2}: column {j + 1} of {name} has no name above it")
         current[1].append(j)
     units = [u.strip() for u in units] + [""] * len(comps)
-    data = parse_numbers(path, rows[4:], len(comps), line + 5)
+    data = parse_numbers(path, rows[4:], len(comps), line + 5, issues)
     return rate, groups, comps, units[: len(comps)], data
 
 
@@ -101,7 +104,7 @@ def read_nexus_csv(path):
             continue
         if name in parts:
             raise IcapError(f"{path}: line {line}: a second {name} block")
-        parts[name] = _parse_block(path, name, line, rows)
+        parts[name] = _parse_block(path, name, line, rows, parts["issues"])
     if "Trajectories" not in parts and "Devices" not in parts:
         raise IcapError(f"{path}: a Nexus CSV with neither a Trajectories nor a Devices block")
     return _capture(path, parts)

@@ -78,8 +78,8 @@ def read_trc(path, *, units=None):
         rows.pop()
     if not rows:
         raise IcapError(f"{path}: the TRC file has no data lines")
-    data = parse_numbers(path, rows, max(x_cols) + 3, first)
     issues = []
+    data = parse_numbers(path, rows, max(x_cols) + 3, first, issues)
     for key, n in (("NumFrames", len(data)), ("NumMarkers", len(names))):
         if head.get(key) and int(float(head[key])) != n:
             issues.append(f"{path}: {key} says {head[key]} but the file holds {n}; {n} are read")

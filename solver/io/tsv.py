@@ -160,7 +160,7 @@ def _read_3d(path, head, columns, rows, first, units):
     rate = check_rate(path, _value(path, head, "FREQUENCY"), "FREQUENCY")
     issues = []
     ncol = len(columns) if columns else max(len(r) for r in rows)
-    data = parse_numbers(path, rows, ncol, first)
+    data = parse_numbers(path, rows, ncol, first, issues)
     cols = _xyz_columns(path, columns, names, ncol, 2)
     xyz = zero_gaps(path, data[:, cols] * length_scale(path, units, "units"), issues)
     _frame_count(path, head, "NO_OF_FRAMES", len(data), issues)
@@ -180,7 +180,8 @@ def _read_6d(path, head, columns, rows, first, units):
     names = [n for n in head.get("BODY_NAMES", []) if n]
     rate = check_rate(path, _value(path, head, "FREQUENCY"), "FREQUENCY")
     ncol = len(columns) if columns else max(len(r) for r in rows)
-    data = parse_numbers(path, rows, ncol, first)
+    issues = []
+    data = parse_numbers(path, rows, ncol, first, issues)
     starts = []
     for n in names:
         key = f"{n} X"
@@ -190,7 +191,6 @@ def _read_6d(path, head, columns, rows, first, units):
     if any(s + len(_6D) > ncol for s in starts):
         raise IcapError(f"{path}: a 6DOF body needs {len(_6D)} columns ({' '.join(_6D)})")
     block = np.stack([data[:, s : s + len(_6D)] for s in starts], axis=1)  # (T, bodies, 16)
-    issues = []
     pos = block[..., :3] * length_scale(path, units, "units")
     rot = block[..., 7:16].reshape(len(data), len(names), 3, 3).transpose(0, 1, 3, 2)  # column by column
     _frame_count(path, head, "NO_OF_FRAMES", len(data), issues)
@@ -209,8 +209,8 @@ def _read_analog(path, head, columns, rows, first):
     rate = check_rate(path, _value(path, head, "FREQUENCY"), "FREQUENCY")
     if columns is None:
         raise IcapError(f"{path}: an analog/force TSV needs its column header line")
-    data = parse_numbers(path, rows, len(columns), first)
     issues = []
+    data = parse_numbers(path, rows, len(columns), first, issues)
     _frame_count(path, head, "NO_OF_SAMPLES", len(data), issues)
     if "Force_X" in columns:
         names = [c for c in _FORCE if c in columns]
