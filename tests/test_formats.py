@@ -408,3 +408,13 @@ def test_nexus_with_the_empty_columns_a_spreadsheet_adds(tmp_path, rng):
     back = solver.read_capture(path)
     np.testing.assert_allclose(back.markers, cap.markers, rtol=1e-12)
     assert back.marker_names == cap.marker_names
+
+
+def test_a_take_read_in_the_wrong_length_unit_is_said(tmp_path, rng):
+    """A TSV written in metres (QTM states no unit) and read as millimetres: 1000 x too small, said."""
+    cap = markers_capture(rng)
+    path = tmp_path / "m.tsv"
+    write_tsv(path, cap, units="m")
+    assert not has_issue(solver.read_capture(path, units="m"), "is the length unit right")
+    small = solver.read_capture(path, units="mm")
+    assert has_issue(small, "less than a hand or a body does", "is the length unit right"), small.issues

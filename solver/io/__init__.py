@@ -13,6 +13,7 @@ from ..capture import Capture
 from ..errors import IcapError, warn_issues
 from .bvh import BVHSkeleton, bvh_local_rotations, read_bvh
 from .c3d_file import read_c3d, write_c3d
+from .checks import flag_implausible_spread
 from .csv_file import FT_CHANNELS, read_csv, write_ft_csv, write_marker_csv
 from .nexus_csv import looks_like_nexus, read_nexus_csv, write_nexus_csv
 from .trc import looks_like_trc, read_trc, write_trc
@@ -79,6 +80,6 @@ def read_capture(path: str | Path, **options) -> Capture:
         inspect.signature(reader).bind(path, **options)
     except TypeError as e:
         raise IcapError(f"{path}: bad option for {reader.__name__}: {e}") from None
-    capture = reader(path, **options)
+    capture = flag_implausible_spread(reader(path, **options))
     warn_issues(capture.issues)
     return capture

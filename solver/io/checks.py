@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..errors import IcapError
@@ -11,6 +13,7 @@ __all__ = [
     "check_rate",
     "check_times",
     "flag_flat_channels",
+    "flag_implausible_spread",
     "flag_missing_markers",
     "length_scale",
     "longest_flat_run",
@@ -65,6 +68,28 @@ def flag_missing_markers(capture):
         capture.issues.append(
             f"{capture.source}: {len(never)} markers are missing in every frame "
             f"({', '.join(never[:6])}{', ...' if len(never) > 6 else ''})"
+        )
+    return capture
+
+
+SPREAD_RANGE = (0.01, 10.0)  # m: the markers of a hand or a body (or two) span more than 1 cm, less than 10 m
+
+
+def flag_implausible_spread(capture):
+    """An issue when the markers, in metres, span (the largest extent over frames of the seen markers)
+    less or more than any hand or body does (SPREAD_RANGE): the file's length unit is likely wrong
+    (a take written in metres read as millimetres comes out 1000x too small)."""
+    x = capture.markers
+    if x.ndim != 3 or x.shape[1] < 2 or not np.isfinite(x).any():
+        return capture
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # frames with no marker seen
+        spread = float(np.nanmax(np.nanmax(x, axis=1) - np.nanmin(x, axis=1)))
+    lo, hi = SPREAD_RANGE
+    if not lo <= spread <= hi:
+        capture.issues.append(
+            f"{capture.source}: the markers span {spread * 1e3:.3g} mm at most, "
+            f"{'less' if spread < lo else 'more'} than a hand or a body does: is the length unit right?"
         )
     return capture
 
