@@ -307,22 +307,29 @@ def kept_action(obj):
 SIDE_ITEMS = [("AUTO", "Auto", "Detect"), ("R", "Right", "Right hand"), ("L", "Left", "Left hand")]
 
 
-class ICAP_OT_bind_armature(bpy.types.Operator):
-    """Make the active armature (a character rig) an iCap hand: a HandModel from its rest pose and a bone map"""
+class _RigPreset:
+    """What the operators that read a rig through a preset share: the preset and side options, and a
+    poll for an active armature."""
 
-    bl_idname = "icap.bind_armature"
-    bl_label = "Use Armature as iCap Hand"
     bl_options = {"REGISTER", "UNDO"}
 
     preset: bpy.props.EnumProperty(name="Preset", items=preset_items, default=0)
     side: bpy.props.EnumProperty(name="Side", items=SIDE_ITEMS, default="AUTO")
-    bone_map: bpy.props.StringProperty(
-        name="Bone Map", description="Custom: JSON {hand bone: rig bone} (empty: the list in the Your Rig panel)"
-    )
 
     @classmethod
     def poll(cls, context):
         return rig.armature_active(cls, context)
+
+
+class ICAP_OT_bind_armature(_RigPreset, bpy.types.Operator):
+    """Make the active armature (a character rig) an iCap hand: a HandModel from its rest pose and a bone map"""
+
+    bl_idname = "icap.bind_armature"
+    bl_label = "Use Armature as iCap Hand"
+
+    bone_map: bpy.props.StringProperty(
+        name="Bone Map", description="Custom: JSON {hand bone: rig bone} (empty: the list in the Your Rig panel)"
+    )
 
     def execute(self, context):
         obj = context.active_object
@@ -395,19 +402,11 @@ def fill_list(obj, preset="AUTO", side="AUTO"):
     return pid, s, len(found)
 
 
-class ICAP_OT_fill_bone_map(bpy.types.Operator):
+class ICAP_OT_fill_bone_map(_RigPreset, bpy.types.Operator):
     """Fill the Custom bone map list of the active armature from the preset that matches its bone names best"""
 
     bl_idname = "icap.fill_bone_map"
     bl_label = "Fill from Preset"
-    bl_options = {"REGISTER", "UNDO"}
-
-    preset: bpy.props.EnumProperty(name="Preset", items=preset_items, default=0)
-    side: bpy.props.EnumProperty(name="Side", items=SIDE_ITEMS, default="AUTO")
-
-    @classmethod
-    def poll(cls, context):
-        return rig.armature_active(cls, context)
 
     def execute(self, context):
         obj = context.active_object

@@ -241,6 +241,23 @@ def _edges(F):
     return uniq, counts, inv.ravel()
 
 
+def _boundary_edges(F):
+    """(a, b): the edges (E,) (E,) used by one face only, each as its face runs it (a -> b)."""
+    directed = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
+    _, counts, inv = _edges(F)
+    return directed[counts[inv] == 1].T
+
+
+def _is_closed(F):
+    """Whether every edge of the faces F (M, 3) is used by exactly two of them."""
+    return bool(np.all(_edges(F)[1] == 2))
+
+
+def _double_areas(V, F):
+    """(M,) twice each triangle's area."""
+    return np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+
+
 def _signed_volume(V, F):
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
@@ -259,9 +276,7 @@ def _shell(V, F, thickness):
     its vertex normals, the lower copy flipped, walls along its boundary edges -> (V', F')."""
     n = _vertex_normals(V, F) * (thickness / 2)
     nv = len(V)
-    directed = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
-    _, counts, inv = _edges(F)
-    a, b = directed[counts[inv] == 1].T  # boundary edges, as their face runs them
+    a, b = _boundary_edges(F)
     walls = np.concatenate([np.stack([a, a + nv, b + nv], 1), np.stack([a, b + nv, b], 1)])
     return np.concatenate([V + n, V - n]), np.concatenate([F, F[:, ::-1] + nv, walls])
 
@@ -275,9 +290,7 @@ def _cap_holes(V, F):
     (V, F) capped by a fan of triangles around the loop's centroid (wound against the loop's faces, so
     the orientation stays consistent); None when the boundary is not a set of simple loops (a vertex
     with other than one boundary edge leaving it, as its faces run them)."""
-    directed = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
-    _, counts, inv = _edges(F)
-    a, b = directed[counts[inv] == 1].T
+    a, b = _boundary_edges(F)
     if len(np.unique(a)) != len(a) or set(a.tolist()) != set(b.tolist()):
         return None
     after = dict(zip(a.tolist(), b.tolist()))
@@ -299,7 +312,7 @@ def _cap_holes(V, F):
         Vs.append(V[loop].mean(axis=0, keepdims=True))
         Fs.append(np.array([(after[v], v, c) for v in loop]))
     V2, F2 = np.concatenate(Vs), np.concatenate(Fs)
-    area = np.linalg.norm(np.cross(V2[F2[:, 1]] - V2[F2[:, 0]], V2[F2[:, 2]] - V2[F2[:, 0]]), axis=1) / 2
+    area = _double_areas(V2, F2)
     return V2, F2, len(loops), float(area[len(F) :].sum() / area.sum())
 
 
@@ -322,8 +335,7 @@ def clean_mesh(V, F, name, thickness=SHELL_THICKNESS):
     if len(first) < len(V):
         fixed.append(f"{len(V) - len(first)} coincident vertices merged")
     V, F = V[first], inv.ravel()[F]
-    area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-    good = area2 > 1e-10 * ext**2
+    good = _double_areas(V, F) > 1e-10 * ext**2
     if (~good).any():
         fixed.append(f"{int((~good).sum())} zero-area triangles dropped")
     F = F[good]
@@ -341,17 +353,17 @@ def clean_mesh(V, F, name, thickness=SHELL_THICKNESS):
     V, F = V[used], remap[F]
     if fixed:
         issues.append(f"mesh {name!r} cleaned for the solver (not in your mesh): {', '.join(fixed)}")
-    _, counts, _ = _edges(F)
-    if not np.all(counts == 2):
+    closed = _is_closed(F)
+    if not closed:
         capped = _cap_holes(V, F)
-        if capped is not None and capped[3] <= CAP_FRACTION and np.all(_edges(capped[1])[1] == 2):
+        if capped is not None and capped[3] <= CAP_FRACTION and _is_closed(capped[1]):
             V, F, holes, share = capped
-            counts = np.full(1, 2)
+            closed = True
             issues.append(
                 f"mesh {name!r} has {holes} small hole(s) (their caps add {100 * share:.1f} % to its area): "
                 f"closed for the solver, a solid"
             )
-    if np.all(counts == 2):
+    if closed:
         if _signed_volume(V, F) < 0:
             F = F[:, ::-1].copy()
             issues.append(f"mesh {name!r}: its normals point inward; flipped for the solver (recalculate them)")

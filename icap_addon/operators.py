@@ -201,7 +201,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
                 time_offset=offset if sensor or self.properties.is_property_set("time_offset") else None,
                 bvh_scale=BVH_UNITS[self.bvh_unit],
                 up=None if self.up_axis == "AUTO" else self.up_axis.lower(),
-                wrist_from=self.wrist if "icap_binding" in context.active_object else None,
+                wrist_from=self.wrist if bind.BINDING_PROP in context.active_object else None,
                 protocol=None if self.marker_protocol == "SETUP" else self.marker_protocol,
             )
         except solver.IcapError as e:
@@ -310,7 +310,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
     )
 
     def _wrist(self, context):
-        bound = "icap_binding" in context.active_object
+        bound = bind.BINDING_PROP in context.active_object
         return self.wrist if bound and self.wrist != "IMPORTED" else None
 
     @classmethod

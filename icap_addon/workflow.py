@@ -91,7 +91,7 @@ def _load_take(
     set; a name: the subject's hand fitted, ``take.subject``).  On a bound rig the capture is solved on
     the default hand, or the subject's fitted from it (the second take, kept for Estimate), and
     retargeted (solver.rig_model): the rig keeps its own bones."""
-    bound = getattr(model, "binding", None) is not None
+    bound = wrist.is_bound(model)
     source = solver.default_hand() if bound else model
     setup = capture_setup(path, source, settings, obj)
     if time_offset is not None:
@@ -333,7 +333,7 @@ def _estimated(scene, obj, model, times, theta, root, tracks, tm, phi=None):
     (``icap_source_hand``), the lab's root, the sensor's tracks) and carried over joint by joint
     (solver.rig_model.carry_over: θr by joint name, C per joint), never estimated again on the rig's
     retargeted data."""
-    if getattr(model, "binding", None) is None or SOURCE_PROP not in obj:
+    if not wrist.is_bound(model) or SOURCE_PROP not in obj:
         return _interaction(scene, model, times, theta, root, tracks, tm, phi)
     source = _source_hand(obj)
     t, th, r, tr, _ = convert.take_from_idprops(obj[SOURCE_PROP].to_dict(), source.n)
@@ -911,12 +911,13 @@ def _write_prop(job, m, M0, poses, frames, at):
     bake.refresh(m)
 
 
-def _failed_markers(scene, obj, tm, times, failed):
+def _failed_markers(scene, obj, job, failed):
+    """A timeline marker at the scene frame of the first capture sample of each run of failed ones."""
     ownership.remove_markers(scene, obj, prefix="icap LCP failed")
     failed = sorted(int(f) for f in failed)
     starts = [f for i, f in enumerate(failed) if i == 0 or failed[i - 1] != f - 1]
     for f in starts:
-        ownership.add_marker(scene, obj, "icap LCP failed", round(float(tm.frames(times[f]))))
+        ownership.add_marker(scene, obj, "icap LCP failed", _scene_frame(job, f))
 
 
 def write_resimulation(context, job, res) -> Resimulation:
@@ -935,14 +936,19 @@ def write_resimulation(context, job, res) -> Resimulation:
             _write_prop(job, m, M0, res.body_poses[:, i], frames, at)
     obj = job.obj
     obj["icap_failed_frames"] = _scene_frames(job, res.failed_frames)
-    _failed_markers(context.scene, obj, job.timing, job.times, res.failed_frames)
+    _failed_markers(context.scene, obj, job, res.failed_frames)
     issues += _coarse_meshes(job.bodies) + list(res.issues)
     return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames, scene_note=scene_note(job, res))
 
 
+def _scene_frame(job, sample):
+    """The scene frame the capture sample ``sample`` (an index into the take's times) falls on."""
+    return int(round(float(job.timing.frames(job.times[sample]))))
+
+
 def _scene_frames(job, samples):
     """The scene frames (sorted, each once) that the capture samples ``samples`` fall on."""
-    return sorted({int(round(float(job.timing.frames(job.times[f])))) for f in samples})
+    return sorted({_scene_frame(job, f) for f in samples})
 
 
 def scene_note(job, res) -> str:
@@ -954,7 +960,7 @@ def scene_note(job, res) -> str:
     n = res.start_frames
     if 0 < n < s1 - s0:
         t = job.times[s0 + n] - job.times[s0]
-        frame, first = _scene_frames(job, [s0 + n])[0], _scene_frames(job, [s0])[0]
+        frame, first = _scene_frame(job, s0 + n), _scene_frame(job, s0)
         pop = (
             ": the hand pops out between two frames, raise Depenetration Time to see it come out"
             if frame - first <= 1

@@ -593,11 +593,18 @@ def _sweep_back(st, land, lo, per_chain=False):
         was = {k: v[sel] for k, v in old.items()}
         if per_chain:
             _keep_smoother_chains(st, f, was, chains, before[i], after[i])
-        elif _span_cost(st.res[f], st.used[f], was) > st.opts["seam_cost"] * _span_cost(was["res"], was["used"], was):
+        elif not _fits_as_well(st, st.res[f], st.used[f], was):
             _restore(st, f, was)
 
 
 _SAVED = ("theta", "root", "cost", "used", "res")  # what a re-sweep changes, kept to restore
+
+
+def _fits_as_well(st, res, used, was, rows=slice(None)):
+    """Whether a re-solve with marker residuals ``res`` (F, m) over ``used`` fits the span as well as the
+    old solve ``was`` did: its cost at most ``seam_cost`` × the old one, both over ``rows`` and the
+    markers both used (:func:`_span_cost`)."""
+    return _span_cost(res, used, was, rows) <= st.opts["seam_cost"] * _span_cost(was["res"], was["used"], was, rows)
 
 
 def _span_cost(res, used, was, rows=slice(None)):
@@ -620,17 +627,17 @@ def _keep_smoother_chains(st, f, was, chains, before, after):
     joints and the root stay as they were, unless every chain is kept.  before/after (C, 3): each
     chain's largest jump inside the span, at its first frame and at the frame after it (rad,
     :func:`_span_jumps`).  The mixture is kept only if the span's whole cost passes ``seam_cost``."""
-    tol, factor = st.opts["seam_tol"], st.opts["seam_cost"]
+    tol = st.opts["seam_tol"]
     new_res, new_used = st.res[f].copy(), st.used[f].copy()
     keep = [
-        _span_cost(new_res, new_used, was, rows) <= factor * _span_cost(was["res"], was["used"], was, rows)
+        _fits_as_well(st, new_res, new_used, was, rows)
         and a[0] <= max(b[0], tol)
         and a[1] <= max(b[1], tol)
         and a[2] <= tol
         for (rows, _), b, a in zip(chains, before, after)
     ]
     if all(keep):
-        if _span_cost(new_res, new_used, was) > factor * _span_cost(was["res"], was["used"], was):
+        if not _fits_as_well(st, new_res, new_used, was):
             _restore(st, f, was)
         return
     theta, used = was["theta"].copy(), was["used"].copy()
@@ -641,7 +648,7 @@ def _keep_smoother_chains(st, f, was, chains, before, after):
     if any(keep):
         e = _evaluate(st.prob, st.target[f], used, theta, was["root"])[3]
         d2 = np.einsum("tkc,tkc->tk", e, e)
-        if _span_cost(np.sqrt(d2), used, was) <= factor * _span_cost(was["res"], was["used"], was):
+        if _fits_as_well(st, np.sqrt(d2), used, was):
             st.theta[f], st.used[f], st.cost[f], st.res[f] = theta, used, d2.sum(axis=1), np.sqrt(d2)
 
 
@@ -694,7 +701,7 @@ def _seams(st, passes=4):
         st.used[np.concatenate(spans)] = st.seen[np.concatenate(spans)]
         _sweep(st, bad, warm=True)
         for f, was in zip(spans, olds):
-            if _span_cost(st.res[f], st.used[f], was) > st.opts["seam_cost"] * _span_cost(was["res"], was["used"], was):
+            if not _fits_as_well(st, st.res[f], st.used[f], was):
                 _restore(st, f, was)
         lanes = bad
     left = lanes[_seam_jump(st, lanes) > st.opts["seam_tol"]]

@@ -343,7 +343,8 @@ class StepTarget:
     θ_err is recorded), the overlap (m) the start-inside ramp still allows every hand contact at the
     step's end (:func:`_hand_allowance`), the poses T_world_body (4, 4) at the
     step's end of the animated (kinematic) bodies {b: pose}, and whether the hand's contacts have
-    friction in the step (False in the steps of the start-inside ramp: :func:`_step_friction`)."""
+    friction in the step (False in the steps of the start-inside ramp: :func:`_step_friction`), and
+    whether the step belongs to that ramp (:func:`_ramping`, from the state it starts from)."""
 
     theta_r: np.ndarray
     compliance: np.ndarray
@@ -352,6 +353,7 @@ class StepTarget:
     overlap: float = 0.0
     kinematic: dict = field(default_factory=dict)
     hand_friction: bool = True
+    ramping: bool = False
 
 
 @dataclass(slots=True)
@@ -1009,9 +1011,11 @@ def solve_contact_lcp(
     mob: _Mobility,
     cone: _ConeLCP,
     limits: list = (),
+    bounds: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, Outcome, LCPResult]:
     """Stage 3 (§7.1.3): the LCP over the contacts on a working set (:func:`working_set_lcp`) and the
-    joint-limit rows ``limits`` (LimitId, (L1) of :mod:`solver.limits`), each solve warm-started from
+    joint-limit rows ``limits`` (LimitId, (L1) of :mod:`solver.limits`) of the step's ``bounds`` (n, 2)
+    on θ(k+1) (:func:`_step_limits`, computed when None), each solve warm-started from
     the one before, a failure retried regularised.  Returns the forces f = D β (K, 3) on side A, the
     limits' torques τ (L,) (N·m), the :class:`Outcome` and the last LCP result (nit: all pivots of the
     step).  When it fails, the contacts that persist keep the last step's forces (τ = 0).  Updates
@@ -1020,9 +1024,8 @@ def solve_contact_lcp(
     opts = model.options
     c, nc = opts.friction_directions + 1, len(cs.ids)
     lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock, limits, model.options.lcp_solver)
-    AL, qL = (
-        limit_rows(limits, _step_limits(model, state), state.target.theta_r, mob.U.shape[1]) if limits else (None, None)
-    )
+    bounds = _step_limits(model, state) if bounds is None else bounds
+    AL, qL = limit_rows(limits, bounds, state.target.theta_r, mob.U.shape[1]) if limits else (None, None)
     tau = np.zeros(len(limits))
     mu = _step_friction(cs, state.target)
     with model.clock.stage("assembly"):
@@ -1112,7 +1115,7 @@ def _solve(model, state, memory, cs, start) -> _Step:
     if use_limits:
         limits = list(dict.fromkeys([*state.limits, *outside_limits(state.target.theta_r, hand_limits)]))
     for _ in range(n + 1):
-        f, tau, outcome, res = solve_contact_lcp(model, state, memory, cs, mob, cone, limits)
+        f, tau, outcome, res = solve_contact_lcp(model, state, memory, cs, mob, cone, limits, hand_limits)
         tau_gen = np.zeros(n)
         for (j, side), t_j in zip(limits, tau.tolist()):
             tau_gen[j] -= side * t_j  # lower (side -1) pushes θ_j up
@@ -1519,7 +1522,7 @@ def _run_frame(
         target = _step_target(model, state, k, frame, prev, (sub + 1) / opts.substeps)
         before = state
         state, outcome = _resolved_step(model, state, target, k, record)
-        if _ramping(model, before, target.overlap):
+        if target.ramping:
             state, outcome = _depenetrate(model, before, (state, outcome), target, k, record)
         worst = max(worst, outcome)
     return state, worst
@@ -1708,6 +1711,7 @@ def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: in
     C = (1 - a) * model.compliance[prev] + a * model.compliance[frame]
     theta_r, C = damped_target(theta_r, C, state.theta, model.h, model.options.response_time)
     overlap = _hand_allowance(model, state, _ramp_depth(model, state, k))
+    ramping = _ramping(model, state, overlap)
     return StepTarget(
         theta_r=theta_r,
         compliance=C,
@@ -1715,7 +1719,8 @@ def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: in
         frame=k,
         overlap=overlap,
         kinematic={b: _path_pose(body, prev, frame, a) for b, body in enumerate(model.bodies) if body.animated},
-        hand_friction=not (_ramping(model, state, overlap) and state.ramp_holds < _ramp_steps(model)),
+        hand_friction=not (ramping and state.ramp_holds < _ramp_steps(model)),
+        ramping=ramping,
     )
 
 
@@ -1781,10 +1786,9 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
     inside = np.unique(cs.proxy[hand_rows & (cs.separation < -opts.penetration_tolerance)])
     deepest = max(0.0, -float(cs.separation[hand_rows].min(initial=0.0))) * 1e3
     note = f" ({d0:.3f} mm inside at the start, NOT resolved: {deepest:.3f} mm still inside at the end)"
-    links = sorted({int(hand.proxy_links[p]) for p in inside})
-    chain = np.flatnonzero(hand.ancestors[links].any(axis=0)) if links else np.zeros(0, int)
-    lo, hi = hand.limits.T
-    at_limit = [hand.names[j] for j in chain if min(state.theta[j] - lo[j], hi[j] - state.theta[j]) < 1e-6]
+    links, chain = _proxy_chains(hand, inside)
+    stuck = _at_limits(hand, state.theta)
+    at_limit = [hand.names[j] for j in chain if stuck[j]]
     since = f"from frame {int(stalled[0])} " if len(stalled) else ""
     limits = f"; at their limits: {', '.join(at_limit)}" if at_limit else ""
     return note, [
@@ -1798,21 +1802,32 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
     ] + _pinned_note(sim, state, inside, since)
 
 
+def _at_limits(hand: HandModel, theta: np.ndarray) -> np.ndarray:
+    """(n,) bool: the joints of θ (n,) at one of their limits (within 1e-6 rad)."""
+    lo, hi = hand.limits.T
+    return np.minimum(theta - lo, hi - theta) < 1e-6
+
+
+def _proxy_chains(hand: HandModel, proxies) -> tuple[list, np.ndarray]:
+    """(the links the proxies ride on, sorted; the joints on those links' chains from the root)."""
+    links = sorted({int(hand.proxy_links[p]) for p in proxies})
+    chain = np.flatnonzero(hand.ancestors[links].any(axis=0)) if links else np.zeros(0, int)
+    return links, chain
+
+
 def _pinned_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray, since: str) -> list:
     """The issue (a list of one str, or none) naming the proxies of ``inside`` that no joint can move out:
     every joint on their link's chain is at a limit at the run's end (a palm against a prop with the
     wrist at its limits), so only the root, which the capture drives, could carry them out; with their
     depth (m, the deepest of their contacts) and the frame the ramp stalled (``since``)."""
     hand, cs = sim.hand, state.ahead.contacts
-    lo, hi = hand.limits.T
-    stuck = np.minimum(state.theta - lo, hi - state.theta) < 1e-6  # (n,) at a limit
+    stuck = _at_limits(hand, state.theta)
     pinned = [int(p) for p in inside if stuck[hand.ancestors[hand.proxy_links[p]]].all()]
     if not pinned:
         return []
     rows = (cs.side_a < 0) & np.isin(cs.proxy, pinned)
     depth = -float(cs.separation[rows].min(initial=0.0)) * 1e3
-    links = sorted({int(hand.proxy_links[p]) for p in pinned})
-    chain = np.flatnonzero(hand.ancestors[links].any(axis=0))
+    links, chain = _proxy_chains(hand, pinned)
     return [
         f"proxies {pinned} (on {', '.join(hand.names[j] for j in links)}) stay up to {depth:.3f} mm inside "
         f"{since}to the end because no joint can move them out: every joint that carries them "

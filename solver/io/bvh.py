@@ -25,6 +25,7 @@ import numpy as np
 
 from ..capture import Capture
 from ..errors import IcapError
+from ..kinematics import _ancestors
 from ..spatial import rotation_about_axis
 
 __all__ = ["BVHSkeleton", "bvh_local_rotations", "infer_scale", "infer_up", "read_bvh"]
@@ -172,19 +173,12 @@ def _hand_sizes(names, parents, pos, ends):
     topmost joint named like a hand or wrist whose subtree holds finger joints."""
     low = [n.lower() for n in names]
     is_hand = [any(w in n for w in _HAND_WORDS) for n in low]
-    children = {j: [] for j in range(len(names))}
-    for j, par in enumerate(parents):
-        if par >= 0:
-            children[par].append(j)
+    anc = _ancestors(parents)  # anc[k, j]: j is k or an ancestor of k (BVH lists parents first)
     sizes = []
     for j in range(len(names)):
         if not is_hand[j] or (parents[j] >= 0 and is_hand[parents[j]]):
             continue
-        sub, todo = [], [j]
-        while todo:
-            k = todo.pop()
-            sub.append(k)
-            todo.extend(children[k])
+        sub = np.flatnonzero(anc[:, j]).tolist()
         if not any(any(w in low[k] for w in _FINGER_WORDS) for k in sub if k != j):
             continue
         pts = [pos[k] for k in sub] + [pos[k] + np.asarray(ends[k]) for k in sub if k in ends]

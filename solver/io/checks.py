@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import warnings
+import math
 
 import numpy as np
 
@@ -82,9 +82,8 @@ def flag_implausible_spread(capture):
     x = capture.markers
     if x.ndim != 3 or x.shape[1] < 2 or not np.isfinite(x).any():
         return capture
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # frames with no marker seen
-        spread = float(np.nanmax(np.nanmax(x, axis=1) - np.nanmin(x, axis=1)))
+    extent = np.fmax.reduce(x, axis=1) - np.fmin.reduce(x, axis=1)  # (T, 3), NaN in frames seeing none
+    spread = float(np.fmax.reduce(extent.ravel()))
     lo, hi = SPREAD_RANGE
     if not lo <= spread <= hi:
         capture.issues.append(
@@ -139,11 +138,12 @@ def parse_numbers(path, rows, ncol, first_line, issues):
             if c.lower() in _MISSING:
                 continue
             try:
-                data[i, j] = float(c)
+                v = float(c)
             except ValueError:
                 raise IcapError(f"{path}: line {first_line + i}, column {j + 1}: {c!r} is not a number") from None
-            if not np.isfinite(data[i, j]):
+            if not math.isfinite(v):
                 raise IcapError(f"{path}: line {first_line + i}, column {j + 1}: {c!r} is not a finite number")
+            data[i, j] = v
     if short:
         issues.append(
             f"{path}: {len(short)} line(s) have fewer values than the {ncol} columns (first: line "

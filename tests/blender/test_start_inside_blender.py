@@ -15,7 +15,7 @@ import scenes as sc  # noqa: E402
 from mathutils import Matrix  # noqa: E402
 from test_animated_props_blender import MM, mesh_depth, suzanne  # noqa: E402
 
-from icap_addon import convert, ownership, rig  # noqa: E402
+from icap_addon import convert, ownership, rig, workflow  # noqa: E402
 
 RAMP_S = 25 / 500  # the issue's "first 25 frames" at 500 Hz, in seconds
 
@@ -39,16 +39,12 @@ def _place_overlapping(monkey, hand, frame, depth, direction=(0.0, 0.0, -1.0)):
 
 
 def _viewport_angles(hand, model, frames):
-    """(K, n) joint angles of the evaluated pose at each scene frame (pose_to_angles on matrix_basis)."""
-    groups = convert.bone_groups(model)
-    bases = {b: [] for b, _ in groups}
-    for f in frames:
-        bpy.context.scene.frame_set(int(f))
-        for b, _ in groups:
-            bases[b].append(np.array(hand.pose.bones[b].matrix_basis))
-    rests = {b: np.array(hand.data.bones[b].matrix_local) for b, _ in groups}
-    theta, _, _ = convert.pose_to_angles(model, groups, {b: np.array(v) for b, v in bases.items()}, rests)
-    return theta
+    """(K, n) joint angles of the evaluated pose at each scene frame, the hand's action playing: the
+    pose bones' matrix_basis (workflow._sample_pose) decomposed onto the hinges (convert.pose_to_angles)."""
+    groups, bones = convert.bone_groups(model), convert.bone_map(hand, model)
+    bases = workflow._sample_pose(bpy.context.scene, hand, bones, hand.animation_data.action, frames)
+    rests = {b: np.array(hand.data.bones[bones[b]].matrix_local) for b, _ in groups}
+    return convert.pose_to_angles(model, groups, {b: bases[b] for b, _ in groups}, rests)[0]
 
 
 def test_the_sample_against_suzanne_overlapping_its_start_by_2_cm(empty_scene):
