@@ -48,7 +48,8 @@ _BODY_WORDS = (
     "shoulder",
     "ankle",
 )
-_EXPECTED_SIZE = {"body": 1.7, "hand": 0.19}
+_EXPECTED_SIZE = {"body": 1.7, "hand": 0.19, "hands": 0.19}
+_MEASURED = {"body": "a body,", "hand": "a hand,", "hands": "measured by its hand(s),"}  # in the unit issue
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 _Y_UP_TO_Z_UP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
 MAX_FRAMES = 10_000_000
@@ -152,7 +153,7 @@ def infer_scale(names, parents, offsets, ends):
     pos = _rest_positions(parents, offsets)
     hands = _hand_sizes(names, parents, pos, ends)
     if hands:
-        kind, size = "hand", float(np.median(hands))
+        kind, size = "hands", float(np.median(hands))
     else:
         pts = np.concatenate([pos] + [pos[j] + np.asarray(o)[None] for j, o in ends.items()]) if ends else pos
         size = float(np.ptp(pts, axis=0).max())
@@ -232,7 +233,7 @@ def read_bvh(path, *, scale=None, up=None):
     if scale is None:
         scale, unit, kind, size = infer_scale(names, parents, np.array(offsets, float), ends)
         issues.append(
-            f"{path}: BVH states no unit; the skeleton ({kind}, {size:.3g} file units across at rest) "
+            f"{path}: BVH states no unit; the skeleton ({_MEASURED[kind]} {size:.3g} file units across at rest) "
             f"is read in {unit} ({scale:g} m per unit); give scale= to override"
         )
     skel = BVHSkeleton(
