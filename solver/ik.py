@@ -564,10 +564,21 @@ def _repair_slides(st, tol, passes=2):
     the one after the jump), sweep backwards from the frame after the jump over up to one lane
     (:func:`_sweep_back`).  All jumps are repaired at once (vectorised over them)."""
     for _ in range(passes):
-        land = _jumps(st, tol)
-        if not len(land):
+        jumps = _jumps(st, tol)
+        if not len(jumps):
             return
-        _sweep_back(st, land, np.maximum(np.r_[0, land[:-1]], land - st.lane_len))  # spans do not overlap
+        first, land = _slides(jumps)
+        _sweep_back(st, land, np.maximum(np.r_[0, land[:-1]], first - st.lane_len))  # spans do not overlap
+
+
+def _slides(jumps, gap=3):
+    """The slides among the jump frames (sorted): runs of jumps at most ``gap`` frames apart, as their
+    first and last frames (a solution that slides into the other minimum over several frames is swept
+    back from where it has arrived, past where it left)."""
+    new = np.r_[True, np.diff(jumps) > gap]
+    starts = np.flatnonzero(new)
+    ends = np.r_[starts[1:], len(jumps)] - 1
+    return jumps[starts], jumps[ends]
 
 
 def _sweep_back(st, land, lo, per_chain=False):
@@ -630,10 +641,7 @@ def _keep_smoother_chains(st, f, was, chains, before, after):
     tol = st.opts["seam_tol"]
     new_res, new_used = st.res[f].copy(), st.used[f].copy()
     keep = [
-        _fits_as_well(st, new_res, new_used, was, rows)
-        and a[0] <= max(b[0], tol)
-        and a[1] <= max(b[1], tol)
-        and a[2] <= tol
+        _fits_as_well(st, new_res, new_used, was, rows) and a[2] <= tol and a.max() <= max(b.max(), tol)
         for (rows, _), b, a in zip(chains, before, after)
     ]
     if all(keep):
@@ -823,7 +831,7 @@ def _roughness(th, band):
 def _rough_spans(st, tol, margin=32):
     """Contiguous spans ``[(a, b)]`` of frames around those where a chain's own joint accelerates by
     more than ``tol`` rad per frame² and 5 × its median (a flip, a wandering fit; not the steady
-    jitter of noise), ``margin`` frames each side."""
+    jitter of noise), ``margin`` frames each side; spans less than ``margin`` apart are joined."""
     bad = np.zeros(st.T, bool)
     for _, joints, _ in _chains(st):
         d2 = np.abs(np.diff(st.theta[:, joints], 2, axis=0))
@@ -832,7 +840,13 @@ def _rough_spans(st, tol, margin=32):
         return []
     bad = np.convolve(bad, np.ones(2 * margin + 1), mode="same") > 0
     edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(int), 0]))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2]) if b - a >= 5]
+    spans = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        if spans and a - spans[-1][1] < margin:  # a short stretch between two spans joins them
+            spans[-1] = (spans[-1][0], int(b))
+        else:
+            spans.append((int(a), int(b)))
+    return [(a, b) for a, b in spans if b - a >= 5]
 
 
 def _smooth(st, mu, tol, passes=2):
@@ -846,14 +860,17 @@ def _smooth(st, mu, tol, passes=2):
         return
     spans = _rough_spans(st, tol)
     if spans:
-        f = np.concatenate([np.arange(a, b) for a, b in spans])
-        _smooth_span(st, f, [b - a for a, b in spans], mu, passes)
+        ext = [(max(a - 2, 0), min(b + 2, st.T)) for a, b in spans]  # two pinned frames each side
+        f = np.concatenate([np.arange(a, b) for a, b in ext])
+        free = np.concatenate([(t >= a) & (t < b) for (a, b), t in zip(spans, (np.arange(*e) for e in ext))])
+        _smooth_span(st, f, [b - a for a, b in ext], mu, passes, free)
         st.cost[f] = _evaluate(st.prob, st.target[f], st.used[f], st.theta[f], st.root[f])[-1]
 
 
-def _smooth_span(st, f, lengths, mu, passes):
+def _smooth_span(st, f, lengths, mu, passes, free):
     """:func:`_smooth` on the frames f: consecutive spans of the given lengths, solved together (no
-    coupling across their ends); chains share no markers, so all step at once."""
+    coupling across their ends); frames where ``free`` is False stay as they are (the span's
+    neighbours, so that its ends join them smoothly).  Chains share no markers, so all step at once."""
     band = _second_difference(lengths)
     lo, hi = st.prob.model.limits.T
     chains = _chains(st)
@@ -864,7 +881,7 @@ def _smooth_span(st, f, lengths, mu, passes):
         trial = theta.copy()
         old = []
         for rows, joints, mask in chains:
-            delta, c_old = _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band)
+            delta, c_old = _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band, free)
             trial[:, joints] = np.clip(theta[:, joints] + delta, lo[joints], hi[joints])
             old.append(c_old)
         en = _evaluate(st.prob, tg, used, trial, root)[3]
@@ -874,14 +891,15 @@ def _smooth_span(st, f, lengths, mu, passes):
             if c_new < c_old:
                 theta[:, joints] = trial[:, joints]
                 changed = True
-        st.theta[f] = theta
+        st.theta[f[free]] = theta[free]
         if not changed:
             break
         x, P, A, e, _ = _evaluate(st.prob, tg, used, theta, root)
 
 
-def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band):
-    """The smoothing Gauss–Newton step δ (T, q) of one chain and its current cost."""
+def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band, free):
+    """The smoothing Gauss–Newton step δ (T, q) of one chain and its current cost; δ = 0 on the frames
+    that are not ``free`` (their rows of the normal equations are replaced by δ_t = 0)."""
     from scipy.linalg import solveh_banded
 
     T, q = len(theta), len(joints)
@@ -898,7 +916,12 @@ def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band):
     for k in range(3):
         off = 2 - k
         ab[2 * q - off * q, off * q :] += mu * np.repeat(band[k, off:], q)
-    ab[2 * q] += 1e-12
+    pinned = np.repeat(~free, q)
+    ab[:, pinned] = 0.0  # column k of the upper band sits at ab[:, k]: zero the pinned rows/columns
+    for k in range(1, 2 * q + 1):
+        ab[2 * q - k, k:][pinned[:-k]] = 0.0
+    ab[2 * q] += np.where(pinned, 1.0, 1e-12)
+    g = np.where(pinned.reshape(T, q), 0.0, g)
     delta = solveh_banded(ab, g.reshape(-1), check_finite=False).reshape(T, q)
     return delta, float(np.sum(er**2) + mu * np.sum(th * grad))
 
@@ -1000,10 +1023,10 @@ def solve_ik(
     seam_cost=1.05,
     tol=0.1,
     prior=3e-3,
-    smooth=1e-4,
-    smooth_tol=0.08,
+    smooth=2e-4,
+    smooth_tol=0.06,
     max_jump_span=0.5,
-    bridge_span=0.04,
+    bridge_span=0.1,
 ) -> IKResult:
     """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
 

@@ -18,11 +18,7 @@ from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, SWAP_AT, gl
 
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)]
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
-# The 0.16 m subject: the lane of frames 1216-1279 starts inside the swapped labels and its fresh
-# solve puts the little finger on the other MCP/PIP branch (12°/100° where the truth has 40°/55°); the
-# seam at 1280 stays (the lane swept back from it is refused for the little finger: it jumps more
-# inside, in the swap), and the smoothing pass turns the finger over seven frames, 13.3° in one.
-UNMET = {("jumps", 0.16): "little finger on another branch for the lane 1216-1279 (13.3 deg at 1278)"}
+UNMET = {}
 
 
 def _check(glove, what, ok, message):
