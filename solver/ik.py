@@ -17,8 +17,9 @@ Stages (a chain over one :class:`_State`):
    from several starts (a rigid fit of the palm markers, the rest and a flexed posture), then every
    following frame from its predecessors extrapolated in time, with a temporal prior
    ``prior² |θ − θ_pred|²`` in its cost; all lanes at once (vectorised over lanes, sequential in
-   time, so one branch of the solution is followed).  A marker far from where the prediction puts it
-   (a swapped label, a knock) is dropped before the solve; after it, a marker whose residual is far
+   time, so one branch of the solution is followed).  Two markers each at the other's predicted place
+   (labels exchanged by the capture system) are relabelled; a marker far from where the prediction puts
+   it (a knock, a wrong label) is dropped before the solve; after it, a marker whose residual is far
    above the frame's median is dropped and the frame re-solved.  Both are listed and flag the frame.
 3. **seams**: a lane whose start leaves the extrapolation of the lane before it by more than
    ``seam_tol`` is swept again from that lane's end and kept if it fits as well; where the seam stays,
@@ -36,7 +37,7 @@ Stages (a chain over one :class:`_State`):
    ill-determined frames from both sides.
 
 A frame is flagged when fewer than ``min_markers`` markers are seen, a marker was dropped as an
-outlier, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says what and where.
+outlier or relabelled, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says what and where.
 """
 
 from __future__ import annotations
@@ -60,7 +61,8 @@ class IKResult:
     markers_seen (T,), flagged (T,) bool with ``flagged_frames`` listing them, success (no frame
     flagged), message, iterations (LM iterations per frame, mean); undetermined: names of the joints
     the markers cannot determine (held at rest); outliers: ``[(frame, marker name)]`` dropped;
-    issues: human-readable list of soft problems."""
+    relabelled: ``[(frame, marker a, marker b)]`` where the capture had the two labels exchanged (the
+    solve used them exchanged back); issues: human-readable list of soft problems."""
 
     theta: np.ndarray
     root: np.ndarray
@@ -73,6 +75,7 @@ class IKResult:
     undetermined: tuple = ()
     outliers: list = field(default_factory=list)
     issues: list = field(default_factory=list)
+    relabelled: list = field(default_factory=list)
 
     @property
     def flagged_frames(self):
@@ -387,6 +390,9 @@ class _State:
     dropped: np.ndarray = None
     run: np.ndarray = None
     res: np.ndarray = None
+    capture_target: np.ndarray = None  # (T, m, 3) the markers as labelled in the capture
+    capture_seen: np.ndarray = None  # (T, m) and which of them the capture has
+    partner: np.ndarray = None  # (T, m) the marker each was relabelled with in that frame, −1 none (_relabel)
 
     @property
     def T(self):
@@ -514,7 +520,9 @@ def _step(st, idx, prev, prev2):
     theta0, root0 = _predict(st, idx, prev, prev2)
     w2 = st.opts["prior"] ** 2
     start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
-    if _jumped(st, idx, prev, start.e):  # a marker far from where its neighbours put it
+    if _relabel(st, idx, prev, start.x):  # two markers at each other's predicted places
+        start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
+    if _jumped(st, idx, prev, start):  # a marker far from where its neighbours put it
         start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
     fit = _lm(
         st.prob,
@@ -530,12 +538,13 @@ def _step(st, idx, prev, prev2):
     _outliers(st, idx, theta0, root0, fit.e)
 
 
-def _jumped(st, idx, prev, e):
-    """Drop markers that jumped: at the prediction from the neighbouring frames, a residual above
-    twice ``outlier_min`` and ``outlier_factor`` × the frame's median (a swapped label, a marker
-    knocked off).  A marker is judged so when it fitted the previous frame (residual below
-    ``outlier_min``) or was dropped so there, at most ``max_run`` frames in a row (the prediction of
-    the joints it alone observes goes stale).  Returns whether any was dropped."""
+def _jumped(st, idx, prev, start):
+    """Drop markers that jumped: at the prediction ``start`` (a :class:`_Fit`) from the neighbouring
+    frames, a residual above twice ``outlier_min`` and ``outlier_factor`` × the frame's median (a
+    swapped label, a marker knocked off).  A marker is judged so when it fitted the previous frame
+    (residual below ``outlier_min``) or was dropped so there, at most ``max_run`` frames in a row (the
+    prediction of the joints it alone observes goes stale).  Returns whether any was dropped."""
+    e = start.e
     fitted = st.used[prev] & (st.res[prev] < st.opts["outlier_min"])
     ok = st.used[idx] & (fitted | ((st.run[prev] > 0) & (st.run[prev] < st.opts["max_run"])))
     d = np.where(ok, np.linalg.norm(e, axis=-1), np.nan)
@@ -551,6 +560,52 @@ def _jumped(st, idx, prev, e):
     st.used[idx[cand[rows]], cols] = False
     st.run[idx[cand[rows]], cols] = st.run[prev[cand[rows]], cols] + 1
     return bool(len(rows))
+
+
+def _relabel(st, idx, prev, x):
+    """Marker labels exchanged by the capture system, undone at frames idx from the prediction x
+    (m, 3, F) of the neighbouring frames prev.  A pair (a, b), both seen, is relabelled where each sits
+    more than ``outlier_min`` from its own predicted place and within ``outlier_min`` of the other's,
+    the exchanged pair three times nearer than the pair as labelled; a pair relabelled in the frame
+    before or in this frame stays so while the exchanged assignment is the nearer one (over the seen
+    markers of the two: one may be missing, its label on the other's position).  ``st.partner``
+    (T, m) holds the marker each was exchanged with (−1: none); ``st.target`` and ``st.seen`` follow
+    it (:func:`_apply_labels`).  Returns whether a frame's assignment changed."""
+    raw, vis = st.capture_target[idx], st.capture_seen[idx]  # (F, m, 3), (F, m)
+    pred = np.transpose(x, (2, 0, 1))
+    D = np.linalg.norm(raw[:, :, None] - pred[:, None], axis=-1)  # D[t, a, b] = |x̂_a − x_b(pred)|
+    own = np.diagonal(D, axis1=1, axis2=2)
+    va, vb = vis[:, :, None], vis[:, None]
+    omin = st.opts["outlier_min"]
+    cross = np.where(va, D, 0) + np.where(vb, np.swapaxes(D, 1, 2), 0)
+    same = np.where(va, own[:, :, None], 0) + np.where(vb, own[:, None], 0)
+    far = (own[:, :, None] > omin) & (own[:, None] > omin)
+    new = va & vb & (D < omin) & (np.swapaxes(D, 1, 2) < omin) & far & (3 * cross < same)
+    held = np.zeros_like(new)
+    for p in (st.partner[prev], st.partner[idx]):
+        t, a = np.nonzero(p >= 0)
+        held[t, a, p[t, a]] = True
+    pairs = np.triu(new | (held & (cross < same)), 1)
+    partner = np.full(vis.shape, -1)
+    for t, a, b in zip(*np.nonzero(pairs)):
+        if partner[t, a] < 0 and partner[t, b] < 0:
+            partner[t, a], partner[t, b] = b, a
+    changed = np.any(partner != st.partner[idx], axis=1)
+    if changed.any():
+        _apply_labels(st, idx[changed], partner[changed])
+    return bool(changed.any())
+
+
+def _apply_labels(st, f, partner):
+    """Frames f relabelled as ``partner`` (F, m) says: targets and what is seen taken from the capture's
+    columns so exchanged; the two markers of a changed pair are used where now seen."""
+    m = partner.shape[1]
+    cols = np.where(partner >= 0, partner, np.arange(m))
+    moved = partner != st.partner[f]
+    st.partner[f] = partner
+    st.target[f] = st.capture_target[f[:, None], cols]
+    st.seen[f] = st.capture_seen[f[:, None], cols]
+    st.used[f] = np.where(moved, st.seen[f], st.used[f] & st.seen[f])
 
 
 def _jumps(st, tol):
@@ -940,7 +995,9 @@ def _result(st, min_markers, max_residual, names):
     seen_count = st.seen.sum(axis=1)
     dropped = st.seen & ~st.used if st.dropped is None else st.dropped
     outliers = [(int(t), names[k]) for t, k in zip(*np.nonzero(dropped))]
+    relabelled = _relabelled(st.partner, st.used, names)
     flagged = (seen_count < min_markers) | ~(rms <= max_residual) | dropped.any(axis=1)
+    flagged[[t for t, _, _ in relabelled]] = True
     held = tuple(prob.model.names[j] for j in np.flatnonzero(prob.held))
     issues = list(st.issues)
     if held:
@@ -951,11 +1008,13 @@ def _result(st, min_markers, max_residual, names):
             per.setdefault(k, []).append(t)
         for k, ts in per.items():
             issues.append(f"marker {k!r} dropped as an outlier in {len(ts)} frame(s) (first {ts[0]}, last {ts[-1]})")
+    issues += _swap_issues(relabelled)
     k = int(flagged.sum())
     msg = (
         f"solved {T} frames, RMS residual median {np.nanmedian(rms) * 1e3:.3f} mm"
         if k == 0
-        else f"{k} of {T} frames flagged (fewer than {min_markers} markers seen, a marker dropped as an outlier, "
+        else f"{k} of {T} frames flagged (fewer than {min_markers} markers seen, a marker dropped as an outlier "
+        "or relabelled, "
         f"or RMS residual above {max_residual * 1e3:g} mm): frames "
         f"{', '.join(map(str, np.flatnonzero(flagged)[:10]))}{' ...' if k > 10 else ''}"
     )
@@ -973,7 +1032,26 @@ def _result(st, min_markers, max_residual, names):
         undetermined=held,
         outliers=outliers,
         issues=issues,
+        relabelled=relabelled,
     )
+
+
+def _relabelled(partner, used, names):
+    """``[(frame, marker a, marker b)]`` of the pairs relabelled (``partner`` (T, m), :func:`_relabel`)
+    where one of them is used."""
+    t, a = np.nonzero((partner >= 0) & used)
+    return sorted({(int(f), *sorted((names[i], names[j]))) for f, i, j in zip(t, a, partner[t, a])})
+
+
+def _swap_issues(relabelled):
+    """One issue per pair of markers relabelled (:func:`_relabelled`)."""
+    pairs = {}
+    for t, a, b in relabelled:
+        pairs.setdefault((a, b), []).append(t)
+    return [
+        f"markers {a!r} and {b!r} swap labels in {len(ts)} frame(s) (first {ts[0]}, last {ts[-1]}): relabelled there"
+        for (a, b), ts in pairs.items()
+    ]
 
 
 def _initial_state(model, marker_set, capture, lane, opts):
@@ -1004,6 +1082,9 @@ def _initial_state(model, marker_set, capture, lane, opts):
         opts,
         run=np.zeros((T, m), np.int32),
         res=np.zeros((T, m)),
+        capture_target=target.copy(),
+        capture_seen=seen.copy(),
+        partner=np.full((T, m), -1),
     )
 
 

@@ -205,6 +205,23 @@ def test_a_jumping_marker_is_dropped_listed_and_its_frames_flagged(setup):
     assert step < 3.0, step
 
 
+def test_two_exchanged_labels_are_relabelled_listed_and_flagged(setup):
+    """Two markers on neighbouring fingers with their labels exchanged for 40 frames (one of them
+    missing for five): solved with them exchanged back, as if the labels had been right."""
+    hand, ms, rng, t, theta, _root, clean = setup
+    x = clean + rng.normal(scale=1e-4, size=clean.shape)
+    a, b = ms.names.index("index_middle"), ms.names.index("middle_middle")
+    x[600:640, [a, b]] = x[600:640, [b, a]]
+    x[615:620, a] = np.nan
+    cap = Capture(times=t, rate=500.0, marker_names=ms.names, markers=x, source="swapped")
+    res = solver.solve_ik(hand, ms, cap)
+    assert {f for f, *pair in res.relabelled if pair == ["index_middle", "middle_middle"]} == set(range(600, 640))
+    assert res.flagged[600:640].all() and res.flagged.sum() <= 45
+    assert any("'index_middle' and 'middle_middle' swap labels in 40 frame(s)" in s for s in res.issues)
+    err = np.degrees(np.abs(res.theta[590:650] - theta[590:650]).max())
+    assert err < 3.0, err
+
+
 def test_ik_without_forearm_markers_holds_and_reports_the_wrist(setup):
     hand, ms, rng, t, theta, _root, clean = setup
     keep = [i for i, n in enumerate(ms.names) if not n.startswith(("wrist", "forearm"))]

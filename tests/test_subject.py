@@ -14,7 +14,7 @@ from solver.errors import IcapError
 from solver.markerset import MarkerSet
 from solver.spatial import twist_exp
 
-from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, SWAP_AT, glove_take
+from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, glove_take
 
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)]
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
@@ -70,11 +70,15 @@ def test_glove_no_jump_the_truth_does_not_have(glove):
 
 
 def test_glove_mislabelled_frames_flagged_and_listed(glove):
-    ik = glove["ik"]
-    assert ik.flagged[glove["swapped"]].all(), np.flatnonzero(~ik.flagged[glove["swapped"]]) + SWAP_AT
-    dropped = {name for t, name in ik.outliers if SWAP_AT <= t < SWAP_AT + 30}
-    assert dropped & set(SWAP), dropped
-    assert any("dropped as an outlier" in s for s in ik.issues)
+    """Every frame of the swap in which a swapped label carries a position is flagged, and there the
+    pair is relabelled or one of them dropped, and said so."""
+    ik, cap = glove["ik"], glove["cap"]
+    cols = [cap.marker_names.index(n) for n in SWAP]
+    wrong = glove["swapped"][np.isfinite(cap.markers[glove["swapped"]][:, cols, 0]).any(axis=1)]
+    assert ik.flagged[wrong].all(), wrong[~ik.flagged[wrong]]
+    handled = {t for t, a, b in ik.relabelled if {a, b} == set(SWAP)} | {t for t, n in ik.outliers if n in SWAP}
+    assert set(wrong) <= handled, sorted(set(wrong) - handled)
+    assert any("swap labels" in s and all(n in s for n in SWAP) for s in ik.issues), ik.issues
 
 
 def test_glove_reports_what_the_markers_cannot_determine(glove):
