@@ -16,30 +16,49 @@ from solver.spatial import twist_exp
 
 from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, glove_take
 
-SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)]
+# (hand length m, seed): the first three since the glove work began; the ten after them widen the family
+# (seeds 5-14 in order, hand lengths stepped over the range, none left out).
+WIDER = (0.16, 0.17, 0.18, 0.19, 0.20, 0.21, 0.22, 0.16, 0.19, 0.22)
+SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15)))
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
-UNMET = {}
+# All are the thumb: two markers (proximal and distal phalanx) leave the CMC angles and the metacarpal's
+# length ill-determined; the fit makes the metacarpal 7 % long on two subjects, and on four the thumb
+# follows a valley of nearly equal fits into the other branch (MCP at its −10° limit, IP 70-80°) for
+# 40-60 frames and slides back in a few.
+UNMET = {
+    ("rms", 0.18, 7): "thumb on the other branch around frames 1155-1216 (thumb IP 9.6 deg RMS)",
+    ("lengths", 0.18, 7): "thumb metacarpal and proximal phalanx fitted 7 % long",
+    ("lengths", 0.19, 13): "thumb metacarpal fitted 7 % long",
+    ("jumps", 0.18, 7): "thumb slides back from the other branch at frame 1215",
+    ("jumps", 0.21, 10): "thumb MCP turns 9.9 deg at frame 6, the first lane's start",
+    ("jumps", 0.22, 11): "thumb slides back from the other branch (frames 1167-1213) at 1212",
+    ("jumps", 0.22, 14): "thumb IP 5.0 deg in one frame at 2834, just over the 5 deg bound",
+}
 
 
 def _check(glove, what, ok, message):
     """Assert a target; one listed in UNMET must still fail (xfail), and fails the test once it is met."""
-    reason = UNMET.get((what, glove["h"]))
+    who = f"hand {glove['h']} m, seed {glove['seed']}"
+    reason = UNMET.get((what, glove["h"], glove["seed"]))
     if reason is None:
         assert ok, message
     elif ok:
-        pytest.fail(f"now met for hand {glove['h']} m ({message}): remove it from UNMET")
+        pytest.fail(f"now met for {who} ({message}): remove it from UNMET")
     else:
-        pytest.xfail(f"not met yet for hand {glove['h']} m: {reason}; {message}")
+        pytest.xfail(f"not met yet for {who}: {reason}; {message}")
 
 
-@pytest.fixture(scope="module", params=SUBJECTS, ids=[f"h{h:.2f}" for h, _ in SUBJECTS])
+@pytest.fixture(scope="module", params=SUBJECTS, ids=[f"h{h:.2f}s{seed}" for h, seed in SUBJECTS])
 def glove(request):
     h, seed = request.param
     cap, model, theta, swapped = glove_take(h, seed)
     fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names))
     ik = solver.solve_ik(fit.model, fit.marker_set, cap)
     det = np.array([model.names[j] not in ik.undetermined for j in range(model.n)])
-    return {"h": h, "cap": cap, "model": model, "theta": theta, "swapped": swapped, "fit": fit, "ik": ik, "det": det}
+    return {
+        **{"h": h, "seed": seed, "cap": cap, "model": model, "theta": theta, "swapped": swapped},
+        **{"fit": fit, "ik": ik, "det": det},
+    }
 
 
 def test_glove_joint_angles_within_3_degrees_rms(glove):
@@ -124,7 +143,7 @@ def test_ik_frames_sit_at_the_optimum_scipy_finds(glove):
     least_squares started from the IK solution and from it perturbed by 10 deg finds no lower cost.
     (The defaults trade some of the per-frame fit for smoothness: they sit at or above the best optimum
     found, also from their own solution, which can lie in a lower basin.)  One subject."""
-    if glove["h"] != 0.19:
+    if (glove["h"], glove["seed"]) != (0.19, 1):
         pytest.skip("the per-frame optimum is checked on the 0.19 m subject")
     fit, cap = glove["fit"], glove["cap"]
     ik = solver.solve_ik(fit.model, fit.marker_set, cap, prior=0.0, smooth=0.0, iterations=10, tol=1e-4)
