@@ -193,12 +193,13 @@ class Outcome(enum.IntEnum):
 
     SOLVED = 0
     REGULARISED = 1  # solved after adding 1e-9 max|M| I to M
-    KEPT_PREVIOUS_FORCES = 2  # no solution: the contacts that persist keep the last step's forces
+    FRICTIONLESS = 2  # no solution with friction; solved with the hand's contacts frictionless
+    KEPT_PREVIOUS_FORCES = 3  # no solution: the contacts that persist keep the last step's forces
 
     @property
     def label(self) -> str:
-        """The status word of :attr:`SynthesisResult.lcp_status`: "solved", "regularised" or "kept
-        previous forces"."""
+        """The status word of :attr:`SynthesisResult.lcp_status`: "solved", "regularised",
+        "frictionless" or "kept previous forces"."""
         return self.name.lower().replace("_", " ")
 
 
@@ -944,11 +945,11 @@ class _StepLCP:
     with M + 1e-9 max|M| I; records every result (``tried``), the solved (ids, basis) (``solves``),
     the pivots (``nit``) and the :class:`Outcome`."""
 
-    def __init__(self, ids: list, last_lcp, c: int, clock: StageClock, limits: list = (), solve=lemke):
+    def __init__(self, ids: list, last_lcp, c: int, clock: StageClock, limits: list = (), solve=lemke, before=None):
         self.ids, self.c, self.clock, self.limits, self.solve = ids, c, clock, list(limits), solve
         self.solves = [last_lcp]
-        self.tried = []
-        self.nit = 0
+        self.tried = list(before.tried) if before else []  # ``before``: a failed solve of the same step
+        self.nit = before.nit if before else 0
         self.outcome = Outcome.SOLVED
 
     def __call__(self, ws, M, q):
@@ -1016,20 +1017,31 @@ def solve_contact_lcp(
     """Stage 3 (§7.1.3): the LCP over the contacts on a working set (:func:`working_set_lcp`) and the
     joint-limit rows ``limits`` (LimitId, (L1) of :mod:`solver.limits`) of the step's ``bounds`` (n, 2)
     on θ(k+1) (:func:`_step_limits`, computed when None), each solve warm-started from
-    the one before, a failure retried regularised.  Returns the forces f = D β (K, 3) on side A, the
+    the one before, a failure retried regularised, and then, where the hand's contacts have friction,
+    solved again with them frictionless (:attr:`Outcome.FRICTIONLESS`: the LCP of a frictionless
+    compliant hand is symmetric positive semidefinite, which Lemke's method solves whenever it is
+    feasible; a step with friction can have none, e.g. a palm wedged against a box's edge, and keeping
+    the last forces then snaps the hand).  Returns the forces f = D β (K, 3) on side A, the
     limits' torques τ (L,) (N·m), the :class:`Outcome` and the last LCP result (nit: all pivots of the
     step).  When it fails, the contacts that persist keep the last step's forces (τ = 0).  Updates
     ``memory`` (the solved basis; the slip directions of the sliding contacts, which turn their cones
     in the next solve)."""
     opts = model.options
     c, nc = opts.friction_directions + 1, len(cs.ids)
-    lcp = _StepLCP(cs.ids, memory.last_lcp, c, model.clock, limits, model.options.lcp_solver)
     bounds = _step_limits(model, state) if bounds is None else bounds
     AL, qL = limit_rows(limits, bounds, state.target.theta_r, mob.U.shape[1]) if limits else (None, None)
     tau = np.zeros(len(limits))
     mu = _step_friction(cs, state.target)
+    new_lcp = functools.partial(_StepLCP, cs.ids, memory.last_lcp, c, model.clock, limits, model.options.lcp_solver)
+    lcp = new_lcp()
     with model.clock.stage("assembly"):
         ws, res, z = working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, mu, cone.work, lcp, AL, qL)
+    if lcp.outcome is Outcome.KEPT_PREVIOUS_FORCES and (mu[cs.side_a < 0] > 0).any():
+        mu, lcp = np.where(cs.side_a < 0, 0.0, mu), new_lcp(before=lcp)  # the frictionless LCP (PSD)
+        with model.clock.stage("assembly"):
+            ws, res, z = working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, mu, cone.work, lcp, AL, qL)
+        if lcp.outcome is not Outcome.KEPT_PREVIOUS_FORCES:
+            lcp.outcome = Outcome.FRICTIONLESS
     if lcp.outcome is Outcome.KEPT_PREVIOUS_FORCES:
         kept = dict(zip(state.contacts.ids, state.forces))
         f = np.array([kept.get(key, np.zeros(3)) for key in cs.ids])
@@ -1445,6 +1457,7 @@ class _Record:
     ramp: np.ndarray  # (T,) bool: the frame's last step was one of the start-inside ramp's
     contacts: list = field(default_factory=list)
     failed: list = field(default_factory=list)
+    frictionless: list = field(default_factory=list)  # frames with a step solved without the hand's friction
     steps: int = 0
     pivots: int = 0
     corrections: int = 0
@@ -1507,6 +1520,8 @@ class _Record:
         self.status[k] = worst.label
         if worst is Outcome.KEPT_PREVIOUS_FORCES:
             self.failed.append(frame)
+        elif worst is Outcome.FRICTIONLESS:
+            self.frictionless.append(frame)
 
 
 def _run_frame(
@@ -1836,6 +1851,11 @@ def _pinned_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray,
     ]
 
 
+def _frame_list(frames: list) -> str:
+    """ ": f1, f2, ..." (the first ten frames, "..." after them), or "" for none."""
+    return f": {', '.join(map(str, frames[:10]))}{' ...' if len(frames) > 10 else ''}" if frames else ""
+
+
 def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int, ramp: int) -> tuple[str, list]:
     """The run's message and issues (the figures of :class:`SynthesisResult`; ``ramp`` the frames of the
     start-inside ramp, after which penetration and joint steps are counted)."""
@@ -1844,7 +1864,7 @@ def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int
     after = min(ramp + 1, T) if sim.start_overlap > 0 else 1
     later = max(pen[after:].max(initial=0.0), end_pen)
     failed = record.failed
-    listed = f": {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}" if failed else ""
+    listed = _frame_list(failed)
     dev = record.deviation
     worst = int(dev.argmax())
     start_note, start_issues = _start_report(record, sim, state, ramp)
@@ -1860,6 +1880,11 @@ def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int
     issues = []
     if failed:
         issues.append(f"{len(failed)} frames kept the previous forces (their contact LCP failed){listed}")
+    if record.frictionless:
+        issues.append(
+            f"{len(record.frictionless)} frames had a step solved with the hand's contacts frictionless (its "
+            f"LCP with friction had no solution){_frame_list(record.frictionless)}"
+        )
     issues += start_issues
     if later > 1e-3:
         issues.append(f"the hand goes {later * 1e3:.3f} mm inside a surface after the start")

@@ -323,3 +323,53 @@ def test_response_time_zero_is_the_quasi_static_step_and_bad_options_are_named(h
     np.testing.assert_array_equal(a.theta, b.theta)
     with pytest.raises(ValueError, match="response_time and depenetration_time must be >= 0"):
         solver.synthesize(hand, sample, solver.Scene([body]), response_time=-1.0)
+
+
+def _palm_wedge(hand, sample):
+    """A rotated 3-6 cm box placed along a random direction through the little finger's proxies, its
+    deepest proxy 2 cm inside at the start (found by a random trial of placements, seed 12): the ramp
+    bends the wrist 63° to take the palm out, and then the palm rests against the box's edge, where the
+    step's LCP with friction has no solution in one frame of three."""
+    rng = np.random.default_rng(12)
+    mesh = trimesh.creation.box(extents=rng.uniform(0.03, 0.08, 3))
+    mesh.apply_transform(trimesh.transformations.random_rotation_matrix(rng.random(3)))
+    rng.integers(6)  # the draw that chose the little finger's group
+    u = rng.normal(size=3)
+    return mesh, along_direction_pose(hand, sample, mesh, "little", u / np.linalg.norm(u), 0.02)
+
+
+def along_direction_pose(hand, sample, mesh, group, u, depth):
+    """T_world_body putting ``mesh`` at the centre of the proxies of ``group`` moved along u (3,) world,
+    with its deepest proxy ``depth`` m inside (bisection, trimesh's signed distance)."""
+    c = transform_points(Pose(hand, sample.theta_r[0], sample.root[0]).frames[hand.proxy_links], hand.proxy_centers)
+    base = c[[hand.names[link].startswith(group) for link in hand.proxy_links]].mean(axis=0)
+    lo, hi = -0.1, 0.2
+    for _ in range(40):
+        d = 0.5 * (lo + hi)
+        pen = (hand.proxy_radii + trimesh.proximity.signed_distance(mesh, c - (base + u * d))).max()
+        lo, hi = (d, hi) if pen > depth else (lo, d)
+    return make_transform(p=base + u * hi)
+
+
+def test_a_step_whose_lcp_with_friction_has_no_solution_is_solved_frictionless(hand, sample):
+    """The palm against a box's edge (:func:`_palm_wedge`): where the LCP with friction has no solution
+    the step is solved with the hand's contacts frictionless and said so (lcp_status, issues), not by
+    keeping the last forces (which left 52 failed frames and swung the wrist from limit to limit, 150° in
+    one frame); every joint within its limits, none faster than 10° a frame after the ramp, every proxy
+    out after it."""
+    mesh, T_wb = _palm_wedge(hand, sample)
+    res = solver.synthesize(
+        hand, sample, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]), frame_range=(0, 120)
+    )
+    assert not res.failed_frames and "resolved over" in res.message, res.message
+    frictionless = np.flatnonzero(res.lcp_status == "frictionless")
+    assert len(frictionless) > 0
+    (said,) = [s for s in res.issues if "frictionless" in s]
+    assert said.startswith(f"{len(frictionless)} frames") and f": {frictionless[0]}, " in said, said
+    lo, hi = hand.limits.T
+    assert np.degrees(np.maximum(res.theta - hi, lo - res.theta).max()) <= 0.5
+    assert np.degrees(joint_steps(hand, sample.theta_r[0], res.theta)[RAMP_FRAMES:]).max() <= 10.0
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    deepest = max(proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(RAMP_FRAMES, 120))
+    assert deepest <= 5e-4, deepest

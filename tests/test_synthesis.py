@@ -882,7 +882,7 @@ def test_outcomes_contact_ids_and_the_stage_clock():
     from solver.synthesis import ContactId, ContactKind, Outcome, StageClock
 
     assert max(Outcome.SOLVED, Outcome.KEPT_PREVIOUS_FORCES, Outcome.REGULARISED) is Outcome.KEPT_PREVIOUS_FORCES
-    assert [o.label for o in Outcome] == ["solved", "regularised", "kept previous forces"]
+    assert [o.label for o in Outcome] == ["solved", "regularised", "frictionless", "kept previous forces"]
     c = ContactId(ContactKind.HAND, 3, -1, 0)
     plane = c._replace(plane=2)
     assert plane != c and plane.base == c and hash(plane.base) == hash(c)
