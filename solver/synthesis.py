@@ -73,6 +73,7 @@ from scipy.spatial import cKDTree
 from .compliance import InteractionTrajectory
 from .contact import CoherentQuery, crease_points, friction_basis
 from .errors import IcapError
+from .escape import escape_groups, escape_joints, find_escape
 from .kinematics import HandModel, Pose
 from .lcp import LCPResult, lcp_residual, lemke
 from .limits import (
@@ -344,8 +345,9 @@ class StepTarget:
     θ_err is recorded), the overlap (m) the start-inside ramp still allows every hand contact at the
     step's end (:func:`_hand_allowance`), the poses T_world_body (4, 4) at the
     step's end of the animated (kinematic) bodies {b: pose}, and whether the hand's contacts have
-    friction in the step (False in the steps of the start-inside ramp: :func:`_step_friction`), and
-    whether the step belongs to that ramp (:func:`_ramping`, from the state it starts from)."""
+    friction in the step (False in the steps of the start-inside ramp: :func:`_step_friction`),
+    whether the step belongs to that ramp (:func:`_ramping`, from the state it starts from), and the
+    proxies whose contacts an escape sets aside (:func:`_escape_step`)."""
 
     theta_r: np.ndarray
     compliance: np.ndarray
@@ -355,6 +357,7 @@ class StepTarget:
     kinematic: dict = field(default_factory=dict)
     hand_friction: bool = True
     ramping: bool = False
+    ghost: tuple = ()
 
 
 @dataclass(slots=True)
@@ -423,6 +426,8 @@ class SynthesisState:
     ramp_clock: float = 0.0
     ramp_holds: int = 0
     ramp_bound: bool = False
+    escapes: tuple = ()  # the escapes under way (:class:`solver.escape.Escape`)
+    searched: tuple = ()  # ((proxies, Escape or None), ...): the escape search, once the ramp stalled
 
 
 @dataclass
@@ -928,7 +933,7 @@ def assemble(
         DU = D.transpose(0, 2, 1) @ mob.U.reshape(nc, 3, -1)  # D_iᵀ U_i (K, c, r)
         q_cone = np.einsum("kac,ka->kc", D, mob.q0.reshape(nc, 3))
         q_cone[:, 0] += cs.separation  # column 0: the free gap s_i0 + n_iᵀ q₀_i
-        q_cone[:, 0] += _allowance(cs, t.overlap)
+        q_cone[:, 0] += _allowance(cs, t)
         pressed = {key for key, on in zip(state.contacts.ids, state.forces.any(axis=1).tolist()) if on}
         work = _closing(cs, q_cone[:, 0]) | np.array([key in pressed for key in cs.ids], dtype=bool)
     return mob, _ConeLCP(D, DU, q_cone, work)
@@ -1160,20 +1165,27 @@ class _LookAhead:
     alpha: float
 
 
-def _allowance(cs, overlap: float) -> np.ndarray | float:
-    """(K,) the overlap (m) the start-inside ramp lets each contact of ``cs`` keep: ``overlap`` for a
-    hand contact, none for a body–body contact (0 for all when it is 0)."""
-    return overlap * (cs.side_a < 0) if overlap > 0 else 0.0
+GHOST_ALLOWANCE = 1.0  # m: the gap added to a set-aside proxy's contacts, which no step then closes
 
 
-def _deep(model, cs, overlap):
-    """Indices of the contacts of ``cs`` deeper than the tolerance inside a surface, the hand's less the
-    overlap the start-inside ramp still allows."""
-    sep = cs.separation + _allowance(cs, overlap)
+def _allowance(cs, target: StepTarget) -> np.ndarray | float:
+    """(K,) the overlap (m) the step towards ``target`` lets each contact of ``cs`` keep: the start-inside
+    ramp's ``target.overlap`` for a hand contact, none for a body–body contact (0 for all when it is 0),
+    and GHOST_ALLOWANCE for the contacts of the proxies an escape sets aside (``target.ghost``)."""
+    out = target.overlap * (cs.side_a < 0) if target.overlap > 0 else 0.0
+    if target.ghost:
+        out = out + GHOST_ALLOWANCE * ((cs.side_a < 0) & np.isin(cs.proxy, target.ghost))
+    return out
+
+
+def _deep(model, cs, target: StepTarget):
+    """Indices of the contacts of ``cs`` deeper than the tolerance inside a surface, less the overlap the
+    step towards ``target`` allows them (:func:`_allowance`)."""
+    sep = cs.separation + _allowance(cs, target)
     return np.flatnonzero(sep < -model.options.penetration_tolerance)
 
 
-def _first_touch(model, start_pose, end, root, poses_next, overlap=0.0):
+def _first_touch(model, start_pose, end, root, poses_next, target: StepTarget):
     """For a step that moved some proxy more than the margin: the first of the configurations every
     margin along the way (θ interpolated from the start's to the end pose ``end``'s) that is deeper
     than the tolerance inside a surface, as (contacts, deep indices, α); None if none is."""
@@ -1188,7 +1200,7 @@ def _first_touch(model, start_pose, end, root, poses_next, overlap=0.0):
         for alpha in np.arange(1, parts) / parts:
             pose = Pose(hand, start_pose.theta + alpha * (end.theta - start_pose.theta), root)
             touch = _find_contacts(model, pose.frames, poses_next)
-            early = _deep(model, touch, overlap)
+            early = _deep(model, touch, target)
             if len(early):
                 return touch, early, alpha
     return None
@@ -1203,8 +1215,8 @@ def look_ahead(model: SynthesisModel, start_pose: Pose, step: _Step, target: Ste
         poses_next = _body_poses(model, step.states, target)
         pose_next = Pose(model.hand, step.theta, root)
         found = _find_contacts(model, pose_next.frames, poses_next)
-        deep = _deep(model, found, target.overlap)
-        earlier = _first_touch(model, start_pose, pose_next, root, poses_next, target.overlap) if len(deep) else None
+        deep = _deep(model, found, target)
+        earlier = _first_touch(model, start_pose, pose_next, root, poses_next, target) if len(deep) else None
         touch, deep, alpha = earlier if earlier is not None else (found, deep, 1.0)
     return _LookAhead(pose_next, poses_next, found, touch, deep, alpha)
 
@@ -1329,7 +1341,7 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
         pivots=run.pivots,
         corrections=run.corrections,
         start_penetration=float(max(0.0, -start.contacts.separation.min(initial=0.0))),
-        ends_inside=bool(len(_deep(model, found, t.overlap))),
+        ends_inside=bool(len(_deep(model, found, t))),
         drift=drift,
     )
     return SynthesisState(
@@ -1346,6 +1358,8 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
         report=report,
         ramp_clock=state.ramp_clock,
         ramp_holds=state.ramp_holds,
+        escapes=state.escapes,
+        searched=state.searched,
     )
 
 
@@ -1455,6 +1469,7 @@ class _Record:
     allowance: np.ndarray  # (T,) the largest overlap the ramp allowed a proxy at the frame's end (m)
     holds: np.ndarray  # (T,) the ramp's held steps in a row at the frame's end
     ramp: np.ndarray  # (T,) bool: the frame's last step was one of the start-inside ramp's
+    escaping: np.ndarray  # (T,) bool: an escape (:func:`_escape_step`) was under way in the frame
     contacts: list = field(default_factory=list)
     failed: list = field(default_factory=list)
     frictionless: list = field(default_factory=list)  # frames with a step solved without the hand's friction
@@ -1475,6 +1490,7 @@ class _Record:
             np.zeros(T),
             np.zeros(T),
             np.zeros(T, dtype=int),
+            np.zeros(T, dtype=bool),
             np.zeros(T, dtype=bool),
         )
 
@@ -1505,6 +1521,7 @@ class _Record:
         self.allowance[k] = state.target.overlap
         self.ramp[k] = state.target.overlap > 0 or not state.target.hand_friction
         self.holds[k] = state.ramp_holds
+        self.escaping[k] = bool(state.escapes) or bool(state.target.ghost)
         np.add.at(self.proxy_forces[k], cs.proxy[hand], f[hand])
         self.contacts.append(
             dict(
@@ -1539,6 +1556,7 @@ def _run_frame(
         state, outcome = _resolved_step(model, state, target, k, record)
         if target.ramping:
             state, outcome = _depenetrate(model, before, (state, outcome), target, k, record)
+            state = _escape_step(model, before, state)
         worst = max(worst, outcome)
     return state, worst
 
@@ -1601,8 +1619,14 @@ def _hand_allowance(model: SynthesisModel, state: SynthesisState, delta: float) 
     if state.ahead is None:
         return model.start_overlap
     cs = state.ahead.contacts
-    depth = -float(cs.separation[cs.side_a < 0].min(initial=0.0))
+    rows = (cs.side_a < 0) & ~np.isin(cs.proxy, _ghosts(state))
+    depth = -float(cs.separation[rows].min(initial=0.0))
     return depth if depth > model.options.penetration_tolerance else 0.0
+
+
+def _ghosts(state: SynthesisState) -> tuple:
+    """The proxies whose contacts the escapes under way set aside."""
+    return tuple(p for e in state.escapes for p in e.proxies)
 
 
 def _ramping(model: SynthesisModel, before: SynthesisState, overlap: float) -> bool:
@@ -1614,6 +1638,8 @@ def _ramping(model: SynthesisModel, before: SynthesisState, overlap: float) -> b
     with the equilibrium, rather than the first step after it snapping them there)."""
     if model.start_overlap <= 0 or before.target is None:
         return bool(model.start_overlap > 0 and overlap > 0)
+    if before.escapes:
+        return True
     last = before.target
     behind = not last.hand_friction and (_end_depth(before) > model.options.penetration_tolerance or before.ramp_bound)
     return bool(overlap > 0 or last.overlap > 0 or behind)
@@ -1708,11 +1734,58 @@ def _reachable_overlap(model: SynthesisModel, before: SynthesisState, target: St
     return best, ramp * (1.0 - hi / model.start_overlap) if model.start_overlap > 0 else ramp
 
 
+def _escape_step(model: SynthesisModel, before: SynthesisState, state: SynthesisState) -> SynthesisState:
+    """The escape of :mod:`solver.escape` in a ramp step from ``before`` to ``state`` (as solved, with the
+    escaping proxies' contacts set aside): once the ramp has stalled, the way out is searched for each
+    group of proxies still inside (once); while an escape is under way its joints move towards its
+    target at the joint speed bound ω h (the rest of the hand as solved), and it ends once its proxies
+    are out (the contact solve has them again from the next step).  When the last escape ends, the
+    ramp's schedule is done: the next steps allow no overlap and go on within the speed bound."""
+    escapes = state.escapes
+    if not escapes and not state.searched and state.ramp_holds >= _ramp_steps(model) and model.options.joint_limits:
+        state = replace(state, searched=_search_escapes(model, state))
+        escapes = tuple(e for _, e in state.searched if e is not None)
+    if not escapes:
+        return state
+    theta, reach = state.theta.copy(), model.options.depenetration_speed * model.h
+    for e in escapes:
+        theta[e.joints] = before.theta[e.joints] + np.clip(e.target - before.theta[e.joints], -reach, reach)
+    state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
+    left = tuple(e for e in escapes if _inside(model, state.ahead.contacts, e.proxies))
+    if left:
+        return replace(state, escapes=left)
+    return replace(state, escapes=(), ramp_holds=0, ramp_clock=model.options.depenetration_time)
+
+
+def _inside(model: SynthesisModel, cs: _Contacts, proxies) -> bool:
+    """Whether any of ``proxies`` is deeper than the tolerance inside a surface in the contacts ``cs``."""
+    rows = (cs.side_a < 0) & np.isin(cs.proxy, proxies)
+    return bool((cs.separation[rows] < -model.options.penetration_tolerance).any())
+
+
+def _search_escapes(model: SynthesisModel, state: SynthesisState) -> tuple:
+    """((proxies, Escape or None), ...): :func:`solver.escape.find_escape` for each group of the hand's
+    proxies deeper than the tolerance where ``state`` ended, depths from the step's contact search."""
+    cs = state.ahead.contacts
+    hand_rows = (cs.side_a < 0) & (cs.separation < -model.options.penetration_tolerance)
+    inside = np.unique(cs.proxy[hand_rows])
+    P = len(model.hand.proxies)
+
+    def depth(theta):
+        found = _ahead_at(model, theta, state).contacts
+        d = np.full(P, -np.inf)
+        rows = found.side_a < 0
+        np.maximum.at(d, found.proxy[rows], -found.separation[rows])
+        return d
+
+    return tuple((g, find_escape(model.hand, state.theta, g, depth)) for g in escape_groups(model.hand, inside))
+
+
 def _end_depth(state: SynthesisState) -> float:
     """How deep (m) the step that gave ``state`` ended inside a surface, less the start-inside ramp's
     allowance on the hand's contacts."""
     cs = state.ahead.contacts
-    sep = cs.separation + _allowance(cs, state.target.overlap)
+    sep = cs.separation + _allowance(cs, state.target)
     return float(max(0.0, -sep.min(initial=0.0)))
 
 
@@ -1736,6 +1809,7 @@ def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: in
         kinematic={b: _path_pose(body, prev, frame, a) for b, body in enumerate(model.bodies) if body.animated},
         hand_friction=not (ramping and state.ramp_holds < _ramp_steps(model)),
         ramping=ramping,
+        ghost=_ghosts(state),
     )
 
 
@@ -1790,15 +1864,16 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
     omega = opts.depenetration_speed
     bound = f"no joint faster than {omega:.3g} rad/s ({np.degrees(omega * sim.h):.3g}° a step)"
     stalled = np.flatnonzero(record.holds >= _ramp_steps(sim))
-    if not len(stalled) and not record.allowance[-1] > 0:
-        note = f" ({d0:.3f} mm inside at the start, resolved over {ramp} frames, {bound})"
-        return note, [
-            f"the trajectory starts {d0:.3f} mm inside a surface (first frame); the overlap is resolved over "
-            f"{ramp} frames ({d0 / max(ramp, 1):.3f} mm per frame at most, {bound})"
-        ]
     cs = state.ahead.contacts
     hand_rows = cs.side_a < 0
     inside = np.unique(cs.proxy[hand_rows & (cs.separation < -opts.penetration_tolerance)])
+    if not len(inside) and not record.allowance[-1] > 0 and not state.escapes:
+        short, escaped = _escape_note(record, sim, state)
+        note = f" ({d0:.3f} mm inside at the start, resolved over {ramp} frames, {bound}{short})"
+        return note, [
+            f"the trajectory starts {d0:.3f} mm inside a surface (first frame); the overlap is resolved over "
+            f"{ramp} frames ({d0 / max(ramp, 1):.3f} mm per frame at most, {bound}){escaped}"
+        ]
     deepest = max(0.0, -float(cs.separation[hand_rows].min(initial=0.0))) * 1e3
     note = f" ({d0:.3f} mm inside at the start, NOT resolved: {deepest:.3f} mm still inside at the end)"
     links, chain = _proxy_chains(hand, inside)
@@ -1809,12 +1884,44 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
     return note, [
         f"the trajectory starts {d0:.3f} mm inside a surface (first frame) and the ramp found no way out of "
         f"it: {since}no step moved the hand further out ({_ramp_steps(sim)} in a row had no solution within "
-        f"the joint limits as linearised where each step starts; a way out further away is not searched "
-        f"for: move the prop or the hand's start), so proxies {inside.tolist()} "
-        f"(on {', '.join(hand.names[j] for j in links)}{limits}) are left inside, the hand kept no deeper "
-        f"than it is ({deepest:.3f} mm inside at the end); the rest "
+        f"the joint limits as linearised where each step starts; {_search_note(sim, state)}), so proxies "
+        f"{inside.tolist()} (on {', '.join(hand.names[j] for j in links)}{limits}) are left inside, the hand "
+        f"kept no deeper than it is ({deepest:.3f} mm inside at the end); the rest "
         f"of the hand is resimulated as usual ({bound})"
     ] + _pinned_note(sim, state, inside, since)
+
+
+def _escape_note(record: _Record, sim: SynthesisModel, state: SynthesisState) -> tuple[str, str]:
+    """For a ramp that escapes (:func:`_escape_step`) took out: the message's ", part of it by an escape
+    in frames a-b" and the issue's "; from frame a no push ... in frames a-b"; ("", "") for none."""
+    on = np.flatnonzero(record.escaping)
+    found = [e for _, e in state.searched if e is not None]
+    if not len(on) or not found:
+        return "", ""
+    frames = f"{int(on[0])}-{int(on[-1])}"
+    joints = ", ".join(sim.hand.names[j] for e in found for j in e.joints)
+    return f", part of it by an escape in frames {frames}", (
+        f"; from frame {int(on[0])} no push moved the hand further out, so the joints {joints} took the "
+        f"proxies {sorted(p for e in found for p in e.proxies)} out along a searched path within their "
+        f"limits, their contacts set aside, in frames {frames}"
+    )
+
+
+def _search_note(sim: SynthesisModel, state: SynthesisState) -> str:
+    """What the escape search (:mod:`solver.escape`) found for the proxies left inside."""
+    if not state.searched:
+        return "a way out further away was not searched for (joint limits off): move the prop or the hand's start"
+    hand, parts = sim.hand, []
+    for proxies, e in state.searched:
+        joints = ", ".join(hand.names[j] for j in (e.joints if e is not None else escape_joints(hand, proxies)))
+        if e is None:
+            parts.append(
+                f"no way out within the limits of {joints} for proxies {list(proxies)} either (searched on the "
+                f"lines to every corner of their limits and to rest: move the prop or the hand's start)"
+            )
+        elif state.escapes:
+            parts.append(f"proxies {list(proxies)} were still being taken out by {joints} at the end")
+    return "; ".join(parts) or "a way out was searched for"
 
 
 def _at_limits(hand: HandModel, theta: np.ndarray) -> np.ndarray:

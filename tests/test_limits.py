@@ -325,17 +325,24 @@ def test_response_time_zero_is_the_quasi_static_step_and_bad_options_are_named(h
         solver.synthesize(hand, sample, solver.Scene([body]), response_time=-1.0)
 
 
-def _palm_wedge(hand, sample):
-    """A rotated 3-6 cm box placed along a random direction through the little finger's proxies, its
-    deepest proxy 2 cm inside at the start (found by a random trial of placements, seed 12): the ramp
-    bends the wrist 63° to take the palm out, and then the palm rests against the box's edge, where the
-    step's LCP with friction has no solution in one frame of three."""
-    rng = np.random.default_rng(12)
-    mesh = trimesh.creation.box(extents=rng.uniform(0.03, 0.08, 3))
+def random_placement(hand, sample, seed):
+    """A prop of a random trial of placements (the script in the session note of issue 16): by seed a box
+    (3-8 cm edges), an ellipsoid (1.5-4 cm, axes scaled 0.6-1.4) or a cylinder, randomly rotated, put
+    at the centre of a random group's proxies moved along a random direction, its deepest proxy 2 cm
+    inside at the start.  Returns (mesh in its own frame, T_world_body)."""
+    rng = np.random.default_rng(seed)
+    kind = seed % 3
+    if kind == 0:
+        mesh = trimesh.creation.box(extents=rng.uniform(0.03, 0.08, 3))
+    elif kind == 1:
+        mesh = trimesh.creation.icosphere(subdivisions=2, radius=rng.uniform(0.015, 0.04))
+        mesh.apply_scale(rng.uniform(0.6, 1.4, 3))
+    else:
+        mesh = trimesh.creation.cylinder(radius=rng.uniform(0.01, 0.03), height=rng.uniform(0.04, 0.1))
     mesh.apply_transform(trimesh.transformations.random_rotation_matrix(rng.random(3)))
-    rng.integers(6)  # the draw that chose the little finger's group
+    group = ["palm", "thumb", "index", "middle", "ring", "little"][rng.integers(6)]
     u = rng.normal(size=3)
-    return mesh, along_direction_pose(hand, sample, mesh, "little", u / np.linalg.norm(u), 0.02)
+    return mesh, along_direction_pose(hand, sample, mesh, group, u / np.linalg.norm(u), 0.02)
 
 
 def along_direction_pose(hand, sample, mesh, group, u, depth):
@@ -352,12 +359,14 @@ def along_direction_pose(hand, sample, mesh, group, u, depth):
 
 
 def test_a_step_whose_lcp_with_friction_has_no_solution_is_solved_frictionless(hand, sample):
-    """The palm against a box's edge (:func:`_palm_wedge`): where the LCP with friction has no solution
+    """The palm against a box's edge (:func:`random_placement` 12: the ramp bends the wrist 63° to take
+    the palm out of a box placed through the little finger, and the palm then rests on its edge, where
+    the step's LCP with friction has no solution in one frame of three): where it has none
     the step is solved with the hand's contacts frictionless and said so (lcp_status, issues), not by
     keeping the last forces (which left 52 failed frames and swung the wrist from limit to limit, 150° in
     one frame); every joint within its limits, none faster than 10° a frame after the ramp, every proxy
     out after it."""
-    mesh, T_wb = _palm_wedge(hand, sample)
+    mesh, T_wb = random_placement(hand, sample, 12)
     res = solver.synthesize(
         hand, sample, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]), frame_range=(0, 120)
     )
@@ -373,3 +382,54 @@ def test_a_step_whose_lcp_with_friction_has_no_solution_is_solved_frictionless(h
     world.apply_transform(T_wb)
     deepest = max(proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(RAMP_FRAMES, 120))
     assert deepest <= 5e-4, deepest
+
+
+def test_fingers_the_ramp_cannot_push_out_escape_along_a_searched_path(hand, sample):
+    """:func:`random_placement` 45 (a box through the middle finger, entered obliquely): no push within
+    the limits moves the hand further out (the ramp stalls; before the escape search the run ended with
+    eleven proxies on five links 4.7 mm inside).  The escape takes the stuck groups out within their
+    limits at the speed bound, and the run is resolved: the report says so and names the escape's
+    frames; every proxy out (trimesh's signed distance, <= 0.5 mm) from the frame after the escape's last,
+    every joint within its limits, no joint faster than ω h during the ramp and 10° a frame after it."""
+    mesh, T_wb = random_placement(hand, sample, 45)
+    res = solver.synthesize(
+        hand, sample, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]), frame_range=(0, 160)
+    )
+    assert not res.failed_frames and "resolved over" in res.message, res.message
+    frames = re.search(r"part of it by an escape in frames (\d+)-(\d+)", res.message)
+    assert frames, res.message
+    first, last = map(int, frames.groups())
+    assert any(f"from frame {first} no push moved the hand further out" in s for s in res.issues), res.issues
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    depth = np.array([proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(160)])
+    assert depth[first - 1] > 1e-3  # still inside when the escape starts
+    assert depth[last + 1 :].max() <= 5e-4, (last, depth[last + 1 :].max())
+    lo, hi = hand.limits.T
+    assert np.degrees(np.maximum(res.theta - hi, lo - res.theta).max()) <= 0.5
+    steps = joint_steps(hand, sample.theta_r[0], res.theta)
+    assert steps[: res.start_frames].max() <= solver.limits.DEPENETRATION_SPEED / 500 * (1 + 1e-9)
+    assert np.degrees(steps[res.start_frames :]).max() <= 10.0
+
+
+def test_a_palm_no_wrist_angle_takes_out_is_reported_after_the_search(hand, sample):
+    """:func:`random_placement` 21: a box over the palm, 2 cm in; the wrist moves the palm, the captured
+    root carries it, and no wrist posture within the limits takes it out (an independent grid over
+    palm.flex × palm.dev with trimesh's signed distance finds none either).  The report says the search
+    found no way out for the palm's proxies, naming the wrist joints, and the run keeps them no deeper."""
+    mesh, T_wb = random_placement(hand, sample, 21)
+    res = solver.synthesize(
+        hand, sample, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]), frame_range=(0, 80)
+    )
+    assert "NOT resolved" in res.message and not res.failed_frames, res.message
+    (note,) = [s for s in res.issues if "found no way out" in s]
+    assert "no way out within the limits of palm.flex, palm.dev for proxies" in note, note
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    wrist = [hand.index("palm.flex"), hand.index("palm.dev")]
+    palm = [p for p, link in enumerate(hand.proxy_links) if hand.names[link].startswith("palm")]
+    theta = res.theta[-1].copy()
+    for a in np.linspace(*hand.limits[wrist[0]], 31):
+        for b in np.linspace(*hand.limits[wrist[1]], 15):
+            theta[wrist] = a, b
+            assert proxy_depths(hand, theta, sample.root[79], world)[palm].max() > 0

@@ -1,0 +1,117 @@
+"""A way out for the proxies that the start-inside ramp could not push out (issue 16).
+
+The ramp (:mod:`solver.limits`) pushes the hand out of a prop by the step's LCP: each step is the
+equilibrium of the compliant hand within its joint limits and the joint speed bound, linearised where
+the step starts.  Where the only ways out lie further away in joint space (the straight push goes
+deeper first, or runs into a limit: a finger curled around a box placed obliquely through it), no step
+moves the hand out and the ramp stalls.  This module searches for such a way out once, where it
+stalled, for each group of stuck proxies:
+
+- the groups: the stuck proxies of each finger (the branch of the hand they ride on), and those on
+  the palm;
+- the *joints* that may carry a group out: those on its links' chains that do not carry every proxy
+  (a finger's own joints; for the palm's group, the wrist joints, the fingers carried along);
+- the candidate postures of those joints: every corner of their limit box and the rest posture (0,
+  clipped to the limits), approached along the straight line in joint space from where the hand is;
+- on each line, the first of ``samples`` points at which every proxy of the group is out of every
+  body (depth ≤ 0, ``depth(θ)`` as the step's contact search measures it) and no other proxy is
+  deeper than it is now; of those, the one nearest in max-norm (the fewest steps at the speed bound).
+
+The search is a pure function of ``depth``; :mod:`solver.synthesis` moves the joints there at the
+speed bound with the group's contacts set aside (its fingers pass through the prop that they are
+already inside, as the ramp's allowance lets them) and hands the group back to the contact solve once
+it is out.  None for a group: no way out within the limits exists on these lines (a palm that only the
+root, which the capture drives, could carry out).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Escape", "escape_groups", "escape_joints", "find_escape"]
+
+MAX_CORNERS_JOINTS = 6  # 2^6 corners at most: a group with more joints tries the rest posture only
+
+
+@dataclass(frozen=True)
+class Escape:
+    """A way out for ``proxies`` (indices): their ``joints`` (q,) moved to ``target`` (q,) (rad), the
+    largest joint change ``distance`` (rad) away from where the search started."""
+
+    proxies: tuple
+    joints: np.ndarray
+    target: np.ndarray
+    distance: float
+
+
+def _carry_all(hand) -> np.ndarray:
+    """(n,) bool: the joints that carry every proxy (the wrist of a hand)."""
+    return hand.ancestors[hand.proxy_links].all(axis=0)
+
+
+def escape_groups(hand, proxies) -> list[tuple]:
+    """``proxies`` grouped by the branch they ride on: the first joint on their chain (from the root)
+    that does not carry every proxy (a finger's first joint); proxies that no such joint carries (on
+    the palm) form one group."""
+    everything = _carry_all(hand)
+    depth = hand.ancestors.sum(axis=1)  # a joint's place on its chain: how many joints lead to it
+    groups = {}
+    for p in proxies:
+        chain = np.flatnonzero(hand.ancestors[hand.proxy_links[p]] & ~everything)
+        key = int(chain[np.argmin(depth[chain])]) if len(chain) else -1
+        groups.setdefault(key, []).append(int(p))
+    return [tuple(g) for _, g in sorted(groups.items())]
+
+
+def escape_joints(hand, proxies) -> np.ndarray:
+    """The joints (indices) that may carry the group ``proxies`` out: those on their links' chains that
+    do not carry every proxy (the finger's own joints); for a group on the palm, every joint on their
+    chains (the wrist)."""
+    chain = hand.ancestors[hand.proxy_links[list(proxies)]].any(axis=0)
+    own = chain & ~_carry_all(hand)
+    return np.flatnonzero(own if own.any() else chain)
+
+
+def _candidates(limits: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """(C, q) the postures of ``joints`` to head for: every corner of their limit box (for at most
+    MAX_CORNERS_JOINTS joints) and the rest posture 0 clipped to the limits."""
+    lo, hi = limits[joints].T
+    rest = np.clip(0.0, lo, hi)[None]
+    if len(joints) > MAX_CORNERS_JOINTS:
+        return rest
+    corners = np.array(list(itertools.product(*zip(lo, hi))))
+    return np.vstack([rest, corners])
+
+
+def find_escape(
+    hand,
+    theta: np.ndarray,
+    proxies,
+    depth: Callable[[np.ndarray], np.ndarray],
+    samples: int = 12,
+) -> Escape | None:
+    """The nearest way out for ``proxies`` from the configuration θ (n,) (see the module docstring);
+    ``depth(θ)`` (P,): how deep each proxy is inside any body at θ (m, ≤ 0 outside)."""
+    proxies = tuple(int(p) for p in proxies)
+    joints = escape_joints(hand, proxies)
+    now = depth(theta)
+    mine = np.zeros(len(now), bool)
+    mine[list(proxies)] = True
+    allowed = np.maximum(now, 0.0)  # no other proxy deeper than it is now
+    best = None
+    for goal in _candidates(hand.limits, joints):
+        for s in np.arange(1, samples + 1) / samples:
+            trial = theta.copy()
+            trial[joints] = theta[joints] + s * (goal - theta[joints])
+            dist = float(np.abs(trial[joints] - theta[joints]).max())
+            if best is not None and dist >= best.distance:
+                break
+            d = depth(trial)
+            if (d[mine] <= 0).all() and (d[~mine] <= allowed[~mine] + 1e-9).all():
+                best = Escape(proxies, joints, trial[joints].copy(), dist)
+                break
+    return best
