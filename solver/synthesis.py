@@ -1736,13 +1736,13 @@ def _reachable_overlap(model: SynthesisModel, before: SynthesisState, target: St
 
 def _escape_step(model: SynthesisModel, before: SynthesisState, state: SynthesisState) -> SynthesisState:
     """The escape of :mod:`solver.escape` in a ramp step from ``before`` to ``state`` (as solved, with the
-    escaping proxies' contacts set aside): once the ramp has stalled, the way out is searched for each
-    group of proxies still inside (once); while an escape is under way its joints move towards its
+    escaping proxies' contacts set aside): once the ramp is overdue (:func:`_overdue`), the way out is
+    searched for each group of proxies still inside (once); while an escape is under way its joints move towards its
     target at the joint speed bound ω h (the rest of the hand as solved), and it ends once its proxies
     are out (the contact solve has them again from the next step).  When the last escape ends, the
     ramp's schedule is done: the next steps allow no overlap and go on within the speed bound."""
     escapes = state.escapes
-    if not escapes and not state.searched and state.ramp_holds >= _ramp_steps(model) and model.options.joint_limits:
+    if not escapes and not state.searched and _overdue(model, state) and model.options.joint_limits:
         state = replace(state, searched=_search_escapes(model, state))
         escapes = tuple(e for _, e in state.searched if e is not None)
     if not escapes:
@@ -1755,6 +1755,13 @@ def _escape_step(model: SynthesisModel, before: SynthesisState, state: Synthesis
     if left:
         return replace(state, escapes=left)
     return replace(state, escapes=(), ramp_holds=0, ramp_clock=model.options.depenetration_time)
+
+
+def _overdue(model: SynthesisModel, state: SynthesisState) -> bool:
+    """Whether the ramp that ``state`` belongs to is stalled (:func:`_depenetrate`) or has run twice as
+    many steps as its schedule has (:func:`_ramp_steps`) with the hand still inside."""
+    steps = (state.target.frame + 1) * model.options.substeps
+    return state.ramp_holds >= _ramp_steps(model) or (steps >= 2 * _ramp_steps(model) and _end_depth(state) > 0)
 
 
 def _inside(model: SynthesisModel, cs: _Contacts, proxies) -> bool:
