@@ -48,7 +48,12 @@ at the schedule's overlap; a step with no solution there is solved at the smalle
 it and the hand's depth that has one, and the clock moves to where the schedule allows that overlap
 (not at all in a step held back at the hand's depth, :func:`solver.synthesis._depenetrate`), so no
 joint turns faster than ω to resolve the overlap, and the ramp takes longer instead.  The ramp goes
-on while the hand is still inside or a joint was at the speed bound in its last step.
+on while the hand is still inside or a joint was at the speed bound in its last step.  Where it stalls
+(no step moves the hand further out, the pushes being linearised where each step starts) or is still
+inside after twice its schedule, a way out further away is searched for once, per finger and for the
+palm (:mod:`solver.escape`), and the stuck joints move there at ω with their contacts set aside
+(:func:`solver.synthesis._escape_step`); the report says which, over which frames, or that none
+exists within the limits.
 """
 
 from __future__ import annotations

@@ -427,7 +427,9 @@ class SynthesisState:
     ramp_holds: int = 0
     ramp_bound: bool = False
     escapes: tuple = ()  # the escapes under way (:class:`solver.escape.Escape`)
-    searched: tuple = ()  # ((proxies, Escape or None), ...): the escape search, once the ramp stalled
+    searched: tuple = ()  # ((proxies, Escape or None), ...): the last escape search (:func:`_escape_step`)
+    searches: int = 0  # escape searches so far
+    escaped: tuple = ()  # every escape started so far
 
 
 @dataclass
@@ -1360,6 +1362,8 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
         ramp_holds=state.ramp_holds,
         escapes=state.escapes,
         searched=state.searched,
+        searches=state.searches,
+        escaped=state.escaped,
     )
 
 
@@ -1734,25 +1738,32 @@ def _reachable_overlap(model: SynthesisModel, before: SynthesisState, target: St
     return best, ramp * (1.0 - hi / model.start_overlap) if model.start_overlap > 0 else ramp
 
 
+MAX_ESCAPE_SEARCHES = 3  # searches of a run: again when the escapes found end with proxies still inside
+
+
 def _escape_step(model: SynthesisModel, before: SynthesisState, state: SynthesisState) -> SynthesisState:
     """The escape of :mod:`solver.escape` in a ramp step from ``before`` to ``state`` (as solved, with the
-    escaping proxies' contacts set aside): once the ramp is overdue (:func:`_overdue`), the way out is
-    searched for each group of proxies still inside (once); while an escape is under way its joints move towards its
-    target at the joint speed bound ω h (the rest of the hand as solved), and it ends once its proxies
-    are out (the contact solve has them again from the next step).  When the last escape ends, the
-    ramp's schedule is done: the next steps allow no overlap and go on within the speed bound."""
+    escaping proxies' contacts set aside): once the ramp is overdue (:func:`_overdue`) and no escape is
+    under way, the way out is searched for each group of proxies still inside (at most
+    MAX_ESCAPE_SEARCHES times a run); while an escape is under way its joints move towards its target
+    at the joint speed bound ω h (the rest of the hand as solved); it ends once its proxies are out (the
+    contact solve has them again from the next step) or once its joints are there with them still
+    inside (the captured root has carried the hand on).  When the last escape ends with the hand out,
+    the ramp's schedule is done: the next steps allow no overlap and go on within the speed bound."""
     escapes = state.escapes
-    if not escapes and not state.searched and _overdue(model, state) and model.options.joint_limits:
-        state = replace(state, searched=_search_escapes(model, state))
-        escapes = tuple(e for _, e in state.searched if e is not None)
+    if not escapes and state.searches < MAX_ESCAPE_SEARCHES and _overdue(model, state) and model.options.joint_limits:
+        searched = _search_escapes(model, state)
+        escapes = tuple(e for _, e in searched if e is not None)
+        state = replace(state, searched=searched, searches=state.searches + 1, escaped=state.escaped + escapes)
     if not escapes:
         return state
     theta, reach = state.theta.copy(), model.options.depenetration_speed * model.h
     for e in escapes:
         theta[e.joints] = before.theta[e.joints] + np.clip(e.target - before.theta[e.joints], -reach, reach)
     state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
-    left = tuple(e for e in escapes if _inside(model, state.ahead.contacts, e.proxies))
-    if left:
+    inside = [e for e in escapes if _inside(model, state.ahead.contacts, e.proxies)]
+    left = tuple(e for e in inside if not np.allclose(theta[e.joints], e.target, rtol=0.0, atol=1e-9))
+    if left or inside:
         return replace(state, escapes=left)
     return replace(state, escapes=(), ramp_holds=0, ramp_clock=model.options.depenetration_time)
 
@@ -1874,7 +1885,7 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
     cs = state.ahead.contacts
     hand_rows = cs.side_a < 0
     inside = np.unique(cs.proxy[hand_rows & (cs.separation < -opts.penetration_tolerance)])
-    if not len(inside) and not record.allowance[-1] > 0 and not state.escapes:
+    if not record.ramp[-1]:  # the ramp ended (penetrations after it are the run's, not the start's)
         short, escaped = _escape_note(record, sim, state)
         note = f" ({d0:.3f} mm inside at the start, resolved over {ramp} frames, {bound}{short})"
         return note, [
@@ -1891,7 +1902,7 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
     return note, [
         f"the trajectory starts {d0:.3f} mm inside a surface (first frame) and the ramp found no way out of "
         f"it: {since}no step moved the hand further out ({_ramp_steps(sim)} in a row had no solution within "
-        f"the joint limits as linearised where each step starts; {_search_note(sim, state)}), so proxies "
+        f"the joint limits as linearised where each step starts; {_search_note(sim, state, inside)}), so proxies "
         f"{inside.tolist()} (on {', '.join(hand.names[j] for j in links)}{limits}) are left inside, the hand "
         f"kept no deeper than it is ({deepest:.3f} mm inside at the end); the rest "
         f"of the hand is resimulated as usual ({bound})"
@@ -1902,23 +1913,24 @@ def _escape_note(record: _Record, sim: SynthesisModel, state: SynthesisState) ->
     """For a ramp that escapes (:func:`_escape_step`) took out: the message's ", part of it by an escape
     in frames a-b" and the issue's "; from frame a no push ... in frames a-b"; ("", "") for none."""
     on = np.flatnonzero(record.escaping)
-    found = [e for _, e in state.searched if e is not None]
+    found = state.escaped
     if not len(on) or not found:
         return "", ""
     frames = f"{int(on[0])}-{int(on[-1])}"
-    joints = ", ".join(sim.hand.names[j] for e in found for j in e.joints)
+    joints = ", ".join(sim.hand.names[j] for j in sorted({int(j) for e in found for j in e.joints}))
     return f", part of it by an escape in frames {frames}", (
         f"; from frame {int(on[0])} no push moved the hand further out, so the joints {joints} took the "
-        f"proxies {sorted(p for e in found for p in e.proxies)} out along a searched path within their "
+        f"proxies {sorted({p for e in found for p in e.proxies})} out along a searched path within their "
         f"limits, their contacts set aside, in frames {frames}"
     )
 
 
-def _search_note(sim: SynthesisModel, state: SynthesisState) -> str:
-    """What the escape search (:mod:`solver.escape`) found for the proxies left inside."""
+def _search_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray) -> str:
+    """What the escape search (:mod:`solver.escape`) found for the proxies left ``inside``."""
     if not state.searched:
-        return "a way out further away was not searched for (joint limits off): move the prop or the hand's start"
-    hand, parts = sim.hand, []
+        why = "joint limits off" if not sim.options.joint_limits else "the run ended first"
+        return f"a way out further away was not searched for ({why}): move the prop or the hand's start"
+    hand, parts, going = sim.hand, [], {e.proxies for e in state.escapes}
     for proxies, e in state.searched:
         joints = ", ".join(hand.names[j] for j in (e.joints if e is not None else escape_joints(hand, proxies)))
         if e is None:
@@ -1926,8 +1938,13 @@ def _search_note(sim: SynthesisModel, state: SynthesisState) -> str:
                 f"no way out within the limits of {joints} for proxies {list(proxies)} either (searched on the "
                 f"lines to every corner of their limits and to rest: move the prop or the hand's start)"
             )
-        elif state.escapes:
+        elif proxies in going:
             parts.append(f"proxies {list(proxies)} were still being taken out by {joints} at the end")
+        elif np.isin(proxies, inside).any():
+            parts.append(
+                f"{joints} took proxies {list(proxies)} to the way out found ({state.searches} searches), but the "
+                f"captured motion had carried the hand on and they were inside again"
+            )
     return "; ".join(parts) or "a way out was searched for"
 
 
