@@ -941,9 +941,11 @@ def write_resimulation(context, job, res) -> Resimulation:
     return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames, scene_note=scene_note(job, res))
 
 
-def _scene_frame(job, sample):
-    """The scene frame the capture sample ``sample`` (an index into the take's times) falls on."""
-    return int(round(float(job.timing.frames(job.times[sample]))))
+def _scene_frame(job, sample, up=False):
+    """The scene frame the capture sample ``sample`` (an index into the take's times) falls on (the
+    nearest; ``up``: the first at or after it, where what the sample reached is shown)."""
+    frame = float(job.timing.frames(job.times[sample]))
+    return int(np.ceil(frame - 1e-6) if up else round(frame))
 
 
 def _scene_frames(job, samples):
@@ -960,7 +962,7 @@ def scene_note(job, res) -> str:
     n = res.start_frames
     if 0 < n < s1 - s0:
         t = job.times[s0 + n] - job.times[s0]
-        frame, first = _scene_frame(job, s0 + n), _scene_frame(job, s0)
+        frame, first = _scene_frame(job, s0 + n, up=True), _scene_frame(job, s0)
         pop = (
             ": the hand pops out between two frames, raise Depenetration Time to see it come out"
             if frame - first <= 1

@@ -14,14 +14,16 @@ stalled, for each group of stuck proxies:
 - the candidate postures of those joints: every corner of their limit box and the rest posture (0,
   clipped to the limits), approached along the straight line in joint space from where the hand is;
 - on each line, the first of ``samples`` points at which every proxy of the group is out of every
-  body (depth ≤ 0, ``depth(θ)`` as the step's contact search measures it) and no other proxy is
-  deeper than it is now; of those, the one nearest in max-norm (the fewest steps at the speed bound).
+  body (depth ≤ 0, ``depth(θ)`` as the step's contact search measures it) and no other proxy the
+  joints carry is deeper than it is now, the points before it taking the group no deeper than its
+  deepest is now and the others no deeper than they are, both within PATH_SLACK; of those, the one
+  nearest in max-norm (the fewest steps at the speed bound).
 
 The search is a pure function of ``depth``; :mod:`solver.synthesis` moves the joints there at the
 speed bound with the group's contacts set aside (its fingers pass through the prop that they are
 already inside, as the ramp's allowance lets them) and hands the group back to the contact solve once
 it is out.  None for a group: no way out within the limits exists on these lines (a palm that only the
-root, which the capture drives, could carry out).
+root, which the capture drives, could carry out), or its joints follow their reference rigidly.
 """
 
 from __future__ import annotations
@@ -35,17 +37,21 @@ import numpy as np
 __all__ = ["Escape", "escape_groups", "escape_joints", "find_escape"]
 
 MAX_CORNERS_JOINTS = 6  # 2^6 corners at most: a group with more joints tries the rest posture only
+PATH_SLACK = 0.005  # m: how much deeper than at its start a group may pass on the way out
 
 
 @dataclass(frozen=True)
 class Escape:
     """A way out for ``proxies`` (indices): their ``joints`` (q,) moved to ``target`` (q,) (rad), the
-    largest joint change ``distance`` (rad) away from where the search started."""
+    largest joint change ``distance`` (rad) away from where the search started; ``moved``: the proxies
+    whose motion the escape prescribes (those joints carry them, and every joint of their own that
+    moves them is one of those; their contacts are set aside while it is under way)."""
 
     proxies: tuple
     joints: np.ndarray
     target: np.ndarray
     distance: float
+    moved: tuple = ()
 
 
 def _carry_all(hand) -> np.ndarray:
@@ -67,13 +73,15 @@ def escape_groups(hand, proxies) -> list[tuple]:
     return [tuple(g) for _, g in sorted(groups.items())]
 
 
-def escape_joints(hand, proxies) -> np.ndarray:
+def escape_joints(hand, proxies, movable=None) -> np.ndarray:
     """The joints (indices) that may carry the group ``proxies`` out: those on their links' chains that
     do not carry every proxy (the finger's own joints); for a group on the palm, every joint on their
-    chains (the wrist)."""
+    chains (the wrist); of them only the ``movable`` ones ((n,) bool, None: all; a joint that follows
+    its reference rigidly, as a bound rig's wrist does, is not)."""
     chain = hand.ancestors[hand.proxy_links[list(proxies)]].any(axis=0)
     own = chain & ~_carry_all(hand)
-    return np.flatnonzero(own if own.any() else chain)
+    joints = own if own.any() else chain
+    return np.flatnonzero(joints if movable is None else joints & movable)
 
 
 def _candidates(limits: np.ndarray, joints: np.ndarray) -> np.ndarray:
@@ -93,15 +101,24 @@ def find_escape(
     proxies,
     depth: Callable[[np.ndarray], np.ndarray],
     samples: int = 12,
+    movable: np.ndarray | None = None,
 ) -> Escape | None:
     """The nearest way out for ``proxies`` from the configuration θ (n,) (see the module docstring);
-    ``depth(θ)`` (P,): how deep each proxy is inside any body at θ (m, ≤ 0 outside)."""
+    ``depth(θ)`` (P,): how deep each proxy is inside any body at θ (m, ≤ 0 outside); ``movable``: see
+    :func:`escape_joints` (None when no joint may move)."""
     proxies = tuple(int(p) for p in proxies)
-    joints = escape_joints(hand, proxies)
+    joints = escape_joints(hand, proxies, movable)
+    if not len(joints):
+        return None
     now = depth(theta)
-    mine = np.zeros(len(now), bool)
-    mine[list(proxies)] = True
-    allowed = np.maximum(now, 0.0)  # no other proxy deeper than it is now
+    mine = np.isin(np.arange(len(now)), proxies)
+    chains = hand.ancestors[hand.proxy_links]  # (P, n)
+    moved = chains[:, joints].any(axis=1)  # (P,) the proxies the joints carry
+    own = chains & ~_carry_all(hand)
+    own[:, joints] = False
+    prescribed = moved & ~own.any(axis=1)  # no joint of their own outside the escape's moves them
+    allowed = np.maximum(now, 0.0)  # the others no deeper at the end than they are now
+    on_way = np.where(mine, now[mine].max(), allowed) + PATH_SLACK  # nor on the way, the group no deeper
     best = None
     for goal in _candidates(hand.limits, joints):
         for s in np.arange(1, samples + 1) / samples:
@@ -111,7 +128,9 @@ def find_escape(
             if best is not None and dist >= best.distance:
                 break
             d = depth(trial)
-            if (d[mine] <= 0).all() and (d[~mine] <= allowed[~mine] + 1e-9).all():
-                best = Escape(proxies, joints, trial[joints].copy(), dist)
+            if (d[moved] > on_way[moved]).any():
+                break  # this way goes deeper first
+            if (d[mine] <= 0).all() and (d[moved & ~mine] <= allowed[moved & ~mine] + 1e-9).all():
+                best = Escape(proxies, joints, trial[joints].copy(), dist, tuple(np.flatnonzero(prescribed).tolist()))
                 break
     return best

@@ -1630,7 +1630,7 @@ def _hand_allowance(model: SynthesisModel, state: SynthesisState, delta: float) 
 
 def _ghosts(state: SynthesisState) -> tuple:
     """The proxies whose contacts the escapes under way set aside."""
-    return tuple(p for e in state.escapes for p in e.proxies)
+    return tuple(p for e in state.escapes for p in e.moved)
 
 
 def _ramping(model: SynthesisModel, before: SynthesisState, overlap: float) -> bool:
@@ -1639,12 +1639,13 @@ def _ramping(model: SynthesisModel, before: SynthesisState, overlap: float) -> b
     the ramp's and ended deeper than the tolerance inside a surface (the joint speed bound held it back:
     the ramp goes on, within the bound, until the hand is out, rather than the next step pushing it out
     at any speed) or had a joint at the speed bound (the ramp goes on until the joints have caught up
-    with the equilibrium, rather than the first step after it snapping them there)."""
+    with the equilibrium, rather than the first step after it snapping them there), or an escape
+    (:func:`_escape_step`) was under way in it."""
     if model.start_overlap <= 0 or before.target is None:
         return bool(model.start_overlap > 0 and overlap > 0)
-    if before.escapes:
-        return True
     last = before.target
+    if before.escapes or last.ghost:  # an escape under way, or just ended: the joints catch up within ω
+        return True
     behind = not last.hand_friction and (_end_depth(before) > model.options.penetration_tolerance or before.ramp_bound)
     return bool(overlap > 0 or last.overlap > 0 or behind)
 
@@ -1739,6 +1740,7 @@ def _reachable_overlap(model: SynthesisModel, before: SynthesisState, target: St
 
 
 MAX_ESCAPE_SEARCHES = 3  # searches of a run: again when the escapes found end with proxies still inside
+KINEMATIC_COMPLIANCE = 1e-6  # rad/(N·m): a stiffer joint follows θr (a bound rig's wrist); escapes leave it
 
 
 def _escape_step(model: SynthesisModel, before: SynthesisState, state: SynthesisState) -> SynthesisState:
@@ -1796,7 +1798,10 @@ def _search_escapes(model: SynthesisModel, state: SynthesisState) -> tuple:
         np.maximum.at(d, found.proxy[rows], -found.separation[rows])
         return d
 
-    return tuple((g, find_escape(model.hand, state.theta, g, depth)) for g in escape_groups(model.hand, inside))
+    movable = state.target.compliance > KINEMATIC_COMPLIANCE
+    return tuple(
+        (g, find_escape(model.hand, state.theta, g, depth, movable=movable)) for g in escape_groups(model.hand, inside)
+    )
 
 
 def _end_depth(state: SynthesisState) -> float:
@@ -1885,7 +1890,9 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
     cs = state.ahead.contacts
     hand_rows = cs.side_a < 0
     inside = np.unique(cs.proxy[hand_rows & (cs.separation < -opts.penetration_tolerance)])
-    if not record.ramp[-1]:  # the ramp ended (penetrations after it are the run's, not the start's)
+    out = np.flatnonzero(record.penetration[ramp:] <= opts.penetration_tolerance)
+    if not record.ramp[-1] and len(out):  # the ramp ended, and the hand is out at the start of a frame
+        ramp += int(out[0])  # from where it is out (penetrations after that are the run's, not the start's)
         short, escaped = _escape_note(record, sim, state)
         note = f" ({d0:.3f} mm inside at the start, resolved over {ramp} frames, {bound}{short})"
         return note, [
@@ -1931,9 +1938,17 @@ def _search_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray)
         why = "joint limits off" if not sim.options.joint_limits else "the run ended first"
         return f"a way out further away was not searched for ({why}): move the prop or the hand's start"
     hand, parts, going = sim.hand, [], {e.proxies for e in state.escapes}
+    movable = state.target.compliance > KINEMATIC_COMPLIANCE
     for proxies, e in state.searched:
-        joints = ", ".join(hand.names[j] for j in (e.joints if e is not None else escape_joints(hand, proxies)))
-        if e is None:
+        joints = ", ".join(
+            hand.names[j] for j in (e.joints if e is not None else escape_joints(hand, proxies, movable))
+        )
+        if e is None and not len(escape_joints(hand, proxies, movable)):
+            parts.append(
+                f"the joints that carry proxies {list(proxies)} follow θr rigidly (a bound rig's wrist is the "
+                f"rig's): move the prop or the hand's start"
+            )
+        elif e is None:
             parts.append(
                 f"no way out within the limits of {joints} for proxies {list(proxies)} either (searched on the "
                 f"lines to every corner of their limits and to rest: move the prop or the hand's start)"
