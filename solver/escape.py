@@ -15,9 +15,10 @@ stalled, for each group of stuck proxies:
   clipped to the limits), approached along the straight line in joint space from where the hand is;
 - on each line, the first of ``samples`` points at which every proxy of the group is out of every
   body (depth ≤ 0, ``depth(θ)`` as the step's contact search measures it) and no other proxy the
-  joints carry is deeper than it is now, the points before it taking the group no deeper than its
-  deepest is now and the others no deeper than they are, both within PATH_SLACK; of those, the one
-  nearest in max-norm (the fewest steps at the speed bound).
+  joints carry is deeper than it is now; of those, the one nearest in max-norm (the fewest steps at
+  the speed bound).  The way there is not checked: the group passes through the prop it is inside
+  (in a trial, down to 16.7 mm against 20 mm at the start; a check of the way against the depths of
+  the contact search refused the ways out that a Rigify hand had under Suzanne).
 
 The search is a pure function of ``depth``; :mod:`solver.synthesis` moves the joints there at the
 speed bound with the group's contacts set aside (its fingers pass through the prop that they are
@@ -37,7 +38,6 @@ import numpy as np
 __all__ = ["Escape", "escape_groups", "escape_joints", "find_escape"]
 
 MAX_CORNERS_JOINTS = 6  # 2^6 corners at most: a group with more joints tries the rest posture only
-PATH_SLACK = 0.005  # m: how much deeper than at its start a group may pass on the way out
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,6 @@ def find_escape(
     own[:, joints] = False
     prescribed = moved & ~own.any(axis=1)  # no joint of their own outside the escape's moves them
     allowed = np.maximum(now, 0.0)  # the others no deeper at the end than they are now
-    on_way = np.where(mine, now[mine].max(), allowed) + PATH_SLACK  # nor on the way, the group no deeper
     best = None
     for goal in _candidates(hand.limits, joints):
         for s in np.arange(1, samples + 1) / samples:
@@ -128,8 +127,6 @@ def find_escape(
             if best is not None and dist >= best.distance:
                 break
             d = depth(trial)
-            if (d[moved] > on_way[moved]).any():
-                break  # this way goes deeper first
             if (d[mine] <= 0).all() and (d[moved & ~mine] <= allowed[moved & ~mine] + 1e-9).all():
                 best = Escape(proxies, joints, trial[joints].copy(), dist, tuple(np.flatnonzero(prescribed).tolist()))
                 break
