@@ -61,16 +61,8 @@ BOX_PLACES = {"on the back of the palm": ("palm", 2, 1.0), "beyond the little fi
 def overlapping_pose(hand, theta, root, mesh, depth, place="below the palm"):
     """T_world_body that puts ``mesh`` at ``place`` (PLACES) with its deepest proxy ``depth`` m inside
     it (bisection on the offset along the place's axis, trimesh's signed distance)."""
-    c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
     group, axis, sign = {**PLACES, **BOX_PLACES}[place]
-    sel = np.array([hand.names[link].startswith(group) for link in hand.proxy_links])
-    base, normal = c[sel].mean(axis=0), sign * root[:3, axis]
-    lo, hi = -0.1, 0.2
-    for _ in range(40):
-        d = 0.5 * (lo + hi)
-        pen = (hand.proxy_radii + trimesh.proximity.signed_distance(mesh, c - (base + normal * d))).max()
-        lo, hi = (d, hi) if pen > depth else (lo, d)
-    return make_transform(p=base + normal * hi)
+    return along_direction_pose(hand, theta, root, mesh, group, sign * root[:3, axis], depth)
 
 
 def proxy_depths(hand, theta, root, mesh_world):
@@ -342,13 +334,13 @@ def random_placement(hand, sample, seed):
     mesh.apply_transform(trimesh.transformations.random_rotation_matrix(rng.random(3)))
     group = ["palm", "thumb", "index", "middle", "ring", "little"][rng.integers(6)]
     u = rng.normal(size=3)
-    return mesh, along_direction_pose(hand, sample, mesh, group, u / np.linalg.norm(u), 0.02)
+    return mesh, along_direction_pose(hand, sample.theta_r[0], sample.root[0], mesh, group, u / np.linalg.norm(u), 0.02)
 
 
-def along_direction_pose(hand, sample, mesh, group, u, depth):
-    """T_world_body putting ``mesh`` at the centre of the proxies of ``group`` moved along u (3,) world,
-    with its deepest proxy ``depth`` m inside (bisection, trimesh's signed distance)."""
-    c = transform_points(Pose(hand, sample.theta_r[0], sample.root[0]).frames[hand.proxy_links], hand.proxy_centers)
+def along_direction_pose(hand, theta, root, mesh, group, u, depth):
+    """T_world_body putting ``mesh`` at the centre of the proxies of ``group`` (at θ, root) moved along u
+    (3,) world, with its deepest proxy ``depth`` m inside (bisection, trimesh's signed distance)."""
+    c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
     base = c[[hand.names[link].startswith(group) for link in hand.proxy_links]].mean(axis=0)
     lo, hi = -0.1, 0.2
     for _ in range(40):
