@@ -10,6 +10,7 @@ import pytest
 import trimesh
 
 import solver
+from solver import placements
 from solver.kinematics import HandModel, Pose
 from solver.setup import load_take
 from solver.spatial import make_transform, transform_points
@@ -62,7 +63,7 @@ def overlapping_pose(hand, theta, root, mesh, depth, place="below the palm"):
     """T_world_body that puts ``mesh`` at ``place`` (PLACES) with its deepest proxy ``depth`` m inside
     it (bisection on the offset along the place's axis, trimesh's signed distance)."""
     group, axis, sign = {**PLACES, **BOX_PLACES}[place]
-    return along_direction_pose(hand, theta, root, mesh, group, sign * root[:3, axis], depth)
+    return placements.pose_along(hand, theta, root, mesh, group, sign * root[:3, axis], depth)
 
 
 def proxy_depths(hand, theta, root, mesh_world):
@@ -138,15 +139,7 @@ def back_of_hand_pose(hand, sample, mesh, depth):
     proxies' centre, away from the fingers) with its deepest proxy ``depth`` m inside it (bisection on
     the offset, trimesh's signed distance)."""
     root = sample.root[0]
-    c = transform_points(Pose(hand, sample.theta_r[0], root).frames[hand.proxy_links], hand.proxy_centers)
-    palm = np.array([hand.names[link].startswith("palm") for link in hand.proxy_links])
-    base, normal = c[palm].mean(axis=0), root[:3, 2]
-    lo, hi = 0.0, 0.1
-    for _ in range(40):
-        d = 0.5 * (lo + hi)
-        pen = (hand.proxy_radii + trimesh.proximity.signed_distance(mesh, c - (base + normal * d))).max()
-        lo, hi = (d, hi) if pen > depth else (lo, d)
-    return make_transform(p=base + normal * hi)
+    return placements.pose_along(hand, sample.theta_r[0], root, mesh, "palm", root[:3, 2], depth, span=(0.0, 0.1))
 
 
 def joint_steps(hand, theta_r0, theta):
@@ -318,36 +311,8 @@ def test_response_time_zero_is_the_quasi_static_step_and_bad_options_are_named(h
 
 
 def random_placement(hand, sample, seed):
-    """A prop of a random trial of placements (the script in the session note of issue 16): by seed a box
-    (3-8 cm edges), an ellipsoid (1.5-4 cm, axes scaled 0.6-1.4) or a cylinder, randomly rotated, put
-    at the centre of a random group's proxies moved along a random direction, its deepest proxy 2 cm
-    inside at the start.  Returns (mesh in its own frame, T_world_body)."""
-    rng = np.random.default_rng(seed)
-    kind = seed % 3
-    if kind == 0:
-        mesh = trimesh.creation.box(extents=rng.uniform(0.03, 0.08, 3))
-    elif kind == 1:
-        mesh = trimesh.creation.icosphere(subdivisions=2, radius=rng.uniform(0.015, 0.04))
-        mesh.apply_scale(rng.uniform(0.6, 1.4, 3))
-    else:
-        mesh = trimesh.creation.cylinder(radius=rng.uniform(0.01, 0.03), height=rng.uniform(0.04, 0.1))
-    mesh.apply_transform(trimesh.transformations.random_rotation_matrix(rng.random(3)))
-    group = ["palm", "thumb", "index", "middle", "ring", "little"][rng.integers(6)]
-    u = rng.normal(size=3)
-    return mesh, along_direction_pose(hand, sample.theta_r[0], sample.root[0], mesh, group, u / np.linalg.norm(u), 0.02)
-
-
-def along_direction_pose(hand, theta, root, mesh, group, u, depth):
-    """T_world_body putting ``mesh`` at the centre of the proxies of ``group`` (at θ, root) moved along u
-    (3,) world, with its deepest proxy ``depth`` m inside (bisection, trimesh's signed distance)."""
-    c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
-    base = c[[hand.names[link].startswith(group) for link in hand.proxy_links]].mean(axis=0)
-    lo, hi = -0.1, 0.2
-    for _ in range(40):
-        d = 0.5 * (lo + hi)
-        pen = (hand.proxy_radii + trimesh.proximity.signed_distance(mesh, c - (base + u * d))).max()
-        lo, hi = (d, hi) if pen > depth else (lo, d)
-    return make_transform(p=base + u * hi)
+    """:func:`solver.placements.random_placement` at the sample's first frame, 2 cm in."""
+    return placements.random_placement(hand, sample.theta_r[0], sample.root[0], seed, 0.02)
 
 
 def test_a_step_whose_lcp_with_friction_has_no_solution_is_solved_frictionless(hand, sample):
