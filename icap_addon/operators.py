@@ -22,6 +22,21 @@ BVH_UNITS = {"AUTO": None, "M": 1.0, "CM": 0.01, "MM": 0.001, "IN": 0.0254}  # m
 _armature_active = rig.armature_active
 
 
+REPORT_LIMIT = 900  # characters: Blender cuts a report longer than about 1 kB ("... truncated")
+
+
+def report_long(op, level, text, limit=REPORT_LIMIT):
+    """``op.report(level, text)`` in parts of at most ``limit`` characters (and the continuation mark),
+    each cut after the last "; " or ", " before the limit (at the limit if there is none), the parts
+    after the first marked "iCap (cont.):": nothing of a long issue is lost."""
+    while len(text) > limit:
+        cut = max(text.rfind("; ", 0, limit), text.rfind(", ", 0, limit))
+        cut = cut + 2 if cut > 0 else limit
+        op.report(level, text[:cut].rstrip())
+        text = "iCap (cont.): " + text[cut:]
+    op.report(level, text)
+
+
 def _icap_hand(cls, context):
     if not _armature_active(cls, context):
         return False
@@ -324,9 +339,9 @@ class ICAP_OT_resimulate(bpy.types.Operator):
 
     def _finish(self, run):
         for issue in run.issues:
-            self.report({"WARNING"}, f"iCap: {issue}")
-        self.report(
-            {"WARNING"} if run.result.failed_frames else {"INFO"}, f"iCap: {run.result.message}{run.scene_note}"
+            report_long(self, {"WARNING"}, f"iCap: {issue}")
+        report_long(
+            self, {"WARNING"} if run.result.failed_frames else {"INFO"}, f"iCap: {run.result.message}{run.scene_note}"
         )
         return {"FINISHED"}
 
