@@ -1750,8 +1750,9 @@ def _escape_step(model: SynthesisModel, before: SynthesisState, state: Synthesis
     MAX_ESCAPE_SEARCHES times a run); while an escape is under way its joints move towards its target
     at the joint speed bound ω h (the rest of the hand as solved); it ends once its proxies are out (the
     contact solve has them again from the next step) or once its joints are there with them still
-    inside (the captured root has carried the hand on).  When the last escape ends with the hand out,
-    the ramp's schedule is done: the next steps allow no overlap and go on within the speed bound."""
+    inside (the rest of the hand and the root have moved on since the search).  When the last escape
+    ends with the hand out, the ramp's schedule is done: the next steps allow no overlap and go on
+    within the speed bound."""
     escapes = state.escapes
     if not escapes and state.searches < MAX_ESCAPE_SEARCHES and _overdue(model, state) and model.options.joint_limits:
         searched = _search_escapes(model, state)
@@ -1957,8 +1958,8 @@ def _search_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray)
             parts.append(f"proxies {list(proxies)} were still being taken out by {joints} at the end")
         elif np.isin(proxies, inside).any():
             parts.append(
-                f"{joints} took proxies {list(proxies)} to the way out found ({state.searches} searches), but the "
-                f"captured motion had carried the hand on and they were inside again"
+                f"{joints} took proxies {list(proxies)} to the way out found ({state.searches} searches), but they "
+                f"were inside again when they got there (the rest of the hand and the root had moved on)"
             )
     return "; ".join(parts) or "a way out was searched for"
 
