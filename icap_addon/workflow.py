@@ -962,12 +962,9 @@ def scene_note(job, res) -> str:
     n = res.start_frames
     if 0 < n < s1 - s0:
         t = job.times[s0 + n] - job.times[s0]
-        frame, first = _scene_frame(job, s0 + n, up=True), _scene_frame(job, s0)
-        pop = (
-            ": the hand pops out between two frames, raise Depenetration Time to see it come out"
-            if frame - first <= 1
-            else ""
-        )
+        frame = _scene_frame(job, s0 + n, up=True)
+        took = float(job.timing.frames(job.times[s0 + n]) - job.timing.frames(job.times[s0]))  # scene frames
+        pop = ": the hand pops out within two frames, raise Depenetration Time to see it come out" if took < 2 else ""
         parts.append(
             f"the start inside is resolved by scene frame {frame} ({n} capture samples, {t * 1e3:.0f} ms){pop}"
         )

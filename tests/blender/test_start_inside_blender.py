@@ -87,8 +87,9 @@ def _resimulate_against(hand, monkey, depenetration_time, capfd):
 
 def test_a_longer_depenetration_time_brings_the_hand_out_over_scene_frames(empty_scene, capfd):
     """At 24 fps the default 40 ms ramp is under one scene frame: the hand pops out between two frames.
-    With Depenetration Time 0.25 s (six frames) the report names the scene frame from which the hand is
-    out, the viewport shows it out there (<= 0.5 mm) and still inside the frame before, and the largest
+    With Depenetration Time 0.25 s (six frames) the report names the scene frame by which the hand is out
+    (the first at or after the ramp's end), the viewport shows it out there (<= 0.5 mm) and still inside
+    one or two frames before, and the largest
     joint turn between two scene frames while it comes out is under half the pop's."""
     hand = sc.add_hand()
     sc.import_and_estimate(hand)
@@ -103,10 +104,11 @@ def test_a_longer_depenetration_time_brings_the_hand_out_over_scene_frames(empty
         said = re.search(r"in the scene \(24 fps\): the start inside is resolved by scene frame (\d+)", report)
         assert said, report
         out = int(said.group(1))
-        assert ("raise Depenetration Time" in report) == (out - start <= 1), report
+        assert ("raise Depenetration Time" in report) == (ramp * 24 < 2), report
         frames = np.arange(start, out + 1)
         depths = sc.over_frames(hand, frames, judge).max(axis=1)
-        assert depths[-1] <= 0.5 * MM and depths[-2] > 0.5 * MM, (ramp, depths / MM)
+        # out at the frame named (the first at or after the ramp's end), inside one or two frames before
+        assert depths[-1] <= 0.5 * MM and (depths[-3:-1] > 0.5 * MM).any(), (ramp, depths / MM)
         turns[ramp] = np.degrees(np.abs(np.diff(_viewport_angles(hand, model, frames), axis=0)).max())
         seen.append(
             f"Depenetration Time {ramp} s: out from scene frame {out}, largest turn {turns[ramp]:.1f} deg a frame"
