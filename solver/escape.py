@@ -4,8 +4,9 @@ The ramp (:mod:`solver.limits`) pushes the hand out of a prop by the step's LCP:
 equilibrium of the compliant hand within its joint limits and the joint speed bound, linearised where
 the step starts.  Where the only ways out lie further away in joint space (the straight push goes
 deeper first, or runs into a limit: a finger curled around a box placed obliquely through it), no step
-moves the hand out and the ramp stalls.  This module searches for such a way out once, where it
-stalled, for each group of stuck proxies:
+moves the hand out and the ramp stalls.  This module searches for such a way out, from where the
+hand is when the ramp stalls or overruns (:func:`solver.synthesis._escape_step`), for each group of
+stuck proxies:
 
 - the groups: the stuck proxies of each finger (the branch of the hand they ride on), and those on
   the palm;
@@ -21,9 +22,9 @@ stalled, for each group of stuck proxies:
   the contact search refused the ways out that a Rigify hand had under Suzanne).
 
 The search is a pure function of ``depth``; :mod:`solver.synthesis` moves the joints there at the
-speed bound with the group's contacts set aside (its fingers pass through the prop that they are
-already inside, as the ramp's allowance lets them) and hands the group back to the contact solve once
-it is out.  None for a group: no way out within the limits exists on these lines (a palm that only the
+speed bound with the contacts of the proxies the escape prescribes set aside (its fingers pass
+through the prop that they are already inside) and hands them back to the contact solve once the
+group is out.  None for a group: no way out within the limits exists on these lines (a palm that only the
 root, which the capture drives, could carry out), or its joints follow their reference rigidly.
 """
 
