@@ -402,7 +402,7 @@ class _State:
 def _predict(st, idx, prev, prev2):
     """Warm start of frames idx from prev, prev2 (earlier frames, already solved): θ and T extrapolated
     linearly, ``T_pred = T1 T0⁻¹ T1``; joints that move no used marker in idx keep their value."""
-    obs = (st.used[idx].astype(np.int32) @ st.prob.moves_int) > 0
+    obs = _observed(st, idx)
     th1, th0 = st.theta[prev], st.theta[prev2]
     theta = np.clip(np.where(obs, 2 * th1 - th0, th1), *st.prob.model.limits.T)
     theta[:, st.prob.held] = st.prob.rest[st.prob.held]
@@ -501,17 +501,51 @@ def _outliers(st, idx, theta0, root0, e):
 def _sweep(st, lanes, warm=False):
     """Solve lanes (indices into st.starts) frame by frame in time order, all lanes at once: each frame
     warm-started from its predecessor(s), LM, outlier check.  ``warm``: the lane's first frame too
-    starts from the frames before it (else it is solved fresh)."""
+    starts from the frames before it (else it is solved fresh).  A joint that no used marker moved
+    since a fresh lane's start (both thumb markers missing in its first frame) is solved afresh where
+    it is first observed (:func:`_restart_new_joints`): its warm start carries nothing."""
     s = st.starts[lanes]
     end = np.minimum(s + st.lane_len, st.T)
+    known = np.ones((len(s), st.prob.model.n), bool)
     for i in range(st.lane_len):
-        idx = (s + i)[s + i < end]
+        alive = s + i < end
+        idx = (s + i)[alive]
         if not len(idx):
             break
         if i == 0 and not warm:
             _solve_fresh(st, idx)
+            known[alive] = _observed(st, idx) | st.prob.held
             continue
         _step(st, idx, idx - 1, np.maximum(idx - 2, 0) if (warm or i >= 2) else idx - 1)
+        new = _observed(st, idx) & ~known[alive]
+        rows = np.flatnonzero(new.any(axis=1))
+        if len(rows):
+            _restart_new_joints(st, idx[rows], new[rows])
+        known[alive] |= new
+
+
+def _observed(st, idx):
+    """(F, n): the joints that move a used marker in each of the frames idx."""
+    return (st.used[idx].astype(np.int32) @ st.prob.moves_int) > 0
+
+
+def _restart_new_joints(st, f, new):
+    """Frames f in which the joints ``new`` (F, n) are observed for the first time in their lane: solved
+    again from starts with those joints at rest and flexed (the rest as solved), each frame keeping the
+    lowest cost of those and its solve."""
+    prob = st.prob
+    lo, hi = prob.model.limits.T
+    flexed = np.clip(0.5 * (prob.rest + hi), lo, hi)
+    for value in (prob.rest, flexed):
+        theta = np.where(new, value, st.theta[f])
+        fit = _lm(prob, st.target[f], st.used[f], _start(prob, st.target[f], st.used[f], theta, st.root[f]), 30)
+        st.work += fit.work
+        better = fit.cost < st.cost[f]
+        if better.any():
+            d2 = np.einsum("tkc,tkc->tk", fit.e[better], fit.e[better])
+            g = f[better]
+            st.theta[g], st.root[g] = fit.theta[better], fit.root[better]
+            st.cost[g], st.res[g] = d2.sum(axis=1), np.sqrt(d2)
 
 
 def _step(st, idx, prev, prev2):
@@ -830,7 +864,7 @@ def _bridge_drops(dropped, seen, gap):
 def _fill_gaps(st):
     """Joints that move no used marker in a frame: interpolated in time from the frames that determine
     them; undetermined joints: their rest value."""
-    observed = (st.used.astype(np.int32) @ st.prob.moves_int) > 0
+    observed = _observed(st, slice(None))
     for j in np.flatnonzero(~observed.all(axis=0) & ~st.prob.held):
         ok = observed[:, j]
         if ok.any():

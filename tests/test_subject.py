@@ -22,7 +22,7 @@ WIDER = (0.16, 0.17, 0.18, 0.19, 0.20, 0.21, 0.22, 0.16, 0.19, 0.22)
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15)))
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
 # All are the thumb: two markers (proximal and distal phalanx) leave the CMC angles and the metacarpal's
-# length ill-determined; the fit makes the metacarpal 7 % long on two subjects, and on four the thumb
+# length ill-determined; the fit makes the metacarpal 7 % long on two subjects, and on three the thumb
 # follows a valley of nearly equal fits into the other branch (MCP at its −10° limit, IP 70-80°) for
 # 40-60 frames and slides back in a few.
 UNMET = {
@@ -30,7 +30,6 @@ UNMET = {
     ("lengths", 0.18, 7): "thumb metacarpal and proximal phalanx fitted 7 % long",
     ("lengths", 0.19, 13): "thumb metacarpal fitted 7 % long",
     ("jumps", 0.18, 7): "thumb slides back from the other branch at frame 1215",
-    ("jumps", 0.21, 10): "thumb MCP turns 9.9 deg at frame 6, the first lane's start",
     ("jumps", 0.22, 11): "thumb slides back from the other branch (frames 1167-1213) at 1212",
     ("jumps", 0.22, 14): "thumb IP 5.0 deg in one frame at 2834, just over the 5 deg bound",
 }
