@@ -453,9 +453,12 @@ def _solve_fresh(st, idx, iters=30):
     _outliers(st, idx, best.theta, best.root, best.e)
 
 
-def _store(st, idx, fit):
-    d2 = np.einsum("tkc,tkc->tk", fit.e, fit.e)
-    st.theta[idx], st.root[idx], st.cost[idx], st.res[idx] = fit.theta, fit.root, d2.sum(axis=1), np.sqrt(d2)
+def _store(st, idx, fit, rows=slice(None)):
+    """The frames idx solved as ``fit`` (its ``rows`` of the batch, one per frame of idx)."""
+    e = fit.e[rows]
+    d2 = np.einsum("tkc,tkc->tk", e, e)
+    st.theta[idx], st.root[idx] = fit.theta[rows], fit.root[rows]
+    st.cost[idx], st.res[idx] = d2.sum(axis=1), np.sqrt(d2)
 
 
 def _nanmedian_rows(a):
@@ -541,11 +544,7 @@ def _restart_new_joints(st, f, new):
         fit = _lm(prob, st.target[f], st.used[f], _start(prob, st.target[f], st.used[f], theta, st.root[f]), 30)
         st.work += fit.work
         better = fit.cost < st.cost[f]
-        if better.any():
-            d2 = np.einsum("tkc,tkc->tk", fit.e[better], fit.e[better])
-            g = f[better]
-            st.theta[g], st.root[g] = fit.theta[better], fit.root[better]
-            st.cost[g], st.res[g] = d2.sum(axis=1), np.sqrt(d2)
+        _store(st, f[better], fit, better)
 
 
 def _step(st, idx, prev, prev2):

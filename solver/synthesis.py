@@ -991,7 +991,12 @@ def _step_friction(cs: _Contacts, target: StepTarget) -> np.ndarray:
     and the ramp stalls with the hand still inside."""
     if target.hand_friction:
         return cs.mu
-    return np.where(cs.side_a < 0, 0.0, cs.mu)
+    return _hand_frictionless(cs, cs.mu)
+
+
+def _hand_frictionless(cs: _Contacts, mu: np.ndarray) -> np.ndarray:
+    """(K,) μ with the hand's contacts of ``cs`` frictionless (0), the bodies' as they are."""
+    return np.where(cs.side_a < 0, 0.0, mu)
 
 
 def _slip_lines(model: SynthesisModel, cs: _Contacts, mob: _Mobility, D, slide, z, f, mu) -> dict:
@@ -1044,7 +1049,7 @@ def solve_contact_lcp(
     with model.clock.stage("assembly"):
         ws, res, z = working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, mu, cone.work, lcp, AL, qL)
     if lcp.outcome is Outcome.KEPT_PREVIOUS_FORCES and (mu[cs.side_a < 0] > 0).any():
-        mu, lcp = np.where(cs.side_a < 0, 0.0, mu), new_lcp(before=lcp)  # the frictionless LCP (PSD)
+        mu, lcp = _hand_frictionless(cs, mu), new_lcp(before=lcp)  # the frictionless LCP (PSD)
         with model.clock.stage("assembly"):
             ws, res, z = working_set_lcp(cone.DU, mob.Sigma, cone.q_cone, mu, cone.work, lcp, AL, qL)
         if lcp.outcome is not Outcome.KEPT_PREVIOUS_FORCES:
@@ -1778,31 +1783,39 @@ def _overdue(model: SynthesisModel, state: SynthesisState) -> bool:
     return state.ramp_holds >= _ramp_steps(model) or (steps >= 2 * _ramp_steps(model) and _end_depth(state) > 0)
 
 
+def _proxies_inside(model: SynthesisModel, cs: _Contacts) -> np.ndarray:
+    """The hand's proxies (sorted indices) deeper than the tolerance inside a surface in the contacts ``cs``."""
+    rows = (cs.side_a < 0) & (cs.separation < -model.options.penetration_tolerance)
+    return np.unique(cs.proxy[rows])
+
+
 def _inside(model: SynthesisModel, cs: _Contacts, proxies) -> bool:
     """Whether any of ``proxies`` is deeper than the tolerance inside a surface in the contacts ``cs``."""
-    rows = (cs.side_a < 0) & np.isin(cs.proxy, proxies)
-    return bool((cs.separation[rows] < -model.options.penetration_tolerance).any())
+    return bool(np.isin(_proxies_inside(model, cs), proxies).any())
+
+
+def _movable(state: SynthesisState) -> np.ndarray:
+    """(n,) bool: the joints an escape may move in the step towards ``state.target`` (not stiffer than
+    KINEMATIC_COMPLIANCE)."""
+    return state.target.compliance > KINEMATIC_COMPLIANCE
+
+
+def _proxy_depths(model: SynthesisModel, state: SynthesisState, theta: np.ndarray) -> np.ndarray:
+    """(P,) how deep each hand proxy is inside a surface (m; −inf without a contact) with the hand at θ
+    (n,) where ``state`` ended (its root and bodies), by the step's contact search."""
+    found = _ahead_at(model, theta, state).contacts
+    d = np.full(len(model.hand.proxies), -np.inf)
+    rows = found.side_a < 0
+    np.maximum.at(d, found.proxy[rows], -found.separation[rows])
+    return d
 
 
 def _search_escapes(model: SynthesisModel, state: SynthesisState) -> tuple:
     """((proxies, Escape or None), ...): :func:`solver.escape.find_escape` for each group of the hand's
-    proxies deeper than the tolerance where ``state`` ended, depths from the step's contact search."""
-    cs = state.ahead.contacts
-    hand_rows = (cs.side_a < 0) & (cs.separation < -model.options.penetration_tolerance)
-    inside = np.unique(cs.proxy[hand_rows])
-    P = len(model.hand.proxies)
-
-    def depth(theta):
-        found = _ahead_at(model, theta, state).contacts
-        d = np.full(P, -np.inf)
-        rows = found.side_a < 0
-        np.maximum.at(d, found.proxy[rows], -found.separation[rows])
-        return d
-
-    movable = state.target.compliance > KINEMATIC_COMPLIANCE
-    return tuple(
-        (g, find_escape(model.hand, state.theta, g, depth, movable=movable)) for g in escape_groups(model.hand, inside)
-    )
+    proxies deeper than the tolerance where ``state`` ended (:func:`_proxy_depths`)."""
+    depth = functools.partial(_proxy_depths, model, state)
+    groups = escape_groups(model.hand, _proxies_inside(model, state.ahead.contacts))
+    return tuple((g, find_escape(model.hand, state.theta, g, depth, movable=_movable(state))) for g in groups)
 
 
 def _end_depth(state: SynthesisState) -> float:
@@ -1890,7 +1903,7 @@ def _start_report(record: _Record, sim: SynthesisModel, state: SynthesisState, r
     stalled = np.flatnonzero(record.holds >= _ramp_steps(sim))
     cs = state.ahead.contacts
     hand_rows = cs.side_a < 0
-    inside = np.unique(cs.proxy[hand_rows & (cs.separation < -opts.penetration_tolerance)])
+    inside = _proxies_inside(sim, cs)
     out = np.flatnonzero(record.penetration[ramp:] <= opts.penetration_tolerance)
     if not record.ramp[-1] and len(out):  # the ramp ended, and the hand is out at the start of a frame
         ramp += int(out[0])  # from where it is out (penetrations after that are the run's, not the start's)
@@ -1939,7 +1952,7 @@ def _search_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray)
         why = "joint limits off" if not sim.options.joint_limits else "the run ended first"
         return f"a way out further away was not searched for ({why}): move the prop or the hand's start"
     hand, parts, going = sim.hand, [], {e.proxies for e in state.escapes}
-    movable = state.target.compliance > KINEMATIC_COMPLIANCE
+    movable = _movable(state)
     for proxies, e in state.searched:
         joints = ", ".join(
             hand.names[j] for j in (e.joints if e is not None else escape_joints(hand, proxies, movable))
