@@ -66,6 +66,8 @@ def survey(hand, seeds, method):
                     snr=float(np.median([t.snr[j] for t in trials])),
                     angle_snr=float(np.median([t.angle_snr[j] for t in trials])),
                     bound=float(np.mean([t.bound[j] for t in trials])),
+                    oracle=float(np.mean([t.oracle[j] for t in trials])),
+                    compliance=float(finger_compliance(hand, Cd)[hand.index(name)]),
                     onset=onset,
                     force_snr=F / sf,
                     onset_bound=onset_bound(press, rate, sf),
@@ -117,8 +119,8 @@ def main():
     args = ap.parse_args()
     rows = survey(solver.default_hand(), args.seeds, args.method)
     print(
-        f"{'cell (C_dist, F, σf, σθ, rate)':40s} {'joint':20s}  snr  a-snr  bound   mean    med    p90  | unflagged: "
-        f"mean    med    p90   n | flag  cover"
+        f"{'cell (C_dist, F, σf, σθ, rate)':40s} {'joint':20s}  snr  a-snr  bound oracle   mean    med    p90  | "
+        f"unflagged: mean    med    p90   n | flag  cover"
     )
     for r in rows:
         m, md, p, _ = bounds(r["error"])
@@ -126,6 +128,7 @@ def main():
         um, umd, up, _ = bounds(r["error"][keep])
         print(
             f"{str(r['cell']):40s} {r['joint']:20s} {r['snr']:5.0f} {r['angle_snr']:5.0f} {r['bound']:6.3f} "
+            f"{r['oracle']:6.3f} "
             f"{m:+6.3f} {md:6.3f} {p:6.3f} |            {um:+6.3f} {umd:6.3f} {up:6.3f} {keep.sum():3d} | "
             f"{r['flagged'].mean():4.2f}  {r['covered'].mean():4.2f}"
         )
@@ -151,6 +154,18 @@ def main():
         f"seeds met in {met_able}; beyond the information: {len(beyond)}, flagged in {100 * flagged_beyond:.0f} % of "
         f"their seeds"
     )
+    impossible = [r for r in strong if r["oracle"] > RESOLVABLE_SD]
+    in_range = [r for r in impossible if 0.5 <= r["compliance"] <= 10]
+    print(
+        f"torque SNR >= 5 and beyond even an oracle that knows θr (support.pressing.known_reference_bound, sd > "
+        f"{RESOLVABLE_SD:.3f}): {len(impossible)} cell-joints, {len(in_range)} of them with the joint's compliance "
+        f"in the issue's 0.5-10 rad/(N·m)"
+    )
+    for r in impossible:
+        print(
+            f"  beyond any estimator: {str(r['cell']):36s} {r['joint']:20s} C {r['compliance']:.3g} oracle sd "
+            f"{r['oracle']:.3f} (window model {r['bound']:.3f}), flagged in {100 * r['flagged'].mean():.0f} %"
+        )
     target("bounds_all_seeds_snr5_fraction", met_all / max(len(strong), 1), 1.0, met_all == len(strong))
     target("bounds_unflagged_snr5_fraction", met_unflagged / max(len(strong), 1), 1.0, met_unflagged == len(strong))
     target("flagged_below_snr5_fraction", flagged_weak / max(len(weak), 1), 1.0, flagged_weak == len(weak))

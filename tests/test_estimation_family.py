@@ -127,3 +127,41 @@ def test_joints_below_the_noise_are_flagged(hand):
     weak = np.median(snr, axis=0) < 5
     assert weak.any(), np.median(snr, axis=0)
     assert np.all(flagged[:, weak].mean(axis=0) >= 0.9), flagged.mean(axis=0)
+
+
+def test_known_reference_bound_is_the_spread_of_an_oracle_fit(hand):
+    """support.pressing.known_reference_bound (the benchmark's "beyond any estimator") against an
+    estimator that is told θr: over 100 seeds of the faintest cell (C_dist 0.5, 0.05 N, σf 1 mN,
+    σθ 2 mrad, 200 Hz), the weighted moments of θ − θr on the measured τ, corrected by the true
+    torque noise, have a relative spread within 0.8–1.25 of the bound on every finger joint (100
+    seeds leave ±7 % on an sd) and no bias beyond 3 standard errors, and the bound is below the window
+    model's on every joint.  (Measured: 0.97 / 1.06 / 0.98 / 0.95 of the bound.)"""
+    from support.pressing import SIGMA_POINT, _torque_noise, information_bound, known_reference_bound
+
+    C = finger_compliance(hand, 0.5)
+    idx = [hand.index(j) for j in INDEX_JOINTS]
+    errors, bounds = [], []
+    for seed in range(100):
+        take = pressing_take(
+            hand, [Press(0.35, 0.5, 0.05)], C, rate=200.0, sigma_force=1e-3, sigma_theta=2e-3, seed=seed
+        )
+        points = np.stack([tr.points for tr in take.tracks], axis=1)  # (T, k, 3), NaN out of contact
+        links = [tr.link for tr in take.tracks]
+        J = np.nan_to_num(solver.point_jacobians(hand, take.theta_true, links, np.nan_to_num(points)))
+        on = np.isfinite(points).all(axis=2)  # (T, k)
+        forces = np.stack([tr.forces for tr in take.tracks], axis=1)
+        tau = np.einsum("tkin,tki,tk->tn", J, forces, on.astype(float))  # measured τ = Σ Jᵀ f
+        v = _torque_noise(hand, take, 0, len(take.times), 1e-3, SIGMA_POINT)
+        tau, v, y = tau[:, idx], v[:, idx], (take.theta - take.theta_r)[:, idx]
+        w = 1.0 / (2e-3**2 + C[idx] ** 2 * v)
+        estimate = np.sum(w * y * tau, axis=0) / (np.sum(w * tau**2, axis=0) - np.sum(w * v, axis=0))
+        errors.append(estimate / C[idx] - 1)
+        first = take.press_frames[0]
+        bounds.append(known_reference_bound(hand, take, first, 2e-3, 1e-3, SIGMA_POINT)[idx])
+        if seed < 5:
+            window = (first - 30, first + 30)
+            window_bound = information_bound(hand, take, window, first, 3, 2e-3, 1e-3, SIGMA_POINT)[idx]
+            assert np.all(bounds[-1] < window_bound), (bounds[-1], window_bound)
+    ratio = np.std(errors, axis=0) / np.mean(bounds, axis=0)
+    assert np.all((0.8 <= ratio[1:]) & (ratio[1:] <= 1.25)), ratio.round(3)
+    assert np.all(np.abs(np.mean(errors, axis=0)) <= 3 * np.std(errors, axis=0) / 10), ratio  # unbiased: 3 s.e.

@@ -193,6 +193,36 @@ def torque_snr(model, take, sigma_force, start, stop):
         return np.ptp(take.torque[start:stop], axis=0) / sigma
 
 
+def _torque_noise(model, take, a, b, sigma_force, sigma_point):
+    """The true torque noise variance v (W, n) over frames [a, b): σf² |J_j|² from the force and
+    σr² |(J_j(r + h e_i) − J_j(r))ᵀ f / h|² summed over i from the contact point (by finite shifts),
+    from the generator's truth (not from solver.noise)."""
+    T = take.theta_true[a:b]
+    links, pts = _tip_points(model, T, take.fingers)
+    J = solver.point_jacobians(model, T, links, pts)  # (W, k, 3, n)
+    on = np.stack([np.all(np.isfinite(tr.points[a:b]), axis=1) for tr in take.tracks], axis=1).astype(float)
+    force = take.force[a:b]  # (W, k, 3) the true force
+    v = sigma_force**2 * np.einsum("wkin,wk->wn", J**2, on)
+    h = 1e-6
+    for i in range(3):
+        shifted = pts + h * np.eye(3)[i]
+        dJ = (solver.point_jacobians(model, T, links, shifted) - J) / h  # (W, k, 3, n)
+        v += sigma_point**2 * np.einsum("wk,wkn->wn", on, np.einsum("wkin,wki->wkn", dJ, force) ** 2)
+    return v
+
+
+def _eiv_relative_sd(X, v, C, sigma_theta):
+    """The asymptotic relative sd of C from θ = X [β; C] + e with X's last column a torque measured
+    with noise variance v (W,) (Fuller 1987, Thm 1.3.1, with frame weights w = 1 / (σθ² + C² v)):
+    var C = 1 / I + Σ w² v σθ² / I², I = 1 / [(Xᵀ W X)⁻¹]_CC.  inf where X is rank deficient."""
+    w = 1.0 / (sigma_theta**2 + C**2 * v)
+    info = X.T @ (w[:, None] * X)
+    if C <= 0 or np.linalg.matrix_rank(info) < X.shape[1]:
+        return np.inf
+    known = np.linalg.inv(info)[-1, -1]  # 1 / Σ w τ̃²: the bound were τ known
+    return np.sqrt(known + known**2 * np.sum(w**2 * v) * sigma_theta**2) / C
+
+
 def information_bound(model, take, window, onset, degree, sigma_theta, sigma_force, sigma_point):
     """Per joint (n,): the Cramér–Rao bound on the relative standard deviation of C_j from the window
     [a, b) = ``window`` around ``onset``, under the estimator's own model (eq. 1 with θr a polynomial
@@ -208,33 +238,29 @@ def information_bound(model, take, window, onset, degree, sigma_theta, sigma_for
 
         var C = 1 / I + Σ_t w_t² v_t σθ² / I².
 
-    v_t, the torque noise, from the truth (not from solver.noise): σf² |J_j|² from the force and
-    σr² |(J_j(r + h e_i) − J_j(r)) ᵀ f / h|² summed over i from the contact point (by finite shifts).
     No regular consistent estimator of this window model has a smaller spread."""
     a, b = window
-    T = take.theta_true[a:b]
-    links, pts = _tip_points(model, T, take.fingers)
-    J = solver.point_jacobians(model, T, links, pts)  # (W, k, 3, n)
-    on = np.stack([np.all(np.isfinite(tr.points[a:b]), axis=1) for tr in take.tracks], axis=1).astype(float)
-    force = take.force[a:b]  # (W, k, 3) the true force
-    v = sigma_force**2 * np.einsum("wkin,wk->wn", J**2, on)
-    h = 1e-6
-    for i in range(3):
-        shifted = pts + h * np.eye(3)[i]
-        dJ = (solver.point_jacobians(model, T, links, shifted) - J) / h  # (W, k, 3, n)
-        v += sigma_point**2 * np.einsum("wk,wkn->wn", on, np.einsum("wkin,wki->wkn", dJ, force) ** 2)
+    v = _torque_noise(model, take, a, b, sigma_force, sigma_point)
     s = (np.arange(a, b) - onset) / max(b - onset, 1)
     Q = np.vander(s, degree + 1)
     C = take.compliance[onset]
-    bound = np.full(model.n, np.inf)
-    for j in range(model.n):
-        X = np.c_[Q, take.torque[a:b, j]]
-        w = 1.0 / (sigma_theta**2 + C[j] ** 2 * v[:, j])
-        info = X.T @ (w[:, None] * X)
-        if np.linalg.matrix_rank(info) == degree + 2 and C[j] > 0:
-            known = np.linalg.inv(info)[-1, -1]  # 1 / Σ w τ̃²: the bound were τ known
-            bound[j] = np.sqrt(known + known**2 * np.sum(w**2 * v[:, j]) * sigma_theta**2) / C[j]
-    return bound
+    return np.array(
+        [_eiv_relative_sd(np.c_[Q, take.torque[a:b, j]], v[:, j], C[j], sigma_theta) for j in range(model.n)]
+    )
+
+
+def known_reference_bound(model, take, press_frame, sigma_theta, sigma_force, sigma_point):
+    """Per joint (n,): the same bound for an oracle that knows θr exactly, over every frame of the
+    take, θ_t − θr_t = C τ_t + e_t (X = [τ]): no estimator of any model of θr, with any window, can
+    do better, since it knows less.  Frames out of contact carry no information (τ = 0, v = 0);
+    with one compliance per press, the frames of the press that starts at ``press_frame`` (to the
+    next press's midpoint in the air) are used."""
+    C = take.compliance[press_frame]
+    same = np.all(take.compliance == C, axis=1)
+    a = press_frame - np.argmin(same[press_frame::-1]) + 1 if not same[: press_frame + 1].all() else 0
+    b = press_frame + np.argmin(same[press_frame:]) if not same[press_frame:].all() else len(same)
+    v = _torque_noise(model, take, a, b, sigma_force, sigma_point)
+    return np.array([_eiv_relative_sd(take.torque[a:b, j, None], v[:, j], C[j], sigma_theta) for j in range(model.n)])
 
 
 def onset_bound(press, rate, sigma_force):
@@ -287,7 +313,8 @@ def finger_compliance(model, distal):
 class Trial:
     """One seed of one cell: per joint of ``joints`` the estimate's relative error, flag, 90 % interval
     coverage, the true torque SNR and angle SNR over the fit window, the information bound on the
-    relative error's standard deviation (:func:`information_bound`); the onset errors (frames)."""
+    relative error's standard deviation (:func:`information_bound`) and the same for an oracle that
+    knows θr (:func:`known_reference_bound`); the onset errors (frames)."""
 
     error: np.ndarray
     flagged: np.ndarray
@@ -296,6 +323,7 @@ class Trial:
     angle_snr: np.ndarray
     onset_error: list
     bound: np.ndarray
+    oracle: np.ndarray
 
 
 def run_trial(model, presses, compliance, joints, *, rate, sigma_force, sigma_theta, seed, method="eiv"):
@@ -312,6 +340,7 @@ def run_trial(model, presses, compliance, joints, *, rate, sigma_force, sigma_th
         w = int(round(0.15 * rate))
         snr = torque_snr(model, take, sigma_force, max(first - w, 0), first + w)[idx]
         dtheta = np.ptp(truth * take.torque[first : first + w, idx], axis=0)
+        oracle = known_reference_bound(model, take, first, sigma_theta, sigma_force, SIGMA_POINT)[idx]
         onset_err = [
             int(take.onsets[f][sum(1 for q in presses[: presses.index(p)] if f in q.fingers)]) for f in p.fingers
         ]
@@ -326,6 +355,7 @@ def run_trial(model, presses, compliance, joints, *, rate, sigma_force, sigma_th
                     dtheta / sigma_theta,
                     [None] * len(p.fingers),
                     nan,
+                    oracle,
                 )
             )
             continue
@@ -342,6 +372,7 @@ def run_trial(model, presses, compliance, joints, *, rate, sigma_force, sigma_th
                 bound=information_bound(model, take, e.window, e.frame, DEGREE, sigma_theta, sigma_force, SIGMA_POINT)[
                     idx
                 ],
+                oracle=oracle,
             )
         )
     return out
