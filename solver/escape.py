@@ -16,10 +16,12 @@ stuck proxies:
   clipped to the limits), approached along the straight line in joint space from where the hand is;
 - on each line, the first of ``samples`` points at which every proxy of the group is out of every
   body (depth ≤ 0, ``depth(θ)`` as the step's contact search measures it) and no other proxy the
-  joints carry is deeper than it is now; of those, the one nearest in max-norm (the fewest steps at
-  the speed bound).  The way there is not checked: the group passes through the prop it is inside
-  (in a trial, down to 16.7 mm against 20 mm at the start; a check of the way against the depths of
-  the contact search refused the ways out that a Rigify hand had under Suzanne).
+  joints carry is deeper than it is now;
+- of those, first the ones whose way there (the samples before it) keeps every carried proxy within
+  ``PATH_TOL`` of its depth now (the group passes through the prop it is inside, but no deeper than it
+  started), then the least excess where every way goes deeper; among equals the nearest in max-norm
+  (the fewest steps at the speed bound).  The way is checked at the samples only, and preferred, not
+  required: a check that refused deeper ways left a Rigify hand under Suzanne with none.
 
 The search is a pure function of ``depth``; :mod:`solver.synthesis` moves the joints there at the
 speed bound with the contacts of the proxies the escape prescribes set aside (its fingers pass
@@ -96,6 +98,9 @@ def _candidates(limits: np.ndarray, joints: np.ndarray) -> np.ndarray:
     return np.vstack([rest, corners])
 
 
+PATH_TOL = 5e-4  # m: a way out whose path goes no deeper than this beyond where it starts counts as shallow
+
+
 def find_escape(
     hand,
     theta: np.ndarray,
@@ -104,9 +109,11 @@ def find_escape(
     samples: int = 12,
     movable: np.ndarray | None = None,
 ) -> Escape | None:
-    """The nearest way out for ``proxies`` from the configuration θ (n,) (see the module docstring);
+    """The best way out for ``proxies`` from the configuration θ (n,) (see the module docstring);
     ``depth(θ)`` (P,): how deep each proxy is inside any body at θ (m, ≤ 0 outside); ``movable``: see
-    :func:`escape_joints` (None when no joint may move)."""
+    :func:`escape_joints` (None when no joint may move).  Of the lines that lead out, those whose
+    samples on the way keep every proxy the joints carry within ``PATH_TOL`` of its depth now come
+    first, then the least excess; among equals, the nearest in max-norm."""
     proxies = tuple(int(p) for p in proxies)
     joints = escape_joints(hand, proxies, movable)
     if not len(joints):
@@ -117,18 +124,47 @@ def find_escape(
     moved = chains[:, joints].any(axis=1)  # (P,) the proxies the joints carry
     own = chains & ~_carry_all(hand)
     own[:, joints] = False
-    prescribed = moved & ~own.any(axis=1)  # no joint of their own outside the escape's moves them
-    allowed = np.maximum(now, 0.0)  # the others no deeper at the end than they are now
-    best = None
+    prescribed = tuple(np.flatnonzero(moved & ~own.any(axis=1)).tolist())  # no other joint of theirs moves them
+    line = _Line(theta, joints, depth, mine, moved, allowed=np.maximum(now, 0.0))
+    best, best_key = None, (np.inf, np.inf)
     for goal in _candidates(hand.limits, joints):
-        for s in np.arange(1, samples + 1) / samples:
-            trial = theta.copy()
-            trial[joints] = theta[joints] + s * (goal - theta[joints])
-            dist = float(np.abs(trial[joints] - theta[joints]).max())
-            if best is not None and dist >= best.distance:
-                break
-            d = depth(trial)
-            if (d[mine] <= 0).all() and (d[moved & ~mine] <= allowed[moved & ~mine] + 1e-9).all():
-                best = Escape(proxies, joints, trial[joints].copy(), dist, tuple(np.flatnonzero(prescribed).tolist()))
-                break
+        found = line.walk(goal, samples, best_key)
+        if found is not None:
+            best_key, target = found
+            best = Escape(proxies, joints, target, best_key[1], prescribed)
     return best
+
+
+@dataclass
+class _Line:
+    """The straight lines in joint space from θ (n,) along which the search walks: ``joints`` move,
+    ``depth`` measures; ``mine`` (P,) the group, ``moved`` (P,) every proxy the joints carry,
+    ``allowed`` (P,) how deep each may be at the end (as deep as now, or out)."""
+
+    theta: np.ndarray
+    joints: np.ndarray
+    depth: Callable[[np.ndarray], np.ndarray]
+    mine: np.ndarray
+    moved: np.ndarray
+    allowed: np.ndarray
+
+    def walk(self, goal: np.ndarray, samples: int, bound: tuple) -> tuple | None:
+        """((excess, distance), target (q,)) at the first of ``samples`` points towards ``goal`` (q,)
+        where the group is out and the others no deeper than allowed; excess: how much deeper than
+        allowed (beyond PATH_TOL, m) any carried proxy went on the way.  None where no point is out or
+        the key cannot beat ``bound``."""
+        start = self.theta[self.joints]
+        excess = 0.0
+        for s in np.arange(1, samples + 1) / samples:
+            trial = self.theta.copy()
+            trial[self.joints] = start + s * (goal - start)
+            dist = float(np.abs(trial[self.joints] - start).max())
+            if (excess, dist) >= bound:
+                return None
+            d = self.depth(trial)
+            others = self.moved & ~self.mine
+            if (d[self.mine] <= 0).all() and (d[others] <= self.allowed[others] + 1e-9).all():
+                return (excess, dist), trial[self.joints].copy()
+            over = float((d[self.moved] - self.allowed[self.moved]).max(initial=0.0))
+            excess = max(excess, max(over - PATH_TOL, 0.0))
+        return None

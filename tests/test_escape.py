@@ -65,3 +65,31 @@ def test_the_way_out_is_within_the_limits_and_leaves_the_others_no_deeper(hand):
     assert {hand.names[j] for j in e.joints} == {n for n in hand.names if n.startswith("index_")}
     assert e.distance == pytest.approx(np.abs(e.target - theta[e.joints]).max())
     assert find_escape(hand, theta, stuck, lambda th: np.ones(len(hand.proxies))) is None
+
+
+def test_a_way_out_that_goes_no_deeper_is_taken_before_a_nearer_one_that_does(hand):
+    """The index finger inside a prop whose depth (written here) depends on its MCP angle m alone: out
+    below m0 − 0.3 rad, behind a ridge 15 mm deep on the way there, or above m0 + 0.5 rad, getting
+    shallower all the way from 5 mm.  The way down is the nearer; the search takes the way up, and the
+    straight line to the escape's posture, sampled finely, stays no deeper than the start."""
+    from solver.escape import PATH_TOL
+
+    theta = np.clip(np.radians(40.0), *hand.limits.T)
+    mcp = hand.index("index_proximal.flex")
+    m0 = theta[mcp]
+    carried = hand.ancestors[hand.proxy_links][:, mcp]
+
+    def depth(th):
+        m = th[mcp] - m0
+        inside = (-0.3 < m) & (m < 0.5)
+        d = 0.005 * (1 - max(m, 0.0) / 0.5) + (0.01 if -0.25 < m < -0.05 else 0.0)
+        return np.where(carried & inside, d, -0.001)
+
+    stuck = np.flatnonzero(carried).tolist()
+    e = find_escape(hand, theta, stuck, depth)
+    assert e is not None
+    goal = theta.copy()
+    goal[e.joints] = e.target
+    assert goal[mcp] >= m0 + 0.5, goal[mcp] - m0  # up, not down past the ridge
+    way = [depth(theta + s * (goal - theta)).max() for s in np.linspace(0, 1, 200)]
+    assert max(way) <= depth(theta).max() + PATH_TOL, max(way)
