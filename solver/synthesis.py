@@ -142,7 +142,8 @@ class SynthesisResult:
     body whose point it is), body (the body whose surface it is), point (on ``pushed``), normal (out
     of ``body``), force (world, on ``pushed``; ``body`` takes −force), separation), lcp_status
     (T,) the worst :class:`Outcome` label of the frame's steps, failed_frames, theta_err (T,) max
-    |θ_err| of eq. 7 (rad, the linearisation's equilibrium error), penetration (T,) deepest
+    |θ_err| of eq. 7 (rad, the linearisation's equilibrium error, θ − θr − C (Jᵀ f + U_Lᵀ τ) with the
+    torques of the joint limits and speed bounds that held the step), penetration (T,) deepest
     penetration at the start of the frame's steps (m, true depth, not less the start-inside ramp's
     allowance), timings (s per stage), success (no failed frame), status, message, steps, pivots (LCP
     pivots over the run), corrections (steps solved again after the look-ahead found them
@@ -390,7 +391,8 @@ class _Ahead:
 class _DriftProbe:
     """What the drift θ_err of eq. 7 of a step needs, measured where the step ended: its hand contacts'
     links (H,) and points (H, 3) world, its start frames T_world_link (n, 4, 4), forces (H, 3), C and
-    θr (n,) it drove towards, and the output frame it belongs to."""
+    θr (n,) it drove towards, the output frame it belongs to, and the torque U_Lᵀ τ (n,) of the joint
+    limits and speed bounds that held it (part of the equilibrium, not of the error)."""
 
     links: np.ndarray
     points: np.ndarray
@@ -399,6 +401,7 @@ class _DriftProbe:
     compliance: np.ndarray
     theta_r: np.ndarray
     frame: int
+    limit_torque: np.ndarray | float = 0.0
 
 
 @dataclass(frozen=True)
@@ -844,9 +847,10 @@ class _Start:
 
 def _measure_drift(pose: Pose, probe: _DriftProbe) -> float:
     """max |θ_err| (rad) of eq. 7 for the step ``probe`` describes, at the configuration it reached:
-    θ_err = θ − θr − C Jᵀ f with J at the contact points moved with their links."""
+    θ_err = θ − θr − C (Jᵀ f + U_Lᵀ τ) with J at the contact points moved with their links."""
     moved = transform_points(pose.frames[probe.links] @ invert_transform(probe.frames[probe.links]), probe.points)
-    err = pose.theta - probe.theta_r - probe.compliance * pose.joint_torques(probe.links, moved, probe.forces)
+    torque = pose.joint_torques(probe.links, moved, probe.forces) + probe.limit_torque
+    err = pose.theta - probe.theta_r - probe.compliance * torque
     return float(np.abs(err).max())
 
 
@@ -1104,6 +1108,7 @@ class _Step:
     outcome: Outcome
     lcp: LCPResult | None
     limits: tuple = ()  # the LimitIds whose torque held the hand (τ > 0)
+    limit_torque: np.ndarray | float = 0.0  # (n,) their torque U_Lᵀ τ on the joints
 
 
 def _step_limits(model: SynthesisModel, state: SynthesisState) -> np.ndarray:
@@ -1151,7 +1156,7 @@ def _solve(model, state, memory, cs, start) -> _Step:
     if use_limits and outcome is Outcome.KEPT_PREVIOUS_FORCES:
         theta_new = clip_to_limits(theta_new, hand_limits)
     held = tuple(k for k, t_j in zip(limits, tau.tolist()) if t_j > 0)
-    return _Step(f, theta_new, states, outcome, res, held)
+    return _Step(f, theta_new, states, outcome, res, held, tau_gen)
 
 
 # ---------------------------------------------------------------- stage 5: look-ahead and corrections
@@ -1338,7 +1343,16 @@ def step(model: SynthesisModel, state: SynthesisState) -> SynthesisState:
     cs, f, t = run.contacts, run.step.f, state.target
     hand = cs.side_a < 0
     probe = (
-        _DriftProbe(cs.link[hand], cs.point[hand], start.pose.frames, f[hand], t.compliance, t.theta_r, t.frame)
+        _DriftProbe(
+            cs.link[hand],
+            cs.point[hand],
+            start.pose.frames,
+            f[hand],
+            t.compliance,
+            t.theta_r,
+            t.frame,
+            run.step.limit_torque,
+        )
         if hand.any()
         else None
     )

@@ -254,6 +254,10 @@ def test_a_finger_pressed_until_its_pip_reaches_its_limit_stops_there_and_presse
     assert reaction > 0  # the limit pushes the joint back up, as a contact pushes
     f_free = free.proxy_forces[-1, k, 2]
     assert f_n > 1.5 * f_free, (f_n, f_free)  # the limit stiffens the finger: the force rises
+    # eq. 7's drift counts the limit's torque as part of the equilibrium: C_pip τ = 0.57 − θr − C Jᵀf
+    # is 0.57 − θr_pip away from θr's own pull, not an error of the linearisation
+    assert np.degrees(res.theta_err[1:].max()) < 0.05, np.degrees(res.theta_err).max()
+    assert np.degrees(reaction * C[pip]) > 5
 
 
 def edge_slide(hand, response_time, speed=5e-4):
