@@ -8,7 +8,8 @@ such scenes with a stated overlap, so that a resimulation can be checked on plac
   trimesh's signed distance, independent of the synthesis' own contact search);
 - :func:`random_placement`: by seed, a box (3–8 cm edges), an ellipsoid (1.5–4 cm, axes scaled
   0.6–1.4) or a cylinder, randomly rotated, placed so through a random group along a random direction
-  (``benchmarks/placements.py``, tests/test_limits.py).
+  (``benchmarks/placements.py``, tests/test_limits.py); a prop that cannot reach the depth along its
+  line (too small, or the line misses the hand) is drawn again from the same seed's stream.
 """
 
 from __future__ import annotations
@@ -24,18 +25,36 @@ __all__ = ["GROUPS", "pose_along", "random_placement"]
 GROUPS = ("palm", "thumb", "index", "middle", "ring", "little")  # proxy groups by link-name prefix
 
 
+SCAN = 61  # offsets tried along the direction before the bisection
+
+
 def pose_along(hand, theta, root, mesh: trimesh.Trimesh, group: str, u, depth: float, span=(-0.1, 0.2)) -> np.ndarray:
     """T_world_body (4, 4) putting ``mesh`` (its own frame) at the centre of the proxies of the links
     whose names start with ``group`` (at θ (n,), T_world_root (4, 4)) moved along u (3,) world by an
-    offset within ``span`` (m), with its deepest proxy ``depth`` m inside it."""
+    offset within ``span`` (m), with its deepest proxy ``depth`` m inside it: the offsets are scanned
+    (``SCAN`` of them), and where the deepest proxy leaves that depth on the +u side of the deepest
+    offset the crossing is bisected.  ValueError where no offset puts any proxy that deep (a prop too
+    small for it, or a line that misses the hand)."""
     c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
     base = c[[hand.names[link].startswith(group) for link in hand.proxy_links]].mean(axis=0)
     u = np.asarray(u, float)
-    lo, hi = span
+
+    def penetration(d):
+        return (hand.proxy_radii + trimesh.proximity.signed_distance(mesh, c - (base + u * d))).max()
+
+    grid = np.linspace(*span, SCAN)
+    pen = np.array([penetration(d) for d in grid])
+    deepest = int(pen.argmax())
+    exits = np.flatnonzero(pen[deepest:] <= depth)
+    if pen[deepest] <= depth or not len(exits):
+        raise ValueError(
+            f"pose_along: no offset in {span} m along {np.round(u, 3)} puts a proxy of '{group}' {depth} m inside "
+            f"the mesh (deepest {pen[deepest]:.4f} m)"
+        )
+    lo, hi = grid[deepest + exits[0] - 1], grid[deepest + exits[0]]
     for _ in range(40):
         d = 0.5 * (lo + hi)
-        pen = (hand.proxy_radii + trimesh.proximity.signed_distance(mesh, c - (base + u * d))).max()
-        lo, hi = (d, hi) if pen > depth else (lo, d)
+        lo, hi = (d, hi) if penetration(d) > depth else (lo, d)
     return make_transform(p=base + u * hi)
 
 
@@ -44,6 +63,22 @@ def random_placement(hand, theta, root, seed: int, depth: float = 0.02) -> tuple
     hand's deepest proxy ``depth`` m inside it at θ, root."""
     rng = np.random.default_rng(seed)
     kind = seed % 3
+    for _ in range(MAX_DRAWS):
+        mesh = _random_prop(rng, kind)
+        group = GROUPS[rng.integers(len(GROUPS))]
+        u = rng.normal(size=3)
+        try:
+            return mesh, pose_along(hand, theta, root, mesh, group, u / np.linalg.norm(u), depth)
+        except ValueError:
+            continue  # this prop cannot reach that deep into the group: draw another
+    raise ValueError(f"random_placement: seed {seed} found no prop {depth} m into the hand in {MAX_DRAWS} draws")
+
+
+MAX_DRAWS = 20
+
+
+def _random_prop(rng, kind: int) -> trimesh.Trimesh:
+    """A randomly rotated box (kind 0), ellipsoid (1) or cylinder (2) of the sizes in the module docstring."""
     if kind == 0:
         mesh = trimesh.creation.box(extents=rng.uniform(0.03, 0.08, 3))
     elif kind == 1:
@@ -52,6 +87,4 @@ def random_placement(hand, theta, root, seed: int, depth: float = 0.02) -> tuple
     else:
         mesh = trimesh.creation.cylinder(radius=rng.uniform(0.01, 0.03), height=rng.uniform(0.04, 0.1))
     mesh.apply_transform(trimesh.transformations.random_rotation_matrix(rng.random(3)))
-    group = GROUPS[rng.integers(len(GROUPS))]
-    u = rng.normal(size=3)
-    return mesh, pose_along(hand, theta, root, mesh, group, u / np.linalg.norm(u), depth)
+    return mesh

@@ -319,6 +319,19 @@ def random_placement(hand, sample, seed):
     return placements.random_placement(hand, sample.theta_r[0], sample.root[0], seed, 0.02)
 
 
+def test_random_placements_put_the_deepest_proxy_at_the_stated_depth(hand, sample):
+    """Every one of 40 seeds (boxes, ellipsoids, cylinders): the deepest proxy sphere is 2 cm inside
+    the placed prop, by trimesh's signed distance at the sample's first frame (a quarter of the seeds
+    were out of their prop when the offset was bisected over a span with the prop on both sides)."""
+    c = transform_points(Pose(hand, sample.theta_r[0], sample.root[0]).frames[hand.proxy_links], hand.proxy_centers)
+    for seed in range(40):
+        mesh, T_wb = random_placement(hand, sample, seed)
+        world = mesh.copy()
+        world.apply_transform(T_wb)
+        deepest = (hand.proxy_radii + trimesh.proximity.signed_distance(world, c)).max()
+        assert abs(deepest - 0.02) < 1e-5, (seed, deepest)
+
+
 def test_a_step_whose_lcp_with_friction_has_no_solution_is_solved_frictionless(hand, sample):
     """The palm against a box's edge (:func:`random_placement` 12: the ramp bends the wrist 63° to take
     the palm out of a box placed through the little finger, and the palm then rests on its edge, where
