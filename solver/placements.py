@@ -25,16 +25,17 @@ __all__ = ["GROUPS", "pose_along", "random_placement"]
 GROUPS = ("palm", "thumb", "index", "middle", "ring", "little")  # proxy groups by link-name prefix
 
 
-SCAN = 61  # offsets tried along the direction before the bisection
+SCAN = 61  # offsets tried along the direction where the bisection over the whole span lands beside the prop
 
 
 def pose_along(hand, theta, root, mesh: trimesh.Trimesh, group: str, u, depth: float, span=(-0.1, 0.2)) -> np.ndarray:
     """T_world_body (4, 4) putting ``mesh`` (its own frame) at the centre of the proxies of the links
     whose names start with ``group`` (at θ (n,), T_world_root (4, 4)) moved along u (3,) world by an
-    offset within ``span`` (m), with its deepest proxy ``depth`` m inside it: the offsets are scanned
-    (``SCAN`` of them), and where the deepest proxy leaves that depth on the +u side of the deepest
-    offset the crossing is bisected.  ValueError where no offset puts any proxy that deep (a prop too
-    small for it, or a line that misses the hand)."""
+    offset within ``span`` (m), with its deepest proxy ``depth`` m inside it: the offset bisected over
+    the span; where that lands beside the prop (the prop clear of the hand at both ends of the span, so
+    the bisection follows no crossing), the offsets are scanned (``SCAN`` of them) and the crossing out
+    of that depth after the deepest one is bisected.  ValueError where no offset puts any proxy that
+    deep (a prop too small for it, or a line that misses the hand)."""
     c = transform_points(Pose(hand, theta, root).frames[hand.proxy_links], hand.proxy_centers)
     base = c[[hand.names[link].startswith(group) for link in hand.proxy_links]].mean(axis=0)
     u = np.asarray(u, float)
@@ -42,20 +43,28 @@ def pose_along(hand, theta, root, mesh: trimesh.Trimesh, group: str, u, depth: f
     def penetration(d):
         return (hand.proxy_radii + trimesh.proximity.signed_distance(mesh, c - (base + u * d))).max()
 
-    grid = np.linspace(*span, SCAN)
-    pen = np.array([penetration(d) for d in grid])
-    deepest = int(pen.argmax())
-    exits = np.flatnonzero(pen[deepest:] <= depth)
-    if pen[deepest] <= depth or not len(exits):
-        raise ValueError(
-            f"pose_along: no offset in {span} m along {np.round(u, 3)} puts a proxy of '{group}' {depth} m inside "
-            f"the mesh (deepest {pen[deepest]:.4f} m)"
-        )
-    lo, hi = grid[deepest + exits[0] - 1], grid[deepest + exits[0]]
+    d = _crossing(penetration, *span, depth)
+    if abs(penetration(d) - depth) > 1e-4 * max(depth, 1e-3):
+        grid = np.linspace(*span, SCAN)
+        pen = np.array([penetration(x) for x in grid])
+        deepest = int(pen.argmax())
+        exits = np.flatnonzero(pen[deepest:] <= depth)
+        if pen[deepest] <= depth or not len(exits):
+            raise ValueError(
+                f"pose_along: no offset in {span} m along {np.round(u, 3)} puts a proxy of '{group}' {depth} m "
+                f"inside the mesh (deepest {pen[deepest]:.4f} m)"
+            )
+        d = _crossing(penetration, grid[deepest + exits[0] - 1], grid[deepest + exits[0]], depth)
+    return make_transform(p=base + u * d)
+
+
+def _crossing(penetration, lo: float, hi: float, depth: float) -> float:
+    """The offset in [lo, hi] where ``penetration`` falls to ``depth`` (bisection, 40 halvings, deeper at
+    lo); the end nearer hi of the last bracket."""
     for _ in range(40):
         d = 0.5 * (lo + hi)
         lo, hi = (d, hi) if penetration(d) > depth else (lo, d)
-    return make_transform(p=base + u * hi)
+    return hi
 
 
 def random_placement(hand, theta, root, seed: int, depth: float = 0.02) -> tuple[trimesh.Trimesh, np.ndarray]:
