@@ -1313,8 +1313,10 @@ def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory:
     springing onto another surface, a curved surface sliding by) solve again with that surface's
     tangent plane as seen from the start (:func:`_half_spaces`), at most ``max_corrections`` times.
     When the added planes leave no solution (a proxy wedged against a kinematically driven root), the
-    last solved attempt is kept, with the penetration it had."""
-    cs, settled, pivots, attempt = start.contacts, None, 0, 0
+    last solved attempt is kept, with the penetration it had; when every attempt still ends inside, the
+    one that ends shallowest (:func:`_depth_beyond`; the first of equals), so that a step wedged at an
+    edge, whose re-solves swing from one side of it to the other, keeps the shallower state."""
+    cs, settled, shallowest, pivots, attempt = start.contacts, None, None, 0, 0
     while True:
         st = _solve(model, state, memory, cs, start)
         pivots += st.lcp.nit if st.lcp is not None else 0
@@ -1323,8 +1325,14 @@ def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory:
             return replace(settled, pivots=pivots, corrections=attempt)
         ahead = look_ahead(model, start.pose, st, state.target)
         done = _Corrected(st, cs, ahead, pivots, attempt)
-        if not len(ahead.deep) or attempt == model.options.max_corrections or failed:
+        if not len(ahead.deep) or failed:
             return done
+        if shallowest is None or _depth_beyond(ahead.found, state.target) < _depth_beyond(
+            shallowest.ahead.found, state.target
+        ):
+            shallowest = done
+        if attempt == model.options.max_corrections:
+            return replace(shallowest, pivots=pivots, corrections=attempt)
         settled = done
         cs = _half_spaces(model, cs, ahead, start, st)
         attempt += 1
@@ -1835,8 +1843,13 @@ def _search_escapes(model: SynthesisModel, state: SynthesisState) -> tuple:
 def _end_depth(state: SynthesisState) -> float:
     """How deep (m) the step that gave ``state`` ended inside a surface, less the start-inside ramp's
     allowance on the hand's contacts."""
-    cs = state.ahead.contacts
-    sep = cs.separation + _allowance(cs, state.target)
+    return _depth_beyond(state.ahead.contacts, state.target)
+
+
+def _depth_beyond(cs: _Contacts, target: StepTarget) -> float:
+    """How deep (m) the deepest of the contacts ``cs`` is inside its surface, less the start-inside
+    ramp's allowance of ``target`` on the hand's contacts (0 when none is)."""
+    sep = cs.separation + _allowance(cs, target)
     return float(max(0.0, -sep.min(initial=0.0)))
 
 

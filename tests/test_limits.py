@@ -332,6 +332,26 @@ def test_random_placements_put_the_deepest_proxy_at_the_stated_depth(hand, sampl
         assert abs(deepest - 0.02) < 1e-5, (seed, deepest)
 
 
+def test_a_fingertip_wedged_at_a_box_edge_keeps_the_shallower_re_solve(hand, sample):
+    """:func:`random_placement` 39 (a box through the little finger): after the ramp the little fingertip
+    sits at the box's edge, and the re-solves of a step swung it from one side of the edge to the other
+    (60-90 N on the tip, 1-3 mm inside after all four corrections, the next step back again), 0.56 mm
+    inside at frame 160 with 13.7° a frame.  Keeping the shallowest re-solve: no joint faster than 10° a
+    frame after the first 25 frames, every proxy out (<= 0.5 mm, trimesh's signed distance) from frame
+    100 to the end, and the same result twice."""
+    mesh, T_wb = random_placement(hand, sample, 39)
+    scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
+    res = solver.synthesize(hand, sample, scene, frame_range=(0, 160))
+    again = solver.synthesize(hand, sample, scene, frame_range=(0, 160))
+    np.testing.assert_array_equal(res.theta, again.theta)
+    steps = np.degrees(joint_steps(hand, sample.theta_r[0], res.theta))
+    assert steps[RAMP_FRAMES:].max() <= 10.0, steps[RAMP_FRAMES:].max()
+    world = mesh.copy()
+    world.apply_transform(T_wb)
+    deepest = max(proxy_depths(hand, res.theta[k], sample.root[k], world).max() for k in range(100, 160))
+    assert deepest <= 5e-4, deepest
+
+
 def test_a_step_whose_lcp_with_friction_has_no_solution_is_solved_frictionless(hand, sample):
     """The palm against a box's edge (:func:`random_placement` 12: the ramp bends the wrist 63° to take
     the palm out of a box placed through the little finger, and the palm then rests on its edge, where
