@@ -153,7 +153,7 @@ class _Line:
         where the group is out and the others no deeper than allowed; excess: how much deeper than
         allowed (beyond PATH_TOL, m) any carried proxy went on the way.  None where no point is out or
         the key cannot beat ``bound``."""
-        start = self.theta[self.joints]
+        start, others = self.theta[self.joints], self.moved & ~self.mine
         excess = 0.0
         for s in np.arange(1, samples + 1) / samples:
             trial = self.theta.copy()
@@ -162,7 +162,6 @@ class _Line:
             if (excess, dist) >= bound:
                 return None
             d = self.depth(trial)
-            others = self.moved & ~self.mine
             if (d[self.mine] <= 0).all() and (d[others] <= self.allowed[others] + 1e-9).all():
                 return (excess, dist), trial[self.joints].copy()
             over = float((d[self.moved] - self.allowed[self.moved]).max(initial=0.0))

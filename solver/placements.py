@@ -25,6 +25,7 @@ __all__ = ["GROUPS", "pose_along", "random_placement"]
 GROUPS = ("palm", "thumb", "index", "middle", "ring", "little")  # proxy groups by link-name prefix
 
 
+MAX_DRAWS = 20  # props drawn by random_placement before it gives up on a seed
 SCAN = 61  # offsets tried along the direction where the bisection over the whole span lands beside the prop
 
 
@@ -81,9 +82,6 @@ def random_placement(hand, theta, root, seed: int, depth: float = 0.02) -> tuple
         except ValueError:
             continue  # this prop cannot reach that deep into the group: draw another
     raise ValueError(f"random_placement: seed {seed} found no prop {depth} m into the hand in {MAX_DRAWS} draws")
-
-
-MAX_DRAWS = 20
 
 
 def _random_prop(rng, kind: int) -> trimesh.Trimesh:

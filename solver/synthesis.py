@@ -1327,12 +1327,11 @@ def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory:
         done = _Corrected(st, cs, ahead, pivots, attempt)
         if not len(ahead.deep) or failed:
             return done
-        if shallowest is None or _depth_beyond(ahead.found, state.target) < _depth_beyond(
-            shallowest.ahead.found, state.target
-        ):
-            shallowest = done
+        depth = _depth_beyond(ahead.found, state.target)
+        if shallowest is None or depth < shallowest[0]:
+            shallowest = (depth, done)
         if attempt == model.options.max_corrections:
-            return replace(shallowest, pivots=pivots, corrections=attempt)
+            return replace(shallowest[1], pivots=pivots, corrections=attempt)
         settled = done
         cs = _half_spaces(model, cs, ahead, start, st)
         attempt += 1
