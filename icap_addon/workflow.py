@@ -938,7 +938,19 @@ def write_resimulation(context, job, res) -> Resimulation:
     obj["icap_failed_frames"] = _scene_frames(job, res.failed_frames)
     _failed_markers(context.scene, obj, job, res.failed_frames)
     issues += _coarse_meshes(job.bodies) + list(res.issues)
-    return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames, scene_note=scene_note(job, res))
+    turn = _largest_turn(job, frames, timing.resample(job.times[s0:s1], res.theta, at))
+    note = scene_note(job, res, turn)
+    return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames, scene_note=note)
+
+
+def _largest_turn(job, frames, theta):
+    """(degrees, joint name, frame a, frame b): the largest |Δθ| of a joint between two consecutive keyed
+    scene frames ``frames`` (K,) of the written pose θ (K, n); None for fewer than two frames."""
+    if len(frames) < 2:
+        return None
+    step = np.abs(np.diff(theta, axis=0))  # (K - 1, n)
+    k, j = np.unravel_index(int(step.argmax()), step.shape)
+    return float(np.degrees(step[k, j])), job.model.names[j], int(round(frames[k])), int(round(frames[k + 1]))
 
 
 def _scene_frame(job, sample, up=False):
@@ -953,10 +965,11 @@ def _scene_frames(job, samples):
     return sorted({_scene_frame(job, f) for f in samples})
 
 
-def scene_note(job, res) -> str:
+def scene_note(job, res, turn=None) -> str:
     """The run's frame figures on the scene's clock: where the start-inside ramp ends (the scene frame
-    from which the hand is out, with the capture samples and milliseconds it took) and the scene frames
-    of failed steps; "" when there are neither."""
+    from which the hand is out, with the capture samples and milliseconds it took), the scene frames
+    of failed steps, and ``turn`` (:func:`_largest_turn`: the largest joint turn between two keyed
+    scene frames, ramp and escapes included, which the message's per-sample figures are not)."""
     s0, s1 = job.span
     parts = []
     n = res.start_frames
@@ -973,6 +986,9 @@ def scene_note(job, res) -> str:
         parts.append(
             f"failed steps on scene frames {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}"
         )
+    if turn is not None:
+        deg, joint, a, b = turn
+        parts.append(f"the largest joint turn between two scene frames is {deg:.3g}° ({joint}, frames {a}-{b})")
     if not parts:
         return ""
     return f"; in the scene ({job.timing.fps:g} fps): " + "; ".join(parts)

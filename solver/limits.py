@@ -51,9 +51,9 @@ joint turns faster than ω to resolve the overlap, and the ramp takes longer ins
 on while the hand is still inside or a joint was at the speed bound in its last step.  Where it stalls
 (no step moves the hand further out, the pushes being linearised where each step starts) or is still
 inside after twice its schedule, a way out further away is searched for once, per finger and for the
-palm (:mod:`solver.escape`), and the stuck joints move there at ω with their contacts set aside
-(:func:`solver.synthesis._escape_step`); the report says which, over which frames, or that none
-exists within the limits.
+palm (:mod:`solver.escape`), and the stuck joints move there at ω (slower where that would take
+less than t_ramp) with their contacts set aside (:func:`solver.synthesis._escape_step`); the report
+says which, over which frames, or that none exists within the limits.
 """
 
 from __future__ import annotations

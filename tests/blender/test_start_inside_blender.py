@@ -90,7 +90,8 @@ def test_a_longer_depenetration_time_brings_the_hand_out_over_scene_frames(empty
     With Depenetration Time 0.25 s (six frames) the report names the scene frame by which the hand is out
     (the first at or after the ramp's end), the viewport shows it out there (<= 0.5 mm) and still inside
     one or two frames before, and the largest
-    joint turn between two scene frames while it comes out is under half the pop's."""
+    joint turn between two scene frames while it comes out is under half the pop's.  The report's
+    "largest joint turn between two scene frames" is the viewport's, figure and joint."""
     hand = sc.add_hand()
     sc.import_and_estimate(hand)
     start = int(np.floor(ownership.capture_action(hand).frame_range[0]))
@@ -110,6 +111,13 @@ def test_a_longer_depenetration_time_brings_the_hand_out_over_scene_frames(empty
         # out at the frame named (the first at or after the ramp's end), inside one or two frames before
         assert depths[-1] <= 0.5 * MM and (depths[-3:-1] > 0.5 * MM).any(), (ramp, depths / MM)
         turns[ramp] = np.degrees(np.abs(np.diff(_viewport_angles(hand, model, frames), axis=0)).max())
+        # the report's largest turn between two scene frames is the viewport's over every keyed frame
+        stated = re.search(r"the largest joint turn between two scene frames is ([\d.]+)° \((\S+), frames", report)
+        assert stated, report
+        keyed = sc.frames_of(action)
+        shown = np.degrees(np.abs(np.diff(_viewport_angles(hand, model, keyed), axis=0)))
+        assert float(stated.group(1)) == pytest.approx(shown.max(), rel=2e-3, abs=0.01), (stated.group(0), shown.max())
+        assert stated.group(2) == model.names[int(shown.max(axis=0).argmax())], stated.group(0)
         seen.append(
             f"Depenetration Time {ramp} s: out from scene frame {out}, largest turn {turns[ramp]:.1f} deg a frame"
         )
