@@ -328,6 +328,12 @@ def clean_mesh(V, F, name, thickness=SHELL_THICKNESS):
     issues, fixed = [], []
     if len(V) == 0 or len(F) == 0:
         raise solver.IcapError(f"mesh {name!r}: has no faces")
+    bad = np.flatnonzero(~np.isfinite(V).all(axis=1))
+    if len(bad):
+        raise solver.IcapError(
+            f"mesh {name!r}: vertex {int(bad[0])}{f' and {len(bad) - 1} more' if len(bad) > 1 else ''} not finite "
+            f"(NaN or inf) in the evaluated mesh (a modifier or a script wrote it)"
+        )
     ext = max(float(np.ptp(V, axis=0).max()), 1e-12)
     _, first, inv = np.unique(
         np.round(V / (1e-7 * ext)).astype(np.int64), axis=0, return_index=True, return_inverse=True
@@ -380,7 +386,10 @@ def rigid_and_scale(M, what):
     s = np.linalg.norm(M[:3, :3], axis=0)
     R = M[:3, :3] / s
     if np.ptp(s) > 1e-4 * s.max() or not np.allclose(R.T @ R, np.eye(3), atol=1e-4):
-        raise solver.IcapError(f"{what} is scaled non-uniformly ({s.round(4).tolist()}): apply or even its scale")
+        raise solver.IcapError(
+            f"{what} is scaled non-uniformly in the world ({s.round(4).tolist()}, its parents' scale included): "
+            f"make it uniform (Object > Apply > Scale, or even the scale of it and its parents)"
+        )
     out = M.copy()
     out[:3, :3] = R
     return out, float(s.mean())
@@ -400,14 +409,15 @@ def scaled_model(model, k):
     return solver.HandModel.from_dict(d)
 
 
-def solver_root(T_world_arm, unit, root_lab):
+def solver_root(T_world_arm, unit, root_lab, what="the armature"):
     """The solver's root (T, 4, 4) (metres, rigid) and the hand's scale k: the capture's root poses
     ``root_lab`` (T, 4, 4), in the armature's space (the lab), carried into the world by T_world_arm
     ((4, 4), or (T, 4, 4) when the armature moves; Blender units) and ``unit`` (m per Blender unit):
-    x_m = unit · T_world_arm · x_lab, i.e. root = [R·R_root, k·R·t_root + unit·a] with k = unit·s."""
+    x_m = unit · T_world_arm · x_lab, i.e. root = [R·R_root, k·R·t_root + unit·a] with k = unit·s;
+    IcapError naming ``what`` when it is scaled non-uniformly."""
     root_lab = np.asarray(root_lab, float)
     A = np.broadcast_to(np.asarray(T_world_arm, float), (len(root_lab), 4, 4))
-    _, s = rigid_and_scale(A[0], "the armature")
+    _, s = rigid_and_scale(A[0], what)
     W = A.copy()
     W[:, :3, :3] /= s
     W[:, :3, 3] *= unit

@@ -767,7 +767,7 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
     if mode == "RIG":
         theta_r, C = wrist.kinematic_wrist(lab, bones, traj.theta_r, traj.compliance)
         traj = replace(traj, theta_r=theta_r, compliance=C)
-    root, k = convert.solver_root(arm, u, root_lab)
+    root, k = convert.solver_root(arm, u, root_lab, f"armature {obj.name!r}")
     f0, f1 = tm.frames(times[[s0, s1 - 1]])
     bodies, worlds, issues = _bodies(context, obj, meshes, round(float(f0)), round(float(f1)), u)
     bodies, moved = _prop_paths(scene, meshes, bodies, worlds, tm, times, u)
@@ -967,7 +967,8 @@ def _scene_frames(job, samples):
 
 def scene_note(job, res, turn=None) -> str:
     """The run's frame figures on the scene's clock: where the start-inside ramp ends (the scene frame
-    from which the hand is out, with the capture samples and milliseconds it took), the scene frames
+    from which the hand is out, with the capture samples and milliseconds it took, or that it is not
+    out by the range's last), the scene frames
     of failed steps, and ``turn`` (:func:`_largest_turn`: the largest joint turn between two keyed
     scene frames, ramp and escapes included, which the message's per-sample figures are not)."""
     s0, s1 = job.span
@@ -981,6 +982,8 @@ def scene_note(job, res, turn=None) -> str:
         parts.append(
             f"the start inside is resolved by scene frame {frame} ({n} capture samples, {t * 1e3:.0f} ms){pop}"
         )
+    elif n and res.start_overlap > 0:
+        parts.append(f"the start inside is NOT resolved by scene frame {_scene_frame(job, s1 - 1)}, the range's last")
     if res.failed_frames:
         failed = _scene_frames(job, res.failed_frames)
         parts.append(

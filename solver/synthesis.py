@@ -165,7 +165,8 @@ class SynthesisResult:
     a = ω h the most any joint turned in a step of the ramp, x the largest
     of ``deviation`` and its joint, y the largest ``joint_step`` after the ramp's frames (over the
     whole run when the ramp did not end: then "<y>°/frame (in the unresolved ramp)"), e the largest
-    ``theta_err`` over the same frames (a hand left inside a prop makes it large)."""
+    ``theta_err`` over the same frames less those the ramp held the hand in (no equilibrium is solved
+    there; "not defined" when none is left)."""
 
     times: np.ndarray
     theta: np.ndarray
@@ -1977,10 +1978,12 @@ def _escape_note(record: _Record, sim: SynthesisModel, state: SynthesisState) ->
         return "", ""
     frames = f"{int(on[0])}-{int(on[-1])}"
     joints = ", ".join(sim.hand.names[j] for j in sorted({int(j) for e in found for j in e.joints}))
+    proxies = sorted({p for e in found for p in e.proxies})
+    links = ", ".join(sim.hand.names[j] for j in _proxy_chains(sim.hand, proxies)[0])
     return f", part of it by an escape in frames {frames}", (
         f"; from frame {int(on[0])} no push moved the hand further out, so the joints {joints} took the "
-        f"proxies {sorted({p for e in found for p in e.proxies})} out along a searched path within their "
-        f"limits, their contacts set aside, in frames {frames}"
+        f"proxies {proxies} (on {links}) out along a searched path within their limits, their contacts set "
+        f"aside, in frames {frames}"
     )
 
 
@@ -2049,6 +2052,14 @@ def _pinned_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray,
     ]
 
 
+def _eq7_figure(record: _Record, first: int) -> str:
+    """The message's eq. 7 error: the largest ``theta_err`` from frame ``first`` on, less the frames whose
+    last step the ramp held where the hand was (no equilibrium is solved there), in degrees; "not
+    defined" when no frame is left."""
+    err = record.theta_err[first:][record.holds[first:] == 0]
+    return f"{np.degrees(err.max()):.3g}°" if len(err) else "not defined"
+
+
 def _frame_list(frames: list) -> str:
     """ ": f1, f2, ..." (the first ten frames, "..." after them), or "" for none."""
     return f": {', '.join(map(str, frames[:10]))}{' ...' if len(frames) > 10 else ''}" if frames else ""
@@ -2072,8 +2083,7 @@ def _summary(record: _Record, sim: SynthesisModel, state: SynthesisState, T: int
         f"{later * 1e3:.3f} mm after the start{start_note}, max deviation {np.degrees(dev[worst]):.3g}° "
         f"({sim.hand.names[worst]}, the largest |θ − θr|), max joint step "
         f"{np.degrees(record.joint_step[steps_from:].max(initial=0.0)):.3g}°/frame{in_ramp}, eq. 7 error "
-        f"{np.degrees(record.theta_err[steps_from:].max(initial=0.0)):.3g}°{in_ramp}, {record.corrections} "
-        f"corrected steps"
+        f"{_eq7_figure(record, steps_from)}{in_ramp}, {record.corrections} corrected steps"
     )
     issues = []
     if failed:

@@ -438,6 +438,9 @@ def test_a_palm_no_wrist_angle_takes_out_is_reported_after_the_search(hand, samp
     assert "NOT resolved" in res.message and not res.failed_frames, res.message
     (note,) = [s for s in res.issues if "found no way out" in s]
     assert "no way out within the limits of palm.flex, palm.dev for proxies" in note, note
+    # eq. 7's error leaves out the frames the ramp held the hand in (it read 4.6e7° in a user's run)
+    err = re.search(r"eq\. 7 error ([\d.e+]+)°", res.message)
+    assert err and float(err.group(1)) < 10.0, res.message
     world = mesh.copy()
     world.apply_transform(T_wb)
     wrist = [hand.index("palm.flex"), hand.index("palm.dev")]

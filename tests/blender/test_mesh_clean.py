@@ -9,6 +9,7 @@ import trimesh
 bpy = pytest.importorskip("bpy")
 
 from icap_addon import convert  # noqa: E402
+from solver.errors import IcapError  # noqa: E402
 
 
 def _holed_sphere(cut_z, r=0.03):
@@ -47,3 +48,13 @@ def test_suzanne_is_a_solid_with_her_eyes_and_sockets_capped(empty_scene):
     m = trimesh.Trimesh(V2, F2, process=False)
     assert m.is_watertight and m.volume > 0
     assert any("'Suzanne' has 4 small hole(s)" in i for i in issues), issues
+
+
+def test_a_vertex_that_is_not_finite_is_named():
+    """A NaN written into a prop's mesh: refused with the mesh and the vertex named, before any area is
+    computed (it read "every triangle has zero area" after a numpy warning)."""
+    s = trimesh.creation.icosphere(subdivisions=2, radius=0.03)
+    V, F = s.vertices.copy(), s.faces
+    V[7] = np.nan
+    with pytest.raises(IcapError, match=r"mesh 'Prop': vertex 7 not finite \(NaN or inf\)"):
+        convert.clean_mesh(V, F, "Prop")

@@ -343,7 +343,7 @@ def test_a_failing_operator_leaves_the_scene_as_it_was(empty_scene):
     hand.scale = (1, 2, 1)  # non-uniform: refused
     sc.activate(hand, cube)
     before = sc.snapshot()
-    with pytest.raises(RuntimeError, match="scaled non-uniformly"):
+    with pytest.raises(RuntimeError, match=f"armature {hand.name!r} is scaled non-uniformly"):
         bpy.ops.icap.resimulate()
     assert sc.snapshot() == before
     hand.scale = (1, 1, 1)
