@@ -27,6 +27,45 @@ def _write_curve(action, obj, path, index, group, frames, values):
     return fc
 
 
+def _fcurves(action):
+    """{(data_path, array_index): F-curve} of every channelbag of ``action`` (slotted, Blender 5.0)."""
+    curves = {}
+    for layer in action.layers:
+        for strip in layer.strips:
+            for slot in action.slots:
+                bag = strip.channelbag(slot)
+                if bag is not None:
+                    curves.update({(fc.data_path, fc.array_index): fc for fc in bag.fcurves})
+    return curves
+
+
+def _keys(fc):
+    """(frames (K,), values (K,)) of an F-curve's keyframe points."""
+    co = np.empty(2 * len(fc.keyframe_points))
+    fc.keyframe_points.foreach_get("co", co)
+    return co[0::2], co[1::2]
+
+
+def keep_outside(action, source, obj, lo, hi):
+    """Every F-curve of ``action`` (on ``obj``) that ``source`` animates too gets ``source``'s keys at
+    the frames outside [lo, hi] beside its own inside: a resimulated range with the capture's motion
+    before and after it, instead of the range's end poses held."""
+    theirs = _fcurves(source)
+    for key, fc in _fcurves(action).items():
+        if key not in theirs:
+            continue
+        f, v = _keys(theirs[key])
+        out = (f < lo - 1e-6) | (f > hi + 1e-6)
+        if not out.any():
+            continue
+        g, w = _keys(fc)
+        inside = (g >= lo - 1e-6) & (g <= hi + 1e-6)
+        frames, values = np.r_[f[out], g[inside]], np.r_[v[out], w[inside]]
+        order = np.argsort(frames, kind="stable")
+        group = fc.group.name if fc.group is not None else None
+        _write_curve(action, obj, key[0], key[1], group, frames[order], values[order])
+
+
 def new_action(obj, name):
     """A new action assigned to ``obj`` (its previous action is left as it was, unassigned; every
     action keeps a fake user so that an unassigned one survives saving)."""
@@ -179,19 +218,12 @@ def marker_empties(context, capture, timing, action_prefix, parent=None, every_s
 def read_bone_property(action, obj, model, prop, frames, bones=None):
     """Values (T, n) of an animated per-hinge property at the given frames, from its F-curves in
     ``action`` (keys interpolated linearly, as written); None if any hinge has no curve."""
-    curves = {}
-    for layer in action.layers:
-        for strip in layer.strips:
-            for slot in action.slots:
-                bag = strip.channelbag(slot)
-                if bag is not None:
-                    curves.update({(fc.data_path, fc.array_index): fc for fc in bag.fcurves})
+    curves = _fcurves(action)
     out = np.empty((len(frames), model.n))
     for _, _, j, path, index in _hinge_curves(model, prop, bones):
         fc = curves.get((path, index))
         if fc is None or len(fc.keyframe_points) == 0:
             return None
-        co = np.empty(2 * len(fc.keyframe_points))
-        fc.keyframe_points.foreach_get("co", co)
-        out[:, j] = np.interp(frames, co[0::2], co[1::2])
+        f, v = _keys(fc)
+        out[:, j] = np.interp(frames, f, v)
     return out

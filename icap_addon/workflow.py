@@ -587,6 +587,7 @@ class ResimJob:
     issues: list = field(default_factory=list)
     wrist: str = "CAPTURE"  # where the root comes from (:mod:`wrist`)
     parent_motion: np.ndarray = None  # (K, 4, 4) Q at the key frames, for a captured root on the object
+    scene_range: tuple = None  # (start, end) the scene frames asked for (the panel's Start and End)
 
 
 ESTIMATED_NOW = "no estimate baked on this hand (Estimate not run): estimated now, not baked"
@@ -614,20 +615,42 @@ def _current_trajectory(scene, obj, lab, bones, times, theta, root_lab, tracks, 
     return baked
 
 
-def _sample_range(settings, tm, times):
+def _scene_range(scene, settings):
+    """(start, end) scene frames to resimulate: the panel's Start and End, 0 meaning the scene's."""
+    start = settings.frame_start or scene.frame_start
+    end = settings.frame_end or scene.frame_end
+    if end < start:
+        raise solver.IcapError(f"frame range {start}..{end}: End is before Start")
+    return start, end
+
+
+def _sample_range(scene_range, tm, times):
+    """(s0, s1): the capture samples that cover the scene frames ``scene_range`` (start, end), from the
+    last sample at or before Start to the first at or after End, so that both end frames are keyed (a
+    range of one frame too), or to the capture's end on a side where the range takes in its first or
+    last whole frame; IcapError when the range misses the capture."""
+    start, end = scene_range
     f = tm.frames(times)
-    ok = np.ones(len(f), bool)
-    if settings.frame_start:
-        ok &= f >= settings.frame_start - 1e-6
-    if settings.frame_end:
-        ok &= f <= settings.frame_end + 1e-6
-    idx = np.flatnonzero(ok)
-    if len(idx) < 2:
-        raise solver.IcapError(
-            f"frame range {settings.frame_start}..{settings.frame_end} is empty or outside the capture "
-            f"(frames {f[0]:.1f}..{f[-1]:.1f})"
-        )
-    return int(idx[0]), int(idx[-1]) + 1
+    if end < f[0] - 1e-6 or start > f[-1] + 1e-6:
+        raise solver.IcapError(f"frame range {start}..{end} is outside the capture (frames {f[0]:.1f}..{f[-1]:.1f})")
+    s0, s1 = 0, len(f)
+    if start > np.ceil(f[0] - 1e-6):
+        s0 = max(int(np.searchsorted(f, start + 1e-6, side="right")) - 1, 0)
+    if end < np.floor(f[-1] + 1e-6):
+        s1 = min(int(np.searchsorted(f, end - 1e-6, side="left")), len(f) - 1) + 1
+    s1 = max(s1, s0 + 2)  # 2 samples at least
+    if s1 > len(f):
+        s0, s1 = max(len(f) - 2, 0), len(f)
+    return s0, s1
+
+
+def _range_key_frames(tm, times, span, every, scene_range):
+    """The scene frames a resimulation of the samples ``span`` keys: those of ``tm.key_frames`` within
+    ``scene_range`` (start, end)."""
+    frames = tm.key_frames(times[span[0] : span[1]], every)
+    if scene_range is None:
+        return frames
+    return frames[(frames >= scene_range[0] - 1e-6) & (frames <= scene_range[1] + 1e-6)]
 
 
 def _coarse_meshes(bodies):
@@ -760,10 +783,11 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
     times, theta, root_lab, tracks, _ = _stored_take(obj, lab)
     _, tm, every = _capture_action(obj)
     traj = _current_trajectory(context.scene, obj, lab, bones, times, theta, root_lab, tracks, tm)
-    s0, s1 = _sample_range(settings, tm, times)
+    frames_wanted = _scene_range(scene, settings)
+    s0, s1 = _sample_range(frames_wanted, tm, times)
     u = unit(scene)
     mode = wrist.mode(obj, lab)
-    arm, root_lab, Q = _hand_root(scene, obj, lab, bones, mode, tm, times, root_lab, (s0, s1), every)
+    arm, root_lab, Q = _hand_root(scene, obj, lab, bones, mode, tm, times, root_lab, (s0, s1), every, frames_wanted)
     if mode == "RIG":
         theta_r, C = wrist.kinematic_wrist(lab, bones, traj.theta_r, traj.compliance)
         traj = replace(traj, theta_r=theta_r, compliance=C)
@@ -804,11 +828,12 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
         issues,
         mode,
         Q,
+        frames_wanted,
     )
     return job
 
 
-def _hand_root(scene, obj, model, bones, mode, tm, times, root_lab, span, every):
+def _hand_root(scene, obj, model, bones, mode, tm, times, root_lab, span, every, scene_range):
     """(T_world_arm, root_lab, Q) the solver's root is made of (convert.solver_root), the one rule for
     every stage: the rig's evaluated wrist ('RIG', :func:`wrist.rig_wrist`); the captured root on the
     object at the placement it had before the keys, whatever action plays now, with the arm's motion Q
@@ -818,7 +843,7 @@ def _hand_root(scene, obj, model, bones, mode, tm, times, root_lab, span, every)
         arm, root_lab = wrist.rig_wrist(scene, obj, model, bones, tm, times)
         return arm, root_lab, None
     if convert.root_on_object(obj, model, bones):
-        frames = tm.key_frames(times[span[0] : span[1]], every)
+        frames = _range_key_frames(tm, times, span, every, scene_range)
         return _placed_world(scene, obj, tm, times), root_lab, wrist.parent_motion(scene, obj, model, bones, frames)
     return _hand_world(scene, obj, tm, times), root_lab, None
 
@@ -925,10 +950,12 @@ def write_resimulation(context, job, res) -> Resimulation:
     force on each proxy (``icap_contact_force``, N, keyed), one for each dynamic prop (named after the
     hand and the prop), timeline markers where the LCP failed; the original animation is kept."""
     s0, s1 = job.span
-    frames = job.timing.key_frames(job.times[s0:s1], job.every)
+    frames = _range_key_frames(job.timing, job.times, job.span, job.every, job.scene_range)
     at = job.timing.times(frames)
     issues = list(job.issues)
-    _write_hand(job, res, frames, at)
+    action = _write_hand(job, res, frames, at)
+    if job.scene_range is not None:
+        bake.keep_outside(action, ownership.capture_action(job.obj), job.obj, *job.scene_range)
     for i, (m, b, M0) in enumerate(zip(job.meshes, job.bodies, job.worlds)):
         if b.dynamic:
             if m.rigid_body is not None and not m.rigid_body.kinematic:

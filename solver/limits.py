@@ -51,8 +51,8 @@ joint turns faster than ω to resolve the overlap, and the ramp takes longer ins
 on while the hand is still inside or a joint was at the speed bound in its last step.  Where it stalls
 (no step moves the hand further out, the pushes being linearised where each step starts) or is still
 inside after twice its schedule, a way out further away is searched for once, per finger and for the
-palm (:mod:`solver.escape`), and the stuck joints move there at ω (slower where that would take
-less than t_ramp) with their contacts set aside (:func:`solver.synthesis._escape_step`); the report
+palm (:mod:`solver.escape`), and the stuck joints move there at ω (ω · DEPENETRATION_TIME / t_ramp with
+a longer schedule) with their contacts set aside (:func:`solver.synthesis._escape_step`); the report
 says which, over which frames, or that none exists within the limits.
 """
 
@@ -65,6 +65,7 @@ import numpy as np
 __all__ = [
     "RAMP_MIN_DEPTH",
     "DEPENETRATION_SPEED",
+    "DEPENETRATION_TIME",
     "LimitId",
     "limit_rows",
     "outside_limits",
@@ -82,6 +83,9 @@ RAMP_MIN_DEPTH = 0.005
 # motion (peak MCP/PIP velocities of ballistic finger flexion, taps and keystrokes are of the order of
 # 1000–3000°/s), so that the resolution of an overlap is never faster than a finger can move.
 DEPENETRATION_SPEED = 40.0
+# s: the start-inside ramp's default schedule (20 steps at 500 Hz); an escape turns at DEPENETRATION_SPEED
+# with it and proportionally slower with a longer one (solver.synthesis._escape_reach)
+DEPENETRATION_TIME = 0.04
 
 
 class LimitId(NamedTuple):

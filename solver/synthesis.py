@@ -78,6 +78,7 @@ from .kinematics import HandModel, Pose
 from .lcp import LCPResult, lcp_residual, lemke
 from .limits import (
     DEPENETRATION_SPEED,
+    DEPENETRATION_TIME,
     RAMP_MIN_DEPTH,
     LimitId,
     allowed_overlap,
@@ -286,7 +287,7 @@ class SynthesisOptions:
     align_cones: bool = True
     joint_limits: bool = True
     response_time: float = 0.0
-    depenetration_time: float = 0.04
+    depenetration_time: float = DEPENETRATION_TIME
     lcp_solver: Callable = lemke
     depenetration_speed: float = DEPENETRATION_SPEED
 
@@ -1775,8 +1776,8 @@ def _escape_step(model: SynthesisModel, before: SynthesisState, state: Synthesis
     escaping proxies' contacts set aside): once the ramp is overdue (:func:`_overdue`) and no escape is
     under way, the way out is searched for each group of proxies still inside (at most
     MAX_ESCAPE_SEARCHES times a run); while an escape is under way its joints move towards its target
-    at the joint speed bound ω h, or slower so that it takes the ramp's schedule (:func:`_escape_reach`;
-    the rest of the hand as solved); it ends once its proxies are out (the
+    at the joint speed bound ω h, slower with a longer schedule (:func:`_escape_reach`; the rest of
+    the hand as solved); it ends once its proxies are out (the
     contact solve has them again from the next step) or once its joints are there with them still
     inside (the rest of the hand and the root have moved on since the search).  When the last escape
     ends with the hand out, the ramp's schedule is done: the next steps allow no overlap and go on
@@ -1788,9 +1789,8 @@ def _escape_step(model: SynthesisModel, before: SynthesisState, state: Synthesis
         state = replace(state, searched=searched, searches=state.searches + 1, escaped=state.escaped + escapes)
     if not escapes:
         return state
-    theta = state.theta.copy()
+    theta, reach = state.theta.copy(), _escape_reach(model)
     for e in escapes:
-        reach = _escape_reach(model, e)
         theta[e.joints] = before.theta[e.joints] + np.clip(e.target - before.theta[e.joints], -reach, reach)
     state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
     inside = [e for e in escapes if _inside(model, state.ahead.contacts, e.proxies)]
@@ -1800,14 +1800,13 @@ def _escape_step(model: SynthesisModel, before: SynthesisState, state: Synthesis
     return replace(state, escapes=(), ramp_holds=0, ramp_clock=model.options.depenetration_time)
 
 
-def _escape_reach(model: SynthesisModel, escape) -> float:
-    """The most (rad) an escape's joints turn in a step: at the speed bound ω, or slower so that the
-    escape takes the ramp's schedule (``depenetration_time``) at least, h min(ω, distance / t_ramp)."""
+def _escape_reach(model: SynthesisModel) -> float:
+    """The most (rad) an escape's joints turn in a step: the speed bound ω with the default schedule,
+    proportionally slower with a longer one, h ω min(1, DEPENETRATION_TIME / t_ramp), so that a user's
+    longer Depenetration Time slows the escape as it slows the ramp."""
     opts = model.options
-    speed = opts.depenetration_speed
-    if opts.depenetration_time > 0:
-        speed = min(speed, escape.distance / opts.depenetration_time)
-    return speed * model.h
+    slower = DEPENETRATION_TIME / opts.depenetration_time if opts.depenetration_time > 0 else 1.0
+    return opts.depenetration_speed * min(1.0, slower) * model.h
 
 
 def _overdue(model: SynthesisModel, state: SynthesisState) -> bool:
@@ -2116,7 +2115,7 @@ def synthesize(
     align_cones: bool = True,
     joint_limits: bool = True,
     response_time: float = 0.0,
-    depenetration_time: float = 0.04,
+    depenetration_time: float = DEPENETRATION_TIME,
     lcp_solver: Callable = lemke,
     depenetration_speed: float = DEPENETRATION_SPEED,
 ) -> SynthesisResult:

@@ -410,20 +410,19 @@ def test_fingers_the_ramp_cannot_push_out_escape_along_a_searched_path(hand, sam
     assert np.degrees(steps[res.start_frames :]).max() <= 10.0
 
 
-def test_an_escape_takes_the_ramps_schedule_where_that_is_slower(hand, sample):
-    """:func:`random_placement` 81 again, with a ramp of 0.2 s instead of 0.04 s: the escape's joints turn
-    at distance / t_ramp instead of ω, so it lasts at least half the schedule (it ends where the proxies
-    are out, before its target), more than three times the 0.04 s run's 17 frames, and the run is still
-    resolved within the limits."""
+def test_a_longer_ramp_slows_the_escape_in_proportion(hand, sample):
+    """:func:`random_placement` 81 again, with a ramp of 0.2 s instead of the default 0.04 s: the escape's
+    joints turn at ω · 0.04 / 0.2 instead of ω, so the escape lasts about five times as long (29 frames
+    against 6 measured; at least four times asserted), and the run is still resolved."""
     mesh, T_wb = random_placement(hand, sample, 81)
     scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
     spans = {}
     for ramp in (0.04, 0.2):
-        res = solver.synthesize(hand, sample, scene, frame_range=(0, 300), depenetration_time=ramp)
+        res = solver.synthesize(hand, sample, scene, frame_range=(0, 220), depenetration_time=ramp)
         assert not res.failed_frames and "resolved over" in res.message, res.message
         first, last = map(int, re.search(r"escape in frames (\d+)-(\d+)", res.message).groups())
         spans[ramp] = last - first + 1
-    assert spans[0.2] >= 0.5 * 0.2 * 500 and spans[0.2] > 3 * spans[0.04], spans
+    assert spans[0.2] >= 4 * spans[0.04], spans
 
 
 def test_a_palm_no_wrist_angle_takes_out_is_reported_after_the_search(hand, sample):

@@ -8,7 +8,7 @@ bpy = pytest.importorskip("bpy")
 import scenes as sc  # noqa: E402
 
 import solver  # noqa: E402
-from icap_addon import convert, rig  # noqa: E402
+from icap_addon import bake, convert, ownership, rig  # noqa: E402
 
 from helpers import SHARED_DATA  # noqa: E402
 
@@ -284,9 +284,23 @@ def test_scene_settings_drive_import_and_the_resimulated_frame_range(empty_scene
     bpy.context.view_layer.objects.active = hand
     s.frame_start, s.frame_end = 300, 400
     assert bpy.ops.icap.resimulate() == {"FINISHED"}
-    act = hand.animation_data.action
-    fr = act.frame_range
-    assert (fr[0], fr[1]) == (300, 400)
+    act, capture = hand.animation_data.action, ownership.capture_action(hand)
+    assert tuple(act.frame_range) == tuple(capture.frame_range)  # the capture's keys around the range
+    mine, theirs = bake._fcurves(act), bake._fcurves(capture)
+    changed = set()
+    for key, fc in mine.items():
+        if key not in theirs:  # the contact forces: the resimulation's own
+            continue
+        f, v = bake._keys(fc)
+        g, w = bake._keys(theirs[key])
+        out = (f < 300) | (f > 400)
+        np.testing.assert_array_equal(f[out], g[(g < 300) | (g > 400)])
+        np.testing.assert_allclose(v[out], w[(g < 300) | (g > 400)])
+        inside = (f >= 300) & (f <= 400)
+        assert np.array_equal(f[inside], np.arange(300, 401)), key
+        if np.abs(v[inside] - np.interp(f[inside], g, w)).max() > 1e-6:
+            changed.add(key[0])
+    assert changed  # the range resimulated against the sphere
 
 
 def test_resimulation_uses_the_baked_and_edited_compliance(empty_scene):

@@ -524,3 +524,39 @@ def test_the_hand_has_a_skin_that_follows_its_bones_and_stays_out_of_the_prop(em
     print(f"\nskin: {worst_union * 1e3:.3f} mm outside the proxies at worst, {worst_box * 1e3:.3f} mm into the box")
     assert worst_union <= 2e-4 and worst_box <= 0.5 * MM
     assert bpy.ops.icap.clear() == {"FINISHED"} and skin.name in bpy.data.objects
+
+
+def _proxy_centres(hand, frames):
+    """(K, P, 3) the evaluated proxy spheres' centres at scene ``frames`` with the action assigned now."""
+    return sc.over_frames(hand, frames, lambda c, r: c)
+
+
+def test_a_frame_range_keys_both_ends_and_keeps_the_capture_around_it(empty_scene):
+    """Start/End 10..30 (a box under the fingers): the resimulated action has keys on frames 10 and 30
+    and every frame between; before 10 and after 30 the viewport shows the capture exactly (the hand was
+    frozen at the range's end poses, and the keys were 11..29).  A range of one frame is resimulated
+    (it was refused); Start/End 0 take the scene's range."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    capture = ownership.capture_action(hand)
+    frames = sc.frames_of(capture)
+    captured = _proxy_centres(hand, frames)
+    cube = sc.box(0.02)
+    settings = empty_scene.icap
+    settings.frame_start, settings.frame_end = 10, 30
+    sc.activate(hand, cube)
+    run = workflow.resimulate(bpy.context, hand, [cube])
+    keyed = np.asarray(run.key_frames)
+    assert keyed[0] == 10 and keyed[-1] == 30 and len(keyed) == 21, keyed
+    resim = _proxy_centres(hand, frames)
+    outside = (frames < 10) | (frames > 30)
+    assert outside.sum() >= 15
+    np.testing.assert_allclose(resim[outside], captured[outside], atol=1e-9)
+    assert np.abs(resim[~outside] - captured[~outside]).max() > 1e-4  # the range itself resimulated
+    settings.frame_start, settings.frame_end = 20, 20
+    run = workflow.resimulate(bpy.context, hand, [cube])
+    assert list(run.key_frames) == [20.0], run.key_frames
+    settings.frame_start = settings.frame_end = 0
+    empty_scene.frame_start, empty_scene.frame_end = 5, 20
+    run = workflow.resimulate(bpy.context, hand, [cube])
+    assert run.key_frames[0] == 5 and run.key_frames[-1] == 20, run.key_frames
