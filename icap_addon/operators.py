@@ -12,7 +12,7 @@ import time
 import bpy
 from bpy_extras.io_utils import ImportHelper
 
-from . import bind, ownership, rig, workflow
+from . import bind, ownership, rig, skin, workflow
 from ._solver import solver
 from .workflow import CAPTURE_PROP
 
@@ -58,11 +58,29 @@ WRIST_ITEMS = [
 
 
 def _props(context):
-    """The selected meshes to resimulate against: not the active hand's own parts (its skin)."""
+    """The selected meshes to resimulate against -> (props, the hand's own left out): not the active
+    hand's own parts (its proxies and skin) nor a mesh its armature deforms (a character's skin); a
+    hand colliding with its own surface has every finger inside it.  IcapError naming them when nothing
+    else is selected."""
     hand = context.active_object
     mine = ownership.hand_id(hand) if hand is not None and rig.HAND_PROP in hand else None
+    deformed = set(skin.skinned_meshes(hand)) if hand is not None and hand.type == "ARMATURE" else set()
     selected = [o for o in context.selected_objects if o.type == "MESH"]
-    return [o for o in selected if mine is None or o.get(ownership.OWNER) != mine]
+    own = [o for o in selected if (mine is not None and o.get(ownership.OWNER) == mine) or o in deformed]
+    props = [o for o in selected if o not in own]
+    if own and not props:
+        raise solver.IcapError(
+            f"the selected meshes ({', '.join(repr(o.name) for o in own)}) are the hand's own (its proxies or a "
+            f"skin its armature deforms): select the props to resimulate against"
+        )
+    return props, own
+
+
+def _left_out(own):
+    """The warning for the hand's own meshes left out of the props (:func:`_props`), or None."""
+    if own:
+        return f"left out the hand's own meshes {', '.join(repr(o.name) for o in own)} (not props)"
+    return None
 
 
 def _issues(issues):
@@ -338,7 +356,8 @@ class ICAP_OT_resimulate(bpy.types.Operator):
         return True
 
     def _finish(self, run):
-        for issue in run.issues:
+        left_out = _left_out(getattr(self, "_own", []))
+        for issue in ([left_out] if left_out else []) + list(run.issues):
             report_long(self, {"WARNING"}, f"iCap: {issue}")
         report_long(
             self, {"WARNING"} if run.result.failed_frames else {"INFO"}, f"iCap: {run.result.message}{run.scene_note}"
@@ -347,7 +366,11 @@ class ICAP_OT_resimulate(bpy.types.Operator):
 
     def execute(self, context):
         """Blocking run (headless, scripts): progress lines on stdout in the background."""
-        meshes = _props(context)
+        try:
+            meshes, self._own = _props(context)
+        except solver.IcapError as e:
+            self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
+            return {"CANCELLED"}
         wm = context.window_manager
         last = [0.0]
 
@@ -374,8 +397,8 @@ class ICAP_OT_resimulate(bpy.types.Operator):
         is written then)."""
         if context.window is None or bpy.app.background:
             return self.execute(context)
-        meshes = _props(context)
         try:
+            meshes, self._own = _props(context)
             self._job = workflow.prepare_resimulation(context, context.active_object, meshes, self._wrist(context))
         except solver.IcapError as e:
             self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
@@ -447,7 +470,8 @@ class ICAP_OT_clear(bpy.types.Operator):
         counts = ownership.clear(context.scene, context.active_object)
         restored = counts.pop("props restored", 0)
         said = ", ".join(f"{v} {k}" for k, v in counts.items())
-        self.report({"INFO"}, f"iCap: removed {said}; {restored} prop(s) restored")
+        props = f"{restored} prop(s) put back as they were" if restored else "no prop had been changed"
+        self.report({"INFO"}, f"iCap: removed {said}; {props}")
         return {"FINISHED"}
 
 

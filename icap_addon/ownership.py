@@ -122,8 +122,8 @@ def clear(scene, hand) -> dict:
         if hand.animation_data.action.get(OWNER) == hand_id(hand):
             hand.animation_data.action = None
     for o in props_changed_by(hand):
-        restore_prop(o)
-        counts["props restored"] += 1
+        restore_prop(o)  # the hand too: the action it had before Import
+        counts["props restored"] += o != hand
     remove_markers(scene, hand)
     objs = [o for o in owned(hand, bpy.data.objects) if o.get(ROLE) not in HAND_PARTS]  # the hand's own parts stay
     acts = owned(hand, bpy.data.actions)

@@ -510,7 +510,8 @@ def test_the_hand_has_a_skin_that_follows_its_bones_and_stays_out_of_the_prop(em
     sc.activate(hand, cube, skin)
     from icap_addon import operators
 
-    assert operators._props(bpy.context) == [cube]  # the hand's skin is not a prop
+    props, own = operators._props(bpy.context)
+    assert props == [cube] and [o.name for o in own] == ["iCap Hand skin"]  # the hand's skin is not a prop
     _resimulate(hand, cube, skin)
     box = sc.box_depth(cube)
     worst_union, worst_box = -np.inf, -np.inf
@@ -560,3 +561,25 @@ def test_a_frame_range_keys_both_ends_and_keeps_the_capture_around_it(empty_scen
     empty_scene.frame_start, empty_scene.frame_end = 5, 20
     run = workflow.resimulate(bpy.context, hand, [cube])
     assert run.key_frames[0] == 5 and run.key_frames[-1] == 20, run.key_frames
+
+
+def test_the_hands_own_skin_is_not_a_prop(empty_scene, capfd):
+    """A mesh the hand's armature deforms (a character's skin) selected as the only prop: refused with
+    its name (the fingers would start inside it); beside a real prop it is left out, said, and the run
+    goes on against the prop alone."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    bpy.ops.mesh.primitive_cube_add(size=0.3, location=(0.1, 0.0, 0.0))
+    skin = bpy.context.active_object
+    skin.name = "Character Skin"
+    skin.modifiers.new("Armature", "ARMATURE").object = hand
+    sc.activate(hand, skin)
+    with pytest.raises(RuntimeError, match=r"the selected meshes \('Character Skin'\) are the hand's own"):
+        bpy.ops.icap.resimulate()
+    cube = sc.box(0.02)
+    sc.activate(hand, skin, cube)
+    capfd.readouterr()
+    assert bpy.ops.icap.resimulate() == {"FINISHED"}
+    out = capfd.readouterr().out
+    assert "left out the hand's own meshes 'Character Skin'" in out, out
+    _assert_stopped(hand, sc.box_depth(cube))
