@@ -966,7 +966,7 @@ def write_resimulation(context, job, res) -> Resimulation:
     _failed_markers(context.scene, obj, job, res.failed_frames)
     issues += _coarse_meshes(job.bodies) + list(res.issues)
     turn = _largest_turn(job, frames, timing.resample(job.times[s0:s1], res.theta, at))
-    note = scene_note(job, res, turn)
+    note = scene_note(job, res, turn, last=int(round(frames[-1])) if len(frames) else None)
     return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames, scene_note=note)
 
 
@@ -992,12 +992,13 @@ def _scene_frames(job, samples):
     return sorted({_scene_frame(job, f) for f in samples})
 
 
-def scene_note(job, res, turn=None) -> str:
+def scene_note(job, res, turn=None, last=None) -> str:
     """The run's frame figures on the scene's clock: where the start-inside ramp ends (the scene frame
     from which the hand is out, with the capture samples and milliseconds it took, or that it is not
     out by the range's last), the scene frames
     of failed steps, and ``turn`` (:func:`_largest_turn`: the largest joint turn between two keyed
-    scene frames, ramp and escapes included, which the message's per-sample figures are not)."""
+    scene frames, ramp and escapes included, which the message's per-sample figures are not); ``last``
+    the last keyed scene frame (default the one the range's last sample falls on)."""
     s0, s1 = job.span
     parts = []
     n = res.start_frames
@@ -1010,7 +1011,8 @@ def scene_note(job, res, turn=None) -> str:
             f"the start inside is resolved by scene frame {frame} ({n} capture samples, {t * 1e3:.0f} ms){pop}"
         )
     elif n and res.start_overlap > 0:
-        parts.append(f"the start inside is NOT resolved by scene frame {_scene_frame(job, s1 - 1)}, the range's last")
+        last = _scene_frame(job, s1 - 1) if last is None else last
+        parts.append(f"the start inside is NOT resolved by scene frame {last}, the range's last")
     if res.failed_frames:
         failed = _scene_frames(job, res.failed_frames)
         parts.append(

@@ -152,3 +152,35 @@ def test_a_second_import_takes_the_first_takes_timeline_markers_away(empty_scene
     assert not [n for n in names if n.startswith("icap ")] and "my note" in names, names
     assert bpy.ops.icap.estimate() == {"FINISHED"}
     assert sorted(m.name for m in empty_scene.timeline_markers if m.name.startswith("icap ")) == first
+
+
+def test_a_start_no_joint_can_leave_is_said_on_the_last_keyed_frame(empty_scene, capfd):
+    """A box through the palm (solver.placements.random_placement 21 at the sample's first frame, placed
+    in the scene): no wrist angle takes the palm out and the captured root carries it, so the start is
+    not resolved.  The scene note says so on the last keyed scene frame (it named the frame the last
+    capture sample rounds to, which has no key), and the eq. 7 error is a figure of degrees, not the
+    ~1e7 of frames the ramp only held."""
+    import solver
+    from solver.placements import random_placement
+    from solver.setup import load_take
+
+    model = solver.default_hand()
+    take = load_take(sc.SAMPLE, model)
+    traj = solver.estimate_interaction(model, take.capture.times, take.ik.theta, take.tracks, root=take.ik.root)
+    mesh, T_wb = random_placement(model, traj.theta_r[0], traj.root[0], 21)
+    empty_scene.render.fps, empty_scene.render.fps_base = 30, 1.0  # the last sample at frame 48.94: no key on 49
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    data = bpy.data.meshes.new("Palm Box")
+    data.from_pydata(mesh.vertices.tolist(), [], mesh.faces.tolist())
+    box = bpy.data.objects.new("Palm Box", data)
+    bpy.context.scene.collection.objects.link(box)
+    box.matrix_world = Matrix(T_wb.tolist())
+    sc.activate(hand, box)
+    capfd.readouterr()
+    assert bpy.ops.icap.resimulate() == {"FINISHED"}
+    report = capfd.readouterr().out
+    last = int(sc.frames_of(hand.animation_data.action)[-1])
+    assert f"the start inside is NOT resolved by scene frame {last}, the range's last" in report, report
+    err = re.search(r"eq\. 7 error ([\d.e+]+)°", report)
+    assert err and float(err.group(1)) < 90.0, report
