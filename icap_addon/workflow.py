@@ -897,15 +897,28 @@ def _write_hand(job, res, frames, at):
     force = np.linalg.norm(res.proxy_forces, axis=2)  # (T, P) N
     if force.shape[1]:
         obj[FORCES_PROP] = [0.0] * force.shape[1]
-        force_k = timing.resample(t, force, at)
         vec = timing.resample(t, res.proxy_forces.reshape(len(t), -1), at)  # (K, 3P) N, world
+        keys, force_k, vec = _zero_beyond(obj, frames, timing.resample(t, force, at), vec)
         obj[overlay.VECTOR_PROP] = [0.0] * vec.shape[1]
         for p in range(force.shape[1]):
-            bake._write_curve(action, obj, f'["{FORCES_PROP}"]', p, "iCap contact forces", frames, force_k[:, p])
+            bake._write_curve(action, obj, f'["{FORCES_PROP}"]', p, "iCap contact forces", keys, force_k[:, p])
         for i in range(vec.shape[1]):
-            bake._write_curve(action, obj, f'["{overlay.VECTOR_PROP}"]', i, "iCap contact forces", frames, vec[:, i])
+            bake._write_curve(action, obj, f'["{overlay.VECTOR_PROP}"]', i, "iCap contact forces", keys, vec[:, i])
     bake.refresh(obj)
     return action
+
+
+def _zero_beyond(obj, frames, *values):
+    """(frames', values'...): ``frames`` (K,) with a key of 0 one frame before and after them where the
+    capture goes on there (a resimulated range), so that the contact forces do not hold their range's
+    last values over the capture around it; ``values`` (K, m) each."""
+    lo, hi = ownership.capture_action(obj).frame_range
+    edges = [f for f in (frames[0] - 1.0, frames[-1] + 1.0) if lo - 1e-6 <= f <= hi + 1e-6]
+    if not edges:
+        return (frames, *values)
+    keys = np.r_[frames, edges]
+    order = np.argsort(keys, kind="stable")
+    return (keys[order], *(np.vstack([v, np.zeros((len(edges), v.shape[1]))])[order] for v in values))
 
 
 def _write_prop(job, m, M0, poses, frames, at):

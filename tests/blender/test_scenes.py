@@ -554,6 +554,8 @@ def test_a_frame_range_keys_both_ends_and_keeps_the_capture_around_it(empty_scen
     assert outside.sum() >= 15
     np.testing.assert_allclose(resim[outside], captured[outside], atol=1e-9)
     assert np.abs(resim[~outside] - captured[~outside]).max() > 1e-4  # the range itself resimulated
+    forces = sc.over_frames(hand, frames, lambda c, r: np.array(hand["icap_contact_force"]))
+    assert forces[~outside].max() > 0 and not forces[(frames < 9) | (frames > 31)].any()  # none held around it
     settings.frame_start, settings.frame_end = 20, 20
     run = workflow.resimulate(bpy.context, hand, [cube])
     assert list(run.key_frames) == [20.0], run.key_frames
