@@ -62,7 +62,7 @@ def keep_outside(action, source, obj, lo, hi):
         inside = (g >= lo - 1e-6) & (g <= hi + 1e-6)
         frames, values = np.r_[f[out], g[inside]], np.r_[v[out], w[inside]]
         order = np.argsort(frames, kind="stable")
-        group = fc.group.name if fc.group is not None else None
+        group = fc.group.name if fc.group is not None else ""  # group_name takes no None
         _write_curve(action, obj, key[0], key[1], group, frames[order], values[order])
 
 

@@ -70,16 +70,21 @@ def _props(context):
     props = [o for o in selected if o not in own]
     if own and not props:
         raise solver.IcapError(
-            f"the selected meshes ({', '.join(repr(o.name) for o in own)}) are the hand's own (its proxies or a "
+            f"the selected meshes ({_names(own)}) are the hand's own (its proxies or a "
             f"skin its armature deforms): select the props to resimulate against"
         )
     return props, own
 
 
+def _names(objs):
+    """ "'A', 'B'": the objects' names, quoted."""
+    return ", ".join(repr(o.name) for o in objs)
+
+
 def _left_out(own):
     """The warning for the hand's own meshes left out of the props (:func:`_props`), or None."""
     if own:
-        return f"left out the hand's own meshes {', '.join(repr(o.name) for o in own)} (not props)"
+        return f"left out the hand's own meshes {_names(own)} (not props)"
     return None
 
 

@@ -588,6 +588,7 @@ class ResimJob:
     wrist: str = "CAPTURE"  # where the root comes from (:mod:`wrist`)
     parent_motion: np.ndarray = None  # (K, 4, 4) Q at the key frames, for a captured root on the object
     scene_range: tuple = None  # (start, end) the scene frames asked for (the panel's Start and End)
+    key_frames: np.ndarray = None  # (K,) the scene frames the run keys (:func:`_range_key_frames`)
 
 
 ESTIMATED_NOW = "no estimate baked on this hand (Estimate not run): estimated now, not baked"
@@ -648,8 +649,6 @@ def _range_key_frames(tm, times, span, every, scene_range):
     """The scene frames a resimulation of the samples ``span`` keys: those of ``tm.key_frames`` within
     ``scene_range`` (start, end)."""
     frames = tm.key_frames(times[span[0] : span[1]], every)
-    if scene_range is None:
-        return frames
     return frames[(frames >= scene_range[0] - 1e-6) & (frames <= scene_range[1] + 1e-6)]
 
 
@@ -785,9 +784,10 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
     traj = _current_trajectory(context.scene, obj, lab, bones, times, theta, root_lab, tracks, tm)
     frames_wanted = _scene_range(scene, settings)
     s0, s1 = _sample_range(frames_wanted, tm, times)
+    keys = _range_key_frames(tm, times, (s0, s1), every, frames_wanted)
     u = unit(scene)
     mode = wrist.mode(obj, lab)
-    arm, root_lab, Q = _hand_root(scene, obj, lab, bones, mode, tm, times, root_lab, (s0, s1), every, frames_wanted)
+    arm, root_lab, Q = _hand_root(scene, obj, lab, bones, mode, tm, times, root_lab, keys)
     if mode == "RIG":
         theta_r, C = wrist.kinematic_wrist(lab, bones, traj.theta_r, traj.compliance)
         traj = replace(traj, theta_r=theta_r, compliance=C)
@@ -829,22 +829,23 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
         mode,
         Q,
         frames_wanted,
+        keys,
     )
     return job
 
 
-def _hand_root(scene, obj, model, bones, mode, tm, times, root_lab, span, every, scene_range):
+def _hand_root(scene, obj, model, bones, mode, tm, times, root_lab, key_frames):
     """(T_world_arm, root_lab, Q) the solver's root is made of (convert.solver_root), the one rule for
     every stage: the rig's evaluated wrist ('RIG', :func:`wrist.rig_wrist`); the captured root on the
     object at the placement it had before the keys, whatever action plays now, with the arm's motion Q
-    at the key frames undone by the keys (:func:`wrist.parent_motion`); or the root bone's captured
+    at ``key_frames`` undone by the keys (:func:`wrist.parent_motion`); or the root bone's captured
     root in the object's evaluated world."""
     if mode == "RIG":
         arm, root_lab = wrist.rig_wrist(scene, obj, model, bones, tm, times)
         return arm, root_lab, None
     if convert.root_on_object(obj, model, bones):
-        frames = _range_key_frames(tm, times, span, every, scene_range)
-        return _placed_world(scene, obj, tm, times), root_lab, wrist.parent_motion(scene, obj, model, bones, frames)
+        Q = wrist.parent_motion(scene, obj, model, bones, key_frames)
+        return _placed_world(scene, obj, tm, times), root_lab, Q
     return _hand_world(scene, obj, tm, times), root_lab, None
 
 
@@ -873,7 +874,9 @@ def run_resimulation(job, on_frame=None, cancel=None) -> solver.SynthesisResult:
     )
 
 
-def _write_hand(job, res, frames, at):
+def _write_hand(job, res, frames, at, pose, capture_range):
+    """The hand's new action: ``pose`` (K, n) keyed at ``frames`` (K,) (times ``at``), its root unless the
+    rig drives it, and the contact forces (0 one frame outside a range within ``capture_range``)."""
     obj = job.obj
     s0, s1 = job.span
     t = job.times[s0:s1]
@@ -885,7 +888,7 @@ def _write_hand(job, res, frames, at):
         action,
         job.obj,
         job.lab_model,
-        timing.resample(t, res.theta, at),
+        pose,
         frames=frames,
         root=root,
         bones=job.bones,
@@ -898,7 +901,7 @@ def _write_hand(job, res, frames, at):
     if force.shape[1]:
         obj[FORCES_PROP] = [0.0] * force.shape[1]
         vec = timing.resample(t, res.proxy_forces.reshape(len(t), -1), at)  # (K, 3P) N, world
-        keys, force_k, vec = _zero_beyond(obj, frames, timing.resample(t, force, at), vec)
+        keys, force_k, vec = _zero_beyond(capture_range, frames, timing.resample(t, force, at), vec)
         obj[overlay.VECTOR_PROP] = [0.0] * vec.shape[1]
         for p in range(force.shape[1]):
             bake._write_curve(action, obj, f'["{FORCES_PROP}"]', p, "iCap contact forces", keys, force_k[:, p])
@@ -908,11 +911,11 @@ def _write_hand(job, res, frames, at):
     return action
 
 
-def _zero_beyond(obj, frames, *values):
+def _zero_beyond(capture_range, frames, *values):
     """(frames', values'...): ``frames`` (K,) with a key of 0 one frame before and after them where the
-    capture goes on there (a resimulated range), so that the contact forces do not hold their range's
-    last values over the capture around it; ``values`` (K, m) each."""
-    lo, hi = ownership.capture_action(obj).frame_range
+    capture (its action's ``capture_range``) goes on there (a resimulated range), so that the contact
+    forces do not hold their range's last values over the capture around it; ``values`` (K, m) each."""
+    lo, hi = capture_range
     edges = [f for f in (frames[0] - 1.0, frames[-1] + 1.0) if lo - 1e-6 <= f <= hi + 1e-6]
     if not edges:
         return (frames, *values)
@@ -963,12 +966,13 @@ def write_resimulation(context, job, res) -> Resimulation:
     force on each proxy (``icap_contact_force``, N, keyed), one for each dynamic prop (named after the
     hand and the prop), timeline markers where the LCP failed; the original animation is kept."""
     s0, s1 = job.span
-    frames = _range_key_frames(job.timing, job.times, job.span, job.every, job.scene_range)
+    frames = job.key_frames
     at = job.timing.times(frames)
     issues = list(job.issues)
-    action = _write_hand(job, res, frames, at)
-    if job.scene_range is not None:
-        bake.keep_outside(action, ownership.capture_action(job.obj), job.obj, *job.scene_range)
+    capture = ownership.capture_action(job.obj)
+    pose = timing.resample(job.times[s0:s1], res.theta, at)
+    action = _write_hand(job, res, frames, at, pose, tuple(capture.frame_range))
+    bake.keep_outside(action, capture, job.obj, *job.scene_range)
     for i, (m, b, M0) in enumerate(zip(job.meshes, job.bodies, job.worlds)):
         if b.dynamic:
             if m.rigid_body is not None and not m.rigid_body.kinematic:
@@ -978,8 +982,7 @@ def write_resimulation(context, job, res) -> Resimulation:
     obj["icap_failed_frames"] = _scene_frames(job, res.failed_frames)
     _failed_markers(context.scene, obj, job, res.failed_frames)
     issues += _coarse_meshes(job.bodies) + list(res.issues)
-    turn = _largest_turn(job, frames, timing.resample(job.times[s0:s1], res.theta, at))
-    note = scene_note(job, res, turn, last=int(round(frames[-1])) if len(frames) else None)
+    note = scene_note(job, res, pose)
     return Resimulation(res, job.bodies, (s0, s1), issues=issues, key_frames=frames, scene_note=note)
 
 
@@ -1005,13 +1008,13 @@ def _scene_frames(job, samples):
     return sorted({_scene_frame(job, f) for f in samples})
 
 
-def scene_note(job, res, turn=None, last=None) -> str:
+def scene_note(job, res, pose) -> str:
     """The run's frame figures on the scene's clock: where the start-inside ramp ends (the scene frame
     from which the hand is out, with the capture samples and milliseconds it took, or that it is not
     out by the range's last), the scene frames
-    of failed steps, and ``turn`` (:func:`_largest_turn`: the largest joint turn between two keyed
-    scene frames, ramp and escapes included, which the message's per-sample figures are not); ``last``
-    the last keyed scene frame (default the one the range's last sample falls on)."""
+    of failed steps, and the largest joint turn between two keyed scene frames of the written ``pose``
+    (K, n) at ``job.key_frames`` (:func:`_largest_turn`: ramp and escapes included, which the message's
+    per-sample figures are not)."""
     s0, s1 = job.span
     parts = []
     n = res.start_frames
@@ -1024,13 +1027,14 @@ def scene_note(job, res, turn=None, last=None) -> str:
             f"the start inside is resolved by scene frame {frame} ({n} capture samples, {t * 1e3:.0f} ms){pop}"
         )
     elif n and res.start_overlap > 0:
-        last = _scene_frame(job, s1 - 1) if last is None else last
+        last = int(round(job.key_frames[-1]))
         parts.append(f"the start inside is NOT resolved by scene frame {last}, the range's last")
     if res.failed_frames:
         failed = _scene_frames(job, res.failed_frames)
         parts.append(
             f"failed steps on scene frames {', '.join(map(str, failed[:10]))}{' ...' if len(failed) > 10 else ''}"
         )
+    turn = _largest_turn(job, job.key_frames, pose)
     if turn is not None:
         deg, joint, a, b = turn
         parts.append(f"the largest joint turn between two scene frames is {deg:.3g}° ({joint}, frames {a}-{b})")

@@ -552,11 +552,11 @@ def _step(st, idx, prev, prev2):
     the sweep): prediction, LM with the temporal prior ``prior² |θ − θ_pred|²``, outlier check."""
     theta0, root0 = _predict(st, idx, prev, prev2)
     w2 = st.opts["prior"] ** 2
-    start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
+    start = _predicted_start(st, idx, theta0, root0, w2)
     if _relabel(st, idx, prev, start.x):  # two markers at each other's predicted places
-        start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
+        start = _predicted_start(st, idx, theta0, root0, w2)
     if _jumped(st, idx, prev, start):  # a marker far from where its neighbours put it
-        start = _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
+        start = _predicted_start(st, idx, theta0, root0, w2)
     fit = _lm(
         st.prob,
         st.target[idx],
@@ -569,6 +569,13 @@ def _step(st, idx, prev, prev2):
     st.work += fit.work
     _store(st, idx, fit)
     _outliers(st, idx, theta0, root0, fit.e)
+
+
+def _predicted_start(st, idx, theta0, root0, w2):
+    """The :class:`_Fit` of frames idx at the prediction (theta0, root0) with the temporal prior
+    ``w2 |θ − θ0|²``, over the targets and markers used as they stand now (relabelling and dropping
+    change them)."""
+    return _start(st.prob, st.target[idx], st.used[idx], theta0, root0, ref=theta0, w2=w2)
 
 
 def _jumped(st, idx, prev, start):

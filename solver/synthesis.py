@@ -1309,6 +1309,12 @@ class _Corrected:
     corrections: int = 0
 
 
+def _shallower(best: tuple | None, depth: float, attempt) -> tuple:
+    """(depth, attempt) if it ends shallower than ``best`` (depth, attempt) (or there is none), else
+    ``best``: of equally deep attempts the first is kept, so the choice is deterministic."""
+    return (depth, attempt) if best is None or depth < best[0] else best
+
+
 def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory: _Memory, start: _Start) -> _Corrected:
     """Stage 5b: solve (stages 2-4), look where the step ends (:func:`look_ahead`), and if it ends
     inside a surface (a contact the step's linearisation missed or under-estimated: a released finger
@@ -1329,9 +1335,7 @@ def solve_with_corrections(model: SynthesisModel, state: SynthesisState, memory:
         done = _Corrected(st, cs, ahead, pivots, attempt)
         if not len(ahead.deep) or failed:
             return done
-        depth = _depth_beyond(ahead.found, state.target)
-        if shallowest is None or depth < shallowest[0]:
-            shallowest = (depth, done)
+        shallowest = _shallower(shallowest, _depth_beyond(ahead.found, state.target), done)
         if attempt == model.options.max_corrections:
             return replace(shallowest[1], pivots=pivots, corrections=attempt)
         settled = done
@@ -1608,9 +1612,7 @@ def _resolved_step(model: SynthesisModel, state: SynthesisState, target: StepTar
         record.add_step(k, rep, resolving=resolves > 0)
         if not rep.ends_inside or rep.outcome is Outcome.KEPT_PREVIOUS_FORCES:
             return state, worst
-        depth = _end_depth(state)
-        if shallowest is None or depth < shallowest[0]:
-            shallowest = (depth, state)
+        shallowest = _shallower(shallowest, _end_depth(state), state)
         if resolves == model.options.max_corrections:
             return shallowest[1], worst
         resolves += 1
@@ -1794,8 +1796,8 @@ def _escape_step(model: SynthesisModel, before: SynthesisState, state: Synthesis
         theta[e.joints] = before.theta[e.joints] + np.clip(e.target - before.theta[e.joints], -reach, reach)
     state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
     inside = [e for e in escapes if _inside(model, state.ahead.contacts, e.proxies)]
-    left = tuple(e for e in inside if not np.allclose(theta[e.joints], e.target, rtol=0.0, atol=1e-9))
-    if left or inside:
+    if inside:  # those not there yet go on; those there with proxies still inside end
+        left = tuple(e for e in inside if not np.allclose(theta[e.joints], e.target, rtol=0.0, atol=1e-9))
         return replace(state, escapes=left)
     return replace(state, escapes=(), ramp_holds=0, ramp_clock=model.options.depenetration_time)
 
@@ -1994,10 +1996,9 @@ def _search_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray)
     hand, parts, going = sim.hand, [], {e.proxies for e in state.escapes}
     movable = _movable(state)
     for proxies, e in state.searched:
-        joints = ", ".join(
-            hand.names[j] for j in (e.joints if e is not None else escape_joints(hand, proxies, movable))
-        )
-        if e is None and not len(escape_joints(hand, proxies, movable)):
+        carriers = e.joints if e is not None else escape_joints(hand, proxies, movable)
+        joints = ", ".join(hand.names[j] for j in carriers)
+        if e is None and not len(carriers):
             parts.append(
                 f"the joints that carry proxies {list(proxies)} follow θr rigidly (a bound rig's wrist is the "
                 f"rig's): move the prop or the hand's start"
