@@ -1119,11 +1119,13 @@ def _step_limits(model: SynthesisModel, state: SynthesisState) -> np.ndarray:
     also θ(k) ± ω h, the joint speed bound ``depenetration_speed`` as limits of the same LCP, so that the
     step that pushes the hand out is an equilibrium within both (a box in joint space), not a longer
     step scaled back along a straight line that can cut through a corner of the prop."""
+    follows = state.target.compliance == 0  # joints that follow θr (:func:`_step_target`): unbounded
+    limits = np.where(follows[:, None], [-np.inf, np.inf], model.hand.limits)
     if state.target.hand_friction or state.theta is None:
-        return model.hand.limits
+        return limits
     reach = model.options.depenetration_speed * model.h
-    lo = np.maximum(model.hand.limits[:, 0], state.theta - reach)
-    hi = np.minimum(model.hand.limits[:, 1], state.theta + reach)
+    lo = np.maximum(limits[:, 0], state.theta - reach)
+    hi = np.minimum(limits[:, 1], state.theta + reach)
     return np.column_stack([np.minimum(lo, hi), hi])
 
 
@@ -1770,7 +1772,6 @@ def _reachable_overlap(model: SynthesisModel, before: SynthesisState, target: St
 
 
 MAX_ESCAPE_SEARCHES = 3  # searches of a run: again when the escapes found end with proxies still inside
-KINEMATIC_COMPLIANCE = 1e-6  # rad/(N·m): a stiffer joint follows θr (a bound rig's wrist); escapes leave it
 
 
 def _escape_step(model: SynthesisModel, before: SynthesisState, state: SynthesisState) -> SynthesisState:
@@ -1830,9 +1831,9 @@ def _inside(model: SynthesisModel, cs: _Contacts, proxies) -> bool:
 
 
 def _movable(state: SynthesisState) -> np.ndarray:
-    """(n,) bool: the joints an escape may move in the step towards ``state.target`` (not stiffer than
-    KINEMATIC_COMPLIANCE)."""
-    return state.target.compliance > KINEMATIC_COMPLIANCE
+    """(n,) bool: the joints an escape may move in the step towards ``state.target`` (not those that
+    follow θr, :func:`_step_target`)."""
+    return state.target.compliance > 0
 
 
 def _proxy_depths(model: SynthesisModel, state: SynthesisState, theta: np.ndarray) -> np.ndarray:
@@ -1866,15 +1867,23 @@ def _depth_beyond(cs: _Contacts, target: StepTarget) -> float:
     return float(max(0.0, -sep.min(initial=0.0)))
 
 
+KINEMATIC_COMPLIANCE = 1e-6  # rad/(N·m): a stiffer joint follows θr (a bound rig's wrist), C = 0 in a step
+
+
 def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: int, prev: int, a: float) -> StepTarget:
     """The target of a step ending a fraction ``a`` of the way from trajectory frame ``prev`` to
     ``frame`` (output frame k): θr and C interpolated, then damped from the state's θ by the response
     time ((D1) of :mod:`solver.limits`), the overlap the start-inside ramp allows at its end, and the
     animated bodies' poses there; the hand's contacts frictionless in a step of a ramp that is not stalled
-    (:func:`_step_friction`)."""
+    (:func:`_step_friction`).  A joint stiffer than KINEMATIC_COMPLIANCE (a bound rig's wrist, which the
+    rig drives) follows θr exactly: C = 0 there, no damping, no limit rows (:func:`_step_limits`).
+    It is no mobility of the step's LCP, so a contact that only it could resolve has no solution,
+    rather than one with a force of the order depth / (C ℓ²) (1e8 N for a 2 cm overlap at C = 1e-9)."""
     theta_r = (1 - a) * model.theta_r[prev] + a * model.theta_r[frame]
     C = (1 - a) * model.compliance[prev] + a * model.compliance[frame]
-    theta_r, C = damped_target(theta_r, C, state.theta, model.h, model.options.response_time)
+    rigid = C <= KINEMATIC_COMPLIANCE
+    damped, C = damped_target(theta_r, C, state.theta, model.h, model.options.response_time)
+    theta_r, C = np.where(rigid, theta_r, damped), np.where(rigid, 0.0, C)
     overlap = _hand_allowance(model, state, _ramp_depth(model, state, k))
     ramping = _ramping(model, state, overlap)
     return StepTarget(

@@ -2,6 +2,7 @@
 LCP, a start inside a prop resolved over stated frames, joint damping, and report figures that mean
 what they say."""
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -449,3 +450,29 @@ def test_a_palm_no_wrist_angle_takes_out_is_reported_after_the_search(hand, samp
         for b in np.linspace(*hand.limits[wrist[1]], 15):
             theta[wrist] = a, b
             assert proxy_depths(hand, theta, sample.root[79], world)[palm].max() > 0
+
+
+def test_a_wrist_the_rig_drives_is_no_mobility_of_the_contact_solve(hand, sample):
+    """A bound rig's wrist follows the rig (C = 1e-9 on palm.flex and palm.dev, as icap_addon.wrist
+    sets it): the box across the middle finger, 2 cm in, which the hand cannot leave without its wrist.
+    A stiff joint that the LCP counted as mobile resolved the contacts only it could take with forces of
+    the order depth / (C ℓ²): 1.8e7 N on the middle finger and an eq. 7 error of 8.6e5° (a Rigify hand
+    under Suzanne: 7.9e8 N).  The wrist now follows θr, the steps that only it could resolve have no
+    solution (held, reported), and no contact force is beyond the hand's scale."""
+    wrist = [hand.index("palm.flex"), hand.index("palm.dev")]
+    C = sample.compliance.copy()
+    C[:, wrist] = 1e-9
+    rig = dataclasses.replace(sample, compliance=C)
+    mesh = PROPS["box"]()
+    T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, "across the middle finger")
+    res = solver.synthesize(
+        hand, rig, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]), frame_range=(0, 80)
+    )
+    assert "NOT resolved" in res.message, res.message
+    force = np.linalg.norm(res.proxy_forces, axis=2).max()
+    assert force < 1e3, force
+    err = re.search(r"eq\. 7 error ([\d.e+]+)°", res.message)
+    assert err and float(err.group(1)) < 10.0, res.message
+    assert np.degrees(np.abs(res.theta[:, wrist] - rig.theta_r[:80, wrist]).max()) < 0.1
+    lo, hi = hand.limits.T
+    assert np.degrees(np.maximum(res.theta - hi, lo - res.theta).max()) <= 0.5
