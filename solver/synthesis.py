@@ -2132,7 +2132,8 @@ def synthesize(
     """Replay ``traj`` (an :class:`InteractionTrajectory`: θr, C, root) against ``scene``.
 
     friction_directions: tangents of the polyhedral friction cone (2m, even).  compliance_scale: a
-    scalar or (n,) per joint, multiplying C.  frame_range: (start, stop) frames of the trajectory.
+    scalar or (n,) per joint, multiplying C (a joint whose scaled C is at most KINEMATIC_COMPLIANCE,
+    1e-6 rad/(N·m), e.g. a bound rig's wrist, follows θr exactly: see :func:`_step_target`).  frame_range: (start, stop) frames of the trajectory.
     substeps: steps per frame.  margin (m): contacts are kept up to this separation.  masses: optional
     {body index: mass} overrides (inertia scaled with it).  on_frame(k, T): progress callback.
     penetration_tolerance (m), max_corrections: a step whose result penetrates a surface deeper than
