@@ -1119,8 +1119,7 @@ def _step_limits(model: SynthesisModel, state: SynthesisState) -> np.ndarray:
     also θ(k) ± ω h, the joint speed bound ``depenetration_speed`` as limits of the same LCP, so that the
     step that pushes the hand out is an equilibrium within both (a box in joint space), not a longer
     step scaled back along a straight line that can cut through a corner of the prop."""
-    follows = state.target.compliance == 0  # joints that follow θr (:func:`_step_target`): unbounded
-    limits = np.where(follows[:, None], [-np.inf, np.inf], model.hand.limits)
+    limits = np.where(_follows_reference(state.target)[:, None], [-np.inf, np.inf], model.hand.limits)
     if state.target.hand_friction or state.theta is None:
         return limits
     reach = model.options.depenetration_speed * model.h
@@ -1833,7 +1832,7 @@ def _inside(model: SynthesisModel, cs: _Contacts, proxies) -> bool:
 def _movable(state: SynthesisState) -> np.ndarray:
     """(n,) bool: the joints an escape may move in the step towards ``state.target`` (not those that
     follow θr, :func:`_step_target`)."""
-    return state.target.compliance > 0
+    return ~_follows_reference(state.target)
 
 
 def _proxy_depths(model: SynthesisModel, state: SynthesisState, theta: np.ndarray) -> np.ndarray:
@@ -1868,6 +1867,12 @@ def _depth_beyond(cs: _Contacts, target: StepTarget) -> float:
 
 
 KINEMATIC_COMPLIANCE = 1e-6  # rad/(N·m): a stiffer joint follows θr (a bound rig's wrist), C = 0 in a step
+
+
+def _follows_reference(target: StepTarget) -> np.ndarray:
+    """(n,) bool: the joints that follow θr exactly in the step towards ``target`` (C = 0 there,
+    :func:`_step_target`): no limit rows (:func:`_step_limits`), never moved by an escape."""
+    return target.compliance == 0
 
 
 def _step_target(model: SynthesisModel, state: SynthesisState, k: int, frame: int, prev: int, a: float) -> StepTarget:
@@ -2133,7 +2138,8 @@ def synthesize(
 
     friction_directions: tangents of the polyhedral friction cone (2m, even).  compliance_scale: a
     scalar or (n,) per joint, multiplying C (a joint whose scaled C is at most KINEMATIC_COMPLIANCE,
-    1e-6 rad/(N·m), e.g. a bound rig's wrist, follows θr exactly: see :func:`_step_target`).  frame_range: (start, stop) frames of the trajectory.
+    1e-6 rad/(N·m), e.g. a bound rig's wrist, follows θr exactly: see :func:`_step_target`).
+    frame_range: (start, stop) frames of the trajectory.
     substeps: steps per frame.  margin (m): contacts are kept up to this separation.  masses: optional
     {body index: mass} overrides (inertia scaled with it).  on_frame(k, T): progress callback.
     penetration_tolerance (m), max_corrections: a step whose result penetrates a surface deeper than
