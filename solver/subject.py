@@ -24,7 +24,9 @@ single marker turning about its joint's axis).
 Stages: choose frames → palm frame and hand scale (rigid palm markers, sphere fits of the markers on
 the first phalanges about their MCP joints, a similarity fit to the model's MCP joints; with nominal
 places, the palm frame is their rigid fit) → initial offsets and poses → bundle adjustment (placed
-markers held 30 × stiffer at first) → outlier observations dropped → bundle adjustment again.
+markers held 30 × stiffer at first) → outlier observations dropped → bundle adjustment again → the
+two lengths determined worst started again each side (:func:`_restart_weak_lengths`; the lowest cost
+kept) → up to ``n_frames`` frames (:func:`_extend`).
 """
 
 from __future__ import annotations
@@ -482,9 +484,41 @@ def _total_cost(st, model, offsets, theta, root, lengths):
     return per.sum() + prior, per, e
 
 
-def _ba_step(st, lam):
-    """One damped Gauss–Newton step of all unknowns (Schur complement on the per-frame pose blocks):
-    the proposed (model, offsets, theta, root, lengths)."""
+@dataclass
+class _Normal:
+    """The Gauss–Newton normal equations of all unknowns at the current state (priors included, no
+    damping): per-frame pose blocks Hpp (F, p, p) with the held columns' diagonals 1 (their rows and
+    columns zero), Hps (F, p, S), the shared block Hss (S, S) (S = 3m offsets + L lengths), gradients
+    gp (F, p) and gs (S,) (the step's right-hand sides), and the live shared columns (S,) bool (those
+    some seen marker depends on)."""
+
+    Hpp: np.ndarray
+    Hps: np.ndarray
+    Hss: np.ndarray
+    gp: np.ndarray
+    gs: np.ndarray
+    live: np.ndarray
+
+    def reduced(self, lam=0.0, exact=False):
+        """The Schur complement on the shared block with LM damping λ on every diagonal: (S, S), and
+        the per-frame solves X (F, p, S + 1) it came from.  The steps add 1e-12 to the pose blocks'
+        diagonals (a safeguard); ``exact`` solves them by pseudo-inverse instead (rcond 1e-12), so
+        that a pose direction the markers do not tell drops out rather than being regularised."""
+        Hpp = self.Hpp.copy()
+        diag = np.einsum("fii->fi", Hpp)
+        diag += lam * diag + (0.0 if exact else 1e-12)
+        Hss = self.Hss.copy()
+        Hss[np.diag_indices(len(Hss))] *= 1 + lam
+        rhs = np.concatenate([self.Hps, self.gp[..., None]], axis=2)
+        X = np.linalg.pinv(Hpp, rcond=1e-12, hermitian=True) @ rhs if exact else np.linalg.solve(Hpp, rhs)
+        S = Hss.shape[0]
+        return Hss - self.Hps.reshape(-1, S).T @ X[..., :S].reshape(-1, S), X
+
+
+def _normal_equations(st):
+    """:class:`_Normal` at the state: data Jacobians of the poses (root twist, θ) and of the shared
+    unknowns (:func:`_shared_jacobian`), the offsets' and the proportion prior's terms; a joint at a
+    limit that the gradient pushes outwards is held (a clipped step stalls LM)."""
     model, F, m = st.model, len(st.frames), len(st.names)
     lengths = np.linalg.norm(model.offsets[st.joints, :3, 3], axis=1)
     prob = _Problem(model, st.links, st.offsets, st.prob_groups, st.held, np.zeros(model.n))
@@ -501,26 +535,33 @@ def _ba_step(st, lam):
     hold = np.concatenate([np.zeros((F, 6), bool), hold], 1)
     Jp *= ~hold[:, None, :]
     Hpp = np.swapaxes(Jp, 1, 2) @ Jp
-    d = np.einsum("fii->fi", Hpp)
-    d += lam * d + 1e-12 + hold
-    Hps = np.swapaxes(Jp, 1, 2) @ Js
-    gp = np.einsum("fri,fr->fi", Jp, e)
+    Hpp[:, np.arange(Hpp.shape[1]), np.arange(Hpp.shape[1])] += hold
     S = Js.shape[2]
     r_len, J_len = _length_prior(st, lengths)
     Js2 = Js.reshape(-1, S)
     Hss = Js2.T @ Js2
+    live = np.abs(Js2).sum(axis=0) > 0
     Hss[np.diag_indices(3 * m)] += st.w_off.reshape(-1) ** 2
     Hss[3 * m :, 3 * m :] += J_len.T @ J_len
-    Hss[np.diag_indices(S)] *= 1 + lam
     gs = np.einsum("fri,fr->i", Js, e)
     gs[: 3 * m] += (st.w_off**2 * (st.prior_off - st.offsets)).reshape(-1)
     gs[3 * m :] -= J_len.T @ r_len
-    X = np.linalg.solve(Hpp, np.concatenate([Hps, gp[..., None]], axis=2))
-    Schur = Hss - Hps.reshape(-1, S).T @ X[..., :S].reshape(-1, S)
-    ds = np.linalg.solve(Schur, gs - np.einsum("fpi,fp->i", Hps, X[..., S]))
+    return _Normal(Hpp, np.swapaxes(Jp, 1, 2) @ Js, Hss, np.einsum("fri,fr->fi", Jp, e), gs, live)
+
+
+def _ba_step(st, lam):
+    """One damped Gauss–Newton step of all unknowns (Schur complement on the per-frame pose blocks of
+    :func:`_normal_equations`): the proposed (model, offsets, theta, root, lengths)."""
+    model, m = st.model, len(st.names)
+    lengths = np.linalg.norm(model.offsets[st.joints, :3, 3], axis=1)
+    ne = _normal_equations(st)
+    schur, X = ne.reduced(lam)
+    S = schur.shape[0]
+    ds = np.linalg.solve(schur, ne.gs - np.einsum("fpi,fp->i", ne.Hps, X[..., S]))
     dp = X[..., S] - X[..., :S] @ ds
     offsets = st.offsets + ds[: 3 * m].reshape(m, 3)
     new_len = np.maximum(lengths + ds[3 * m :], 0.2 * st.prior_len)
+    lo, hi = model.limits.T
     return (
         with_lengths(model, st.joints, new_len),
         offsets,
@@ -528,6 +569,51 @@ def _ba_step(st, lam):
         twist_exp(dp[:, :6]) @ st.root,
         new_len,
     )
+
+
+def _length_sd(st):
+    """(L,) each fitted length's relative standard deviation, sqrt(diag(Schur⁻¹)) _NOISE / ℓ: the
+    Laplace approximation of the posterior (the cost is the data's weighed as _NOISE per coordinate
+    plus the priors), over the shared block's Schur complement of :func:`_normal_equations`; inf for a
+    length that no seen marker depends on (the proportion prior alone sets it)."""
+    m = len(st.names)
+    ne = _normal_equations(st)
+    schur, _ = ne.reduced(exact=True)
+    var = np.full(len(schur), np.inf)
+    var[ne.live] = np.diag(np.linalg.inv(schur[np.ix_(ne.live, ne.live)])) * _NOISE**2
+    return np.sqrt(var[3 * m :]) / np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+
+
+# the lengths restarted: on a glove at 200 frames the worst determined are a ring metacarpal (4.5 % sd),
+# the thumb's proximal phalanx (3.3 %), CMC base and metacarpal (3.0 %); restarting four did no better
+_WEAK_LENGTHS = 2
+
+
+def _restart_weak_lengths(st, iterations):
+    """The lengths the markers determine worst (the _WEAK_LENGTHS with the largest :func:`_length_sd`
+    among those some marker depends on), each started again one prior sd (_LEN_SIGMA) shorter and
+    longer with the poses re-solved and re-seeded, then adjusted with everything else; the state with
+    the lowest total cost is kept (returned).  Their cost has several minima along such a length,
+    each with some frames' poses in another branch: a glove's thumb (two markers) ended 4-8 % long in
+    the minimum the first stage reached on one subject, 1.6 % in one a restart found, at a lower
+    cost."""
+    from copy import deepcopy
+
+    sd = _length_sd(st)
+    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    best = (_total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[0], st)
+    for i in np.argsort(np.where(np.isfinite(sd), -sd, np.inf))[:_WEAK_LENGTHS]:
+        for factor in (1 - _LEN_SIGMA, 1 + _LEN_SIGMA):
+            trial = deepcopy(st)
+            moved = lengths.copy()
+            moved[i] *= factor
+            trial.model = with_lengths(st.model, st.joints, moved)
+            trial.theta, trial.root = _refine_poses(trial, trial.model, trial.offsets, trial.theta, trial.root, 10)
+            _reseed(trial)
+            cost = _bundle_adjust(trial, iterations)
+            if cost < best[0]:
+                best = (cost, trial)
+    return best[1]
 
 
 def _refine_poses(st, model, offsets, theta, root, iters=_POSE_ITERS):
@@ -657,7 +743,7 @@ def _subject_result(st, base_model):
     )
 
 
-def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=600, iterations=40) -> SubjectFit:
+def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=2000, iterations=40) -> SubjectFit:
     """Fit the subject's hand to ``capture``: segment lengths, marker offsets and poses together.
 
     capture: a :class:`solver.Capture`; assignment: ``{marker name: bone name}`` (bone = the part of
@@ -712,6 +798,7 @@ def _fit_state(capture, assignment, base_model, frames, n_frames, iterations):
         _bundle_adjust(st, iterations // 2)
     if _trim(st, quiet=frames is None):
         _bundle_adjust(st, iterations // 2)
+    st = _restart_weak_lengths(st, iterations // 2)
     if frames is None and n_frames > _FIRST_FRAMES:
         _extend(st, n_frames, iterations // 2)
     elif _reseed(st):

@@ -21,17 +21,15 @@ from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, glove_take
 WIDER = (0.16, 0.17, 0.18, 0.19, 0.20, 0.21, 0.22, 0.16, 0.19, 0.22)
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15)))
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
-# All are the thumb: two markers (proximal and distal phalanx) leave the CMC angles and the metacarpal's
-# length ill-determined; the fit makes the metacarpal 7 % long on two subjects, and on three the thumb
-# follows a valley of nearly equal fits into the other branch (MCP at its −10° limit, IP 70-80°) for
-# 40-60 frames and slides back in a few.
+# The thumb's two markers (proximal and distal phalanx) determine its lengths worst: sd 1-2 % over the
+# ~1600 frames fitted (Cramér-Rao at the truth), 3 % over the first stage's 200 (solver.subject._length_sd).
+# One subject's proximal phalanx is fitted 5.5 % short, one 3.2 % long.  On two the little finger's PIP
+# steps just over 5 deg in one frame (on seed 14 the IK with the true hand steps 4.6 deg there).
 UNMET = {
-    ("rms", 0.18, 7): "thumb on the other branch around frames 1155-1216 (thumb IP 9.6 deg RMS)",
-    ("lengths", 0.18, 7): "thumb metacarpal and proximal phalanx fitted 7 % long",
-    ("lengths", 0.19, 13): "thumb metacarpal fitted 7 % long",
-    ("jumps", 0.18, 7): "thumb slides back from the other branch at frame 1215",
-    ("jumps", 0.22, 11): "thumb slides back from the other branch (frames 1167-1213) at 1212",
-    ("jumps", 0.22, 14): "thumb IP 5.0 deg in one frame at 2834, just over the 5 deg bound",
+    ("lengths", 0.16, 5): "thumb proximal phalanx fitted 3.2 % long",
+    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 5.5 % short, metacarpal 4.3 % long",
+    ("jumps", 0.18, 7): "little finger PIP 5.4 deg in one frame at 2046",
+    ("jumps", 0.22, 14): "little finger PIP 5.0 deg in one frame at 1492, just over the 5 deg bound",
 }
 
 
@@ -226,3 +224,57 @@ def test_undetermined_joints_of_the_layouts():
     und = set(solver.undetermined_joints(hand, MarkerSet(list(tips), links, offsets)))
     assert {"palm.flex", "palm.dev", "index_distal.flex", "thumb_distal.flex"} <= und
     assert "index_proximal.flex" not in und
+
+
+def test_length_sd_is_the_posterior_of_a_dense_finite_difference_hessian():
+    """solver.subject._length_sd (the Schur complement of the normal equations, which picks the lengths
+    the fit restarts) against the Laplace posterior written independently: a residual vector over
+    every unknown (each frame's root twist and free joints, the marker offsets, the lengths) with the
+    data and both priors, its Jacobian by central differences, and the dense inverse of JᵀJ.  The
+    lengths' marginal covariance does not depend on how the poses are parametrised."""
+    from solver import subject as S
+    from solver.markerset import place_markers
+
+    cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=400)
+    st = S._fit_state(
+        cap, solver.marker_protocol("glove", cap.marker_names), solver.default_hand(), range(0, 400, 25), 0, 10
+    )
+    lo, hi = st.model.limits.T
+    free = ~st.held
+    inside = ~((st.theta[:, free] <= lo[free] + 1e-9) | (st.theta[:, free] >= hi[free] - 1e-9)).any(axis=1)
+    assert inside.sum() >= 5  # frames with a joint at a limit are left out (the fit holds such a joint)
+    st.frames, st.seen, st.target, st.theta, st.root = (
+        a[inside] for a in (st.frames, st.seen, st.target, st.theta, st.root)
+    )
+    F, m, L, nf = len(st.frames), len(st.names), len(st.joints), int(free.sum())
+    lengths0 = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+
+    def residual(z):
+        poses = z[: F * (6 + nf)].reshape(F, 6 + nf)
+        offsets = z[F * (6 + nf) : F * (6 + nf) + 3 * m].reshape(m, 3)
+        lengths = z[F * (6 + nf) + 3 * m :]
+        theta = st.theta.copy()
+        theta[:, free] = poses[:, 6:]
+        root = twist_exp(poses[:, :6]) @ st.root
+        x, _, _ = place_markers(S.with_lengths(st.model, st.joints, lengths), st.links, offsets, theta, root)
+        data = ((st.target - x.transpose(2, 0, 1)) * st.seen[..., None]).ravel()
+        prior = (st.w_off * (offsets - st.prior_off)).ravel()
+        return np.concatenate([data, prior, S._length_prior(st, lengths)[0]])
+
+    z0 = np.concatenate([np.column_stack([np.zeros((F, 6)), st.theta[:, free]]).ravel(), st.offsets.ravel(), lengths0])
+    J = np.empty((len(residual(z0)), len(z0)))
+    for k in range(len(z0)):
+        dz = np.zeros_like(z0)
+        dz[k] = 1e-7
+        J[:, k] = (residual(z0 + dz) - residual(z0 - dz)) / 2e-7
+    live = np.abs(J[: F * m * 3]).sum(axis=0) > 1e-9  # columns some seen marker depends on
+    cov = np.linalg.inv(J[:, live].T @ J[:, live])
+    var = np.full(len(z0), np.inf)
+    var[live] = np.diag(cov)
+    dense = np.sqrt(var[-L:]) * S._NOISE / lengths0
+    sd = S._length_sd(st)
+    np.testing.assert_array_equal(np.isinf(sd), np.isinf(dense))
+    # to 0.5 %: a frame's pose direction that the markers nearly do not tell (curvature below 1e-12 of
+    # the frame's largest) is dropped by _length_sd's pseudo-inverse and kept by the dense inverse: 0.2 %
+    np.testing.assert_allclose(sd[np.isfinite(sd)], dense[np.isfinite(dense)], rtol=5e-3)
+    assert 0.001 < sd[np.isfinite(sd)].min() and sd[np.isfinite(sd)].max() < 0.5  # a few %, not degenerate
