@@ -31,6 +31,7 @@ kept) → up to ``n_frames`` frames (:func:`_extend`).
 
 from __future__ import annotations
 
+from copy import deepcopy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -585,7 +586,7 @@ def _length_sd(st):
 
 
 # the lengths restarted: on a glove at 200 frames the worst determined are a ring metacarpal (4.5 % sd),
-# the thumb's proximal phalanx (3.3 %), CMC base and metacarpal (3.0 %); restarting four did no better
+# the thumb's proximal phalanx (3.3 %), CMC base and metacarpal (3.0 %); four did no better on 4 subjects
 _WEAK_LENGTHS = 2
 
 
@@ -594,11 +595,9 @@ def _restart_weak_lengths(st, iterations):
     among those some marker depends on), each started again one prior sd (_LEN_SIGMA) shorter and
     longer with the poses re-solved and re-seeded, then adjusted with everything else; the state with
     the lowest total cost is kept (returned).  Their cost has several minima along such a length,
-    each with some frames' poses in another branch: a glove's thumb (two markers) ended 4-8 % long in
-    the minimum the first stage reached on one subject, 1.6 % in one a restart found, at a lower
-    cost."""
-    from copy import deepcopy
-
+    each with some frames' poses in another branch: on one glove subject the thumb's metacarpal and
+    proximal phalanx ended +4.1 % / +7.9 % in the minimum the first stage reached, +1.4 % / −1.2 % in
+    one a restart found, at a lower cost."""
     sd = _length_sd(st)
     lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
     best = (_total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[0], st)
