@@ -1144,7 +1144,7 @@ def solve_ik(
     seam_cost=1.05,
     tol=0.1,
     prior=3e-3,
-    smooth=2e-4,
+    smooth=1e-3,
     smooth_tol=0.06,
     max_jump_span=0.5,
     bridge_span=0.1,
@@ -1166,10 +1166,15 @@ def solve_ik(
     backwards).  prior (m/rad): weight of the temporal prior ``prior² |θ − θ_pred|²`` of each swept
     frame (0: the per-frame optimum).  smooth (m²/rad²), smooth_tol (rad/frame²): the weight of the
     second-difference penalty of the smoothing pass and the acceleration that starts a smoothed span
-    (smooth = 0: none).  max_jump_span (s): the longest a marker is dropped in a row for being far from
-    its prediction.  bridge_span (s): a marker dropped on both sides of at most this long is dropped in
-    between too (0: not).  With ``prior=0, smooth=0`` and enough iterations every frame is at its own
-    least-squares optimum; the defaults trade a little of it for temporal consistency.
+    (smooth = 0: none).  With a joint's data curvature c (m²/rad², e.g. 6e-5 for a glove's little PIP,
+    its marker 8 mm from the joint) the pass passes a motion of ω rad/frame by c / (c + smooth (2 −
+    2 cos ω)²): half at 8 Hz at 100 Hz for that joint with the default 1e-3, 16 Hz for a marker 30 mm
+    out (voluntary finger motion has little above 5-8 Hz); 2e-4 (before) let a glove's little finger
+    slide 25° along a valley of equal fits and back, 5° a frame.  max_jump_span (s): the longest a
+    marker is dropped in a row for being far from its prediction.  bridge_span (s): a marker dropped on
+    both sides of at most this long is dropped in between too (0: not).  With ``prior=0, smooth=0``
+    and enough iterations every frame is at its own least-squares optimum; the defaults trade a little
+    of it for temporal consistency.
     IcapError naming the marker when the marker set does not fit the model or the capture.
     """
     st = _initial_state(

@@ -22,14 +22,11 @@ WIDER = (0.16, 0.17, 0.18, 0.19, 0.20, 0.21, 0.22, 0.16, 0.19, 0.22)
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15)))
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
 # The thumb's two markers (proximal and distal phalanx) determine its lengths worst: sd 1-2 % over the
-# ~1600 frames fitted (Cramér-Rao at the truth), 3 % over the first stage's 200 (solver.subject._length_sd).
-# One subject's proximal phalanx is fitted 5.5 % short, one 3.2 % long.  On two the little finger's PIP
-# steps just over 5 deg in one frame (on seed 14 the IK with the true hand steps 4.6 deg there).
+# ~1600 frames fitted (Cramér-Rao at the truth), 3 % over the first stage's 200 (solver.subject._length_sd);
+# the chance that an efficient estimator has all 13 subjects' six lengths within 3 % is 0.62.
 UNMET = {
     ("lengths", 0.16, 5): "thumb proximal phalanx fitted 3.2 % long",
     ("lengths", 0.19, 13): "thumb proximal phalanx fitted 5.5 % short, metacarpal 4.3 % long",
-    ("jumps", 0.18, 7): "little finger PIP 5.4 deg in one frame at 2046",
-    ("jumps", 0.22, 14): "little finger PIP 5.0 deg in one frame at 1492, just over the 5 deg bound",
 }
 
 
