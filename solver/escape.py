@@ -111,9 +111,10 @@ def find_escape(
 ) -> Escape | None:
     """The best way out for ``proxies`` from the configuration θ (n,) (see the module docstring);
     ``depth(θ)`` (P,): how deep each proxy is inside any body at θ (m, ≤ 0 outside); ``movable``: see
-    :func:`escape_joints` (None when no joint may move).  Of the lines that lead out, those whose
-    samples on the way keep every proxy the joints carry within ``PATH_TOL`` of its depth now come
-    first, then the least excess; among equals, the nearest in max-norm."""
+    :func:`escape_joints` (None: every joint may move); None when none of the group's joints may.  Of
+    the lines that lead out, those whose samples on the way keep every proxy the joints carry within
+    ``PATH_TOL`` of its depth now come first, then the least excess; among equals, the nearest in
+    max-norm."""
     proxies = tuple(int(p) for p in proxies)
     joints = escape_joints(hand, proxies, movable)
     if not len(joints):

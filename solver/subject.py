@@ -573,16 +573,16 @@ def _ba_step(st, lam):
 
 
 def _length_sd(st):
-    """(L,) each fitted length's relative standard deviation, sqrt(diag(Schur⁻¹)) _NOISE / ℓ: the
-    Laplace approximation of the posterior (the cost is the data's weighed as _NOISE per coordinate
-    plus the priors), over the shared block's Schur complement of :func:`_normal_equations`; inf for a
-    length that no seen marker depends on (the proportion prior alone sets it)."""
+    """Each fitted length's relative standard deviation sqrt(diag(Schur⁻¹)) _NOISE / ℓ (L,), and whether
+    some seen marker depends on it (L,) bool: the Laplace approximation of the posterior (the cost is
+    the data's weighed as _NOISE per coordinate plus the priors), over the shared block's Schur
+    complement of :func:`_normal_equations` (a length no marker tells keeps the proportion prior's sd,
+    about _LEN_SIGMA, and through the prior's coupling widens the others')."""
     m = len(st.names)
     ne = _normal_equations(st)
     schur, _ = ne.reduced(exact=True)
-    var = np.full(len(schur), np.inf)
-    var[ne.live] = np.diag(np.linalg.inv(schur[np.ix_(ne.live, ne.live)])) * _NOISE**2
-    return np.sqrt(var[3 * m :]) / np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    var = np.diag(np.linalg.inv(schur)) * _NOISE**2
+    return np.sqrt(var[3 * m :]) / np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1), ne.live[3 * m :]
 
 
 # the lengths restarted: on a glove at 200 frames the worst determined are a ring metacarpal (4.5 % sd),
@@ -598,10 +598,11 @@ def _restart_weak_lengths(st, iterations):
     each with some frames' poses in another branch: on one glove subject the thumb's metacarpal and
     proximal phalanx ended +4.1 % / +7.9 % in the minimum the first stage reached, +1.4 % / −1.2 % in
     one a restart found, at a lower cost."""
-    sd = _length_sd(st)
+    sd, told = _length_sd(st)
     lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
     best = (_total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[0], st)
-    for i in np.argsort(np.where(np.isfinite(sd), -sd, np.inf))[:_WEAK_LENGTHS]:
+    weakest = [i for i in np.argsort(-sd) if told[i]][:_WEAK_LENGTHS]
+    for i in weakest:
         for factor in (1 - _LEN_SIGMA, 1 + _LEN_SIGMA):
             trial = deepcopy(st)
             moved = lengths.copy()

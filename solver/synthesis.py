@@ -1119,13 +1119,20 @@ def _step_limits(model: SynthesisModel, state: SynthesisState) -> np.ndarray:
     also θ(k) ± ω h, the joint speed bound ``depenetration_speed`` as limits of the same LCP, so that the
     step that pushes the hand out is an equilibrium within both (a box in joint space), not a longer
     step scaled back along a straight line that can cut through a corner of the prop."""
-    limits = np.where(_follows_reference(state.target)[:, None], [-np.inf, np.inf], model.hand.limits)
+    limits = _hand_bounds(model, state.target)
     if state.target.hand_friction or state.theta is None:
         return limits
     reach = model.options.depenetration_speed * model.h
-    lo = np.maximum(limits[:, 0], state.theta - reach)
-    hi = np.minimum(limits[:, 1], state.theta + reach)
+    follows = _follows_reference(state.target)  # they move as θr does, however fast: no speed bound
+    lo = np.where(follows, -np.inf, np.maximum(limits[:, 0], state.theta - reach))
+    hi = np.where(follows, np.inf, np.minimum(limits[:, 1], state.theta + reach))
     return np.column_stack([np.minimum(lo, hi), hi])
+
+
+def _hand_bounds(model: SynthesisModel, target: StepTarget) -> np.ndarray:
+    """(n, 2) the hand's joint limits in the step towards ``target``, open (±inf) on the joints that
+    follow θr (:func:`_follows_reference`): the rig that drives them has its own."""
+    return np.where(_follows_reference(target)[:, None], [-np.inf, np.inf], model.hand.limits)
 
 
 def _solve(model, state, memory, cs, start) -> _Step:
@@ -1145,7 +1152,8 @@ def _solve(model, state, memory, cs, start) -> _Step:
         return _Step(f, theta_new, states, outcome, res, ())
     limits = []
     if use_limits:
-        limits = list(dict.fromkeys([*state.limits, *outside_limits(state.target.theta_r, hand_limits)]))
+        carried = [k for k in state.limits if np.isfinite(hand_limits[k.joint]).all()]  # none on joints that follow θr
+        limits = list(dict.fromkeys([*carried, *outside_limits(state.target.theta_r, hand_limits)]))
     for _ in range(n + 1):
         f, tau, outcome, res = solve_contact_lcp(model, state, memory, cs, mob, cone, limits, hand_limits)
         tau_gen = np.zeros(n)
@@ -1713,6 +1721,7 @@ def _depenetrate(
     ``solved``: (state, worst outcome) of the step as solved; returns them as made plausible."""
     opts = model.options
     (state, outcome), held, clock = solved, False, None
+    follows = _follows_reference(target)
     if outcome is Outcome.KEPT_PREVIOUS_FORCES and opts.joint_limits:
         slower = _reachable_overlap(model, before, target, k, record)
         if slower is not None:
@@ -1720,7 +1729,7 @@ def _depenetrate(
     if outcome is Outcome.KEPT_PREVIOUS_FORCES and opts.joint_limits:
         free = replace(model, options=replace(opts, joint_limits=False))
         state, outcome = _resolved_step(free, before, target, k, record)
-        theta = clip_to_limits(state.theta, model.hand.limits)
+        theta = clip_to_limits(state.theta, _hand_bounds(model, target))
         if outcome is not Outcome.KEPT_PREVIOUS_FORCES and not np.array_equal(theta, state.theta):
             state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
             held = _end_depth(state) > opts.penetration_tolerance  # the limits kept it from the schedule
@@ -1729,20 +1738,21 @@ def _depenetrate(
         hold = replace(target, overlap=_hand_allowance(model, before, np.inf))
         if hold.overlap != target.overlap:  # else the step as solved was this one (a stalled ramp)
             state, outcome = _resolved_step(model, before, hold, k, record)
-        if outcome is Outcome.KEPT_PREVIOUS_FORCES:  # the hand stays where it was
-            state = replace(state, theta=before.theta.copy(), ahead=_ahead_at(model, before.theta, state), drift=None)
-    dtheta = state.theta - before.theta
+        if outcome is Outcome.KEPT_PREVIOUS_FORCES:  # the hand stays where it was (the rig's joints go on)
+            theta = np.where(follows, target.theta_r, before.theta)
+            state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
+    dtheta = np.where(follows, 0.0, state.theta - before.theta)  # the rig's joints: as θr, not scaled
     fastest, bound, s = float(np.abs(dtheta).max()), opts.depenetration_speed * model.h, 1.0
     if fastest > bound:
         s = bound / fastest
-        theta = before.theta + s * dtheta
+        theta = np.where(follows, state.theta, before.theta + s * dtheta)
         state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
     if clock is not None:  # the schedule waits where the joints could take the hand
         held, s = clock <= before.ramp_clock, max(0.0, clock - before.ramp_clock) / model.h
     stalled = before.ramp_holds >= _ramp_steps(model)
     holds = before.ramp_holds if stalled else (before.ramp_holds + 1 if held else 0)
     advance = 0.0 if held or k == 0 else s * model.h
-    bound_held = float(np.abs(state.theta - before.theta).max()) >= bound * (1 - 1e-6)
+    bound_held = float(np.abs(np.where(follows, 0.0, state.theta - before.theta)).max()) >= bound * (1 - 1e-6)
     return replace(state, ramp_clock=before.ramp_clock + advance, ramp_holds=holds, ramp_bound=bound_held), outcome
 
 
@@ -2051,7 +2061,7 @@ def _pinned_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray,
     wrist at its limits), so only the root, which the capture drives, could carry them out; with their
     depth (m, the deepest of their contacts) and the frame the ramp stalled (``since``)."""
     hand, cs = sim.hand, state.ahead.contacts
-    stuck = _at_limits(hand, state.theta)
+    stuck = _at_limits(hand, state.theta) | _follows_reference(state.target)
     pinned = [int(p) for p in inside if stuck[hand.ancestors[hand.proxy_links[p]]].all()]
     if not pinned:
         return []
@@ -2061,8 +2071,8 @@ def _pinned_note(sim: SynthesisModel, state: SynthesisState, inside: np.ndarray,
     return [
         f"proxies {pinned} (on {', '.join(hand.names[j] for j in links)}) stay up to {depth:.3f} mm inside "
         f"{since}to the end because no joint can move them out: every joint that carries them "
-        f"({', '.join(hand.names[j] for j in chain)}) is at a limit, so only the root, which the capture "
-        f"drives, could carry them out"
+        f"({', '.join(hand.names[j] for j in chain)}) is at a limit or follows θr (a bound rig's wrist), so "
+        f"only the root, which the capture or the rig drives, could carry them out"
     ]
 
 

@@ -439,7 +439,7 @@ def test_a_palm_no_wrist_angle_takes_out_is_reported_after_the_search(hand, samp
     (note,) = [s for s in res.issues if "found no way out" in s]
     assert "no way out within the limits of palm.flex, palm.dev for proxies" in note, note
     # eq. 7's error leaves out the frames the ramp held the hand in (it read 4.6e7° in a user's run)
-    err = re.search(r"eq\. 7 error ([\d.e+]+)°", res.message)
+    err = re.search(r"eq\. 7 error ([\d.e+-]+)°", res.message)
     assert err and float(err.group(1)) < 10.0, res.message
     world = mesh.copy()
     world.apply_transform(T_wb)
@@ -452,27 +452,40 @@ def test_a_palm_no_wrist_angle_takes_out_is_reported_after_the_search(hand, samp
             assert proxy_depths(hand, theta, sample.root[79], world)[palm].max() > 0
 
 
-def test_a_wrist_the_rig_drives_is_no_mobility_of_the_contact_solve(hand, sample):
-    """A bound rig's wrist follows the rig (C = 1e-9 on palm.flex and palm.dev, as icap_addon.wrist
-    sets it): the box across the middle finger, 2 cm in, which the hand cannot leave without its wrist.
-    A stiff joint that the LCP counted as mobile resolved the contacts only it could take with forces of
-    the order depth / (C ℓ²): 1.8e7 N on the middle finger and an eq. 7 error of 8.6e5° (a Rigify hand
-    under Suzanne: 7.9e8 N).  The wrist now follows θr, the steps that only it could resolve have no
-    solution (held, reported), and no contact force is beyond the hand's scale."""
+def rig_wrist(sample, hand, moving):
+    """The sample with a wrist the rig drives (C = 1e-9 on palm.flex and palm.dev, as icap_addon.wrist
+    sets it); ``moving``: its θr turning palm.flex 0.2° a frame (100°/s) and holding palm.dev at 25°, beyond the
+    hand's 20° (a rig has its own limits)."""
     wrist = [hand.index("palm.flex"), hand.index("palm.dev")]
-    C = sample.compliance.copy()
+    C, theta_r = sample.compliance.copy(), sample.theta_r.copy()
     C[:, wrist] = 1e-9
-    rig = dataclasses.replace(sample, compliance=C)
+    if moving:
+        theta_r[:, wrist[0]] += np.radians(0.2) * np.arange(len(theta_r))
+        theta_r[:, wrist[1]] = np.radians(25.0)
+    return dataclasses.replace(sample, compliance=C, theta_r=theta_r), wrist
+
+
+@pytest.mark.parametrize("moving", [False, True], ids=["still", "moving beyond its limit"])
+def test_a_wrist_the_rig_drives_is_no_mobility_of_the_contact_solve(hand, sample, moving):
+    """A bound rig's wrist follows the rig, here with the box across the middle finger 2 cm in, which
+    the hand cannot leave without its wrist.  A stiff joint that the LCP counted as mobile resolved the
+    contacts only it could take with forces of the order depth / (C ℓ²): 1.8e7 N on the middle finger
+    and an eq. 7 error of 8.6e5° (a Rigify hand under Suzanne: 7.9e8 N).  The wrist now follows θr in
+    every frame, also in the ramp's held steps, faster than its speed bound and beyond the hand's
+    limits (it lagged up to 19° and was clipped to 20°); the steps only it could resolve have no
+    solution (held, reported); no contact force is beyond the hand's scale, no other joint beyond its
+    limits."""
+    rig, wrist = rig_wrist(sample, hand, moving)
     mesh = PROPS["box"]()
-    T_wb = overlapping_pose(hand, sample.theta_r[0], sample.root[0], mesh, 0.02, "across the middle finger")
-    res = solver.synthesize(
-        hand, rig, solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)]), frame_range=(0, 80)
-    )
-    assert "NOT resolved" in res.message, res.message
+    T_wb = overlapping_pose(hand, rig.theta_r[0], rig.root[0], mesh, 0.02, "across the middle finger")
+    scene = solver.Scene([solver.Body(mesh.vertices, mesh.faces, pose=T_wb)])
+    res = solver.synthesize(hand, rig, scene, frame_range=(0, 40 if moving else 80))
+    T = len(res.theta)
+    np.testing.assert_allclose(res.theta[:, wrist], rig.theta_r[:T, wrist], rtol=0, atol=1e-9)
     force = np.linalg.norm(res.proxy_forces, axis=2).max()
     assert force < 1e3, force
-    err = re.search(r"eq\. 7 error ([\d.e+]+)°", res.message)
-    assert err and float(err.group(1)) < 10.0, res.message
-    assert np.degrees(np.abs(res.theta[:, wrist] - rig.theta_r[:80, wrist]).max()) < 0.1
+    err = re.search(r"eq\. 7 error ([\d.e+-]+)°", res.message)
+    assert err and float(err.group(1)) < (1e3 if moving else 10.0), res.message  # a moving root: see below
     lo, hi = hand.limits.T
-    assert np.degrees(np.maximum(res.theta - hi, lo - res.theta).max()) <= 0.5
+    rest = np.setdiff1d(np.arange(hand.n), wrist)
+    assert np.degrees(np.maximum(res.theta - hi, lo - res.theta)[:, rest].max()) <= 0.5

@@ -225,10 +225,11 @@ def test_undetermined_joints_of_the_layouts():
 
 def test_length_sd_is_the_posterior_of_a_dense_finite_difference_hessian():
     """solver.subject._length_sd (the Schur complement of the normal equations, which picks the lengths
-    the fit restarts) against the Laplace posterior written independently: a residual vector over
-    every unknown (each frame's root twist and free joints, the marker offsets, the lengths) with the
-    data and both priors, its Jacobian by central differences, and the dense inverse of JᵀJ.  The
-    lengths' marginal covariance does not depend on how the poses are parametrised."""
+    the fit restarts, and which lengths some marker tells) against the Laplace posterior written
+    independently: a residual vector over every unknown (each frame's root twist and free joints, the
+    marker offsets, the lengths) with the data and both priors, its Jacobian by central differences,
+    and the dense inverse of JᵀJ.  The lengths' marginal covariance does not depend on how the poses
+    are parametrised."""
     from solver import subject as S
     from solver.markerset import place_markers
 
@@ -264,14 +265,16 @@ def test_length_sd_is_the_posterior_of_a_dense_finite_difference_hessian():
         dz = np.zeros_like(z0)
         dz[k] = 1e-7
         J[:, k] = (residual(z0 + dz) - residual(z0 - dz)) / 2e-7
-    live = np.abs(J[: F * m * 3]).sum(axis=0) > 1e-9  # columns some seen marker depends on
+    live = np.abs(J).sum(axis=0) > 1e-9  # all but a frame's joints that no seen marker moves (no prior)
     cov = np.linalg.inv(J[:, live].T @ J[:, live])
     var = np.full(len(z0), np.inf)
     var[live] = np.diag(cov)
     dense = np.sqrt(var[-L:]) * S._NOISE / lengths0
-    sd = S._length_sd(st)
-    np.testing.assert_array_equal(np.isinf(sd), np.isinf(dense))
+    told = np.abs(J[: F * m * 3, -L:]).sum(axis=0) > 1e-9
+    sd, said_told = S._length_sd(st)
+    np.testing.assert_array_equal(said_told, told)
+    assert not told.all() and np.isfinite(dense).all()  # the distal phalanges: the prior's sd alone
     # to 0.5 %: a frame's pose direction that the markers nearly do not tell (curvature below 1e-12 of
     # the frame's largest) is dropped by _length_sd's pseudo-inverse and kept by the dense inverse: 0.2 %
-    np.testing.assert_allclose(sd[np.isfinite(sd)], dense[np.isfinite(dense)], rtol=5e-3)
-    assert 0.001 < sd[np.isfinite(sd)].min() and sd[np.isfinite(sd)].max() < 0.5  # a few %, not degenerate
+    np.testing.assert_allclose(sd, dense, rtol=5e-3)
+    assert 0.001 < sd.min() and sd.max() < 0.5  # a few %, not degenerate
