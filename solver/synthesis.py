@@ -1152,7 +1152,8 @@ def _solve(model, state, memory, cs, start) -> _Step:
         return _Step(f, theta_new, states, outcome, res, ())
     limits = []
     if use_limits:
-        carried = [k for k in state.limits if np.isfinite(hand_limits[k.joint]).all()]  # none on joints that follow θr
+        follows = _follows_reference(state.target)
+        carried = [k for k in state.limits if not follows[k.joint]]  # a joint that follows θr has no rows
         limits = list(dict.fromkeys([*carried, *outside_limits(state.target.theta_r, hand_limits)]))
     for _ in range(n + 1):
         f, tau, outcome, res = solve_contact_lcp(model, state, memory, cs, mob, cone, limits, hand_limits)

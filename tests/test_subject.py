@@ -275,6 +275,6 @@ def test_length_sd_is_the_posterior_of_a_dense_finite_difference_hessian():
     np.testing.assert_array_equal(said_told, told)
     assert not told.all() and np.isfinite(dense).all()  # the distal phalanges: the prior's sd alone
     # to 0.5 %: a frame's pose direction that the markers nearly do not tell (curvature below 1e-12 of
-    # the frame's largest) is dropped by _length_sd's pseudo-inverse and kept by the dense inverse: 0.2 %
+    # the frame's largest) is dropped by _length_sd's pseudo-inverse and kept by the dense inverse: 0.3 %
     np.testing.assert_allclose(sd, dense, rtol=5e-3)
     assert 0.001 < sd.min() and sd.max() < 0.5  # a few %, not degenerate
