@@ -153,6 +153,11 @@ def length_joints(model):
     return joints, p[joints] / ln[joints, None], ln[joints]
 
 
+def _lengths(model, joints):
+    """(L,) the lengths ℓ_c (m) of the length joints ``joints`` (L,) in ``model``."""
+    return np.linalg.norm(model.offsets[joints, :3, 3], axis=1)
+
+
 def with_lengths(model, joints, lengths, scale=1.0):
     """``model`` with every translation scaled by ``scale`` (proxies too), then joint ``joints[i]``'s
     translation set to ``lengths[i]`` along its direction; the proxies of a bone whose one child
@@ -422,7 +427,7 @@ def _reseed(st):
     frame's poses can sit in another branch (e.g. a little finger's MCP extended and PIP flexed where
     the truth has both half flexed, ~2-5 × the frame's cost), and a few such frames pull the lengths
     by several %.  Returns how many frames moved to a lower branch (cost down by over 5 %)."""
-    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    lengths = _lengths(st.model, st.joints)
     before = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[1]
     _initial_poses(st, _RESEED_ITERS, np.arange(len(st.frames)))
     after = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[1]
@@ -521,7 +526,7 @@ def _normal_equations(st):
     unknowns (:func:`_shared_jacobian`), the offsets' and the proportion prior's terms; a joint at a
     limit that the gradient pushes outwards is held (a clipped step stalls LM)."""
     model, F, m = st.model, len(st.frames), len(st.names)
-    lengths = np.linalg.norm(model.offsets[st.joints, :3, 3], axis=1)
+    lengths = _lengths(model, st.joints)
     prob = _Problem(model, st.links, st.offsets, st.prob_groups, st.held, np.zeros(model.n))
     W, P, A = world_poses(model, st.theta, st.root)
     x, _, _ = place_markers(model, st.links, st.offsets, st.theta, st.root)
@@ -554,7 +559,7 @@ def _ba_step(st, lam):
     """One damped Gauss–Newton step of all unknowns (Schur complement on the per-frame pose blocks of
     :func:`_normal_equations`): the proposed (model, offsets, theta, root, lengths)."""
     model, m = st.model, len(st.names)
-    lengths = np.linalg.norm(model.offsets[st.joints, :3, 3], axis=1)
+    lengths = _lengths(model, st.joints)
     ne = _normal_equations(st)
     schur, X = ne.reduced(lam)
     S = schur.shape[0]
@@ -582,7 +587,7 @@ def _length_sd(st):
     ne = _normal_equations(st)
     schur, _ = ne.reduced(exact=True)
     var = np.diag(np.linalg.inv(schur)) * _NOISE**2
-    return np.sqrt(var[3 * m :]) / np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1), ne.live[3 * m :]
+    return np.sqrt(var[3 * m :]) / _lengths(st.model, st.joints), ne.live[3 * m :]
 
 
 # the lengths restarted: on a glove at 200 frames the worst determined are a ring metacarpal (4.5 % sd),
@@ -599,7 +604,7 @@ def _restart_weak_lengths(st, iterations):
     proximal phalanx ended +4.1 % / +7.9 % in the minimum the first stage reached, +1.4 % / −1.2 % in
     one a restart found, at a lower cost."""
     sd, told = _length_sd(st)
-    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    lengths = _lengths(st.model, st.joints)
     best = (_total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[0], st)
     weakest = [i for i in np.argsort(-sd) if told[i]][:_WEAK_LENGTHS]
     for i in weakest:
@@ -636,7 +641,7 @@ def _bundle_adjust(st, iters, rtol=1e-4):
     Jeong et al., "Pushing the envelope of modern methods for bundle adjustment", IEEE PAMI 34(8),
     2012.)"""
     st.prob_groups = _column_groups(st.model, st.links)
-    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    lengths = _lengths(st.model, st.joints)
     cost, *_ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
     lam = 1e-3
     for _ in range(iters):
@@ -697,7 +702,7 @@ def _trim(st, factor=5.0, floor=0.005, quiet=False):
     """Drop the frames where a marker's residual exceeds ``factor`` × the median and ``floor`` (m): a
     mislabelled or jumping marker also bends the fit of its neighbours, so the whole frame goes;
     listed in st.issues per marker (unless ``quiet``)."""
-    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    lengths = _lengths(st.model, st.joints)
     _, _, e = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
     d = np.linalg.norm(e, axis=-1)
     limit = max(floor, factor * np.median(d[st.seen]))
@@ -714,7 +719,7 @@ def _trim(st, factor=5.0, floor=0.005, quiet=False):
 
 def _subject_result(st, base_model):
     """The fitted model, marker set and per-frame residuals; issues for lengths far from the start."""
-    lengths = np.linalg.norm(st.model.offsets[st.joints, :3, 3], axis=1)
+    lengths = _lengths(st.model, st.joints)
     _, per, _ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
     rms = np.sqrt(per / np.maximum(st.seen.sum(axis=1), 1)) * 1e3
     names = [st.model.names[c] for c in st.joints]
@@ -725,7 +730,7 @@ def _subject_result(st, base_model):
     if held:
         st.issues.append(undetermined_issue(held))
     ref = [c for c, n in zip(range(len(names)), names) if n.startswith("middle_")]
-    ratio = lengths[ref].sum() / np.linalg.norm(base_model.offsets[st.joints[ref], :3, 3], axis=1).sum() if ref else 1.0
+    ratio = lengths[ref].sum() / _lengths(base_model, st.joints[ref]).sum() if ref else 1.0
     med = float(np.median(rms))
     msg = f"fitted {len(st.frames)} frames, RMS residual median {med:.2f} mm"
     return SubjectFit(

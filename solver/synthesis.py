@@ -1742,7 +1742,7 @@ def _depenetrate(
         if outcome is Outcome.KEPT_PREVIOUS_FORCES:  # the hand stays where it was (the rig's joints go on)
             theta = np.where(follows, target.theta_r, before.theta)
             state = replace(state, theta=theta, ahead=_ahead_at(model, theta, state), drift=None)
-    dtheta = np.where(follows, 0.0, state.theta - before.theta)  # the rig's joints: as θr, not scaled
+    dtheta = _ramp_turn(before, state, follows)  # the rig's joints: as θr, not scaled
     fastest, bound, s = float(np.abs(dtheta).max()), opts.depenetration_speed * model.h, 1.0
     if fastest > bound:
         s = bound / fastest
@@ -1753,8 +1753,14 @@ def _depenetrate(
     stalled = before.ramp_holds >= _ramp_steps(model)
     holds = before.ramp_holds if stalled else (before.ramp_holds + 1 if held else 0)
     advance = 0.0 if held or k == 0 else s * model.h
-    bound_held = float(np.abs(np.where(follows, 0.0, state.theta - before.theta)).max()) >= bound * (1 - 1e-6)
+    bound_held = float(np.abs(_ramp_turn(before, state, follows)).max()) >= bound * (1 - 1e-6)
     return replace(state, ramp_clock=before.ramp_clock + advance, ramp_holds=holds, ramp_bound=bound_held), outcome
+
+
+def _ramp_turn(before: SynthesisState, state: SynthesisState, follows: np.ndarray) -> np.ndarray:
+    """(n,) θ − θ(before) from ``before`` to ``state``, 0 on the joints that follow θr (``follows`` (n,)
+    bool): the turns the ramp's speed bound limits."""
+    return np.where(follows, 0.0, state.theta - before.theta)
 
 
 def _reachable_overlap(model: SynthesisModel, before: SynthesisState, target: StepTarget, k: int, record, iters=4):
