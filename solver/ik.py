@@ -608,7 +608,8 @@ def _relabel(st, idx, prev, x):
     more than ``outlier_min`` from its own predicted place and within ``outlier_min`` of the other's,
     the exchanged pair three times nearer than the pair as labelled; a pair relabelled in the frame
     before or in this frame stays so while the exchanged assignment is the nearer one (over the seen
-    markers of the two: one may be missing, its label on the other's position).  ``st.partner``
+    markers of the two: one may be missing, its label on the other's position), and through frames
+    in which neither is seen.  ``st.partner``
     (T, m) holds the marker each was exchanged with (−1: none); ``st.target`` and ``st.seen`` follow
     it (:func:`_apply_labels`).  Returns whether a frame's assignment changed."""
     raw, vis = st.capture_target[idx], st.capture_seen[idx]  # (F, m, 3), (F, m)
@@ -625,7 +626,8 @@ def _relabel(st, idx, prev, x):
     for p in (st.partner[prev], st.partner[idx]):
         t, a = np.nonzero(p >= 0)
         held[t, a, p[t, a]] = True
-    pairs = np.triu(new | (held & (cross < same)), 1)
+    unseen = ~(va | vb)  # neither of the pair seen: nothing tells against a relabelling held over
+    pairs = np.triu(new | (held & ((cross < same) | unseen)), 1)
     partner = np.full(vis.shape, -1)
     for t, a, b in zip(*np.nonzero(pairs)):
         if partner[t, a] < 0 and partner[t, b] < 0:

@@ -461,6 +461,12 @@ def _length_prior(st, lengths):
     return _W_LEN * centre @ np.log(lengths / st.prior_len), _W_LEN * centre / lengths[None, :]
 
 
+def _proportional_lengths(st, lengths):
+    """(L,) each length at the proportion prior's mode given the others: its model length scaled by
+    the fitted hand scale ``exp(ρ̄)`` (see :func:`_length_prior`)."""
+    return st.prior_len * np.exp(np.mean(np.log(lengths / st.prior_len)))
+
+
 def _shared_jacobian(st, W, P, links):
     """∂x/∂(offsets, lengths): ``(F, 3m, 3m + L)``.  W (n, 3, 3, F) frame-last rotations (R[c, r] =
     W[i, r, c]), root rotations for markers on the root frame."""
@@ -593,31 +599,37 @@ def _length_sd(st):
 # the lengths restarted: on a glove at 200 frames the worst determined are a ring metacarpal (4.5 % sd),
 # the thumb's proximal phalanx (3.3 %), CMC base and metacarpal (3.0 %); four did no better on 4 subjects
 _WEAK_LENGTHS = 2
+_FAR_SHARE = 2.0  # prior sds from its share beyond which a told length is also restarted there
 
 
 def _restart_weak_lengths(st, iterations):
-    """The lengths the markers determine worst (the _WEAK_LENGTHS with the largest :func:`_length_sd`
-    among those some marker depends on), each started again one prior sd (_LEN_SIGMA) shorter and
-    longer with the poses re-solved and re-seeded, then adjusted with everything else; the state with
-    the lowest total cost is kept (returned).  Their cost has several minima along such a length,
-    each with some frames' poses in another branch: on one glove subject the thumb's metacarpal and
-    proximal phalanx ended +4.1 % / +7.9 % in the minimum the first stage reached, +1.4 % / −1.2 % in
-    one a restart found, at a lower cost."""
+    """Restarts of the lengths the first stage may have left in another minimum, each with the poses
+    re-solved and re-seeded, then everything adjusted; the state with the lowest total cost is kept
+    (returned).  Started again: the lengths the markers determine worst (the _WEAK_LENGTHS with the
+    largest :func:`_length_sd` among those some marker depends on), one prior sd (_LEN_SIGMA) shorter
+    and longer; and any told length more than _FAR_SHARE prior sds from its share of the hand
+    (:func:`_proportional_lengths`), at its share.  Their cost has several minima along such a
+    length, each with some frames' poses in another branch: on one glove subject the thumb's
+    metacarpal and proximal phalanx ended +4.1 % / +7.9 % in the minimum the first stage reached,
+    +1.4 % / −1.2 % in one a ±sd restart found; on another the metacarpal ended +22 % (a restart at its
+    share: −0.4 %, at a lower cost)."""
     sd, told = _length_sd(st)
     lengths = _lengths(st.model, st.joints)
     best = (_total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[0], st)
     weakest = [i for i in np.argsort(-sd) if told[i]][:_WEAK_LENGTHS]
-    for i in weakest:
-        for factor in (1 - _LEN_SIGMA, 1 + _LEN_SIGMA):
-            trial = deepcopy(st)
-            moved = lengths.copy()
-            moved[i] *= factor
-            trial.model = with_lengths(st.model, st.joints, moved)
-            trial.theta, trial.root = _refine_poses(trial, trial.model, trial.offsets, trial.theta, trial.root, 10)
-            _reseed(trial)
-            cost = _bundle_adjust(trial, iterations)
-            if cost < best[0]:
-                best = (cost, trial)
+    share = _proportional_lengths(st, lengths)
+    far = np.flatnonzero(told & (np.abs(np.log(lengths / share)) > _FAR_SHARE * _LEN_SIGMA))
+    starts = [(i, lengths[i] * f) for i in weakest for f in (1 - _LEN_SIGMA, 1 + _LEN_SIGMA)]
+    for i, start in starts + [(i, share[i]) for i in far]:
+        trial = deepcopy(st)
+        moved = lengths.copy()
+        moved[i] = start
+        trial.model = with_lengths(st.model, st.joints, moved)
+        trial.theta, trial.root = _refine_poses(trial, trial.model, trial.offsets, trial.theta, trial.root, 10)
+        _reseed(trial)
+        cost = _bundle_adjust(trial, iterations)
+        if cost < best[0]:
+            best = (cost, trial)
     return best[1]
 
 

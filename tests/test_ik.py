@@ -205,19 +205,23 @@ def test_a_jumping_marker_is_dropped_listed_and_its_frames_flagged(setup):
     assert step < 3.0, step
 
 
-def test_two_exchanged_labels_are_relabelled_listed_and_flagged(setup):
+@pytest.mark.parametrize("both_gone", [0, 3], ids=["one missing", "both missing, then one"])
+def test_two_exchanged_labels_are_relabelled_listed_and_flagged(setup, both_gone):
     """Two markers on neighbouring fingers with their labels exchanged for 40 frames (one of them
-    missing for five): solved with them exchanged back, as if the labels had been right."""
+    missing for five, after ``both_gone`` frames with neither seen): solved with them exchanged back,
+    as if the labels had been right."""
     hand, ms, rng, t, theta, _root, clean = setup
     x = clean + rng.normal(scale=1e-4, size=clean.shape)
     a, b = ms.names.index("index_middle"), ms.names.index("middle_middle")
     x[600:640, [a, b]] = x[600:640, [b, a]]
-    x[615:620, a] = np.nan
+    x[615 - both_gone : 620, a] = np.nan
+    x[615 - both_gone : 615, b] = np.nan
     cap = Capture(times=t, rate=500.0, marker_names=ms.names, markers=x, source="swapped")
     res = solver.solve_ik(hand, ms, cap)
-    assert {f for f, *pair in res.relabelled if pair == ["index_middle", "middle_middle"]} == set(range(600, 640))
-    assert res.flagged[600:640].all() and res.flagged.sum() <= 45
-    assert any("'index_middle' and 'middle_middle' swap labels in 40 frame(s)" in s for s in res.issues)
+    seen = set(range(600, 640)) - set(range(615 - both_gone, 615))  # frames with a swapped label seen
+    assert {f for f, *pair in res.relabelled if pair == ["index_middle", "middle_middle"]} == seen
+    assert res.flagged[sorted(seen)].all() and res.flagged.sum() <= 45
+    assert any(f"'index_middle' and 'middle_middle' swap labels in {len(seen)} frame(s)" in s for s in res.issues)
     err = np.degrees(np.abs(res.theta[590:650] - theta[590:650]).max())
     assert err < 3.0, err
 
