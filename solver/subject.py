@@ -4,11 +4,12 @@
 marker name → bone name, see :mod:`solver.protocols`); no calibration posture.  Over a set of frames
 chosen for posture variety (F frames, ``frames``) it minimises, by Levenberg–Marquardt,
 
-    Σ_f Σ_k s_fk |x_k(θ_f, T_f; ℓ, o_k) − x̂_fk|²  +  Σ_c (w_ℓ (ℓ_c − ℓ_c⁰) / ℓ_c⁰)²  +  Σ_k |w_o (o_k − o_k⁰)|²
+    Σ_f Σ_k s_fk |x_k(θ_f, T_f; ℓ, o_k) − x̂_fk|²  +  Σ_c (w_ℓ (ρ_c − ρ̄))²  +  Σ_k |w_o (o_k − o_k⁰)|²
 
 over the per-frame poses (θ_f, T_world_root f), the marker offsets o_k (m, 3) in their link frames and
 the segment lengths ℓ_c: for every joint c whose frame sits at a distance from its parent's
-(``offsets[c, :3, 3] = ℓ_c u_c``, u_c fixed), i.e. metacarpals, phalanges, thumb and CMC bases.  A
+(``offsets[c, :3, 3] = ℓ_c u_c``, u_c fixed), i.e. metacarpals, phalanges, thumb and CMC bases
+(ρ_c = log(ℓ_c / ℓ_c⁰), ρ̄ their mean: the proportion prior of :func:`_length_prior`).  A
 marker on a descendant of joint c moves with ``∂x/∂ℓ_c = R_world_parent(c) u_c`` and with
 ``∂x/∂o_k = R_world_link(k)``.  Each LM step eliminates the per-frame pose blocks (Schur complement,
 batched over frames) and solves the shared block; a step is kept only if it lowers the total cost.
@@ -25,8 +26,9 @@ Stages: choose frames → palm frame and hand scale (rigid palm markers, sphere 
 the first phalanges about their MCP joints, a similarity fit to the model's MCP joints; with nominal
 places, the palm frame is their rigid fit) → initial offsets and poses → bundle adjustment (placed
 markers held 30 × stiffer at first) → outlier observations dropped → bundle adjustment again → the
-two lengths determined worst started again each side (:func:`_restart_weak_lengths`; the lowest cost
-kept) → up to ``n_frames`` frames (:func:`_extend`).
+two lengths determined worst started again each side, and any length far from its share of the hand
+at its share (:func:`_restart_weak_lengths`; the lowest cost kept) → up to ``n_frames`` frames
+(:func:`_extend`).
 """
 
 from __future__ import annotations
@@ -710,10 +712,12 @@ def _fix_gauges(st, steps=721):
         st.theta[:, link] = np.clip(st.theta[:, link] + phis[best], lo[link], hi[link])
 
 
-def _trim(st, factor=5.0, floor=0.005, quiet=False):
+def _trim(st, factor=5.0, floor=0.002, quiet=False):
     """Drop the frames where a marker's residual exceeds ``factor`` × the median and ``floor`` (m): a
     mislabelled or jumping marker also bends the fit of its neighbours, so the whole frame goes;
-    listed in st.issues per marker (unless ``quiet``)."""
+    listed in st.issues per marker (unless ``quiet``).  (5 × the median is 7.7 σ of Gaussian noise;
+    the floor, for clean data, was 5 mm until two frames of a swap, bent to 3.2 mm, pulled an index
+    phalanx 4.2 % short.)"""
     lengths = _lengths(st.model, st.joints)
     _, _, e = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
     d = np.linalg.norm(e, axis=-1)

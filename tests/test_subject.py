@@ -17,11 +17,12 @@ from solver.spatial import twist_exp
 from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, glove_take
 
 # (hand length m, seed): the first three since the glove work began; the ten after them widen the family
-# (seeds 5-14 in order, hand lengths stepped over the range, none left out); the last, from a held-out
-# family (seeds 100-123), ended with the thumb metacarpal 28 % long until told lengths far from their
-# share of the hand were restarted there.
+# (seeds 5-14 in order, hand lengths stepped over the range, none left out); the last two, from a
+# held-out family (seeds 100-123): 107 ended with the thumb metacarpal 28 % long until told lengths far
+# from their share of the hand were restarted there, 115 with an index phalanx 4.2 % short until the
+# fit's outlier floor came down from 5 mm to 2 mm (two frames of the swap, bent to 3.2 mm, had stayed).
 WIDER = (0.16, 0.17, 0.18, 0.19, 0.20, 0.21, 0.22, 0.16, 0.19, 0.22)
-SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + [(0.168, 107)]
+SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + [(0.168, 107), (0.164, 115)]
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
 # The thumb's two markers (proximal and distal phalanx) determine its lengths worst: sd 1-2 % over the
 # ~1600 frames fitted (Cramér-Rao at the truth), 3 % over the first stage's 200 (solver.subject._length_sd);
