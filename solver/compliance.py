@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .capture import lowpass
 from .errors import IcapError, warn_issues
 from .kinematics import HandModel, Pose
 from .noise import TrackNoise, angle_noise, point_noise, torque_noise_variance
@@ -145,7 +146,7 @@ def contact_torques(model, theta, tracks, spans, root=None, *, noise=None, rate=
     per = np.zeros((len(tracks), T, model.n))
     var = np.zeros((T, model.n))
     for k, (tr, sp) in enumerate(zip(tracks, spans)):
-        f = _lowpass(tr.forces, rate, force_cutoff) if force_cutoff else tr.forces
+        f = lowpass(tr.forces, rate, force_cutoff) if force_cutoff else tr.forces
         tn = noise[k] if noise is not None else None
         if tn is not None:
             f = f - tn.force_offset  # a sensor not zeroed: its quiet reading is not a force on the hand
@@ -162,14 +163,6 @@ def contact_torques(model, theta, tracks, spans, root=None, *, noise=None, rate=
                 loaded = model.ancestors[tr.link]  # only these joints' torques carry this track's noise
                 var[a:b] += torque_noise_variance(J, pose.axes * loaded, f[a:b], tn)
     return ContactTorques(per.sum(axis=0), per, var)
-
-
-def _lowpass(x, rate, cutoff):
-    from scipy.signal import butter, sosfiltfilt
-
-    if len(x) < 20 or cutoff >= 0.5 * rate:
-        return x
-    return sosfiltfilt(butter(2, cutoff, fs=rate, output="sos"), x, axis=0)
 
 
 # --------------------------------------------------------------------------------------------------

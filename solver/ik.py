@@ -31,8 +31,8 @@ Stages (a chain over one :class:`_State`):
 5. **outlier chains and gaps**: a marker dropped on both sides of a short run of frames
    (``bridge_span``) is dropped in it too; in a frame with a dropped marker the rest of its finger
    chain is set aside too; a joint that moves no used marker in a frame is interpolated in time.
-6. **smoothing**: spans where a finger joint accelerates by more than ``smooth_tol`` per frame² (and
-   5 × its own median) get one Gauss–Newton solve of ``Σ_t |e_t|² + smooth Σ_t |Δ²θ_t|²`` per finger
+6. **smoothing**: spans where a finger joint accelerates by more than ``smooth_tol`` per frame² get
+   one Gauss–Newton solve of ``Σ_t |e_t|² + smooth Σ_t |Δ²θ_t|²`` per finger
    chain over the whole span (block-banded normal equations): a forward–backward pass that carries
    ill-determined frames from both sides.
 
@@ -927,12 +927,14 @@ def _roughness(th, band):
 
 def _rough_spans(st, tol, margin=32):
     """Contiguous spans ``[(a, b)]`` of frames around those where a chain's own joint accelerates by
-    more than ``tol`` rad per frame² and 5 × its median (a flip, a wandering fit; not the steady
-    jitter of noise), ``margin`` frames each side; spans less than ``margin`` apart are joined."""
+    more than ``tol`` rad per frame² (a flip, a wandering fit, a joint its markers tell weakly),
+    ``margin`` frames each side; spans less than ``margin`` apart are joined.  (Until it also had to
+    exceed 5 × the joint's median, a glove's ring PIP, ±5° of noise a frame next to its gaps, jumped
+    6° in a frame unsmoothed: its noise had raised its own threshold.)"""
     bad = np.zeros(st.T, bool)
     for _, joints, _ in _chains(st):
         d2 = np.abs(np.diff(st.theta[:, joints], 2, axis=0))
-        bad[1:-1] |= np.any(d2 > np.maximum(tol, 5 * np.median(d2, axis=0)), axis=1)
+        bad[1:-1] |= np.any(d2 > tol, axis=1)
     if not bad.any():
         return []
     bad = np.convolve(bad, np.ones(2 * margin + 1), mode="same") > 0

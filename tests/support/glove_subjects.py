@@ -94,13 +94,13 @@ def motion(model, rng, frames=FRAMES):
     return t, (lo + hi) / 2 + 0.4 * (hi - lo) * s, root
 
 
-def glove_take(hand_length, seed, swap=SWAP, frames=FRAMES):
+def glove_take(hand_length, seed, swap=SWAP, frames=FRAMES, noise=2e-4):
     """(capture, true model, true θ (T, n), swapped frames) of a synthetic glove subject."""
     rng = np.random.default_rng(seed)
     model = subject(hand_length, rng)
     ms = glove_markers(model, rng)
     t, theta, root = motion(model, rng, frames)
-    x = marker_positions(model, ms, theta, root) + rng.normal(scale=2e-4, size=(frames, len(ms.names), 3))
+    x = marker_positions(model, ms, theta, root) + rng.normal(scale=noise, size=(frames, len(ms.names), 3))
     x[rng.random(x.shape[:2]) < 0.10] = np.nan
     swapped = np.arange(SWAP_AT, SWAP_AT + 30)
     if swap:
