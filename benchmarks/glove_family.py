@@ -1,4 +1,5 @@
-"""The glove targets of issue 14 on held-out subjects: ones the tests and the tuning never saw.
+"""The glove targets of issue 14 on 24 subjects besides the tests' (seeds 100-123; 107 and 115 later
+joined the tests, after they had shown defects that are now fixed).
 
     .venv/bin/python benchmarks/glove_family.py [SUBJECTS [FIRST_SEED [NOISE_MM]]]   (24 from 100, 0.2 mm)
 
@@ -68,12 +69,12 @@ def main(count=24, first=100, noise_mm=0.2):
         worst = col[np.argmax(np.abs(col))]
         print(f"  {name:16s} {100 * col.mean():+.2f} ± {100 * col.std():.2f}   worst {100 * worst:+.2f}")
     n = len(rows)
-    target("glove_heldout_rms_within_3deg", f"{int(np.sum(rms < 3.0))}/{n}", f"{n}/{n}", bool(np.all(rms < 3.0)))
+    target("glove_family_rms_within_3deg", f"{int(np.sum(rms < 3.0))}/{n}", f"{n}/{n}", bool(np.all(rms < 3.0)))
     ok = np.all(np.abs(rel) < 0.03, axis=1)
-    target("glove_heldout_lengths_within_3pct", f"{int(ok.sum())}/{n}", f"{n}/{n}", bool(ok.all()))
+    target("glove_family_lengths_within_3pct", f"{int(ok.sum())}/{n}", f"{n}/{n}", bool(ok.all()))
     calm = excess <= 0
-    target("glove_heldout_no_jump_beyond_truth", f"{int(calm.sum())}/{n}", f"{n}/{n}", bool(calm.all()))
-    target("glove_heldout_swap_flagged", f"{int(flagged.sum())}/{n}", f"{n}/{n}", bool(flagged.all()))
+    target("glove_family_no_jump_beyond_truth", f"{int(calm.sum())}/{n}", f"{n}/{n}", bool(calm.all()))
+    target("glove_family_swap_flagged", f"{int(flagged.sum())}/{n}", f"{n}/{n}", bool(flagged.all()))
 
 
 if __name__ == "__main__":

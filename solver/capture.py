@@ -126,27 +126,6 @@ def lowpass(x, rate, cutoff):
     return scipy.signal.sosfiltfilt(scipy.signal.butter(2, cutoff, fs=rate, output="sos"), x, axis=0)
 
 
-def lowpass_markers(capture, cutoff):
-    """The capture with its markers (T, m, 3) low-passed at ``cutoff`` Hz (:func:`lowpass`): each
-    marker's gaps are bridged by linear interpolation for the filter only and stay gaps; a marker seen
-    in fewer than 20 frames is kept as it is.  IcapError naming the capture when the cutoff is not
-    below its Nyquist frequency."""
-    if not 0 < cutoff < 0.5 * capture.rate:
-        raise IcapError(
-            f"{capture.source or 'capture'}: a {cutoff:g} Hz low-pass needs a rate above {2 * cutoff:g} Hz "
-            f"(the capture's is {capture.rate:g} Hz)"
-        )
-    x = capture.markers.copy()
-    t = np.arange(len(x))
-    for k in range(x.shape[1]):
-        seen = np.isfinite(x[:, k]).all(axis=1)
-        if seen.sum() < 20:
-            continue
-        bridged = np.stack([np.interp(t, t[seen], x[seen, k, c]) for c in range(3)], axis=1)
-        x[seen, k] = lowpass(bridged, capture.rate, cutoff)[seen]
-    return replace(capture, markers=x)
-
-
 def analog_channels(capture, names):
     """(Ta, len(names)) selected analog channels, in the order given."""
     return np.stack([capture.channel(n) for n in names], axis=1)

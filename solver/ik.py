@@ -32,9 +32,9 @@ Stages (a chain over one :class:`_State`):
    (``bridge_span``) is dropped in it too; in a frame with a dropped marker the rest of its finger
    chain is set aside too; a joint that moves no used marker in a frame is interpolated in time.
 6. **smoothing**: spans where a finger joint accelerates by more than ``smooth_tol`` per frame² (and
-   5 × its own median) or moves by more than ``smooth_jump`` in a frame get one Gauss–Newton solve
-   of ``Σ_t |e_t|² + smooth Σ_t |Δ²θ_t|²`` per finger chain over the whole span (block-banded normal
-   equations): a forward–backward pass that carries ill-determined frames from both sides.
+   5 × its own median) get one Gauss–Newton solve of ``Σ_t |e_t|² + smooth Σ_t |Δ²θ_t|²`` per finger
+   chain over the whole span (block-banded normal equations): a forward–backward pass that carries
+   ill-determined frames from both sides.
 
 A frame is flagged when fewer than ``min_markers`` markers are seen, a marker was dropped as an
 outlier or relabelled, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says what and where.
@@ -925,19 +925,14 @@ def _roughness(th, band):
     return float(np.sum(th * _dtd(band, th)))
 
 
-def _rough_spans(st, tol, jump, margin=32):
+def _rough_spans(st, tol, margin=32):
     """Contiguous spans ``[(a, b)]`` of frames around those where a chain's own joint accelerates by
     more than ``tol`` rad per frame² and 5 × its median (a flip, a wandering fit; not the steady
-    jitter of noise) or moves by more than ``jump`` rad in a frame, ``margin`` frames each side; spans
-    less than ``margin`` apart are joined.  (The jump: a joint its markers tell weakly has a high
-    median, which let a glove's ring PIP jump 6° in a frame unsmoothed; dropping the median instead
-    smoothed 7 × more frames of a 25-marker take and cost a third of the IK's speed.)"""
+    jitter of noise), ``margin`` frames each side; spans less than ``margin`` apart are joined."""
     bad = np.zeros(st.T, bool)
     for _, joints, _ in _chains(st):
-        th = st.theta[:, joints]
-        d2 = np.abs(np.diff(th, 2, axis=0))
+        d2 = np.abs(np.diff(st.theta[:, joints], 2, axis=0))
         bad[1:-1] |= np.any(d2 > np.maximum(tol, 5 * np.median(d2, axis=0)), axis=1)
-        bad[1:] |= np.any(np.abs(np.diff(th, axis=0)) > jump, axis=1)
     if not bad.any():
         return []
     bad = np.convolve(bad, np.ones(2 * margin + 1), mode="same") > 0
@@ -951,7 +946,7 @@ def _rough_spans(st, tol, jump, margin=32):
     return [(a, b) for a, b in spans if b - a >= 5]
 
 
-def _smooth(st, mu, tol, jump, passes=2):
+def _smooth(st, mu, tol, passes=2):
     """Temporal smoothing (forward–backward in one solve) of each finger's own joints over the spans
     of :func:`_rough_spans`: per chain, a Gauss–Newton step of ``Σ_t |e_t(θ_t)|² + μ Σ_t |θ_{t+1} −
     2θ_t + θ_{t−1}|²`` over the span's frames at once (block-banded normal equations ``(JᵀJ)_t + μ
@@ -960,7 +955,7 @@ def _smooth(st, mu, tol, jump, passes=2):
     on both sides, and removes jitter and short flips between nearly equal fits."""
     if mu <= 0:
         return
-    spans = _rough_spans(st, tol, jump)
+    spans = _rough_spans(st, tol)
     if spans:
         ext = [(max(a - 2, 0), min(b + 2, st.T)) for a, b in spans]  # two pinned frames each side
         f = np.concatenate([np.arange(a, b) for a, b in ext])
@@ -1153,7 +1148,6 @@ def solve_ik(
     prior=3e-3,
     smooth=1e-3,
     smooth_tol=0.06,
-    smooth_jump=0.087,
     max_jump_span=0.5,
     bridge_span=0.1,
 ) -> IKResult:
@@ -1174,9 +1168,8 @@ def solve_ik(
     backwards).  prior (m/rad): weight of the temporal prior ``prior² |θ − θ_pred|²`` of each swept
     frame (0: the per-frame optimum).  smooth (m²/rad²), smooth_tol (rad/frame²): the weight of the
     second-difference penalty of the smoothing pass and the acceleration that starts a smoothed span
-    (smooth = 0: none); smooth_jump (rad): so does a step of a joint from one frame to the next (5°).
-    With a joint's data curvature c (m²/rad², e.g. 6e-5 for a glove's little PIP, its marker 8 mm
-    from the joint) the pass passes a motion of ω rad/frame by c / (c + smooth (2 −
+    (smooth = 0: none).  With a joint's data curvature c (m²/rad², e.g. 6e-5 for a glove's little PIP,
+    its marker 8 mm from the joint) the pass passes a motion of ω rad/frame by c / (c + smooth (2 −
     2 cos ω)²): half at 8 Hz at 100 Hz for that joint with the default 1e-3, 16 Hz for a marker 30 mm
     out (voluntary finger motion has little above 5-8 Hz); 2e-4 (before) let a glove's little finger
     slide 25° along a valley of equal fits and back, 5° a frame.  max_jump_span (s): the longest a
@@ -1211,6 +1204,6 @@ def solve_ik(
     _repair_slides(st, seam_tol)
     _drop_chains(st)
     _fill_gaps(st)
-    _smooth(st, smooth, smooth_tol, smooth_jump)
+    _smooth(st, smooth, smooth_tol)
     _report_seams(st)
     return _result(st, min_markers, max_residual, marker_set.names)

@@ -22,7 +22,7 @@ palm's rotation about the flexion axis, which otherwise trades with every MCP fl
 markers: mid-bone on the dorsal midline, 2 mm above the skin (their height fixes the gauge of a
 single marker turning about its joint's axis).
 
-Stages: markers low-passed (``lowpass_hz``, see :func:`fit_subject`) → choose frames → palm frame and
+Stages: choose frames → palm frame and
 hand scale (rigid palm markers, sphere fits of the markers on the first phalanges about their MCP
 joints, a similarity fit to the model's MCP joints; with nominal places, the palm frame is their
 rigid fit) → initial offsets and poses → bundle adjustment (placed markers held 30 × stiffer at
@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .capture import lowpass_markers
 from .errors import IcapError
 from .hand import HAND_LENGTH, default_hand
 from .ik import _column_groups, _lm, _Problem, _start, full_jacobian, undetermined_issue
@@ -765,12 +764,7 @@ def _subject_result(st, base_model):
     )
 
 
-LOWPASS_HZ = 6.0  # the markers' low-pass before the fit (see fit_subject)
-
-
-def fit_subject(
-    capture, assignment, model=None, frames=None, *, n_frames=2000, iterations=40, lowpass_hz=LOWPASS_HZ
-) -> SubjectFit:
+def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=2000, iterations=40) -> SubjectFit:
     """Fit the subject's hand to ``capture``: segment lengths, marker offsets and poses together.
 
     capture: a :class:`solver.Capture`; assignment: ``{marker name: bone name}`` (bone = the part of
@@ -779,32 +773,19 @@ def fit_subject(
     :func:`solver.default_hand`), its structure, axes and limits are kept; frames: the frames to fit
     (default: up to ``n_frames`` varied postures among the best-seen frames).  Returns a
     :class:`SubjectFit` (``.model``, ``.marker_set``, ``.residual_mm`` (F,), ``.issues``); feed
-    ``fit.model, fit.marker_set`` to :func:`solver.solve_ik` (with the capture as recorded).
-    IcapError naming the marker or bone when the assignment does not fit the model or the capture.
+    ``fit.model, fit.marker_set`` to :func:`solver.solve_ik`.  IcapError naming the marker or bone
+    when the assignment does not fit the model or the capture.
 
-    The fit runs on the markers low-passed at ``lowpass_hz`` (:func:`solver.capture.lowpass_markers`;
-    None: as recorded; the residuals are against what was fitted).  Each frame's pose is a set of
-    unknowns of its own, and where the markers tell one weakly (a ring or little finger's metacarpal
-    flexion against its MCP and PIP, the thumb's CMC against its MCP) it absorbs noise; the lengths
-    that minimise the cost then drift with the noise's variance (the incidental-parameter bias of
-    Neyman & Scott, Econometrica 16, 1948): on a glove subject the little finger's proximal phalanx
-    came out +4.7 % at 0.2 mm of noise and +14 % at 0.4 mm, within 1 % without noise.  A 6 Hz
-    low-pass cuts white noise's variance 8-fold at 100 Hz and keeps the postures the lengths come
-    from (+0.5 % there).  Below a rate of twice the cutoff the markers are fitted as recorded, and
-    the issues say so.
+    Each frame's pose is a set of unknowns of its own, and where the markers tell one weakly (a ring
+    or little finger's metacarpal flexion against its MCP and PIP) it absorbs noise; the lengths then
+    drift with the noise's variance (the incidental-parameter bias of Neyman & Scott, Econometrica
+    16, 1948): on a glove subject the little finger's proximal phalanx comes out +4.7 % at 0.2 mm of
+    noise and +14 % at 0.4 mm, within 1 % without noise.  (Low-passing the markers first removes it
+    on slow motion but shrinks a swinging marker's arc: at 3 × the test subjects' finger speeds a
+    6 Hz low-pass put lengths −7.7 to +10.1 % off, against −2.1 to +0.9 % unfiltered.)
     """
     base_model = default_hand() if model is None else model
-    fitted, notes = capture, []
-    if lowpass_hz and lowpass_hz < 0.5 * capture.rate:
-        fitted = lowpass_markers(capture, lowpass_hz)
-    elif lowpass_hz:
-        notes.append(
-            f"markers fitted as recorded: the {lowpass_hz:g} Hz low-pass needs a rate above "
-            f"{2 * lowpass_hz:g} Hz (this capture's is {capture.rate:g} Hz)"
-        )
-    st = _fit_state(fitted, assignment, base_model, frames, n_frames, iterations)
-    st.issues.extend(notes)
-    return _subject_result(st, base_model)
+    return _subject_result(_fit_state(capture, assignment, base_model, frames, n_frames, iterations), base_model)
 
 
 def _extend(st, n_frames, iterations):

@@ -9,7 +9,7 @@ along a valley of nearly equal fits, then ends differently on machines that diff
 import os
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+    os.environ[_var] = "1"
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

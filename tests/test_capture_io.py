@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import solver
-from solver.capture import Capture, combine, lowpass_markers, resample_analog
+from solver.capture import Capture, combine, lowpass, resample_analog
 from solver.io import read_bvh, read_csv, write_c3d, write_ft_csv, write_marker_csv
 from solver.io.bvh import bvh_local_rotations
 
@@ -185,31 +185,23 @@ def test_resampling_keeps_slow_signals_and_removes_aliases():
     assert np.abs(out[5:-5, 1]).max() < 0.01
 
 
-def test_marker_lowpass_keeps_slow_motion_cuts_noise_as_its_response_says_and_keeps_gaps(rng):
-    """A 1 Hz motion under white noise at 100 Hz: the motion passes (−6 dB at 6 Hz, so 1 Hz loses
-    < 0.1 %); on the marker without gaps the noise's variance falls by the filter's power gain, the
-    mean of |H(f)|² over 0..Nyquist from scipy's own frequency response of the same sections (run
-    forward and back: |H|⁴ of one pass); on the marker with gaps every gap stays a gap."""
+def test_lowpass_keeps_slow_signals_and_cuts_noise_as_its_response_says(rng):
+    """A 1 Hz tone under white noise at 100 Hz through the 6 Hz low-pass: the tone passes (−6 dB at
+    6 Hz, so 1 Hz loses < 0.1 %), and the noise's variance falls by the filter's power gain, the
+    mean of |H(f)|² over 0..Nyquist of the same sections from scipy's frequency response (run
+    forward and back: |H|⁴ of one pass); at or above Nyquist, and for fewer than 20 samples, the
+    signal comes back as it was."""
     from scipy.signal import butter, sosfreqz
 
     T, rate, cutoff = 20_000, 100.0, 6.0
-    t = np.arange(T) / rate
-    motion = 0.01 * np.sin(2 * np.pi * 1.0 * t)[:, None, None] * np.ones((1, 2, 3))
-    noise = rng.normal(scale=2e-4, size=(T, 2, 3))
-    x = motion + noise
-    x[rng.random(T) < 0.1, 1] = np.nan
-    x[5000:5007, 1] = np.nan  # a longer gap
-    cap = Capture(times=t, rate=rate, marker_names=["a", "b"], markers=x, source="tone")
-    out = lowpass_markers(cap, cutoff).markers
-    np.testing.assert_array_equal(np.isnan(out), np.isnan(x))
-    clean = lowpass_markers(Capture(times=t, rate=rate, marker_names=["a", "b"], markers=motion), cutoff).markers
-    np.testing.assert_allclose(clean[200:-200], motion[200:-200], atol=1e-5)  # 0.1 % of 1 cm
+    tone = 0.01 * np.sin(2 * np.pi * 1.0 * np.arange(T) / rate)[:, None] * np.ones((1, 3))
+    noise = rng.normal(scale=2e-4, size=(T, 3))
+    np.testing.assert_allclose(lowpass(tone, rate, cutoff)[200:-200], tone[200:-200], atol=1e-5)
     _, h = sosfreqz(butter(2, cutoff, fs=rate, output="sos"), worN=8192, fs=rate)
-    gain = np.mean(np.abs(h) ** 4)
-    ratio = (out - clean)[200:-200, 0].var() / noise[200:-200, 0].var()
-    assert abs(ratio / gain - 1) < 0.08, (ratio, gain)
-    with pytest.raises(solver.IcapError, match="tone: a 60 Hz low-pass needs a rate above 120 Hz"):
-        lowpass_markers(cap, 60.0)
+    ratio = lowpass(noise, rate, cutoff)[200:-200].var() / noise[200:-200].var()
+    assert abs(ratio / np.mean(np.abs(h) ** 4) - 1) < 0.08, ratio
+    assert lowpass(noise, rate, 50.0) is noise
+    np.testing.assert_array_equal(lowpass(noise[:19], rate, cutoff), noise[:19])
 
 
 def test_combine_with_offset_and_mismatched_spans(rng):

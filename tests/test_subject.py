@@ -25,10 +25,11 @@ WIDER = (0.16, 0.17, 0.18, 0.19, 0.20, 0.21, 0.22, 0.16, 0.19, 0.22)
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + [(0.168, 107), (0.164, 115)]
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
 # The thumb's two markers (proximal and distal phalanx) leave its MCP free to slide along the chain (the
-# metacarpal longer, the proximal phalanx shorter): on this subject the total cost changed by under 2 σ²
-# between −1.3 % and −4.2 % of the phalanx (fits on unfiltered markers), a valley the data barely tell.
+# metacarpal longer, the proximal phalanx shorter), a valley the data barely tell: on this subject a
+# bundle adjustment continued from the fit ends at −4.2 % with a lower total cost than one started
+# from the truth (−1.3 %), by under 2 σ² of the 0.2 mm noise.
 UNMET = {
-    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 3.4 % short, metacarpal 2.3 % long",
+    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 5.5 % short, metacarpal 4.3 % long",
 }
 
 
@@ -103,9 +104,7 @@ def test_glove_reports_what_the_markers_cannot_determine(glove):
     rest = np.clip(0.0, *glove["model"].limits[~glove["det"]].T)
     np.testing.assert_allclose(ik.theta[:, ~glove["det"]], np.broadcast_to(rest, (FRAMES, len(rest))))
     assert any("do not determine" in s and "palm.flex" in s for s in ik.issues + fit.issues)
-    # ~ the noise that passes the fit's 6 Hz low-pass: 0.2 mm/axis × √(3 × 0.10) = 0.11 mm a marker
-    # (0.10: the filter's power gain at 100 Hz), less what each frame's pose absorbs
-    assert 0.04 < np.median(fit.residual_mm) < 0.15
+    assert 0.15 < np.median(fit.residual_mm) < 0.6  # ~ the 0.2 mm/axis noise
 
 
 def _scipy_frame(model, ms, x_meas, theta0, root0, free):
