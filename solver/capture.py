@@ -16,7 +16,7 @@ import scipy.signal
 
 from .errors import IcapError
 
-__all__ = ["Capture", "Event", "ModelOutput", "analog_channels", "combine", "resample_analog"]
+__all__ = ["Capture", "Event", "ModelOutput", "analog_channels", "combine", "lowpass", "resample_analog"]
 
 
 class Event(NamedTuple):

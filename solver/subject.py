@@ -22,13 +22,13 @@ palm's rotation about the flexion axis, which otherwise trades with every MCP fl
 markers: mid-bone on the dorsal midline, 2 mm above the skin (their height fixes the gauge of a
 single marker turning about its joint's axis).
 
-Stages: choose frames → palm frame and
-hand scale (rigid palm markers, sphere fits of the markers on the first phalanges about their MCP
-joints, a similarity fit to the model's MCP joints; with nominal places, the palm frame is their
-rigid fit) → initial offsets and poses → bundle adjustment (placed markers held 30 × stiffer at
-first) → outlier observations dropped → bundle adjustment again → the two lengths determined worst
-started again each side, and any length far from its share of the hand at its share
-(:func:`_restart_weak_lengths`; the lowest cost kept) → up to ``n_frames`` frames (:func:`_extend`).
+Stages: choose frames → palm frame and hand scale (rigid palm markers, sphere fits of the markers on
+the first phalanges about their MCP joints, a similarity fit to the model's MCP joints; with nominal
+places, the palm frame is their rigid fit) → initial offsets and poses → bundle adjustment (placed
+markers held 30 × stiffer at first) → outlier observations dropped → bundle adjustment again → the
+two lengths determined worst started again each side, and any length far from its share of the hand
+at its share (:func:`_restart_weak_lengths`; the lowest cost kept) → up to ``n_frames`` frames
+(:func:`_extend`).
 """
 
 from __future__ import annotations
@@ -464,8 +464,9 @@ def _length_prior(st, lengths):
 
 
 def _proportional_lengths(st, lengths):
-    """(L,) each length at the proportion prior's mode given the others: its model length scaled by
-    the fitted hand scale ``exp(ρ̄)`` (see :func:`_length_prior`)."""
+    """(L,) each length's share of the hand: its model length scaled by the fitted hand scale
+    ``exp(ρ̄)``, ρ̄ the mean of all the log ratios, its own included (the proportion prior's mode,
+    :func:`_length_prior`, up to that one term)."""
     return st.prior_len * np.exp(np.mean(np.log(lengths / st.prior_len)))
 
 
