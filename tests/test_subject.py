@@ -27,7 +27,7 @@ SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + 
 # The thumb's two markers (proximal and distal phalanx) leave its MCP free to slide along the chain (the
 # metacarpal longer, the proximal phalanx shorter), a valley the data barely tell: on this subject a
 # bundle adjustment continued from the fit ends at −4.2 % with a lower total cost than one started
-# from the truth (−1.3 %), by under 2 σ² of the 0.2 mm noise.
+# from the truth (−1.3 %), by about 2 σ² of the 0.2 mm noise (8.9292e-4 against 8.9300e-4 m²).
 UNMET = {
     ("lengths", 0.19, 13): "thumb proximal phalanx fitted 5.5 % short, metacarpal 4.3 % long",
 }
