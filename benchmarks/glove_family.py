@@ -26,7 +26,7 @@ import numpy as np
 import solver
 
 from _common import pin_one_core, target
-from support.glove_subjects import DETERMINED_LENGTHS, SWAP, glove_take
+from support.glove_subjects import DETERMINED_LENGTHS, determined, glove_take, jumps, length_errors, swapped_seen
 
 
 def hand_length(seed):
@@ -40,15 +40,11 @@ def judge(seed, noise):
     fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names))
     seconds = time.perf_counter() - t0
     ik = solver.solve_ik(fit.model, fit.marker_set, cap)
-    det = np.array([name not in ik.undetermined for name in model.names])
+    det = determined(model, ik)
     rms = float(np.sqrt(np.mean(np.degrees(ik.theta - theta)[:, det] ** 2)))
-    true = [np.linalg.norm(model.offsets[model.index(n), :3, 3]) for n in DETERMINED_LENGTHS]
-    rel = np.array([fit.lengths[n] / t - 1 for n, t in zip(DETERMINED_LENGTHS, true)])
-    est = np.degrees(np.abs(np.diff(ik.theta[:, det], axis=0)))
-    tru = np.degrees(np.abs(np.diff(theta[:, det], axis=0)))
-    excess = float((est - np.maximum(tru, 5.0)).max())
-    cols = [cap.marker_names.index(n) for n in SWAP]
-    wrong = swapped[np.isfinite(cap.markers[swapped][:, cols, 0]).any(axis=1)]
+    rel = np.array(list(length_errors(model, fit).values()))
+    excess = float(jumps(ik.theta, theta, det)[1].max())
+    wrong = swapped_seen(cap, swapped)
     return rms, rel, excess, bool(ik.flagged[wrong].all()), seconds
 
 

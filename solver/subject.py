@@ -460,14 +460,14 @@ def _length_prior(st, lengths):
     proportions to 4-7 % off on the 0.16 m test subject.)"""
     n = len(lengths)
     centre = np.eye(n) - 1.0 / n
-    return _W_LEN * centre @ np.log(lengths / st.prior_len), _W_LEN * centre / lengths[None, :]
+    return _off_share(st, lengths, _W_LEN), _W_LEN * centre / lengths[None, :]
 
 
-def _proportional_lengths(st, lengths):
-    """(L,) each length's share of the hand: its model length scaled by the fitted hand scale
-    ``exp(ρ̄)``, ρ̄ the mean of all the log ratios, its own included (the proportion prior's mode,
-    :func:`_length_prior`, up to that one term)."""
-    return st.prior_len * np.exp(np.mean(np.log(lengths / st.prior_len)))
+def _off_share(st, lengths, w=1.0):
+    """(L,) w (ρ − ρ̄), ρ_c = log(ℓ_c / ℓ_c⁰): how far each length is from its share of the hand (the
+    model's proportions at the fitted hand scale exp(ρ̄)), as a log ratio weighted by w."""
+    n = len(lengths)
+    return w * (np.eye(n) - 1.0 / n) @ np.log(lengths / st.prior_len)
 
 
 def _shared_jacobian(st, W, P, links):
@@ -611,7 +611,7 @@ def _restart_weak_lengths(st, iterations):
     (returned).  Started again: the lengths the markers determine worst (the _WEAK_LENGTHS with the
     largest :func:`_length_sd` among those some marker depends on), one prior sd (_LEN_SIGMA) shorter
     and longer; and any told length more than _FAR_SHARE prior sds from its share of the hand
-    (:func:`_proportional_lengths`), at its share.  Their cost has several minima along such a
+    (:func:`_off_share`), at its share.  Their cost has several minima along such a
     length, each with some frames' poses in another branch: on one glove subject the thumb's
     metacarpal and proximal phalanx ended +4.1 % / +7.9 % in the minimum the first stage reached,
     +1.4 % / −1.2 % in one a ±sd restart found; on another the metacarpal ended +22 % (a restart at its
@@ -620,10 +620,10 @@ def _restart_weak_lengths(st, iterations):
     lengths = _lengths(st.model, st.joints)
     best = (_total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)[0], st)
     weakest = [i for i in np.argsort(-sd) if told[i]][:_WEAK_LENGTHS]
-    share = _proportional_lengths(st, lengths)
-    far = np.flatnonzero(told & (np.abs(np.log(lengths / share)) > _FAR_SHARE * _LEN_SIGMA))
+    off = _off_share(st, lengths)
+    far = np.flatnonzero(told & (np.abs(off) > _FAR_SHARE * _LEN_SIGMA))
     starts = [(i, lengths[i] * f) for i in weakest for f in (1 - _LEN_SIGMA, 1 + _LEN_SIGMA)]
-    for i, start in starts + [(i, share[i]) for i in far]:
+    for i, start in starts + [(i, lengths[i] * np.exp(-off[i])) for i in far]:
         trial = deepcopy(st)
         moved = lengths.copy()
         moved[i] = start

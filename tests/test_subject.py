@@ -14,7 +14,7 @@ from solver.errors import IcapError
 from solver.markerset import MarkerSet
 from solver.spatial import twist_exp
 
-from support.glove_subjects import DETERMINED_LENGTHS, FRAMES, SWAP, glove_take
+from support.glove_subjects import FRAMES, SWAP, determined, glove_take, jumps, length_errors, swapped_seen
 
 # (hand length m, seed): the first three since the glove work began; the ten after them widen the family
 # (seeds 5-14 in order, hand lengths stepped over the range, none left out); the last two, from a
@@ -51,7 +51,7 @@ def glove(request):
     cap, model, theta, swapped = glove_take(h, seed)
     fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names))
     ik = solver.solve_ik(fit.model, fit.marker_set, cap)
-    det = np.array([model.names[j] not in ik.undetermined for j in range(model.n)])
+    det = determined(model, ik)
     return {
         **{"h": h, "seed": seed, "cap": cap, "model": model, "theta": theta, "swapped": swapped},
         **{"fit": fit, "ik": ik, "det": det},
@@ -65,17 +65,14 @@ def test_glove_joint_angles_within_3_degrees_rms(glove):
 
 
 def test_glove_segment_lengths_within_3_percent(glove):
-    model, fit = glove["model"], glove["fit"]
-    rel = {n: fit.lengths[n] / np.linalg.norm(model.offsets[model.index(n), :3, 3]) - 1 for n in DETERMINED_LENGTHS}
+    rel = length_errors(glove["model"], glove["fit"])
     worst = max(rel, key=lambda n: abs(rel[n]))
     _check(glove, "lengths", abs(rel[worst]) < 0.03, f"{worst} off by {100 * rel[worst]:+.1f} %")
 
 
 def test_glove_no_jump_the_truth_does_not_have(glove):
     det = glove["det"]
-    est = np.degrees(np.abs(np.diff(glove["ik"].theta[:, det], axis=0)))
-    true = np.degrees(np.abs(np.diff(glove["theta"][:, det], axis=0)))
-    excess = est - np.maximum(true, 5.0)
+    est, excess = jumps(glove["ik"].theta, glove["theta"], det)
     t, j = np.unravel_index(np.argmax(excess), excess.shape)
     _check(
         glove,
@@ -88,9 +85,8 @@ def test_glove_no_jump_the_truth_does_not_have(glove):
 def test_glove_mislabelled_frames_flagged_and_listed(glove):
     """Every frame of the swap in which a swapped label carries a position is flagged, and there the
     pair is relabelled or one of them dropped, and said so."""
-    ik, cap = glove["ik"], glove["cap"]
-    cols = [cap.marker_names.index(n) for n in SWAP]
-    wrong = glove["swapped"][np.isfinite(cap.markers[glove["swapped"]][:, cols, 0]).any(axis=1)]
+    ik = glove["ik"]
+    wrong = swapped_seen(glove["cap"], glove["swapped"])
     assert ik.flagged[wrong].all(), wrong[~ik.flagged[wrong]]
     handled = {t for t, a, b in ik.relabelled if {a, b} == set(SWAP)} | {t for t, n in ik.outliers if n in SWAP}
     assert set(wrong) <= handled, sorted(set(wrong) - handled)

@@ -108,3 +108,29 @@ def glove_take(hand_length, seed, swap=SWAP, frames=FRAMES, noise=2e-4):
         x[swapped, a], x[swapped, b] = x[swapped, b].copy(), x[swapped, a].copy()
     cap = Capture(times=t, rate=RATE, marker_names=ms.names, markers=x, source=f"glove{seed}")
     return cap, model, theta, swapped
+
+
+# The judging of issue 14's glove targets against the truth (tests/test_subject.py, benchmarks/glove_family.py).
+
+
+def determined(model, ik):
+    """(n,) bool: the joints the IK does not report as undetermined."""
+    return np.array([name not in ik.undetermined for name in model.names])
+
+
+def length_errors(model, fit):
+    """{length joint name: fitted / true − 1} over DETERMINED_LENGTHS."""
+    return {n: fit.lengths[n] / np.linalg.norm(model.offsets[model.index(n), :3, 3]) - 1 for n in DETERMINED_LENGTHS}
+
+
+def jumps(theta, true, det):
+    """Frame-to-frame steps (T − 1, d) of the determined joints ``det`` (deg), estimated and their excess
+    over max(the truth's step, 5°)."""
+    est = np.degrees(np.abs(np.diff(theta[:, det], axis=0)))
+    return est, est - np.maximum(np.degrees(np.abs(np.diff(true[:, det], axis=0))), 5.0)
+
+
+def swapped_seen(cap, swapped):
+    """The frames of the swap in which a swapped label carries a position."""
+    cols = [cap.marker_names.index(n) for n in SWAP]
+    return swapped[np.isfinite(cap.markers[swapped][:, cols, 0]).any(axis=1)]
