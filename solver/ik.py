@@ -245,7 +245,12 @@ class _Fit:
     P: np.ndarray = None
     A: np.ndarray = None
     ref: np.ndarray = None
-    w2: float = 0.0
+    w2: float | np.ndarray = 0.0  # the prior's weight, one or per frame (B,)
+
+
+def _prior_weight(fit, idx):
+    """The temporal prior's weight w2 at the frames idx of ``fit``: (K,), or the one for all."""
+    return fit.w2 if np.ndim(fit.w2) == 0 else fit.w2[idx]
 
 
 def _hold_mask(prob, theta, diag, g):
@@ -287,8 +292,9 @@ class _System:
         diag = np.einsum("iik->ik", H)
         n = prob.model.n
         if fit.ref is not None:
-            g[6 : 6 + n] += fit.w2 * (fit.ref[idx] - fit.theta[idx]).T
-            diag[6 : 6 + n] += fit.w2
+            w2 = _prior_weight(fit, idx)
+            g[6 : 6 + n] += w2 * (fit.ref[idx] - fit.theta[idx]).T
+            diag[6 : 6 + n] += w2
         unkeep = _hold_mask(prob, fit.theta[idx], diag, g)
         if unkeep[:-1].any():
             keep = ~unkeep
@@ -349,7 +355,7 @@ def _try_step(prob, target, seen, fit, f, delta, step, at):
     rt_new = twist_exp(delta[:, :6]) @ rt
     x_new, P_new, A_new, e_new, c_new = _evaluate(prob, target[f], seen[f], th_new, rt_new)
     if fit.ref is not None:
-        c_new += fit.w2 * np.sum((th_new - fit.ref[f]) ** 2, axis=1)
+        c_new += _prior_weight(fit, f) * np.sum((th_new - fit.ref[f]) ** 2, axis=1)
     ok = c_new < fit.cost[f]
     fg = f[ok]
     step[at[ok]] = np.maximum(
@@ -361,8 +367,8 @@ def _try_step(prob, target, seen, fit, f, delta, step, at):
 
 
 def _start(prob, target, seen, theta, root, lam0=1e-3, ref=None, w2=0.0):
-    """A :class:`_Fit` at (theta, root) with its cost evaluated; ``ref`` (B, n), ``w2``: a prior
-    ``w2 |θ − ref|²`` added to every frame's cost (the temporal prior of the sweep)."""
+    """A :class:`_Fit` at (theta, root) with its cost evaluated; ``ref`` (B, n), ``w2`` (one or (B,)):
+    a prior ``w2 |θ − ref|²`` added to every frame's cost (the temporal prior of the sweep)."""
     x, P, A, e, cost = _evaluate(prob, target, seen, theta, root)
     if ref is not None:
         cost = cost + w2 * np.sum((theta - ref) ** 2, axis=1)

@@ -5,10 +5,12 @@ marker name → bone name, see :mod:`solver.protocols`); no calibration posture.
 chosen for posture variety (F frames, ``frames``) it minimises, by Levenberg–Marquardt,
 
     Σ_f Σ_k s_fk |x_k(θ_f, T_f; ℓ, o_k) − x̂_fk|²  +  Σ_c (w_ℓ (ρ_c − ρ̄))²  +  Σ_k |w_o (o_k − o_k⁰)|²
+        +  Σ_g a_g |θ_{g+1} − θ_g|²
 
 over the per-frame poses (θ_f, T_world_root f), the marker offsets o_k (m, 3) in their link frames and
-the segment lengths ℓ_c: for every joint c whose frame sits at a distance from its parent's
-(``offsets[c, :3, 3] = ℓ_c u_c``, u_c fixed), i.e. metacarpals, phalanges, thumb and CMC bases
+the segment lengths ℓ_c (the last sum ties fitted frames close in time, :func:`_gap_weights`): ℓ_c
+for every joint c whose frame sits at a distance from its parent's (``offsets[c, :3, 3] = ℓ_c u_c``,
+u_c fixed), i.e. metacarpals, phalanges, thumb and CMC bases
 (ρ_c = log(ℓ_c / ℓ_c⁰), ρ̄ their mean: the proportion prior of :func:`_length_prior`).  A
 marker on a descendant of joint c moves with ``∂x/∂ℓ_c = R_world_parent(c) u_c`` and with
 ``∂x/∂o_k = R_world_link(k)``.  Each LM step eliminates the per-frame pose blocks (Schur complement,
@@ -85,6 +87,7 @@ class _Subject:
     names: tuple
     links: np.ndarray
     all_target: np.ndarray
+    rate: float
     frames: np.ndarray = None
     target: np.ndarray = None
     seen: np.ndarray = None
@@ -122,7 +125,7 @@ def _setup(capture, assignment, model):
     target = capture.markers[:, [cap_names.index(n) for n in names]]
     known = getattr(assignment, "places", None) or {}
     places = np.array([known.get(n, (np.nan,) * 3) for n in names], float).reshape(-1, 3)
-    return _Subject(capture.source, names, np.array(links, np.int64), target, places=places)
+    return _Subject(capture.source, names, np.array(links, np.int64), target, float(capture.rate), places=places)
 
 
 def _choose_frames(st, frames, n_frames):
@@ -470,6 +473,50 @@ def _off_share(st, lengths, w=1.0):
     return w * (np.eye(n) - 1.0 / n) @ np.log(lengths / st.prior_len)
 
 
+_TIME_Q = 3.0  # rad/√s: the random walk of the poses' temporal prior (see _gap_weights; 0.3 was worse)
+_TIME_GAP = 0.05  # s: fitted frames further apart than this are not tied
+
+
+def _gap_weights(st):
+    """(F − 1,) the temporal prior's weight a_g = (_NOISE / _TIME_Q)² / Δt_g between consecutive
+    fitted frames g, g + 1 that lie Δt_g ≤ _TIME_GAP apart and both have a marker used (else 0).
+
+    The prior is a Gaussian random walk of the joint angles, ``θ_{g+1} − θ_g ~ N(0, q² Δt_g)``, in the
+    cost's units (the data weighed as _NOISE per coordinate): ``Σ_g a_g |θ_{g+1} − θ_g|²``.  Each
+    frame's pose is otherwise a set of unknowns of its own, and where the markers tell it weakly (a
+    thumb's MCP against its IP flexion, two markers on a planar chain of three joints) it follows the
+    noise by ±6-10° (5-95 %) where the truth moves smoothly; the lengths then drift with the noise's
+    variance (the incidental-parameter bias of Neyman & Scott).  The prior is weak: a joint moving at
+    3 rad/s costs (3 rad/s)² Δt / q² = 0.01 of a coordinate's noise variance per 100 Hz frame.  On 24
+    held-out glove subjects (benchmarks/glove_family.py) it took lengths within 3 % from 16 to 19 and
+    the ring / little phalanges' mean error from +1.0 / +1.3 % to +0.3 / −0.3 %; at 3 × the finger
+    speeds lengths stayed within 2.1 %.  A prior ten times stiffer (q = 0.3 rad/√s) pulled every
+    finger short, ring and little by 5-22 %, with a lower total cost than at the truth: not a
+    convergence failure but a prior the data disagree with, which is why q is large."""
+    dt = np.diff(st.frames) / st.rate
+    used = st.seen.any(axis=1)
+    tied = (dt <= _TIME_GAP + 1e-12) & used[1:] & used[:-1]
+    return np.where(tied, (_NOISE / _TIME_Q) ** 2 / dt, 0.0)
+
+
+def _time_cost(st, theta):
+    """The temporal prior's cost ``Σ_g a_g |θ_{g+1} − θ_g|²`` of the poses theta (F, n)."""
+    return float(_gap_weights(st) @ np.sum(np.diff(theta, axis=0) ** 2, axis=1))
+
+
+def _time_pull(st, theta):
+    """Each frame's share of the temporal prior with its neighbours held: ``w2_f |θ_f − ref_f|²`` +
+    const, ``w2_f = a_{f−1} + a_f`` (F,) and ``ref_f`` (F, n) the neighbours' a-weighted mean (their
+    linear interpolation at frame f).  Its gradient in θ_f is the prior's exactly; its Hessian the
+    prior's block diagonal (the pose blocks stay uncoupled)."""
+    a = _gap_weights(st)
+    before, after = np.r_[0.0, a], np.r_[a, 0.0]
+    w2 = before + after
+    prev, nxt = np.r_[theta[:1], theta[:-1]], np.r_[theta[1:], theta[-1:]]
+    ref = (before[:, None] * prev + after[:, None] * nxt) / np.maximum(w2, 1e-300)[:, None]
+    return np.where(w2[:, None] > 0, ref, theta), w2
+
+
 def _shared_jacobian(st, W, P, links):
     """∂x/∂(offsets, lengths): ``(F, 3m, 3m + L)``.  W (n, 3, 3, F) frame-last rotations (R[c, r] =
     W[i, r, c]), root rotations for markers on the root frame."""
@@ -491,21 +538,24 @@ def _shared_jacobian(st, W, P, links):
 
 
 def _total_cost(st, model, offsets, theta, root, lengths):
-    """Data cost (Σ over used observations), per-frame costs (F,), residuals (F, m, 3)."""
+    """Total cost (data, priors and the poses' temporal prior), per-frame data costs (F,), residuals
+    (F, m, 3)."""
     x, *_ = place_markers(model, st.links, offsets, theta, root)
     e = (st.target - x.transpose(2, 0, 1)) * st.seen[..., None]
     per = np.einsum("fkc,fkc->f", e, e)
     prior = np.sum(_length_prior(st, lengths)[0] ** 2) + np.sum((st.w_off * (offsets - st.prior_off)) ** 2)
-    return per.sum() + prior, per, e
+    return per.sum() + prior + _time_cost(st, theta), per, e
 
 
 @dataclass
 class _Normal:
     """The Gauss–Newton normal equations of all unknowns at the current state (priors included, no
-    damping): per-frame pose blocks Hpp (F, p, p) with the held columns' diagonals 1 (their rows and
-    columns zero), Hps (F, p, S), the shared block Hss (S, S) (S = 3m offsets + L lengths), gradients
-    gp (F, p) and gs (S,) (the step's right-hand sides), and the live shared columns (S,) bool (those
-    some seen marker depends on)."""
+    damping): per-frame pose blocks Hpp (F, p, p) of the data with the held columns' diagonals 1
+    (their rows and columns zero), Hps (F, p, S), the shared block Hss (S, S) (S = 3m offsets + L
+    lengths), gradients gp (F, p) (with the temporal prior's) and gs (S,) (the step's right-hand
+    sides), the live shared columns (S,) bool (those some seen marker depends on), and tie (F, p)
+    the diagonal each frame's share of the temporal prior adds to its pose block (:func:`_time_pull`;
+    not in Hpp, see :func:`_ba_step`)."""
 
     Hpp: np.ndarray
     Hps: np.ndarray
@@ -513,19 +563,25 @@ class _Normal:
     gp: np.ndarray
     gs: np.ndarray
     live: np.ndarray
+    tie: np.ndarray
 
-    def reduced(self, lam=0.0, exact=False):
-        """The Schur complement on the shared block with LM damping λ on every diagonal: (S, S), and
-        the per-frame solves X (F, p, S + 1) it came from.  The steps add 1e-12 to the pose blocks'
-        diagonals (a safeguard); ``exact`` solves them by pseudo-inverse instead (rcond 1e-12), so
-        that a pose direction the markers do not tell drops out rather than being regularised."""
-        Hpp = self.Hpp.copy()
+    def solves(self, lam=0.0, exact=False, tied=False):
+        """The per-frame solves X = (Hpp + λ diag)⁻¹ [Hps | gp] (F, p, S + 1), with ``tied`` the
+        temporal prior's diagonal in the blocks.  The steps add 1e-12 to the diagonals (a safeguard);
+        ``exact`` solves by pseudo-inverse instead (rcond 1e-12), so that a pose direction the
+        markers do not tell drops out rather than being regularised."""
+        Hpp = self.Hpp + (self.tie[:, :, None] * np.eye(self.Hpp.shape[1]) if tied else 0.0)
         diag = np.einsum("fii->fi", Hpp)
         diag += lam * diag + (0.0 if exact else 1e-12)
+        rhs = np.concatenate([self.Hps, self.gp[..., None]], axis=2)
+        return np.linalg.pinv(Hpp, rcond=1e-12, hermitian=True) @ rhs if exact else np.linalg.solve(Hpp, rhs)
+
+    def reduced(self, lam=0.0, exact=False):
+        """The Schur complement on the shared block with LM damping λ on every diagonal (S, S), the
+        pose blocks without the temporal prior, and the solves X of :meth:`solves` it came from."""
+        X = self.solves(lam, exact)
         Hss = self.Hss.copy()
         Hss[np.diag_indices(len(Hss))] *= 1 + lam
-        rhs = np.concatenate([self.Hps, self.gp[..., None]], axis=2)
-        X = np.linalg.pinv(Hpp, rcond=1e-12, hermitian=True) @ rhs if exact else np.linalg.solve(Hpp, rhs)
         S = Hss.shape[0]
         return Hss - self.Hps.reshape(-1, S).T @ X[..., :S].reshape(-1, S), X
 
@@ -551,6 +607,10 @@ def _normal_equations(st):
     Jp *= ~hold[:, None, :]
     Hpp = np.swapaxes(Jp, 1, 2) @ Jp
     Hpp[:, np.arange(Hpp.shape[1]), np.arange(Hpp.shape[1])] += hold
+    ref, w2 = _time_pull(st, st.theta)
+    tie = np.where(hold, 0.0, np.c_[np.zeros((F, 6)), np.repeat(w2[:, None], model.n, axis=1)])
+    gp = np.einsum("fri,fr->fi", Jp, e)
+    gp[:, 6:] += tie[:, 6:] * (ref - st.theta)
     S = Js.shape[2]
     r_len, J_len = _length_prior(st, lengths)
     Js2 = Js.reshape(-1, S)
@@ -561,16 +621,24 @@ def _normal_equations(st):
     gs = np.einsum("fri,fr->i", Js, e)
     gs[: 3 * m] += (st.w_off**2 * (st.prior_off - st.offsets)).reshape(-1)
     gs[3 * m :] -= J_len.T @ r_len
-    return _Normal(Hpp, np.swapaxes(Jp, 1, 2) @ Js, Hss, np.einsum("fri,fr->fi", Jp, e), gs, live)
+    return _Normal(Hpp, np.swapaxes(Jp, 1, 2) @ Js, Hss, gp, gs, live, tie)
 
 
 def _ba_step(st, lam):
     """One damped Gauss–Newton step of all unknowns (Schur complement on the per-frame pose blocks of
-    :func:`_normal_equations`): the proposed (model, offsets, theta, root, lengths)."""
+    :func:`_normal_equations`): the proposed (model, offsets, theta, root, lengths).
+
+    The shared step eliminates the pose blocks without the temporal prior: the poses' answer to a
+    change of lengths or offsets is smooth in time, which the prior does not resist (held to its
+    neighbours' present poses, each frame would answer as if they stayed, far too stiffly).  The
+    poses' own right-hand side and step are solved with each frame's share of the prior
+    (:func:`_time_pull`): without it a frame's weakly told direction would take the prior's pull
+    divided by the data's small curvature there."""
     model, m = st.model, len(st.names)
     lengths = _lengths(model, st.joints)
     ne = _normal_equations(st)
-    schur, X = ne.reduced(lam)
+    schur, _ = ne.reduced(lam)
+    X = ne.solves(lam, tied=True)
     S = schur.shape[0]
     ds = np.linalg.solve(schur, ne.gs - np.einsum("fpi,fp->i", ne.Hps, X[..., S]))
     dp = X[..., S] - X[..., :S] @ ds
@@ -636,12 +704,15 @@ def _restart_weak_lengths(st, iterations):
     return best[1]
 
 
-def _refine_poses(st, model, offsets, theta, root, iters=_POSE_ITERS):
+def _refine_poses(st, model, offsets, theta, root, iters=_POSE_ITERS, tied=True):
     """Per-frame LM on the poses alone (θ_f, T_f) with the shared unknowns (lengths, offsets) fixed:
-    the poses (F, n), (F, 4, 4) that follow a step of the shared ones (see :func:`_bundle_adjust`)."""
+    the poses (F, n), (F, 4, 4) that follow a step of the shared ones (see :func:`_bundle_adjust`);
+    ``tied``: with each frame's share of the temporal prior about its neighbours' start
+    (:func:`_time_pull`)."""
     rest = np.clip(np.zeros(model.n), *model.limits.T)
     prob = _Problem(model, st.links, offsets, st.prob_groups, st.held, rest)
-    fit = _lm(prob, st.target, st.seen, _start(prob, st.target, st.seen, theta, root), iters)
+    ref, w2 = _time_pull(st, theta) if tied else (None, 0.0)
+    fit = _lm(prob, st.target, st.seen, _start(prob, st.target, st.seen, theta, root, ref=ref, w2=w2), iters)
     return fit.theta, fit.root
 
 
@@ -780,10 +851,11 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=2000, 
     Each frame's pose is a set of unknowns of its own, and where the markers tell one weakly (a ring
     or little finger's metacarpal flexion against its MCP and PIP) it absorbs noise; the lengths then
     drift with the noise's variance (the incidental-parameter bias of Neyman & Scott, Econometrica
-    16, 1948): on a glove subject the little finger's proximal phalanx comes out +4.7 % at 0.2 mm of
-    noise and +14 % at 0.4 mm, within 1 % without noise.  (Low-passing the markers first removes it
-    on slow motion but shrinks a swinging marker's arc: at 3 × the test subjects' finger speeds a
-    6 Hz low-pass put lengths −7.7 to +10.1 % off, against −2.1 to +0.9 % unfiltered.)
+    16, 1948): on a glove subject the little finger's proximal phalanx came out +4.7 % at 0.2 mm of
+    noise and +14 % at 0.4 mm, within 1 % without noise.  The fitted frames' joint angles are tied
+    in time by a weak random-walk prior (:func:`_gap_weights`), which took that subject's to +0.4 %
+    at 0.2 mm.  (Low-passing the markers instead shrinks a swinging marker's arc: at 3 × the test
+    subjects' finger speeds a 6 Hz low-pass put lengths −7.7 to +10.1 % off.)
     """
     base_model = default_hand() if model is None else model
     return _subject_result(_fit_state(capture, assignment, base_model, frames, n_frames, iterations), base_model)
@@ -802,7 +874,7 @@ def _extend(st, n_frames, iterations):
     st.frames, st.seen, st.target = st.frames[keep], st.seen[keep], st.target[keep]
     i = np.clip(np.searchsorted(old, st.frames), 1, len(old) - 1)
     near = np.where(st.frames - old[i - 1] < old[i] - st.frames, i - 1, i)
-    st.theta, st.root = _refine_poses(st, st.model, st.offsets, theta[near], root[near], 30)
+    st.theta, st.root = _refine_poses(st, st.model, st.offsets, theta[near], root[near], 30, tied=False)
     _reseed(st)
     _trim(st)
     _bundle_adjust(st, iterations)

@@ -20,16 +20,18 @@ from support.glove_subjects import FRAMES, SWAP, determined, glove_take, jumps, 
 # (seeds 5-14 in order, hand lengths stepped over the range, none left out); the last two, from a
 # held-out family (seeds 100-123): 107 ended with the thumb metacarpal 28 % long until told lengths far
 # from their share of the hand were restarted there, 115 with an index phalanx 4.2 % short until the
-# fit's outlier floor came down from 5 mm to 2 mm (two frames of the swap, bent to 3.2 mm, had stayed).
+# fit's outlier floor came down from 5 mm to 2 mm (two frames of the swap, bent to 3.2 mm, had stayed);
+# 121 with a ring phalanx 3.7 % long until the fitted poses were tied in time (subject._gap_weights).
 WIDER = (0.16, 0.17, 0.18, 0.19, 0.20, 0.21, 0.22, 0.16, 0.19, 0.22)
-SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + [(0.168, 107), (0.164, 115)]
+HELD_OUT = [(0.168, 107), (0.164, 115), (0.207, 121)]
+SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + HELD_OUT
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
 # The thumb's two markers (proximal and distal phalanx) leave its MCP free to slide along the chain (the
 # metacarpal longer, the proximal phalanx shorter), a valley the data barely tell: on this subject a
 # bundle adjustment continued from the fit ends at −4.2 % with a lower total cost than one started
 # from the truth (−1.3 %), by about 2 σ² of the 0.2 mm noise (8.9292e-4 against 8.9300e-4 m²).
 UNMET = {
-    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 5.5 % short, metacarpal 4.3 % long",
+    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 6.0 % short, the metacarpal long",
 }
 
 
@@ -220,6 +222,31 @@ def test_undetermined_joints_of_the_layouts():
     und = set(solver.undetermined_joints(hand, MarkerSet(list(tips), links, offsets)))
     assert {"palm.flex", "palm.dev", "index_distal.flex", "thumb_distal.flex"} <= und
     assert "index_proximal.flex" not in und
+
+
+def test_each_frames_share_of_the_temporal_prior_has_the_priors_gradient():
+    """subject._time_pull (each frame's ``w2_f |θ_f − ref_f|²`` with its neighbours held, which the
+    fit's per-frame pose solves use) against central differences of the whole prior
+    subject._time_cost: the gradient in every frame's θ_f must be ``2 w2_f (θ_f − ref_f)``.  Frames at
+    irregular gaps, one gap beyond _TIME_GAP (untied) and one frame with no marker used (untied)."""
+    from solver import subject as S
+
+    rng = np.random.default_rng(4)
+    frames = np.array([0, 1, 3, 4, 6, 30, 31, 33, 34, 35])
+    seen = np.ones((len(frames), 4), bool)
+    seen[7] = False
+    st = S._Subject("test", (), np.zeros(0, np.int64), None, 100.0, frames=frames, seen=seen)
+    theta = rng.normal(size=(len(frames), 5))
+    a = S._gap_weights(st)
+    assert (a[[4, 6, 7]] == 0).all() and (a[[0, 1, 2, 3, 5, 8]] > 0).all()
+    ref, w2 = S._time_pull(st, theta)
+    numeric = np.zeros_like(theta)
+    for f, j in np.ndindex(*theta.shape):
+        d = np.zeros_like(theta)
+        d[f, j] = 1e-6
+        numeric[f, j] = (S._time_cost(st, theta + d) - S._time_cost(st, theta - d)) / 2e-6
+    np.testing.assert_allclose(2 * w2[:, None] * (theta - ref), numeric, rtol=1e-6, atol=1e-9 * w2.max())
+    assert w2[7] == 0 and np.array_equal(ref[7], theta[7])
 
 
 def test_length_sd_is_the_posterior_of_a_dense_finite_difference_hessian():
