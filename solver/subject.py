@@ -473,7 +473,7 @@ def _off_share(st, lengths, w=1.0):
     return w * (np.eye(n) - 1.0 / n) @ np.log(lengths / st.prior_len)
 
 
-_TIME_Q = 3.0  # rad/√s: the random walk of the poses' temporal prior (see _gap_weights; 0.3 was worse)
+_TIME_Q = 6.0  # rad/√s: the random walk of the poses' temporal prior (see _gap_weights for the choice)
 _TIME_GAP = 0.05  # s: fitted frames further apart than this are not tied
 
 
@@ -487,12 +487,13 @@ def _gap_weights(st):
     thumb's MCP against its IP flexion, two markers on a planar chain of three joints) it follows the
     noise by ±6-10° (5-95 %) where the truth moves smoothly; the lengths then drift with the noise's
     variance (the incidental-parameter bias of Neyman & Scott).  The prior is weak: a joint moving at
-    3 rad/s costs (3 rad/s)² Δt / q² = 0.01 of a coordinate's noise variance per 100 Hz frame.  On 24
-    held-out glove subjects (benchmarks/glove_family.py) it took lengths within 3 % from 16 to 19 and
-    the ring / little phalanges' mean error from +1.0 / +1.3 % to +0.3 / −0.3 %; at 3 × the finger
-    speeds lengths stayed within 2.1 %.  A prior ten times stiffer (q = 0.3 rad/√s) pulled every
-    finger short, ring and little by 5-22 %, with a lower total cost than at the truth: not a
-    convergence failure but a prior the data disagree with, which is why q is large."""
+    3 rad/s costs (3 rad/s)² Δt / q² = 0.0025 of a coordinate's noise variance per 100 Hz frame.
+    Still it biases: a prior on joint velocity favours joint centres farther from the markers (the
+    same marker arc needs a smaller angle).  At q = 0.3 rad/√s every finger came out short, ring and
+    little by 5-22 %, at a lower total cost than at the truth; at 3, two of 24 held-out subjects'
+    little phalanges −3.9 and −4.1 %.  On those 24 (benchmarks/glove_family.py, 0.2 mm) lengths were
+    within 3 % on 16 without the prior, 15 / 19 / 21 / 17 at q = 2 / 3 / 6 / 12; the ring and little
+    phalanges' mean error +1.0 / +1.3 % without, +0.6 / +0.5 % at 6, where only thumbs missed."""
     dt = np.diff(st.frames) / st.rate
     used = st.seen.any(axis=1)
     tied = (dt <= _TIME_GAP + 1e-12) & used[1:] & used[:-1]

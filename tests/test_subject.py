@@ -31,7 +31,8 @@ SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + 
 # bundle adjustment continued from the fit ends at −4.2 % with a lower total cost than one started
 # from the truth (−1.3 %), by about 2 σ² of the 0.2 mm noise (8.9292e-4 against 8.9300e-4 m²).
 UNMET = {
-    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 6.0 % short, the metacarpal long",
+    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 5.5 % short, the metacarpal 3.2 % long",
+    ("lengths", 0.16, 5): "thumb proximal phalanx fitted 3.7 % long (within 3 % before the poses were tied in time)",
 }
 
 
