@@ -28,13 +28,16 @@ Stages (a chain over one :class:`_State`):
 4. **slides**: where the solution still jumps by more than ``seam_tol`` (it followed another local
    minimum until that one vanished), the frames before the jump are swept backwards from it and kept
    if they fit as well (forward–backward).
+   A finger chain that slid into its mirror branch with a joint at a limit (a thumb's IP at its limit
+   and its MCP short) fits worse there than over the take: such a run of frames is solved again from
+   the chain's joints interpolated between the frames around it, and kept if it fits better.
 5. **outlier chains and gaps**: a marker dropped on both sides of a short run of frames
    (``bridge_span``) is dropped in it too; in a frame with a dropped marker the rest of its finger
    chain is set aside too; a joint that moves no used marker in a frame is interpolated in time.
 6. **smoothing**: spans where a finger joint accelerates by more than ``smooth_tol`` per frame² (and
    5 × its own median) get one Gauss–Newton solve of ``Σ_t |e_t|² + smooth Σ_t |Δ²θ_t|²`` per finger
-   chain over the whole span (block-banded normal equations): a forward–backward pass that carries
-   ill-determined frames from both sides.
+   chain over the whole span (block-banded normal equations), kept span by span where it lowers the
+   cost: a forward–backward pass that carries ill-determined frames from both sides.
 
 A frame is flagged when fewer than ``min_markers`` markers are seen, a marker was dropped as an
 outlier or relabelled, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says what and where.
@@ -674,6 +677,59 @@ def _repair_slides(st, tol, passes=2):
         _sweep_back(st, land, np.maximum(np.r_[0, land[:-1]], first - st.lane_len))  # spans do not overlap
 
 
+def _limit_runs(st, joints, gap=2, min_len=3):
+    """Runs ``[a, b)`` of at least ``min_len`` frames in which one of ``joints`` sits at a limit (runs
+    at most ``gap`` frames apart joined)."""
+    lo, hi = st.prob.model.limits[joints].T
+    th = st.theta[:, joints]
+    f = np.flatnonzero(((th <= lo + 1e-6) | (th >= hi - 1e-6)).any(axis=1))
+    if not len(f):
+        return []
+    new = np.r_[True, np.diff(f) > gap + 1]
+    starts, ends = f[new], np.r_[f[np.flatnonzero(new)[1:] - 1], f[-1]] + 1
+    return [(a, b) for a, b in zip(starts, ends) if b - a >= min_len]
+
+
+def _bridge_limit_runs(st, factor=2.0):
+    """Stage 4b: a finger chain that slid into its mirror branch (e.g. a thumb's IP at its limit and
+    its MCP short, which two markers fit almost as well) stays there by continuity until that branch
+    vanishes.  Each run of frames where one of a chain's joints sits at a limit and the chain fits
+    worse than ``factor`` × its median over the take (frames with all its markers used) is solved
+    again from the chain's joints interpolated linearly between the frames around the run, with the
+    temporal prior about that start (it holds the frames whose chain is under-determined); kept where
+    the run's cost is lower than before."""
+    for rows, joints, _ in _chains(st):
+        used = st.used[:, rows]
+        full = used.all(axis=1)
+        if not full.any():
+            continue
+        chain = np.sum(st.res[:, rows] ** 2 * used, axis=1)
+        typical = np.median(chain[full])
+        for a, b in _limit_runs(st, joints):
+            inside = full[a:b]
+            if inside.any() and chain[a:b][inside].mean() > factor * typical:
+                _bridge_run(st, np.arange(a, b), joints)
+
+
+def _bridge_run(st, f, joints):
+    """Re-solve the frames f (a run) from ``joints`` interpolated between the frames around it."""
+    before, after = (f[0] - 1 if f[0] > 0 else f[-1] + 1), (f[-1] + 1 if f[-1] + 1 < st.T else f[0] - 1)
+    if not 0 <= before < st.T or not 0 <= after < st.T:
+        return
+    w = ((f - before) / (after - before))[:, None] if after != before else np.zeros((len(f), 1))
+    start = st.theta[f].copy()
+    start[:, joints] = (1 - w) * st.theta[before, joints] + w * st.theta[after, joints]
+    target, used = st.target[f], st.used[f]
+    fit = _lm(
+        st.prob, target, used, _start(st.prob, target, used, start, st.root[f], ref=start, w2=st.opts["prior"] ** 2), 30
+    )
+    st.work += fit.work
+    was = {k: getattr(st, k)[f].copy() for k in _SAVED}
+    res = np.linalg.norm(fit.e, axis=-1)
+    if _span_cost(res, used, was) < _span_cost(was["res"], was["used"], was):
+        _store(st, f, fit)
+
+
 def _slides(jumps, gap=3):
     """The slides among the jump frames (sorted): runs of jumps at most ``gap`` frames apart, as their
     first and last frames (a solution that slides into the other minimum over several frames is swept
@@ -926,11 +982,6 @@ def _dtd(band, th):
     return y
 
 
-def _roughness(th, band):
-    """θᵀ DᵀD θ: the sum of squared second differences inside the spans."""
-    return float(np.sum(th * _dtd(band, th)))
-
-
 def _rough_spans(st, tol, margin=32):
     """Contiguous spans ``[(a, b)]`` of frames around those where a chain's own joint accelerates by
     more than ``tol`` rad per frame² and 5 × its median (a flip, a wandering fit; not the steady
@@ -972,9 +1023,12 @@ def _smooth(st, mu, tol, passes=2):
 
 def _smooth_span(st, f, lengths, mu, passes, free):
     """:func:`_smooth` on the frames f: consecutive spans of the given lengths, solved together (no
-    coupling across their ends); frames where ``free`` is False stay as they are (the span's
-    neighbours, so that its ends join them smoothly).  Chains share no markers, so all step at once."""
+    coupling across their ends) and each chain's step kept span by span where it lowers that span's
+    cost (one span's flip is not held back by another span the step does not help); frames where
+    ``free`` is False stay as they are (the span's neighbours, so that its ends join them smoothly).
+    Chains share no markers, so all step at once."""
     band = _second_difference(lengths)
+    seg = np.repeat(np.arange(len(lengths)), lengths)
     lo, hi = st.prob.model.limits.T
     chains = _chains(st)
     tg, used, root = st.target[f], st.used[f], st.root[f]
@@ -984,15 +1038,15 @@ def _smooth_span(st, f, lengths, mu, passes, free):
         trial = theta.copy()
         old = []
         for rows, joints, mask in chains:
-            delta, c_old = _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band, free)
+            delta = _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band, free)
             trial[:, joints] = np.clip(theta[:, joints] + delta, lo[joints], hi[joints])
-            old.append(c_old)
+            old.append(_chain_costs(e, rows, theta[:, joints], band, seg, mu))
         en = _evaluate(st.prob, tg, used, trial, root)[3]
         changed = False
         for (rows, joints, _), c_old in zip(chains, old):
-            c_new = np.sum(en[:, rows] ** 2) + mu * _roughness(trial[:, joints], band)
-            if c_new < c_old:
-                theta[:, joints] = trial[:, joints]
+            better = (_chain_costs(en, rows, trial[:, joints], band, seg, mu) < c_old)[seg]
+            if better.any():
+                theta[np.ix_(better, joints)] = trial[np.ix_(better, joints)]
                 changed = True
         st.theta[f[free]] = theta[free]
         if not changed:
@@ -1000,9 +1054,17 @@ def _smooth_span(st, f, lengths, mu, passes, free):
         x, P, A, e, _ = _evaluate(st.prob, tg, used, theta, root)
 
 
+def _chain_costs(e, rows, th, band, seg, mu):
+    """Per span (S,): one chain's smoothing cost ``Σ_t |e_t|² + μ Σ_t |Δ²θ_t|²`` over its markers
+    ``rows`` of the residuals e (T, m, 3) and its joints' angles th (T, q); seg (T,) each frame's
+    span (DᵀD has no coupling across span ends, so θᵀ DᵀD θ splits frame by frame into spans)."""
+    per_frame = np.sum(e[:, rows] ** 2, axis=(1, 2)) + mu * np.sum(th * _dtd(band, th), axis=1)
+    return np.bincount(seg, per_frame, minlength=seg[-1] + 1)
+
+
 def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band, free):
-    """The smoothing Gauss–Newton step δ (T, q) of one chain and its current cost; δ = 0 on the frames
-    that are not ``free`` (their rows of the normal equations are replaced by δ_t = 0)."""
+    """The smoothing Gauss–Newton step δ (T, q) of one chain; δ = 0 on the frames that are not
+    ``free`` (their rows of the normal equations are replaced by δ_t = 0)."""
     from scipy.linalg import solveh_banded
 
     T, q = len(theta), len(joints)
@@ -1025,8 +1087,7 @@ def _chain_step(theta, used, x, P, A, e, rows, joints, mask, mu, band, free):
         ab[2 * q - k, k:][pinned[:-k]] = 0.0
     ab[2 * q] += np.where(pinned, 1.0, 1e-12)
     g = np.where(pinned.reshape(T, q), 0.0, g)
-    delta = solveh_banded(ab, g.reshape(-1), check_finite=False).reshape(T, q)
-    return delta, float(np.sum(er**2) + mu * np.sum(th * grad))
+    return solveh_banded(ab, g.reshape(-1), check_finite=False).reshape(T, q)
 
 
 def undetermined_issue(names):
@@ -1208,6 +1269,7 @@ def solve_ik(
     _sweep(st, np.arange(len(st.starts)))
     _seams(st)
     _repair_slides(st, seam_tol)
+    _bridge_limit_runs(st)
     _drop_chains(st)
     _fill_gaps(st)
     _smooth(st, smooth, smooth_tol)

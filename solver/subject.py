@@ -566,25 +566,28 @@ class _Normal:
     live: np.ndarray
     tie: np.ndarray
 
-    def solves(self, lam=0.0, exact=False, tied=False):
-        """The per-frame solves X = (Hpp + λ diag)⁻¹ [Hps | gp] (F, p, S + 1), with ``tied`` the
-        temporal prior's diagonal in the blocks.  The steps add 1e-12 to the diagonals (a safeguard);
-        ``exact`` solves by pseudo-inverse instead (rcond 1e-12), so that a pose direction the
-        markers do not tell drops out rather than being regularised."""
-        Hpp = self.Hpp + (self.tie[:, :, None] * np.eye(self.Hpp.shape[1]) if tied else 0.0)
+    def reduced(self, lam=0.0, exact=False):
+        """The Schur complement on the shared block with LM damping λ on every diagonal: (S, S), and
+        the per-frame solves X (F, p, S + 1) it came from, the pose blocks without the temporal prior.
+        The steps add 1e-12 to the pose blocks' diagonals (a safeguard); ``exact`` solves them by
+        pseudo-inverse instead (rcond 1e-12), so that a pose direction the markers do not tell drops
+        out rather than being regularised."""
+        Hpp = self.Hpp.copy()
         diag = np.einsum("fii->fi", Hpp)
         diag += lam * diag + (0.0 if exact else 1e-12)
-        rhs = np.concatenate([self.Hps, self.gp[..., None]], axis=2)
-        return np.linalg.pinv(Hpp, rcond=1e-12, hermitian=True) @ rhs if exact else np.linalg.solve(Hpp, rhs)
-
-    def reduced(self, lam=0.0, exact=False):
-        """The Schur complement on the shared block with LM damping λ on every diagonal (S, S), the
-        pose blocks without the temporal prior, and the solves X of :meth:`solves` it came from."""
-        X = self.solves(lam, exact)
         Hss = self.Hss.copy()
         Hss[np.diag_indices(len(Hss))] *= 1 + lam
+        rhs = np.concatenate([self.Hps, self.gp[..., None]], axis=2)
+        X = np.linalg.pinv(Hpp, rcond=1e-12, hermitian=True) @ rhs if exact else np.linalg.solve(Hpp, rhs)
         S = Hss.shape[0]
         return Hss - self.Hps.reshape(-1, S).T @ X[..., :S].reshape(-1, S), X
+
+    def tied(self, lam=0.0):
+        """The pose blocks with the temporal prior's diagonal and LM damping λ: (F, p, p)."""
+        Hpp = self.Hpp + self.tie[:, :, None] * np.eye(self.Hpp.shape[1])
+        diag = np.einsum("fii->fi", Hpp)
+        diag += lam * diag + 1e-12
+        return Hpp
 
 
 def _normal_equations(st):
@@ -639,10 +642,10 @@ def _ba_step(st, lam):
     lengths = _lengths(model, st.joints)
     ne = _normal_equations(st)
     schur, _ = ne.reduced(lam)
-    X = ne.solves(lam, tied=True)
-    S = schur.shape[0]
-    ds = np.linalg.solve(schur, ne.gs - np.einsum("fpi,fp->i", ne.Hps, X[..., S]))
-    dp = X[..., S] - X[..., :S] @ ds
+    Hpp = ne.tied(lam)
+    xg = np.linalg.solve(Hpp, ne.gp[..., None])[..., 0]
+    ds = np.linalg.solve(schur, ne.gs - np.einsum("fpi,fp->i", ne.Hps, xg))
+    dp = xg - np.linalg.solve(Hpp, (ne.Hps @ ds)[..., None])[..., 0]
     offsets = st.offsets + ds[: 3 * m].reshape(m, 3)
     new_len = np.maximum(lengths + ds[3 * m :], 0.2 * st.prior_len)
     lo, hi = model.limits.T

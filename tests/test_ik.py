@@ -278,3 +278,43 @@ def test_a_marker_dropped_around_a_short_run_is_dropped_in_it_too():
     assert np.array_equal(got, want)
     assert got.sum() > dropped.sum()  # the rule did bridge some runs here
     assert np.array_equal(_bridge_drops(dropped, seen, 0), dropped)
+
+
+def test_limit_runs_are_the_runs_of_frames_with_a_joint_at_its_limit():
+    """solver.ik._limit_runs against the runs read off by hand: runs at most 2 frames apart join, runs
+    shorter than 3 frames drop, either limit counts, a joint of another chain does not."""
+    from types import SimpleNamespace
+
+    from solver import ik as IK
+
+    model = solver.default_hand()
+    j, other = model.index("thumb_distal.flex"), model.index("index_middle.flex")
+    lo, hi = model.limits[j]
+    theta = np.tile(np.mean(model.limits, axis=1), (40, 1))
+    theta[[3, 4, 5, 8, 9], j] = hi  # 3-5 and 8-9: 2 frames apart, one run 3..10
+    theta[[20, 21], j] = lo  # too short
+    theta[30:34, j] = lo  # 30..34
+    theta[12:20, other] = model.limits[other, 0]  # another chain's joint
+    st = SimpleNamespace(prob=SimpleNamespace(model=model), theta=theta)
+    assert IK._limit_runs(st, np.array([j])) == [(3, 10), (30, 34)]
+
+
+def test_chain_costs_split_the_smoothing_cost_by_span():
+    """solver.ik._chain_costs (a chain's smoothing cost span by span, by which the smoothing pass keeps
+    its step) against the cost written densely: each span's squared residuals plus μ |D θ|² with D
+    that span's own second-difference matrix."""
+    from solver import ik as IK
+
+    rng = np.random.default_rng(3)
+    lengths, mu, rows = [6, 9, 5], 0.3, [1, 3]
+    T = sum(lengths)
+    e, th = rng.normal(size=(T, 5, 3)), rng.normal(size=(T, 2))
+    seg = np.repeat(np.arange(len(lengths)), lengths)
+    got = IK._chain_costs(e, rows, th, IK._second_difference(lengths), seg, mu)
+    want, start = [], 0
+    for n in lengths:
+        D = np.diff(np.eye(n), 2, axis=0)  # (n − 2, n): θ_{t−1} − 2θ_t + θ_{t+1}
+        part = slice(start, start + n)
+        want.append(np.sum(e[part][:, rows] ** 2) + mu * np.sum((D @ th[part]) ** 2))
+        start += n
+    np.testing.assert_allclose(got, want, rtol=1e-12)

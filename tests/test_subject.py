@@ -21,9 +21,11 @@ from support.glove_subjects import FRAMES, SWAP, determined, glove_take, jumps, 
 # held-out family (seeds 100-123): 107 ended with the thumb metacarpal 28 % long until told lengths far
 # from their share of the hand were restarted there, 115 with an index phalanx 4.2 % short until the
 # fit's outlier floor came down from 5 mm to 2 mm (two frames of the swap, bent to 3.2 mm, had stayed);
-# 121 with a ring phalanx 3.7 % long until the fitted poses were tied in time (subject._gap_weights).
+# 121 with a ring phalanx 3.7 % long until the fitted poses were tied in time (subject._gap_weights);
+# 208 (of a second held-out family, seeds 200-223) with the thumb in its mirror branch for 28 frames and
+# a 54° step out of it, until IK re-solved such runs from their ends (ik._bridge_limit_runs).
 WIDER = (0.16, 0.17, 0.18, 0.19, 0.20, 0.21, 0.22, 0.16, 0.19, 0.22)
-HELD_OUT = [(0.168, 107), (0.164, 115), (0.207, 121)]
+HELD_OUT = [(0.168, 107), (0.164, 115), (0.207, 121), (0.193, 208)]
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + HELD_OUT
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
 # The thumb's two markers (proximal and distal phalanx) leave its MCP free to slide along the chain (the
@@ -31,8 +33,8 @@ SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + 
 # bundle adjustment continued from the fit ends at −4.2 % with a lower total cost than one started
 # from the truth (−1.3 %), by about 2 σ² of the 0.2 mm noise (8.9292e-4 against 8.9300e-4 m²).
 UNMET = {
-    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 5.5 % short, the metacarpal 3.2 % long",
-    ("lengths", 0.16, 5): "thumb proximal phalanx fitted 3.7 % long (within 3 % before the poses were tied in time)",
+    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 5.7 % short, the metacarpal long",
+    ("lengths", 0.16, 5): "thumb proximal phalanx fitted 3.6 % long (within 3 % before the poses were tied in time)",
 }
 
 
