@@ -1007,7 +1007,7 @@ def _smooth(st, mu, tol, passes=2):
     """Temporal smoothing (forward–backward in one solve) of each finger's own joints over the spans
     of :func:`_rough_spans`: per chain, a Gauss–Newton step of ``Σ_t |e_t(θ_t)|² + μ Σ_t |θ_{t+1} −
     2θ_t + θ_{t−1}|²`` over the span's frames at once (block-banded normal equations ``(JᵀJ)_t + μ
-    DᵀD``), kept per chain where it lowers that cost.  It carries solutions through frames where a
+    DᵀD``), kept per chain and span where it lowers that cost.  It carries solutions through frames where a
     finger's markers leave its joints ill-determined (gaps, near-singular postures) from the frames
     on both sides, and removes jitter and short flips between nearly equal fits."""
     if mu <= 0:

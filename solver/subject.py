@@ -79,15 +79,16 @@ class SubjectFit:
 
 @dataclass
 class _Subject:
-    """The fit's state: names (m,), links (m,), targets (F, m, 3) and used observations (F, m) of the
-    chosen frames, the current model (its length joints (L,), directions u (L, 3), prior lengths
-    (L,)), offsets (m, 3) and their prior, poses theta (F, n), root (F, 4, 4), issues."""
+    """The fit's state: names (m,), links (m,), the capture's times (T,) (s), targets (F, m, 3) and
+    used observations (F, m) of the chosen frames, the current model (its length joints (L,),
+    directions u (L, 3), prior lengths (L,)), offsets (m, 3) and their prior, poses theta (F, n),
+    root (F, 4, 4), issues."""
 
     source: str
     names: tuple
     links: np.ndarray
     all_target: np.ndarray
-    rate: float
+    times: np.ndarray
     frames: np.ndarray = None
     target: np.ndarray = None
     seen: np.ndarray = None
@@ -125,7 +126,8 @@ def _setup(capture, assignment, model):
     target = capture.markers[:, [cap_names.index(n) for n in names]]
     known = getattr(assignment, "places", None) or {}
     places = np.array([known.get(n, (np.nan,) * 3) for n in names], float).reshape(-1, 3)
-    return _Subject(capture.source, names, np.array(links, np.int64), target, float(capture.rate), places=places)
+    times = np.asarray(capture.times, float)
+    return _Subject(capture.source, names, np.array(links, np.int64), target, times, places=places)
 
 
 def _choose_frames(st, frames, n_frames):
@@ -494,7 +496,7 @@ def _gap_weights(st):
     little phalanges −3.9 and −4.1 %.  On those 24 (benchmarks/glove_family.py, 0.2 mm) lengths were
     within 3 % on 16 without the prior, 15 / 19 / 21 / 17 at q = 2 / 3 / 6 / 12; the ring and little
     phalanges' mean error +1.0 / +1.3 % without, +0.6 / +0.5 % at 6, where only thumbs missed."""
-    dt = np.diff(st.frames) / st.rate
+    dt = np.diff(st.times[st.frames])
     used = st.seen.any(axis=1)
     tied = (dt <= _TIME_GAP + 1e-12) & used[1:] & used[:-1]
     return np.where(tied, (_NOISE / _TIME_Q) ** 2 / dt, 0.0)

@@ -231,17 +231,20 @@ def test_each_frames_share_of_the_temporal_prior_has_the_priors_gradient():
     """subject._time_pull (each frame's ``w2_f |θ_f − ref_f|²`` with its neighbours held, which the
     fit's per-frame pose solves use) against central differences of the whole prior
     subject._time_cost: the gradient in every frame's θ_f must be ``2 w2_f (θ_f − ref_f)``.  Frames at
-    irregular gaps, one gap beyond _TIME_GAP (untied) and one frame with no marker used (untied)."""
+    irregular gaps, one gap beyond _TIME_GAP and one across a jump of the capture's clock (untied),
+    and one frame with no marker used (untied)."""
     from solver import subject as S
 
     rng = np.random.default_rng(4)
     frames = np.array([0, 1, 3, 4, 6, 30, 31, 33, 34, 35])
     seen = np.ones((len(frames), 4), bool)
     seen[7] = False
-    st = S._Subject("test", (), np.zeros(0, np.int64), None, 100.0, frames=frames, seen=seen)
+    times = np.arange(40) / 100.0
+    times[31:] += 1.0  # the capture's clock jumps between frames 30 and 31: they are far apart in time
+    st = S._Subject("test", (), np.zeros(0, np.int64), None, times, frames=frames, seen=seen)
     theta = rng.normal(size=(len(frames), 5))
     a = S._gap_weights(st)
-    assert (a[[4, 6, 7]] == 0).all() and (a[[0, 1, 2, 3, 5, 8]] > 0).all()
+    assert (a[[4, 5, 6, 7]] == 0).all() and (a[[0, 1, 2, 3, 8]] > 0).all()
     ref, w2 = S._time_pull(st, theta)
     numeric = np.zeros_like(theta)
     for f, j in np.ndindex(*theta.shape):
@@ -250,6 +253,32 @@ def test_each_frames_share_of_the_temporal_prior_has_the_priors_gradient():
         numeric[f, j] = (S._time_cost(st, theta + d) - S._time_cost(st, theta - d)) / 2e-6
     np.testing.assert_allclose(2 * w2[:, None] * (theta - ref), numeric, rtol=1e-6, atol=1e-9 * w2.max())
     assert w2[7] == 0 and np.array_equal(ref[7], theta[7])
+
+
+def test_pose_gradient_of_the_normal_equations_is_the_total_costs():
+    """subject._normal_equations' pose right-hand side gp (Jᵀe with the temporal prior's pull, the
+    Gauss–Newton convention H δ = gp) against −½ × central differences of subject._total_cost in each
+    free, tied joint angle, on 40 consecutive fitted frames (all tied by the temporal prior)."""
+    from solver import subject as S
+
+    cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=400)
+    st = S._fit_state(
+        cap, solver.marker_protocol("glove", cap.marker_names), solver.default_hand(), range(100, 140), 0, 4
+    )
+    assert (S._gap_weights(st) > 0).sum() >= 20  # most neighbours tied (a few frames are left out)
+    ne = S._normal_equations(st)
+    lengths = S._lengths(st.model, st.joints)
+    rng = np.random.default_rng(0)
+    f_idx, j_idx = np.nonzero(ne.tie[:, 6:] > 0)
+    picks = rng.choice(len(f_idx), 25, replace=False)
+    for f, j in zip(f_idx[picks], j_idx[picks]):
+        costs = []
+        for h in (1e-6, -1e-6):
+            theta = st.theta.copy()
+            theta[f, j] += h
+            costs.append(S._total_cost(st, st.model, st.offsets, theta, st.root, lengths)[0])
+        numeric = -(costs[0] - costs[1]) / 2e-6 / 2
+        assert ne.gp[f, 6 + j] == pytest.approx(numeric, rel=1e-4, abs=1e-12), (f, st.model.names[j])
 
 
 def test_length_sd_is_the_posterior_of_a_dense_finite_difference_hessian():
