@@ -248,12 +248,7 @@ class _Fit:
     P: np.ndarray = None
     A: np.ndarray = None
     ref: np.ndarray = None
-    w2: float | np.ndarray = 0.0  # the prior's weight, one or per frame (B,)
-
-
-def _prior_weight(fit, idx):
-    """The temporal prior's weight w2 at the frames idx of ``fit``: (K,), or the one for all."""
-    return fit.w2 if np.ndim(fit.w2) == 0 else fit.w2[idx]
+    w2: np.ndarray = None  # (B,) the temporal prior's weight per frame (with ref)
 
 
 def _hold_mask(prob, theta, diag, g):
@@ -295,9 +290,8 @@ class _System:
         diag = np.einsum("iik->ik", H)
         n = prob.model.n
         if fit.ref is not None:
-            w2 = _prior_weight(fit, idx)
-            g[6 : 6 + n] += w2 * (fit.ref[idx] - fit.theta[idx]).T
-            diag[6 : 6 + n] += w2
+            g[6 : 6 + n] += fit.w2[idx] * (fit.ref[idx] - fit.theta[idx]).T
+            diag[6 : 6 + n] += fit.w2[idx]
         unkeep = _hold_mask(prob, fit.theta[idx], diag, g)
         if unkeep[:-1].any():
             keep = ~unkeep
@@ -358,7 +352,7 @@ def _try_step(prob, target, seen, fit, f, delta, step, at):
     rt_new = twist_exp(delta[:, :6]) @ rt
     x_new, P_new, A_new, e_new, c_new = _evaluate(prob, target[f], seen[f], th_new, rt_new)
     if fit.ref is not None:
-        c_new += _prior_weight(fit, f) * np.sum((th_new - fit.ref[f]) ** 2, axis=1)
+        c_new += fit.w2[f] * np.sum((th_new - fit.ref[f]) ** 2, axis=1)
     ok = c_new < fit.cost[f]
     fg = f[ok]
     step[at[ok]] = np.maximum(
@@ -373,9 +367,10 @@ def _start(prob, target, seen, theta, root, lam0=1e-3, ref=None, w2=0.0):
     """A :class:`_Fit` at (theta, root) with its cost evaluated; ``ref`` (B, n), ``w2`` (one or (B,)):
     a prior ``w2 |θ − ref|²`` added to every frame's cost (the temporal prior of the sweep)."""
     x, P, A, e, cost = _evaluate(prob, target, seen, theta, root)
+    B = len(theta)
+    w2 = np.broadcast_to(np.asarray(w2, float), (B,))
     if ref is not None:
         cost = cost + w2 * np.sum((theta - ref) ** 2, axis=1)
-    B = len(theta)
     return _Fit(theta.copy(), root.copy(), cost, np.full(B, lam0), e, np.full(B, np.inf), x=x, P=P, A=A, ref=ref, w2=w2)
 
 
@@ -679,15 +674,14 @@ def _repair_slides(st, tol, passes=2):
 
 def _limit_runs(st, joints, gap=2, min_len=3):
     """Runs ``[a, b)`` of at least ``min_len`` frames in which one of ``joints`` sits at a limit (runs
-    at most ``gap`` frames apart joined)."""
+    at most ``gap`` frames apart joined, as :func:`_slides` joins jumps)."""
     lo, hi = st.prob.model.limits[joints].T
     th = st.theta[:, joints]
     f = np.flatnonzero(((th <= lo + 1e-6) | (th >= hi - 1e-6)).any(axis=1))
     if not len(f):
         return []
-    new = np.r_[True, np.diff(f) > gap + 1]
-    starts, ends = f[new], np.r_[f[np.flatnonzero(new)[1:] - 1], f[-1]] + 1
-    return [(a, b) for a, b in zip(starts, ends) if b - a >= min_len]
+    first, last = _slides(f, gap + 1)
+    return [(a, b + 1) for a, b in zip(first, last) if b + 1 - a >= min_len]
 
 
 def _bridge_limit_runs(st, factor=2.0):
@@ -713,10 +707,11 @@ def _bridge_limit_runs(st, factor=2.0):
 
 def _bridge_run(st, f, joints):
     """Re-solve the frames f (a run) from ``joints`` interpolated between the frames around it."""
-    before, after = (f[0] - 1 if f[0] > 0 else f[-1] + 1), (f[-1] + 1 if f[-1] + 1 < st.T else f[0] - 1)
-    if not 0 <= before < st.T or not 0 <= after < st.T:
+    around = [t for t in (f[0] - 1, f[-1] + 1) if 0 <= t < st.T]  # one at either end of the take
+    if not around:
         return
-    w = ((f - before) / (after - before))[:, None] if after != before else np.zeros((len(f), 1))
+    before, after = around[0], around[-1]
+    w = ((f - before) / (after - before))[:, None] if after > before else 0.0
     start = st.theta[f].copy()
     start[:, joints] = (1 - w) * st.theta[before, joints] + w * st.theta[after, joints]
     target, used = st.target[f], st.used[f]

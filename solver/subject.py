@@ -568,28 +568,25 @@ class _Normal:
     live: np.ndarray
     tie: np.ndarray
 
-    def reduced(self, lam=0.0, exact=False):
-        """The Schur complement on the shared block with LM damping λ on every diagonal: (S, S), and
-        the per-frame solves X (F, p, S + 1) it came from, the pose blocks without the temporal prior.
-        The steps add 1e-12 to the pose blocks' diagonals (a safeguard); ``exact`` solves them by
-        pseudo-inverse instead (rcond 1e-12), so that a pose direction the markers do not tell drops
-        out rather than being regularised."""
-        Hpp = self.Hpp.copy()
+    def blocks(self, lam=0.0, tied=False, eps=1e-12):
+        """The pose blocks (F, p, p), with the temporal prior's diagonal if ``tied``, LM damping λ and
+        ``eps`` on their diagonals (a safeguard)."""
+        Hpp = self.Hpp + (self.tie[:, :, None] * np.eye(self.Hpp.shape[1]) if tied else 0.0)
         diag = np.einsum("fii->fi", Hpp)
-        diag += lam * diag + (0.0 if exact else 1e-12)
+        diag += lam * diag + eps
+        return Hpp
+
+    def reduced(self, lam=0.0, exact=False):
+        """The Schur complement on the shared block with LM damping λ on every diagonal (S, S), the
+        pose blocks without the temporal prior.  ``exact`` solves the blocks by pseudo-inverse (rcond
+        1e-12, no safeguard), so that a pose direction the markers do not tell drops out rather than
+        being regularised."""
+        Hpp = self.blocks(lam, eps=0.0 if exact else 1e-12)
+        X = np.linalg.pinv(Hpp, rcond=1e-12, hermitian=True) @ self.Hps if exact else np.linalg.solve(Hpp, self.Hps)
         Hss = self.Hss.copy()
         Hss[np.diag_indices(len(Hss))] *= 1 + lam
-        rhs = np.concatenate([self.Hps, self.gp[..., None]], axis=2)
-        X = np.linalg.pinv(Hpp, rcond=1e-12, hermitian=True) @ rhs if exact else np.linalg.solve(Hpp, rhs)
         S = Hss.shape[0]
-        return Hss - self.Hps.reshape(-1, S).T @ X[..., :S].reshape(-1, S), X
-
-    def tied(self, lam=0.0):
-        """The pose blocks with the temporal prior's diagonal and LM damping λ: (F, p, p)."""
-        Hpp = self.Hpp + self.tie[:, :, None] * np.eye(self.Hpp.shape[1])
-        diag = np.einsum("fii->fi", Hpp)
-        diag += lam * diag + 1e-12
-        return Hpp
+        return Hss - self.Hps.reshape(-1, S).T @ X.reshape(-1, S)
 
 
 def _normal_equations(st):
@@ -643,8 +640,8 @@ def _ba_step(st, lam):
     model, m = st.model, len(st.names)
     lengths = _lengths(model, st.joints)
     ne = _normal_equations(st)
-    schur, _ = ne.reduced(lam)
-    Hpp = ne.tied(lam)
+    schur = ne.reduced(lam)
+    Hpp = ne.blocks(lam, tied=True)
     xg = np.linalg.solve(Hpp, ne.gp[..., None])[..., 0]
     ds = np.linalg.solve(schur, ne.gs - np.einsum("fpi,fp->i", ne.Hps, xg))
     dp = xg - np.linalg.solve(Hpp, (ne.Hps @ ds)[..., None])[..., 0]
@@ -668,7 +665,7 @@ def _length_sd(st):
     about _LEN_SIGMA, and through the prior's coupling widens the others')."""
     m = len(st.names)
     ne = _normal_equations(st)
-    schur, _ = ne.reduced(exact=True)
+    schur = ne.reduced(exact=True)
     var = np.diag(np.linalg.inv(schur)) * _NOISE**2
     return np.sqrt(var[3 * m :]) / _lengths(st.model, st.joints), ne.live[3 * m :]
 
