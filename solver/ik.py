@@ -405,8 +405,11 @@ class _State:
 
 def _predict(st, idx, prev, prev2):
     """Warm start of frames idx from prev, prev2 (earlier frames, already solved): θ and T extrapolated
-    linearly, ``T_pred = T1 T0⁻¹ T1``; joints that move no used marker in idx keep their value."""
-    obs = _observed(st, idx)
+    linearly, ``T_pred = T1 T0⁻¹ T1``; a joint keeps its value at prev where it moves no used marker
+    in idx, and where it is seen again at prev after prev2 did not see it (extrapolated from its
+    stale value there, a finger seen again after a gap started 30° towards its other branch and
+    stayed there for 60 frames)."""
+    obs = _observed(st, idx) & ~(_observed(st, prev) & ~_observed(st, prev2))
     th1, th0 = st.theta[prev], st.theta[prev2]
     theta = np.clip(np.where(obs, 2 * th1 - th0, th1), *st.prob.model.limits.T)
     theta[:, st.prob.held] = st.prob.rest[st.prob.held]

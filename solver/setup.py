@@ -151,10 +151,12 @@ def protocol_choices():
 
 
 def describe_subject(fit, protocol) -> str:
-    """One line of a subject fit's figures: hand length (mm), median RMS residual (mm), frames used."""
+    """One line of a subject fit's figures: hand length (mm), median RMS residual (mm), frames used, the
+    markers' noise estimated by the fit (mm a coordinate)."""
     return (
         f"subject's hand fitted ({protocol} protocol): hand length {fit.hand_length * 1e3:.0f} mm, "
-        f"residual median {float(np.median(fit.residual_mm)):.2f} mm over {len(fit.frames)} frames"
+        f"residual median {float(np.median(fit.residual_mm)):.2f} mm over {len(fit.frames)} frames, "
+        f"marker noise {fit.noise_mm:.2f} mm"
         + ("" if fit.success else " (poor fit: check the protocol and the labels)")
     )
 

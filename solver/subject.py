@@ -19,7 +19,7 @@ A joint at a limit that the gradient pushes outwards is held for the step (a cli
 
 The offsets' prior o_k⁰: where the assignment gives a marker a nominal place (a protocol's
 :class:`~solver.protocols.Assignment` ``.places``, scaled with the hand), there, with
-``w_o = _NOISE / PLACE_SIGMA`` (a Gaussian prior of 3 mm against 0.3 mm of residual); that pins the
+``w_o = σ / PLACE_SIGMA`` (a Gaussian prior of 3 mm; σ the data's noise); that pins the
 palm's rotation about the flexion axis, which otherwise trades with every MCP flexion.  Finger
 markers: mid-bone on the dorsal midline, 2 mm above the skin (their height fixes the gauge of a
 single marker turning about its joint's axis).
@@ -27,10 +27,15 @@ single marker turning about its joint's axis).
 Stages: choose frames → palm frame and hand scale (rigid palm markers, sphere fits of the markers on
 the first phalanges about their MCP joints, a similarity fit to the model's MCP joints; with nominal
 places, the palm frame is their rigid fit) → initial offsets and poses → bundle adjustment (placed
-markers held 30 × stiffer at first) → outlier observations dropped → bundle adjustment again → the
-two lengths determined worst started again each side, and any length far from its share of the hand
-at its share (:func:`_restart_weak_lengths`; the lowest cost kept) → up to ``n_frames`` frames
-(:func:`_extend`).
+markers held 30 × stiffer at first) → outlier observations dropped → the data's noise σ estimated
+from the residuals and every prior weighed against it (:func:`_noise_level`) → bundle adjustment
+again → the two lengths determined worst started again each side, and any length far from its share
+of the hand at its share (:func:`_restart_weak_lengths`; the lowest cost kept) → up to ``n_frames``
+frames (:func:`_extend`; σ estimated again).
+
+Every prior is a Gaussian with its standard deviation in its own units (mm, radians/√s, a fraction
+of a length); its weight in the cost is σ / sd.  With σ fixed instead (0.3 mm, the start's value),
+priors held 0.2 mm data 2.25 × too firmly and 1 mm data 11 × too loosely.
 """
 
 from __future__ import annotations
@@ -56,13 +61,18 @@ from .spatial import (
 
 __all__ = ["SubjectFit", "fit_subject"]
 
+_NOISE = 3e-4  # m: the noise the priors are weighed against until the fit has estimated it (_noise_level)
+
 
 @dataclass
 class SubjectFit:
     """model (HandModel with the fitted lengths), marker_set (MarkerSet with the fitted offsets),
     residual_mm (F,) RMS per fitted frame, frames (F,) the frames used, theta (F, n), root (F, 4, 4)
     there, hand_length (m, wrist crease to middle fingertip, scaled from the fitted middle finger),
-    lengths {joint name: ℓ_c (m)}, issues, success, message."""
+    lengths {joint name: ℓ_c (m)}, length_sd {joint name: relative standard deviation of ℓ_c} (the
+    Laplace approximation at ``noise_mm``; NaN where no marker tells the length), noise_mm (the data's
+    noise per coordinate estimated from the residuals, the priors' yardstick), issues, success,
+    message."""
 
     model: HandModel
     marker_set: MarkerSet
@@ -72,6 +82,8 @@ class SubjectFit:
     root: np.ndarray
     hand_length: float
     lengths: dict
+    length_sd: dict = field(default_factory=dict)
+    noise_mm: float = float("nan")
     issues: list = field(default_factory=list)
     success: bool = True
     message: str = ""
@@ -81,8 +93,9 @@ class SubjectFit:
 class _Subject:
     """The fit's state: names (m,), links (m,), the capture's times (T,) (s), targets (F, m, 3) and
     used observations (F, m) of the chosen frames, the current model (its length joints (L,),
-    directions u (L, 3), prior lengths (L,)), offsets (m, 3) and their prior, poses theta (F, n),
-    root (F, 4, 4), issues."""
+    directions u (L, 3), prior lengths (L,)), offsets (m, 3) and their prior (weights w_off (m, 3) in
+    units of ``noise``), poses theta (F, n), root (F, 4, 4), the data's noise σ per coordinate (m)
+    that every prior is weighed against (:func:`_set_noise`), issues."""
 
     source: str
     names: tuple
@@ -104,6 +117,7 @@ class _Subject:
     held: np.ndarray = None
     prob_groups: list = None
     places: np.ndarray = None
+    noise: float = _NOISE
     issues: list = field(default_factory=list)
 
 
@@ -335,23 +349,23 @@ def _initial_palm(st, model):
 
 def _initial_offsets(st, offsets):
     """Finger markers start at half their bone's length on its dorsal midline, ``_HEIGHT`` above the
-    skin; that is also their prior (weights ``_W_ALONG``, ``_W_SIDE``, ``_W_UP`` per axis of the link
+    skin; that is also their prior (standard deviations ``_SD_FINGER`` along, across and up the link
     frame).  A single marker on a bone is otherwise free to turn about the joint's axis with the
     joint angle absorbing it (the joint's zero is not in the data): the prior on the marker's height
-    and side fixes that gauge.  Palm markers: a weak isotropic prior (``_W_OFF``) at their start.  A
-    marker with a nominal place (``st.places``, scaled by the hand scale): prior there, weight
-    ``_NOISE / PLACE_SIGMA`` (the Gaussian prior of standard deviation PLACE_SIGMA, in units of the
-    data's residual)."""
-    st.w_off = np.full(offsets.shape, _W_OFF)
+    and side fixes that gauge.  Palm markers: a weak isotropic prior (sd ``_SD_PALM``) at their start.
+    A marker with a nominal place (``st.places``, scaled by the hand scale): prior there, sd
+    PLACE_SIGMA.  Weights w_off = st.noise / sd (the cost's units, see :func:`_set_noise`)."""
+    sd = np.full(offsets.shape, _SD_PALM)
     for k in np.flatnonzero(np.isnan(offsets[:, 0])):
         link = st.links[k]
         offsets[k] = (0.5 * _bone_length(st.model, link), 0.0, _link_radius(st.model, link) + _HEIGHT)
-        st.w_off[k] = (_W_ALONG, _W_SIDE, _W_UP)
+        sd[k] = _SD_FINGER
     st.offsets = offsets
     st.prior_off = offsets.copy()
     placed = ~np.isnan(st.places[:, 0])
     st.prior_off[placed] = st.places[placed] * _hand_scale(st.model)
-    st.w_off[placed] = _NOISE / PLACE_SIGMA
+    sd[placed] = PLACE_SIGMA
+    st.w_off = st.noise / sd
     st.joints, st.u, st.prior_len = length_joints(st.model)
 
 
@@ -442,17 +456,15 @@ def _reseed(st):
 
 
 _LEN_SIGMA = 0.06  # the proportion prior's relative standard deviation (see _length_prior)
-_W_OFF = 0.02  # prior weight on palm marker offsets: 1 cm away from the start costs like 0.2 mm
-_W_ALONG, _W_SIDE, _W_UP = 0.01, 0.1, 0.15  # finger markers: ~0.3 mm noise per 30 / 3 / 2 mm off the midline
+_SD_PALM = 0.015  # m: a palm marker without a nominal place, about its start
+_SD_FINGER = (0.03, 0.003, 0.002)  # m: a finger marker along, across and up its link frame, about mid-bone
 _HEIGHT = 0.002  # a finger marker's centre above the skin (m)
-_NOISE = 3e-4  # m: the data's residual per coordinate the priors are weighed against (noise + model error)
 _POSE_ITERS = 3  # per-frame pose iterations after each bundle-adjustment step
-_W_LEN = _NOISE / _LEN_SIGMA
 
 
 def _length_prior(st, lengths):
     """The proportion prior's residuals r (L,) and Jacobian ∂r/∂ℓ (L, L): ``r = w_ℓ (ρ − ρ̄)`` with
-    ``ρ_c = log(ℓ_c / ℓ_c⁰)`` and ρ̄ their mean, ``w_ℓ = _NOISE / _LEN_SIGMA``; cost ``|r|²``.
+    ``ρ_c = log(ℓ_c / ℓ_c⁰)`` and ρ̄ their mean, ``w_ℓ = σ / _LEN_SIGMA`` (σ = st.noise); cost ``|r|²``.
 
     A Gaussian prior of relative sd _LEN_SIGMA on each segment's share of the hand, not on its
     length: ρ̄ is the (free) log hand scale, so the prior leaves the size to the data and pulls only
@@ -463,9 +475,9 @@ def _length_prior(st, lengths):
     in proportion to the fitted hand, not to the hand scale guessed at the start.  (The former prior,
     ``((ℓ − ℓ⁰) / ℓ⁰)²`` about the start's scaled model with sd 3 %, pulled a segment 10 % off the
     proportions to 4-7 % off on the 0.16 m test subject.)"""
-    n = len(lengths)
+    n, w = len(lengths), st.noise / _LEN_SIGMA
     centre = np.eye(n) - 1.0 / n
-    return _off_share(st, lengths, _W_LEN), _W_LEN * centre / lengths[None, :]
+    return _off_share(st, lengths, w), w * centre / lengths[None, :]
 
 
 def _off_share(st, lengths, w=1.0):
@@ -480,11 +492,11 @@ _TIME_GAP = 0.05  # s: fitted frames further apart than this are not tied
 
 
 def _gap_weights(st):
-    """(F − 1,) the temporal prior's weight a_g = (_NOISE / _TIME_Q)² / Δt_g between consecutive
+    """(F − 1,) the temporal prior's weight a_g = (σ / _TIME_Q)² / Δt_g (σ = st.noise) between consecutive
     fitted frames g, g + 1 that lie Δt_g ≤ _TIME_GAP apart and both have a marker used (else 0).
 
     The prior is a Gaussian random walk of the joint angles, ``θ_{g+1} − θ_g ~ N(0, q² Δt_g)``, in the
-    cost's units (the data weighed as _NOISE per coordinate): ``Σ_g a_g |θ_{g+1} − θ_g|²``.  Each
+    cost's units (the data weighed as σ per coordinate): ``Σ_g a_g |θ_{g+1} − θ_g|²``.  Each
     frame's pose is otherwise a set of unknowns of its own, and where the markers tell it weakly (a
     thumb's MCP against its IP flexion, two markers on a planar chain of three joints) it follows the
     noise by ±6-10° (5-95 %) where the truth moves smoothly; the lengths then drift with the noise's
@@ -499,7 +511,7 @@ def _gap_weights(st):
     dt = np.diff(st.times[st.frames])
     used = st.seen.any(axis=1)
     tied = (dt <= _TIME_GAP + 1e-12) & used[1:] & used[:-1]
-    return np.where(tied, (_NOISE / _TIME_Q) ** 2 / dt, 0.0)
+    return np.where(tied, (st.noise / _TIME_Q) ** 2 / dt, 0.0)
 
 
 def _time_cost(st, theta):
@@ -556,9 +568,9 @@ class _Normal:
     damping): per-frame pose blocks Hpp (F, p, p) of the data with the held columns' diagonals 1
     (their rows and columns zero), Hps (F, p, S), the shared block Hss (S, S) (S = 3m offsets + L
     lengths), gradients gp (F, p) (with the temporal prior's) and gs (S,) (the step's right-hand
-    sides), the live shared columns (S,) bool (those some seen marker depends on), and tie (F, p)
-    the diagonal each frame's share of the temporal prior adds to its pose block (:func:`_time_pull`;
-    not in Hpp, see :func:`_ba_step`)."""
+    sides), the live shared columns (S,) bool (those some seen marker depends on), tie (F, p) the
+    diagonal each frame's share of the temporal prior adds to its pose block (:func:`_time_pull`;
+    not in Hpp, see :func:`_ba_step`) and hold (F, p) bool, the pose columns held."""
 
     Hpp: np.ndarray
     Hps: np.ndarray
@@ -567,6 +579,7 @@ class _Normal:
     gs: np.ndarray
     live: np.ndarray
     tie: np.ndarray
+    hold: np.ndarray
 
     def blocks(self, lam=0.0, tied=False, eps=1e-12):
         """The pose blocks (F, p, p), with the temporal prior's diagonal if ``tied``, LM damping λ and
@@ -624,7 +637,7 @@ def _normal_equations(st):
     gs = np.einsum("fri,fr->i", Js, e)
     gs[: 3 * m] += (st.w_off**2 * (st.prior_off - st.offsets)).reshape(-1)
     gs[3 * m :] -= J_len.T @ r_len
-    return _Normal(Hpp, np.swapaxes(Jp, 1, 2) @ Js, Hss, gp, gs, live, tie)
+    return _Normal(Hpp, np.swapaxes(Jp, 1, 2) @ Js, Hss, gp, gs, live, tie, hold)
 
 
 def _ba_step(st, lam):
@@ -658,16 +671,42 @@ def _ba_step(st, lam):
 
 
 def _length_sd(st):
-    """Each fitted length's relative standard deviation sqrt(diag(Schur⁻¹)) _NOISE / ℓ (L,), and whether
+    """Each fitted length's relative standard deviation sqrt(diag(Schur⁻¹)) σ / ℓ (L,), and whether
     some seen marker depends on it (L,) bool: the Laplace approximation of the posterior (the cost is
-    the data's weighed as _NOISE per coordinate plus the priors), over the shared block's Schur
+    the data's weighed as σ = st.noise per coordinate plus the priors), over the shared block's Schur
     complement of :func:`_normal_equations` (a length no marker tells keeps the proportion prior's sd,
     about _LEN_SIGMA, and through the prior's coupling widens the others')."""
     m = len(st.names)
     ne = _normal_equations(st)
     schur = ne.reduced(exact=True)
-    var = np.diag(np.linalg.inv(schur)) * _NOISE**2
+    var = np.diag(np.linalg.inv(schur)) * st.noise**2
     return np.sqrt(var[3 * m :]) / _lengths(st.model, st.joints), ne.live[3 * m :]
+
+
+_NOISE_FLOOR = 2e-5  # m: the least noise the priors are weighed against (the best optical systems, ~20 µm)
+
+
+def _noise_level(st):
+    """σ̂ (m), the data's noise per coordinate from the residuals: ``σ̂² = SSR / (n − ν)`` with n the
+    seen coordinates and ν the fit's effective number of parameters, the trace of its hat matrix:
+    per frame ``tr((H_f + D_f)⁻¹ H_f)`` over the pose block H_f of :func:`_normal_equations` and the
+    temporal prior's share D_f, plus the shared columns some marker depends on.  A glove frame's ~23
+    pose unknowns take most of its 39 coordinates' freedom: the plain RMS residual understates σ by
+    about 40 %.  At least _NOISE_FLOOR."""
+    ne = _normal_equations(st)
+    data = ne.Hpp * ~(ne.hold[:, :, None] | ne.hold[:, None, :])  # without the held columns' unit diagonal
+    dof = np.einsum("fii->", np.linalg.solve(ne.blocks(tied=True), data)) + ne.live.sum()
+    _, per, _ = _total_cost(st, st.model, st.offsets, st.theta, st.root, _lengths(st.model, st.joints))
+    n = 3 * st.seen.sum()
+    return max(float(np.sqrt(per.sum() / max(n - dof, 1.0))), _NOISE_FLOOR)
+
+
+def _set_noise(st, sigma):
+    """Weigh every prior against the data's noise σ (m): each keeps its standard deviation (in metres,
+    radians or proportions) and its weight in the cost's units becomes σ / sd (the offsets' w_off are
+    rescaled; the proportion and temporal priors read st.noise)."""
+    st.w_off = st.w_off * (sigma / st.noise)
+    st.noise = sigma
 
 
 # the lengths restarted: on a glove at 200 frames the worst determined are a ring metacarpal (4.5 % sd),
@@ -808,8 +847,12 @@ def _trim(st, factor=5.0, floor=0.002, quiet=False):
     return int(drop.sum())
 
 
+_LOOSE_SD = 0.03  # a told length whose relative sd exceeds this is listed as loosely determined
+
+
 def _subject_result(st, base_model):
-    """The fitted model, marker set and per-frame residuals; issues for lengths far from the start."""
+    """The fitted model, marker set, per-frame residuals, the lengths' sds and the noise; issues for
+    lengths far from the start and for told lengths determined worse than _LOOSE_SD."""
     lengths = _lengths(st.model, st.joints)
     _, per, _ = _total_cost(st, st.model, st.offsets, st.theta, st.root, lengths)
     rms = np.sqrt(per / np.maximum(st.seen.sum(axis=1), 1)) * 1e3
@@ -817,13 +860,21 @@ def _subject_result(st, base_model):
     far = [f"{n} ({l / p:.2f}x)" for n, l, p in zip(names, lengths, st.prior_len) if abs(l / p - 1) > 0.25]
     if far:
         st.issues.append(f"segment lengths far from the scaled model: {', '.join(far)}")
+    sd, told = _length_sd(st)
+    sd = np.where(told, sd, np.nan)
+    loose = [f"{n} ±{100 * d:.1f} %" for n, d in zip(names, sd) if d > _LOOSE_SD]
+    if loose:
+        st.issues.append(
+            f"segment lengths the markers determine loosely (1 sd at {st.noise * 1e3:.2f} mm of noise): "
+            + ", ".join(loose)
+        )
     held = [st.model.names[j] for j in np.flatnonzero(st.held)]
     if held:
         st.issues.append(undetermined_issue(held))
     ref = [c for c, n in zip(range(len(names)), names) if n.startswith("middle_")]
     ratio = lengths[ref].sum() / _lengths(base_model, st.joints[ref]).sum() if ref else 1.0
     med = float(np.median(rms))
-    msg = f"fitted {len(st.frames)} frames, RMS residual median {med:.2f} mm"
+    msg = f"fitted {len(st.frames)} frames, RMS residual median {med:.2f} mm, noise {st.noise * 1e3:.2f} mm"
     return SubjectFit(
         model=st.model,
         marker_set=MarkerSet(st.names, st.links, st.offsets),
@@ -833,6 +884,8 @@ def _subject_result(st, base_model):
         root=st.root,
         hand_length=HAND_LENGTH * ratio,
         lengths=dict(zip(names, lengths.tolist())),
+        length_sd=dict(zip(names, sd.tolist())),
+        noise_mm=st.noise * 1e3,
         issues=st.issues,
         success=med < 2.0,
         message=msg,
@@ -880,6 +933,7 @@ def _extend(st, n_frames, iterations):
     st.theta, st.root = _refine_poses(st, st.model, st.offsets, theta[near], root[near], 30, tied=False)
     _reseed(st)
     _trim(st)
+    _set_noise(st, _noise_level(st))
     _bundle_adjust(st, iterations)
 
 
@@ -901,8 +955,9 @@ def _fit_state(capture, assignment, base_model, frames, n_frames, iterations):
     _fix_gauges(st)
     if _reseed(st):
         _bundle_adjust(st, iterations // 2)
-    if _trim(st, quiet=frames is None):
-        _bundle_adjust(st, iterations // 2)
+    _trim(st, quiet=frames is None)
+    _set_noise(st, _noise_level(st))
+    _bundle_adjust(st, iterations // 2)
     st = _restart_weak_lengths(st, iterations // 2)
     if frames is None and n_frames > _FIRST_FRAMES:
         _extend(st, n_frames, iterations // 2)

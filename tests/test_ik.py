@@ -280,6 +280,34 @@ def test_a_marker_dropped_around_a_short_run_is_dropped_in_it_too():
     assert np.array_equal(_bridge_drops(dropped, seen, 0), dropped)
 
 
+def test_warm_start_extrapolates_only_joints_observed_in_all_three_frames():
+    """solver.ik._predict: a joint that moved no used marker in one of the two frames it would be
+    extrapolated from keeps its value of the frame before.  (A glove subject's ring finger, unseen in
+    frame 1 and held there, was started in frame 3 at 2 × 31° − 0° of PIP flexion and fell into its
+    other branch for 60 frames.)  Joints observed throughout are extrapolated linearly."""
+    from types import SimpleNamespace
+
+    from solver import ik as IK
+
+    model = solver.default_hand()
+    ms = solver.default_marker_set(model)
+    prob = IK._Problem.build(model, ms.links, ms.offsets)
+    ring = prob.moves[[k for k, n in enumerate(ms.names) if n.startswith("ring")]].any(axis=0)
+    index = prob.moves[[k for k, n in enumerate(ms.names) if n.startswith("index")]].any(axis=0)
+    ring_only = ring & ~index & ~prob.held
+    used = np.ones((3, len(ms.names)), bool)
+    used[0, [k for k, n in enumerate(ms.names) if n.startswith("ring")]] = False  # the ring unseen in frame 0
+    theta = np.tile(np.mean(model.limits, axis=1), (3, 1))
+    theta[0] -= 0.1
+    root = np.tile(np.eye(4), (3, 1, 1))
+    st = SimpleNamespace(prob=prob, used=used, theta=theta, root=root)
+    pred, _ = IK._predict(st, np.array([2]), np.array([1]), np.array([0]))
+    np.testing.assert_allclose(pred[0, ring_only], theta[1, ring_only])
+    free = index & ~ring & ~prob.held
+    assert free.any() and ring_only.any()
+    np.testing.assert_allclose(pred[0, free], np.clip(theta[1, free] + 0.1, *model.limits[free].T))
+
+
 def test_limit_runs_are_the_runs_of_frames_with_a_joint_at_its_limit():
     """solver.ik._limit_runs against the runs read off by hand: runs at most 2 frames apart join, runs
     shorter than 3 frames drop, either limit counts, a joint of another chain does not."""

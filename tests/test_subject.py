@@ -29,12 +29,16 @@ HELD_OUT = [(0.168, 107), (0.164, 115), (0.207, 121), (0.193, 208)]
 SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + HELD_OUT
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
 # The thumb's two markers (proximal and distal phalanx) leave its MCP free to slide along the chain (the
-# metacarpal longer, the proximal phalanx shorter), a valley the data barely tell: on this subject a
-# bundle adjustment continued from the fit ends at −4.2 % with a lower total cost than one started
-# from the truth (−1.3 %), by about 2 σ² of the 0.2 mm noise (8.9292e-4 against 8.9300e-4 m²).
+# metacarpal longer, the proximal phalanx shorter).  At 0.2 mm the Cramér–Rao sd of that phalanx's
+# length is 1.7 % on subject 13 (data alone, at the truth): a 3 % target sits at 1.8 sd.  Over six
+# noise draws on subject 13 it came out −2.9 ± 2.4 %, on subject 5 +1.3 ± 2.0 % (/tmp-free figures:
+# README, "Why the thumb is the weak one").  The two draws here are among the worse ones.
+# Subject 2's middle PIP wobbles 5.4° in one frame (truth 0.3°) where a palm marker and an index marker
+# are missing: the palm's pose, held by fewer markers there, moves and the finger follows.
 UNMET = {
-    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 5.7 % short, the metacarpal long",
-    ("lengths", 0.16, 5): "thumb proximal phalanx fitted 3.6 % long (within 3 % before the poses were tied in time)",
+    ("lengths", 0.19, 13): "thumb proximal phalanx fitted 3.7 % short, the metacarpal long",
+    ("lengths", 0.16, 5): "thumb proximal phalanx fitted 4.2 % long",
+    ("jumps", 0.16, 2): "middle PIP 5.4° in one frame where two markers are missing",
 }
 
 
@@ -106,6 +110,27 @@ def test_glove_reports_what_the_markers_cannot_determine(glove):
     np.testing.assert_allclose(ik.theta[:, ~glove["det"]], np.broadcast_to(rest, (FRAMES, len(rest))))
     assert any("do not determine" in s and "palm.flex" in s for s in ik.issues + fit.issues)
     assert 0.15 < np.median(fit.residual_mm) < 0.6  # ~ the 0.2 mm/axis noise
+
+
+def test_glove_noise_is_estimated_from_the_residuals(glove):
+    """fit.noise_mm, the yardstick every prior of the fit is weighed against, is the generator's 0.2 mm
+    per coordinate: the residuals' sum of squares over the degrees of freedom the fit leaves (the RMS
+    residual alone, with ~23 pose unknowns a frame taking their share of 39 coordinates, is ~0.6 σ)."""
+    fit = glove["fit"]
+    assert fit.noise_mm == pytest.approx(0.2, rel=0.05)
+    assert np.median(fit.residual_mm) / np.sqrt(3) < 0.8 * fit.noise_mm  # the correction matters
+
+
+@pytest.mark.parametrize("noise", [5e-5, 6e-4])
+def test_noise_estimate_follows_the_data(noise):
+    """At 0.05 and 0.6 mm of noise (1/4 and 3 × the tests' subjects) fit_subject's noise estimate is
+    the generator's, and the lengths' sds scale with it."""
+    cap, model, _, _ = glove_take(0.19, 1, swap=None, frames=800, noise=noise)
+    fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names), n_frames=400)
+    assert fit.noise_mm == pytest.approx(noise * 1e3, rel=0.08)
+    sd = fit.length_sd["thumb_distal.flex"]
+    assert (sd < 0.02) if noise < 1e-4 else (sd > 0.03)
+    assert any("determine loosely" in s and "thumb_distal.flex" in s for s in fit.issues) == (sd > 0.03)
 
 
 def _scipy_frame(model, ms, x_meas, theta0, root0, free):
@@ -327,7 +352,7 @@ def test_length_sd_is_the_posterior_of_a_dense_finite_difference_hessian():
     cov = np.linalg.inv(J[:, live].T @ J[:, live])
     var = np.full(len(z0), np.inf)
     var[live] = np.diag(cov)
-    dense = np.sqrt(var[-L:]) * S._NOISE / lengths0
+    dense = np.sqrt(var[-L:]) * st.noise / lengths0
     told = np.abs(J[: F * m * 3, -L:]).sum(axis=0) > 1e-9
     sd, said_told = S._length_sd(st)
     np.testing.assert_array_equal(said_told, told)
