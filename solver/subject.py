@@ -70,7 +70,8 @@ class SubjectFit:
     residual_mm (F,) RMS per fitted frame, frames (F,) the frames used, theta (F, n), root (F, 4, 4)
     there, hand_length (m, wrist crease to middle fingertip, scaled from the fitted middle finger),
     lengths {joint name: ℓ_c (m)}, length_sd {joint name: relative standard deviation of ℓ_c} (the
-    Laplace approximation at ``noise_mm``; NaN where no marker tells the length), noise_mm (the data's
+    Laplace approximation at ``noise_mm``, NaN where no marker tells the length; a lower bound: over
+    noise draws a glove thumb's phalanx spread 1.7-2 × the Cramér–Rao sd), noise_mm (the data's
     noise per coordinate estimated from the residuals, the priors' yardstick), issues, success,
     message."""
 
@@ -507,7 +508,9 @@ def _gap_weights(st):
     little by 5-22 %, at a lower total cost than at the truth; at 3, two of 24 held-out subjects'
     little phalanges −3.9 and −4.1 %.  On those 24 (benchmarks/glove_family.py, 0.2 mm) lengths were
     within 3 % on 16 without the prior, 15 / 19 / 21 / 17 at q = 2 / 3 / 6 / 12; the ring and little
-    phalanges' mean error +1.0 / +1.3 % without, +0.6 / +0.5 % at 6, where only thumbs missed."""
+    phalanges' mean error +1.0 / +1.3 % without, +0.6 / +0.5 % at 6, where only thumbs missed.  (Those
+    figures weighed the prior against σ = 0.3 mm on 0.2 mm data; with σ estimated, q = 6 kept: 21 again,
+    ring and little +0.7 / +0.9 %.)"""
     dt = np.diff(st.times[st.frames])
     used = st.seen.any(axis=1)
     tied = (dt <= _TIME_GAP + 1e-12) & used[1:] & used[:-1]
@@ -692,19 +695,34 @@ def _noise_level(st):
     per frame ``tr((H_f + D_f)⁻¹ H_f)`` over the pose block H_f of :func:`_normal_equations` and the
     temporal prior's share D_f, plus the shared columns some marker depends on.  A glove frame's ~23
     pose unknowns take most of its 39 coordinates' freedom: the plain RMS residual understates σ by
-    about 40 %.  At least _NOISE_FLOOR."""
+    about 40 %.  At least _NOISE_FLOOR; None where the fit leaves fewer than _MIN_DOF of the
+    coordinates free (the residuals then tell little about the noise)."""
     ne = _normal_equations(st)
     data = ne.Hpp * ~(ne.hold[:, :, None] | ne.hold[:, None, :])  # without the held columns' unit diagonal
     dof = np.einsum("fii->", np.linalg.solve(ne.blocks(tied=True), data)) + ne.live.sum()
     _, per, _ = _total_cost(st, st.model, st.offsets, st.theta, st.root, _lengths(st.model, st.joints))
     n = 3 * st.seen.sum()
-    return max(float(np.sqrt(per.sum() / max(n - dof, 1.0))), _NOISE_FLOOR)
+    if n - dof < _MIN_DOF * n:
+        return None
+    return max(float(np.sqrt(per.sum() / (n - dof))), _NOISE_FLOOR)
+
+
+_MIN_DOF = 0.05  # the least fraction of the coordinates the fit must leave free to estimate the noise
 
 
 def _set_noise(st, sigma):
-    """Weigh every prior against the data's noise σ (m): each keeps its standard deviation (in metres,
-    radians or proportions) and its weight in the cost's units becomes σ / sd (the offsets' w_off are
-    rescaled; the proportion and temporal priors read st.noise)."""
+    """Weigh every prior against the data's noise σ (m; None: not estimable, kept as it is and said):
+    each prior keeps its standard deviation (in metres, radians or proportions) and its weight in the
+    cost's units becomes σ / sd (the offsets' w_off are rescaled; the proportion and temporal priors
+    read st.noise)."""
+    if sigma is None:
+        said = "the markers' noise is not estimable"
+        if not any(said in i for i in st.issues):
+            st.issues.append(
+                f"{said} (the fit leaves under {_MIN_DOF:.0%} of the coordinates free): the priors are "
+                f"weighed against {st.noise * 1e3:.2f} mm"
+            )
+        return
     st.w_off = st.w_off * (sigma / st.noise)
     st.noise = sigma
 

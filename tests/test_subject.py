@@ -30,9 +30,9 @@ SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + 
 # Targets of issue 14 that these subjects do not meet yet (measured; strict: a fix makes them fail loudly).
 # The thumb's two markers (proximal and distal phalanx) leave its MCP free to slide along the chain (the
 # metacarpal longer, the proximal phalanx shorter).  At 0.2 mm the Cramér–Rao sd of that phalanx's
-# length is 1.7 % on subject 13 (data alone, at the truth): a 3 % target sits at 1.8 sd.  Over six
-# noise draws on subject 13 it came out −2.9 ± 2.4 %, on subject 5 +1.3 ± 2.0 % (/tmp-free figures:
-# README, "Why the thumb is the weak one").  The two draws here are among the worse ones.
+# length is 1.7 % on subject 13 and 1.6 % on subject 5 (data alone, at the truth): a 3 % target sits
+# at 1.8 sd.  Over six noise draws of each it came out −1.3 ± 3.6 % and +1.8 ± 2.8 % (README, "Why the
+# thumb is the weak one").
 # Subject 2's middle PIP wobbles 5.4° in one frame (truth 0.3°) where a palm marker and an index marker
 # are missing: the palm's pose, held by fewer markers there, moves and the finger follows.
 UNMET = {
@@ -131,6 +131,21 @@ def test_noise_estimate_follows_the_data(noise):
     sd = fit.length_sd["thumb_distal.flex"]
     assert (sd < 0.02) if noise < 1e-4 else (sd > 0.03)
     assert any("determine loosely" in s and "thumb_distal.flex" in s for s in fit.issues) == (sd > 0.03)
+
+
+def test_noise_not_estimable_keeps_the_priors_yardstick_and_says_so(monkeypatch):
+    """Where the fit leaves too few coordinates free to estimate the noise (here forced: the least free
+    fraction raised to 99 %), the priors stay weighed against the starting 0.3 mm and an issue says so
+    once; the fit still ends."""
+    from solver import subject as S
+
+    monkeypatch.setattr(S, "_MIN_DOF", 0.99)
+    cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=400)
+    fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names), frames=range(100, 160))
+    assert fit.noise_mm == pytest.approx(S._NOISE * 1e3)
+    said = [i for i in fit.issues if "noise is not estimable" in i]
+    assert len(said) == 1 and "0.30 mm" in said[0], fit.issues
+    assert np.median(fit.residual_mm) < 1.0
 
 
 def _scipy_frame(model, ms, x_meas, theta0, root0, free):
