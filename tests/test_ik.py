@@ -280,11 +280,11 @@ def test_a_marker_dropped_around_a_short_run_is_dropped_in_it_too():
     assert np.array_equal(_bridge_drops(dropped, seen, 0), dropped)
 
 
-def test_warm_start_extrapolates_only_joints_observed_in_all_three_frames():
-    """solver.ik._predict: a joint that moved no used marker in one of the two frames it would be
-    extrapolated from keeps its value of the frame before.  (A glove subject's ring finger, unseen in
-    frame 1 and held there, was started in frame 3 at 2 × 31° − 0° of PIP flexion and fell into its
-    other branch for 60 frames.)  Joints observed throughout are extrapolated linearly."""
+def test_warm_start_does_not_extrapolate_a_joint_just_seen_again():
+    """solver.ik._predict: a joint seen in the previous frame but not in the one before keeps its value
+    of the previous frame (extrapolated, it would start from its stale value: a glove subject's ring
+    finger, unseen in frames 0-1, was started in frame 3 at 2 × 31° − 0° of PIP flexion and fell into
+    its other branch for 60 frames).  Joints observed throughout are extrapolated linearly."""
     from types import SimpleNamespace
 
     from solver import ik as IK

@@ -33,8 +33,8 @@ SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + 
 # length is 1.7 % on subject 13 and 1.6 % on subject 5 (data alone, at the truth): a 3 % target sits
 # at 1.8 sd.  Over six noise draws of each it came out −1.3 ± 3.6 % and +1.8 ± 2.8 % (README, "Why the
 # thumb is the weak one").
-# Subject 2's middle PIP wobbles 5.4° in one frame (truth 0.3°) where a palm marker and an index marker
-# are missing: the palm's pose, held by fewer markers there, moves and the finger follows.
+# Subject 2's middle PIP wobbles 5.4° in one frame (truth 0.3°) next to one where a palm marker and an
+# index marker are missing (not traced further).
 UNMET = {
     ("lengths", 0.19, 13): "thumb proximal phalanx fitted 3.7 % short, the metacarpal long",
     ("lengths", 0.16, 5): "thumb proximal phalanx fitted 4.2 % long",
