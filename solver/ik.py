@@ -408,7 +408,8 @@ def _predict(st, idx, prev, prev2):
     linearly, ``T_pred = T1 T0⁻¹ T1``; a joint keeps its value at prev where it moves no used marker
     in idx, and where it is seen again at prev after prev2 did not see it (extrapolated from its
     stale value there, a finger seen again after a gap started 30° towards its other branch and
-    stayed there for 60 frames)."""
+    stayed there for 60 frames).  The prediction is also the centre of the sweep's temporal prior
+    (:func:`_step`), so the rule changes solutions, not only starts."""
     obs = _observed(st, idx) & ~(_observed(st, prev) & ~_observed(st, prev2))
     th1, th0 = st.theta[prev], st.theta[prev2]
     theta = np.clip(np.where(obs, 2 * th1 - th0, th1), *st.prob.model.limits.T)

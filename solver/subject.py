@@ -31,7 +31,8 @@ markers held 30 × stiffer at first) → outlier observations dropped → the da
 from the residuals and every prior weighed against it (:func:`_noise_level`) → bundle adjustment
 again → the two lengths determined worst started again each side, and any length far from its share
 of the hand at its share (:func:`_restart_weak_lengths`; the lowest cost kept) → up to ``n_frames``
-frames (:func:`_extend`; σ estimated again).
+frames (:func:`_extend`; σ estimated again) → σ checked at the end, all refitted if it moved
+(:func:`_settle_noise`).
 
 Every prior is a Gaussian with its standard deviation in its own units (mm, radians/√s, a fraction
 of a length); its weight in the cost is σ / sd.  With σ fixed instead (0.3 mm, the start's value),
@@ -70,8 +71,9 @@ class SubjectFit:
     residual_mm (F,) RMS per fitted frame, frames (F,) the frames used, theta (F, n), root (F, 4, 4)
     there, hand_length (m, wrist crease to middle fingertip, scaled from the fitted middle finger),
     lengths {joint name: ℓ_c (m)}, length_sd {joint name: relative standard deviation of ℓ_c} (the
-    Laplace approximation at ``noise_mm``, NaN where no marker tells the length; a lower bound: over
-    noise draws a glove thumb's phalanx spread 1.7-2 × the Cramér–Rao sd), noise_mm (the data's
+    Laplace approximation at ``noise_mm`` with the priors, NaN where no marker tells the length;
+    typically smaller than the spread over noise draws: a glove thumb's proximal phalanx, 1.3-1.7 %,
+    spread 2.8-3.6 % over six draws), noise_mm (the data's
     noise per coordinate estimated from the residuals, the priors' yardstick), issues, success,
     message."""
 
@@ -678,7 +680,8 @@ def _length_sd(st):
     some seen marker depends on it (L,) bool: the Laplace approximation of the posterior (the cost is
     the data's weighed as σ = st.noise per coordinate plus the priors), over the shared block's Schur
     complement of :func:`_normal_equations` (a length no marker tells keeps the proportion prior's sd,
-    about _LEN_SIGMA, and through the prior's coupling widens the others')."""
+    about _LEN_SIGMA, and through the prior's coupling widens the others').  The pose blocks are
+    taken without the temporal prior (see :func:`_ba_step`)."""
     m = len(st.names)
     ne = _normal_equations(st)
     schur = ne.reduced(exact=True)
@@ -691,12 +694,14 @@ _NOISE_FLOOR = 2e-5  # m: the least noise the priors are weighed against (the be
 
 def _noise_level(st):
     """σ̂ (m), the data's noise per coordinate from the residuals: ``σ̂² = SSR / (n − ν)`` with n the
-    seen coordinates and ν the fit's effective number of parameters, the trace of its hat matrix:
+    seen coordinates and ν the fit's effective number of parameters, nearly the trace of its hat matrix:
     per frame ``tr((H_f + D_f)⁻¹ H_f)`` over the pose block H_f of :func:`_normal_equations` and the
     temporal prior's share D_f, plus the shared columns some marker depends on.  A glove frame's ~23
     pose unknowns take most of its 39 coordinates' freedom: the plain RMS residual understates σ by
-    about 40 %.  At least _NOISE_FLOOR; None where the fit leaves fewer than _MIN_DOF of the
-    coordinates free (the residuals then tell little about the noise)."""
+    about 40 %.  (Against the dense hat matrix of all unknowns, with the temporal prior's coupling,
+    the priors' shrinkage of the shared columns and the gauges, ν is 0.1-0.5 % high: σ̂ to 0.5 %.)
+    At least _NOISE_FLOOR; None where the fit leaves fewer than _MIN_DOF of the coordinates free
+    (the residuals then tell little about the noise)."""
     ne = _normal_equations(st)
     data = ne.Hpp * ~(ne.hold[:, :, None] | ne.hold[:, None, :])  # without the held columns' unit diagonal
     dof = np.einsum("fii->", np.linalg.solve(ne.blocks(tied=True), data)) + ne.live.sum()
@@ -981,5 +986,20 @@ def _fit_state(capture, assignment, base_model, frames, n_frames, iterations):
         _extend(st, n_frames, iterations // 2)
     elif _reseed(st):
         _bundle_adjust(st, iterations // 2)
+    _settle_noise(st, iterations // 2)
     _fix_gauges(st)
     return st
+
+
+_NOISE_RTOL = 0.03  # the noise estimate's relative change at the fitted state that refits
+
+
+def _settle_noise(st, iterations):
+    """The last stage: σ estimated again at the fitted state; where it moved by more than
+    _NOISE_RTOL from the σ the fit was weighed against, every prior weighed anew and all unknowns
+    adjusted again.  (σ̂ taken at a state fitted with another σ is off: with ``frames`` given, the
+    only estimate, at the start's 0.3 mm, read 0.232 mm on 0.2 mm data; after one refit 0.212.)"""
+    sigma = _noise_level(st)
+    if sigma is not None and abs(sigma / st.noise - 1) > _NOISE_RTOL:
+        _set_noise(st, sigma)
+        _bundle_adjust(st, iterations)

@@ -34,7 +34,10 @@ SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + 
 # at 1.8 sd.  Over six noise draws of each it came out −1.3 ± 3.6 % and +1.8 ± 2.8 % (README, "Why the
 # thumb is the weak one").
 # Subject 2's middle PIP wobbles 5.4° in one frame (truth 0.3°) next to one where a palm marker and an
-# index marker are missing (not traced further).
+# index marker are missing.  It came with ik._predict's rule for a joint seen again after a gap (with
+# the old extrapolation it stays 2.7° under the target); that rule took subject 107's ring finger out
+# of its mirror branch (60 frames).  Holding the rule to gaps of two frames or more kept this jump and
+# added one at frame 2049.
 UNMET = {
     ("lengths", 0.19, 13): "thumb proximal phalanx fitted 3.7 % short, the metacarpal long",
     ("lengths", 0.16, 5): "thumb proximal phalanx fitted 4.2 % long",
@@ -121,16 +124,58 @@ def test_glove_noise_is_estimated_from_the_residuals(glove):
     assert np.median(fit.residual_mm) / np.sqrt(3) < 0.8 * fit.noise_mm  # the correction matters
 
 
-@pytest.mark.parametrize("noise", [5e-5, 6e-4])
-def test_noise_estimate_follows_the_data(noise):
-    """At 0.05 and 0.6 mm of noise (1/4 and 3 × the tests' subjects) fit_subject's noise estimate is
-    the generator's, and the lengths' sds scale with it."""
-    cap, model, _, _ = glove_take(0.19, 1, swap=None, frames=800, noise=noise)
-    fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names), n_frames=400)
-    assert fit.noise_mm == pytest.approx(noise * 1e3, rel=0.08)
-    sd = fit.length_sd["thumb_distal.flex"]
-    assert (sd < 0.02) if noise < 1e-4 else (sd > 0.03)
-    assert any("determine loosely" in s and "thumb_distal.flex" in s for s in fit.issues) == (sd > 0.03)
+@pytest.fixture(scope="module")
+def noise_fits():
+    """fit_subject on one subject at 0.05 and 0.6 mm of noise (1/4 and 3 × the tests' subjects)."""
+    fits = {}
+    for noise in (5e-5, 6e-4):
+        cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=800, noise=noise)
+        fits[noise] = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names), n_frames=400)
+    return fits
+
+
+def test_noise_estimate_follows_the_data(noise_fits):
+    """The noise estimate is the generator's at both levels, and a length the markers tell well (the
+    index middle phalanx: the proportion prior's 6 % barely weighs) has its sd in proportion, 12 ×."""
+    for noise, fit in noise_fits.items():
+        assert fit.noise_mm == pytest.approx(noise * 1e3, rel=0.08)
+    ratio = noise_fits[6e-4].length_sd["index_middle.flex"] / noise_fits[5e-5].length_sd["index_middle.flex"]
+    assert ratio == pytest.approx(12.0, rel=0.3)
+
+
+def test_loosely_determined_lengths_are_listed(noise_fits):
+    """At 0.6 mm the thumb's proximal phalanx is told worse than 3 % (1 sd) and an issue lists it with
+    its sd; at 0.05 mm no length is listed."""
+    loud, quiet = noise_fits[6e-4], noise_fits[5e-5]
+    sd = loud.length_sd["thumb_distal.flex"]
+    assert sd > 0.03
+    said = [s for s in loud.issues if "determine loosely" in s]
+    assert len(said) == 1 and f"thumb_distal.flex ±{100 * sd:.1f} %" in said[0], loud.issues
+    assert not any("determine loosely" in s for s in quiet.issues)
+    assert max(v for v in quiet.length_sd.values() if np.isfinite(v)) < 0.03
+
+
+def test_every_prior_is_weighed_against_the_estimated_noise():
+    """After the fit every prior weighs σ̂ / sd in the cost: the marker offsets' weights times their sds
+    (the protocol's places PLACE_SIGMA, finger markers _SD_FINGER) are σ̂, the temporal prior's gap
+    weights are (σ̂ / q)² / Δt, and the proportion prior's weight is σ̂ / _LEN_SIGMA."""
+    from solver import subject as S
+    from solver.protocols import PLACE_SIGMA
+
+    cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=400, noise=4e-4)
+    st = S._fit_state(
+        cap, solver.marker_protocol("glove", cap.marker_names), solver.default_hand(), range(100, 200), 0, 10
+    )
+    assert st.noise == pytest.approx(4e-4, rel=0.15)
+    placed = ~np.isnan(st.places[:, 0])
+    np.testing.assert_allclose(st.w_off[placed] * PLACE_SIGMA, st.noise)
+    np.testing.assert_allclose(st.w_off[~placed] * np.array(S._SD_FINGER), st.noise)
+    a = S._gap_weights(st)
+    dt = np.diff(st.times[st.frames])
+    np.testing.assert_allclose(a[a > 0], (st.noise / S._TIME_Q) ** 2 / dt[a > 0])
+    lengths = S._lengths(st.model, st.joints)
+    r, _ = S._length_prior(st, lengths)
+    np.testing.assert_allclose(r, st.noise / S._LEN_SIGMA * S._off_share(st, lengths))
 
 
 def test_noise_not_estimable_keeps_the_priors_yardstick_and_says_so(monkeypatch):
@@ -141,7 +186,7 @@ def test_noise_not_estimable_keeps_the_priors_yardstick_and_says_so(monkeypatch)
 
     monkeypatch.setattr(S, "_MIN_DOF", 0.99)
     cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=400)
-    fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names), frames=range(100, 160))
+    fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names), n_frames=300)  # 3 stages
     assert fit.noise_mm == pytest.approx(S._NOISE * 1e3)
     said = [i for i in fit.issues if "noise is not estimable" in i]
     assert len(said) == 1 and "0.30 mm" in said[0], fit.issues
