@@ -186,9 +186,10 @@ class _Problem:
         return mv
 
     @cached_property
-    def moves_int(self):
-        """:attr:`moves` as int32, for counting products ``used (T, m) @ moves``."""
-        return self.moves.astype(np.int32)
+    def moves_float(self):
+        """:attr:`moves` as float32, for counting products ``used (T, m) @ moves`` (exact below 2²⁴;
+        BLAS does them ~10 × faster than an int32 product, which numpy loops)."""
+        return self.moves.astype(np.float32)
 
 
 def _undetermined(prob, postures=3, tol=1e-4):
@@ -537,7 +538,7 @@ def _sweep(st, lanes, warm=False):
 
 def _observed(st, idx):
     """(F, n): the joints that move a used marker in each of the frames idx."""
-    return (st.used[idx].astype(np.int32) @ st.prob.moves_int) > 0
+    return (st.used[idx].astype(np.float32) @ st.prob.moves_float) > 0
 
 
 def _restart_new_joints(st, f, new):
@@ -723,7 +724,7 @@ def _bridge_run(st, f, joints):
         st.prob, target, used, _start(st.prob, target, used, start, st.root[f], ref=start, w2=st.opts["prior"] ** 2), 30
     )
     st.work += fit.work
-    was = {k: getattr(st, k)[f].copy() for k in _SAVED}
+    was = _saved(st, f)
     res = np.linalg.norm(fit.e, axis=-1)
     if _span_cost(res, used, was) < _span_cost(was["res"], was["used"], was):
         _store(st, f, fit)
@@ -748,7 +749,7 @@ def _sweep_back(st, land, lo, per_chain=False):
     frames = np.concatenate(spans)
     chains = [(rows, joints) for rows, joints, _ in _chains(st)]
     before = _span_jumps(st, spans, chains) if per_chain else None
-    old = {k: getattr(st, k)[frames].copy() for k in _SAVED}
+    old = _saved(st, frames)
     st.used[frames] = st.seen[frames]
     for i in range(int(np.max(land - lo, initial=0))):
         idx = land - 1 - i
@@ -767,6 +768,11 @@ def _sweep_back(st, land, lo, per_chain=False):
 
 
 _SAVED = ("theta", "root", "cost", "used", "res")  # what a re-sweep changes, kept to restore
+
+
+def _saved(st, f):
+    """{name in _SAVED: a copy of the frames f of ``st``}, for :func:`_restore`."""
+    return {k: getattr(st, k)[f].copy() for k in _SAVED}
 
 
 def _fits_as_well(st, res, used, was, rows=slice(None)):
@@ -863,7 +869,7 @@ def _seams(st, passes=4):
         if not len(bad):
             return
         spans = [np.arange(st.starts[k], min(st.starts[k] + st.lane_len, st.T)) for k in bad]
-        olds = [{k: getattr(st, k)[f].copy() for k in _SAVED} for f in spans]
+        olds = [_saved(st, f) for f in spans]
         st.used[np.concatenate(spans)] = st.seen[np.concatenate(spans)]
         _sweep(st, bad, warm=True)
         for f, was in zip(spans, olds):

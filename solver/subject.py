@@ -575,7 +575,8 @@ class _Normal:
     lengths), gradients gp (F, p) (with the temporal prior's) and gs (S,) (the step's right-hand
     sides), the live shared columns (S,) bool (those some seen marker depends on), tie (F, p) the
     diagonal each frame's share of the temporal prior adds to its pose block (:func:`_time_pull`;
-    not in Hpp, see :func:`_ba_step`) and hold (F, p) bool, the pose columns held."""
+    not in Hpp, see :func:`_ba_step`), hold (F, p) bool, the pose columns held, and ssr, the data's
+    sum of squared residuals."""
 
     Hpp: np.ndarray
     Hps: np.ndarray
@@ -585,6 +586,7 @@ class _Normal:
     live: np.ndarray
     tie: np.ndarray
     hold: np.ndarray
+    ssr: float
 
     def blocks(self, lam=0.0, tied=False, eps=1e-12):
         """The pose blocks (F, p, p), with the temporal prior's diagonal if ``tied``, LM damping λ and
@@ -642,7 +644,8 @@ def _normal_equations(st):
     gs = np.einsum("fri,fr->i", Js, e)
     gs[: 3 * m] += (st.w_off**2 * (st.prior_off - st.offsets)).reshape(-1)
     gs[3 * m :] -= J_len.T @ r_len
-    return _Normal(Hpp, np.swapaxes(Jp, 1, 2) @ Js, Hss, gp, gs, live, tie, hold)
+    ssr = float(np.einsum("fr,fr->f", e, e).sum())  # as _total_cost sums it
+    return _Normal(Hpp, np.swapaxes(Jp, 1, 2) @ Js, Hss, gp, gs, live, tie, hold, ssr)
 
 
 def _ba_step(st, lam):
@@ -705,11 +708,10 @@ def _noise_level(st):
     ne = _normal_equations(st)
     data = ne.Hpp * ~(ne.hold[:, :, None] | ne.hold[:, None, :])  # without the held columns' unit diagonal
     dof = np.einsum("fii->", np.linalg.solve(ne.blocks(tied=True), data)) + ne.live.sum()
-    _, per, _ = _total_cost(st, st.model, st.offsets, st.theta, st.root, _lengths(st.model, st.joints))
     n = 3 * st.seen.sum()
     if n - dof < _MIN_DOF * n:
         return None
-    return max(float(np.sqrt(per.sum() / (n - dof))), _NOISE_FLOOR)
+    return max(float(np.sqrt(ne.ssr / (n - dof))), _NOISE_FLOOR)
 
 
 _MIN_DOF = 0.05  # the least fraction of the coordinates the fit must leave free to estimate the noise

@@ -162,10 +162,7 @@ def test_every_prior_is_weighed_against_the_estimated_noise():
     from solver import subject as S
     from solver.protocols import PLACE_SIGMA
 
-    cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=400, noise=4e-4)
-    st = S._fit_state(
-        cap, solver.marker_protocol("glove", cap.marker_names), solver.default_hand(), range(100, 200), 0, 10
-    )
+    st = _fit_state_on(range(100, 200), 10, noise=4e-4)
     assert st.noise == pytest.approx(4e-4, rel=0.15)
     placed = ~np.isnan(st.places[:, 0])
     np.testing.assert_allclose(st.w_off[placed] * PLACE_SIGMA, st.noise)
@@ -191,6 +188,16 @@ def test_noise_not_estimable_keeps_the_priors_yardstick_and_says_so(monkeypatch)
     said = [i for i in fit.issues if "noise is not estimable" in i]
     assert len(said) == 1 and "0.30 mm" in said[0], fit.issues
     assert np.median(fit.residual_mm) < 1.0
+
+
+def _fit_state_on(frames, iterations, noise=2e-4):
+    """subject._fit_state on the given frames of a 400-frame take of subject (0.19 m, seed 1), no swap."""
+    from solver import subject as S
+
+    cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=400, noise=noise)
+    return S._fit_state(
+        cap, solver.marker_protocol("glove", cap.marker_names), solver.default_hand(), frames, 0, iterations
+    )
 
 
 def _scipy_frame(model, ms, x_meas, theta0, root0, free):
@@ -346,10 +353,7 @@ def test_pose_gradient_of_the_normal_equations_is_the_total_costs():
     free, tied joint angle, on 40 consecutive fitted frames (all tied by the temporal prior)."""
     from solver import subject as S
 
-    cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=400)
-    st = S._fit_state(
-        cap, solver.marker_protocol("glove", cap.marker_names), solver.default_hand(), range(100, 140), 0, 4
-    )
+    st = _fit_state_on(range(100, 140), 4)
     assert (S._gap_weights(st) > 0).sum() >= 20  # most neighbours tied (a few frames are left out)
     ne = S._normal_equations(st)
     lengths = S._lengths(st.model, st.joints)
@@ -376,10 +380,7 @@ def test_length_sd_is_the_posterior_of_a_dense_finite_difference_hessian():
     from solver import subject as S
     from solver.markerset import place_markers
 
-    cap, _, _, _ = glove_take(0.19, 1, swap=None, frames=400)
-    st = S._fit_state(
-        cap, solver.marker_protocol("glove", cap.marker_names), solver.default_hand(), range(0, 400, 25), 0, 10
-    )
+    st = _fit_state_on(range(0, 400, 25), 10)
     lo, hi = st.model.limits.T
     free = ~st.held
     inside = ~((st.theta[:, free] <= lo[free] + 1e-9) | (st.theta[:, free] >= hi[free] - 1e-9)).any(axis=1)
