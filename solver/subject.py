@@ -69,7 +69,8 @@ _NOISE = 3e-4  # m: the noise the priors are weighed against until the fit has e
 class SubjectFit:
     """model (HandModel with the fitted lengths), marker_set (MarkerSet with the fitted offsets),
     residual_mm (F,) RMS per fitted frame, frames (F,) the frames used, theta (F, n), root (F, 4, 4)
-    there, hand_length (m, wrist crease to middle fingertip, scaled from the fitted middle finger),
+    there, hand_length (m, wrist crease to middle fingertip: the built-in hand's scaled by the fitted
+    middle finger against its own, whatever hand the fit started from),
     lengths {joint name: ℓ_c (m)}, length_sd {joint name: relative standard deviation of ℓ_c} (the
     Laplace approximation at ``noise_mm`` with the priors, NaN where no marker tells the length;
     typically smaller than the spread over noise draws: a glove thumb's proximal phalanx, 1.3-1.7 %,
@@ -875,7 +876,7 @@ def _trim(st, factor=5.0, floor=0.002, quiet=False):
 _LOOSE_SD = 0.03  # a told length whose relative sd exceeds this is listed as loosely determined
 
 
-def _subject_result(st, base_model):
+def _subject_result(st):
     """The fitted model, marker set, per-frame residuals, the lengths' sds and the noise; issues for
     lengths far from the start and for told lengths determined worse than _LOOSE_SD."""
     lengths = _lengths(st.model, st.joints)
@@ -896,8 +897,6 @@ def _subject_result(st, base_model):
     held = [st.model.names[j] for j in np.flatnonzero(st.held)]
     if held:
         st.issues.append(undetermined_issue(held))
-    ref = [c for c, n in zip(range(len(names)), names) if n.startswith("middle_")]
-    ratio = lengths[ref].sum() / _lengths(base_model, st.joints[ref]).sum() if ref else 1.0
     med = float(np.median(rms))
     msg = f"fitted {len(st.frames)} frames, RMS residual median {med:.2f} mm, noise {st.noise * 1e3:.2f} mm"
     return SubjectFit(
@@ -907,7 +906,7 @@ def _subject_result(st, base_model):
         frames=st.frames,
         theta=st.theta,
         root=st.root,
-        hand_length=HAND_LENGTH * ratio,
+        hand_length=HAND_LENGTH * _hand_scale(st.model),
         lengths=dict(zip(names, lengths.tolist())),
         length_sd=dict(zip(names, sd.tolist())),
         noise_mm=st.noise * 1e3,
@@ -939,7 +938,7 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=2000, 
     subjects' finger speeds a 6 Hz low-pass put lengths −7.7 to +10.1 % off.)
     """
     base_model = default_hand() if model is None else model
-    return _subject_result(_fit_state(capture, assignment, base_model, frames, n_frames, iterations), base_model)
+    return _subject_result(_fit_state(capture, assignment, base_model, frames, n_frames, iterations))
 
 
 def _extend(st, n_frames, iterations):

@@ -190,6 +190,24 @@ def test_noise_not_estimable_keeps_the_priors_yardstick_and_says_so(monkeypatch)
     assert np.median(fit.residual_mm) < 1.0
 
 
+def test_hand_length_does_not_depend_on_the_hand_the_fit_starts_from():
+    """fit.hand_length is the built-in hand's length scaled by the fitted middle finger against the
+    built-in hand's, also when the fit starts from another hand (a rig already fitted, as a second
+    import onto it does): it reported 190 mm for a 158 mm fit once the armature carried the fit."""
+    cap, model, _, _ = glove_take(0.19, 1, swap=None, frames=400)
+    protocol = solver.marker_protocol("glove", cap.marker_names)
+    fits = [solver.fit_subject(cap, protocol, model=m, n_frames=300) for m in (None, solver.default_hand(0.23))]
+    true = 0.19 * _middle_ray(model) / _middle_ray(solver.default_hand())  # the subject's, ±10 % a segment
+    for fit in fits:
+        assert fit.hand_length == pytest.approx(true, rel=0.02)
+
+
+def _middle_ray(model):
+    """The middle finger's metacarpal + proximal + middle phalanx (m)."""
+    names = ("middle_proximal.abd", "middle_middle.flex", "middle_distal.flex")
+    return np.linalg.norm(model.offsets[[model.index(n) for n in names], :3, 3], axis=1).sum()
+
+
 def _fit_state_on(frames, iterations, noise=2e-4):
     """subject._fit_state on the given frames of a 400-frame take of subject (0.19 m, seed 1), no swap."""
     from solver import subject as S
