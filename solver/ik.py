@@ -35,9 +35,10 @@ Stages (a chain over one :class:`_State`):
    (``bridge_span``) is dropped in it too; in a frame with a dropped marker the rest of its finger
    chain is set aside too; a joint that moves no used marker in a frame is interpolated in time.
 6. **smoothing**: spans where a finger joint accelerates by more than ``smooth_tol`` per frame² (and
-   5 × its own median) get one Gauss–Newton solve of ``Σ_t |e_t|² + smooth Σ_t |Δ²θ_t|²`` per finger
-   chain over the whole span (block-banded normal equations), kept span by span where it lowers the
-   cost: a forward–backward pass that carries ill-determined frames from both sides.
+   5 × its own median) or steps by more than ``smooth_jump`` in a frame get one Gauss–Newton solve of
+   ``Σ_t |e_t|² + smooth Σ_t |Δ²θ_t|²`` per finger chain over the whole span (block-banded normal
+   equations), kept span by span where it lowers the cost: a forward–backward pass that carries
+   ill-determined frames from both sides.
 
 A frame is flagged when fewer than ``min_markers`` markers are seen, a marker was dropped as an
 outlier or relabelled, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says what and where.
@@ -163,13 +164,15 @@ class _Problem:
     rest: np.ndarray
 
     @classmethod
-    def build(cls, model, links, offsets):
+    def build(cls, model, links, offsets, present=None):
+        """The problem of markers on ``links`` at ``offsets``; ``present`` (m,) bool: the markers the
+        capture has at all (default all), of which the undetermined joints are judged."""
         links = np.asarray(links, dtype=np.int64)
         rest = np.clip(np.zeros(model.n), *model.limits.T)
         prob = cls(
             model, links, np.asarray(offsets, float), _column_groups(model, links), np.zeros(model.n, bool), rest
         )
-        prob.held = _undetermined(prob)
+        prob.held = _undetermined(prob, np.ones(len(links), bool) if present is None else present)
         return prob
 
     @cached_property
@@ -192,17 +195,18 @@ class _Problem:
         return self.moves.astype(np.float32)
 
 
-def _undetermined(prob, postures=3, tol=1e-4):
-    """Joints the markers (all seen) cannot determine: adding joint j's Jacobian column (proximal to
-    distal, after the 6 root columns) does not raise the rank of the marker Jacobian, at every one of
-    a few postures within the limits (relative singular-value tolerance ``tol``).  -> (n,) bool."""
+def _undetermined(prob, present, postures=3, tol=1e-4):
+    """Joints the markers ``present`` (m,) bool (all seen) cannot determine: adding joint j's Jacobian
+    column (proximal to distal, after the 6 root columns) does not raise the rank of the marker
+    Jacobian, at every one of a few postures within the limits (relative singular-value tolerance
+    ``tol``).  -> (n,) bool."""
     model = prob.model
     lo, hi = model.limits.T
     theta = lo + (hi - lo) * np.linspace(0.3, 0.7, postures)[:, None]
     theta = theta + 0.1 * (hi - lo) * np.sin(np.arange(model.n) * 1.7)[None]
     theta = np.clip(theta, lo, hi)
     x, P, A = place_markers(model, prob.links, prob.offsets, theta, np.tile(np.eye(4), (postures, 1, 1)))
-    J = full_jacobian(prob, x, P, A)
+    J = full_jacobian(prob, x, P, A) * np.repeat(present, 3)[None, :, None]
     J[:, :, 3:6] *= 0.05  # metres vs radians: a hand-sized lever
     held = np.zeros(model.n, bool)
     cols = list(range(6))
@@ -987,14 +991,19 @@ def _dtd(band, th):
     return y
 
 
-def _rough_spans(st, tol, margin=32):
+def _rough_spans(st, tol, jump, margin=32):
     """Contiguous spans ``[(a, b)]`` of frames around those where a chain's own joint accelerates by
     more than ``tol`` rad per frame² and 5 × its median (a flip, a wandering fit; not the steady
-    jitter of noise), ``margin`` frames each side; spans less than ``margin`` apart are joined."""
+    jitter of noise) or steps by more than ``jump`` rad in a frame (where the jitter itself is that
+    large), ``margin`` frames each side; spans less than ``margin`` apart are joined."""
     bad = np.zeros(st.T, bool)
     for _, joints, _ in _chains(st):
-        d2 = np.abs(np.diff(st.theta[:, joints], 2, axis=0))
+        th = st.theta[:, joints]
+        d2 = np.abs(np.diff(th, 2, axis=0))
         bad[1:-1] |= np.any(d2 > np.maximum(tol, 5 * np.median(d2, axis=0)), axis=1)
+        step = np.any(np.abs(np.diff(th, axis=0)) > jump, axis=1)
+        bad[:-1] |= step
+        bad[1:] |= step
     if not bad.any():
         return []
     bad = np.convolve(bad, np.ones(2 * margin + 1), mode="same") > 0
@@ -1008,7 +1017,7 @@ def _rough_spans(st, tol, margin=32):
     return [(a, b) for a, b in spans if b - a >= 5]
 
 
-def _smooth(st, mu, tol, passes=2):
+def _smooth(st, mu, tol, jump, passes=2):
     """Temporal smoothing (forward–backward in one solve) of each finger's own joints over the spans
     of :func:`_rough_spans`: per chain, a Gauss–Newton step of ``Σ_t |e_t(θ_t)|² + μ Σ_t |θ_{t+1} −
     2θ_t + θ_{t−1}|²`` over the span's frames at once (block-banded normal equations ``(JᵀJ)_t + μ
@@ -1017,7 +1026,7 @@ def _smooth(st, mu, tol, passes=2):
     on both sides, and removes jitter and short flips between nearly equal fits."""
     if mu <= 0:
         return
-    spans = _rough_spans(st, tol)
+    spans = _rough_spans(st, tol, jump)
     if spans:
         ext = [(max(a - 2, 0), min(b + 2, st.T)) for a, b in spans]  # two pinned frames each side
         f = np.concatenate([np.arange(a, b) for a, b in ext])
@@ -1181,7 +1190,7 @@ def _initial_state(model, marker_set, capture, lane, opts):
     seen = np.all(np.isfinite(target), axis=-1)
     target = np.where(seen[..., None], target, 0.0)
     T, m = seen.shape
-    prob = _Problem.build(model, marker_set.links, marker_set.offsets)
+    prob = _Problem.build(model, marker_set.links, marker_set.offsets, present=seen.any(axis=0))
     lane = int(np.clip(T // 64, 64, 256)) if lane is None else max(1, int(lane))
     return _State(
         prob,
@@ -1202,6 +1211,9 @@ def _initial_state(model, marker_set, capture, lane, opts):
     )
 
 
+_SMOOTH_JUMP = float(np.radians(5.0))  # rad/frame: solve_ik's default smooth_jump
+
+
 def solve_ik(
     model,
     marker_set,
@@ -1220,6 +1232,7 @@ def solve_ik(
     prior=3e-3,
     smooth=1e-3,
     smooth_tol=0.06,
+    smooth_jump=_SMOOTH_JUMP,
     max_jump_span=0.5,
     bridge_span=0.1,
 ) -> IKResult:
@@ -1238,13 +1251,15 @@ def solve_ik(
     a lane start that leaves the extrapolation of the frames before it by more is re-swept from them,
     kept when its cost is at most ``seam_cost`` × the old one; so is a span before a jump (swept
     backwards).  prior (m/rad): weight of the temporal prior ``prior² |θ − θ_pred|²`` of each swept
-    frame (0: the per-frame optimum).  smooth (m²/rad²), smooth_tol (rad/frame²): the weight of the
-    second-difference penalty of the smoothing pass and the acceleration that starts a smoothed span
-    (smooth = 0: none).  With a joint's data curvature c (m²/rad², e.g. 6e-5 for a glove's little PIP,
-    its marker 8 mm from the joint) the pass passes a motion of ω rad/frame by c / (c + smooth (2 −
-    2 cos ω)²): half at 8 Hz at 100 Hz for that joint with the default 1e-3, 16 Hz for a marker 30 mm
-    out (voluntary finger motion has little above 5-8 Hz); 2e-4 (before) let a glove's little finger
-    slide 25° along a valley of equal fits and back, 5° a frame.  max_jump_span (s): the longest a
+    frame (0: the per-frame optimum).  smooth (m²/rad²), smooth_tol (rad/frame²), smooth_jump
+    (rad/frame): the weight of the second-difference penalty of the smoothing pass, and the
+    acceleration or the step that starts a smoothed span (smooth = 0: none; a finger whose markers tell
+    a joint weakly jitters by degrees a frame, so its median acceleration hides a 5° step).  With a
+    joint's data curvature c (m²/rad², e.g. 6e-5 for a glove's little PIP, its marker 8 mm from the
+    joint) the pass passes a motion of ω rad/frame by c / (c + smooth (2 − 2 cos ω)²): half at 8 Hz
+    at 100 Hz for that joint with the default 1e-3, 16 Hz for a marker 30 mm out (voluntary finger
+    motion has little above 5-8 Hz); 2e-4 (before) let a glove's little finger slide 25° along a
+    valley of equal fits and back, 5° a frame.  max_jump_span (s): the longest a
     marker is dropped in a row for being far from its prediction.  bridge_span (s): a marker dropped on
     both sides of at most this long is dropped in between too (0: not).  With ``prior=0, smooth=0``
     and enough iterations every frame is at its own least-squares optimum; the defaults trade a little
@@ -1277,6 +1292,6 @@ def solve_ik(
     _bridge_limit_runs(st)
     _drop_chains(st)
     _fill_gaps(st)
-    _smooth(st, smooth, smooth_tol)
+    _smooth(st, smooth, smooth_tol, smooth_jump)
     _report_seams(st)
     return _result(st, min_markers, max_residual, marker_set.names)

@@ -145,7 +145,13 @@ def _setup(capture, assignment, model):
     known = getattr(assignment, "places", None) or {}
     places = np.array([known.get(n, (np.nan,) * 3) for n in names], float).reshape(-1, 3)
     times = np.asarray(capture.times, float)
-    return _Subject(capture.source, names, np.array(links, np.int64), target, times, places=places)
+    st = _Subject(capture.source, names, np.array(links, np.int64), target, times, places=places)
+    never = [n for n, seen in zip(names, np.isfinite(target).all(axis=-1).any(axis=0)) if not seen]
+    if never:
+        st.issues.append(
+            f"marker(s) {', '.join(map(repr, never))} not seen in any frame: the joints only they tell are held"
+        )
+    return st
 
 
 def _choose_frames(st, frames, n_frames):
@@ -418,7 +424,7 @@ def _initial_poses(st, iters=30, frames=None, fracs=(0.0, 0.25, 0.5, 0.75)):
     """Per-frame LM from postures at 0, 25, 50 and 75 % of each joint's range beyond rest (undetermined
     joints at rest), at the current roots; the best per frame kept.  ``frames``: only those (indices
     into the fitted frames), each kept only where it lowers that frame's cost."""
-    prob = _Problem.build(st.model, st.links, st.offsets)
+    prob = _Problem.build(st.model, st.links, st.offsets, present=st.seen.any(axis=0))
     st.held = prob.held
     hi = st.model.limits[:, 1]
     f = np.arange(len(st.frames)) if frames is None else np.asarray(frames)

@@ -346,3 +346,50 @@ def test_chain_costs_split_the_smoothing_cost_by_span():
         want.append(np.sum(e[part][:, rows] ** 2) + mu * np.sum((D @ th[part]) ** 2))
         start += n
     np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_a_step_hidden_in_a_chains_jitter_starts_a_smoothed_span(setup):
+    """A finger joint that jitters by 3° a frame (a joint its markers tell weakly) has a median
+    acceleration of 6° per frame², so the acceleration rule (5 × the median) misses a 10° one-frame
+    spike there; the step rule (``smooth_jump``) starts a span around it, and the smoothing pass,
+    on markers placed at the true poses, takes the spike out.  Without the step rule it stays."""
+    from solver import ik as IK
+
+    hand, ms, _rng, t, theta, root, clean = setup
+    T = 300
+    cap = Capture(times=t[:T], rate=500.0, marker_names=ms.names, markers=clean[:T], source="synthetic")
+    j = hand.index("index_middle.flex")
+    wrong = theta[:T].copy()
+    wrong[:, j] += np.radians(1.5) * (-1.0) ** np.arange(T)  # ±1.5°: 3° steps, |Δ²θ| = 6°
+    wrong[150, j] += np.radians(10.0)
+    errors = {}
+    for jump in (np.inf, np.radians(5.0)):
+        st = IK._initial_state(hand, ms, cap, None, opts={})
+        st.theta, st.root = wrong.copy(), root[:T].copy()
+        spans = IK._rough_spans(st, 0.06, jump)
+        assert any(a <= 150 < b for a, b in spans) == np.isfinite(jump), spans
+        IK._smooth(st, 1e-3, 0.06, jump)
+        errors[jump] = abs(np.degrees(st.theta[150, j] - theta[150, j]))
+    assert errors[np.inf] > 9.0 and errors[np.radians(5.0)] < 1.0, errors
+
+
+@pytest.mark.parametrize("gone", ["ring_distal", "little_distal"])
+def test_a_marker_never_seen_leaves_its_joints_undetermined_and_named(setup, gone):
+    """A marker the capture never has tells nothing: the joints only it determined are held at rest
+    and named, the same joints as for the marker set without that marker (undetermined_joints)."""
+    from solver.markerset import MarkerSet
+
+    hand, ms, rng, t, theta, root, clean = setup
+    k = ms.names.index(gone)
+    x = clean[:300] + rng.normal(scale=1e-4, size=clean[:300].shape)
+    x[:, k] = np.nan
+    cap = Capture(times=t[:300], rate=500.0, marker_names=ms.names, markers=x, source="synthetic")
+    res = solver.solve_ik(hand, ms, cap)
+    keep = [i for i in range(len(ms.names)) if i != k]
+    fewer = MarkerSet([ms.names[i] for i in keep], np.asarray(ms.links)[keep], np.asarray(ms.offsets)[keep])
+    want = solver.undetermined_joints(hand, fewer)
+    assert set(want) - set(solver.undetermined_joints(hand, ms)), "the marker should matter"
+    assert res.undetermined == want
+    held = [hand.index(n) for n in want]
+    np.testing.assert_allclose(res.theta[:, held], np.clip(0.0, *hand.limits[held].T)[None].repeat(300, 0))
+    assert any(all(n in i for n in want) for i in res.issues), res.issues

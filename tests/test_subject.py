@@ -33,15 +33,9 @@ SUBJECTS = [(0.16, 2), (0.19, 1), (0.22, 3)] + list(zip(WIDER, range(5, 15))) + 
 # length is 1.7 % on subject 13 and 1.6 % on subject 5 (data alone, at the truth): a 3 % target sits
 # at 1.8 sd.  Over six noise draws of each it came out −1.3 ± 3.6 % and +1.8 ± 2.8 % (README, "Why the
 # thumb is the weak one").
-# Subject 2's middle PIP wobbles 5.4° in one frame (truth 0.3°) next to one where a palm marker and an
-# index marker are missing.  It came with ik._predict's rule for a joint seen again after a gap (with
-# the old extrapolation it stays 2.7° under the target); that rule took subject 107's ring finger out
-# of its mirror branch (60 frames).  Holding the rule to gaps of two frames or more kept this jump and
-# added one at frame 2049.
 UNMET = {
     ("lengths", 0.19, 13): "thumb proximal phalanx fitted 3.7 % short, the metacarpal long",
     ("lengths", 0.16, 5): "thumb proximal phalanx fitted 4.2 % long",
-    ("jumps", 0.16, 2): "middle PIP 5.4° in one frame where two markers are missing",
 }
 
 
@@ -440,3 +434,17 @@ def test_length_sd_is_the_posterior_of_a_dense_finite_difference_hessian():
     # the frame's largest) is dropped by _length_sd's pseudo-inverse and kept by the dense inverse: 0.3 %
     np.testing.assert_allclose(sd, dense, rtol=5e-3)
     assert 0.001 < sd.min() and sd.max() < 0.5  # a few %, not degenerate
+
+
+def test_a_glove_marker_never_seen_is_named_and_its_joint_held():
+    """A finger marker missing from the whole take (a marker that fell off before the recording): the
+    fit names it, and the IK holds and names the joint it alone told (the index PIP, from the marker on
+    the middle phalanx) instead of leaving it wherever the damping put it."""
+    cap, model, theta, _ = glove_take(0.19, 11, swap=None, frames=600)
+    cap.markers[:, cap.marker_names.index("index_middle")] = np.nan
+    fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names))
+    assert any("'index_middle' not seen in any frame" in i for i in fit.issues), fit.issues
+    ik = solver.solve_ik(fit.model, fit.marker_set, cap)
+    assert "index_middle.flex" in ik.undetermined
+    assert "index_proximal.flex" not in ik.undetermined
+    assert np.ptp(ik.theta[:, model.index("index_middle.flex")]) == 0.0
