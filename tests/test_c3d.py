@@ -362,3 +362,28 @@ def test_scalar_offset_and_model_outputs_without_type_groups(tmp_path):
     assert cap.marker_names == ("a",) and cap.model_outputs["RWristAngle"].kind == "ANGLE"
     np.testing.assert_allclose(cap.model_outputs["RWristAngle"].values, [[30.0, -5.0, 2.0]] * 2)
     assert cap.model_outputs["RWristAngle"].unit == "deg"
+
+
+def test_utf8_labels_are_read_as_written(tmp_path, rng):
+    """C3D strings are ASCII by the spec, but ezc3d writes labels as UTF-8: 'Zeigefinger_mittä' reads
+    as itself (latin-1 would give 'Zeigefinger_mittÃ¤'); a label that is not UTF-8 stays latin-1."""
+    cap = solver.Capture(
+        times=np.arange(10) / 100.0,
+        rate=100.0,
+        marker_names=["Zeigefinger_mitte_", "Daumen_aussen"],
+        markers=rng.normal(size=(10, 2, 3)),
+        source="utf8",
+    )
+    path = tmp_path / "labels.c3d"
+    solver.io.write_c3d(path, cap)
+    raw = path.read_bytes()
+    for old, new in (
+        (b"Zeigefinger_mitte_", "Zeigefinger_mittä".encode()),
+        (b"Daumen_aussen", "Daumen_au\xdfen".encode("latin-1")),
+    ):
+        assert raw.count(old) == 1 and len(new) <= len(old)
+        raw = raw.replace(old, new + b" " * (len(old) - len(new)))
+    path.write_bytes(raw)
+    back = solver.read_capture(path)
+    assert list(back.marker_names) == ["Zeigefinger_mittä", "Daumen_außen"]
+    np.testing.assert_allclose(back.markers, cap.markers, rtol=1e-6)

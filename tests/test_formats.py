@@ -418,3 +418,99 @@ def test_a_take_read_in_the_wrong_length_unit_is_said(tmp_path, rng):
     assert not has_issue(solver.read_capture(path, units="m"), "is the length unit right")
     small = solver.read_capture(path, units="mm")
     assert has_issue(small, "less than a hand or a body does", "is the length unit right"), small.issues
+
+
+def test_a_qtm_6dof_body_lost_in_a_frame_is_missing_not_at_the_origin(tmp_path):
+    """QTM writes a body it lost as residual −1 and zeros (position and rotation matrix): read as NaN,
+    with an issue naming the body, not as a pose at the origin with a zero 'rotation'."""
+    R = np.eye(3)
+    rot = "\t".join(str(v) for v in R.T.reshape(-1))
+    lost = "\t".join(["0.000"] * 6 + ["-1.000"] + ["0.000"] * 9)
+    text = (
+        "NO_OF_FRAMES\t3\nNO_OF_BODIES\t1\nFREQUENCY\t100\nDATA_INCLUDED\t6D\nBODY_NAMES\tpalm\n"
+        "Frame\tTime\tpalm X\tY\tZ\tRoll\tPitch\tYaw\tResidual\t" + "\t".join(f"Rot[{i}]" for i in range(9)) + "\n"
+        f"1\t0.00\t10\t20\t30\t0\t0\t0\t0.5\t{rot}\n2\t0.01\t{lost}\n3\t0.02\t11\t21\t31\t0\t0\t0\t0.6\t{rot}\n"
+    )
+    path = tmp_path / "body_6d.tsv"
+    path.write_text(text)
+    cap = solver.read_capture(path)
+    assert np.isnan(cap.marker("palm")[1]).all() and np.isnan(cap.meta["body_rotations"]["palm"][1]).all()
+    np.testing.assert_allclose(cap.marker("palm")[[0, 2]], [[0.01, 0.02, 0.03], [0.011, 0.021, 0.031]])
+    assert has_issue(cap, "'palm'", "1 frame"), cap.issues
+
+
+@pytest.mark.parametrize("writer, ext, sep", WRITERS)
+@pytest.mark.parametrize("codec", ["utf-16", "cp1252"])
+def test_windows_encodings_read_back_exactly(tmp_path, rng, writer, ext, sep, codec):
+    """A file saved as Windows "Unicode text" (UTF-16 with its byte-order mark) or by a Windows exporter
+    in its code page (a marker named 'Daumen_äußen'): the same names and values as written; the code
+    page is said in the issues (UTF-8 would have read 'Daumen_�u�en')."""
+    cap = markers_capture(rng)
+    cap = Capture(
+        times=cap.times, rate=cap.rate, marker_names=["Daumen_äußen", *cap.marker_names[1:]], markers=cap.markers
+    )
+    path = tmp_path / f"take.{ext}"
+    writer(path, cap, units="mm")
+    path.write_bytes(path.read_text(encoding="utf-8").encode(codec))
+    back = solver.read_capture(path)
+    assert back.marker_names == cap.marker_names
+    np.testing.assert_allclose(back.markers, cap.markers, rtol=1e-12)
+    assert has_issue(back, "Windows-1252") == (codec == "cp1252"), back.issues
+
+
+@pytest.mark.parametrize("writer, ext, sep", WRITERS)
+def test_a_file_without_its_last_line_break_is_read_and_said(tmp_path, rng, writer, ext, sep):
+    """Without a final line break the last line may be cut inside a number (300.25 read as 3) with
+    nothing else to show it: every frame is read as written, and an issue names that line."""
+    path, lines, cap = _written(tmp_path, rng, writer, ext)
+    path.write_text("\n".join(lines))
+    back = solver.read_capture(path)
+    np.testing.assert_allclose(back.markers, cap.markers, rtol=1e-12)
+    assert has_issue(back, f"last line ({len(lines)})", "cut off"), back.issues
+    path.write_text("\n".join(lines) + "\n")
+    assert not has_issue(solver.read_capture(path), "cut off")
+
+
+def test_nexus_trajectories_with_velocities_read_their_positions(tmp_path, rng):
+    """A Nexus export with each trajectory's velocities and accelerations (X' Y' Z' X'' Y'' Z''
+    columns): the positions as written, the derivatives left out and said."""
+    path, lines, cap = _written(tmp_path, rng, write_nexus_csv, "csv")
+    rows = [ln.split(",") for ln in lines]
+    at = next(i for i, r in enumerate(rows) if r[:2] == ["Frame", "Sub Frame"])
+    out = []
+    for i, r in enumerate(rows):
+        if i < at - 1 or i > at + 1 + len(cap.times) or len(r) < 5:
+            out.append(r)
+            continue
+        head, cells = r[:2], r[2:]
+        new = list(head)
+        for k in range(0, len(cells), 3):
+            xyz = cells[k : k + 3]
+            if i == at - 1:
+                extra = [""] * 6
+            elif i == at:
+                extra = ["X'", "Y'", "Z'", "X''", "Y''", "Z''"]
+            elif i == at + 1:
+                extra = ["mm/s"] * 3 + ["mm/s^2"] * 3
+            else:
+                extra = ["1.5"] * 6
+            new += xyz + extra
+        out.append(new)
+    path.write_text("\n".join(",".join(r) for r in out) + "\n")
+    back = solver.read_capture(path)
+    assert back.marker_names == cap.marker_names
+    np.testing.assert_allclose(back.markers, cap.markers, rtol=1e-12)
+    assert has_issue(back, "derivatives", "X''"), back.issues
+
+
+def test_a_trc_writer_that_strips_trailing_gaps_keeps_its_last_frame(tmp_path, rng):
+    """Some TRC writers leave out the empty cells of missing markers at a line's end; with the file
+    complete (line break, NumFrames counting it) the last frame is read, its last marker a gap."""
+    path, lines, cap = _written(tmp_path, rng, write_trc, "trc")
+    cells = lines[-1].split("\t")
+    lines[-1] = "\t".join(cells[:-3])
+    path.write_text("\n".join(lines) + "\n")
+    back = solver.read_capture(path)
+    assert len(back.times) == len(cap.times)
+    assert np.isnan(back.markers[-1, -1]).all()
+    np.testing.assert_allclose(back.markers[:, :-1], cap.markers[:, :-1], rtol=1e-12)

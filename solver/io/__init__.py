@@ -13,7 +13,7 @@ from ..capture import Capture
 from ..errors import IcapError, warn_issues
 from .bvh import BVHSkeleton, bvh_local_rotations, read_bvh
 from .c3d_file import read_c3d, write_c3d
-from .checks import flag_implausible_spread
+from .checks import decode_text, flag_implausible_spread
 from .csv_file import FT_CHANNELS, read_csv, write_ft_csv, write_marker_csv
 from .nexus_csv import looks_like_nexus, read_nexus_csv, write_nexus_csv
 from .trc import looks_like_trc, read_trc, write_trc
@@ -52,7 +52,7 @@ def reader_for(path):
     head = path.read_bytes()[:4096]
     if len(head) > 1 and head[1] == 0x50 and path.suffix.lower() not in (".csv", ".txt"):
         return read_c3d
-    text = head.decode("utf-8", errors="replace")
+    text, _ = decode_text(head)
     for looks, reader in ((looks_like_nexus, read_nexus_csv), (looks_like_trc, read_trc), (looks_like_tsv, read_tsv)):
         if looks(text):
             return reader

@@ -27,6 +27,7 @@ from ..capture import Capture
 from ..errors import IcapError
 from ..kinematics import _ancestors
 from ..spatial import rotation_about_axis
+from .checks import read_text
 
 __all__ = ["BVHSkeleton", "bvh_local_rotations", "infer_scale", "infer_up", "read_bvh"]
 
@@ -219,10 +220,7 @@ def read_bvh(path, *, scale=None, up=None):
     IcapError naming the file for a bad hierarchy, a frame time that is not a positive finite number of
     seconds, or a motion value that is not a finite number (naming the frame)."""
     path = Path(path)
-    try:
-        text = Path(path).read_text()
-    except UnicodeDecodeError:
-        raise IcapError(f"{path}: not a text BVH file") from None
+    text = read_text(path)
     head, sep, motion = text.partition("MOTION")
     if not sep:
         raise IcapError(f"{path}: no MOTION section (not a BVH file, or truncated)")

@@ -89,12 +89,19 @@ class Param:
         """Character data as a list of strings (one per column of a 2-D char array), NULs and blanks stripped."""
         if self.type != -1:
             return []
-        text = self.data.decode("latin-1")
         if len(self.dims) <= 1:
-            return [_clean(text)]
+            return [_clean(_text(self.data))]
         width = self.dims[0]
         n = int(np.prod(self.dims[1:]))
-        return [_clean(text[i * width : (i + 1) * width]) for i in range(n)]
+        return [_clean(_text(self.data[i * width : (i + 1) * width])) for i in range(n)]
+
+
+def _text(raw):
+    """A C3D string: ASCII by the spec; UTF-8 where a writer put it (ezc3d does), else latin-1."""
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
 
 
 def _i8(b):

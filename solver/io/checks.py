@@ -12,14 +12,48 @@ __all__ = [
     "LENGTH_UNITS",
     "check_rate",
     "check_times",
+    "decode_text",
     "flag_flat_channels",
     "flag_implausible_spread",
     "flag_missing_markers",
     "length_scale",
     "longest_flat_run",
     "parse_numbers",
+    "read_text",
     "zero_gaps",
 ]
+
+_BOMS = ((b"\xef\xbb\xbf", "utf-8-sig"), (b"\xff\xfe", "utf-16"), (b"\xfe\xff", "utf-16"))
+
+
+def decode_text(raw):
+    """(text, codec) of the bytes ``raw`` as :func:`read_text` decodes them."""
+    for bom, codec in _BOMS:
+        if raw.startswith(bom):
+            return raw.decode(codec, errors="replace"), codec
+    try:
+        return raw.decode("utf-8"), "utf-8"
+    except UnicodeDecodeError:
+        try:
+            return raw.decode("cp1252"), "cp1252"
+        except UnicodeDecodeError:
+            return raw.decode("latin-1"), "cp1252"
+
+
+def read_text(path, issues=None):
+    """The text of a capture file: UTF-8, or UTF-16 with its byte-order mark (Windows "Unicode text"),
+    else Windows-1252 (an exporter on Windows; latin-1 for the five bytes it leaves undefined), said in
+    ``issues``.  A file that does not end with a line break may have its last line cut off (mid-number
+    the value is wrong with nothing else to show it): said in ``issues`` (None: not checked)."""
+    text, codec = decode_text(path.read_bytes())
+    if codec == "cp1252" and issues is not None:
+        issues.append(f"{path}: not UTF-8 text; read as Windows-1252")
+    if "\x00" in text:
+        raise IcapError(f"{path}: binary data (NUL bytes) in a text capture file: UTF-16 without a byte-order mark?")
+    if issues is not None and text.strip() and not text.endswith(("\n", "\r")):
+        n = text.count("\n") + 1
+        issues.append(f"{path}: the file does not end with a line break: its last line ({n}) may be cut off")
+    return text
 
 
 def longest_flat_run(x):

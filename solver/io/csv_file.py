@@ -18,7 +18,7 @@ import numpy as np
 
 from ..capture import Capture
 from ..errors import IcapError
-from .checks import flag_flat_channels, flag_missing_markers
+from .checks import flag_flat_channels, flag_missing_markers, read_text
 
 __all__ = ["FT_CHANNELS", "read_csv", "write_ft_csv", "write_marker_csv"]
 
@@ -49,8 +49,8 @@ def _split_header(cells):
     return names, units
 
 
-def _rows(path):
-    text = Path(path).read_text(errors="strict")
+def _rows(path, issues):
+    text = read_text(Path(path), issues)
     comments = {}
     lines = []
     for line in text.splitlines():
@@ -132,16 +132,17 @@ def read_csv(path, *, units=None, force_units=None, torque_units=None, rate=None
     """Read a plain CSV capture into a :class:`Capture`: force/torque columns (``fx ... tz``), long
     markers (``marker, x, y, z`` rows) or wide markers (``name_x, name_y, name_z``), by the header."""
     path = Path(path)
-    try:
-        header, rows, comments = _rows(path)
-    except UnicodeDecodeError:
-        raise IcapError(f"{path}: not a text CSV file") from None
+    read_issues = []
+    header, rows, comments = _rows(path, read_issues)
     names, col_units = _split_header(header)
     if set(FT_CHANNELS) <= set(names):
-        return read_ft_rows(path, names, col_units, rows, comments, force_units, torque_units, rate)
-    if {"marker", "x", "y", "z"} <= set(names):
-        return read_long_rows(path, names, col_units, rows, comments, units, rate)
-    return read_wide_rows(path, header, names, col_units, rows, comments, units, rate)
+        cap = read_ft_rows(path, names, col_units, rows, comments, force_units, torque_units, rate)
+    elif {"marker", "x", "y", "z"} <= set(names):
+        cap = read_long_rows(path, names, col_units, rows, comments, units, rate)
+    else:
+        cap = read_wide_rows(path, header, names, col_units, rows, comments, units, rate)
+    cap.issues[:0] = read_issues
+    return cap
 
 
 def read_ft_rows(path, names, col_units, rows, comments, force_units, torque_units, rate):

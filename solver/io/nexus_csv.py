@@ -33,6 +33,7 @@ from .checks import (
     flag_missing_markers,
     length_scale,
     parse_numbers,
+    read_text,
     zero_gaps,
 )
 
@@ -51,13 +52,15 @@ def looks_like_nexus(text):
 
 def _blocks(path, text):
     """[(name, first line number, rows)] where rows are the csv cells of the block's lines."""
-    rows = list(csv.reader(io.StringIO(text.lstrip("\ufeff"))))
+    rows = list(csv.reader(io.StringIO(text)))
     out, i = [], 0
     while i < len(rows):
         if not any(c.strip() for c in rows[i]):
             i += 1
             continue
         name = rows[i][0].strip()
+        if name not in BLOCKS and out and not out[-1][2]:
+            raise IcapError(f"{path}: line {out[-1][1] + 1}: the {out[-1][0]} block's rate line is empty")
         if name not in BLOCKS:
             raise IcapError(f"{path}: line {i + 1}: {name!r} is not a Nexus block name ({', '.join(BLOCKS)})")
         j = i + 1
@@ -96,8 +99,8 @@ def _parse_block(path, name, line, rows, issues):
 def read_nexus_csv(path):
     """Read a Nexus CSV export into a :class:`Capture` (markers in metres, devices as analog channels)."""
     path = Path(path)
-    text = path.read_text(encoding="utf-8", errors="replace")
     parts = {"issues": []}
+    text = read_text(path, parts["issues"])
     for name, line, rows in _blocks(path, text):
         if name in ("Segments", "Joints"):
             parts["issues"].append(f"{path}: line {line}: the {name} block is not read")
@@ -112,9 +115,16 @@ def read_nexus_csv(path):
 
 def _markers(path, block, issues):
     rate, groups, comps, units, data = block
-    for label, cols in groups:
-        if [comps[c] for c in cols] != ["X", "Y", "Z"]:
+    derived = set()
+    for i, (label, cols) in enumerate(groups):
+        xyz = [c for c in cols if comps[c] in ("X", "Y", "Z")]
+        rest = [comps[c] for c in cols if c not in xyz]
+        if [comps[c] for c in xyz] != ["X", "Y", "Z"] or not all(r.rstrip("'") in ("X", "Y", "Z") for r in rest):
             raise IcapError(f"{path}: trajectory {label!r} has components {[comps[c] for c in cols]}, expected X, Y, Z")
+        derived.update(rest)
+        groups[i] = (label, xyz)
+    if derived:
+        issues.append(f"{path}: the trajectories' derivatives ({', '.join(sorted(derived))}) are not read")
     scale = np.array(
         [length_scale(path, units[c] or "mm", f"units of {label}") for label, cols in groups for c in cols]
     )

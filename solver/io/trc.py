@@ -29,6 +29,7 @@ from .checks import (
     flag_missing_markers,
     length_scale,
     parse_numbers,
+    read_text,
     zero_gaps,
 )
 
@@ -53,10 +54,19 @@ def _header(path, lines):
     return dict(zip(keys, vals))
 
 
+def _is_count(text, n):
+    try:
+        return int(float(text)) == n
+    except ValueError:
+        return False
+
+
 def read_trc(path, *, units=None):
     """Read a TRC file into a :class:`Capture` (markers (T, m, 3) in metres, NaN where missing)."""
     path = Path(path)
-    lines = path.read_text(encoding="utf-8", errors="replace").lstrip("\ufeff").splitlines()
+    issues = []
+    text = read_text(path, issues)
+    lines = text.splitlines()
     head = _header(path, lines)
     rate = check_rate(path, head.get("DataRate"), "line 3 (DataRate)")
     unit = units or head.get("Units", "")
@@ -78,8 +88,12 @@ def read_trc(path, *, units=None):
         rows.pop()
     if not rows:
         raise IcapError(f"{path}: the TRC file has no data lines")
-    issues = []
-    data = parse_numbers(path, rows, max(x_cols) + 3, first, issues)
+    ncol = max(x_cols) + 3
+    stated = head.get("NumFrames")
+    whole = len(rows[-1]) < ncol and (len(rows[-1]) - 2) % 3 == 0 and text.endswith(("\n", "\r"))
+    if whole and stated and _is_count(stated, len(rows)):
+        rows[-1] = rows[-1] + [""] * (ncol - len(rows[-1]))  # whole markers left out: a writer's trailing gaps
+    data = parse_numbers(path, rows, ncol, first, issues)
     for key, n in (("NumFrames", len(data)), ("NumMarkers", len(names))):
         if head.get(key) and int(float(head[key])) != n:
             issues.append(f"{path}: {key} says {head[key]} but the file holds {n}; {n} are read")

@@ -32,6 +32,7 @@ from .checks import (
     flag_missing_markers,
     length_scale,
     parse_numbers,
+    read_text,
     zero_gaps,
 )
 
@@ -103,10 +104,8 @@ def _value(path, head, key, default=None):
 def read_tsv(path, *, units="mm"):
     """Read a QTM TSV export (3D, 6D, analog or force, by its header) into a :class:`Capture`."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8", errors="strict")
-    except UnicodeDecodeError:
-        text = path.read_text(encoding="latin-1")
+    read_issues = []
+    text = read_text(path, read_issues)
     head, events, columns, rows, first = _split(path, text)
     included = _value(path, head, "DATA_INCLUDED", "").upper()
     if included == "6D" or "BODY_NAMES" in head:
@@ -121,6 +120,7 @@ def read_tsv(path, *, units="mm"):
             f"columns (DATA_INCLUDED {included or 'not stated'})"
         )
     cap.events = sorted(events, key=lambda e: e.time)
+    cap.issues[:0] = read_issues
     return flag_flat_channels(flag_missing_markers(cap))
 
 
@@ -193,6 +193,12 @@ def _read_6d(path, head, columns, rows, first, units):
     block = np.stack([data[:, s : s + len(_6D)] for s in starts], axis=1)  # (T, bodies, 16)
     pos = block[..., :3] * length_scale(path, units, "units")
     rot = block[..., 7:16].reshape(len(data), len(names), 3, 3).transpose(0, 1, 3, 2)  # column by column
+    lost = (block[..., 6] < 0) | np.all(block[..., 7:16] == 0, axis=-1)  # QTM: residual −1 and zeros
+    for j in np.flatnonzero(lost.any(axis=0)):
+        issues.append(
+            f"{path}: 6DOF body {names[j]!r} not tracked in {int(lost[:, j].sum())} frame(s); read as missing"
+        )
+    pos[lost], rot[lost] = np.nan, np.nan
     _frame_count(path, head, "NO_OF_FRAMES", len(data), issues)
     times = _times(path, head, columns, data, first, rate)
     meta = {
