@@ -381,7 +381,8 @@ def clean_mesh(V, F, name, thickness=SHELL_THICKNESS):
 
 def rigid_and_scale(M, what):
     """(4, 4) world matrix -> (its rigid part (4, 4), its uniform scale); IcapError naming ``what`` when
-    it is scaled differently along its axes (or sheared)."""
+    it is scaled differently along its axes (or sheared), or mirrored (a negative scale: the rigid
+    part would not be a rotation)."""
     M = np.asarray(M, float)
     s = np.linalg.norm(M[:3, :3], axis=0)
     R = M[:3, :3] / s
@@ -389,6 +390,11 @@ def rigid_and_scale(M, what):
         raise solver.IcapError(
             f"{what} is scaled non-uniformly in the world ({s.round(4).tolist()}, its parents' scale included): "
             f"make it uniform (Object > Apply > Scale, or even the scale of it and its parents)"
+        )
+    if np.linalg.det(R) < 0:
+        raise solver.IcapError(
+            f"{what} is mirrored in the world (a negative scale, its parents' included): for a left hand "
+            f"bind a left rig (Use Armature as iCap Hand, Side Left) instead of mirroring a right one"
         )
     out = M.copy()
     out[:3, :3] = R
@@ -444,7 +450,10 @@ def mesh_body(obj, depsgraph, unit=1.0, world=None, dynamic=None, name=None):
     finally:
         ev.to_mesh_clear()
     V = (V.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]) * unit
-    V, F, issues = clean_mesh(V, F.reshape(-1, 3), obj.name)
+    F = F.reshape(-1, 3)
+    if np.linalg.det(M[:3, :3]) < 0:  # a mirrored object: its triangles' winding turns with it
+        F = F[:, ::-1]
+    V, F, issues = clean_mesh(V, F, obj.name)
     rb = obj.rigid_body
     if dynamic is None:
         dynamic = rb is not None and rb.type == "ACTIVE" and rb.enabled

@@ -129,7 +129,7 @@ class ICAP_OT_add_hand(bpy.types.Operator):
             model = solver.default_hand(hand_length=round(self.hand_length, 6))  # a float32 property
             obj = rig.build_hand(context, model, proxies=self.proxies, proxy_meshes=self.proxy_meshes)
         except solver.IcapError as e:
-            self.report({"ERROR"}, f"iCap: could not build the hand: {e}")
+            report_long(self, {"ERROR"}, f"iCap: could not build the hand: {e}")
             return {"CANCELLED"}
         for o in context.selected_objects:
             o.select_set(False)
@@ -243,7 +243,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
                 protocol=None if self.marker_protocol == "SETUP" else self.marker_protocol,
             )
         except solver.IcapError as e:
-            self.report({"ERROR"}, f"iCap: {e}")
+            report_long(self, {"ERROR"}, f"iCap: {e}")
             return {"CANCELLED"}
         finally:
             wm.progress_end()
@@ -251,7 +251,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         msg = f"iCap: imported {len(ik.theta)} frames, {len(take.tracks)} contact tracks; IK {ik.message}" + _issues(
             [s for s in take.issues if s != ik.message]
         )
-        self.report({"WARNING"} if not ik.success or take.issues else {"INFO"}, msg)
+        report_long(self, {"WARNING"} if not ik.success or take.issues else {"INFO"}, msg)
         return {"FINISHED"}
 
 
@@ -280,7 +280,7 @@ class ICAP_OT_estimate(bpy.types.Operator):
         try:
             traj = workflow.estimate(context, context.active_object)
         except solver.IcapError as e:
-            self.report({"ERROR"}, f"iCap: estimation failed: {e}")
+            report_long(self, {"ERROR"}, f"iCap: estimation failed: {e}")
             return {"CANCELLED"}
         if workflow.uses_prior(context.active_object):
             self.report({"INFO"}, f"iCap: {'; '.join(traj.issues)} (baked as icap_theta_r, icap_compliance)")
@@ -321,7 +321,7 @@ class ICAP_OT_interaction_from_animation(bpy.types.Operator):
         try:
             traj = workflow.interaction_from_animation(context, context.active_object)
         except solver.IcapError as e:
-            self.report({"ERROR"}, f"iCap: interaction from animation failed: {e}")
+            report_long(self, {"ERROR"}, f"iCap: interaction from animation failed: {e}")
             return {"CANCELLED"}
         msg = f"iCap: {len(traj.times)} frames of the hand's animation taken; " + "; ".join(traj.issues)
         self.report({"INFO"}, msg)
@@ -374,7 +374,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
         try:
             meshes, self._own = _props(context)
         except solver.IcapError as e:
-            self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
+            report_long(self, {"ERROR"}, f"iCap: resimulation failed: {e}")
             return {"CANCELLED"}
         wm = context.window_manager
         last = [0.0]
@@ -391,7 +391,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
                 context, context.active_object, meshes, on_frame=on_frame, wrist_from=self._wrist(context)
             )
         except solver.IcapError as e:
-            self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
+            report_long(self, {"ERROR"}, f"iCap: resimulation failed: {e}")
             return {"CANCELLED"}
         finally:
             wm.progress_end()
@@ -406,7 +406,7 @@ class ICAP_OT_resimulate(bpy.types.Operator):
             meshes, self._own = _props(context)
             self._job = workflow.prepare_resimulation(context, context.active_object, meshes, self._wrist(context))
         except solver.IcapError as e:
-            self.report({"ERROR"}, f"iCap: resimulation failed: {e}")
+            report_long(self, {"ERROR"}, f"iCap: resimulation failed: {e}")
             return {"CANCELLED"}
         self._progress, self._cancel, self._out = [0, 1], threading.Event(), {}
 

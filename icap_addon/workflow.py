@@ -216,7 +216,10 @@ def import_capture(
     ik = take.ik
     if ik.flagged.all():
         what = f"the {protocol} protocol's fitted hand" if protocol else "this rig"
-        raise solver.IcapError(f"{path}: the capture's markers do not fit {what}: {ik.message}")
+        unit = solver.io.checks.implausible_spread(take.capture)
+        raise solver.IcapError(
+            f"{path}: the capture's markers do not fit {what}: {ik.message}" + (f"; {unit}" if unit else "")
+        )
     refit = take.subject is not None and source_take is None  # the add-on's hand becomes the subject's
     model = take.subject.model if refit else model
     every = settings.key_every_sample if every_sample is None else every_sample

@@ -159,7 +159,7 @@ def captured_start_issues(scene, obj, model, bones, mode, tm, times, root_lab) -
         return []
     return [
         f"Wrist 'Captured Path': the captured wrist starts {gap:.3g} (armature units) from where the rig's "
-        f"arm puts {obj.name!r}'s hand: the capture's lab is the armature's origin, so props must be placed "
+        f"arm puts the hand of {obj.name!r}: the capture's lab is the armature's origin, so props must be placed "
         "there; Wrist 'Rig's Arm' keeps the hand where the rig has it"
     ]
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import IcapError
 from .kinematics import forward_kinematics, world_poses
 from .spatial import invert_transform, rigid_fit, transform_points
 
@@ -55,19 +56,39 @@ class MarkerSet:
             )
 
     def check(self, model, capture=None):
-        """ValueError naming the marker when a link is outside the model or a marker is not in the capture."""
+        """IcapError naming the marker when a link is outside the model or a marker is not in the capture."""
         for name, l in zip(self.names, self.links):
             if not -1 <= l < model.n:
-                raise ValueError(f"MarkerSet: marker {name!r} is on link {l}, the hand has {model.n} links")
+                raise IcapError(f"MarkerSet: marker {name!r} is on link {l}, the hand has {model.n} links")
         if capture is not None:
             missing = [n for n in self.names if n not in capture.marker_names]
             if missing:
-                raise ValueError(
+                raise IcapError(
                     f"{capture.source}: the capture has no marker named "
                     f"{', '.join(repr(n) for n in missing[:6])}{' ...' if len(missing) > 6 else ''} "
                     f"(marker set expects {len(self.names)}, the capture has {len(capture.marker_names)})"
                 )
         return self
+
+    def with_prefixes(self, capture):
+        """This marker set named as ``capture`` names its markers where it writes them with a subject
+        prefix (Vicon's ``Sub01:wrist_radial`` for ``wrist_radial``; the one capture name that is
+        ``<prefix>:<name>``), and the prefixes so used (sorted).  Names the capture has as they are,
+        or not at all, stay."""
+        have = set(capture.marker_names)
+        by_bare = {}
+        for n in capture.marker_names:
+            if ":" in n:
+                by_bare.setdefault(n.rsplit(":", 1)[1], []).append(n)
+        names, prefixes = [], set()
+        for n in self.names:
+            hits = by_bare.get(n, [])
+            if n not in have and len(hits) == 1:
+                names.append(hits[0])
+                prefixes.add(hits[0].rsplit(":", 1)[0])
+            else:
+                names.append(n)
+        return MarkerSet(names, self.links, self.offsets), sorted(prefixes)
 
     def indices_in(self, capture):
         """Column of each marker in ``capture.markers``."""

@@ -212,7 +212,7 @@ def load_take(path, model, setup=None, sensor_path=None, protocol=None, **read_o
         fit, ik, fitted = fit_protocol(capture, model, protocol, path)
         model = fit.model
     else:
-        ik = solve_ik(model, _marker_set(setup, model, capture, path), capture)
+        ik = solve_ik(model, _marker_set(setup, model, capture, path, fitted), capture)
     tracks = contact_tracks(model, capture, setup.sensors, ik.theta, ik.root) if setup.sensors else []
     issues = list(capture.issues) + fitted + warn_issues(list(getattr(tracks, "issues", [])))
     return Take(
@@ -220,13 +220,16 @@ def load_take(path, model, setup=None, sensor_path=None, protocol=None, **read_o
     )
 
 
-def _marker_set(setup, model, capture, path):
-    """The setup's marker set, else the default hand's; IcapError when the capture lacks its markers
-    (for the default set: saying how to describe them or to fit the hand by a marker protocol)."""
-    ms = setup.marker_set or default_marker_set(model)
+def _marker_set(setup, model, capture, path, issues):
+    """The setup's marker set, else the default hand's, named as the capture names its markers (a
+    subject prefix, said in ``issues``); IcapError when the capture lacks its markers (for the default
+    set: saying how to describe them or to fit the hand by a marker protocol)."""
+    ms, prefixes = (setup.marker_set or default_marker_set(model)).with_prefixes(capture)
+    if prefixes:
+        issues.append(f"{path.name}: its markers carry the subject prefix {', '.join(map(repr, prefixes))}")
     try:
         return ms.check(model, capture)
-    except ValueError as e:
+    except IcapError as e:
         if setup.marker_set is not None:
             raise
         raise IcapError(

@@ -49,6 +49,7 @@ import numpy as np
 from .errors import IcapError
 from .hand import HAND_LENGTH, default_hand
 from .ik import _column_groups, _lm, _Problem, _start, full_jacobian, undetermined_issue
+from .io.checks import implausible_spread
 from .kinematics import HandModel, Sphere, world_poses
 from .markerset import MarkerSet, place_markers
 from .protocols import PLACE_SIGMA, bone_link
@@ -129,6 +130,9 @@ def _setup(capture, assignment, model):
     """Validate the assignment against the model and capture; targets (T, m, 3), NaN where unseen."""
     if not assignment:
         raise IcapError("fit_subject: the assignment (marker name -> bone name) is empty")
+    unit = implausible_spread(capture)
+    if unit:
+        raise IcapError(f"fit_subject: {unit} (the markers must be in metres)")
     names = tuple(assignment)
     cap_names = list(capture.marker_names)
     links = []

@@ -53,3 +53,25 @@ def test_a_sensor_file_that_does_not_overlap_is_refused(tmp_path, hand):
     setup = replace(setup, time_offset=5.0, sensor_file=str(SAMPLE.parent / "sample_stroke_ft.csv"))
     with pytest.raises(solver.IcapError, match="do not overlap enough"):
         load_take(SAMPLE.parent / "sample_stroke_markers.csv", hand, setup=setup)
+
+
+def test_subject_prefixed_labels_match_the_marker_set(tmp_path, hand):
+    """Nexus and Vicon C3D labels carry the subject ('Sub01:wrist_radial'): the default marker set
+    finds its markers under that prefix, the take is the same as on the bare names, and the prefix is
+    said; a label that is neither is still refused by name."""
+    take = load_take(SAMPLE.with_suffix(".c3d"), hand)
+    cap = take.capture
+    prefixed = solver.Capture(
+        times=cap.times, rate=cap.rate, marker_names=[f"Sub01:{n}" for n in cap.marker_names], markers=cap.markers
+    )
+    path, bare = tmp_path / "prefixed.trc", tmp_path / "bare.trc"
+    solver.io.write_trc(path, prefixed, units="mm")
+    solver.io.write_trc(bare, replace(prefixed, marker_names=cap.marker_names), units="mm")
+    back = load_take(path, hand, setup=solver.CaptureSetup())
+    np.testing.assert_array_equal(back.ik.theta, load_take(bare, hand, setup=solver.CaptureSetup()).ik.theta)
+    assert any("'Sub01'" in i for i in back.issues), back.issues
+    names = list(prefixed.marker_names)
+    names[0] = "Sub01:somewhere_else"
+    solver.io.write_trc(path, replace(prefixed, marker_names=names), units="mm")
+    with pytest.raises(solver.IcapError, match=repr(cap.marker_names[0])):
+        load_take(path, hand, setup=solver.CaptureSetup())

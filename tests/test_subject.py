@@ -10,6 +10,7 @@ import pytest
 from scipy.optimize import least_squares
 
 import solver
+from solver.capture import Capture
 from solver.errors import IcapError
 from solver.markerset import MarkerSet
 from solver.spatial import twist_exp
@@ -448,3 +449,12 @@ def test_a_glove_marker_never_seen_is_named_and_its_joint_held():
     assert "index_middle.flex" in ik.undetermined
     assert "index_proximal.flex" not in ik.undetermined
     assert np.ptp(ik.theta[:, model.index("index_middle.flex")]) == 0.0
+
+
+def test_a_capture_in_millimetres_is_refused_by_its_unit():
+    """Markers given in mm where metres are meant span 1000 × a hand: fit_subject says so (the unit),
+    not that a joint's offset is not finite somewhere inside the fit."""
+    cap, *_ = glove_take(0.19, 11, swap=None, frames=100)
+    mm = Capture(times=cap.times, rate=cap.rate, marker_names=cap.marker_names, markers=cap.markers * 1e3, source="mm")
+    with pytest.raises(IcapError, match="length unit"):
+        solver.fit_subject(mm, solver.marker_protocol("glove", mm.marker_names))

@@ -16,6 +16,7 @@ __all__ = [
     "flag_flat_channels",
     "flag_implausible_spread",
     "flag_missing_markers",
+    "implausible_spread",
     "length_scale",
     "longest_flat_run",
     "parse_numbers",
@@ -109,21 +110,29 @@ def flag_missing_markers(capture):
 SPREAD_RANGE = (0.01, 10.0)  # m: the markers of a hand or a body (or two) span more than 1 cm, less than 10 m
 
 
-def flag_implausible_spread(capture):
-    """An issue when the markers, in metres, span (the largest extent over frames of the seen markers)
-    less or more than any hand or body does (SPREAD_RANGE): the file's length unit is likely wrong
-    (a take written in metres read as millimetres comes out 1000x too small)."""
+def implausible_spread(capture):
+    """The issue (str) when the markers, in metres, span (the largest extent over frames of the seen
+    markers) less or more than any hand or body does (SPREAD_RANGE): the file's length unit is likely
+    wrong (a take written in metres read as millimetres comes out 1000x too small); else None."""
     x = capture.markers
     if x.ndim != 3 or x.shape[1] < 2 or not np.isfinite(x).any():
-        return capture
+        return None
     extent = np.fmax.reduce(x, axis=1) - np.fmin.reduce(x, axis=1)  # (T, 3), NaN in frames seeing none
     spread = float(np.fmax.reduce(extent.ravel()))
     lo, hi = SPREAD_RANGE
-    if not lo <= spread <= hi:
-        capture.issues.append(
-            f"{capture.source}: the markers span {spread * 1e3:.3g} mm at most, "
-            f"{'less' if spread < lo else 'more'} than a hand or a body does: is the length unit right?"
-        )
+    if lo <= spread <= hi:
+        return None
+    return (
+        f"{capture.source}: the markers span {spread * 1e3:.3g} mm at most, "
+        f"{'less' if spread < lo else 'more'} than a hand or a body does: is the length unit right?"
+    )
+
+
+def flag_implausible_spread(capture):
+    """:func:`implausible_spread`'s issue added to ``capture.issues``; returns ``capture``."""
+    issue = implausible_spread(capture)
+    if issue:
+        capture.issues.append(issue)
     return capture
 
 

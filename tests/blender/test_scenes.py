@@ -312,6 +312,20 @@ def test_sheets(empty_scene, kind):
     _assert_stopped(hand, sc.sheet_depth(s))
 
 
+def test_a_mirrored_prop_is_solid_as_shown(empty_scene):
+    """A prop mirrored by a negative scale: its triangles' winding turns with the mirror, so its
+    normals point out as drawn (no 'inward' warning, which would send the user to recalculate a mesh
+    that is fine), and the hand stops on it."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02, name="Mirrored")
+    cube.scale = (-1.0, 1.0, 1.0)
+    bpy.context.view_layer.update()
+    run = workflow.resimulate(bpy.context, hand, [cube])
+    assert not any("inward" in i for i in run.issues), run.issues
+    _assert_stopped(hand, sc.box_depth(cube))
+
+
 def test_dirty_mesh_is_cleaned_for_the_solver_with_a_warning(empty_scene):
     """A cube with a zero-area triangle, duplicated vertices, a loose vertex and inward normals."""
     hand = sc.add_hand()
@@ -344,6 +358,11 @@ def test_a_failing_operator_leaves_the_scene_as_it_was(empty_scene):
     sc.activate(hand, cube)
     before = sc.snapshot()
     with pytest.raises(RuntimeError, match=f"armature {hand.name!r} is scaled non-uniformly"):
+        bpy.ops.icap.resimulate()
+    assert sc.snapshot() == before
+    hand.scale = (-1, 1, 1)  # mirrored (a right hand made left by a negative scale): refused, not run
+    before = sc.snapshot()
+    with pytest.raises(RuntimeError, match=f"armature {hand.name!r} is mirrored in the world"):
         bpy.ops.icap.resimulate()
     assert sc.snapshot() == before
     hand.scale = (1, 1, 1)
