@@ -100,14 +100,15 @@ def _load_take(
         if Path(path).suffix.lower() == ".bvh":
             if protocol:
                 raise solver.IcapError(f"{path}: a BVH has joint rotations, not markers: import it without a protocol")
-            take = _bvh_take(path, source, setup, sensor_path, bvh_scale, up)
+            side = {"L": "left", "R": "right"}[model.binding.side] if bound else solver.side.model_side(model)
+            take, solved_on = _bvh_take(path, source, setup, sensor_path, bvh_scale, up, side)
         else:
             take = solver.load_take(path, source, setup=setup, sensor_path=sensor_path or None, protocol=protocol)
+            solved_on = take.subject.model if take.subject is not None else source
     except OSError as e:
         raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
     if not bound:
-        return take, None
-    solved_on = take.subject.model if take.subject is not None else source
+        return _on_this_side(take, solved_on, model), None
     out = solver.rig_model.retarget_take(take, solved_on, model, model.binding)
     if take.subject is not None:
         out.issues.append(
@@ -117,15 +118,34 @@ def _load_take(
     return out, take
 
 
-def _bvh_take(path, model, setup, sensor_path, scale, up) -> solver.Take:
-    """A BVH hand (glove, solved skeleton) onto ``model`` by joint rotations (solver.hand_angles_from_bvh,
-    its name maps, rest compensation), not by markers; the unit (metres per file unit) and up axis
-    ("y"/"z") inferred when None.  With a sensor file, its channels on the BVH's clock (time offset)
-    give the contact tracks."""
+def _on_this_side(take, solved_on, model):
+    """The take on the add-on's own hand ``model``: a take solved on the other hand's mirror image
+    (a left hand's BVH on a right iCap hand) played as its mirror image, said in its issues.  (A
+    marker protocol's fit re-makes the hand instead, left or right: :func:`import_capture`.)"""
+    side, own = solver.side.model_side(solved_on), solver.side.model_side(model)
+    if take.subject is not None or side == own:
+        return take
+    take, _ = solver.side.mirrored_take(take, solved_on)
+    take.issues.append(
+        f"a {side} hand, played as its mirror image on this {own} iCap hand (to play it as captured, "
+        f"use a {side} rig: Use Armature as iCap Hand, Side {side.title()})"
+    )
+    return take
+
+
+def _bvh_take(path, model, setup, sensor_path, scale, up, side) -> tuple:
+    """(Take, the hand it is solved on) of a BVH hand (glove, solved skeleton) by joint rotations
+    (solver.hand_angles_from_bvh, its name maps, rest compensation), not by markers: the file's
+    ``side`` hand ("right"/"left") where it has one, else its other (solved on the mirror image of
+    ``model``'s right hand); the unit (metres per file unit) and up axis ("y"/"z") inferred when None.
+    With a sensor file, its channels on the BVH's clock (time offset) give the contact tracks."""
     cap = solver.read_capture(path, scale=scale, up=up)
-    res = solver.hand_angles_from_bvh(cap, model)
-    if res.side != "right":
-        raise solver.IcapError(f"{path}: a {res.side} hand; this iCap hand is a right hand")
+    right = model if solver.side.model_side(model) == "right" else solver.mirror_hand(model)
+    try:
+        res = solver.hand_angles_from_bvh(cap, right, side=side)
+    except solver.IcapError:  # no such hand in the file: its other one
+        res = solver.hand_angles_from_bvh(cap, right)
+    model = res.model
     T = len(res.times)
     ik = solver.IKResult(
         theta=res.theta,
@@ -144,7 +164,7 @@ def _bvh_take(path, model, setup, sensor_path, scale, up) -> solver.Take:
         both = solver.combine(cap, solver.read_capture(sensor_path), time_offset=setup.time_offset)
         tracks = solver.contact_tracks(model, both, setup.sensors, res.theta, res.root)
         issues += list(getattr(tracks, "issues", []))
-    return solver.Take(capture=cap, ik=ik, tracks=list(tracks), setup=setup, issues=issues)
+    return solver.Take(capture=cap, ik=ik, tracks=list(tracks), setup=setup, issues=issues), model
 
 
 def _sensor_empties(context, obj, sensors):

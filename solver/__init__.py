@@ -31,6 +31,7 @@ from .protocols import PROTOCOLS, bone_link, marker_protocol
 from .rigid_body import Body
 from .sensor import ForceSensor, contact_tracks
 from .setup import CaptureSetup, Take, load_take
+from .side import marker_side, mirrored_take, model_side
 from .spatial import (
     adjoint,
     gamma,
@@ -95,6 +96,9 @@ __all__ = [
     "hand_angles_from_bvh",
     "match_hand",
     "mirror_hand",
+    "marker_side",
+    "mirrored_take",
+    "model_side",
     "forward_kinematics",
     "spatial_jacobian",
     "point_jacobian",

@@ -36,6 +36,7 @@ from .errors import IcapError
 from .hand import HAND_LENGTH, default_hand
 from .kinematics import HandModel, Sphere, forward_kinematics
 from .markerset import MarkerSet
+from .side import mirrored_take, model_side
 
 __all__ = [
     "handedness",
@@ -490,10 +491,15 @@ def retarget_take(take, source: HandModel, target: HandModel, binding: Binding):
     θ is mapped by joint name (the same θ is the same pose, mirrored on a left rig); the rig's root
     follows the captured wrist: ``T_world_arm = W · T_world_root · S · R⁻¹`` with S, R the source's and
     the rig's canonical palm frames at the wrist and W the world mirror y -> −y on a left rig (identity
-    on a right one), so a right-hand capture plays as its mirror image.  Contact points keep their
-    coordinates in their link's canonical basis, scaled by the hands' size ratio; forces (and marker
-    positions) go through W.  Returns a new Take with the retargeting in its issues."""
+    on a right one), so a right-hand capture plays as its mirror image.  A take solved on a left hand
+    (``source`` a :func:`solver.glove.mirror_hand` image: a left hand's markers or BVH) is first seen
+    in the mirror (:func:`solver.side.mirrored_take`), so it plays as captured on a left rig.  Contact
+    points keep their coordinates in their link's canonical basis, scaled by the hands' size ratio;
+    forces (and marker positions) go through W.  Returns a new Take with the retargeting in its issues."""
     from dataclasses import replace
+
+    if model_side(source) == "left":
+        take, source = mirrored_take(take, source)
 
     from .compliance import ContactTrack
 

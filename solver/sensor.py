@@ -42,10 +42,37 @@ class ForceSensor:
     calibration: np.ndarray = None
 
 
+_FORCE_UNITS = {"N": 1.0, "kN": 1e3, "mN": 1e-3}
+_TORQUE_UNITS = {"N.m": 1.0, "Nm": 1.0, "N.mm": 1e-3, "Nmm": 1e-3, "N.cm": 1e-2, "Ncm": 1e-2, "kN.m": 1e3}
+
+
+def _si_factors(capture, sensor):
+    """(6,) what turns the six channels, in the units the capture states, into N and N·m (a Nexus or
+    C3D force plate's moments come in N·mm): "" is taken as N / N·m; any other unit (volts, counts) is
+    an IcapError naming the channel, as only a calibration matrix can convert it."""
+    names = list(capture.analog_names)
+    units = [capture.analog_units[names.index(c)].strip().replace("·", ".").replace(" ", "") for c in sensor.channels]
+    out = []
+    for k, (c, u) in enumerate(zip(sensor.channels, units)):
+        table = _FORCE_UNITS if k < 3 else _TORQUE_UNITS
+        if u and u.replace("-", ".").replace("*", ".") not in table:
+            want = "a force (N, kN, mN)" if k < 3 else "a torque (N.m, N.mm, N.cm)"
+            raise IcapError(
+                f"sensor {sensor.name!r}: channel {c!r} is in {u!r}, not {want}: give the sensor a "
+                f"calibration matrix that turns its channels into N and N·m"
+            )
+        out.append(table.get(u.replace("-", ".").replace("*", "."), 1.0))
+    return np.array(out)
+
+
 def sensor_wrench(capture, sensor: ForceSensor) -> np.ndarray:
-    """(T, 6) the load on the sensor plate (f, τ) in the sensor frame, on the motion clock, anti-aliased."""
+    """(T, 6) the load on the sensor plate (f, τ) in the sensor frame (N, N·m), on the motion clock,
+    anti-aliased: the channels through the sensor's calibration matrix, or, without one, in the
+    units the capture states them (:func:`_si_factors`)."""
     raw = resample_analog(capture, list(sensor.channels))
-    C = np.eye(6) if sensor.calibration is None else np.asarray(sensor.calibration, float)
+    if sensor.calibration is None:
+        return raw * _si_factors(capture, sensor)
+    C = np.asarray(sensor.calibration, float)
     if C.shape != (6, 6):
         raise IcapError(f"sensor {sensor.name!r}: calibration matrix has shape {C.shape}, expected (6, 6)")
     return raw @ C.T

@@ -47,12 +47,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import IcapError
+from .glove import mirror_hand
 from .hand import HAND_LENGTH, default_hand
 from .ik import _column_groups, _lm, _Problem, _start, full_jacobian, undetermined_issue
 from .io.checks import implausible_spread
 from .kinematics import HandModel, Sphere, world_poses
 from .markerset import MarkerSet, place_markers
 from .protocols import PLACE_SIGMA, bone_link
+from .side import marker_side, model_side
 from .spatial import (
     invert_transform,
     make_transform,
@@ -76,8 +78,8 @@ class SubjectFit:
     Laplace approximation at ``noise_mm`` with the priors, NaN where no marker tells the length;
     typically smaller than the spread over noise draws: a glove thumb's proximal phalanx, 1.3-1.7 %,
     spread 2.8-3.6 % over six draws), noise_mm (the data's
-    noise per coordinate estimated from the residuals, the priors' yardstick), issues, success,
-    message."""
+    noise per coordinate estimated from the residuals, the priors' yardstick), side ("right" or
+    "left": the fitted model's, :func:`solver.side.model_side`), issues, success, message."""
 
     model: HandModel
     marker_set: MarkerSet
@@ -89,6 +91,7 @@ class SubjectFit:
     lengths: dict
     length_sd: dict = field(default_factory=dict)
     noise_mm: float = float("nan")
+    side: str = "right"
     issues: list = field(default_factory=list)
     success: bool = True
     message: str = ""
@@ -148,6 +151,8 @@ def _setup(capture, assignment, model):
     target = capture.markers[:, [cap_names.index(n) for n in names]]
     known = getattr(assignment, "places", None) or {}
     places = np.array([known.get(n, (np.nan,) * 3) for n in names], float).reshape(-1, 3)
+    if model_side(model) == "left":  # the nominal places are the right hand's: their mirror image
+        places[:, 1] *= -1.0
     times = np.asarray(capture.times, float)
     st = _Subject(capture.source, names, np.array(links, np.int64), target, times, places=places)
     never = [n for n, seen in zip(names, np.isfinite(target).all(axis=-1).any(axis=0)) if not seen]
@@ -920,6 +925,7 @@ def _subject_result(st):
         lengths=dict(zip(names, lengths.tolist())),
         length_sd=dict(zip(names, sd.tolist())),
         noise_mm=st.noise * 1e3,
+        side=model_side(st.model),
         issues=st.issues,
         success=med < 2.0,
         message=msg,
@@ -947,8 +953,30 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=2000, 
     at 0.2 mm.  (Low-passing the markers instead shrinks a swinging marker's arc: at 3 × the test
     subjects' finger speeds a 6 Hz low-pass put lengths −7.7 to +10.1 % off.)
     """
-    base_model = default_hand() if model is None else model
-    return _subject_result(_fit_state(capture, assignment, base_model, frames, n_frames, iterations))
+    base_model, said = _hand_of_the_markers(capture, assignment, default_hand() if model is None else model)
+    st = _fit_state(capture, assignment, base_model, frames, n_frames, iterations)
+    st.issues[:0] = said
+    return _subject_result(st)
+
+
+def _hand_of_the_markers(capture, assignment, model):
+    """(the model, or its mirror image when the markers are the other hand's; issues):
+    :func:`solver.side.marker_side`."""
+    side, height = marker_side(capture, assignment)
+    own = model_side(model)
+    if side is None:
+        if np.isfinite(height):
+            return model, [
+                f"{capture.source}: the markers do not tell a right from a left hand (the fingers' "
+                f"markers lie {height:+.1f} mm off the hand's back): fitted as a {own} hand"
+            ]
+        return model, []
+    if side == own:
+        return model, []
+    return mirror_hand(model), [
+        f"{capture.source}: the markers are a {side} hand's (the fingers' markers lie {abs(height):.0f} mm "
+        f"to the palm side of the hand's back): fitted on the mirror image of the {own} model"
+    ]
 
 
 def _extend(st, n_frames, iterations):

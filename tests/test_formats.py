@@ -514,3 +514,26 @@ def test_a_trc_writer_that_strips_trailing_gaps_keeps_its_last_frame(tmp_path, r
     assert len(back.times) == len(cap.times)
     assert np.isnan(back.markers[-1, -1]).all()
     np.testing.assert_allclose(back.markers[:, :-1], cap.markers[:, :-1], rtol=1e-12)
+
+
+def test_force_plate_moments_in_n_mm_become_n_m_and_volts_need_a_calibration(tmp_path):
+    """A Nexus Devices block keeps the units it states (forces N, moments N·mm, as Vicon writes a
+    plate): the sensor's wrench is in N and N·m all the same (the centre of pressure 1000 × off
+    otherwise); channels in volts with no calibration matrix are refused by name."""
+    T, f = 20, np.array([0.3, -0.2, 5.0])
+    p = np.array([0.01, 0.02, 0.0])
+    tau = np.cross(p, f)  # N·m about the sensor origin: a point force at p on the plate (height 0)
+    comps = ["Fx", "Fy", "Fz", "Mx", "My", "Mz"]
+    rows = ["Devices", "100", ",,Plate,,,,,", "Frame,Sub Frame," + ",".join(comps), ",,N,N,N,N.mm,N.mm,N.mm"]
+    rows += [f"{i + 1},0," + ",".join(repr(v) for v in np.r_[f, tau * 1e3]) for i in range(T)]
+    path = tmp_path / "plate.csv"
+    path.write_text("\n".join(rows) + "\n")
+    cap = solver.read_capture(path)
+    channels = tuple(f"Plate - {c}" for c in comps)
+    sensor = solver.ForceSensor("plate", np.eye(4), channels=channels)
+    wrench = solver.sensor.sensor_wrench(cap, sensor)
+    np.testing.assert_allclose(wrench[5:-5], np.tile(np.r_[f, tau], (T - 10, 1)), rtol=1e-9)
+    np.testing.assert_allclose(solver.sensor.centre_of_pressure(wrench, 0.0, 0.2)[10, :2], p[:2], rtol=1e-9)
+    path.write_text("\n".join(rows[:4] + [",,V,V,V,V,V,V"] + rows[5:]) + "\n")
+    with pytest.raises(IcapError, match="'Plate - Fx' is in 'V'.*calibration"):
+        solver.sensor.sensor_wrench(solver.read_capture(path), sensor)

@@ -316,3 +316,42 @@ def test_pose_axes_are_the_spatial_jacobians_angular_rows(rng):
     J = solver.spatial_jacobian(model, theta, root)
     np.testing.assert_allclose(solver.Pose(model, theta, root).axes, J[:, :3, :], atol=1e-14)
     np.testing.assert_allclose(solver.Pose(model, theta[1], root[1]).axes, J[1, :3, :], atol=1e-14)
+
+
+def test_a_mirrored_take_is_the_same_motion_seen_in_a_mirror(rng):
+    """solver.mirrored_take: on the mirror image of the hand, with root W·root·M, every point of every
+    link is where the world's mirror W (y -> −y) puts the original's (FK of both, independently);
+    contact points and forces go through W; twice is the take itself."""
+    from solver.compliance import ContactTrack
+    from solver.ik import IKResult
+
+    hand = solver.default_hand()
+    T = 5
+    theta = rng.uniform(*hand.limits.T, size=(T, hand.n))
+    root = np.stack(
+        [
+            solver.make_transform(solver.rotation_about_axis(rng.normal(size=3), rng.normal()), rng.normal(size=3))
+            for _ in range(T)
+        ]
+    )
+    zero = np.zeros(T)
+    ik = IKResult(theta, root, zero, zero.astype(int), zero.astype(bool), success=True, message="", iterations=0.0)
+    cap = solver.Capture(times=np.arange(T) / 100.0, rate=100.0, marker_names=["a"], markers=rng.normal(size=(T, 1, 3)))
+    track = ContactTrack(3, rng.normal(size=(T, 3)), rng.normal(size=(T, 3)))
+    take = solver.Take(capture=cap, ik=ik, tracks=[track], setup=solver.CaptureSetup())
+    got, left = solver.mirrored_take(take, hand)
+    assert solver.model_side(hand) == "right" and solver.model_side(left) == "left"
+    W = np.diag([1.0, -1.0, 1.0])
+    q = rng.normal(size=3)  # a point of each link, in the right hand's link frame; the mirror's holds W q
+    for t in range(T):
+        F = solver.forward_kinematics(hand, theta[t], root[t])
+        Fm = solver.forward_kinematics(left, got.ik.theta[t], got.ik.root[t])
+        np.testing.assert_allclose(
+            Fm[:, :3, :3] @ (W @ q) + Fm[:, :3, 3], (F[:, :3, :3] @ q + F[:, :3, 3]) @ W, atol=1e-12
+        )
+    np.testing.assert_allclose(np.linalg.det(got.ik.root[:, :3, :3]), 1.0)
+    np.testing.assert_allclose(got.tracks[0].forces, track.forces @ W)
+    np.testing.assert_allclose(got.capture.markers, cap.markers @ W)
+    back, right = solver.mirrored_take(got, left)
+    np.testing.assert_allclose(back.ik.root, root, atol=1e-15)
+    np.testing.assert_allclose(right.offsets, hand.offsets)

@@ -458,3 +458,41 @@ def test_a_capture_in_millimetres_is_refused_by_its_unit():
     mm = Capture(times=cap.times, rate=cap.rate, marker_names=cap.marker_names, markers=cap.markers * 1e3, source="mm")
     with pytest.raises(IcapError, match="length unit"):
         solver.fit_subject(mm, solver.marker_protocol("glove", mm.marker_names))
+
+
+def test_a_left_hands_glove_is_fitted_as_the_mirror_image_of_the_right():
+    """The same subject recorded as a left hand (markers mirrored y -> −y): fit_subject sees the
+    side from the markers (solver.marker_side), fits the mirror image of the hand (solver.mirror_hand)
+    and says so; by symmetry the lengths are the right hand's fit's, and solve_ik on the fitted left
+    hand gives the right hand's joint angles."""
+    cap, model, theta, _ = glove_take(0.19, 11, swap=None, frames=600)
+    left = Capture(times=cap.times, rate=cap.rate, marker_names=cap.marker_names, markers=cap.markers * [1, -1, 1])
+    assignment = solver.marker_protocol("glove", cap.marker_names)
+    assert solver.marker_side(cap, assignment)[0] == "right" and solver.marker_side(left, assignment)[0] == "left"
+    fits = [solver.fit_subject(c, assignment) for c in (cap, left)]
+    assert [f.side for f in fits] == ["right", "left"] and solver.model_side(fits[1].model) == "left"
+    assert any("a left hand's" in i and "mirror image" in i for i in fits[1].issues), fits[1].issues
+    for n, length in fits[0].lengths.items():
+        assert fits[1].lengths[n] == pytest.approx(length, rel=2e-3), n
+    iks = [solver.solve_ik(f.model, f.marker_set, c) for f, c in zip(fits, (cap, left))]
+    det = determined(model, iks[0])
+    assert np.degrees(np.sqrt(np.mean((iks[1].theta - iks[0].theta)[:, det] ** 2))) < 0.1
+
+
+def test_markers_that_do_not_tell_the_side_are_said():
+    """Finger markers in the plane of the hand's back (a flat hand with no thumb opposition) do not
+    tell a right from a left hand: marker_side says None, and the fit says it took the model's side."""
+    from solver import subject as S
+
+    cap, *_ = glove_take(0.19, 11, swap=None, frames=200)
+    assignment = solver.marker_protocol("glove", cap.marker_names)
+    x = cap.markers.copy()
+    back = [cap.marker_names.index(n) for n in ("hand_radial", "hand_ulnar", "hand_proximal")]
+    centre = np.nanmean(x[:, back], axis=1, keepdims=True)
+    others = [k for k in range(len(cap.marker_names)) if k not in back]
+    x[:, others] = centre + 0.5 * (x[:, back[:1]] - centre)  # on the hand's back, halfway to its radial marker
+    flat = Capture(times=cap.times, rate=cap.rate, marker_names=cap.marker_names, markers=x, source="flat")
+    side, height = solver.marker_side(flat, assignment)
+    assert side is None and abs(height) < solver.side.SIDE_MIN_MM
+    model, said = S._hand_of_the_markers(flat, assignment, solver.default_hand())
+    assert solver.model_side(model) == "right" and "do not tell a right from a left hand" in said[0], said
