@@ -90,9 +90,11 @@ def _load_take(
     (sensor) file and its time offset, and the marker ``protocol`` (None: the setup's or default marker
     set; a name: the subject's hand fitted, ``take.subject``).  On a bound rig the capture is solved on
     the default hand, or the subject's fitted from it (the second take, kept for Estimate), and
-    retargeted (solver.rig_model): the rig keeps its own bones."""
+    retargeted (solver.rig_model): the rig keeps its own bones.  A protocol's fit starts from the
+    built-in hand, not from the subject an earlier import fitted the add-on's hand to (so the same
+    file imports to the same hand, whatever was imported before)."""
     bound = wrist.is_bound(model)
-    source = solver.default_hand() if bound else model
+    source = solver.default_hand() if bound or protocol else model
     setup = capture_setup(path, source, settings, obj)
     if time_offset is not None:
         setup = replace(setup, time_offset=float(time_offset))

@@ -254,6 +254,21 @@ def test_undo_restores_the_hand(empty_scene, tmp_path_factory):
     assert _state(bpy.data.objects[name]) == before
 
 
+def test_importing_the_same_file_again_gives_the_same_hand(empty_scene, tmp_path_factory):
+    """A second import of the same glove file onto the hand the first re-made: the fit starts from the
+    built-in hand again, not from the first fit (whose proportions would centre the prior), so the
+    bones and the pose come out as the first time (they had moved by up to 2.5 mm)."""
+    path, _, _ = _glove_file(tmp_path_factory, "h0.19")
+    obj = _add_hand(empty_scene)
+    seen = []
+    for _ in range(2):
+        assert bpy.ops.icap.import_capture(filepath=str(path), marker_protocol="glove") == {"FINISHED"}
+        bones, _, _ = _evaluated(obj, 400)
+        seen.append((_rest_heads(obj), {b: m[:3, 3] for b, m in bones.items()}))
+    for first, again in zip(*seen):
+        assert max(np.abs(first[b] - again[b]).max() for b in first) < 1e-6
+
+
 def test_a_bound_rig_keeps_its_bones_and_takes_the_angles(empty_scene, tmp_path_factory):
     path, _, theta = _glove_file(tmp_path_factory, "h0.22")
     ctx = bpy.context
