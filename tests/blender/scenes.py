@@ -192,3 +192,13 @@ def pose_randomly(obj, model, rng):
         obj.pose.bones[bone].rotation_quaternion = q[0]
     bpy.context.view_layer.update()
     return theta, groups
+
+
+def fcurves(action):
+    """The F-curves of a layered action (Blender 5: layers › strips › channel bags per slot)."""
+    for layer in action.layers:
+        for strip in layer.strips:
+            for slot in action.slots:
+                bag = strip.channelbag(slot)
+                if bag is not None:
+                    yield from bag.fcurves

@@ -131,7 +131,7 @@ def test_a_left_hands_bvh_plays_on_a_left_rig_and_mirrored_on_the_right_hand(emp
     capfd.readouterr()
     assert bpy.ops.icap.import_capture(filepath=str(paths["L"]), markers=False, every_sample=True) == {"FINISHED"}
     assert "played as its mirror image on this right iCap hand" in capfd.readouterr().out
-    frames = np.array([k.co[0] for k in next(_curves(hand.animation_data.action)).keyframe_points])
+    frames = np.array([k.co[0] for k in next(sc.fcurves(hand.animation_data.action)).keyframe_points])
     assert len(frames) == len(theta)
     j = model.index("index_middle.flex")
     a = model.axes[j] / np.linalg.norm(model.axes[j])
@@ -141,12 +141,3 @@ def test_a_left_hands_bvh_plays_on_a_left_rig_and_mirrored_on_the_right_hand(emp
         R = convert.R_FIX @ np.array(hand.pose.bones["index_middle"].matrix_basis)[:3, :3] @ convert.R_FIX.T
         got.append(Rotation.from_matrix(R).as_rotvec() @ a)
     np.testing.assert_allclose(got, theta[:, j], atol=np.radians(0.5))
-
-
-def _curves(action):
-    for layer in action.layers:
-        for strip in layer.strips:
-            for slot in action.slots:
-                bag = strip.channelbag(slot)
-                if bag is not None:
-                    yield from bag.fcurves

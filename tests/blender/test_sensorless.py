@@ -221,7 +221,7 @@ def test_mixamo_bvh_in_cm_y_up_imports_by_joint_rotations(empty_scene, tmp_path,
     assert bpy.ops.icap.import_capture(filepath=str(path), markers=False, every_sample=True, **kw) == {"FINISHED"}
     scene = bpy.context.scene
     action = hand.animation_data.action
-    frames = np.array([k.co[0] for k in next(_curves(action)).keyframe_points])
+    frames = np.array([k.co[0] for k in next(sc.fcurves(action)).keyframe_points])
     assert len(frames) == 60
     groups = convert.bone_groups(model)
     err_deg, wrist_mm, th_err = [], [], []
@@ -247,15 +247,6 @@ def test_mixamo_bvh_in_cm_y_up_imports_by_joint_rotations(empty_scene, tmp_path,
     assert max(err_deg) < 0.5, f"a bone turned {max(err_deg):.3f}° off the written angles"
     rms = np.degrees(np.sqrt(np.mean(np.square(th_err))))
     assert rms <= 0.5, f"theta RMS {rms:.3f}°"
-
-
-def _curves(action):
-    for layer in action.layers:
-        for strip in layer.strips:
-            for slot in action.slots:
-                bag = strip.channelbag(slot)
-                if bag is not None:
-                    yield from bag.fcurves
 
 
 def test_bvh_unit_option_overrides_the_inferred_unit(empty_scene, tmp_path):
