@@ -51,17 +51,18 @@ def _si_factors(capture, sensor):
     C3D force plate's moments come in N·mm): "" is taken as N / N·m; any other unit (volts, counts) is
     an IcapError naming the channel, as only a calibration matrix can convert it."""
     names = list(capture.analog_names)
-    units = [capture.analog_units[names.index(c)].strip().replace("·", ".").replace(" ", "") for c in sensor.channels]
     out = []
-    for k, (c, u) in enumerate(zip(sensor.channels, units)):
+    for k, c in enumerate(sensor.channels):
+        stated = capture.analog_units[names.index(c)].strip()
+        u = stated.replace(" ", "").replace("·", ".").replace("-", ".").replace("*", ".")
         table = _FORCE_UNITS if k < 3 else _TORQUE_UNITS
-        if u and u.replace("-", ".").replace("*", ".") not in table:
+        if u and u not in table:
             want = "a force (N, kN, mN)" if k < 3 else "a torque (N.m, N.mm, N.cm)"
             raise IcapError(
-                f"sensor {sensor.name!r}: channel {c!r} is in {u!r}, not {want}: give the sensor a "
+                f"sensor {sensor.name!r}: channel {c!r} is in {stated!r}, not {want}: give the sensor a "
                 f"calibration matrix that turns its channels into N and N·m"
             )
-        out.append(table.get(u.replace("-", ".").replace("*", "."), 1.0))
+        out.append(table.get(u, 1.0))
     return np.array(out)
 
 

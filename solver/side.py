@@ -49,7 +49,8 @@ def marker_side(capture, assignment):
     u = np.array([places[n] for n in back], float)[:, :2]
     turn = np.sign(np.cross(u[1] - u[0], u[2] - u[0]))  # the nominal triangle's turn seen from dorsal (+z)
     n = turn * np.cross(Q[:, 1] - Q[:, 0], Q[:, 2] - Q[:, 0])
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a frame missing one of them: NaN, left out
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
     h = np.einsum("tmk,tk->tm", capture.markers[:, others] - Q.mean(axis=1, keepdims=True), n)
     height = float(np.nanmedian(h)) * 1e3 if np.isfinite(h).any() else float("nan")
     if not abs(height) > SIDE_MIN_MM:
