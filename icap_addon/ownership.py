@@ -18,6 +18,7 @@ MARKERS = "icap_markers"  # on the hand: JSON [[name, frame], ...] of its timeli
 PROP_STATE = "icap_restore"  # on a user's prop: JSON of what iCap changed on it, to put back
 HAND_KEYS = (
     "icap_capture",
+    "icap_import_issues",
     "icap_source_capture",
     "icap_source_hand",
     "icap_wrist",

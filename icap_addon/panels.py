@@ -4,9 +4,23 @@ ICAP_PT_capture, ICAP_PT_estimate, ICAP_PT_resimulate, ICAP_PT_diagnostics."""
 
 from __future__ import annotations
 
+import json
+import textwrap
+
 import bpy
 
 from . import convert
+from .workflow import ISSUES_PROP
+
+
+def import_issues(obj):
+    """The last import's issues on the hand ``obj`` (workflow.ISSUES_PROP), [] when none."""
+    return json.loads(obj.get(ISSUES_PROP, "[]"))
+
+
+def wrapped(text, width=60):
+    """``text`` in lines of at most about ``width`` characters, cut at spaces (a panel label does not wrap)."""
+    return textwrap.wrap(text, width) or [""]
 
 
 def _hand(context):
@@ -61,6 +75,14 @@ class ICAP_PT_capture(_Panel, bpy.types.Panel):
         if s.capture_file:
             fps = context.scene.render.fps / context.scene.render.fps_base
             layout.label(text=f"{bpy.path.basename(s.capture_file)}: {s.capture_rate:g} Hz, keyed at {fps:g} fps")
+        obj = _hand(context)
+        issues = import_issues(obj) if obj is not None else []
+        if issues:
+            box = layout.box()
+            box.label(text=f"{len(issues)} issue(s) of the last import", icon="ERROR")
+            for issue in issues:
+                for k, line in enumerate(wrapped(issue)):
+                    box.label(text=line, icon="DOT" if k == 0 else "BLANK1")
 
 
 class ICAP_PT_estimate(_Panel, bpy.types.Panel):

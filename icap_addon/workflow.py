@@ -30,6 +30,7 @@ ACTION_PREFIX = "iCap"
 CAPTURE_PROP = "icap_capture"
 EVENTS_PROP = "icap_events"
 SOURCE_PROP = "icap_source_capture"  # on a bound rig: the take on the capture's hand, what Estimate uses
+ISSUES_PROP = "icap_import_issues"  # the last import's issues (JSON list of str), listed in the Capture panel
 SOURCE_HAND_PROP = "icap_source_hand"  # ... and that hand (HandModel JSON) when a marker protocol fitted it
 PRIOR_PROP = "icap_prior_firmness"  # on the hand: the firmness (per capture sample) the prior was baked at
 FORCES_PROP = "icap_contact_force"  # on the hand: per proxy, the resimulated contact force (N), keyed
@@ -279,6 +280,7 @@ def import_capture(
     scene.frame_end = max(int(np.ceil(max(frames[-1], own_end or -np.inf) - 1e-6)), scene.frame_start)
     settings.capture_file = str(path)
     settings.capture_rate = take.capture.rate
+    obj[ISSUES_PROP] = json.dumps(list(take.issues))
     return take
 
 
