@@ -54,9 +54,9 @@ class _Layout:
 def test_the_last_imports_issues_stay_listed_in_the_capture_panel(empty_scene, tmp_path, capfd):
     """A report leaves the status bar; the issues of the last import stay in the Capture panel, each
     whole (wrapped at spaces), the same the report said; a clean re-import and Clear remove them."""
-    import bpy
     from types import SimpleNamespace
 
+    import bpy
     import scenes as sc
 
     import solver
