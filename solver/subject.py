@@ -940,7 +940,8 @@ def fit_subject(capture, assignment, model=None, frames=None, *, n_frames=2000, 
     ``solver.marker_protocol("glove", capture.marker_names)``; model: the hand to fit (default
     :func:`solver.default_hand`), its structure, axes and limits are kept, mirrored
     (:func:`solver.mirror_hand`, said in the issues) when the markers are the other hand's
-    (:func:`solver.marker_side`; ``SubjectFit.side``); frames: the frames to fit
+    (:func:`solver.marker_side`, which needs a protocol's nominal places: with a plain dict the side
+    is not checked; ``SubjectFit.side``); frames: the frames to fit
     (default: up to ``n_frames`` varied postures among the best-seen frames).  Returns a
     :class:`SubjectFit` (``.model``, ``.marker_set``, ``.residual_mm`` (F,), ``.issues``); feed
     ``fit.model, fit.marker_set`` to :func:`solver.solve_ik`.  IcapError naming the marker or bone
