@@ -9,6 +9,7 @@ sync; an explicit offset covers streams recorded apart).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from fractions import Fraction
 from typing import NamedTuple
 
 import numpy as np
@@ -134,30 +135,38 @@ def analog_channels(capture, names):
 def resample_analog(capture, names=None):
     """Analog channels on the motion clock: ``(T, k)``, anti-aliased.
 
-    When the analog rate is an integer multiple of the motion rate (the usual case: 2000 Hz analog,
-    500 Hz motion) the channels are low-pass filtered by a zero-phase FIR (scipy.signal.resample_poly's
-    Kaiser window) and decimated; otherwise they are filtered at the motion Nyquist frequency and
-    interpolated linearly.  Motion frames outside the analog span get NaN.
+    When the analog rate is a rational multiple up/down of the motion rate with small terms (2000 Hz
+    analog at 500 Hz motion: 1/4; 1200 Hz: 5/12) the channels are resampled to the motion rate by a
+    zero-phase polyphase FIR (scipy.signal.resample_poly's Kaiser window, the ends extended along a
+    line); otherwise they are filtered at the motion Nyquist frequency and interpolated linearly.
+    Motion frames outside the analog span get NaN (a motion time within a thousandth of a sample of
+    the span's end, a clock's round-off, is inside).
     """
     data = capture.analog if names is None else analog_channels(capture, names)
     if len(data) == 0:
         raise IcapError(f"{capture.source or 'capture'}: no analog samples to resample")
     t_a = capture.analog_times
-    ratio = capture.analog_rate / capture.rate
-    if ratio < 1:
+    ratio = Fraction(capture.analog_rate / capture.rate).limit_denominator(_MAX_TERM)
+    if capture.analog_rate < capture.rate:
         # Motion faster than analog: nothing to anti-alias, interpolate.
         filtered, t_f = data, t_a
-    elif abs(ratio - round(ratio)) < 1e-9:
-        down = round(ratio)
-        filtered = scipy.signal.resample_poly(data, 1, down, axis=0, padtype="line") if down > 1 else data
-        t_f = t_a[0] + np.arange(len(filtered)) * down / capture.analog_rate
+    elif abs(float(ratio) * capture.rate - capture.analog_rate) < 1e-9 * capture.analog_rate:
+        up, down = ratio.denominator, ratio.numerator
+        filtered = scipy.signal.resample_poly(data, up, down, axis=0, padtype="line") if down > 1 else data
+        t_f = t_a[0] + np.arange(len(filtered)) * down / (up * capture.analog_rate)
     else:
         sos = scipy.signal.butter(8, 0.8 * capture.rate / 2, fs=capture.analog_rate, output="sos")
         filtered, t_f = scipy.signal.sosfiltfilt(sos, data, axis=0), t_a
+    eps = 1e-3 / capture.analog_rate
+    at = np.where(np.abs(capture.times - t_f[-1]) < eps, t_f[-1], capture.times)
+    at = np.where(np.abs(at - t_f[0]) < eps, t_f[0], at)
     out = np.empty((len(capture.times), data.shape[1]))
     for j in range(data.shape[1]):
-        out[:, j] = np.interp(capture.times, t_f, filtered[:, j], left=np.nan, right=np.nan)
+        out[:, j] = np.interp(at, t_f, filtered[:, j], left=np.nan, right=np.nan)
     return out
+
+
+_MAX_TERM = 64  # the largest up or down of a rational rate ratio resampled by resample_poly
 
 
 def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
@@ -165,7 +174,8 @@ def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
 
     ``time_offset`` (s) is added to the sensor's times (sensor sample at t was recorded at motion time
     t + offset).  ValueError naming both files when the spans overlap less than ``min_overlap`` of the
-    motion span.
+    motion span.  Where the sensor covers only part of the motion, the motion frames outside its span
+    are cut (forces are never made up), said in the issues.
     """
     s_times = sensor.analog_times if len(sensor.analog) else sensor.times
     rate = sensor.analog_rate if len(sensor.analog) else sensor.rate
@@ -179,6 +189,17 @@ def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
             f"{motion.source} (t = {motion.times[0]:.3f} to {motion.times[-1]:.3f} s) do not overlap "
             f"enough ({max(hi - lo, 0):.3f} s in common)"
         )
+    eps = 1e-3 / rate
+    keep = (motion.times >= start - eps) & (motion.times <= end + eps)
+    issues = list(motion.issues) + list(sensor.issues)
+    if not keep.all():
+        kept = motion.times[keep]
+        issues.append(
+            f"{sensor.source} covers t = {start:.3f} to {end:.3f} s of the motion's {motion.times[0]:.3f} to "
+            f"{motion.times[-1]:.3f} s: the take is cut to frames {np.flatnonzero(keep)[0]}.."
+            f"{np.flatnonzero(keep)[-1]} (t = {kept[0]:.3f} to {kept[-1]:.3f} s), where it has forces"
+        )
+        motion = _frames(motion, keep)
     return replace(
         motion,
         analog_names=sensor.analog_names,
@@ -187,5 +208,15 @@ def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
         analog_units=sensor.analog_units,
         analog_start=start,
         source=f"{motion.source} + {sensor.source}",
-        issues=list(motion.issues) + list(sensor.issues),
+        issues=issues,
     )
+
+
+def _frames(capture, keep):
+    """The motion frames ``keep`` (T,) bool of a capture without analog channels: times, markers, model
+    outputs; events inside the kept span."""
+    t = capture.times[keep]
+    outputs = {k: replace(v, values=v.values[keep]) for k, v in capture.model_outputs.items()}
+    events = [e for e in capture.events if t[0] <= e.time <= t[-1]]
+    markers = None if capture.markers is None else capture.markers[keep]
+    return replace(capture, times=t, markers=markers, model_outputs=outputs, events=events)

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike
 from .capture import resample_analog
 from .compliance import ContactTrack
 from .errors import IcapError
+from .io.checks import FORCE_UNITS, TORQUE_UNITS, unit_key
 from .kinematics import forward_kinematics
 from .spatial import transform_points
 
@@ -42,10 +43,6 @@ class ForceSensor:
     calibration: np.ndarray = None
 
 
-_FORCE_UNITS = {"N": 1.0, "kN": 1e3, "mN": 1e-3}
-_TORQUE_UNITS = {"N.m": 1.0, "Nm": 1.0, "N.mm": 1e-3, "Nmm": 1e-3, "N.cm": 1e-2, "Ncm": 1e-2, "kN.m": 1e3}
-
-
 def _si_factors(capture, sensor):
     """(6,) what turns the six channels, in the units the capture states, into N and N·m (a Nexus or
     C3D force plate's moments come in N·mm): "" is taken as N / N·m; any other unit (volts, counts) is
@@ -54,8 +51,8 @@ def _si_factors(capture, sensor):
     out = []
     for k, c in enumerate(sensor.channels):
         stated = capture.analog_units[names.index(c)].strip()
-        u = stated.replace(" ", "").replace("·", ".").replace("-", ".").replace("*", ".")
-        table = _FORCE_UNITS if k < 3 else _TORQUE_UNITS
+        u = unit_key(stated)
+        table = FORCE_UNITS if k < 3 else TORQUE_UNITS
         if u and u not in table:
             want = "a force (N, kN, mN)" if k < 3 else "a torque (N.m, N.mm, N.cm)"
             raise IcapError(

@@ -222,7 +222,11 @@ def test_combine_with_offset_and_mismatched_spans(rng):
     )
     both = combine(motion, sensor, time_offset=0.05)
     assert both.analog_start == pytest.approx(0.05)
-    assert np.isnan(resample_analog(both)[0, 0]) and np.isfinite(resample_analog(both)[10, 0])
+    # the motion frames before the sensor starts (0.00-0.04 s) are cut, and said; the rest keep theirs
+    np.testing.assert_allclose(both.times, motion.times[5:])
+    np.testing.assert_array_equal(both.markers, motion.markers[5:])
+    assert any("cut to frames 5..99" in i for i in both.issues), both.issues
+    assert np.isfinite(resample_analog(both)).all()
     with pytest.raises(ValueError, match="ft.csv .* and motion.c3d .* do not overlap"):
         combine(motion, sensor, time_offset=5.0)
 
@@ -291,3 +295,26 @@ def test_flat_lined_sensor_channel_is_flagged(tmp_path, rng):
     back = solver.read_capture(path)
     assert any("'fz' is saturated" in s and "sat.c3d" in s for s in back.issues), back.issues
     assert not any("'fx'" in s for s in back.issues)
+
+
+@pytest.mark.parametrize("analog_rate", [1200.0, 1500.0, 2000.0, 2500.0])
+def test_analog_resampled_to_the_motion_clock_to_its_last_frame(analog_rate):
+    """A 7 Hz sine sampled at 1200-2500 Hz over exactly the motion's span (0-1.598 s at 500 Hz) comes
+    out on every motion frame as the sine there, the last one too (its time within a clock's round-off
+    of the last analog sample's), whether the rates' ratio is whole (4) or not (2.4, 3, 5)."""
+    t = np.arange(800) / 500.0
+    n = int(round(t[-1] * analog_rate)) + 1
+    ta = np.arange(n) / analog_rate
+    cap = Capture(
+        times=t,
+        rate=500.0,
+        analog_names=["x"],
+        analog=np.sin(2 * np.pi * 7 * ta)[:, None],
+        analog_rate=analog_rate,
+        source="sine",
+    )
+    got = resample_analog(cap)[:, 0]
+    assert np.isfinite(got).all()
+    want = np.sin(2 * np.pi * 7 * t)
+    np.testing.assert_allclose(got[2:-2], want[2:-2], atol=2e-3)
+    np.testing.assert_allclose(got, want, atol=1e-2)  # the filter's ends: the signal extended along a line

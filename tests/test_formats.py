@@ -7,7 +7,7 @@ import pytest
 import solver
 from solver.capture import Capture, Event
 from solver.errors import IcapError
-from solver.io import write_nexus_csv, write_trc, write_tsv
+from solver.io import write_marker_csv, write_nexus_csv, write_trc, write_tsv
 
 from helpers import SHARED_DATA
 
@@ -360,7 +360,12 @@ def _written(tmp_path, rng, writer, ext):
     return path, path.read_text().splitlines(), cap
 
 
-WRITERS = [(write_tsv, "tsv", "\t"), (write_trc, "trc", "\t"), (write_nexus_csv, "csv", ",")]
+WRITERS = [
+    (write_tsv, "tsv", "\t"),
+    (write_trc, "trc", "\t"),
+    (write_nexus_csv, "csv", ","),
+    (write_marker_csv, "csv", ","),
+]
 
 
 @pytest.mark.parametrize("writer, ext, sep", WRITERS)
@@ -537,3 +542,23 @@ def test_force_plate_moments_in_n_mm_become_n_m_and_volts_need_a_calibration(tmp
     path.write_text("\n".join(rows[:4] + [",,V,V,V,V,V,V"] + rows[5:]) + "\n")
     with pytest.raises(IcapError, match="'Plate - Fx' is in 'V'.*calibration"):
         solver.sensor.sensor_wrench(solver.read_capture(path), sensor)
+
+
+def test_plain_csv_units_of_time_and_torque_are_read(tmp_path):
+    """A plain F/T CSV with ``time [ms]`` and torques in N·cm: times in seconds (the rate 500 Hz, not
+    0.5 Hz), torques in N·m, by the one unit table the sensors use too; a cell reading inf is an error
+    naming its line and column."""
+    t = np.arange(50) / 500.0
+    wrench = np.tile([0.1, -0.2, 3.0, 0.01, 0.02, -0.03], (50, 1))
+    lines = ["time [ms],fx [N],fy [N],fz [N],tx [N.cm],ty [N.cm],tz [N.cm]"]
+    lines += [",".join(repr(v) for v in np.r_[1e3 * ti, w[:3], 100 * w[3:]]) for ti, w in zip(t, wrench)]
+    path = tmp_path / "ft.csv"
+    path.write_text("\n".join(lines) + "\n")
+    cap = solver.read_capture(path)
+    assert cap.rate == pytest.approx(500.0)
+    np.testing.assert_allclose(cap.times, t, atol=1e-12)
+    np.testing.assert_allclose(cap.analog, wrench, rtol=1e-12)
+    lines[7] = lines[7].replace("3.0", "inf", 1)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(IcapError, match="line 8, column 4: 'inf' is not a finite number"):
+        solver.read_capture(path)

@@ -43,9 +43,12 @@ def test_markers_and_forces_from_two_files_with_an_offset(tmp_path, hand, single
     assert abs(e.frame - ref.frame) <= 1
     for j in np.flatnonzero(ref.valid):  # within the single-file estimate's own interval
         assert ref.interval[j, 0] <= e.estimate[j] <= ref.interval[j, 1], hand.names[j]
-    # without the offset the sensor's clock ends 37 ms before the markers': said, naming the frames
-    with pytest.raises(solver.IcapError, match=r"no data at motion frames 781\.\.799"):
-        load_take(SAMPLE.parent / "sample_stroke_markers.csv", hand, setup=replace(setup, time_offset=0.0))
+    # without the offset the sensor's clock ends 37 ms before the markers': the take is cut to the
+    # frames the sensor has (none made up), said naming them; the frames kept are the full take's
+    cut = load_take(SAMPLE.parent / "sample_stroke_markers.csv", hand, setup=replace(setup, time_offset=0.0))
+    assert len(cut.capture.times) == 781 and any("cut to frames 0..780" in i for i in cut.issues), cut.issues
+    np.testing.assert_array_equal(cut.capture.markers, take.capture.markers[:781])
+    assert all(np.isfinite(t.forces).all() for t in cut.tracks)
 
 
 def test_a_sensor_file_that_does_not_overlap_is_refused(tmp_path, hand):

@@ -11,6 +11,9 @@ from ..errors import IcapError
 __all__ = [
     "LENGTH_UNITS",
     "check_rate",
+    "FORCE_UNITS",
+    "TIME_UNITS",
+    "TORQUE_UNITS",
     "check_times",
     "decode_text",
     "flag_flat_channels",
@@ -21,6 +24,7 @@ __all__ = [
     "longest_flat_run",
     "parse_numbers",
     "read_text",
+    "unit_key",
     "zero_gaps",
 ]
 
@@ -134,6 +138,19 @@ def flag_implausible_spread(capture):
     if issue:
         capture.issues.append(issue)
     return capture
+
+
+FORCE_UNITS = {"n": 1.0, "kn": 1e3, "mn": 1e-3}  # N per unit, keyed by unit_key
+TORQUE_UNITS = {  # N·m per unit, keyed by unit_key
+    **{"n.m": 1.0, "nm": 1.0, "n.mm": 1e-3, "nmm": 1e-3, "n.cm": 1e-2, "ncm": 1e-2},
+    **{"kn.m": 1e3, "knm": 1e3, "mn.m": 1e-3, "mnm": 1e-3},
+}
+TIME_UNITS = {"s": 1.0, "sec": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6}  # s per unit, keyed by unit_key
+
+
+def unit_key(unit):
+    """A unit as the unit tables key it: lower case, no spaces, '·', '*' and '-' as '.' ("N·mm" -> "n.mm")."""
+    return unit.strip().lower().replace(" ", "").replace("·", ".").replace("*", ".").replace("-", ".")
 
 
 LENGTH_UNITS = {

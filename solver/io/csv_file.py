@@ -18,24 +18,21 @@ import numpy as np
 
 from ..capture import Capture
 from ..errors import IcapError
-from .checks import flag_flat_channels, flag_missing_markers, read_text
+from .checks import (
+    FORCE_UNITS,
+    TIME_UNITS,
+    TORQUE_UNITS,
+    flag_flat_channels,
+    flag_missing_markers,
+    parse_numbers,
+    read_text,
+    unit_key,
+)
 
 __all__ = ["FT_CHANNELS", "read_csv", "write_ft_csv", "write_marker_csv"]
 
 FT_CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
 _LENGTH = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
-_FORCE = {"n": 1.0, "kn": 1e3, "mn": 1e-3}
-_TORQUE = {
-    "nm": 1.0,
-    "n·m": 1.0,
-    "n*m": 1.0,
-    "n.m": 1.0,
-    "nmm": 1e-3,
-    "n·mm": 1e-3,
-    "n*mm": 1e-3,
-    "n.mm": 1e-3,
-    "mnm": 1e-3,
-}
 _UNIT_IN_HEADER = re.compile(r"^\s*(.*?)\s*[\[(]\s*([^\])]+?)\s*[\])]\s*$")
 MAX_ROWS = 10_000_000
 
@@ -49,11 +46,19 @@ def _split_header(cells):
     return names, units
 
 
+class _Rows(list):
+    """The data rows (lists of cells) of a CSV, with ``first``: the file line of the first of them."""
+
+    first = 2
+
+
 def _rows(path, issues):
+    """(header cells, data rows (:class:`_Rows`), {comment key: value}): comment lines (``# key: value``)
+    and blank lines left out."""
     text = read_text(Path(path), issues)
     comments = {}
-    lines = []
-    for line in text.splitlines():
+    lines, numbers = [], []
+    for k, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
         if s.startswith("#"):
             m = re.match(r"#\s*(\w+)\s*[:=]\s*(.+)", s)
@@ -61,33 +66,33 @@ def _rows(path, issues):
                 comments[m.group(1).lower()] = m.group(2).strip().lower()
         elif s:
             lines.append(line)
+            numbers.append(k)
     if len(lines) > MAX_ROWS:
         raise IcapError(f"{path}: more than {MAX_ROWS} rows")
     rows = list(csv.reader(io.StringIO("\n".join(lines))))
     if len(rows) < 2:
         raise IcapError(f"{path}: a CSV capture needs a header row and at least one data row")
-    return rows[0], rows[1:], comments
+    data = _Rows(rows[1:])
+    data.first = numbers[1]
+    return rows[0], data, comments
 
 
-def _numbers(path, rows, ncol, first_row=2):
-    data = np.full((len(rows), ncol), np.nan)
-    for i, row in enumerate(rows):
-        if len(row) != ncol:
-            raise IcapError(f"{path}: row {i + first_row} has {len(row)} columns, the header has {ncol}")
-        for j, cell in enumerate(row):
-            cell = cell.strip()
-            if cell == "" or cell.lower() == "nan":
-                continue
-            try:
-                data[i, j] = float(cell)
-            except ValueError:
-                raise IcapError(f"{path}: row {i + first_row}, column {j + 1}: {cell!r} is not a number") from None
-    return data
+def _numbers(path, rows, ncol, issues):
+    """:func:`checks.parse_numbers` on the data rows: a cut-off last line dropped, short lines read as
+    gaps (both in ``issues``), a cell that is not a finite number an error naming line and column."""
+    return parse_numbers(path, rows, ncol, rows.first, issues)
 
 
-def _time_column(path, names, data, rate):
+def _time_scale(path, unit):
+    """Seconds per unit of a time column headed ``time [unit]`` (None: s)."""
+    if unit is not None and unit_key(unit) not in TIME_UNITS:
+        raise IcapError(f"{path}: unknown unit {unit!r} for time (known: {', '.join(TIME_UNITS)})")
+    return TIME_UNITS[unit_key(unit or "s")]
+
+
+def _time_column(path, names, units, data, rate):
     if "time" in names:
-        t = data[:, names.index("time")]
+        t = data[:, names.index("time")] * _time_scale(path, units[names.index("time")])
     elif "frame" in names and rate:
         t = data[:, names.index("frame")] / rate
     elif rate:
@@ -122,7 +127,7 @@ def _unit(path, what, stated, given, table):
             f"{path}: the units of {what} are not stated in the file; give them (e.g. "
             f"{'units' if table is _LENGTH else what.split()[0] + '_units'}=...)"
         )
-    key = u.strip().lower().replace(" ", "")
+    key = unit_key(u)
     if key not in table:
         raise IcapError(f"{path}: unknown unit {u!r} for {what} (known: {', '.join(sorted(table))})")
     return table[key]
@@ -147,17 +152,20 @@ def read_csv(path, *, units=None, force_units=None, torque_units=None, rate=None
 
 def read_ft_rows(path, names, col_units, rows, comments, force_units, torque_units, rate):
     """Force/torque CSV: ``time, fx, fy, fz, tx, ty, tz`` (sensor frame) -> analog channels in N and N·m."""
-    data = _numbers(path, rows, len(names))
-    t = _time_column(path, names, data, rate)
+    issues = []
+    data = _numbers(path, rows, len(names), issues)
+    t = _time_column(path, names, col_units, data, rate)
     stated = [col_units[names.index(c)] for c in FT_CHANNELS]
-    f_scale = _unit(path, "force", next((u for u in stated[:3] if u), comments.get("force_units")), force_units, _FORCE)
+    f_scale = _unit(
+        path, "force", next((u for u in stated[:3] if u), comments.get("force_units")), force_units, FORCE_UNITS
+    )
     t_scale = _unit(
-        path, "torque", next((u for u in stated[3:] if u), comments.get("torque_units")), torque_units, _TORQUE
+        path, "torque", next((u for u in stated[3:] if u), comments.get("torque_units")), torque_units, TORQUE_UNITS
     )
     ft = np.stack([data[:, names.index(c)] for c in FT_CHANNELS], axis=1)
     if np.any(~np.isfinite(ft)):
         i, j = np.argwhere(~np.isfinite(ft))[0]
-        raise IcapError(f"{path}: {FT_CHANNELS[j]} is missing in row {i + 2}")
+        raise IcapError(f"{path}: {FT_CHANNELS[j]} is missing in line {rows.first + i}")
     ft[:, :3] *= f_scale
     ft[:, 3:] *= t_scale
     r = _rate_of(path, t, rate)
@@ -170,6 +178,7 @@ def read_ft_rows(path, names, col_units, rows, comments, force_units, torque_uni
         analog_units=("N",) * 3 + ("N·m",) * 3,
         analog_start=float(t[0]),
         source=str(path),
+        issues=issues,
         meta={"kind": "force_torque"},
     )
     return flag_flat_channels(cap)
@@ -181,15 +190,18 @@ def read_long_rows(path, names, col_units, rows, comments, units, rate):
     scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
     mi = names.index("marker")
     labels = [row[mi].strip() if len(row) > mi else "" for row in rows]
-    numeric = [[c for j, c in enumerate(row) if j != mi] for row in rows]
+    numeric = _Rows([c for j, c in enumerate(row) if j != mi] for row in rows)
+    numeric.first = rows.first
     rest = [n for j, n in enumerate(names) if j != mi]
-    data = _numbers(path, numeric, len(rest))
+    issues = []
+    data = _numbers(path, numeric, len(rest), issues)
+    labels = labels[: len(data)]  # a cut-off last line is not read
     key = "time" if "time" in rest else "frame" if "frame" in rest else None
     if key is None:
         raise IcapError(f"{path}: long-format marker CSV needs a 'time' or 'frame' column")
     if key == "frame" and not rate:
         raise IcapError(f"{path}: frames without times; give rate=")
-    stamps = data[:, rest.index(key)]
+    stamps = data[:, rest.index(key)] * (_time_scale(path, col_units[names.index("time")]) if key == "time" else 1.0)
     uniq = np.unique(stamps)
     marker_names = list(dict.fromkeys(labels))
     xyz = np.full((len(uniq), len(marker_names), 3), np.nan)
@@ -202,6 +214,7 @@ def read_long_rows(path, names, col_units, rows, comments, units, rate):
         marker_names=marker_names,
         markers=xyz,
         source=str(path),
+        issues=issues,
         meta={"kind": "markers", "point_units": stated or units},
     )
     return flag_missing_markers(cap)
@@ -221,14 +234,16 @@ def read_wide_rows(path, header, names, col_units, rows, comments, units, rate):
         )
     stated = next((col_units[c[0]] for c in cols if col_units[c[0]]), comments.get("units"))
     scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
-    data = _numbers(path, rows, len(names))
-    t = _time_column(path, names, data, rate)
+    issues = []
+    data = _numbers(path, rows, len(names), issues)
+    t = _time_column(path, names, col_units, data, rate)
     cap = Capture(
         times=t,
         rate=_rate_of(path, t, rate),
         marker_names=marker_names,
         markers=data[:, np.array(cols)] * scale,
         source=str(path),
+        issues=issues,
         meta={"kind": "markers", "point_units": stated or units},
     )
     return flag_missing_markers(cap)
@@ -250,7 +265,7 @@ def write_marker_csv(path, capture, *, units="mm"):
 
 def write_ft_csv(path, times, wrench, *, force_units="N", torque_units="N·m"):
     """Force/torque CSV: ``time, fx [N], fy, fz, tx [N·m], ty, tz``; wrench (T, 6) in N and N·m."""
-    fs, ts = 1.0 / _FORCE[force_units.lower()], 1.0 / _TORQUE[torque_units.lower()]
+    fs, ts = 1.0 / FORCE_UNITS[unit_key(force_units)], 1.0 / TORQUE_UNITS[unit_key(torque_units)]
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(
