@@ -36,7 +36,7 @@ def _parser():
     ap.add_argument(
         "--against", nargs="*", default=[], help="object names in the .blend or mesh files to resimulate against"
     )
-    ap.add_argument("--scale", type=float, default=None, help="size (m) of the largest side of mesh files")
+    ap.add_argument("--scale", type=_positive, default=None, help="size (m) of the largest side of mesh files (> 0)")
     ap.add_argument(
         "--at",
         type=float,
@@ -46,10 +46,48 @@ def _parser():
         help="where the top centre of a mesh file goes (m)",
     )
     ap.add_argument("--up", choices=("y", "z"), help="up axis of mesh files (default: y for OBJ, z otherwise)")
-    ap.add_argument("--friction", type=float, default=0.6)
-    ap.add_argument("--jobs", type=int, default=1, help="takes processed in parallel (one process each)")
+    ap.add_argument("--friction", type=_non_negative, default=0.6, help="Coulomb friction coefficient (>= 0)")
+    ap.add_argument("--jobs", type=_count, default=1, help="takes processed in parallel (one process each, >= 1)")
     ap.add_argument("--summary-json", type=Path, help=argparse.SUPPRESS)  # a worker's result, for --jobs
     return ap
+
+
+def _number(kind, ok, cast=float):
+    def parse(text):
+        try:
+            v = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{text!r}: must be {kind}")
+        return v
+
+    return parse
+
+
+_positive = _number("> 0", lambda v: v > 0)
+_non_negative = _number(">= 0", lambda v: v >= 0)
+_count = _number("a whole number >= 1", lambda v: v >= 1, int)
+
+
+def _check_batch(ap, args):
+    """Refuse (argparse's exit 2) before any take is run: two takes that would write the same outputs
+    (the same file name in two folders), an output folder that cannot be made or written."""
+    stems = {}
+    for t in args.takes:
+        stems.setdefault(Path(t).stem, []).append(t)
+    twice = {s: ts for s, ts in stems.items() if len(ts) > 1}
+    if twice:
+        ap.error(
+            "takes with the same name would overwrite each other's outputs: "
+            + "; ".join(f"{s!r} ({', '.join(ts)})" for s, ts in twice.items())
+        )
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=args.out):
+            pass
+    except OSError as e:
+        ap.error(f"--out {args.out}: cannot write there ({e.strerror or e})")
 
 
 def _hand(bpy, args):
@@ -104,10 +142,8 @@ def _run(bpy, take, args):
         run = workflow.resimulate(bpy.context, hand, _targets(bpy, args))
         failed = list(run.result.failed_frames)
         issues += run.issues
-    args.out.mkdir(parents=True, exist_ok=True)
     blend = args.out / f"{name}.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend.resolve()))
-    traj.save(args.out / f"{name}.icap.npz")  # the solver's own trajectory, as the demo saves it
+    _save_pair(bpy, blend, traj, args.out / f"{name}.icap.npz")
     msg = (
         f"{name}: {len(traj.events)} contact events, {flagged} joint estimates flagged"
         + ("" if failed is None else f", {len(failed)} failed frames")
@@ -123,6 +159,24 @@ def _run(bpy, take, args):
         failed_frames=[] if failed is None else failed,
         issues=issues,
     )
+
+
+def _save_pair(bpy, blend, traj, npz):
+    """The take's .blend and .npz (the solver's own trajectory, as the demo saves it), both or neither:
+    the .blend saved as a copy under a temporary name beside its place and renamed into place once the
+    .npz is whole (a full disk or an unwritable path leaves no half of a take, and no ``.blend1``
+    backup)."""
+    part = blend.with_name(f".{blend.stem}.part.blend")
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=str(part.resolve()), copy=True)
+        traj.save(npz)  # itself written whole or not at all
+        try:
+            os.replace(part, blend)
+        except OSError:
+            npz.unlink(missing_ok=True)
+            raise
+    finally:
+        part.unlink(missing_ok=True)
 
 
 def process_take(take, args):
@@ -203,7 +257,9 @@ def _in_process(take, args):
 
 
 def main(argv=None):
-    args = _parser().parse_args(argv)
+    ap = _parser()
+    args = ap.parse_args(argv)
+    _check_batch(ap, args)
     results = []
     if args.jobs > 1 and len(args.takes) > 1:
         from concurrent.futures import ThreadPoolExecutor

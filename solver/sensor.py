@@ -67,6 +67,11 @@ def sensor_wrench(capture, sensor: ForceSensor) -> np.ndarray:
     """(T, 6) the load on the sensor plate (f, τ) in the sensor frame (N, N·m), on the motion clock,
     anti-aliased: the channels through the sensor's calibration matrix, or, without one, in the
     units the capture states them (:func:`_si_factors`)."""
+    if not len(capture.analog_names):
+        raise IcapError(
+            f"{capture.source}: sensor {sensor.name!r} needs its channels {', '.join(sensor.channels)} and the "
+            f"capture has no analog channels: give its force/torque file (the setup's sensor_file, or sensor_path=)"
+        )
     raw = resample_analog(capture, list(sensor.channels))
     if sensor.calibration is None:
         return raw * _si_factors(capture, sensor)

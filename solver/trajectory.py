@@ -8,6 +8,7 @@ and signal-to-noise ratio, the tracks of each event and its fit window; version 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -132,7 +133,8 @@ class InteractionTrajectory:
         self.issues = list(self.issues or [])
 
     def save(self, path: str | Path) -> None:
-        """Write a versioned .npz (no pickled objects)."""
+        """Write a versioned .npz (no pickled objects), whole or not at all: into ``<path>.part`` beside
+        it, renamed over ``path`` once complete (a full disk leaves no truncated file)."""
         n = self.theta_r.shape[1]
         arrays = dict(
             format=np.array(TRAJECTORY_FORMAT),
@@ -147,8 +149,14 @@ class InteractionTrajectory:
         )
         arrays.update(_events_to_arrays(self.events, n))
         arrays.update(_noise_to_arrays(self.noise, n))
-        with open(path, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+        path = Path(path)
+        part = path.with_name(path.name + ".part")
+        try:
+            with open(part, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+            os.replace(part, path)
+        finally:
+            part.unlink(missing_ok=True)
 
     @classmethod
     def load(cls, path: str | Path) -> InteractionTrajectory:

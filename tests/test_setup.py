@@ -51,6 +51,14 @@ def test_markers_and_forces_from_two_files_with_an_offset(tmp_path, hand, single
     assert all(np.isfinite(t.forces).all() for t in cut.tracks)
 
 
+def test_a_sensor_without_a_force_file_says_where_to_give_it(hand):
+    """A setup with a sensor beside a markers-only file and no sensor_file: the error names the sensor
+    and says how to give its force/torque file (it said "no analog channel named 'fx' (it has )")."""
+    setup = load_capture_setup(SAMPLE.with_suffix(".json"), hand)
+    with pytest.raises(solver.IcapError, match="sensor 'plate' needs its channels .* sensor_file"):
+        load_take(SAMPLE.parent / "sample_stroke_markers.csv", hand, setup=setup)
+
+
 def test_a_sensor_file_that_does_not_overlap_is_refused(tmp_path, hand):
     setup = load_capture_setup(SAMPLE.with_suffix(".json"), hand)
     setup = replace(setup, time_offset=5.0, sensor_file=str(SAMPLE.parent / "sample_stroke_ft.csv"))

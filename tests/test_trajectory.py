@@ -46,6 +46,20 @@ def test_trajectory_file_round_trip_and_errors(tmp_path, hand):
     np.savez(other, format=np.array("icap.InteractionTrajectory"), version=np.array(7))
     with pytest.raises(ValueError, match="other.npz: interaction trajectory version 7 is not supported"):
         InteractionTrajectory.load(other)
+    # a write that fails half-way (a full disk) leaves the file as it was, and no partial one
+    before = path.read_bytes()
+
+    def full_disk(fh, **arrays):
+        fh.write(b"PK\x03\x04 half a zip")
+        raise OSError(28, "No space left on device")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(np, "savez_compressed", full_disk)
+        with pytest.raises(OSError, match="No space"):
+            traj.save(path)
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["take.icap.npz", "damaged.npz", "other.npz"]
+    )
 
 
 def test_a_version_one_file_still_loads(tmp_path):

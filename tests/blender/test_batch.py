@@ -147,3 +147,52 @@ def test_batch_imports_a_glove_recording_by_protocol(tmp_path):
     j = default.index("middle_middle.flex")
     length, true, base = saved["middle_proximal"], *(np.linalg.norm(m.offsets[j, :3, 3]) for m in (model, default))
     assert abs(length / true - 1) < 0.05 and length / base > 1.1, (length, true, base)
+
+
+@pytest.mark.parametrize(
+    "args, said",
+    [
+        (["a/take.c3d", "b/take.csv"], "same name would overwrite each other's outputs: 'take'"),
+        (["take.c3d", "--friction", "-1"], "--friction: '-1': must be >= 0"),
+        (["take.c3d", "--scale", "0"], "--scale: '0': must be > 0"),
+        (["take.c3d", "--jobs", "0"], "--jobs: '0': must be a whole number >= 1"),
+        (["take.c3d", "--out", "a_file/out"], "cannot write there"),
+    ],
+)
+def test_batch_refuses_what_it_cannot_do_before_any_take(tmp_path, args, said):
+    """Bad options, two takes whose outputs would overwrite each other, an output folder that cannot
+    be made: refused at once (exit 2, argparse's), naming the option or the takes; nothing written."""
+    (tmp_path / "a_file").write_text("not a folder")
+    argv = args if "--out" in args else [*args, "--out", "out"]
+    r = run_batch(*argv, cwd=tmp_path)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert said in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_a_take_is_saved_whole_or_not_at_all(tmp_path):
+    """The .blend and the .npz of a take: when writing the second fails (a full disk), neither is left,
+    nor a temporary file; when both succeed both are there."""
+    from types import SimpleNamespace
+
+    from icap_addon.batch import _save_pair
+
+    def save_as_mainfile(filepath, copy):
+        Path(filepath).write_bytes(b"BLENDER")
+
+    bpy = SimpleNamespace(ops=SimpleNamespace(wm=SimpleNamespace(save_as_mainfile=save_as_mainfile)))
+
+    class Full:
+        def save(self, path):
+            raise OSError(28, "No space left on device")
+
+    class Fine:
+        def save(self, path):
+            Path(path).write_bytes(b"NPZ")
+
+    blend, npz = tmp_path / "take.blend", tmp_path / "take.icap.npz"
+    with pytest.raises(OSError, match="No space"):
+        _save_pair(bpy, blend, Full(), npz)
+    assert list(tmp_path.iterdir()) == []
+    _save_pair(bpy, blend, Fine(), npz)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["take.blend", "take.icap.npz"]
