@@ -208,10 +208,10 @@ class BVHQuery:
     normal alone gives the wrong side near edges and vertices).  NaN rows where nothing is within
     reach (``max_distance`` one number or one per point)."""
 
-    def __init__(self, vertices, faces):
+    def __init__(self, vertices, faces, name="mesh"):
         from mathutils.bvhtree import BVHTree
 
-        self.mesh = solver.contact.MeshQuery(vertices, faces, search=False)  # its pseudo-normals only
+        self.mesh = solver.contact.MeshQuery(vertices, faces, name, search=False)  # its pseudo-normals only
         self.tree = BVHTree.FromPolygons(np.asarray(vertices).tolist(), np.asarray(faces).tolist())
 
     def nearest(self, points, max_distance):
@@ -341,10 +341,10 @@ def clean_mesh(V, F, name, thickness=SHELL_THICKNESS):
     if len(first) < len(V):
         fixed.append(f"{len(V) - len(first)} coincident vertices merged")
     V, F = V[first], inv.ravel()[F]
-    good = _double_areas(V, F) > 1e-10 * ext**2
-    if (~good).any():
-        fixed.append(f"{int((~good).sum())} zero-area triangles dropped")
-    F = F[good]
+    flat = len(F) - len(_without_flat(V, F, ext))
+    if flat:
+        fixed.append(f"{flat} zero-area triangles dropped")
+    F = _without_flat(V, F, ext)
     if len(F) == 0:
         raise solver.IcapError(f"mesh {name!r}: every triangle has zero area")
     _, keep = np.unique(np.sort(F, axis=1), axis=0, return_index=True)
@@ -373,10 +373,16 @@ def clean_mesh(V, F, name, thickness=SHELL_THICKNESS):
         if _signed_volume(V, F) < 0:
             F = F[:, ::-1].copy()
             issues.append(f"mesh {name!r}: its normals point inward; flipped for the solver (recalculate them)")
-        return V, F, issues
+        return V, _without_flat(V, F, ext), issues
     V, F = _shell(V, F, thickness)
     issues.append(f"mesh {name!r} is an open surface: simulated from both sides, as a {thickness * 1e3:g} mm shell")
-    return V, F, issues
+    return V, _without_flat(V, F, ext), issues
+
+
+def _without_flat(V, F, ext):
+    """F without the zero-area triangles that capping a hole whose rim runs straight through its
+    centroid, or a shell's walls along such a rim, make (they carry no surface)."""
+    return F[_double_areas(V, F) > 1e-10 * ext**2]
 
 
 def rigid_and_scale(M, what):
@@ -420,10 +426,23 @@ def solver_root(T_world_arm, unit, root_lab, what="the armature"):
     ``root_lab`` (T, 4, 4), in the armature's space (the lab), carried into the world by T_world_arm
     ((4, 4), or (T, 4, 4) when the armature moves; Blender units) and ``unit`` (m per Blender unit):
     x_m = unit · T_world_arm · x_lab, i.e. root = [R·R_root, k·R·t_root + unit·a] with k = unit·s;
-    IcapError naming ``what`` when it is scaled non-uniformly."""
+    IcapError naming ``what`` when it is scaled non-uniformly or mirrored at any sample, or when its
+    scale changes over the take (the hand would change size: the solver's hand has one)."""
     root_lab = np.asarray(root_lab, float)
     A = np.broadcast_to(np.asarray(T_world_arm, float), (len(root_lab), 4, 4))
-    _, s = rigid_and_scale(A[0], what)
+    s3 = np.linalg.norm(A[:, :3, :3], axis=1)  # (T, 3) the columns' lengths
+    bad = (np.ptp(s3, axis=1) > 1e-4 * s3.max(axis=1)) | (np.linalg.det(A[:, :3, :3]) < 0)
+    k = int(np.argmax(bad)) if bad.any() else 0
+    rigid_and_scale(A[k], what if k == 0 else f"{what} (at capture sample {k})")  # its error, if any
+    scales = s3.mean(axis=1)
+    s = float(scales[0])
+    if np.ptp(scales) > 1e-4 * s:
+        lo, hi = int(np.argmin(scales)), int(np.argmax(scales))
+        raise solver.IcapError(
+            f"{what}: its world scale changes over the take ({scales[lo]:.4g} at capture sample {lo}, "
+            f"{scales[hi]:.4g} at {hi}, its parents' included): Resimulate needs one scale (the hand would "
+            f"change size); key its location and rotation only"
+        )
     W = A.copy()
     W[:, :3, :3] /= s
     W[:, :3, 3] *= unit
@@ -431,6 +450,19 @@ def solver_root(T_world_arm, unit, root_lab, what="the armature"):
     R = root_lab.copy()
     R[:, :3, 3] *= k
     return W @ R, k
+
+
+def evaluated_vertices(obj, depsgraph):
+    """(V, 3) the vertices of ``obj``'s evaluated surface (modifiers, shape keys; a curve or text as
+    its mesh) in its own coordinates."""
+    ev = obj.evaluated_get(depsgraph)
+    mesh = ev.to_mesh()
+    try:
+        V = np.empty(len(mesh.vertices) * 3)
+        mesh.vertices.foreach_get("co", V)
+    finally:
+        ev.to_mesh_clear()
+    return V.reshape(-1, 3)
 
 
 def mesh_body(obj, depsgraph, unit=1.0, world=None, dynamic=None, name=None):
@@ -464,7 +496,7 @@ def mesh_body(obj, depsgraph, unit=1.0, world=None, dynamic=None, name=None):
         mass=rb.mass if dynamic and rb is not None else None,
         friction=rb.friction if rb is not None else None,
         name=name or obj.name,
-        query=BVHQuery(V, F),
+        query=BVHQuery(V, F, f"mesh {obj.name!r}"),
     )
     return body, issues
 

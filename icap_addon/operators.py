@@ -57,23 +57,28 @@ WRIST_ITEMS = [
 ]
 
 
+PROP_TYPES = ("MESH", "CURVE", "SURFACE", "FONT", "META")  # objects with a surface (evaluated to a mesh)
+
+
 def _props(context):
-    """The selected meshes to resimulate against -> (props, the hand's own left out): not the active
-    hand's own parts (its proxies and skin) nor a mesh its armature deforms (a character's skin); a
-    hand colliding with its own surface has every finger inside it.  IcapError naming them when nothing
-    else is selected."""
+    """The selected objects with a surface (PROP_TYPES: meshes, curves, text, metaballs) to resimulate
+    against -> (props, left out): not the active hand's own parts (its proxies and skin) nor a mesh its
+    armature deforms (a character's skin; a hand colliding with its own surface has every finger inside
+    it), and, said, the selected objects without a surface (an empty, a collection instance).  IcapError
+    naming them when nothing else is selected."""
     hand = context.active_object
     mine = ownership.hand_id(hand) if hand is not None and rig.HAND_PROP in hand else None
     deformed = set(skin.skinned_meshes(hand)) if hand is not None and hand.type == "ARMATURE" else set()
-    selected = [o for o in context.selected_objects if o.type == "MESH"]
+    selected = [o for o in context.selected_objects if o.type in PROP_TYPES]
     own = [o for o in selected if (mine is not None and o.get(ownership.OWNER) == mine) or o in deformed]
     props = [o for o in selected if o not in own]
+    bare = [o for o in context.selected_objects if o.type not in PROP_TYPES + ("ARMATURE",)]
     if own and not props:
         raise solver.IcapError(
             f"the selected meshes ({_names(own)}) are the hand's own (its proxies or a "
             f"skin its armature deforms): select the props to resimulate against"
         )
-    return props, own
+    return props, own + bare
 
 
 def _names(objs):
@@ -81,11 +86,17 @@ def _names(objs):
     return ", ".join(repr(o.name) for o in objs)
 
 
-def _left_out(own):
-    """The warning for the hand's own meshes left out of the props (:func:`_props`), or None."""
-    if own:
-        return f"left out the hand's own meshes {_names(own)} (not props)"
-    return None
+def _left_out(left):
+    """The warnings for the selected objects left out of the props (:func:`_props`)."""
+    own = [o for o in left if o.type in PROP_TYPES]
+    bare = [o for o in left if o.type not in PROP_TYPES]
+    out = [f"left out the hand's own meshes {_names(own)} (not props)"] if own else []
+    if bare:
+        out.append(
+            f"left out {_names(bare)}: no surface to collide with (an empty or a collection instance: "
+            f"Object › Apply › Make Instances Real gives it its meshes)"
+        )
+    return out
 
 
 def _issues(issues):
@@ -355,14 +366,13 @@ class ICAP_OT_resimulate(bpy.types.Operator):
     def poll(cls, context):
         if not _armature_active(cls, context):
             return False
-        if not any(o.type == "MESH" for o in context.selected_objects):
+        if not any(o.type in PROP_TYPES for o in context.selected_objects):
             cls.poll_message_set("Select the mesh objects to resimulate against (and the hand, active)")
             return False
         return True
 
     def _finish(self, run):
-        left_out = _left_out(getattr(self, "_own", []))
-        for issue in ([left_out] if left_out else []) + list(run.issues):
+        for issue in _left_out(getattr(self, "_own", [])) + list(run.issues):
             report_long(self, {"WARNING"}, f"iCap: {issue}")
         report_long(
             self, {"WARNING"} if run.result.failed_frames else {"INFO"}, f"iCap: {run.result.message}{run.scene_note}"

@@ -757,6 +757,54 @@ def _bodies(context, obj, meshes, frame, end_frame, u):
     return bodies, worlds, issues
 
 
+_SHAPE_SAMPLES = 6  # scene frames over the simulated span at which a prop that may deform is compared
+
+
+def _may_deform(m):
+    """Whether the prop ``m``'s evaluated surface can change in its own frame over time: shape keys,
+    modifiers, an armature or lattice parent, animated object data, or not a mesh (a curve's or text's)."""
+    data = getattr(m, "data", None)
+    return bool(
+        m.type != "MESH"
+        or m.modifiers
+        or (data is not None and (getattr(data, "shape_keys", None) or data.animation_data))
+        or m.parent_type in ("ARMATURE", "LATTICE")
+    )
+
+
+def _check_rigid(context, meshes, f0, f1, u):
+    """IcapError naming the prop and the frame when a prop's evaluated surface, in its own coordinates,
+    moves over the simulated frames f0..f1 (sampled at _SHAPE_SAMPLES frames) by more than 1e-5 of its
+    size: the solver's props are rigid, and the surface at f0 would be simulated all through."""
+    scene = context.scene
+    frames = np.unique(np.round(np.linspace(f0, f1, _SHAPE_SAMPLES)).astype(int))
+    suspects = [m for m in meshes if _may_deform(m)]
+    if not suspects or len(frames) < 2:
+        return
+    cur, sub = scene.frame_current, scene.frame_subframe
+    shapes = {m.name: [] for m in suspects}
+    try:
+        for f in frames:
+            scene.frame_set(int(f))
+            dg = context.evaluated_depsgraph_get()
+            for m in suspects:
+                shapes[m.name].append(convert.evaluated_vertices(m, dg))
+    finally:
+        scene.frame_set(cur, subframe=sub)
+    for m in suspects:
+        first, scale = shapes[m.name][0], convert.object_scale(m).mean() * u
+        size = np.ptp(first, axis=0).max() if len(first) else 0.0
+        for f, V in zip(frames[1:], shapes[m.name][1:]):
+            moved = np.inf if V.shape != first.shape else (np.abs(V - first).max() if len(V) else 0.0)
+            if moved > 1e-5 * max(size, 1e-9):
+                how = "its vertex count changes" if V.shape != first.shape else f"by {moved * scale * 1e3:.3g} mm"
+                raise solver.IcapError(
+                    f"{m.name!r} changes its shape during the take ({how} from frame {frames[0]} to frame {f}: "
+                    f"shape keys, an armature, animated modifiers or physics): a prop is rigid; apply or bake "
+                    f"its deformation away, or resimulate against a still copy"
+                )
+
+
 def _prop_paths(scene, meshes, bodies, worlds, tm, times, u):
     """The static bodies whose evaluated world moves over the take (their own animation, a parent, a
     constraint) as kinematic bodies following it: pose (T, 4, 4) = W(t)·W₀⁻¹ (metres) at the capture
@@ -772,6 +820,13 @@ def _prop_paths(scene, meshes, bodies, worlds, tm, times, u):
         if np.allclose(W[m.name], W[m.name][0], atol=1e-7):
             continue
         rel = W[m.name] @ np.linalg.inv(worlds[k])
+        stretch = np.abs(np.linalg.norm(rel[:, :3, :3], axis=1) - 1.0).max(axis=1)  # (K,) its scale's change
+        if stretch.max() > 1e-4:
+            f = frames[int(np.argmax(stretch))]
+            raise solver.IcapError(
+                f"{m.name!r} changes its scale during the take (by {100 * stretch.max():.3g} % at frame "
+                f"{f:g}, its parents' included): a prop keeps its shape; key its location and rotation only"
+            )
         rel[:, :3, :3] /= np.linalg.norm(rel[:, :3, :3], axis=1, keepdims=True)
         rel[:, :3, 3] *= u
         out[k] = replace(bodies[k], pose=timing.resample_poses(tm.times(frames), rel, times))
@@ -821,6 +876,7 @@ def prepare_resimulation(context, obj, meshes, wrist_from=None) -> ResimJob:
     root, k = convert.solver_root(arm, u, root_lab, f"armature {obj.name!r}")
     f0, f1 = tm.frames(times[[s0, s1 - 1]])
     bodies, worlds, issues = _bodies(context, obj, meshes, round(float(f0)), round(float(f1)), u)
+    _check_rigid(context, meshes, round(float(f0)), round(float(f1)), u)
     bodies, moved = _prop_paths(scene, meshes, bodies, worlds, tm, times, u)
     issues += moved
     first = traj.issues[:1]  # the prior, or that the estimate was made now: said plainly

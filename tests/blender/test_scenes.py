@@ -326,6 +326,80 @@ def test_a_mirrored_prop_is_solid_as_shown(empty_scene):
     _assert_stopped(hand, sc.box_depth(cube))
 
 
+def _refused(match):
+    """Resimulate refused with ``match`` in its error, and nothing in the scene changed."""
+    before = sc.snapshot()
+    with pytest.raises(RuntimeError, match=match):
+        bpy.ops.icap.resimulate()
+    assert sc.snapshot() == before
+
+
+def test_a_hand_whose_scale_changes_during_the_take_is_refused(empty_scene):
+    """The hand keyed from scale 1 to 1.3 over the take: the solver's hand has one size, so Resimulate
+    refuses, naming the armature and where (it had divided every frame by the first frame's scale:
+    fingers 50 mm off in a frame)."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02)
+    for frame, k in ((1, 1.0), (39, 1.3)):
+        hand.scale = (k,) * 3
+        hand.keyframe_insert("scale", frame=frame)
+    sc.activate(hand, cube)
+    _refused(f"armature {hand.name!r}: its world scale changes over the take")
+
+
+def test_a_prop_whose_scale_changes_during_the_take_is_refused(empty_scene):
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02, name="Growing")
+    for frame, k in ((1, 1.0), (39, 1.3)):
+        cube.scale = (k,) * 3
+        cube.keyframe_insert("scale", frame=frame)
+    sc.activate(hand, cube)
+    _refused("'Growing' changes its scale during the take")
+
+
+def test_a_prop_that_changes_shape_is_refused(empty_scene):
+    """A box whose top a shape key raises 6 mm over frames 10-20: the surface at the first frame would
+    have been simulated all through (the finger 6 mm inside the box the viewport shows)."""
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    cube = sc.box(0.02, name="Swelling")
+    cube.shape_key_add(name="Basis")
+    key = cube.shape_key_add(name="Up")
+    for v, kv in zip(cube.data.vertices, key.data):
+        if v.co.z > 0:
+            kv.co.z += 0.006 / cube.scale.z
+    for frame, value in ((10, 0.0), (20, 1.0)):
+        key.value = value
+        key.keyframe_insert("value", frame=frame)
+    sc.activate(hand, cube)
+    _refused("'Swelling' changes its shape during the take")
+
+
+def test_a_text_object_is_a_prop_and_an_empty_is_said_to_be_left_out(empty_scene, capfd):
+    """A selected Text object collides as its surface (a text under the fingertip stops it); a selected
+    empty (nothing to collide with) is named as left out instead of silently skipped."""
+    from icap_addon import operators
+
+    hand = sc.add_hand()
+    sc.import_and_estimate(hand)
+    bpy.ops.object.text_add()
+    text = bpy.context.active_object
+    text.data.extrude = 0.02  # a solid slab of letters
+    text.data.size = 0.08
+    cube = sc.box(0.02)  # where the letters' slab is put: its top where the box's is
+    empty = bpy.data.objects.new("Marker", None)
+    empty_scene.collection.objects.link(empty)
+    sc.activate(hand, text, empty)
+    props, left = operators._props(bpy.context)
+    assert props == [text] and left == [empty]
+    bpy.data.objects.remove(cube)
+    capfd.readouterr()
+    assert bpy.ops.icap.resimulate() == {"FINISHED"}
+    assert "left out 'Marker': no surface to collide with" in capfd.readouterr().out
+
+
 def test_dirty_mesh_is_cleaned_for_the_solver_with_a_warning(empty_scene):
     """A cube with a zero-area triangle, duplicated vertices, a loose vertex and inward normals."""
     hand = sc.add_hand()
