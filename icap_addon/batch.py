@@ -31,6 +31,12 @@ def _parser():
         choices=list(solver.PROTOCOLS),
         help="marker protocol: fit the subject's hand to the markers (the default hand re-made to it)",
     )
+    ap.add_argument(
+        "--marker-height",
+        type=_non_negative,
+        default=solver.protocols.MARKER_HEIGHT * 1e3,
+        help="with --protocol: the finger markers' centres above the skin (mm; clusters on posts: 10-20)",
+    )
     ap.add_argument("--out", required=True, type=Path, help="output folder")
     ap.add_argument("--blend", type=Path, help="a .blend with an iCap hand to start from (default: a new scene)")
     ap.add_argument(
@@ -132,7 +138,9 @@ def _run(bpy, take, args):
         raise solver.IcapError(f"{take}: no such capture file")
     hand = _hand(bpy, args)
     bpy.context.view_layer.objects.active = hand
-    capture = workflow.import_capture(bpy.context, hand, str(Path(take).resolve()), protocol=args.protocol)
+    capture = workflow.import_capture(
+        bpy.context, hand, str(Path(take).resolve()), protocol=args.protocol, marker_height=args.marker_height * 1e-3
+    )
     traj = workflow.estimate(bpy.context, hand)
     flagged = sum(int(e.flagged.sum()) for e in traj.events)
     issues = list(capture.issues) + list(traj.issues)
@@ -230,7 +238,7 @@ def _worker_argv(take, args, summary):
     if args.up:
         argv += ["--up", args.up]
     if args.protocol:
-        argv += ["--protocol", args.protocol]
+        argv += ["--protocol", args.protocol, "--marker-height", str(args.marker_height)]
     return argv
 
 

@@ -172,6 +172,15 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
         items=PROTOCOL_ITEMS,
         default="SETUP",
     )
+    marker_height: bpy.props.FloatProperty(
+        name="Marker Height (mm)",
+        description="With a protocol: how far the finger markers' centres stand above the skin, in mm (a "
+        "marker stuck on: about 2; clusters on posts: 10-20); the last marked joint of each finger takes "
+        "its zero angle from it",
+        default=solver.protocols.MARKER_HEIGHT * 1e3,
+        min=0.0,
+        max=49.0,
+    )
     markers: bpy.props.BoolProperty(
         name="Marker Empties", description="Show the capture's markers as animated empties", default=True
     )
@@ -213,6 +222,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
     def draw(self, context):
         for prop in (
             "marker_protocol",
+            "marker_height",
             "markers",
             "every_sample",
             "bvh_unit",
@@ -252,6 +262,7 @@ class ICAP_OT_import_capture(bpy.types.Operator, ImportHelper):
                 up=None if self.up_axis == "AUTO" else self.up_axis.lower(),
                 wrist_from=self.wrist if bind.BINDING_PROP in context.active_object else None,
                 protocol=None if self.marker_protocol == "SETUP" else self.marker_protocol,
+                marker_height=self.marker_height * 1e-3,
             )
         except solver.IcapError as e:
             report_long(self, {"ERROR"}, f"iCap: {e}")

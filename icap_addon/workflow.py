@@ -84,7 +84,16 @@ def capture_setup(path, model, settings, obj=None) -> solver.CaptureSetup:
 
 
 def _load_take(
-    path, model, settings, obj=None, sensor_path=None, time_offset=None, bvh_scale=None, up=None, protocol=None
+    path,
+    model,
+    settings,
+    obj=None,
+    sensor_path=None,
+    time_offset=None,
+    bvh_scale=None,
+    up=None,
+    protocol=None,
+    marker_height=solver.protocols.MARKER_HEIGHT,
 ):
     """(take on ``model``, take on the capture's hand or None) of ``path``: a BVH hand by joint rotations
     (:func:`_bvh_take`), anything else through :func:`solver.load_take` with the capture setup, a second
@@ -106,7 +115,14 @@ def _load_take(
             side = {"L": "left", "R": "right"}[model.binding.side] if bound else solver.side.model_side(model)
             take, solved_on = _bvh_take(path, source, setup, sensor_path, bvh_scale, up, side)
         else:
-            take = solver.load_take(path, source, setup=setup, sensor_path=sensor_path or None, protocol=protocol)
+            take = solver.load_take(
+                path,
+                source,
+                setup=setup,
+                sensor_path=sensor_path or None,
+                protocol=protocol,
+                marker_height=marker_height,
+            )
             solved_on = take.subject.model if take.subject is not None else source
     except OSError as e:
         raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
@@ -213,6 +229,7 @@ def import_capture(
     up=None,
     wrist_from=None,
     protocol=None,
+    marker_height=solver.protocols.MARKER_HEIGHT,
 ) -> solver.Take:
     """Read the capture ``path`` onto the hand ``obj``: IK motion (a BVH hand: by joint rotations) into
     a new action keyed on the scene's frames (every capture sample with ``every_sample``, default the
@@ -235,7 +252,9 @@ def import_capture(
     model = rig.hand_model(obj)
     bones = convert.bone_map(obj, model)
     scene, settings = context.scene, context.scene.icap
-    take, source_take = _load_take(path, model, settings, obj, sensor_path, time_offset, bvh_scale, up, protocol)
+    take, source_take = _load_take(
+        path, model, settings, obj, sensor_path, time_offset, bvh_scale, up, protocol, marker_height
+    )
     ik = take.ik
     if ik.flagged.all():
         what = f"the {protocol} protocol's fitted hand" if protocol else "this rig"
@@ -1044,6 +1063,19 @@ def _failed_markers(scene, obj, job, failed):
         ownership.add_marker(scene, obj, "icap LCP failed", _scene_frame(job, f))
 
 
+def _outside_range(scene_range, take_range):
+    """The issue (a list of one str, or none) when the resimulated frames ``scene_range`` leave part of
+    the take (``take_range``, its action's frames) as captured: there no prop acts on the hand."""
+    lo, hi = scene_range
+    parts = [f"{a:g}-{b:g}" for a, b in ((take_range[0], lo - 1), (hi + 1, take_range[1])) if b >= a]
+    if not parts:
+        return []
+    return [
+        f"frames {' and '.join(parts)}, outside the resimulated range {lo:g}-{hi:g}, keep the captured "
+        f"motion: no prop acts there (where the capture went into one, it still does)"
+    ]
+
+
 def write_resimulation(context, job, res) -> Resimulation:
     """Write a finished run: a new action for the hand (named after it) with the pose and the contact
     force on each proxy (``icap_contact_force``, N, keyed), one for each dynamic prop (named after the
@@ -1056,6 +1088,7 @@ def write_resimulation(context, job, res) -> Resimulation:
     pose = timing.resample(job.times[s0:s1], res.theta, at)
     action = _write_hand(job, res, frames, at, pose, tuple(capture.frame_range))
     bake.keep_outside(action, capture, job.obj, *job.scene_range)
+    issues += _outside_range(job.scene_range, tuple(capture.frame_range))
     for i, (m, b, M0) in enumerate(zip(job.meshes, job.bodies, job.worlds)):
         if b.dynamic:
             if m.rigid_body is not None and not m.rigid_body.kinematic:

@@ -41,7 +41,8 @@ Stages (a chain over one :class:`_State`):
    ill-determined frames from both sides.
 
 A frame is flagged when fewer than ``min_markers`` markers are seen, a marker was dropped as an
-outlier or relabelled, or its RMS residual exceeds ``max_residual``; ``IKResult.issues`` says what and where.
+outlier or relabelled, its RMS residual exceeds ``max_residual``, or a joint there moves no seen
+marker in a run longer than ``fill_span``; ``IKResult.issues`` says what and where.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ import numpy as np
 from .errors import IcapError
 from .ik_blocks import BlockLayout, block_solve, normal_equations
 from .markerset import place_markers
+from .onset import true_runs
 from .spatial import invert_transform, rigid_fit, twist_exp
 
 __all__ = ["IKResult", "solve_ik", "undetermined_joints"]
@@ -195,11 +197,17 @@ class _Problem:
         return self.moves.astype(np.float32)
 
 
+_SMALL_RANGE = np.radians(30.0)  # a joint with less range is held first where the markers tell too little
+
+
 def _undetermined(prob, present, postures=3, tol=1e-4):
     """Joints the markers ``present`` (m,) bool (all seen) cannot determine: adding joint j's Jacobian
-    column (proximal to distal, after the 6 root columns) does not raise the rank of the marker
-    Jacobian, at every one of a few postures within the limits (relative singular-value tolerance
-    ``tol``).  -> (n,) bool."""
+    column (after the 6 root columns) does not raise the rank of the marker Jacobian, at every one of a
+    few postures within the limits (relative singular-value tolerance ``tol``).  The joints are taken
+    proximal to distal, those whose range is under _SMALL_RANGE last: where the markers tell only some
+    of a chain's joints, the distal and the nearly still ones are held (a tip marker's ring finger keeps
+    its MCP and PIP and holds its DIP and its metacarpal's 10° of flexion, which had been kept with the
+    PIP held: the fit then made that hand 1.5 × too large).  -> (n,) bool."""
     model = prob.model
     lo, hi = model.limits.T
     theta = lo + (hi - lo) * np.linspace(0.3, 0.7, postures)[:, None]
@@ -211,7 +219,7 @@ def _undetermined(prob, present, postures=3, tol=1e-4):
     held = np.zeros(model.n, bool)
     cols = list(range(6))
     s_old = np.linalg.svd(J[:, :, cols], compute_uv=False)
-    for j in range(model.n):
+    for j in np.argsort(hi - lo < _SMALL_RANGE, kind="stable"):
         new = cols + [6 + j]
         s_new = np.linalg.svd(J[:, :, new], compute_uv=False)
         gain = s_new[:, -1] / np.maximum(s_old[:, 0], 1e-300)
@@ -402,6 +410,7 @@ class _State:
     capture_target: np.ndarray = None  # (T, m, 3) the markers as labelled in the capture
     capture_seen: np.ndarray = None  # (T, m) and which of them the capture has
     partner: np.ndarray = None  # (T, m) the marker each was relabelled with in that frame, −1 none (_relabel)
+    filled: np.ndarray = None  # (T,) frames where a joint was interpolated over a long run (_fill_gaps)
 
     @property
     def T(self):
@@ -942,12 +951,24 @@ def _bridge_drops(dropped, seen, gap):
 
 def _fill_gaps(st):
     """Joints that move no used marker in a frame: interpolated in time from the frames that determine
-    them; undetermined joints: their rest value."""
+    them; undetermined joints: their rest value.  Runs longer than ``opts["fill_run"]`` frames are
+    guesses, not measurements: their frames are flagged (``st.filled``) and each joint's said."""
     observed = _observed(st, slice(None))
+    st.filled = np.zeros(st.T, bool)
     for j in np.flatnonzero(~observed.all(axis=0) & ~st.prob.held):
         ok = observed[:, j]
         if ok.any():
             st.theta[~ok, j] = np.interp(np.flatnonzero(~ok), np.flatnonzero(ok), st.theta[ok, j])
+        long = [(a, b) for a, b in true_runs(~ok) if b - a > st.opts.get("fill_run", np.inf)]
+        for a, b in long:
+            st.filled[a:b] = True
+        if long:
+            a, b = max(long, key=lambda r: r[1] - r[0])
+            st.issues.append(
+                f"joint {st.prob.model.names[j]} moves no seen marker in {sum(b - a for a, b in long)} frame(s) "
+                f"in {len(long)} run(s) longer than {st.opts['fill_run']} frames (the longest {a}..{b - 1}): "
+                f"interpolated in time there, those frames flagged"
+            )
     st.theta[:, st.prob.held] = st.prob.rest[st.prob.held]
 
 
@@ -1120,6 +1141,8 @@ def _result(st, min_markers, max_residual, names):
     outliers = [(int(t), names[k]) for t, k in zip(*np.nonzero(dropped))]
     relabelled = _relabelled(st.partner, st.used, names)
     flagged = (seen_count < min_markers) | ~(rms <= max_residual) | dropped.any(axis=1)
+    if st.filled is not None:
+        flagged |= st.filled
     flagged[[t for t, _, _ in relabelled]] = True
     held = tuple(prob.model.names[j] for j in np.flatnonzero(prob.held))
     issues = list(st.issues)
@@ -1235,6 +1258,7 @@ def solve_ik(
     smooth_jump=_SMOOTH_JUMP,
     max_jump_span=0.5,
     bridge_span=0.1,
+    fill_span=0.1,
 ) -> IKResult:
     """θ(t) and T_world_root(t) for every frame of ``capture`` from the markers of ``marker_set``.
 
@@ -1261,7 +1285,9 @@ def solve_ik(
     motion has little above 5-8 Hz); 2e-4 (before) let a glove's little finger slide 25° along a
     valley of equal fits and back, 5° a frame.  max_jump_span (s): the longest a
     marker is dropped in a row for being far from its prediction.  bridge_span (s): a marker dropped on
-    both sides of at most this long is dropped in between too (0: not).  With ``prior=0, smooth=0``
+    both sides of at most this long is dropped in between too (0: not).  fill_span (s): a joint that
+    moves no seen marker for longer than this (its marker lost for a while) is interpolated in time
+    there and those frames flagged, with an issue naming the joint.  With ``prior=0, smooth=0``
     and enough iterations every frame is at its own least-squares optimum; the defaults trade a little
     of it for temporal consistency.
     IcapError naming the marker when the marker set does not fit the model or the capture.
@@ -1282,6 +1308,7 @@ def solve_ik(
             "seam_cost": seam_cost,
             "max_run": max(1, round(max_jump_span * capture.rate)) if capture.rate else 50,
             "bridge": round(bridge_span * capture.rate) if capture.rate else 4,
+            "fill_run": max(1, round(fill_span * capture.rate)) if capture.rate else 10,
         },
     )
     if min_markers is None:

@@ -60,7 +60,7 @@ def centred_mean(x, k):
     return (c[hi] - c[lo]) / (hi - lo).reshape(shape)
 
 
-def _runs(mask):
+def true_runs(mask):
     """[(start, stop), ...] of the True runs of a bool mask."""
     d = np.diff(np.r_[0, mask.astype(np.int8), 0])
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
@@ -184,7 +184,7 @@ def _detect(forces, rate, quiet, *, false_alarms_per_hour, smooth, min_gap, min_
     threshold = alarm_threshold(rate, false_alarms_per_hour)
     if d2 is None:
         return [], threshold, None, None
-    runs = _join(_runs(d2 > threshold), max(1, int(min_gap * rate)), max(1, int(min_duration * rate)))
+    runs = _join(true_runs(d2 > threshold), max(1, int(min_gap * rate)), max(1, int(min_duration * rate)))
     f = forces - offset
     spans, back = [], max(3, int(max_backdate * rate))
     for i, (a, b) in enumerate(runs):

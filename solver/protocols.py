@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
+
 from .errors import IcapError
 
 __all__ = ["PLACE_SIGMA", "PROTOCOLS", "Assignment", "bone_link", "bones", "marker_protocol"]
@@ -76,27 +78,38 @@ PROTOCOLS = {"glove": _glove(), "dorsal_clusters": _dorsal(), "tip_only": _tips(
 PLACES = {"glove": _HAND_BACK_PLACES, "dorsal_clusters": _HAND_BACK_PLACES, "tip_only": _HAND_BACK_PLACES}
 
 
+MARKER_HEIGHT = 0.002  # m: a finger marker's centre above the skin (a 4-6 mm marker stuck on)
+
+
 class Assignment(dict):
     """``{marker name: bone name}`` (a dict) with ``places``: ``{marker name: (3,) nominal offset in
-    its bone's link frame (m) for the built-in 0.19 m hand}`` for the markers a protocol places, and
-    ``protocol``, its name.  A plain dict is an assignment without places."""
+    its bone's link frame (m) for the built-in 0.19 m hand}`` for the markers a protocol places,
+    ``protocol``, its name, and ``marker_height`` (m): where the finger markers' centres sit above the
+    skin (MARKER_HEIGHT; clusters on posts sit 10-20 mm up).  A plain dict is an assignment without
+    places, at MARKER_HEIGHT."""
 
-    def __init__(self, mapping=(), places=None, protocol=""):
+    def __init__(self, mapping=(), places=None, protocol="", marker_height=MARKER_HEIGHT):
         super().__init__(mapping)
         self.places = {k: tuple(map(float, v)) for k, v in (places or {}).items() if k in self}
         self.protocol = protocol
+        if not (np.isfinite(marker_height) and 0.0 <= marker_height < 0.05):
+            raise IcapError(f"marker height {marker_height!r} m: expected 0 to 0.05 m above the skin")
+        self.marker_height = float(marker_height)
 
 
 def _norm(s):
     return re.sub(r"[^a-z0-9]", "", s.lower())
 
 
-def marker_protocol(name, names=None):
+def marker_protocol(name, names=None, marker_height=MARKER_HEIGHT):
     """The assignment ``{marker name: bone name}`` of protocol ``name`` ("glove", "dorsal_clusters",
     "tip_only"; spaces and dashes allowed).  With ``names`` (a capture's marker names), each template
     marker is matched to the capture name that equals it or ends with it, ignoring case and
     punctuation (so ``"RH:Index_Distal"`` matches ``index_distal``), and the capture's names are
-    returned.  -> :class:`Assignment` (a dict, with the protocol's nominal ``places``).  IcapError
+    returned; ``marker_height`` (m): the finger markers' centres above the skin, the prior of their
+    places (a marker alone on the last marked bone of a finger leaves that joint's zero angle to it:
+    20-26° off at 17 mm posts read as 2 mm).  -> :class:`Assignment` (a dict, with the protocol's
+    nominal ``places``).  IcapError
     naming the protocol, or the template markers the capture lacks."""
     key = _norm(name)
     table = {_norm(k): k for k in PROTOCOLS}
@@ -104,7 +117,7 @@ def marker_protocol(name, names=None):
         raise IcapError(f"unknown marker protocol {name!r}; known: {', '.join(PROTOCOLS)}")
     template, places = PROTOCOLS[table[key]], PLACES[table[key]]
     if names is None:
-        return Assignment(template, places, table[key])
+        return Assignment(template, places, table[key], marker_height)
     normed = [(_norm(n), n) for n in names]
     out, missing, placed = {}, [], {}
     for marker, bone in template.items():
@@ -121,7 +134,7 @@ def marker_protocol(name, names=None):
             f"marker protocol {table[key]!r}: the capture has no marker for "
             f"{', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''}"
         )
-    return Assignment(out, placed, table[key])
+    return Assignment(out, placed, table[key], marker_height)
 
 
 def bones(model):

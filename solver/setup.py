@@ -17,7 +17,7 @@ from .errors import IcapError, warn_issues
 from .ik import solve_ik
 from .io import read_capture
 from .markerset import MarkerSet, default_marker_set, marker_set_from_dict
-from .protocols import PROTOCOLS, marker_protocol
+from .protocols import MARKER_HEIGHT, PROTOCOLS, marker_protocol
 from .sensor import ForceSensor, contact_tracks
 from .subject import fit_subject
 
@@ -161,16 +161,17 @@ def describe_subject(fit, protocol) -> str:
     )
 
 
-def fit_protocol(capture, model, protocol, path=None):
+def fit_protocol(capture, model, protocol, path=None, marker_height=MARKER_HEIGHT):
     """The subject's hand from ``capture`` by marker protocol ``protocol`` (a name of
-    :data:`solver.PROTOCOLS`): :func:`solver.marker_protocol` on the capture's names, then
+    :data:`solver.PROTOCOLS`): :func:`solver.marker_protocol` on the capture's names (finger markers
+    ``marker_height`` m above the skin), then
     :func:`solver.fit_subject` starting from ``model`` and :func:`solver.solve_ik` on the fitted model and
     marker set.  -> (SubjectFit, IKResult, issues: the fit's figures and issues, then the IK's, each said
     once).  IcapError naming the file (``path``, else the capture's source), the protocol and the markers
     when the capture lacks the protocol's markers or the fit fails."""
     where = path or capture.source
     try:
-        assignment = marker_protocol(protocol, capture.marker_names)
+        assignment = marker_protocol(protocol, capture.marker_names, marker_height)
         fit = fit_subject(capture, assignment, model=model)
     except (IcapError, ValueError, np.linalg.LinAlgError) as e:  # the fit's own numerical failure too
         raise IcapError(
@@ -184,12 +185,15 @@ def fit_protocol(capture, model, protocol, path=None):
     return fit, ik, issues
 
 
-def load_take(path, model, setup=None, sensor_path=None, protocol=None, **read_options) -> Take:
+def load_take(
+    path, model, setup=None, sensor_path=None, protocol=None, marker_height=MARKER_HEIGHT, **read_options
+) -> Take:
     """Read a capture, solve IK for its markers and make contact tracks from its sensors.
 
     protocol: a marker protocol's name (:data:`solver.PROTOCOLS`, e.g. "glove"): the subject's hand is
-    fitted to the capture first (:func:`fit_protocol`) and the IK solved on it; ``Take.subject`` is the
-    fit (``.model``: the hand the take's θ and tracks are on) and the setup's marker set is not used.
+    fitted to the capture first (:func:`fit_protocol`, finger markers ``marker_height`` m above the
+    skin) and the IK solved on it; ``Take.subject`` is the fit (``.model``: the hand the take's θ and
+    tracks are on) and the setup's marker set is not used.
     None: the setup's marker set, or the default hand's.
 
     setup: a CaptureSetup, a path to its JSON, or None for ``<stem>.json`` next to the capture (or,
@@ -209,7 +213,7 @@ def load_take(path, model, setup=None, sensor_path=None, protocol=None, **read_o
         capture = combine(capture, read_capture(sensor_path), time_offset=setup.time_offset)
     fit, fitted = None, []
     if protocol:
-        fit, ik, fitted = fit_protocol(capture, model, protocol, path)
+        fit, ik, fitted = fit_protocol(capture, model, protocol, path, marker_height)
         model = fit.model
     else:
         ik = solve_ik(model, _marker_set(setup, model, capture, path, fitted), capture)

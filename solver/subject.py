@@ -53,7 +53,7 @@ from .ik import _column_groups, _lm, _Problem, _start, full_jacobian, undetermin
 from .io.checks import implausible_spread
 from .kinematics import HandModel, Sphere, world_poses
 from .markerset import MarkerSet, place_markers
-from .protocols import PLACE_SIGMA, bone_link
+from .protocols import MARKER_HEIGHT, PLACE_SIGMA, bone_link
 from .side import marker_side, model_side
 from .spatial import (
     invert_transform,
@@ -125,6 +125,7 @@ class _Subject:
     held: np.ndarray = None
     prob_groups: list = None
     places: np.ndarray = None
+    height: float = MARKER_HEIGHT
     noise: float = _NOISE
     issues: list = field(default_factory=list)
 
@@ -154,7 +155,8 @@ def _setup(capture, assignment, model):
     if model_side(model) == "left":  # the nominal places are the right hand's: their mirror image
         places[:, 1] *= -1.0
     times = np.asarray(capture.times, float)
-    st = _Subject(capture.source, names, np.array(links, np.int64), target, times, places=places)
+    height = getattr(assignment, "marker_height", MARKER_HEIGHT)
+    st = _Subject(capture.source, names, np.array(links, np.int64), target, times, places=places, height=height)
     never = [n for n, seen in zip(names, np.isfinite(target).all(axis=-1).any(axis=0)) if not seen]
     if never:
         st.issues.append(
@@ -367,17 +369,18 @@ def _initial_palm(st, model):
 
 
 def _initial_offsets(st, offsets):
-    """Finger markers start at half their bone's length on its dorsal midline, ``_HEIGHT`` above the
-    skin; that is also their prior (standard deviations ``_SD_FINGER`` along, across and up the link
-    frame).  A single marker on a bone is otherwise free to turn about the joint's axis with the
-    joint angle absorbing it (the joint's zero is not in the data): the prior on the marker's height
-    and side fixes that gauge.  Palm markers: a weak isotropic prior (sd ``_SD_PALM``) at their start.
-    A marker with a nominal place (``st.places``, scaled by the hand scale): prior there, sd
-    PLACE_SIGMA.  Weights w_off = st.noise / sd (the cost's units, see :func:`_set_noise`)."""
+    """Finger markers start at half their bone's length on its dorsal midline, ``st.height`` above the
+    skin (the assignment's ``marker_height``); that is also their prior (standard deviations
+    ``_SD_FINGER`` along, across and up the link frame).  A single marker on a bone is otherwise free
+    to turn about the joint's axis with the joint angle absorbing it (the joint's zero is not in the
+    data): the prior on the marker's height and side fixes that gauge (:func:`_gauge_joints`).  Palm
+    markers: a weak isotropic prior (sd ``_SD_PALM``) at their start.  A marker with a nominal place
+    (``st.places``, scaled by the hand scale): prior there, sd PLACE_SIGMA.  Weights w_off = st.noise
+    / sd (the cost's units, see :func:`_set_noise`)."""
     sd = np.full(offsets.shape, _SD_PALM)
     for k in np.flatnonzero(np.isnan(offsets[:, 0])):
         link = st.links[k]
-        offsets[k] = (0.5 * _bone_length(st.model, link), 0.0, _link_radius(st.model, link) + _HEIGHT)
+        offsets[k] = (0.5 * _bone_length(st.model, link), 0.0, _link_radius(st.model, link) + st.height)
         sd[k] = _SD_FINGER
     st.offsets = offsets
     st.prior_off = offsets.copy()
@@ -477,7 +480,6 @@ def _reseed(st):
 _LEN_SIGMA = 0.06  # the proportion prior's relative standard deviation (see _length_prior)
 _SD_PALM = 0.015  # m: a palm marker without a nominal place, about its start
 _SD_FINGER = (0.03, 0.003, 0.002)  # m: a finger marker along, across and up its link frame, about mid-bone
-_HEIGHT = 0.002  # a finger marker's centre above the skin (m)
 _POSE_ITERS = 3  # per-frame pose iterations after each bundle-adjustment step
 
 
@@ -891,6 +893,20 @@ def _trim(st, factor=5.0, floor=0.002, quiet=False):
 _LOOSE_SD = 0.03  # a told length whose relative sd exceeds this is listed as loosely determined
 
 
+def _gauge_joints(st):
+    """Names of the joints whose zero the data leave to the marker prior: the hinge of a bone with one
+    marker and no marker further out (the marker may turn about that hinge with the angle absorbing it;
+    :func:`_initial_offsets`)."""
+    count = np.bincount(st.links[st.links >= 0], minlength=st.model.n)
+    marked = np.flatnonzero(count)
+    out = []
+    for link in np.flatnonzero(count == 1):
+        further = [k for k in marked if k != link and st.model.ancestors[k, link]]
+        if not further and not st.held[link]:
+            out.append(st.model.names[link])
+    return out
+
+
 def _subject_result(st):
     """The fitted model, marker set, per-frame residuals, the lengths' sds and the noise; issues for
     lengths far from the start and for told lengths determined worse than _LOOSE_SD."""
@@ -908,6 +924,13 @@ def _subject_result(st):
         st.issues.append(
             f"segment lengths the markers determine loosely (1 sd at {st.noise * 1e3:.2f} mm of noise): "
             + ", ".join(loose)
+        )
+    gauged = _gauge_joints(st)
+    if gauged:
+        st.issues.append(
+            f"the zero angle of joint(s) {', '.join(gauged)} rests on where the one marker of its bone sits "
+            f"(its centre {st.height * 1e3:.1f} mm above the skin, the assignment's marker_height): markers "
+            f"standing higher bend those joints back by about atan(extra height / their distance out)"
         )
     held = [st.model.names[j] for j in np.flatnonzero(st.held)]
     if held:

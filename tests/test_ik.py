@@ -393,3 +393,36 @@ def test_a_marker_never_seen_leaves_its_joints_undetermined_and_named(setup, gon
     held = [hand.index(n) for n in want]
     np.testing.assert_allclose(res.theta[:, held], np.clip(0.0, *hand.limits[held].T)[None].repeat(300, 0))
     assert any(all(n in i for n in want) for i in res.issues), res.issues
+
+
+def test_a_joint_whose_only_marker_is_lost_for_a_while_is_flagged_there(setup):
+    """The ring fingertip's marker (the only one on the ring's distal phalanx) lost for 0.4 s: its DIP
+    is interpolated in time there, a guess, so those frames are flagged and the joint named; a gap of a
+    few frames (10 ms) is interpolated without a flag."""
+    hand, ms, rng, t, theta, root, clean = setup
+    k = ms.names.index("ring_distal")
+    x = clean[:600] + rng.normal(scale=1e-4, size=clean[:600].shape)
+    x[100:105, k] = np.nan
+    x[300:500, k] = np.nan
+    cap = Capture(times=t[:600], rate=500.0, marker_names=ms.names, markers=x, source="synthetic")
+    res = solver.solve_ik(hand, ms, cap)
+    np.testing.assert_array_equal(np.flatnonzero(res.flagged), np.arange(300, 500))
+    assert any("ring_distal.flex moves no seen marker in 200 frame(s)" in i for i in res.issues), res.issues
+
+
+def test_a_tip_marker_holds_the_nearly_still_joints_of_its_finger():
+    """One marker per fingertip tells two flexions of each finger: the PIPs are kept and the DIPs and the
+    ring and little metacarpals' flexion (10° and 20° of range) held; held the other way round, the
+    fitted hand had come out 1.5 × too large on a tip-only take."""
+    from solver.markerset import MarkerSet
+
+    hand = solver.default_hand()
+    back = solver.protocols.PLACES["tip_only"]
+    tips = solver.fingertips(hand)
+    names = list(back) + [f"tip{k}" for k in range(len(tips))]
+    links = [solver.bone_link(hand, "palm")] * len(back) + [link for link, _ in tips]
+    offsets = [np.asarray(p, float) for p in back.values()] + [np.asarray(p, float) for _, p in tips]
+    ms = MarkerSet(names, links, np.array(offsets))
+    held = set(solver.undetermined_joints(hand, ms))
+    assert {"ring_metacarpal.flex", "little_metacarpal.flex", "ring_distal.flex", "index_distal.flex"} <= held
+    assert not held & {"ring_middle.flex", "little_middle.flex", "index_middle.flex", "ring_proximal.flex"}

@@ -496,3 +496,34 @@ def test_markers_that_do_not_tell_the_side_are_said():
     assert side is None and abs(height) < solver.side.SIDE_MIN_MM
     model, said = S._hand_of_the_markers(flat, assignment, solver.default_hand())
     assert solver.model_side(model) == "right" and "do not tell a right from a left hand" in said[0], said
+
+
+def test_markers_on_posts_are_fitted_at_the_height_they_are_said_to_stand():
+    """A bone's one marker can turn about its joint with the angle absorbing it: only the marker's
+    nominal height fixes that joint's zero.  The glove subject's finger markers raised 8 mm (on posts):
+    read at the default 2 mm their PIPs bend back by 20-28°, every one listed in the fit's issues;
+    with marker_height said, within a few degrees (what is left: the generator's 1-3 mm spread of the
+    markers' own heights and places, each mm some 4° at a marker 12 mm out)."""
+    from support.glove_subjects import glove_markers, motion, subject
+
+    rng = np.random.default_rng(11)
+    model = subject(0.19, rng)
+    ms = glove_markers(model, rng)
+    t, theta, root = motion(model, rng, 600)
+    up = np.array([0.0, 0.0, 0.008]) * np.array([[n.split("_")[0] != "hand"] for n in ms.names])
+    posts = MarkerSet(ms.names, ms.links, ms.offsets + up)
+    x = solver.markerset.marker_positions(model, posts, theta, root) + rng.normal(
+        scale=2e-4, size=(600, len(ms.names), 3)
+    )
+    cap = Capture(times=t, rate=100.0, marker_names=ms.names, markers=x, source="posts")
+    pips = [f"{f}_middle.flex" for f in ("index", "middle", "ring", "little")]
+    bias = {}
+    for height in (solver.protocols.MARKER_HEIGHT, solver.protocols.MARKER_HEIGHT + 0.008):
+        fit = solver.fit_subject(cap, solver.marker_protocol("glove", cap.marker_names, marker_height=height))
+        ik = solver.solve_ik(fit.model, fit.marker_set, cap)
+        bias[height] = [np.degrees(np.mean(ik.theta[:, model.index(j)] - theta[:, model.index(j)])) for j in pips]
+        said = next(i for i in fit.issues if i.startswith("the zero angle of joint(s)"))
+        assert all(j in said for j in pips + ["thumb_distal.flex"]), said
+    low, right = bias.values()
+    assert max(low) < -15.0, low
+    assert max(np.abs(right)) < 8.0 and np.mean(np.abs(right)) < 5.0, right

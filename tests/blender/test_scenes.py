@@ -649,6 +649,9 @@ def test_a_frame_range_keys_both_ends_and_keeps_the_capture_around_it(empty_scen
     assert np.abs(resim[~outside] - captured[~outside]).max() > 1e-4  # the range itself resimulated
     forces = sc.over_frames(hand, frames, lambda c, r: np.array(hand["icap_contact_force"]))
     assert forces[~outside].max() > 0 and not forces[(frames < 9) | (frames > 31)].any()  # none held around it
+    first, last = capture.frame_range
+    said = f"frames {first:g}-9 and 31-{last:g}, outside the resimulated range 10-30, keep the captured motion"
+    assert any(said in i for i in run.issues), run.issues
     settings.frame_start, settings.frame_end = 20, 20
     run = workflow.resimulate(bpy.context, hand, [cube])
     assert list(run.key_frames) == [20.0], run.key_frames
