@@ -229,7 +229,8 @@ def write_binding(context, obj, model, binding):
     context.view_layer.update()
     frames = solver.forward_kinematics(model, np.zeros(model.n))
     for k, s in enumerate(model.proxies):
-        e = bpy.data.objects.new(f"{obj.name} proxy {k:02d}", None)
+        e = ownership.own(bpy.data.objects.new(f"{obj.name} proxy {k:02d}", None), obj, "proxy")
+        e["icap_proxy"] = k  # its index in the model's proxies (the overlay, the forces), as on Add Hand's
         e.empty_display_type = "SPHERE"
         e.empty_display_size = s.radius
         context.collection.objects.link(e)

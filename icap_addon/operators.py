@@ -72,7 +72,11 @@ def _props(context):
     selected = [o for o in context.selected_objects if o.type in PROP_TYPES]
     own = [o for o in selected if (mine is not None and o.get(ownership.OWNER) == mine) or o in deformed]
     props = [o for o in selected if o not in own]
-    bare = [o for o in context.selected_objects if o.type not in PROP_TYPES + ("ARMATURE",)]
+    bare = [
+        o
+        for o in context.selected_objects
+        if o.type not in PROP_TYPES + ("ARMATURE",) and (mine is None or o.get(ownership.OWNER) != mine)
+    ]  # not the hand's own empties (its markers, sensors)
     if own and not props:
         raise solver.IcapError(
             f"the selected meshes ({_names(own)}) are the hand's own (its proxies or a "

@@ -62,6 +62,16 @@ def test_rigify_metarig_binds_and_resimulates(empty_scene, side):
     plate, frames, captured = run_pipeline(bpy.context, obj, side=side)
     assert json.loads(obj[bind.BINDING_PROP])["preset"] == "rigify_metarig"
     _check_resimulated(obj, plate, frames, captured)
+    # the rig's proxies are indexed like Add Hand's: the contact overlay draws on the bound rig too
+    from icap_addon import overlay
+
+    proxies = sorted(int(o["icap_proxy"]) for o in obj.children if "icap_proxy" in o)
+    assert proxies == list(range(len(proxies))) and len(proxies) > 0
+    drawn = 0
+    for f in frames:
+        bpy.context.scene.frame_set(int(f))
+        drawn += len(overlay.force_segments(bpy.context.scene))
+    assert drawn > 0
 
 
 def test_mixamo_prefix_variants_and_no_prefix_are_detected(empty_scene):
