@@ -8,9 +8,11 @@ The side of a capture's markers comes from the hand-back markers whose nominal p
 gives (``Assignment.places``, in the palm frame of the built-in right hand) and the markers on the
 fingers: in each frame the normal n of the hand-back triangle is taken with the orientation that makes
 the nominal triangle → measured triangle a turn, not a reflection (on a right hand n is then dorsal,
-on a left hand palmar), and the fingers' and thumb's markers lie on the palmar side of the hand's back
-(their bones are below its skin, and they curl towards the palm): their median height along n is
-negative on a right hand and positive on a left one.
+on a left hand palmar), and the thumb's markers lie on the palmar side of the hand's back whatever
+the posture (its metacarpal leaves the carpus in front of the palm: 56-71 mm below the hand's back
+on a glove subject, fingers straight or bent): their median height along n is negative on a right
+hand and positive on a left one.  Without thumb markers, the fingers' (palmar when they curl, but up
+to 20 mm above the hand's back when they are straight or bent back: a weaker sign).
 """
 
 from __future__ import annotations
@@ -36,13 +38,16 @@ def model_side(model) -> str:
 
 def marker_side(capture, assignment):
     """(side, height_mm): "right", "left" or None (not told), and the median height (mm) along the
-    hand-back normal n (module docstring) of the markers not on the palm: negative on a right hand.
+    hand-back normal n (module docstring) of the thumb's markers (else of all not on the palm):
+    negative on a right hand.
     None when fewer than three hand-back markers have nominal places, no other marker is assigned,
     or the height is within :data:`SIDE_MIN_MM` of 0."""
     places = getattr(assignment, "places", None) or {}
     names = list(capture.marker_names)
     back = [n for n in assignment if assignment[n] == "palm" and n in places][:3]
     others = [names.index(n) for n in assignment if assignment[n] not in ("palm", "forearm", "root")]
+    thumb = [names.index(n) for n in assignment if assignment[n].startswith("thumb")]
+    others = thumb or others
     if len(back) < 3 or not others:
         return None, float("nan")
     Q = capture.markers[:, [names.index(n) for n in back]]  # (T, 3, 3)

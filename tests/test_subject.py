@@ -527,3 +527,24 @@ def test_markers_on_posts_are_fitted_at_the_height_they_are_said_to_stand():
     low, right = bias.values()
     assert max(low) < -15.0, low
     assert max(np.abs(right)) < 8.0 and np.mean(np.abs(right)) < 5.0, right
+
+
+def test_a_right_hand_with_its_fingers_bent_back_is_still_a_right_hand():
+    """Fingers straight or bent back put their markers up to 20 mm above the hand's back, where a left
+    hand's curled fingers would be; the thumb's stay in front of the palm: the side is read from them
+    (the fingers' median had called this right hand a left one, and its mirrored fit failed)."""
+    from support.glove_subjects import glove_markers, motion, subject
+
+    rng = np.random.default_rng(4)
+    model = subject(0.19, rng)
+    ms = glove_markers(model, rng)
+    t, theta, root = motion(model, rng, 300)
+    for f in ("index", "middle", "ring", "little"):
+        theta[:, model.index(f"{f}_proximal.flex")] = model.limits[model.index(f"{f}_proximal.flex"), 0]
+        theta[:, model.index(f"{f}_middle.flex")] = 0.0
+    x = solver.markerset.marker_positions(model, ms, theta, root)
+    cap = Capture(times=t, rate=100.0, marker_names=ms.names, markers=x, source="flat")
+    assignment = solver.marker_protocol("glove", cap.marker_names)
+    assert solver.marker_side(cap, assignment)[0] == "right"
+    mirrored = Capture(times=t, rate=100.0, marker_names=ms.names, markers=x * [1, -1, 1], source="flat left")
+    assert solver.marker_side(mirrored, assignment)[0] == "left"

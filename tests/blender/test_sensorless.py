@@ -283,10 +283,11 @@ def _rows(hand):
     return {r.name: (r.compliance, r.low, r.high, r.flagged) for r in hand.icap_joints}
 
 
-def test_markers_csv_and_ft_csv_with_an_offset_estimate_as_the_single_file(empty_scene, tmp_path):
+def test_markers_csv_and_ft_csv_with_an_offset_estimate_as_the_single_file(empty_scene, tmp_path, capfd):
     """The sample's markers CSV (its setup beside it, the sensor's pose) and its F/T CSV started 37 ms
     late, imported together through the operator with the offset: every joint's compliance lies within
-    the single-file capture's 90 % interval.  Without the offset the import is refused, nothing written."""
+    the single-file capture's 90 % interval.  Without the offset the sensor's clock ends 37 ms early:
+    the take is cut to the frames it covers, and the report says so."""
     hand = sc.add_hand()
     sc.import_and_estimate(hand, markers=False)
     single = _rows(hand)
@@ -298,9 +299,9 @@ def test_markers_csv_and_ft_csv_with_an_offset_estimate_as_the_single_file(empty
     ft = _shifted_ft_csv(tmp_path, 0.037)
     other = sc.add_hand("Second")
     sc.activate(other)
-    with pytest.raises(RuntimeError, match="no data at motion frames"):
-        bpy.ops.icap.import_capture(filepath=str(markers), markers=False, sensor_file=str(ft))
-    assert "icap_capture" not in other
+    capfd.readouterr()
+    assert bpy.ops.icap.import_capture(filepath=str(markers), markers=False, sensor_file=str(ft)) == {"FINISHED"}
+    assert "the take is cut to frames 0..780" in capfd.readouterr().out
     ok = bpy.ops.icap.import_capture(filepath=str(markers), markers=False, sensor_file=str(ft), time_offset=0.037)
     assert ok == {"FINISHED"}
     assert bpy.ops.icap.estimate() == {"FINISHED"}
