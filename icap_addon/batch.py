@@ -33,7 +33,7 @@ def _parser():
     )
     ap.add_argument(
         "--marker-height",
-        type=_non_negative,
+        type=_marker_mm,
         default=solver.protocols.MARKER_HEIGHT * 1e3,
         help="with --protocol: the finger markers' centres above the skin (mm; clusters on posts: 10-20)",
     )
@@ -74,6 +74,7 @@ def _number(kind, ok, cast=float):
 _positive = _number("> 0", lambda v: v > 0)
 _non_negative = _number(">= 0", lambda v: v >= 0)
 _count = _number("a whole number >= 1", lambda v: v >= 1, int)
+_marker_mm = _number("0 to 49 (mm)", lambda v: 0 <= v < 50)
 
 
 def _check_batch(ap, args):

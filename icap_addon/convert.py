@@ -385,10 +385,10 @@ def _without_flat(V, F, ext):
     return F[_double_areas(V, F) > 1e-10 * ext**2]
 
 
-def rigid_and_scale(M, what):
+def rigid_and_scale(M, what, mirrored_hint="un-mirror it (a positive scale)"):
     """(4, 4) world matrix -> (its rigid part (4, 4), its uniform scale); IcapError naming ``what`` when
     it is scaled differently along its axes (or sheared), or mirrored (a negative scale: the rigid
-    part would not be a rotation)."""
+    part would not be a rotation; ``mirrored_hint`` says what to do)."""
     M = np.asarray(M, float)
     s = np.linalg.norm(M[:3, :3], axis=0)
     R = M[:3, :3] / s
@@ -399,8 +399,7 @@ def rigid_and_scale(M, what):
         )
     if np.linalg.det(R) < 0:
         raise solver.IcapError(
-            f"{what} is mirrored in the world (a negative scale, its parents' included): for a left hand "
-            f"bind a left rig (Use Armature as iCap Hand, Side Left) instead of mirroring a right one"
+            f"{what} is mirrored in the world (a negative scale, its parents' included): {mirrored_hint}"
         )
     out = M.copy()
     out[:3, :3] = R
@@ -421,6 +420,9 @@ def scaled_model(model, k):
     return solver.HandModel.from_dict(d)
 
 
+_LEFT_HINT = "for a left hand bind a left rig (Use Armature as iCap Hand, Side Left) instead of mirroring a right one"
+
+
 def solver_root(T_world_arm, unit, root_lab, what="the armature"):
     """The solver's root (T, 4, 4) (metres, rigid) and the hand's scale k: the capture's root poses
     ``root_lab`` (T, 4, 4), in the armature's space (the lab), carried into the world by T_world_arm
@@ -433,7 +435,7 @@ def solver_root(T_world_arm, unit, root_lab, what="the armature"):
     s3 = np.linalg.norm(A[:, :3, :3], axis=1)  # (T, 3) the columns' lengths
     bad = (np.ptp(s3, axis=1) > 1e-4 * s3.max(axis=1)) | (np.linalg.det(A[:, :3, :3]) < 0)
     k = int(np.argmax(bad)) if bad.any() else 0
-    rigid_and_scale(A[k], what if k == 0 else f"{what} (at capture sample {k})")  # its error, if any
+    rigid_and_scale(A[k], what if k == 0 else f"{what} (at capture sample {k})", _LEFT_HINT)  # its error, if any
     scales = s3.mean(axis=1)
     s = float(scales[0])
     if np.ptp(scales) > 1e-4 * s:

@@ -31,7 +31,7 @@ CAPTURE_PROP = "icap_capture"
 EVENTS_PROP = "icap_events"
 SOURCE_PROP = "icap_source_capture"  # on a bound rig: the take on the capture's hand, what Estimate uses
 ISSUES_PROP = "icap_import_issues"  # the last import's issues (JSON list of str), listed in the Capture panel
-SOURCE_HAND_PROP = "icap_source_hand"  # ... and that hand (HandModel JSON) when a marker protocol fitted it
+SOURCE_HAND_PROP = "icap_source_hand"  # ... and the hand it is solved on (HandModel JSON)
 PRIOR_PROP = "icap_prior_firmness"  # on the hand: the firmness (per capture sample) the prior was baked at
 FORCES_PROP = "icap_contact_force"  # on the hand: per proxy, the resimulated contact force (N), keyed
 COARSE_VERTEX_SPACING = 0.005  # m: a moving mesh coarser than this is warned about (README, limitations)
@@ -95,7 +95,8 @@ def _load_take(
     protocol=None,
     marker_height=solver.protocols.MARKER_HEIGHT,
 ):
-    """(take on ``model``, take on the capture's hand or None) of ``path``: a BVH hand by joint rotations
+    """(take on ``model``, take on the capture's hand or None, that hand or None) of ``path``: a BVH hand
+    by joint rotations
     (:func:`_bvh_take`), anything else through :func:`solver.load_take` with the capture setup, a second
     (sensor) file and its time offset, and the marker ``protocol`` (None: the setup's or default marker
     set; a name: the subject's hand fitted, ``take.subject``).  On a bound rig the capture is solved on
@@ -112,7 +113,8 @@ def _load_take(
         if Path(path).suffix.lower() == ".bvh":
             if protocol:
                 raise solver.IcapError(f"{path}: a BVH has joint rotations, not markers: import it without a protocol")
-            side = {"L": "left", "R": "right"}[model.binding.side] if bound else solver.side.model_side(model)
+            left = model.binding.side == "L" if bound else solver.side.model_side(model) == "left"
+            side = "left" if left else "auto"  # auto: the right hand first, and a side-less file said
             take, solved_on = _bvh_take(path, source, setup, sensor_path, bvh_scale, up, side)
         else:
             take = solver.load_take(
@@ -127,14 +129,14 @@ def _load_take(
     except OSError as e:
         raise solver.IcapError(f"{path}: cannot be read ({e.strerror or e})") from None
     if not bound:
-        return _on_this_side(take, solved_on, model), None
+        return _on_this_side(take, solved_on, model), None, None
     out = solver.rig_model.retarget_take(take, solved_on, model, model.binding)
     if take.subject is not None:
         out.issues.append(
             f"the rig's own bones kept (the subject's hand length {take.subject.hand_length * 1e3:.0f} mm is "
             f"used for the IK; its angles retargeted)"
         )
-    return out, take
+    return out, take, solved_on
 
 
 def _on_this_side(take, solved_on, model):
@@ -165,6 +167,14 @@ def _bvh_take(path, model, setup, sensor_path, scale, up, side) -> tuple:
     except solver.IcapError:  # no such hand in the file: its other one
         res = solver.hand_angles_from_bvh(cap, right)
     model = res.model
+    issues = list(cap.issues) + list(res.issues)
+    sensor_path = sensor_path or setup.sensor_file
+    both = None
+    if sensor_path and setup.sensors:
+        both = solver.combine(cap, solver.read_capture(sensor_path), time_offset=setup.time_offset)
+        keep = np.isin(cap.times, both.times)  # combine keeps the frames the sensor covers, as they were
+        res = replace(res, theta=res.theta[keep], root=res.root[keep], times=res.times[keep])
+        issues += both.issues[len(cap.issues) :]
     T = len(res.times)
     ik = solver.IKResult(
         theta=res.theta,
@@ -176,14 +186,11 @@ def _bvh_take(path, model, setup, sensor_path, scale, up, side) -> tuple:
         message=f"BVH by joint rotations ({res.name_map} names, {len(res.mapping)} bones mapped)",
         iterations=0.0,
     )
-    issues = list(cap.issues) + list(res.issues)
     tracks = []
-    sensor_path = sensor_path or setup.sensor_file
-    if sensor_path and setup.sensors:
-        both = solver.combine(cap, solver.read_capture(sensor_path), time_offset=setup.time_offset)
+    if both is not None:
         tracks = solver.contact_tracks(model, both, setup.sensors, res.theta, res.root)
         issues += list(getattr(tracks, "issues", []))
-    return solver.Take(capture=cap, ik=ik, tracks=list(tracks), setup=setup, issues=issues), model
+    return solver.Take(capture=both or cap, ik=ik, tracks=list(tracks), setup=setup, issues=issues), model
 
 
 def _sensor_empties(context, obj, sensors):
@@ -252,7 +259,7 @@ def import_capture(
     model = rig.hand_model(obj)
     bones = convert.bone_map(obj, model)
     scene, settings = context.scene, context.scene.icap
-    take, source_take = _load_take(
+    take, source_take, source_hand = _load_take(
         path, model, settings, obj, sensor_path, time_offset, bvh_scale, up, protocol, marker_height
     )
     ik = take.ik
@@ -287,10 +294,7 @@ def import_capture(
     if source_take is not None:
         src = source_take.ik
         obj[SOURCE_PROP] = convert.take_to_idprops(times, src.theta, src.root, source_take.tracks, take.capture.rate)
-        if source_take.subject is not None:
-            obj[SOURCE_HAND_PROP] = json.dumps(source_take.subject.model.to_dict())
-        else:
-            obj.pop(SOURCE_HAND_PROP, None)
+        obj[SOURCE_HAND_PROP] = json.dumps(source_hand.to_dict())  # the fitted subject's, a left BVH's mirror
     else:
         obj.pop(SOURCE_PROP, None)
         obj.pop(SOURCE_HAND_PROP, None)
@@ -387,8 +391,8 @@ def _estimated(scene, obj, model, times, theta, root, tracks, tm, phi=None):
 
 
 def _source_hand(obj):
-    """The capture's hand of a bound rig's take: the subject's fitted hand stored at Import, or the
-    default hand."""
+    """The capture's hand of a bound rig's take, stored at Import (the default hand, a fitted subject's,
+    or a left hand's mirror image; the default hand for a take stored before it was)."""
     if SOURCE_HAND_PROP not in obj:
         return solver.default_hand()
     return solver.HandModel.from_dict(json.loads(obj[SOURCE_HAND_PROP]), source=f"{obj.name!r} {SOURCE_HAND_PROP}")

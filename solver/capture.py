@@ -150,14 +150,19 @@ def resample_analog(capture, names=None):
     if capture.analog_rate < capture.rate:
         # Motion faster than analog: nothing to anti-alias, interpolate.
         filtered, t_f = data, t_a
-    elif abs(float(ratio) * capture.rate - capture.analog_rate) < 1e-9 * capture.analog_rate:
+    elif (
+        abs(float(ratio) * capture.rate - capture.analog_rate) < 1e-9 * capture.analog_rate
+        and max(ratio.numerator, ratio.denominator) <= _MAX_TERM
+    ):
         up, down = ratio.denominator, ratio.numerator
         filtered = scipy.signal.resample_poly(data, up, down, axis=0, padtype="line") if down > 1 else data
         t_f = t_a[0] + np.arange(len(filtered)) * down / (up * capture.analog_rate)
+        inside = t_f <= t_a[-1] + SPAN_EPS / capture.analog_rate  # resample_poly's last may lie past the data
+        filtered, t_f = filtered[inside], t_f[inside]
     else:
         sos = scipy.signal.butter(8, 0.8 * capture.rate / 2, fs=capture.analog_rate, output="sos")
         filtered, t_f = scipy.signal.sosfiltfilt(sos, data, axis=0), t_a
-    eps = 1e-3 / capture.analog_rate
+    eps = SPAN_EPS / capture.analog_rate
     at = np.where(np.abs(capture.times - t_f[-1]) < eps, t_f[-1], capture.times)
     at = np.where(np.abs(at - t_f[0]) < eps, t_f[0], at)
     out = np.empty((len(capture.times), data.shape[1]))
@@ -166,7 +171,8 @@ def resample_analog(capture, names=None):
     return out
 
 
-_MAX_TERM = 64  # the largest up or down of a rational rate ratio resampled by resample_poly
+_MAX_TERM = 64  # the largest up and down of a rational rate ratio resampled by resample_poly
+SPAN_EPS = 1e-3  # analog samples: a time this close to an end of the analog span is inside it (round-off)
 
 
 def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
@@ -189,7 +195,7 @@ def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
             f"{motion.source} (t = {motion.times[0]:.3f} to {motion.times[-1]:.3f} s) do not overlap "
             f"enough ({max(hi - lo, 0):.3f} s in common)"
         )
-    eps = 1e-3 / rate
+    eps = SPAN_EPS / rate
     keep = (motion.times >= start - eps) & (motion.times <= end + eps)
     issues = list(motion.issues) + list(sensor.issues)
     if not keep.all():
@@ -214,9 +220,24 @@ def combine(motion, sensor, time_offset=0.0, min_overlap=0.5):
 
 def _frames(capture, keep):
     """The motion frames ``keep`` (T,) bool of a capture without analog channels: times, markers, model
-    outputs; events inside the kept span."""
+    outputs, a BVH's channels, the per-frame arrays of ``meta`` (a 6DOF body's rotations); events
+    inside the kept span."""
+    T = len(capture.times)
+
+    def cut(v):
+        if isinstance(v, np.ndarray) and v.ndim and len(v) == T:
+            return v[keep]
+        return {k: cut(x) for k, x in v.items()} if isinstance(v, dict) else v
+
     t = capture.times[keep]
     outputs = {k: replace(v, values=v.values[keep]) for k, v in capture.model_outputs.items()}
     events = [e for e in capture.events if t[0] <= e.time <= t[-1]]
-    markers = None if capture.markers is None else capture.markers[keep]
-    return replace(capture, times=t, markers=markers, model_outputs=outputs, events=events)
+    return replace(
+        capture,
+        times=t,
+        markers=cut(capture.markers),
+        channels=cut(capture.channels),
+        meta=cut(capture.meta),
+        model_outputs=outputs,
+        events=events,
+    )

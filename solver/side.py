@@ -68,12 +68,16 @@ def mirrored_take(take, model):
     :func:`solver.glove.mirror_hand` (a right hand's take becomes a left hand's, and back).  With
     FK of the mirror image ``T_root_link' = M T_root_link M`` (M = diag(1, −1, 1)), a point q of a
     link at x = root · M T_root_link M q is seen at W x = (W root M) · T_root_link · (M q): the root
-    becomes W root M (proper), markers, contact points and forces W x.  ``take``: a solver Take."""
+    becomes W root M (proper), markers, contact points and forces W x, a sensor's pose W pose M (its
+    frame mirrored, a proper one).  ``take``: a solver Take."""
     from dataclasses import replace
 
     W, M = np.eye(4), np.eye(4)
     W[:3, :3] = M[:3, :3] = MIRROR_Y
     root = W @ np.asarray(take.ik.root, float) @ M
     tracks = [replace(t, points=t.points @ MIRROR_Y, forces=t.forces @ MIRROR_Y) for t in take.tracks]
-    capture = replace(take.capture, markers=np.asarray(take.capture.markers, float) @ MIRROR_Y)
-    return replace(take, capture=capture, ik=replace(take.ik, root=root), tracks=tracks), mirror_hand(model)
+    markers = take.capture.markers
+    capture = replace(take.capture, markers=None if markers is None else np.asarray(markers, float) @ MIRROR_Y)
+    sensors = [replace(s, pose=W @ np.asarray(s.pose, float) @ M) for s in take.setup.sensors]
+    mirrored = replace(take, capture=capture, ik=replace(take.ik, root=root), tracks=tracks)
+    return replace(mirrored, setup=replace(take.setup, sensors=sensors)), mirror_hand(model)

@@ -134,7 +134,7 @@ def _setup(capture, assignment, model):
     """Validate the assignment against the model and capture; targets (T, m, 3), NaN where unseen."""
     if not assignment:
         raise IcapError("fit_subject: the assignment (marker name -> bone name) is empty")
-    unit = implausible_spread(capture)
+    unit = implausible_spread(capture, typical=True)
     if unit:
         raise IcapError(f"fit_subject: {unit} (the markers must be in metres)")
     names = tuple(assignment)

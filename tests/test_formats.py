@@ -562,3 +562,12 @@ def test_plain_csv_units_of_time_and_torque_are_read(tmp_path):
     path.write_text("\n".join(lines) + "\n")
     with pytest.raises(IcapError, match="line 8, column 4: 'inf' is not a finite number"):
         solver.read_capture(path)
+
+
+def test_plain_csv_errors_name_the_files_own_line(tmp_path):
+    """Comment and blank lines among the data do not shift the line an error names."""
+    lines = ["# units: mm", "time,a_x,a_y,a_z", "0.00,1,2,3", "# a note", "", "0.01,1,2,3", "0.02,1,x,3"]
+    path = tmp_path / "m.csv"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(IcapError, match="line 7, column 3: 'x' is not a number"):
+        solver.read_capture(path)

@@ -338,7 +338,9 @@ def test_a_mirrored_take_is_the_same_motion_seen_in_a_mirror(rng):
     ik = IKResult(theta, root, zero, zero.astype(int), zero.astype(bool), success=True, message="", iterations=0.0)
     cap = solver.Capture(times=np.arange(T) / 100.0, rate=100.0, marker_names=["a"], markers=rng.normal(size=(T, 1, 3)))
     track = ContactTrack(3, rng.normal(size=(T, 3)), rng.normal(size=(T, 3)))
-    take = solver.Take(capture=cap, ik=ik, tracks=[track], setup=solver.CaptureSetup())
+    pose = solver.make_transform(solver.rotation_about_axis([1.0, 2.0, 0.5], 0.7), [0.1, 0.2, 0.3])
+    setup = solver.CaptureSetup(sensors=[solver.ForceSensor("plate", pose)])
+    take = solver.Take(capture=cap, ik=ik, tracks=[track], setup=setup)
     got, left = solver.mirrored_take(take, hand)
     assert solver.model_side(hand) == "right" and solver.model_side(left) == "left"
     W = np.diag([1.0, -1.0, 1.0])
@@ -352,6 +354,10 @@ def test_a_mirrored_take_is_the_same_motion_seen_in_a_mirror(rng):
     np.testing.assert_allclose(np.linalg.det(got.ik.root[:, :3, :3]), 1.0)
     np.testing.assert_allclose(got.tracks[0].forces, track.forces @ W)
     np.testing.assert_allclose(got.capture.markers, cap.markers @ W)
+    # the sensor's frame seen in the mirror: a point at q in its frame is where the mirror puts it
+    mirrored = got.setup.sensors[0].pose
+    np.testing.assert_allclose(mirrored[:3, :3] @ (W @ q) + mirrored[:3, 3], W @ (pose[:3, :3] @ q + pose[:3, 3]))
+    assert np.linalg.det(mirrored[:3, :3]) == pytest.approx(1.0)
     back, right = solver.mirrored_take(got, left)
     np.testing.assert_allclose(back.ik.root, root, atol=1e-15)
     np.testing.assert_allclose(right.offsets, hand.offsets)

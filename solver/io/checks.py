@@ -55,8 +55,9 @@ def read_text(path, issues=None):
         issues.append(f"{path}: not UTF-8 text; read as Windows-1252")
     if "\x00" in text:
         raise IcapError(f"{path}: binary data (NUL bytes) in a text capture file: UTF-16 without a byte-order mark?")
-    if issues is not None and text.strip() and not text.endswith(("\n", "\r")):
-        n = text.count("\n") + 1
+    body = text.rstrip(" \t\x1a")  # trailing blanks, a DOS end-of-file mark
+    if issues is not None and body.strip() and not body.endswith(("\n", "\r")):
+        n = len(body.splitlines())
         issues.append(f"{path}: the file does not end with a line break: its last line ({n}) may be cut off")
     return text
 
@@ -114,15 +115,18 @@ def flag_missing_markers(capture):
 SPREAD_RANGE = (0.01, 10.0)  # m: the markers of a hand or a body (or two) span more than 1 cm, less than 10 m
 
 
-def implausible_spread(capture):
+def implausible_spread(capture, typical=False):
     """The issue (str) when the markers, in metres, span (the largest extent over frames of the seen
-    markers) less or more than any hand or body does (SPREAD_RANGE): the file's length unit is likely
-    wrong (a take written in metres read as millimetres comes out 1000x too small); else None."""
+    markers; ``typical``: the median over frames of each frame's largest, which a stray marker in a
+    few frames does not move) less or more than any hand or body does (SPREAD_RANGE): the file's
+    length unit is likely wrong (a take written in metres read as millimetres comes out 1000x too
+    small); else None."""
     x = capture.markers
-    if x.ndim != 3 or x.shape[1] < 2 or not np.isfinite(x).any():
+    if x is None or x.ndim != 3 or x.shape[1] < 2 or not np.isfinite(x).any():
         return None
     extent = np.fmax.reduce(x, axis=1) - np.fmin.reduce(x, axis=1)  # (T, 3), NaN in frames seeing none
-    spread = float(np.fmax.reduce(extent.ravel()))
+    per_frame = np.fmax.reduce(extent, axis=1)
+    spread = float(np.nanmedian(per_frame) if typical else np.fmax.reduce(per_frame))
     lo, hi = SPREAD_RANGE
     if lo <= spread <= hi:
         return None
@@ -145,7 +149,7 @@ TORQUE_UNITS = {  # N·m per unit, keyed by unit_key
     **{"n.m": 1.0, "nm": 1.0, "n.mm": 1e-3, "nmm": 1e-3, "n.cm": 1e-2, "ncm": 1e-2},
     **{"kn.m": 1e3, "knm": 1e3, "mn.m": 1e-3, "mnm": 1e-3},
 }
-TIME_UNITS = {"s": 1.0, "sec": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6}  # s per unit, keyed by unit_key
+TIME_UNITS = {"s": 1.0, "sec": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "μs": 1e-6}  # s per unit, keyed by unit_key
 
 
 def unit_key(unit):
@@ -178,11 +182,12 @@ def parse_numbers(path, rows, ncol, first_line, issues):
     values than ``ncol`` is padded with NaN and said in ``issues`` (first line, how many rows); a last
     row that is also shorter than the one before it is a cut-off line (a truncated file): dropped, with
     an issue (its last value may itself be cut).  IcapError naming the file, line (``first_line`` is
-    the line of rows[0], 1-based) and column for a cell that is not a number or not finite (inf), or a
-    row longer than ``ncol``."""
+    the line of rows[0], 1-based, the rows on the lines after it; or a sequence, each row's line) and
+    column for a cell that is not a number or not finite (inf), or a row longer than ``ncol``."""
+    lines = first_line if np.ndim(first_line) else range(first_line, first_line + len(rows))
     if len(rows) > 1 and len(rows[-1]) < min(ncol, len(rows[-2])):
         issues.append(
-            f"{path}: line {first_line + len(rows) - 1}, the last, has {len(rows[-1])} of {ncol} values: "
+            f"{path}: line {lines[len(rows) - 1]}, the last, has {len(rows[-1])} of {ncol} values: "
             f"cut off (a truncated file?), not read"
         )
         rows = rows[:-1]
@@ -190,7 +195,7 @@ def parse_numbers(path, rows, ncol, first_line, issues):
     short = []
     for i, row in enumerate(rows):
         if len(row) > ncol and any(c.strip() for c in row[ncol:]):
-            raise IcapError(f"{path}: line {first_line + i} has {len(row)} values, the header names {ncol} columns")
+            raise IcapError(f"{path}: line {lines[i]} has {len(row)} values, the header names {ncol} columns")
         if len(row) < ncol:
             short.append(i)
         for j, cell in enumerate(row[:ncol]):
@@ -200,14 +205,14 @@ def parse_numbers(path, rows, ncol, first_line, issues):
             try:
                 v = float(c)
             except ValueError:
-                raise IcapError(f"{path}: line {first_line + i}, column {j + 1}: {c!r} is not a number") from None
+                raise IcapError(f"{path}: line {lines[i]}, column {j + 1}: {c!r} is not a number") from None
             if not math.isfinite(v):
-                raise IcapError(f"{path}: line {first_line + i}, column {j + 1}: {c!r} is not a finite number")
+                raise IcapError(f"{path}: line {lines[i]}, column {j + 1}: {c!r} is not a finite number")
             data[i, j] = v
     if short:
         issues.append(
             f"{path}: {len(short)} line(s) have fewer values than the {ncol} columns (first: line "
-            f"{first_line + short[0]}); their missing cells are read as gaps"
+            f"{lines[short[0]]}); their missing cells are read as gaps"
         )
     return data
 

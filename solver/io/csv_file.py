@@ -20,6 +20,7 @@ from ..capture import Capture
 from ..errors import IcapError
 from .checks import (
     FORCE_UNITS,
+    LENGTH_UNITS,
     TIME_UNITS,
     TORQUE_UNITS,
     flag_flat_channels,
@@ -32,7 +33,6 @@ from .checks import (
 __all__ = ["FT_CHANNELS", "read_csv", "write_ft_csv", "write_marker_csv"]
 
 FT_CHANNELS = ("fx", "fy", "fz", "tx", "ty", "tz")
-_LENGTH = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 _UNIT_IN_HEADER = re.compile(r"^\s*(.*?)\s*[\[(]\s*([^\])]+?)\s*[\])]\s*$")
 MAX_ROWS = 10_000_000
 
@@ -47,9 +47,9 @@ def _split_header(cells):
 
 
 class _Rows(list):
-    """The data rows (lists of cells) of a CSV, with ``first``: the file line of the first of them."""
+    """The data rows (lists of cells) of a CSV, with ``lines``: the file line of each."""
 
-    first = 2
+    lines = ()
 
 
 def _rows(path, issues):
@@ -73,14 +73,14 @@ def _rows(path, issues):
     if len(rows) < 2:
         raise IcapError(f"{path}: a CSV capture needs a header row and at least one data row")
     data = _Rows(rows[1:])
-    data.first = numbers[1]
+    data.lines = numbers[1:]
     return rows[0], data, comments
 
 
 def _numbers(path, rows, ncol, issues):
     """:func:`checks.parse_numbers` on the data rows: a cut-off last line dropped, short lines read as
     gaps (both in ``issues``), a cell that is not a finite number an error naming line and column."""
-    return parse_numbers(path, rows, ncol, rows.first, issues)
+    return parse_numbers(path, rows, ncol, rows.lines, issues)
 
 
 def _time_scale(path, unit):
@@ -125,7 +125,7 @@ def _unit(path, what, stated, given, table):
     if u is None:
         raise IcapError(
             f"{path}: the units of {what} are not stated in the file; give them (e.g. "
-            f"{'units' if table is _LENGTH else what.split()[0] + '_units'}=...)"
+            f"{'units' if table is LENGTH_UNITS else what.split()[0] + '_units'}=...)"
         )
     key = unit_key(u)
     if key not in table:
@@ -165,7 +165,7 @@ def read_ft_rows(path, names, col_units, rows, comments, force_units, torque_uni
     ft = np.stack([data[:, names.index(c)] for c in FT_CHANNELS], axis=1)
     if np.any(~np.isfinite(ft)):
         i, j = np.argwhere(~np.isfinite(ft))[0]
-        raise IcapError(f"{path}: {FT_CHANNELS[j]} is missing in line {rows.first + i}")
+        raise IcapError(f"{path}: {FT_CHANNELS[j]} is missing in line {rows.lines[i]}")
     ft[:, :3] *= f_scale
     ft[:, 3:] *= t_scale
     r = _rate_of(path, t, rate)
@@ -187,11 +187,11 @@ def read_ft_rows(path, names, col_units, rows, comments, force_units, torque_uni
 def read_long_rows(path, names, col_units, rows, comments, units, rate):
     """Long marker CSV: one row per (time or frame, marker) with ``x, y, z``; absent rows are NaN."""
     stated = next((col_units[names.index(c)] for c in "xyz" if col_units[names.index(c)]), comments.get("units"))
-    scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
+    scale = _unit(path, "marker coordinates", stated, units, LENGTH_UNITS)
     mi = names.index("marker")
     labels = [row[mi].strip() if len(row) > mi else "" for row in rows]
     numeric = _Rows([c for j, c in enumerate(row) if j != mi] for row in rows)
-    numeric.first = rows.first
+    numeric.lines = rows.lines
     rest = [n for j, n in enumerate(names) if j != mi]
     issues = []
     data = _numbers(path, numeric, len(rest), issues)
@@ -233,7 +233,7 @@ def read_wide_rows(path, header, names, col_units, rows, comments, units, rate):
             f"'marker, x, y, z' columns and no 'fx ... tz' force/torque columns"
         )
     stated = next((col_units[c[0]] for c in cols if col_units[c[0]]), comments.get("units"))
-    scale = _unit(path, "marker coordinates", stated, units, _LENGTH)
+    scale = _unit(path, "marker coordinates", stated, units, LENGTH_UNITS)
     issues = []
     data = _numbers(path, rows, len(names), issues)
     t = _time_column(path, names, col_units, data, rate)
@@ -255,7 +255,7 @@ def _fmt(x):
 
 def write_marker_csv(path, capture, *, units="mm"):
     """Wide marker CSV: ``time, name_x [mm], name_y [mm], name_z [mm], ...``; NaN written as empty."""
-    s = 1.0 / _LENGTH[units]
+    s = 1.0 / LENGTH_UNITS[units]
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["time"] + [f"{n}_{a} [{units}]" for n in capture.marker_names for a in "xyz"])

@@ -13,7 +13,7 @@ bpy = pytest.importorskip("bpy")
 import scenes as sc  # noqa: E402
 
 import solver  # noqa: E402
-from icap_addon import convert, rig  # noqa: E402
+from icap_addon import convert, rig, workflow  # noqa: E402
 from solver.capture import Capture  # noqa: E402
 from solver.io import write_tsv  # noqa: E402
 from solver.kinematics import world_poses  # noqa: E402
@@ -124,6 +124,8 @@ def test_a_left_hands_bvh_plays_on_a_left_rig_and_mirrored_on_the_right_hand(emp
         meta = _metarig(bpy.context.scene, side)
         assert bpy.ops.icap.import_capture(filepath=str(paths[side]), markers=False) == {"FINISHED"}
         angles[side] = _finger_angles(meta, side, range(1, 40, 3))
+        # Estimate works on the hand the take was solved on: the left file's on the left hand
+        assert solver.model_side(workflow._source_hand(meta)) == {"R": "right", "L": "left"}[side]
     assert np.ptp(angles["R"]) > 30.0
     np.testing.assert_allclose(angles["L"], angles["R"], atol=0.5)
     bpy.ops.wm.read_homefile(use_empty=True, app_template="")

@@ -310,3 +310,30 @@ def test_markers_csv_and_ft_csv_with_an_offset_estimate_as_the_single_file(empty
     for name, (_c, lo, hi, _) in single.items():
         if hi > lo:
             assert lo <= two[name][0] <= hi, (name, two[name][0], lo, hi)
+
+
+def test_a_bvh_with_a_shorter_force_file_is_cut_to_its_span(empty_scene, tmp_path, capfd):
+    """A BVH hand and a force file that covers its first 80 %: the take is the covered frames, with
+    the joint angles of those frames (it crashed: the BVH's angles were left at their full length)."""
+    from test_glove import A_RIGHT, mixamo_names, random_theta, write_hand_bvh
+
+    model = solver.default_hand()
+    theta = random_theta(model, np.random.default_rng(0), 120, held=("ring_metacarpal", "little_metacarpal"))
+    names, forearm = mixamo_names()
+    path = tmp_path / "take.bvh"
+    write_hand_bvh(path, model, theta, names, forearm, A_RIGHT, unit=0.01, up="y")
+    times = solver.read_capture(path).times
+    t = np.arange(0.0, 0.8 * times[-1], 1e-3)
+    wrench = np.zeros((len(t), 6))
+    wrench[:, 2] = 0.5
+    ft = tmp_path / "take_ft.csv"
+    solver.io.write_ft_csv(ft, t, wrench)
+    shutil.copy(SAMPLE_DIR / "sample_stroke.json", tmp_path / "take.json")
+    hand = sc.add_hand()
+    sc.activate(hand)
+    capfd.readouterr()
+    assert bpy.ops.icap.import_capture(filepath=str(path), markers=False, sensor_file=str(ft)) == {"FINISHED"}
+    kept = int(np.sum(times <= t[-1] + 1e-9))
+    assert f"the take is cut to frames 0..{kept - 1}" in capfd.readouterr().out
+    stored = convert.take_from_idprops(hand["icap_capture"].to_dict(), model.n)
+    assert len(stored[0]) == kept
