@@ -190,7 +190,8 @@ def _bvh_take(path, model, setup, sensor_path, scale, up, side) -> tuple:
     if both is not None:
         tracks = solver.contact_tracks(model, both, setup.sensors, res.theta, res.root)
         issues += list(getattr(tracks, "issues", []))
-    return solver.Take(capture=both or cap, ik=ik, tracks=list(tracks), setup=setup, issues=issues), model
+    capture = cap if both is None else both
+    return solver.Take(capture=capture, ik=ik, tracks=list(tracks), setup=setup, issues=issues), model
 
 
 def _sensor_empties(context, obj, sensors):
