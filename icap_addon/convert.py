@@ -385,19 +385,40 @@ def _without_flat(V, F, ext):
     return F[_double_areas(V, F) > 1e-10 * ext**2]
 
 
+SCALE_TOL = 1e-4  # relative: a scale that differs by less along the axes or over time is one scale
+
+
+def similarity_faults(L):
+    """(uneven, mirrored), bool arrays (...,), of linear parts L (..., 3, 3) of world matrices: scaled
+    differently along its axes or sheared (beyond SCALE_TOL); a negative determinant (a mirror)."""
+    s = np.linalg.norm(L, axis=-2)
+    R = L / s[..., None, :]
+    orthonormal = np.isclose(np.swapaxes(R, -1, -2) @ R, np.eye(3), atol=SCALE_TOL).all(axis=(-2, -1))
+    uneven = (np.ptp(s, axis=-1) > SCALE_TOL * s.max(axis=-1)) | ~orthonormal
+    return uneven, np.linalg.det(R) < 0
+
+
+def scale_drift(W, W0):
+    """(K,) how far world matrices W (K, 4, 4) depart from rigid motions of W0 (4, 4): the largest
+    |column length − 1| of W_t · W0⁻¹ (0 while the object keeps its shape and size)."""
+    rel = np.asarray(W, float)[:, :3, :3] @ np.linalg.inv(np.asarray(W0, float)[:3, :3])
+    return np.abs(np.linalg.norm(rel, axis=1) - 1.0).max(axis=1)
+
+
 def rigid_and_scale(M, what, mirrored_hint="un-mirror it (a positive scale)"):
     """(4, 4) world matrix -> (its rigid part (4, 4), its uniform scale); IcapError naming ``what`` when
     it is scaled differently along its axes (or sheared), or mirrored (a negative scale: the rigid
-    part would not be a rotation; ``mirrored_hint`` says what to do)."""
+    part would not be a rotation; ``mirrored_hint`` says what to do): :func:`similarity_faults`."""
     M = np.asarray(M, float)
     s = np.linalg.norm(M[:3, :3], axis=0)
     R = M[:3, :3] / s
-    if np.ptp(s) > 1e-4 * s.max() or not np.allclose(R.T @ R, np.eye(3), atol=1e-4):
+    uneven, mirrored = similarity_faults(M[:3, :3])
+    if uneven:
         raise solver.IcapError(
             f"{what} is scaled non-uniformly in the world ({s.round(4).tolist()}, its parents' scale included): "
             f"make it uniform (Object > Apply > Scale, or even the scale of it and its parents)"
         )
-    if np.linalg.det(R) < 0:
+    if mirrored:
         raise solver.IcapError(
             f"{what} is mirrored in the world (a negative scale, its parents' included): {mirrored_hint}"
         )
@@ -432,13 +453,12 @@ def solver_root(T_world_arm, unit, root_lab, what="the armature"):
     scale changes over the take (the hand would change size: the solver's hand has one)."""
     root_lab = np.asarray(root_lab, float)
     A = np.broadcast_to(np.asarray(T_world_arm, float), (len(root_lab), 4, 4))
-    s3 = np.linalg.norm(A[:, :3, :3], axis=1)  # (T, 3) the columns' lengths
-    bad = (np.ptp(s3, axis=1) > 1e-4 * s3.max(axis=1)) | (np.linalg.det(A[:, :3, :3]) < 0)
+    bad = np.logical_or(*similarity_faults(A[:, :3, :3]))
     k = int(np.argmax(bad)) if bad.any() else 0
     rigid_and_scale(A[k], what if k == 0 else f"{what} (at capture sample {k})", _LEFT_HINT)  # its error, if any
-    scales = s3.mean(axis=1)
+    scales = np.linalg.norm(A[:, :3, :3], axis=1).mean(axis=1)  # (T,) uniform by now
     s = float(scales[0])
-    if np.ptp(scales) > 1e-4 * s:
+    if scale_drift(A, A[0]).max() > SCALE_TOL:
         lo, hi = int(np.argmin(scales)), int(np.argmax(scales))
         raise solver.IcapError(
             f"{what}: its world scale changes over the take ({scales[lo]:.4g} at capture sample {lo}, "

@@ -844,8 +844,8 @@ def _prop_paths(scene, meshes, bodies, worlds, tm, times, u):
         if np.allclose(W[m.name], W[m.name][0], atol=1e-7):
             continue
         rel = W[m.name] @ np.linalg.inv(worlds[k])
-        stretch = np.abs(np.linalg.norm(rel[:, :3, :3], axis=1) - 1.0).max(axis=1)  # (K,) its scale's change
-        if stretch.max() > 1e-4:
+        stretch = convert.scale_drift(W[m.name], worlds[k])  # (K,) its scale's change
+        if stretch.max() > convert.SCALE_TOL:
             f = frames[int(np.argmax(stretch))]
             raise solver.IcapError(
                 f"{m.name!r} changes its scale during the take (by {100 * stretch.max():.3g} % at frame "

@@ -223,21 +223,23 @@ def _frames(capture, keep):
     outputs, a BVH's channels, the per-frame arrays of ``meta`` (a 6DOF body's rotations); events
     inside the kept span."""
     T = len(capture.times)
-
-    def cut(v):
-        if isinstance(v, np.ndarray) and v.ndim and len(v) == T:
-            return v[keep]
-        return {k: cut(x) for k, x in v.items()} if isinstance(v, dict) else v
-
     t = capture.times[keep]
     outputs = {k: replace(v, values=v.values[keep]) for k, v in capture.model_outputs.items()}
     events = [e for e in capture.events if t[0] <= e.time <= t[-1]]
     return replace(
         capture,
         times=t,
-        markers=cut(capture.markers),
-        channels=cut(capture.channels),
-        meta=cut(capture.meta),
+        markers=_kept(capture.markers, keep, T),
+        channels=_kept(capture.channels, keep, T),
+        meta=_kept(capture.meta, keep, T),
         model_outputs=outputs,
         events=events,
     )
+
+
+def _kept(v, keep, T):
+    """``v`` with the frames ``keep`` (T,) bool where it is per frame (an array of T rows, or a dict of
+    such, nested); anything else as it is."""
+    if isinstance(v, np.ndarray) and v.ndim and len(v) == T:
+        return v[keep]
+    return {k: _kept(x, keep, T) for k, x in v.items()} if isinstance(v, dict) else v

@@ -1028,9 +1028,8 @@ def _rough_spans(st, tol, jump, margin=32):
     if not bad.any():
         return []
     bad = np.convolve(bad, np.ones(2 * margin + 1), mode="same") > 0
-    edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(int), 0]))
     spans = []
-    for a, b in zip(edges[::2], edges[1::2]):
+    for a, b in true_runs(bad):
         if spans and a - spans[-1][1] < margin:  # a short stretch between two spans joins them
             spans[-1] = (spans[-1][0], int(b))
         else:

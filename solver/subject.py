@@ -993,15 +993,15 @@ def _hand_of_the_markers(capture, assignment, model):
     if side is None:
         if np.isfinite(height):
             return model, [
-                f"{capture.source}: the markers do not tell a right from a left hand (the fingers' "
-                f"markers lie {height:+.1f} mm off the hand's back): fitted as a {own} hand"
+                f"{capture.source}: the markers do not tell a right from a left hand (its thumb's markers, "
+                f"else its fingers', lie {height:+.1f} mm off the hand's back): fitted as a {own} hand"
             ]
         return model, []
     if side == own:
         return model, []
     return mirror_hand(model), [
-        f"{capture.source}: the markers are a {side} hand's (the fingers' markers lie {abs(height):.0f} mm "
-        f"to the palm side of the hand's back): fitted on the mirror image of the {own} model"
+        f"{capture.source}: the markers are a {side} hand's (its thumb's markers, else its fingers', lie "
+        f"{abs(height):.0f} mm to the palm side of the hand's back): fitted on the mirror image of the {own} model"
     ]
 
 

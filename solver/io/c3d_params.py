@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import IcapError
+from .checks import decode_text
 
 __all__ = ["PROCESSORS", "C3DHeader", "C3DParams", "Param", "parse_header", "parse_params"]
 
@@ -97,11 +98,9 @@ class Param:
 
 
 def _text(raw):
-    """A C3D string: ASCII by the spec; UTF-8 where a writer put it (ezc3d does), else latin-1."""
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError:
-        return raw.decode("latin-1")
+    """A C3D string: ASCII by the spec; UTF-8 where a writer put it (ezc3d does), else as the text
+    readers decode (:func:`checks.decode_text`)."""
+    return decode_text(bytes(raw))[0]
 
 
 def _i8(b):

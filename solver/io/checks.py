@@ -16,6 +16,7 @@ __all__ = [
     "TORQUE_UNITS",
     "check_times",
     "decode_text",
+    "ends_whole",
     "flag_flat_channels",
     "flag_implausible_spread",
     "flag_missing_markers",
@@ -55,11 +56,19 @@ def read_text(path, issues=None):
         issues.append(f"{path}: not UTF-8 text; read as Windows-1252")
     if "\x00" in text:
         raise IcapError(f"{path}: binary data (NUL bytes) in a text capture file: UTF-16 without a byte-order mark?")
-    body = text.rstrip(" \t\x1a")  # trailing blanks, a DOS end-of-file mark
-    if issues is not None and body.strip() and not body.endswith(("\n", "\r")):
-        n = len(body.splitlines())
+    if issues is not None and text.strip() and not ends_whole(text):
+        n = len(text.rstrip(_TRAILING).splitlines())
         issues.append(f"{path}: the file does not end with a line break: its last line ({n}) may be cut off")
     return text
+
+
+_TRAILING = " \t\x1a"  # blanks and a DOS end-of-file mark after a text's last line break
+
+
+def ends_whole(text):
+    """Whether ``text`` ends with a line break (blanks and a DOS end-of-file mark after it aside): else
+    its last line may have been cut off."""
+    return text.rstrip(_TRAILING).endswith(("\n", "\r"))
 
 
 def longest_flat_run(x):

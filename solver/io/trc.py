@@ -26,6 +26,7 @@ from ..errors import IcapError
 from .checks import (
     check_rate,
     check_times,
+    ends_whole,
     flag_missing_markers,
     length_scale,
     parse_numbers,
@@ -90,7 +91,7 @@ def read_trc(path, *, units=None):
         raise IcapError(f"{path}: the TRC file has no data lines")
     ncol = max(x_cols) + 3
     stated = head.get("NumFrames")
-    whole = len(rows[-1]) < ncol and (len(rows[-1]) - 2) % 3 == 0 and text.endswith(("\n", "\r"))
+    whole = len(rows[-1]) < ncol and (len(rows[-1]) - 2) % 3 == 0 and ends_whole(text)
     if whole and stated and _is_count(stated, len(rows)):
         rows[-1] = rows[-1] + [""] * (ncol - len(rows[-1]))  # whole markers left out: a writer's trailing gaps
     data = parse_numbers(path, rows, ncol, first, issues)
